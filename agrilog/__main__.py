@@ -1,0 +1,5 @@
+"""`python -m agrilog` runs the command-line interface."""
+
+from agrilog.cli.main import main
+
+main()

@@ -1,0 +1,72 @@
+"""One exception tree for everything agrilog refuses.
+
+Every message names the file, topic or value at fault, so that the CLI can print it as a single
+line and exit non-zero without a traceback.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+
+class AgrilogError(Exception):
+    """Root of every error agrilog raises on purpose."""
+
+
+class LogReadError(AgrilogError):
+    """A log file is missing, unreadable, damaged or of an unknown format."""
+
+    def __init__(self, path: Path | str, reason: str) -> None:
+        super().__init__(f"{path}: {reason}")
+        self.path = Path(path)
+        self.reason = reason
+
+
+class TopicNotFoundError(AgrilogError):
+    """No topic of the message type a stage needs, or a named topic that is not in the log."""
+
+
+class StampError(AgrilogError):
+    """Timestamps that cannot be trusted (near 1970, going backwards)."""
+
+
+class MessageDecodeError(AgrilogError):
+    """A message whose content does not match its own description (e.g. PointCloud2 sizes)."""
+
+
+class SchemaValidationError(AgrilogError):
+    """A manifest, field file or config that does not follow its JSON Schema or version."""
+
+
+class GeometryError(AgrilogError):
+    """A field whose geometry cannot be used with the run (far away, crossing rows, ...)."""
+
+
+class OutputExistsError(AgrilogError):
+    """The output directory exists and replacing it was not asked for."""
+
+    def __init__(self, path: Path | str) -> None:
+        super().__init__(f"{path}: output exists already; pass --force to replace it")
+        self.path = Path(path)
+
+
+class ConfigError(AgrilogError):
+    """An option value that makes no sense (negative rate, unknown format, ...)."""
+
+
+class EmptyResultError(AgrilogError):
+    """A stage that would produce nothing usable, with the reason why."""
+
+
+__all__ = [
+    "AgrilogError",
+    "ConfigError",
+    "EmptyResultError",
+    "GeometryError",
+    "LogReadError",
+    "MessageDecodeError",
+    "OutputExistsError",
+    "SchemaValidationError",
+    "StampError",
+    "TopicNotFoundError",
+]

@@ -1,0 +1,221 @@
+"""A 16-beam Ouster-style spinning LiDAR, ray cast against the simulated vineyard.
+
+Rays are cast all at once with numpy: ground with grass, porous canopy slabs (Beer-Lambert: a
+ray's depth of penetration is drawn from an exponential law, so rows hide what lies behind them
+but not completely), trunks and posts at the row planes, and the headland clutter. The result is
+an organized 16 x columns image of ranges with NaN where nothing returned.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from agrilog.simulation.scene import Vineyard
+
+# OS1-16 (gen 1) beam elevations, top to bottom, ~2.1 degree steps (ouster-sdk test metadata).
+OS1_16_ELEVATIONS_DEG = np.linspace(14.8, -16.86, 16)
+MIN_RANGE = 0.8
+MAX_RANGE = 100.0
+RANGE_SIGMA = 0.025
+POST_RADIUS = 0.05
+TRUNK_RADIUS = 0.04
+GRASS_DENSITY = 4.0  # 1/m
+CROWN_DENSITY = 1.5
+
+KIND_NONE, KIND_GROUND, KIND_GRASS, KIND_CANOPY, KIND_TRUNK, KIND_POST = 0, 1, 2, 3, 4, 5
+KIND_BOX, KIND_TREE, KIND_FENCE = 6, 7, 8
+REFLECTIVITY = np.array([0, 22, 35, 60, 45, 140, 90, 50, 80], float)
+
+
+@dataclass(frozen=True)
+class LidarModel:
+    """Beam layout of the spinning sensor."""
+
+    columns: int = 1024
+    elevations_deg: tuple[float, ...] = tuple(OS1_16_ELEVATIONS_DEG)
+    max_range: float = MAX_RANGE
+
+    @property
+    def beams(self) -> int:
+        """Number of beams (rows of the organized cloud)."""
+        return len(self.elevations_deg)
+
+    def directions(self) -> np.ndarray:
+        """Unit ray directions in the sensor frame, shape (beams, columns, 3).
+
+        Column 0 looks backwards and the sweep turns clockwise seen from above, as an Ouster
+        does, so that the forward view sits in the middle of the image.
+        """
+        el = np.radians(np.asarray(self.elevations_deg))[:, None]
+        az = np.pi - 2 * np.pi * np.arange(self.columns) / self.columns
+        az = az[None, :]
+        return np.stack(
+            np.broadcast_arrays(np.cos(el) * np.cos(az), np.cos(el) * np.sin(az), np.sin(el)),
+            axis=-1,
+        )
+
+
+@dataclass(frozen=True)
+class Scan:
+    """One revolution: ranges and what each ray hit."""
+
+    ranges: np.ndarray  # (beams, columns) metres, NaN for no return
+    kind: np.ndarray  # (beams, columns) KIND_* codes
+    directions: np.ndarray  # (beams, columns, 3) in the sensor frame
+
+
+def _exp_depth(rng: np.random.Generator, density: float | np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+    return rng.exponential(1.0, size=shape) / density
+
+
+def _interval(o: float, d: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
+    """Ray parameter interval where o + t d lies in [lo, hi] (one axis)."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        a = (lo - o) / d
+        b = (hi - o) / d
+    t0, t1 = np.minimum(a, b), np.maximum(a, b)
+    flat = d == 0
+    inside = (lo <= o) & (o <= hi)
+    t0 = np.where(flat, -np.inf if inside else np.inf, t0)
+    t1 = np.where(flat, np.inf if inside else -np.inf, t1)
+    return t0, t1
+
+
+def _in_gaps(u: np.ndarray, gaps: np.ndarray) -> np.ndarray:
+    if gaps.size == 0:
+        return np.zeros(u.shape, bool)
+    idx = np.searchsorted(gaps[:, 0], u, side="right") - 1
+    return (idx >= 0) & (u < gaps[np.maximum(idx, 0), 1])
+
+
+def _near_any(u: np.ndarray, marks: np.ndarray, radius: float) -> np.ndarray:
+    if marks.size == 0:
+        return np.zeros(u.shape, bool)
+    idx = np.clip(np.searchsorted(marks, u), 1, marks.size - 1)
+    return np.minimum(np.abs(u - marks[idx - 1]), np.abs(u - marks[idx])) < radius
+
+
+def cast(
+    vineyard: Vineyard,
+    model: LidarModel,
+    origin: np.ndarray,
+    yaw: float,
+    rng: np.random.Generator,
+    directions: np.ndarray | None = None,
+) -> Scan:
+    """Cast one revolution from `origin` (field frame u, v, z) with the sensor's x at `yaw`."""
+    local = model.directions() if directions is None else directions
+    c, s = np.cos(yaw), np.sin(yaw)
+    flat = local.reshape(-1, 3)
+    d = np.column_stack([c * flat[:, 0] - s * flat[:, 1], s * flat[:, 0] + c * flat[:, 1], flat[:, 2]])
+    ou, ov, oz = (float(x) for x in origin)
+    n = d.shape[0]
+    best = np.full(n, np.inf)
+    kind = np.zeros(n, np.int8)
+
+    def offer(t: np.ndarray, hit: np.ndarray, code: int) -> None:
+        better = hit & (t > 0) & (t < best)
+        best[better] = t[better]
+        kind[better] = code
+
+    # Ground (iterated on the uneven surface) and the porous grass layer above it.
+    down = d[:, 2] < -1e-6
+    g0 = float(vineyard.ground(np.array(ou), np.array(ov)))
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(down, (g0 - oz) / d[:, 2], np.inf)
+        for _ in range(2):
+            hu, hv = ou + t * d[:, 0], ov + t * d[:, 1]
+            g = vineyard.ground(np.where(down, hu, ou), np.where(down, hv, ov))
+            t = np.where(down, (g - oz) / d[:, 2], np.inf)
+    offer(t, down, KIND_GROUND)
+    hu, hv = ou + np.where(down, t, 0) * d[:, 0], ov + np.where(down, t, 0) * d[:, 1]
+    grass = vineyard.grass_height(hu, hv)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        path = np.where(down, grass / -d[:, 2], 0.0)
+    depth = _exp_depth(rng, GRASS_DENSITY, (n,))
+    offer(t - path + depth, down & (depth < path), KIND_GRASS)
+
+    # Vine rows: canopy slabs, then trunks and posts at the row planes.
+    for row in vineyard.vine_rows:
+        v0, v1 = _interval(ov, d[:, 1], row.v - row.thickness / 2, row.v + row.thickness / 2)
+        z0, z1 = _interval(oz, d[:, 2], row.canopy_low, row.canopy_high)
+        t_in = np.maximum(np.maximum(v0, z0), 0.0)
+        t_out = np.minimum(v1, z1)
+        idx = np.flatnonzero(t_out > t_in)
+        if idx.size:
+            depth = _exp_depth(rng, row.density, (idx.size,))
+            t_hit = t_in[idx] + depth
+            u_hit = ou + t_hit * d[idx, 0]
+            hit = (
+                (depth < t_out[idx] - t_in[idx])
+                & (u_hit >= row.u_start)
+                & (u_hit <= row.u_end)
+                & ~_in_gaps(u_hit, row.gaps)
+            )
+            t_full = np.full(n, np.inf)
+            t_full[idx[hit]] = t_hit[hit]
+            offer(t_full, np.isfinite(t_full), KIND_CANOPY)
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tc = (row.v - ov) / d[:, 1]
+        zc = oz + tc * d[:, 2]
+        idx = np.flatnonzero((tc > 0) & (tc < best) & (zc >= 0) & (zc <= row.canopy_high + 0.1))
+        if idx.size:
+            uc = ou + tc[idx] * d[idx, 0]
+            on_post = _near_any(uc, row.posts_u, POST_RADIUS)
+            on_trunk = (zc[idx] <= row.canopy_low) & _near_any(uc, row.vines_u, TRUNK_RADIUS)
+            kind[idx[on_trunk]] = KIND_TRUNK
+            kind[idx[on_post]] = KIND_POST
+            best[idx[on_trunk | on_post]] = tc[idx[on_trunk | on_post]]
+
+    # Headland clutter.
+    for box in vineyard.boxes:
+        cb, sb = np.cos(-box.yaw), np.sin(-box.yaw)
+        lu, lv = cb * (ou - box.u) - sb * (ov - box.v), sb * (ou - box.u) + cb * (ov - box.v)
+        du, dv = cb * d[:, 0] - sb * d[:, 1], sb * d[:, 0] + cb * d[:, 1]
+        a0, a1 = _interval(lu, du, -box.half_u, box.half_u)
+        b0, b1 = _interval(lv, dv, -box.half_v, box.half_v)
+        c0, c1 = _interval(oz, d[:, 2], 0.0, box.height)
+        t0 = np.maximum(np.maximum(a0, b0), c0)
+        t1 = np.minimum(np.minimum(a1, b1), c1)
+        offer(t0, (t1 > t0) & (t0 > 0), KIND_BOX)
+    for tree in vineyard.trees:
+        # Trunk: a vertical cylinder, solved in the horizontal plane.
+        pu, pv = ou - tree.u, ov - tree.v
+        a = d[:, 0] ** 2 + d[:, 1] ** 2
+        b = 2 * (pu * d[:, 0] + pv * d[:, 1])
+        disc = b * b - 4 * a * (pu * pu + pv * pv - tree.trunk_radius**2)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            tt = (-b - np.sqrt(disc)) / (2 * a)
+        zt = oz + tt * d[:, 2]
+        offer(tt, (disc > 0) & (zt >= 0) & (zt <= tree.crown_z), KIND_TREE)
+        # Crown: a porous sphere.
+        pz = oz - tree.crown_z
+        bs = pu * d[:, 0] + pv * d[:, 1] + pz * d[:, 2]
+        cs = pu * pu + pv * pv + pz * pz - tree.crown_radius**2
+        disc = bs * bs - cs
+        root = np.sqrt(np.maximum(disc, 0))
+        t0, t1 = np.maximum(-bs - root, 0), -bs + root
+        depth = _exp_depth(rng, CROWN_DENSITY, (n,))
+        offer(t0 + depth, (disc > 0) & (t1 > 0) & (depth < t1 - t0), KIND_TREE)
+    for fence in vineyard.fences:
+        with np.errstate(divide="ignore", invalid="ignore"):
+            tf = (fence.v - ov) / d[:, 1]
+        uf, zf = ou + tf * d[:, 0], oz + tf * d[:, 2]
+        hit = (
+            np.isfinite(tf)
+            & (uf >= fence.u_start)
+            & (uf <= fence.u_end)
+            & (zf >= 0)
+            & (zf <= fence.height)
+            & (rng.random(n) < fence.opacity)
+        )
+        offer(tf, hit, KIND_FENCE)
+
+    ranges = best + rng.normal(0.0, RANGE_SIGMA, n)
+    lost = ~np.isfinite(best) | (ranges < MIN_RANGE) | (ranges > model.max_range)
+    ranges[lost] = np.nan
+    kind[lost] = KIND_NONE
+    shape = local.shape[:2]
+    return Scan(ranges=ranges.reshape(shape), kind=kind.reshape(shape), directions=local)

@@ -1,0 +1,180 @@
+"""Build real ROS messages (rosbags typestore classes) for ROS 1 and ROS 2 alike.
+
+The two typestores differ in small ways (ROS 1 headers carry `seq`); `MessageFactory` hides that
+so the simulator writes the same content whatever the log format.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from rosbags.typesys import Stores, get_types_from_msg, get_typestore
+from rosbags.typesys.store import Typestore
+
+CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
+FIX_TYPE = "sensor_msgs/msg/NavSatFix"
+IMU_TYPE = "sensor_msgs/msg/Imu"
+BOOL_TYPE = "std_msgs/msg/Bool"
+TF_TYPE = "tf2_msgs/msg/TFMessage"
+
+# PointField datatype codes (sensor_msgs/PointField).
+FLOAT32, UINT16, UINT32 = 7, 4, 6
+
+# ouster-ros "original" point layout (os_point.h, point_step 48).
+OUSTER_FIELDS = (
+    ("x", 0, FLOAT32),
+    ("y", 4, FLOAT32),
+    ("z", 8, FLOAT32),
+    ("intensity", 16, FLOAT32),
+    ("t", 20, UINT32),
+    ("reflectivity", 24, UINT16),
+    ("ring", 26, UINT16),
+    ("ambient", 28, UINT16),
+    ("range", 32, UINT32),
+)
+OUSTER_POINT_STEP = 48
+COMPACT_FIELDS = (("x", 0, FLOAT32), ("y", 4, FLOAT32), ("z", 8, FLOAT32), ("intensity", 12, FLOAT32))
+COMPACT_POINT_STEP = 16
+_NUMPY_OF = {FLOAT32: "<f4", UINT16: "<u2", UINT32: "<u4"}
+
+
+def point_dtype(layout: str) -> np.dtype:
+    """The numpy structured dtype of a point layout ('ouster' or 'compact')."""
+    fields, step = (
+        (OUSTER_FIELDS, OUSTER_POINT_STEP) if layout == "ouster" else (COMPACT_FIELDS, COMPACT_POINT_STEP)
+    )
+    return np.dtype(
+        {
+            "names": [f[0] for f in fields],
+            "formats": [_NUMPY_OF[f[2]] for f in fields],
+            "offsets": [f[1] for f in fields],
+            "itemsize": step,
+        }
+    )
+
+
+@dataclass(frozen=True)
+class MessageFactory:
+    """Message constructors bound to one typestore (ROS 1 or ROS 2)."""
+
+    typestore: Typestore
+    ros_version: int
+
+    @classmethod
+    def for_ros(cls, ros_version: int) -> MessageFactory:
+        """The factory of ROS 1 (Noetic) or ROS 2 (Humble) message classes."""
+        store = get_typestore(Stores.ROS1_NOETIC if ros_version == 1 else Stores.ROS2_HUMBLE)
+        if TF_TYPE not in store.types:  # the Noetic store ships without tf2_msgs
+            store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF_TYPE))
+        return cls(store, ros_version)
+
+    def _t(self, name: str) -> Any:
+        return self.typestore.types[name]
+
+    def header(self, stamp_ns: int, frame_id: str, seq: int = 0) -> Any:
+        """A std_msgs/Header."""
+        stamp = self._t("builtin_interfaces/msg/Time")(sec=int(stamp_ns // 10**9), nanosec=int(stamp_ns % 10**9))
+        if self.ros_version == 1:
+            return self._t("std_msgs/msg/Header")(seq=seq, stamp=stamp, frame_id=frame_id)
+        return self._t("std_msgs/msg/Header")(stamp=stamp, frame_id=frame_id)
+
+    def cloud(self, stamp_ns: int, frame_id: str, points: np.ndarray, height: int, width: int, seq: int = 0) -> Any:
+        """A PointCloud2 from a structured array (its dtype defines the fields)."""
+        field_cls = self._t("sensor_msgs/msg/PointField")
+        codes = {np.dtype("<f4"): FLOAT32, np.dtype("<u2"): UINT16, np.dtype("<u4"): UINT32}
+        fields = [
+            field_cls(name=name, offset=offset, datatype=codes[np.dtype(fmt)], count=1)
+            for name, (fmt, offset) in points.dtype.fields.items()
+        ]
+        step = points.dtype.itemsize
+        return self._t(CLOUD_TYPE)(
+            header=self.header(stamp_ns, frame_id, seq),
+            height=height,
+            width=width,
+            fields=fields,
+            is_bigendian=False,
+            point_step=step,
+            row_step=step * width,
+            data=np.frombuffer(points.tobytes(), np.uint8),
+            is_dense=False,
+        )
+
+    def fix(
+        self,
+        stamp_ns: int,
+        frame_id: str,
+        lat: float,
+        lon: float,
+        alt: float,
+        status: int,
+        sigma_h: float,
+        sigma_v: float,
+        seq: int = 0,
+    ) -> Any:
+        """A NavSatFix with a diagonal ENU covariance."""
+        cov = np.zeros(9)
+        cov[0] = cov[4] = sigma_h**2
+        cov[8] = sigma_v**2
+        return self._t(FIX_TYPE)(
+            header=self.header(stamp_ns, frame_id, seq),
+            status=self._t("sensor_msgs/msg/NavSatStatus")(status=status, service=1),
+            latitude=lat,
+            longitude=lon,
+            altitude=alt,
+            position_covariance=cov,
+            position_covariance_type=2,
+        )
+
+    def quaternion(self, yaw: float) -> Any:
+        """A geometry_msgs/Quaternion of a rotation about z."""
+        return self._t("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2)))
+
+    def imu(self, stamp_ns: int, frame_id: str, yaw: float, yaw_sigma: float, seq: int = 0) -> Any:
+        """An Imu carrying only an orientation (ENU yaw), as dual-antenna GNSS drivers publish."""
+        vec = self._t("geometry_msgs/msg/Vector3")
+        cov = np.zeros(9)
+        cov[0] = cov[4] = (np.radians(0.5)) ** 2
+        cov[8] = yaw_sigma**2
+        unknown = np.zeros(9)
+        unknown[0] = -1.0  # "not provided", per the message's documentation
+        return self._t(IMU_TYPE)(
+            header=self.header(stamp_ns, frame_id, seq),
+            orientation=self.quaternion(yaw),
+            orientation_covariance=cov,
+            angular_velocity=vec(x=0.0, y=0.0, z=0.0),
+            angular_velocity_covariance=unknown.copy(),
+            linear_acceleration=vec(x=0.0, y=0.0, z=0.0),
+            linear_acceleration_covariance=unknown.copy(),
+        )
+
+    def flag(self, value: bool) -> Any:
+        """A std_msgs/Bool."""
+        return self._t(BOOL_TYPE)(data=bool(value))
+
+    def tf_static(self, stamp_ns: int, links: list[tuple[str, str, tuple[float, float, float], float]]) -> Any:
+        """A TFMessage of (parent, child, translation, yaw) static transforms."""
+        stamped = self._t("geometry_msgs/msg/TransformStamped")
+        transform = self._t("geometry_msgs/msg/Transform")
+        vec = self._t("geometry_msgs/msg/Vector3")
+        return self._t(TF_TYPE)(
+            transforms=[
+                stamped(
+                    header=self.header(stamp_ns, parent),
+                    child_frame_id=child,
+                    transform=transform(translation=vec(x=t[0], y=t[1], z=t[2]), rotation=self.quaternion(yaw)),
+                )
+                for parent, child, t, yaw in links
+            ]
+        )
+
+    def serialize(self, message: Any, msgtype: str) -> bytes | memoryview:
+        """Serialize to CDR (ROS 2) or the ROS 1 wire format."""
+        if self.ros_version == 1:
+            return self.typestore.serialize_ros1(message, msgtype)
+        return self.typestore.serialize_cdr(message, msgtype)
+
+    def msgdef(self, msgtype: str) -> str:
+        """The full message definition text, as embedded in MCAP schemas."""
+        return self.typestore.generate_msgdef(msgtype, ros_version=self.ros_version)[0]

@@ -1,0 +1,248 @@
+"""The simulated vineyard: rows of porous canopy with posts, trunks and gaps, headland clutter.
+
+Everything lives in the *field frame*: u along the rows, v across them, z up from the nominal
+ground, metres. `Vineyard.to_grid` places that frame on the UTM grid. The worked rows are the
+lines the robot follows: the vine rows themselves in a narrow vineyard (the robot straddles
+them), the centre lines between vine rows in a wide one.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Literal
+
+import numpy as np
+
+VineyardKind = Literal["narrow", "wide"]
+
+HEADLAND_WIDTH_M = 9.0
+
+
+@dataclass(frozen=True)
+class VineRow:
+    """One trellised vine row: a canopy slab along u at v, with gaps where vines are missing."""
+
+    v: float
+    u_start: float
+    u_end: float
+    vines_u: np.ndarray  # trunk positions (sorted); missing vines removed
+    posts_u: np.ndarray  # trellis posts (sorted)
+    gaps: np.ndarray  # (n, 2) intervals of u without canopy, sorted
+    canopy_low: float
+    canopy_high: float
+    thickness: float
+    density: float  # Beer-Lambert extinction of the foliage, 1/m
+
+
+@dataclass(frozen=True)
+class Box:
+    """A solid box (building, vehicle) standing on the ground, rotated by `yaw` about z."""
+
+    u: float
+    v: float
+    half_u: float
+    half_v: float
+    height: float
+    yaw: float
+    reflectivity: float
+
+
+@dataclass(frozen=True)
+class Tree:
+    """A headland tree: trunk cylinder and a porous spherical crown."""
+
+    u: float
+    v: float
+    trunk_radius: float
+    crown_z: float
+    crown_radius: float
+
+
+@dataclass(frozen=True)
+class Fence:
+    """A wire-mesh fence along u at v between u_start and u_end, semi-transparent."""
+
+    v: float
+    u_start: float
+    u_end: float
+    height: float
+    opacity: float
+
+
+@dataclass(frozen=True)
+class WorkedRow:
+    """A row the robot drives: the georeferenced line from start to end point."""
+
+    row_id: str
+    v: float
+    u_start: float
+    u_end: float
+    role: str
+
+
+@dataclass(frozen=True)
+class Vineyard:
+    """The whole simulated scene in the field frame, and its placement on the UTM grid."""
+
+    kind: VineyardKind
+    spacing: float
+    vine_rows: tuple[VineRow, ...]
+    worked_rows: tuple[WorkedRow, ...]
+    boxes: tuple[Box, ...]
+    trees: tuple[Tree, ...]
+    fences: tuple[Fence, ...]
+    ground_waves: np.ndarray  # (k, 4): amplitude, wavenumber u, wavenumber v, phase
+    grass_cells: np.ndarray  # (nu, nv) grass height on a 1 m grid
+    grass_origin: tuple[float, float]
+    origin_xy: tuple[float, float]  # UTM easting/northing of the field frame origin
+    bearing: float  # grid yaw of the +u axis, radians
+
+    def ground(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Ground height (uneven terrain) at field coordinates."""
+        w = self.ground_waves
+        z = np.zeros(np.broadcast(u, v).shape)
+        for amp, ku, kv, phase in w:
+            z += amp * np.sin(ku * u + kv * v + phase)
+        return z
+
+    def grass_height(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Height of grass and weeds above the ground (nearest 1 m cell)."""
+        nu, nv = self.grass_cells.shape
+        iu = np.clip((u - self.grass_origin[0]).astype(np.int64), 0, nu - 1)
+        iv = np.clip((v - self.grass_origin[1]).astype(np.int64), 0, nv - 1)
+        return self.grass_cells[iu, iv]
+
+    def to_grid(self, u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Field frame to UTM easting/northing."""
+        c, s = np.cos(self.bearing), np.sin(self.bearing)
+        return self.origin_xy[0] + c * u - s * v, self.origin_xy[1] + s * u + c * v
+
+    def to_field(self, x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """UTM easting/northing to the field frame."""
+        c, s = np.cos(self.bearing), np.sin(self.bearing)
+        dx, dy = np.asarray(x) - self.origin_xy[0], np.asarray(y) - self.origin_xy[1]
+        return c * dx + s * dy, -s * dx + c * dy
+
+
+def _gaps_and_vines(
+    rng: np.random.Generator, u0: float, u1: float, vine_step: float, missing: float
+) -> tuple[np.ndarray, np.ndarray]:
+    vines = np.arange(u0 + vine_step / 2, u1, vine_step)
+    gone = rng.random(vines.size) < missing
+    # A missing vine leaves a hole in the canopy about one vine wide.
+    half = vine_step * rng.uniform(0.45, 0.6, size=int(gone.sum()))
+    centres = vines[gone]
+    gaps = np.column_stack([centres - half, centres + half]) if centres.size else np.zeros((0, 2))
+    return vines[~gone], gaps
+
+
+def make_vineyard(
+    kind: VineyardKind,
+    n_rows: int,
+    row_length: tuple[float, float],
+    rng: np.random.Generator,
+    origin_xy: tuple[float, float],
+) -> Vineyard:
+    """Draw a vineyard: spacing, row lengths, canopy, clutter, terrain; all from `rng`."""
+    if kind == "narrow":
+        spacing = rng.uniform(1.0, 1.5)
+        # The robot straddles vine row k; the block carries two more rows on each side.
+        vine_vs = np.arange(-2, n_rows + 2) * spacing
+        worked_vs = np.arange(n_rows) * spacing
+    else:
+        spacing = rng.uniform(2.0, 3.0)
+        vine_vs = np.arange(-2, n_rows + 3) * spacing
+        worked_vs = (np.arange(n_rows) + 0.5) * spacing
+    length = rng.uniform(*row_length)
+    # Row ends are staggered a little, as in a real block whose headland is not square.
+    starts = rng.uniform(-0.6, 0.6, size=vine_vs.size)
+    ends = length + rng.uniform(-0.6, 0.6, size=vine_vs.size)
+    vine_step = rng.uniform(0.9, 1.3)
+    canopy_low = rng.uniform(0.45, 0.6)
+    canopy_high = rng.uniform(1.6, 1.9)
+    thickness = rng.uniform(0.3, 0.4)
+    rows = []
+    for v, u0, u1 in zip(vine_vs, starts, ends, strict=True):
+        vines, gaps = _gaps_and_vines(rng, u0, u1, vine_step, missing=rng.uniform(0.03, 0.08))
+        post_step = rng.uniform(5.0, 6.0)
+        posts = np.concatenate([[u0], np.arange(u0 + post_step, u1 - 1.0, post_step), [u1]])
+        rows.append(
+            VineRow(
+                v=float(v),
+                u_start=float(u0),
+                u_end=float(u1),
+                vines_u=vines,
+                posts_u=posts,
+                gaps=gaps,
+                canopy_low=canopy_low,
+                canopy_high=canopy_high,
+                thickness=thickness,
+                density=rng.uniform(5.0, 9.0),
+            )
+        )
+    vine_row_at = {round(r.v, 6): r for r in rows}
+    worked = []
+    for k, v in enumerate(worked_vs):
+        if kind == "narrow":
+            row = vine_row_at[round(float(v), 6)]
+            u0, u1 = row.u_start, row.u_end
+        else:
+            left, right = vine_row_at[round(v - spacing / 2, 6)], vine_row_at[round(v + spacing / 2, 6)]
+            u0, u1 = max(left.u_start, right.u_start), min(left.u_end, right.u_end)
+        worked.append(WorkedRow(row_id=f"r{k + 1:02d}", v=float(v), u_start=u0, u_end=u1, role="train"))
+    worked = _assign_roles(worked)
+
+    v_lo, v_hi = float(vine_vs[0]), float(vine_vs[-1])
+    far = length + HEADLAND_WIDTH_M
+    boxes = [
+        # a farm building beyond the far headland, and a parked vehicle in the near one
+        Box(far + rng.uniform(4, 8), rng.uniform(v_lo, v_hi), 4.0, 6.0, 4.5, rng.uniform(-0.2, 0.2), 90.0),
+        Box(-HEADLAND_WIDTH_M - rng.uniform(2, 4), rng.uniform(v_lo, v_hi), 2.2, 0.9, 1.8, rng.uniform(-0.3, 0.3), 120.0),
+    ]
+    trees = [
+        Tree(u, v, rng.uniform(0.15, 0.3), rng.uniform(3.0, 5.0), rng.uniform(1.8, 3.0))
+        for u, v in zip(
+            np.concatenate([rng.uniform(far + 2, far + 12, 3), rng.uniform(-HEADLAND_WIDTH_M - 12, -HEADLAND_WIDTH_M - 3, 3)]),
+            rng.uniform(v_lo - 5, v_hi + 5, 6),
+            strict=True,
+        )
+    ]
+    fences = [Fence(v_lo - 4.0, -HEADLAND_WIDTH_M - 2, far + 2, 1.2, 0.35)]
+    waves = np.column_stack(
+        [
+            rng.uniform(0.02, 0.06, 3),
+            rng.uniform(0.05, 0.3, 3),
+            rng.uniform(0.05, 0.5, 3),
+            rng.uniform(0, 2 * np.pi, 3),
+        ]
+    )
+    gu0, gv0 = -HEADLAND_WIDTH_M - 40.0, v_lo - 40.0
+    nu, nv = int(length + 2 * HEADLAND_WIDTH_M + 80), int(v_hi - v_lo + 80)
+    patches = rng.gamma(2.0, 0.06, size=(nu, nv))
+    grass = np.clip(patches, 0.0, 0.45)
+    return Vineyard(
+        kind=kind,
+        spacing=float(spacing),
+        vine_rows=tuple(rows),
+        worked_rows=tuple(worked),
+        boxes=tuple(boxes),
+        trees=tuple(trees),
+        fences=tuple(fences),
+        ground_waves=waves,
+        grass_cells=grass,
+        grass_origin=(gu0, gv0),
+        origin_xy=origin_xy,
+        bearing=float(rng.uniform(-np.pi, np.pi)),
+    )
+
+
+def _assign_roles(rows: list[WorkedRow]) -> list[WorkedRow]:
+    """Most rows train, the second-to-last validates, the last is the test row."""
+    roles = ["train"] * len(rows)
+    if len(rows) >= 3:
+        roles[-2], roles[-1] = "val", "test"
+    elif len(rows) == 2:
+        roles[-1] = "test"
+    return [
+        WorkedRow(r.row_id, r.v, r.u_start, r.u_end, role) for r, role in zip(rows, roles, strict=True)
+    ]

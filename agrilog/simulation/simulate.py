@@ -1,0 +1,347 @@
+"""Simulate a vineyard run and write it as a real log, with its field and ground truth.
+
+`simulate(config, out_dir)` writes into `out_dir`:
+- the log (`run.mcap`, `run.bag` or a rosbag2 directory `run/`),
+- `field.geojson`: the worked rows as WGS84 LineStrings with `id`, `role`, `spacing_m`,
+- `truth.parquet`: the true pose and in-row state at every cloud stamp,
+- `simulation.json`: the configuration and the scene's drawn parameters.
+"""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from agrilog import __version__
+from agrilog.errors import ConfigError
+from agrilog.geo.projection import Projection, utm_projection
+from agrilog.manifest import atomic_output_dir
+from agrilog.simulation.lidar import LidarModel, cast
+from agrilog.simulation.logwriter import LOG_FORMATS, LogFormat, log_path, open_log_writer, ros_version_of
+from agrilog.simulation.messages import (
+    BOOL_TYPE,
+    CLOUD_TYPE,
+    FIX_TYPE,
+    IMU_TYPE,
+    TF_TYPE,
+    MessageFactory,
+    point_dtype,
+)
+from agrilog.simulation.scene import Vineyard, VineyardKind, make_vineyard
+from agrilog.simulation.trajectory import SEG_APPROACH, SEG_EXIT, SEG_ROW, SEG_TURN, Trajectory, plan_trajectory
+
+CHAMPAGNE = (49.0608, 3.9408)  # a vineyard slope above Hautvillers, Marne
+OS_LIDAR_Z = 0.03618  # os_sensor -> os_lidar offset of an OS1 (ouster-sdk metadata)
+SEGMENT_NAMES = {SEG_APPROACH: "approach", SEG_ROW: "row", SEG_TURN: "uturn", SEG_EXIT: "exit"}
+ProgressFn = Callable[[int, int], None]
+
+TOPICS = {
+    "cloud": ("/ouster/points", CLOUD_TYPE),
+    "fix": ("/gnss/fix", FIX_TYPE),
+    "heading": ("/gnss/heading", IMU_TYPE),
+    "flag": ("/localization/in_row", BOOL_TYPE),
+    "tf": ("/tf_static", TF_TYPE),
+}
+
+
+@dataclass(frozen=True)
+class SimulationConfig:
+    """Everything that defines a simulated run; the same config and seed give the same log."""
+
+    vineyard: VineyardKind = "narrow"
+    rows: int = 8
+    row_length: tuple[float, float] = (60.0, 100.0)
+    origin: tuple[float, float] = CHAMPAGNE
+    seed: int = 0
+    format: LogFormat = "mcap"
+    storage: str = "sqlite3"
+    columns: int = 1024
+    layout: str = "ouster"
+    gnss_outages: int = 0
+    max_duration_s: float | None = None
+    lidar_lever: tuple[float, float, float] | None = None
+    antenna_lever: tuple[float, float, float] | None = None
+    start_time_ns: int = 1_781_510_400 * 10**9  # 2026-06-15 08:00 UTC
+    lidar_rate_hz: float = 10.0
+    gnss_rate_hz: float = 10.0
+    heading_rate_hz: float = 20.0
+
+    def resolved_levers(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
+        """LiDAR and antenna positions in base_link; straddle robots stand taller."""
+        if self.vineyard == "narrow":
+            lidar, antenna = (0.9, 0.0, 2.3), (-0.4, 0.0, 2.5)
+        else:
+            lidar, antenna = (0.7, 0.0, 1.3), (-0.3, 0.0, 1.6)
+        return self.lidar_lever or lidar, self.antenna_lever or antenna
+
+    def check(self) -> None:
+        """Refuse values that make no run."""
+        if self.vineyard not in ("narrow", "wide"):
+            raise ConfigError(f"--vineyard {self.vineyard!r}: expected narrow or wide")
+        if self.format not in LOG_FORMATS:
+            raise ConfigError(f"--format {self.format!r}: expected one of {', '.join(LOG_FORMATS)}")
+        if self.storage not in ("sqlite3", "mcap"):
+            raise ConfigError(f"--storage {self.storage!r}: expected sqlite3 or mcap")
+        if self.layout not in ("ouster", "compact"):
+            raise ConfigError(f"--layout {self.layout!r}: expected ouster or compact")
+        if self.columns not in (512, 1024, 2048):
+            raise ConfigError(f"--columns {self.columns}: expected 512, 1024 or 2048")
+        if self.rows < 1:
+            raise ConfigError(f"--rows {self.rows}: at least one row is needed")
+        lo, hi = self.row_length
+        if not 12.0 <= lo <= hi:
+            raise ConfigError(f"--row-length {lo}-{hi}: rows must be at least 12 m long (two 5 m shifts)")
+        if self.gnss_outages < 0:
+            raise ConfigError(f"--gnss-outages {self.gnss_outages}: must be 0 or more")
+
+
+@dataclass(frozen=True)
+class SimulationResult:
+    """What `simulate` wrote, for the CLI and the tests."""
+
+    out_dir: Path
+    log: Path
+    field: Path
+    truth: Path
+    clouds: int
+    duration_s: float
+    vineyard: Vineyard = field(repr=False)
+
+
+def _rotate(yaw: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
+    return np.cos(yaw) * x - np.sin(yaw) * y, np.sin(yaw) * x + np.cos(yaw) * y
+
+
+def _outages(rng: np.random.Generator, count: int, duration: float) -> list[tuple[float, float, int]]:
+    """(start, end, status) episodes: RTK float (status 0) or no fix (status -1)."""
+    if count == 0:
+        return []
+    starts = np.sort(rng.uniform(10.0, max(duration - 15.0, 11.0), count))
+    return [
+        (float(s), float(s + rng.uniform(4.0, 8.0)), 0 if k % 2 == 0 else -1) for k, s in enumerate(starts)
+    ]
+
+
+def _field_geojson(vineyard: Vineyard, projection: Projection) -> dict:
+    features = []
+    for row in vineyard.worked_rows:
+        x, y = vineyard.to_grid(np.array([row.u_start, row.u_end]), np.array([row.v, row.v]))
+        lon, lat = projection.to_lonlat(x, y)
+        features.append(
+            {
+                "type": "Feature",
+                "properties": {"id": row.row_id, "role": row.role, "spacing_m": round(vineyard.spacing, 3)},
+                "geometry": {
+                    "type": "LineString",
+                    "coordinates": [[round(float(a), 9), round(float(b), 9)] for a, b in zip(lon, lat, strict=True)],
+                },
+            }
+        )
+    return {"type": "FeatureCollection", "name": f"simulated {vineyard.kind} vineyard", "features": features}
+
+
+class _Clock:
+    """Sensor stamps in ns: a rate, a phase, a little jitter, and a delivery latency."""
+
+    def __init__(self, rng: np.random.Generator, rate: float, phase: float, duration: float, latency: float) -> None:
+        n = int((duration - phase) * rate)
+        self.t = phase + np.arange(max(n, 0)) / rate + rng.normal(0, 2e-4, max(n, 0))
+        self.latency = latency + np.abs(rng.normal(0, latency / 5, self.t.size))
+
+
+def simulate(config: SimulationConfig, out_dir: Path, *, force: bool = False, progress: ProgressFn | None = None) -> SimulationResult:
+    """Simulate the run described by `config` and write it into `out_dir` (atomically)."""
+    config.check()
+    rng = np.random.default_rng(config.seed)
+    projection = utm_projection(*config.origin)
+    ox, oy = projection.to_xy(np.array(config.origin[1]), np.array(config.origin[0]))
+    vineyard = make_vineyard(config.vineyard, config.rows, config.row_length, rng, (float(ox), float(oy)))
+    trajectory = plan_trajectory(vineyard, rng)
+    duration = trajectory.duration if config.max_duration_s is None else min(trajectory.duration, config.max_duration_s)
+    lidar_lever, antenna_lever = config.resolved_levers()
+    factory = MessageFactory.for_ros(ros_version_of(config.format))
+
+    with atomic_output_dir(out_dir, force=force) as staging:
+        log = log_path(staging, config.format)
+        writer = open_log_writer(log, config.format, factory, config.storage)
+        try:
+            truth = _write_log(config, vineyard, trajectory, projection, duration, lidar_lever, antenna_lever,
+                               factory, writer, rng, progress)
+        finally:
+            writer.close()
+        (staging / "field.geojson").write_text(json.dumps(_field_geojson(vineyard, projection), indent=1) + "\n")
+        truth.to_parquet(staging / "truth.parquet", index=False)
+        description = {
+            "agrilog_version": __version__,
+            "config": asdict(config),
+            "crs_epsg": projection.epsg,
+            "spacing_m": vineyard.spacing,
+            "bearing_rad": vineyard.bearing,
+            "lidar_lever_m": lidar_lever,
+            "antenna_lever_m": antenna_lever,
+            "duration_s": duration,
+            "topics": {k: v[0] for k, v in TOPICS.items()},
+        }
+        (staging / "simulation.json").write_text(json.dumps(description, indent=2) + "\n")
+    return SimulationResult(
+        out_dir=out_dir,
+        log=log_path(out_dir, config.format),
+        field=out_dir / "field.geojson",
+        truth=out_dir / "truth.parquet",
+        clouds=len(truth),
+        duration_s=duration,
+        vineyard=vineyard,
+    )
+
+
+def _write_log(
+    config: SimulationConfig,
+    vineyard: Vineyard,
+    trajectory: Trajectory,
+    projection: Projection,
+    duration: float,
+    lidar_lever: tuple[float, float, float],
+    antenna_lever: tuple[float, float, float],
+    factory: MessageFactory,
+    writer,
+    rng: np.random.Generator,
+    progress: ProgressFn | None,
+) -> pd.DataFrame:
+    t0 = config.start_time_ns
+    ns = lambda seconds: int(round(seconds * 1e9)) + t0  # noqa: E731
+    for topic, msgtype in TOPICS.values():
+        writer.add_topic(topic, msgtype)
+
+    lidar = _Clock(rng, config.lidar_rate_hz, 0.05, duration - 0.2, latency=0.108)
+    gnss = _Clock(rng, config.gnss_rate_hz, 0.037, duration, latency=0.03)
+    heading = _Clock(rng, config.heading_rate_hz, 0.011, duration, latency=0.02)
+    outages = _outages(rng, config.gnss_outages, duration)
+    # Every message is written in log-time order, as a recorder would.
+    events = sorted(
+        [(0, "tf", 0)]
+        + [(ns(t + lat), "cloud", i) for i, (t, lat) in enumerate(zip(lidar.t, lidar.latency, strict=True))]
+        + [(ns(t + lat), "fix", i) for i, (t, lat) in enumerate(zip(gnss.t, gnss.latency, strict=True))]
+        + [(ns(t + lat), "flag", i) for i, (t, lat) in enumerate(zip(gnss.t, gnss.latency, strict=True))]
+        + [(ns(t + lat), "heading", i) for i, (t, lat) in enumerate(zip(heading.t, heading.latency, strict=True))]
+    )
+    model = LidarModel(columns=config.columns)
+    directions = model.directions()
+    dtype = point_dtype(config.layout)
+    ring = np.repeat(np.arange(model.beams, dtype=np.uint16), model.columns)
+    col_time = np.tile((np.arange(model.columns) * (1e9 / config.lidar_rate_hz / model.columns)).astype(np.uint32), model.beams)
+    rows_by_index = {k: r.row_id for k, r in enumerate(vineyard.worked_rows)}
+    truth: list[dict] = []
+
+    def grid_pose(times: np.ndarray) -> dict[str, np.ndarray]:
+        p = trajectory.at(times)
+        x, y = vineyard.to_grid(p["u"], p["v"])
+        p["x"], p["y"], p["grid_yaw"] = x, y, p["yaw"] + vineyard.bearing
+        p["ground"] = vineyard.ground(p["u"], p["v"])
+        return p
+
+    gnss_pose = grid_pose(gnss.t)
+    ax, ay = _rotate(gnss_pose["grid_yaw"], antenna_lever[0], antenna_lever[1])
+    ant_x, ant_y = gnss_pose["x"] + ax, gnss_pose["y"] + ay
+    ant_lon, ant_lat = projection.to_lonlat(ant_x, ant_y)
+    base_alt = 160.0
+    heading_pose = grid_pose(heading.t)
+    hx, hy = heading_pose["x"], heading_pose["y"]
+    h_lon, h_lat = projection.to_lonlat(hx, hy)
+    enu_yaw = projection.enu_yaw(heading_pose["grid_yaw"], h_lon, h_lat)
+    float_walk = np.cumsum(rng.normal(0, 0.02, (gnss.t.size, 2)), axis=0)
+    cloud_total = lidar.t.size
+
+    for log_time, kind, i in events:
+        if kind == "tf":
+            links = [
+                ("base_link", "os_sensor", lidar_lever, 0.0),
+                ("os_sensor", "os_lidar", (0.0, 0.0, OS_LIDAR_Z), np.pi),
+                ("base_link", "gnss_link", antenna_lever, 0.0),
+            ]
+            writer.write(TOPICS["tf"][0], t0, factory.serialize(factory.tf_static(t0, links), TF_TYPE))
+        elif kind == "fix":
+            status, sigma_h, sigma_v = 2, 0.015, 0.03
+            east, north = ant_x[i] + rng.normal(0, sigma_h), ant_y[i] + rng.normal(0, sigma_h)
+            for start, end, episode in outages:
+                if start <= gnss.t[i] <= end:
+                    status = episode
+                    if episode == 0:
+                        sigma_h, sigma_v = 0.3, 0.6
+                        east, north = east + 0.3 * float_walk[i, 0] / 0.1, north + 0.3 * float_walk[i, 1] / 0.1
+                    else:
+                        sigma_h, sigma_v = 5.0, 10.0
+                        east, north = east + rng.normal(0, 3.0), north + rng.normal(0, 3.0)
+            lon, lat = projection.to_lonlat(np.array(east), np.array(north))
+            alt = base_alt + gnss_pose["ground"][i] + antenna_lever[2] + rng.normal(0, sigma_v)
+            msg = factory.fix(ns(gnss.t[i]), "gnss_link", float(lat), float(lon), float(alt), status, sigma_h, sigma_v, seq=i)
+            writer.write(TOPICS["fix"][0], log_time, factory.serialize(msg, FIX_TYPE))
+        elif kind == "flag":
+            writer.write(TOPICS["flag"][0], log_time, factory.serialize(factory.flag(gnss_pose["in_row"][i]), BOOL_TYPE))
+        elif kind == "heading":
+            yaw = float(enu_yaw[i] + rng.normal(0, np.radians(0.2)))
+            yaw = float(np.angle(np.exp(1j * yaw)))
+            msg = factory.imu(ns(heading.t[i]), "gnss_link", yaw, np.radians(0.2), seq=i)
+            writer.write(TOPICS["heading"][0], log_time, factory.serialize(msg, IMU_TYPE))
+        else:
+            pose = grid_pose(np.array([lidar.t[i]]))
+            field_yaw = float(pose["yaw"][0])
+            lu, lv = _rotate(np.array(field_yaw), lidar_lever[0], lidar_lever[1])
+            base_z = float(pose["ground"][0])
+            origin = np.array([pose["u"][0] + lu, pose["v"][0] + lv, base_z + lidar_lever[2] + OS_LIDAR_Z])
+            scan = cast(vineyard, model, origin, field_yaw, rng, directions)
+            points = _cloud_points(scan, dtype, config.layout, ring, col_time)
+            msg = factory.cloud(ns(lidar.t[i]), "os_lidar", points, model.beams, model.columns, seq=i)
+            writer.write(TOPICS["cloud"][0], log_time, factory.serialize(msg, CLOUD_TYPE))
+            gx, gy = _rotate(pose["grid_yaw"], lidar_lever[0], lidar_lever[1])
+            segment = int(pose["segment"][0])
+            row_index = int(pose["row_index"][0])
+            truth.append(
+                {
+                    "cloud_index": i,
+                    "stamp_ns": ns(lidar.t[i]),
+                    "x": float(pose["x"][0]),
+                    "y": float(pose["y"][0]),
+                    "z": base_alt + base_z,
+                    "yaw": float(pose["grid_yaw"][0]),
+                    "sensor_x": float(pose["x"][0] + gx[0]),
+                    "sensor_y": float(pose["y"][0] + gy[0]),
+                    "sensor_z": base_alt + float(origin[2]),
+                    "in_row": bool(pose["in_row"][0]),
+                    "segment": SEGMENT_NAMES[segment],
+                    "row_id": rows_by_index.get(row_index, ""),
+                    "u": float(pose["u"][0]),
+                    "v": float(pose["v"][0]),
+                    "returns": int(np.isfinite(scan.ranges).sum()),
+                }
+            )
+            if progress is not None:
+                progress(i + 1, cloud_total)
+    return pd.DataFrame(truth)
+
+
+def _cloud_points(scan, dtype: np.dtype, layout: str, ring: np.ndarray, col_time: np.ndarray) -> np.ndarray:
+    """The organized cloud in the os_lidar frame (rotated 180 degrees about z from os_sensor)."""
+    r = scan.ranges.ravel()
+    d = scan.directions.reshape(-1, 3)
+    pts = np.zeros(r.size, dtype)
+    pts["x"] = -r * d[:, 0]
+    pts["y"] = -r * d[:, 1]
+    pts["z"] = r * d[:, 2]
+    from agrilog.simulation.lidar import REFLECTIVITY
+
+    reflect = REFLECTIVITY[scan.kind.ravel()]
+    with np.errstate(invalid="ignore"):
+        intensity = np.where(np.isfinite(r), reflect * 40.0 / np.maximum(r, 1.0), 0.0)
+    pts["intensity"] = intensity
+    if layout == "ouster":
+        pts["t"] = col_time
+        pts["reflectivity"] = reflect.astype(np.uint16)
+        pts["ring"] = ring
+        pts["ambient"] = 300
+        pts["range"] = np.where(np.isfinite(r), np.nan_to_num(r) * 1000.0, 0).astype(np.uint32)
+    return pts
