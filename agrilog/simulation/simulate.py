@@ -37,6 +37,8 @@ from agrilog.simulation.trajectory import SEG_APPROACH, SEG_EXIT, SEG_ROW, SEG_T
 
 CHAMPAGNE = (49.0608, 3.9408)  # a vineyard slope above Hautvillers, Marne
 OS_LIDAR_Z = 0.03618  # os_sensor -> os_lidar offset of an OS1 (ouster-sdk metadata)
+RTK_SIGMA_H, RTK_SIGMA_V = 0.01, 0.02  # RTK fixed: about 1 cm (u-blox F9P class)
+HEADING_SIGMA = np.radians(0.1)  # dual-antenna heading on a 1 m baseline
 SEGMENT_NAMES = {SEG_APPROACH: "approach", SEG_ROW: "row", SEG_TURN: "uturn", SEG_EXIT: "exit"}
 ProgressFn = Callable[[int, int], None]
 
@@ -265,7 +267,7 @@ def _write_log(
             ]
             writer.write(TOPICS["tf"][0], t0, factory.serialize(factory.tf_static(t0, links), TF_TYPE))
         elif kind == "fix":
-            status, sigma_h, sigma_v = 2, 0.015, 0.03
+            status, sigma_h, sigma_v = 2, RTK_SIGMA_H, RTK_SIGMA_V
             east, north = ant_x[i] + rng.normal(0, sigma_h), ant_y[i] + rng.normal(0, sigma_h)
             for start, end, episode in outages:
                 if start <= gnss.t[i] <= end:
@@ -283,9 +285,9 @@ def _write_log(
         elif kind == "flag":
             writer.write(TOPICS["flag"][0], log_time, factory.serialize(factory.flag(gnss_pose["in_row"][i]), BOOL_TYPE))
         elif kind == "heading":
-            yaw = float(enu_yaw[i] + rng.normal(0, np.radians(0.2)))
+            yaw = float(enu_yaw[i] + rng.normal(0, HEADING_SIGMA))
             yaw = float(np.angle(np.exp(1j * yaw)))
-            msg = factory.imu(ns(heading.t[i]), "gnss_link", yaw, np.radians(0.2), seq=i)
+            msg = factory.imu(ns(heading.t[i]), "gnss_link", yaw, HEADING_SIGMA, seq=i)
             writer.write(TOPICS["heading"][0], log_time, factory.serialize(msg, IMU_TYPE))
         else:
             pose = grid_pose(np.array([lidar.t[i]]))

@@ -1,0 +1,121 @@
+"""`agrilog inspect`: what `ros2 bag info` tells, plus what agrilog needs to know.
+
+Format, topics, types, counts, rates, time ranges, how far header stamps sit from log times, and
+which topics ingest would read and why (or why none fits).
+"""
+
+from __future__ import annotations
+
+from dataclasses import asdict, dataclass, field
+from itertools import islice
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from agrilog.errors import AgrilogError
+from agrilog.logs.sources import LogSet, open_logs
+from agrilog.logs.topics import TopicChoice, select_topics
+
+SAMPLE = 50
+
+
+@dataclass(frozen=True)
+class TopicReport:
+    """One topic as inspect reports it."""
+
+    topic: str
+    msgtype: str
+    count: int
+    rate_hz: float | None
+    stamp_offset_s: float | None  # median of log time - header stamp, where messages have a header
+    decodable: bool
+    problem: str
+
+
+@dataclass(frozen=True)
+class LogReport:
+    """One log file or directory."""
+
+    path: str
+    format: str
+    size_bytes: int
+    start_ns: int | None
+    end_ns: int | None
+    salvaged: str
+
+
+@dataclass(frozen=True)
+class InspectReport:
+    """Everything `agrilog inspect` shows, also as JSON."""
+
+    logs: list[LogReport]
+    topics: list[TopicReport]
+    selection: list[TopicChoice]
+    warnings: list[str] = field(default_factory=list)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON-ready form."""
+        return asdict(self)
+
+
+def _size(path: Path) -> int:
+    if path.is_dir():
+        return sum(p.stat().st_size for p in path.rglob("*") if p.is_file())
+    return path.stat().st_size
+
+
+def _sample_topic(logs: LogSet, topic: str) -> tuple[float | None, float | None]:
+    """Rate and header offset from the first messages of a topic."""
+    times, offsets = [], []
+    for raw in islice(logs.messages([topic]), SAMPLE):
+        times.append(raw.log_time_ns)
+        try:
+            msg = logs.deserialize(raw)
+            stamp = msg.header.stamp
+            offsets.append((raw.log_time_ns - (int(stamp.sec) * 10**9 + int(stamp.nanosec))) / 1e9)
+        except (AgrilogError, AttributeError):
+            continue
+    rate = None
+    if len(times) >= 2 and times[-1] > times[0]:
+        rate = (len(times) - 1) / ((times[-1] - times[0]) / 1e9)
+    offset = float(np.median(offsets)) if offsets else None
+    return rate, offset
+
+
+def inspect_logs(paths: list[Path], *, salvage: bool = False, named: dict[str, str | None] | None = None) -> InspectReport:
+    """Describe the logs of one run and the topics ingest would read."""
+    with open_logs(paths, salvage=salvage) as logs:
+        infos = logs.topics()
+        logs_out = []
+        for source in logs.sources:
+            span = source.time_range()
+            logs_out.append(
+                LogReport(
+                    path=str(source.path),
+                    format=source.format,
+                    size_bytes=_size(source.path),
+                    start_ns=span[0] if span else None,
+                    end_ns=span[1] if span else None,
+                    salvaged=source.salvaged,
+                )
+            )
+        topics = []
+        for name in sorted(infos):
+            info = infos[name]
+            rate, offset = _sample_topic(logs, name) if info.decodable and info.count else (None, None)
+            topics.append(TopicReport(name, info.msgtype, info.count, rate, offset, info.decodable, info.problem))
+        selection = select_topics(infos, named)
+        warnings = []
+        for t in topics:
+            if t.stamp_offset_s is not None and abs(t.stamp_offset_s) > 0.2:
+                hint = ""
+                for known, what in ((18.0, "GPS-UTC"), (37.0, "TAI-UTC")):
+                    if abs(abs(t.stamp_offset_s) - known) < 0.5:
+                        hint = f" (about {what}, {known:.0f} s)"
+                warnings.append(f"{t.topic}: header stamps sit {t.stamp_offset_s:+.3f} s from log time{hint}")
+            if t.stamp_offset_s is not None and abs(t.stamp_offset_s) > 1e8:
+                warnings.append(f"{t.topic}: header stamps near 1970; ingest with --time-source log")
+        if not infos:
+            warnings.append("the log holds no topic")
+        return InspectReport(logs_out, topics, selection.choices(), warnings)

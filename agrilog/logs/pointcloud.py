@@ -1,0 +1,77 @@
+"""Decode sensor_msgs/PointCloud2 with numpy from its own field descriptors.
+
+Any point_step, field offsets and datatypes, either endianness, organized or not (ouster-ros,
+velodyne, packed layouts): the message's `fields` become a structured dtype that views the data
+buffer without a per-point Python loop. No-return points (NaN, or all-zero coordinates as older
+drivers emit) are dropped.
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+from agrilog.errors import MessageDecodeError
+
+# sensor_msgs/PointField datatype codes.
+_DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+
+
+@lru_cache(maxsize=64)
+def _dtype(fields: tuple[tuple[str, int, int, int], ...], point_step: int, bigendian: bool) -> np.dtype:
+    order = ">" if bigendian else "<"
+    names, formats, offsets = [], [], []
+    for name, offset, datatype, count in fields:
+        if datatype not in _DATATYPES:
+            raise MessageDecodeError(f"field {name!r} has unknown PointField datatype {datatype}")
+        base = np.dtype(order + _DATATYPES[datatype])
+        size = base.itemsize * max(count, 1)
+        if offset < 0 or offset + size > point_step:
+            raise MessageDecodeError(f"field {name!r} at offset {offset} does not fit point_step {point_step}")
+        if not name or name in names:
+            continue  # padding fields or duplicates carry nothing we read
+        names.append(name)
+        formats.append(base if count <= 1 else (base, count))
+        offsets.append(offset)
+    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step})
+
+
+def cloud_points(msg: Any) -> tuple[np.ndarray, int]:
+    """Return the valid points of a PointCloud2 as an (N, 4) float32 array x, y, z, intensity.
+
+    Also returns the number of points the message carried, so that the caller can report how many
+    were no-returns. Intensity is 0 where the cloud has no intensity field.
+
+    Raises:
+        MessageDecodeError: the sizes or fields do not match the data.
+    """
+    height, width, step, row_step = int(msg.height), int(msg.width), int(msg.point_step), int(msg.row_step)
+    data = msg.data
+    fields = tuple((f.name, int(f.offset), int(f.datatype), int(f.count)) for f in msg.fields)
+    if step <= 0 or height < 0 or width < 0:
+        raise MessageDecodeError(f"point_step {step}, height {height}, width {width} describe no points")
+    if row_step < width * step:
+        raise MessageDecodeError(f"row_step {row_step} is smaller than width {width} x point_step {step}")
+    need = row_step * (height - 1) + width * step if height else 0
+    if len(data) < need:
+        raise MessageDecodeError(
+            f"data holds {len(data)} bytes but width {width} x height {height} x point_step {step} needs {need}"
+        )
+    names = {f[0] for f in fields}
+    if not {"x", "y", "z"} <= names:
+        raise MessageDecodeError(f"PointCloud2 without x, y, z fields (has {sorted(names)})")
+    dtype = _dtype(fields, step, bool(msg.is_bigendian))
+    if height == 0 or width == 0:
+        return np.zeros((0, 4), np.float32), 0
+    buffer = np.frombuffer(data, np.uint8) if not isinstance(data, np.ndarray) else data
+    view = np.ndarray((height, width), dtype=dtype, buffer=buffer, strides=(row_step, step)).reshape(-1)
+    out = np.empty((view.size, 4), np.float32)
+    out[:, 0] = view["x"]
+    out[:, 1] = view["y"]
+    out[:, 2] = view["z"]
+    out[:, 3] = view["intensity"] if "intensity" in dtype.names else 0.0
+    xyz = out[:, :3]
+    valid = np.isfinite(xyz).all(axis=1) & (xyz != 0).any(axis=1)
+    return out[valid], view.size

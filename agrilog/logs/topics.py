@@ -1,0 +1,117 @@
+"""Which topics a stage reads: picked by message type, or named by the user.
+
+Nothing here relies on topic names of one robot: a cloud is whatever topic carries
+sensor_msgs/PointCloud2, a fix whatever carries NavSatFix. Only the in-row flag, a plain
+std_msgs/Bool, needs a name that says what it is (or `--flag-topic`), since a Bool could be
+anything.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Literal
+
+from agrilog.errors import TopicNotFoundError
+from agrilog.logs.sources import TopicInfo
+
+Role = Literal["cloud", "fix", "heading", "flag", "tf"]
+ROLE_TYPES: dict[str, tuple[str, ...]] = {
+    "cloud": ("sensor_msgs/msg/PointCloud2",),
+    "fix": ("sensor_msgs/msg/NavSatFix",),
+    "heading": ("geometry_msgs/msg/QuaternionStamped", "sensor_msgs/msg/Imu"),
+    "flag": ("std_msgs/msg/Bool",),
+    "tf": ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"),
+}
+ROLE_OPTIONS = {"cloud": "--cloud-topic", "fix": "--fix-topic", "heading": "--heading-topic", "flag": "--flag-topic"}
+_FLAG_WORDS = ("row",)
+_HEADING_WORDS = ("heading", "attitude", "orientation", "yaw")
+
+
+@dataclass(frozen=True)
+class TopicChoice:
+    """The topic picked for a role (or None) and why, in words for `inspect`."""
+
+    role: str
+    topic: str | None
+    reason: str
+
+
+@dataclass(frozen=True)
+class TopicSelection:
+    """The topics ingest reads."""
+
+    cloud: TopicChoice
+    fix: TopicChoice
+    heading: TopicChoice
+    flag: TopicChoice
+    tf: TopicChoice
+    others: list[str] = field(default_factory=list)
+
+    def choices(self) -> list[TopicChoice]:
+        """All roles in a fixed order."""
+        return [self.cloud, self.fix, self.heading, self.flag, self.tf]
+
+    def topics(self) -> list[str]:
+        """The picked topic names."""
+        return [c.topic for c in self.choices() if c.topic]
+
+
+def _pick(role: str, topics: dict[str, TopicInfo], named: str | None) -> TopicChoice:
+    types = ROLE_TYPES[role]
+    if named:
+        info = topics.get(named)
+        if info is None:
+            raise TopicNotFoundError(f"{ROLE_OPTIONS.get(role, role)} {named}: no such topic in the log")
+        if info.msgtype not in types:
+            raise TopicNotFoundError(
+                f"{ROLE_OPTIONS.get(role, role)} {named}: carries {info.msgtype}, expected {' or '.join(types)}"
+            )
+        if not info.decodable:
+            raise TopicNotFoundError(f"{named}: {info.problem}")
+        return TopicChoice(role, named, "named on the command line")
+    candidates = [t for t in topics.values() if t.msgtype in types and t.decodable and t.count > 0]
+    broken = [t for t in topics.values() if t.msgtype in types and not t.decodable]
+    if role == "tf":
+        candidates = [t for t in candidates if t.topic.rstrip("/").endswith("tf_static")]
+        if not candidates:
+            return TopicChoice(role, None, "no /tf_static: lever arms come from the options (or zero)")
+    if role == "flag":
+        candidates = [t for t in candidates if any(w in t.topic.lower() for w in _FLAG_WORDS)]
+        if not candidates:
+            bools = [t.topic for t in topics.values() if t.msgtype in types]
+            why = (
+                f"std_msgs/Bool topics {', '.join(bools)} are not named like an in-row flag; name one with --flag-topic"
+                if bools
+                else "no std_msgs/Bool topic named like an in-row flag"
+            )
+            return TopicChoice(role, None, why)
+    if role == "heading":
+        worded = [t for t in candidates if any(w in t.topic.lower() for w in _HEADING_WORDS)]
+        quats = [t for t in candidates if t.msgtype == types[0]]
+        candidates = worded or quats or candidates
+        if not candidates:
+            return TopicChoice(role, None, "no heading topic: heading from the GNSS track (course over ground)")
+    if not candidates:
+        detail = f" ({broken[0].topic}: {broken[0].problem})" if broken else ""
+        return TopicChoice(role, None, f"no topic of type {' or '.join(types)}{detail}")
+    candidates.sort(key=lambda t: (-t.count, t.topic))
+    best = candidates[0]
+    if len(candidates) == 1:
+        return TopicChoice(role, best.topic, f"the only {best.msgtype} topic")
+    rest = ", ".join(t.topic for t in candidates[1:])
+    return TopicChoice(role, best.topic, f"most messages of {len(candidates)} candidates (also: {rest})")
+
+
+def select_topics(topics: dict[str, TopicInfo], named: dict[str, str | None] | None = None) -> TopicSelection:
+    """Pick a topic per role; named topics must exist and carry the right type."""
+    named = named or {}
+    choices = {role: _pick(role, topics, named.get(role)) for role in ROLE_TYPES}
+    used = {c.topic for c in choices.values()}
+    return TopicSelection(**choices, others=sorted(t for t in topics if t not in used))
+
+
+def require_topics(selection: TopicSelection, log_names: str) -> None:
+    """Ingest needs a cloud and a fix topic; say which is missing and what the log has."""
+    for choice in (selection.cloud, selection.fix):
+        if choice.topic is None:
+            raise TopicNotFoundError(f"{log_names}: {choice.reason}; ingest needs one ({ROLE_OPTIONS[choice.role]})")

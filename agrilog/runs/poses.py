@@ -1,0 +1,228 @@
+"""From GNSS fixes and headings to the robot's pose at each cloud stamp.
+
+Fixes are projected to the run's UTM zone (pyproj); positions and unwrapped grid yaw are
+linearly interpolated between the usable samples that bracket each stamp (never extrapolated);
+the antenna's lever arm is taken out to get base_link. A stamp without a usable fix near it gets
+a reason instead of a pose.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from agrilog.errors import StampError, TopicNotFoundError
+from agrilog.geo.projection import Projection, utm_projection
+
+NO_FIX, FIX, SBAS_FIX, GBAS_FIX = -1, 0, 1, 2
+EPOCH_2000_NS = 946_684_800 * 10**9
+
+# Drop reasons, in the order they are tested.
+REASON_UNDECODABLE = "undecodable"
+REASON_NO_POSE = "no_pose"
+REASON_FIX_QUALITY = "fix_quality"
+REASON_NO_HEADING = "no_heading"
+REASON_EMPTY_ROI = "empty_roi"
+REASONS = (REASON_UNDECODABLE, REASON_NO_POSE, REASON_FIX_QUALITY, REASON_NO_HEADING, REASON_EMPTY_ROI)
+
+
+@dataclass(frozen=True)
+class FixTrack:
+    """Every NavSatFix of the log, in stamp order."""
+
+    stamp_ns: np.ndarray
+    lat: np.ndarray
+    lon: np.ndarray
+    alt: np.ndarray
+    status: np.ndarray
+    sigma_h: np.ndarray  # metres, NaN where the covariance is unknown
+    frame_id: str
+
+    @classmethod
+    def from_messages(cls, rows: list[tuple[int, Any]], topic: str) -> FixTrack:
+        """Build from (stamp_ns, NavSatFix) pairs."""
+        if not rows:
+            raise TopicNotFoundError(f"{topic}: no NavSatFix message in the log")
+        rows = sorted(rows, key=lambda r: r[0])
+        msgs = [m for _, m in rows]
+        cov_type = np.array([int(m.position_covariance_type) for m in msgs])
+        cov = np.array([[float(m.position_covariance[0]), float(m.position_covariance[4])] for m in msgs])
+        sigma = np.where(cov_type > 0, np.sqrt(np.clip(cov.max(axis=1), 0, None)), np.nan)
+        return cls(
+            stamp_ns=np.array([t for t, _ in rows], np.int64),
+            lat=np.array([float(m.latitude) for m in msgs]),
+            lon=np.array([float(m.longitude) for m in msgs]),
+            alt=np.array([float(m.altitude) for m in msgs]),
+            status=np.array([int(m.status.status) for m in msgs], np.int8),
+            sigma_h=sigma,
+            frame_id=msgs[0].header.frame_id,
+        )
+
+    def finite(self) -> np.ndarray:
+        """Fixes with a real position."""
+        return np.isfinite(self.lat) & np.isfinite(self.lon) & (np.abs(self.lat) <= 90) & (self.status > NO_FIX)
+
+    def usable(self, min_status: int, max_sigma: float) -> np.ndarray:
+        """Fixes good enough to place a cloud: status and, where known, the covariance."""
+        sigma_ok = np.isnan(self.sigma_h) | (self.sigma_h <= max_sigma)
+        return self.finite() & (self.status >= min_status) & sigma_ok
+
+    def projection(self, topic: str) -> Projection:
+        """The UTM zone of the first fix with a position."""
+        ok = np.flatnonzero(self.finite())
+        if ok.size == 0:
+            raise TopicNotFoundError(f"{topic}: {self.stamp_ns.size} NavSatFix messages but not a single fix")
+        return utm_projection(float(self.lat[ok[0]]), float(self.lon[ok[0]]))
+
+
+def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """ENU yaw of an orientation quaternion (REP-103: 0 = east, counter-clockwise)."""
+    return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def check_stamps(stamps: np.ndarray, topic: str) -> None:
+    """Refuse clocks near 1970 and stamps that go backwards, naming the topic and the values."""
+    if stamps.size == 0:
+        return
+    if (stamps < EPOCH_2000_NS).any():
+        first = int(stamps[stamps < EPOCH_2000_NS][0])
+        raise StampError(
+            f"{topic}: header stamp {first / 1e9:.3f} s lies near 1970 (a sensor clock never synchronized); "
+            "ingest with --time-source log to use the recording time"
+        )
+    back = np.flatnonzero(np.diff(stamps) < 0)
+    if back.size:
+        i = int(back[0])
+        raise StampError(
+            f"{topic}: header stamps go backwards at message {i + 1} ({stamps[i] / 1e9:.3f} s -> "
+            f"{stamps[i + 1] / 1e9:.3f} s); ingest with --time-source log to use the recording time"
+        )
+
+
+@dataclass(frozen=True)
+class PoseConfig:
+    """Tolerances for placing a cloud."""
+
+    max_gap_s: float = 0.25
+    min_fix_status: int = GBAS_FIX
+    max_fix_sigma_m: float = 0.10
+
+
+@dataclass(frozen=True)
+class PoseSamples:
+    """Poses at a batch of stamps; `reason` is '' where the pose is usable."""
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    yaw: np.ndarray
+    fix_status: np.ndarray
+    fix_sigma_m: np.ndarray
+    dt_fix_s: np.ndarray
+    reason: np.ndarray
+
+
+def _bracket(times: np.ndarray, at: np.ndarray, max_gap_ns: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Indices of the samples before/after each stamp, and whether interpolation is allowed."""
+    if times.size == 0:
+        zeros = np.zeros(at.size, np.int64)
+        return zeros, zeros, np.zeros(at.size, bool)
+    hi = np.clip(np.searchsorted(times, at, side="left"), 0, times.size - 1)
+    lo = np.clip(hi - 1, 0, times.size - 1)
+    exact = times[hi] == at
+    lo = np.where(exact, hi, lo)
+    nearest = np.minimum(np.abs(at - times[lo]), np.abs(times[hi] - at))
+    inside = (times[lo] <= at) & (at <= times[hi])
+    ok = inside & (nearest <= max_gap_ns) & (times[hi] - times[lo] <= 2 * max_gap_ns)
+    return lo, hi, ok
+
+
+def _lerp(values: np.ndarray, times: np.ndarray, lo: np.ndarray, hi: np.ndarray, at: np.ndarray) -> np.ndarray:
+    span = (times[hi] - times[lo]).astype(float)
+    w = np.where(span > 0, (at - times[lo]) / np.where(span > 0, span, 1.0), 0.0)
+    return values[lo] * (1 - w) + values[hi] * w
+
+
+class PoseTrack:
+    """Antenna positions and grid yaw over time, ready to be sampled at cloud stamps."""
+
+    def __init__(
+        self,
+        fixes: FixTrack,
+        projection: Projection,
+        heading_ns: np.ndarray | None,
+        heading_enu_yaw: np.ndarray | None,
+        config: PoseConfig,
+    ) -> None:
+        self.config = config
+        self.fixes = fixes
+        self.projection = projection
+        good = fixes.usable(config.min_fix_status, config.max_fix_sigma_m)
+        finite = fixes.finite()
+        self._all_t = fixes.stamp_ns
+        self._t = fixes.stamp_ns[good]
+        x, y = projection.to_xy(fixes.lon[good], fixes.lat[good])
+        self._x, self._y, self._z = x, y, fixes.alt[good]
+        self._status, self._sigma = fixes.status, fixes.sigma_h
+        if heading_ns is not None and heading_enu_yaw is not None and heading_ns.size:
+            # Convergence at each heading sample, from the nearest fix with a position.
+            ft = fixes.stamp_ns[finite]
+            near = np.clip(np.searchsorted(ft, heading_ns), 0, max(ft.size - 1, 0))
+            lon, lat = fixes.lon[finite][near], fixes.lat[finite][near]
+            self._yaw_t = heading_ns
+            self._yaw = np.unwrap(projection.grid_yaw(heading_enu_yaw, lon, lat))
+            self.heading_source = "topic"
+        else:
+            self._yaw_t, self._yaw = self._track_heading()
+            self.heading_source = "track"
+
+    def _track_heading(self) -> tuple[np.ndarray, np.ndarray]:
+        """Course over ground between neighbouring usable fixes; undefined when standing still."""
+        if self._t.size < 3:
+            return self._t[:0], self._x[:0]
+        dx = self._x[2:] - self._x[:-2]
+        dy = self._y[2:] - self._y[:-2]
+        dt = (self._t[2:] - self._t[:-2]) / 1e9
+        moving = np.hypot(dx, dy) > 0.1 * np.maximum(dt, 1e-3)  # faster than 0.1 m/s
+        course = np.unwrap(np.arctan2(dy, dx)[moving]) if moving.any() else np.zeros(0)
+        return self._t[1:-1][moving], course
+
+    def sample(self, stamps_ns: np.ndarray, antenna_lever: np.ndarray) -> PoseSamples:
+        """Base_link poses at `stamps_ns`; the antenna lever arm is removed with the yaw."""
+        at = np.asarray(stamps_ns, np.int64)
+        gap = self.config.max_gap_s * 1e9
+        lo, hi, ok = _bracket(self._t, at, gap)
+        ylo, yhi, yok = _bracket(self._yaw_t, at, gap)
+        alo, ahi, _ = _bracket(self._all_t, at, gap)
+        nearest_any = np.where(np.abs(at - self._all_t[alo]) <= np.abs(self._all_t[ahi] - at), alo, ahi)
+        dt_any = np.abs(at - self._all_t[nearest_any]) / 1e9
+
+        if self._t.size:
+            ax, ay, az = (_lerp(v, self._t, lo, hi, at) for v in (self._x, self._y, self._z))
+        else:
+            ax = ay = az = np.full(at.size, np.nan)
+        yaw = _lerp(self._yaw, self._yaw_t, ylo, yhi, at) if self._yaw_t.size else np.full(at.size, np.nan)
+        c, s = np.cos(yaw), np.sin(yaw)
+        lx, ly, lz = antenna_lever
+        x, y, z = ax - (c * lx - s * ly), ay - (s * lx + c * ly), az - lz
+
+        reason = np.full(at.size, "", dtype=object)
+        near_bad = (dt_any <= self.config.max_gap_s) & ~ok
+        reason[~ok] = REASON_NO_POSE
+        reason[near_bad] = REASON_FIX_QUALITY
+        reason[ok & ~yok] = REASON_NO_HEADING
+        unusable = reason != ""
+        for arr in (x, y, z, yaw):
+            arr[unusable] = np.nan
+        return PoseSamples(
+            x=x,
+            y=y,
+            z=z,
+            yaw=np.angle(np.exp(1j * yaw)),
+            fix_status=self._status[nearest_any].astype(np.int8),
+            fix_sigma_m=self._sigma[nearest_any],
+            dt_fix_s=dt_any,
+            reason=reason,
+        )

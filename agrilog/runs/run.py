@@ -1,0 +1,126 @@
+"""A run on disk: `run.json`, `frames.parquet` (one row per cloud of the log) and `clouds.parquet`.
+
+`clouds.parquet` holds the region-of-interest points of the kept frames, one row per point
+(`frame`, `x`, `y`, `z`, `intensity`, float32), in the *sensor frame with base_link axes*:
+origin at the LiDAR, x forward, y left, z up of the robot. Row groups follow frame order, so a
+reader can stream it frame by frame.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterator
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+from agrilog.errors import SchemaValidationError
+from agrilog.geo.projection import Projection
+from agrilog.manifest import read_manifest
+
+RUN_MANIFEST = "run.json"
+FRAMES_FILE = "frames.parquet"
+CLOUDS_FILE = "clouds.parquet"
+CLOUD_SCHEMA = pa.schema(
+    [
+        ("frame", pa.uint32()),
+        ("x", pa.float32()),
+        ("y", pa.float32()),
+        ("z", pa.float32()),
+        ("intensity", pa.float32()),
+    ]
+)
+
+
+class CloudWriter:
+    """Streams frames' points into clouds.parquet, a row group per batch of frames."""
+
+    def __init__(self, path: Path, frames_per_group: int = 64) -> None:
+        self._writer = pq.ParquetWriter(path, CLOUD_SCHEMA, compression="zstd")
+        self._pending: list[tuple[int, np.ndarray]] = []
+        self._per_group = frames_per_group
+        self.points = 0
+
+    def add(self, frame: int, points: np.ndarray) -> None:
+        """Queue one frame's (N, 4) float32 points."""
+        self._pending.append((frame, points))
+        self.points += len(points)
+        if len(self._pending) >= self._per_group:
+            self.flush()
+
+    def flush(self) -> None:
+        """Write the queued frames as one row group."""
+        if not self._pending:
+            return
+        frames = np.concatenate([np.full(len(p), f, np.uint32) for f, p in self._pending])
+        pts = np.concatenate([p for _, p in self._pending])
+        self._pending = []
+        table = pa.table(
+            [pa.array(frames), pa.array(pts[:, 0]), pa.array(pts[:, 1]), pa.array(pts[:, 2]), pa.array(pts[:, 3])],
+            schema=CLOUD_SCHEMA,
+        )
+        self._writer.write_table(table)
+
+    def close(self) -> None:
+        """Flush and finish the file."""
+        self.flush()
+        self._writer.close()
+
+
+@dataclass(frozen=True)
+class Run:
+    """An ingested run, opened for reading."""
+
+    path: Path
+    manifest: dict[str, Any]
+    frames: pd.DataFrame
+
+    @property
+    def projection(self) -> Projection:
+        """The projected CRS of every x/y in the run."""
+        return Projection.from_epsg(int(self.manifest["crs"]["epsg"]))
+
+    @property
+    def kept(self) -> pd.DataFrame:
+        """The frames with a pose and points."""
+        return self.frames[self.frames["status"] == "kept"]
+
+    def iter_clouds(self) -> Iterator[tuple[int, np.ndarray]]:
+        """Yield (frame, (N, 4) float32 points) for every kept frame, streaming."""
+        parquet = pq.ParquetFile(self.path / CLOUDS_FILE)
+        carry_frame, carry = None, []
+        for group in range(parquet.num_row_groups):
+            table = parquet.read_row_group(group)
+            frames = table.column("frame").to_numpy()
+            pts = np.column_stack([table.column(c).to_numpy() for c in ("x", "y", "z", "intensity")])
+            if frames.size == 0:
+                continue
+            cuts = np.flatnonzero(np.diff(frames)) + 1
+            starts = np.concatenate([[0], cuts])
+            ends = np.concatenate([cuts, [frames.size]])
+            for a, b in zip(starts, ends, strict=True):
+                frame = int(frames[a])
+                if carry_frame is not None and frame != carry_frame:
+                    yield carry_frame, np.concatenate(carry)
+                    carry = []
+                carry_frame = frame
+                carry.append(pts[a:b])
+        if carry_frame is not None:
+            yield carry_frame, np.concatenate(carry)
+
+
+def load_run(path: Path) -> Run:
+    """Open a run directory written by `agrilog ingest`."""
+    path = Path(path)
+    if not path.is_dir():
+        raise SchemaValidationError(f"{path}: not a run directory (run `agrilog ingest` first)")
+    manifest = read_manifest(path / RUN_MANIFEST, "run")
+    try:
+        frames = pd.read_parquet(path / FRAMES_FILE)
+    except (OSError, pa.ArrowException) as err:
+        raise SchemaValidationError(f"{path / FRAMES_FILE}: unreadable ({err})") from err
+    return Run(path=path, manifest=manifest, frames=frames)

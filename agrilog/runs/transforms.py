@@ -1,0 +1,95 @@
+"""Static transforms (`/tf_static`): where the LiDAR and the GNSS antenna sit on the robot."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from scipy.spatial.transform import Rotation
+
+from agrilog.errors import ConfigError
+
+
+@dataclass(frozen=True)
+class RigidTransform:
+    """p_parent = rotation @ p_child + translation."""
+
+    rotation: np.ndarray  # (3, 3)
+    translation: np.ndarray  # (3,)
+
+    @classmethod
+    def identity(cls) -> RigidTransform:
+        """No offset, no rotation."""
+        return cls(np.eye(3), np.zeros(3))
+
+    @classmethod
+    def from_xyz_yaw(cls, xyz: tuple[float, float, float], yaw: float = 0.0) -> RigidTransform:
+        """A mount given as a translation and a yaw (radians)."""
+        return cls(Rotation.from_euler("z", yaw).as_matrix(), np.asarray(xyz, float))
+
+    def compose(self, child: RigidTransform) -> RigidTransform:
+        """self ∘ child: maps the child's child frame into self's parent frame."""
+        return RigidTransform(self.rotation @ child.rotation, self.rotation @ child.translation + self.translation)
+
+    def inverse(self) -> RigidTransform:
+        """The transform the other way round."""
+        r = self.rotation.T
+        return RigidTransform(r, -r @ self.translation)
+
+    def as_dict(self) -> dict[str, list[float]]:
+        """JSON form: translation and quaternion (x, y, z, w)."""
+        return {
+            "translation": [round(float(v), 6) for v in self.translation],
+            "rotation_xyzw": [round(float(v), 9) for v in Rotation.from_matrix(self.rotation).as_quat()],
+        }
+
+
+class TransformTree:
+    """Parent/child static transforms; answers 'where is frame B in frame A'."""
+
+    def __init__(self) -> None:
+        self._parent: dict[str, tuple[str, RigidTransform]] = {}
+
+    def add_message(self, msg: Any) -> None:
+        """Add every transform of a tf2_msgs/TFMessage."""
+        for ts in msg.transforms:
+            q = ts.transform.rotation
+            t = ts.transform.translation
+            quat = np.array([q.x, q.y, q.z, q.w], float)
+            if not np.isfinite(quat).all() or np.linalg.norm(quat) < 1e-9:
+                continue
+            self._parent[_clean(ts.child_frame_id)] = (
+                _clean(ts.header.frame_id),
+                RigidTransform(Rotation.from_quat(quat).as_matrix(), np.array([t.x, t.y, t.z], float)),
+            )
+
+    @property
+    def frames(self) -> set[str]:
+        """Every frame mentioned."""
+        return set(self._parent) | {p for p, _ in self._parent.values()}
+
+    def _to_root(self, frame: str) -> tuple[str, RigidTransform]:
+        transform = RigidTransform.identity()
+        seen = set()
+        while frame in self._parent:
+            if frame in seen:
+                raise ConfigError(f"/tf_static has a loop through frame {frame!r}")
+            seen.add(frame)
+            parent, step = self._parent[frame]
+            transform = step.compose(transform)
+            frame = parent
+        return frame, transform
+
+    def lookup(self, target: str, source: str) -> RigidTransform | None:
+        """Transform that maps points of `source` into `target`, or None if not connected."""
+        target, source = _clean(target), _clean(source)
+        root_t, t_to_root = self._to_root(target)
+        root_s, s_to_root = self._to_root(source)
+        if root_t != root_s:
+            return None
+        return t_to_root.inverse().compose(s_to_root)
+
+
+def _clean(frame: str) -> str:
+    return frame.strip().lstrip("/")

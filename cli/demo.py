@@ -1,0 +1,31 @@
+"""`agrilog demo`: the whole toolkit on simulated narrow and wide vineyards."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from agrilog.pipeline import DemoConfig, run_demo
+
+from ._common import console, progress_bar, reported_errors
+from .logs import print_run_summary
+
+
+def demo_command(
+    out: Annotated[Path, typer.Option("--out", "-o", help="Directory for every output of the demo.")] = Path("demo-out"),
+    rows: Annotated[int, typer.Option(help="Rows per simulated vineyard.")] = 4,
+    row_length: Annotated[float, typer.Option(help="Row length (m).")] = 40.0,
+    seed: Annotated[int, typer.Option(help="Seed of both simulations.")] = 0,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
+) -> None:
+    """Simulate a narrow and a wide vineyard, ingest both, and show what agrilog made of them."""
+    with reported_errors():
+        config = DemoConfig(rows=rows, row_length_m=row_length, seed=seed)
+        with progress_bar("demo", enabled=not quiet) as progress:
+            result = run_demo(config, out, force=force, progress=progress)
+    for run in result.runs:
+        print_run_summary(run)
+    console.print(f"[bold green]demo done[/]: outputs in {result.out_dir}")

@@ -1,0 +1,30 @@
+"""Parsers for the option values that are more than a number: 'LAT,LON', 'x,y,z', '60-100'."""
+
+from __future__ import annotations
+
+import typer
+
+
+def floats(text: str, count: int, what: str) -> tuple[float, ...]:
+    """Parse `count` comma-separated numbers, or fail naming the option."""
+    try:
+        values = tuple(float(v) for v in text.split(","))
+    except ValueError:
+        raise typer.BadParameter(f"{text!r}: expected {count} comma-separated numbers ({what})") from None
+    if len(values) != count:
+        raise typer.BadParameter(f"{text!r}: expected {count} comma-separated numbers ({what})")
+    return values
+
+
+def span(text: str) -> tuple[float, float]:
+    """'25' or '60-100' as (min, max)."""
+    parts = text.split("-")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise typer.BadParameter(f"{text!r}: expected a length or a range such as 60-100") from None
+    if len(values) == 1:
+        return values[0], values[0]
+    if len(values) != 2 or values[0] > values[1]:
+        raise typer.BadParameter(f"{text!r}: expected a length or a range such as 60-100")
+    return values[0], values[1]

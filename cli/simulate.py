@@ -1,0 +1,62 @@
+"""`agrilog simulate`: a realistic vineyard run written as a real log."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+
+from agrilog.simulation.logwriter import LOG_FORMATS
+from agrilog.simulation.simulate import CHAMPAGNE, SimulationConfig, simulate
+
+from ._common import console, progress_bar, reported_errors
+from .options import floats, span
+
+
+def simulate_command(
+    out: Annotated[Path, typer.Argument(help="Directory to write the log, field.geojson and truth.parquet into.")],
+    vineyard: Annotated[str, typer.Option(help="narrow: 1.0-1.5 m rows, the robot straddles a vine row; "
+                                                "wide: 2.0-3.0 m, it drives between two rows.")] = "narrow",
+    rows: Annotated[int, typer.Option(help="Number of rows the robot works.")] = 8,
+    row_length: Annotated[str, typer.Option(help="Row length in metres, or a range to draw from.")] = "60-100",
+    origin: Annotated[str, typer.Option(help="LAT,LON of the field (southern hemisphere works too).")] =
+        f"{CHAMPAGNE[0]},{CHAMPAGNE[1]}",
+    seed: Annotated[int, typer.Option(help="Seed of the scene, the drive and every sensor's noise.")] = 0,
+    format: Annotated[str, typer.Option("--format", help=f"Log format: {', '.join(LOG_FORMATS)}.")] = "mcap",
+    storage: Annotated[str, typer.Option(help="rosbag2 storage plugin: sqlite3 or mcap.")] = "sqlite3",
+    columns: Annotated[int, typer.Option(help="LiDAR columns per revolution: 512, 1024 or 2048.")] = 1024,
+    layout: Annotated[str, typer.Option(help="Point layout: ouster (ouster-ros, 48 B/point) or compact "
+                                              "(x, y, z, intensity; 16 B/point).")] = "ouster",
+    gnss_outages: Annotated[int, typer.Option(help="Number of RTK-float / no-fix episodes (4-8 s each).")] = 0,
+    duration: Annotated[float | None, typer.Option(help="Stop the run after this many seconds.")] = None,
+    lidar_lever: Annotated[str | None, typer.Option(help="LiDAR position x,y,z in base_link (m).")] = None,
+    antenna_lever: Annotated[str | None, typer.Option(help="GNSS antenna position x,y,z in base_link (m).")] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Simulate a vineyard run (16-beam LiDAR, RTK GNSS, U-turns) and write it as a real log."""
+    with reported_errors():
+        lat, lon = floats(origin, 2, "LAT,LON")
+        config = SimulationConfig(
+            vineyard=vineyard,  # type: ignore[arg-type]
+            rows=rows,
+            row_length=span(row_length),
+            origin=(lat, lon),
+            seed=seed,
+            format=format,  # type: ignore[arg-type]
+            storage=storage,
+            columns=columns,
+            layout=layout,
+            gnss_outages=gnss_outages,
+            max_duration_s=duration,
+            lidar_lever=floats(lidar_lever, 3, "x,y,z") if lidar_lever else None,  # type: ignore[arg-type]
+            antenna_lever=floats(antenna_lever, 3, "x,y,z") if antenna_lever else None,  # type: ignore[arg-type]
+        )
+        with progress_bar("simulating clouds", enabled=not quiet) as progress:
+            result = simulate(config, out, force=force, progress=progress)
+    console.print(
+        f"[green]wrote[/] {result.log} ({result.clouds} clouds, {result.duration_s:.0f} s, "
+        f"{config.vineyard} vineyard, row spacing {result.vineyard.spacing:.2f} m)"
+    )
+    console.print(f"      {result.field}\n      {result.truth}")
