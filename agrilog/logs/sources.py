@@ -14,7 +14,7 @@ from __future__ import annotations
 
 import heapq
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
@@ -366,12 +366,6 @@ class LogSet:
     """Several logs of one run, read as one stream merged in log time."""
 
     sources: list[LogSource]
-    _topic_owner: dict[str, list[int]] = field(default_factory=dict, init=False)
-
-    def __post_init__(self) -> None:
-        for i, source in enumerate(self.sources):
-            for topic in source.topics():
-                self._topic_owner.setdefault(topic, []).append(i)
 
     def topics(self) -> dict[str, TopicInfo]:
         """Topics over every log, counts added."""
@@ -388,10 +382,12 @@ class LogSet:
     def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:
         """Messages of `topics` from every log, in log-time order."""
         wanted = list(topics)
-        streams = [
-            (RawMessage(t, lt, d, i) for t, lt, d in source.messages(wanted))
-            for i, source in enumerate(self.sources)
-        ]
+
+        def tagged(index: int, source: LogSource) -> Iterator[RawMessage]:
+            for topic, log_time, data in source.messages(wanted):
+                yield RawMessage(topic, log_time, data, index)
+
+        streams = [tagged(i, source) for i, source in enumerate(self.sources)]
         yield from heapq.merge(*streams, key=lambda m: m.log_time_ns)
 
     def deserialize(self, message: RawMessage) -> Any:

@@ -178,16 +178,22 @@ class PoseTrack:
             self._yaw_t, self._yaw = self._track_heading()
             self.heading_source = "track"
 
-    def _track_heading(self) -> tuple[np.ndarray, np.ndarray]:
-        """Course over ground between neighbouring usable fixes; undefined when standing still."""
+    def _track_heading(self, half_window_s: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
+        """Course over ground across about a second of usable fixes; undefined when standing still.
+
+        A one-second baseline keeps centimetre fix noise to under a degree at walking speed.
+        """
         if self._t.size < 3:
             return self._t[:0], self._x[:0]
-        dx = self._x[2:] - self._x[:-2]
-        dy = self._y[2:] - self._y[:-2]
-        dt = (self._t[2:] - self._t[:-2]) / 1e9
-        moving = np.hypot(dx, dy) > 0.1 * np.maximum(dt, 1e-3)  # faster than 0.1 m/s
-        course = np.unwrap(np.arctan2(dy, dx)[moving]) if moving.any() else np.zeros(0)
-        return self._t[1:-1][moving], course
+        half = int(half_window_s * 1e9)
+        before = np.clip(np.searchsorted(self._t, self._t - half), 0, self._t.size - 1)
+        after = np.clip(np.searchsorted(self._t, self._t + half, side="right") - 1, 0, self._t.size - 1)
+        dx, dy = self._x[after] - self._x[before], self._y[after] - self._y[before]
+        dt = (self._t[after] - self._t[before]) / 1e9
+        moving = (dt > 0) & (np.hypot(dx, dy) > 0.1 * np.maximum(dt, 1e-3))  # faster than 0.1 m/s
+        if not moving.any():
+            return self._t[:0], self._x[:0]
+        return self._t[moving], np.unwrap(np.arctan2(dy, dx)[moving])
 
     def sample(self, stamps_ns: np.ndarray, antenna_lever: np.ndarray) -> PoseSamples:
         """Base_link poses at `stamps_ns`; the antenna lever arm is removed with the yaw."""

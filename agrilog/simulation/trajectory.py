@@ -17,7 +17,7 @@ ROW_SPEED = 1.0  # m/s
 TURN_SPEED = 0.7
 STEP = 0.02  # m between path samples
 OUT_OF_ROW = 1.5  # straight run into the headland before turning, m
-TURN_DEPTH = 5.5  # how far the U-turn reaches into the headland, m
+TURN_RADIUS = 2.0  # tightest turn of the robot, m
 APPROACH = 8.0  # straight approach before the first row and exit after the last, m
 
 # Segment codes of the dense path.
@@ -61,21 +61,41 @@ def _line(p0: np.ndarray, p1: np.ndarray) -> np.ndarray:
     return p0 + s[:, None] * (p1 - p0)
 
 
+def _arc(center: np.ndarray, radius: float, a0: float, a1: float) -> np.ndarray:
+    n = max(int(np.ceil(abs(a1 - a0) * radius / STEP)), 2)
+    a = np.linspace(a0, a1, n, endpoint=False)
+    return center + radius * np.column_stack([np.cos(a), np.sin(a)])
+
+
 def _u_turn(p0: np.ndarray, p1: np.ndarray, direction: float) -> np.ndarray:
-    """A smooth pear-shaped turn from p0 (heading `direction` along u) to p1 (heading back)."""
-    tangent = 4.0 * (TURN_DEPTH - OUT_OF_ROW)
-    t0 = np.array([direction * tangent, 0.0])
-    t1 = -t0
-    n = 4000
-    s = np.linspace(0.0, 1.0, n, endpoint=False)[:, None]
-    h00, h10 = 2 * s**3 - 3 * s**2 + 1, s**3 - 2 * s**2 + s
-    h01, h11 = -2 * s**3 + 3 * s**2, s**3 - s**2
-    curve = h00 * p0 + h10 * t0 + h01 * p1 + h11 * t1
-    # Resample to an even step so speed stays meaningful.
-    seg = np.linalg.norm(np.diff(curve, axis=0), axis=1)
-    arc = np.concatenate([[0.0], np.cumsum(seg)])
-    even = np.arange(0.0, arc[-1], STEP)
-    return np.column_stack([np.interp(even, arc, curve[:, 0]), np.interp(even, arc, curve[:, 1])])
+    """A U-turn of minimum radius TURN_RADIUS from p0 (heading `direction` along u) to p1.
+
+    Rows closer than two radii get a bulb (omega) turn: swing away from the next row, round a
+    circle in the headland, and swing back in; wider rows get a plain semicircle.
+    """
+    r = TURN_RADIUS
+    side = 1.0 if p1[1] >= p0[1] else -1.0
+    w = abs(p1[1] - p0[1])
+    reach = direction * (p1[0] - p0[0])  # how much further out the entry point lies
+    lead = max(reach, 0.0)
+    if w >= 2 * r:
+        local = _arc(np.array([lead, w / 2]), w / 2, -np.pi / 2, np.pi / 2)
+    else:
+        a = np.sqrt(4 * r * r - (w / 2 + r) ** 2)
+        c1, c, c2 = np.array([lead, -r]), np.array([lead + a, w / 2]), np.array([lead, w + r])
+        t1 = np.arctan2(c[1] - c1[1], c[0] - c1[0])
+        big0 = np.arctan2(c1[1] - c[1], c1[0] - c[0])
+        big1 = np.arctan2(c2[1] - c[1], c2[0] - c[0])
+        t2 = np.arctan2(c[1] - c2[1], c[0] - c2[0])
+        local = np.concatenate(
+            [_arc(c1, r, np.pi / 2, t1), _arc(c, r, big0, big1 + (2 * np.pi if big1 < big0 else 0.0)),
+             _arc(c2, r, t2, -np.pi / 2)]
+        )
+    start = _line(np.zeros(2), np.array([lead, 0.0])) if lead > 0 else np.zeros((0, 2))
+    back = lead - reach  # straight run from the turn's end to the entry point
+    end = _line(np.array([lead, w]), np.array([lead - back, w])) if back > 0 else np.zeros((0, 2))
+    local = np.concatenate([start, local, end])
+    return np.column_stack([p0[0] + direction * local[:, 0], p0[1] + side * local[:, 1]])
 
 
 def _smooth_noise(rng: np.random.Generator, n: int, dt: float, sigma: float, tau: float) -> np.ndarray:

@@ -1,0 +1,39 @@
+"""Shared fixtures: small simulated runs written with the official writers into tmp dirs."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+from agrilog.simulation.simulate import SimulationConfig, SimulationResult, simulate
+
+SHARED = Path(__file__).resolve().parents[2] / "shared"
+REALLOGS = SHARED / "reallogs"
+
+
+def small_config(**overrides) -> SimulationConfig:
+    """Two short rows, 512 columns, compact points: a few seconds to simulate."""
+    base = {"rows": 2, "row_length": (20.0, 20.0), "columns": 512, "layout": "compact", "seed": 3}
+    base.update(overrides)
+    return SimulationConfig(**base)
+
+
+@pytest.fixture(scope="session")
+def sim_factory(tmp_path_factory):
+    """Simulate once per distinct config for the whole session."""
+    cache: dict[tuple, SimulationResult] = {}
+
+    def make(**overrides) -> SimulationResult:
+        key = tuple(sorted(overrides.items()))
+        if key not in cache:
+            out = tmp_path_factory.mktemp("sim") / "out"
+            cache[key] = simulate(small_config(**overrides), out)
+        return cache[key]
+
+    return make
+
+
+@pytest.fixture(scope="session")
+def sim_mcap(sim_factory) -> SimulationResult:
+    return sim_factory()
