@@ -56,7 +56,9 @@ def atomic_output_dir(target: Path, *, force: bool = False) -> Iterator[Path]:
         staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=parent))
         staging.chmod(0o755)
     except OSError as err:
-        raise AgrilogError(f"{target}: cannot create the output directory ({err.strerror})") from err
+        raise AgrilogError(
+            f"{target}: cannot create the output directory ({err.strerror})"
+        ) from err
     try:
         yield staging
         if target.exists():

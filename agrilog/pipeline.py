@@ -33,7 +33,9 @@ class DemoResult:
     runs: list[IngestResult]
 
 
-def run_demo(config: DemoConfig, out_dir: Path, *, force: bool = False, progress: ProgressFn | None = None) -> DemoResult:
+def run_demo(
+    config: DemoConfig, out_dir: Path, *, force: bool = False, progress: ProgressFn | None = None
+) -> DemoResult:
     """Simulate a narrow and a wide vineyard and ingest each into a run."""
     sims, runs = [], []
     with atomic_output_dir(out_dir, force=force) as staging:

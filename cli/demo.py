@@ -14,7 +14,9 @@ from .logs import print_run_summary
 
 
 def demo_command(
-    out: Annotated[Path, typer.Option("--out", "-o", help="Directory for every output of the demo.")] = Path("demo-out"),
+    out: Annotated[
+        Path, typer.Option("--out", "-o", help="Directory for every output of the demo.")
+    ] = Path("demo-out"),
     rows: Annotated[int, typer.Option(help="Rows per simulated vineyard.")] = 4,
     row_length: Annotated[float, typer.Option(help="Row length (m).")] = 40.0,
     seed: Annotated[int, typer.Option(help="Seed of both simulations.")] = 0,

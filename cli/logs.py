@@ -16,10 +16,16 @@ from agrilog.runs.ingest import IngestConfig, IngestResult, ingest
 from ._common import console, progress_bar, reported_errors
 from .options import floats
 
-LogsArg = Annotated[list[Path], typer.Argument(help="Log files or directories of one run (MCAP, .bag, rosbag2).")]
-CloudTopic = Annotated[str | None, typer.Option(help="PointCloud2 topic (default: picked by type).")]
+LogsArg = Annotated[
+    list[Path], typer.Argument(help="Log files or directories of one run (MCAP, .bag, rosbag2).")
+]
+CloudTopic = Annotated[
+    str | None, typer.Option(help="PointCloud2 topic (default: picked by type).")
+]
 FixTopic = Annotated[str | None, typer.Option(help="NavSatFix topic (default: picked by type).")]
-HeadingTopic = Annotated[str | None, typer.Option(help="Imu or QuaternionStamped heading topic (ENU yaw).")]
+HeadingTopic = Annotated[
+    str | None, typer.Option(help="Imu or QuaternionStamped heading topic (ENU yaw).")
+]
 FlagTopic = Annotated[str | None, typer.Option(help="std_msgs/Bool in-row flag topic.")]
 Salvage = Annotated[bool, typer.Option("--salvage", help="Read a damaged MCAP up to its damage.")]
 
@@ -41,20 +47,29 @@ def inspect_command(
 ) -> None:
     """Show a log's topics, types, counts, rates and stamps, and which topics ingest would read."""
     with reported_errors():
-        named = {"cloud": cloud_topic, "fix": fix_topic, "heading": heading_topic, "flag": flag_topic}
+        named = {
+            "cloud": cloud_topic,
+            "fix": fix_topic,
+            "heading": heading_topic,
+            "flag": flag_topic,
+        }
         report = inspect_logs(logs, salvage=salvage, named=named)
     if as_json:
         typer.echo(json.dumps(report.as_dict(), indent=2))
         return
     for log in report.logs:
-        console.print(f"[bold]{log.path}[/]  {log.format}, {log.size_bytes / 1e6:.1f} MB, "
-                      f"{_time(log.start_ns)} .. {_time(log.end_ns)}")
+        console.print(
+            f"[bold]{log.path}[/]  {log.format}, {log.size_bytes / 1e6:.1f} MB, "
+            f"{_time(log.start_ns)} .. {_time(log.end_ns)}"
+        )
         if log.salvaged:
             console.print(f"  [yellow]{log.salvaged}[/]")
     table = Table("topic", "type", "count", "rate Hz", "stamp offset s", "note", title="topics")
     for t in report.topics:
         table.add_row(
-            t.topic, t.msgtype, str(t.count),
+            t.topic,
+            t.msgtype,
+            str(t.count),
             f"{t.rate_hz:.1f}" if t.rate_hz else "-",
             f"{t.stamp_offset_s:+.3f}" if t.stamp_offset_s is not None else "-",
             "" if t.decodable else f"[yellow]skipped: {t.problem}[/]",
@@ -75,16 +90,34 @@ def ingest_command(
     fix_topic: FixTopic = None,
     heading_topic: HeadingTopic = None,
     flag_topic: FlagTopic = None,
-    heading_from_track: Annotated[bool, typer.Option(help="Ignore heading topics; use the GNSS course.")] = False,
-    base_frame: Annotated[str, typer.Option(help="The robot's body frame in /tf_static.")] = "base_link",
-    lidar_mount: Annotated[str | None, typer.Option(help="x,y,z,yaw_deg of the LiDAR in base_link, "
-                                                         "when /tf_static lacks it.")] = None,
-    antenna_lever: Annotated[str | None, typer.Option(help="x,y,z of the GNSS antenna in base_link.")] = None,
-    max_pose_gap: Annotated[float, typer.Option(help="Longest time (s) from a cloud to a usable fix.")] = 0.25,
-    min_fix_status: Annotated[int, typer.Option(help="Least NavSatStatus kept: 2 RTK (GBAS), 1 SBAS, 0 any fix.")] = 2,
-    max_fix_sigma: Annotated[float, typer.Option(help="Largest horizontal fix sigma (m) from the covariance.")] = 0.10,
-    roi_range: Annotated[float, typer.Option(help="Keep points within this many metres in x and y.")] = 30.0,
-    time_source: Annotated[str, typer.Option(help="header: message stamps; log: recording time.")] = "header",
+    heading_from_track: Annotated[
+        bool, typer.Option(help="Ignore heading topics; use the GNSS course.")
+    ] = False,
+    base_frame: Annotated[
+        str, typer.Option(help="The robot's body frame in /tf_static.")
+    ] = "base_link",
+    lidar_mount: Annotated[
+        str | None,
+        typer.Option(help="x,y,z,yaw_deg of the LiDAR in base_link, when /tf_static lacks it."),
+    ] = None,
+    antenna_lever: Annotated[
+        str | None, typer.Option(help="x,y,z of the GNSS antenna in base_link.")
+    ] = None,
+    max_pose_gap: Annotated[
+        float, typer.Option(help="Longest time (s) from a cloud to a usable fix.")
+    ] = 0.25,
+    min_fix_status: Annotated[
+        int, typer.Option(help="Least NavSatStatus kept: 2 RTK (GBAS), 1 SBAS, 0 any fix.")
+    ] = 2,
+    max_fix_sigma: Annotated[
+        float, typer.Option(help="Largest horizontal fix sigma (m) from the covariance.")
+    ] = 0.10,
+    roi_range: Annotated[
+        float, typer.Option(help="Keep points within this many metres in x and y.")
+    ] = 30.0,
+    time_source: Annotated[
+        str, typer.Option(help="header: message stamps; log: recording time.")
+    ] = "header",
     salvage: Salvage = False,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
@@ -116,7 +149,9 @@ def print_run_summary(result: IngestResult) -> None:
     """The run's counts, topics and warnings as a person reads them."""
     m = result.manifest
     counts = m["counts"]
-    console.print(f"[green]wrote[/] {result.run_dir}  ({m['crs']['name']}, heading from {m['heading']['source']})")
+    console.print(
+        f"[green]wrote[/] {result.run_dir}  ({m['crs']['name']}, heading from {m['heading']['source']})"
+    )
     table = Table("clouds", "count", title="frames")
     table.add_row("seen", str(counts["clouds_seen"]))
     table.add_row("kept", str(counts["kept"]))

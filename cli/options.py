@@ -10,7 +10,9 @@ def floats(text: str, count: int, what: str) -> tuple[float, ...]:
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise typer.BadParameter(f"{text!r}: expected {count} comma-separated numbers ({what})") from None
+        raise typer.BadParameter(
+            f"{text!r}: expected {count} comma-separated numbers ({what})"
+        ) from None
     if len(values) != count:
         raise typer.BadParameter(f"{text!r}: expected {count} comma-separated numbers ({what})")
     return values

@@ -15,23 +15,55 @@ from .options import floats, span
 
 
 def simulate_command(
-    out: Annotated[Path, typer.Argument(help="Directory to write the log, field.geojson and truth.parquet into.")],
-    vineyard: Annotated[str, typer.Option(help="narrow: 1.0-1.5 m rows, the robot straddles a vine row; "
-                                                "wide: 2.0-3.0 m, it drives between two rows.")] = "narrow",
+    out: Annotated[
+        Path,
+        typer.Argument(help="Directory to write the log, field.geojson and truth.parquet into."),
+    ],
+    vineyard: Annotated[
+        str,
+        typer.Option(
+            help="narrow: 1.0-1.5 m rows, the robot straddles a vine row; "
+            "wide: 2.0-3.0 m, it drives between two rows."
+        ),
+    ] = "narrow",
     rows: Annotated[int, typer.Option(help="Number of rows the robot works.")] = 8,
-    row_length: Annotated[str, typer.Option(help="Row length in metres, or a range to draw from.")] = "60-100",
-    origin: Annotated[str, typer.Option(help="LAT,LON of the field (southern hemisphere works too).")] =
-        f"{CHAMPAGNE[0]},{CHAMPAGNE[1]}",
-    seed: Annotated[int, typer.Option(help="Seed of the scene, the drive and every sensor's noise.")] = 0,
-    format: Annotated[str, typer.Option("--format", help=f"Log format: {', '.join(LOG_FORMATS)}.")] = "mcap",
-    storage: Annotated[str, typer.Option(help="rosbag2 storage plugin: sqlite3 or mcap.")] = "sqlite3",
-    columns: Annotated[int, typer.Option(help="LiDAR columns per revolution: 512, 1024 or 2048.")] = 1024,
-    layout: Annotated[str, typer.Option(help="Point layout: ouster (ouster-ros, 48 B/point) or compact "
-                                              "(x, y, z, intensity; 16 B/point).")] = "ouster",
-    gnss_outages: Annotated[int, typer.Option(help="Number of RTK-float / no-fix episodes (4-8 s each).")] = 0,
-    duration: Annotated[float | None, typer.Option(help="Stop the run after this many seconds.")] = None,
-    lidar_lever: Annotated[str | None, typer.Option(help="LiDAR position x,y,z in base_link (m).")] = None,
-    antenna_lever: Annotated[str | None, typer.Option(help="GNSS antenna position x,y,z in base_link (m).")] = None,
+    row_length: Annotated[
+        str, typer.Option(help="Row length in metres, or a range to draw from.")
+    ] = "60-100",
+    origin: Annotated[
+        str, typer.Option(help="LAT,LON of the field (southern hemisphere works too).")
+    ] = f"{CHAMPAGNE[0]},{CHAMPAGNE[1]}",
+    seed: Annotated[
+        int, typer.Option(help="Seed of the scene, the drive and every sensor's noise.")
+    ] = 0,
+    format: Annotated[
+        str, typer.Option("--format", help=f"Log format: {', '.join(LOG_FORMATS)}.")
+    ] = "mcap",
+    storage: Annotated[
+        str, typer.Option(help="rosbag2 storage plugin: sqlite3 or mcap.")
+    ] = "sqlite3",
+    columns: Annotated[
+        int, typer.Option(help="LiDAR columns per revolution: 512, 1024 or 2048.")
+    ] = 1024,
+    layout: Annotated[
+        str,
+        typer.Option(
+            help="Point layout: ouster (ouster-ros, 48 B/point) or compact "
+            "(x, y, z, intensity; 16 B/point)."
+        ),
+    ] = "ouster",
+    gnss_outages: Annotated[
+        int, typer.Option(help="Number of RTK-float / no-fix episodes (4-8 s each).")
+    ] = 0,
+    duration: Annotated[
+        float | None, typer.Option(help="Stop the run after this many seconds.")
+    ] = None,
+    lidar_lever: Annotated[
+        str | None, typer.Option(help="LiDAR position x,y,z in base_link (m).")
+    ] = None,
+    antenna_lever: Annotated[
+        str | None, typer.Option(help="GNSS antenna position x,y,z in base_link (m).")
+    ] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:

@@ -18,7 +18,9 @@ def _compare(result, truth_path):
     assert len(merged) == len(truth) == len(frames)  # every cloud accounted for, stamps preserved
     kept = merged[merged["status"] == "kept"]
     pos = np.hypot(kept["x"] - kept["x_true"], kept["y"] - kept["y_true"])
-    sensor = np.hypot(kept["sensor_x"] - kept["sensor_x_true"], kept["sensor_y"] - kept["sensor_y_true"])
+    sensor = np.hypot(
+        kept["sensor_x"] - kept["sensor_x_true"], kept["sensor_y"] - kept["sensor_y_true"]
+    )
     yaw = np.degrees(np.abs(np.angle(np.exp(1j * (kept["yaw"] - kept["yaw_true"])))))
     return merged, kept, pos, sensor, yaw
 
@@ -71,12 +73,18 @@ def test_gnss_outages_are_dropped_with_reasons(sim_factory, tmp_path):
     _, _, pos, _, _ = _compare(result, sim.truth)
     assert np.percentile(pos, 99) < 0.03  # float fixes never placed a cloud
     # Accepting float fixes keeps more clouds, and worse ones.
-    loose = ingest([sim.log], tmp_path / "loose", IngestConfig(min_fix_status=0, max_fix_sigma_m=1.0))
+    loose = ingest(
+        [sim.log], tmp_path / "loose", IngestConfig(min_fix_status=0, max_fix_sigma_m=1.0)
+    )
     assert loose.counts["kept"] > result.counts["kept"]
 
 
 def test_heading_from_track_and_lever_options(sim_mcap, tmp_path):
-    config = IngestConfig(heading_from_track=True, lidar_mount=(0.9, 0.0, 2.33618, 180.0), antenna_lever=(-0.4, 0, 2.5))
+    config = IngestConfig(
+        heading_from_track=True,
+        lidar_mount=(0.9, 0.0, 2.33618, 180.0),
+        antenna_lever=(-0.4, 0, 2.5),
+    )
     result = ingest([sim_mcap.log], tmp_path / "run", config)
     assert result.manifest["heading"]["source"] == "track"
     assert result.manifest["mounts"]["lidar"]["source"] == "options"
@@ -102,9 +110,11 @@ def _split_mcap(src, first, second):
             w = writers[k]
             if channel.id not in ids[k]:
                 sid = w.register_schema(schema.name, schema.encoding, schema.data)
-                ids[k][channel.id] = w.register_channel(channel.topic, channel.message_encoding, sid)
+                ids[k][channel.id] = w.register_channel(
+                    channel.topic, channel.message_encoding, sid
+                )
             w.add_message(ids[k][channel.id], message.log_time, message.data, message.publish_time)
-        for w, o in zip(writers, outs):
+        for w, o in zip(writers, outs, strict=True):
             w.finish()
             o.close()
 

@@ -59,7 +59,17 @@ def test_ouster_layout_is_organized_with_nan_returns(sim_factory):
         raw = next(iter(logs.messages(["/ouster/points"])))
         msg = logs.deserialize(raw)
     assert (msg.height, msg.width, msg.point_step) == (16, 512, 48)
-    assert [f.name for f in msg.fields] == ["x", "y", "z", "intensity", "t", "reflectivity", "ring", "ambient", "range"]
+    assert [f.name for f in msg.fields] == [
+        "x",
+        "y",
+        "z",
+        "intensity",
+        "t",
+        "reflectivity",
+        "ring",
+        "ambient",
+        "range",
+    ]
     assert [f.offset for f in msg.fields] == [0, 4, 8, 16, 20, 24, 26, 28, 32]
     xyz = np.frombuffer(msg.data.tobytes(), np.float32).reshape(-1, 12)[:, :3]
     assert np.isnan(xyz).any()  # sky and out-of-range rays return nothing

@@ -83,7 +83,9 @@ def _sample_topic(logs: LogSet, topic: str) -> tuple[float | None, float | None]
     return rate, offset
 
 
-def inspect_logs(paths: list[Path], *, salvage: bool = False, named: dict[str, str | None] | None = None) -> InspectReport:
+def inspect_logs(
+    paths: list[Path], *, salvage: bool = False, named: dict[str, str | None] | None = None
+) -> InspectReport:
     """Describe the logs of one run and the topics ingest would read."""
     with open_logs(paths, salvage=salvage) as logs:
         infos = logs.topics()
@@ -103,8 +105,14 @@ def inspect_logs(paths: list[Path], *, salvage: bool = False, named: dict[str, s
         topics = []
         for name in sorted(infos):
             info = infos[name]
-            rate, offset = _sample_topic(logs, name) if info.decodable and info.count else (None, None)
-            topics.append(TopicReport(name, info.msgtype, info.count, rate, offset, info.decodable, info.problem))
+            rate, offset = (
+                _sample_topic(logs, name) if info.decodable and info.count else (None, None)
+            )
+            topics.append(
+                TopicReport(
+                    name, info.msgtype, info.count, rate, offset, info.decodable, info.problem
+                )
+            )
         selection = select_topics(infos, named)
         warnings = []
         for t in topics:
@@ -113,9 +121,13 @@ def inspect_logs(paths: list[Path], *, salvage: bool = False, named: dict[str, s
                 for known, what in ((18.0, "GPS-UTC"), (37.0, "TAI-UTC")):
                     if abs(abs(t.stamp_offset_s) - known) < 0.5:
                         hint = f" (about {what}, {known:.0f} s)"
-                warnings.append(f"{t.topic}: header stamps sit {t.stamp_offset_s:+.3f} s from log time{hint}")
+                warnings.append(
+                    f"{t.topic}: header stamps sit {t.stamp_offset_s:+.3f} s from log time{hint}"
+                )
             if t.stamp_offset_s is not None and abs(t.stamp_offset_s) > 1e8:
-                warnings.append(f"{t.topic}: header stamps near 1970; ingest with --time-source log")
+                warnings.append(
+                    f"{t.topic}: header stamps near 1970; ingest with --time-source log"
+                )
         if not infos:
             warnings.append("the log holds no topic")
         return InspectReport(logs_out, topics, selection.choices(), warnings)

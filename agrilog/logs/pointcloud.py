@@ -20,7 +20,9 @@ _DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: 
 
 
 @lru_cache(maxsize=64)
-def _dtype(fields: tuple[tuple[str, int, int, int], ...], point_step: int, bigendian: bool) -> np.dtype:
+def _dtype(
+    fields: tuple[tuple[str, int, int, int], ...], point_step: int, bigendian: bool
+) -> np.dtype:
     order = ">" if bigendian else "<"
     names, formats, offsets = [], [], []
     for name, offset, datatype, count in fields:
@@ -29,13 +31,17 @@ def _dtype(fields: tuple[tuple[str, int, int, int], ...], point_step: int, bigen
         base = np.dtype(order + _DATATYPES[datatype])
         size = base.itemsize * max(count, 1)
         if offset < 0 or offset + size > point_step:
-            raise MessageDecodeError(f"field {name!r} at offset {offset} does not fit point_step {point_step}")
+            raise MessageDecodeError(
+                f"field {name!r} at offset {offset} does not fit point_step {point_step}"
+            )
         if not name or name in names:
             continue  # padding fields or duplicates carry nothing we read
         names.append(name)
         formats.append(base if count <= 1 else (base, count))
         offsets.append(offset)
-    return np.dtype({"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step})
+    return np.dtype(
+        {"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step}
+    )
 
 
 def cloud_points(msg: Any) -> tuple[np.ndarray, int]:
@@ -46,14 +52,24 @@ def cloud_points(msg: Any) -> tuple[np.ndarray, int]:
 
     Raises:
         MessageDecodeError: the sizes or fields do not match the data.
+
     """
-    height, width, step, row_step = int(msg.height), int(msg.width), int(msg.point_step), int(msg.row_step)
+    height, width, step, row_step = (
+        int(msg.height),
+        int(msg.width),
+        int(msg.point_step),
+        int(msg.row_step),
+    )
     data = msg.data
     fields = tuple((f.name, int(f.offset), int(f.datatype), int(f.count)) for f in msg.fields)
     if step <= 0 or height < 0 or width < 0:
-        raise MessageDecodeError(f"point_step {step}, height {height}, width {width} describe no points")
+        raise MessageDecodeError(
+            f"point_step {step}, height {height}, width {width} describe no points"
+        )
     if row_step < width * step:
-        raise MessageDecodeError(f"row_step {row_step} is smaller than width {width} x point_step {step}")
+        raise MessageDecodeError(
+            f"row_step {row_step} is smaller than width {width} x point_step {step}"
+        )
     need = row_step * (height - 1) + width * step if height else 0
     if len(data) < need:
         raise MessageDecodeError(
@@ -66,7 +82,9 @@ def cloud_points(msg: Any) -> tuple[np.ndarray, int]:
     if height == 0 or width == 0:
         return np.zeros((0, 4), np.float32), 0
     buffer = np.frombuffer(data, np.uint8) if not isinstance(data, np.ndarray) else data
-    view = np.ndarray((height, width), dtype=dtype, buffer=buffer, strides=(row_step, step)).reshape(-1)
+    view = np.ndarray(
+        (height, width), dtype=dtype, buffer=buffer, strides=(row_step, step)
+    ).reshape(-1)
     out = np.empty((view.size, 4), np.float32)
     out[:, 0] = view["x"]
     out[:, 1] = view["y"]

@@ -115,7 +115,7 @@ class _Types:
             else:
                 types = get_types_from_msg(text, msgtype)
             self.store.register(types)
-        except Exception as err:  # noqa: BLE001 - any parse failure only disables this type
+        except Exception as err:
             if msgtype in self._fallback.types:
                 self._register_fallback()
                 return
@@ -126,10 +126,14 @@ class _Types:
         if msgtype in self._fallback.types:
             self._register_fallback()
         else:
-            self.failed.setdefault(msgtype, f"{msgtype} is not a standard type and the log has no definition")
+            self.failed.setdefault(
+                msgtype, f"{msgtype} is not a standard type and the log has no definition"
+            )
 
     def _register_fallback(self) -> None:
-        missing = {k: v for k, v in self._fallback.fielddefs.items() if k not in self.store.fielddefs}
+        missing = {
+            k: v for k, v in self._fallback.fielddefs.items() if k not in self.store.fielddefs
+        }
         self.store.register(missing)
 
     def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
@@ -169,7 +173,9 @@ class _RosbagsSource:
         for topic, conns in self._by_topic.items():
             msgtype = normalize_msgtype(conns[0].msgtype)
             problem = self._types.failed.get(msgtype, "")
-            out[topic] = TopicInfo(topic, msgtype, sum(c.msgcount for c in conns), not problem, problem)
+            out[topic] = TopicInfo(
+                topic, msgtype, sum(c.msgcount for c in conns), not problem, problem
+            )
         return out
 
     def time_range(self) -> tuple[int, int] | None:
@@ -185,14 +191,18 @@ class _RosbagsSource:
             for conn, log_time, raw in self._reader.messages(connections=conns):
                 yield conn.topic, log_time, raw
         except (Bag1Error, Bag2Error, OSError) as err:
-            raise LogReadError(self.path, f"damaged while reading messages ({_reader_message(err)})") from err
+            raise LogReadError(
+                self.path, f"damaged while reading messages ({_reader_message(err)})"
+            ) from err
 
     def deserialize(self, topic: str, raw: bytes | memoryview) -> Any:
         msgtype = normalize_msgtype(self._by_topic[topic][0].msgtype)
         try:
             return self._types.deserialize(raw, msgtype)
         except (SerdeError, KeyError, ValueError, IndexError, AssertionError) as err:
-            raise MessageDecodeError(f"{self.path}: topic {topic}: message does not decode as {msgtype} ({err})") from err
+            raise MessageDecodeError(
+                f"{self.path}: topic {topic}: message does not decode as {msgtype} ({err})"
+            ) from err
 
     def close(self) -> None:
         self._reader.close()
@@ -221,7 +231,8 @@ class _McapSource:
         except (McapError, ValueError, OSError, EOFError) as err:
             if not salvage:
                 raise LogReadError(
-                    path, f"MCAP is damaged or truncated ({err}); pass --salvage to keep what precedes the damage"
+                    path,
+                    f"MCAP is damaged or truncated ({err}); pass --salvage to keep what precedes the damage",
                 ) from err
             summary = None
             self._salvage_scan()
@@ -258,7 +269,9 @@ class _McapSource:
     def _count_by_scan(self) -> None:
         self._stream.seek(0)
         first = last = None
-        for _schema, channel, message in NonSeekingReader(self._stream).iter_messages(log_time_order=False):
+        for _schema, channel, message in NonSeekingReader(self._stream).iter_messages(
+            log_time_order=False
+        ):
             self._counts[channel.topic] = self._counts.get(channel.topic, 0) + 1
             first = message.log_time if first is None else min(first, message.log_time)
             last = message.log_time if last is None else max(last, message.log_time)
@@ -271,13 +284,15 @@ class _McapSource:
         kept: list[tuple[str, int, bytes]] = []
         reason = "end of file"
         try:
-            for schema, channel, message in NonSeekingReader(self._stream).iter_messages(log_time_order=False):
+            for schema, channel, message in NonSeekingReader(self._stream).iter_messages(
+                log_time_order=False
+            ):
                 if channel.topic not in self._channels:
                     self._register(channel.topic, channel.message_encoding, schema)
                 kept.append((channel.topic, message.log_time, message.data))
         except (McapError, ValueError, OSError, EOFError) as err:
             reason = str(err) or type(err).__name__
-        except Exception as err:  # noqa: BLE001 - a corrupt chunk can fail inside any decompressor
+        except Exception as err:
             reason = f"{type(err).__name__}: {err}"
         kept.sort(key=lambda m: m[1])
         self._scan = kept
@@ -290,7 +305,13 @@ class _McapSource:
     def topics(self) -> dict[str, TopicInfo]:
         failed = self._types.failed if hasattr(self, "_types") else {}
         return {
-            topic: TopicInfo(topic, msgtype, self._counts.get(topic, 0), msgtype not in failed, failed.get(msgtype, ""))
+            topic: TopicInfo(
+                topic,
+                msgtype,
+                self._counts.get(topic, 0),
+                msgtype not in failed,
+                failed.get(msgtype, ""),
+            )
             for topic, (msgtype, _enc) in self._channels.items()
         }
 
@@ -305,17 +326,23 @@ class _McapSource:
                     yield topic, log_time, data
             return
         try:
-            for _schema, channel, message in self._reader.iter_messages(topics=sorted(wanted), log_time_order=True):
+            for _schema, channel, message in self._reader.iter_messages(
+                topics=sorted(wanted), log_time_order=True
+            ):
                 yield channel.topic, message.log_time, message.data
         except (McapError, ValueError, OSError, EOFError) as err:
-            raise LogReadError(self.path, f"MCAP is damaged ({err}); pass --salvage to keep what precedes it") from err
+            raise LogReadError(
+                self.path, f"MCAP is damaged ({err}); pass --salvage to keep what precedes it"
+            ) from err
 
     def deserialize(self, topic: str, raw: bytes | memoryview) -> Any:
         msgtype = self._channels[topic][0]
         try:
             return self._types.deserialize(raw, msgtype)
         except (SerdeError, KeyError, ValueError, IndexError, AssertionError) as err:
-            raise MessageDecodeError(f"{self.path}: topic {topic}: message does not decode as {msgtype} ({err})") from err
+            raise MessageDecodeError(
+                f"{self.path}: topic {topic}: message does not decode as {msgtype} ({err})"
+            ) from err
 
     def close(self) -> None:
         self._stream.close()
@@ -335,7 +362,9 @@ def detect_format(path: Path) -> str:
     if path.is_dir():
         if (path / "metadata.yaml").exists():
             return "rosbag2"
-        raise LogReadError(path, "directory without metadata.yaml; pass its .mcap or .db3 files instead")
+        raise LogReadError(
+            path, "directory without metadata.yaml; pass its .mcap or .db3 files instead"
+        )
     try:
         with path.open("rb") as stream:
             head = stream.read(16)
@@ -374,9 +403,15 @@ class LogSet:
             for topic, info in source.topics().items():
                 if topic in merged:
                     old = merged[topic]
-                    info = TopicInfo(topic, old.msgtype, old.count + info.count, old.decodable and info.decodable,
-                                     old.problem or info.problem)
-                merged[topic] = info
+                    merged[topic] = TopicInfo(
+                        topic,
+                        old.msgtype,
+                        old.count + info.count,
+                        old.decodable and info.decodable,
+                        old.problem or info.problem,
+                    )
+                else:
+                    merged[topic] = info
         return merged
 
     def messages(self, topics: Iterable[str]) -> Iterator[RawMessage]:

@@ -22,7 +22,12 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "flag": ("std_msgs/msg/Bool",),
     "tf": ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"),
 }
-ROLE_OPTIONS = {"cloud": "--cloud-topic", "fix": "--fix-topic", "heading": "--heading-topic", "flag": "--flag-topic"}
+ROLE_OPTIONS = {
+    "cloud": "--cloud-topic",
+    "fix": "--fix-topic",
+    "heading": "--heading-topic",
+    "flag": "--flag-topic",
+}
 _FLAG_WORDS = ("row",)
 _HEADING_WORDS = ("heading", "attitude", "orientation", "yaw")
 
@@ -61,7 +66,9 @@ def _pick(role: str, topics: dict[str, TopicInfo], named: str | None) -> TopicCh
     if named:
         info = topics.get(named)
         if info is None:
-            raise TopicNotFoundError(f"{ROLE_OPTIONS.get(role, role)} {named}: no such topic in the log")
+            raise TopicNotFoundError(
+                f"{ROLE_OPTIONS.get(role, role)} {named}: no such topic in the log"
+            )
         if info.msgtype not in types:
             raise TopicNotFoundError(
                 f"{ROLE_OPTIONS.get(role, role)} {named}: carries {info.msgtype}, expected {' or '.join(types)}"
@@ -74,7 +81,9 @@ def _pick(role: str, topics: dict[str, TopicInfo], named: str | None) -> TopicCh
     if role == "tf":
         candidates = [t for t in candidates if t.topic.rstrip("/").endswith("tf_static")]
         if not candidates:
-            return TopicChoice(role, None, "no /tf_static: lever arms come from the options (or zero)")
+            return TopicChoice(
+                role, None, "no /tf_static: lever arms come from the options (or zero)"
+            )
     if role == "flag":
         candidates = [t for t in candidates if any(w in t.topic.lower() for w in _FLAG_WORDS)]
         if not candidates:
@@ -90,7 +99,9 @@ def _pick(role: str, topics: dict[str, TopicInfo], named: str | None) -> TopicCh
         quats = [t for t in candidates if t.msgtype == types[0]]
         candidates = worded or quats or candidates
         if not candidates:
-            return TopicChoice(role, None, "no heading topic: heading from the GNSS track (course over ground)")
+            return TopicChoice(
+                role, None, "no heading topic: heading from the GNSS track (course over ground)"
+            )
     if not candidates:
         detail = f" ({broken[0].topic}: {broken[0].problem})" if broken else ""
         return TopicChoice(role, None, f"no topic of type {' or '.join(types)}{detail}")
@@ -99,10 +110,14 @@ def _pick(role: str, topics: dict[str, TopicInfo], named: str | None) -> TopicCh
     if len(candidates) == 1:
         return TopicChoice(role, best.topic, f"the only {best.msgtype} topic")
     rest = ", ".join(t.topic for t in candidates[1:])
-    return TopicChoice(role, best.topic, f"most messages of {len(candidates)} candidates (also: {rest})")
+    return TopicChoice(
+        role, best.topic, f"most messages of {len(candidates)} candidates (also: {rest})"
+    )
 
 
-def select_topics(topics: dict[str, TopicInfo], named: dict[str, str | None] | None = None) -> TopicSelection:
+def select_topics(
+    topics: dict[str, TopicInfo], named: dict[str, str | None] | None = None
+) -> TopicSelection:
     """Pick a topic per role; named topics must exist and carry the right type."""
     named = named or {}
     choices = {role: _pick(role, topics, named.get(role)) for role in ROLE_TYPES}
@@ -114,4 +129,6 @@ def require_topics(selection: TopicSelection, log_names: str) -> None:
     """Ingest needs a cloud and a fix topic; say which is missing and what the log has."""
     for choice in (selection.cloud, selection.fix):
         if choice.topic is None:
-            raise TopicNotFoundError(f"{log_names}: {choice.reason}; ingest needs one ({ROLE_OPTIONS[choice.role]})")
+            raise TopicNotFoundError(
+                f"{log_names}: {choice.reason}; ingest needs one ({ROLE_OPTIONS[choice.role]})"
+            )

@@ -65,7 +65,9 @@ class IngestConfig:
         if self.max_pose_gap_s <= 0:
             raise ConfigError(f"--max-pose-gap {self.max_pose_gap_s}: must be positive")
         if self.roi_range_m <= 0 or self.roi_z_m[0] >= self.roi_z_m[1]:
-            raise ConfigError(f"region of interest range {self.roi_range_m}, z {self.roi_z_m} is empty")
+            raise ConfigError(
+                f"region of interest range {self.roi_range_m}, z {self.roi_z_m} is empty"
+            )
         if self.time_source not in ("header", "log"):
             raise ConfigError(f"--time-source {self.time_source!r}: expected header or log")
         if self.min_fix_status not in (-1, 0, 1, 2):
@@ -91,9 +93,13 @@ def _stamp(msg: Any) -> int:
     return int(st.sec) * 1_000_000_000 + int(st.nanosec)
 
 
-def _read_small_streams(logs: LogSet, selection: TopicSelection, config: IngestConfig) -> dict[str, Any]:
+def _read_small_streams(
+    logs: LogSet, selection: TopicSelection, config: IngestConfig
+) -> dict[str, Any]:
     """Pass 1: fixes, headings, the in-row flag and static transforms."""
-    small = [c.topic for c in (selection.fix, selection.heading, selection.flag, selection.tf) if c.topic]
+    small = [
+        c.topic for c in (selection.fix, selection.heading, selection.flag, selection.tf) if c.topic
+    ]
     fixes: list[tuple[int, Any]] = []
     headings: list[tuple[int, float]] = []
     flags: list[tuple[int, bool]] = []
@@ -123,8 +129,9 @@ def _read_small_streams(logs: LogSet, selection: TopicSelection, config: IngestC
     return {"fixes": fixes, "headings": headings, "flags": flags, "tree": tree}
 
 
-def _mounts(tree: TransformTree, config: IngestConfig, cloud_frame: str, fix_frame: str,
-            warnings: list[str]) -> tuple[RigidTransform, str, np.ndarray, str]:
+def _mounts(
+    tree: TransformTree, config: IngestConfig, cloud_frame: str, fix_frame: str, warnings: list[str]
+) -> tuple[RigidTransform, str, np.ndarray, str]:
     """LiDAR mount (base <- cloud frame) and antenna lever arm, from options or /tf_static."""
     if config.lidar_mount is not None:
         x, y, z, yaw = config.lidar_mount
@@ -176,7 +183,9 @@ def _crop(points: np.ndarray, mount: RigidTransform, config: IngestConfig) -> np
     xyz = points[:, :3] @ mount.rotation.T.astype(np.float32)
     r = config.roi_range_m
     z0, z1 = config.roi_z_m
-    keep = (np.abs(xyz[:, 0]) <= r) & (np.abs(xyz[:, 1]) <= r) & (xyz[:, 2] >= z0) & (xyz[:, 2] <= z1)
+    keep = (
+        (np.abs(xyz[:, 0]) <= r) & (np.abs(xyz[:, 1]) <= r) & (xyz[:, 2] >= z0) & (xyz[:, 2] <= z1)
+    )
     out = np.empty((int(keep.sum()), 4), np.float32)
     out[:, :3] = xyz[keep]
     out[:, 3] = points[keep, 3]
@@ -196,13 +205,20 @@ def ingest(
     config.check()
     paths = [Path(p) for p in paths]
     warnings: list[str] = []
-    with open_logs(paths, salvage=config.salvage) as logs, atomic_output_dir(out_dir, force=force) as staging:
+    with (
+        open_logs(paths, salvage=config.salvage) as logs,
+        atomic_output_dir(out_dir, force=force) as staging,
+    ):
         names = ", ".join(str(p) for p in paths)
         topics = logs.topics()
         selection = select_topics(
             topics,
-            {"cloud": config.cloud_topic, "fix": config.fix_topic, "heading": config.heading_topic,
-             "flag": config.flag_topic},
+            {
+                "cloud": config.cloud_topic,
+                "fix": config.fix_topic,
+                "heading": config.heading_topic,
+                "flag": config.flag_topic,
+            },
         )
         require_topics(selection, names)
         for source in logs.sources:
@@ -220,12 +236,23 @@ def ingest(
             PoseConfig(config.max_pose_gap_s, config.min_fix_status, config.max_fix_sigma_m),
         )
         if selection.heading.topic and not heading and not config.heading_from_track:
-            warnings.append(f"{selection.heading.topic}: no usable message; heading from the GNSS track")
+            warnings.append(
+                f"{selection.heading.topic}: no usable message; heading from the GNSS track"
+            )
         flags = _FlagLookup(streams["flags"], 2 * config.max_pose_gap_s * 1e9)
         total = topics[selection.cloud.topic].count
         frames, cloud_frame, mount_info = _ingest_clouds(
-            logs, selection, config, track, flags, streams["tree"], fixes.frame_id, staging, warnings, total,
-            progress,
+            logs,
+            selection,
+            config,
+            track=track,
+            flags=flags,
+            tree=streams["tree"],
+            fix_frame=fixes.frame_id,
+            staging=staging,
+            warnings=warnings,
+            total=total,
+            progress=progress,
         )
         frames.to_parquet(staging / FRAMES_FILE, index=False)
         counts = Counter(frames["reason"][frames["status"] == "dropped"])
@@ -236,21 +263,31 @@ def ingest(
         manifest = {
             **manifest_header("run", _config_json(config)),
             "sources": [
-                {"path": str(s.path), "format": s.format, "sha256": sha256_of(s.path), "salvaged": s.salvaged}
+                {
+                    "path": str(s.path),
+                    "format": s.format,
+                    "sha256": sha256_of(s.path),
+                    "salvaged": s.salvaged,
+                }
                 for s in logs.sources
             ],
             "topics": {c.role: {"topic": c.topic, "reason": c.reason} for c in selection.choices()},
             "crs": {"epsg": projection.epsg, "name": projection.name},
-            "frames": {"cloud_frame": cloud_frame, "base_frame": config.base_frame,
-                       "points_frame": "sensor origin, base_link axes"},
+            "frames": {
+                "cloud_frame": cloud_frame,
+                "base_frame": config.base_frame,
+                "points_frame": "sensor origin, base_link axes",
+            },
             "mounts": mount_info,
             "time": {
                 "source": config.time_source,
                 "start_ns": int(stamps.min()) if stamps.size else 0,
                 "end_ns": int(stamps.max()) if stamps.size else 0,
             },
-            "heading": {"source": track.heading_source, "topic": selection.heading.topic
-                        if track.heading_source == "topic" else None},
+            "heading": {
+                "source": track.heading_source,
+                "topic": selection.heading.topic if track.heading_source == "topic" else None,
+            },
             "flag": {"topic": selection.flag.topic, "aligned_by": "log_time"},
             "counts": {
                 "clouds_seen": len(frames),
@@ -276,6 +313,7 @@ def _ingest_clouds(
     logs: LogSet,
     selection: TopicSelection,
     config: IngestConfig,
+    *,
     track: PoseTrack,
     flags: _FlagLookup,
     tree: TransformTree,
@@ -288,7 +326,13 @@ def _ingest_clouds(
     """Pass 2: stream the clouds in batches, place, decode, crop and write them."""
     writer = CloudWriter(staging / CLOUDS_FILE)
     rows: list[dict[str, Any]] = []
-    state: dict[str, Any] = {"mount": None, "antenna": None, "cloud_frame": "", "last_stamp": None}
+    state: dict[str, Any] = {
+        "mount": None,
+        "antenna": None,
+        "cloud_frame": "",
+        "last_stamp": None,
+        "first_decode_error": "",
+    }
     batch: list[tuple[int, int, str, Any]] = []
 
     def flush() -> None:
@@ -296,7 +340,9 @@ def _ingest_clouds(
             return
         stamps = np.array([b[0] for b in batch], np.int64)
         mount = state["mount"] or RigidTransform.identity()
-        poses = track.sample(stamps, state["antenna"] if state["antenna"] is not None else np.zeros(3))
+        poses = track.sample(
+            stamps, state["antenna"] if state["antenna"] is not None else np.zeros(3)
+        )
         in_row = flags.at(stamps)
         yaw_c, yaw_s = np.cos(poses.yaw), np.sin(poses.yaw)
         t = mount.translation
@@ -310,6 +356,7 @@ def _ingest_clouds(
                     points, n_total = cloud_points(msg)
                 except MessageDecodeError as err:
                     reason = REASON_UNDECODABLE
+                    state["first_decode_error"] = state["first_decode_error"] or str(err)
                     if len(warnings) < 20:
                         warnings.append(f"{selection.cloud.topic} at {stamp / 1e9:.3f} s: {err}")
                 else:
@@ -362,11 +409,16 @@ def _ingest_clouds(
             msg, header_stamp = None, raw.log_time_ns
         if state["mount"] is None and msg is not None:
             state["cloud_frame"] = msg.header.frame_id
-            mount, lidar_src, antenna, antenna_src = _mounts(tree, config, msg.header.frame_id, fix_frame, warnings)
+            mount, lidar_src, antenna, antenna_src = _mounts(
+                tree, config, msg.header.frame_id, fix_frame, warnings
+            )
             state["mount"], state["antenna"] = mount, antenna
             mount_info = {
                 "lidar": {**mount.as_dict(), "source": lidar_src},
-                "antenna": {"translation": [round(float(v), 6) for v in antenna], "source": antenna_src},
+                "antenna": {
+                    "translation": [round(float(v), 6) for v in antenna],
+                    "source": antenna_src,
+                },
             }
         stamp = header_stamp if config.time_source == "header" else raw.log_time_ns
         if config.time_source == "header" and msg is not None:
@@ -382,4 +434,8 @@ def _ingest_clouds(
     writer.close()
     if not rows:
         raise AgrilogError(f"{selection.cloud.topic}: the topic is listed but holds no message")
+    if state["first_decode_error"] and all(r["reason"] == REASON_UNDECODABLE for r in rows):
+        raise MessageDecodeError(
+            f"{selection.cloud.topic}: none of {len(rows)} clouds decodes; first: {state['first_decode_error']}"
+        )
     return pd.DataFrame(rows), state["cloud_frame"], mount_info

@@ -25,7 +25,13 @@ REASON_NO_POSE = "no_pose"
 REASON_FIX_QUALITY = "fix_quality"
 REASON_NO_HEADING = "no_heading"
 REASON_EMPTY_ROI = "empty_roi"
-REASONS = (REASON_UNDECODABLE, REASON_NO_POSE, REASON_FIX_QUALITY, REASON_NO_HEADING, REASON_EMPTY_ROI)
+REASONS = (
+    REASON_UNDECODABLE,
+    REASON_NO_POSE,
+    REASON_FIX_QUALITY,
+    REASON_NO_HEADING,
+    REASON_EMPTY_ROI,
+)
 
 
 @dataclass(frozen=True)
@@ -48,7 +54,9 @@ class FixTrack:
         rows = sorted(rows, key=lambda r: r[0])
         msgs = [m for _, m in rows]
         cov_type = np.array([int(m.position_covariance_type) for m in msgs])
-        cov = np.array([[float(m.position_covariance[0]), float(m.position_covariance[4])] for m in msgs])
+        cov = np.array(
+            [[float(m.position_covariance[0]), float(m.position_covariance[4])] for m in msgs]
+        )
         sigma = np.where(cov_type > 0, np.sqrt(np.clip(cov.max(axis=1), 0, None)), np.nan)
         return cls(
             stamp_ns=np.array([t for t, _ in rows], np.int64),
@@ -62,7 +70,12 @@ class FixTrack:
 
     def finite(self) -> np.ndarray:
         """Fixes with a real position."""
-        return np.isfinite(self.lat) & np.isfinite(self.lon) & (np.abs(self.lat) <= 90) & (self.status > NO_FIX)
+        return (
+            np.isfinite(self.lat)
+            & np.isfinite(self.lon)
+            & (np.abs(self.lat) <= 90)
+            & (self.status > NO_FIX)
+        )
 
     def usable(self, min_status: int, max_sigma: float) -> np.ndarray:
         """Fixes good enough to place a cloud: status and, where known, the covariance."""
@@ -73,7 +86,9 @@ class FixTrack:
         """The UTM zone of the first fix with a position."""
         ok = np.flatnonzero(self.finite())
         if ok.size == 0:
-            raise TopicNotFoundError(f"{topic}: {self.stamp_ns.size} NavSatFix messages but not a single fix")
+            raise TopicNotFoundError(
+                f"{topic}: {self.stamp_ns.size} NavSatFix messages but not a single fix"
+            )
         return utm_projection(float(self.lat[ok[0]]), float(self.lon[ok[0]]))
 
 
@@ -124,7 +139,9 @@ class PoseSamples:
     reason: np.ndarray
 
 
-def _bracket(times: np.ndarray, at: np.ndarray, max_gap_ns: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def _bracket(
+    times: np.ndarray, at: np.ndarray, max_gap_ns: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Indices of the samples before/after each stamp, and whether interpolation is allowed."""
     if times.size == 0:
         zeros = np.zeros(at.size, np.int64)
@@ -139,7 +156,9 @@ def _bracket(times: np.ndarray, at: np.ndarray, max_gap_ns: float) -> tuple[np.n
     return lo, hi, ok
 
 
-def _lerp(values: np.ndarray, times: np.ndarray, lo: np.ndarray, hi: np.ndarray, at: np.ndarray) -> np.ndarray:
+def _lerp(
+    values: np.ndarray, times: np.ndarray, lo: np.ndarray, hi: np.ndarray, at: np.ndarray
+) -> np.ndarray:
     span = (times[hi] - times[lo]).astype(float)
     w = np.where(span > 0, (at - times[lo]) / np.where(span > 0, span, 1.0), 0.0)
     return values[lo] * (1 - w) + values[hi] * w
@@ -187,7 +206,9 @@ class PoseTrack:
             return self._t[:0], self._x[:0]
         half = int(half_window_s * 1e9)
         before = np.clip(np.searchsorted(self._t, self._t - half), 0, self._t.size - 1)
-        after = np.clip(np.searchsorted(self._t, self._t + half, side="right") - 1, 0, self._t.size - 1)
+        after = np.clip(
+            np.searchsorted(self._t, self._t + half, side="right") - 1, 0, self._t.size - 1
+        )
         dx, dy = self._x[after] - self._x[before], self._y[after] - self._y[before]
         dt = (self._t[after] - self._t[before]) / 1e9
         moving = (dt > 0) & (np.hypot(dx, dy) > 0.1 * np.maximum(dt, 1e-3))  # faster than 0.1 m/s
@@ -202,14 +223,20 @@ class PoseTrack:
         lo, hi, ok = _bracket(self._t, at, gap)
         ylo, yhi, yok = _bracket(self._yaw_t, at, gap)
         alo, ahi, _ = _bracket(self._all_t, at, gap)
-        nearest_any = np.where(np.abs(at - self._all_t[alo]) <= np.abs(self._all_t[ahi] - at), alo, ahi)
+        nearest_any = np.where(
+            np.abs(at - self._all_t[alo]) <= np.abs(self._all_t[ahi] - at), alo, ahi
+        )
         dt_any = np.abs(at - self._all_t[nearest_any]) / 1e9
 
         if self._t.size:
             ax, ay, az = (_lerp(v, self._t, lo, hi, at) for v in (self._x, self._y, self._z))
         else:
             ax = ay = az = np.full(at.size, np.nan)
-        yaw = _lerp(self._yaw, self._yaw_t, ylo, yhi, at) if self._yaw_t.size else np.full(at.size, np.nan)
+        yaw = (
+            _lerp(self._yaw, self._yaw_t, ylo, yhi, at)
+            if self._yaw_t.size
+            else np.full(at.size, np.nan)
+        )
         c, s = np.cos(yaw), np.sin(yaw)
         lx, ly, lz = antenna_lever
         x, y, z = ax - (c * lx - s * ly), ay - (s * lx + c * ly), az - lz

@@ -60,7 +60,13 @@ class CloudWriter:
         pts = np.concatenate([p for _, p in self._pending])
         self._pending = []
         table = pa.table(
-            [pa.array(frames), pa.array(pts[:, 0]), pa.array(pts[:, 1]), pa.array(pts[:, 2]), pa.array(pts[:, 3])],
+            [
+                pa.array(frames),
+                pa.array(pts[:, 0]),
+                pa.array(pts[:, 1]),
+                pa.array(pts[:, 2]),
+                pa.array(pts[:, 3]),
+            ],
             schema=CLOUD_SCHEMA,
         )
         self._writer.write_table(table)
@@ -96,7 +102,9 @@ class Run:
         for group in range(parquet.num_row_groups):
             table = parquet.read_row_group(group)
             frames = table.column("frame").to_numpy()
-            pts = np.column_stack([table.column(c).to_numpy() for c in ("x", "y", "z", "intensity")])
+            pts = np.column_stack(
+                [table.column(c).to_numpy() for c in ("x", "y", "z", "intensity")]
+            )
             if frames.size == 0:
                 continue
             cuts = np.flatnonzero(np.diff(frames)) + 1

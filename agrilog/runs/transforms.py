@@ -29,8 +29,10 @@ class RigidTransform:
         return cls(Rotation.from_euler("z", yaw).as_matrix(), np.asarray(xyz, float))
 
     def compose(self, child: RigidTransform) -> RigidTransform:
-        """self ∘ child: maps the child's child frame into self's parent frame."""
-        return RigidTransform(self.rotation @ child.rotation, self.rotation @ child.translation + self.translation)
+        """Self ∘ child: maps the child's child frame into self's parent frame."""
+        return RigidTransform(
+            self.rotation @ child.rotation, self.rotation @ child.translation + self.translation
+        )
 
     def inverse(self) -> RigidTransform:
         """The transform the other way round."""
@@ -41,7 +43,9 @@ class RigidTransform:
         """JSON form: translation and quaternion (x, y, z, w)."""
         return {
             "translation": [round(float(v), 6) for v in self.translation],
-            "rotation_xyzw": [round(float(v), 9) for v in Rotation.from_matrix(self.rotation).as_quat()],
+            "rotation_xyzw": [
+                round(float(v), 9) for v in Rotation.from_matrix(self.rotation).as_quat()
+            ],
         }
 
 
@@ -61,7 +65,9 @@ class TransformTree:
                 continue
             self._parent[_clean(ts.child_frame_id)] = (
                 _clean(ts.header.frame_id),
-                RigidTransform(Rotation.from_quat(quat).as_matrix(), np.array([t.x, t.y, t.z], float)),
+                RigidTransform(
+                    Rotation.from_quat(quat).as_matrix(), np.array([t.x, t.y, t.z], float)
+                ),
             )
 
     @property

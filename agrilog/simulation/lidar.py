@@ -66,7 +66,9 @@ class Scan:
     directions: np.ndarray  # (beams, columns, 3) in the sensor frame
 
 
-def _exp_depth(rng: np.random.Generator, density: float | np.ndarray, shape: tuple[int, ...]) -> np.ndarray:
+def _exp_depth(
+    rng: np.random.Generator, density: float | np.ndarray, shape: tuple[int, ...]
+) -> np.ndarray:
     return rng.exponential(1.0, size=shape) / density
 
 
@@ -103,13 +105,16 @@ def cast(
     origin: np.ndarray,
     yaw: float,
     rng: np.random.Generator,
+    *,
     directions: np.ndarray | None = None,
 ) -> Scan:
     """Cast one revolution from `origin` (field frame u, v, z) with the sensor's x at `yaw`."""
     local = model.directions() if directions is None else directions
     c, s = np.cos(yaw), np.sin(yaw)
     flat = local.reshape(-1, 3)
-    d = np.column_stack([c * flat[:, 0] - s * flat[:, 1], s * flat[:, 0] + c * flat[:, 1], flat[:, 2]])
+    d = np.column_stack(
+        [c * flat[:, 0] - s * flat[:, 1], s * flat[:, 0] + c * flat[:, 1], flat[:, 2]]
+    )
     ou, ov, oz = (float(x) for x in origin)
     n = d.shape[0]
     best = np.full(n, np.inf)

@@ -24,7 +24,10 @@ LOG_FORMATS: tuple[str, ...] = ("mcap", "mcap-ros1", "ros1", "rosbag2")
 
 def log_path(out_dir: Path, fmt: LogFormat) -> Path:
     """Where `agrilog simulate` puts the log of a given format inside its output directory."""
-    return out_dir / {"mcap": "run.mcap", "mcap-ros1": "run.mcap", "ros1": "run.bag", "rosbag2": "run"}[fmt]
+    return (
+        out_dir
+        / {"mcap": "run.mcap", "mcap-ros1": "run.mcap", "ros1": "run.bag", "rosbag2": "run"}[fmt]
+    )
 
 
 def ros_version_of(fmt: LogFormat) -> int:
@@ -48,7 +51,9 @@ class LogWriter(Protocol):
 class _Mcap:
     def __init__(self, path: Path, factory: MessageFactory) -> None:
         self._stream = path.open("wb")
-        self._writer = McapWriter(self._stream, chunk_size=4 << 20, compression=CompressionType.ZSTD)
+        self._writer = McapWriter(
+            self._stream, chunk_size=4 << 20, compression=CompressionType.ZSTD
+        )
         ros1 = factory.ros_version == 1
         self._writer.start(profile="ros1" if ros1 else "ros2", library=f"agrilog {__version__}")
         self._factory = factory
@@ -66,13 +71,18 @@ class _Mcap:
                 data=self._factory.msgdef(msgtype).encode(),
             )
         self._channels[topic] = self._writer.register_channel(
-            topic=topic, message_encoding="ros1" if ros1 else "cdr", schema_id=self._schemas[msgtype]
+            topic=topic,
+            message_encoding="ros1" if ros1 else "cdr",
+            schema_id=self._schemas[msgtype],
         )
 
     def write(self, topic: str, log_time_ns: int, payload: bytes | memoryview) -> None:
         self._sequence += 1
         self._writer.add_message(
-            self._channels[topic], log_time=log_time_ns, data=bytes(payload), publish_time=log_time_ns,
+            self._channels[topic],
+            log_time=log_time_ns,
+            data=bytes(payload),
+            publish_time=log_time_ns,
             sequence=self._sequence,
         )
 
@@ -91,7 +101,10 @@ class _Bag1:
 
     def add_topic(self, topic: str, msgtype: str) -> None:
         self._connections[topic] = self._writer.add_connection(
-            topic, msgtype, typestore=self._factory.typestore, latching=1 if topic == "/tf_static" else None
+            topic,
+            msgtype,
+            typestore=self._factory.typestore,
+            latching=1 if topic == "/tf_static" else None,
         )
 
     def write(self, topic: str, log_time_ns: int, payload: bytes | memoryview) -> None:
@@ -110,7 +123,9 @@ class _Bag2:
         self._connections: dict[str, object] = {}
 
     def add_topic(self, topic: str, msgtype: str) -> None:
-        self._connections[topic] = self._writer.add_connection(topic, msgtype, typestore=self._factory.typestore)
+        self._connections[topic] = self._writer.add_connection(
+            topic, msgtype, typestore=self._factory.typestore
+        )
 
     def write(self, topic: str, log_time_ns: int, payload: bytes | memoryview) -> None:
         self._writer.write(self._connections[topic], log_time_ns, payload)
@@ -119,7 +134,9 @@ class _Bag2:
         self._writer.close()
 
 
-def open_log_writer(path: Path, fmt: LogFormat, factory: MessageFactory, storage: str = "sqlite3") -> LogWriter:
+def open_log_writer(
+    path: Path, fmt: LogFormat, factory: MessageFactory, storage: str = "sqlite3"
+) -> LogWriter:
     """Open the writer of a format; the caller closes it."""
     if fmt in ("mcap", "mcap-ros1"):
         return _Mcap(path, factory)

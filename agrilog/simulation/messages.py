@@ -35,7 +35,12 @@ OUSTER_FIELDS = (
     ("range", 32, UINT32),
 )
 OUSTER_POINT_STEP = 48
-COMPACT_FIELDS = (("x", 0, FLOAT32), ("y", 4, FLOAT32), ("z", 8, FLOAT32), ("intensity", 12, FLOAT32))
+COMPACT_FIELDS = (
+    ("x", 0, FLOAT32),
+    ("y", 4, FLOAT32),
+    ("z", 8, FLOAT32),
+    ("intensity", 12, FLOAT32),
+)
 COMPACT_POINT_STEP = 16
 _NUMPY_OF = {FLOAT32: "<f4", UINT16: "<u2", UINT32: "<u4"}
 
@@ -43,7 +48,9 @@ _NUMPY_OF = {FLOAT32: "<f4", UINT16: "<u2", UINT32: "<u4"}
 def point_dtype(layout: str) -> np.dtype:
     """The numpy structured dtype of a point layout ('ouster' or 'compact')."""
     fields, step = (
-        (OUSTER_FIELDS, OUSTER_POINT_STEP) if layout == "ouster" else (COMPACT_FIELDS, COMPACT_POINT_STEP)
+        (OUSTER_FIELDS, OUSTER_POINT_STEP)
+        if layout == "ouster"
+        else (COMPACT_FIELDS, COMPACT_POINT_STEP)
     )
     return np.dtype(
         {
@@ -67,7 +74,9 @@ class MessageFactory:
         """The factory of ROS 1 (Noetic) or ROS 2 (Humble) message classes."""
         store = get_typestore(Stores.ROS1_NOETIC if ros_version == 1 else Stores.ROS2_HUMBLE)
         if TF_TYPE not in store.types:  # the Noetic store ships without tf2_msgs
-            store.register(get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF_TYPE))
+            store.register(
+                get_types_from_msg("geometry_msgs/TransformStamped[] transforms", TF_TYPE)
+            )
         return cls(store, ros_version)
 
     def _t(self, name: str) -> Any:
@@ -75,12 +84,23 @@ class MessageFactory:
 
     def header(self, stamp_ns: int, frame_id: str, seq: int = 0) -> Any:
         """A std_msgs/Header."""
-        stamp = self._t("builtin_interfaces/msg/Time")(sec=int(stamp_ns // 10**9), nanosec=int(stamp_ns % 10**9))
+        stamp = self._t("builtin_interfaces/msg/Time")(
+            sec=int(stamp_ns // 10**9), nanosec=int(stamp_ns % 10**9)
+        )
         if self.ros_version == 1:
             return self._t("std_msgs/msg/Header")(seq=seq, stamp=stamp, frame_id=frame_id)
         return self._t("std_msgs/msg/Header")(stamp=stamp, frame_id=frame_id)
 
-    def cloud(self, stamp_ns: int, frame_id: str, points: np.ndarray, height: int, width: int, seq: int = 0) -> Any:
+    def cloud(
+        self,
+        stamp_ns: int,
+        frame_id: str,
+        points: np.ndarray,
+        height: int,
+        width: int,
+        *,
+        seq: int = 0,
+    ) -> Any:
         """A PointCloud2 from a structured array (its dtype defines the fields)."""
         field_cls = self._t("sensor_msgs/msg/PointField")
         codes = {np.dtype("<f4"): FLOAT32, np.dtype("<u2"): UINT16, np.dtype("<u4"): UINT32}
@@ -108,6 +128,7 @@ class MessageFactory:
         lat: float,
         lon: float,
         alt: float,
+        *,
         status: int,
         sigma_h: float,
         sigma_v: float,
@@ -129,7 +150,9 @@ class MessageFactory:
 
     def quaternion(self, yaw: float) -> Any:
         """A geometry_msgs/Quaternion of a rotation about z."""
-        return self._t("geometry_msgs/msg/Quaternion")(x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2)))
+        return self._t("geometry_msgs/msg/Quaternion")(
+            x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2))
+        )
 
     def imu(self, stamp_ns: int, frame_id: str, yaw: float, yaw_sigma: float, seq: int = 0) -> Any:
         """An Imu carrying only an orientation (ENU yaw), as dual-antenna GNSS drivers publish."""
@@ -153,7 +176,9 @@ class MessageFactory:
         """A std_msgs/Bool."""
         return self._t(BOOL_TYPE)(data=bool(value))
 
-    def tf_static(self, stamp_ns: int, links: list[tuple[str, str, tuple[float, float, float], float]]) -> Any:
+    def tf_static(
+        self, stamp_ns: int, links: list[tuple[str, str, tuple[float, float, float], float]]
+    ) -> Any:
         """A TFMessage of (parent, child, translation, yaw) static transforms."""
         stamped = self._t("geometry_msgs/msg/TransformStamped")
         transform = self._t("geometry_msgs/msg/Transform")
@@ -163,7 +188,9 @@ class MessageFactory:
                 stamped(
                     header=self.header(stamp_ns, parent),
                     child_frame_id=child,
-                    transform=transform(translation=vec(x=t[0], y=t[1], z=t[2]), rotation=self.quaternion(yaw)),
+                    transform=transform(
+                        translation=vec(x=t[0], y=t[1], z=t[2]), rotation=self.quaternion(yaw)
+                    ),
                 )
                 for parent, child, t, yaw in links
             ]

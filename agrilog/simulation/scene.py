@@ -187,22 +187,48 @@ def make_vineyard(
             row = vine_row_at[round(float(v), 6)]
             u0, u1 = row.u_start, row.u_end
         else:
-            left, right = vine_row_at[round(v - spacing / 2, 6)], vine_row_at[round(v + spacing / 2, 6)]
+            left, right = (
+                vine_row_at[round(v - spacing / 2, 6)],
+                vine_row_at[round(v + spacing / 2, 6)],
+            )
             u0, u1 = max(left.u_start, right.u_start), min(left.u_end, right.u_end)
-        worked.append(WorkedRow(row_id=f"r{k + 1:02d}", v=float(v), u_start=u0, u_end=u1, role="train"))
+        worked.append(
+            WorkedRow(row_id=f"r{k + 1:02d}", v=float(v), u_start=u0, u_end=u1, role="train")
+        )
     worked = _assign_roles(worked)
 
     v_lo, v_hi = float(vine_vs[0]), float(vine_vs[-1])
     far = length + HEADLAND_WIDTH_M
     boxes = [
         # a farm building beyond the far headland, and a parked vehicle in the near one
-        Box(far + rng.uniform(4, 8), rng.uniform(v_lo, v_hi), 4.0, 6.0, 4.5, rng.uniform(-0.2, 0.2), 90.0),
-        Box(-HEADLAND_WIDTH_M - rng.uniform(2, 4), rng.uniform(v_lo, v_hi), 2.2, 0.9, 1.8, rng.uniform(-0.3, 0.3), 120.0),
+        Box(
+            far + rng.uniform(4, 8),
+            rng.uniform(v_lo, v_hi),
+            4.0,
+            6.0,
+            4.5,
+            rng.uniform(-0.2, 0.2),
+            90.0,
+        ),
+        Box(
+            -HEADLAND_WIDTH_M - rng.uniform(2, 4),
+            rng.uniform(v_lo, v_hi),
+            2.2,
+            0.9,
+            1.8,
+            rng.uniform(-0.3, 0.3),
+            120.0,
+        ),
     ]
     trees = [
         Tree(u, v, rng.uniform(0.15, 0.3), rng.uniform(3.0, 5.0), rng.uniform(1.8, 3.0))
         for u, v in zip(
-            np.concatenate([rng.uniform(far + 2, far + 12, 3), rng.uniform(-HEADLAND_WIDTH_M - 12, -HEADLAND_WIDTH_M - 3, 3)]),
+            np.concatenate(
+                [
+                    rng.uniform(far + 2, far + 12, 3),
+                    rng.uniform(-HEADLAND_WIDTH_M - 12, -HEADLAND_WIDTH_M - 3, 3),
+                ]
+            ),
             rng.uniform(v_lo - 5, v_hi + 5, 6),
             strict=True,
         )
@@ -244,5 +270,6 @@ def _assign_roles(rows: list[WorkedRow]) -> list[WorkedRow]:
     elif len(rows) == 2:
         roles[-1] = "test"
     return [
-        WorkedRow(r.row_id, r.v, r.u_start, r.u_end, role) for r, role in zip(rows, roles, strict=True)
+        WorkedRow(r.row_id, r.v, r.u_start, r.u_end, role)
+        for r, role in zip(rows, roles, strict=True)
     ]

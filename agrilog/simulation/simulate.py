@@ -22,7 +22,13 @@ from agrilog.errors import ConfigError
 from agrilog.geo.projection import Projection, utm_projection
 from agrilog.manifest import atomic_output_dir
 from agrilog.simulation.lidar import LidarModel, cast
-from agrilog.simulation.logwriter import LOG_FORMATS, LogFormat, log_path, open_log_writer, ros_version_of
+from agrilog.simulation.logwriter import (
+    LOG_FORMATS,
+    LogFormat,
+    log_path,
+    open_log_writer,
+    ros_version_of,
+)
 from agrilog.simulation.messages import (
     BOOL_TYPE,
     CLOUD_TYPE,
@@ -33,7 +39,14 @@ from agrilog.simulation.messages import (
     point_dtype,
 )
 from agrilog.simulation.scene import Vineyard, VineyardKind, make_vineyard
-from agrilog.simulation.trajectory import SEG_APPROACH, SEG_EXIT, SEG_ROW, SEG_TURN, Trajectory, plan_trajectory
+from agrilog.simulation.trajectory import (
+    SEG_APPROACH,
+    SEG_EXIT,
+    SEG_ROW,
+    SEG_TURN,
+    Trajectory,
+    plan_trajectory,
+)
 
 CHAMPAGNE = (49.0608, 3.9408)  # a vineyard slope above Hautvillers, Marne
 OS_LIDAR_Z = 0.03618  # os_sensor -> os_lidar offset of an OS1 (ouster-sdk metadata)
@@ -97,7 +110,9 @@ class SimulationConfig:
             raise ConfigError(f"--rows {self.rows}: at least one row is needed")
         lo, hi = self.row_length
         if not 12.0 <= lo <= hi:
-            raise ConfigError(f"--row-length {lo}-{hi}: rows must be at least 12 m long (two 5 m shifts)")
+            raise ConfigError(
+                f"--row-length {lo}-{hi}: rows must be at least 12 m long (two 5 m shifts)"
+            )
         if self.gnss_outages < 0:
             raise ConfigError(f"--gnss-outages {self.gnss_outages}: must be 0 or more")
 
@@ -119,13 +134,16 @@ def _rotate(yaw: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray
     return np.cos(yaw) * x - np.sin(yaw) * y, np.sin(yaw) * x + np.cos(yaw) * y
 
 
-def _outages(rng: np.random.Generator, count: int, duration: float) -> list[tuple[float, float, int]]:
+def _outages(
+    rng: np.random.Generator, count: int, duration: float
+) -> list[tuple[float, float, int]]:
     """(start, end, status) episodes: RTK float (status 0) or no fix (status -1)."""
     if count == 0:
         return []
     starts = np.sort(rng.uniform(10.0, max(duration - 15.0, 11.0), count))
     return [
-        (float(s), float(s + rng.uniform(4.0, 8.0)), 0 if k % 2 == 0 else -1) for k, s in enumerate(starts)
+        (float(s), float(s + rng.uniform(4.0, 8.0)), 0 if k % 2 == 0 else -1)
+        for k, s in enumerate(starts)
     ]
 
 
@@ -137,34 +155,59 @@ def _field_geojson(vineyard: Vineyard, projection: Projection) -> dict:
         features.append(
             {
                 "type": "Feature",
-                "properties": {"id": row.row_id, "role": row.role, "spacing_m": round(vineyard.spacing, 3)},
+                "properties": {
+                    "id": row.row_id,
+                    "role": row.role,
+                    "spacing_m": round(vineyard.spacing, 3),
+                },
                 "geometry": {
                     "type": "LineString",
-                    "coordinates": [[round(float(a), 9), round(float(b), 9)] for a, b in zip(lon, lat, strict=True)],
+                    "coordinates": [
+                        [round(float(a), 9), round(float(b), 9)]
+                        for a, b in zip(lon, lat, strict=True)
+                    ],
                 },
             }
         )
-    return {"type": "FeatureCollection", "name": f"simulated {vineyard.kind} vineyard", "features": features}
+    return {
+        "type": "FeatureCollection",
+        "name": f"simulated {vineyard.kind} vineyard",
+        "features": features,
+    }
 
 
 class _Clock:
     """Sensor stamps in ns: a rate, a phase, a little jitter, and a delivery latency."""
 
-    def __init__(self, rng: np.random.Generator, rate: float, phase: float, duration: float, latency: float) -> None:
+    def __init__(
+        self, rng: np.random.Generator, rate: float, phase: float, duration: float, latency: float
+    ) -> None:
         n = int((duration - phase) * rate)
         self.t = phase + np.arange(max(n, 0)) / rate + rng.normal(0, 2e-4, max(n, 0))
         self.latency = latency + np.abs(rng.normal(0, latency / 5, self.t.size))
 
 
-def simulate(config: SimulationConfig, out_dir: Path, *, force: bool = False, progress: ProgressFn | None = None) -> SimulationResult:
+def simulate(
+    config: SimulationConfig,
+    out_dir: Path,
+    *,
+    force: bool = False,
+    progress: ProgressFn | None = None,
+) -> SimulationResult:
     """Simulate the run described by `config` and write it into `out_dir` (atomically)."""
     config.check()
     rng = np.random.default_rng(config.seed)
     projection = utm_projection(*config.origin)
     ox, oy = projection.to_xy(np.array(config.origin[1]), np.array(config.origin[0]))
-    vineyard = make_vineyard(config.vineyard, config.rows, config.row_length, rng, (float(ox), float(oy)))
+    vineyard = make_vineyard(
+        config.vineyard, config.rows, config.row_length, rng, (float(ox), float(oy))
+    )
     trajectory = plan_trajectory(vineyard, rng)
-    duration = trajectory.duration if config.max_duration_s is None else min(trajectory.duration, config.max_duration_s)
+    duration = (
+        trajectory.duration
+        if config.max_duration_s is None
+        else min(trajectory.duration, config.max_duration_s)
+    )
     lidar_lever, antenna_lever = config.resolved_levers()
     factory = MessageFactory.for_ros(ros_version_of(config.format))
 
@@ -172,11 +215,24 @@ def simulate(config: SimulationConfig, out_dir: Path, *, force: bool = False, pr
         log = log_path(staging, config.format)
         writer = open_log_writer(log, config.format, factory, config.storage)
         try:
-            truth = _write_log(config, vineyard, trajectory, projection, duration, lidar_lever, antenna_lever,
-                               factory, writer, rng, progress)
+            truth = _write_log(
+                config,
+                vineyard,
+                trajectory=trajectory,
+                projection=projection,
+                duration=duration,
+                lidar_lever=lidar_lever,
+                antenna_lever=antenna_lever,
+                factory=factory,
+                writer=writer,
+                rng=rng,
+                progress=progress,
+            )
         finally:
             writer.close()
-        (staging / "field.geojson").write_text(json.dumps(_field_geojson(vineyard, projection), indent=1) + "\n")
+        (staging / "field.geojson").write_text(
+            json.dumps(_field_geojson(vineyard, projection), indent=1) + "\n"
+        )
         truth.to_parquet(staging / "truth.parquet", index=False)
         description = {
             "agrilog_version": __version__,
@@ -204,6 +260,7 @@ def simulate(config: SimulationConfig, out_dir: Path, *, force: bool = False, pr
 def _write_log(
     config: SimulationConfig,
     vineyard: Vineyard,
+    *,
     trajectory: Trajectory,
     projection: Projection,
     duration: float,
@@ -215,7 +272,7 @@ def _write_log(
     progress: ProgressFn | None,
 ) -> pd.DataFrame:
     t0 = config.start_time_ns
-    ns = lambda seconds: int(round(seconds * 1e9)) + t0  # noqa: E731
+    ns = lambda seconds: round(seconds * 1e9) + t0  # noqa: E731
     for topic, msgtype in TOPICS.values():
         writer.add_topic(topic, msgtype)
 
@@ -226,16 +283,31 @@ def _write_log(
     # Every message is written in log-time order, as a recorder would.
     events = sorted(
         [(0, "tf", 0)]
-        + [(ns(t + lat), "cloud", i) for i, (t, lat) in enumerate(zip(lidar.t, lidar.latency, strict=True))]
-        + [(ns(t + lat), "fix", i) for i, (t, lat) in enumerate(zip(gnss.t, gnss.latency, strict=True))]
-        + [(ns(t + lat), "flag", i) for i, (t, lat) in enumerate(zip(gnss.t, gnss.latency, strict=True))]
-        + [(ns(t + lat), "heading", i) for i, (t, lat) in enumerate(zip(heading.t, heading.latency, strict=True))]
+        + [
+            (ns(t + lat), "cloud", i)
+            for i, (t, lat) in enumerate(zip(lidar.t, lidar.latency, strict=True))
+        ]
+        + [
+            (ns(t + lat), "fix", i)
+            for i, (t, lat) in enumerate(zip(gnss.t, gnss.latency, strict=True))
+        ]
+        + [
+            (ns(t + lat), "flag", i)
+            for i, (t, lat) in enumerate(zip(gnss.t, gnss.latency, strict=True))
+        ]
+        + [
+            (ns(t + lat), "heading", i)
+            for i, (t, lat) in enumerate(zip(heading.t, heading.latency, strict=True))
+        ]
     )
     model = LidarModel(columns=config.columns)
     directions = model.directions()
     dtype = point_dtype(config.layout)
     ring = np.repeat(np.arange(model.beams, dtype=np.uint16), model.columns)
-    col_time = np.tile((np.arange(model.columns) * (1e9 / config.lidar_rate_hz / model.columns)).astype(np.uint32), model.beams)
+    col_time = np.tile(
+        (np.arange(model.columns) * (1e9 / config.lidar_rate_hz / model.columns)).astype(np.uint32),
+        model.beams,
+    )
     rows_by_index = {k: r.row_id for k, r in enumerate(vineyard.worked_rows)}
     truth: list[dict] = []
 
@@ -249,7 +321,6 @@ def _write_log(
     gnss_pose = grid_pose(gnss.t)
     ax, ay = _rotate(gnss_pose["grid_yaw"], antenna_lever[0], antenna_lever[1])
     ant_x, ant_y = gnss_pose["x"] + ax, gnss_pose["y"] + ay
-    ant_lon, ant_lat = projection.to_lonlat(ant_x, ant_y)
     base_alt = 160.0
     heading_pose = grid_pose(heading.t)
     hx, hy = heading_pose["x"], heading_pose["y"]
@@ -265,7 +336,9 @@ def _write_log(
                 ("os_sensor", "os_lidar", (0.0, 0.0, OS_LIDAR_Z), np.pi),
                 ("base_link", "gnss_link", antenna_lever, 0.0),
             ]
-            writer.write(TOPICS["tf"][0], t0, factory.serialize(factory.tf_static(t0, links), TF_TYPE))
+            writer.write(
+                TOPICS["tf"][0], t0, factory.serialize(factory.tf_static(t0, links), TF_TYPE)
+            )
         elif kind == "fix":
             status, sigma_h, sigma_v = 2, RTK_SIGMA_H, RTK_SIGMA_V
             east, north = ant_x[i] + rng.normal(0, sigma_h), ant_y[i] + rng.normal(0, sigma_h)
@@ -274,16 +347,33 @@ def _write_log(
                     status = episode
                     if episode == 0:
                         sigma_h, sigma_v = 0.3, 0.6
-                        east, north = east + 0.3 * float_walk[i, 0] / 0.1, north + 0.3 * float_walk[i, 1] / 0.1
+                        east, north = (
+                            east + 0.3 * float_walk[i, 0] / 0.1,
+                            north + 0.3 * float_walk[i, 1] / 0.1,
+                        )
                     else:
                         sigma_h, sigma_v = 5.0, 10.0
                         east, north = east + rng.normal(0, 3.0), north + rng.normal(0, 3.0)
             lon, lat = projection.to_lonlat(np.array(east), np.array(north))
             alt = base_alt + gnss_pose["ground"][i] + antenna_lever[2] + rng.normal(0, sigma_v)
-            msg = factory.fix(ns(gnss.t[i]), "gnss_link", float(lat), float(lon), float(alt), status, sigma_h, sigma_v, seq=i)
+            msg = factory.fix(
+                ns(gnss.t[i]),
+                "gnss_link",
+                float(lat),
+                float(lon),
+                float(alt),
+                status=status,
+                sigma_h=sigma_h,
+                sigma_v=sigma_v,
+                seq=i,
+            )
             writer.write(TOPICS["fix"][0], log_time, factory.serialize(msg, FIX_TYPE))
         elif kind == "flag":
-            writer.write(TOPICS["flag"][0], log_time, factory.serialize(factory.flag(gnss_pose["in_row"][i]), BOOL_TYPE))
+            writer.write(
+                TOPICS["flag"][0],
+                log_time,
+                factory.serialize(factory.flag(gnss_pose["in_row"][i]), BOOL_TYPE),
+            )
         elif kind == "heading":
             yaw = float(enu_yaw[i] + rng.normal(0, HEADING_SIGMA))
             yaw = float(np.angle(np.exp(1j * yaw)))
@@ -294,10 +384,14 @@ def _write_log(
             field_yaw = float(pose["yaw"][0])
             lu, lv = _rotate(np.array(field_yaw), lidar_lever[0], lidar_lever[1])
             base_z = float(pose["ground"][0])
-            origin = np.array([pose["u"][0] + lu, pose["v"][0] + lv, base_z + lidar_lever[2] + OS_LIDAR_Z])
-            scan = cast(vineyard, model, origin, field_yaw, rng, directions)
+            origin = np.array(
+                [pose["u"][0] + lu, pose["v"][0] + lv, base_z + lidar_lever[2] + OS_LIDAR_Z]
+            )
+            scan = cast(vineyard, model, origin, field_yaw, rng, directions=directions)
             points = _cloud_points(scan, dtype, config.layout, ring, col_time)
-            msg = factory.cloud(ns(lidar.t[i]), "os_lidar", points, model.beams, model.columns, seq=i)
+            msg = factory.cloud(
+                ns(lidar.t[i]), "os_lidar", points, model.beams, model.columns, seq=i
+            )
             writer.write(TOPICS["cloud"][0], log_time, factory.serialize(msg, CLOUD_TYPE))
             gx, gy = _rotate(pose["grid_yaw"], lidar_lever[0], lidar_lever[1])
             segment = int(pose["segment"][0])
@@ -326,7 +420,9 @@ def _write_log(
     return pd.DataFrame(truth)
 
 
-def _cloud_points(scan, dtype: np.dtype, layout: str, ring: np.ndarray, col_time: np.ndarray) -> np.ndarray:
+def _cloud_points(
+    scan, dtype: np.dtype, layout: str, ring: np.ndarray, col_time: np.ndarray
+) -> np.ndarray:
     """The organized cloud in the os_lidar frame (rotated 180 degrees about z from os_sensor)."""
     r = scan.ranges.ravel()
     d = scan.directions.reshape(-1, 3)

@@ -88,8 +88,11 @@ def _u_turn(p0: np.ndarray, p1: np.ndarray, direction: float) -> np.ndarray:
         big1 = np.arctan2(c2[1] - c[1], c2[0] - c[0])
         t2 = np.arctan2(c[1] - c2[1], c[0] - c2[0])
         local = np.concatenate(
-            [_arc(c1, r, np.pi / 2, t1), _arc(c, r, big0, big1 + (2 * np.pi if big1 < big0 else 0.0)),
-             _arc(c2, r, t2, -np.pi / 2)]
+            [
+                _arc(c1, r, np.pi / 2, t1),
+                _arc(c, r, big0, big1 + (2 * np.pi if big1 < big0 else 0.0)),
+                _arc(c2, r, t2, -np.pi / 2),
+            ]
         )
     start = _line(np.zeros(2), np.array([lead, 0.0])) if lead > 0 else np.zeros((0, 2))
     back = lead - reach  # straight run from the turn's end to the entry point
@@ -98,7 +101,9 @@ def _u_turn(p0: np.ndarray, p1: np.ndarray, direction: float) -> np.ndarray:
     return np.column_stack([p0[0] + direction * local[:, 0], p0[1] + side * local[:, 1]])
 
 
-def _smooth_noise(rng: np.random.Generator, n: int, dt: float, sigma: float, tau: float) -> np.ndarray:
+def _smooth_noise(
+    rng: np.random.Generator, n: int, dt: float, sigma: float, tau: float
+) -> np.ndarray:
     """First-order Gauss-Markov noise with standard deviation `sigma` and time constant `tau`."""
     a = np.exp(-dt / tau)
     drive = rng.normal(0.0, sigma * np.sqrt(1 - a * a), n)
@@ -129,7 +134,11 @@ def plan_trajectory(
         rows_of.append(np.full(len(points), row))
 
     first = rows[0]
-    add(_line(np.array([first.u_start - APPROACH, first.v]), np.array([first.u_start, first.v])), SEG_APPROACH, -1)
+    add(
+        _line(np.array([first.u_start - APPROACH, first.v]), np.array([first.u_start, first.v])),
+        SEG_APPROACH,
+        -1,
+    )
     for k, row in enumerate(rows):
         forward = k % 2 == 0
         direction = 1.0 if forward else -1.0

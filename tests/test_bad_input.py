@@ -1,0 +1,148 @@
+"""Every refusal is one clear line, a non-zero exit, no traceback and no half-written run."""
+
+import shutil
+
+import pytest
+from agrilog.cli.main import app
+from typer.testing import CliRunner
+
+from agrilog.simulation.messages import CLOUD_TYPE
+
+from .logbuilder import T0, factory, simple_run, write_log
+
+runner = CliRunner()
+
+
+def run_cli(*args):
+    result = runner.invoke(app, [str(a) for a in args])
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
+    return result
+
+
+def refused(tmp_path, *args, match: str):
+    out = tmp_path / "run"
+    result = run_cli(*args, "--out", out, "-q")
+    assert result.exit_code == 1, result.output
+    text = result.output.strip()
+    assert "Traceback" not in text
+    assert match in text, text
+    assert len(text.splitlines()) <= 3  # one message (rich may wrap it)
+    assert not out.exists()
+    assert not list(tmp_path.glob(".run.partial-*"))
+    return text
+
+
+def test_missing_file(tmp_path):
+    refused(
+        tmp_path, "ingest", tmp_path / "nope.mcap", match="nope.mcap: no such file or directory"
+    )
+
+
+def test_not_a_log(tmp_path):
+    path = tmp_path / "notes.txt"
+    path.write_text("hello")
+    refused(tmp_path, "ingest", path, match="not a log agrilog knows")
+
+
+def test_truncated_mcap_and_salvage(tmp_path, sim_mcap):
+    broken = tmp_path / "broken.mcap"
+    data = sim_mcap.log.read_bytes()
+    broken.write_bytes(data[: int(len(data) * 0.6)])
+    refused(tmp_path, "ingest", broken, match="--salvage")
+    result = run_cli("ingest", broken, "--out", tmp_path / "salvaged", "--salvage", "-q")
+    assert result.exit_code == 0, result.output
+    assert "salvaged" in result.output
+    manifest = (tmp_path / "salvaged" / "run.json").read_text()
+    assert "salvaged" in manifest
+
+
+def test_unindexed_bag(tmp_path, sim_factory):
+    bag = tmp_path / "unindexed.bag"
+    shutil.copy(sim_factory(format="ros1", max_duration_s=2.0).log, bag)
+    data = bytearray(bag.read_bytes())
+    at = data.index(b"index_pos=") + len(b"index_pos=")
+    data[at : at + 8] = bytes(8)  # what an interrupted recording leaves
+    bag.write_bytes(bytes(data))
+    refused(tmp_path, "ingest", bag, match="not indexed")
+
+
+def test_empty_bag(tmp_path):
+    bag = write_log(tmp_path / "empty.bag", [], fmt="ros1")
+    refused(tmp_path, "ingest", bag, match="no topic of type sensor_msgs/msg/PointCloud2")
+
+
+def test_log_without_fix(tmp_path):
+    f = factory()
+    msgs = [m for m in simple_run(f) if m[1] == CLOUD_TYPE]
+    log = write_log(tmp_path / "clouds.mcap", msgs)
+    refused(tmp_path, "ingest", log, match="no topic of type sensor_msgs/msg/NavSatFix")
+
+
+def test_named_topic_must_exist(tmp_path):
+    log = write_log(tmp_path / "ok.mcap", simple_run(factory()))
+    refused(
+        tmp_path,
+        "ingest",
+        log,
+        "--cloud-topic",
+        "/velodyne_points",
+        match="--cloud-topic /velodyne_points",
+    )
+    refused(
+        tmp_path,
+        "ingest",
+        log,
+        "--cloud-topic",
+        "/gps/fix",
+        match="carries sensor_msgs/msg/NavSatFix",
+    )
+
+
+def test_cloud_sizes_that_do_not_match(tmp_path):
+    f = factory()
+    msgs = simple_run(f)
+    for _topic, msgtype, _t, msg in msgs:
+        if msgtype == CLOUD_TYPE:
+            msg.width = msg.width * 2
+            msg.row_step = msg.row_step * 2
+    log = write_log(tmp_path / "bad_clouds.mcap", msgs)
+    refused(tmp_path, "ingest", log, match="/points")
+
+
+def test_fix_stream_without_a_fix(tmp_path):
+    log = write_log(tmp_path / "nofix.mcap", simple_run(factory(), fix_status=-1))
+    refused(tmp_path, "ingest", log, match="not a single fix")
+
+
+def test_stamps_near_1970(tmp_path):
+    msgs = simple_run(factory(), cloud_stamp=lambda t: t - T0 + 12 * 10**9)
+    log = write_log(tmp_path / "osc.mcap", msgs)
+    refused(tmp_path, "ingest", log, match="near 1970")
+
+
+def test_stamps_going_backwards(tmp_path):
+    msgs = simple_run(factory(), cloud_stamp=lambda t: t if t < T0 + 10**9 else t - 5 * 10**8)
+    log = write_log(tmp_path / "back.mcap", msgs)
+    refused(tmp_path, "ingest", log, match="go backwards")
+    # The recording time is a way out, and it works.
+    result = run_cli("ingest", log, "--out", tmp_path / "by_log", "--time-source", "log", "-q")
+    assert result.exit_code == 0, result.output
+
+
+def test_output_exists_needs_force(tmp_path):
+    log = write_log(tmp_path / "ok.mcap", simple_run(factory()))
+    (tmp_path / "run").mkdir()
+    (tmp_path / "run" / "keep.txt").write_text("previous output")
+    result = run_cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 1 and "--force" in result.output
+    assert (tmp_path / "run" / "keep.txt").exists()
+    result = run_cli("ingest", log, "--out", tmp_path / "run", "--force", "-q")
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "run" / "run.json").exists() and not (tmp_path / "run" / "keep.txt").exists()
+
+
+@pytest.mark.parametrize("value", ["--max-pose-gap=-1", "--time-source=gps"])
+def test_bad_option_values(tmp_path, value):
+    log = write_log(tmp_path / "ok.mcap", simple_run(factory()))
+    result = run_cli("ingest", log, "--out", tmp_path / "run", value, "-q")
+    assert result.exit_code == 1 and "Traceback" not in result.output

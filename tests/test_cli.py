@@ -1,0 +1,89 @@
+import json
+import subprocess
+import sys
+
+from agrilog.cli.main import app
+from typer.testing import CliRunner
+
+from agrilog import __version__
+
+runner = CliRunner()
+
+
+def test_python_m_agrilog_help():
+    out = subprocess.run(
+        [sys.executable, "-m", "agrilog", "--help"], capture_output=True, text=True, check=True
+    )
+    for command in ("simulate", "inspect", "ingest", "demo"):
+        assert command in out.stdout
+
+
+def test_version():
+    result = runner.invoke(app, ["--version"])
+    assert result.exit_code == 0 and result.output.strip() == f"agrilog {__version__}"
+
+
+def test_simulate_inspect_ingest_from_the_cli(tmp_path):
+    sim = tmp_path / "sim"
+    result = runner.invoke(
+        app,
+        [
+            "simulate",
+            str(sim),
+            "--rows",
+            "2",
+            "--row-length",
+            "15",
+            "--columns",
+            "512",
+            "--layout",
+            "compact",
+            "--format",
+            "ros1",
+            "--duration",
+            "20",
+            "-q",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert (
+        (sim / "run.bag").exists()
+        and (sim / "field.geojson").exists()
+        and (sim / "truth.parquet").exists()
+    )
+
+    result = runner.invoke(app, ["inspect", str(sim / "run.bag"), "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.output)
+    picks = {c["role"]: c["topic"] for c in report["selection"]}
+    assert picks == {
+        "cloud": "/ouster/points",
+        "fix": "/gnss/fix",
+        "heading": "/gnss/heading",
+        "flag": "/localization/in_row",
+        "tf": "/tf_static",
+    }
+    counts = {t["topic"]: t["count"] for t in report["topics"]}
+    clouds = counts["/ouster/points"]
+    assert 190 <= clouds <= 200 and abs(report["topics"][0]["rate_hz"] - 10) < 0.5
+
+    result = runner.invoke(
+        app, ["ingest", str(sim / "run.bag"), "--out", str(tmp_path / "run"), "-q"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "kept" in result.output and str(clouds) in result.output
+
+
+def test_bad_simulate_option_is_one_line(tmp_path):
+    result = runner.invoke(app, ["simulate", str(tmp_path / "s"), "--vineyard", "orchard"])
+    assert result.exit_code == 1
+    assert "--vineyard 'orchard'" in result.output and "Traceback" not in result.output
+
+
+def test_demo_reduced(tmp_path):
+    result = runner.invoke(
+        app, ["demo", "--out", str(tmp_path / "demo"), "--rows", "2", "--row-length", "15", "-q"]
+    )
+    assert result.exit_code == 0, result.output
+    assert (tmp_path / "demo" / "run-narrow" / "run.json").exists()
+    assert (tmp_path / "demo" / "run-wide" / "run.json").exists()

@@ -1,0 +1,109 @@
+import numpy as np
+import pytest
+from rosbags.typesys import Stores, get_typestore
+
+from agrilog.errors import MessageDecodeError
+from agrilog.logs.pointcloud import cloud_points
+
+STORE = get_typestore(Stores.ROS2_HUMBLE)
+PointField = STORE.types["sensor_msgs/msg/PointField"]
+PointCloud2 = STORE.types["sensor_msgs/msg/PointCloud2"]
+Header = STORE.types["std_msgs/msg/Header"]
+Time = STORE.types["builtin_interfaces/msg/Time"]
+
+
+def make_cloud(points: np.ndarray, fields, height, width, *, big=False, row_step=None, data=None):
+    step = points.dtype.itemsize
+    raw = points.tobytes() if data is None else data
+    return PointCloud2(
+        header=Header(stamp=Time(sec=1, nanosec=0), frame_id="lidar"),
+        height=height,
+        width=width,
+        fields=[PointField(name=n, offset=o, datatype=d, count=1) for n, o, d in fields],
+        is_bigendian=big,
+        point_step=step,
+        row_step=row_step or step * width,
+        data=np.frombuffer(raw, np.uint8),
+        is_dense=False,
+    )
+
+
+def test_velodyne_packed_layout():
+    # velodyne_pointcloud XYZIRT: x y z intensity f32, ring u16 @16, time f32 @18, point_step 22.
+    dtype = np.dtype(
+        {
+            "names": ["x", "y", "z", "intensity", "ring", "time"],
+            "formats": ["<f4", "<f4", "<f4", "<f4", "<u2", "<f4"],
+            "offsets": [0, 4, 8, 12, 16, 18],
+            "itemsize": 22,
+        }
+    )
+    pts = np.zeros(5, dtype)
+    pts["x"] = [1, 2, 3, 0, np.nan]
+    pts["y"] = [0.5, 0.5, 0.5, 0, 1]
+    pts["z"] = [0.1, 0.2, 0.3, 0, 1]
+    pts["intensity"] = [10, 20, 30, 0, 5]
+    fields = [
+        ("x", 0, 7),
+        ("y", 4, 7),
+        ("z", 8, 7),
+        ("intensity", 12, 7),
+        ("ring", 16, 4),
+        ("time", 18, 7),
+    ]
+    out, total = cloud_points(make_cloud(pts, fields, 1, 5))
+    assert total == 5
+    np.testing.assert_allclose(
+        out, [[1, 0.5, 0.1, 10], [2, 0.5, 0.2, 20], [3, 0.5, 0.3, 30]], rtol=1e-6
+    )
+
+
+def test_big_endian_float64_without_intensity():
+    dtype = np.dtype(
+        {"names": ["x", "y", "z"], "formats": [">f8"] * 3, "offsets": [0, 8, 16], "itemsize": 24}
+    )
+    pts = np.zeros(3, dtype)
+    pts["x"], pts["y"], pts["z"] = [1.5, -2, 3], [4, 5, 6], [7, 8, 9]
+    out, _ = cloud_points(make_cloud(pts, [("x", 0, 8), ("y", 8, 8), ("z", 16, 8)], 1, 3, big=True))
+    np.testing.assert_allclose(out[:, :3], [[1.5, 4, 7], [-2, 5, 8], [3, 6, 9]])
+    assert (out[:, 3] == 0).all()
+
+
+def test_organized_rows_with_padding():
+    dtype = np.dtype(
+        {"names": ["x", "y", "z"], "formats": ["<f4"] * 3, "offsets": [0, 4, 8], "itemsize": 16}
+    )
+    grid = np.zeros(6, dtype)
+    grid["x"] = np.arange(1, 7)
+    grid["y"] = 1
+    grid["z"] = 2
+    rows = grid.reshape(2, 3)
+    padded = b"".join(r.tobytes() + b"\xff" * 8 for r in rows)  # row_step 56 = 3 * 16 + 8
+    msg = make_cloud(grid, [("x", 0, 7), ("y", 4, 7), ("z", 8, 7)], 2, 3, row_step=56, data=padded)
+    out, total = cloud_points(msg)
+    assert total == 6
+    np.testing.assert_allclose(out[:, 0], np.arange(1, 7))
+
+
+def test_size_mismatch_names_the_numbers():
+    dtype = np.dtype(
+        {"names": ["x", "y", "z"], "formats": ["<f4"] * 3, "offsets": [0, 4, 8], "itemsize": 12}
+    )
+    pts = np.zeros(10, dtype)
+    msg = make_cloud(pts, [("x", 0, 7), ("y", 4, 7), ("z", 8, 7)], 1, 20, data=pts.tobytes())
+    with pytest.raises(
+        MessageDecodeError,
+        match=r"holds 120 bytes but width 20 x height 1 x point_step 12 needs 240",
+    ):
+        cloud_points(msg)
+
+
+def test_missing_xyz_and_bad_offsets():
+    dtype = np.dtype({"names": ["a"], "formats": ["<f4"], "offsets": [0], "itemsize": 4})
+    pts = np.zeros(2, dtype)
+    with pytest.raises(MessageDecodeError, match="without x, y, z"):
+        cloud_points(make_cloud(pts, [("a", 0, 7)], 1, 2))
+    dtype = np.dtype({"names": ["x"], "formats": ["<f4"], "offsets": [0], "itemsize": 12})
+    pts = np.zeros(2, dtype)
+    with pytest.raises(MessageDecodeError, match="does not fit point_step 12"):
+        cloud_points(make_cloud(pts, [("x", 0, 7), ("y", 4, 7), ("z", 10, 7)], 1, 2))
