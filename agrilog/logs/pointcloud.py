@@ -85,11 +85,13 @@ def cloud_points(msg: Any) -> tuple[np.ndarray, int]:
     view = np.ndarray(
         (height, width), dtype=dtype, buffer=buffer, strides=(row_step, step)
     ).reshape(-1)
-    out = np.empty((view.size, 4), np.float32)
-    out[:, 0] = view["x"]
-    out[:, 1] = view["y"]
-    out[:, 2] = view["z"]
-    out[:, 3] = view["intensity"] if "intensity" in dtype.names else 0.0
-    xyz = out[:, :3]
-    valid = np.isfinite(xyz).all(axis=1) & (xyz != 0).any(axis=1)
-    return out[valid], view.size
+    x, y, z = view["x"], view["y"], view["z"]
+    # NaN anywhere fails x + y + z; all-zero points are the no-returns of older drivers.
+    total = x + y + z
+    valid = np.isfinite(total) & ((x != 0) | (y != 0) | (z != 0))
+    out = np.empty((int(valid.sum()), 4), np.float32)
+    out[:, 0] = x[valid]
+    out[:, 1] = y[valid]
+    out[:, 2] = z[valid]
+    out[:, 3] = view["intensity"][valid] if "intensity" in dtype.names else 0.0
+    return out, view.size

@@ -13,7 +13,7 @@ from typing import Any
 
 import numpy as np
 
-from agrilog.errors import StampError, TopicNotFoundError
+from agrilog.errors import StampError
 from agrilog.geo.projection import Projection, utm_projection
 
 NO_FIX, FIX, SBAS_FIX, GBAS_FIX = -1, 0, 1, 2
@@ -34,9 +34,29 @@ REASONS = (
 )
 
 
+FixRow = tuple[int, float, float, float, int, float]  # stamp_ns, lat, lon, alt, status, sigma_h
+
+
+def fix_row(stamp_ns: int, msg: Any) -> FixRow:
+    """The numbers of a NavSatFix that placing clouds needs; sigma is NaN when unknown."""
+    if int(msg.position_covariance_type) > 0:
+        cov = msg.position_covariance
+        sigma = float(np.sqrt(max(float(cov[0]), float(cov[4]), 0.0)))
+    else:
+        sigma = float("nan")
+    return (
+        stamp_ns,
+        float(msg.latitude),
+        float(msg.longitude),
+        float(msg.altitude),
+        int(msg.status.status),
+        sigma,
+    )
+
+
 @dataclass(frozen=True)
 class FixTrack:
-    """Every NavSatFix of the log, in stamp order."""
+    """NavSatFix values in stamp order."""
 
     stamp_ns: np.ndarray
     lat: np.ndarray
@@ -44,28 +64,18 @@ class FixTrack:
     alt: np.ndarray
     status: np.ndarray
     sigma_h: np.ndarray  # metres, NaN where the covariance is unknown
-    frame_id: str
 
     @classmethod
-    def from_messages(cls, rows: list[tuple[int, Any]], topic: str) -> FixTrack:
-        """Build from (stamp_ns, NavSatFix) pairs."""
-        if not rows:
-            raise TopicNotFoundError(f"{topic}: no NavSatFix message in the log")
-        rows = sorted(rows, key=lambda r: r[0])
-        msgs = [m for _, m in rows]
-        cov_type = np.array([int(m.position_covariance_type) for m in msgs])
-        cov = np.array(
-            [[float(m.position_covariance[0]), float(m.position_covariance[4])] for m in msgs]
-        )
-        sigma = np.where(cov_type > 0, np.sqrt(np.clip(cov.max(axis=1), 0, None)), np.nan)
+    def from_rows(cls, rows: list[FixRow]) -> FixTrack:
+        """Build from `fix_row` tuples (already in stamp order)."""
+        arr = np.array(rows, float).reshape(-1, 6)
         return cls(
-            stamp_ns=np.array([t for t, _ in rows], np.int64),
-            lat=np.array([float(m.latitude) for m in msgs]),
-            lon=np.array([float(m.longitude) for m in msgs]),
-            alt=np.array([float(m.altitude) for m in msgs]),
-            status=np.array([int(m.status.status) for m in msgs], np.int8),
-            sigma_h=sigma,
-            frame_id=msgs[0].header.frame_id,
+            stamp_ns=np.array([r[0] for r in rows], np.int64),
+            lat=arr[:, 1],
+            lon=arr[:, 2],
+            alt=arr[:, 3],
+            status=arr[:, 4].astype(np.int8),
+            sigma_h=arr[:, 5],
         )
 
     def finite(self) -> np.ndarray:
@@ -82,14 +92,13 @@ class FixTrack:
         sigma_ok = np.isnan(self.sigma_h) | (self.sigma_h <= max_sigma)
         return self.finite() & (self.status >= min_status) & sigma_ok
 
-    def projection(self, topic: str) -> Projection:
-        """The UTM zone of the first fix with a position."""
-        ok = np.flatnonzero(self.finite())
-        if ok.size == 0:
-            raise TopicNotFoundError(
-                f"{topic}: {self.stamp_ns.size} NavSatFix messages but not a single fix"
-            )
-        return utm_projection(float(self.lat[ok[0]]), float(self.lon[ok[0]]))
+
+def first_projection(row: FixRow) -> Projection | None:
+    """The UTM zone of a fix, if the fix has a position."""
+    _, lat, lon, _, status, _ = row
+    if status <= NO_FIX or not (np.isfinite(lat) and np.isfinite(lon)) or abs(lat) > 84:
+        return None
+    return utm_projection(lat, lon)
 
 
 def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
@@ -171,9 +180,11 @@ class PoseTrack:
         self,
         fixes: FixTrack,
         projection: Projection,
+        *,
         heading_ns: np.ndarray | None,
         heading_enu_yaw: np.ndarray | None,
         config: PoseConfig,
+        reference_lonlat: tuple[float, float],
     ) -> None:
         self.config = config
         self.fixes = fixes
@@ -188,8 +199,11 @@ class PoseTrack:
         if heading_ns is not None and heading_enu_yaw is not None and heading_ns.size:
             # Convergence at each heading sample, from the nearest fix with a position.
             ft = fixes.stamp_ns[finite]
-            near = np.clip(np.searchsorted(ft, heading_ns), 0, max(ft.size - 1, 0))
-            lon, lat = fixes.lon[finite][near], fixes.lat[finite][near]
+            if ft.size:
+                near = np.clip(np.searchsorted(ft, heading_ns), 0, ft.size - 1)
+                lon, lat = fixes.lon[finite][near], fixes.lat[finite][near]
+            else:  # no position nearby: the convergence of the zone's reference point
+                lon, lat = reference_lonlat
             self._yaw_t = heading_ns
             self._yaw = np.unwrap(projection.grid_yaw(heading_enu_yaw, lon, lat))
             self.heading_source = "topic"

@@ -40,7 +40,15 @@ class CloudWriter:
     """Streams frames' points into clouds.parquet, a row group per batch of frames."""
 
     def __init__(self, path: Path, frames_per_group: int = 64) -> None:
-        self._writer = pq.ParquetWriter(path, CLOUD_SCHEMA, compression="zstd")
+        # Coordinates are noise to dictionaries and heavy codecs: lz4 and a dictionary for the
+        # frame column only keep writing at a fraction of a millisecond per frame.
+        self._writer = pq.ParquetWriter(
+            path,
+            CLOUD_SCHEMA,
+            compression="lz4",
+            use_dictionary=["frame"],
+            write_statistics=["frame"],
+        )
         self._pending: list[tuple[int, np.ndarray]] = []
         self._per_group = frames_per_group
         self.points = 0
