@@ -13,6 +13,8 @@ carries; a type whose definition is missing or unparsable makes only its own top
 from __future__ import annotations
 
 import heapq
+import queue
+import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
@@ -424,6 +426,42 @@ class LogSet:
 
         streams = [tagged(i, source) for i, source in enumerate(self.sources)]
         yield from heapq.merge(*streams, key=lambda m: m.log_time_ns)
+
+    def prefetched(self, topics: Iterable[str], depth: int = 256) -> Iterator[RawMessage]:
+        """`messages`, read ahead on a background thread.
+
+        Decompression (zstd, lz4, bz2) releases the GIL, so reading overlaps with the caller's
+        work on the messages; `depth` bounds how many wait in memory.
+        """
+        buffer: queue.Queue = queue.Queue(maxsize=depth)
+        done = object()
+        stop = threading.Event()
+
+        def pump() -> None:
+            try:
+                for message in self.messages(topics):
+                    while not stop.is_set():
+                        try:
+                            buffer.put(message, timeout=0.1)
+                            break
+                        except queue.Full:
+                            continue
+                    if stop.is_set():
+                        return
+                buffer.put(done)
+            except BaseException as err:  # noqa: BLE001 - handed to the consumer, raised there
+                buffer.put(err)
+
+        reader = threading.Thread(target=pump, name="log-reader", daemon=True)
+        reader.start()
+        try:
+            while (item := buffer.get()) is not done:
+                if isinstance(item, BaseException):
+                    raise item
+                yield item
+        finally:
+            stop.set()
+            reader.join(timeout=5)
 
     def deserialize(self, message: RawMessage) -> Any:
         """Decode a message with the types of the log it came from."""

@@ -237,7 +237,7 @@ class _Ingestor:
         """Read every message of the selected topics and place every cloud."""
         sel = self.selection
         heading_topic = None if self._heading_from_track else sel.heading.topic
-        for raw in self.logs.messages(sel.topics()):
+        for raw in self.logs.prefetched(sel.topics()):
             if self.first_log_time is None:
                 self.first_log_time = raw.log_time_ns
             try:

@@ -9,6 +9,7 @@ reader can stream it frame by frame.
 from __future__ import annotations
 
 from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -37,7 +38,11 @@ CLOUD_SCHEMA = pa.schema(
 
 
 class CloudWriter:
-    """Streams frames' points into clouds.parquet, a row group per batch of frames."""
+    """Streams frames' points into clouds.parquet, a row group per batch of frames.
+
+    Row groups are encoded and written on a background thread (pyarrow releases the GIL), so
+    the next frames decode meanwhile; at most one group waits, which bounds memory.
+    """
 
     def __init__(self, path: Path, frames_per_group: int = 64) -> None:
         # Coordinates are noise to dictionaries and heavy codecs: lz4 and a dictionary for the
@@ -51,6 +56,8 @@ class CloudWriter:
         )
         self._pending: list[tuple[int, np.ndarray]] = []
         self._per_group = frames_per_group
+        self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="clouds-parquet")
+        self._inflight: Future | None = None
         self.points = 0
 
     def add(self, frame: int, points: np.ndarray) -> None:
@@ -77,12 +84,22 @@ class CloudWriter:
             ],
             schema=CLOUD_SCHEMA,
         )
-        self._writer.write_table(table)
+        self._wait()
+        self._inflight = self._thread.submit(self._writer.write_table, table)
+
+    def _wait(self) -> None:
+        if self._inflight is not None:
+            self._inflight.result()  # re-raises a write error here, in the caller's thread
+            self._inflight = None
 
     def close(self) -> None:
         """Flush and finish the file."""
-        self.flush()
-        self._writer.close()
+        try:
+            self.flush()
+            self._wait()
+        finally:
+            self._thread.shutdown(wait=True)
+            self._writer.close()
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,79 @@
+"""Ingest throughput and memory, against the raw MCAP read rate of the same file.
+
+    python benchmarks/ingest.py [--out bench-out] [--minutes 10]
+
+Simulates a 1-minute and an N-minute narrow-vineyard run (OS1-16, 1024 columns, ouster-ros point
+layout, zstd MCAP), then measures, each in a fresh process:
+- the raw read rate: every cloud message read with the mcap reader (no decoding),
+- `agrilog ingest`: clouds per second, and peak resident memory for both runs.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from agrilog.simulation.simulate import SimulationConfig, simulate
+
+PROBE = r"""
+import json, resource, sys, time
+from pathlib import Path
+mode, log, out = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3])
+t0 = time.perf_counter()
+if mode == "raw":
+    from mcap.reader import make_reader
+    n = 0
+    with log.open("rb") as f:
+        for _ in make_reader(f).iter_messages(topics=["/ouster/points"]):
+            n += 1
+else:
+    from agrilog.runs.ingest import ingest
+    n = ingest([log], out, force=True).counts["clouds_seen"]
+dt = time.perf_counter() - t0
+print(json.dumps({"clouds": n, "seconds": dt, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+"""
+
+
+def run_probe(mode: str, log: Path, out: Path) -> dict:
+    done = subprocess.run([sys.executable, "-c", PROBE, mode, str(log), str(out)], capture_output=True, text=True,
+                          check=True)
+    return json.loads(done.stdout.strip().splitlines()[-1])
+
+
+def simulated(out: Path, minutes: float) -> Path:
+    target = out / f"sim-{minutes:g}min"
+    if not (target / "run.mcap").exists():
+        config = SimulationConfig(rows=12, row_length=(70.0, 70.0), seed=7, max_duration_s=60.0 * minutes)
+        t0 = time.perf_counter()
+        result = simulate(config, target, force=True)
+        print(f"simulated {minutes:g} min: {result.clouds} clouds in {time.perf_counter() - t0:.1f} s "
+              f"({(target / 'run.mcap').stat().st_size / 1e9:.2f} GB)")
+    return target / "run.mcap"
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("bench-out"))
+    parser.add_argument("--minutes", type=float, default=10.0)
+    args = parser.parse_args()
+    short, long = simulated(args.out, 1.0), simulated(args.out, args.minutes)
+    raw = run_probe("raw", long, args.out / "unused")
+    big = run_probe("ingest", long, args.out / "run-long")
+    small = run_probe("ingest", short, args.out / "run-short")
+    raw_rate = raw["clouds"] / raw["seconds"]
+    rate = big["clouds"] / big["seconds"]
+    print(f"machine: {os.cpu_count()} cores")
+    print(f"raw mcap read   {raw['clouds']:6d} clouds {raw['seconds']:7.2f} s {raw_rate:8.0f} clouds/s")
+    print(f"agrilog ingest  {big['clouds']:6d} clouds {big['seconds']:7.2f} s {rate:8.0f} clouds/s"
+          f"  ({rate / raw_rate:.2f}x the raw read rate, {rate / 10:.0f}x real time)")
+    print(f"peak memory     1 min {small['peak_mb']:.0f} MB, {args.minutes:g} min {big['peak_mb']:.0f} MB"
+          f"  (ratio {big['peak_mb'] / small['peak_mb']:.2f})")
+
+
+if __name__ == "__main__":
+    main()
