@@ -40,19 +40,27 @@ print(json.dumps({"clouds": n, "seconds": dt, "peak_mb": resource.getrusage(reso
 
 
 def run_probe(mode: str, log: Path, out: Path) -> dict:
-    done = subprocess.run([sys.executable, "-c", PROBE, mode, str(log), str(out)], capture_output=True, text=True,
-                          check=True)
+    done = subprocess.run(
+        [sys.executable, "-c", PROBE, mode, str(log), str(out)],
+        capture_output=True,
+        text=True,
+        check=True,
+    )
     return json.loads(done.stdout.strip().splitlines()[-1])
 
 
 def simulated(out: Path, minutes: float) -> Path:
     target = out / f"sim-{minutes:g}min"
     if not (target / "run.mcap").exists():
-        config = SimulationConfig(rows=12, row_length=(70.0, 70.0), seed=7, max_duration_s=60.0 * minutes)
+        config = SimulationConfig(
+            rows=12, row_length=(70.0, 70.0), seed=7, max_duration_s=60.0 * minutes
+        )
         t0 = time.perf_counter()
         result = simulate(config, target, force=True)
-        print(f"simulated {minutes:g} min: {result.clouds} clouds in {time.perf_counter() - t0:.1f} s "
-              f"({(target / 'run.mcap').stat().st_size / 1e9:.2f} GB)")
+        print(
+            f"simulated {minutes:g} min: {result.clouds} clouds in {time.perf_counter() - t0:.1f} s "
+            f"({(target / 'run.mcap').stat().st_size / 1e9:.2f} GB)"
+        )
     return target / "run.mcap"
 
 
@@ -68,11 +76,17 @@ def main() -> None:
     raw_rate = raw["clouds"] / raw["seconds"]
     rate = big["clouds"] / big["seconds"]
     print(f"machine: {os.cpu_count()} cores")
-    print(f"raw mcap read   {raw['clouds']:6d} clouds {raw['seconds']:7.2f} s {raw_rate:8.0f} clouds/s")
-    print(f"agrilog ingest  {big['clouds']:6d} clouds {big['seconds']:7.2f} s {rate:8.0f} clouds/s"
-          f"  ({rate / raw_rate:.2f}x the raw read rate, {rate / 10:.0f}x real time)")
-    print(f"peak memory     1 min {small['peak_mb']:.0f} MB, {args.minutes:g} min {big['peak_mb']:.0f} MB"
-          f"  (ratio {big['peak_mb'] / small['peak_mb']:.2f})")
+    print(
+        f"raw mcap read   {raw['clouds']:6d} clouds {raw['seconds']:7.2f} s {raw_rate:8.0f} clouds/s"
+    )
+    print(
+        f"agrilog ingest  {big['clouds']:6d} clouds {big['seconds']:7.2f} s {rate:8.0f} clouds/s"
+        f"  ({rate / raw_rate:.2f}x the raw read rate, {rate / 10:.0f}x real time)"
+    )
+    print(
+        f"peak memory     1 min {small['peak_mb']:.0f} MB, {args.minutes:g} min {big['peak_mb']:.0f} MB"
+        f"  (ratio {big['peak_mb'] / small['peak_mb']:.2f})"
+    )
 
 
 if __name__ == "__main__":

@@ -8,7 +8,7 @@ import typer
 
 from agrilog import __version__
 
-from . import demo, logs, simulate
+from . import demo, label, logs, simulate
 
 app = typer.Typer(
     name="agrilog",
@@ -41,6 +41,7 @@ def _root(
 app.command("simulate")(simulate.simulate_command)
 app.command("inspect")(logs.inspect_command)
 app.command("ingest")(logs.ingest_command)
+app.command("label")(label.label_command)
 app.command("demo")(demo.demo_command)
 
 

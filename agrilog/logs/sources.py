@@ -449,7 +449,7 @@ class LogSet:
                     if stop.is_set():
                         return
                 buffer.put(done)
-            except BaseException as err:  # noqa: BLE001 - handed to the consumer, raised there
+            except BaseException as err:
                 buffer.put(err)
 
         reader = threading.Thread(target=pump, name="log-reader", daemon=True)

@@ -1,0 +1,222 @@
+"""The field: the rows to be worked, from a GeoJSON FeatureCollection or a CSV.
+
+A row is a LineString from its start to its end point, with an `id`, an optional `role`
+(train, val, test) and an optional `spacing_m`. Rows are projected into the run's CRS and
+handled with shapely there.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import shapely
+from pyproj import CRS, Transformer
+from pyproj.exceptions import CRSError
+from shapely.geometry import LineString
+
+from agrilog.errors import GeometryError, SchemaValidationError
+from agrilog.geo.projection import Projection
+from agrilog.manifest import validate
+
+ROLES = ("train", "val", "test")
+FAR_FROM_RUN_M = 1000.0
+CSV_COLUMNS = ("id", "start_lat", "start_lon", "end_lat", "end_lon")
+
+
+@dataclass(frozen=True)
+class Row:
+    """One row in the run's projected CRS."""
+
+    row_id: str
+    role: str | None
+    spacing_m: float | None
+    line: LineString  # start to end point, projected
+
+    @property
+    def length(self) -> float:
+        """Length between the end points, metres."""
+        return float(self.line.length)
+
+    @property
+    def direction(self) -> float:
+        """Grid angle from start to end point, radians."""
+        (x0, y0), (x1, y1) = self.line.coords[0], self.line.coords[-1]
+        return float(np.arctan2(y1 - y0, x1 - x0))
+
+
+@dataclass(frozen=True)
+class Field:
+    """The rows of a field, in one projected CRS."""
+
+    path: Path
+    rows: tuple[Row, ...]
+    epsg: int
+    warnings: tuple[str, ...] = ()
+
+    def row(self, row_id: str) -> Row:
+        """The row of an id."""
+        for row in self.rows:
+            if row.row_id == row_id:
+                return row
+        raise GeometryError(
+            f"{self.path}: no row {row_id!r} (rows: {', '.join(r.row_id for r in self.rows)})"
+        )
+
+    def spacing(self, row: Row) -> float:
+        """The row's spacing: its own `spacing_m`, else the distance to its nearest row."""
+        if row.spacing_m:
+            return row.spacing_m
+        others = [r.line for r in self.rows if r is not row]
+        if not others:
+            raise GeometryError(
+                f"{self.path}: row {row.row_id} has no spacing_m and no neighbour to infer it from"
+            )
+        middle = row.line.interpolate(0.5, normalized=True)
+        return float(min(other.distance(middle) for other in others))
+
+
+def _feature_crs(document: dict, path: Path) -> CRS:
+    name = document.get("crs", {}).get("properties", {}).get("name")
+    if not name:
+        return CRS.from_epsg(4326)
+    try:
+        crs = CRS.from_user_input(name)
+    except CRSError as err:
+        raise SchemaValidationError(f"{path}: crs {name!r} is not a CRS pyproj knows") from err
+    return crs
+
+
+def _read_geojson(path: Path) -> tuple[list[tuple[str, str | None, float | None, np.ndarray]], CRS]:
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except FileNotFoundError as err:
+        raise SchemaValidationError(f"{path}: no such field file") from err
+    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+        raise SchemaValidationError(f"{path}: not valid JSON ({err})") from err
+    if not isinstance(document, dict) or document.get("type") != "FeatureCollection":
+        kind = document.get("type") if isinstance(document, dict) else type(document).__name__
+        raise SchemaValidationError(f"{path}: expected a GeoJSON FeatureCollection, found {kind!r}")
+    for i, feature in enumerate(document.get("features") or []):
+        geometry = (feature or {}).get("geometry") or {}
+        if geometry.get("type") != "LineString":
+            fid = ((feature or {}).get("properties") or {}).get("id", "?")
+            raise SchemaValidationError(
+                f"{path}: feature {i} (id {fid}) is a {geometry.get('type')!r}, expected a LineString row"
+            )
+        props = (feature or {}).get("properties") or {}
+        if "id" not in props:
+            raise SchemaValidationError(f"{path}: feature {i} has no 'id' property")
+        if props.get("role") not in (*ROLES, None):
+            raise SchemaValidationError(
+                f"{path}: feature {i} (id {props['id']}): role {props['role']!r} is not train, val or test"
+            )
+    validate(document, "field", where=str(path))
+    rows = []
+    for feature in document["features"]:
+        props = feature["properties"]
+        spacing = props.get("spacing_m")
+        rows.append(
+            (
+                str(props["id"]),
+                props.get("role"),
+                float(spacing) if spacing else None,
+                np.asarray(feature["geometry"]["coordinates"], float)[:, :2],
+            )
+        )
+    return rows, _feature_crs(document, path)
+
+
+def _read_csv(path: Path) -> tuple[list[tuple[str, str | None, float | None, np.ndarray]], CRS]:
+    try:
+        table = pd.read_csv(path, dtype={"id": str})
+    except (OSError, pd.errors.ParserError, UnicodeDecodeError) as err:
+        raise SchemaValidationError(f"{path}: not a readable CSV ({err})") from err
+    missing = [c for c in CSV_COLUMNS if c not in table.columns]
+    if missing:
+        raise SchemaValidationError(
+            f"{path}: CSV lacks column(s) {', '.join(missing)} (needs {', '.join(CSV_COLUMNS)})"
+        )
+    rows = []
+    for i, rec in table.iterrows():
+        role = (
+            rec.get("role")
+            if "role" in table.columns and isinstance(rec.get("role"), str)
+            else None
+        )
+        if role not in (*ROLES, None):
+            raise SchemaValidationError(
+                f"{path}: line {i + 2} (id {rec['id']}): role {role!r} is not train, val or test"
+            )
+        try:
+            coords = np.array(
+                [
+                    [float(rec["start_lon"]), float(rec["start_lat"])],
+                    [float(rec["end_lon"]), float(rec["end_lat"])],
+                ]
+            )
+        except (TypeError, ValueError) as err:
+            raise SchemaValidationError(
+                f"{path}: line {i + 2} (id {rec['id']}): coordinates are not numbers"
+            ) from err
+        spacing = rec.get("spacing_m") if "spacing_m" in table.columns else None
+        rows.append(
+            (
+                str(rec["id"]),
+                role,
+                float(spacing) if spacing and np.isfinite(spacing) else None,
+                coords,
+            )
+        )
+    return rows, CRS.from_epsg(4326)
+
+
+def load_field(path: Path, projection: Projection, *, min_length_m: float = 0.0) -> Field:
+    """Read a field file and project its rows into the run's CRS.
+
+    Rows shorter than `min_length_m` (twice the labelling shift) are kept but warned about:
+    they cannot give a single normal sample.
+    """
+    path = Path(path)
+    raw, crs = _read_csv(path) if path.suffix.lower() == ".csv" else _read_geojson(path)
+    ids = [r[0] for r in raw]
+    dupes = sorted({i for i in ids if ids.count(i) > 1})
+    if dupes:
+        raise SchemaValidationError(f"{path}: duplicate row id(s) {', '.join(dupes)}")
+    to_run = Transformer.from_crs(crs, CRS.from_epsg(projection.epsg), always_xy=True)
+    rows = []
+    for row_id, role, spacing, coords in raw:
+        x, y = to_run.transform(coords[:, 0], coords[:, 1])
+        if not (np.isfinite(x).all() and np.isfinite(y).all()):
+            raise GeometryError(f"{path}: row {row_id} does not project into {projection.name}")
+        line = LineString(np.column_stack([x, y]))
+        if line.length <= 0:
+            raise GeometryError(f"{path}: row {row_id} has zero length")
+        rows.append(Row(row_id, role, spacing, line))
+    warnings = []
+    for i, a in enumerate(rows):
+        for b in rows[i + 1 :]:
+            if a.line.crosses(b.line):
+                raise GeometryError(f"{path}: rows {a.row_id} and {b.row_id} cross each other")
+        if a.length < min_length_m:
+            warnings.append(
+                f"row {a.row_id} is {a.length:.1f} m long, shorter than twice the shift: no normal sample"
+            )
+    return Field(path=path, rows=tuple(rows), epsg=projection.epsg, warnings=tuple(warnings))
+
+
+def check_near(field: Field, x: np.ndarray, y: np.ndarray, where: str) -> None:
+    """Refuse a field with no row within 1 km of the run."""
+    if x.size == 0:
+        return
+    lines = shapely.multilinestrings([r.line for r in field.rows])
+    sample = np.linspace(0, x.size - 1, min(x.size, 200)).astype(int)
+    distance = shapely.distance(lines, shapely.points(x[sample], y[sample]))
+    if float(np.min(distance)) > FAR_FROM_RUN_M:
+        raise GeometryError(
+            f"{field.path}: no row within {FAR_FROM_RUN_M:.0f} m of run {where} "
+            f"(nearest {float(np.min(distance)) / 1000:.1f} km): is it the field of this run?"
+        )

@@ -1,0 +1,312 @@
+"""`agrilog label`: label every kept frame of one or more runs and write a Hough dataset."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any, Literal
+
+import numpy as np
+import pandas as pd
+
+from agrilog.datasets.dataset import DATASET_MANIFEST, FORMATS, SAMPLE_FILES, SampleWriter
+from agrilog.errors import ConfigError, EmptyResultError
+from agrilog.geo.field import Field, check_near, load_field
+from agrilog.hough.transform import HoughParams, hough_votes, normalise, region_points
+from agrilog.labels.splits import Balance, assign_splits, default_roles
+from agrilog.labels.zones import LABELS, NORMAL, along_row, label_positions, owning_rows, row_zones
+from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
+from agrilog.runs.run import RUN_MANIFEST, Run, load_run
+
+ProgressFn = Callable[[int, int], None]
+SCALE_SAMPLE = 300  # training clouds used to derive the normalisation constant
+SCALE_PERCENTILE = 99.9
+WRITE_BATCH = 256
+
+
+@dataclass(frozen=True)
+class LabelConfig:
+    """The labelling rule and the split's seed."""
+
+    shift_m: float = 5.0
+    position: Literal["sensor", "base"] = "sensor"
+    heading_gate_deg: float = 20.0
+    headland_margin_m: float = 0.0
+    seed: int = 0
+
+    def check(self) -> None:
+        """Refuse values that make no labels."""
+        if self.shift_m < 0:
+            raise ConfigError(f"--shift {self.shift_m}: must be 0 or more")
+        if self.position not in ("sensor", "base"):
+            raise ConfigError(f"--position {self.position!r}: expected sensor or base")
+        if self.headland_margin_m < 0:
+            raise ConfigError(f"--headland-margin {self.headland_margin_m}: must be 0 or more")
+        if not 0 < self.heading_gate_deg <= 90:
+            raise ConfigError(f"--heading-gate {self.heading_gate_deg}: expected (0, 90] degrees")
+
+
+@dataclass(frozen=True)
+class LabelResult:
+    """What `label_runs` wrote and counted."""
+
+    out_dir: Path
+    manifest: dict[str, Any]
+    samples: pd.DataFrame
+
+
+def _label_run(run: Run, field: Field, config: LabelConfig) -> pd.DataFrame:
+    kept = run.kept
+    prefix = "sensor_" if config.position == "sensor" else ""
+    x, y = kept[f"{prefix}x"].to_numpy(), kept[f"{prefix}y"].to_numpy()
+    check_near(field, x, y, str(run.path))
+    zones = row_zones(field, config.shift_m, config.headland_margin_m)
+    labels = label_positions(
+        x, y, kept["yaw"].to_numpy(), zones, np.radians(config.heading_gate_deg)
+    )
+    owner = owning_rows(kept["stamp_ns"].to_numpy(), labels["row_index"].to_numpy())
+    along = np.full(len(kept), np.nan)
+    for k, zone in enumerate(zones):
+        mine = owner == k
+        along[mine] = along_row(x[mine], y[mine], zone.row)
+    flag = kept["in_row_flag"].astype("boolean")
+    return pd.DataFrame(
+        {
+            "run": run.path.name,
+            "frame": kept["frame"].to_numpy(np.int64),
+            "stamp_ns": kept["stamp_ns"].to_numpy(np.int64),
+            "x": x,
+            "y": y,
+            "yaw": kept["yaw"].to_numpy(),
+            "label": labels["label"].to_numpy(),
+            "row_id": [zones[k].row.row_id if k >= 0 else "" for k in owner],
+            "along_m": along,
+            "in_row_flag": flag.astype("Int8"),
+        }
+    )
+
+
+def _why_empty(
+    samples: pd.DataFrame, roles: dict[str, str], field: Field, config: LabelConfig
+) -> str:
+    train_rows = [r for r in field.rows if roles[r.row_id] == "train"]
+    if not train_rows:
+        return "the field has no train row"
+    if all(r.length <= 2 * config.shift_m for r in train_rows):
+        return f"every train row is shorter than twice the shift ({2 * config.shift_m:g} m)"
+    on_train = samples[samples["row_id"].map(roles) == "train"]
+    if on_train.empty:
+        return "no frame of the runs lies on a train row"
+    return (
+        f"{len(on_train)} frames lie on train rows but none is normal: check the heading gate "
+        f"(--heading-gate {config.heading_gate_deg:g}) and --position {config.position}"
+    )
+
+
+def _count_scale(runs: list[Run], samples: pd.DataFrame, hough: HoughParams) -> float:
+    """The normalisation constant: a high percentile of the votes of some training clouds."""
+    train = samples[samples["split"] == "train"]
+    pick = train.iloc[np.linspace(0, len(train) - 1, min(len(train), SCALE_SAMPLE)).astype(int)]
+    wanted = {(r, f) for r, f in zip(pick["run"], pick["frame"], strict=True)}
+    cells = []
+    for run in runs:
+        for frame, points in run.iter_clouds():
+            if (run.path.name, frame) in wanted:
+                xy = region_points(points, hough)
+                votes = hough_votes(xy[:, 0], xy[:, 1], hough)
+                cells.append(votes[votes > 0])
+    values = np.concatenate(cells) if cells else np.zeros(0)
+    return float(max(np.percentile(values, SCALE_PERCENTILE), 1.0)) if values.size else 1.0
+
+
+def label_runs(
+    run_paths: Sequence[Path],
+    field_path: Path,
+    out_dir: Path,
+    *,
+    config: LabelConfig | None = None,
+    hough: HoughParams | None = None,
+    fmt: str = "parquet",
+    preview: bool = False,
+    force: bool = False,
+    progress: ProgressFn | None = None,
+) -> LabelResult:
+    """Label the runs against the field and write the dataset directory (atomically)."""
+    config = config or LabelConfig()
+    config.check()
+    hough = hough or HoughParams()
+    if fmt not in FORMATS:
+        raise ConfigError(f"--format {fmt!r}: expected parquet or npz")
+    runs = [load_run(Path(p)) for p in run_paths]
+    names = [r.path.name for r in runs]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"runs must have distinct directory names, got {', '.join(names)}")
+    fields = [
+        load_field(field_path, run.projection, min_length_m=2 * config.shift_m) for run in runs
+    ]
+    per_run = [_label_run(run, f, config) for run, f in zip(runs, fields, strict=True)]
+    samples = pd.concat(per_run, ignore_index=True) if per_run else pd.DataFrame()
+    field = fields[0]
+    roles = default_roles([r.row_id for r in field.rows], [r.role for r in field.rows], config.seed)
+    split, balance = assign_splits(samples, roles, config.seed)
+    samples["split"] = split.to_numpy()
+    if not ((samples["split"] == "train") & (samples["label"] == NORMAL)).any():
+        raise EmptyResultError(
+            f"no normal sample on the train rows: {_why_empty(samples, roles, field, config)}"
+        )
+
+    if hough.count_scale is None:
+        hough = hough.with_scale(_count_scale(runs, samples, hough))
+    else:
+        hough = hough.with_scale(hough.count_scale)
+    with atomic_output_dir(out_dir, force=force) as staging:
+        writer = SampleWriter(staging / SAMPLE_FILES[fmt], fmt, (hough.n_rho, hough.n_theta))
+        images_of_preview = _write_samples(runs, samples, hough, writer, progress)
+        writer.close()
+        manifest = _manifest(
+            runs,
+            field,
+            roles=roles,
+            config=config,
+            hough=hough,
+            fmt=fmt,
+            samples=samples,
+            balance=balance,
+            field_path=field_path,
+        )
+        if preview:
+            from agrilog.reports.preview import write_preview
+
+            write_preview(
+                staging,
+                runs,
+                fields=fields,
+                samples=samples,
+                chosen=images_of_preview,
+                hough=hough,
+                shift=config.shift_m,
+            )
+            manifest["files"]["preview"] = [
+                "preview_samples.png",
+                "preview_map.png",
+                "labels.geojson",
+            ]
+        write_manifest(staging / DATASET_MANIFEST, manifest, "dataset")
+    return LabelResult(out_dir=out_dir, manifest=manifest, samples=samples)
+
+
+def _write_samples(
+    runs: list[Run],
+    samples: pd.DataFrame,
+    hough: HoughParams,
+    writer: SampleWriter,
+    progress: ProgressFn | None,
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """Hough image of every sample, streamed run by run; returns a few for the preview."""
+    position = {
+        (r, f): i for i, (r, f) in enumerate(zip(samples["run"], samples["frame"], strict=True))
+    }
+    preview_rows = _preview_choice(samples)
+    kept_for_preview: dict[int, tuple[np.ndarray, np.ndarray]] = {}
+    batch_rows: list[int] = []
+    batch_images: list[np.ndarray] = []
+    done = 0
+
+    def flush() -> None:
+        if batch_rows:
+            writer.add(samples.iloc[batch_rows].reset_index(drop=True), np.stack(batch_images))
+            batch_rows.clear()
+            batch_images.clear()
+
+    for run in runs:
+        for frame, points in run.iter_clouds():
+            row = position.get((run.path.name, frame))
+            if row is None:
+                continue
+            xy = region_points(points, hough)
+            image = normalise(hough_votes(xy[:, 0], xy[:, 1], hough), hough.count_scale)
+            if row in preview_rows:
+                kept_for_preview[row] = (points, image)
+            batch_rows.append(row)
+            batch_images.append(image)
+            done += 1
+            if len(batch_rows) >= WRITE_BATCH:
+                flush()
+                if progress is not None:
+                    progress(done, len(samples))
+    flush()
+    if progress is not None:
+        progress(done, len(samples))
+    return kept_for_preview
+
+
+def _preview_choice(samples: pd.DataFrame) -> set[int]:
+    """Two samples per label, from the middle of their runs of frames."""
+    out: set[int] = set()
+    for label in LABELS:
+        idx = np.flatnonzero(samples["label"].to_numpy() == label)
+        if idx.size:
+            out.update(int(idx[k]) for k in {idx.size // 3, (2 * idx.size) // 3})
+    return out
+
+
+def _manifest(
+    runs: list[Run],
+    field: Field,
+    *,
+    roles: dict[str, str],
+    config: LabelConfig,
+    hough: HoughParams,
+    fmt: str,
+    samples: pd.DataFrame,
+    balance: Balance,
+    field_path: Path,
+) -> dict[str, Any]:
+    counts = {
+        split: {
+            label: int(((samples["split"] == split) & (samples["label"] == label)).sum())
+            for label in LABELS
+        }
+        for split in ("train", "val", "test", "unused")
+    }
+    warnings = list(field.warnings)
+    if balance.kept_each == 0:
+        warnings.append(
+            "the validation split is empty: the field needs a val row and U-turns outside test rows"
+        )
+    return {
+        **manifest_header("dataset", asdict(config)),
+        "inputs": {
+            "runs": [
+                {
+                    "path": str(r.path),
+                    "sha256": sha256_of(r.path / RUN_MANIFEST),
+                    "sources": [s["sha256"] for s in r.manifest["sources"]],
+                }
+                for r in runs
+            ],
+            "field": {"path": str(field_path), "sha256": sha256_of(Path(field_path))},
+        },
+        "crs": {"epsg": field.epsg},
+        "rows": [
+            {
+                "id": r.row_id,
+                "role": roles[r.row_id],
+                "length_m": round(r.length, 3),
+                "spacing_m": round(field.spacing(r), 3),
+            }
+            for r in field.rows
+        ],
+        "hough": hough.as_dict(),
+        "format": fmt,
+        "counts": counts,
+        "samples": len(samples),
+        "balance": {
+            "val_normal_before": balance.normal_before,
+            "val_anomalous_before": balance.anomalous_before,
+            "val_each": balance.kept_each,
+        },
+        "files": {"samples": SAMPLE_FILES[fmt]},
+        "warnings": warnings,
+    }

@@ -1,0 +1,66 @@
+"""Splits that follow the rows' roles, so that no test row leaks into training.
+
+- train: normal samples of train rows (training never sees an anomalous sample);
+- val: normal samples of val rows, and anomalous samples of every U-turn that belongs to no test
+  row, balanced 50/50 by seeded subsampling of the larger side (as in the paper);
+- test: every frame of the test rows and of their U-turns;
+- unused: the rest (transitions outside test rows, the surplus of the balancing).
+
+Rows without a role: when no row of the field has one, a seeded shuffle makes one row test, one
+val (with three rows or more) and the rest train; when some rows have roles, the others train.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+
+from agrilog.labels.zones import ANOMALOUS, NORMAL
+
+SPLITS = ("train", "val", "test", "unused")
+
+
+def default_roles(row_ids: list[str], roles: list[str | None], seed: int) -> dict[str, str]:
+    """Each row's role, filling in those the field leaves open (see the module docstring)."""
+    if any(roles):
+        return {r: (role or "train") for r, role in zip(row_ids, roles, strict=True)}
+    order = list(np.random.default_rng(seed).permutation(len(row_ids)))
+    out = dict.fromkeys(row_ids, "train")
+    if len(row_ids) >= 2:
+        out[row_ids[order[0]]] = "test"
+    if len(row_ids) >= 3:
+        out[row_ids[order[1]]] = "val"
+    return out
+
+
+@dataclass(frozen=True)
+class Balance:
+    """What the 50/50 balancing of the validation split did."""
+
+    normal_before: int
+    anomalous_before: int
+    kept_each: int
+
+
+def assign_splits(
+    samples: pd.DataFrame, roles: dict[str, str], seed: int
+) -> tuple[pd.Series, Balance]:
+    """Split of every sample (needs `label` and `row_id` columns)."""
+    role = samples["row_id"].map(roles).fillna("train")
+    split = pd.Series("unused", index=samples.index, dtype=object)
+    split[(role == "train") & (samples["label"] == NORMAL)] = "train"
+    split[role == "test"] = "test"
+    val_normal = samples.index[(role == "val") & (samples["label"] == NORMAL)]
+    val_anomalous = samples.index[(role != "test") & (samples["label"] == ANOMALOUS)]
+    keep = min(len(val_normal), len(val_anomalous))
+    rng = np.random.default_rng(seed)
+    for group in (val_normal, val_anomalous):
+        if len(group) == 0:
+            continue
+        chosen = (
+            np.sort(rng.choice(len(group), size=keep, replace=False)) if keep else np.array([], int)
+        )
+        split[group[chosen]] = "val"
+    return split, Balance(len(val_normal), len(val_anomalous), keep)

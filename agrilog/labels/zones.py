@@ -1,0 +1,139 @@
+"""Where each frame stands: in a row's normal zone, its transition ends, or the headland.
+
+Each row gets a corridor: its line buffered by half its spacing with flat ends, so corridors of
+neighbouring rows tile the field. Its *normal* zone is the same corridor with both end points
+shifted `shift` metres inwards (the paper's 5 m). A frame is
+
+- **normal** inside a normal zone with its heading along the row (either direction, within the
+  heading gate),
+- **transition** elsewhere inside a corridor (the last metres before an end point, or heading
+  across the row),
+- **anomalous** outside every corridor: the headland and its U-turns.
+
+`headland_margin` (default 0, the paper's rule) widens the transition beyond the end points:
+frames in the first metres of headland, whose sensor still looks into the rows, then count as
+transition instead of anomalous.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import pandas as pd
+import shapely
+from shapely.geometry import LineString, Polygon
+from shapely.ops import substring
+
+from agrilog.geo.field import Field, Row
+
+NORMAL, TRANSITION, ANOMALOUS = "normal", "transition", "anomalous"
+LABELS = (NORMAL, TRANSITION, ANOMALOUS)
+
+
+@dataclass(frozen=True)
+class RowZones:
+    """The labelling geometry of one row."""
+
+    row: Row
+    spacing: float
+    corridor: Polygon
+    reach: Polygon  # the corridor extended by the headland margin at both ends
+    normal: Polygon | None  # None when the row is shorter than twice the shift
+    shifted_ends: tuple[tuple[float, float], tuple[float, float]] | None
+
+
+def _extended(line: LineString, margin: float) -> LineString:
+    (x0, y0), (x1, y1) = line.coords[0], line.coords[-1]
+    ux, uy = (x1 - x0) / line.length, (y1 - y0) / line.length
+    return LineString(
+        [
+            (x0 - margin * ux, y0 - margin * uy),
+            *line.coords[1:-1],
+            (x1 + margin * ux, y1 + margin * uy),
+        ]
+    )
+
+
+def row_zones(field: Field, shift: float, headland_margin: float = 0.0) -> list[RowZones]:
+    """Corridors and shifted normal zones of every row."""
+    zones = []
+    for row in field.rows:
+        spacing = field.spacing(row)
+        corridor = row.line.buffer(spacing / 2, cap_style="flat")
+        reach = (
+            _extended(row.line, headland_margin).buffer(spacing / 2, cap_style="flat")
+            if headland_margin > 0
+            else corridor
+        )
+        if row.length > 2 * shift:
+            inner = substring(row.line, shift, row.length - shift)
+            normal = inner.buffer(spacing / 2, cap_style="flat")
+            ends = (tuple(inner.coords[0]), tuple(inner.coords[-1]))
+        else:
+            normal, ends = None, None
+        zones.append(RowZones(row, spacing, corridor, reach, normal, ends))
+    return zones
+
+
+def _along(yaw: np.ndarray, direction: float, gate: float) -> np.ndarray:
+    """Heading parallel to the row, in either direction, within `gate` radians."""
+    d = np.abs(np.angle(np.exp(1j * (yaw - direction))))
+    return (d <= gate) | (np.pi - d <= gate)
+
+
+def label_positions(
+    x: np.ndarray, y: np.ndarray, yaw: np.ndarray, zones: list[RowZones], heading_gate: float
+) -> pd.DataFrame:
+    """Label, row and position along the row for each (x, y, yaw); rows by nearest corridor."""
+    n = x.size
+    label = np.full(n, ANOMALOUS, dtype=object)
+    row_index = np.full(n, -1)
+    best = np.full(n, np.inf)
+    points = shapely.points(x, y)
+    for k, zone in enumerate(zones):
+        inside = shapely.contains_xy(zone.reach, x, y)
+        if not inside.any():
+            continue
+        dist = np.full(n, np.inf)
+        dist[inside] = shapely.distance(zone.row.line, points[inside])
+        closer = dist < best
+        best[closer] = dist[closer]
+        row_index[closer] = k
+    for k, zone in enumerate(zones):
+        mine = row_index == k
+        if not mine.any():
+            continue
+        label[mine] = TRANSITION
+        if zone.normal is not None:
+            normal = (
+                mine
+                & shapely.contains_xy(zone.normal, x, y)
+                & _along(yaw, zone.row.direction, heading_gate)
+            )
+            label[normal] = NORMAL
+    return pd.DataFrame({"label": label, "row_index": row_index})
+
+
+def along_row(x: np.ndarray, y: np.ndarray, row: Row) -> np.ndarray:
+    """Signed distance along the row from its start point (negative before it, > length after)."""
+    (x0, y0) = row.line.coords[0]
+    c, s = np.cos(row.direction), np.sin(row.direction)
+    return (np.asarray(x) - x0) * c + (np.asarray(y) - y0) * s
+
+
+def owning_rows(stamps: np.ndarray, row_index: np.ndarray) -> np.ndarray:
+    """The row every frame belongs to: its corridor's, else the row the robot left.
+
+    Frames before the first row (the approach) belong to the first row entered.
+    """
+    order = np.argsort(stamps, kind="stable")
+    owner = np.full(row_index.size, -1)
+    current = -1
+    for i in order:
+        if row_index[i] >= 0:
+            current = row_index[i]
+        owner[i] = current
+    first = next((row_index[i] for i in order if row_index[i] >= 0), -1)
+    owner[owner < 0] = first
+    return owner

@@ -1,0 +1,1 @@
+"""Pictures and files a person opens: previews, maps, timelines, reports."""

@@ -1,0 +1,104 @@
+"""`agrilog label`: in-row / U-turn labels and a Hough-image dataset."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from agrilog.hough.transform import HoughParams
+from agrilog.labels.label import LabelConfig, LabelResult, label_runs
+
+from ._common import console, progress_bar, reported_errors
+
+
+def label_command(
+    runs: Annotated[
+        list[Path], typer.Argument(help="Run directories written by `agrilog ingest`.")
+    ],
+    field: Annotated[
+        Path,
+        typer.Option("--field", "-f", help="Rows as GeoJSON LineStrings (or CSV of end points)."),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Dataset directory to write.")],
+    format: Annotated[str, typer.Option("--format", help="Samples as parquet or npz.")] = "parquet",
+    shift: Annotated[
+        float, typer.Option(help="Metres the row end points move inwards for normal samples.")
+    ] = 5.0,
+    position: Annotated[
+        str, typer.Option(help="Label from the sensor's position or the base's.")
+    ] = "sensor",
+    heading_gate: Annotated[
+        float, typer.Option(help="Largest angle (deg) between heading and row for normal.")
+    ] = 20.0,
+    headland_margin: Annotated[
+        float,
+        typer.Option(
+            help="Metres of headland past the end points that count as transition (paper: 0)."
+        ),
+    ] = 0.0,
+    seed: Annotated[
+        int, typer.Option(help="Seed of the default roles and the validation balancing.")
+    ] = 0,
+    hough_size: Annotated[int, typer.Option(help="Hough image size (n_rho = n_theta).")] = 128,
+    roi_ahead: Annotated[
+        float, typer.Option(help="Region of interest: metres ahead of the sensor.")
+    ] = 10.0,
+    roi_half_width: Annotated[
+        float, typer.Option(help="Region of interest: metres to each side.")
+    ] = 5.0,
+    preview: Annotated[
+        bool, typer.Option("--preview", help="Also write sample sheet, map and labels.geojson.")
+    ] = False,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Label every frame normal / transition / anomalous from the rows' end points and write Hough images."""
+    with reported_errors():
+        config = LabelConfig(
+            shift_m=shift,
+            position=position,
+            heading_gate_deg=heading_gate,
+            headland_margin_m=headland_margin,
+            seed=seed,
+        )  # type: ignore[arg-type]
+        hough = HoughParams(
+            n_theta=hough_size,
+            n_rho=hough_size,
+            x_range=(0.0, roi_ahead),
+            y_half_width=roi_half_width,
+        )
+        with progress_bar("Hough images", enabled=not quiet) as progress:
+            result = label_runs(
+                runs,
+                field,
+                out,
+                config=config,
+                hough=hough,
+                fmt=format,
+                preview=preview,
+                force=force,
+                progress=progress,
+            )
+    print_dataset_summary(result)
+
+
+def print_dataset_summary(result: LabelResult) -> None:
+    """Counts per split and label, and the balancing."""
+    m = result.manifest
+    console.print(f"[green]wrote[/] {result.out_dir}  ({m['samples']} samples, {m['format']})")
+    table = Table("split", "normal", "transition", "anomalous", title="samples")
+    for split, counts in m["counts"].items():
+        table.add_row(split, *(str(counts[k]) for k in ("normal", "transition", "anomalous")))
+    console.print(table)
+    b = m["balance"]
+    console.print(
+        f"  validation balanced 50/50: {b['val_each']} of each "
+        f"(from {b['val_normal_before']} normal, {b['val_anomalous_before']} anomalous)"
+    )
+    roles = ", ".join(f"{r['id']}={r['role']}" for r in m["rows"])
+    console.print(f"  rows: {roles}")
+    for warning in m["warnings"]:
+        console.print(f"[yellow]warning:[/] {warning}")
