@@ -40,6 +40,26 @@ def sha256_of(path: Path) -> str:
     return digest.hexdigest()
 
 
+def fresh_output_dir(target: Path, *, force: bool = False) -> Path:
+    """Create `target` empty (replacing it only with `force`), for multi-stage outputs.
+
+    Each stage inside then writes its own directory atomically, so every path a manifest records
+    is final, and an interruption leaves whole stages behind, never a half-written one.
+    """
+    target = Path(target)
+    if target.exists() and not force:
+        raise OutputExistsError(target)
+    try:
+        if target.exists():
+            shutil.rmtree(target)
+        target.mkdir(parents=True)
+    except OSError as err:
+        raise AgrilogError(
+            f"{target}: cannot create the output directory ({err.strerror})"
+        ) from err
+    return target
+
+
 @contextlib.contextmanager
 def atomic_output_dir(target: Path, *, force: bool = False) -> Iterator[Path]:
     """Yield a temporary sibling directory that replaces `target` only if the block succeeds.

@@ -1,4 +1,4 @@
-"""The whole flow in one call, for `agrilog demo`: simulate both vineyards, then ingest them."""
+"""The whole flow in one call, for `agrilog demo`: simulate both vineyards, ingest, label."""
 
 from __future__ import annotations
 
@@ -6,7 +6,8 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from agrilog.manifest import atomic_output_dir
+from agrilog.labels.label import LabelResult, label_runs
+from agrilog.manifest import fresh_output_dir
 from agrilog.runs.ingest import IngestResult, ingest
 from agrilog.simulation.simulate import SimulationConfig, SimulationResult, simulate
 
@@ -31,30 +32,31 @@ class DemoResult:
     out_dir: Path
     simulations: list[SimulationResult]
     runs: list[IngestResult]
+    dataset: LabelResult
 
 
 def run_demo(
     config: DemoConfig, out_dir: Path, *, force: bool = False, progress: ProgressFn | None = None
 ) -> DemoResult:
-    """Simulate a narrow and a wide vineyard and ingest each into a run."""
+    """Simulate a narrow and a wide vineyard, ingest each into a run, label both into a dataset."""
+    fresh_output_dir(out_dir, force=force)
     sims, runs = [], []
-    with atomic_output_dir(out_dir, force=force) as staging:
-        for offset, kind in enumerate(("narrow", "wide")):
-            sim_cfg = SimulationConfig(
-                vineyard=kind,  # type: ignore[arg-type]
-                rows=config.rows,
-                row_length=(config.row_length_m, config.row_length_m),
-                seed=config.seed + offset,
-                columns=config.columns,
-                layout=config.layout,
-            )
-            sim = simulate(sim_cfg, staging / f"sim-{kind}", progress=progress)
-            run = ingest([sim.log], staging / f"run-{kind}", progress=progress)
-            sims.append(sim)
-            runs.append(run)
-    # Report the final locations, not the staging ones.
-    return DemoResult(
-        out_dir=out_dir,
-        simulations=sims,
-        runs=[IngestResult(out_dir / r.run_dir.name, r.manifest, r.frames) for r in runs],
+    for offset, kind in enumerate(("narrow", "wide")):
+        sim_cfg = SimulationConfig(
+            vineyard=kind,  # type: ignore[arg-type]
+            rows=config.rows,
+            row_length=(config.row_length_m, config.row_length_m),
+            seed=config.seed + offset,
+            columns=config.columns,
+            layout=config.layout,
+        )
+        sims.append(simulate(sim_cfg, out_dir / f"sim-{kind}", progress=progress))
+        runs.append(ingest([sims[-1].log], out_dir / f"run-{kind}", progress=progress))
+    dataset = label_runs(
+        [r.run_dir for r in runs],
+        [s.field for s in sims],
+        out_dir / "dataset",
+        preview=True,
+        progress=progress,
     )
+    return DemoResult(out_dir=out_dir, simulations=sims, runs=runs, dataset=dataset)

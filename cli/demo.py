@@ -10,6 +10,7 @@ import typer
 from agrilog.pipeline import DemoConfig, run_demo
 
 from ._common import console, progress_bar, reported_errors
+from .label import print_dataset_summary
 from .logs import print_run_summary
 
 
@@ -23,11 +24,12 @@ def demo_command(
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
 ) -> None:
-    """Simulate a narrow and a wide vineyard, ingest both, and show what agrilog made of them."""
+    """Simulate a narrow and a wide vineyard, ingest and label both, and show what agrilog made of them."""
     with reported_errors():
         config = DemoConfig(rows=rows, row_length_m=row_length, seed=seed)
         with progress_bar("demo", enabled=not quiet) as progress:
             result = run_demo(config, out, force=force, progress=progress)
     for run in result.runs:
         print_run_summary(run)
+    print_dataset_summary(result.dataset)
     console.print(f"[bold green]demo done[/]: outputs in {result.out_dir}")

@@ -19,8 +19,13 @@ def label_command(
         list[Path], typer.Argument(help="Run directories written by `agrilog ingest`.")
     ],
     field: Annotated[
-        Path,
-        typer.Option("--field", "-f", help="Rows as GeoJSON LineStrings (or CSV of end points)."),
+        list[Path],
+        typer.Option(
+            "--field",
+            "-f",
+            help="Rows as GeoJSON LineStrings (or CSV of end points): one for all runs, "
+            "or repeated, one per run in order.",
+        ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Dataset directory to write.")],
     format: Annotated[str, typer.Option("--format", help="Samples as parquet or npz.")] = "parquet",

@@ -37,3 +37,23 @@ def sim_factory(tmp_path_factory):
 @pytest.fixture(scope="session")
 def sim_mcap(sim_factory) -> SimulationResult:
     return sim_factory()
+
+
+@pytest.fixture(scope="session")
+def three_row_run(sim_factory, tmp_path_factory):
+    """A simulated three-row run (train, val, test rows), ingested: (simulation, run dir)."""
+    from agrilog.runs.ingest import ingest
+
+    sim = sim_factory(rows=3, row_length=(24.0, 24.0))
+    run = ingest([sim.log], tmp_path_factory.mktemp("run") / "run3")
+    return sim, run.run_dir
+
+
+@pytest.fixture(scope="session")
+def labelled(three_row_run, tmp_path_factory):
+    """The three-row run labelled into a parquet dataset with preview: (simulation, result)."""
+    from agrilog.labels.label import label_runs
+
+    sim, run_dir = three_row_run
+    out = tmp_path_factory.mktemp("ds") / "ds"
+    return sim, label_runs([run_dir], sim.field, out, preview=True)

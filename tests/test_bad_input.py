@@ -1,5 +1,6 @@
 """Every refusal is one clear line, a non-zero exit, no traceback and no half-written run."""
 
+import json
 import shutil
 
 import pytest
@@ -146,3 +147,82 @@ def test_bad_option_values(tmp_path, value):
     log = write_log(tmp_path / "ok.mcap", simple_run(factory()))
     result = run_cli("ingest", log, "--out", tmp_path / "run", value, "-q")
     assert result.exit_code == 1 and "Traceback" not in result.output
+
+
+def _field_variant(tmp_path, sim, change) -> str:
+    document = json.loads(sim.field.read_text())
+    change(document)
+    path = tmp_path / "field.geojson"
+    path.write_text(json.dumps(document))
+    return path
+
+
+def _set(feature_index, key, value):
+    def change(document):
+        props = document["features"][feature_index]["properties"]
+        if value is None:
+            props.pop(key)
+        else:
+            props[key] = value
+
+    return change
+
+
+def _point(document):
+    document["features"][1]["geometry"] = {"type": "Point", "coordinates": [4.0, 49.0]}
+
+
+def _far(document):
+    for feature in document["features"]:
+        feature["geometry"]["coordinates"] = [
+            [lon, lat + 0.5] for lon, lat in feature["geometry"]["coordinates"]
+        ]
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        (lambda d: d.update(type="GeometryCollection"), "expected a GeoJSON FeatureCollection"),
+        (_point, "feature 1 (id r02) is a 'Point', expected a LineString"),
+        (_set(0, "id", None), "feature 0 has no 'id' property"),
+        (_set(1, "id", "r01"), "duplicate row id(s) r01"),
+        (_set(2, "role", "training"), "role 'training' is not train, val or test"),
+        (_far, "no row within 1000 m of run"),
+    ],
+)
+def test_label_refuses_bad_fields(tmp_path, three_row_run, change, match):
+    sim, run_dir = three_row_run
+    field = _field_variant(tmp_path, sim, change)
+    text = refused(tmp_path, "label", run_dir, "--field", field, match=match)
+    assert "field.geojson" in text
+
+
+def test_label_refuses_other_schema_version(tmp_path, three_row_run):
+    sim, run_dir = three_row_run
+    other = tmp_path / "old-run"
+    shutil.copytree(run_dir, other)
+    manifest = json.loads((other / "run.json").read_text())
+    manifest["schema_version"] = 99
+    (other / "run.json").write_text(json.dumps(manifest))
+    refused(tmp_path, "label", other, "--field", sim.field, match="schema_version 99 is not 1")
+
+
+def test_label_explains_an_empty_result(tmp_path, three_row_run):
+    sim, run_dir = three_row_run
+    refused(
+        tmp_path,
+        "label",
+        run_dir,
+        "--field",
+        sim.field,
+        "--shift",
+        "13",
+        match="shorter than twice the shift",
+    )
+
+
+def test_label_refuses_unknown_format(tmp_path, three_row_run):
+    sim, run_dir = three_row_run
+    refused(
+        tmp_path, "label", run_dir, "--field", sim.field, "--format", "csv", match="--format 'csv'"
+    )

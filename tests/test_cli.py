@@ -87,3 +87,5 @@ def test_demo_reduced(tmp_path):
     assert result.exit_code == 0, result.output
     assert (tmp_path / "demo" / "run-narrow" / "run.json").exists()
     assert (tmp_path / "demo" / "run-wide" / "run.json").exists()
+    dataset = json.loads((tmp_path / "demo" / "dataset" / "dataset.json").read_text())
+    assert dataset["counts"]["train"]["normal"] > 0 and len(dataset["rows"]) == 4

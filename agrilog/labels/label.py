@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
 
@@ -12,7 +12,7 @@ import pandas as pd
 
 from agrilog.datasets.dataset import DATASET_MANIFEST, FORMATS, SAMPLE_FILES, SampleWriter
 from agrilog.errors import ConfigError, EmptyResultError
-from agrilog.geo.field import Field, check_near, load_field
+from agrilog.geo.field import Field, Row, check_near, load_field
 from agrilog.hough.transform import HoughParams, hough_votes, normalise, region_points
 from agrilog.labels.splits import Balance, assign_splits, default_roles
 from agrilog.labels.zones import LABELS, NORMAL, along_row, label_positions, owning_rows, row_zones
@@ -88,9 +88,9 @@ def _label_run(run: Run, field: Field, config: LabelConfig) -> pd.DataFrame:
 
 
 def _why_empty(
-    samples: pd.DataFrame, roles: dict[str, str], field: Field, config: LabelConfig
+    samples: pd.DataFrame, roles: dict[str, str], rows: list[Row], config: LabelConfig
 ) -> str:
-    train_rows = [r for r in field.rows if roles[r.row_id] == "train"]
+    train_rows = [r for r in rows if roles[r.row_id] == "train"]
     if not train_rows:
         return "the field has no train row"
     if all(r.length <= 2 * config.shift_m for r in train_rows):
@@ -120,9 +120,58 @@ def _count_scale(runs: list[Run], samples: pd.DataFrame, hough: HoughParams) -> 
     return float(max(np.percentile(values, SCALE_PERCENTILE), 1.0)) if values.size else 1.0
 
 
+def _field_names(paths: list[Path]) -> list[str]:
+    """Short distinct names of field files: their stems, with as many parent folders as it takes."""
+    for depth in range(1, max(len(p.parts) for p in paths) + 1):
+        names = ["/".join((*p.parent.parts, p.stem)[-depth:]) for p in paths]
+        if len(set(names)) == len(names):
+            return names
+    return [str(p) for p in paths]
+
+
+def _load_fields(
+    runs: list[Run], field_paths: Sequence[Path], min_length_m: float
+) -> tuple[list[Field], list[Field]]:
+    """The field of each run, and the distinct fields.
+
+    One field serves every run, or there is one per run, in order. With several distinct field
+    files, row ids become `<field name>/<id>` so that rows of different fields never merge.
+    """
+    paths = [Path(p) for p in field_paths]
+    if len(paths) == 1:
+        paths = paths * len(runs)
+    if len(paths) != len(runs):
+        raise ConfigError(
+            f"{len(field_paths)} --field files for {len(runs)} runs: give one for all, or one per run"
+        )
+    distinct = list(dict.fromkeys(p.resolve() for p in paths))
+    names = dict(zip(distinct, _field_names(distinct), strict=True))
+    per_run = []
+    for run, path in zip(runs, paths, strict=True):
+        field = load_field(path, run.projection, min_length_m=min_length_m)
+        if len(distinct) > 1:
+            prefix = names[path.resolve()]
+            field = replace(
+                field,
+                rows=tuple(replace(r, row_id=f"{prefix}/{r.row_id}") for r in field.rows),
+            )
+        per_run.append(field)
+    unique = {f.path.resolve(): f for f in per_run}
+    return per_run, list(unique.values())
+
+
+def _roles(fields: list[Field], seed: int) -> dict[str, str]:
+    """Each row's role; each field fills in the roles it leaves open on its own."""
+    roles: dict[str, str] = {}
+    for field in fields:
+        ids = [r.row_id for r in field.rows]
+        roles.update(default_roles(ids, [r.role for r in field.rows], seed))
+    return roles
+
+
 def label_runs(
     run_paths: Sequence[Path],
-    field_path: Path,
+    field_paths: Sequence[Path] | Path,
     out_dir: Path,
     *,
     config: LabelConfig | None = None,
@@ -142,18 +191,18 @@ def label_runs(
     names = [r.path.name for r in runs]
     if len(set(names)) != len(names):
         raise ConfigError(f"runs must have distinct directory names, got {', '.join(names)}")
-    fields = [
-        load_field(field_path, run.projection, min_length_m=2 * config.shift_m) for run in runs
-    ]
+    if isinstance(field_paths, (str, Path)):
+        field_paths = [Path(field_paths)]
+    fields, distinct = _load_fields(runs, field_paths, 2 * config.shift_m)
     per_run = [_label_run(run, f, config) for run, f in zip(runs, fields, strict=True)]
     samples = pd.concat(per_run, ignore_index=True) if per_run else pd.DataFrame()
-    field = fields[0]
-    roles = default_roles([r.row_id for r in field.rows], [r.role for r in field.rows], config.seed)
+    roles = _roles(distinct, config.seed)
     split, balance = assign_splits(samples, roles, config.seed)
     samples["split"] = split.to_numpy()
     if not ((samples["split"] == "train") & (samples["label"] == NORMAL)).any():
+        rows = [r for f in distinct for r in f.rows]
         raise EmptyResultError(
-            f"no normal sample on the train rows: {_why_empty(samples, roles, field, config)}"
+            f"no normal sample on the train rows: {_why_empty(samples, roles, rows, config)}"
         )
 
     if hough.count_scale is None:
@@ -166,14 +215,13 @@ def label_runs(
         writer.close()
         manifest = _manifest(
             runs,
-            field,
+            distinct,
             roles=roles,
             config=config,
             hough=hough,
             fmt=fmt,
             samples=samples,
             balance=balance,
-            field_path=field_path,
         )
         if preview:
             from agrilog.reports.preview import write_preview
@@ -253,7 +301,7 @@ def _preview_choice(samples: pd.DataFrame) -> set[int]:
 
 def _manifest(
     runs: list[Run],
-    field: Field,
+    fields: list[Field],
     *,
     roles: dict[str, str],
     config: LabelConfig,
@@ -261,7 +309,6 @@ def _manifest(
     fmt: str,
     samples: pd.DataFrame,
     balance: Balance,
-    field_path: Path,
 ) -> dict[str, Any]:
     counts = {
         split: {
@@ -270,7 +317,7 @@ def _manifest(
         }
         for split in ("train", "val", "test", "unused")
     }
-    warnings = list(field.warnings)
+    warnings = [w for f in fields for w in f.warnings]
     if balance.kept_each == 0:
         warnings.append(
             "the validation split is empty: the field needs a val row and U-turns outside test rows"
@@ -283,20 +330,21 @@ def _manifest(
                     "path": str(r.path),
                     "sha256": sha256_of(r.path / RUN_MANIFEST),
                     "sources": [s["sha256"] for s in r.manifest["sources"]],
+                    "epsg": r.projection.epsg,
                 }
                 for r in runs
             ],
-            "field": {"path": str(field_path), "sha256": sha256_of(Path(field_path))},
+            "fields": [{"path": str(f.path), "sha256": sha256_of(f.path)} for f in fields],
         },
-        "crs": {"epsg": field.epsg},
         "rows": [
             {
                 "id": r.row_id,
                 "role": roles[r.row_id],
                 "length_m": round(r.length, 3),
-                "spacing_m": round(field.spacing(r), 3),
+                "spacing_m": round(f.spacing(r), 3),
             }
-            for r in field.rows
+            for f in fields
+            for r in f.rows
         ],
         "hough": hough.as_dict(),
         "format": fmt,

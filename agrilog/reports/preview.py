@@ -57,25 +57,31 @@ def _sheet(
     fig.savefig(path, dpi=90)
 
 
-def _map(path: Path, samples: pd.DataFrame, field: Field, shift: float) -> None:
-    fig = Figure(figsize=(9, 7), layout="constrained")
-    ax = fig.subplots()
-    for zone in row_zones(field, shift):
-        xs, ys = zone.row.line.xy
-        ax.plot(xs, ys, color="0.3", lw=1.2)
-        ax.plot(*zone.corridor.exterior.xy, color="0.8", lw=0.6)
-        if zone.shifted_ends is not None:
-            (a, b), (c, d) = zone.shifted_ends
-            ax.plot([a, c], [b, d], "k|", ms=10)
-        ax.annotate(zone.row.row_id, (xs[0], ys[0]), fontsize=7, color="0.3")
-    for label in LABELS:
-        part = samples[samples["label"] == label]
-        ax.scatter(part["x"], part["y"], s=3, c=COLOURS[label], label=f"{label} ({len(part)})")
-    ax.set_aspect("equal")
-    ax.set_xlabel(f"easting (m, EPSG:{field.epsg})")
-    ax.set_ylabel("northing (m)")
-    ax.set_title(f"Labelled trajectory; | marks the end points shifted {shift:g} m inwards")
-    ax.legend(loc="best", fontsize=8)
+def _map(
+    path: Path, runs: list[Run], fields: list[Field], samples: pd.DataFrame, shift: float
+) -> None:
+    """One panel per run: rows, corridors, shifted end points and the labelled trajectory."""
+    fig = Figure(figsize=(8 * len(runs), 7), layout="constrained")
+    axes = fig.subplots(1, len(runs), squeeze=False)[0]
+    for ax, run, field in zip(axes, runs, fields, strict=True):
+        for zone in row_zones(field, shift):
+            xs, ys = zone.row.line.xy
+            ax.plot(xs, ys, color="0.3", lw=1.2)
+            ax.plot(*zone.corridor.exterior.xy, color="0.8", lw=0.6)
+            if zone.shifted_ends is not None:
+                (a, b), (c, d) = zone.shifted_ends
+                ax.plot([a, c], [b, d], "k|", ms=10)
+            ax.annotate(zone.row.row_id, (xs[0], ys[0]), fontsize=7, color="0.3")
+        part = samples[samples["run"] == run.path.name]
+        for label in LABELS:
+            mine = part[part["label"] == label]
+            ax.scatter(mine["x"], mine["y"], s=3, c=COLOURS[label], label=f"{label} ({len(mine)})")
+        ax.set_aspect("equal")
+        ax.set_xlabel(f"easting (m, EPSG:{field.epsg})")
+        ax.set_ylabel("northing (m)")
+        ax.set_title(f"run {run.path.name}")
+        ax.legend(loc="best", fontsize=8)
+    fig.suptitle(f"Labelled trajectory; | marks the end points shifted {shift:g} m inwards")
     fig.savefig(path, dpi=90)
 
 
@@ -115,8 +121,7 @@ def write_preview(
     hough: HoughParams,
     shift: float,
 ) -> None:
-    """Write preview_samples.png, preview_map.png (first run's CRS) and labels.geojson."""
+    """Write preview_samples.png, preview_map.png (a panel per run) and labels.geojson."""
     _sheet(out_dir / "preview_samples.png", samples, chosen, hough)
-    first = samples[samples["run"] == runs[0].path.name]
-    _map(out_dir / "preview_map.png", first, fields[0], shift)
+    _map(out_dir / "preview_map.png", runs, fields, samples, shift)
     _geojson(out_dir / "labels.geojson", runs, samples)

@@ -1,0 +1,207 @@
+"""Labelling: labels follow the rule, splits keep the test rows apart, datasets round trip."""
+
+import json
+
+import matplotlib.image
+import numpy as np
+import pandas as pd
+import pytest
+import shapely.geometry
+
+from agrilog.datasets.dataset import load_dataset
+from agrilog.labels.label import LabelConfig, label_runs
+from agrilog.manifest import load_schema, validate
+
+SHIFT = 5.0
+GATE = np.radians(20.0)
+
+
+def truth_labels(sim) -> pd.DataFrame:
+    """The paper's rule, applied independently in the simulator's field frame to the true pose."""
+    truth = pd.read_parquet(sim.truth)
+    vineyard = sim.vineyard
+    su, sv = vineyard.to_field(truth["sensor_x"].to_numpy(), truth["sensor_y"].to_numpy())
+    yaw = truth["yaw"].to_numpy() - vineyard.bearing
+    across = np.abs(np.sin(yaw))  # |sin| of the angle to the row axis (+u or -u)
+    label = np.full(len(truth), "anomalous", dtype=object)
+    for row in vineyard.worked_rows:
+        lo, hi = sorted((row.u_start, row.u_end))
+        corridor = (np.abs(sv - row.v) < vineyard.spacing / 2) & (su >= lo) & (su <= hi)
+        label[corridor] = "transition"
+        normal = corridor & (su >= lo + SHIFT) & (su <= hi - SHIFT) & (across <= np.sin(GATE))
+        label[normal] = "normal"
+    return pd.DataFrame({"stamp_ns": truth["stamp_ns"], "expected": label})
+
+
+def test_labels_agree_with_truth(labelled):
+    sim, result = labelled
+    merged = result.samples.merge(truth_labels(sim), on="stamp_ns", how="inner")
+    assert len(merged) == len(result.samples)
+    agreement = (merged["label"] == merged["expected"]).mean()
+    assert agreement >= 0.98, merged.groupby(["expected", "label"]).size()
+    for label in ("normal", "transition", "anomalous"):
+        assert (merged["label"] == label).sum() > 20
+
+
+def test_splits_keep_test_rows_apart(labelled):
+    _, result = labelled
+    samples = result.samples
+    roles = {r["id"]: r["role"] for r in result.manifest["rows"]}
+    assert sorted(roles.values()) == ["test", "train", "val"]
+    on_test = samples["row_id"].map(roles) == "test"
+    assert on_test.any()
+    assert (samples.loc[on_test, "split"] == "test").all()
+    assert (
+        not samples.loc[samples["split"].isin(["train", "val"]), "row_id"]
+        .map(roles)
+        .eq("test")
+        .any()
+    )
+    train = samples[samples["split"] == "train"]
+    assert (train["label"] == "normal").all() and (train["row_id"].map(roles) == "train").all()
+    val = samples[samples["split"] == "val"]
+    assert (val["label"] == "normal").sum() == (val["label"] == "anomalous").sum() > 0
+    assert "transition" not in set(samples.loc[samples["split"].isin(["train", "val"]), "label"])
+    counts = result.manifest["counts"]
+    assert counts["val"]["normal"] == result.manifest["balance"]["val_each"]
+
+
+def test_manifest_matches_schema_and_samples(labelled):
+    _, result = labelled
+    manifest = json.loads((result.out_dir / "dataset.json").read_text())
+    validate(manifest, "dataset", where="dataset.json")
+    total = sum(sum(c.values()) for c in manifest["counts"].values())
+    assert total == manifest["samples"] == len(result.samples)
+    assert manifest["hough"]["count_scale"] > 1
+    assert len(manifest["inputs"]["fields"][0]["sha256"]) == 64
+    assert load_schema("dataset")["properties"]["hough"]
+
+
+def test_parquet_and_npz_round_trip(labelled, three_row_run, tmp_path):
+    sim, result = labelled
+    _, run_dir = three_row_run
+    npz = label_runs([run_dir], sim.field, tmp_path / "npz", fmt="npz")
+    a, b = load_dataset(result.out_dir), load_dataset(npz.out_dir)
+    assert a.images.shape == b.images.shape == (len(result.samples), 128, 128)
+    assert a.images.dtype == b.images.dtype == np.float32
+    np.testing.assert_array_equal(a.images, b.images)
+    pd.testing.assert_frame_equal(
+        a.samples.astype(str).reset_index(drop=True), b.samples.astype(str).reset_index(drop=True)
+    )
+    assert a.images.min() >= 0 and a.images.max() <= 1 and a.images.std() > 0
+    # Other tools read the files without agrilog.
+    plain = pd.read_parquet(result.out_dir / "samples.parquet")
+    assert len(plain["image"].iloc[0]) == 128 * 128
+    with np.load(npz.out_dir / "samples.npz", allow_pickle=False) as arrays:
+        assert arrays["images"].shape == a.images.shape
+        assert set(arrays["split"]) <= {"train", "val", "test", "unused"}
+
+
+def test_normal_images_differ_from_anomalous(labelled):
+    _, result = labelled
+    data = load_dataset(result.out_dir)
+    labels = data.samples["label"].to_numpy()
+    normal, anomalous = data.images[labels == "normal"], data.images[labels == "anomalous"]
+    # A row is a few strong peaks; the headland spreads votes or has few points.
+    assert normal.max(axis=(1, 2)).mean() > anomalous.max(axis=(1, 2)).mean()
+
+
+def test_preview_files_are_valid(labelled):
+    _, result = labelled
+    for name in ("preview_samples.png", "preview_map.png"):
+        path = result.out_dir / name
+        assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+        image = matplotlib.image.imread(path)
+        assert image.shape[0] > 200 and image.shape[1] > 200 and image.std() > 0.01
+    document = json.loads((result.out_dir / "labels.geojson").read_text())
+    assert document["type"] == "FeatureCollection"
+    labels = {f["properties"]["label"] for f in document["features"]}
+    assert labels == {"normal", "transition", "anomalous"}
+    for feature in document["features"][:50]:
+        geometry = shapely.geometry.shape(feature["geometry"])
+        assert geometry.is_valid
+        lon, lat = geometry.coords[0][:2] if geometry.geom_type != "Point" else geometry.coords[0]
+        assert -180 <= lon <= 180 and -90 <= lat <= 90
+
+
+def test_csv_field_gives_the_same_labels(labelled, three_row_run, tmp_path):
+    sim, result = labelled
+    _, run_dir = three_row_run
+    features = json.loads(sim.field.read_text())["features"]
+    rows = [
+        {
+            "id": f["properties"]["id"],
+            "start_lat": f["geometry"]["coordinates"][0][1],
+            "start_lon": f["geometry"]["coordinates"][0][0],
+            "end_lat": f["geometry"]["coordinates"][-1][1],
+            "end_lon": f["geometry"]["coordinates"][-1][0],
+            "role": f["properties"].get("role"),
+            "spacing_m": f["properties"].get("spacing_m"),
+        }
+        for f in features
+    ]
+    csv = tmp_path / "field.csv"
+    pd.DataFrame(rows).to_csv(csv, index=False)
+    again = label_runs([run_dir], csv, tmp_path / "csv-ds", fmt="npz")
+    assert (again.samples["label"].to_numpy() == result.samples["label"].to_numpy()).all()
+    assert again.manifest["counts"] == result.manifest["counts"]
+
+
+def test_same_seed_same_split(labelled, three_row_run, tmp_path):
+    sim, result = labelled
+    _, run_dir = three_row_run
+    again = label_runs([run_dir], sim.field, tmp_path / "again", fmt="npz")
+    assert (again.samples["split"].to_numpy() == result.samples["split"].to_numpy()).all()
+
+
+def test_base_position_labels_later_than_sensor(labelled, three_row_run, tmp_path):
+    sim, result = labelled
+    _, run_dir = three_row_run
+    base = label_runs(
+        [run_dir], sim.field, tmp_path / "base", config=LabelConfig(position="base"), fmt="npz"
+    )
+    # The LiDAR sits ahead of the base, so a row's normal zone is entered earlier by the sensor.
+    sensor_first = result.samples.loc[result.samples["label"] == "normal", "stamp_ns"].min()
+    base_first = base.samples.loc[base.samples["label"] == "normal", "stamp_ns"].min()
+    assert sensor_first < base_first
+
+
+@pytest.mark.parametrize("shift", [0.0, 8.0])
+def test_shift_moves_the_normal_zone(three_row_run, tmp_path, shift):
+    sim, run_dir = three_row_run
+    out = label_runs(
+        [run_dir], sim.field, tmp_path / "s", config=LabelConfig(shift_m=shift), fmt="npz"
+    )
+    normal = out.samples[out.samples["label"] == "normal"]
+    lengths = {r["id"]: r["length_m"] for r in out.manifest["rows"]}
+    along = normal["along_m"].to_numpy()
+    limit = normal["row_id"].map(lengths).to_numpy()
+    # Sensor positions of normal samples lie between the shifted end points (1 cm RTK noise).
+    assert (along >= shift - 0.05).all() and (along <= limit - shift + 0.05).all()
+
+
+def test_two_fields_keep_their_rows_apart(labelled, three_row_run, sim_factory, tmp_path):
+    from agrilog.runs.ingest import ingest
+
+    sim, _ = labelled
+    _, run_dir = three_row_run
+    wide = sim_factory(vineyard="wide", rows=3, row_length=(24.0, 24.0), seed=4)
+    wide_run = ingest([wide.log], tmp_path / "wide-run").run_dir
+    both = label_runs([run_dir, wide_run], [sim.field, wide.field], tmp_path / "both", fmt="npz")
+    rows = [r["id"] for r in both.manifest["rows"]]
+    assert len(rows) == 6 and len(set(rows)) == 6
+    prefixes = {r.rsplit("/", 1)[0] for r in rows}
+    assert len(prefixes) == 2 and all(p.endswith("/field") for p in prefixes)
+    per_run = both.samples.groupby("run")["row_id"].apply(
+        lambda s: {r.rsplit("/", 1)[0] for r in s}
+    )
+    assert sorted(len(p) for p in per_run) == [1, 1] and set.union(*per_run) == prefixes
+    # Each field has its own test row; the narrow run's labels do not change.
+    assert sorted(r["role"] for r in both.manifest["rows"]).count("test") == 2
+    narrow = both.samples[both.samples["run"] == run_dir.name]
+    assert (narrow["label"].to_numpy() == result_labels(labelled)).all()
+    assert len(both.manifest["inputs"]["fields"]) == 2
+
+
+def result_labels(labelled):
+    return labelled[1].samples["label"].to_numpy()
