@@ -70,3 +70,11 @@ __all__ = [
     "StampError",
     "TopicNotFoundError",
 ]
+
+
+class TrainingError(AgrilogError):
+    """Training cannot give a usable model (collapsed features, a single score value)."""
+
+
+class ModelMismatchError(AgrilogError):
+    """A model meets data made with other Hough parameters, or a model file is unusable."""

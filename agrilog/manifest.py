@@ -10,6 +10,7 @@ from __future__ import annotations
 import contextlib
 import hashlib
 import json
+import os
 import shutil
 import tempfile
 from collections.abc import Iterator
@@ -142,3 +143,22 @@ def read_manifest(path: Path, schema_name: str) -> dict[str, Any]:
         )
     validate(document, schema_name, where=str(path))
     return document
+
+
+@contextlib.contextmanager
+def atomic_output_file(target: Path) -> Iterator[Path]:
+    """Yield a temporary sibling path that replaces `target` only if the block succeeds."""
+    target = Path(target)
+    try:
+        target.parent.mkdir(parents=True, exist_ok=True)
+        handle, name = tempfile.mkstemp(prefix=f".{target.name}.partial-", dir=target.parent)
+        os.close(handle)
+    except OSError as err:
+        raise AgrilogError(f"{target}: cannot write here ({err.strerror})") from err
+    staging = Path(name)
+    try:
+        yield staging
+        staging.replace(target)
+    except BaseException:
+        staging.unlink(missing_ok=True)
+        raise

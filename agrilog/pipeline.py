@@ -1,4 +1,4 @@
-"""The whole flow in one call, for `agrilog demo`: simulate both vineyards, ingest, label."""
+"""The whole flow in one call, for `agrilog demo`: simulate both vineyards, ingest, label, train."""
 
 from __future__ import annotations
 
@@ -8,6 +8,7 @@ from pathlib import Path
 
 from agrilog.labels.label import LabelResult, label_runs
 from agrilog.manifest import fresh_output_dir
+from agrilog.model.train import TrainConfig, TrainResult, quick, train_model
 from agrilog.runs.ingest import IngestResult, ingest
 from agrilog.simulation.simulate import SimulationConfig, SimulationResult, simulate
 
@@ -23,6 +24,7 @@ class DemoConfig:
     seed: int = 0
     columns: int = 1024
     layout: str = "compact"
+    paper: bool = False  # the paper's training settings instead of --quick
 
 
 @dataclass(frozen=True)
@@ -33,6 +35,7 @@ class DemoResult:
     simulations: list[SimulationResult]
     runs: list[IngestResult]
     dataset: LabelResult
+    model: TrainResult
 
 
 def run_demo(
@@ -59,4 +62,11 @@ def run_demo(
         preview=True,
         progress=progress,
     )
-    return DemoResult(out_dir=out_dir, simulations=sims, runs=runs, dataset=dataset)
+    train_config = TrainConfig(seed=config.seed)
+    model = train_model(
+        dataset.out_dir,
+        out_dir / "model",
+        config=train_config if config.paper else quick(train_config),
+        progress=None if progress is None else lambda done, total, note: progress(done, total),
+    )
+    return DemoResult(out_dir=out_dir, simulations=sims, runs=runs, dataset=dataset, model=model)

@@ -32,7 +32,7 @@ def reported_errors() -> Iterator[None]:
 def progress_bar(description: str, *, enabled: bool = True) -> Iterator[Callable[[int, int], None]]:
     """A rich progress bar driven by the library's (done, total) callbacks."""
     if not enabled:
-        yield lambda done, total: None
+        yield lambda done, total, note=None: None
         return
     columns = (
         TextColumn("[bold]{task.description}"),
@@ -43,7 +43,10 @@ def progress_bar(description: str, *, enabled: bool = True) -> Iterator[Callable
     with Progress(*columns, console=err_console, transient=True) as bar:
         task = bar.add_task(description, total=None)
 
-        def update(done: int, total: int) -> None:
-            bar.update(task, completed=done, total=total)
+        def update(done: int, total: int, note: str | None = None) -> None:
+            if note is None:
+                bar.update(task, completed=done, total=total)
+            else:
+                bar.update(task, completed=done, total=total, description=f"{description}  {note}")
 
         yield update

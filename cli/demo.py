@@ -12,6 +12,7 @@ from agrilog.pipeline import DemoConfig, run_demo
 from ._common import console, progress_bar, reported_errors
 from .label import print_dataset_summary
 from .logs import print_run_summary
+from .model import print_model_summary
 
 
 def demo_command(
@@ -20,16 +21,21 @@ def demo_command(
     ] = Path("demo-out"),
     rows: Annotated[int, typer.Option(help="Rows per simulated vineyard.")] = 4,
     row_length: Annotated[float, typer.Option(help="Row length (m).")] = 40.0,
-    seed: Annotated[int, typer.Option(help="Seed of both simulations.")] = 0,
+    seed: Annotated[int, typer.Option(help="Seed of both simulations and the training.")] = 0,
+    paper: Annotated[
+        bool,
+        typer.Option("--paper", help="Train with the paper's settings (100 epochs at lr 1e-5)."),
+    ] = False,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
 ) -> None:
-    """Simulate a narrow and a wide vineyard, ingest and label both, and show what agrilog made of them."""
+    """Simulate a narrow and a wide vineyard, then ingest, label and train on them, with progress throughout."""
     with reported_errors():
-        config = DemoConfig(rows=rows, row_length_m=row_length, seed=seed)
+        config = DemoConfig(rows=rows, row_length_m=row_length, seed=seed, paper=paper)
         with progress_bar("demo", enabled=not quiet) as progress:
             result = run_demo(config, out, force=force, progress=progress)
     for run in result.runs:
         print_run_summary(run)
     print_dataset_summary(result.dataset)
+    print_model_summary(result.model)
     console.print(f"[bold green]demo done[/]: outputs in {result.out_dir}")

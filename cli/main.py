@@ -8,7 +8,7 @@ import typer
 
 from agrilog import __version__
 
-from . import demo, label, logs, simulate
+from . import demo, label, logs, model, simulate
 
 app = typer.Typer(
     name="agrilog",
@@ -42,6 +42,9 @@ app.command("simulate")(simulate.simulate_command)
 app.command("inspect")(logs.inspect_command)
 app.command("ingest")(logs.ingest_command)
 app.command("label")(label.label_command)
+app.command("train")(model.train_command)
+app.command("score")(model.score_command)
+app.command("export-model")(model.export_command)
 app.command("demo")(demo.demo_command)
 
 

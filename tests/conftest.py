@@ -40,20 +40,20 @@ def sim_mcap(sim_factory) -> SimulationResult:
 
 
 @pytest.fixture(scope="session")
-def three_row_run(sim_factory, tmp_path_factory):
-    """A simulated three-row run (train, val, test rows), ingested: (simulation, run dir)."""
+def field_run(sim_factory, tmp_path_factory):
+    """A simulated four-row run (two train rows, a val and a test row), ingested: (sim, run dir)."""
     from agrilog.runs.ingest import ingest
 
-    sim = sim_factory(rows=3, row_length=(24.0, 24.0))
-    run = ingest([sim.log], tmp_path_factory.mktemp("run") / "run3")
+    sim = sim_factory(rows=4, row_length=(30.0, 30.0))
+    run = ingest([sim.log], tmp_path_factory.mktemp("run") / "run4")
     return sim, run.run_dir
 
 
 @pytest.fixture(scope="session")
-def labelled(three_row_run, tmp_path_factory):
-    """The three-row run labelled into a parquet dataset with preview: (simulation, result)."""
+def labelled(field_run, tmp_path_factory):
+    """The four-row run labelled into a parquet dataset with preview: (simulation, result)."""
     from agrilog.labels.label import label_runs
 
-    sim, run_dir = three_row_run
+    sim, run_dir = field_run
     out = tmp_path_factory.mktemp("ds") / "ds"
     return sim, label_runs([run_dir], sim.field, out, preview=True)

@@ -190,15 +190,15 @@ def _far(document):
         (_far, "no row within 1000 m of run"),
     ],
 )
-def test_label_refuses_bad_fields(tmp_path, three_row_run, change, match):
-    sim, run_dir = three_row_run
+def test_label_refuses_bad_fields(tmp_path, field_run, change, match):
+    sim, run_dir = field_run
     field = _field_variant(tmp_path, sim, change)
     text = refused(tmp_path, "label", run_dir, "--field", field, match=match)
     assert "field.geojson" in text
 
 
-def test_label_refuses_other_schema_version(tmp_path, three_row_run):
-    sim, run_dir = three_row_run
+def test_label_refuses_other_schema_version(tmp_path, field_run):
+    sim, run_dir = field_run
     other = tmp_path / "old-run"
     shutil.copytree(run_dir, other)
     manifest = json.loads((other / "run.json").read_text())
@@ -207,8 +207,8 @@ def test_label_refuses_other_schema_version(tmp_path, three_row_run):
     refused(tmp_path, "label", other, "--field", sim.field, match="schema_version 99 is not 1")
 
 
-def test_label_explains_an_empty_result(tmp_path, three_row_run):
-    sim, run_dir = three_row_run
+def test_label_explains_an_empty_result(tmp_path, field_run):
+    sim, run_dir = field_run
     refused(
         tmp_path,
         "label",
@@ -216,13 +216,58 @@ def test_label_explains_an_empty_result(tmp_path, three_row_run):
         "--field",
         sim.field,
         "--shift",
-        "13",
+        "16",
         match="shorter than twice the shift",
     )
 
 
-def test_label_refuses_unknown_format(tmp_path, three_row_run):
-    sim, run_dir = three_row_run
+def test_label_refuses_unknown_format(tmp_path, field_run):
+    sim, run_dir = field_run
     refused(
         tmp_path, "label", run_dir, "--field", sim.field, "--format", "csv", match="--format 'csv'"
     )
+
+
+@pytest.fixture(scope="module")
+def quick_model(labelled, tmp_path_factory):
+    from agrilog.model.train import TrainConfig, train_model
+
+    _, dataset = labelled
+    out = tmp_path_factory.mktemp("m") / "model"
+    return train_model(dataset.out_dir, out, config=TrainConfig(epochs=1, lr=1e-4)).out_dir
+
+
+def test_score_refuses_other_hough_parameters(tmp_path, field_run, quick_model):
+    sim, run_dir = field_run
+    small = tmp_path / "ds64"
+    assert (
+        run_cli(
+            "label", run_dir, "--field", sim.field, "--out", small, "--hough-size", "64", "-q"
+        ).exit_code
+        == 0
+    )
+    result = run_cli("score", small, "--model", quick_model, "-q")
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert "n_theta 128 != 64" in result.output and "dataset.json" in result.output
+
+
+def test_train_refuses_bad_options(tmp_path, labelled):
+    _, dataset = labelled
+    for option, match in (("--method=knn", "--method 'knn'"), ("--keep=first", "--keep 'first'")):
+        text = refused(tmp_path, "train", dataset.out_dir, option, match=match)
+        assert "error" in text
+    text = refused(tmp_path, "train", tmp_path / "missing", match="not a dataset directory")
+    assert "agrilog label" in text
+
+
+def test_resume_without_interrupted_training(tmp_path, labelled):
+    _, dataset = labelled
+    refused(tmp_path, "train", dataset.out_dir, "--resume", match="no interrupted training")
+
+
+def test_score_needs_a_run_or_dataset(tmp_path, quick_model):
+    (tmp_path / "empty").mkdir()
+    result = run_cli("score", tmp_path / "empty", "--model", quick_model)
+    assert result.exit_code == 1 and "neither a run" in result.output
+    result = run_cli("score", tmp_path / "empty", "--model", tmp_path / "nomodel")
+    assert result.exit_code == 1 and "not a model directory" in result.output

@@ -82,10 +82,40 @@ def test_bad_simulate_option_is_one_line(tmp_path):
 
 def test_demo_reduced(tmp_path):
     result = runner.invoke(
-        app, ["demo", "--out", str(tmp_path / "demo"), "--rows", "2", "--row-length", "15", "-q"]
+        app, ["demo", "--out", str(tmp_path / "demo"), "--rows", "3", "--row-length", "15", "-q"]
     )
     assert result.exit_code == 0, result.output
     assert (tmp_path / "demo" / "run-narrow" / "run.json").exists()
     assert (tmp_path / "demo" / "run-wide" / "run.json").exists()
     dataset = json.loads((tmp_path / "demo" / "dataset" / "dataset.json").read_text())
-    assert dataset["counts"]["train"]["normal"] > 0 and len(dataset["rows"]) == 4
+    assert dataset["counts"]["train"]["normal"] > 0 and len(dataset["rows"]) == 6
+    model = json.loads((tmp_path / "demo" / "model" / "model.json").read_text())
+    assert model["validation"]["auc"] > 0.8
+
+
+def test_train_score_export_from_the_cli(tmp_path, labelled):
+    _, dataset = labelled
+    model = tmp_path / "model"
+    result = runner.invoke(
+        app, ["train", str(dataset.out_dir), "--out", str(model), "--quick", "--epochs", "2", "-q"]
+    )
+    assert result.exit_code == 0, result.output
+    assert "validation ROC-AUC" in result.output
+    manifest = json.loads((model / "model.json").read_text())
+    assert manifest["config"]["epochs"] == 2 and manifest["config"]["lr"] == 1e-4
+    history = (model / "history.csv").read_text().splitlines()
+    assert history[0] == "epoch,loss,val_auc,seconds" and len(history) == 3
+    scores = tmp_path / "scores.parquet"
+    result = runner.invoke(
+        app, ["score", str(dataset.out_dir), "--model", str(model), "--out", str(scores), "--json"]
+    )
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert summary["frames"] == len(dataset.samples)
+    import pandas as pd
+
+    table = pd.read_parquet(scores)
+    assert {"score", "s", "delta", "label"} <= set(table.columns)
+    assert table["score"].nunique() > 10
+    result = runner.invoke(app, ["export-model", str(model), "--format", "torchscript"])
+    assert result.exit_code == 0 and (model / "scorer.pt").is_file()

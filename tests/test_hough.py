@@ -1,5 +1,7 @@
 """The compiled Hough kernel equals the numpy reference exactly; parameters round trip."""
 
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from hypothesis import given, settings
@@ -61,8 +63,8 @@ def test_any_points_any_size(points, size):
     assert_same(xy[:, 0], xy[:, 1], params)
 
 
-def test_simulated_clouds(three_row_run):
-    _, run_dir = three_row_run
+def test_simulated_clouds(field_run):
+    _, run_dir = field_run
     run = load_run(run_dir)
     checked = 0
     for _, points in run.iter_clouds():
@@ -85,14 +87,15 @@ def test_region_keeps_the_canopy_band():
     assert len(xy) == 300 and np.allclose(xy[:, 1], 1.0)
 
 
-def test_image_normalisation_is_absolute():
-    params = PARAMS.with_scale(20.0)
+@pytest.mark.parametrize("scaling", ["log", "linear"])
+def test_image_normalisation_is_absolute(scaling):
+    params = replace(PARAMS, scaling=scaling).with_scale(400.0)
     row = np.column_stack([np.linspace(0.5, 9.5, 400), np.full(400, 1.0), np.full(400, 0.5)])
     floor = np.column_stack([np.linspace(-3, 3, 50), np.linspace(-3, 3, 50), np.full(50, -0.8)])
     full = hough_image(np.vstack([row, floor]), params)
     sparse = hough_image(np.vstack([row[::40], floor]), params)
     assert full.max() == 1.0
-    assert sparse.max() < 0.6  # an almost empty row stays dark instead of being stretched
+    assert sparse.max() < 0.5 * full.max()  # an almost empty row stays dark, not stretched
 
 
 def test_params_round_trip_and_differences():

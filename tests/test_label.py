@@ -47,7 +47,7 @@ def test_splits_keep_test_rows_apart(labelled):
     _, result = labelled
     samples = result.samples
     roles = {r["id"]: r["role"] for r in result.manifest["rows"]}
-    assert sorted(roles.values()) == ["test", "train", "val"]
+    assert sorted(roles.values()) == ["test", "train", "train", "val"]
     on_test = samples["row_id"].map(roles) == "test"
     assert on_test.any()
     assert (samples.loc[on_test, "split"] == "test").all()
@@ -77,9 +77,9 @@ def test_manifest_matches_schema_and_samples(labelled):
     assert load_schema("dataset")["properties"]["hough"]
 
 
-def test_parquet_and_npz_round_trip(labelled, three_row_run, tmp_path):
+def test_parquet_and_npz_round_trip(labelled, field_run, tmp_path):
     sim, result = labelled
-    _, run_dir = three_row_run
+    _, run_dir = field_run
     npz = label_runs([run_dir], sim.field, tmp_path / "npz", fmt="npz")
     a, b = load_dataset(result.out_dir), load_dataset(npz.out_dir)
     assert a.images.shape == b.images.shape == (len(result.samples), 128, 128)
@@ -124,9 +124,9 @@ def test_preview_files_are_valid(labelled):
         assert -180 <= lon <= 180 and -90 <= lat <= 90
 
 
-def test_csv_field_gives_the_same_labels(labelled, three_row_run, tmp_path):
+def test_csv_field_gives_the_same_labels(labelled, field_run, tmp_path):
     sim, result = labelled
-    _, run_dir = three_row_run
+    _, run_dir = field_run
     features = json.loads(sim.field.read_text())["features"]
     rows = [
         {
@@ -147,16 +147,16 @@ def test_csv_field_gives_the_same_labels(labelled, three_row_run, tmp_path):
     assert again.manifest["counts"] == result.manifest["counts"]
 
 
-def test_same_seed_same_split(labelled, three_row_run, tmp_path):
+def test_same_seed_same_split(labelled, field_run, tmp_path):
     sim, result = labelled
-    _, run_dir = three_row_run
+    _, run_dir = field_run
     again = label_runs([run_dir], sim.field, tmp_path / "again", fmt="npz")
     assert (again.samples["split"].to_numpy() == result.samples["split"].to_numpy()).all()
 
 
-def test_base_position_labels_later_than_sensor(labelled, three_row_run, tmp_path):
+def test_base_position_labels_later_than_sensor(labelled, field_run, tmp_path):
     sim, result = labelled
-    _, run_dir = three_row_run
+    _, run_dir = field_run
     base = label_runs(
         [run_dir], sim.field, tmp_path / "base", config=LabelConfig(position="base"), fmt="npz"
     )
@@ -167,8 +167,8 @@ def test_base_position_labels_later_than_sensor(labelled, three_row_run, tmp_pat
 
 
 @pytest.mark.parametrize("shift", [0.0, 8.0])
-def test_shift_moves_the_normal_zone(three_row_run, tmp_path, shift):
-    sim, run_dir = three_row_run
+def test_shift_moves_the_normal_zone(field_run, tmp_path, shift):
+    sim, run_dir = field_run
     out = label_runs(
         [run_dir], sim.field, tmp_path / "s", config=LabelConfig(shift_m=shift), fmt="npz"
     )
@@ -180,16 +180,16 @@ def test_shift_moves_the_normal_zone(three_row_run, tmp_path, shift):
     assert (along >= shift - 0.05).all() and (along <= limit - shift + 0.05).all()
 
 
-def test_two_fields_keep_their_rows_apart(labelled, three_row_run, sim_factory, tmp_path):
+def test_two_fields_keep_their_rows_apart(labelled, field_run, sim_factory, tmp_path):
     from agrilog.runs.ingest import ingest
 
     sim, _ = labelled
-    _, run_dir = three_row_run
+    _, run_dir = field_run
     wide = sim_factory(vineyard="wide", rows=3, row_length=(24.0, 24.0), seed=4)
     wide_run = ingest([wide.log], tmp_path / "wide-run").run_dir
     both = label_runs([run_dir, wide_run], [sim.field, wide.field], tmp_path / "both", fmt="npz")
     rows = [r["id"] for r in both.manifest["rows"]]
-    assert len(rows) == 6 and len(set(rows)) == 6
+    assert len(rows) == 7 and len(set(rows)) == 7
     prefixes = {r.rsplit("/", 1)[0] for r in rows}
     assert len(prefixes) == 2 and all(p.endswith("/field") for p in prefixes)
     per_run = both.samples.groupby("run")["row_id"].apply(

@@ -9,10 +9,13 @@ the straightforward numpy version (an N x n_theta index array and one bincount);
 rho with the same float64 operations in the same order, so their accumulators are identical,
 points on bin edges included.
 
-Normalisation keeps absolute density: image = min(votes / count_scale, 1), with one
-`count_scale` for a whole dataset (a high percentile of its training clouds' votes), so an almost
-empty cloud at a row end stays dark instead of being stretched to look like a full row, as a
-per-image maximum would do.
+Normalisation keeps absolute density: with one `count_scale` for a whole dataset (a high
+percentile of its training clouds' cell votes), image = min(log(1 + votes) / log(1 + count_scale), 1)
+(`scaling="log"`, the default) or min(votes / count_scale, 1) (`"linear"`). An almost empty cloud
+at a row end thus stays dark instead of being stretched to look like a full row, as a per-image
+maximum would do. The log keeps fields of very different densities in one dataset usable: a
+LiDAR driving between two canopy walls puts several times more votes in a cell than one
+straddling a row, and a linear scale set by the first leaves the second almost black.
 """
 
 from __future__ import annotations
@@ -24,6 +27,8 @@ import numba
 import numpy as np
 
 from agrilog.errors import ConfigError
+
+SCALINGS = ("log", "sqrt", "linear")
 
 
 @dataclass(frozen=True)
@@ -37,6 +42,7 @@ class HoughParams:
     z_band: tuple[float, float] = (0.4, 2.2)  # metres above the local ground (canopy, not ground)
     rho_max: float | None = None  # default: the farthest corner of the region of interest
     count_scale: float | None = None  # None until derived from a dataset's training clouds
+    scaling: str = "log"  # log or linear, see the module docstring
 
     def __post_init__(self) -> None:
         if self.n_theta < 8 or self.n_rho < 8:
@@ -49,6 +55,8 @@ class HoughParams:
             raise ConfigError(
                 f"Hough region x {self.x_range}, |y| <= {self.y_half_width}, z {self.z_band} is empty"
             )
+        if self.scaling not in SCALINGS:
+            raise ConfigError(f"Hough scaling {self.scaling!r}: expected log or linear")
 
     @property
     def rho_limit(self) -> float:
@@ -79,6 +87,7 @@ class HoughParams:
             z_band=tuple(data["z_band"]),
             rho_max=float(data["rho_max"]),
             count_scale=None if data.get("count_scale") is None else float(data["count_scale"]),
+            scaling=str(data.get("scaling", "log")),
         )
 
     def with_scale(self, count_scale: float) -> HoughParams:
@@ -179,9 +188,15 @@ def region_points(points: np.ndarray, params: HoughParams) -> np.ndarray:
     return np.column_stack([x[keep], y[keep]])
 
 
-def normalise(votes: np.ndarray, count_scale: float) -> np.ndarray:
-    """min(votes / count_scale, 1) as float32: one scale for a whole dataset."""
-    return np.minimum(votes.astype(np.float32) * np.float32(1.0 / count_scale), np.float32(1.0))
+def normalise(votes: np.ndarray, count_scale: float, scaling: str = "log") -> np.ndarray:
+    """Votes to [0, 1] float32 with one scale for a whole dataset (module docstring)."""
+    if scaling == "log":
+        image = np.log1p(votes.astype(np.float32)) * np.float32(1.0 / np.log1p(count_scale))
+    elif scaling == "sqrt":
+        image = np.sqrt(votes.astype(np.float32) * np.float32(1.0 / count_scale))
+    else:
+        image = votes.astype(np.float32) * np.float32(1.0 / count_scale)
+    return np.minimum(image, np.float32(1.0))
 
 
 def hough_image(points: np.ndarray, params: HoughParams) -> np.ndarray:
@@ -189,4 +204,4 @@ def hough_image(points: np.ndarray, params: HoughParams) -> np.ndarray:
     if params.count_scale is None:
         raise ConfigError("Hough parameters without count_scale: derive it from a dataset first")
     xy = region_points(points, params)
-    return normalise(hough_votes(xy[:, 0], xy[:, 1], params), params.count_scale)
+    return normalise(hough_votes(xy[:, 0], xy[:, 1], params), params.count_scale, params.scaling)

@@ -273,7 +273,9 @@ def _write_samples(
             if row is None:
                 continue
             xy = region_points(points, hough)
-            image = normalise(hough_votes(xy[:, 0], xy[:, 1], hough), hough.count_scale)
+            image = normalise(
+                hough_votes(xy[:, 0], xy[:, 1], hough), hough.count_scale, hough.scaling
+            )
             if row in preview_rows:
                 kept_for_preview[row] = (points, image)
             batch_rows.append(row)

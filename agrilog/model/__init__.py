@@ -1,0 +1,1 @@
+"""The background model: network, training, decision rule, persistence, scoring, export."""

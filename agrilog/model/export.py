@@ -1,0 +1,106 @@
+"""`agrilog export-model`: the Deep SVDD scorer and its decision rule for the robot.
+
+The exported graph takes (B, 1, n_rho, n_theta) float32 Hough images and returns the raw score
+and delta per image. A JSON file beside it carries the Hough parameters the robot must use to
+make those images, and the rule.
+"""
+
+from __future__ import annotations
+
+import json
+import warnings
+from pathlib import Path
+
+import torch
+from torch import nn
+
+from agrilog.errors import ConfigError, ModelMismatchError
+from agrilog.model.network import ScoringModule
+from agrilog.model.store import Model
+
+EXPORT_FORMATS = {"torchscript": ".pt", "onnx": ".onnx"}
+
+
+class DeployedModule(nn.Module):
+    """Images to (score, delta): the scorer followed by the soft decision rule."""
+
+    def __init__(self, scorer: ScoringModule, threshold: float, sigma_n: float, sigma_a: float):
+        super().__init__()
+        self.scorer = scorer
+        self.threshold, self.sigma_n, self.sigma_a = threshold, sigma_n, sigma_a
+
+    def forward(self, images: torch.Tensor) -> tuple[torch.Tensor, torch.Tensor]:
+        """Raw score and delta of each image."""
+        score = self.scorer(images)
+        centred = score - self.threshold
+        s = torch.where(
+            centred < 0, 0.5 + centred / self.sigma_n, 0.5 + centred / self.sigma_a
+        ).clamp(0.0, 1.0)
+        return score, 1.0 - s
+
+
+def deployed(model: Model) -> DeployedModule:
+    """The model as one torch module, in eval mode, on the CPU."""
+    if model.method != "svdd":
+        raise ModelMismatchError(
+            f"{model.path}: export-model supports Deep SVDD models, not {model.method}"
+        )
+    rule = model.rule
+    return DeployedModule(
+        model.scorer.cpu().eval(),
+        rule.threshold,
+        max(rule.sigma_normal, 1e-12),
+        max(rule.sigma_anomalous, 1e-12),
+    ).eval()
+
+
+def export_model(model: Model, fmt: str, out: Path | None = None) -> Path:
+    """Write the model as TorchScript or ONNX (and its sidecar JSON); returns the model file."""
+    if fmt not in EXPORT_FORMATS:
+        raise ConfigError(f"--format {fmt!r}: expected torchscript or onnx")
+    module = deployed(model)
+    out = Path(out) if out else model.path / f"scorer{EXPORT_FORMATS[fmt]}"
+    example = torch.zeros(2, 1, model.hough.n_rho, model.hough.n_theta)
+    try:
+        out.parent.mkdir(parents=True, exist_ok=True)
+        with torch.no_grad():
+            if fmt == "torchscript":
+                # Deprecated in recent torch, but what libtorch (C++) on a robot loads today.
+                with warnings.catch_warnings():
+                    warnings.simplefilter("ignore", DeprecationWarning)
+                    torch.jit.trace(module, example).save(str(out))
+            else:
+                _export_onnx(module, example, out)
+    except OSError as err:
+        raise ConfigError(f"{out}: cannot write the exported model ({err.strerror})") from err
+    sidecar = {
+        "format": fmt,
+        "inputs": {"images": ["batch", 1, model.hough.n_rho, model.hough.n_theta]},
+        "outputs": ["score", "delta"],
+        "hough": model.hough.as_dict(),
+        "rule": model.rule.as_dict(),
+        "model": str(model.path),
+    }
+    out.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
+    return out
+
+
+def _export_onnx(module: nn.Module, example: torch.Tensor, out: Path) -> None:
+    try:
+        import onnx  # noqa: F401
+        import onnxscript  # noqa: F401
+    except ImportError as err:
+        raise ConfigError(
+            "ONNX export needs the onnx and onnxscript packages: pip install 'agrilog[export]'"
+        ) from err
+    batch = torch.export.Dim("batch", min=1, max=4096)
+    program = torch.onnx.export(
+        module,
+        (example,),
+        input_names=["images"],
+        output_names=["score", "delta"],
+        dynamic_shapes={"images": {0: batch}},
+        dynamo=True,
+        verbose=False,
+    )
+    program.save(str(out))

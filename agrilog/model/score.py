@@ -1,0 +1,121 @@
+"""`agrilog score`: raw anomaly score, s and delta for every frame of a run or a dataset.
+
+A run is scored from its clouds, with the Hough parameters stored in the model (so they match
+by construction); a dataset is scored from its images, after checking that they were made with
+the model's Hough parameters.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Iterator
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from agrilog.datasets.dataset import DATASET_MANIFEST, load_dataset
+from agrilog.errors import SchemaValidationError
+from agrilog.hough.transform import HoughParams, hough_image
+from agrilog.model.store import Model
+from agrilog.runs.run import RUN_MANIFEST, Run, load_run
+
+ProgressFn = Callable[[int, int], None]
+BATCH = 256
+SCORE_COLUMNS = ("score", "s", "delta")
+
+
+@dataclass(frozen=True)
+class ScoreResult:
+    """Per-frame scores and what they came from."""
+
+    source: Path
+    kind: str  # run or dataset
+    frames: pd.DataFrame  # metadata columns, then score, s, delta
+
+    def summary(self) -> dict[str, Any]:
+        """Counts and score statistics, per label where labels are known."""
+        f = self.frames
+        out: dict[str, Any] = {
+            "source": str(self.source),
+            "kind": self.kind,
+            "frames": len(f),
+            "delta_mean": float(f["delta"].mean()) if len(f) else None,
+            "share_delta_ge_0_5": float((f["delta"] >= 0.5).mean()) if len(f) else None,
+        }
+        if "label" in f:
+            out["per_label"] = {
+                label: {
+                    "frames": len(part),
+                    "score_mean": float(part["score"].mean()),
+                    "share_delta_ge_0_5": float((part["delta"] >= 0.5).mean()),
+                }
+                for label, part in f.groupby("label")
+            }
+        return out
+
+
+def _with_rule(meta: pd.DataFrame, scores: np.ndarray, model: Model) -> pd.DataFrame:
+    out = meta.reset_index(drop=True).copy()
+    out["score"] = scores
+    out["s"] = model.rule.s(scores)
+    out["delta"] = 1.0 - out["s"]
+    return out
+
+
+def run_images(
+    run: Run, hough: HoughParams, frames: set[int] | None = None
+) -> Iterator[tuple[list[int], np.ndarray]]:
+    """Batches of (frame numbers, Hough images) of a run's kept clouds, computed on two threads.
+
+    The numba kernel releases the GIL, so one thread reads clouds while another votes.
+    """
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        pending: list[tuple[int, Any]] = []
+        for frame, points in run.iter_clouds():
+            if frames is not None and frame not in frames:
+                continue
+            pending.append((frame, pool.submit(hough_image, points, hough)))
+            if len(pending) >= BATCH:
+                yield [f for f, _ in pending], np.stack([job.result() for _, job in pending])
+                pending = []
+        if pending:
+            yield [f for f, _ in pending], np.stack([job.result() for _, job in pending])
+
+
+def score_run(run: Run, model: Model, progress: ProgressFn | None = None) -> pd.DataFrame:
+    """Scores of every kept frame of a run."""
+    kept = run.kept.set_index("frame")
+    parts = []
+    done = 0
+    for frames, images in run_images(run, model.hough):
+        meta = kept.loc[frames].reset_index()
+        parts.append(_with_rule(meta, model.score(images), model))
+        done += len(frames)
+        if progress is not None:
+            progress(done, len(kept))
+    columns = ["frame", "stamp_ns", "x", "y", "yaw", "sensor_x", "sensor_y", "in_row_flag"]
+    if not parts:
+        return pd.DataFrame(columns=[*columns, *SCORE_COLUMNS])
+    out = pd.concat(parts, ignore_index=True)
+    out.insert(0, "run", run.path.name)
+    return out[["run", *columns, *SCORE_COLUMNS]]
+
+
+def score_path(path: Path, model: Model, progress: ProgressFn | None = None) -> ScoreResult:
+    """Score a run directory or a dataset directory, whichever `path` is."""
+    path = Path(path)
+    if (path / DATASET_MANIFEST).is_file():
+        data = load_dataset(path)
+        model.check_hough(data.hough, str(path / DATASET_MANIFEST))
+        frames = _with_rule(data.samples, model.score(data.images), model)
+        if progress is not None:
+            progress(len(frames), len(frames))
+        return ScoreResult(path, "dataset", frames)
+    if (path / RUN_MANIFEST).is_file():
+        return ScoreResult(path, "run", score_run(load_run(path), model, progress))
+    raise SchemaValidationError(
+        f"{path}: neither a run (run.json) nor a dataset (dataset.json) directory"
+    )

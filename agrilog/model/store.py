@@ -1,0 +1,157 @@
+"""The model directory: `model.json`, the weights, and loading that never executes code.
+
+Deep SVDD weights (the network's state_dict and the centre c) are a safetensors file, which holds
+tensors only. The scikit-learn baselines are a skops file, loaded only when every type it names
+is on an allowlist of scikit-learn and numpy types. No pickle is ever read.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+from safetensors import SafetensorError
+from safetensors.torch import load_file, save_file
+
+from agrilog.errors import ModelMismatchError, SchemaValidationError
+from agrilog.hough.transform import HoughParams
+from agrilog.manifest import read_manifest
+from agrilog.model.features import pooled
+from agrilog.model.network import BackgroundNet, ScoringModule
+from agrilog.model.rule import DecisionRule
+
+MODEL_MANIFEST = "model.json"
+SVDD_WEIGHTS = "weights.safetensors"
+BASELINE_FILE = "model.skops"
+METHODS = ("svdd", "ocsvm", "iforest")
+# What a baseline file may contain; anything else is refused before loading.
+TRUSTED_PREFIXES = ("sklearn.", "numpy.", "builtins.")
+
+
+@dataclass
+class Model:
+    """A trained background model with its decision rule, ready to score Hough images."""
+
+    path: Path
+    manifest: dict[str, Any]
+    hough: HoughParams
+    rule: DecisionRule
+    scorer: ScoringModule | Any  # ScoringModule (svdd) or a fitted scikit-learn estimator
+
+    @property
+    def method(self) -> str:
+        """svdd, ocsvm or iforest."""
+        return self.manifest["method"]
+
+    def score(self, images: np.ndarray, *, batch_size: int = 256) -> np.ndarray:
+        """Raw anomaly scores (higher is more anomalous) of (N, n_rho, n_theta) images."""
+        images = np.asarray(images, np.float32)
+        if images.shape[1:] != (self.hough.n_rho, self.hough.n_theta):
+            raise ModelMismatchError(
+                f"{self.path}: images of shape {images.shape[1:]}, the model takes "
+                f"{(self.hough.n_rho, self.hough.n_theta)}"
+            )
+        if self.method != "svdd":
+            return baseline_scores(self.scorer, images)
+        return svdd_scores(self.scorer, images, batch_size=batch_size)
+
+    def check_hough(self, hough: HoughParams, where: str) -> None:
+        """Refuse data made with other Hough parameters, naming them."""
+        differences = self.hough.differences(hough)
+        if differences:
+            raise ModelMismatchError(
+                f"{where}: Hough parameters differ from model {self.path}'s: "
+                + "; ".join(differences)
+            )
+
+
+def svdd_scores(scorer: ScoringModule, images: np.ndarray, *, batch_size: int = 256) -> np.ndarray:
+    """||phi(x) - c||^2 of each image, in eval mode, batched."""
+    scorer.eval()
+    device = scorer.centre.device
+    out = []
+    with torch.inference_mode():
+        for start in range(0, len(images), batch_size):
+            batch = np.require(images[start : start + batch_size], requirements="W")
+            out.append(
+                scorer(torch.from_numpy(batch).unsqueeze(1).to(device)).double().cpu().numpy()
+            )
+    return np.concatenate(out) if out else np.zeros(0)
+
+
+def baseline_scores(estimator: Any, images: np.ndarray) -> np.ndarray:
+    """Anomaly score of a scikit-learn one-class estimator: minus its `score_samples`."""
+    if len(images) == 0:
+        return np.zeros(0)
+    return -estimator.score_samples(pooled(images)).astype(np.float64)
+
+
+def save_svdd(path: Path, net: BackgroundNet, centre: torch.Tensor) -> None:
+    """The network's state_dict and c as one safetensors file."""
+    tensors = {f"net.{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
+    tensors["centre"] = centre.detach().cpu().contiguous()
+    save_file(tensors, str(path))
+
+
+def save_baseline(path: Path, estimator: Any) -> None:
+    """A fitted scikit-learn estimator as a skops file (no pickle)."""
+    import skops.io
+
+    skops.io.dump(estimator, path)
+
+
+def _load_svdd(path: Path, architecture: dict[str, Any]) -> ScoringModule:
+    try:
+        tensors = load_file(str(path))
+    except (SafetensorError, OSError, ValueError) as err:
+        raise ModelMismatchError(f"{path}: not a safetensors weights file ({err})") from err
+    net = BackgroundNet(
+        size=int(architecture["input_size"]),
+        width=int(architecture["width"]),
+        features=int(architecture["features"]),
+    )
+    state = {k.removeprefix("net."): v for k, v in tensors.items() if k.startswith("net.")}
+    try:
+        net.load_state_dict(state, strict=True)
+        centre = tensors["centre"]
+    except (RuntimeError, KeyError) as err:
+        raise ModelMismatchError(f"{path}: weights do not fit the architecture ({err})") from err
+    return ScoringModule(net, centre).eval()
+
+
+def _load_baseline(path: Path) -> Any:
+    import skops.io
+
+    try:
+        untrusted = skops.io.get_untrusted_types(file=path)
+    except Exception as err:
+        raise ModelMismatchError(f"{path}: not a skops model file ({err})") from err
+    refused = [t for t in untrusted if not t.startswith(TRUSTED_PREFIXES)]
+    if refused:
+        raise ModelMismatchError(f"{path}: refuses to load types {', '.join(refused)}")
+    return skops.io.load(path, trusted=untrusted)
+
+
+def load_model(path: Path) -> Model:
+    """Open a model directory written by `agrilog train`."""
+    path = Path(path)
+    if not path.is_dir():
+        raise SchemaValidationError(f"{path}: not a model directory (run `agrilog train` first)")
+    manifest = read_manifest(path / MODEL_MANIFEST, "model")
+    weights = path / manifest["files"]["weights"]
+    if not weights.is_file():
+        raise ModelMismatchError(f"{weights}: the model's weights file is missing")
+    if manifest["method"] == "svdd":
+        scorer: Any = _load_svdd(weights, manifest["architecture"])
+    else:
+        scorer = _load_baseline(weights)
+    return Model(
+        path=path,
+        manifest=manifest,
+        hough=HoughParams.from_dict(manifest["hough"]),
+        rule=DecisionRule.from_dict(manifest["rule"]),
+        scorer=scorer,
+    )

@@ -1,0 +1,171 @@
+"""`agrilog train`, `agrilog score`, `agrilog export-model`: the background model."""
+
+from __future__ import annotations
+
+import json
+from dataclasses import replace
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from agrilog.manifest import atomic_output_file
+from agrilog.model.export import export_model
+from agrilog.model.score import score_path
+from agrilog.model.store import load_model
+from agrilog.model.train import QUICK, TrainConfig, TrainResult, quick, train_model
+
+from ._common import console, err_console, progress_bar, reported_errors
+
+_DEFAULT = TrainConfig()
+
+
+def train_command(
+    dataset: Annotated[Path, typer.Argument(help="Dataset directory written by `agrilog label`.")],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Model directory to write.")],
+    method: Annotated[
+        str, typer.Option(help="svdd (the paper's Deep SVDD), or the ocsvm / iforest baselines.")
+    ] = _DEFAULT.method,
+    quick_: Annotated[
+        bool,
+        typer.Option(
+            "--quick",
+            help=f"A usable model in minutes on a CPU: {QUICK['epochs']} epochs at lr "
+            f"{QUICK['lr']:g} instead of the paper's 100 at 1e-5 (explicit options win).",
+        ),
+    ] = False,
+    epochs: Annotated[int | None, typer.Option(help="Training epochs [paper: 100].")] = None,
+    lr: Annotated[float | None, typer.Option(help="Adam learning rate [paper: 1e-5].")] = None,
+    weight_decay: Annotated[
+        float, typer.Option(help="lambda, the weight decay of the SVDD loss.")
+    ] = _DEFAULT.weight_decay,
+    batch_size: Annotated[int, typer.Option(help="Training batch size.")] = _DEFAULT.batch_size,
+    width: Annotated[
+        int, typer.Option(help="Channels of the first block (doubling up to 128).")
+    ] = _DEFAULT.width,
+    centre_eps: Annotated[
+        float, typer.Option(help="Components of c nearer zero than this are pushed to +-eps.")
+    ] = _DEFAULT.centre_eps,
+    keep: Annotated[
+        str, typer.Option(help="Keep the best epoch (validation AUC) or the last.")
+    ] = _DEFAULT.keep,
+    device: Annotated[str, typer.Option(help="cpu, cuda or auto.")] = _DEFAULT.device,
+    seed: Annotated[int, typer.Option(help="Seed of initialisation and shuffling.")] = 0,
+    nu: Annotated[float, typer.Option(help="ocsvm: bound on the outlier fraction.")] = _DEFAULT.nu,
+    trees: Annotated[int, typer.Option(help="iforest: number of trees.")] = _DEFAULT.trees,
+    resume: Annotated[
+        bool, typer.Option("--resume", help="Continue an interrupted training of OUT.")
+    ] = False,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Train the background model on the normal training images and calibrate its decision rule."""
+    with reported_errors():
+        config = TrainConfig(
+            method=method,  # type: ignore[arg-type]
+            weight_decay=weight_decay,
+            batch_size=batch_size,
+            width=width,
+            centre_eps=centre_eps,
+            keep=keep,  # type: ignore[arg-type]
+            device=device,
+            seed=seed,
+            nu=nu,
+            trees=trees,
+        )
+        if quick_:
+            config = quick(config)
+        if epochs is not None:
+            config = replace(config, epochs=epochs)
+        if lr is not None:
+            config = replace(config, lr=lr)
+        with progress_bar("training", enabled=not quiet) as progress:
+            try:
+                result = train_model(
+                    dataset, out, config=config, resume=resume, force=force, progress=progress
+                )
+            except KeyboardInterrupt:
+                err_console.print(
+                    f"[bold red]interrupted:[/] the last finished epoch is kept; "
+                    f"continue with: agrilog train {dataset} --out {out} --resume (same options)"
+                )
+                raise typer.Exit(code=130) from None
+    print_model_summary(result)
+
+
+def print_model_summary(result: TrainResult) -> None:
+    """Validation AUC, the decision rule, and where the files are."""
+    m = result.manifest
+    rule = m["rule"]
+    auc = m["validation"]["auc"]
+    console.print(
+        f"[green]wrote[/] {result.out_dir}  ({m['method']}, {m['training']['samples']} training "
+        f"samples, {m['training']['seconds']:.0f} s)"
+    )
+    table = Table("validation ROC-AUC", "th", "sigma_n", "sigma_a", "s = 0 below", "s = 1 above")
+    table.add_row(
+        "-" if auc is None else f"{auc:.4f}",
+        f"{rule['threshold']:.4g}",
+        f"{rule['sigma_normal']:.4g}",
+        f"{rule['sigma_anomalous']:.4g}",
+        f"{rule['threshold'] - 0.5 * rule['sigma_normal']:.4g}",
+        f"{rule['threshold'] + 0.5 * rule['sigma_anomalous']:.4g}",
+    )
+    console.print(table)
+    if m["training"]["chosen_epoch"]:
+        console.print(
+            f"  kept epoch {m['training']['chosen_epoch']} of {m['training']['epochs_run']}"
+        )
+    for warning in m["warnings"]:
+        console.print(f"[yellow]warning:[/] {warning}")
+
+
+def score_command(
+    target: Annotated[Path, typer.Argument(help="A run (agrilog ingest) or dataset directory.")],
+    model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="Write per-frame scores as parquet.")
+    ] = None,
+    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Raw anomaly score, s and delta (confidence in the LiDAR tracking) for every frame."""
+    with reported_errors():
+        loaded = load_model(model)
+        with progress_bar("scoring", enabled=not quiet and not as_json) as progress:
+            result = score_path(target, loaded, progress)
+        if out is not None:
+            with atomic_output_file(out) as staging:
+                result.frames.to_parquet(staging, index=False)
+    summary = result.summary()
+    if as_json:
+        typer.echo(json.dumps(summary, indent=2))
+        return
+    table = Table("frames", "label", "mean score", "delta >= 0.5", title=f"scores of {target}")
+    table.add_row(str(summary["frames"]), "all", "", f"{summary['share_delta_ge_0_5']:.1%}")
+    for label, part in summary.get("per_label", {}).items():
+        table.add_row(
+            str(part["frames"]),
+            label,
+            f"{part['score_mean']:.4g}",
+            f"{part['share_delta_ge_0_5']:.1%}",
+        )
+    console.print(table)
+    if out is not None:
+        console.print(f"[green]wrote[/] {out}")
+
+
+def export_command(
+    model: Annotated[Path, typer.Argument(help="Model directory written by `agrilog train`.")],
+    format: Annotated[str, typer.Option("--format", help="torchscript or onnx.")] = "torchscript",
+    out: Annotated[
+        Path | None, typer.Option("--out", "-o", help="File to write [MODEL/scorer.pt|.onnx].")
+    ] = None,
+) -> None:
+    """Export the scorer with its decision rule (images to score, delta) for the robot."""
+    with reported_errors():
+        path = export_model(load_model(model), format, out)
+    console.print(
+        f"[green]wrote[/] {path} and {path.with_suffix('.json')} (Hough parameters, rule)"
+    )
