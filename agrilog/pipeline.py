@@ -1,4 +1,7 @@
-"""The whole flow in one call, for `agrilog demo`: simulate both vineyards, ingest, label, train."""
+"""The whole flow in one call, for `agrilog demo`.
+
+Simulate a narrow and a wide vineyard, ingest, label, train, and review every test row.
+"""
 
 from __future__ import annotations
 
@@ -6,6 +9,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
+from agrilog.evaluation.evaluate import ALL_TEST, EvaluateResult, evaluate
 from agrilog.labels.label import LabelResult, label_runs
 from agrilog.manifest import fresh_output_dir
 from agrilog.model.train import TrainConfig, TrainResult, quick, train_model
@@ -36,6 +40,7 @@ class DemoResult:
     runs: list[IngestResult]
     dataset: LabelResult
     model: TrainResult
+    reviews: list[EvaluateResult]
 
 
 def run_demo(
@@ -69,4 +74,23 @@ def run_demo(
         config=train_config if config.paper else quick(train_config),
         progress=None if progress is None else lambda done, total, note: progress(done, total),
     )
-    return DemoResult(out_dir=out_dir, simulations=sims, runs=runs, dataset=dataset, model=model)
+    reviews = [
+        evaluate(
+            run.run_dir,
+            model.out_dir,
+            sim.field,
+            [ALL_TEST],
+            out_dir / f"report-{kind}",
+            smooth_tau=1.0,
+            progress=progress,
+        )
+        for kind, sim, run in zip(("narrow", "wide"), sims, runs, strict=True)
+    ]
+    return DemoResult(
+        out_dir=out_dir,
+        simulations=sims,
+        runs=runs,
+        dataset=dataset,
+        model=model,
+        reviews=reviews,
+    )

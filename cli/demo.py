@@ -10,6 +10,7 @@ import typer
 from agrilog.pipeline import DemoConfig, run_demo
 
 from ._common import console, progress_bar, reported_errors
+from .evaluate import print_review
 from .label import print_dataset_summary
 from .logs import print_run_summary
 from .model import print_model_summary
@@ -29,7 +30,7 @@ def demo_command(
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
 ) -> None:
-    """Simulate a narrow and a wide vineyard, then ingest, label and train on them, with progress throughout."""
+    """Simulate a narrow and a wide vineyard, ingest, label, train, and review every test row."""
     with reported_errors():
         config = DemoConfig(rows=rows, row_length_m=row_length, seed=seed, paper=paper)
         with progress_bar("demo", enabled=not quiet) as progress:
@@ -38,4 +39,8 @@ def demo_command(
         print_run_summary(run)
     print_dataset_summary(result.dataset)
     print_model_summary(result.model)
-    console.print(f"[bold green]demo done[/]: outputs in {result.out_dir}")
+    for review in result.reviews:
+        print_review(review)
+    console.print(f"[bold green]demo done[/]: outputs in {result.out_dir}; open the reviews:")
+    for review in result.reviews:
+        console.print(f"  {review.out_dir / 'report.html'}")

@@ -8,7 +8,7 @@ import typer
 
 from agrilog import __version__
 
-from . import demo, label, logs, model, simulate
+from . import demo, evaluate, label, logs, model, simulate
 
 app = typer.Typer(
     name="agrilog",
@@ -45,6 +45,7 @@ app.command("label")(label.label_command)
 app.command("train")(model.train_command)
 app.command("score")(model.score_command)
 app.command("export-model")(model.export_command)
+app.command("evaluate")(evaluate.evaluate_command)
 app.command("demo")(demo.demo_command)
 
 

@@ -44,6 +44,13 @@ def train_command(
     width: Annotated[
         int, typer.Option(help="Channels of the first block (doubling up to 128).")
     ] = _DEFAULT.width,
+    head: Annotated[
+        str,
+        typer.Option(
+            help="conv: the last block is its convolution alone (default); block: with "
+            "BatchNorm and LeakyReLU like the others (see docs/architecture.md)."
+        ),
+    ] = _DEFAULT.head,
     centre_eps: Annotated[
         float, typer.Option(help="Components of c nearer zero than this are pushed to +-eps.")
     ] = _DEFAULT.centre_eps,
@@ -67,6 +74,7 @@ def train_command(
             weight_decay=weight_decay,
             batch_size=batch_size,
             width=width,
+            head=head,  # type: ignore[arg-type]
             centre_eps=centre_eps,
             keep=keep,  # type: ignore[arg-type]
             device=device,

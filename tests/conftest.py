@@ -6,6 +6,7 @@ from pathlib import Path
 
 import pytest
 
+from agrilog.model.train import TrainConfig
 from agrilog.simulation.simulate import SimulationConfig, SimulationResult, simulate
 
 SHARED = Path(__file__).resolve().parents[2] / "shared"
@@ -57,3 +58,16 @@ def labelled(field_run, tmp_path_factory):
     sim, run_dir = field_run
     out = tmp_path_factory.mktemp("ds") / "ds"
     return sim, label_runs([run_dir], sim.field, out, preview=True)
+
+
+FAST = TrainConfig(epochs=3, lr=1e-4, batch_size=32)  # a tiny training: seconds on a CPU
+
+
+@pytest.fixture(scope="session")
+def trained(labelled, tmp_path_factory):
+    """A quick Deep SVDD model of the labelled dataset: (dataset dir, TrainResult)."""
+    from agrilog.model.train import train_model
+
+    _, dataset = labelled
+    out = tmp_path_factory.mktemp("model") / "svdd"
+    return dataset.out_dir, train_model(dataset.out_dir, out, config=FAST)

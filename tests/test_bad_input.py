@@ -229,12 +229,8 @@ def test_label_refuses_unknown_format(tmp_path, field_run):
 
 
 @pytest.fixture(scope="module")
-def quick_model(labelled, tmp_path_factory):
-    from agrilog.model.train import TrainConfig, train_model
-
-    _, dataset = labelled
-    out = tmp_path_factory.mktemp("m") / "model"
-    return train_model(dataset.out_dir, out, config=TrainConfig(epochs=1, lr=1e-4)).out_dir
+def quick_model(trained):
+    return trained[1].out_dir
 
 
 def test_score_refuses_other_hough_parameters(tmp_path, field_run, quick_model):
@@ -271,3 +267,50 @@ def test_score_needs_a_run_or_dataset(tmp_path, quick_model):
     assert result.exit_code == 1 and "neither a run" in result.output
     result = run_cli("score", tmp_path / "empty", "--model", tmp_path / "nomodel")
     assert result.exit_code == 1 and "not a model directory" in result.output
+
+
+def _evaluate(tmp_path, run_dir, model, field, *rows, match):
+    args = ["evaluate", run_dir, "--model", model, "--field", field]
+    for row in rows:
+        args += ["--row", row]
+    return refused(tmp_path, *args, match=match)
+
+
+def test_evaluate_refuses_unknown_row(tmp_path, field_run, quick_model):
+    sim, run_dir = field_run
+    text = _evaluate(tmp_path, run_dir, quick_model, sim.field, "r99", match="no row 'r99'")
+    assert "rows: r01, r02, r03, r04" in text
+
+
+def test_evaluate_refuses_a_row_not_driven(tmp_path, field_run, quick_model):
+    sim, run_dir = field_run
+
+    def extra_row(document):
+        feature = json.loads(json.dumps(document["features"][0]))
+        feature["properties"].update(id="far", role="test")
+        feature["geometry"]["coordinates"] = [
+            [lon + 0.003, lat] for lon, lat in feature["geometry"]["coordinates"]
+        ]
+        document["features"].append(feature)
+
+    field = _field_variant(tmp_path, sim, extra_row)
+    text = _evaluate(tmp_path, run_dir, quick_model, field, "far", match="row far is not driven")
+    assert "rows driven: r01, r02, r03, r04" in text
+
+
+def test_evaluate_refuses_a_run_cropped_too_tight(tmp_path, field_run, quick_model):
+    sim, _ = field_run
+    tight = tmp_path / "tight"
+    result = run_cli("ingest", sim.log, "--out", tight, "--roi-range", "6", "-q")
+    assert result.exit_code == 0, result.output
+    _evaluate(tmp_path, tight, quick_model, sim.field, "r04", match="roi_range_m 6 keeps less")
+
+
+def test_evaluate_refuses_an_unwritable_output(tmp_path, field_run, quick_model):
+    sim, run_dir = field_run
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    args = ["evaluate", run_dir, "--model", quick_model, "--field", sim.field, "--row", "r04"]
+    result = run_cli(*args, "--out", blocker / "report", "-q")
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert "cannot create the output directory" in result.output

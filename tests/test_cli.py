@@ -91,6 +91,10 @@ def test_demo_reduced(tmp_path):
     assert dataset["counts"]["train"]["normal"] > 0 and len(dataset["rows"]) == 6
     model = json.loads((tmp_path / "demo" / "model" / "model.json").read_text())
     assert model["validation"]["auc"] > 0.8
+    for kind in ("narrow", "wide"):
+        report = json.loads((tmp_path / "demo" / f"report-{kind}" / "report.json").read_text())
+        assert report["passes"] and report["passes"][0]["row"] == "r03"
+        assert f"report-{kind}" in result.output
 
 
 def test_train_score_export_from_the_cli(tmp_path, labelled):

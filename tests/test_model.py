@@ -19,17 +19,9 @@ from agrilog.model.network import BackgroundNet, channel_plan
 from agrilog.model.rule import DecisionRule, calibrate
 from agrilog.model.score import score_path
 from agrilog.model.store import load_model
-from agrilog.model.train import TrainConfig, train_model
+from agrilog.model.train import train_model
 
-FAST = TrainConfig(epochs=3, lr=1e-4, batch_size=32)
-
-
-@pytest.fixture(scope="module")
-def trained(labelled, tmp_path_factory):
-    _, dataset = labelled
-    out = tmp_path_factory.mktemp("model") / "svdd"
-    return dataset.out_dir, train_model(dataset.out_dir, out, config=FAST)
-
+from .conftest import FAST
 
 # --- the decision rule ---------------------------------------------------------------------
 

@@ -5,6 +5,13 @@ Each block halves the image: a 4x4 convolution with stride 2, BatchNorm, LeakyRe
 power-of-two sizes from 32 to 256 use log2(size) blocks. No layer has a bias term and BatchNorm
 has no affine shift: with either, the network could map everything onto the centre c and the
 Deep SVDD loss would reach zero without learning anything (Ruff et al., 2018).
+
+The last block is its convolution alone (`head="conv"`, the default), like the final bias-free
+linear layer of Ruff et al.'s networks. With BatchNorm there (`head="block"`, the paper's figure
+read literally), the 1 x 1 features are standardised over each training batch, which forbids the
+very contraction towards c that the loss asks for; on our simulated vineyards that version lost
+validation AUC while training (0.96 down to 0.94 and 0.90 to 0.77 in 10 epochs, where the conv
+head held 0.98-0.99; see docs/benchmarks.md).
 """
 
 from __future__ import annotations
@@ -18,6 +25,7 @@ from agrilog.errors import ConfigError
 
 FEATURES = 128
 BN_EPS = 1e-4
+HEADS = ("conv", "block")
 
 
 def channel_plan(size: int, width: int = 8, features: int = FEATURES) -> list[int]:
@@ -33,19 +41,22 @@ def channel_plan(size: int, width: int = 8, features: int = FEATURES) -> list[in
 class BackgroundNet(nn.Module):
     """phi: (B, 1, size, size) Hough images to (B, features) vectors."""
 
-    def __init__(self, size: int = 128, width: int = 8, features: int = FEATURES) -> None:
+    def __init__(
+        self, size: int = 128, width: int = 8, features: int = FEATURES, head: str = "conv"
+    ) -> None:
         super().__init__()
         layers: list[nn.Module] = []
         channels = 1
-        for out in channel_plan(size, width, features):
-            layers += [
-                nn.Conv2d(channels, out, kernel_size=4, stride=2, padding=1, bias=False),
-                nn.BatchNorm2d(out, eps=BN_EPS, affine=False),
-                nn.LeakyReLU(0.2),
-            ]
+        plan = channel_plan(size, width, features)
+        for k, out in enumerate(plan):
+            layers.append(nn.Conv2d(channels, out, kernel_size=4, stride=2, padding=1, bias=False))
+            if k < len(plan) - 1 or head == "block":
+                layers += [nn.BatchNorm2d(out, eps=BN_EPS, affine=False), nn.LeakyReLU(0.2)]
             channels = out
         self.body = nn.Sequential(*layers)
-        self.size, self.width, self.features = size, width, features
+        if head not in HEADS:
+            raise ConfigError(f"network head {head!r}: expected conv or block")
+        self.size, self.width, self.features, self.head = size, width, features, head
         for module in self.modules():
             if isinstance(module, nn.Conv2d):
                 nn.init.kaiming_normal_(module.weight, a=0.2, nonlinearity="leaky_relu")

@@ -112,6 +112,7 @@ def _load_svdd(path: Path, architecture: dict[str, Any]) -> ScoringModule:
         size=int(architecture["input_size"]),
         width=int(architecture["width"]),
         features=int(architecture["features"]),
+        head=str(architecture.get("head", "conv")),
     )
     state = {k.removeprefix("net."): v for k, v in tensors.items() if k.startswith("net.")}
     try:

@@ -62,6 +62,7 @@ class TrainConfig:
     weight_decay: float = 1e-6
     batch_size: int = 64
     width: int = 8
+    head: Literal["conv", "block"] = "conv"
     centre_eps: float = 0.1
     keep: Literal["best", "last"] = "best"
     device: str = "auto"
@@ -224,7 +225,7 @@ def _train_svdd(
     if data.hough.n_theta != size:
         raise ConfigError(f"Hough images {size}x{data.hough.n_theta}: the network needs squares")
     torch.manual_seed(config.seed)
-    net = BackgroundNet(size=size, width=config.width).to(device)
+    net = BackgroundNet(size=size, width=config.width, head=config.head).to(device)
     train_t = torch.from_numpy(train_images).unsqueeze(1).to(device)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     history: list[EpochStats] = []
@@ -430,7 +431,9 @@ def _manifest(
             "width": config.width,
             "features": 128,
             "channels": channel_plan(size, config.width),
-            "block": f"conv4x4/s2 (no bias) + BatchNorm (affine=False, eps={BN_EPS:g}) + LeakyReLU(0.2)",
+            "head": config.head,
+            "block": f"conv4x4/s2 (no bias) + BatchNorm (affine=False, eps={BN_EPS:g}) + LeakyReLU(0.2); "
+            + ("the last block its conv alone" if config.head == "conv" else "every block whole"),
         }
     else:
         architecture = {

@@ -76,7 +76,8 @@ def _map(
         for label in LABELS:
             mine = part[part["label"] == label]
             ax.scatter(mine["x"], mine["y"], s=3, c=COLOURS[label], label=f"{label} ({len(mine)})")
-        ax.set_aspect("equal")
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.ticklabel_format(useOffset=False, style="plain")
         ax.set_xlabel(f"easting (m, EPSG:{field.epsg})")
         ax.set_ylabel("northing (m)")
         ax.set_title(f"run {run.path.name}")

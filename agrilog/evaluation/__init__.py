@@ -1,0 +1,1 @@
+"""Review of row passes: confidence against the in-row flag."""

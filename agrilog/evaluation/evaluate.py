@@ -1,0 +1,205 @@
+"""`agrilog evaluate`: score a run, cut out the passes over the chosen rows, and report them."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from agrilog.errors import ConfigError, GeometryError, ModelMismatchError
+from agrilog.evaluation.passes import PassMetrics, causal_smooth, pass_metrics, row_passes
+from agrilog.geo.field import Field, load_field
+from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
+from agrilog.model.score import score_run
+from agrilog.model.store import MODEL_MANIFEST, Model, load_model
+from agrilog.runs.run import RUN_MANIFEST, Run, load_run
+
+ProgressFn = Callable[[int, int], None]
+ALL_TEST = "all-test"
+
+
+@dataclass(frozen=True)
+class PassReport:
+    """One evaluated pass: its frames (with delta) and metrics."""
+
+    row_id: str
+    index: int
+    frames: pd.DataFrame
+    flag_source: str
+    metrics: PassMetrics
+    smoothed: PassMetrics | None
+    smooth_tau: float | None
+    rule_upper: float
+    shifted_end_times: list[float]
+
+
+@dataclass(frozen=True)
+class EvaluateResult:
+    """What `evaluate` wrote."""
+
+    out_dir: Path
+    report: dict[str, Any]
+    passes: list[PassReport]
+
+
+def _chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
+    ids = [r.row_id for r in field.rows]
+    chosen: list[str] = []
+    for name in rows:
+        if name == ALL_TEST:
+            tests = [r.row_id for r in field.rows if r.role == "test"]
+            if not tests:
+                raise GeometryError(
+                    f"{field.path}: --row all-test, but no row has role test (rows: {', '.join(ids)})"
+                )
+            chosen += tests
+        elif name not in ids:
+            raise GeometryError(f"{field.path}: no row {name!r} (rows: {', '.join(ids)})")
+        else:
+            chosen.append(name)
+    return list(dict.fromkeys(chosen))
+
+
+def _check_coverage(run: Run, model: Model) -> None:
+    """The run's cropped clouds must hold the model's whole Hough region."""
+    kept = float(run.manifest["config"]["roi_range_m"])
+    needed = float(np.hypot(max(map(abs, model.hough.x_range)), model.hough.y_half_width))
+    if kept + 1e-9 < needed:
+        raise ModelMismatchError(
+            f"{run.path / RUN_MANIFEST}: roi_range_m {kept:g} keeps less than the model's Hough "
+            f"region needs ({needed:.1f} m): re-ingest with a larger --roi-range"
+        )
+
+
+def _shifted_end_times(frames: pd.DataFrame, length: float, shift: float) -> list[float]:
+    along, t = frames["along_m"].to_numpy(), frames["t_s"].to_numpy()
+    out = []
+    for mark in (shift, length - shift):
+        crossing = np.flatnonzero(np.diff(np.sign(along - mark)) != 0)
+        out += [float(t[i]) for i in crossing]
+    return out
+
+
+def evaluate(
+    run_path: Path,
+    model_path: Path,
+    field_path: Path,
+    rows: Sequence[str],
+    out_dir: Path,
+    *,
+    shift: float = 5.0,
+    smooth_tau: float | None = None,
+    force: bool = False,
+    progress: ProgressFn | None = None,
+) -> EvaluateResult:
+    """Evaluate delta against the in-row flag over each pass of the chosen rows."""
+    if smooth_tau is not None and smooth_tau <= 0:
+        raise ConfigError(f"--smooth {smooth_tau}: the time constant must be positive (seconds)")
+    if not rows:
+        raise ConfigError("name at least one --row (or --row all-test)")
+    run = load_run(run_path)
+    model = load_model(model_path)
+    _check_coverage(run, model)
+    field = load_field(field_path, run.projection)
+    chosen = _chosen_rows(field, rows)
+    scored = score_run(run, model, progress)
+    if scored.empty:
+        raise GeometryError(f"{run.path}: no kept frame to evaluate")
+    found: dict[str, list] = {}
+    for row in field.rows:
+        found[row.row_id] = row_passes(scored, field, row, shift=shift)
+    driven = [r for r, p in found.items() if p]
+    reports = []
+    for row_id in chosen:
+        if not found[row_id]:
+            raise GeometryError(
+                f"{run.path}: row {row_id} is not driven in this run "
+                f"(rows driven: {', '.join(driven) or 'none'})"
+            )
+        row = field.row(row_id)
+        for p in found[row_id]:
+            frames = p.frames
+            smoothed = None
+            if smooth_tau is not None:
+                frames["delta_smooth"] = causal_smooth(
+                    frames["delta"].to_numpy(), frames["t_s"].to_numpy(), smooth_tau
+                )
+                smoothed = pass_metrics(frames, frames["delta_smooth"].to_numpy())
+            reports.append(
+                PassReport(
+                    row_id=row_id,
+                    index=p.index,
+                    frames=frames,
+                    flag_source=p.flag_source,
+                    metrics=pass_metrics(frames, frames["delta"].to_numpy()),
+                    smoothed=smoothed,
+                    smooth_tau=smooth_tau,
+                    rule_upper=model.rule.upper,
+                    shifted_end_times=_shifted_end_times(frames, row.length, shift),
+                )
+            )
+    with atomic_output_dir(out_dir, force=force) as staging:
+        report = _report(run, model, field, reports, shift=shift, smooth_tau=smooth_tau)
+        from agrilog.reports.review import write_html, write_map, write_timeline
+
+        write_timeline(staging / "timeline.png", reports, f"run {run.path.name}")
+        write_map(staging / "map.png", reports, field, run.projection.epsg)
+        pd.concat(
+            [r.frames.assign(row_id=r.row_id, pass_index=r.index) for r in reports],
+            ignore_index=True,
+        ).to_parquet(staging / "passes.parquet", index=False)
+        write_manifest(staging / "report.json", report, "report")
+        write_html(
+            staging / "report.html",
+            report,
+            {"timeline": staging / "timeline.png", "map": staging / "map.png"},
+        )
+    return EvaluateResult(out_dir, report, reports)
+
+
+def _report(
+    run: Run,
+    model: Model,
+    field: Field,
+    reports: list[PassReport],
+    *,
+    shift: float,
+    smooth_tau: float | None,
+) -> dict[str, Any]:
+    passes = []
+    for r in reports:
+        f = r.frames
+        entry: dict[str, Any] = {
+            "row": r.row_id,
+            "index": r.index,
+            "start_ns": int(f["stamp_ns"].iloc[0]),
+            "end_ns": int(f["stamp_ns"].iloc[-1]),
+            "frames": len(f),
+            "metrics": r.metrics.as_dict(),
+        }
+        if r.smoothed is not None:
+            entry["smoothed"] = r.smoothed.as_dict()
+            entry["smooth_tau_s"] = smooth_tau
+        passes.append(entry)
+    return {
+        **manifest_header("report", {"shift_m": shift, "smooth_tau_s": smooth_tau}),
+        "run": run.path.name,
+        "flag_source": reports[0].flag_source if reports else "derived",
+        "model": {
+            "method": model.method,
+            "validation_auc": model.rule.validation_auc,
+            "rule": model.rule.as_dict(),
+        },
+        "inputs": {
+            "run": {"path": str(run.path), "sha256": sha256_of(run.path / RUN_MANIFEST)},
+            "model": {"path": str(model.path), "sha256": sha256_of(model.path / MODEL_MANIFEST)},
+            "field": {"path": str(field.path), "sha256": sha256_of(field.path)},
+        },
+        "passes": passes,
+        "warnings": list(field.warnings),
+        "files": ["report.html", "timeline.png", "map.png", "passes.parquet"],
+    }

@@ -1,0 +1,190 @@
+"""The review of a test row: timeline (the paper's Fig. 10), map, and one self-contained HTML."""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+from pathlib import Path
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+from matplotlib import colormaps
+from matplotlib.colors import Normalize
+from matplotlib.figure import Figure
+
+from agrilog.evaluation.passes import CORE, TRANSITION, UTURN
+from agrilog.geo.field import Field
+
+if TYPE_CHECKING:
+    from agrilog.evaluation.evaluate import PassReport
+
+ZONE_COLOURS = {CORE: "#d9f0d3", TRANSITION: "#fee8c8", UTURN: "#f4f4f4"}
+
+
+def _zone_spans(ax, t: np.ndarray, zones: np.ndarray) -> None:
+    change = np.flatnonzero(zones[1:] != zones[:-1]) + 1
+    starts, ends = np.r_[0, change], np.r_[change, len(zones)]
+    for a, b in zip(starts, ends, strict=True):
+        if zones[a] == TRANSITION:
+            ax.axvspan(t[a], t[min(b, len(t) - 1)], color=ZONE_COLOURS[TRANSITION], lw=0)
+
+
+def write_timeline(path: Path, passes: list[PassReport], title: str) -> None:
+    """Delta, the in-row flag and the scaled raw score against time, one panel per pass."""
+    fig = Figure(figsize=(11, 3.4 * len(passes) + 0.6), layout="constrained")
+    axes = fig.subplots(len(passes), 1, squeeze=False)[:, 0]
+    for ax, p in zip(axes, passes, strict=True):
+        f = p.frames
+        t = f["t_s"].to_numpy() - f["t_s"].iloc[0]
+        _zone_spans(ax, t, f["zone"].to_numpy())
+        score = f["score"].to_numpy()
+        upper = p.rule_upper if p.rule_upper > 0 else max(float(np.max(score)), 1e-9)
+        ax.plot(
+            t,
+            np.clip(score / upper, 0, 1.5),
+            color="0.55",
+            lw=1,
+            label="raw score / (th + 0.5 sigma_a)",
+        )
+        ax.step(
+            t,
+            f["flag"].astype(float),
+            where="post",
+            color="#2c7bb6",
+            lw=2,
+            label=f"in-row flag ({p.flag_source})",
+        )
+        ax.plot(t, f["delta"], color="#d7191c", lw=2, label="confidence delta")
+        if "delta_smooth" in f:
+            ax.plot(
+                t,
+                f["delta_smooth"],
+                color="#7b3294",
+                lw=1.5,
+                ls="--",
+                label=f"delta, smoothed (tau {p.smooth_tau:g} s)",
+            )
+        ax.axhline(0.5, color="k", lw=0.6, ls=":")
+        for shifted in p.shifted_end_times:
+            ax.axvline(shifted - f["t_s"].iloc[0], color="0.3", lw=0.8, ls="--")
+        ax.set_xlim(t[0], t[-1])
+        ax.set_ylim(-0.05, 1.55)
+        ax.set_xlabel("time since the start of the pass (s)")
+        ax.set_ylabel("delta, flag, score")
+        m = p.metrics
+        lead = "-" if m.rise_lead_s is None else f"{m.rise_lead_s:+.1f} s"
+        ax.set_title(
+            f"row {p.row_id}, pass {p.index + 1}: delta rose {lead} before the flag; "
+            f"{_pct(m.in_row_confident)} of in-row time confident, {_pct(m.uturn_unconfident)} of "
+            f"U-turn time not; {m.extra_crossings} extra crossing(s)",
+            fontsize=9,
+        )
+        ax.legend(loc="upper right", fontsize=7, ncols=2)
+        ax.grid(alpha=0.25)
+    fig.suptitle(f"{title}   (shaded: transition zones; dashed: end points shifted inwards)")
+    fig.savefig(path, dpi=100)
+
+
+def _pct(value: float | None) -> str:
+    return "-" if value is None else f"{value:.1%}"
+
+
+def write_map(path: Path, passes: list[PassReport], field: Field, epsg: int) -> None:
+    """The passes' trajectory over the rows, coloured by delta."""
+    fig = Figure(figsize=(9, 7), layout="constrained")
+    ax = fig.subplots()
+    for row in field.rows:
+        xs, ys = row.line.xy
+        ax.plot(xs, ys, color="0.35", lw=1)
+        ax.annotate(row.row_id, (xs[0], ys[0]), fontsize=7, color="0.35")
+    norm, cmap = Normalize(0, 1), colormaps["RdYlGn"]
+    points = None
+    for p in passes:
+        f = p.frames
+        points = ax.scatter(f["x"], f["y"], c=f["delta"], cmap=cmap, norm=norm, s=6)
+    if points is not None:
+        fig.colorbar(points, ax=ax, label="confidence delta")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.ticklabel_format(useOffset=False, style="plain")
+    ax.set_xlabel(f"easting (m, EPSG:{epsg})")
+    ax.set_ylabel("northing (m)")
+    ax.set_title("Row passes coloured by the confidence delta")
+    fig.savefig(path, dpi=100)
+
+
+def _image(path: Path) -> str:
+    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
+
+
+def _fmt(value: Any, unit: str = "") -> str:
+    if value is None:
+        return "–"
+    if isinstance(value, float):
+        return f"{value:.1%}" if unit == "%" else f"{value:+.2f}{unit}" if unit else f"{value:.3f}"
+    return html.escape(str(value))
+
+
+def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> None:
+    """One file, images embedded: opens on a laptop without a server."""
+    rows = []
+    for p in report["passes"]:
+        m = p["metrics"]
+        rows.append(
+            "<tr>"
+            + "".join(
+                f"<td>{cell}</td>"
+                for cell in (
+                    html.escape(p["row"]),
+                    p["index"] + 1,
+                    _fmt(m["rise_lead_s"], " s"),
+                    _fmt(m["rise_lead_m"], " m"),
+                    _fmt(m["fall_lead_s"], " s"),
+                    _fmt(m["in_row_confident"], "%"),
+                    _fmt(m["uturn_unconfident"], "%"),
+                    m["extra_crossings"],
+                    _fmt(m["auc"]),
+                )
+            )
+            + "</tr>"
+        )
+        if p.get("smoothed"):
+            s = p["smoothed"]
+            rows.append(
+                f"<tr class='smooth'><td colspan='2'>smoothed, tau {p['smooth_tau_s']:g} s</td>"
+                f"<td>{_fmt(s['rise_lead_s'], ' s')}</td><td>{_fmt(s['rise_lead_m'], ' m')}</td>"
+                f"<td>{_fmt(s['fall_lead_s'], ' s')}</td><td>{_fmt(s['in_row_confident'], '%')}</td>"
+                f"<td>{_fmt(s['uturn_unconfident'], '%')}</td><td>{s['extra_crossings']}</td><td></td></tr>"
+            )
+    provenance = "".join(
+        f"<tr><th>{html.escape(k)}</th><td>{html.escape(v['path'])}</td><td><code>{v['sha256']}</code></td></tr>"
+        for k, v in report["inputs"].items()
+    )
+    warnings = "".join(f"<li>{html.escape(w)}</li>" for w in report["warnings"])
+    figures = "".join(
+        f"<figure><img src='{_image(p)}' alt='{html.escape(name)}'><figcaption>{html.escape(name)}</figcaption></figure>"
+        for name, p in images.items()
+    )
+    document = f"""<!doctype html>
+<html lang="en"><head><meta charset="utf-8"><title>agrilog review: {html.escape(report["run"])}</title>
+<style>
+body {{ font-family: system-ui, sans-serif; margin: 2rem auto; max-width: 1150px; color: #222; }}
+table {{ border-collapse: collapse; margin: 1rem 0; }} td, th {{ border: 1px solid #ccc; padding: .3rem .6rem; text-align: right; }}
+th {{ background: #f0f0f0; }} tr.smooth td {{ color: #6a3d9a; }} img {{ max-width: 100%; }}
+code {{ font-size: .8em; }} figure {{ margin: 1rem 0; }}
+</style></head><body>
+<h1>Confidence in the LiDAR row tracking</h1>
+<p>Run <b>{html.escape(report["run"])}</b>, model <b>{html.escape(report["model"]["method"])}</b>
+(validation ROC-AUC {_fmt(report["model"]["validation_auc"])}), in-row flag from {html.escape(report["flag_source"])}.
+delta &ge; 0.5 means the LiDAR tracking can be trusted.</p>
+<table id="metrics"><tr><th>row</th><th>pass</th><th>delta rose before flag</th><th>(distance)</th>
+<th>delta fell before flag</th><th>in-row time confident</th><th>U-turn time not confident</th>
+<th>extra crossings</th><th>ROC-AUC</th></tr>{"".join(rows)}</table>
+{figures}
+<h2>Provenance</h2><table id="provenance">{provenance}</table>
+<p>agrilog {html.escape(report["agrilog_version"])}, {html.escape(report["created"])}</p>
+{f"<h2>Warnings</h2><ul>{warnings}</ul>" if warnings else ""}
+<script type="application/json" id="report-data">{html.escape(json.dumps(report))}</script>
+</body></html>
+"""
+    path.write_text(document, encoding="utf-8")

@@ -1,0 +1,87 @@
+"""`agrilog evaluate`: the confidence delta against the in-row flag on rows the model never saw."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from agrilog.evaluation.evaluate import EvaluateResult, evaluate
+
+from ._common import console, progress_bar, reported_errors
+
+
+def evaluate_command(
+    run: Annotated[Path, typer.Argument(help="Run directory written by `agrilog ingest`.")],
+    model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
+    field: Annotated[
+        Path, typer.Option("--field", "-f", help="The field's rows (GeoJSON or CSV).")
+    ],
+    row: Annotated[
+        list[str],
+        typer.Option(
+            "--row", "-r", help="Row id to review; repeat it, or all-test for every test row."
+        ),
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],
+    shift: Annotated[float, typer.Option(help="Metres of transition zone at each row end.")] = 5.0,
+    smooth: Annotated[
+        float | None,
+        typer.Option(help="Also report a causally smoothed delta (time constant, seconds)."),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Score the run and review each pass over the rows: report.json, timeline, map, report.html."""
+    with reported_errors(), progress_bar("scoring", enabled=not quiet) as progress:
+        result = evaluate(
+            run,
+            model,
+            field,
+            row,
+            out,
+            shift=shift,
+            smooth_tau=smooth,
+            force=force,
+            progress=progress,
+        )
+    print_review(result)
+
+
+def _cell(value: float | None, kind: str) -> str:
+    if value is None:
+        return "-"
+    return f"{value:.1%}" if kind == "%" else f"{value:+.2f}{kind}"
+
+
+def print_review(result: EvaluateResult) -> None:
+    """One line per row pass (leads > 0: delta crossed 0.5 before the flag changed)."""
+    table = Table(
+        "row",
+        "pass",
+        "delta rose before flag",
+        "fell before flag",
+        "in-row confident",
+        "U-turn not confident",
+        "extra crossings",
+        "ROC-AUC",
+        title=f"review of {result.report['run']} (flag: {result.report['flag_source']})",
+    )
+    for p in result.passes:
+        for name, m in (("", p.metrics), (f" (τ {p.smooth_tau:g} s)", p.smoothed)):
+            if m is None:
+                continue
+            table.add_row(
+                p.row_id + name,
+                str(p.index + 1),
+                f"{_cell(m.rise_lead_s, ' s')} / {_cell(m.rise_lead_m, ' m')}",
+                _cell(m.fall_lead_s, " s"),
+                _cell(m.in_row_confident, "%"),
+                _cell(m.uturn_unconfident, "%"),
+                str(m.extra_crossings),
+                "-" if m.auc is None else f"{m.auc:.3f}",
+            )
+    console.print(table)
+    console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")

@@ -1,0 +1,178 @@
+"""Row review: metrics on hand-made series, report numbers recomputed, files valid, browser."""
+
+import base64
+import json
+import shutil
+import subprocess
+from html.parser import HTMLParser
+
+import matplotlib.image
+import numpy as np
+import pandas as pd
+import pytest
+from sklearn.metrics import roc_auc_score
+
+from agrilog.evaluation.evaluate import evaluate
+from agrilog.evaluation.passes import (
+    CORE,
+    TRANSITION,
+    UTURN,
+    causal_smooth,
+    crossings,
+    pass_metrics,
+)
+from agrilog.manifest import validate
+
+
+def hand_made(delta_of_t):
+    """A 10 s pass at 10 Hz and 1 m/s; the flag is up from 3 s to 8 s."""
+    t = np.round(np.arange(0, 10, 0.1), 6)
+    flag = (t >= 3) & (t < 8)
+    zone = np.where(flag, CORE, UTURN).astype(object)
+    zone[(np.abs(t - 3) < 1) | (np.abs(t - 8) < 1)] = TRANSITION
+    frames = pd.DataFrame(
+        {"t_s": t, "path_m": t, "flag": flag, "zone": zone, "score": np.where(flag, 1.0, 5.0)}
+    )
+    return frames, np.array([delta_of_t(v) for v in t])
+
+
+def test_leads_and_flicker_on_a_hand_made_series():
+    # delta up at 2.0 s, a dip at 5.0-5.2 s, down at 7.0 s.
+    frames, delta = hand_made(lambda v: 1.0 if 2 <= v < 7 and not 5 <= v < 5.2 else 0.0)
+    m = pass_metrics(frames, delta)
+    assert m.rise_lead_s == pytest.approx(1.0) and m.rise_lead_m == pytest.approx(1.0)
+    assert m.fall_lead_s == pytest.approx(1.0) and m.fall_lead_m == pytest.approx(1.0)
+    assert m.extra_crossings == 2
+    assert m.auc == 1.0
+    core = frames["zone"] == CORE
+    assert m.in_row_confident == pytest.approx(((delta >= 0.5) & core).sum() / core.sum())
+    uturn = frames["zone"] == UTURN
+    assert m.uturn_unconfident == pytest.approx(((delta < 0.5) & uturn).sum() / uturn.sum())
+    assert m.mean_score == {
+        CORE: 1.0,
+        TRANSITION: pytest.approx(frames.loc[frames.zone == TRANSITION, "score"].mean()),
+        UTURN: 5.0,
+    }
+
+
+def test_late_delta_gives_negative_leads():
+    frames, delta = hand_made(lambda v: 1.0 if 4 <= v < 9 else 0.0)
+    m = pass_metrics(frames, delta)
+    assert m.rise_lead_s == pytest.approx(-1.0) and m.rise_lead_m == pytest.approx(-1.0)
+    assert m.fall_lead_s == pytest.approx(-1.0)
+    assert m.extra_crossings == 0
+
+
+def test_never_confident():
+    frames, delta = hand_made(lambda v: 0.2)
+    m = pass_metrics(frames, delta)
+    assert m.rise_lead_s is None and m.fall_lead_s is None
+    assert m.in_row_confident == 0.0 and m.extra_crossings == 0
+
+
+def test_crossings_and_causal_smoothing():
+    up, down = crossings(np.array([0, 0.6, 0.4, 0.5, 0.5, 0.1]))
+    assert up.tolist() == [1, 3] and down.tolist() == [2, 5]
+    t = np.arange(0, 5, 0.01)
+    step = (t >= 1).astype(float)
+    smooth = causal_smooth(step, t, tau=0.5)
+    assert (smooth[t < 1] == 0).all()  # nothing before the step: causal
+    assert smooth[np.searchsorted(t, 1.5)] == pytest.approx(1 - np.exp(-1), abs=0.01)
+
+
+@pytest.fixture(scope="module")
+def review(trained, field_run, tmp_path_factory):
+    _, result = trained
+    sim, run_dir = field_run
+    out = tmp_path_factory.mktemp("review") / "report"
+    return evaluate(run_dir, result.out_dir, sim.field, ["all-test"], out, smooth_tau=1.0)
+
+
+def test_report_numbers_follow_from_the_scores(review):
+    report = json.loads((review.out_dir / "report.json").read_text())
+    validate(report, "report", where="report.json")
+    assert report["flag_source"] == "log"
+    frames = pd.read_parquet(review.out_dir / "passes.parquet")
+    assert len(report["passes"]) == frames.groupby(["row_id", "pass_index"]).ngroups >= 1
+    for entry in report["passes"]:
+        part = frames[(frames["row_id"] == entry["row"]) & (frames["pass_index"] == entry["index"])]
+        t = part["t_s"].to_numpy()
+        dt = np.diff(t, append=t[-1] + np.median(np.diff(t)))
+        core = (part["zone"] == CORE).to_numpy()
+        confident = (part["delta"] >= 0.5).to_numpy()
+        assert entry["metrics"]["in_row_confident"] == pytest.approx(
+            dt[core & confident].sum() / dt[core].sum()
+        )
+        flag = part["flag"].to_numpy(bool)
+        assert entry["metrics"]["auc"] == pytest.approx(roc_auc_score(~flag, part["score"]))
+        assert entry["frames"] == len(part)
+        # The rise of delta and of the flag, read off the frames.
+        up_delta = t[np.flatnonzero(np.diff((part["delta"] >= 0.5).astype(int)) == 1)[0] + 1]
+        up_flag = t[np.flatnonzero(np.diff(flag.astype(int)) == 1)[0] + 1]
+        assert entry["metrics"]["rise_lead_s"] == pytest.approx(up_flag - up_delta)
+        # The simulated LiDAR sits ahead of the robot's centre: delta rises before the flag.
+        assert entry["metrics"]["rise_lead_s"] > 0
+        assert entry["smoothed"]["extra_crossings"] <= entry["metrics"]["extra_crossings"]
+
+
+class _Collect(HTMLParser):
+    def __init__(self):
+        super().__init__()
+        self.tags, self.images = [], []
+
+    def handle_starttag(self, tag, attrs):
+        self.tags.append(tag)
+        if tag == "img":
+            self.images.append(dict(attrs)["src"])
+
+
+def test_files_are_valid(review):
+    for name in ("timeline.png", "map.png"):
+        image = matplotlib.image.imread(review.out_dir / name)
+        assert image.shape[0] > 300 and image.std() > 0.01
+    parser = _Collect()
+    text = (review.out_dir / "report.html").read_text()
+    parser.feed(text)
+    assert {"html", "table", "img"} <= set(parser.tags)
+    assert len(parser.images) == 2
+    for src in parser.images:
+        assert src.startswith("data:image/png;base64,")
+        assert base64.b64decode(src.split(",", 1)[1])[:8] == b"\x89PNG\r\n\x1a\n"
+    assert "http://" not in text and "https://" not in text  # self-contained
+
+
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+
+
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
+)
+def test_report_renders_in_headless_chromium(review, tmp_path):
+    shot = tmp_path / "shot.png"
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp_path / 'profile'}",
+        "--window-size=1200,2400",
+        "--hide-scrollbars",
+    ]
+    subprocess.run(
+        [CHROMIUM, *flags, f"--screenshot={shot}", (review.out_dir / "report.html").as_uri()],
+        check=True,
+        capture_output=True,
+        timeout=120,
+    )
+    image = matplotlib.image.imread(shot)[..., :3]
+    assert image.shape[:2] == (2400, 1200)
+    # The plots render: many non-white pixels and several colours, not an empty page.
+    ink = (image.mean(axis=2) < 0.9).mean()
+    assert ink > 0.05, ink
+    reds = ((image[..., 0] > 0.7) & (image[..., 1] < 0.3) & (image[..., 2] < 0.3)).sum()
+    blues = ((image[..., 2] > 0.6) & (image[..., 0] < 0.3)).sum()
+    assert reds > 200 and blues > 200  # delta (red) and the flag (blue) of the timeline
