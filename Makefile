@@ -29,6 +29,7 @@ lint: install
 bench: install
 	$(BIN)/python benchmarks/hough.py
 	$(BIN)/python benchmarks/ingest.py
+	$(BIN)/python benchmarks/model.py speed
 
 clean:
 	rm -rf $(VENV) $(DEMO_OUT) build *.egg-info

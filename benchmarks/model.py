@@ -122,14 +122,52 @@ def quality(out: Path, epochs: int) -> None:
     rows = []
     paper = TrainConfig(epochs=epochs)
     for method in ("svdd", "ocsvm", "iforest"):
-        t0 = time.perf_counter()
-        result = train_model(
-            dataset, out / f"quality-{method}", config=replace(paper, method=method), force=True
+        target = out / f"quality-{method}"
+        if not (target / "model.json").exists():  # models already trained are reused
+            train_model(dataset, target, config=replace(paper, method=method), force=True)
+        manifest = json.loads((target / "model.json").read_text())
+        rows.append(
+            {
+                "method": method,
+                "val_auc": manifest["validation"]["auc"],
+                "seconds": manifest["training"]["seconds"],
+            }
         )
-        auc = result.manifest["validation"]["auc"]
-        rows.append((method, auc, time.perf_counter() - t0))
-        print(f"  {method:8s} validation ROC-AUC {auc:.4f}  ({rows[-1][2]:.0f} s)", flush=True)
+        print(
+            f"  {method:8s} validation ROC-AUC {rows[-1]['val_auc']:.4f}  "
+            f"({rows[-1]['seconds']:.0f} s)",
+            flush=True,
+        )
     (out / "quality.json").write_text(json.dumps(rows, indent=2))
+    review(out)
+
+
+def review(out: Path) -> None:
+    """The test rows of both vineyards, reviewed with the paper-trained Deep SVDD model."""
+    from agrilog.evaluation.evaluate import ALL_TEST, evaluate
+
+    print(
+        "test rows (paper-trained svdd): in-row core delta>=0.5, U-turn delta<0.5, "
+        "extra crossings, rise/fall lead of delta over the flag"
+    )
+    for kind in ("narrow", "wide"):
+        result = evaluate(
+            out / f"quality-run-{kind}",
+            out / "quality-svdd",
+            out / f"quality-sim-{kind}" / "field.geojson",
+            [ALL_TEST],
+            out / f"quality-review-{kind}",
+            smooth_tau=1.0,
+            force=True,
+        )
+        for p in result.report["passes"]:
+            for name, m in (("raw", p["metrics"]), ("tau 1 s", p["smoothed"])):
+                print(
+                    f"  {kind:6s} {p['row']} pass {p['index'] + 1} {name:7s}: "
+                    f"{m['in_row_confident']:.1%}, {m['uturn_unconfident']:.1%}, "
+                    f"{m['extra_crossings']}, rise {m['rise_lead_s']:+.1f} s / "
+                    f"{m['rise_lead_m']:+.1f} m, fall {m['fall_lead_s']:+.1f} s, AUC {m['auc']:.3f}"
+                )
 
 
 def main() -> None:

@@ -72,7 +72,10 @@ def test_network_maps_to_128_features(size):
     assert len(channel_plan(size)) == int(np.log2(size))
     out = net(torch.rand(3, 1, size, size))
     assert out.shape == (3, 128)
-    assert all(not getattr(m, "bias", None) is not None or m.bias is None for m in net.modules())
+    convs = [m for m in net.modules() if isinstance(m, torch.nn.Conv2d)]
+    assert len(convs) == len(channel_plan(size)) and all(c.bias is None for c in convs)
+    norms = [m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
+    assert norms and not any(n.affine for n in norms)
     assert not any("bias" in name for name, _ in net.named_parameters())
 
 

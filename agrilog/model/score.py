@@ -65,9 +65,7 @@ def _with_rule(meta: pd.DataFrame, scores: np.ndarray, model: Model) -> pd.DataF
     return out
 
 
-def run_images(
-    run: Run, hough: HoughParams, frames: set[int] | None = None
-) -> Iterator[tuple[list[int], np.ndarray]]:
+def run_images(run: Run, hough: HoughParams) -> Iterator[tuple[list[int], np.ndarray]]:
     """Batches of (frame numbers, Hough images) of a run's kept clouds, computed on two threads.
 
     The numba kernel releases the GIL, so one thread reads clouds while another votes.
@@ -75,8 +73,6 @@ def run_images(
     with ThreadPoolExecutor(max_workers=2) as pool:
         pending: list[tuple[int, Any]] = []
         for frame, points in run.iter_clouds():
-            if frames is not None and frame not in frames:
-                continue
             pending.append((frame, pool.submit(hough_image, points, hough)))
             if len(pending) >= BATCH:
                 yield [f for f, _ in pending], np.stack([job.result() for _, job in pending])

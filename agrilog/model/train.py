@@ -33,7 +33,7 @@ from agrilog.errors import ConfigError, EmptyResultError, OutputExistsError, Tra
 from agrilog.labels.zones import ANOMALOUS, NORMAL
 from agrilog.manifest import manifest_header, sha256_of, write_manifest
 from agrilog.model.features import POOLED, pooled
-from agrilog.model.network import BN_EPS, BackgroundNet, ScoringModule, channel_plan
+from agrilog.model.network import BN_EPS, HEADS, BackgroundNet, ScoringModule, channel_plan
 from agrilog.model.rule import DecisionRule, calibrate
 from agrilog.model.store import (
     BASELINE_FILE,
@@ -80,6 +80,8 @@ class TrainConfig:
             )
         if self.lr <= 0 or self.weight_decay < 0 or self.centre_eps < 0:
             raise ConfigError("--lr must be positive, --weight-decay and --centre-eps >= 0")
+        if self.head not in HEADS:
+            raise ConfigError(f"--head {self.head!r}: expected conv or block")
         if self.keep not in ("best", "last"):
             raise ConfigError(f"--keep {self.keep!r}: expected best or last")
         if self.device not in ("auto", "cpu", "cuda"):
