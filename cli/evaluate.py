@@ -53,7 +53,7 @@ def evaluate_command(
 def _cell(value: float | None, kind: str) -> str:
     if value is None:
         return "-"
-    return f"{value:.1%}" if kind == "%" else f"{value:+.2f}{kind}"
+    return f"{value:.1%}" if kind == "%" else f"{value:+.1f}{kind}"
 
 
 def print_review(result: EvaluateResult) -> None:
@@ -61,23 +61,26 @@ def print_review(result: EvaluateResult) -> None:
     table = Table(
         "row",
         "pass",
-        "delta rose before flag",
-        "fell before flag",
-        "in-row confident",
-        "U-turn not confident",
-        "extra crossings",
-        "ROC-AUC",
+        "rise lead",
+        "(m)",
+        "fall lead",
+        "in-row δ≥0.5",
+        "U-turn δ<0.5",
+        "flicker",
+        "AUC",
         title=f"review of {result.report['run']} (flag: {result.report['flag_source']})",
+        caption="leads > 0: delta crossed 0.5 before the flag changed; flicker: extra crossings",
     )
     for p in result.passes:
-        for name, m in (("", p.metrics), (f" (τ {p.smooth_tau:g} s)", p.smoothed)):
+        for name, m in (("", p.metrics), (f" τ{p.smooth_tau:g}s", p.smoothed)):
             if m is None:
                 continue
             table.add_row(
                 p.row_id + name,
                 str(p.index + 1),
-                f"{_cell(m.rise_lead_s, ' s')} / {_cell(m.rise_lead_m, ' m')}",
-                _cell(m.fall_lead_s, " s"),
+                _cell(m.rise_lead_s, "s"),
+                _cell(m.rise_lead_m, ""),
+                _cell(m.fall_lead_s, "s"),
                 _cell(m.in_row_confident, "%"),
                 _cell(m.uturn_unconfident, "%"),
                 str(m.extra_crossings),

@@ -54,6 +54,12 @@ def label_command(
     roi_half_width: Annotated[
         float, typer.Option(help="Region of interest: metres to each side.")
     ] = 5.0,
+    scaling: Annotated[
+        str,
+        typer.Option(
+            help="Hough votes to [0, 1]: log (default), sqrt or linear, one scale per dataset."
+        ),
+    ] = "log",
     preview: Annotated[
         bool, typer.Option("--preview", help="Also write sample sheet, map and labels.geojson.")
     ] = False,
@@ -74,6 +80,7 @@ def label_command(
             n_rho=hough_size,
             x_range=(0.0, roi_ahead),
             y_half_width=roi_half_width,
+            scaling=scaling,
         )
         with progress_bar("Hough images", enabled=not quiet) as progress:
             result = label_runs(

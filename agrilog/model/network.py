@@ -9,9 +9,8 @@ Deep SVDD loss would reach zero without learning anything (Ruff et al., 2018).
 The last block is its convolution alone (`head="conv"`, the default), like the final bias-free
 linear layer of Ruff et al.'s networks. With BatchNorm there (`head="block"`, the paper's figure
 read literally), the 1 x 1 features are standardised over each training batch, which forbids the
-very contraction towards c that the loss asks for; on our simulated vineyards that version lost
-validation AUC while training (0.96 down to 0.94 and 0.90 to 0.77 in 10 epochs, where the conv
-head held 0.98-0.99; see docs/benchmarks.md).
+very contraction towards c that the loss asks for; on our simulated vineyards that version ended
+10 epochs at validation AUC 0.77-0.95 where the conv head held 0.98-0.995 (docs/benchmarks.md).
 """
 
 from __future__ import annotations
