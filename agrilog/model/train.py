@@ -354,11 +354,13 @@ def train_model(
     config.check()
     out_dir = Path(out_dir)
     data = load_dataset(dataset_path)
-    train, _ = data.split("train")
-    if len(train) < 2:
+    train_rows = np.flatnonzero((data.samples["split"] == "train").to_numpy())
+    if len(train_rows) < 2:
         raise EmptyResultError(
-            f"{dataset_path}: {len(train)} training sample(s); at least 2 normal samples are needed"
+            f"{dataset_path}: {len(train_rows)} training sample(s); at least 2 normal samples "
+            "are needed"
         )
+    some_train = data.images[train_rows[:512]]  # for the collapse check, without a full copy
     partial = _prepare(out_dir, force=force, resume=resume)
     t0 = time.perf_counter()
     history: list[EpochStats] = []
@@ -372,13 +374,13 @@ def train_model(
         scorer = ScoringModule(net, centre).cpu().eval()
         save_svdd(partial / SVDD_WEIGHTS, net, centre)
         val_scores = svdd_scores(scorer, val_images)
-        train_scores = svdd_scores(scorer, data.split("train")[1][:512])
+        train_scores = svdd_scores(scorer, some_train)
         weights = SVDD_WEIGHTS
     else:
         estimator = _fit_baseline(data, config)
         save_baseline(partial / BASELINE_FILE, estimator)
         val_scores = baseline_scores(estimator, val_images)
-        train_scores = baseline_scores(estimator, data.split("train")[1][:512])
+        train_scores = baseline_scores(estimator, some_train)
         weights = BASELINE_FILE
         centre = None
     _check_not_collapsed(train_scores, "training")
