@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from agrilog.errors import ConfigError, GeometryError, ModelMismatchError
+from agrilog.errors import ConfigError, GeometryError
 from agrilog.evaluation.passes import PassMetrics, causal_smooth, pass_metrics, row_passes
 from agrilog.geo.field import Field, load_field
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
@@ -64,17 +64,6 @@ def _chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
     return list(dict.fromkeys(chosen))
 
 
-def _check_coverage(run: Run, model: Model) -> None:
-    """The run's cropped clouds must hold the model's whole Hough region."""
-    kept = float(run.manifest["config"]["roi_range_m"])
-    needed = float(np.hypot(max(map(abs, model.hough.x_range)), model.hough.y_half_width))
-    if kept + 1e-9 < needed:
-        raise ModelMismatchError(
-            f"{run.path / RUN_MANIFEST}: roi_range_m {kept:g} keeps less than the model's Hough "
-            f"region needs ({needed:.1f} m): re-ingest with a larger --roi-range"
-        )
-
-
 def _shifted_end_times(frames: pd.DataFrame, length: float, shift: float) -> list[float]:
     along, t = frames["along_m"].to_numpy(), frames["t_s"].to_numpy()
     out = []
@@ -103,7 +92,6 @@ def evaluate(
         raise ConfigError("name at least one --row (or --row all-test)")
     run = load_run(run_path)
     model = load_model(model_path)
-    _check_coverage(run, model)
     field = load_field(field_path, run.projection)
     chosen = _chosen_rows(field, rows)
     scored = score_run(run, model, progress)

@@ -17,7 +17,7 @@ import numpy as np
 import pandas as pd
 
 from agrilog.datasets.dataset import DATASET_MANIFEST, load_dataset
-from agrilog.errors import SchemaValidationError
+from agrilog.errors import ModelMismatchError, SchemaValidationError
 from agrilog.hough.transform import HoughParams, hough_image
 from agrilog.model.store import Model
 from agrilog.runs.run import RUN_MANIFEST, Run, load_run
@@ -81,8 +81,20 @@ def run_images(run: Run, hough: HoughParams) -> Iterator[tuple[list[int], np.nda
             yield [f for f, _ in pending], np.stack([job.result() for _, job in pending])
 
 
+def check_coverage(run: Run, model: Model) -> None:
+    """The run's cropped clouds must hold the model's whole Hough region."""
+    kept = float(run.manifest["config"]["roi_range_m"])
+    needed = float(np.hypot(max(map(abs, model.hough.x_range)), model.hough.y_half_width))
+    if kept + 1e-9 < needed:
+        raise ModelMismatchError(
+            f"{run.path / RUN_MANIFEST}: roi_range_m {kept:g} keeps less than the model's Hough "
+            f"region needs ({needed:.1f} m): re-ingest with a larger --roi-range"
+        )
+
+
 def score_run(run: Run, model: Model, progress: ProgressFn | None = None) -> pd.DataFrame:
     """Scores of every kept frame of a run."""
+    check_coverage(run, model)
     kept = run.kept.set_index("frame")
     parts = []
     done = 0
