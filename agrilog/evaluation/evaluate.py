@@ -97,19 +97,18 @@ def evaluate(
     scored = score_run(run, model, progress)
     if scored.empty:
         raise GeometryError(f"{run.path}: no kept frame to evaluate")
-    found: dict[str, list] = {}
-    for row in field.rows:
-        found[row.row_id] = row_passes(scored, field, row, shift=shift)
-    driven = [r for r, p in found.items() if p]
     reports = []
     for row_id in chosen:
-        if not found[row_id]:
+        row = field.row(row_id)
+        passes = row_passes(scored, field, row, shift=shift)
+        if not passes:
+            # Only now find the rows that were driven, to name them.
+            driven = [r.row_id for r in field.rows if row_passes(scored, field, r, shift=shift)]
             raise GeometryError(
                 f"{run.path}: row {row_id} is not driven in this run "
                 f"(rows driven: {', '.join(driven) or 'none'})"
             )
-        row = field.row(row_id)
-        for p in found[row_id]:
+        for p in passes:
             frames = p.frames
             smoothed = None
             if smooth_tau is not None:

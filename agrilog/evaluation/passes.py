@@ -27,7 +27,7 @@ import shapely
 from sklearn.metrics import roc_auc_score
 
 from agrilog.geo.field import Field, Row
-from agrilog.labels.zones import along_row
+from agrilog.labels.zones import along_row, row_zones
 
 CORE, TRANSITION, UTURN = "in_row_core", "transition", "uturn"
 
@@ -54,9 +54,7 @@ def row_passes(
     """Every pass over `row` in a run's scored frames (sorted by time)."""
     frames = scored.sort_values("stamp_ns").reset_index(drop=True)
     x, y = frames["x"].to_numpy(), frames["y"].to_numpy()
-    corridors = {
-        r.row_id: r.line.buffer(field.spacing(r) / 2, cap_style="flat") for r in field.rows
-    }
+    corridors = {zone.row.row_id: zone.corridor for zone in row_zones(field, shift)}
     in_row = shapely.contains_xy(corridors[row.row_id], x, y)
     in_any = np.zeros(len(frames), bool)
     for corridor in corridors.values():

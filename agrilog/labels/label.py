@@ -13,7 +13,7 @@ import pandas as pd
 from agrilog.datasets.dataset import DATASET_MANIFEST, FORMATS, SAMPLE_FILES, SampleWriter
 from agrilog.errors import ConfigError, EmptyResultError
 from agrilog.geo.field import Field, Row, check_near, load_field
-from agrilog.hough.transform import HoughParams, hough_votes, normalise, region_points
+from agrilog.hough.transform import HoughParams, hough_image, hough_votes, region_points
 from agrilog.labels.splits import Balance, assign_splits, default_roles
 from agrilog.labels.zones import LABELS, NORMAL, along_row, label_positions, owning_rows, row_zones
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
@@ -205,10 +205,8 @@ def label_runs(
             f"no normal sample on the train rows: {_why_empty(samples, roles, rows, config)}"
         )
 
-    if hough.count_scale is None:
-        hough = hough.with_scale(_count_scale(runs, samples, hough))
-    else:
-        hough = hough.with_scale(hough.count_scale)
+    scale = hough.count_scale
+    hough = hough.with_scale(_count_scale(runs, samples, hough) if scale is None else scale)
     with atomic_output_dir(out_dir, force=force) as staging:
         writer = SampleWriter(staging / SAMPLE_FILES[fmt], fmt, (hough.n_rho, hough.n_theta))
         images_of_preview = _write_samples(runs, samples, hough, writer, progress)
@@ -272,10 +270,7 @@ def _write_samples(
             row = position.get((run.path.name, frame))
             if row is None:
                 continue
-            xy = region_points(points, hough)
-            image = normalise(
-                hough_votes(xy[:, 0], xy[:, 1], hough), hough.count_scale, hough.scaling
-            )
+            image = hough_image(points, hough)
             if row in preview_rows:
                 kept_for_preview[row] = (points, image)
             batch_rows.append(row)
