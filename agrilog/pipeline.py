@@ -1,6 +1,7 @@
 """The whole flow in one call, for `agrilog demo`.
 
-Simulate a narrow and a wide vineyard, ingest, label, train, and review every test row.
+Simulate a narrow and a wide vineyard, ingest, label, train, review every test row, and
+replay the hybrid navigation over it.
 """
 
 from __future__ import annotations
@@ -13,6 +14,7 @@ from agrilog.evaluation.evaluate import ALL_TEST, EvaluateResult, evaluate
 from agrilog.labels.label import LabelResult, label_runs
 from agrilog.manifest import fresh_output_dir
 from agrilog.model.train import TrainConfig, TrainResult, quick, train_model
+from agrilog.navigation.replay import FusionResult, replay
 from agrilog.runs.ingest import IngestResult, ingest
 from agrilog.simulation.simulate import SimulationConfig, SimulationResult, simulate
 
@@ -29,6 +31,9 @@ class DemoConfig:
     columns: int = 1024
     layout: str = "compact"
     paper: bool = False  # the paper's training settings instead of --quick
+    bend_m: float = 0.15  # rows bend a little ...
+    survey_error_m: float = 0.2  # ... and their surveyed end points are off: why LiDAR matters
+    smooth_tau_s: float = 1.0  # delta's causal smoothing for the review and the fusion
 
 
 @dataclass(frozen=True)
@@ -41,6 +46,7 @@ class DemoResult:
     dataset: LabelResult
     model: TrainResult
     reviews: list[EvaluateResult]
+    fusions: list[FusionResult]
 
 
 def run_demo(
@@ -57,6 +63,8 @@ def run_demo(
             seed=config.seed + offset,
             columns=config.columns,
             layout=config.layout,
+            bend_m=config.bend_m,
+            survey_error_m=config.survey_error_m,
         )
         sims.append(simulate(sim_cfg, out_dir / f"sim-{kind}", progress=progress))
         runs.append(ingest([sims[-1].log], out_dir / f"run-{kind}", progress=progress))
@@ -81,7 +89,19 @@ def run_demo(
             sim.field,
             [ALL_TEST],
             out_dir / f"report-{kind}",
-            smooth_tau=1.0,
+            smooth_tau=config.smooth_tau_s,
+            progress=progress,
+        )
+        for kind, sim, run in zip(("narrow", "wide"), sims, runs, strict=True)
+    ]
+    fusions = [
+        replay(
+            run.run_dir,
+            model.out_dir,
+            sim.field,
+            [ALL_TEST],
+            out_dir / f"fusion-{kind}",
+            smooth_tau=config.smooth_tau_s,
             progress=progress,
         )
         for kind, sim, run in zip(("narrow", "wide"), sims, runs, strict=True)
@@ -93,4 +113,5 @@ def run_demo(
         dataset=dataset,
         model=model,
         reviews=reviews,
+        fusions=fusions,
     )

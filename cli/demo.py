@@ -11,6 +11,7 @@ from agrilog.pipeline import DemoConfig, run_demo
 
 from ._common import console, progress_bar, reported_errors
 from .evaluate import print_review
+from .fuse import print_fusion
 from .label import print_dataset_summary
 from .logs import print_run_summary
 from .model import print_model_summary
@@ -30,7 +31,11 @@ def demo_command(
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
 ) -> None:
-    """Simulate a narrow and a wide vineyard, ingest, label, train, and review every test row."""
+    """Simulate a narrow and a wide vineyard, ingest, label, train, review and replay the test rows.
+
+    The rows bend a little and their surveyed end points are 0.2 m off, as in a real field: the
+    fusion replay shows what trusting the LiDAR by delta gains over GNSS alone.
+    """
     with reported_errors():
         config = DemoConfig(rows=rows, row_length_m=row_length, seed=seed, paper=paper)
         with progress_bar("demo", enabled=not quiet) as progress:
@@ -41,6 +46,8 @@ def demo_command(
     print_model_summary(result.model)
     for review in result.reviews:
         print_review(review)
-    console.print(f"[bold green]demo done[/]: outputs in {result.out_dir}; open the reviews:")
-    for review in result.reviews:
-        console.print(f"  {review.out_dir / 'report.html'}")
+    for fusion in result.fusions:
+        print_fusion(fusion)
+    console.print(f"[bold green]demo done[/]: outputs in {result.out_dir}; open the reports:")
+    for report in [*result.reviews, *result.fusions]:
+        console.print(f"  {report.out_dir / 'report.html'}")

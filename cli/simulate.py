@@ -55,6 +55,14 @@ def simulate_command(
     gnss_outages: Annotated[
         int, typer.Option(help="Number of RTK-float / no-fix episodes (4-8 s each).")
     ] = 0,
+    bend: Annotated[
+        float,
+        typer.Option(help="Largest lateral excursion of the bending rows from straight (m)."),
+    ] = 0.0,
+    survey_error: Annotated[
+        float,
+        typer.Option(help="How far each surveyed row end point in field.geojson is off (m)."),
+    ] = 0.0,
     duration: Annotated[
         float | None, typer.Option(help="Stop the run after this many seconds.")
     ] = None,
@@ -81,6 +89,8 @@ def simulate_command(
             columns=columns,
             layout=layout,
             gnss_outages=gnss_outages,
+            bend_m=bend,
+            survey_error_m=survey_error,
             max_duration_s=duration,
             lidar_lever=floats(lidar_lever, 3, "x,y,z") if lidar_lever else None,  # type: ignore[arg-type]
             antenna_lever=floats(antenna_lever, 3, "x,y,z") if antenna_lever else None,  # type: ignore[arg-type]

@@ -95,6 +95,9 @@ def test_demo_reduced(tmp_path):
         report = json.loads((tmp_path / "demo" / f"report-{kind}" / "report.json").read_text())
         assert report["passes"] and report["passes"][0]["row"] == "r03"
         assert f"report-{kind}" in result.output
+        fusion = json.loads((tmp_path / "demo" / f"fusion-{kind}" / "report.json").read_text())
+        assert fusion["passes"][0]["row"] == "r03" and "truth" in fusion["inputs"]
+        assert f"fusion-{kind}" in result.output
 
 
 def test_train_score_export_from_the_cli(tmp_path, labelled):

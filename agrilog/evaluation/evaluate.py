@@ -11,8 +11,14 @@ import numpy as np
 import pandas as pd
 
 from agrilog.errors import ConfigError, GeometryError
-from agrilog.evaluation.passes import PassMetrics, causal_smooth, pass_metrics, row_passes
-from agrilog.geo.field import Field, load_field
+from agrilog.evaluation.passes import (
+    PassMetrics,
+    RowPass,
+    causal_smooth,
+    pass_metrics,
+    row_passes,
+)
+from agrilog.geo.field import Field, Row, load_field
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
 from agrilog.model.score import score_run
 from agrilog.model.store import MODEL_MANIFEST, Model, load_model
@@ -46,7 +52,8 @@ class EvaluateResult:
     passes: list[PassReport]
 
 
-def _chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
+def chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
+    """The row ids asked for, `all-test` expanded, each once; unknown ids are refused."""
     ids = [r.row_id for r in field.rows]
     chosen: list[str] = []
     for name in rows:
@@ -62,6 +69,21 @@ def _chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
         else:
             chosen.append(name)
     return list(dict.fromkeys(chosen))
+
+
+def driven_passes(
+    scored: pd.DataFrame, field: Field, row: Row, *, shift: float, where: Path
+) -> list[RowPass]:
+    """The passes over `row`; an error naming the rows that were driven when there is none."""
+    passes = row_passes(scored, field, row, shift=shift)
+    if not passes:
+        # Only now find the rows that were driven, to name them.
+        driven = [r.row_id for r in field.rows if row_passes(scored, field, r, shift=shift)]
+        raise GeometryError(
+            f"{where}: row {row.row_id} is not driven in this run "
+            f"(rows driven: {', '.join(driven) or 'none'})"
+        )
+    return passes
 
 
 def _shifted_end_times(frames: pd.DataFrame, length: float, shift: float) -> list[float]:
@@ -93,22 +115,14 @@ def evaluate(
     run = load_run(run_path)
     model = load_model(model_path)
     field = load_field(field_path, run.projection)
-    chosen = _chosen_rows(field, rows)
+    chosen = chosen_rows(field, rows)
     scored = score_run(run, model, progress)
     if scored.empty:
         raise GeometryError(f"{run.path}: no kept frame to evaluate")
     reports = []
     for row_id in chosen:
         row = field.row(row_id)
-        passes = row_passes(scored, field, row, shift=shift)
-        if not passes:
-            # Only now find the rows that were driven, to name them.
-            driven = [r.row_id for r in field.rows if row_passes(scored, field, r, shift=shift)]
-            raise GeometryError(
-                f"{run.path}: row {row_id} is not driven in this run "
-                f"(rows driven: {', '.join(driven) or 'none'})"
-            )
-        for p in passes:
+        for p in driven_passes(scored, field, row, shift=shift, where=run.path):
             frames = p.frames
             smoothed = None
             if smooth_tau is not None:

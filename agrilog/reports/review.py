@@ -22,7 +22,8 @@ if TYPE_CHECKING:
 ZONE_COLOURS = {CORE: "#d9f0d3", TRANSITION: "#fee8c8", UTURN: "#f4f4f4"}
 
 
-def _zone_spans(ax, t: np.ndarray, zones: np.ndarray) -> None:
+def zone_spans(ax, t: np.ndarray, zones: np.ndarray) -> None:
+    """Shade the transition zones of a time axis."""
     change = np.flatnonzero(zones[1:] != zones[:-1]) + 1
     starts, ends = np.r_[0, change], np.r_[change, len(zones)]
     for a, b in zip(starts, ends, strict=True):
@@ -37,7 +38,7 @@ def write_timeline(path: Path, passes: list[PassReport], title: str) -> None:
     for ax, p in zip(axes, passes, strict=True):
         f = p.frames
         t = f["t_s"].to_numpy() - f["t_s"].iloc[0]
-        _zone_spans(ax, t, f["zone"].to_numpy())
+        zone_spans(ax, t, f["zone"].to_numpy())
         score = f["score"].to_numpy()
         upper = p.rule_upper if p.rule_upper > 0 else max(float(np.max(score)), 1e-9)
         ax.plot(
@@ -113,11 +114,13 @@ def write_map(path: Path, passes: list[PassReport], field: Field, epsg: int) -> 
     fig.savefig(path, dpi=100)
 
 
-def _image(path: Path) -> str:
+def embed_image(path: Path) -> str:
+    """A PNG as a data URI, so the HTML needs no files beside it."""
     return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
 
 
-def _fmt(value: Any, unit: str = "") -> str:
+def fmt_cell(value: Any, unit: str = "") -> str:
+    """A report value for a table cell: a dash for none, % or a signed number with its unit."""
     if value is None:
         return "–"
     if isinstance(value, float):
@@ -137,13 +140,13 @@ def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> N
                 for cell in (
                     html.escape(p["row"]),
                     p["index"] + 1,
-                    _fmt(m["rise_lead_s"], " s"),
-                    _fmt(m["rise_lead_m"], " m"),
-                    _fmt(m["fall_lead_s"], " s"),
-                    _fmt(m["in_row_confident"], "%"),
-                    _fmt(m["uturn_unconfident"], "%"),
+                    fmt_cell(m["rise_lead_s"], " s"),
+                    fmt_cell(m["rise_lead_m"], " m"),
+                    fmt_cell(m["fall_lead_s"], " s"),
+                    fmt_cell(m["in_row_confident"], "%"),
+                    fmt_cell(m["uturn_unconfident"], "%"),
                     m["extra_crossings"],
-                    _fmt(m["auc"]),
+                    fmt_cell(m["auc"]),
                 )
             )
             + "</tr>"
@@ -152,9 +155,9 @@ def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> N
             s = p["smoothed"]
             rows.append(
                 f"<tr class='smooth'><td colspan='2'>smoothed, tau {p['smooth_tau_s']:g} s</td>"
-                f"<td>{_fmt(s['rise_lead_s'], ' s')}</td><td>{_fmt(s['rise_lead_m'], ' m')}</td>"
-                f"<td>{_fmt(s['fall_lead_s'], ' s')}</td><td>{_fmt(s['in_row_confident'], '%')}</td>"
-                f"<td>{_fmt(s['uturn_unconfident'], '%')}</td><td>{s['extra_crossings']}</td><td></td></tr>"
+                f"<td>{fmt_cell(s['rise_lead_s'], ' s')}</td><td>{fmt_cell(s['rise_lead_m'], ' m')}</td>"
+                f"<td>{fmt_cell(s['fall_lead_s'], ' s')}</td><td>{fmt_cell(s['in_row_confident'], '%')}</td>"
+                f"<td>{fmt_cell(s['uturn_unconfident'], '%')}</td><td>{s['extra_crossings']}</td><td></td></tr>"
             )
     provenance = "".join(
         f"<tr><th>{html.escape(k)}</th><td>{html.escape(v['path'])}</td><td><code>{v['sha256']}</code></td></tr>"
@@ -162,7 +165,7 @@ def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> N
     )
     warnings = "".join(f"<li>{html.escape(w)}</li>" for w in report["warnings"])
     figures = "".join(
-        f"<figure><img src='{_image(p)}' alt='{html.escape(name)}'><figcaption>{html.escape(name)}</figcaption></figure>"
+        f"<figure><img src='{embed_image(p)}' alt='{html.escape(name)}'><figcaption>{html.escape(name)}</figcaption></figure>"
         for name, p in images.items()
     )
     document = f"""<!doctype html>
@@ -175,7 +178,7 @@ code {{ font-size: .8em; }} figure {{ margin: 1rem 0; }}
 </style></head><body>
 <h1>Confidence in the LiDAR row tracking</h1>
 <p>Run <b>{html.escape(report["run"])}</b>, model <b>{html.escape(report["model"]["method"])}</b>
-(validation ROC-AUC {_fmt(report["model"]["validation_auc"])}), in-row flag from {html.escape(report["flag_source"])}.
+(validation ROC-AUC {fmt_cell(report["model"]["validation_auc"])}), in-row flag from {html.escape(report["flag_source"])}.
 delta &ge; 0.5 means the LiDAR tracking can be trusted.</p>
 <table id="metrics"><tr><th>row</th><th>pass</th><th>delta rose before flag</th><th>(distance)</th>
 <th>delta fell before flag</th><th>in-row time confident</th><th>U-turn time not confident</th>

@@ -72,16 +72,18 @@ def _exp_depth(
     return rng.exponential(1.0, size=shape) / density
 
 
-def _interval(o: float, d: np.ndarray, lo: float, hi: float) -> tuple[np.ndarray, np.ndarray]:
-    """Ray parameter interval where o + t d lies in [lo, hi] (one axis)."""
+def _interval(
+    o: float, d: np.ndarray, lo: float | np.ndarray, hi: float | np.ndarray
+) -> tuple[np.ndarray, np.ndarray]:
+    """Ray parameter interval where o + t d lies in [lo, hi] (one axis; bounds per ray or one)."""
     with np.errstate(divide="ignore", invalid="ignore"):
         a = (lo - o) / d
         b = (hi - o) / d
     t0, t1 = np.minimum(a, b), np.maximum(a, b)
     flat = d == 0
     inside = (lo <= o) & (o <= hi)
-    t0 = np.where(flat, -np.inf if inside else np.inf, t0)
-    t1 = np.where(flat, np.inf if inside else -np.inf, t1)
+    t0 = np.where(flat, np.where(inside, -np.inf, np.inf), t0)
+    t1 = np.where(flat, np.where(inside, np.inf, -np.inf), t1)
     return t0, t1
 
 
@@ -142,12 +144,30 @@ def cast(
     depth = _exp_depth(rng, GRASS_DENSITY, (n,))
     offer(t - path + depth, down & (depth < path), KIND_GRASS)
 
-    # Vine rows: canopy slabs, then trunks and posts at the row planes.
+    # Vine rows: canopy slabs, then trunks and posts at the row planes. A bent row is cast as
+    # straight with its offset where the ray meets it, refined twice (the bend is gentle).
+    bent = not vineyard.bend.straight
+    reach = abs(vineyard.bend.a1) + abs(vineyard.bend.a2)
     for row in vineyard.vine_rows:
-        v0, v1 = _interval(ov, d[:, 1], row.v - row.thickness / 2, row.v + row.thickness / 2)
         z0, z1 = _interval(oz, d[:, 2], row.canopy_low, row.canopy_high)
-        t_in = np.maximum(np.maximum(v0, z0), 0.0)
-        t_out = np.minimum(v1, z1)
+        half = row.thickness / 2
+        # Bent rows: find the rays that may meet the slab within its largest excursion, then
+        # refine those twice with the row's offset where they cross it.
+        v0, v1 = _interval(ov, d[:, 1], row.v - half - reach, row.v + half + reach)
+        t_in, t_out = np.maximum(np.maximum(v0, z0), 0.0), np.minimum(v1, z1)
+        if bent:
+            near = np.flatnonzero(t_out > t_in)
+            t_in, t_out = np.full(n, np.inf), np.full(n, -np.inf)
+            dn = d[near]
+            lo, hi = _interval(ov, dn[:, 1], row.v - half, row.v + half)
+            for _ in range(3):
+                a = np.maximum(np.maximum(lo, z0[near]), 0.0)
+                b = np.minimum(hi, z1[near])
+                mid = np.where(b > a, 0.5 * (a + b), np.where(np.isfinite(a), a, 0.0))
+                centre = vineyard.row_v(row.v, ou + mid * dn[:, 0])
+                lo, hi = _interval(ov, dn[:, 1], centre - half, centre + half)
+            t_in[near] = np.maximum(np.maximum(lo, z0[near]), 0.0)
+            t_out[near] = np.minimum(hi, z1[near])
         idx = np.flatnonzero(t_out > t_in)
         if idx.size:
             depth = _exp_depth(rng, row.density, (idx.size,))
@@ -164,6 +184,19 @@ def cast(
             offer(t_full, np.isfinite(t_full), KIND_CANOPY)
         with np.errstate(divide="ignore", invalid="ignore"):
             tc = (row.v - ov) / d[:, 1]
+            if bent:
+                # Only rays that cross the plane near the trunks' and posts' heights, before
+                # anything nearer, can hit them (the bend moves the crossing a little).
+                z_cross = oz + tc * d[:, 2]
+                ahead = np.flatnonzero(
+                    (tc > 0)
+                    & (tc < best + 1.0)
+                    & (z_cross >= -0.5)
+                    & (z_cross <= row.canopy_high + 0.6)
+                )
+                for _ in range(2):
+                    uc = ou + tc[ahead] * d[ahead, 0]
+                    tc[ahead] = (vineyard.row_v(row.v, uc) - ov) / d[ahead, 1]
         zc = oz + tc * d[:, 2]
         idx = np.flatnonzero((tc > 0) & (tc < best) & (zc >= 0) & (zc <= row.canopy_high + 0.1))
         if idx.size:

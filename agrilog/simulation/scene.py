@@ -8,7 +8,7 @@ them), the centre lines between vine rows in a wide one.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal
 
 import numpy as np
@@ -16,6 +16,41 @@ import numpy as np
 VineyardKind = Literal["narrow", "wide"]
 
 HEADLAND_WIDTH_M = 9.0
+
+
+@dataclass(frozen=True)
+class RowBend:
+    """A slight, smooth bend shared by every row of the block, zero at the rows' end points.
+
+    offset(u) = a1 sin(pi xi) + a2 sin(2 pi xi), xi = (u - u0) / length clipped to [0, 1]: a
+    bow and an S, as rows planted along a contour or by a drifting planter come out. The
+    surveyed end points lie on the rows, so a straight line between them misses the middle.
+    """
+
+    u0: float = 0.0
+    length: float = 1.0
+    a1: float = 0.0
+    a2: float = 0.0
+
+    def offset(self, u: np.ndarray) -> np.ndarray:
+        """Lateral offset (m, +v) of the rows at `u` from the straight line between their ends."""
+        xi = np.clip((np.asarray(u, float) - self.u0) / self.length, 0.0, 1.0)
+        return self.a1 * np.sin(np.pi * xi) + self.a2 * np.sin(2 * np.pi * xi)
+
+    def slope(self, u: np.ndarray) -> np.ndarray:
+        """The offset's derivative along u (zero beyond the ends)."""
+        u = np.asarray(u, float)
+        xi = (u - self.u0) / self.length
+        inside = (xi > 0.0) & (xi < 1.0)
+        k = np.pi / self.length
+        return np.where(
+            inside, self.a1 * k * np.cos(np.pi * xi) + 2 * self.a2 * k * np.cos(2 * np.pi * xi), 0.0
+        )
+
+    @property
+    def straight(self) -> bool:
+        """True when the rows do not bend at all."""
+        return self.a1 == 0.0 and self.a2 == 0.0
 
 
 @dataclass(frozen=True)
@@ -96,6 +131,11 @@ class Vineyard:
     grass_origin: tuple[float, float]
     origin_xy: tuple[float, float]  # UTM easting/northing of the field frame origin
     bearing: float  # grid yaw of the +u axis, radians
+    bend: RowBend = field(default_factory=RowBend)
+
+    def row_v(self, row_v: float, u: np.ndarray) -> np.ndarray:
+        """Where a row planted at nominal `row_v` really runs at `u` (rows bend together)."""
+        return row_v + self.bend.offset(u)
 
     def ground(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
         """Ground height (uneven terrain) at field coordinates."""
@@ -142,8 +182,15 @@ def make_vineyard(
     row_length: tuple[float, float],
     rng: np.random.Generator,
     origin_xy: tuple[float, float],
+    *,
+    bend_m: float = 0.0,
+    bend_rng: np.random.Generator | None = None,
 ) -> Vineyard:
-    """Draw a vineyard: spacing, row lengths, canopy, clutter, terrain; all from `rng`."""
+    """Draw a vineyard: spacing, row lengths, canopy, clutter, terrain; all from `rng`.
+
+    `bend_m` is the largest lateral excursion of the rows from straight; the bend's shape comes
+    from `bend_rng`, so a straight and a bent field are otherwise the same scene.
+    """
     if kind == "narrow":
         spacing = rng.uniform(1.0, 1.5)
         # The robot straddles vine row k; the block carries two more rows on each side.
@@ -259,7 +306,19 @@ def make_vineyard(
         grass_origin=(gu0, gv0),
         origin_xy=origin_xy,
         bearing=float(rng.uniform(-np.pi, np.pi)),
+        bend=_draw_bend(bend_rng, bend_m, float(np.mean(starts)), float(np.mean(ends))),
     )
+
+
+def _draw_bend(rng: np.random.Generator | None, bend_m: float, u0: float, u1: float) -> RowBend:
+    if bend_m <= 0 or rng is None:
+        return RowBend(u0, u1 - u0)
+    # The bow takes most of the excursion; the S-shape adds up to a third of it.
+    weights = rng.uniform(0.2, 1.0, 2) * rng.choice([-1.0, 1.0], 2) * np.array([1.0, 0.35])
+    xi = np.linspace(0, 1, 201)
+    shape = weights[0] * np.sin(np.pi * xi) + weights[1] * np.sin(2 * np.pi * xi)
+    a1, a2 = weights * bend_m / np.abs(shape).max()
+    return RowBend(u0, u1 - u0, float(a1), float(a2))
 
 
 def _assign_roles(rows: list[WorkedRow]) -> list[WorkedRow]:

@@ -78,6 +78,8 @@ class SimulationConfig:
     columns: int = 1024
     layout: str = "ouster"
     gnss_outages: int = 0
+    bend_m: float = 0.0  # largest lateral excursion of the rows from straight
+    survey_error_m: float = 0.0  # how far each surveyed end point in field.geojson is off
     max_duration_s: float | None = None
     lidar_lever: tuple[float, float, float] | None = None
     antenna_lever: tuple[float, float, float] | None = None
@@ -113,6 +115,10 @@ class SimulationConfig:
             raise ConfigError(
                 f"--row-length {lo}-{hi}: rows must be at least 12 m long (two 5 m shifts)"
             )
+        if not 0.0 <= self.bend_m <= 1.0:
+            raise ConfigError(f"--bend {self.bend_m}: expected 0 to 1 m (rows bend slightly)")
+        if not 0.0 <= self.survey_error_m <= 2.0:
+            raise ConfigError(f"--survey-error {self.survey_error_m}: expected 0 to 2 m")
         if self.gnss_outages < 0:
             raise ConfigError(f"--gnss-outages {self.gnss_outages}: must be 0 or more")
 
@@ -147,10 +153,17 @@ def _outages(
     ]
 
 
-def _field_geojson(vineyard: Vineyard, projection: Projection) -> dict:
+def _survey_errors(rng: np.random.Generator, vineyard: Vineyard, error_m: float) -> np.ndarray:
+    """(rows, 2 ends, 2) field-frame displacements of the surveyed end points, each error_m long."""
+    angle = rng.uniform(-np.pi, np.pi, (len(vineyard.worked_rows), 2))
+    return error_m * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
+
+
+def _field_geojson(vineyard: Vineyard, projection: Projection, survey: np.ndarray) -> dict:
     features = []
-    for row in vineyard.worked_rows:
-        x, y = vineyard.to_grid(np.array([row.u_start, row.u_end]), np.array([row.v, row.v]))
+    for row, error in zip(vineyard.worked_rows, survey, strict=True):
+        u = np.array([row.u_start, row.u_end])
+        x, y = vineyard.to_grid(u + error[:, 0], vineyard.row_v(row.v, u) + error[:, 1])
         lon, lat = projection.to_lonlat(x, y)
         features.append(
             {
@@ -197,11 +210,21 @@ def simulate(
     """Simulate the run described by `config` and write it into `out_dir` (atomically)."""
     config.check()
     rng = np.random.default_rng(config.seed)
+    # The field's imperfections draw from their own stream: the same seed with and without
+    # them gives the same scene, drive and sensor noise.
+    imperfections = np.random.default_rng([config.seed, 1])
     projection = utm_projection(*config.origin)
     ox, oy = projection.to_xy(np.array(config.origin[1]), np.array(config.origin[0]))
     vineyard = make_vineyard(
-        config.vineyard, config.rows, config.row_length, rng, (float(ox), float(oy))
+        config.vineyard,
+        config.rows,
+        config.row_length,
+        rng,
+        (float(ox), float(oy)),
+        bend_m=config.bend_m,
+        bend_rng=imperfections,
     )
+    survey = _survey_errors(imperfections, vineyard, config.survey_error_m)
     trajectory = plan_trajectory(vineyard, rng)
     duration = (
         trajectory.duration
@@ -231,7 +254,7 @@ def simulate(
         finally:
             writer.close()
         (staging / "field.geojson").write_text(
-            json.dumps(_field_geojson(vineyard, projection), indent=1) + "\n"
+            json.dumps(_field_geojson(vineyard, projection, survey), indent=1) + "\n"
         )
         truth.to_parquet(staging / "truth.parquet", index=False)
         description = {
@@ -242,6 +265,11 @@ def simulate(
             "bearing_rad": vineyard.bearing,
             "lidar_lever_m": lidar_lever,
             "antenna_lever_m": antenna_lever,
+            "bend": asdict(vineyard.bend),
+            "survey_errors_m": {
+                row.row_id: np.round(error, 4).tolist()
+                for row, error in zip(vineyard.worked_rows, survey, strict=True)
+            },
             "duration_s": duration,
             "topics": {k: v[0] for k, v in TOPICS.items()},
         }
@@ -413,11 +441,29 @@ def _write_log(
                     "u": float(pose["u"][0]),
                     "v": float(pose["v"][0]),
                     "returns": int(np.isfinite(scan.ranges).sum()),
+                    **_row_deviation(vineyard, pose["u"][0], pose["v"][0], field_yaw),
                 }
             )
             if progress is not None:
                 progress(i + 1, cloud_total)
     return pd.DataFrame(truth)
+
+
+def _row_deviation(vineyard: Vineyard, u: float, v: float, yaw: float) -> dict[str, object]:
+    """The true deviation of base_link from the nearest worked row as planted (bend included).
+
+    The row's direction is taken the way the robot faces; lateral is positive to its left.
+    """
+    lines = np.array([float(vineyard.row_v(r.v, u)) for r in vineyard.worked_rows])
+    k = int(np.argmin(np.abs(v - lines)))
+    beta = float(np.arctan(vineyard.bend.slope(u)))
+    facing = np.cos(yaw - beta) >= 0
+    sign = 1.0 if facing else -1.0
+    return {
+        "track_row": vineyard.worked_rows[k].row_id,
+        "lateral_m": sign * (v - lines[k]) * np.cos(beta),
+        "heading_dev_rad": float(np.angle(np.exp(1j * (yaw - beta - (0 if facing else np.pi))))),
+    }
 
 
 def _cloud_points(

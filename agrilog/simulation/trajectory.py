@@ -155,6 +155,7 @@ def plan_trajectory(
         else:
             add(_line(exit_point, exit_point + np.array([direction * APPROACH, 0.0])), SEG_EXIT, -1)
     path = np.concatenate(pieces)
+    path[:, 1] += vineyard.bend.offset(path[:, 0])  # rows that bend are followed as they bend
     segment = np.concatenate(codes)
     row_index = np.concatenate(rows_of)
 

@@ -1,0 +1,1 @@
+"""Hybrid navigation replayed: LiDAR row tracking, GNSS tracking, and their fusion by delta."""

@@ -1,0 +1,364 @@
+"""`agrilog fuse`: replay the hybrid navigation of a run over its row passes.
+
+For every frame of every pass over the chosen rows: the LiDAR row tracker's deviation, the GNSS
+deviation from the row's georeferenced line, delta from the model, and their fusion by
+equation (3). Where the run has a ground truth (simulated runs: `truth.parquet` beside the log,
+or `--truth`), each signal's error against it.
+
+Scopes of the numbers, per pass: *row* is the row and `shift` metres beyond each end point
+(zones in-row core and transition), where a row follower steers by the row; *in_row* is the core
+alone. RMS values of the three signals are over the same frames: those with a truth and a
+LiDAR track; `all` compares fused and GNSS over every frame with a truth, where fused falls
+back to GNSS on frames the LiDAR lost. The handover step is the largest jump the blend itself
+adds between consecutive frames in the transition zones: the change of delta times the gap
+between the inputs, |delta[i+1] - delta[i]| * |lidar[i] - gnss[i]| (the rest of the fused
+value's change is the inputs' own: the robot's motion and their noise). With a truth, the
+largest change of the fused error between consecutive frames there is reported beside it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from agrilog.errors import ConfigError, GeometryError, SchemaValidationError
+from agrilog.evaluation.evaluate import chosen_rows, driven_passes
+from agrilog.evaluation.passes import CORE, TRANSITION, UTURN, causal_smooth, row_passes
+from agrilog.geo.field import Field, load_field
+from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
+from agrilog.model.score import score_run
+from agrilog.model.store import MODEL_MANIFEST, load_model
+from agrilog.navigation.fusion import bridge_gaps, fuse, fuse_angle
+from agrilog.navigation.gnss import gnss_deviation, wrap_angle
+from agrilog.navigation.tracking import RowTrack, TrackerParams, track_rows
+from agrilog.runs.run import RUN_MANIFEST, Run, load_run
+
+ProgressFn = Callable[[int, int], None]
+SIGNALS = ("lidar", "gnss", "fused")
+TRUTH_COLUMNS = ("stamp_ns", "track_row", "lateral_m", "heading_dev_rad")
+ALONG_ROW_DEG = 45.0  # errors count where the robot heads within this of the row
+
+
+@dataclass(frozen=True)
+class ScopeErrors:
+    """Errors of the three signals against the truth in one scope of a pass."""
+
+    frames: int  # frames of the scope with a truth
+    tracked: int  # of those, frames with a LiDAR track
+    rms_lateral_m: dict[str, float | None]  # per signal, over the tracked frames
+    rms_heading_deg: dict[str, float | None]
+    all_rms_lateral_m: dict[str, float | None]  # fused and gnss over every frame with a truth
+
+
+@dataclass(frozen=True)
+class FusionPass:
+    """One replayed pass: its frames with every signal, and its numbers."""
+
+    row_id: str
+    index: int
+    frames: pd.DataFrame
+    lidar_coverage: float | None  # share of row-scope frames the LiDAR tracked
+    lidar_minus_gnss_m: float | None  # median, in the core: where the LiDAR puts the row vs the map
+    handover_step_m: float | None  # largest jump the blend adds between frames, transitions
+    fused_error_step_m: float | None  # largest change of the fused error there (with a truth)
+    errors: dict[str, ScopeErrors]  # per scope (row, in_row); empty without a truth
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON form for report.json."""
+        f = self.frames
+        return {
+            "row": self.row_id,
+            "index": self.index,
+            "start_ns": int(f["stamp_ns"].iloc[0]),
+            "end_ns": int(f["stamp_ns"].iloc[-1]),
+            "frames": len(f),
+            "lidar_coverage": self.lidar_coverage,
+            "lidar_minus_gnss_m": self.lidar_minus_gnss_m,
+            "handover_step_m": self.handover_step_m,
+            "fused_error_step_m": self.fused_error_step_m,
+            "errors": {scope: asdict(e) for scope, e in self.errors.items()},
+        }
+
+
+@dataclass(frozen=True)
+class FusionResult:
+    """What `replay` wrote."""
+
+    out_dir: Path
+    report: dict[str, Any]
+    passes: list[FusionPass]
+
+
+def find_truth(run: Run) -> Path | None:
+    """A simulated run's truth.parquet, beside the log it was ingested from."""
+    for source in run.manifest.get("sources", []):
+        candidate = Path(source["path"]).parent / "truth.parquet"
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _load_truth(path: Path) -> pd.DataFrame:
+    try:
+        truth = pd.read_parquet(path)
+    except Exception as err:  # pyarrow raises several kinds for a file that is not parquet
+        raise SchemaValidationError(f"{path}: unreadable truth ({err})") from err
+    missing = [c for c in TRUTH_COLUMNS if c not in truth.columns]
+    if missing:
+        raise SchemaValidationError(
+            f"{path}: truth without {', '.join(missing)} (simulate it again with this agrilog)"
+        )
+    return truth[list(TRUTH_COLUMNS)]
+
+
+def track_run(
+    run: Run,
+    spacing_of: dict[int, float],
+    params: TrackerParams,
+    progress: ProgressFn | None = None,
+) -> dict[int, RowTrack]:
+    """LiDAR tracks of the frames in `spacing_of` (frame -> row spacing), on two threads."""
+    tx, ty = run.manifest["mounts"]["lidar"]["translation"][:2]
+    base = (-float(tx), -float(ty))
+    out: dict[int, RowTrack] = {}
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        jobs = {
+            frame: pool.submit(track_rows, points, spacing_of[frame], base, params)
+            for frame, points in run.iter_clouds()
+            if frame in spacing_of
+        }
+        for done, (frame, job) in enumerate(jobs.items(), 1):
+            out[frame] = job.result()
+            if progress is not None:
+                progress(done, len(jobs))
+    return out
+
+
+def _rms(values: np.ndarray) -> float | None:
+    values = values[np.isfinite(values)]
+    return float(np.sqrt(np.mean(values**2))) if values.size else None
+
+
+def _scope_errors(f: pd.DataFrame, scope: np.ndarray) -> ScopeErrors:
+    # A deviation from the row is a row follower's input only while the robot runs along it.
+    along = np.abs(f["truth_heading_rad"].to_numpy()) <= np.radians(ALONG_ROW_DEG)
+    known = scope & along & np.isfinite(f["truth_lateral_m"].to_numpy())
+    tracked = known & np.isfinite(f["lidar_lateral_m"].to_numpy())
+    lateral, heading, everywhere = {}, {}, {}
+    for name in SIGNALS:
+        err = (f[f"{name}_lateral_m"] - f["truth_lateral_m"]).to_numpy()
+        head = np.degrees(wrap_angle(f[f"{name}_heading_rad"] - f["truth_heading_rad"]))
+        lateral[name] = _rms(err[tracked])
+        heading[name] = _rms(np.asarray(head)[tracked])
+        if name != "lidar":
+            everywhere[name] = _rms(err[known])
+    return ScopeErrors(int(known.sum()), int(tracked.sum()), lateral, heading, everywhere)
+
+
+def _pass_numbers(row_id: str, index: int, f: pd.DataFrame, has_truth: bool) -> FusionPass:
+    zone = f["zone"].to_numpy()
+    row_scope, core = zone != UTURN, zone == CORE
+    tracked = np.isfinite(f["lidar_lateral_m"].to_numpy())
+    coverage = float(tracked[row_scope].mean()) if row_scope.any() else None
+    offset = (f["lidar_lateral_m"] - f["gnss_lateral_m"]).to_numpy()[core & tracked]
+    gap = np.nan_to_num((f["lidar_bridged_lateral_m"] - f["gnss_lateral_m"]).to_numpy())
+    steps = np.abs(np.diff(f["delta_used"].to_numpy())) * np.abs(gap[:-1])
+    at_ends = (zone[1:] == TRANSITION) | (zone[:-1] == TRANSITION)
+    error_steps = np.abs(np.diff((f["fused_lateral_m"] - f["truth_lateral_m"]).to_numpy()))
+    error_steps = error_steps[at_ends & np.isfinite(error_steps)] if has_truth else np.zeros(0)
+    errors = {}
+    if has_truth:
+        errors = {
+            "pass": _scope_errors(f, np.ones(len(f), bool)),
+            "row": _scope_errors(f, row_scope),
+            "in_row": _scope_errors(f, core),
+        }
+    return FusionPass(
+        row_id=row_id,
+        index=index,
+        frames=f,
+        lidar_coverage=coverage,
+        lidar_minus_gnss_m=float(np.median(offset)) if offset.size else None,
+        handover_step_m=float(steps[at_ends].max()) if at_ends.any() else None,
+        fused_error_step_m=float(error_steps.max()) if error_steps.size else None,
+        errors=errors,
+    )
+
+
+def replay(
+    run_path: Path,
+    model_path: Path,
+    field_path: Path,
+    rows: Sequence[str],
+    out_dir: Path,
+    *,
+    shift: float = 5.0,
+    smooth_tau: float | None = None,
+    truth_path: Path | None = None,
+    hold_s: float = 1.0,
+    tracker: TrackerParams | None = None,
+    force: bool = False,
+    progress: ProgressFn | None = None,
+) -> FusionResult:
+    """Replay LiDAR, GNSS and fused row tracking over the passes of the chosen rows.
+
+    No rows: every row of the field that the run drives. `smooth_tau` fuses with a causally
+    smoothed delta instead of the raw one; LiDAR gaps up to `hold_s` are bridged (`fusion`).
+    """
+    if smooth_tau is not None and smooth_tau <= 0:
+        raise ConfigError(f"--smooth {smooth_tau}: the time constant must be positive (seconds)")
+    if hold_s < 0:
+        raise ConfigError(f"--hold {hold_s}: expected 0 (no bridging) or more seconds")
+    tracker = tracker or TrackerParams()
+    run = load_run(run_path)
+    model = load_model(model_path)
+    field = load_field(field_path, run.projection)
+    truth_path = truth_path if truth_path is not None else find_truth(run)
+    truth = _load_truth(truth_path) if truth_path is not None else None
+    scored = score_run(run, model, progress)
+    if scored.empty:
+        raise GeometryError(f"{run.path}: no kept frame to replay")
+    if rows:
+        passes = [
+            p
+            for row_id in chosen_rows(field, rows)
+            for p in driven_passes(scored, field, field.row(row_id), shift=shift, where=run.path)
+        ]
+    else:
+        passes = [p for r in field.rows for p in row_passes(scored, field, r, shift=shift)]
+        if not passes:
+            raise GeometryError(f"{run.path}: the run drives none of the rows of {field.path}")
+    spacing_of = {}
+    for p in passes:
+        spacing = field.spacing(field.row(p.row_id))
+        spacing_of.update(dict.fromkeys(p.frames["frame"].tolist(), spacing))
+    tracks = track_run(run, spacing_of, tracker, progress)
+    notes = list(field.warnings)
+    replayed = []
+    for p in passes:
+        f = _signals(p.frames, field, p.row_id, tracks=tracks, smooth_tau=smooth_tau, hold_s=hold_s)
+        has_truth = False
+        if truth is not None:
+            f, has_truth = _with_truth(f, truth, p.row_id)
+            if not has_truth:
+                notes.append(f"{truth_path}: no truth for the frames of row {p.row_id}")
+        replayed.append(_pass_numbers(p.row_id, p.index, f, has_truth))
+    with atomic_output_dir(out_dir, force=force) as staging:
+        report = _report(
+            run,
+            model_path,
+            field,
+            replayed,
+            truth_path if truth is not None else None,
+            shift=shift,
+            smooth_tau=smooth_tau,
+            hold_s=hold_s,
+            tracker=tracker,
+            notes=notes,
+        )
+        from agrilog.reports.fusion import write_fusion_html, write_fusion_plot
+
+        write_fusion_plot(staging / "fusion.png", replayed, f"run {run.path.name}")
+        pd.concat(
+            [r.frames.assign(row_id=r.row_id, pass_index=r.index) for r in replayed],
+            ignore_index=True,
+        ).to_parquet(staging / "fusion.parquet", index=False)
+        write_manifest(staging / "report.json", report, "fusion")
+        write_fusion_html(staging / "report.html", report, {"fusion": staging / "fusion.png"})
+    return FusionResult(out_dir, report, replayed)
+
+
+def _signals(
+    frames: pd.DataFrame,
+    field: Field,
+    row_id: str,
+    *,
+    tracks: dict[int, RowTrack],
+    smooth_tau: float | None,
+    hold_s: float,
+) -> pd.DataFrame:
+    f = frames.copy()
+    track = [tracks[int(k)] for k in f["frame"]]
+    f["lidar_lateral_m"] = [t.lateral_m for t in track]
+    f["lidar_heading_rad"] = [t.heading_rad for t in track]
+    f["lidar_mode"] = [t.mode for t in track]
+    f["lidar_lines"] = np.array([t.lines for t in track], np.int32)
+    f["lidar_reason"] = [t.reason for t in track]
+    lateral, heading = gnss_deviation(f["x"], f["y"], f["yaw"], field.row(row_id))
+    f["gnss_lateral_m"], f["gnss_heading_rad"] = lateral, heading
+    delta = f["delta"].to_numpy()
+    if smooth_tau is not None:
+        delta = causal_smooth(delta, f["t_s"].to_numpy(), smooth_tau)
+        f["delta_smooth"] = delta
+    t = f["t_s"].to_numpy()
+    f["delta_used"] = delta
+    lidar = bridge_gaps(f["lidar_lateral_m"], lateral, t, hold_s)
+    f["lidar_bridged_lateral_m"] = lidar
+    lidar_heading = bridge_gaps(f["lidar_heading_rad"], heading, t, hold_s, angle=True)
+    f["fused_lateral_m"] = fuse(delta, lidar, lateral)
+    f["fused_heading_rad"] = fuse_angle(delta, lidar_heading, heading)
+    return f
+
+
+def _with_truth(f: pd.DataFrame, truth: pd.DataFrame, row_id: str) -> tuple[pd.DataFrame, bool]:
+    """The truth's deviations where it refers to this row (the row nearest the robot)."""
+    t = truth.rename(
+        columns={"lateral_m": "truth_lateral_m", "heading_dev_rad": "truth_heading_rad"}
+    )
+    merged = f.merge(t, on="stamp_ns", how="left")
+    # A row id in a multi-field dataset is "<field>/<id>"; the truth knows the bare id.
+    mine = merged["track_row"].astype(str) == row_id.rsplit("/", 1)[-1]
+    for column in ("truth_lateral_m", "truth_heading_rad"):
+        merged[column] = merged[column].where(mine)
+    merged = merged.drop(columns=["track_row"])
+    return merged, bool(mine.any())
+
+
+def _report(
+    run: Run,
+    model_path: Path,
+    field: Field,
+    passes: list[FusionPass],
+    truth_path: Path | None,
+    *,
+    shift: float,
+    smooth_tau: float | None,
+    hold_s: float,
+    tracker: TrackerParams,
+    notes: list[str],
+) -> dict[str, Any]:
+    inputs = {
+        "run": {"path": str(run.path), "sha256": sha256_of(run.path / RUN_MANIFEST)},
+        "model": {"path": str(model_path), "sha256": sha256_of(Path(model_path) / MODEL_MANIFEST)},
+        "field": {"path": str(field.path), "sha256": sha256_of(field.path)},
+    }
+    if truth_path is not None:
+        inputs["truth"] = {"path": str(truth_path), "sha256": sha256_of(truth_path)}
+    tracker_config = asdict(tracker)
+    tracker_config["x_range"], tracker_config["z_band"] = (
+        list(tracker.x_range),
+        list(tracker.z_band),
+    )
+    return {
+        **manifest_header(
+            "fusion",
+            {
+                "shift_m": shift,
+                "smooth_tau_s": smooth_tau,
+                "hold_s": hold_s,
+                "tracker": tracker_config,
+            },
+        ),
+        "run": run.path.name,
+        "delta": "raw" if smooth_tau is None else f"causally smoothed, tau {smooth_tau:g} s",
+        "inputs": inputs,
+        "passes": [p.as_dict() for p in passes],
+        "warnings": notes,
+        "files": ["report.html", "fusion.png", "fusion.parquet"],
+    }

@@ -1,0 +1,97 @@
+"""`agrilog fuse`: what the robot would have steered by, LiDAR, GNSS or the fusion by delta."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from agrilog.navigation.replay import SIGNALS, FusionResult, replay
+
+from ._common import console, progress_bar, reported_errors
+
+
+def fuse_command(
+    run: Annotated[Path, typer.Argument(help="Run directory written by `agrilog ingest`.")],
+    model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
+    field: Annotated[
+        Path, typer.Option("--field", "-f", help="The field's rows (GeoJSON or CSV).")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],
+    row: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--row",
+            "-r",
+            help="Row id to replay; repeat it, or all-test. Default: every row the run drives.",
+        ),
+    ] = None,
+    shift: Annotated[float, typer.Option(help="Metres of transition zone at each row end.")] = 5.0,
+    smooth: Annotated[
+        float | None,
+        typer.Option(help="Fuse with a causally smoothed delta (time constant, seconds)."),
+    ] = None,
+    hold: Annotated[
+        float,
+        typer.Option(help="Seconds over which a lost LiDAR's last offset from GNSS fades out."),
+    ] = 1.0,
+    truth: Annotated[
+        Path | None,
+        typer.Option(help="Ground truth (truth.parquet); default: the one beside a simulated log."),
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+) -> None:
+    """Replay the hybrid navigation: LiDAR row tracking, GNSS tracking, and their fusion by delta."""
+    with reported_errors(), progress_bar("scoring, then tracking", enabled=not quiet) as progress:
+        result = replay(
+            run,
+            model,
+            field,
+            row or [],
+            out,
+            shift=shift,
+            smooth_tau=smooth,
+            truth_path=truth,
+            hold_s=hold,
+            force=force,
+            progress=progress,
+        )
+    print_fusion(result)
+
+
+def _cm(value: float | None) -> str:
+    return "-" if value is None else f"{100 * value:.1f}"
+
+
+def print_fusion(result: FusionResult) -> None:
+    """One line per pass: RMS lateral errors in cm where there is a truth."""
+    table = Table(
+        "row",
+        "pass",
+        "LiDAR seen",
+        "pass L/G/F",
+        "in-row G→F",
+        "map off",
+        "handover",
+        title=f"fusion replay of {result.report['run']} (delta {result.report['delta']})",
+        caption="cm; lateral RMS errors against the truth (L LiDAR, G GNSS, F fused); map off: "
+        "LiDAR minus GNSS in the rows; handover: largest jump the blend adds at the row ends",
+    )
+    for p in result.passes:
+        whole, inside = p.errors.get("pass"), p.errors.get("in_row")
+        table.add_row(
+            p.row_id,
+            str(p.index + 1),
+            "-" if p.lidar_coverage is None else f"{p.lidar_coverage:.0%}",
+            "-" if whole is None else "/".join(_cm(whole.rms_lateral_m[s]) for s in SIGNALS),
+            "-"
+            if inside is None
+            else f"{_cm(inside.all_rms_lateral_m['gnss'])}→{_cm(inside.all_rms_lateral_m['fused'])}",
+            _cm(p.lidar_minus_gnss_m),
+            _cm(p.handover_step_m),
+        )
+    console.print(table)
+    console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")

@@ -1,0 +1,170 @@
+"""Row tracking, GNSS deviation, the fusion rule, and `agrilog fuse` end to end."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pandas as pd
+import pytest
+from agrilog.cli.main import app
+from shapely.geometry import LineString
+from typer.testing import CliRunner
+
+from agrilog.geo.field import Row
+from agrilog.manifest import validate
+from agrilog.navigation.fusion import bridge_gaps, fuse, fuse_angle
+from agrilog.navigation.gnss import gnss_deviation
+from agrilog.navigation.tracking import track_rows
+from agrilog.runs.run import load_run
+
+runner = CliRunner()
+
+
+def test_fusion_is_equation_3_on_hand_made_signals():
+    delta = np.array([0.0, 0.25, 0.5, 1.0, 0.75])
+    lidar = np.array([0.5, 0.5, -0.25, 0.125, np.nan])
+    gnss = np.array([1.0, 1.0, 0.25, -1.0, 0.5])
+    assert fuse(delta, lidar, gnss).tolist() == [1.0, 0.875, 0.0, 0.125, 0.5]
+    # Angles blend through their wrapped difference: +179 and -179 degrees meet at 180.
+    a = np.radians([179.0, 10.0])
+    b = np.radians([-179.0, 20.0])
+    blended = np.degrees(fuse_angle(np.array([0.5, 0.5]), a, b))
+    assert abs(abs(blended[0]) - 180.0) < 1e-9 and abs(blended[1] - 15.0) < 1e-9
+
+
+def test_bridging_carries_the_offset_and_fades_it():
+    t = np.arange(6) * 0.5
+    gnss = np.array([0.2, 0.2, 0.3, 0.3, 0.3, 0.3])
+    lidar = np.array([0.0, 0.05, np.nan, np.nan, 0.1, np.nan])
+    out = bridge_gaps(lidar, gnss, t, hold_s=1.0)
+    offset = 0.05 - 0.2
+    expected = [
+        0.0,
+        0.05,
+        0.3 + offset * np.exp(-0.5),
+        0.3 + offset * np.exp(-1.0),
+        0.1,
+        0.3 - 0.2 * np.exp(-0.5),
+    ]
+    np.testing.assert_allclose(out, expected, atol=1e-12)
+    assert np.isnan(bridge_gaps(lidar, gnss, t, hold_s=0.0)[2])
+
+
+def test_gnss_deviation_follows_the_convention():
+    row = Row("r1", None, None, LineString([(0.0, 0.0), (10.0, 0.0)]))
+    lateral, heading = gnss_deviation(
+        np.array([5.0, 5.0, 12.0]),
+        np.array([0.3, 0.3, -0.2]),
+        np.array([0.1, np.pi - 0.1, 0.0]),
+        row,
+    )
+    # Facing along the row, 0.3 m to its left; facing back, the same point is to the right.
+    np.testing.assert_allclose(lateral, [0.3, -0.3, -0.2], atol=1e-9)
+    np.testing.assert_allclose(heading, [0.1, -0.1, 0.0], atol=1e-9)
+    # A polyline row: the local segment's direction counts.
+    bent = Row("r2", None, None, LineString([(0, 0), (10, 0), (20, 1)]))
+    lateral, heading = gnss_deviation(np.array([15.0]), np.array([0.5]), np.array([0.0]), bent)
+    slope = np.arctan2(1, 10)
+    assert abs(heading[0] + slope) < 1e-9
+    assert abs(lateral[0] - (0.5 - 0.5) * np.cos(slope)) < 1e-9
+
+
+def test_tracking_a_clean_row_recovers_the_truth(field_run):
+    sim, run_dir = field_run
+    run = load_run(run_dir)
+    truth = pd.read_parquet(sim.truth).set_index("stamp_ns")
+    stamps = run.kept.set_index("frame")["stamp_ns"]
+    tx, ty = run.manifest["mounts"]["lidar"]["translation"][:2]
+    lateral, heading = [], []
+    for frame, points in run.iter_clouds():
+        t = truth.loc[stamps[frame]]
+        # The core of the rows: inside them and more than 5 m from the end points.
+        if not (t.in_row and 5.0 < t.u < 25.0):
+            continue
+        track = track_rows(points, sim.vineyard.spacing, (-tx, -ty))
+        lateral.append(track.lateral_m - t.lateral_m)
+        heading.append(np.degrees(track.heading_rad - t.heading_dev_rad))
+    lateral, heading = np.array(lateral), np.array(heading)
+    assert len(lateral) > 100
+    tracked = np.isfinite(lateral)
+    assert tracked.mean() >= 0.95
+    # Within 5 cm and 1 degree, frame by frame (a rare frame of a sparse 512-column cloud aside).
+    assert np.mean(np.abs(lateral[tracked]) <= 0.05) >= 0.99
+    assert np.sqrt(np.mean(lateral[tracked] ** 2)) <= 0.025
+    assert np.abs(heading[tracked]).max() <= 1.0
+
+
+@pytest.fixture(scope="module")
+def bent_run(sim_factory, tmp_path_factory):
+    """The field_run scene with bending rows and end points surveyed 0.2 m off, ingested."""
+    from agrilog.runs.ingest import ingest
+
+    sim = sim_factory(rows=4, row_length=(30.0, 30.0), bend_m=0.2, survey_error_m=0.2)
+    return sim, ingest([sim.log], tmp_path_factory.mktemp("bent") / "run").run_dir
+
+
+def test_bent_rows_and_survey_errors_reach_the_truth_and_the_field(bent_run, field_run):
+    bent, _ = bent_run
+    straight, _ = field_run
+    errors = json.loads((bent.out_dir / "simulation.json").read_text())["survey_errors_m"]
+    assert all(abs(np.hypot(*end) - 0.2) < 1e-3 for ends in errors.values() for end in ends)
+    a = json.loads(bent.field.read_text())["features"][0]["geometry"]["coordinates"]
+    b = json.loads(straight.field.read_text())["features"][0]["geometry"]["coordinates"]
+    assert a != b
+    truth = pd.read_parquet(bent.truth)
+    core = truth[truth.in_row]
+    # The robot follows the bent rows: its true deviation stays small while its v bends.
+    assert core.lateral_m.abs().max() < 0.15
+    assert core.groupby("track_row").v.agg(lambda v: v.max() - v.min()).max() > 0.1
+
+
+def test_fuse_command_beats_gnss_inside_the_rows(bent_run, trained, tmp_path):
+    sim, run_dir = bent_run
+    _, model = trained
+    out = tmp_path / "fusion"
+    result = runner.invoke(
+        app,
+        [
+            "fuse",
+            str(run_dir),
+            "--model",
+            str(model.out_dir),
+            "--field",
+            str(sim.field),
+            "--row",
+            "r04",
+            "--out",
+            str(out),
+            "--smooth",
+            "1",
+            "-q",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    report = json.loads((out / "report.json").read_text())
+    validate(report, "fusion", where="report.json")
+    assert "truth" in report["inputs"]
+    (p,) = report["passes"]
+    inside = p["errors"]["in_row"]["all_rms_lateral_m"]
+    assert inside["fused"] <= 0.7 * inside["gnss"]
+    assert p["lidar_coverage"] > 0.5
+    frames = pd.read_parquet(out / "fusion.parquet")
+    assert {"lidar_lateral_m", "gnss_lateral_m", "fused_lateral_m", "truth_lateral_m"} <= set(
+        frames
+    )
+    assert frames["fused_lateral_m"].std() > 0
+    assert (out / "report.html").stat().st_size > 10_000
+
+
+def test_fuse_refuses_an_undriven_row_and_a_bad_truth(bent_run, trained, tmp_path):
+    sim, run_dir = bent_run
+    _, model = trained
+    bad = tmp_path / "truth.parquet"
+    pd.DataFrame({"stamp_ns": [1]}).to_parquet(bad)
+    base = ["fuse", str(run_dir), "--model", str(model.out_dir), "--field", str(sim.field), "-q"]
+    result = runner.invoke(app, [*base, "--row", "r09", "--out", str(tmp_path / "a")])
+    assert result.exit_code != 0 and "no row 'r09'" in result.output
+    result = runner.invoke(app, [*base, "--truth", str(bad), "--out", str(tmp_path / "b")])
+    assert result.exit_code != 0 and "truth without track_row" in result.output
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
