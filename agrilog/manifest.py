@@ -8,6 +8,7 @@ is validated against the JSON Schema of the same name in `agrilog.schemas`.
 from __future__ import annotations
 
 import contextlib
+import glob
 import hashlib
 import json
 import os
@@ -61,6 +62,25 @@ def fresh_output_dir(target: Path, *, force: bool = False) -> Path:
     return target
 
 
+def _remove_orphans(parent: Path, name: str) -> None:
+    """Staging and trash directories left by killed processes (their pid is in the name)."""
+    for kind in ("partial", "old"):
+        for leftover in parent.glob(f".{glob.escape(name)}.{kind}-*"):
+            pid = leftover.name[len(f".{name}.{kind}-") :].split("-")[0]
+            if pid.isdigit() and not _alive(int(pid)):
+                shutil.rmtree(leftover, ignore_errors=True)
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 @contextlib.contextmanager
 def atomic_output_dir(target: Path, *, force: bool = False) -> Iterator[Path]:
     """Yield a temporary sibling directory that replaces `target` only if the block succeeds.
@@ -74,7 +94,10 @@ def atomic_output_dir(target: Path, *, force: bool = False) -> Iterator[Path]:
     parent = target.parent if str(target.parent) else Path()
     try:
         parent.mkdir(parents=True, exist_ok=True)
-        staging = Path(tempfile.mkdtemp(prefix=f".{target.name}.partial-", dir=parent))
+        _remove_orphans(parent, target.name)
+        staging = Path(
+            tempfile.mkdtemp(prefix=f".{target.name}.partial-{os.getpid()}-", dir=parent)
+        )
         staging.chmod(0o755)
     except OSError as err:
         raise AgrilogError(
@@ -83,7 +106,7 @@ def atomic_output_dir(target: Path, *, force: bool = False) -> Iterator[Path]:
     try:
         yield staging
         if target.exists():
-            trash = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-", dir=parent))
+            trash = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-{os.getpid()}-", dir=parent))
             target.rename(trash / target.name)
             staging.rename(target)
             shutil.rmtree(trash, ignore_errors=True)
@@ -151,8 +174,11 @@ def atomic_output_file(target: Path) -> Iterator[Path]:
     target = Path(target)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
-        handle, name = tempfile.mkstemp(prefix=f".{target.name}.partial-", dir=target.parent)
+        handle, name = tempfile.mkstemp(
+            prefix=f".{target.name}.partial-{os.getpid()}-", dir=target.parent
+        )
         os.close(handle)
+        Path(name).chmod(0o644)  # mkstemp's 0600 would hide the output from the user's tools
     except OSError as err:
         raise AgrilogError(f"{target}: cannot write here ({err.strerror})") from err
     staging = Path(name)

@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import contextlib
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 
 import typer
 from rich.console import Console
 from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
 
 from agrilog.errors import AgrilogError
+from agrilog.fleet import Outcome, failures_line
 
 console = Console()
 err_console = Console(stderr=True)
@@ -50,3 +51,17 @@ def progress_bar(description: str, *, enabled: bool = True) -> Iterator[Callable
                 bar.update(task, completed=done, total=total, description=f"{description}  {note}")
 
         yield update
+
+
+def exit_on_failures(outcomes: Sequence[Outcome]) -> None:
+    """Name every failed log or run and why, one per line, and exit 1 if any failed."""
+    line = failures_line(outcomes)
+    if line is None:
+        return
+    for o in outcomes:
+        if not o.ok:
+            err_console.print(
+                f"[bold red]failed:[/] {o.name}: {o.error}", highlight=False, soft_wrap=True
+            )
+    err_console.print(f"[bold red]error:[/] {line.split(':')[0]}", highlight=False)
+    raise typer.Exit(code=1)

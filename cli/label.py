@@ -8,15 +8,20 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from agrilog.fleet import expand_runs
 from agrilog.hough.transform import HoughParams
 from agrilog.labels.label import LabelConfig, LabelResult, label_runs
 
-from ._common import console, progress_bar, reported_errors
+from ._common import console, exit_on_failures, progress_bar, reported_errors
+from .options import Scheduler, Workers
 
 
 def label_command(
     runs: Annotated[
-        list[Path], typer.Argument(help="Run directories written by `agrilog ingest`.")
+        list[Path],
+        typer.Argument(
+            help="Run directories written by `agrilog ingest`, folders of runs, or globs."
+        ),
     ],
     field: Annotated[
         list[Path],
@@ -63,6 +68,8 @@ def label_command(
     preview: Annotated[
         bool, typer.Option("--preview", help="Also write sample sheet, map and labels.geojson.")
     ] = False,
+    workers: Workers = 1,
+    scheduler: Scheduler = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
@@ -84,7 +91,7 @@ def label_command(
         )
         with progress_bar("Hough images", enabled=not quiet) as progress:
             result = label_runs(
-                runs,
+                expand_runs(runs),
                 field,
                 out,
                 config=config,
@@ -92,9 +99,12 @@ def label_command(
                 fmt=format,
                 preview=preview,
                 force=force,
+                workers=workers,
+                scheduler=scheduler,
                 progress=progress,
             )
     print_dataset_summary(result)
+    exit_on_failures(result.failures)
 
 
 def print_dataset_summary(result: LabelResult) -> None:
@@ -113,4 +123,5 @@ def print_dataset_summary(result: LabelResult) -> None:
     roles = ", ".join(f"{r['id']}={r['role']}" for r in m["rows"])
     console.print(f"  rows: {roles}")
     for warning in m["warnings"]:
-        console.print(f"[yellow]warning:[/] {warning}")
+        if not warning.startswith("left out "):  # failures are listed on their own
+            console.print(f"[yellow]warning:[/] {warning}")

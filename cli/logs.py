@@ -10,14 +10,18 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from agrilog.fleet import expand_logs
 from agrilog.logs.inspect import inspect_logs
-from agrilog.runs.ingest import IngestConfig, IngestResult, ingest
+from agrilog.runs.ingest import IngestConfig, IngestResult, ingest, ingest_each
 
-from ._common import console, progress_bar, reported_errors
-from .options import floats
+from ._common import console, exit_on_failures, progress_bar, reported_errors
+from .options import Scheduler, Workers, floats
 
 LogsArg = Annotated[
-    list[Path], typer.Argument(help="Log files or directories of one run (MCAP, .bag, rosbag2).")
+    list[Path],
+    typer.Argument(
+        help="Log files, rosbag2 directories, folders of logs or globs (MCAP, .bag, rosbag2)."
+    ),
 ]
 CloudTopic = Annotated[
     str | None, typer.Option(help="PointCloud2 topic (default: picked by type).")
@@ -85,7 +89,20 @@ def inspect_command(
 
 def ingest_command(
     logs: LogsArg,
-    out: Annotated[Path, typer.Option("--out", "-o", help="Run directory to write.")],
+    out: Annotated[
+        Path,
+        typer.Option("--out", "-o", help="Run directory to write (with --each: the runs' folder)."),
+    ],
+    each: Annotated[
+        bool,
+        typer.Option(
+            "--each",
+            help="Every log is a run of its own, written to OUT/<log name>; without it, the "
+            "logs are the split files of one run.",
+        ),
+    ] = False,
+    workers: Workers = 1,
+    scheduler: Scheduler = None,
     cloud_topic: CloudTopic = None,
     fix_topic: FixTopic = None,
     heading_topic: HeadingTopic = None,
@@ -140,9 +157,32 @@ def ingest_command(
             time_source=time_source,  # type: ignore[arg-type]
             salvage=salvage,
         )
-        with progress_bar("ingesting clouds", enabled=not quiet) as progress:
-            result = ingest(logs, out, config, force=force, progress=progress)
-    print_run_summary(result)
+        if each or workers > 1 or scheduler:
+            with progress_bar("ingesting logs", enabled=not quiet) as progress:
+                outcomes = ingest_each(
+                    logs,
+                    out,
+                    config,
+                    workers=workers,
+                    scheduler=scheduler,
+                    force=force,
+                    progress=progress,
+                )
+        else:
+            with progress_bar("ingesting clouds", enabled=not quiet) as progress:
+                result = ingest(expand_logs(logs), out, config, force=force, progress=progress)
+            print_run_summary(result)
+            return
+    table = Table("log", "run", "kept", "dropped", title=f"ingested into {out}")
+    for o in outcomes:
+        if o.ok:
+            counts = o.value["counts"]
+            dropped = sum(counts["dropped"].values())
+            table.add_row(o.name, Path(o.value["run_dir"]).name, str(counts["kept"]), str(dropped))
+        else:
+            table.add_row(o.name, "[red]failed[/]", "-", "-")
+    console.print(table)
+    exit_on_failures(outcomes)
 
 
 def print_run_summary(result: IngestResult) -> None:

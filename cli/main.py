@@ -8,12 +8,12 @@ import typer
 
 from agrilog import __version__
 
-from . import demo, evaluate, fuse, label, logs, model, simulate
+from . import demo, evaluate, export, fuse, label, logs, model, simulate
 
 app = typer.Typer(
     name="agrilog",
     help="Review agricultural-robot runs: where could the LiDAR row tracking be trusted?\n\n"
-    "Flow: simulate (or bring logs) -> inspect -> ingest -> label -> train -> score -> evaluate -> fuse.",
+    "Flow: simulate (or bring logs) -> inspect -> ingest -> label -> train -> score -> evaluate -> fuse; export for Foxglove.",
     no_args_is_help=True,
     add_completion=False,
     pretty_exceptions_enable=False,
@@ -47,6 +47,7 @@ app.command("score")(model.score_command)
 app.command("export-model")(model.export_command)
 app.command("evaluate")(evaluate.evaluate_command)
 app.command("fuse")(fuse.fuse_command)
+app.command("export")(export.export_command)
 app.command("demo")(demo.demo_command)
 
 

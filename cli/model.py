@@ -10,13 +10,15 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
+from agrilog.fleet import Outcome, expand_runs
 from agrilog.manifest import atomic_output_file
 from agrilog.model.export import export_model
-from agrilog.model.score import score_path
+from agrilog.model.score import score_each, score_path
 from agrilog.model.store import load_model
 from agrilog.model.train import QUICK, TrainConfig, TrainResult, quick, train_model
 
-from ._common import console, err_console, progress_bar, reported_errors
+from ._common import console, err_console, exit_on_failures, progress_bar, reported_errors
+from .options import Scheduler, Workers
 
 _DEFAULT = TrainConfig()
 
@@ -130,19 +132,39 @@ def print_model_summary(result: TrainResult) -> None:
 
 
 def score_command(
-    target: Annotated[Path, typer.Argument(help="A run (agrilog ingest) or dataset directory.")],
+    targets: Annotated[
+        list[Path],
+        typer.Argument(help="Runs (agrilog ingest) or datasets; several, folders or globs."),
+    ],
     model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="Write per-frame scores as parquet.")
+        Path | None,
+        typer.Option(
+            "--out",
+            "-o",
+            help="Write per-frame scores as parquet; for several inputs a directory "
+            "partitioned run=<name>/ that DuckDB and Spark read.",
+        ),
     ] = None,
+    workers: Workers = 1,
+    scheduler: Scheduler = None,
     as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Raw anomaly score, s and delta (confidence in the LiDAR tracking) for every frame."""
     with reported_errors():
+        paths = expand_runs(targets)
+        if len(paths) > 1 or workers > 1 or scheduler:
+            with progress_bar("scoring runs", enabled=not quiet and not as_json) as progress:
+                outcomes = score_each(
+                    paths, model, out, workers=workers, scheduler=scheduler, progress=progress
+                )
+            _print_fleet_scores(outcomes, out, as_json)
+            exit_on_failures(outcomes)
+            return
         loaded = load_model(model)
         with progress_bar("scoring", enabled=not quiet and not as_json) as progress:
-            result = score_path(target, loaded, progress)
+            result = score_path(paths[0], loaded, progress)
         if out is not None:
             with atomic_output_file(out) as staging:
                 result.frames.to_parquet(staging, index=False)
@@ -150,7 +172,7 @@ def score_command(
     if as_json:
         typer.echo(json.dumps(summary, indent=2))
         return
-    table = Table("frames", "label", "mean score", "delta >= 0.5", title=f"scores of {target}")
+    table = Table("frames", "label", "mean score", "delta >= 0.5", title=f"scores of {paths[0]}")
     table.add_row(str(summary["frames"]), "all", "", f"{summary['share_delta_ge_0_5']:.1%}")
     for label, part in summary.get("per_label", {}).items():
         table.add_row(
@@ -162,6 +184,25 @@ def score_command(
     console.print(table)
     if out is not None:
         console.print(f"[green]wrote[/] {out}")
+
+
+def _print_fleet_scores(outcomes: list[Outcome], out: Path | None, as_json: bool) -> None:
+    if as_json:
+        typer.echo(
+            json.dumps(
+                {o.name: o.value if o.ok else {"error": o.error} for o in outcomes}, indent=2
+            )
+        )
+        return
+    table = Table("input", "frames", "delta >= 0.5", title="scores")
+    for o in outcomes:
+        if o.ok:
+            table.add_row(o.name, str(o.value["frames"]), f"{o.value['share_delta_ge_0_5']:.1%}")
+        else:
+            table.add_row(o.name, "[red]failed[/]", "-")
+    console.print(table)
+    if out is not None:
+        console.print(f"[green]wrote[/] {out}/run=*/part-0.parquet")
 
 
 def export_command(

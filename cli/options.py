@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Annotated
+
 import typer
 
 
@@ -30,3 +32,15 @@ def span(text: str) -> tuple[float, float]:
     if len(values) != 2 or values[0] > values[1]:
         raise typer.BadParameter(f"{text!r}: expected a length or a range such as 60-100")
     return values[0], values[1]
+
+
+Workers = Annotated[
+    int, typer.Option(help="Local worker processes, one log or run each at a time.")
+]
+Scheduler = Annotated[
+    str | None,
+    typer.Option(
+        help="Run on a Dask cluster instead (tcp://host:8786; needs agrilog[distributed] and "
+        "paths every worker sees)."
+    ),
+]

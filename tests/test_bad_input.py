@@ -4,9 +4,9 @@ import json
 import shutil
 
 import pytest
-from agrilog.cli.main import app
 from typer.testing import CliRunner
 
+from agrilog.cli.main import app
 from agrilog.simulation.messages import CLOUD_TYPE
 
 from .logbuilder import T0, factory, simple_run, write_log

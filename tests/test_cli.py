@@ -2,10 +2,10 @@ import json
 import subprocess
 import sys
 
-from agrilog.cli.main import app
 from typer.testing import CliRunner
 
 from agrilog import __version__
+from agrilog.cli.main import app
 
 runner = CliRunner()
 

@@ -90,8 +90,11 @@ def test_parquet_and_npz_round_trip(labelled, field_run, tmp_path):
     )
     assert a.images.min() >= 0 and a.images.max() <= 1 and a.images.std() > 0
     # Other tools read the files without agrilog.
-    plain = pd.read_parquet(result.out_dir / "samples.parquet")
+    # Hive-partitioned by run: pyarrow (and DuckDB, Spark) read the directory as it is.
+    plain = pd.read_parquet(result.out_dir / "samples")
     assert len(plain["image"].iloc[0]) == 128 * 128
+    assert set(plain["run"].astype(str)) == set(a.samples["run"])
+    assert sorted(plain["sample"]) == list(range(len(a.samples)))
     with np.load(npz.out_dir / "samples.npz", allow_pickle=False) as arrays:
         assert arrays["images"].shape == a.images.shape
         assert set(arrays["split"]) <= {"train", "val", "test", "unused"}

@@ -158,11 +158,16 @@ def test_collapse_guard_on_identical_images(trained, tmp_path):
     flat = tmp_path / "flat"
     shutil.copytree(dataset, flat)
     data = load_dataset(flat)
-    from agrilog.datasets.dataset import SampleWriter
+    from agrilog.datasets.dataset import SampleWriter, partition_file
 
-    writer = SampleWriter(flat / "samples.parquet", "parquet", data.images.shape[1:])
-    writer.add(data.samples, np.full_like(data.images, 0.25))
-    writer.close()
+    shutil.rmtree(flat / "samples")
+    meta = data.samples.assign(sample=np.arange(len(data.samples)))
+    for run, part in meta.groupby("run"):
+        writer = SampleWriter(
+            partition_file(flat / "samples", run), "parquet", data.images.shape[1:]
+        )
+        writer.add(part, np.full((len(part), *data.images.shape[1:]), 0.25, np.float32))
+        writer.close()
     with pytest.raises(TrainingError, match="same features"):
         train_model(flat, tmp_path / "m", config=FAST)
 

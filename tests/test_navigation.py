@@ -7,10 +7,10 @@ import json
 import numpy as np
 import pandas as pd
 import pytest
-from agrilog.cli.main import app
 from shapely.geometry import LineString
 from typer.testing import CliRunner
 
+from agrilog.cli.main import app
 from agrilog.geo.field import Row
 from agrilog.manifest import validate
 from agrilog.navigation.fusion import bridge_gaps, fuse, fuse_angle

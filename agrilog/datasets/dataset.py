@@ -1,7 +1,11 @@
-"""A Hough-image dataset: `dataset.json` beside `samples.parquet` or `samples.npz`.
+"""A Hough-image dataset: `dataset.json` beside `samples/` (parquet) or `samples.npz`.
 
-parquet: one row per sample, its metadata columns and `image`, a fixed-size list of
-n_rho * n_theta float32 (row-major, rho rows, theta columns); pandas, polars and DuckDB read it.
+parquet: hive-partitioned by run, `samples/run=<run>/part-0.parquet`, one row per sample: its
+metadata columns (`run` is the partition key), `sample` (its index in the dataset, the order
+`load_dataset` restores) and `image`, a fixed-size list of n_rho * n_theta float32 (row-major,
+rho rows, theta columns). DuckDB (`read_parquet('samples/*/*.parquet', hive_partitioning=true)`),
+Spark, pandas and polars read the directory as it is; each run's part is written on its own,
+so runs can be labelled in parallel.
 
 npz: `images` as an (N, n_rho, n_theta) float32 array, and one array per metadata column
 (strings as fixed-width unicode), so `np.load(path, allow_pickle=False)` opens it.
@@ -19,6 +23,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
 from agrilog.errors import SchemaValidationError
@@ -27,7 +32,10 @@ from agrilog.manifest import read_manifest
 
 DATASET_MANIFEST = "dataset.json"
 FORMATS = ("parquet", "npz")
-SAMPLE_FILES = {"parquet": "samples.parquet", "npz": "samples.npz"}
+SAMPLE_FILES = {"parquet": "samples", "npz": "samples.npz"}
+PART_FILE = "part-0.parquet"
+# Run names are strings even when they look like numbers.
+RUN_PARTITIONING = ds.partitioning(pa.schema([("run", pa.string())]), flavor="hive")
 # Metadata columns every dataset carries (more may follow).
 META_COLUMNS = {
     "run": "string",
@@ -64,8 +72,13 @@ class Dataset:
         return self.samples[mask].reset_index(drop=True), self.images[mask]
 
 
+def partition_file(samples_dir: Path, run: str) -> Path:
+    """The parquet part of one run in a dataset's hive-partitioned samples directory."""
+    return samples_dir / f"run={run}" / PART_FILE
+
+
 class SampleWriter:
-    """Writes samples as they come: parquet in row groups, npz at the end."""
+    """Writes samples as they come: parquet in row groups (one run's part), npz at the end."""
 
     def __init__(self, path: Path, fmt: str, shape: tuple[int, int]) -> None:
         self.path, self.fmt, self.shape = path, fmt, shape
@@ -74,27 +87,40 @@ class SampleWriter:
         self._writer: pq.ParquetWriter | None = None
         self.count = 0
 
+    def _open(self) -> None:
+        self._writer = _open_parquet(self.path, self._schema())
+
     def _schema(self) -> pa.Schema:
-        fields = [pa.field(name, _arrow_type(kind)) for name, kind in META_COLUMNS.items()]
+        # `run` is the partition key: it lives in the directory name, not in the file.
+        fields = [
+            pa.field(name, _arrow_type(kind))
+            for name, kind in META_COLUMNS.items()
+            if name != "run"
+        ]
         return pa.schema(
-            [*fields, pa.field("image", pa.list_(pa.float32(), self.shape[0] * self.shape[1]))]
+            [
+                pa.field("sample", pa.int64()),
+                *fields,
+                pa.field("image", pa.list_(pa.float32(), self.shape[0] * self.shape[1])),
+            ]
         )
 
     def add(self, meta: pd.DataFrame, images: np.ndarray) -> None:
-        """Append a batch: metadata rows (META_COLUMNS) and their (n, n_rho, n_theta) images."""
+        """Append a batch: metadata rows (META_COLUMNS, and `sample` for parquet) and images."""
         self.count += len(meta)
         if self.fmt == "npz":
             self._meta.append(meta)
             self._images.append(images)
             return
         if self._writer is None:
-            self._writer = pq.ParquetWriter(self.path, self._schema(), compression="zstd")
+            self._open()
         flat = pa.FixedSizeListArray.from_arrays(
             pa.array(images.reshape(-1), pa.float32()), self.shape[0] * self.shape[1]
         )
-        columns = [
+        columns = [pa.array(meta["sample"].to_numpy(np.int64))] + [
             pa.Array.from_pandas(meta[name].astype(_pandas_type(kind)))
             for name, kind in META_COLUMNS.items()
+            if name != "run"
         ]
         self._writer.write_table(pa.Table.from_arrays([*columns, flat], schema=self._schema()))
 
@@ -102,7 +128,7 @@ class SampleWriter:
         """Finish the file."""
         if self.fmt == "parquet":
             if self._writer is None:
-                self._writer = pq.ParquetWriter(self.path, self._schema(), compression="zstd")
+                self._open()
             self._writer.close()
             return
         meta = pd.concat(self._meta, ignore_index=True) if self._meta else _empty_meta()
@@ -119,6 +145,11 @@ class SampleWriter:
             else:
                 arrays[name] = column.to_numpy(kind)
         np.savez(self.path, **arrays)
+
+
+def _open_parquet(path: Path, schema: pa.Schema) -> pq.ParquetWriter:
+    path.parent.mkdir(parents=True, exist_ok=True)
+    return pq.ParquetWriter(path, schema, compression="zstd")
 
 
 def _arrow_type(kind: str) -> pa.DataType:
@@ -149,8 +180,10 @@ def load_dataset(path: Path) -> Dataset:
     shape = (int(hough["n_rho"]), int(hough["n_theta"]))
     try:
         if fmt == "parquet":
-            table = pq.read_table(file)
-            samples = table.drop(["image"]).to_pandas()
+            table = pq.read_table(file, partitioning=RUN_PARTITIONING).sort_by("sample")
+            samples = table.drop(["image", "sample"]).to_pandas()
+            samples["run"] = samples["run"].astype(str)
+            samples = samples[list(META_COLUMNS)]
             images = table.column("image").combine_chunks().flatten().to_numpy(zero_copy_only=False)
             images = images.astype(np.float32, copy=False).reshape(-1, *shape)
         else:

@@ -100,14 +100,18 @@ def _read_geojson(path: Path) -> tuple[list[tuple[str, str | None, float | None,
     if not isinstance(document, dict) or document.get("type") != "FeatureCollection":
         kind = document.get("type") if isinstance(document, dict) else type(document).__name__
         raise SchemaValidationError(f"{path}: expected a GeoJSON FeatureCollection, found {kind!r}")
-    for i, feature in enumerate(document.get("features") or []):
-        geometry = (feature or {}).get("geometry") or {}
+    features = document.get("features")
+    for i, feature in enumerate(features if isinstance(features, list) else []):
+        # Friendly words for the common mistakes; the schema below catches the rest.
+        if not isinstance(feature, dict):
+            raise SchemaValidationError(f"{path}: feature {i} is not a GeoJSON Feature object")
+        geometry = feature.get("geometry") if isinstance(feature.get("geometry"), dict) else {}
+        props = feature.get("properties") if isinstance(feature.get("properties"), dict) else {}
         if geometry.get("type") != "LineString":
-            fid = ((feature or {}).get("properties") or {}).get("id", "?")
             raise SchemaValidationError(
-                f"{path}: feature {i} (id {fid}) is a {geometry.get('type')!r}, expected a LineString row"
+                f"{path}: feature {i} (id {props.get('id', '?')}) is a {geometry.get('type')!r}, "
+                "expected a LineString row"
             )
-        props = (feature or {}).get("properties") or {}
         if "id" not in props:
             raise SchemaValidationError(f"{path}: feature {i} has no 'id' property")
         if props.get("role") not in (*ROLES, None):

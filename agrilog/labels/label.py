@@ -2,16 +2,28 @@
 
 from __future__ import annotations
 
+import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
+from dataclasses import field as dataclass_field
+from functools import partial
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 
-from agrilog.datasets.dataset import DATASET_MANIFEST, FORMATS, SAMPLE_FILES, SampleWriter
-from agrilog.errors import ConfigError, EmptyResultError
+from agrilog.datasets.dataset import (
+    DATASET_MANIFEST,
+    FORMATS,
+    RUN_PARTITIONING,
+    SAMPLE_FILES,
+    SampleWriter,
+    partition_file,
+)
+from agrilog.errors import AgrilogError, ConfigError, EmptyResultError
+from agrilog.fleet import Outcome, failures_line, run_tasks
 from agrilog.geo.field import Field, Row, check_near, load_field
 from agrilog.hough.transform import HoughParams, hough_image, hough_votes, region_points
 from agrilog.labels.splits import Balance, assign_splits, default_roles
@@ -54,9 +66,11 @@ class LabelResult:
     out_dir: Path
     manifest: dict[str, Any]
     samples: pd.DataFrame
+    failures: list[Outcome] = dataclass_field(default_factory=list)  # runs left out, and why
 
 
-def _label_run(run: Run, field: Field, config: LabelConfig) -> pd.DataFrame:
+def label_frames(run: Run, field: Field, config: LabelConfig) -> pd.DataFrame:
+    """The label of every kept frame of a run against a field (no images)."""
     kept = run.kept
     prefix = "sensor_" if config.position == "sensor" else ""
     x, y = kept[f"{prefix}x"].to_numpy(), kept[f"{prefix}y"].to_numpy()
@@ -104,20 +118,32 @@ def _why_empty(
     )
 
 
-def _count_scale(runs: list[Run], samples: pd.DataFrame, hough: HoughParams) -> float:
-    """The normalisation constant: a high percentile of the votes of some training clouds."""
+def _count_scale(
+    runs: list[Run], samples: pd.DataFrame, hough: HoughParams
+) -> tuple[float, list[Outcome]]:
+    """The normalisation constant: a high percentile of the votes of some training clouds.
+
+    A run whose clouds cannot be read is returned as a failure, to be left out.
+    """
     train = samples[samples["split"] == "train"]
     pick = train.iloc[np.linspace(0, len(train) - 1, min(len(train), SCALE_SAMPLE)).astype(int)]
     wanted = {(r, f) for r, f in zip(pick["run"], pick["frame"], strict=True)}
-    cells = []
+    cells, failures = [], []
     for run in runs:
-        for frame, points in run.iter_clouds():
-            if (run.path.name, frame) in wanted:
-                xy = region_points(points, hough)
-                votes = hough_votes(xy[:, 0], xy[:, 1], hough)
-                cells.append(votes[votes > 0])
+        mine = []
+        try:
+            for frame, points in run.iter_clouds():
+                if (run.path.name, frame) in wanted:
+                    xy = region_points(points, hough)
+                    votes = hough_votes(xy[:, 0], xy[:, 1], hough)
+                    mine.append(votes[votes > 0])
+        except AgrilogError as err:
+            failures.append(Outcome(str(run.path), error=str(err)))
+            continue
+        cells += mine
     values = np.concatenate(cells) if cells else np.zeros(0)
-    return float(max(np.percentile(values, SCALE_PERCENTILE), 1.0)) if values.size else 1.0
+    scale = float(max(np.percentile(values, SCALE_PERCENTILE), 1.0)) if values.size else 1.0
+    return scale, failures
 
 
 def _field_names(paths: list[Path]) -> list[str]:
@@ -138,12 +164,6 @@ def _load_fields(
     files, row ids become `<field name>/<id>` so that rows of different fields never merge.
     """
     paths = [Path(p) for p in field_paths]
-    if len(paths) == 1:
-        paths = paths * len(runs)
-    if len(paths) != len(runs):
-        raise ConfigError(
-            f"{len(field_paths)} --field files for {len(runs)} runs: give one for all, or one per run"
-        )
     distinct = list(dict.fromkeys(p.resolve() for p in paths))
     names = dict(zip(distinct, _field_names(distinct), strict=True))
     per_run = []
@@ -169,6 +189,45 @@ def _roles(fields: list[Field], seed: int) -> dict[str, str]:
     return roles
 
 
+def _load_labelled(
+    run_paths: Sequence[Path],
+    field_paths: Sequence[Path],
+    config: LabelConfig,
+) -> tuple[list[Run], list[Field], list[Field], list[pd.DataFrame], list[Outcome]]:
+    """Open and label each run; one that cannot be read is reported, not fatal to the others."""
+    if len(field_paths) not in (1, len(run_paths)):
+        raise ConfigError(
+            f"{len(field_paths)} --field files for {len(run_paths)} runs: give one for all, or one per run"
+        )
+    pairs = list(
+        zip(
+            run_paths,
+            field_paths * len(run_paths) if len(field_paths) == 1 else field_paths,
+            strict=True,
+        )
+    )
+    loaded, failures = [], []
+    for run_path, field_path in pairs:
+        try:
+            loaded.append((load_run(Path(run_path)), Path(field_path)))
+        except AgrilogError as err:
+            failures.append(Outcome(str(run_path), error=str(err)))
+    if not loaded:
+        raise EmptyResultError(failures_line(failures) or "no run to label")
+    runs = [r for r, _ in loaded]
+    names = [r.path.name for r in runs]
+    if len(set(names)) != len(names):
+        raise ConfigError(f"runs must have distinct directory names, got {', '.join(names)}")
+    bad = [n for n in names if "=" in n or n.startswith(".")]
+    if bad:
+        raise ConfigError(
+            f"run directory names cannot hold '=' or start with '.': {', '.join(bad)}"
+        )
+    fields, distinct = _load_fields(runs, [f for _, f in loaded], 2 * config.shift_m)
+    per_run = [label_frames(run, f, config) for run, f in zip(runs, fields, strict=True)]
+    return runs, fields, distinct, per_run, failures
+
+
 def label_runs(
     run_paths: Sequence[Path],
     field_paths: Sequence[Path] | Path,
@@ -179,22 +238,23 @@ def label_runs(
     fmt: str = "parquet",
     preview: bool = False,
     force: bool = False,
+    workers: int = 1,
+    scheduler: str | None = None,
     progress: ProgressFn | None = None,
 ) -> LabelResult:
-    """Label the runs against the field and write the dataset directory (atomically)."""
+    """Label the runs against the field and write the dataset directory (atomically).
+
+    Each run's images are computed and written as its own partition, on `workers` processes or
+    a Dask `scheduler`; a run that fails is left out and reported in `failures`.
+    """
     config = config or LabelConfig()
     config.check()
     hough = hough or HoughParams()
     if fmt not in FORMATS:
         raise ConfigError(f"--format {fmt!r}: expected parquet or npz")
-    runs = [load_run(Path(p)) for p in run_paths]
-    names = [r.path.name for r in runs]
-    if len(set(names)) != len(names):
-        raise ConfigError(f"runs must have distinct directory names, got {', '.join(names)}")
     if isinstance(field_paths, (str, Path)):
         field_paths = [Path(field_paths)]
-    fields, distinct = _load_fields(runs, field_paths, 2 * config.shift_m)
-    per_run = [_label_run(run, f, config) for run, f in zip(runs, fields, strict=True)]
+    runs, fields, distinct, per_run, failures = _load_labelled(run_paths, list(field_paths), config)
     samples = pd.concat(per_run, ignore_index=True) if per_run else pd.DataFrame()
     roles = _roles(distinct, config.seed)
     split, balance = assign_splits(samples, roles, config.seed)
@@ -205,12 +265,31 @@ def label_runs(
             f"no normal sample on the train rows: {_why_empty(samples, roles, rows, config)}"
         )
 
-    scale = hough.count_scale
-    hough = hough.with_scale(_count_scale(runs, samples, hough) if scale is None else scale)
+    scale, unreadable = _count_scale(runs, samples, hough)
+    hough = hough.with_scale(scale if hough.count_scale is None else hough.count_scale)
+    samples.insert(0, "sample", np.arange(len(samples), dtype=np.int64))
     with atomic_output_dir(out_dir, force=force) as staging:
-        writer = SampleWriter(staging / SAMPLE_FILES[fmt], fmt, (hough.n_rho, hough.n_theta))
-        images_of_preview = _write_samples(runs, samples, hough, writer, progress)
-        writer.close()
+        skip = {o.name for o in unreadable}
+        outcomes = unreadable + _write_partitions(
+            [r for r in runs if str(r.path) not in skip],
+            samples,
+            hough,
+            staging / SAMPLE_FILES["parquet"],
+            workers=workers,
+            scheduler=scheduler,
+            progress=progress,
+        )
+        failures += [o for o in outcomes if not o.ok]
+        lost = {Path(o.name).name for o in outcomes if not o.ok}
+        if len(lost) == len(runs):
+            raise EmptyResultError(failures_line(failures) or "no run could be labelled")
+        if lost:
+            # Runs whose clouds failed are left out; the rest keep their order and numbering.
+            fields = [f for f, r in zip(fields, runs, strict=True) if r.path.name not in lost]
+            runs = [r for r in runs if r.path.name not in lost]
+            samples = samples[~samples["run"].isin(lost)].reset_index(drop=True)
+        if fmt == "npz":
+            _parquet_to_npz(staging, hough)
         manifest = _manifest(
             runs,
             distinct,
@@ -221,6 +300,7 @@ def label_runs(
             samples=samples,
             balance=balance,
         )
+        manifest["warnings"] += [f"left out {o.name}: {o.error}" for o in failures]
         if preview:
             from agrilog.reports.preview import write_preview
 
@@ -229,7 +309,7 @@ def label_runs(
                 runs,
                 fields=fields,
                 samples=samples,
-                chosen=images_of_preview,
+                chosen=_preview_images(runs, samples, hough),
                 hough=hough,
                 shift=config.shift_m,
             )
@@ -239,51 +319,120 @@ def label_runs(
                 "labels.geojson",
             ]
         write_manifest(staging / DATASET_MANIFEST, manifest, "dataset")
-    return LabelResult(out_dir=out_dir, manifest=manifest, samples=samples)
+    return LabelResult(out_dir=out_dir, manifest=manifest, samples=samples, failures=failures)
 
 
-def _write_samples(
+@dataclass(frozen=True)
+class PartitionJob:
+    """One run's samples, to be imaged and written as its dataset partition (picklable)."""
+
+    run_path: Path
+    samples: pd.DataFrame
+    hough: HoughParams
+    out_file: Path
+
+
+def _write_partition(job: PartitionJob, progress: Callable[[int], None] | None = None) -> int:
+    """Hough image of every sample of one run, streamed into its parquet part."""
+    run = load_run(job.run_path)
+    position = {int(f): i for i, f in enumerate(job.samples["frame"])}
+    writer = SampleWriter(job.out_file, "parquet", (job.hough.n_rho, job.hough.n_theta))
+    rows: list[int] = []
+    images: list[np.ndarray] = []
+
+    def flush() -> None:
+        if rows:
+            writer.add(job.samples.iloc[rows].reset_index(drop=True), np.stack(images))
+            if progress is not None:
+                progress(len(rows))
+            rows.clear()
+            images.clear()
+
+    for frame, points in run.iter_clouds():
+        row = position.get(frame)
+        if row is None:
+            continue
+        rows.append(row)
+        images.append(hough_image(points, job.hough))
+        if len(rows) >= WRITE_BATCH:
+            flush()
+    flush()
+    writer.close()
+    if writer.count != len(job.samples):
+        raise EmptyResultError(
+            f"{run.path}: {len(job.samples) - writer.count} labelled frames have no cloud"
+        )
+    return writer.count
+
+
+def _write_partitions(
     runs: list[Run],
     samples: pd.DataFrame,
     hough: HoughParams,
-    writer: SampleWriter,
+    samples_dir: Path,
+    *,
+    workers: int,
+    scheduler: str | None,
     progress: ProgressFn | None,
-) -> dict[int, tuple[np.ndarray, np.ndarray]]:
-    """Hough image of every sample, streamed run by run; returns a few for the preview."""
-    position = {
-        (r, f): i for i, (r, f) in enumerate(zip(samples["run"], samples["frame"], strict=True))
-    }
-    preview_rows = _preview_choice(samples)
-    kept_for_preview: dict[int, tuple[np.ndarray, np.ndarray]] = {}
-    batch_rows: list[int] = []
-    batch_images: list[np.ndarray] = []
+) -> list[Outcome]:
+    jobs = [
+        PartitionJob(
+            run.path.resolve(),
+            samples[samples["run"] == run.path.name].reset_index(drop=True),
+            hough,
+            partition_file(samples_dir.resolve(), run.path.name),
+        )
+        for run in runs
+    ]
+    names = [str(run.path) for run in runs]
+    if workers > 1 or scheduler is not None:
+        return run_tasks(
+            _write_partition,
+            jobs,
+            names,
+            workers=workers,
+            scheduler=scheduler,
+            progress=progress,
+        )
     done = 0
 
-    def flush() -> None:
-        if batch_rows:
-            writer.add(samples.iloc[batch_rows].reset_index(drop=True), np.stack(batch_images))
-            batch_rows.clear()
-            batch_images.clear()
+    def frames_done(count: int) -> None:
+        nonlocal done
+        done += count
+        if progress is not None:
+            progress(done, len(samples))
 
+    return run_tasks(partial(_write_partition, progress=frames_done), jobs, names)
+
+
+def _parquet_to_npz(staging: Path, hough: HoughParams) -> None:
+    """The npz layout: the parquet partitions gathered into one file."""
+    parts = staging / SAMPLE_FILES["parquet"]
+    table = pq.read_table(parts, partitioning=RUN_PARTITIONING).sort_by("sample")
+    meta = table.drop(["image"]).to_pandas()
+    meta["run"] = meta["run"].astype(str)
+    images = table.column("image").combine_chunks().flatten().to_numpy(zero_copy_only=False)
+    writer = SampleWriter(staging / SAMPLE_FILES["npz"], "npz", (hough.n_rho, hough.n_theta))
+    writer.add(meta, images.astype(np.float32).reshape(-1, hough.n_rho, hough.n_theta))
+    writer.close()
+    shutil.rmtree(parts)
+
+
+def _preview_images(
+    runs: list[Run], samples: pd.DataFrame, hough: HoughParams
+) -> dict[int, tuple[np.ndarray, np.ndarray]]:
+    """The preview's few samples: their clouds read again, and their images."""
+    chosen = _preview_choice(samples)
+    wanted = {(samples["run"].iloc[k], int(samples["frame"].iloc[k])): k for k in chosen}
+    out = {}
     for run in runs:
+        if not any(name == run.path.name for name, _ in wanted):
+            continue
         for frame, points in run.iter_clouds():
-            row = position.get((run.path.name, frame))
-            if row is None:
-                continue
-            image = hough_image(points, hough)
-            if row in preview_rows:
-                kept_for_preview[row] = (points, image)
-            batch_rows.append(row)
-            batch_images.append(image)
-            done += 1
-            if len(batch_rows) >= WRITE_BATCH:
-                flush()
-                if progress is not None:
-                    progress(done, len(samples))
-    flush()
-    if progress is not None:
-        progress(done, len(samples))
-    return kept_for_preview
+            k = wanted.get((run.path.name, frame))
+            if k is not None:
+                out[k] = (points, hough_image(points, hough))
+    return out
 
 
 def _preview_choice(samples: pd.DataFrame) -> set[int]:

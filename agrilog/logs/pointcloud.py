@@ -17,6 +17,7 @@ from agrilog.errors import MessageDecodeError
 
 # sensor_msgs/PointField datatype codes.
 _DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: "f8"}
+_DATATYPE_NAMES = {1: "INT8", 2: "UINT8", 3: "INT16", 4: "UINT16", 5: "INT32", 6: "UINT32"}
 
 
 @lru_cache(maxsize=64)
@@ -78,6 +79,12 @@ def cloud_points(msg: Any) -> tuple[np.ndarray, int]:
     names = {f[0] for f in fields}
     if not {"x", "y", "z"} <= names:
         raise MessageDecodeError(f"PointCloud2 without x, y, z fields (has {sorted(names)})")
+    for name, _, datatype, _ in fields:
+        if name in ("x", "y", "z") and datatype not in (7, 8):
+            kind = _DATATYPE_NAMES.get(datatype, f"datatype {datatype}")
+            raise MessageDecodeError(
+                f"field {name!r} is {kind}; coordinates must be FLOAT32 or FLOAT64"
+            )
     dtype = _dtype(fields, step, bool(msg.is_bigendian))
     if height == 0 or width == 0:
         return np.zeros((0, 4), np.float32), 0

@@ -13,6 +13,7 @@ carries; a type whose definition is missing or unparsable makes only its own top
 from __future__ import annotations
 
 import heapq
+import os
 import queue
 import threading
 from collections.abc import Iterable, Iterator
@@ -20,14 +21,12 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Protocol
 
-from mcap.exceptions import McapError
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Schema
 from rosbags.rosbag1 import Reader as Bag1Reader
 from rosbags.rosbag1 import ReaderError as Bag1Error
 from rosbags.rosbag2 import Reader as Bag2Reader
 from rosbags.rosbag2 import ReaderError as Bag2Error
-from rosbags.serde import SerdeError
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
@@ -45,6 +44,12 @@ def normalize_msgtype(name: str) -> str:
     if len(parts) == 2:
         return f"{parts[0]}/msg/{parts[1]}"
     return name.strip()
+
+
+# What the readers, decompressors and deserializers raise on damaged bytes: McapError, struct and
+# Unicode errors (ValueError), EOFError, zstd and lz4 errors, and whatever a corrupt length makes
+# of the rest. At this boundary with untrusted input every one means "damaged".
+_DAMAGE = Exception
 
 
 @dataclass(frozen=True, slots=True)
@@ -201,13 +206,45 @@ class _RosbagsSource:
         msgtype = normalize_msgtype(self._by_topic[topic][0].msgtype)
         try:
             return self._types.deserialize(raw, msgtype)
-        except (SerdeError, KeyError, ValueError, IndexError, AssertionError) as err:
+        except _DAMAGE as err:  # rosbags' deserializers on damaged bytes raise any of many
             raise MessageDecodeError(
                 f"{self.path}: topic {topic}: message does not decode as {msgtype} ({err})"
             ) from err
 
     def close(self) -> None:
         self._reader.close()
+
+
+class _ClampedFile:
+    """A binary file whose read(n) asks for no more than what is left of it.
+
+    The mcap reader reads a record's length from the file and then reads that many bytes; a
+    damaged length would make it allocate up to gigabytes for a file of a few kilobytes.
+    """
+
+    def __init__(self, stream) -> None:
+        self._stream = stream
+        self._size = os.fstat(stream.fileno()).st_size
+
+    def read(self, n: int | None = -1) -> bytes:
+        if n is None or n < 0:
+            return self._stream.read()
+        return self._stream.read(max(0, min(n, self._size - self._stream.tell())))
+
+    def seek(self, offset: int, whence: int = 0) -> int:
+        return self._stream.seek(offset, whence)
+
+    def tell(self) -> int:
+        return self._stream.tell()
+
+    def seekable(self) -> bool:
+        return True
+
+    def readable(self) -> bool:
+        return True
+
+    def close(self) -> None:
+        self._stream.close()
 
 
 class _McapSource:
@@ -219,7 +256,7 @@ class _McapSource:
         self.salvaged = ""
         self._salvage = salvage
         try:
-            self._stream = path.open("rb")
+            self._stream = _ClampedFile(path.open("rb"))
         except OSError as err:
             raise LogReadError(path, f"cannot be opened ({err.strerror})") from err
         self._channels: dict[str, tuple[str, str]] = {}  # topic -> (msgtype, message encoding)
@@ -230,7 +267,7 @@ class _McapSource:
         try:
             reader = SeekingReader(self._stream)
             summary = reader.get_summary()
-        except (McapError, ValueError, OSError, EOFError) as err:
+        except _DAMAGE as err:
             if not salvage:
                 raise LogReadError(
                     path,
@@ -292,10 +329,8 @@ class _McapSource:
                 if channel.topic not in self._channels:
                     self._register(channel.topic, channel.message_encoding, schema)
                 kept.append((channel.topic, message.log_time, message.data))
-        except (McapError, ValueError, OSError, EOFError) as err:
+        except _DAMAGE as err:
             reason = str(err) or type(err).__name__
-        except Exception as err:
-            reason = f"{type(err).__name__}: {err}"
         kept.sort(key=lambda m: m[1])
         self._scan = kept
         for topic, _t, _d in kept:
@@ -332,7 +367,7 @@ class _McapSource:
                 topics=sorted(wanted), log_time_order=True
             ):
                 yield channel.topic, message.log_time, message.data
-        except (McapError, ValueError, OSError, EOFError) as err:
+        except _DAMAGE as err:
             raise LogReadError(
                 self.path, f"MCAP is damaged ({err}); pass --salvage to keep what precedes it"
             ) from err
@@ -341,7 +376,7 @@ class _McapSource:
         msgtype = self._channels[topic][0]
         try:
             return self._types.deserialize(raw, msgtype)
-        except (SerdeError, KeyError, ValueError, IndexError, AssertionError) as err:
+        except _DAMAGE as err:  # rosbags' deserializers on damaged bytes raise any of many
             raise MessageDecodeError(
                 f"{self.path}: topic {topic}: message does not decode as {msgtype} ({err})"
             ) from err

@@ -7,7 +7,7 @@ the model's Hough parameters.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator
+from collections.abc import Callable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -18,8 +18,10 @@ import pandas as pd
 
 from agrilog.datasets.dataset import DATASET_MANIFEST, load_dataset
 from agrilog.errors import ModelMismatchError, SchemaValidationError
+from agrilog.fleet import Outcome, distinct_names, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
-from agrilog.model.store import Model
+from agrilog.manifest import atomic_output_file
+from agrilog.model.store import Model, load_model
 from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 
 ProgressFn = Callable[[int, int], None]
@@ -126,4 +128,62 @@ def score_path(path: Path, model: Model, progress: ProgressFn | None = None) -> 
         return ScoreResult(path, "run", score_run(load_run(path), model, progress))
     raise SchemaValidationError(
         f"{path}: neither a run (run.json) nor a dataset (dataset.json) directory"
+    )
+
+
+@dataclass(frozen=True)
+class ScoreJob:
+    """One run or dataset of a fleet to score, and where its scores go (picklable)."""
+
+    path: Path
+    model_path: Path
+    out_file: Path | None
+
+
+def _score_job(job: ScoreJob) -> dict[str, Any]:
+    result = score_path(job.path, load_model(job.model_path))
+    if job.out_file is not None:
+        # The partition key names the input; a dataset's own run column keeps another name.
+        frames = (
+            result.frames.drop(columns="run")
+            if result.kind == "run"
+            else result.frames.rename(columns={"run": "sample_run"})
+        )
+        job.out_file.parent.mkdir(parents=True, exist_ok=True)
+        with atomic_output_file(job.out_file) as staging:
+            frames.to_parquet(staging, index=False)
+    return result.summary()
+
+
+def score_each(
+    paths: Sequence[Path],
+    model_path: Path,
+    out_dir: Path | None,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    progress: ProgressFn | None = None,
+) -> list[Outcome]:
+    """Score many runs or datasets; with `out_dir`, hive-partitioned: run=<name>/part-0.parquet.
+
+    The model is loaded once here to refuse a bad one before any work starts, then again in
+    each worker (models are small, and a loaded one does not travel between processes).
+    """
+    load_model(model_path)
+    names = distinct_names([Path(p) for p in paths])
+    jobs = [
+        ScoreJob(
+            Path(p).resolve(),
+            Path(model_path).resolve(),
+            None if out_dir is None else Path(out_dir).resolve() / f"run={name}" / "part-0.parquet",
+        )
+        for p, name in zip(paths, names, strict=True)
+    ]
+    return run_tasks(
+        _score_job,
+        jobs,
+        [str(p) for p in paths],
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
     )

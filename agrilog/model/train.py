@@ -298,8 +298,10 @@ def _train_svdd(
                 "best": best,
                 "epoch": epoch,
             },
-            partial / CHECKPOINT,
+            partial / f"{CHECKPOINT}.tmp",
         )
+        # Replaced in one rename: a kill while saving leaves the last finished epoch.
+        (partial / f"{CHECKPOINT}.tmp").replace(partial / CHECKPOINT)
         _write_history(partial / HISTORY, history)
         if progress is not None:
             progress(epoch * batches, total, _note(epoch, config, history[-1].loss, history))

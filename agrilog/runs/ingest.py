@@ -20,6 +20,7 @@ import numpy as np
 import pandas as pd
 
 from agrilog.errors import AgrilogError, ConfigError, MessageDecodeError, TopicNotFoundError
+from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
 from agrilog.geo.projection import Projection
 from agrilog.logs.pointcloud import cloud_points
 from agrilog.logs.sources import LogSet, open_logs
@@ -574,3 +575,57 @@ def _config_json(config: IngestConfig) -> dict[str, Any]:
         if isinstance(value, tuple):
             out[key] = list(value)
     return out
+
+
+@dataclass(frozen=True)
+class IngestJob:
+    """One log of a fleet, to be ingested into its own run directory (picklable)."""
+
+    log: Path
+    out_dir: Path
+    config: IngestConfig
+    force: bool
+
+
+def _ingest_job(job: IngestJob) -> dict[str, Any]:
+    result = ingest([job.log], job.out_dir, job.config, force=job.force)
+    return {"run_dir": str(result.run_dir), "counts": result.counts}
+
+
+def ingest_each(
+    logs: Sequence[Path | str],
+    out_root: Path,
+    config: IngestConfig | None = None,
+    *,
+    workers: int = 1,
+    scheduler: str | None = None,
+    force: bool = False,
+    progress: ProgressFn | None = None,
+) -> list[Outcome]:
+    """Ingest every log into its own run under `out_root`, in parallel; a failure stops no other.
+
+    Runs are named after the logs (stems, with parent folders where stems clash). Each outcome's
+    value is {"run_dir", "counts"}.
+    """
+    config = config or IngestConfig()
+    config.check()
+    paths = expand_logs(logs)
+    out_root = Path(out_root)
+    try:
+        out_root.mkdir(parents=True, exist_ok=True)
+    except OSError as err:
+        raise AgrilogError(
+            f"{out_root}: cannot create the output directory ({err.strerror})"
+        ) from err
+    jobs = [
+        IngestJob(path, out_root / name, config, force)
+        for path, name in zip(paths, distinct_names(paths), strict=True)
+    ]
+    return run_tasks(
+        _ingest_job,
+        jobs,
+        [str(p) for p in paths],
+        workers=workers,
+        scheduler=scheduler,
+        progress=progress,
+    )

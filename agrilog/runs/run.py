@@ -122,10 +122,18 @@ class Run:
 
     def iter_clouds(self) -> Iterator[tuple[int, np.ndarray]]:
         """Yield (frame, (N, 4) float32 points) for every kept frame, streaming."""
-        parquet = pq.ParquetFile(self.path / CLOUDS_FILE)
+        try:
+            parquet = pq.ParquetFile(self.path / CLOUDS_FILE)
+        except (OSError, pa.ArrowException) as err:
+            raise SchemaValidationError(f"{self.path / CLOUDS_FILE}: unreadable ({err})") from err
         carry_frame, carry = None, []
         for group in range(parquet.num_row_groups):
-            table = parquet.read_row_group(group)
+            try:
+                table = parquet.read_row_group(group)
+            except (OSError, pa.ArrowException) as err:
+                raise SchemaValidationError(
+                    f"{self.path / CLOUDS_FILE}: row group {group} unreadable ({err})"
+                ) from err
             frames = table.column("frame").to_numpy()
             pts = np.column_stack(
                 [table.column(c).to_numpy() for c in ("x", "y", "z", "intensity")]

@@ -179,7 +179,7 @@ class MessageFactory:
     def tf_static(
         self, stamp_ns: int, links: list[tuple[str, str, tuple[float, float, float], float]]
     ) -> Any:
-        """A TFMessage of (parent, child, translation, yaw) static transforms."""
+        """A TFMessage of (parent, child, translation, yaw) transforms (static or not)."""
         stamped = self._t("geometry_msgs/msg/TransformStamped")
         transform = self._t("geometry_msgs/msg/Transform")
         vec = self._t("geometry_msgs/msg/Vector3")
@@ -194,6 +194,26 @@ class MessageFactory:
                 )
                 for parent, child, t, yaw in links
             ]
+        )
+
+    def float64(self, value: float) -> Any:
+        """A std_msgs/Float64 (a plottable number)."""
+        return self._t("std_msgs/msg/Float64")(data=float(value))
+
+    def string(self, text: str) -> Any:
+        """A std_msgs/String."""
+        return self._t("std_msgs/msg/String")(data=str(text))
+
+    def pose(
+        self, stamp_ns: int, frame_id: str, xyz: tuple[float, float, float], yaw: float
+    ) -> Any:
+        """A geometry_msgs/PoseStamped with a rotation about z."""
+        point = self._t("geometry_msgs/msg/Point")(x=xyz[0], y=xyz[1], z=xyz[2])
+        return self._t("geometry_msgs/msg/PoseStamped")(
+            header=self.header(stamp_ns, frame_id),
+            pose=self._t("geometry_msgs/msg/Pose")(
+                position=point, orientation=self.quaternion(yaw)
+            ),
         )
 
     def serialize(self, message: Any, msgtype: str) -> bytes | memoryview:

@@ -1,0 +1,142 @@
+"""Interrupting ingest, label and train (SIGINT, SIGKILL) leaves the previous output or none."""
+
+from __future__ import annotations
+
+import csv
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import pytest
+
+from agrilog.datasets.dataset import load_dataset
+from agrilog.manifest import sha256_of
+from agrilog.runs.run import load_run
+
+
+def _start(*args: str) -> subprocess.Popen:
+    return subprocess.Popen(
+        [sys.executable, "-m", "agrilog", *args, "-q"],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+
+def _wait_for(pattern: str, parent: Path, proc: subprocess.Popen, timeout: float = 60.0) -> None:
+    """Until something matching `pattern` appears in `parent` (the command is mid-way)."""
+    end = time.monotonic() + timeout
+    while time.monotonic() < end:
+        if list(parent.glob(pattern)):
+            return
+        if proc.poll() is not None:
+            pytest.fail(f"finished before it could be interrupted: {proc.stderr.read()}")
+        time.sleep(0.05)
+    proc.kill()
+    pytest.fail(f"{pattern} never appeared in {parent}")
+
+
+def _leftovers(parent: Path, name: str) -> list[Path]:
+    return list(parent.glob(f".{name}.partial-*")) + list(parent.glob(f".{name}.old-*"))
+
+
+@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
+def test_interrupted_ingest_keeps_the_previous_run(sim_mcap, tmp_path, sig):
+    out = tmp_path / "run"
+    done = subprocess.run(
+        [sys.executable, "-m", "agrilog", "ingest", str(sim_mcap.log), "--out", str(out), "-q"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert done.returncode == 0, done.stderr
+    before = sha256_of(out)
+    proc = _start("ingest", str(sim_mcap.log), "--out", str(out), "--force")
+    _wait_for(".run.partial-*/clouds.parquet", tmp_path, proc)
+    proc.send_signal(sig)
+    code = proc.wait(timeout=60)
+    assert code == (-9 if sig == signal.SIGKILL else 130)
+    if sig == signal.SIGINT:
+        assert "interrupted" in proc.stderr.read() and not _leftovers(tmp_path, "run")
+    assert sha256_of(out) == before and len(load_run(out).kept) > 0
+    # A rerun completes, and sweeps what the killed process left behind.
+    rerun = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "agrilog",
+            "ingest",
+            str(sim_mcap.log),
+            "--out",
+            str(out),
+            "--force",
+            "-q",
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert rerun.returncode == 0, rerun.stderr
+    assert not _leftovers(tmp_path, "run")
+
+
+def test_killed_label_keeps_no_half_dataset(field_run, tmp_path):
+    sim, run_dir = field_run
+    out = tmp_path / "ds"
+    proc = _start("label", str(run_dir), "--field", str(sim.field), "--out", str(out))
+    _wait_for(".ds.partial-*/samples/*/part-0.parquet", tmp_path, proc)
+    proc.kill()
+    proc.wait(timeout=60)
+    assert not out.exists()
+    rerun = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "agrilog",
+            "label",
+            str(run_dir),
+            "--field",
+            str(sim.field),
+            "--out",
+            str(out),
+            "-q",
+        ],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert rerun.returncode == 0, rerun.stderr
+    assert len(load_dataset(out).samples) > 0 and not _leftovers(tmp_path, "ds")
+
+
+def test_killed_training_resumes_from_its_last_epoch(labelled, tmp_path):
+    _, dataset = labelled
+    out = tmp_path / "model"
+    args = [
+        "train",
+        str(dataset.out_dir),
+        "--out",
+        str(out),
+        "--quick",
+        "--epochs",
+        "4",
+        "--batch-size",
+        "32",
+    ]
+    proc = _start(*args)
+    _wait_for(".model.partial/checkpoint.pt", tmp_path, proc, timeout=120)
+    proc.kill()
+    proc.wait(timeout=60)
+    assert not out.exists()
+    resumed = subprocess.run(
+        [sys.executable, "-m", "agrilog", *args, "--resume", "-q"],
+        capture_output=True,
+        text=True,
+        check=False,
+    )
+    assert resumed.returncode == 0, resumed.stderr
+    with (out / "history.csv").open() as stream:
+        epochs = [int(row["epoch"]) for row in csv.DictReader(stream)]
+    assert epochs == [1, 2, 3, 4]

@@ -1,0 +1,210 @@
+"""Many logs at once: parallel ingest, label and score, failures reported, a Dask LocalCluster."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from agrilog.cli.main import app
+from agrilog.datasets.dataset import load_dataset
+from agrilog.fleet import distinct_names, expand_logs, expand_runs, run_tasks
+from agrilog.labels.label import label_runs
+from agrilog.runs.ingest import ingest_each
+
+runner = CliRunner()
+
+
+def _fails_on_three(x: int) -> int:
+    if x == 3:
+        raise ValueError("three")
+    return x * x
+
+
+def test_run_tasks_keeps_order_and_reports_failures():
+    items = [1, 2, 3, 4]
+    for workers in (1, 2):
+        outcomes = run_tasks(_fails_on_three, items, [f"n{i}" for i in items], workers=workers)
+        assert [o.value for o in outcomes] == [1, 4, None, 16]
+        assert [o.name for o in outcomes if not o.ok] == ["n3"]
+        assert outcomes[2].error == "unexpected ValueError: three"
+
+
+def test_inputs_expand_from_folders_and_globs(tmp_path):
+    (tmp_path / "a").mkdir()
+    (tmp_path / "a" / "one.mcap").write_bytes(b"")
+    (tmp_path / "b" / "bag2").mkdir(parents=True)
+    (tmp_path / "b" / "bag2" / "metadata.yaml").write_text("x")
+    (tmp_path / "b" / "bag2" / "x.db3").write_bytes(b"")
+    (tmp_path / "c.bag").write_bytes(b"")
+    found = expand_logs([tmp_path])
+    assert found == [tmp_path / "c.bag", tmp_path / "a" / "one.mcap", tmp_path / "b" / "bag2"]
+    assert expand_logs([str(tmp_path / "*" / "*.mcap")]) == [tmp_path / "a" / "one.mcap"]
+    assert distinct_names([tmp_path / "x" / "run.mcap", tmp_path / "y" / "run.mcap"]) == [
+        "x-run",
+        "y-run",
+    ]
+    result = runner.invoke(app, ["ingest", str(tmp_path / "nothing*.mcap"), "--out", "o"])
+    assert result.exit_code == 1 and "no file matches" in result.output
+
+
+@pytest.fixture(scope="module")
+def fleet_logs(sim_factory, tmp_path_factory):
+    """Three small simulated logs, in folders of their own, and one broken log beside them."""
+    root = tmp_path_factory.mktemp("fleet")
+    logs = []
+    for seed in (3, 4, 5):
+        sim = sim_factory(seed=seed)
+        logs.append(sim)
+    broken = root / "broken.mcap"
+    broken.write_bytes(logs[0].log.read_bytes()[:5000])
+    return logs, broken
+
+
+def _name(run_dir: str) -> str:
+    return Path(run_dir).name
+
+
+def _frames(run_dir):
+    frames = pd.read_parquet(run_dir / "frames.parquet")
+    clouds = pd.read_parquet(run_dir / "clouds.parquet")
+    return frames, clouds
+
+
+def test_ingest_many_in_parallel_matches_serial_and_survives_a_broken_log(fleet_logs, tmp_path):
+    sims, broken = fleet_logs
+    logs = [s.log for s in sims]
+    result = runner.invoke(
+        app,
+        [
+            "ingest",
+            *map(str, logs),
+            str(broken),
+            "--each",
+            "--workers",
+            "2",
+            "--out",
+            str(tmp_path / "par"),
+            "-q",
+        ],
+    )
+    assert result.exit_code == 1
+    assert "failed:" in result.output and "broken.mcap" in result.output
+    assert "1 of 4 failed" in result.output
+    serial = ingest_each(logs, tmp_path / "ser")
+    assert all(o.ok for o in serial)
+    names = sorted(p.name for p in (tmp_path / "par").iterdir())
+    assert names == sorted(p.name for p in (tmp_path / "ser").iterdir()) and len(names) == 3
+    for name in names:
+        a, b = _frames(tmp_path / "par" / name), _frames(tmp_path / "ser" / name)
+        pd.testing.assert_frame_equal(a[0], b[0])
+        pd.testing.assert_frame_equal(a[1], b[1])
+
+
+def test_label_in_parallel_writes_the_same_hive_dataset(fleet_logs, tmp_path):
+    sims, _ = fleet_logs
+    outcomes = ingest_each([s.log for s in sims], tmp_path / "runs")
+    runs = expand_runs([tmp_path / "runs"])
+    assert len(runs) == 3
+    fields = [s.field for s in sims]
+    serial = label_runs(runs, fields, tmp_path / "ser")
+    parallel = label_runs(runs, fields, tmp_path / "par", workers=2)
+    a, b = load_dataset(serial.out_dir), load_dataset(parallel.out_dir)
+    np.testing.assert_array_equal(a.images, b.images)
+    pd.testing.assert_frame_equal(a.samples, b.samples)
+    parts = sorted(p.name for p in (tmp_path / "par" / "samples").iterdir())
+    assert parts == sorted(f"run={_name(o.value['run_dir'])}" for o in outcomes)
+
+
+def test_label_leaves_out_a_broken_run_and_names_it(fleet_logs, tmp_path):
+    sims, _ = fleet_logs
+    ingest_each([s.log for s in sims], tmp_path / "runs")
+    runs = expand_runs([tmp_path / "runs"])
+    (runs[1] / "clouds.parquet").write_bytes(b"not parquet")
+    fields = [str(s.field) for s in sims]
+    args = ["label", *map(str, runs)] + [a for f in fields for a in ("--field", f)]
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "ds"), "-q"])
+    assert result.exit_code == 1, result.output
+    assert f"failed: {runs[1]}" in result.output
+    data = load_dataset(tmp_path / "ds")
+    assert set(data.samples["run"]) == {runs[0].name, runs[2].name}
+    assert any(w.startswith("left out") for w in data.manifest["warnings"])
+
+
+def test_dask_local_cluster_gives_the_serial_outputs(fleet_logs, trained, tmp_path):
+    distributed = pytest.importorskip("distributed")
+    sims, _ = fleet_logs
+    logs = [s.log for s in sims[:2]]
+    _, model = trained
+    with distributed.LocalCluster(
+        n_workers=2, threads_per_worker=1, processes=True, dashboard_address=None
+    ) as cluster:
+        address = cluster.scheduler_address
+        on_dask = ingest_each(logs, tmp_path / "dask", scheduler=address)
+        result = runner.invoke(
+            app,
+            [
+                "score",
+                str(tmp_path / "dask"),
+                "--model",
+                str(model.out_dir),
+                "--scheduler",
+                address,
+                "--out",
+                str(tmp_path / "scores-dask"),
+                "-q",
+            ],
+        )
+        assert result.exit_code == 0, result.output
+    serial = ingest_each(logs, tmp_path / "ser")
+    assert all(o.ok for o in on_dask) and all(o.ok for o in serial)
+    for o in serial:
+        name = _name(o.value["run_dir"])
+        a, b = _frames(tmp_path / "dask" / name), _frames(tmp_path / "ser" / name)
+        pd.testing.assert_frame_equal(a[0], b[0])
+        pd.testing.assert_frame_equal(a[1], b[1])
+    result = runner.invoke(
+        app,
+        [
+            "score",
+            str(tmp_path / "ser"),
+            "--model",
+            str(model.out_dir),
+            "--out",
+            str(tmp_path / "scores"),
+            "-q",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    a = (
+        pd.read_parquet(tmp_path / "scores-dask")
+        .sort_values(["run", "frame"])
+        .reset_index(drop=True)
+    )
+    b = pd.read_parquet(tmp_path / "scores").sort_values(["run", "frame"]).reset_index(drop=True)
+    pd.testing.assert_frame_equal(a, b)
+    assert a["delta"].std() > 0 and set(a["run"].astype(str)) == {
+        _name(o.value["run_dir"]) for o in serial
+    }
+
+
+def test_scheduler_that_is_not_there_is_one_clear_line(fleet_logs, tmp_path):
+    pytest.importorskip("distributed")
+    sims, _ = fleet_logs
+    result = runner.invoke(
+        app,
+        [
+            "ingest",
+            str(sims[0].log),
+            "--each",
+            "--scheduler",
+            "tcp://127.0.0.1:9",
+            "--out",
+            str(tmp_path / "x"),
+        ],
+    )
+    assert result.exit_code == 1 and "cannot connect" in result.output
+    assert "Traceback" not in result.output
