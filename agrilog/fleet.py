@@ -26,6 +26,7 @@ from agrilog.errors import AgrilogError, ConfigError
 LOG_SUFFIXES = (".mcap", ".bag", ".db3")
 MANIFESTS = ("run.json", "dataset.json")  # a run, or (for score) a dataset, taken as it is
 ProgressFn = Callable[[int, int], None]
+DASK_CONNECT_TIMEOUT_S = 10
 
 
 @dataclass(frozen=True)
@@ -92,7 +93,10 @@ def expand_runs(inputs: Iterable[str | Path]) -> list[Path]:
                 continue
             runs = sorted(p.parent for p in [*path.glob("*/run.json"), *path.glob("*/*/run.json")])
             if not runs:
-                raise ConfigError(f"{path}: no run directory (run.json) in it")
+                raise ConfigError(
+                    f"{path}: neither a run (run.json) nor a dataset (dataset.json), "
+                    "and no run directory in it"
+                )
             out += runs
     return list(dict.fromkeys(out))
 
@@ -164,7 +168,7 @@ def _on_dask(
             "--scheduler needs dask.distributed: pip install 'agrilog[distributed]'"
         ) from err
     try:
-        client = Client(scheduler, timeout=10)
+        client = Client(scheduler, timeout=DASK_CONNECT_TIMEOUT_S)
     except (OSError, TimeoutError, ValueError) as err:
         raise ConfigError(f"--scheduler {scheduler}: cannot connect ({err})") from err
     try:

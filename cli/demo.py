@@ -24,6 +24,9 @@ def demo_command(
     rows: Annotated[int, typer.Option(help="Rows per simulated vineyard.")] = 4,
     row_length: Annotated[float, typer.Option(help="Row length (m).")] = 40.0,
     seed: Annotated[int, typer.Option(help="Seed of both simulations and the training.")] = 0,
+    columns: Annotated[
+        int, typer.Option(help="LiDAR columns per revolution: 512 for a quicker demo.")
+    ] = 1024,
     paper: Annotated[
         bool,
         typer.Option("--paper", help="Train with the paper's settings (100 epochs at lr 1e-5)."),
@@ -37,7 +40,9 @@ def demo_command(
     fusion replay shows what trusting the LiDAR by delta gains over GNSS alone.
     """
     with reported_errors():
-        config = DemoConfig(rows=rows, row_length_m=row_length, seed=seed, paper=paper)
+        config = DemoConfig(
+            rows=rows, row_length_m=row_length, seed=seed, columns=columns, paper=paper
+        )
         with progress_bar("demo", enabled=not quiet) as progress:
             result = run_demo(config, out, force=force, progress=progress)
     for run in result.runs:

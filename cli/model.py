@@ -153,6 +153,7 @@ def score_command(
 ) -> None:
     """Raw anomaly score, s and delta (confidence in the LiDAR tracking) for every frame."""
     with reported_errors():
+        loaded = load_model(model)  # a bad model is refused before any input is looked at
         paths = expand_runs(targets)
         if len(paths) > 1 or workers > 1 or scheduler:
             with progress_bar("scoring runs", enabled=not quiet and not as_json) as progress:
@@ -162,7 +163,6 @@ def score_command(
             _print_fleet_scores(outcomes, out, as_json)
             exit_on_failures(outcomes)
             return
-        loaded = load_model(model)
         with progress_bar("scoring", enabled=not quiet and not as_json) as progress:
             result = score_path(paths[0], loaded, progress)
         if out is not None:

@@ -82,7 +82,19 @@ def test_bad_simulate_option_is_one_line(tmp_path):
 
 def test_demo_reduced(tmp_path):
     result = runner.invoke(
-        app, ["demo", "--out", str(tmp_path / "demo"), "--rows", "3", "--row-length", "15", "-q"]
+        app,
+        [
+            "demo",
+            "--out",
+            str(tmp_path / "demo"),
+            "--rows",
+            "3",
+            "--row-length",
+            "15",
+            "--columns",
+            "512",
+            "-q",
+        ],
     )
     assert result.exit_code == 0, result.output
     assert (tmp_path / "demo" / "run-narrow" / "run.json").exists()

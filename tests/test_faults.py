@@ -42,42 +42,29 @@ def _leftovers(parent: Path, name: str) -> list[Path]:
     return list(parent.glob(f".{name}.partial-*")) + list(parent.glob(f".{name}.old-*"))
 
 
-@pytest.mark.parametrize("sig", [signal.SIGKILL, signal.SIGINT])
-def test_interrupted_ingest_keeps_the_previous_run(sim_mcap, tmp_path, sig):
-    out = tmp_path / "run"
-    done = subprocess.run(
-        [sys.executable, "-m", "agrilog", "ingest", str(sim_mcap.log), "--out", str(out), "-q"],
-        capture_output=True,
-        text=True,
-        check=False,
+def _cli(*args: str) -> subprocess.CompletedProcess:
+    return subprocess.run(
+        [sys.executable, "-m", "agrilog", *args, "-q"], capture_output=True, text=True, check=False
     )
+
+
+def test_interrupted_ingest_keeps_the_previous_run(sim_mcap, tmp_path):
+    out = tmp_path / "run"
+    done = _cli("ingest", str(sim_mcap.log), "--out", str(out))
     assert done.returncode == 0, done.stderr
     before = sha256_of(out)
-    proc = _start("ingest", str(sim_mcap.log), "--out", str(out), "--force")
-    _wait_for(".run.partial-*/clouds.parquet", tmp_path, proc)
-    proc.send_signal(sig)
-    code = proc.wait(timeout=60)
-    assert code == (-9 if sig == signal.SIGKILL else 130)
-    if sig == signal.SIGINT:
-        assert "interrupted" in proc.stderr.read() and not _leftovers(tmp_path, "run")
-    assert sha256_of(out) == before and len(load_run(out).kept) > 0
+    # Ctrl-C exits 130 after cleaning up (or, when it lands inside pyarrow, by the signal).
+    for sig, codes in ((signal.SIGINT, (130, -2)), (signal.SIGKILL, (-9,))):
+        proc = _start("ingest", str(sim_mcap.log), "--out", str(out), "--force")
+        _wait_for(".run.partial-*/clouds.parquet", tmp_path, proc)
+        proc.send_signal(sig)
+        assert proc.wait(timeout=60) in codes
+        if sig == signal.SIGINT:
+            assert "interrupted" in proc.stderr.read() and not _leftovers(tmp_path, "run")
+        assert sha256_of(out) == before and len(load_run(out).kept) > 0
+    assert _leftovers(tmp_path, "run")  # what the killed process could not clean up
     # A rerun completes, and sweeps what the killed process left behind.
-    rerun = subprocess.run(
-        [
-            sys.executable,
-            "-m",
-            "agrilog",
-            "ingest",
-            str(sim_mcap.log),
-            "--out",
-            str(out),
-            "--force",
-            "-q",
-        ],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
+    rerun = _cli("ingest", str(sim_mcap.log), "--out", str(out), "--force")
     assert rerun.returncode == 0, rerun.stderr
     assert not _leftovers(tmp_path, "run")
 
@@ -130,12 +117,7 @@ def test_killed_training_resumes_from_its_last_epoch(labelled, tmp_path):
     proc.kill()
     proc.wait(timeout=60)
     assert not out.exists()
-    resumed = subprocess.run(
-        [sys.executable, "-m", "agrilog", *args, "--resume", "-q"],
-        capture_output=True,
-        text=True,
-        check=False,
-    )
+    resumed = _cli(*args, "--resume")
     assert resumed.returncode == 0, resumed.stderr
     with (out / "history.csv").open() as stream:
         epochs = [int(row["epoch"]) for row in csv.DictReader(stream)]

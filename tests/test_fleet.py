@@ -57,7 +57,7 @@ def fleet_logs(sim_factory, tmp_path_factory):
     root = tmp_path_factory.mktemp("fleet")
     logs = []
     for seed in (3, 4, 5):
-        sim = sim_factory(seed=seed)
+        sim = sim_factory(seed=seed, max_duration_s=40.0)  # the first row and a U-turn
         logs.append(sim)
     broken = root / "broken.mcap"
     broken.write_bytes(logs[0].log.read_bytes()[:5000])
@@ -191,8 +191,9 @@ def test_dask_local_cluster_gives_the_serial_outputs(fleet_logs, trained, tmp_pa
     }
 
 
-def test_scheduler_that_is_not_there_is_one_clear_line(fleet_logs, tmp_path):
+def test_scheduler_that_is_not_there_is_one_clear_line(fleet_logs, tmp_path, monkeypatch):
     pytest.importorskip("distributed")
+    monkeypatch.setattr("agrilog.fleet.DASK_CONNECT_TIMEOUT_S", 1)
     sims, _ = fleet_logs
     result = runner.invoke(
         app,

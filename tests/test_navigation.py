@@ -97,16 +97,16 @@ def test_tracking_a_clean_row_recovers_the_truth(field_run):
 
 @pytest.fixture(scope="module")
 def bent_run(sim_factory, tmp_path_factory):
-    """The field_run scene with bending rows and end points surveyed 0.2 m off, ingested."""
+    """Three bending rows whose end points are surveyed 0.2 m off, ingested."""
     from agrilog.runs.ingest import ingest
 
-    sim = sim_factory(rows=4, row_length=(30.0, 30.0), bend_m=0.2, survey_error_m=0.2)
+    sim = sim_factory(rows=3, row_length=(25.0, 25.0), bend_m=0.2, survey_error_m=0.2)
     return sim, ingest([sim.log], tmp_path_factory.mktemp("bent") / "run").run_dir
 
 
-def test_bent_rows_and_survey_errors_reach_the_truth_and_the_field(bent_run, field_run):
+def test_bent_rows_and_survey_errors_reach_the_truth_and_the_field(bent_run, sim_factory):
     bent, _ = bent_run
-    straight, _ = field_run
+    straight = sim_factory(rows=3, row_length=(25.0, 25.0), max_duration_s=1.0)
     errors = json.loads((bent.out_dir / "simulation.json").read_text())["survey_errors_m"]
     assert all(abs(np.hypot(*end) - 0.2) < 1e-3 for ends in errors.values() for end in ends)
     a = json.loads(bent.field.read_text())["features"][0]["geometry"]["coordinates"]
@@ -133,7 +133,7 @@ def test_fuse_command_beats_gnss_inside_the_rows(bent_run, trained, tmp_path):
             "--field",
             str(sim.field),
             "--row",
-            "r04",
+            "r03",
             "--out",
             str(out),
             "--smooth",
@@ -168,3 +168,17 @@ def test_fuse_refuses_an_undriven_row_and_a_bad_truth(bent_run, trained, tmp_pat
     result = runner.invoke(app, [*base, "--truth", str(bad), "--out", str(tmp_path / "b")])
     assert result.exit_code != 0 and "truth without track_row" in result.output
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+
+def test_fuse_without_a_truth_reports_what_it_can(bent_run, trained, tmp_path, monkeypatch):
+    from agrilog.navigation.replay import replay
+
+    sim, run_dir = bent_run
+    _, model = trained
+    monkeypatch.setattr("agrilog.navigation.replay.find_truth", lambda run: None)
+    result = replay(run_dir, model.out_dir, sim.field, [], tmp_path / "f", smooth_tau=1.0)
+    assert "truth" not in result.report["inputs"] and len(result.passes) == 3
+    for p in result.report["passes"]:
+        assert p["errors"] == {} and p["fused_error_step_m"] is None
+        # Without a truth the map's error still shows: the LiDAR sees the row off the mapped line.
+        assert p["lidar_minus_gnss_m"] is not None and p["handover_step_m"] is not None

@@ -5,10 +5,11 @@ deviation from the row's georeferenced line, delta from the model, and their fus
 equation (3). Where the run has a ground truth (simulated runs: `truth.parquet` beside the log,
 or `--truth`), each signal's error against it.
 
-Scopes of the numbers, per pass: *row* is the row and `shift` metres beyond each end point
-(zones in-row core and transition), where a row follower steers by the row; *in_row* is the core
-alone. RMS values of the three signals are over the same frames: those with a truth and a
-LiDAR track; `all` compares fused and GNSS over every frame with a truth, where fused falls
+Scopes of the numbers, per pass: *pass* is all of it, *row* the row and `shift` metres beyond
+each end point (zones in-row core and transition), *in_row* the core alone; in each, only frames
+where the robot heads within 45 degrees of the row count (a deviation from a row steers a robot
+that runs along it, not one in the middle of its U-turn). RMS values of the three signals are
+over the same frames: those with a truth and a LiDAR track; `all` compares fused and GNSS over every frame with a truth, where fused falls
 back to GNSS on frames the LiDAR lost. The handover step is the largest jump the blend itself
 adds between consecutive frames in the transition zones: the change of delta times the gap
 between the inputs, |delta[i+1] - delta[i]| * |lidar[i] - gnss[i]| (the rest of the fused
@@ -19,7 +20,7 @@ largest change of the fused error between consecutive frames there is reported b
 from __future__ import annotations
 
 from collections.abc import Callable, Sequence
-from concurrent.futures import ThreadPoolExecutor
+from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
 from typing import Any
@@ -43,6 +44,7 @@ ProgressFn = Callable[[int, int], None]
 SIGNALS = ("lidar", "gnss", "fused")
 TRUTH_COLUMNS = ("stamp_ns", "track_row", "lateral_m", "heading_dev_rad")
 ALONG_ROW_DEG = 45.0  # errors count where the robot heads within this of the row
+TRACK_BATCH = 256
 
 
 @dataclass(frozen=True)
@@ -127,16 +129,23 @@ def track_run(
     tx, ty = run.manifest["mounts"]["lidar"]["translation"][:2]
     base = (-float(tx), -float(ty))
     out: dict[int, RowTrack] = {}
-    with ThreadPoolExecutor(max_workers=2) as pool:
-        jobs = {
-            frame: pool.submit(track_rows, points, spacing_of[frame], base, params)
-            for frame, points in run.iter_clouds()
-            if frame in spacing_of
-        }
-        for done, (frame, job) in enumerate(jobs.items(), 1):
+    pending: dict[int, Future] = {}
+
+    def collect() -> None:
+        for frame, job in pending.items():
             out[frame] = job.result()
-            if progress is not None:
-                progress(done, len(jobs))
+        pending.clear()
+        if progress is not None:
+            progress(len(out), len(spacing_of))
+
+    # Batches bound the clouds held in memory; the numba kernel releases the GIL.
+    with ThreadPoolExecutor(max_workers=2) as pool:
+        for frame, points in run.iter_clouds():
+            if frame in spacing_of:
+                pending[frame] = pool.submit(track_rows, points, spacing_of[frame], base, params)
+                if len(pending) >= TRACK_BATCH:
+                    collect()
+        collect()
     return out
 
 
@@ -170,10 +179,10 @@ def _pass_numbers(row_id: str, index: int, f: pd.DataFrame, has_truth: bool) -> 
     gap = np.nan_to_num((f["lidar_bridged_lateral_m"] - f["gnss_lateral_m"]).to_numpy())
     steps = np.abs(np.diff(f["delta_used"].to_numpy())) * np.abs(gap[:-1])
     at_ends = (zone[1:] == TRANSITION) | (zone[:-1] == TRANSITION)
-    error_steps = np.abs(np.diff((f["fused_lateral_m"] - f["truth_lateral_m"]).to_numpy()))
-    error_steps = error_steps[at_ends & np.isfinite(error_steps)] if has_truth else np.zeros(0)
-    errors = {}
+    error_steps, errors = np.zeros(0), {}
     if has_truth:
+        change = np.abs(np.diff((f["fused_lateral_m"] - f["truth_lateral_m"]).to_numpy()))
+        error_steps = change[at_ends & np.isfinite(change)]
         errors = {
             "pass": _scope_errors(f, np.ones(len(f), bool)),
             "row": _scope_errors(f, row_scope),
