@@ -120,6 +120,14 @@ def _guarded(fn: Callable[[Any], Any], item: Any) -> tuple[Any, str | None]:
         return None, f"unexpected {type(err).__name__}: {err}"
 
 
+def _collected(future: Any) -> tuple[Any, str | None]:
+    """A finished job's result; a worker that died (killed, out of memory) is that job's error."""
+    try:
+        return future.result()
+    except Exception as err:
+        return None, f"its worker died ({type(err).__name__}: {err})"
+
+
 def run_tasks(
     fn: Callable[[Any], Any],
     items: Sequence[Any],
@@ -150,7 +158,7 @@ def run_tasks(
         with ProcessPoolExecutor(min(workers, len(items)), mp_context=context) as pool:
             futures = {pool.submit(_guarded, fn, item): k for k, item in enumerate(items)}
             for future in as_completed(futures):
-                done(futures[future], future.result())
+                done(futures[future], _collected(future))
     return [Outcome(name, *results[k]) for k, name in enumerate(names)]
 
 
@@ -175,7 +183,7 @@ def _on_dask(
         futures = [client.submit(_guarded, fn, item, pure=False) for item in items]
         position = {f.key: k for k, f in enumerate(futures)}
         for future in dask_completed(futures):
-            done(position[future.key], future.result())
+            done(position[future.key], _collected(future))
     finally:
         client.close()
 

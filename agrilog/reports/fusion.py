@@ -3,14 +3,14 @@
 from __future__ import annotations
 
 import html
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
 import numpy as np
 from matplotlib.figure import Figure
 
-from agrilog.reports.review import embed_image, fmt_cell, zone_spans
+from agrilog.reports.html import fmt_cell, write_page
+from agrilog.reports.review import zone_spans
 
 if TYPE_CHECKING:
     from agrilog.navigation.replay import FusionPass
@@ -93,23 +93,7 @@ def write_fusion_html(path: Path, report: dict[str, Any], images: dict[str, Path
             _cm(p["handover_step_m"]),
         ]
         rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
-    provenance = "".join(
-        f"<tr><th>{html.escape(k)}</th><td>{html.escape(v['path'])}</td><td><code>{v['sha256']}</code></td></tr>"
-        for k, v in report["inputs"].items()
-    )
-    warnings = "".join(f"<li>{html.escape(w)}</li>" for w in report["warnings"])
-    figures = "".join(
-        f"<figure><img src='{embed_image(p)}' alt='{html.escape(name)}'><figcaption>{html.escape(name)}</figcaption></figure>"
-        for name, p in images.items()
-    )
-    document = f"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>agrilog fusion: {html.escape(report["run"])}</title>
-<style>
-body {{ font-family: system-ui, sans-serif; margin: 2rem auto; max-width: 1150px; color: #222; }}
-table {{ border-collapse: collapse; margin: 1rem 0; }} td, th {{ border: 1px solid #ccc; padding: .3rem .6rem; text-align: right; }}
-th {{ background: #f0f0f0; }} img {{ max-width: 100%; }} code {{ font-size: .8em; }}
-</style></head><body>
-<h1>Hybrid row following, replayed</h1>
+    body = f"""<h1>Hybrid row following, replayed</h1>
 <p>Run <b>{html.escape(report["run"])}</b>. Lateral deviation from the row as the LiDAR tracker, the
 GNSS pose against the mapped row line, and their fusion d = delta &middot; LiDAR + (1 &minus; delta) &middot; GNSS
 (delta {html.escape(report["delta"])}). Errors against the truth in cm (RMS over the frames the LiDAR tracked;
@@ -117,12 +101,7 @@ GNSS pose against the mapped row line, and their fusion d = delta &middot; LiDAR
 <table id="fusion"><tr><th rowspan="2">row</th><th rowspan="2">pass</th><th rowspan="2">LiDAR tracked</th>
 <th colspan="3">row and ends: LiDAR / GNSS / fused</th><th colspan="3">in-row core: LiDAR / GNSS / fused</th>
 <th colspan="2">in-row, all frames: GNSS / fused</th><th rowspan="2">LiDAR &minus; map (cm)</th><th rowspan="2">largest handover step (cm)</th></tr>
-<tr><th>L</th><th>G</th><th>F</th><th>L</th><th>G</th><th>F</th><th>G</th><th>F</th></tr>{"".join(rows)}</table>
-{figures}
-<h2>Provenance</h2><table id="provenance">{provenance}</table>
-<p>agrilog {html.escape(report["agrilog_version"])}, {html.escape(report["created"])}</p>
-{f"<h2>Warnings</h2><ul>{warnings}</ul>" if warnings else ""}
-<script type="application/json" id="report-data">{html.escape(json.dumps(report))}</script>
-</body></html>
-"""
-    path.write_text(document, encoding="utf-8")
+<tr><th>L</th><th>G</th><th>F</th><th>L</th><th>G</th><th>F</th><th>G</th><th>F</th></tr>{"".join(rows)}</table>"""
+    write_page(
+        path, title=f"agrilog fusion: {report['run']}", body=body, report=report, images=images
+    )

@@ -2,9 +2,7 @@
 
 from __future__ import annotations
 
-import base64
 import html
-import json
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
 
@@ -15,6 +13,7 @@ from matplotlib.figure import Figure
 
 from agrilog.evaluation.passes import CORE, TRANSITION, UTURN
 from agrilog.geo.field import Field
+from agrilog.reports.html import fmt_cell, write_page
 
 if TYPE_CHECKING:
     from agrilog.evaluation.evaluate import PassReport
@@ -114,20 +113,6 @@ def write_map(path: Path, passes: list[PassReport], field: Field, epsg: int) -> 
     fig.savefig(path, dpi=100)
 
 
-def embed_image(path: Path) -> str:
-    """A PNG as a data URI, so the HTML needs no files beside it."""
-    return "data:image/png;base64," + base64.b64encode(path.read_bytes()).decode()
-
-
-def fmt_cell(value: Any, unit: str = "") -> str:
-    """A report value for a table cell: a dash for none, % or a signed number with its unit."""
-    if value is None:
-        return "–"
-    if isinstance(value, float):
-        return f"{value:.1%}" if unit == "%" else f"{value:+.2f}{unit}" if unit else f"{value:.3f}"
-    return html.escape(str(value))
-
-
 def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> None:
     """One file, images embedded: opens on a laptop without a server."""
     rows = []
@@ -159,35 +144,13 @@ def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> N
                 f"<td>{fmt_cell(s['fall_lead_s'], ' s')}</td><td>{fmt_cell(s['in_row_confident'], '%')}</td>"
                 f"<td>{fmt_cell(s['uturn_unconfident'], '%')}</td><td>{s['extra_crossings']}</td><td></td></tr>"
             )
-    provenance = "".join(
-        f"<tr><th>{html.escape(k)}</th><td>{html.escape(v['path'])}</td><td><code>{v['sha256']}</code></td></tr>"
-        for k, v in report["inputs"].items()
-    )
-    warnings = "".join(f"<li>{html.escape(w)}</li>" for w in report["warnings"])
-    figures = "".join(
-        f"<figure><img src='{embed_image(p)}' alt='{html.escape(name)}'><figcaption>{html.escape(name)}</figcaption></figure>"
-        for name, p in images.items()
-    )
-    document = f"""<!doctype html>
-<html lang="en"><head><meta charset="utf-8"><title>agrilog review: {html.escape(report["run"])}</title>
-<style>
-body {{ font-family: system-ui, sans-serif; margin: 2rem auto; max-width: 1150px; color: #222; }}
-table {{ border-collapse: collapse; margin: 1rem 0; }} td, th {{ border: 1px solid #ccc; padding: .3rem .6rem; text-align: right; }}
-th {{ background: #f0f0f0; }} tr.smooth td {{ color: #6a3d9a; }} img {{ max-width: 100%; }}
-code {{ font-size: .8em; }} figure {{ margin: 1rem 0; }}
-</style></head><body>
-<h1>Confidence in the LiDAR row tracking</h1>
+    body = f"""<h1>Confidence in the LiDAR row tracking</h1>
 <p>Run <b>{html.escape(report["run"])}</b>, model <b>{html.escape(report["model"]["method"])}</b>
 (validation ROC-AUC {fmt_cell(report["model"]["validation_auc"])}), in-row flag from {html.escape(report["flag_source"])}.
 delta &ge; 0.5 means the LiDAR tracking can be trusted.</p>
 <table id="metrics"><tr><th>row</th><th>pass</th><th>delta rose before flag</th><th>(distance)</th>
 <th>delta fell before flag</th><th>in-row time confident</th><th>U-turn time not confident</th>
-<th>extra crossings</th><th>ROC-AUC</th></tr>{"".join(rows)}</table>
-{figures}
-<h2>Provenance</h2><table id="provenance">{provenance}</table>
-<p>agrilog {html.escape(report["agrilog_version"])}, {html.escape(report["created"])}</p>
-{f"<h2>Warnings</h2><ul>{warnings}</ul>" if warnings else ""}
-<script type="application/json" id="report-data">{html.escape(json.dumps(report))}</script>
-</body></html>
-"""
-    path.write_text(document, encoding="utf-8")
+<th>extra crossings</th><th>ROC-AUC</th></tr>{"".join(rows)}</table>"""
+    write_page(
+        path, title=f"agrilog review: {report['run']}", body=body, report=report, images=images
+    )
