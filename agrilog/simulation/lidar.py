@@ -145,14 +145,14 @@ def cast(
     offer(t - path + depth, down & (depth < path), KIND_GRASS)
 
     # Vine rows: canopy slabs, then trunks and posts at the row planes. A bent row is cast as
-    # straight with its offset where the ray meets it, refined twice (the bend is gentle).
+    # straight, shifted by its offset where the ray meets it (a few fixed-point steps: the bend
+    # is gentle).
     bent = not vineyard.bend.straight
     reach = abs(vineyard.bend.a1) + abs(vineyard.bend.a2)
     for row in vineyard.vine_rows:
         z0, z1 = _interval(oz, d[:, 2], row.canopy_low, row.canopy_high)
         half = row.thickness / 2
-        # Bent rows: find the rays that may meet the slab within its largest excursion, then
-        # refine those twice with the row's offset where they cross it.
+        # Bent rows: the rays that may meet the slab within its largest excursion, refined.
         v0, v1 = _interval(ov, d[:, 1], row.v - half - reach, row.v + half + reach)
         t_in, t_out = np.maximum(np.maximum(v0, z0), 0.0), np.minimum(v1, z1)
         if bent:
