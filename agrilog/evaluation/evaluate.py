@@ -71,6 +71,22 @@ def chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
     return list(dict.fromkeys(chosen))
 
 
+def check_smooth_tau(smooth_tau: float | None) -> None:
+    """Refuse a smoothing time constant that is not positive."""
+    if smooth_tau is not None and smooth_tau <= 0:
+        raise ConfigError(f"--smooth {smooth_tau}: the time constant must be positive (seconds)")
+
+
+def review_inputs(run: Run, model_path: Path, field: Field) -> dict[str, dict[str, str]]:
+    """The run, model and field a report was made from, with their sha256."""
+    model_path = Path(model_path)
+    return {
+        "run": {"path": str(run.path), "sha256": sha256_of(run.path / RUN_MANIFEST)},
+        "model": {"path": str(model_path), "sha256": sha256_of(model_path / MODEL_MANIFEST)},
+        "field": {"path": str(field.path), "sha256": sha256_of(field.path)},
+    }
+
+
 def driven_passes(
     scored: pd.DataFrame, field: Field, row: Row, *, shift: float, where: Path
 ) -> list[RowPass]:
@@ -108,8 +124,7 @@ def evaluate(
     progress: ProgressFn | None = None,
 ) -> EvaluateResult:
     """Evaluate delta against the in-row flag over each pass of the chosen rows."""
-    if smooth_tau is not None and smooth_tau <= 0:
-        raise ConfigError(f"--smooth {smooth_tau}: the time constant must be positive (seconds)")
+    check_smooth_tau(smooth_tau)
     if not rows:
         raise ConfigError("name at least one --row (or --row all-test)")
     run = load_run(run_path)
@@ -195,11 +210,7 @@ def _report(
             "validation_auc": model.rule.validation_auc,
             "rule": model.rule.as_dict(),
         },
-        "inputs": {
-            "run": {"path": str(run.path), "sha256": sha256_of(run.path / RUN_MANIFEST)},
-            "model": {"path": str(model.path), "sha256": sha256_of(model.path / MODEL_MANIFEST)},
-            "field": {"path": str(field.path), "sha256": sha256_of(field.path)},
-        },
+        "inputs": review_inputs(run, model.path, field),
         "passes": passes,
         "warnings": list(field.warnings),
         "files": ["report.html", "timeline.png", "map.png", "passes.parquet"],

@@ -199,15 +199,10 @@ def _load_labelled(
         raise ConfigError(
             f"{len(field_paths)} --field files for {len(run_paths)} runs: give one for all, or one per run"
         )
-    pairs = list(
-        zip(
-            run_paths,
-            field_paths * len(run_paths) if len(field_paths) == 1 else field_paths,
-            strict=True,
-        )
-    )
+    if len(field_paths) == 1:
+        field_paths = field_paths * len(run_paths)
     loaded, failures = [], []
-    for run_path, field_path in pairs:
+    for run_path, field_path in zip(run_paths, field_paths, strict=True):
         try:
             loaded.append((load_run(Path(run_path)), Path(field_path)))
         except AgrilogError as err:

@@ -29,16 +29,21 @@ import numpy as np
 import pandas as pd
 
 from agrilog.errors import ConfigError, GeometryError, SchemaValidationError
-from agrilog.evaluation.evaluate import chosen_rows, driven_passes
+from agrilog.evaluation.evaluate import (
+    check_smooth_tau,
+    chosen_rows,
+    driven_passes,
+    review_inputs,
+)
 from agrilog.evaluation.passes import CORE, TRANSITION, UTURN, causal_smooth, row_passes
 from agrilog.geo.field import Field, load_field
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
 from agrilog.model.score import score_run
-from agrilog.model.store import MODEL_MANIFEST, load_model
+from agrilog.model.store import load_model
 from agrilog.navigation.fusion import bridge_gaps, fuse, fuse_angle
 from agrilog.navigation.gnss import gnss_deviation, wrap_angle
 from agrilog.navigation.tracking import RowTrack, TrackerParams, track_rows
-from agrilog.runs.run import RUN_MANIFEST, Run, load_run
+from agrilog.runs.run import Run, load_run
 
 ProgressFn = Callable[[int, int], None]
 SIGNALS = ("lidar", "gnss", "fused")
@@ -220,8 +225,7 @@ def replay(
     No rows: every row of the field that the run drives. `smooth_tau` fuses with a causally
     smoothed delta instead of the raw one; LiDAR gaps up to `hold_s` are bridged (`fusion`).
     """
-    if smooth_tau is not None and smooth_tau <= 0:
-        raise ConfigError(f"--smooth {smooth_tau}: the time constant must be positive (seconds)")
+    check_smooth_tau(smooth_tau)
     if hold_s < 0:
         raise ConfigError(f"--hold {hold_s}: expected 0 (no bridging) or more seconds")
     tracker = tracker or TrackerParams()
@@ -342,11 +346,7 @@ def _report(
     tracker: TrackerParams,
     notes: list[str],
 ) -> dict[str, Any]:
-    inputs = {
-        "run": {"path": str(run.path), "sha256": sha256_of(run.path / RUN_MANIFEST)},
-        "model": {"path": str(model_path), "sha256": sha256_of(Path(model_path) / MODEL_MANIFEST)},
-        "field": {"path": str(field.path), "sha256": sha256_of(field.path)},
-    }
+    inputs = review_inputs(run, model_path, field)
     if truth_path is not None:
         inputs["truth"] = {"path": str(truth_path), "sha256": sha256_of(truth_path)}
     tracker_config = asdict(tracker)
