@@ -15,6 +15,18 @@ from agrilog.fleet import Outcome, failures_line
 console = Console()
 err_console = Console(stderr=True)
 
+EXIT_FAILED = 1
+"""Exit code of a refusal or a failed input (the error line names it)."""
+EXIT_EMPTY = 3
+"""Exit code of a command that ran to its end but produced nothing usable (no cloud kept, no
+sample written, no frame scored): its output is written, whole, so the reasons can be read."""
+
+
+def exit_empty(what: str) -> None:
+    """Say on stderr that the command produced nothing usable, and exit with EXIT_EMPTY."""
+    err_console.print(f"[bold yellow]empty:[/] {what}", highlight=False, soft_wrap=True)
+    raise typer.Exit(code=EXIT_EMPTY)
+
 
 @contextlib.contextmanager
 def reported_errors() -> Iterator[None]:
@@ -23,7 +35,7 @@ def reported_errors() -> Iterator[None]:
         yield
     except AgrilogError as err:
         err_console.print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
-        raise typer.Exit(code=1) from None
+        raise typer.Exit(code=EXIT_FAILED) from None
     except KeyboardInterrupt:
         err_console.print("[bold red]interrupted:[/] nothing was written", highlight=False)
         raise typer.Exit(code=130) from None
@@ -64,4 +76,4 @@ def exit_on_failures(outcomes: Sequence[Outcome]) -> None:
                 f"[bold red]failed:[/] {o.name}: {o.error}", highlight=False, soft_wrap=True
             )
     err_console.print(f"[bold red]error:[/] {line.split(':')[0]}", highlight=False)
-    raise typer.Exit(code=1)
+    raise typer.Exit(code=EXIT_FAILED)
