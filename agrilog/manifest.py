@@ -14,7 +14,9 @@ import json
 import os
 import shutil
 import tempfile
-from collections.abc import Iterator
+import threading
+from collections.abc import Callable, Iterator, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from datetime import datetime, timezone
 from functools import cache
 from importlib.resources import files
@@ -29,8 +31,11 @@ from agrilog.errors import AgrilogError, OutputExistsError, SchemaValidationErro
 SCHEMA_VERSION = 1
 
 
-def sha256_of(path: Path) -> str:
-    """Return the sha256 of a file, or of a directory's files in name order (rosbag2 dirs)."""
+def sha256_of(path: Path, stop: threading.Event | None = None) -> str:
+    """Return the sha256 of a file, or of a directory's files in name order (rosbag2 dirs).
+
+    Once `stop` is set, hashing gives up and returns "" (its caller no longer wants it).
+    """
     digest = hashlib.sha256()
     paths = sorted(p for p in path.rglob("*") if p.is_file()) if path.is_dir() else [path]
     for file in paths:
@@ -38,8 +43,27 @@ def sha256_of(path: Path) -> str:
             digest.update(file.relative_to(path).as_posix().encode())
         with file.open("rb") as stream:
             for block in iter(lambda s=stream: s.read(1 << 20), b""):
+                if stop is not None and stop.is_set():
+                    return ""
                 digest.update(block)
     return digest.hexdigest()
+
+
+@contextlib.contextmanager
+def sha256_in_background(paths: Sequence[Path]) -> Iterator[Callable[[Path], str]]:
+    """Hash input files on a thread while the caller reads them (hashlib releases the GIL).
+
+    Yields `digest(path)`, which waits for that file's hash; leaving the block early stops the
+    hashing instead of finishing a gigabyte nobody will record.
+    """
+    stop = threading.Event()
+    pool = ThreadPoolExecutor(max_workers=1, thread_name_prefix="sha256")
+    futures = {Path(p): pool.submit(sha256_of, Path(p), stop) for p in paths}
+    try:
+        yield lambda path: futures[Path(path)].result()
+    finally:
+        stop.set()
+        pool.shutdown(wait=True)
 
 
 def fresh_output_dir(target: Path, *, force: bool = False) -> Path:

@@ -4,6 +4,10 @@ Any point_step, field offsets and datatypes, either endianness, organized or not
 velodyne, packed layouts): the message's `fields` become a structured dtype that views the data
 buffer without a per-point Python loop. No-return points (NaN, or all-zero coordinates as older
 drivers emit) are dropped.
+
+Where the coordinates and intensity are native-endian scalars (every common driver), one
+compiled pass over those field views selects and packs the points; otherwise numpy does it with
+whole-array operations. Both give the same array, bit for bit.
 """
 
 from __future__ import annotations
@@ -11,6 +15,7 @@ from __future__ import annotations
 from functools import lru_cache
 from typing import Any
 
+import numba
 import numpy as np
 
 from agrilog.errors import MessageDecodeError
@@ -45,11 +50,12 @@ def _dtype(
     )
 
 
-def cloud_points(msg: Any) -> tuple[np.ndarray, int]:
+def cloud_points(msg: Any, *, compiled: bool = True) -> tuple[np.ndarray, int]:
     """Return the valid points of a PointCloud2 as an (N, 4) float32 array x, y, z, intensity.
 
     Also returns the number of points the message carried, so that the caller can report how many
-    were no-returns. Intensity is 0 where the cloud has no intensity field.
+    were no-returns. Intensity is 0 where the cloud has no intensity field. `compiled=False`
+    forces the numpy path (the reference the compiled pass is tested against).
 
     Raises:
         MessageDecodeError: the sizes or fields do not match the data.
@@ -92,6 +98,26 @@ def cloud_points(msg: Any) -> tuple[np.ndarray, int]:
     view = np.ndarray(
         (height, width), dtype=dtype, buffer=buffer, strides=(row_step, step)
     ).reshape(-1)
+    if compiled and _compilable(dtype):
+        x, y, z = view["x"], view["y"], view["z"]
+        has_intensity = "intensity" in dtype.names
+        return _pack_valid(
+            x, y, z, view["intensity"] if has_intensity else x, has_intensity
+        ), view.size
+    return _valid_points_numpy(view), view.size
+
+
+def _compilable(dtype: np.dtype) -> bool:
+    """Whether the compiled pass can read the fields: native byte order, one value per point."""
+    for name in ("x", "y", "z", "intensity"):
+        if name in dtype.names:
+            base = dtype.fields[name][0]
+            if base.shape or not base.isnative:
+                return False
+    return True
+
+
+def _valid_points_numpy(view: np.ndarray) -> np.ndarray:
     x, y, z = view["x"], view["y"], view["z"]
     # NaN anywhere fails x + y + z; all-zero points are the no-returns of older drivers.
     total = x + y + z
@@ -100,5 +126,24 @@ def cloud_points(msg: Any) -> tuple[np.ndarray, int]:
     out[:, 0] = x[valid]
     out[:, 1] = y[valid]
     out[:, 2] = z[valid]
-    out[:, 3] = view["intensity"][valid] if "intensity" in dtype.names else 0.0
-    return out, view.size
+    out[:, 3] = view["intensity"][valid] if "intensity" in view.dtype.names else 0.0
+    return out
+
+
+@numba.njit(cache=True, nogil=True)
+def _pack_valid(x, y, z, intensity, has_intensity):
+    """`_valid_points_numpy` in one pass over the strided field views, without temporaries."""
+    out = np.empty((x.size, 4), np.float32)
+    j = 0
+    for i in range(x.size):
+        xi, yi, zi = x[i], y[i], z[i]
+        # The sum in the fields' own precision, as numpy computes it: NaN or overflow fails.
+        if np.isfinite(xi + yi + zi) and (xi != 0 or yi != 0 or zi != 0):
+            out[j, 0] = xi
+            out[j, 1] = yi
+            out[j, 2] = zi
+            out[j, 3] = 0.0
+            if has_intensity:
+                out[j, 3] = intensity[i]
+            j += 1
+    return out[:j].copy()

@@ -144,6 +144,9 @@ class _Types:
         self.store.register(missing)
 
     def deserialize(self, raw: bytes | memoryview, msgtype: str) -> Any:
+        # A memoryview: rosbags slices off the CDR header, and slicing bytes would copy a
+        # PointCloud2's whole data buffer; its arrays then view the raw message instead.
+        raw = memoryview(raw)
         if self.ros_version == 1:
             return self.store.deserialize_ros1(raw, msgtype)
         return self.store.deserialize_cdr(raw, msgtype)

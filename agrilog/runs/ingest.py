@@ -25,7 +25,12 @@ from agrilog.geo.projection import Projection
 from agrilog.logs.pointcloud import cloud_points
 from agrilog.logs.sources import LogSet, open_logs
 from agrilog.logs.topics import TopicSelection, require_topics, select_topics
-from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
+from agrilog.manifest import (
+    atomic_output_dir,
+    manifest_header,
+    sha256_in_background,
+    write_manifest,
+)
 from agrilog.runs.poses import (
     REASON_EMPTY_ROI,
     REASON_NO_POSE,
@@ -40,6 +45,7 @@ from agrilog.runs.poses import (
     fix_row,
     yaw_of_quaternion,
 )
+from agrilog.runs.roi import roi_points
 from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST, CloudWriter
 from agrilog.runs.transforms import RigidTransform, TransformTree
 
@@ -168,16 +174,7 @@ class _Pending:
 
 def _crop(points: np.ndarray, mount: RigidTransform, config: IngestConfig) -> np.ndarray:
     """Rotate into base_link axes (origin kept at the sensor) and keep the region of interest."""
-    xyz = points[:, :3] @ mount.rotation.T.astype(np.float32)
-    r = config.roi_range_m
-    z0, z1 = config.roi_z_m
-    keep = (
-        (np.abs(xyz[:, 0]) <= r) & (np.abs(xyz[:, 1]) <= r) & (xyz[:, 2] >= z0) & (xyz[:, 2] <= z1)
-    )
-    out = np.empty((int(keep.sum()), 4), np.float32)
-    out[:, :3] = xyz[keep]
-    out[:, 3] = points[keep, 3]
-    return out
+    return roi_points(points, mount.rotation, config.roi_range_m, config.roi_z_m)
 
 
 class _Ingestor:
@@ -491,6 +488,7 @@ def ingest(
     paths = [Path(p) for p in paths]
     with (
         open_logs(paths, salvage=config.salvage) as logs,
+        sha256_in_background([s.path for s in logs.sources]) as digest,
         atomic_output_dir(out_dir, force=force) as staging,
     ):
         topics = logs.topics()
@@ -534,7 +532,7 @@ def ingest(
                 {
                     "path": str(s.path),
                     "format": s.format,
-                    "sha256": sha256_of(s.path),
+                    "sha256": digest(s.path),
                     "salvaged": s.salvaged,
                 }
                 for s in logs.sources

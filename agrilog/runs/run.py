@@ -40,8 +40,9 @@ CLOUD_SCHEMA = pa.schema(
 class CloudWriter:
     """Streams frames' points into clouds.parquet, a row group per batch of frames.
 
-    Row groups are encoded and written on a background thread (pyarrow releases the GIL), so
-    the next frames decode meanwhile; at most one group waits, which bounds memory.
+    Row groups are packed, encoded and written on a background thread (numpy copies and pyarrow
+    release the GIL), so the next frames decode meanwhile; at most one group is in flight and
+    one filling, which bounds memory.
     """
 
     def __init__(self, path: Path, frames_per_group: int = 64) -> None:
@@ -71,21 +72,21 @@ class CloudWriter:
         """Write the queued frames as one row group."""
         if not self._pending:
             return
-        frames = np.concatenate([np.full(len(p), f, np.uint32) for f, p in self._pending])
-        pts = np.concatenate([p for _, p in self._pending])
-        self._pending = []
-        table = pa.table(
-            [
-                pa.array(frames),
-                pa.array(pts[:, 0]),
-                pa.array(pts[:, 1]),
-                pa.array(pts[:, 2]),
-                pa.array(pts[:, 3]),
-            ],
-            schema=CLOUD_SCHEMA,
-        )
+        group, self._pending = self._pending, []
         self._wait()
-        self._inflight = self._thread.submit(self._writer.write_table, table)
+        self._inflight = self._thread.submit(self._write_group, group)
+
+    def _write_group(self, group: list[tuple[int, np.ndarray]]) -> None:
+        """On the writer thread: pack the frames column by column (one copy) and write them."""
+        counts = [len(p) for _, p in group]
+        frames = np.repeat(np.array([f for f, _ in group], np.uint32), counts)
+        columns = np.empty((4, len(frames)), np.float32)
+        at = 0
+        for (_, points), n in zip(group, counts, strict=True):
+            columns[:, at : at + n] = points.T
+            at += n
+        table = pa.table([pa.array(frames), *map(pa.array, columns)], schema=CLOUD_SCHEMA)
+        self._writer.write_table(table)
 
     def _wait(self) -> None:
         if self._inflight is not None:
