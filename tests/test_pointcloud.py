@@ -107,3 +107,69 @@ def test_missing_xyz_and_bad_offsets():
     pts = np.zeros(2, dtype)
     with pytest.raises(MessageDecodeError, match="does not fit point_step 12"):
         cloud_points(make_cloud(pts, [("x", 0, 7), ("y", 4, 7), ("z", 10, 7)], 1, 2))
+
+
+def _layout(fields, step, order="<"):
+    """A structured dtype and PointField list for (name, offset, numpy kind) triples."""
+    codes = {"f4": 7, "f8": 8, "u1": 2, "u2": 4, "u4": 6, "i2": 3}
+    dtype = np.dtype(
+        {
+            "names": [f[0] for f in fields],
+            "formats": [order + f[2] for f in fields],
+            "offsets": [f[1] for f in fields],
+            "itemsize": step,
+        }
+    )
+    return dtype, [(n, o, codes[k]) for n, o, k in fields]
+
+
+LAYOUTS = {
+    # ouster-ros original layout, point_step 48.
+    "ouster": ([("x", 0, "f4"), ("y", 4, "f4"), ("z", 8, "f4"), ("intensity", 16, "f4"),
+                ("t", 20, "u4"), ("reflectivity", 24, "u2"), ("ring", 26, "u2"),
+                ("ambient", 28, "u2"), ("range", 32, "u4")], 48),
+    # velodyne XYZIRT, packed (point_step 22: unaligned floats after the first point).
+    "velodyne": ([("x", 0, "f4"), ("y", 4, "f4"), ("z", 8, "f4"), ("intensity", 12, "f4"),
+                  ("ring", 16, "u2"), ("time", 18, "f4")], 22),
+    "xyzi": ([("x", 0, "f4"), ("y", 4, "f4"), ("z", 8, "f4"), ("intensity", 12, "f4")], 16),
+    "xyz-f8-u1-intensity": ([("x", 0, "f8"), ("y", 8, "f8"), ("z", 16, "f8"),
+                             ("intensity", 24, "u1")], 25),
+    "xyz-no-intensity": ([("x", 0, "f4"), ("y", 4, "f4"), ("z", 8, "f4")], 12),
+    "u2-intensity": ([("x", 0, "f4"), ("y", 4, "f4"), ("z", 8, "f4"), ("intensity", 12, "u2")], 14),
+}  # fmt: skip
+
+
+def _random_points(dtype: np.dtype, n: int, seed: int) -> np.ndarray:
+    rng = np.random.default_rng(seed)
+    pts = np.zeros(n, dtype)
+    for name in dtype.names:
+        kind = dtype.fields[name][0]
+        if kind.kind == "f":
+            pts[name] = rng.normal(0, 40, n)
+        else:
+            pts[name] = rng.integers(0, np.iinfo(kind).max, n, endpoint=True)
+    # No-returns and edge values: NaN, inf, all zeros, float32 sums that overflow, negative zero.
+    specials = [np.nan, np.inf, -np.inf, 0.0, -0.0, 3e38, np.float32(1.1754944e-38)]
+    for axis in ("x", "y", "z"):
+        at = rng.choice(n, n // 10, replace=False)
+        pts[axis][at] = rng.choice(specials, at.size)
+    pts[["x", "y", "z"]][rng.choice(n, n // 10, replace=False)] = (0, 0, 0)
+    return pts
+
+
+@pytest.mark.parametrize("layout", sorted(LAYOUTS))
+@pytest.mark.parametrize("big", [False, True])
+def test_compiled_decode_equals_numpy_decode(layout, big):
+    fields, step = LAYOUTS[layout]
+    dtype, pointfields = _layout(fields, step, ">" if big else "<")
+    pts = _random_points(dtype, 16 * 64, seed=len(layout))
+    # Organized 16 x 64 with 8 bytes of row padding, so the row stride is not width * step.
+    rows = pts.reshape(16, 64)
+    data = b"".join(r.tobytes() + b"\x00" * 8 for r in rows)
+    msg = make_cloud(pts, pointfields, 16, 64, big=big, row_step=64 * step + 8, data=data)
+    fast, n_fast = cloud_points(msg)
+    slow, n_slow = cloud_points(msg, compiled=False)
+    assert n_fast == n_slow == 16 * 64
+    assert fast.dtype == slow.dtype == np.float32 and fast.shape == slow.shape
+    assert 0 < len(slow) < 16 * 64
+    assert fast.tobytes() == slow.tobytes()  # bit for bit, NaN-free by construction
