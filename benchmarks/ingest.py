@@ -1,11 +1,13 @@
 """Ingest throughput and memory, against the raw MCAP read rate of the same file.
 
-    python benchmarks/ingest.py [--out bench-out] [--minutes 10]
+    python benchmarks/ingest.py [--out bench-out] [--minutes 10] [--repeat 3]
 
 Simulates a 1-minute and an N-minute narrow-vineyard run (OS1-16, 1024 columns, ouster-ros point
-layout, zstd MCAP), then measures, each in a fresh process:
+layout, zstd MCAP; kept in --out for later runs), then measures, each in a fresh process:
 - the raw read rate: every cloud message read with the mcap reader (no decoding),
 - `agrilog ingest`: clouds per second, and peak resident memory for both runs.
+Raw read and ingest alternate `--repeat` times, so that each ratio compares neighbours in time on
+a shared machine; CPU seconds (all threads, imports included) are printed beside the wall time.
 """
 
 from __future__ import annotations
@@ -24,7 +26,10 @@ PROBE = r"""
 import json, resource, sys, time
 from pathlib import Path
 mode, log, out = sys.argv[1], Path(sys.argv[2]), Path(sys.argv[3])
-t0 = time.perf_counter()
+def cpu():
+    usage = resource.getrusage(resource.RUSAGE_SELF)
+    return usage.ru_utime + usage.ru_stime
+t0, c0 = time.perf_counter(), cpu()
 if mode == "raw":
     from mcap.reader import make_reader
     n = 0
@@ -34,8 +39,8 @@ if mode == "raw":
 else:
     from agrilog.runs.ingest import ingest
     n = ingest([log], out, force=True).counts["clouds_seen"]
-dt = time.perf_counter() - t0
-print(json.dumps({"clouds": n, "seconds": dt, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
+dt, dc = time.perf_counter() - t0, cpu() - c0
+print(json.dumps({"clouds": n, "seconds": dt, "cpu_s": dc, "peak_mb": resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024}))
 """
 
 
@@ -68,25 +73,38 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("bench-out"))
     parser.add_argument("--minutes", type=float, default=10.0)
+    parser.add_argument("--repeat", type=int, default=1)
     args = parser.parse_args()
     short, long = simulated(args.out, 1.0), simulated(args.out, args.minutes)
-    raw = run_probe("raw", long, args.out / "unused")
-    big = run_probe("ingest", long, args.out / "run-long")
+    print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")
+    ratios, rates = [], []
+    for _ in range(args.repeat):
+        raw = run_probe("raw", long, args.out / "unused")
+        big = run_probe("ingest", long, args.out / "run-long")
+        raw_rate = raw["clouds"] / raw["seconds"]
+        rate = big["clouds"] / big["seconds"]
+        ratios.append(rate / raw_rate)
+        rates.append(rate)
+        print(
+            f"raw mcap read   {raw['clouds']:6d} clouds {raw['seconds']:7.2f} s {raw_rate:8.0f} clouds/s"
+            f"  (CPU {raw['cpu_s']:.2f} s)"
+        )
+        print(
+            f"agrilog ingest  {big['clouds']:6d} clouds {big['seconds']:7.2f} s {rate:8.0f} clouds/s"
+            f"  (CPU {big['cpu_s']:.2f} s; {rate / raw_rate:.2f}x the raw read rate,"
+            f" {rate * 60 * args.minutes / big['clouds']:.0f}x real time)"
+        )
+    if args.repeat > 1:
+        print(
+            f"ingest/raw ratio over {args.repeat} pairs: {min(ratios):.2f}-{max(ratios):.2f}"
+            f" (median {sorted(ratios)[len(ratios) // 2]:.2f}); ingest {min(rates):.0f}-{max(rates):.0f} clouds/s"
+        )
     small = run_probe("ingest", short, args.out / "run-short")
-    raw_rate = raw["clouds"] / raw["seconds"]
-    rate = big["clouds"] / big["seconds"]
-    print(f"machine: {os.cpu_count()} cores")
-    print(
-        f"raw mcap read   {raw['clouds']:6d} clouds {raw['seconds']:7.2f} s {raw_rate:8.0f} clouds/s"
-    )
-    print(
-        f"agrilog ingest  {big['clouds']:6d} clouds {big['seconds']:7.2f} s {rate:8.0f} clouds/s"
-        f"  ({rate / raw_rate:.2f}x the raw read rate, {rate / 10:.0f}x real time)"
-    )
     print(
         f"peak memory     1 min {small['peak_mb']:.0f} MB, {args.minutes:g} min {big['peak_mb']:.0f} MB"
         f"  (ratio {big['peak_mb'] / small['peak_mb']:.2f})"
     )
+    print(f"load average {os.getloadavg()[0]:.1f} at the end")
 
 
 if __name__ == "__main__":

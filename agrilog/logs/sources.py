@@ -465,29 +465,43 @@ class LogSet:
         streams = [tagged(i, source) for i, source in enumerate(self.sources)]
         yield from heapq.merge(*streams, key=lambda m: m.log_time_ns)
 
-    def prefetched(self, topics: Iterable[str], depth: int = 256) -> Iterator[RawMessage]:
+    def prefetched(
+        self, topics: Iterable[str], depth: int = 256, batch: int = 32
+    ) -> Iterator[RawMessage]:
         """`messages`, read ahead on a background thread.
 
         Decompression (zstd, lz4, bz2) releases the GIL, so reading overlaps with the caller's
-        work on the messages; `depth` bounds how many wait in memory.
+        work on the messages; `depth` bounds how many wait in memory. They travel in lists of
+        `batch`, which spares a lock round trip per message.
         """
-        buffer: queue.Queue = queue.Queue(maxsize=depth)
+        buffer: queue.Queue = queue.Queue(maxsize=max(1, depth // batch))
         done = object()
         stop = threading.Event()
 
+        def offer(item: object) -> bool:
+            while not stop.is_set():
+                try:
+                    buffer.put(item, timeout=0.1)
+                    return True
+                except queue.Full:
+                    continue
+            return False
+
         def pump() -> None:
+            group: list[RawMessage] = []
             try:
                 for message in self.messages(topics):
-                    while not stop.is_set():
-                        try:
-                            buffer.put(message, timeout=0.1)
-                            break
-                        except queue.Full:
-                            continue
-                    if stop.is_set():
-                        return
+                    group.append(message)
+                    if len(group) >= batch:
+                        if not offer(group):
+                            return
+                        group = []
+                if group and not offer(group):
+                    return
                 buffer.put(done)
             except BaseException as err:
+                if group:  # what was read before the error still comes first
+                    offer(group)
                 buffer.put(err)
 
         reader = threading.Thread(target=pump, name="log-reader", daemon=True)
@@ -496,7 +510,7 @@ class LogSet:
             while (item := buffer.get()) is not done:
                 if isinstance(item, BaseException):
                     raise item
-                yield item
+                yield from item
         finally:
             stop.set()
             reader.join(timeout=5)
