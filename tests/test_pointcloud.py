@@ -157,9 +157,12 @@ def _random_points(dtype: np.dtype, n: int, seed: int) -> np.ndarray:
     return pts
 
 
+@pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
+@pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
 @pytest.mark.parametrize("layout", sorted(LAYOUTS))
 @pytest.mark.parametrize("big", [False, True])
 def test_compiled_decode_equals_numpy_decode(layout, big):
+    # The numpy path warns about the NaN and overflowing sums it is fed on purpose.
     fields, step = LAYOUTS[layout]
     dtype, pointfields = _layout(fields, step, ">" if big else "<")
     pts = _random_points(dtype, 16 * 64, seed=len(layout))
