@@ -8,7 +8,7 @@ import typer
 
 from agrilog import __version__
 
-from . import demo, evaluate, export, fuse, label, logs, model, simulate
+from . import demo, evaluate, export, fuse, label, logs, model, review, simulate
 
 app = typer.Typer(
     name="agrilog",
@@ -48,6 +48,7 @@ app.command("export-model")(model.export_command)
 app.command("evaluate")(evaluate.evaluate_command)
 app.command("fuse")(fuse.fuse_command)
 app.command("export")(export.export_command)
+app.command("review")(review.review_command)
 app.command("demo")(demo.demo_command)
 
 

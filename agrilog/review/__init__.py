@@ -1,0 +1,1 @@
+"""Review whole runs and seasons: where could the row tracking not be trusted, and why."""

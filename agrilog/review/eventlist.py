@@ -1,0 +1,182 @@
+"""The event list: each low-confidence episode in a row's core, placed, timed and explained."""
+
+from __future__ import annotations
+
+import json
+from collections.abc import Callable
+from dataclasses import asdict, dataclass, field
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from agrilog.evaluation.passes import CORE, RowPass
+from agrilog.geo.field import Row
+from agrilog.labels.zones import along_row
+from agrilog.review.causes import (
+    FixLimits,
+    Reference,
+    cloud_stats,
+    likely_causes,
+    read_clouds,
+    reference_frames,
+)
+from agrilog.review.events import CONFIDENT, low_episodes
+from agrilog.review.opening import ScoredRun
+from agrilog.review.timeline import iso_utc
+
+ProgressFn = Callable[[int, int], None]
+
+
+@dataclass(frozen=True)
+class Event:
+    """One episode of the event list (report.json's `events`)."""
+
+    number: int
+    run: str
+    row: str
+    pass_index: int  # 1, 2, ... over the same row in the same run
+    start_ns: int
+    end_ns: int
+    start_utc: str
+    end_utc: str
+    start_run_s: float  # seconds since the run's first cloud
+    end_run_s: float
+    duration_s: float
+    along_start_m: float  # distance along the row from its start point
+    along_end_m: float
+    frame: int  # the frame of the lowest delta
+    x: float
+    y: float
+    lat: float
+    lon: float
+    min_delta: float | None  # None when no frame of the episode could be scored
+    peak_score: float | None
+    causes: list[str] = field(default_factory=list)
+    evidence: dict[str, Any] = field(default_factory=dict)
+
+    def as_dict(self) -> dict[str, Any]:
+        """JSON form."""
+        return asdict(self)
+
+
+def _finite_or_none(value: float) -> float | None:
+    return float(value) if np.isfinite(value) else None
+
+
+def _end_ahead(p: RowPass, part: pd.DataFrame, row: Row) -> float | None:
+    """The sensor's distance to the row's far end (the way the robot drives) at the episode's end."""
+    inside = p.frames["along_m"].to_numpy()[p.frames["flag"].to_numpy(bool)]
+    if inside.size < 2:
+        return None
+    last = part.iloc[-1]
+    along = float(along_row(np.array([last["sensor_x"]]), np.array([last["sensor_y"]]), row)[0])
+    return row.length - along if inside[-1] >= inside[0] else along
+
+
+def find_events(
+    scored_run: ScoredRun,
+    timeline: pd.DataFrame,
+    *,
+    min_event_s: float,
+    progress: ProgressFn | None = None,
+) -> list[Event]:
+    """Every low episode in the in-row core of the first model's delta, with likely causes.
+
+    Numbers start at 1 and are renumbered by the caller when several runs share a report.
+    """
+    run = scored_run.run
+    start_ns = int(run.frames["stamp_ns"].min())
+    all_frames = run.frames.sort_values("stamp_ns")
+    stamps_all = all_frames["stamp_ns"].to_numpy(np.int64)
+    found = []
+    for p in scored_run.passes:
+        f = p.frames
+        eligible = (f["zone"] == CORE).to_numpy()
+        for e in low_episodes(
+            f["t_s"].to_numpy(), f["delta"].to_numpy(float), eligible, min_duration_s=min_event_s
+        ):
+            found.append((p, e))
+    # The reference: confident frames of the run's in-row core (one pass over the timeline).
+    confident = timeline[(timeline["zone"] == CORE) & (timeline["delta"] >= CONFIDENT)]
+    wanted = set(reference_frames(confident))
+    for p, e in found:
+        wanted.update(int(v) for v in p.frames["frame"].iloc[e.first : e.last + 1])
+    clouds = read_clouds(run, wanted) if found else {}
+    hough = scored_run.models[0].hough
+    reference = Reference.of(
+        [cloud_stats(clouds[f], hough) for f in reference_frames(confident) if f in clouds]
+    )
+    limits = FixLimits.of(run)
+    events = []
+    for k, (p, e) in enumerate(found):
+        f = p.frames
+        part = f.iloc[e.first : e.last + 1]
+        first_ns = int(part["stamp_ns"].iloc[0])
+        end_ns = (
+            int(f["stamp_ns"].iloc[e.last + 1])
+            if e.last + 1 < len(f)
+            else first_ns + round(e.duration_s * 1e9)
+        )
+        window = all_frames.iloc[
+            np.searchsorted(stamps_all, first_ns) : np.searchsorted(stamps_all, end_ns)
+        ]
+        stats = [cloud_stats(clouds[int(v)], hough) for v in part["frame"] if int(v) in clouds]
+        causes, evidence = likely_causes(
+            window,
+            stats,
+            reference,
+            limits,
+            end_ahead_m=_end_ahead(p, part, scored_run.field.row(p.row_id)),
+            reach_m=float(hough.x_range[1]),
+        )
+        delta = part["delta"].to_numpy(float)
+        lowest = int(np.nanargmin(delta)) if np.isfinite(delta).any() else 0
+        at = part.iloc[lowest]
+        lon, lat = run.projection.to_lonlat(np.array([at["x"]]), np.array([at["y"]]))
+        events.append(
+            Event(
+                number=0,
+                run=run.path.name,
+                row=p.row_id,
+                pass_index=p.index + 1,
+                start_ns=first_ns,
+                end_ns=end_ns,
+                start_utc=iso_utc(first_ns),
+                end_utc=iso_utc(end_ns),
+                start_run_s=(first_ns - start_ns) / 1e9,
+                end_run_s=(end_ns - start_ns) / 1e9,
+                duration_s=(end_ns - first_ns) / 1e9,
+                along_start_m=float(part["along_m"].iloc[0]),
+                along_end_m=float(part["along_m"].iloc[-1]),
+                frame=int(at["frame"]),
+                x=float(at["x"]),
+                y=float(at["y"]),
+                lat=float(lat[0]),
+                lon=float(lon[0]),
+                min_delta=_finite_or_none(np.nanmin(delta)) if np.isfinite(delta).any() else None,
+                peak_score=_finite_or_none(np.nanmax(part["score"].to_numpy(float)))
+                if np.isfinite(part["score"].to_numpy(float)).any()
+                else None,
+                causes=causes,
+                evidence=evidence,
+            )
+        )
+        if progress is not None:
+            progress(k + 1, len(found))
+    return events
+
+
+def events_frame(events: list[Event]) -> pd.DataFrame:
+    """The event list as a table (events.parquet / events.csv); evidence as a JSON string."""
+    columns = [f for f in Event.__dataclass_fields__ if f not in ("causes", "evidence")]
+    rows = [
+        {
+            **{c: getattr(e, c) for c in columns},
+            "causes": "; ".join(e.causes),
+            "evidence": json.dumps(e.evidence),
+        }
+        for e in events
+    ]
+    out = pd.DataFrame(rows, columns=[*columns, "causes", "evidence"])
+    return out.astype({"start_ns": "int64", "end_ns": "int64", "frame": "int64"})

@@ -1,0 +1,86 @@
+"""Low-confidence episodes: stretches of in-row time where delta stays below 0.5.
+
+A frame stands for the time until the next frame, so an episode runs from its first low frame to
+the frame after its last one (the end of the series: one median frame period). A frame whose
+delta is unknown (NaN) counts as low: a tracking that cannot be scored cannot be trusted.
+Episodes are looked for only where `eligible` holds (the in-row core); a frame outside it ends
+the episode, so a stay in one row never merges with the next.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+CONFIDENT = 0.5
+"""delta >= CONFIDENT: the LiDAR row tracking can be trusted (the paper's rule)."""
+MIN_EVENT_S = 0.5
+"""Default shortest episode reported (seconds): shorter dips are a frame or two of flicker."""
+
+
+@dataclass(frozen=True)
+class Episode:
+    """Indices into the series of the first and last low frame, and the times it spans."""
+
+    first: int
+    last: int
+    start_s: float
+    end_s: float
+
+    @property
+    def duration_s(self) -> float:
+        """How long the tracking could not be trusted."""
+        return self.end_s - self.start_s
+
+
+def _frame_period(t: np.ndarray) -> float:
+    steps = np.diff(t)
+    return float(np.median(steps)) if steps.size else 0.0
+
+
+def low_episodes(
+    t_s: np.ndarray,
+    delta: np.ndarray,
+    eligible: np.ndarray | None = None,
+    *,
+    min_duration_s: float = MIN_EVENT_S,
+) -> list[Episode]:
+    """Every run of eligible frames with delta < 0.5 (or NaN) lasting at least `min_duration_s`."""
+    t = np.asarray(t_s, float)
+    delta = np.asarray(delta, float)
+    ok = np.ones(t.size, bool) if eligible is None else np.asarray(eligible, bool)
+    low = ok & ~(delta >= CONFIDENT)  # NaN compares False: low
+    edges = np.diff(np.r_[0, low.astype(np.int8), 0])
+    firsts, lasts = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
+    period = _frame_period(t)
+    out = []
+    for first, last in zip(firsts, lasts, strict=True):
+        end = t[last + 1] if last + 1 < t.size else t[last] + period
+        episode = Episode(int(first), int(last), float(t[first]), float(end))
+        if episode.duration_s >= min_duration_s - 1e-9:
+            out.append(episode)
+    return out
+
+
+def disagreements(
+    t_s: np.ndarray,
+    delta_a: np.ndarray,
+    delta_b: np.ndarray,
+    eligible: np.ndarray | None = None,
+    *,
+    min_duration_s: float = MIN_EVENT_S,
+) -> list[tuple[Episode, str]]:
+    """Episodes where one model trusts the tracking (delta >= 0.5) and the other does not.
+
+    Each comes with the model that trusted it: "a" or "b".
+    """
+    a = np.asarray(delta_a, float) >= CONFIDENT
+    b = np.asarray(delta_b, float) >= CONFIDENT
+    ok = np.ones(a.size, bool) if eligible is None else np.asarray(eligible, bool)
+    out = []
+    for trusted, other in (("a", a & ~b), ("b", b & ~a)):
+        # An episode of "not (this disagreement)" is a low episode of a 0/1 series.
+        marker = np.where(other, 0.0, 1.0)
+        out += [(e, trusted) for e in low_episodes(t_s, marker, ok, min_duration_s=min_duration_s)]
+    return sorted(out, key=lambda item: item[0].start_s)

@@ -1,0 +1,111 @@
+"""The delta-coloured track and the events for QGIS: GeoJSON always, GeoPackage with pyogrio.
+
+GeoJSON is WGS84 longitude, latitude (RFC 7946). The track is cut into pieces of consecutive
+frames whose delta falls in the same tenth, so a GIS styles it by `delta_band` without a point
+per frame. Stamps ride along as ISO-8601 strings and as integer nanoseconds.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from agrilog.review.eventlist import Event
+
+BANDS = 10
+
+
+def track_features(timeline: pd.DataFrame) -> list[dict[str, Any]]:
+    """LineString pieces of each run's track, one per stretch of delta in one band."""
+    features = []
+    for run, part in timeline.groupby("run", sort=False):
+        delta = part["delta"].to_numpy(float)
+        band = np.where(np.isfinite(delta), np.minimum((delta * BANDS).astype(int), BANDS - 1), -1)
+        change = np.flatnonzero(band[1:] != band[:-1]) + 1
+        for a, b in zip(np.r_[0, change], np.r_[change, len(part)], strict=True):
+            stop = min(b + 1, len(part))  # share the next piece's first point: no holes
+            piece = part.iloc[a:stop]
+            coords = piece[["lon", "lat"]].to_numpy().tolist()
+            if len(coords) < 2:
+                coords = coords * 2
+            d = piece["delta"].iloc[: b - a].to_numpy(float)
+            features.append(
+                {
+                    "type": "Feature",
+                    "geometry": {"type": "LineString", "coordinates": coords},
+                    "properties": {
+                        "run": str(run),
+                        "row": None if pd.isna(piece["row"].iloc[0]) else str(piece["row"].iloc[0]),
+                        "delta_band": None if band[a] < 0 else float(band[a]) / BANDS,
+                        "delta_mean": float(np.nanmean(d)) if np.isfinite(d).any() else None,
+                        "start_utc": str(piece["utc"].iloc[0]),
+                        "end_utc": str(piece["utc"].iloc[-1]),
+                        "start_ns": int(piece["stamp_ns"].iloc[0]),
+                    },
+                }
+            )
+    return features
+
+
+def event_features(events: list[Event]) -> list[dict[str, Any]]:
+    """A Point per event, at its lowest delta."""
+    return [
+        {
+            "type": "Feature",
+            "geometry": {"type": "Point", "coordinates": [e.lon, e.lat]},
+            "properties": {
+                "number": e.number,
+                "run": e.run,
+                "row": e.row,
+                "start_utc": e.start_utc,
+                "end_utc": e.end_utc,
+                "duration_s": e.duration_s,
+                "along_m": e.along_start_m,
+                "min_delta": e.min_delta,
+                "causes": "; ".join(e.causes),
+            },
+        }
+        for e in events
+    ]
+
+
+def write_geojson(path: Path, features: list[dict[str, Any]], name: str) -> None:
+    """A FeatureCollection file."""
+    document = {"type": "FeatureCollection", "name": name, "features": features}
+    path.write_text(json.dumps(document, allow_nan=False), encoding="utf-8")
+
+
+def write_geopackage(path: Path, layers: dict[str, list[dict[str, Any]]]) -> str | None:
+    """Write each layer into one GeoPackage; None when done, else why it was skipped."""
+    try:
+        import pyogrio.raw
+        import shapely
+    except ImportError:
+        return "GeoPackage skipped: pyogrio is not installed (pip install pyogrio); GeoJSON written"
+    for name, features in layers.items():
+        if not features:
+            continue
+        geometry = shapely.to_wkb(
+            [shapely.geometry.shape(f["geometry"]) for f in features], output_dimension=2
+        )
+        keys = list(features[0]["properties"])
+        fields = [np.array([f["properties"][k] for f in features], dtype=object) for k in keys]
+        for k, values in enumerate(fields):
+            if all(isinstance(v, int | float) or v is None for v in values):
+                fields[k] = np.array([np.nan if v is None else v for v in values], float)
+        pyogrio.raw.write(
+            path,
+            geometry=np.asarray(geometry, dtype=object),
+            field_data=fields,
+            fields=keys,
+            layer=name,
+            driver="GPKG",
+            geometry_type=features[0]["geometry"]["type"],
+            crs="EPSG:4326",
+            append=path.exists(),
+        )
+    return None

@@ -1,0 +1,89 @@
+"""Coverage (every pass over every row) and the per-row table, from the scored passes.
+
+Times are weighted like the evaluation's: each frame stands for the time until the next one.
+*In-row* is the in-row flag (the log's, else the corridor's); *confident* is delta >= 0.5 in
+the in-row core, the part of the row more than the shift from both end points.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+from agrilog.evaluation.passes import CORE, RowPass
+from agrilog.geo.field import Field
+from agrilog.review.eventlist import Event
+from agrilog.review.events import CONFIDENT
+from agrilog.review.timeline import iso_utc
+
+
+def _weights(t: np.ndarray) -> np.ndarray:
+    period = float(np.median(np.diff(t))) if t.size > 1 else 0.1
+    return np.diff(t, append=t[-1] + period)
+
+
+def pass_entry(run_name: str, field: Field, p: RowPass, events: list[Event]) -> dict[str, Any]:
+    """One line of the coverage table."""
+    f = p.frames
+    t = f["t_s"].to_numpy()
+    dt = _weights(t)
+    flag = f["flag"].to_numpy(bool)
+    core = (f["zone"] == CORE).to_numpy()
+    confident = f["delta"].to_numpy(float) >= CONFIDENT
+    steps = np.r_[np.diff(f["path_m"].to_numpy()), 0.0]
+    along = f["along_m"].to_numpy()[flag]
+    mine = [
+        e for e in events if e.run == run_name and e.row == p.row_id and e.pass_index == p.index + 1
+    ]
+    row = field.row(p.row_id)
+    return {
+        "run": run_name,
+        "row": p.row_id,
+        "role": row.role,
+        "pass": p.index + 1,
+        "start_utc": iso_utc(int(f["stamp_ns"].iloc[0])),
+        "end_utc": iso_utc(int(f["stamp_ns"].iloc[-1])),
+        "direction": None
+        if along.size < 2
+        else ("start to end" if along[-1] >= along[0] else "end to start"),
+        "flag_source": p.flag_source,
+        "metres_in_row": float(steps[flag].sum()),
+        "in_row_s": float(dt[flag].sum()),
+        "core_s": float(dt[core].sum()),
+        "confident_s": float(dt[core & confident].sum()),
+        "confident_share": float(dt[core & confident].sum() / dt[core].sum())
+        if core.any()
+        else None,
+        "events": len(mine),
+        "event_s": float(sum(e.duration_s for e in mine)),
+    }
+
+
+def row_table(
+    field: Field, coverage: list[dict[str, Any]], events: list[Event]
+) -> list[dict[str, Any]]:
+    """One line per row of the field, driven or not, summed over every pass of every run."""
+    out = []
+    for row in field.rows:
+        passes = [c for c in coverage if c["row"] == row.row_id]
+        mine = [e for e in events if e.row == row.row_id]
+        core = sum(c["core_s"] for c in passes)
+        confident = sum(c["confident_s"] for c in passes)
+        out.append(
+            {
+                "row": row.row_id,
+                "role": row.role,
+                "length_m": row.length,
+                "passes": len(passes),
+                "metres_driven": float(sum(c["metres_in_row"] for c in passes)),
+                "in_row_s": float(sum(c["in_row_s"] for c in passes)),
+                "core_s": float(core),
+                "confident_s": float(confident),
+                "confident_share": float(confident / core) if core > 0 else None,
+                "events": len(mine),
+                "event_s": float(sum(e.duration_s for e in mine)),
+                "event_m": float(sum(abs(e.along_end_m - e.along_start_m) for e in mine)),
+            }
+        )
+    return out

@@ -1,0 +1,97 @@
+"""`agrilog review` and `agrilog season`: whole runs and whole seasons for the field engineer.
+
+Heavy library modules are imported inside the commands, so `agrilog --help` stays quick.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Annotated
+
+import typer
+from rich.table import Table
+
+from ._common import console, progress_bar, reported_errors
+
+
+def review_command(
+    runs: Annotated[
+        list[Path], typer.Argument(help="Run directories written by `agrilog ingest`.")
+    ],
+    model: Annotated[
+        list[Path],
+        typer.Option("--model", "-m", help="Model directory; give two to compare their delta."),
+    ],
+    field: Annotated[
+        Path, typer.Option("--field", "-f", help="The field's rows (GeoJSON or CSV).")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],
+    min_event: Annotated[
+        float, typer.Option(help="Shortest in-row stretch below delta 0.5 listed as an event (s).")
+    ] = 0.5,
+    shift: Annotated[float, typer.Option(help="Metres of transition zone at each row end.")] = 5.0,
+    format: Annotated[
+        list[str],
+        typer.Option("--format", help="Also write the tables as csv (parquet is always written)."),
+    ] = [],  # noqa: B006 - Typer reads the default, never mutates it
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON summary instead of the tables.")
+    ] = False,
+) -> None:
+    """Every pass over every row, the low-confidence events and their likely causes: report.html."""
+    from agrilog.review.review import review_runs
+
+    with reported_errors(), progress_bar("reviewing", enabled=not (quiet or as_json)) as progress:
+        result = review_runs(
+            runs,
+            model,
+            field,
+            out,
+            shift=shift,
+            min_event_s=min_event,
+            formats=["parquet", *format],
+            force=force,
+            progress=progress,
+        )
+    report = result.report
+    if as_json:
+        summary = {
+            "out": str(result.out_dir),
+            "runs": [r["name"] for r in report["runs"]],
+            "events": len(report["events"]),
+            "rows": {
+                r["row"]: {"confident_share": r["confident_share"], "events": r["events"]}
+                for r in report["rows"]
+            },
+            "notes": result.notes,
+        }
+        typer.echo(json.dumps(summary))
+        return
+    table = Table(
+        "row",
+        "role",
+        "passes",
+        "metres",
+        "in-row δ≥0.5",
+        "events",
+        "event time",
+        title=f"review of {', '.join(r['name'] for r in report['runs'])}",
+    )
+    for r in report["rows"]:
+        share = "-" if r["confident_share"] is None else f"{r['confident_share']:.0%}"
+        table.add_row(
+            r["row"],
+            r["role"] or "-",
+            str(r["passes"]),
+            f"{r['metres_driven']:.0f}",
+            share,
+            str(r["events"]),
+            f"{r['event_s']:.1f} s",
+        )
+    console.print(table)
+    for note in result.notes:
+        console.print(f"[yellow]note:[/] {note}")
+    console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")

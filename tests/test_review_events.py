@@ -1,0 +1,191 @@
+"""Event detection and likely causes on hand-made series and frames (no simulation)."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from agrilog.hough.transform import HoughParams
+from agrilog.review.causes import (
+    CANOPY_GAP,
+    CLOUDS_DROPPED,
+    FIX_DEGRADED,
+    NEAR_RETURNS,
+    SECTOR_MISSING,
+    FixLimits,
+    Reference,
+    cloud_stats,
+    likely_causes,
+)
+from agrilog.review.events import disagreements, low_episodes
+from agrilog.review.timeline import iso_utc, iso_utc_column
+
+T = np.round(np.arange(0, 10, 0.1), 6)  # 10 s at 10 Hz
+
+
+def series(*low_spans):
+    """delta 0.9 everywhere except 0.1 in the half-open [a, b) spans."""
+    delta = np.full(T.size, 0.9)
+    for a, b in low_spans:
+        delta[(a - 1e-9 <= T) & (b - 1e-9 > T)] = 0.1
+    return delta
+
+
+def spans(episodes):
+    return [(round(e.start_s, 6), round(e.end_s, 6)) for e in episodes]
+
+
+def test_known_episodes_are_found_with_their_edges():
+    episodes = low_episodes(T, series((2.0, 3.0), (5.0, 5.6)))
+    assert spans(episodes) == [(2.0, 3.0), (5.0, 5.6)]
+    assert [(e.first, e.last) for e in episodes] == [(20, 29), (50, 55)]
+    assert episodes[0].duration_s == pytest.approx(1.0)
+
+
+def test_min_duration_keeps_half_a_second_and_drops_less():
+    delta = series((1.0, 1.5), (4.0, 4.4))
+    assert spans(low_episodes(T, delta, min_duration_s=0.5)) == [(1.0, 1.5)]
+    assert spans(low_episodes(T, delta, min_duration_s=0.3)) == [(1.0, 1.5), (4.0, 4.4)]
+    assert low_episodes(T, delta, min_duration_s=2.0) == []
+
+
+def test_episodes_at_the_series_ends():
+    episodes = low_episodes(T, series((0.0, 1.0), (9.0, 10.0)))
+    # The last one ends one frame period after its last frame.
+    assert spans(episodes) == [(0.0, 1.0), (9.0, 10.0)]
+
+
+def test_exactly_one_half_is_confident():
+    delta = series()
+    delta[30:40] = 0.5
+    assert low_episodes(T, delta) == []
+    delta[30:40] = 0.4999
+    assert spans(low_episodes(T, delta)) == [(3.0, 4.0)]
+
+
+def test_nan_counts_as_low_and_joins_its_neighbours():
+    delta = series((3.0, 3.3))
+    delta[33:36] = np.nan  # 3.3 .. 3.6 unscored
+    assert spans(low_episodes(T, delta)) == [(3.0, 3.6)]
+
+
+def test_a_gap_in_time_lengthens_the_episode_and_a_confident_frame_splits_it():
+    t = np.round(np.r_[np.arange(0, 3, 0.1), np.arange(5, 8, 0.1)], 6)  # none in 3..5 s
+    delta = np.where((t >= 2.5) & (t < 5.3), 0.1, 0.9)
+    assert spans(low_episodes(t, delta)) == [(2.5, 5.3)]
+    delta[np.argmin(np.abs(t - 5.0))] = 0.9  # one confident frame just after the gap
+    assert spans(low_episodes(t, delta, min_duration_s=0.1)) == [(2.5, 5.0), (5.1, 5.3)]
+
+
+def test_frames_outside_the_core_end_an_episode():
+    delta = series((2.0, 6.0))
+    eligible = ~((T >= 3.9) & (T < 4.1))
+    assert spans(low_episodes(T, delta, eligible)) == [(2.0, 3.9), (4.1, 6.0)]
+
+
+def test_disagreements_name_the_model_that_trusted():
+    a = series((2.0, 3.0))
+    b = series((6.0, 7.0))
+    found = disagreements(T, a, b)
+    assert [(round(e.start_s, 6), who) for e, who in found] == [(2.0, "b"), (6.0, "a")]
+    assert disagreements(T, a, a) == []
+
+
+def test_iso_stamps_keep_nanoseconds():
+    stamp = 1_781_510_400_000_000_001
+    assert iso_utc(stamp) == "2026-06-15T08:00:00.000000001Z"
+    assert iso_utc_column(np.array([stamp]))[0] == iso_utc(stamp)
+    assert float(stamp) != stamp  # why the string exists: a double loses the last digit
+
+
+LIMITS = FixLimits(min_status=2, max_sigma_m=0.10)
+
+
+def window(n=5, **columns):
+    base = {
+        "stamp_ns": np.arange(n) * 100_000_000,
+        "status": ["kept"] * n,
+        "reason": [None] * n,
+        "fix_status": [2] * n,
+        "fix_sigma_m": [0.01] * n,
+        "dt_fix_s": [0.02] * n,
+    }
+    base.update(columns)
+    return pd.DataFrame(base)
+
+
+def test_fix_and_dropped_clouds_are_read_from_frames():
+    assert likely_causes(window(), [], Reference(None, None, None), LIMITS)[0] == []
+    causes, evidence = likely_causes(
+        window(fix_status=[2, 0, 2, 2, 2]), [], Reference(None, None, None), LIMITS
+    )
+    assert causes == [FIX_DEGRADED] and evidence["worst_fix_status"] == 0
+    causes, _ = likely_causes(
+        window(fix_sigma_m=[0.01, 0.3, 0.01, 0.01, 0.01]), [], Reference(None, None, None), LIMITS
+    )
+    assert causes == [FIX_DEGRADED]
+    causes, evidence = likely_causes(
+        window(
+            status=["kept", "dropped", "dropped", "kept", "kept"],
+            reason=[None, "no_pose", "empty_roi", None, None],
+        ),
+        [],
+        Reference(None, None, None),
+        LIMITS,
+    )
+    assert causes == [CLOUDS_DROPPED]
+    assert evidence["clouds_dropped"] == {"empty_roi": 1, "no_pose": 1}
+
+
+def canopy_cloud(rng, *, gap=False, dust=False, blind_sector=None):
+    """Ground, two canopy walls 1 m either side running ahead, optional dust or a gap."""
+    ground = np.column_stack(
+        [rng.uniform(-8, 8, 3000), rng.uniform(-8, 8, 3000), np.full(3000, -1.5)]
+    )
+    walls = []
+    for side in (-1.0, 1.0):
+        x = rng.uniform(-10, 10, 1500)
+        if gap:
+            x = x[(x < 0) | (x > 9)]
+        walls.append(
+            np.column_stack([x, side + rng.normal(0, 0.05, x.size), rng.uniform(-1.0, 0.5, x.size)])
+        )
+    parts = [ground, *walls]
+    if dust:
+        parts.append(
+            np.column_stack(
+                [
+                    rng.uniform(0.2, 0.7, 300),
+                    rng.uniform(-0.3, 0.3, 300),
+                    rng.uniform(-0.5, 0.5, 300),
+                ]
+            )
+        )
+    xyz = np.concatenate(parts)
+    if blind_sector is not None:
+        azimuth = np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0]))
+        xyz = xyz[~((azimuth > blind_sector[0]) & (azimuth < blind_sector[1]))]
+    return np.column_stack([xyz, np.zeros(len(xyz))]).astype(np.float32)
+
+
+@pytest.fixture(scope="module")
+def reference():
+    rng = np.random.default_rng(0)
+    return Reference.of([cloud_stats(canopy_cloud(rng), HoughParams()) for _ in range(5)])
+
+
+@pytest.mark.parametrize(
+    ("kind", "expected"),
+    [
+        ({}, []),
+        ({"gap": True}, [CANOPY_GAP]),
+        ({"dust": True}, [NEAR_RETURNS]),
+        ({"blind_sector": (-110, -70)}, [SECTOR_MISSING]),
+    ],
+)
+def test_cloud_causes_against_the_run_reference(reference, kind, expected):
+    rng = np.random.default_rng(1)
+    stats = [cloud_stats(canopy_cloud(rng, **kind), HoughParams()) for _ in range(3)]
+    causes, evidence = likely_causes(window(), stats, reference, LIMITS)
+    assert causes == expected
+    if expected == [SECTOR_MISSING]:
+        assert evidence["missing_sectors_deg"] == [[247.5, 292.5]]  # right of the robot
