@@ -189,3 +189,20 @@ def test_cloud_causes_against_the_run_reference(reference, kind, expected):
     assert causes == expected
     if expected == [SECTOR_MISSING]:
         assert evidence["missing_sectors_deg"] == [[247.5, 292.5]]  # right of the robot
+
+
+def test_silence_inside_the_core_is_an_episode_even_between_confident_frames():
+    from agrilog.review.events import fill_gaps
+
+    t = np.round(np.r_[np.arange(0, 3, 0.1), np.arange(5, 8, 0.1)], 6)
+    delta = np.full(t.size, 0.9)
+    filled = fill_gaps(t, delta, np.ones(t.size, bool))
+    assert filled.filler.sum() == 1 and filled.origin[filled.filler][0] == 29
+    found = low_episodes(filled.t_s, filled.delta, filled.eligible)
+    assert spans(found) == [(3.0, 5.0)]  # from one period after the last cloud to the next
+    # A gap entering the core counts; silence outside the core is no event.
+    filled = fill_gaps(t, delta, t >= 5)
+    assert spans(low_episodes(filled.t_s, filled.delta, filled.eligible)) == [(3.0, 5.0)]
+    eligible = t < 2
+    filled = fill_gaps(t, delta, eligible)
+    assert low_episodes(filled.t_s, filled.delta, filled.eligible) == []

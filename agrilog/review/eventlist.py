@@ -21,7 +21,7 @@ from agrilog.review.causes import (
     read_clouds,
     reference_frames,
 )
-from agrilog.review.events import CONFIDENT, low_episodes
+from agrilog.review.events import CONFIDENT, Episode, Filled, fill_gaps, low_episodes
 from agrilog.review.opening import ScoredRun
 from agrilog.review.timeline import iso_utc
 
@@ -60,8 +60,10 @@ class Event:
         return asdict(self)
 
 
-def _finite_or_none(value: float) -> float | None:
-    return float(value) if np.isfinite(value) else None
+def _real(filled: Filled, e: Episode) -> np.ndarray:
+    """Indices into the pass's frames of the real (scored) frames of an episode."""
+    span = slice(e.first, e.last + 1)
+    return filled.origin[span][~filled.filler[span]]
 
 
 def _end_ahead(p: RowPass, part: pd.DataFrame, row: Row) -> float | None:
@@ -92,16 +94,18 @@ def find_events(
     found = []
     for p in scored_run.passes:
         f = p.frames
-        eligible = (f["zone"] == CORE).to_numpy()
+        filled = fill_gaps(
+            f["t_s"].to_numpy(), f["delta"].to_numpy(float), (f["zone"] == CORE).to_numpy()
+        )
         for e in low_episodes(
-            f["t_s"].to_numpy(), f["delta"].to_numpy(float), eligible, min_duration_s=min_event_s
+            filled.t_s, filled.delta, filled.eligible, min_duration_s=min_event_s
         ):
-            found.append((p, e))
-    # The reference: confident frames of the run's in-row core (one pass over the timeline).
+            found.append((p, filled, e))
+    # The reference: confident frames of the run's in-row core.
     confident = timeline[(timeline["zone"] == CORE) & (timeline["delta"] >= CONFIDENT)]
     wanted = set(reference_frames(confident))
-    for p, e in found:
-        wanted.update(int(v) for v in p.frames["frame"].iloc[e.first : e.last + 1])
+    for p, filled, e in found:
+        wanted.update(int(v) for v in p.frames["frame"].to_numpy()[_real(filled, e)])
     clouds = read_clouds(run, wanted) if found else {}
     hough = scored_run.models[0].hough
     reference = Reference.of(
@@ -109,30 +113,38 @@ def find_events(
     )
     limits = FixLimits.of(run)
     events = []
-    for k, (p, e) in enumerate(found):
+    for k, (p, filled, e) in enumerate(found):
         f = p.frames
-        part = f.iloc[e.first : e.last + 1]
-        first_ns = int(part["stamp_ns"].iloc[0])
+        stamps = f["stamp_ns"].to_numpy(np.int64)
+        period_ns = round((filled.t_s[1] - filled.t_s[0]) * 1e9) if filled.t_s.size > 1 else 0
+
+        def entry_ns(i: int, filled=filled, stamps=stamps) -> int:
+            gap = round((filled.t_s[i] - filled.t_s[i - 1]) * 1e9) if filled.filler[i] else 0
+            return int(stamps[filled.origin[i]]) + gap
+
+        first_ns = entry_ns(e.first)
         end_ns = (
-            int(f["stamp_ns"].iloc[e.last + 1])
-            if e.last + 1 < len(f)
-            else first_ns + round(e.duration_s * 1e9)
+            entry_ns(e.last + 1) if e.last + 1 < filled.t_s.size else entry_ns(e.last) + period_ns
         )
+        part = f.iloc[_real(filled, e)]
+        at = f.iloc[int(filled.origin[e.first])] if part.empty else None
         window = all_frames.iloc[
             np.searchsorted(stamps_all, first_ns) : np.searchsorted(stamps_all, end_ns)
         ]
         stats = [cloud_stats(clouds[int(v)], hough) for v in part["frame"] if int(v) in clouds]
+        delta = part["delta"].to_numpy(float)
+        score = part["score"].to_numpy(float)
+        if at is None:
+            at = part.iloc[int(np.nanargmin(delta)) if np.isfinite(delta).any() else 0]
+        located = part if not part.empty else f.iloc[[int(filled.origin[e.first])]]
         causes, evidence = likely_causes(
             window,
             stats,
             reference,
             limits,
-            end_ahead_m=_end_ahead(p, part, scored_run.field.row(p.row_id)),
+            end_ahead_m=_end_ahead(p, located, scored_run.field.row(p.row_id)),
             reach_m=float(hough.x_range[1]),
         )
-        delta = part["delta"].to_numpy(float)
-        lowest = int(np.nanargmin(delta)) if np.isfinite(delta).any() else 0
-        at = part.iloc[lowest]
         lon, lat = run.projection.to_lonlat(np.array([at["x"]]), np.array([at["y"]]))
         events.append(
             Event(
@@ -147,17 +159,15 @@ def find_events(
                 start_run_s=(first_ns - start_ns) / 1e9,
                 end_run_s=(end_ns - start_ns) / 1e9,
                 duration_s=(end_ns - first_ns) / 1e9,
-                along_start_m=float(part["along_m"].iloc[0]),
-                along_end_m=float(part["along_m"].iloc[-1]),
+                along_start_m=float(located["along_m"].iloc[0]),
+                along_end_m=float(located["along_m"].iloc[-1]),
                 frame=int(at["frame"]),
                 x=float(at["x"]),
                 y=float(at["y"]),
                 lat=float(lat[0]),
                 lon=float(lon[0]),
-                min_delta=_finite_or_none(np.nanmin(delta)) if np.isfinite(delta).any() else None,
-                peak_score=_finite_or_none(np.nanmax(part["score"].to_numpy(float)))
-                if np.isfinite(part["score"].to_numpy(float)).any()
-                else None,
+                min_delta=float(np.nanmin(delta)) if np.isfinite(delta).any() else None,
+                peak_score=float(np.nanmax(score)) if np.isfinite(score).any() else None,
                 causes=causes,
                 evidence=evidence,
             )

@@ -5,6 +5,11 @@ the frame after its last one (the end of the series: one median frame period). A
 delta is unknown (NaN) counts as low: a tracking that cannot be scored cannot be trusted.
 Episodes are looked for only where `eligible` holds (the in-row core); a frame outside it ends
 the episode, so a stay in one row never merges with the next.
+
+Time without any cloud is time without tracking: `fill_gaps` puts an unscored (NaN) entry one
+frame period after each frame followed by more than `GAP_FACTOR` periods of silence, so
+dropped clouds inside a row make an event even when delta is high on both sides. A gap with
+an eligible frame on either side is eligible whole (the robot crossed into the core unseen).
 """
 
 from __future__ import annotations
@@ -17,6 +22,38 @@ CONFIDENT = 0.5
 """delta >= CONFIDENT: the LiDAR row tracking can be trusted (the paper's rule)."""
 MIN_EVENT_S = 0.5
 """Default shortest episode reported (seconds): shorter dips are a frame or two of flicker."""
+
+
+GAP_FACTOR = 3.0
+
+
+@dataclass(frozen=True)
+class Filled:
+    """A series with its gaps filled: the real frames and one NaN entry per gap."""
+
+    t_s: np.ndarray
+    delta: np.ndarray
+    eligible: np.ndarray
+    origin: np.ndarray  # index of the real frame, or of the frame before the gap
+    filler: np.ndarray  # True for the entries standing for a gap
+
+
+def fill_gaps(
+    t_s: np.ndarray, delta: np.ndarray, eligible: np.ndarray, *, factor: float = GAP_FACTOR
+) -> Filled:
+    """Insert a NaN entry after every frame followed by more than `factor` frame periods."""
+    t, delta = np.asarray(t_s, float), np.asarray(delta, float)
+    eligible = np.asarray(eligible, bool)
+    period = _frame_period(t)
+    gaps = np.flatnonzero(np.diff(t) > factor * period) if period > 0 else np.array([], int)
+    at = gaps + 1
+    return Filled(
+        t_s=np.insert(t, at, t[gaps] + period),
+        delta=np.insert(delta, at, np.nan),
+        eligible=np.insert(eligible, at, eligible[gaps] | eligible[gaps + 1]),
+        origin=np.insert(np.arange(t.size), at, gaps),
+        filler=np.insert(np.zeros(t.size, bool), at, True),
+    )
 
 
 @dataclass(frozen=True)
