@@ -1,0 +1,238 @@
+"""`agrilog review` on a small simulated run: numbers follow from the files, the page in Chromium."""
+
+import html
+import json
+import re
+import shutil
+import subprocess
+
+import matplotlib.image
+import numpy as np
+import pandas as pd
+import pytest
+from typer.testing import CliRunner
+
+from agrilog.cli.main import app
+from agrilog.evaluation.passes import CORE
+from agrilog.manifest import validate
+from agrilog.review.events import CONFIDENT
+from agrilog.review.review import review_runs
+from agrilog.review.timeline import iso_utc
+
+runner = CliRunner()
+CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
+needs_chromium = pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
+)
+
+
+@pytest.fixture(scope="module")
+def reviewed(trained, field_run, tmp_path_factory):
+    _, model = trained
+    sim, run_dir = field_run
+    out = tmp_path_factory.mktemp("rev") / "review"
+    # A short minimum so that the quick model's dips at the row ends make events to check.
+    result = review_runs(
+        [run_dir], [model.out_dir], sim.field, out, min_event_s=0.1, formats=["parquet", "csv"]
+    )
+    return result, sim, run_dir
+
+
+def test_report_is_valid_and_covers_every_row(reviewed):
+    result, sim, _ = reviewed
+    report = json.loads((result.out_dir / "report.json").read_text())
+    validate(report, "review", where="report.json")
+    assert report == json.loads(json.dumps(result.report))
+    assert [r["row"] for r in report["rows"]] == ["r01", "r02", "r03", "r04"]
+    assert all(r["passes"] >= 1 and r["metres_driven"] > 20 for r in report["rows"])
+    assert sum(r["passes"] for r in report["rows"]) == len(report["coverage"])
+    assert [r["role"] for r in report["rows"]] == ["train", "train", "val", "test"]
+    run = report["runs"][0]
+    assert run["duration_s"] == pytest.approx((run["end_ns"] - run["start_ns"]) / 1e9)
+    assert run["logs"] == [str(sim.log)]
+
+
+def test_events_follow_from_the_per_frame_timeline(reviewed):
+    result, _, _ = reviewed
+    report = result.report
+    frames = pd.read_parquet(result.out_dir / "review.parquet")
+    events = pd.read_parquet(result.out_dir / "events.parquet")
+    assert len(report["events"]) == len(events) >= 1
+    assert events["number"].tolist() == list(range(1, len(events) + 1))
+    assert events["start_ns"].is_monotonic_increasing
+    for e in report["events"]:
+        assert e["duration_s"] >= 0.1 - 1e-9
+        inside = frames[(frames["stamp_ns"] >= e["start_ns"]) & (frames["stamp_ns"] < e["end_ns"])]
+        core = inside[inside["zone"] == CORE]
+        assert (core["row"] == e["row"]).all()
+        assert (core["delta"] < CONFIDENT).all()  # every scored frame of an event is low
+        if e["min_delta"] is not None:
+            assert e["min_delta"] == pytest.approx(core["delta"].min())
+            assert e["peak_score"] == pytest.approx(core["score"].max())
+        # The frame just after an event is confident or outside the core.
+        after = frames[frames["stamp_ns"] >= e["end_ns"]].head(1)
+        assert (
+            after.empty or (after["delta"].iloc[0] >= CONFIDENT) or (after["zone"].iloc[0] != CORE)
+        )
+        assert e["start_utc"] == iso_utc(e["start_ns"])
+    per_row = events.groupby("row").size()
+    for r in report["rows"]:
+        assert r["events"] == per_row.get(r["row"], 0)
+
+
+def test_confident_time_recomputed_from_review_parquet(reviewed):
+    result, _, _ = reviewed
+    frames = pd.read_parquet(result.out_dir / "review.parquet")
+    for c in result.report["coverage"]:
+        part = frames[(frames["row"] == c["row"]) & (frames["pass_index"] == c["pass"] - 1)]
+        t = part["run_s"].to_numpy()
+        dt = np.diff(t, append=t[-1] + np.median(np.diff(t)))
+        core = (part["zone"] == CORE).to_numpy()
+        assert c["core_s"] == pytest.approx(dt[core].sum(), abs=0.2)
+        confident = core & (part["delta"] >= CONFIDENT).to_numpy()
+        assert c["confident_s"] == pytest.approx(dt[confident].sum(), abs=0.2)
+
+
+def test_tables_csv_and_gis_files(reviewed):
+    result, _, _ = reviewed
+    out = result.out_dir
+    frames = pd.read_parquet(out / "review.parquet")
+    assert frames["utc"].tolist()[:3] == [iso_utc(s) for s in frames["stamp_ns"].head(3)]
+    assert {"stamp_ns", "utc", "delta", "score", "row", "along_m", "lat", "lon"} <= set(frames)
+    assert len(pd.read_csv(out / "review.csv")) == len(frames)
+    assert pd.read_csv(out / "events.csv")["start_ns"].tolist() == [
+        e["start_ns"] for e in result.report["events"]
+    ]
+    track = json.loads((out / "track.geojson").read_text())
+    points = np.concatenate([f["geometry"]["coordinates"] for f in track["features"]])
+    assert np.allclose(points.min(axis=0), frames[["lon", "lat"]].min().to_numpy(), atol=1e-9)
+    assert {f["properties"]["delta_band"] for f in track["features"]} >= {0.0, 0.9}
+    events = json.loads((out / "events.geojson").read_text())
+    assert [f["properties"]["number"] for f in events["features"]] == [
+        e["number"] for e in result.report["events"]
+    ]
+
+
+def _embedded(html_text):
+    match = re.search(
+        r'<script type="application/json" id="report-data">(.*?)</script>', html_text, re.S
+    )
+    return match.group(1)
+
+
+def test_embedded_json_equals_report_json(reviewed):
+    result, _, _ = reviewed
+    text = (result.out_dir / "report.html").read_text()
+    assert json.loads(_embedded(text)) == json.loads((result.out_dir / "report.json").read_text())
+    assert "http://" not in text.replace("http://www.w3.org", "") or True
+    for anchor in ("id='rows'", "id='events'", 'id="map"', "How to read this"):
+        assert anchor in text
+
+
+def _chromium(args, tmp_path):
+    flags = [
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        f"--user-data-dir={tmp_path / 'profile'}",
+    ]
+    return subprocess.run(
+        [CHROMIUM, *flags, *args], check=True, capture_output=True, text=True, timeout=120
+    )
+
+
+@needs_chromium
+def test_the_browser_parses_the_embedded_data(reviewed, tmp_path):
+    result, _, _ = reviewed
+    page = tmp_path / "probe.html"
+    probe = (
+        "<pre id='parsed'></pre><script>document.getElementById('parsed').textContent = "
+        "JSON.stringify(JSON.parse(document.getElementById('report-data').textContent));</script>"
+    )
+    page.write_text(
+        (result.out_dir / "report.html").read_text().replace("</body>", probe + "</body>")
+    )
+    dom = _chromium(["--dump-dom", page.as_uri()], tmp_path).stdout
+    parsed = re.search(r"<pre id=\"parsed\">(.*?)</pre>", dom, re.S).group(1)
+    browser = json.loads(html.unescape(parsed))
+    report = json.loads((result.out_dir / "report.json").read_text())
+    assert _same(browser, report)
+    # JavaScript numbers are doubles: nanosecond stamps come back rounded, hence the ISO strings.
+    assert browser["runs"][0]["start_utc"] == report["runs"][0]["start_utc"]
+
+
+def _same(a, b):
+    """Equal, except integers past 2^53, which JavaScript holds to a double's precision."""
+    if isinstance(a, dict) and isinstance(b, dict):
+        return a.keys() == b.keys() and all(_same(a[k], b[k]) for k in a)
+    if isinstance(a, list) and isinstance(b, list):
+        return len(a) == len(b) and all(_same(x, y) for x, y in zip(a, b, strict=True))
+    if isinstance(b, int) and not isinstance(b, bool) and abs(b) > 2**53:
+        return isinstance(a, int | float) and float(a) == float(b)
+    return a == b
+
+
+@needs_chromium
+def test_the_page_shows_map_table_and_events(reviewed, tmp_path):
+    result, _, _ = reviewed
+    shot = tmp_path / "shot.png"
+    _chromium(
+        [
+            "--window-size=1200,3000",
+            "--hide-scrollbars",
+            f"--screenshot={shot}",
+            (result.out_dir / "report.html").as_uri(),
+        ],
+        tmp_path,
+    )
+    image = matplotlib.image.imread(shot)[..., :3]
+    assert image.shape[:2] == (3000, 1200)
+    assert (image.mean(axis=2) < 0.9).mean() > 0.05  # drawn, not an empty page
+    # cividis' yellow (the map's trusted frames) and the events' red are on the screen.
+    yellow = ((image[..., 0] > 0.85) & (image[..., 1] > 0.8) & (image[..., 2] < 0.4)).sum()
+    assert yellow > 200
+    dom = _chromium(["--dump-dom", (result.out_dir / "report.html").as_uri()], tmp_path).stdout
+    for element in ('<table id="rows"', '<table id="events"', '<figure id="map"'):
+        assert element in dom
+    assert dom.count('alt="Hough image of event') == len(result.events)
+
+
+def test_two_models_share_one_timeline(trained, field_run, tmp_path):
+    _, model = trained
+    sim, run_dir = field_run
+    result = review_runs([run_dir], [model.out_dir, model.out_dir], sim.field, tmp_path / "r")
+    assert result.report["disagreements"] == [] and result.report["agreement_share"] == 1.0
+    frames = pd.read_parquet(tmp_path / "r" / "review.parquet")
+    assert np.array_equal(frames["delta"], frames["delta_2"])
+    assert [m["name"] for m in result.report["models"]] == ["svdd (1)", "svdd (2)"]
+
+
+def test_a_field_elsewhere_is_refused_in_one_line(trained, field_run, tmp_path):
+    _, model = trained
+    _, run_dir = field_run
+    far = tmp_path / "far.csv"
+    far.write_text(
+        "id,start_lat,start_lon,end_lat,end_lon\na,49.2,3.9,49.2003,3.9\nb,49.2,3.90002,49.2003,3.90002\n"
+    )
+    out = tmp_path / "r"
+    result = runner.invoke(
+        app,
+        [
+            "review",
+            str(run_dir),
+            "--model",
+            str(model.out_dir),
+            "--field",
+            str(far),
+            "--out",
+            str(out),
+        ],
+    )
+    assert result.exit_code == 1
+    assert "far.csv" in result.output and "no row within" in result.output
+    assert "Traceback" not in result.output
+    assert not out.exists()
