@@ -49,6 +49,7 @@ app.command("evaluate")(evaluate.evaluate_command)
 app.command("fuse")(fuse.fuse_command)
 app.command("export")(export.export_command)
 app.command("review")(review.review_command)
+app.command("season")(review.season_command)
 app.command("demo")(demo.demo_command)
 
 

@@ -95,3 +95,69 @@ def review_command(
     for note in result.notes:
         console.print(f"[yellow]note:[/] {note}")
     console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")
+
+
+def season_command(
+    runs: Annotated[list[str], typer.Argument(help="Run directories, folders of runs or globs.")],
+    model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
+    field: Annotated[
+        Path, typer.Option("--field", "-f", help="The field's rows (GeoJSON or CSV).")
+    ],
+    out: Annotated[Path, typer.Option("--out", "-o", help="Season directory to write.")],
+    min_event: Annotated[
+        float, typer.Option(help="Shortest in-row stretch below delta 0.5 listed as an event (s).")
+    ] = 0.5,
+    shift: Annotated[float, typer.Option(help="Metres of transition zone at each row end.")] = 5.0,
+    workers: Annotated[int, typer.Option(help="Local processes reviewing runs at once.")] = 1,
+    scheduler: Annotated[
+        str | None, typer.Option(help="Dask scheduler address (tcp://host:8786) instead.")
+    ] = None,
+    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
+    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    as_json: Annotated[
+        bool, typer.Option("--json", help="Print one JSON summary instead of the table.")
+    ] = False,
+) -> None:
+    """Rows x runs: confident in-row time, events per row, the rows that got worse: season.html."""
+    from agrilog.review.season import season
+
+    from ._common import exit_on_failures
+
+    with reported_errors(), progress_bar("runs", enabled=not (quiet or as_json)) as progress:
+        result = season(
+            runs,
+            model,
+            field,
+            out,
+            shift=shift,
+            min_event_s=min_event,
+            workers=workers,
+            scheduler=scheduler,
+            force=force,
+            progress=progress,
+        )
+    report = result.report
+    if as_json:
+        typer.echo(
+            json.dumps(
+                {
+                    "out": str(result.out_dir),
+                    "runs": [r["run"] for r in report["runs"]],
+                    "events": report["events"],
+                    "worse": [w["row"] for w in report["worse"]],
+                    "failed": report["warnings"],
+                }
+            )
+        )
+    else:
+        table = Table("row", *[r["run"] for r in report["runs"]], "events", title="season")
+        for r in report["rows"]:
+            cells = ["-" if s is None else f"{s:.0%}" for s in r["confident_share"]]
+            table.add_row(r["row"], *cells, str(r["events_total"]))
+        console.print(table)
+        for w in report["worse"]:
+            console.print(
+                f"[yellow]worse:[/] row {w['row']}: {w['before']:.0%} -> {w['latest']:.0%}"
+            )
+        console.print(f"[green]season:[/] {result.out_dir / 'season.html'}")
+    exit_on_failures(result.outcomes)

@@ -236,3 +236,37 @@ def test_a_field_elsewhere_is_refused_in_one_line(trained, field_run, tmp_path):
     assert "far.csv" in result.output and "no row within" in result.output
     assert "Traceback" not in result.output
     assert not out.exists()
+
+
+def test_rows_that_got_worse():
+    from agrilog.review.season import worse_rows
+
+    shares = pd.DataFrame(
+        {"d1": [0.9, 0.9, 0.5], "d2": [0.95, 0.9, np.nan], "d3": [0.7, 0.85, 0.4]},
+        index=["a", "b", "c"],
+    )
+    worse = worse_rows(shares)
+    assert [w["row"] for w in worse] == ["a"]  # b fell 5 points, c 10 (not more than 10)
+    assert worse[0]["before"] == pytest.approx(0.925) and worse[0]["run"] == "d3"
+
+
+def test_season_is_the_same_on_one_process_or_two(trained, field_run, tmp_path):
+    from agrilog.review.season import season
+
+    _, model = trained
+    sim, run_dir = field_run
+    second = tmp_path / "runs" / "second"
+    shutil.copytree(run_dir, second)
+    inputs = [run_dir, second]
+    serial = season(inputs, model.out_dir, sim.field, tmp_path / "s1")
+    parallel = season(inputs, model.out_dir, sim.field, tmp_path / "s2", workers=2)
+    for key in ("runs", "rows", "worse", "events"):
+        assert serial.report[key] == parallel.report[key]
+    validate(serial.report, "season", where="season.json")
+    events = pd.read_parquet(tmp_path / "s1" / "season_events.parquet")
+    pd.testing.assert_frame_equal(
+        events, pd.read_parquet(tmp_path / "s2" / "season_events.parquet")
+    )
+    assert len(events) == serial.report["events"]
+    assert set(events["run"]) <= {run_dir.name, "second"}
+    assert 'id="heatmap"' in (tmp_path / "s1" / "season.html").read_text()

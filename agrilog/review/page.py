@@ -41,7 +41,8 @@ def _pct(value: float | None) -> str:
     return "–" if value is None else f"{value:.0%}"
 
 
-def _table(table_id: str, header: list[str], rows: list[list[str]]) -> str:
+def html_table(table_id: str, header: list[str], rows: list[list[str]]) -> str:
+    """A table of trusted cells (escaped by the caller) with an id a test or script can find."""
     head = "".join(f"<th>{html.escape(h)}</th>" for h in header)
     body = "".join("<tr>" + "".join(f"<td>{c}</td>" for c in r) + "</tr>" for r in rows)
     return f"<table id='{table_id}'><tr>{head}</tr>{body}</table>"
@@ -63,7 +64,7 @@ def write_review_page(
     """Write the page; `thumbnails` maps an event number to its Hough and cloud data URIs."""
     esc = html.escape
     runs = report["runs"]
-    summary = _table(
+    summary = html_table(
         "summary",
         ["run", "logs", "date", "start (UTC)", "duration", "distance"],
         [
@@ -78,7 +79,7 @@ def write_review_page(
             for r in runs
         ],
     )
-    rows = _table(
+    rows = html_table(
         "rows",
         [
             "row",
@@ -123,7 +124,7 @@ def write_review_page(
                 f"<img src='{cloud}' alt='cloud of event {e['number']}'>" if cloud else "",
             ]
         )
-    events = _table(
+    events = html_table(
         "events",
         [
             "#",
@@ -141,7 +142,7 @@ def write_review_page(
         ],
         event_rows,
     )
-    coverage = _table(
+    coverage = html_table(
         "coverage",
         ["run", "row", "role", "pass", "start (UTC)", "direction", "metres", "confident", "events"],
         [
@@ -168,7 +169,7 @@ def write_review_page(
         names = [m["name"] for m in report["models"]]
         compare = (
             "<h2>Where the models disagree</h2>"
-            + _table(
+            + html_table(
                 "disagreements",
                 ["run", "row", "start (UTC)", "duration", "along row", "trusted by"],
                 [
