@@ -1,7 +1,7 @@
 """The whole flow in one call, for `agrilog demo`.
 
-Simulate a narrow and a wide vineyard, ingest, label, train, review every test row, and
-replay the hybrid navigation over it.
+Simulate a narrow and a wide vineyard, ingest, label, train, review every test row, replay the
+hybrid navigation over it, and review each whole run (`agrilog review`).
 """
 
 from __future__ import annotations
@@ -15,6 +15,7 @@ from agrilog.labels.label import LabelResult, label_runs
 from agrilog.manifest import fresh_output_dir
 from agrilog.model.train import TrainConfig, TrainResult, quick, train_model
 from agrilog.navigation.replay import FusionResult, replay
+from agrilog.review.review import ReviewResult, review_runs
 from agrilog.runs.ingest import IngestResult, ingest
 from agrilog.simulation.simulate import SimulationConfig, SimulationResult, simulate
 
@@ -47,6 +48,7 @@ class DemoResult:
     model: TrainResult
     reviews: list[EvaluateResult]
     fusions: list[FusionResult]
+    run_reviews: list[ReviewResult]
 
 
 def run_demo(
@@ -106,6 +108,10 @@ def run_demo(
         )
         for kind, sim, run in zip(("narrow", "wide"), sims, runs, strict=True)
     ]
+    run_reviews = [
+        review_runs([run.run_dir], [model.out_dir], sim.field, out_dir / f"review-{kind}")
+        for kind, sim, run in zip(("narrow", "wide"), sims, runs, strict=True)
+    ]
     return DemoResult(
         out_dir=out_dir,
         simulations=sims,
@@ -114,4 +120,5 @@ def run_demo(
         model=model,
         reviews=reviews,
         fusions=fusions,
+        run_reviews=run_reviews,
     )

@@ -54,5 +54,5 @@ def demo_command(
     for fusion in result.fusions:
         print_fusion(fusion)
     console.print(f"[bold green]demo done[/]: outputs in {result.out_dir}; open the reports:")
-    for report in [*result.reviews, *result.fusions]:
+    for report in [*result.reviews, *result.fusions, *result.run_reviews]:
         console.print(f"  {report.out_dir / 'report.html'}")

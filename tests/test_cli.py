@@ -110,6 +110,9 @@ def test_demo_reduced(tmp_path):
         fusion = json.loads((tmp_path / "demo" / f"fusion-{kind}" / "report.json").read_text())
         assert fusion["passes"][0]["row"] == "r03" and "truth" in fusion["inputs"]
         assert f"fusion-{kind}" in result.output
+        review = json.loads((tmp_path / "demo" / f"review-{kind}" / "report.json").read_text())
+        assert [r["row"] for r in review["rows"]] == ["r01", "r02", "r03"]
+        assert f"review-{kind}" in result.output
 
 
 def test_train_score_export_from_the_cli(tmp_path, labelled):
