@@ -124,7 +124,7 @@ def test_embedded_json_equals_report_json(reviewed):
     result, _, _ = reviewed
     text = (result.out_dir / "report.html").read_text()
     assert json.loads(_embedded(text)) == json.loads((result.out_dir / "report.json").read_text())
-    assert "http://" not in text.replace("http://www.w3.org", "") or True
+    assert not re.search(r"(src|href)=['\"]https?:", text)  # self-contained: nothing fetched
     for anchor in ("id='rows'", "id='events'", 'id="map"', "How to read this"):
         assert anchor in text
 
@@ -270,3 +270,23 @@ def test_season_is_the_same_on_one_process_or_two(trained, field_run, tmp_path):
     assert len(events) == serial.report["events"]
     assert set(events["run"]) <= {run_dir.name, "second"}
     assert 'id="heatmap"' in (tmp_path / "s1" / "season.html").read_text()
+
+
+def test_geopackage_layers_read_back_like_the_geojson(reviewed):
+    pyogrio = pytest.importorskip("pyogrio")
+    result, _, _ = reviewed
+    gpkg = result.out_dir / "review.gpkg"
+    assert {tuple(layer) for layer in pyogrio.list_layers(gpkg)} == {
+        ("track", "LineString"),
+        ("events", "Point"),
+    }
+    for layer in ("track", "events"):
+        meta, _, geometry, fields = pyogrio.raw.read(gpkg, layer=layer)
+        geojson = json.loads((result.out_dir / f"{layer}.geojson").read_text())["features"]
+        assert meta["crs"] == "EPSG:4326" and len(geometry) == len(geojson)
+        columns = dict(zip(meta["fields"], fields, strict=True))
+        assert list(columns["start_utc"]) == [f["properties"]["start_utc"] for f in geojson]
+    meta, _, _, fields = pyogrio.raw.read(gpkg, layer="track")
+    stamps = dict(zip(meta["fields"], fields, strict=True))["start_ns"]
+    track = json.loads((result.out_dir / "track.geojson").read_text())["features"]
+    assert stamps.tolist() == [f["properties"]["start_ns"] for f in track]  # nanoseconds kept

@@ -95,7 +95,9 @@ def write_geopackage(path: Path, layers: dict[str, list[dict[str, Any]]]) -> str
         keys = list(features[0]["properties"])
         fields = [np.array([f["properties"][k] for f in features], dtype=object) for k in keys]
         for k, values in enumerate(fields):
-            if all(isinstance(v, int | float) or v is None for v in values):
+            if all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+                fields[k] = np.array(values, np.int64)  # stamps keep their nanoseconds
+            elif all(isinstance(v, int | float) or v is None for v in values):
                 fields[k] = np.array([np.nan if v is None else v for v in values], float)
         pyogrio.raw.write(
             path,
