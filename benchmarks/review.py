@@ -28,7 +28,7 @@ from agrilog.simulation.simulate import SimulationConfig, simulate
 def prepare(out: Path, minutes: float, model: Path | None) -> tuple[Path, Path, Path]:
     """The run, model and field of the benchmark, made once."""
     sim_dir, run_dir = out / "sim", out / "run"
-    if not (run_dir / "run.json").is_file():
+    if not (sim_dir / "run.mcap").is_file():
         config = SimulationConfig(
             rows=10,
             row_length=(60.0, 60.0),
@@ -38,6 +38,7 @@ def prepare(out: Path, minutes: float, model: Path | None) -> tuple[Path, Path, 
             seed=11,
         )
         simulate(config, sim_dir)
+    if not (run_dir / "run.json").is_file():
         ingest([sim_dir / "run.mcap"], run_dir)
     field = sim_dir / "field.geojson"
     if model is None:
