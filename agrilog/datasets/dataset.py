@@ -23,33 +23,32 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
-import pyarrow.dataset as ds
 import pyarrow.parquet as pq
 
-from agrilog.errors import SchemaValidationError
+from agrilog.datasets.stream import (
+    DATASET_MANIFEST,
+    META_COLUMNS,
+    RUN_PARTITIONING,
+    SAMPLE_FILES,
+    open_samples,
+)
 from agrilog.hough.transform import HoughParams
-from agrilog.manifest import read_manifest
 
-DATASET_MANIFEST = "dataset.json"
+__all__ = [
+    "DATASET_MANIFEST",
+    "FORMATS",
+    "META_COLUMNS",
+    "PART_FILE",
+    "RUN_PARTITIONING",
+    "SAMPLE_FILES",
+    "Dataset",
+    "SampleWriter",
+    "load_dataset",
+    "partition_file",
+]
+
 FORMATS = ("parquet", "npz")
-SAMPLE_FILES = {"parquet": "samples", "npz": "samples.npz"}
 PART_FILE = "part-0.parquet"
-# Run names are strings even when they look like numbers.
-RUN_PARTITIONING = ds.partitioning(pa.schema([("run", pa.string())]), flavor="hive")
-# Metadata columns every dataset carries (more may follow).
-META_COLUMNS = {
-    "run": "string",
-    "frame": "int64",
-    "stamp_ns": "int64",
-    "x": "float64",
-    "y": "float64",
-    "yaw": "float64",
-    "label": "string",
-    "row_id": "string",
-    "split": "string",
-    "along_m": "float64",
-    "in_row_flag": "Int8",  # 1, 0, or missing
-}
 
 
 @dataclass(frozen=True)
@@ -169,32 +168,15 @@ def _empty_meta() -> pd.DataFrame:
 
 
 def load_dataset(path: Path) -> Dataset:
-    """Open a dataset directory (parquet or npz), checking its manifest first."""
-    path = Path(path)
-    if not path.is_dir():
-        raise SchemaValidationError(f"{path}: not a dataset directory (run `agrilog label` first)")
-    manifest = read_manifest(path / DATASET_MANIFEST, "dataset")
-    fmt = manifest["format"]
-    file = path / SAMPLE_FILES[fmt]
-    hough = manifest["hough"]
-    shape = (int(hough["n_rho"]), int(hough["n_theta"]))
-    try:
-        if fmt == "parquet":
-            table = pq.read_table(file, partitioning=RUN_PARTITIONING).sort_by("sample")
-            samples = table.drop(["image", "sample"]).to_pandas()
-            samples["run"] = samples["run"].astype(str)
-            samples = samples[list(META_COLUMNS)]
-            images = table.column("image").combine_chunks().flatten().to_numpy(zero_copy_only=False)
-            images = images.astype(np.float32, copy=False).reshape(-1, *shape)
-        else:
-            with np.load(file, allow_pickle=False) as npz:
-                images = npz["images"].astype(np.float32, copy=False)
-                samples = pd.DataFrame({name: npz[name] for name in META_COLUMNS})
-            samples["in_row_flag"] = samples["in_row_flag"].astype("Int8").replace(-1, pd.NA)
-    except (OSError, KeyError, ValueError, pa.ArrowException) as err:
-        raise SchemaValidationError(f"{file}: unreadable dataset samples ({err})") from err
-    if len(samples) != len(images) or images.shape[1:] != shape:
-        raise SchemaValidationError(
-            f"{file}: {len(samples)} samples but images of shape {images.shape}"
-        )
-    return Dataset(path=path, manifest=manifest, samples=samples, images=images)
+    """Open a dataset directory (parquet or npz) whole, checked as `open_samples` checks it.
+
+    Every image is held in memory as float32; training and scoring stream instead
+    (`agrilog.datasets.stream`, `agrilog.datasets.cache`).
+    """
+    reader = open_samples(path)
+    images = np.empty((len(reader.samples), *reader.shape), np.float32)
+    for positions, batch in reader.image_batches():
+        images[positions] = batch
+    return Dataset(
+        path=reader.path, manifest=reader.manifest, samples=reader.samples, images=images
+    )
