@@ -16,7 +16,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from agrilog.datasets.dataset import DATASET_MANIFEST, load_dataset
+from agrilog.datasets.dataset import DATASET_MANIFEST
+from agrilog.datasets.stream import open_samples
 from agrilog.errors import ModelMismatchError, SchemaValidationError
 from agrilog.fleet import Outcome, distinct_names, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
@@ -114,16 +115,25 @@ def score_run(run: Run, model: Model, progress: ProgressFn | None = None) -> pd.
     return out[["run", *columns, *SCORE_COLUMNS]]
 
 
+def score_dataset(path: Path, model: Model, progress: ProgressFn | None = None) -> pd.DataFrame:
+    """Scores of every sample of a dataset, its images streamed in batches (bounded memory)."""
+    reader = open_samples(path)
+    model.check_hough(reader.hough, str(path / DATASET_MANIFEST))
+    scores = np.zeros(len(reader.samples))
+    done = 0
+    for positions, images in reader.image_batches(BATCH):
+        scores[positions] = model.score(images)
+        done += len(positions)
+        if progress is not None:
+            progress(done, len(scores))
+    return _with_rule(reader.samples, scores, model)
+
+
 def score_path(path: Path, model: Model, progress: ProgressFn | None = None) -> ScoreResult:
     """Score a run directory or a dataset directory, whichever `path` is."""
     path = Path(path)
     if (path / DATASET_MANIFEST).is_file():
-        data = load_dataset(path)
-        model.check_hough(data.hough, str(path / DATASET_MANIFEST))
-        frames = _with_rule(data.samples, model.score(data.images), model)
-        if progress is not None:
-            progress(len(frames), len(frames))
-        return ScoreResult(path, "dataset", frames)
+        return ScoreResult(path, "dataset", score_dataset(path, model, progress))
     if (path / RUN_MANIFEST).is_file():
         return ScoreResult(path, "run", score_run(load_run(path), model, progress))
     raise SchemaValidationError(

@@ -28,11 +28,19 @@ import numpy as np
 import torch
 from sklearn.metrics import roc_auc_score
 
-from agrilog.datasets.dataset import DATASET_MANIFEST, SAMPLE_FILES, Dataset, load_dataset
+from agrilog.datasets.cache import Images
+from agrilog.datasets.dataset import DATASET_MANIFEST, SAMPLE_FILES
 from agrilog.errors import ConfigError, EmptyResultError, OutputExistsError, TrainingError
 from agrilog.labels.zones import ANOMALOUS, NORMAL
 from agrilog.manifest import manifest_header, sha256_of, write_manifest
-from agrilog.model.features import POOLED, pooled
+from agrilog.model.data import (
+    TrainingData,
+    batch_tensor,
+    open_training_data,
+    pooled_features,
+    stream_scores,
+)
+from agrilog.model.features import POOLED, fit_baseline
 from agrilog.model.network import BN_EPS, HEADS, BackgroundNet, ScoringModule, channel_plan
 from agrilog.model.rule import DecisionRule, calibrate
 from agrilog.model.store import (
@@ -49,7 +57,7 @@ from agrilog.model.store import (
 ProgressFn = Callable[[int, int, str], None]
 CHECKPOINT = "checkpoint.pt"
 HISTORY = "history.csv"
-OCSVM_MAX_TRAIN = 4000  # kernel methods grow quadratically; a seeded subsample beyond this
+COLLAPSE_SAMPLE = 512  # training images the collapse check scores
 
 
 @dataclass(frozen=True)
@@ -134,26 +142,26 @@ def _batchnorms(net: torch.nn.Module) -> list[torch.nn.BatchNorm2d]:
 
 
 def initial_centre(
-    net: BackgroundNet, images: torch.Tensor, batch_size: int, eps: float
+    net: BackgroundNet, images: Images, batch_size: int, eps: float, device: torch.device
 ) -> torch.Tensor:
-    """c: the mean eval-mode feature after BatchNorm has seen the training data (module doc)."""
+    """c: the mean eval-mode feature after BatchNorm has seen the training data (module doc).
+
+    Two streamed passes; the features (128 floats a sample) are kept for the mean.
+    """
     norms = _batchnorms(net)
     for bn in norms:
         bn.reset_running_stats()
         bn.momentum = None  # cumulative average over the whole pass
     net.train()
     with torch.no_grad():
-        for start in range(0, len(images), batch_size):
-            batch = images[start : start + batch_size]
+        for batch in images.batches(batch_size):
             if len(batch) > 1:
-                net(batch)
+                net(batch_tensor(batch, device))
     for bn in norms:
         bn.momentum = 0.1
     net.eval()
     with torch.no_grad():
-        features = torch.cat(
-            [net(images[s : s + batch_size]) for s in range(0, len(images), batch_size)]
-        )
+        features = torch.cat([net(batch_tensor(b, device)) for b in images.batches(batch_size)])
     if float(features.std(dim=0).max()) < 1e-7:
         raise TrainingError(
             "the untrained network maps every training image to the same features: "
@@ -212,7 +220,7 @@ def _finish(partial: Path, out_dir: Path) -> None:
 
 
 def _train_svdd(
-    data: Dataset,
+    data: TrainingData,
     partial: Path,
     config: TrainConfig,
     *,
@@ -220,15 +228,12 @@ def _train_svdd(
     progress: ProgressFn | None,
 ) -> tuple[BackgroundNet, torch.Tensor, list[EpochStats], dict[str, Any]]:
     device = _device(config.device)
-    _, train_images = data.split("train")
-    val, val_images = data.split("val")
-    anomalous = (val["label"] == ANOMALOUS).to_numpy()
+    train_images, val_images, anomalous = data.train, data.val, data.val_anomalous
     size = data.hough.n_rho
     if data.hough.n_theta != size:
         raise ConfigError(f"Hough images {size}x{data.hough.n_theta}: the network needs squares")
     torch.manual_seed(config.seed)
     net = BackgroundNet(size=size, width=config.width, head=config.head).to(device)
-    train_t = torch.from_numpy(train_images).unsqueeze(1).to(device)
     optimizer = torch.optim.Adam(net.parameters(), lr=config.lr, weight_decay=config.weight_decay)
     history: list[EpochStats] = []
     best: dict[str, Any] = {"auc": None, "epoch": 0, "state": None}
@@ -252,22 +257,24 @@ def _train_svdd(
         best = checkpoint["best"]
         start_epoch = int(checkpoint["epoch"]) + 1
     else:
-        centre = initial_centre(net, train_t, config.batch_size, config.centre_eps)
+        centre = initial_centre(net, train_images, config.batch_size, config.centre_eps, device)
     scorer = ScoringModule(net, centre)
-    batches = -(-len(train_t) // config.batch_size)
+    batches = -(-len(train_images) // config.batch_size)
     total = config.epochs * batches
     for epoch in range(start_epoch, config.epochs + 1):
         t0 = time.perf_counter()
         net.train()
         order = torch.randperm(
-            len(train_t), generator=torch.Generator().manual_seed(config.seed * 100_003 + epoch)
-        ).to(device)
+            len(train_images),
+            generator=torch.Generator().manual_seed(config.seed * 100_003 + epoch),
+        ).numpy()
         loss_sum, seen = 0.0, 0
         for b in range(batches):
             idx = order[b * config.batch_size : (b + 1) * config.batch_size]
             if len(idx) < 2:  # BatchNorm needs two samples in train mode
                 continue
-            loss = ((net(train_t[idx]) - centre) ** 2).sum(dim=1).mean()
+            batch = batch_tensor(train_images.take(idx), device)
+            loss = ((net(batch) - centre) ** 2).sum(dim=1).mean()
             optimizer.zero_grad(set_to_none=True)
             loss.backward()
             optimizer.step()
@@ -277,7 +284,7 @@ def _train_svdd(
                 progress(
                     (epoch - 1) * batches + b, total, _note(epoch, config, loss_sum / seen, history)
                 )
-        scores = svdd_scores(scorer, val_images) if len(val_images) else np.zeros(0)
+        scores = stream_scores(scorer, val_images)
         auc = _val_auc(scores, anomalous)
         history.append(EpochStats(epoch, loss_sum / max(seen, 1), auc, time.perf_counter() - t0))
         if best["state"] is None or (
@@ -328,20 +335,6 @@ def _write_history(path: Path, history: list[EpochStats]) -> None:
             writer.writerow([h.epoch, f"{h.loss:.8g}", auc, f"{h.seconds:.3f}"])
 
 
-def _fit_baseline(data: Dataset, config: TrainConfig) -> Any:
-    from sklearn.ensemble import IsolationForest
-    from sklearn.svm import OneClassSVM
-
-    _, train_images = data.split("train")
-    features = pooled(train_images)
-    if config.method == "ocsvm":
-        if len(features) > OCSVM_MAX_TRAIN:
-            rng = np.random.default_rng(config.seed)
-            features = features[np.sort(rng.choice(len(features), OCSVM_MAX_TRAIN, replace=False))]
-        return OneClassSVM(kernel="rbf", gamma="scale", nu=config.nu).fit(features)
-    return IsolationForest(n_estimators=config.trees, random_state=config.seed).fit(features)
-
-
 def train_model(
     dataset_path: Path,
     out_dir: Path,
@@ -350,44 +343,67 @@ def train_model(
     resume: bool = False,
     force: bool = False,
     progress: ProgressFn | None = None,
+    in_memory: bool = False,
 ) -> TrainResult:
-    """Train, calibrate the decision rule on the val split, and write the model directory."""
+    """Train, calibrate the rule on the val split, and write the model directory."""
     config = config or TrainConfig()
     config.check()
     out_dir = Path(out_dir)
-    data = load_dataset(dataset_path)
-    train_rows = np.flatnonzero((data.samples["split"] == "train").to_numpy())
-    if len(train_rows) < 2:
+    if out_dir.exists() and not force:  # before the images are read, which takes a while
+        raise OutputExistsError(out_dir)
+    cache_dir = next(p for p in Path(out_dir).resolve().parents if p.is_dir())
+    with open_training_data(dataset_path, cache_dir, in_memory=in_memory) as data:
+        return _train_on(
+            data, dataset_path, out_dir, config, resume=resume, force=force, progress=progress
+        )
+
+
+def _train_on(
+    data: TrainingData,
+    dataset_path: Path,
+    out_dir: Path,
+    config: TrainConfig,
+    *,
+    resume: bool,
+    force: bool,
+    progress: ProgressFn | None,
+) -> TrainResult:
+    if len(data.train) < 2:
         raise EmptyResultError(
-            f"{dataset_path}: {len(train_rows)} training sample(s); at least 2 normal samples "
+            f"{dataset_path}: {len(data.train)} training sample(s); at least 2 normal samples "
             "are needed"
         )
-    some_train = data.images[train_rows[:512]]  # for the collapse check, without a full copy
+    some_train = data.train.take(np.arange(min(COLLAPSE_SAMPLE, len(data.train))))
     partial = _prepare(out_dir, force=force, resume=resume)
     t0 = time.perf_counter()
     history: list[EpochStats] = []
     chosen: dict[str, Any] = {}
-    val, val_images = data.split("val")
-    anomalous = (val["label"] == ANOMALOUS).to_numpy()
+    anomalous = data.val_anomalous
     if config.method == "svdd":
         net, centre, history, chosen = _train_svdd(
             data, partial, config, resume=resume, progress=progress
         )
         scorer = ScoringModule(net, centre).cpu().eval()
         save_svdd(partial / SVDD_WEIGHTS, net, centre)
-        val_scores = svdd_scores(scorer, val_images)
+        val_scores = stream_scores(scorer, data.val)
         train_scores = svdd_scores(scorer, some_train)
         weights = SVDD_WEIGHTS
     else:
-        estimator = _fit_baseline(data, config)
+        estimator = fit_baseline(
+            pooled_features(data.train),
+            config.method,
+            nu=config.nu,
+            trees=config.trees,
+            seed=config.seed,
+        )
         save_baseline(partial / BASELINE_FILE, estimator)
-        val_scores = baseline_scores(estimator, val_images)
+        val_scores = stream_scores(estimator, data.val)
         train_scores = baseline_scores(estimator, some_train)
         weights = BASELINE_FILE
         centre = None
     _check_not_collapsed(train_scores, "training")
     _check_not_collapsed(val_scores, "validation")
-    if len(val):
+    if len(data.val):
         rule, warnings = calibrate(val_scores, anomalous)
     else:
         rule, _ = calibrate(train_scores, np.zeros(len(train_scores), bool))
@@ -418,7 +434,7 @@ def train_model(
 
 
 def _manifest(
-    data: Dataset,
+    data: TrainingData,
     config: TrainConfig,
     *,
     rule: DecisionRule,
