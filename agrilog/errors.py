@@ -78,3 +78,15 @@ class TrainingError(AgrilogError):
 
 class ModelMismatchError(AgrilogError):
     """A model meets data made with other Hough parameters, or a model file is unusable."""
+
+
+class ConcurrentOutputError(OutputExistsError):
+    """Another process wrote the output while this one ran; this one's result is discarded."""
+
+    def __init__(self, path: Path | str) -> None:
+        AgrilogError.__init__(
+            self,
+            f"{path}: another agrilog process wrote it while this one ran; "
+            "pass --force to replace it",
+        )
+        self.path = Path(path)

@@ -8,11 +8,15 @@ is validated against the JSON Schema of the same name in `agrilog.schemas`.
 from __future__ import annotations
 
 import contextlib
+import ctypes
+import errno
 import glob
 import hashlib
 import json
 import os
+import secrets
 import shutil
+import sys
 import tempfile
 from collections.abc import Iterator
 from datetime import datetime, timezone
@@ -24,7 +28,12 @@ from typing import Any
 import jsonschema
 
 from agrilog import __version__
-from agrilog.errors import AgrilogError, OutputExistsError, SchemaValidationError
+from agrilog.errors import (
+    AgrilogError,
+    ConcurrentOutputError,
+    OutputExistsError,
+    SchemaValidationError,
+)
 
 SCHEMA_VERSION = 1
 
@@ -54,7 +63,10 @@ def fresh_output_dir(target: Path, *, force: bool = False) -> Path:
     try:
         if target.exists():
             shutil.rmtree(target)
-        target.mkdir(parents=True)
+        target.parent.mkdir(parents=True, exist_ok=True)
+        target.mkdir()
+    except FileExistsError as err:  # another process created it since the check above
+        raise ConcurrentOutputError(target) from err
     except OSError as err:
         raise AgrilogError(
             f"{target}: cannot create the output directory ({err.strerror})"
@@ -62,13 +74,26 @@ def fresh_output_dir(target: Path, *, force: bool = False) -> Path:
     return target
 
 
+STAGING = "partial"
+TRASH = "old"
+
+
+def _owner(leftover: Path, name: str, kind: str) -> int | None:
+    """The pid in a staging or trash name `.<name>.<kind>-<pid>-<random>`, if it has one."""
+    pid = leftover.name[len(f".{name}.{kind}-") :].split("-")[0]
+    return int(pid) if pid.isdigit() else None
+
+
 def _remove_orphans(parent: Path, name: str) -> None:
-    """Staging and trash directories left by killed processes (their pid is in the name)."""
-    for kind in ("partial", "old"):
+    """Staging and trash directories or files left by killed processes (their pid is in the name)."""
+    for kind in (STAGING, TRASH):
         for leftover in parent.glob(f".{glob.escape(name)}.{kind}-*"):
-            pid = leftover.name[len(f".{name}.{kind}-") :].split("-")[0]
-            if pid.isdigit() and not _alive(int(pid)):
-                shutil.rmtree(leftover, ignore_errors=True)
+            pid = _owner(leftover, name, kind)
+            if pid is not None and not _alive(pid):
+                if leftover.is_dir() and not leftover.is_symlink():
+                    shutil.rmtree(leftover, ignore_errors=True)
+                else:
+                    leftover.unlink(missing_ok=True)
 
 
 def _alive(pid: int) -> bool:
@@ -81,12 +106,54 @@ def _alive(pid: int) -> bool:
     return True
 
 
-@contextlib.contextmanager
-def atomic_output_dir(target: Path, *, force: bool = False) -> Iterator[Path]:
-    """Yield a temporary sibling directory that replaces `target` only if the block succeeds.
+def _libc_renameat2() -> Any:
+    if sys.platform != "linux":
+        return None
+    try:
+        return getattr(ctypes.CDLL(None, use_errno=True), "renameat2", None)
+    except OSError:
+        return None
 
-    An interrupted or failing stage therefore leaves the previous output, or none, never a
-    half-written one.
+
+_RENAMEAT2 = _libc_renameat2()
+_AT_FDCWD, _RENAME_NOREPLACE = -100, 1
+
+
+def rename_noreplace(source: Path, target: Path) -> None:
+    """Rename `source` to `target`, raising FileExistsError if anything is at `target`.
+
+    A plain rename replaces an empty directory (and, for files, anything), so two processes
+    finishing together could swap or mix outputs. Linux's renameat2(RENAME_NOREPLACE) makes the
+    check and the rename one step; elsewhere, or on a filesystem without it, the check comes just
+    before the rename, and a non-empty directory that wins the race still fails the rename.
+    """
+    if _RENAMEAT2 is not None:
+        if (
+            _RENAMEAT2(
+                _AT_FDCWD, os.fsencode(source), _AT_FDCWD, os.fsencode(target), _RENAME_NOREPLACE
+            )
+            == 0
+        ):
+            return
+        code = ctypes.get_errno()
+        if code == errno.EEXIST:
+            raise FileExistsError(code, os.strerror(code), str(target))
+        if code not in (errno.EINVAL, errno.ENOSYS, errno.ENOTSUP):
+            raise OSError(code, os.strerror(code), str(source))
+    if os.path.lexists(target):
+        raise FileExistsError(errno.EEXIST, os.strerror(errno.EEXIST), str(target))
+    try:
+        Path(source).rename(target)
+    except OSError as err:
+        if err.errno in (errno.EEXIST, errno.ENOTEMPTY):
+            raise FileExistsError(err.errno, err.strerror, str(target)) from err
+        raise
+
+
+def new_staging_dir(target: Path, *, force: bool = False) -> Path:
+    """A fresh staging directory `.<name>.partial-<pid>-<random>` beside `target`.
+
+    Refuses an existing `target` without `force`, and first removes what dead processes left.
     """
     target = Path(target)
     if target.exists() and not force:
@@ -96,22 +163,102 @@ def atomic_output_dir(target: Path, *, force: bool = False) -> Iterator[Path]:
         parent.mkdir(parents=True, exist_ok=True)
         _remove_orphans(parent, target.name)
         staging = Path(
-            tempfile.mkdtemp(prefix=f".{target.name}.partial-{os.getpid()}-", dir=parent)
+            tempfile.mkdtemp(prefix=f".{target.name}.{STAGING}-{os.getpid()}-", dir=parent)
         )
         staging.chmod(0o755)
     except OSError as err:
         raise AgrilogError(
             f"{target}: cannot create the output directory ({err.strerror})"
         ) from err
+    return staging
+
+
+def adopt_staging_dir(target: Path, marker: str) -> Path | None:
+    """Take over the newest staging directory of a dead process that holds `marker` (--resume).
+
+    This process's own count as dead: a library caller may resume what it interrupted.
+
+    It is renamed to this process's name, so a second resume started at the same time cannot
+    take it too, and a later cleanup does not remove it while this process lives. The other
+    leftovers of dead processes are removed. None when there is nothing to adopt.
+    """
+    target = Path(target)
+    parent = target.parent if str(target.parent) else Path()
+    candidates = []
+    for leftover in parent.glob(f".{glob.escape(target.name)}.{STAGING}-*"):
+        pid = _owner(leftover, target.name, STAGING)
+        finished = pid is not None and (pid == os.getpid() or not _alive(pid))
+        if finished and (leftover / marker).is_file():
+            candidates.append(((leftover / marker).stat().st_mtime, leftover))
+    adopted = None
+    for _, leftover in sorted(candidates, reverse=True):
+        mine = parent / f".{target.name}.{STAGING}-{os.getpid()}-{secrets.token_hex(4)}"
+        try:
+            rename_noreplace(leftover, mine)
+        except FileNotFoundError:
+            continue  # another resume took it first
+        adopted = mine
+        break
+    _remove_orphans(parent, target.name)
+    return adopted
+
+
+def running_stagings(target: Path, marker: str) -> list[int]:
+    """Pids of live processes whose staging of `target` holds `marker` (a training under way)."""
+    target = Path(target)
+    parent = target.parent if str(target.parent) else Path()
+    pids = []
+    for leftover in parent.glob(f".{glob.escape(target.name)}.{STAGING}-*"):
+        pid = _owner(leftover, target.name, STAGING)
+        if pid is not None and pid != os.getpid() and _alive(pid) and (leftover / marker).exists():
+            pids.append(pid)
+    return sorted(pids)
+
+
+def publish_dir(staging: Path, target: Path, *, force: bool = False) -> None:
+    """Rename a finished staging directory to `target`; never into or over another output.
+
+    Without `force`, a `target` that exists now appeared while this command ran (it was checked
+    at the start): another process finished first, and this one refuses rather than replace it.
+    With `force`, whatever is there is moved to a trash directory first, then removed.
+    """
+    parent = target.parent if str(target.parent) else Path()
+    for _ in range(10):
+        trash = None
+        try:
+            if force and os.path.lexists(target):
+                trash = Path(
+                    tempfile.mkdtemp(prefix=f".{target.name}.{TRASH}-{os.getpid()}-", dir=parent)
+                )
+                with contextlib.suppress(FileNotFoundError):  # another --force moved it first
+                    target.rename(trash / target.name)
+            rename_noreplace(staging, target)
+            return
+        except FileExistsError:
+            if not force:
+                raise ConcurrentOutputError(target) from None
+        except OSError as err:
+            raise AgrilogError(
+                f"{target}: cannot move the output into place ({err.strerror})"
+            ) from err
+        finally:
+            if trash is not None:
+                shutil.rmtree(trash, ignore_errors=True)
+    raise ConcurrentOutputError(target)
+
+
+@contextlib.contextmanager
+def atomic_output_dir(target: Path, *, force: bool = False) -> Iterator[Path]:
+    """Yield a staging directory of this process that replaces `target` only if the block succeeds.
+
+    An interrupted or failing stage therefore leaves the previous output, or none, never a
+    half-written one; two processes writing the same `target` never mix (see `publish_dir`).
+    """
+    target = Path(target)
+    staging = new_staging_dir(target, force=force)
     try:
         yield staging
-        if target.exists():
-            trash = Path(tempfile.mkdtemp(prefix=f".{target.name}.old-{os.getpid()}-", dir=parent))
-            target.rename(trash / target.name)
-            staging.rename(target)
-            shutil.rmtree(trash, ignore_errors=True)
-        else:
-            staging.rename(target)
+        publish_dir(staging, target, force=force)
     except BaseException:
         shutil.rmtree(staging, ignore_errors=True)
         raise
@@ -170,10 +317,15 @@ def read_manifest(path: Path, schema_name: str) -> dict[str, Any]:
 
 @contextlib.contextmanager
 def atomic_output_file(target: Path) -> Iterator[Path]:
-    """Yield a temporary sibling path that replaces `target` only if the block succeeds."""
+    """Yield a temporary sibling path that replaces `target` only if the block succeeds.
+
+    The path is this process's own, and the replacing rename is atomic: of two processes writing
+    the same file, the last to finish wins, and the file is always one of theirs, whole.
+    """
     target = Path(target)
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
+        _remove_orphans(target.parent, target.name)
         handle, name = tempfile.mkstemp(
             prefix=f".{target.name}.partial-{os.getpid()}-", dir=target.parent
         )

@@ -39,7 +39,13 @@ def fuse_command(
     ] = 1.0,
     truth: Annotated[
         Path | None,
-        typer.Option(help="Ground truth (truth.parquet); default: the one beside a simulated log."),
+        typer.Option(
+            help="Ground truth, parquet or CSV, one row per cloud stamp: stamp_ns (integer ns, "
+            "the run's clock), track_row (the field's row id), lateral_m (metres, positive when "
+            "base_link is left of the row's line, the line taken the way the robot faces), "
+            "heading_dev_rad (yaw minus the line's direction, radians). Default: the "
+            "truth.parquet beside a simulated log."
+        ),
     ] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,

@@ -15,7 +15,14 @@ from agrilog.manifest import atomic_output_file
 from agrilog.model.export import export_model
 from agrilog.model.score import score_each, score_path
 from agrilog.model.store import load_model
-from agrilog.model.train import QUICK, TrainConfig, TrainResult, quick, train_model
+from agrilog.model.train import (
+    QUICK,
+    TrainConfig,
+    TrainingInterrupted,
+    TrainResult,
+    quick,
+    train_model,
+)
 
 from ._common import console, err_console, exit_on_failures, progress_bar, reported_errors
 from .options import Scheduler, Workers
@@ -95,10 +102,12 @@ def train_command(
                 result = train_model(
                     dataset, out, config=config, resume=resume, force=force, progress=progress
                 )
-            except KeyboardInterrupt:
+            except TrainingInterrupted as err:
+                again = f"; continue with: agrilog train {dataset} --out {out} --resume"
                 err_console.print(
-                    f"[bold red]interrupted:[/] the last finished epoch is kept; "
-                    f"continue with: agrilog train {dataset} --out {out} --resume (same options)"
+                    f"[bold red]interrupted:[/] {err}{again + ' (same options)' if err.resumable else ''}",
+                    highlight=False,
+                    soft_wrap=True,
                 )
                 raise typer.Exit(code=130) from None
     print_model_summary(result)

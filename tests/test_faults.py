@@ -113,7 +113,7 @@ def test_killed_training_resumes_from_its_last_epoch(labelled, tmp_path):
         "32",
     ]
     proc = _start(*args)
-    _wait_for(".model.partial/checkpoint.pt", tmp_path, proc, timeout=120)
+    _wait_for(".model.partial-*/checkpoint.pt", tmp_path, proc, timeout=120)
     proc.kill()
     proc.wait(timeout=60)
     assert not out.exists()

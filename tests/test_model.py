@@ -1,6 +1,7 @@
 """The background model: a floor on validation AUC, determinism, resume, safe loading, export."""
 
 import json
+import os
 import pickle
 import shutil
 import warnings
@@ -117,7 +118,7 @@ def test_resumed_training_equals_uninterrupted(trained, tmp_path):
     with pytest.raises(KeyboardInterrupt):
         train_model(dataset, tmp_path / "cut", config=config, progress=interrupt)
     assert not (tmp_path / "cut").exists()
-    assert (tmp_path / ".cut.partial" / "checkpoint.pt").is_file()
+    assert len(list(tmp_path.glob(".cut.partial-*/checkpoint.pt"))) == 1
     resumed = train_model(dataset, tmp_path / "cut", config=config, resume=True)
     a = load_file(str(whole.out_dir / "weights.safetensors"))
     b = load_file(str(resumed.out_dir / "weights.safetensors"))
@@ -144,7 +145,7 @@ def test_pickled_model_file_is_refused_without_running_it(trained, tmp_path):
     with pytest.raises(ModelMismatchError, match="not a safetensors"):
         load_model(evil)
     # The resume checkpoint is read with torch.load(weights_only=True): refused too.
-    partial = tmp_path / ".resumed.partial"
+    partial = tmp_path / f".resumed.partial-{os.getpid()}-cut"  # as an interrupted one
     partial.mkdir()
     torch.save({"x": Payload(marker)}, partial / "checkpoint.pt")
     dataset, _ = trained

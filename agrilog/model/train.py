@@ -8,16 +8,17 @@ of the training data, then c is the mean feature in eval mode, the mode in which
 scores. Components of c closer to zero than `centre_eps` are pushed to +-eps, since a zero unit
 is trivially matched by zero weights.
 
-Training writes into `.<name>.partial/` beside the model directory, with a checkpoint after every
-epoch; on success it is renamed into place, on interruption it stays for `--resume`. Shuffling is
-seeded per epoch, so a resumed training equals an uninterrupted one.
+Training writes into its own `.<name>.partial-<pid>-*/` beside the model directory, with a
+checkpoint after every epoch; on success it is renamed into place (refused if another process
+finished first), on interruption it stays for `--resume` when an epoch finished, and a later
+`--resume` adopts the newest one a dead process left. Shuffling is seeded per epoch, so a resumed
+training equals an uninterrupted one.
 """
 
 from __future__ import annotations
 
 import csv
 import pickle
-import shutil
 import time
 from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
@@ -29,12 +30,13 @@ import torch
 from sklearn.metrics import roc_auc_score
 
 from agrilog.datasets.dataset import DATASET_MANIFEST, SAMPLE_FILES, Dataset, load_dataset
-from agrilog.errors import ConfigError, EmptyResultError, OutputExistsError, TrainingError
+from agrilog.errors import ConfigError, EmptyResultError, TrainingError
 from agrilog.labels.zones import ANOMALOUS, NORMAL
 from agrilog.manifest import manifest_header, sha256_of, write_manifest
 from agrilog.model.features import POOLED, pooled
 from agrilog.model.network import BN_EPS, HEADS, BackgroundNet, ScoringModule, channel_plan
 from agrilog.model.rule import DecisionRule, calibrate
+from agrilog.model.staging import CHECKPOINT, failed, finish, interrupted, prepare
 from agrilog.model.store import (
     BASELINE_FILE,
     METHODS,
@@ -47,7 +49,6 @@ from agrilog.model.store import (
 )
 
 ProgressFn = Callable[[int, int, str], None]
-CHECKPOINT = "checkpoint.pt"
 HISTORY = "history.csv"
 OCSVM_MAX_TRAIN = 4000  # kernel methods grow quadratically; a seeded subsample beyond this
 
@@ -182,35 +183,6 @@ def _check_not_collapsed(scores: np.ndarray, what: str) -> None:
             )
 
 
-def _partial_dir(out_dir: Path) -> Path:
-    return out_dir.parent / f".{out_dir.name}.partial"
-
-
-def _prepare(out_dir: Path, *, force: bool, resume: bool) -> Path:
-    """The partial directory training writes into (kept for --resume if interrupted)."""
-    partial = _partial_dir(out_dir)
-    if out_dir.exists() and not force:
-        raise OutputExistsError(out_dir)
-    if resume:
-        if not (partial / CHECKPOINT).is_file():
-            raise ConfigError(
-                f"--resume: no interrupted training of {out_dir} to resume "
-                f"({partial / CHECKPOINT} does not exist)"
-            )
-        return partial
-    if partial.exists():
-        shutil.rmtree(partial)
-    partial.mkdir(parents=True)
-    return partial
-
-
-def _finish(partial: Path, out_dir: Path) -> None:
-    (partial / CHECKPOINT).unlink(missing_ok=True)
-    if out_dir.exists():
-        shutil.rmtree(out_dir)
-    partial.rename(out_dir)
-
-
 def _train_svdd(
     data: Dataset,
     partial: Path,
@@ -243,7 +215,7 @@ def _train_svdd(
         if checkpoint["config"] != asdict(config):
             raise ConfigError(
                 "--resume: the settings differ from those of the interrupted training; "
-                "resume with the same options"
+                "its checkpoint is kept: resume with the same options"
             )
         net.load_state_dict(checkpoint["net"])
         optimizer.load_state_dict(checkpoint["optimizer"])
@@ -363,7 +335,37 @@ def train_model(
             "are needed"
         )
     some_train = data.images[train_rows[:512]]  # for the collapse check, without a full copy
-    partial = _prepare(out_dir, force=force, resume=resume)
+    partial = prepare(out_dir, force=force, resume=resume)
+    try:
+        return _train_into(
+            data,
+            partial,
+            out_dir,
+            config=config,
+            some_train=some_train,
+            resume=resume,
+            force=force,
+            progress=progress,
+        )
+    except KeyboardInterrupt:
+        raise interrupted(partial, config.epochs) from None
+    except BaseException as err:
+        failed(partial, err)
+        raise
+
+
+def _train_into(
+    data: Dataset,
+    partial: Path,
+    out_dir: Path,
+    *,
+    config: TrainConfig,
+    some_train: np.ndarray,
+    resume: bool,
+    force: bool,
+    progress: ProgressFn | None,
+) -> TrainResult:
+    """The training itself, into `partial`; `train_model` handles interruption and failure."""
     t0 = time.perf_counter()
     history: list[EpochStats] = []
     chosen: dict[str, Any] = {}
@@ -413,7 +415,7 @@ def train_model(
         weights=weights,
     )
     write_manifest(partial / MODEL_MANIFEST, manifest, "model")
-    _finish(partial, out_dir)
+    finish(partial, out_dir, force=force)
     return TrainResult(out_dir, manifest, history, val_scores, anomalous)
 
 

@@ -2,8 +2,8 @@
 
 For every frame of every pass over the chosen rows: the LiDAR row tracker's deviation, the GNSS
 deviation from the row's georeferenced line, delta from the model, and their fusion by
-equation (3). Where the run has a ground truth (simulated runs: `truth.parquet` beside the log,
-or `--truth`), each signal's error against it.
+equation (3). Where the run has a ground truth (`--truth`, parquet or CSV, see `navigation.truth`; simulated
+runs: the `truth.parquet` beside the log), each signal's error against it.
 
 Scopes of the numbers, per pass: *pass* is all of it, *row* the row and `shift` metres beyond
 each end point (zones in-row core and transition), *in_row* the core alone; in each, only frames
@@ -28,7 +28,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from agrilog.errors import ConfigError, GeometryError, SchemaValidationError
+from agrilog.errors import ConfigError, GeometryError
 from agrilog.evaluation.evaluate import (
     check_smooth_tau,
     chosen_rows,
@@ -43,11 +43,11 @@ from agrilog.model.store import load_model
 from agrilog.navigation.fusion import bridge_gaps, fuse, fuse_angle
 from agrilog.navigation.gnss import gnss_deviation, wrap_angle
 from agrilog.navigation.tracking import RowTrack, TrackerParams, track_rows
+from agrilog.navigation.truth import find_truth, load_truth
 from agrilog.runs.run import Run, load_run
 
 ProgressFn = Callable[[int, int], None]
 SIGNALS = ("lidar", "gnss", "fused")
-TRUTH_COLUMNS = ("stamp_ns", "track_row", "lateral_m", "heading_dev_rad")
 ALONG_ROW_DEG = 45.0  # errors count where the robot heads within this of the row
 TRACK_BATCH = 256
 
@@ -100,28 +100,6 @@ class FusionResult:
     out_dir: Path
     report: dict[str, Any]
     passes: list[FusionPass]
-
-
-def find_truth(run: Run) -> Path | None:
-    """A simulated run's truth.parquet, beside the log it was ingested from."""
-    for source in run.manifest.get("sources", []):
-        candidate = Path(source["path"]).parent / "truth.parquet"
-        if candidate.is_file():
-            return candidate
-    return None
-
-
-def _load_truth(path: Path) -> pd.DataFrame:
-    try:
-        truth = pd.read_parquet(path)
-    except Exception as err:  # pyarrow raises several kinds for a file that is not parquet
-        raise SchemaValidationError(f"{path}: unreadable truth ({err})") from err
-    missing = [c for c in TRUTH_COLUMNS if c not in truth.columns]
-    if missing:
-        raise SchemaValidationError(
-            f"{path}: truth without {', '.join(missing)} (simulate it again with this agrilog)"
-        )
-    return truth[list(TRUTH_COLUMNS)]
 
 
 def track_run(
@@ -232,8 +210,15 @@ def replay(
     run = load_run(run_path)
     model = load_model(model_path)
     field = load_field(field_path, run.projection)
-    truth_path = truth_path if truth_path is not None else find_truth(run)
-    truth = _load_truth(truth_path) if truth_path is not None else None
+    if truth_path is None:
+        truth_path = find_truth([Path(s["path"]) for s in run.manifest.get("sources", [])])
+    truth = (
+        None
+        if truth_path is None
+        else load_truth(
+            truth_path, run.manifest["time"]["start_ns"], run.manifest["time"]["end_ns"]
+        )
+    )
     scored = score_run(run, model, progress)
     if scored.empty:
         raise GeometryError(f"{run.path}: no kept frame to replay")

@@ -1,0 +1,112 @@
+"""A run's ground truth for `agrilog fuse`: the true deviation from the row at each cloud stamp.
+
+Any source will do (a simulation, a total station, a post-processed RTK track) as long as it gives,
+per cloud stamp of the run, the columns below, in parquet or CSV:
+
+- `stamp_ns`: the cloud's stamp in integer nanoseconds, the run's `stamp_ns` (frames.parquet);
+- `track_row`: the field's id of the row the deviations refer to (bare, without a `<field>/`);
+- `lateral_m`: metres of base_link from the row's line, positive when base_link is left of it;
+- `heading_dev_rad`: robot yaw minus the line's direction, in radians, wrapped to (-pi, pi].
+
+The line's direction is taken the way the robot faces, so both numbers are the ones a steering
+controller would use (the convention of docs/architecture.md, "Hybrid navigation replay"). Rows
+without a truth (a U-turn far from any row) may hold NaN deviations.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from agrilog.errors import SchemaValidationError
+
+TRUTH_COLUMNS = ("stamp_ns", "track_row", "lateral_m", "heading_dev_rad")
+TRUTH_FORMATS = {".parquet": "parquet", ".pq": "parquet", ".csv": "csv"}
+
+
+def find_truth(source_paths: list[Path]) -> Path | None:
+    """A simulated run's truth.parquet, beside one of the logs it was ingested from."""
+    for source in source_paths:
+        candidate = Path(source).parent / "truth.parquet"
+        if candidate.is_file():
+            return candidate
+    return None
+
+
+def _read(path: Path) -> pd.DataFrame:
+    fmt = TRUTH_FORMATS.get(path.suffix.lower())
+    if fmt is None:
+        raise SchemaValidationError(f"{path}: a truth must be .csv or .parquet")
+    if not path.is_file():
+        raise SchemaValidationError(f"{path}: truth file not found")
+    if path.stat().st_size == 0:
+        raise SchemaValidationError(f"{path}: the truth file is empty")
+    try:
+        if fmt == "csv":
+            return pd.read_csv(path, dtype={"track_row": str}, keep_default_na=True)
+        return pd.read_parquet(path)
+    except pd.errors.EmptyDataError as err:
+        raise SchemaValidationError(f"{path}: the truth file is empty") from err
+    except Exception as err:  # pyarrow and the CSV parser raise several kinds
+        reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        raise SchemaValidationError(f"{path}: unreadable {fmt} truth ({reason})") from err
+
+
+def _numeric(path: Path, truth: pd.DataFrame, column: str) -> np.ndarray:
+    values = pd.to_numeric(truth[column], errors="coerce")
+    bad = values.isna() & truth[column].notna()
+    if bad.any():
+        first = int(np.flatnonzero(bad.to_numpy())[0])
+        raise SchemaValidationError(
+            f"{path}: column {column} is not numeric (row {first + 1}: {truth[column].iloc[first]!r})"
+        )
+    return values.to_numpy(dtype=float)
+
+
+def _stamps(path: Path, raw: pd.Series) -> np.ndarray:
+    """Integer nanoseconds, exactly: a float64 near 2026 is only good to 256 ns."""
+    stamps = pd.to_numeric(raw, errors="coerce") if raw.dtype == object else raw
+    if pd.api.types.is_integer_dtype(stamps):
+        return stamps.to_numpy(dtype=np.int64)
+    numeric = pd.to_numeric(stamps, errors="coerce")
+    bad = (numeric.isna() | (numeric != numeric.round())).to_numpy()
+    first = int(np.flatnonzero(bad)[0]) if bad.any() else 0
+    raise SchemaValidationError(
+        f"{path}: column stamp_ns must hold integer nanoseconds (row {first + 1}: "
+        f"{raw.iloc[first]!r})"
+    )
+
+
+def load_truth(path: Path, start_ns: int, end_ns: int) -> pd.DataFrame:
+    """Read and check a truth file against the run's time span [start_ns, end_ns]."""
+    path = Path(path)
+    truth = _read(path)
+    missing = [c for c in TRUTH_COLUMNS if c not in truth.columns]
+    if missing:
+        raise SchemaValidationError(
+            f"{path}: truth lacks column(s) {', '.join(missing)} (needs {', '.join(TRUTH_COLUMNS)})"
+        )
+    if truth.empty:
+        raise SchemaValidationError(f"{path}: the truth holds no row")
+    stamps_ns = _stamps(path, truth["stamp_ns"])
+    lateral = _numeric(path, truth, "lateral_m")
+    heading = _numeric(path, truth, "heading_dev_rad")
+    if np.isinf(lateral).any() or np.isinf(heading).any():
+        raise SchemaValidationError(f"{path}: lateral_m and heading_dev_rad must be finite or NaN")
+    inside = (stamps_ns >= start_ns) & (stamps_ns <= end_ns)
+    if not inside.any():
+        raise SchemaValidationError(
+            f"{path}: no stamp_ns within the run's time ({start_ns} to {end_ns} ns); the truth "
+            f"spans {int(stamps_ns.min())} to {int(stamps_ns.max())} ns (another run, or "
+            "seconds instead of nanoseconds?)"
+        )
+    return pd.DataFrame(
+        {
+            "stamp_ns": stamps_ns,
+            "track_row": truth["track_row"].astype(str).to_numpy(),
+            "lateral_m": lateral,
+            "heading_dev_rad": heading,
+        }
+    )
