@@ -14,15 +14,9 @@ from agrilog.fleet import Outcome, expand_runs
 from agrilog.manifest import atomic_output_file
 from agrilog.model.export import export_model
 from agrilog.model.score import score_each, score_path
+from agrilog.model.staging import TrainingInterrupted
 from agrilog.model.store import load_model
-from agrilog.model.train import (
-    QUICK,
-    TrainConfig,
-    TrainingInterrupted,
-    TrainResult,
-    quick,
-    train_model,
-)
+from agrilog.model.train import QUICK, TrainConfig, TrainResult, quick, train_model
 
 from ._common import console, err_console, exit_on_failures, progress_bar, reported_errors
 from .options import Scheduler, Workers

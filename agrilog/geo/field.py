@@ -7,6 +7,7 @@ handled with shapely there.
 
 from __future__ import annotations
 
+import contextlib
 import json
 from dataclasses import dataclass
 from pathlib import Path
@@ -79,6 +80,42 @@ class Field:
         return float(min(other.distance(middle) for other in others))
 
 
+def _checked_spacing(path: Path, where: str, value: object) -> float | None:
+    """A row's spacing_m: absent (None, empty, NaN) or a positive number of metres."""
+    if value is None or (isinstance(value, float) and np.isnan(value)):
+        return None
+    if isinstance(value, bool) or not isinstance(value, int | float | np.number):
+        raise SchemaValidationError(f"{path}: {where}: spacing_m {value!r} is not a number")
+    if not np.isfinite(value) or value <= 0:
+        raise SchemaValidationError(
+            f"{path}: {where}: spacing_m {value!r} must be a positive number of metres"
+        )
+    return float(value)
+
+
+def _check_points(path: Path, where: str, coords: np.ndarray, geographic: bool) -> None:
+    """Two finite points at least, and longitude/latitude within their ranges where geographic."""
+    if len(coords) < 2:
+        raise SchemaValidationError(
+            f"{path}: {where}: a row needs its start and end point, found {len(coords)} point(s)"
+        )
+    bad = ~np.isfinite(coords).all(axis=1)
+    if bad.any():
+        k = int(np.flatnonzero(bad)[0])
+        raise SchemaValidationError(
+            f"{path}: {where}: point {k + 1} ({coords[k, 0]:g}, {coords[k, 1]:g}) is not two "
+            "finite numbers"
+        )
+    if geographic:
+        lon, lat = coords[:, 0], coords[:, 1]
+        if (np.abs(lat) > 90).any() or (np.abs(lon) > 180).any():
+            k = int(np.flatnonzero((np.abs(lat) > 90) | (np.abs(lon) > 180))[0])
+            raise SchemaValidationError(
+                f"{path}: {where}: point {k + 1} has longitude {lon[k]:g}, latitude {lat[k]:g}, "
+                "beyond +-180 / +-90 degrees (projected metres without a crs?)"
+            )
+
+
 def _feature_crs(document: dict, path: Path) -> CRS:
     name = document.get("crs", {}).get("properties", {}).get("name")
     if not name:
@@ -101,6 +138,8 @@ def _read_geojson(path: Path) -> tuple[list[tuple[str, str | None, float | None,
         kind = document.get("type") if isinstance(document, dict) else type(document).__name__
         raise SchemaValidationError(f"{path}: expected a GeoJSON FeatureCollection, found {kind!r}")
     features = document.get("features")
+    if features == []:
+        raise SchemaValidationError(f"{path}: the FeatureCollection holds no row")
     for i, feature in enumerate(features if isinstance(features, list) else []):
         # Friendly words for the common mistakes; the schema below catches the rest.
         if not isinstance(feature, dict):
@@ -118,6 +157,15 @@ def _read_geojson(path: Path) -> tuple[list[tuple[str, str | None, float | None,
             raise SchemaValidationError(
                 f"{path}: feature {i} (id {props['id']}): role {props['role']!r} is not train, val or test"
             )
+        coords = geometry.get("coordinates")
+        if isinstance(coords, list) and all(
+            isinstance(c, list) and len(c) in (2, 3) and all(isinstance(v, int | float) for v in c)
+            for c in coords
+        ):
+            where = f"feature {i} (id {props['id']})"
+            points = np.asarray([c[:2] for c in coords], float).reshape(-1, 2)
+            _check_points(path, where, points, _feature_crs(document, path).is_geographic)
+            _checked_spacing(path, where, props.get("spacing_m"))
     validate(document, "field", where=str(path))
     rows = []
     for feature in document["features"]:
@@ -137,6 +185,10 @@ def _read_geojson(path: Path) -> tuple[list[tuple[str, str | None, float | None,
 def _read_csv(path: Path) -> tuple[list[tuple[str, str | None, float | None, np.ndarray]], CRS]:
     try:
         table = pd.read_csv(path, dtype={"id": str})
+    except FileNotFoundError as err:
+        raise SchemaValidationError(f"{path}: no such field file") from err
+    except pd.errors.EmptyDataError as err:
+        raise SchemaValidationError(f"{path}: the field file is empty") from err
     except (OSError, pd.errors.ParserError, UnicodeDecodeError) as err:
         raise SchemaValidationError(f"{path}: not a readable CSV ({err})") from err
     missing = [c for c in CSV_COLUMNS if c not in table.columns]
@@ -144,6 +196,8 @@ def _read_csv(path: Path) -> tuple[list[tuple[str, str | None, float | None, np.
         raise SchemaValidationError(
             f"{path}: CSV lacks column(s) {', '.join(missing)} (needs {', '.join(CSV_COLUMNS)})"
         )
+    if table.empty:
+        raise SchemaValidationError(f"{path}: the CSV holds no row, only its header")
     rows = []
     for i, rec in table.iterrows():
         role = (
@@ -166,15 +220,13 @@ def _read_csv(path: Path) -> tuple[list[tuple[str, str | None, float | None, np.
             raise SchemaValidationError(
                 f"{path}: line {i + 2} (id {rec['id']}): coordinates are not numbers"
             ) from err
+        where = f"line {i + 2} (id {rec['id']})"
+        _check_points(path, where, coords, geographic=True)
         spacing = rec.get("spacing_m") if "spacing_m" in table.columns else None
-        rows.append(
-            (
-                str(rec["id"]),
-                role,
-                float(spacing) if spacing and np.isfinite(spacing) else None,
-                coords,
-            )
-        )
+        if isinstance(spacing, str):  # a column with text in it is read as text throughout
+            with contextlib.suppress(ValueError):
+                spacing = float(spacing)
+        rows.append((str(rec["id"]), role, _checked_spacing(path, where, spacing), coords))
     return rows, CRS.from_epsg(4326)
 
 
