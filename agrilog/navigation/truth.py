@@ -51,6 +51,7 @@ def _read(path: Path) -> pd.DataFrame:
         raise SchemaValidationError(f"{path}: the truth file is empty") from err
     except Exception as err:  # pyarrow and the CSV parser raise several kinds
         reason = str(err).splitlines()[0] if str(err) else type(err).__name__
+        reason = reason.rsplit("': ", 1)[-1]  # pyarrow repeats the path before its reason
         raise SchemaValidationError(f"{path}: unreadable {fmt} truth ({reason})") from err
 
 
@@ -60,7 +61,7 @@ def _numeric(path: Path, truth: pd.DataFrame, column: str) -> np.ndarray:
     if bad.any():
         first = int(np.flatnonzero(bad.to_numpy())[0])
         raise SchemaValidationError(
-            f"{path}: column {column} is not numeric (row {first + 1}: {truth[column].iloc[first]!r})"
+            f"{path}: column {column} is not numeric (row {first + 1}: {truth[column].astype(object).iloc[first]!r})"
         )
     return values.to_numpy(dtype=float)
 
@@ -75,7 +76,7 @@ def _stamps(path: Path, raw: pd.Series) -> np.ndarray:
     first = int(np.flatnonzero(bad)[0]) if bad.any() else 0
     raise SchemaValidationError(
         f"{path}: column stamp_ns must hold integer nanoseconds (row {first + 1}: "
-        f"{raw.iloc[first]!r})"
+        f"{raw.astype(object).iloc[first]!r})"
     )
 
 
