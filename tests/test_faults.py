@@ -122,3 +122,42 @@ def test_killed_training_resumes_from_its_last_epoch(labelled, tmp_path):
     with (out / "history.csv").open() as stream:
         epochs = [int(row["epoch"]) for row in csv.DictReader(stream)]
     assert epochs == [1, 2, 3, 4]
+
+
+def test_killed_evaluate_keeps_the_previous_report(field_run, trained, tmp_path):
+    sim, run_dir = field_run
+    _, model = trained
+    out = tmp_path / "review"
+    args = ["evaluate", str(run_dir), "--model", str(model.out_dir), "--field", str(sim.field)]
+    args += ["--out", str(out)]
+    done = _cli(*args)
+    assert done.returncode == 0, done.stderr
+    before = sha256_of(out)
+    for sig in (signal.SIGINT, signal.SIGKILL):
+        proc = _start(*args, "--force")
+        _wait_for(".review.partial-*", tmp_path, proc, timeout=300)
+        proc.send_signal(sig)
+        proc.wait(timeout=60)
+        assert sha256_of(out) == before  # the old report, whole
+    rerun = _cli(*args, "--force")
+    assert rerun.returncode == 0, rerun.stderr
+    assert not _leftovers(tmp_path, "review")
+
+
+def test_interrupted_training_says_truly_whether_it_can_resume(labelled, tmp_path):
+    _, dataset = labelled
+    out = tmp_path / "model"
+    args = ["train", str(dataset.out_dir), "--out", str(out), "--epochs", "3", "--batch-size", "2"]
+    proc = _start(*args)
+    _wait_for(".model.partial-*", tmp_path, proc, timeout=300)
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(timeout=120) == 130
+    said = proc.stderr.read()
+    resumed = _cli(*args, "--resume")
+    if "nothing to resume" in said:
+        assert not _leftovers(tmp_path, "model")
+        assert resumed.returncode == 1 and "no interrupted training" in resumed.stderr
+    else:
+        assert "is kept for --resume; continue with: agrilog train" in said, said
+        assert resumed.returncode == 0, resumed.stderr
+    assert "Traceback" not in said
