@@ -131,7 +131,7 @@ def test_concurrent_ingests_give_one_whole_run(sim_mcap, tmp_path):
     )
     winner = _one_won(done, out)
     run = load_run(out)
-    roi = run.manifest["config"]["roi_range"]
+    roi = run.manifest["config"]["roi_range_m"]
     assert roi == (30.0, 12.0)[winner]
     points = pq.read_table(out / "clouds.parquet", columns=["x", "y"]).to_pandas()
     assert points.abs().max().max() <= roi  # every point from the process that wrote run.json

@@ -15,6 +15,7 @@ import torch
 from torch import nn
 
 from agrilog.errors import ConfigError, ModelMismatchError
+from agrilog.manifest import atomic_output_file
 from agrilog.model.network import ScoringModule
 from agrilog.model.store import Model
 
@@ -63,14 +64,14 @@ def export_model(model: Model, fmt: str, out: Path | None = None) -> Path:
     example = torch.zeros(2, 1, model.hough.n_rho, model.hough.n_theta)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
-        with torch.no_grad():
+        with torch.no_grad(), atomic_output_file(out) as staging:
             if fmt == "torchscript":
                 # Deprecated in recent torch, but what libtorch (C++) on a robot loads today.
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", DeprecationWarning)
-                    torch.jit.trace(module, example).save(str(out))
+                    torch.jit.trace(module, example).save(str(staging))
             else:
-                _export_onnx(module, example, out)
+                _export_onnx(module, example, staging)
     except OSError as err:
         raise ConfigError(f"{out}: cannot write the exported model ({err.strerror})") from err
     sidecar = {
@@ -81,7 +82,8 @@ def export_model(model: Model, fmt: str, out: Path | None = None) -> Path:
         "rule": model.rule.as_dict(),
         "model": str(model.path),
     }
-    out.with_suffix(".json").write_text(json.dumps(sidecar, indent=2) + "\n")
+    with atomic_output_file(out.with_suffix(".json")) as staging:
+        staging.write_text(json.dumps(sidecar, indent=2) + "\n")
     return out
 
 
