@@ -166,7 +166,7 @@ def test_fuse_refuses_an_undriven_row_and_a_bad_truth(bent_run, trained, tmp_pat
     result = runner.invoke(app, [*base, "--row", "r09", "--out", str(tmp_path / "a")])
     assert result.exit_code != 0 and "no row 'r09'" in result.output
     result = runner.invoke(app, [*base, "--truth", str(bad), "--out", str(tmp_path / "b")])
-    assert result.exit_code != 0 and "truth without track_row" in result.output
+    assert result.exit_code != 0 and "truth lacks column(s) track_row, lateral_m" in result.output
     assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
 
 
