@@ -129,7 +129,7 @@ def test_killed_evaluate_keeps_the_previous_report(field_run, trained, tmp_path)
     _, model = trained
     out = tmp_path / "review"
     args = ["evaluate", str(run_dir), "--model", str(model.out_dir), "--field", str(sim.field)]
-    args += ["--out", str(out)]
+    args += ["--row", "all-test", "--out", str(out)]
     done = _cli(*args)
     assert done.returncode == 0, done.stderr
     before = sha256_of(out)
