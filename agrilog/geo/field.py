@@ -1,4 +1,4 @@
-"""The field: the rows to be worked, from a GeoJSON FeatureCollection or a CSV.
+"""The field: the rows to be worked, from GeoJSON, CSV, or a GeoPackage, Shapefile or KML layer.
 
 A row is a LineString from its start to its end point, with an `id`, an optional `role`
 (train, val, test) and an optional `spacing_m`. Rows are projected into the run's CRS and
@@ -19,12 +19,16 @@ from pyproj.exceptions import CRSError
 from shapely.geometry import LineString
 
 from agrilog.errors import GeometryError, SchemaValidationError
+from agrilog.geo.gis import GIS_FORMATS, read_gis_field
 from agrilog.geo.projection import Projection
 from agrilog.manifest import validate
 
 ROLES = ("train", "val", "test")
 FAR_FROM_RUN_M = 1000.0
 CSV_COLUMNS = ("id", "start_lat", "start_lon", "end_lat", "end_lon")
+
+RawRow = tuple[str, str | None, float | None, np.ndarray]
+"""A row as read from its file: id, role, spacing_m, (lon, lat) or projected coordinates."""
 
 
 @dataclass(frozen=True)
@@ -90,7 +94,7 @@ def _feature_crs(document: dict, path: Path) -> CRS:
     return crs
 
 
-def _read_geojson(path: Path) -> tuple[list[tuple[str, str | None, float | None, np.ndarray]], CRS]:
+def _read_geojson(path: Path) -> tuple[list[RawRow], CRS]:
     try:
         document = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as err:
@@ -100,6 +104,11 @@ def _read_geojson(path: Path) -> tuple[list[tuple[str, str | None, float | None,
     if not isinstance(document, dict) or document.get("type") != "FeatureCollection":
         kind = document.get("type") if isinstance(document, dict) else type(document).__name__
         raise SchemaValidationError(f"{path}: expected a GeoJSON FeatureCollection, found {kind!r}")
+    return _rows_of_collection(document, path), _feature_crs(document, path)
+
+
+def _rows_of_collection(document: dict, path: Path) -> list[RawRow]:
+    """The rows of a FeatureCollection, checked with messages that name the feature."""
     features = document.get("features")
     for i, feature in enumerate(features if isinstance(features, list) else []):
         # Friendly words for the common mistakes; the schema below catches the rest.
@@ -131,10 +140,10 @@ def _read_geojson(path: Path) -> tuple[list[tuple[str, str | None, float | None,
                 np.asarray(feature["geometry"]["coordinates"], float)[:, :2],
             )
         )
-    return rows, _feature_crs(document, path)
+    return rows
 
 
-def _read_csv(path: Path) -> tuple[list[tuple[str, str | None, float | None, np.ndarray]], CRS]:
+def _read_csv(path: Path) -> tuple[list[RawRow], CRS]:
     try:
         table = pd.read_csv(path, dtype={"id": str})
     except (OSError, pd.errors.ParserError, UnicodeDecodeError) as err:
@@ -178,6 +187,16 @@ def _read_csv(path: Path) -> tuple[list[tuple[str, str | None, float | None, np.
     return rows, CRS.from_epsg(4326)
 
 
+def _read_rows(path: Path) -> tuple[list[RawRow], CRS]:
+    suffix = path.suffix.lower()
+    if suffix == ".csv":
+        return _read_csv(path)
+    if suffix in GIS_FORMATS:
+        document, crs = read_gis_field(path)
+        return _rows_of_collection(document, path), crs
+    return _read_geojson(path)
+
+
 def load_field(path: Path, projection: Projection, *, min_length_m: float = 0.0) -> Field:
     """Read a field file and project its rows into the run's CRS.
 
@@ -185,7 +204,7 @@ def load_field(path: Path, projection: Projection, *, min_length_m: float = 0.0)
     they cannot give a single normal sample.
     """
     path = Path(path)
-    raw, crs = _read_csv(path) if path.suffix.lower() == ".csv" else _read_geojson(path)
+    raw, crs = _read_rows(path)
     ids = [r[0] for r in raw]
     dupes = sorted({i for i in ids if ids.count(i) > 1})
     if dupes:
