@@ -72,9 +72,10 @@ def print_review(result: EvaluateResult) -> None:
         caption="leads > 0: delta crossed 0.5 before the flag changed; flicker: extra crossings",
     )
     for p in result.passes:
-        for name, m in (("", p.metrics), (f" τ{p.smooth_tau:g}s", p.smoothed)):
-            if m is None:
-                continue
+        variants = [("", p.metrics)]
+        if p.smoothed is not None:
+            variants.append((f" τ{p.smooth_tau:g}s", p.smoothed))
+        for name, m in variants:
             table.add_row(
                 p.row_id + name,
                 str(p.index + 1),

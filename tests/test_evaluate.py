@@ -1,7 +1,9 @@
 """Row review: metrics on hand-made series, report numbers recomputed, files valid, browser."""
 
 import base64
+import html
 import json
+import re
 import shutil
 import subprocess
 from html.parser import HTMLParser
@@ -144,12 +146,8 @@ def test_files_are_valid(review):
 CHROMIUM = shutil.which("chromium") or shutil.which("chromium-browser")
 
 
-@pytest.mark.skipif(
-    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
-)
-def test_report_renders_in_headless_chromium(review, tmp_path):
-    shot = tmp_path / "shot.png"
-    flags = [
+def chromium_flags(tmp_path):
+    return [
         "--headless",
         "--no-sandbox",
         "--disable-gpu",
@@ -162,6 +160,58 @@ def test_report_renders_in_headless_chromium(review, tmp_path):
         "--window-size=1200,2400",
         "--hide-scrollbars",
     ]
+
+
+# Appended to a copy of the page: what a script on the page gets from JSON.parse of the
+# embedded data, written into the DOM so that --dump-dom carries it out.
+READ_BACK = """<pre id="read-back"></pre><script>
+const out = document.getElementById("read-back");
+try {
+  const data = JSON.parse(document.getElementById("report-data").textContent);
+  out.textContent = "OK " + JSON.stringify(data);
+} catch (err) {
+  out.textContent = "FAILED " + err;
+}
+</script>"""
+
+
+def as_javascript_reads_it(value):
+    """JSON data with every number a double, as in JavaScript (ns stamps lose their last digits)."""
+    if isinstance(value, dict):
+        return {k: as_javascript_reads_it(v) for k, v in value.items()}
+    if isinstance(value, list):
+        return [as_javascript_reads_it(v) for v in value]
+    if isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    return value
+
+
+def data_parsed_in_chromium(page, tmp_path):
+    """The report's embedded JSON as Chromium's JSON.parse reads it from the page."""
+    text = page.read_text(encoding="utf-8")
+    end = text.rindex("</body>")
+    probe = tmp_path / "probe.html"
+    probe.write_text(text[:end] + READ_BACK + text[end:], encoding="utf-8")
+    dom = subprocess.run(
+        [CHROMIUM, *chromium_flags(tmp_path), "--dump-dom", probe.as_uri()],
+        check=True,
+        capture_output=True,
+        text=True,
+        timeout=120,
+    ).stdout
+    found = re.search(r'<pre id="read-back">(.*?)</pre>', dom, re.DOTALL)
+    assert found, dom[-2000:]
+    outcome = html.unescape(found.group(1))
+    assert outcome.startswith("OK "), outcome[:300]
+    return json.loads(outcome[3:])
+
+
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
+)
+def test_report_renders_in_headless_chromium(review, tmp_path):
+    shot = tmp_path / "shot.png"
+    flags = chromium_flags(tmp_path)
     subprocess.run(
         [CHROMIUM, *flags, f"--screenshot={shot}", (review.out_dir / "report.html").as_uri()],
         check=True,
@@ -176,3 +226,53 @@ def test_report_renders_in_headless_chromium(review, tmp_path):
     reds = ((image[..., 0] > 0.7) & (image[..., 1] < 0.3) & (image[..., 2] < 0.3)).sum()
     blues = ((image[..., 2] > 0.6) & (image[..., 0] < 0.3)).sum()
     assert reds > 200 and blues > 200  # delta (red) and the flag (blue) of the timeline
+
+
+def test_evaluate_from_the_cli_without_smoothing(trained, field_run, tmp_path):
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    _, result = trained
+    sim, run_dir = field_run
+    out = tmp_path / "review"
+    args = ["evaluate", str(run_dir), "--model", str(result.out_dir), "--field", str(sim.field)]
+    outcome = CliRunner().invoke(app, [*args, "--row", "all-test", "--out", str(out), "-q"])
+    assert outcome.exit_code == 0, outcome.output
+    assert outcome.exception is None
+    assert "τ" not in outcome.output  # no smoothed line without --smooth
+    assert (out / "report.html").is_file()
+
+
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
+)
+def test_embedded_data_parses_in_chromium(review, tmp_path):
+    page = review.out_dir / "report.html"
+    report = json.loads((review.out_dir / "report.json").read_text())
+    parsed = data_parsed_in_chromium(page, tmp_path)
+    assert as_javascript_reads_it(parsed) == as_javascript_reads_it(report)
+
+
+@pytest.mark.skipif(
+    CHROMIUM is None, reason="Debian's chromium is not installed (.ci/run installs it)"
+)
+def test_embedded_data_with_markup_parses_in_chromium(tmp_path):
+    from agrilog.reports.html import write_page
+
+    hostile = 'a "quoted" </script><script>alert(1)</script> <!-- & &amp; \u2028 é'
+    report = {
+        "inputs": {"run": {"path": f"runs/{hostile}", "sha256": "0" * 64}},
+        "warnings": [hostile, "</SCRIPT >", "<!--<script>"],
+        "agrilog_version": "0",
+        "created": "2026-01-01T00:00:00Z",
+        "numbers": [0.1, -2, None, True],
+    }
+    page = tmp_path / "page.html"
+    write_page(page, title=hostile, body="<p>body</p>", report=report, images={})
+    text = page.read_text(encoding="utf-8")
+    # The script element ends at the first "</script" after its tag: all the JSON comes before.
+    start = text.index('id="report-data">') + len('id="report-data">')
+    assert json.loads(text[start : text.lower().index("</script", start)]) == report
+    parsed = data_parsed_in_chromium(page, tmp_path)
+    assert as_javascript_reads_it(parsed) == as_javascript_reads_it(report)

@@ -1,7 +1,8 @@
 """One self-contained HTML page for a report: its own sections, then figures, provenance, warnings.
 
 Images are embedded as data URIs and the report's JSON rides along in a script tag, so the file
-opens on a laptop without a server and a script can read the numbers back out of it.
+opens on a laptop without a server and a script can read the numbers back out of it with
+`JSON.parse(document.getElementById("report-data").textContent)`.
 """
 
 from __future__ import annotations
@@ -32,6 +33,16 @@ def fmt_cell(value: Any, unit: str = "") -> str:
     return html.escape(str(value))
 
 
+def script_json(data: Any) -> str:
+    r"""JSON to place inside a <script> element, where HTML entities are not decoded.
+
+    The element's text ends at the first `</script`, and `<!--` changes how it is parsed, so
+    every `<` (which JSON allows only inside strings) is written as the escape `\u003c`:
+    JSON.parse of the element's text gives `data` back unchanged.
+    """
+    return json.dumps(data).replace("<", "\\u003c")
+
+
 def write_page(
     path: Path, *, title: str, body: str, report: dict[str, Any], images: dict[str, Path]
 ) -> None:
@@ -55,7 +66,7 @@ def write_page(
 <h2>Provenance</h2><table id="provenance">{provenance}</table>
 <p>agrilog {html.escape(report["agrilog_version"])}, {html.escape(report["created"])}</p>
 {f"<h2>Warnings</h2><ul>{warnings}</ul>" if warnings else ""}
-<script type="application/json" id="report-data">{html.escape(json.dumps(report))}</script>
+<script type="application/json" id="report-data">{script_json(report)}</script>
 </body></html>
 """
     path.write_text(document, encoding="utf-8")
