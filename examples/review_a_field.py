@@ -2,14 +2,16 @@
 
     python examples/review_a_field.py [OUT]
 
-Simulates a wide vineyard (4 rows of 30 m, rows bending by 0.15 m, end points surveyed 0.2 m
-off), ingests it, labels it, trains a quick model, reviews the test row and replays the fusion,
-then prints where the LiDAR sees the rows against the mapped lines. About two minutes on a laptop.
+Simulates a wide vineyard (4 rows of 20 m, rows bending by 0.15 m, end points surveyed 0.2 m
+off), ingests it, labels it, trains a short model (4 epochs), reviews the test row and replays
+the fusion, then prints where the LiDAR sees the rows against the mapped lines. The test suite
+runs it as it is.
 """
 
 from __future__ import annotations
 
 import sys
+from dataclasses import replace
 from pathlib import Path
 
 from agrilog.evaluation.evaluate import ALL_TEST, evaluate
@@ -23,14 +25,21 @@ from agrilog.simulation.simulate import SimulationConfig, simulate
 def main(out: Path) -> None:
     sim = simulate(
         SimulationConfig(
-            vineyard="wide", rows=4, row_length=(30.0, 30.0), bend_m=0.15, survey_error_m=0.2
+            vineyard="wide",
+            rows=4,
+            row_length=(20.0, 20.0),
+            columns=512,
+            bend_m=0.15,
+            survey_error_m=0.2,
         ),
         out / "sim",
         force=True,
     )
     run = ingest([sim.log], out / "run", force=True)
     dataset = label_runs([run.run_dir], sim.field, out / "dataset", force=True)
-    model = train_model(dataset.out_dir, out / "model", config=quick(TrainConfig()), force=True)
+    # quick(TrainConfig()) trains 12 epochs at lr 1e-4; TrainConfig() the paper's 100 at 1e-5.
+    config = replace(quick(TrainConfig()), epochs=4)
+    model = train_model(dataset.out_dir, out / "model", config=config, force=True)
     review = evaluate(run.run_dir, model.out_dir, sim.field, [ALL_TEST], out / "review", force=True)
     fusion = replay(
         run.run_dir, model.out_dir, sim.field, [], out / "fusion", smooth_tau=1.0, force=True
