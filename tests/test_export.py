@@ -51,8 +51,107 @@ def test_export_writes_channels_foxglove_reads(field_run, trained, tmp_path):
     assert (tf.header.frame_id, tf.child_frame_id) == ("map", "base_link")
     timeline = pd.read_parquet(out.with_suffix(".parquet"))
     assert list(timeline.columns[:2]) == ["t", "stamp_ns"]
-    assert all(np.issubdtype(d, np.number) for d in timeline.dtypes)
+    clock = ["time_utc", "time_iso"]
+    assert list(timeline.columns[-2:]) == clock
+    assert all(np.issubdtype(d, np.number) for d in timeline.drop(columns=clock).dtypes)
     np.testing.assert_allclose(timeline["delta"], scored["delta"].to_numpy())
     # A second export refuses to overwrite without --force, and writes nothing half-done.
     again = runner.invoke(app, args)
     assert again.exit_code == 1 and "exists" in again.output
+
+
+def read_review(path):
+    """Every decoded message per topic, the schema of each topic, and the metadata records."""
+    messages: dict[str, list] = {}
+    with path.open("rb") as stream:
+        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
+        summary = reader.get_summary()
+        schemas = {c.topic: summary.schemas[c.schema_id].name for c in summary.channels.values()}
+        for _, channel, message, decoded in reader.iter_decoded_messages():
+            messages.setdefault(channel.topic, []).append((message.log_time, decoded))
+        metadata = [(m.name, dict(m.metadata)) for m in reader.iter_metadata()]
+    return messages, schemas, metadata
+
+
+def test_export_gives_foxglove_a_map_track_rows_and_events(field_run, trained, tmp_path):
+    from pyproj import Transformer
+
+    from agrilog.geo.field import load_field
+
+    sim, run_dir = field_run
+    _, model = trained
+    out = tmp_path / "review.mcap"
+    args = ["export", str(run_dir), "--model", str(model.out_dir), "--out", str(out)]
+    result = runner.invoke(app, [*args, "--field", str(sim.field), "-q"])
+    assert result.exit_code == 0, result.output
+    run = load_run(run_dir)
+    scored = score_run(run, load_model(model.out_dir)).sort_values("stamp_ns")
+    messages, schemas, metadata = read_review(out)
+
+    # The map panel's track: NavSatFix in WGS84, at every frame, where the run's poses are.
+    assert schemas["/agrilog/fix"] == "sensor_msgs/msg/NavSatFix"
+    fixes = messages["/agrilog/fix"]
+    assert [t for t, _ in fixes] == scored["stamp_ns"].tolist()
+    to_run = Transformer.from_crs(4326, run.projection.epsg, always_xy=True)
+    x, y = to_run.transform([m.longitude for _, m in fixes], [m.latitude for _, m in fixes])
+    np.testing.assert_allclose(x, scored["x"], atol=1e-3)
+    np.testing.assert_allclose(y, scored["y"], atol=1e-3)
+    assert {m.status.status for _, m in fixes} <= {-1, 0, 1, 2}
+
+    # The CRS and the origin of the map frame, as metadata.
+    (frame,) = [data for name, data in metadata if name == "agrilog.map"]
+    assert frame["crs"] == f"EPSG:{run.projection.epsg}" and frame["frame_id"] == "map"
+    origin = np.array([float(frame["origin_x"]), float(frame["origin_y"])])
+    np.testing.assert_allclose(origin, scored[["x", "y"]].iloc[0], atol=1e-6)
+    pose = messages["/agrilog/pose"][10][1].pose.position
+    np.testing.assert_allclose([pose.x, pose.y], scored[["x", "y"]].iloc[10] - origin, atol=1e-6)
+
+    # The rows in the 3D panel: one line strip per row of the field, in map.
+    assert schemas["/agrilog/rows"] == "visualization_msgs/msg/MarkerArray"
+    (rows,) = [m for _, m in messages["/agrilog/rows"]]
+    strips = [m for m in rows.markers if m.type == 4]  # LINE_STRIP
+    field = load_field(sim.field, run.projection)
+    assert sorted(m.text for m in strips) == sorted(r.row_id for r in field.rows)
+    for marker in strips:
+        line = np.asarray(field.row(marker.text).line.coords)
+        assert marker.header.frame_id == "map"
+        drawn = np.array([[p.x, p.y] for p in marker.points])
+        np.testing.assert_allclose(drawn, line - origin, atol=1e-6)
+
+    # Events: as many metadata records as /agrilog/events messages, each a low-delta stretch.
+    events = [data for name, data in metadata if name == "agrilog.event"]
+    assert len(events) == len(messages.get("/agrilog/events", []))
+    stamps = scored["stamp_ns"].to_numpy()
+    for event in events:
+        inside = (stamps >= int(event["start_ns"])) & (stamps < int(event["end_ns"]))
+        assert inside.any() and (scored["delta"].to_numpy()[inside] < 0.5).all()
+        assert float(event["duration_s"]) >= 0.5
+        assert pd.Timestamp(event["start_utc"]) == pd.Timestamp(int(event["start_ns"]), tz="UTC")
+
+    # PlotJuggler's clock time: a UTC timestamp column, and ISO-8601 text beside it.
+    timeline = pd.read_parquet(out.with_suffix(".parquet"))
+    assert str(timeline["time_utc"].dtype) == "datetime64[ns, UTC]"
+    assert (timeline["time_utc"] == pd.to_datetime(timeline["stamp_ns"], utc=True)).all()
+    assert (pd.to_datetime(timeline["time_iso"]) == timeline["time_utc"]).all()
+    assert timeline["time_iso"].iloc[0].endswith("Z")
+
+
+def test_low_delta_episodes_on_a_hand_made_series():
+    from agrilog.reports.review_log import low_delta_episodes
+
+    stamps = np.arange(100) * 100_000_000  # 10 s at 10 Hz
+    delta = np.ones(100)
+    delta[10:20] = 0.2  # 1 s low, in the row: an event
+    delta[30:33] = 0.1  # 0.3 s: too short
+    delta[50:70] = 0.3  # 2 s low, but only 50-60 in the row
+    delta[90:] = 0.4  # low to the end
+    in_row = np.ones(100, bool)
+    in_row[60:80] = False
+    episodes = low_delta_episodes(stamps, delta, in_row, min_s=0.5)
+    assert [(e.start_ns, e.end_ns) for e in episodes] == [
+        (stamps[10], stamps[20]),
+        (stamps[50], stamps[60]),
+        (stamps[90], stamps[99]),
+    ]
+    assert [e.min_delta for e in episodes] == [0.2, 0.3, 0.4]
+    assert [e.first_frame for e in episodes] == [10, 50, 90]

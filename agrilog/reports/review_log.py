@@ -7,13 +7,20 @@ The MCAP (ROS 2 types, CDR) holds, at each cloud's stamp:
 - `/tf` map -> base_link from the RTK pose (map is the run's CRS shifted to its first pose, so
   float32 viewers keep centimetres), `/tf_static` base_link -> lidar, `/agrilog/pose`
   geometry_msgs/PoseStamped in map,
+- `/agrilog/fix` sensor_msgs/NavSatFix of base_link in WGS84 (pyproj from the run's CRS), the
+  track Foxglove's Map panel draws,
 - `/agrilog/delta` and `/agrilog/score` std_msgs/Float64, `/agrilog/in_row_flag`
   std_msgs/Bool where the log had one, and with a field `/agrilog/label` std_msgs/String
-  (normal, transition, anomalous) and `/agrilog/label_code` Float64 (1, 0.5, 0) to plot.
+  (normal, transition, anomalous), `/agrilog/label_code` Float64 (1, 0.5, 0) to plot and
+  `/agrilog/rows` visualization_msgs/MarkerArray (each row a line strip in map, with its id),
+- `/agrilog/events` std_msgs/String at the start of each low-delta episode in a row (delta < 0.5
+  for at least `min_event_s`), also an `agrilog.event` MCAP metadata record each,
+- the metadata record `agrilog.map`: the CRS, and the origin of map in it and in WGS84.
 
 Foxglove's 3D panel then shows the cloud on the robot's path, and a plot panel delta beside it.
-The timeline parquet has one row per frame and only numbers (t in seconds from the start first),
-the shape PlotJuggler's parquet loader and any dataframe library take.
+The timeline parquet has one row per frame, numbers first (t in seconds from the start), then
+the stamp as a UTC timestamp (`time_utc`, which PlotJuggler and pandas take as clock time) and
+as ISO-8601 text (`time_iso`, for tools whose numbers are doubles and lose nanoseconds).
 """
 
 from __future__ import annotations
@@ -24,6 +31,7 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+from pyproj import Transformer
 
 from agrilog.errors import OutputExistsError
 from agrilog.geo.field import load_field
@@ -34,26 +42,91 @@ from agrilog.model.score import score_run
 from agrilog.model.store import load_model
 from agrilog.runs.run import load_run
 from agrilog.simulation.logwriter import open_log_writer
-from agrilog.simulation.messages import BOOL_TYPE, CLOUD_TYPE, TF_TYPE, MessageFactory, point_dtype
+from agrilog.simulation.messages import (
+    BOOL_TYPE,
+    CLOUD_TYPE,
+    FIX_TYPE,
+    TF_TYPE,
+    MessageFactory,
+    point_dtype,
+)
 
 ProgressFn = Callable[[int, int], None]
-FLOAT_TYPE, STRING_TYPE, POSE_TYPE = (
+FLOAT_TYPE, STRING_TYPE, POSE_TYPE, MARKERS_TYPE = (
     "std_msgs/msg/Float64",
     "std_msgs/msg/String",
     "geometry_msgs/msg/PoseStamped",
+    "visualization_msgs/msg/MarkerArray",
 )
+LOW_DELTA = 0.5
+ROW_RGBA = (0.1, 0.6, 0.2, 1.0)
 LABEL_CODES = {NORMAL: 1.0, TRANSITION: 0.5, ANOMALOUS: 0.0}
 TOPICS = {
     "/tf_static": TF_TYPE,
     "/tf": TF_TYPE,
     "/agrilog/points": CLOUD_TYPE,
     "/agrilog/pose": POSE_TYPE,
+    "/agrilog/fix": FIX_TYPE,
     "/agrilog/delta": FLOAT_TYPE,
     "/agrilog/score": FLOAT_TYPE,
     "/agrilog/in_row_flag": BOOL_TYPE,
     "/agrilog/label": STRING_TYPE,
     "/agrilog/label_code": FLOAT_TYPE,
+    "/agrilog/rows": MARKERS_TYPE,
+    "/agrilog/events": STRING_TYPE,
 }
+FIELD_TOPICS = ("/agrilog/label", "/agrilog/label_code", "/agrilog/rows")
+
+
+@dataclass(frozen=True)
+class Episode:
+    """A stretch of frames in a row where delta stayed low: the LiDAR tracking was not trusted."""
+
+    start_ns: int  # the first low frame
+    end_ns: int  # the frame that ended it (delta back up, or the row left), or the last frame
+    min_delta: float
+    first_frame: int  # index into the series
+    frames: int
+
+    @property
+    def duration_s(self) -> float:
+        """From the first low frame to the frame that ended the episode."""
+        return (self.end_ns - self.start_ns) / 1e9
+
+
+def low_delta_episodes(
+    stamp_ns: np.ndarray,
+    delta: np.ndarray,
+    in_row: np.ndarray,
+    *,
+    threshold: float = LOW_DELTA,
+    min_s: float = 0.5,
+) -> list[Episode]:
+    """Every run of in-row frames with delta < threshold that lasts at least `min_s`."""
+    low = (np.asarray(delta) < threshold) & np.asarray(in_row, bool)
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], low.astype(np.int8), [0]])))
+    episodes = []
+    for first, stop in zip(edges[::2], edges[1::2], strict=True):
+        end = stamp_ns[stop] if stop < len(stamp_ns) else stamp_ns[stop - 1]
+        episode = Episode(
+            int(stamp_ns[first]),
+            int(end),
+            float(np.min(delta[first:stop])),
+            int(first),
+            int(stop - first),
+        )
+        if episode.duration_s >= min_s:
+            episodes.append(episode)
+    return episodes
+
+
+def iso_utc(stamp_ns: int | np.ndarray | pd.Series) -> pd.Series | str:
+    """Nanosecond stamps as ISO-8601 UTC text with all nine digits (2026-06-15T10:02:03.123456789Z)."""
+    stamps = pd.to_datetime(pd.Series(np.atleast_1d(stamp_ns)).astype(np.int64), utc=True)
+    text = stamps.dt.strftime("%Y-%m-%dT%H:%M:%S.") + (stamps.astype(np.int64) % 10**9).map(
+        "{:09d}Z".format
+    )
+    return text.iloc[0] if np.ndim(stamp_ns) == 0 else text
 
 
 @dataclass(frozen=True)
@@ -73,6 +146,7 @@ def export_review(
     *,
     field_path: Path | None = None,
     shift: float = 5.0,
+    min_event_s: float = 0.5,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> ReviewLog:
@@ -84,7 +158,7 @@ def export_review(
             raise OutputExistsError(target)
     run = load_run(run_path)
     scored = score_run(run, load_model(model_path), progress)
-    labels = None
+    labels, field = None, None
     if field_path is not None:
         field = load_field(field_path, run.projection)
         labelled = label_frames(run, field, LabelConfig(shift_m=shift))
@@ -95,10 +169,23 @@ def export_review(
     z = run.kept.set_index("frame")["z"]
     lever = tuple(float(v) for v in run.manifest["mounts"]["lidar"]["translation"])
 
+    to_wgs84 = Transformer.from_crs(run.projection.epsg, 4326, always_xy=True)
+    lon, lat = to_wgs84.transform(scored["x"].to_numpy(), scored["y"].to_numpy())
+    scored = scored.assign(lat=lat, lon=lon)
+    fix_of = run.kept.set_index("frame")[["fix_status", "fix_sigma_m"]]
+    episodes = low_delta_episodes(
+        scored["stamp_ns"].to_numpy(),
+        scored["delta"].to_numpy(),
+        _in_row(scored, labels),
+        min_s=min_event_s,
+    )
+
     factory = MessageFactory.for_ros(2)
-    topics = [t for t in TOPICS if labels is not None or "label" not in t]
+    topics = [t for t in TOPICS if labels is not None or t not in FIELD_TOPICS]
     if not scored["in_row_flag"].notna().any():
         topics.remove("/agrilog/in_row_flag")
+    if not episodes:
+        topics.remove("/agrilog/events")
     by_frame = scored.set_index("frame")
     with atomic_output_file(out) as staging:
         writer = open_log_writer(staging, "mcap", factory)
@@ -108,6 +195,50 @@ def export_review(
             t0 = int(scored["stamp_ns"].iloc[0]) if len(scored) else 0
             static = factory.tf_static(t0, [("base_link", "lidar", lever, 0.0)])
             writer.write("/tf_static", t0, factory.serialize(static, TF_TYPE))
+            (lon0,), (lat0,) = to_wgs84.transform([origin[0]], [origin[1]])
+            writer.add_metadata(
+                "agrilog.map",
+                {
+                    "frame_id": "map",
+                    "crs": f"EPSG:{run.projection.epsg}",
+                    "origin_x": repr(float(origin[0])),
+                    "origin_y": repr(float(origin[1])),
+                    "origin_z": repr(z0),
+                    "origin_lat": repr(float(lat0)),
+                    "origin_lon": repr(float(lon0)),
+                    "meaning": "map = the run's CRS shifted by (origin_x, origin_y, origin_z)",
+                },
+            )
+            if field is not None:
+                strips = [
+                    (r.row_id, _in_map(np.asarray(r.line.coords), origin)) for r in field.rows
+                ]
+                rows = factory.line_strips(t0, "map", strips, width_m=0.15, rgba=ROW_RGBA)
+                writer.write("/agrilog/rows", t0, factory.serialize(rows, MARKERS_TYPE))
+            for number, episode in enumerate(episodes, 1):
+                first = scored.iloc[episode.first_frame]
+                event = {
+                    "index": str(number),
+                    "start_ns": str(episode.start_ns),
+                    "end_ns": str(episode.end_ns),
+                    "start_utc": iso_utc(episode.start_ns),
+                    "end_utc": iso_utc(episode.end_ns),
+                    "duration_s": f"{episode.duration_s:.3f}",
+                    "min_delta": f"{episode.min_delta:.4f}",
+                    "frames": str(episode.frames),
+                    "lat": f"{first['lat']:.8f}",
+                    "lon": f"{first['lon']:.8f}",
+                }
+                writer.add_metadata("agrilog.event", event)
+                text = (
+                    f"event {number}: delta < {LOW_DELTA} for {episode.duration_s:.1f} s "
+                    f"(min {episode.min_delta:.2f}) from {event['start_utc']}"
+                )
+                writer.write(
+                    "/agrilog/events",
+                    episode.start_ns,
+                    factory.serialize(factory.string(text), STRING_TYPE),
+                )
             for frame, points in run.iter_clouds():
                 if frame not in by_frame.index:
                     continue
@@ -125,6 +256,7 @@ def export_review(
                     ),
                     ("/agrilog/points", _cloud(factory, stamp, points)),
                     ("/agrilog/pose", factory.pose(stamp, "map", xyz, float(row["yaw"]))),
+                    ("/agrilog/fix", _fix(factory, stamp, row, z[frame], fix_of.loc[frame])),
                     ("/agrilog/delta", factory.float64(row["delta"])),
                     ("/agrilog/score", factory.float64(row["score"])),
                 ]
@@ -145,6 +277,39 @@ def export_review(
     return ReviewLog(out, timeline_path, len(scored), tuple(topics))
 
 
+def _in_row(scored: pd.DataFrame, labels: dict[int, str] | None) -> np.ndarray:
+    """Where the robot is in a row: the log's flag, else inside a row's corridor, else always."""
+    if scored["in_row_flag"].notna().any():
+        return scored["in_row_flag"].fillna(False).to_numpy(bool)
+    if labels is not None:
+        return np.array([labels[f] != ANOMALOUS for f in scored["frame"]])
+    return np.ones(len(scored), bool)
+
+
+def _in_map(coords: np.ndarray, origin: np.ndarray) -> np.ndarray:
+    """Projected (x, y) points in map, on the ground plane (z 0)."""
+    xy = coords[:, :2] - origin
+    return np.column_stack([xy, np.zeros(len(xy))])
+
+
+def _fix(factory: MessageFactory, stamp_ns: int, row: pd.Series, z: float, fix: pd.Series):
+    """base_link's position as a NavSatFix with the status of the fix it came from.
+
+    The covariance is left unknown: the run keeps the horizontal sigma only, not the vertical.
+    """
+    status = int(fix["fix_status"]) if pd.notna(fix["fix_status"]) else -1
+    return factory.fix(
+        stamp_ns,
+        "base_link",
+        float(row["lat"]),
+        float(row["lon"]),
+        float(z),
+        status=status,
+        sigma_h=None,
+        sigma_v=None,
+    )
+
+
 def _cloud(factory: MessageFactory, stamp_ns: int, points: np.ndarray):
     pts = np.zeros(len(points), point_dtype("compact"))
     for k, name in enumerate(("x", "y", "z", "intensity")):
@@ -153,7 +318,7 @@ def _cloud(factory: MessageFactory, stamp_ns: int, points: np.ndarray):
 
 
 def _timeline(scored: pd.DataFrame, labels: dict[int, str] | None) -> pd.DataFrame:
-    """Numbers only, time first: what a plotting tool takes without questions."""
+    """Numbers, time first, then clock time: what a plotting tool takes without questions."""
     t0 = scored["stamp_ns"].iloc[0] if len(scored) else 0
     out = pd.DataFrame(
         {
@@ -174,4 +339,6 @@ def _timeline(scored: pd.DataFrame, labels: dict[int, str] | None) -> pd.DataFra
     )
     if labels is not None:
         out["label_code"] = [LABEL_CODES[labels[f]] for f in scored["frame"]]
+    out["time_utc"] = pd.to_datetime(out["stamp_ns"], utc=True)
+    out["time_iso"] = iso_utc(out["stamp_ns"].to_numpy()).to_numpy() if len(out) else []
     return out

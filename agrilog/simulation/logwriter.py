@@ -86,6 +86,10 @@ class _Mcap:
             sequence=self._sequence,
         )
 
+    def add_metadata(self, name: str, data: dict[str, str]) -> None:
+        """An MCAP metadata record (string keys and values), which viewers list with the file."""
+        self._writer.add_metadata(name, data)
+
     def close(self) -> None:
         self._writer.finish()
         self._stream.close()

@@ -130,14 +130,16 @@ class MessageFactory:
         alt: float,
         *,
         status: int,
-        sigma_h: float,
-        sigma_v: float,
+        sigma_h: float | None,
+        sigma_v: float | None,
         seq: int = 0,
     ) -> Any:
-        """A NavSatFix with a diagonal ENU covariance."""
+        """A NavSatFix with a diagonal ENU covariance (type unknown when the sigmas are None)."""
         cov = np.zeros(9)
-        cov[0] = cov[4] = sigma_h**2
-        cov[8] = sigma_v**2
+        known = sigma_h is not None and sigma_v is not None
+        if known:
+            cov[0] = cov[4] = sigma_h**2
+            cov[8] = sigma_v**2
         return self._t(FIX_TYPE)(
             header=self.header(stamp_ns, frame_id, seq),
             status=self._t("sensor_msgs/msg/NavSatStatus")(status=status, service=1),
@@ -145,7 +147,7 @@ class MessageFactory:
             longitude=lon,
             altitude=alt,
             position_covariance=cov,
-            position_covariance_type=2,
+            position_covariance_type=2 if known else 0,
         )
 
     def quaternion(self, yaw: float) -> Any:
@@ -215,6 +217,73 @@ class MessageFactory:
                 position=point, orientation=self.quaternion(yaw)
             ),
         )
+
+    def line_strips(
+        self,
+        stamp_ns: int,
+        frame_id: str,
+        strips: list[tuple[str, np.ndarray]],
+        *,
+        width_m: float,
+        rgba: tuple[float, float, float, float],
+    ) -> Any:
+        """A visualization_msgs/MarkerArray of named lines, as in RViz and Foxglove's 3D panel.
+
+        One LINE_STRIP per (name, N x 3 points), and the name as a TEXT_VIEW_FACING label above
+        the first point; lifetime 0 keeps them shown.
+        """
+        marker = self._t("visualization_msgs/msg/Marker")
+        point = self._t("geometry_msgs/msg/Point")
+        vec = self._t("geometry_msgs/msg/Vector3")
+        color = self._t("std_msgs/msg/ColorRGBA")(r=rgba[0], g=rgba[1], b=rgba[2], a=rgba[3])
+        pose = self._t("geometry_msgs/msg/Pose")(
+            position=point(x=0.0, y=0.0, z=0.0), orientation=self.quaternion(0.0)
+        )
+
+        def make(ns: str, index: int, kind: int, *, points: list, text: str, at: Any) -> Any:
+            placed = (
+                pose
+                if at is None
+                else self._t("geometry_msgs/msg/Pose")(
+                    position=at, orientation=self.quaternion(0.0)
+                )
+            )
+            return marker(
+                header=self.header(stamp_ns, frame_id),
+                ns=ns,
+                id=index,
+                type=kind,
+                action=marker.ADD,
+                pose=placed,
+                scale=vec(x=width_m, y=width_m, z=width_m if at is None else 0.6),
+                color=color,
+                lifetime=self._t("builtin_interfaces/msg/Duration")(sec=0, nanosec=0),
+                frame_locked=False,
+                points=points,
+                colors=[],
+                texture_resource="",
+                texture=self._t("sensor_msgs/msg/CompressedImage")(
+                    header=self.header(stamp_ns, frame_id), format="", data=np.zeros(0, np.uint8)
+                ),
+                uv_coordinates=[],
+                text=text,
+                mesh_resource="",
+                mesh_file=self._t("visualization_msgs/msg/MeshFile")(
+                    filename="", data=np.zeros(0, np.uint8)
+                ),
+                mesh_use_embedded_materials=False,
+            )
+
+        markers = []
+        for index, (name, xyz) in enumerate(strips):
+            line = [point(x=float(x), y=float(y), z=float(z)) for x, y, z in xyz]
+            markers.append(make("lines", index, marker.LINE_STRIP, points=line, text=name, at=None))
+            first = xyz[0]
+            label = point(x=float(first[0]), y=float(first[1]), z=float(first[2]) + 1.0)
+            markers.append(
+                make("labels", index, marker.TEXT_VIEW_FACING, points=[], text=name, at=label)
+            )
+        return self._t("visualization_msgs/msg/MarkerArray")(markers=markers)
 
     def serialize(self, message: Any, msgtype: str) -> bytes | memoryview:
         """Serialize to CDR (ROS 2) or the ROS 1 wire format."""
