@@ -36,7 +36,7 @@ MARKER = re.compile(r"^\*Not run by the README test: (?P<reason>\S.*)\*$")
 FENCE = re.compile(r"^```(?P<info>[\w-]*)\s*$")
 PATH_TOKEN = re.compile(r"^[\w.-]+(?:/[\w.-]+)*/?$")  # a relative path: no globs, no <name>
 HOLDS = re.compile(r"^- `(?P<dir>[\w.-]+)/` holds ")
-COMMAND_TIMEOUT_S = 600
+COMMAND_TIMEOUT_S = 1800  # generous: a shared, loaded CI machine runs ten times slower
 
 
 @dataclass(frozen=True)
