@@ -60,3 +60,28 @@ def simple_run(
         out.append(("/gps/fix", FIX_TYPE, t + 1_000_000, fix(f, t, fix_status)))
         out.append(("/points", CLOUD_TYPE, t + 5_000_000, cloud(f, cloud_stamp(t))))
     return out
+
+
+def write_mcap(path: Path, messages, *, compression: str = "none", chunk_size: int = 1 << 20):
+    """Like `write_log` for ROS 2 MCAP, with the chunk compression chosen ('none', 'lz4', 'zstd')."""
+    from mcap.writer import CompressionType, Writer
+
+    f = factory("mcap")
+    with path.open("wb") as stream:
+        writer = Writer(
+            stream, chunk_size=chunk_size, compression=CompressionType[compression.upper()]
+        )
+        writer.start(profile="ros2", library="agrilog tests")
+        schemas: dict[str, int] = {}
+        channels: dict[str, int] = {}
+        for topic, msgtype, log_time, msg in messages:
+            if msgtype not in schemas:
+                schemas[msgtype] = writer.register_schema(
+                    msgtype, "ros2msg", f.msgdef(msgtype).encode()
+                )
+            if topic not in channels:
+                channels[topic] = writer.register_channel(topic, "cdr", schemas[msgtype])
+            data = bytes(f.serialize(msg, msgtype))
+            writer.add_message(channels[topic], log_time, data, log_time)
+        writer.finish()
+    return path

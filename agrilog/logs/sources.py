@@ -31,11 +31,14 @@ from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_
 from rosbags.typesys.store import Typestore
 
 from agrilog.errors import LogReadError, MessageDecodeError
+from agrilog.logs.salvage import scan_mcap
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 BAG_MAGIC = b"#ROSBAG V2.0"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 _DEF_SEPARATOR = "=" * 80 + "\n"
+CLOUD_MSGTYPE = "sensor_msgs/msg/PointCloud2"
+SALVAGED_NO_CLOUD = "salvaged no complete cloud"
 
 
 def normalize_msgtype(name: str) -> str:
@@ -226,6 +229,11 @@ class _ClampedFile:
         self._stream = stream
         self._size = os.fstat(stream.fileno()).st_size
 
+    @property
+    def size(self) -> int:
+        """The file's length in bytes."""
+        return self._size
+
     def read(self, n: int | None = -1) -> bytes:
         if n is None or n < 0:
             return self._stream.read()
@@ -269,10 +277,7 @@ class _McapSource:
             summary = reader.get_summary()
         except _DAMAGE as err:
             if not salvage:
-                raise LogReadError(
-                    path,
-                    f"MCAP is damaged or truncated ({err}); pass --salvage to keep what precedes the damage",
-                ) from err
+                raise LogReadError(path, self._damage_line()) from err
             summary = None
             self._salvage_scan()
         if summary is not None:
@@ -317,27 +322,41 @@ class _McapSource:
         if first is not None:
             self._range = (first, last)
 
+    def _damage_line(self) -> str:
+        """What is damaged and where, for a refusal without --salvage."""
+        damage = scan_mcap(self._stream, self._stream.size).damage
+        what = str(damage) if damage else "its summary section is inconsistent"
+        return f"MCAP is damaged: {what}; pass --salvage to keep the complete messages before it"
+
     def _salvage_scan(self) -> None:
         """Read records in file order until the damage; keep every complete message before it."""
-        self._stream.seek(0)
+        scan = scan_mcap(self._stream, self._stream.size)
         kept: list[tuple[str, int, bytes]] = []
-        reason = "end of file"
-        try:
-            for schema, channel, message in NonSeekingReader(self._stream).iter_messages(
-                log_time_order=False
-            ):
-                if channel.topic not in self._channels:
-                    self._register(channel.topic, channel.message_encoding, schema)
-                kept.append((channel.topic, message.log_time, message.data))
-        except _DAMAGE as err:
-            reason = str(err) or type(err).__name__
+        clouds = 0
+        for message in scan.messages:
+            channel = scan.channels[message.channel_id]
+            schema = scan.schemas.get(channel.schema_id)
+            if channel.topic not in self._channels:
+                self._register(channel.topic, channel.message_encoding, schema)
+            kept.append((channel.topic, message.log_time, message.data))
+            clouds += self._channels[channel.topic][0] == CLOUD_MSGTYPE
         kept.sort(key=lambda m: m[1])
         self._scan = kept
         for topic, _t, _d in kept:
             self._counts[topic] = self._counts.get(topic, 0) + 1
         if kept:
             self._range = (kept[0][1], kept[-1][1])
-        self.salvaged = f"salvaged {len(kept)} messages before the damage ({reason})"
+        where = f"the damage at byte {scan.damage.offset}" if scan.damage else "the end"
+        if clouds == 0:
+            self.salvaged = f"{SALVAGED_NO_CLOUD} before {where}"
+        else:
+            self.salvaged = (
+                f"salvaged {clouds} complete cloud{'s' * (clouds > 1)} and "
+                f"{len(kept) - clouds} other messages "
+                f"before {where}"
+            )
+        if scan.damage:
+            self.salvaged += f": {scan.damage}"
 
     def topics(self) -> dict[str, TopicInfo]:
         failed = self._types.failed if hasattr(self, "_types") else {}
@@ -368,9 +387,7 @@ class _McapSource:
             ):
                 yield channel.topic, message.log_time, message.data
         except _DAMAGE as err:
-            raise LogReadError(
-                self.path, f"MCAP is damaged ({err}); pass --salvage to keep what precedes it"
-            ) from err
+            raise LogReadError(self.path, self._damage_line()) from err
 
     def deserialize(self, topic: str, raw: bytes | memoryview) -> Any:
         msgtype = self._channels[topic][0]

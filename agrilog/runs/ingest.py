@@ -19,11 +19,17 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from agrilog.errors import AgrilogError, ConfigError, MessageDecodeError, TopicNotFoundError
+from agrilog.errors import (
+    AgrilogError,
+    ConfigError,
+    LogReadError,
+    MessageDecodeError,
+    TopicNotFoundError,
+)
 from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
 from agrilog.geo.projection import Projection
 from agrilog.logs.pointcloud import cloud_points
-from agrilog.logs.sources import LogSet, open_logs
+from agrilog.logs.sources import SALVAGED_NO_CLOUD, LogSet, open_logs
 from agrilog.logs.topics import TopicSelection, require_topics, select_topics
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
 from agrilog.runs.poses import (
@@ -279,6 +285,7 @@ class _Ingestor:
             check_stamps(
                 np.array([stamp] if last is None else [last, stamp], np.int64),
                 self.selection.fix.topic,
+                first_number=max(len(self.fixes), 1),
             )
         self.last_fix_stamp = stamp
         if not self.fix_frame:
@@ -299,6 +306,7 @@ class _Ingestor:
                 check_stamps(
                     np.array([stamp] if last is None else [last, stamp], np.int64),
                     self.selection.cloud.topic,
+                    first_number=max(len(self.rows) + len(self.queue), 1),
                 )
             self.last_cloud_stamp = stamp
         source = self.logs.sources[raw.source].path.name
@@ -503,6 +511,10 @@ def ingest(
                 "flag": config.flag_topic,
             },
         )
+        if selection.cloud.topic is None:
+            for source in logs.sources:
+                if source.salvaged.startswith(SALVAGED_NO_CLOUD):
+                    raise LogReadError(source.path, source.salvaged)
         require_topics(selection, ", ".join(str(p) for p in paths))
         work = _Ingestor(logs, selection, config, staging, progress)
         work.warnings.extend(f"{s.path}: {s.salvaged}" for s in logs.sources if s.salvaged)

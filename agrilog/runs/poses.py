@@ -106,8 +106,12 @@ def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
     return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
 
 
-def check_stamps(stamps: np.ndarray, topic: str) -> None:
-    """Refuse clocks near 1970 and stamps that go backwards, naming the topic and the values."""
+def check_stamps(stamps: np.ndarray, topic: str, *, first_number: int = 1) -> None:
+    """Refuse clocks near 1970 and stamps that go backwards, naming the topic and the values.
+
+    `first_number` is the place of `stamps[0]` in its topic (1 for the first message), so that a
+    stream checked a few stamps at a time still names the message at fault.
+    """
     if stamps.size == 0:
         return
     if (stamps < EPOCH_2000_NS).any():
@@ -120,7 +124,8 @@ def check_stamps(stamps: np.ndarray, topic: str) -> None:
     if back.size:
         i = int(back[0])
         raise StampError(
-            f"{topic}: header stamps go backwards at message {i + 1} ({stamps[i] / 1e9:.3f} s -> "
+            f"{topic}: header stamps go backwards at message {first_number + i + 1} "
+            f"({stamps[i] / 1e9:.3f} s -> "
             f"{stamps[i + 1] / 1e9:.3f} s); ingest with --time-source log to use the recording time"
         )
 
@@ -236,7 +241,7 @@ class PoseTrack:
         gap = self.config.max_gap_s * 1e9
         lo, hi, ok = _bracket(self._t, at, gap)
         ylo, yhi, yok = _bracket(self._yaw_t, at, gap)
-        alo, ahi, _ = _bracket(self._all_t, at, gap)
+        alo, ahi, placeable = _bracket(self._all_t, at, gap)
         nearest_any = np.where(
             np.abs(at - self._all_t[alo]) <= np.abs(self._all_t[ahi] - at), alo, ahi
         )
@@ -256,9 +261,10 @@ class PoseTrack:
         x, y, z = ax - (c * lx - s * ly), ay - (s * lx + c * ly), az - lz
 
         reason = np.full(at.size, "", dtype=object)
-        near_bad = (dt_any <= self.config.max_gap_s) & ~ok
+        # fix_quality only where fixes of any quality would have placed the cloud: a cloud past
+        # the last fix, or in an outage, has no pose whatever the quality of the fixes near it.
         reason[~ok] = REASON_NO_POSE
-        reason[near_bad] = REASON_FIX_QUALITY
+        reason[~ok & placeable] = REASON_FIX_QUALITY
         reason[ok & ~yok] = REASON_NO_HEADING
         unusable = reason != ""
         for arr in (x, y, z, yaw):

@@ -1,0 +1,137 @@
+"""Ingest's refusals and drop reasons say what is true, with hand-made logs.
+
+Each drop reason of docs/architecture.md ("Drop reasons") gets a log where exactly that reason
+is the truth; refusals name the message, file and time range at fault; nothing usable is exit 3.
+"""
+
+from __future__ import annotations
+
+import pandas as pd
+from typer.testing import CliRunner
+
+from agrilog.cli.main import app
+from agrilog.runs.ingest import IngestConfig, ingest
+from agrilog.simulation.messages import CLOUD_TYPE, FIX_TYPE, IMU_TYPE
+
+from .logbuilder import T0, cloud, factory, fix, simple_run, write_log
+
+runner = CliRunner()
+SECOND = 10**9
+
+
+def _cli(*args):
+    result = runner.invoke(app, [str(a) for a in args])
+    assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
+    assert "Traceback" not in result.output
+    return result
+
+
+def _lines(result) -> list[str]:
+    return [line for line in result.output.splitlines() if line.strip()]
+
+
+def _frames(tmp_path, msgs, **config) -> pd.DataFrame:
+    log = write_log(tmp_path / "log.mcap", msgs)
+    return ingest([log], tmp_path / "run", IngestConfig(**config)).frames
+
+
+# -- stamps going backwards ----------------------------------------------------------------------
+
+
+def test_backwards_stamp_names_the_message_topic_and_stamps(tmp_path):
+    # Clouds 0..9 at T0 + k/10 s; the 11th cloud (index 10) steps back by half a second.
+    msgs = simple_run(factory(), cloud_stamp=lambda t: t if t < T0 + SECOND else t - SECOND // 2)
+    log = write_log(tmp_path / "back.mcap", msgs)
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 1
+    (line,) = _lines(result)
+    before, after = (T0 + 9 * SECOND // 10) / 1e9, (T0 + SECOND // 2) / 1e9
+    assert (
+        f"/points: header stamps go backwards at message 11 ({before:.3f} s -> {after:.3f} s)"
+        in line
+    ), line
+
+
+def test_backwards_fix_stamp_names_its_own_index(tmp_path):
+    f = factory()
+    msgs = simple_run(f)
+    fixes = [m for m in msgs if m[1] == FIX_TYPE]
+    topic, msgtype, log_time, _ = fixes[20]
+    msgs[msgs.index(fixes[20])] = (topic, msgtype, log_time, fix(f, T0 + SECOND))
+    log = write_log(tmp_path / "back_fix.mcap", msgs)
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 1
+    (line,) = _lines(result)
+    assert "/gps/fix: header stamps go backwards at message 21" in line, line
+    assert f"({(T0 + 19 * SECOND // 10) / 1e9:.3f} s -> {(T0 + SECOND) / 1e9:.3f} s)" in line
+
+
+# -- every drop reason is the truth ---------------------------------------------------------------
+
+
+def _reasons(frames: pd.DataFrame) -> dict[int, str]:
+    """Dropped frames by cloud index (every cloud of these logs is at T0 + k/10 s + offset)."""
+    dropped = frames[frames["status"] == "dropped"]
+    return dict(zip(dropped["frame"].tolist(), dropped["reason"].tolist(), strict=True))
+
+
+def test_last_cloud_after_the_last_fix_is_no_pose(tmp_path):
+    # Clouds 50 ms after each fix: the last one has a good fix before it and none after.
+    msgs = simple_run(factory(), cloud_stamp=lambda t: t + SECOND // 20)
+    frames = _frames(tmp_path, msgs)
+    assert _reasons(frames) == {29: "no_pose"}
+
+
+def test_clouds_before_the_first_fix_are_no_pose(tmp_path):
+    msgs = simple_run(factory(), cloud_stamp=lambda t: t - SECOND // 20)
+    assert _reasons(_frames(tmp_path, msgs)) == {0: "no_pose"}
+
+
+def test_clouds_in_a_fix_outage_are_no_pose(tmp_path):
+    # No fix at all from 1.0 s to 2.0 s: the clouds there have no fix within the 0.25 s gap.
+    msgs = [
+        m
+        for m in simple_run(factory())
+        if not (m[1] == FIX_TYPE and T0 + SECOND <= m[2] < T0 + 2 * SECOND)
+    ]
+    reasons = _reasons(_frames(tmp_path, msgs))
+    # 1.0 s is 0.1 s from the fix at 0.9 s, but the bracket 0.9 .. 2.0 s is too wide to trust.
+    assert reasons == dict.fromkeys(range(10, 20), "no_pose")
+
+
+def test_clouds_between_poor_fixes_are_fix_quality(tmp_path):
+    f = factory()
+    msgs = simple_run(f)
+    for i, (topic, msgtype, log_time, _msg) in enumerate(msgs):
+        if msgtype == FIX_TYPE and T0 + SECOND <= log_time < T0 + 2 * SECOND:
+            msgs[i] = (topic, msgtype, log_time, fix(f, log_time - 1_000_000, status=0))
+    reasons = _reasons(_frames(tmp_path, msgs))
+    # 1.0 .. 1.9 s: every fix near is a plain (not RTK) fix. Not bracketed by good fixes but by
+    # fixes within the gap; the cloud at 0.9 s sits exactly on a good fix and is kept.
+    assert reasons == dict.fromkeys(range(10, 20), "fix_quality")
+
+
+def test_clouds_past_the_heading_stream_are_no_heading(tmp_path):
+    f = factory()
+    msgs = simple_run(f)
+    for k in range(15):  # heading for the first 1.5 s only
+        t = T0 + k * SECOND // 10
+        msgs.append(("/imu/heading", IMU_TYPE, t + 2_000_000, f.imu(t, "imu", 0.0, 0.01)))
+    msgs.sort(key=lambda m: m[2])
+    reasons = _reasons(_frames(tmp_path, msgs))
+    assert reasons == dict.fromkeys(range(15, 30), "no_heading")
+
+
+def test_undecodable_and_empty_roi(tmp_path):
+    f = factory()
+    msgs = simple_run(f)
+    clouds = [m for m in msgs if m[1] == CLOUD_TYPE]
+    clouds[5][3].width *= 2  # announces twice the points it holds
+    clouds[5][3].row_step *= 2
+    empty = cloud(f, T0 + 7 * SECOND // 10)
+    empty.data = empty.data.copy()
+    points = empty.data.view("<f4").reshape(-1, 4)
+    points[:, 0] += 100.0  # every point 100 m ahead, far outside the 30 m region of interest
+    topic, msgtype, log_time, _ = clouds[7]
+    msgs[msgs.index(clouds[7])] = (topic, msgtype, log_time, empty)
+    assert _reasons(_frames(tmp_path, msgs)) == {5: "undecodable", 7: "empty_roi"}

@@ -1,0 +1,84 @@
+"""`--salvage` keeps every complete message before the damage of an MCAP, inside chunks too."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+from mcap.reader import SeekingReader
+from typer.testing import CliRunner
+
+from agrilog.cli.main import app
+from agrilog.logs.sources import open_source
+from agrilog.simulation.messages import CLOUD_TYPE
+
+from .logbuilder import factory, simple_run, write_mcap
+
+runner = CliRunner()
+
+
+def _cut_inside_the_chunk(tmp_path, compression: str, keep: float = 0.7):
+    """A 10 s log (100 clouds) in a single chunk, cut at `keep` of the chunk's bytes."""
+    whole = write_mcap(
+        tmp_path / f"whole_{compression}.mcap",
+        # A few nanoseconds added to each stamp give every cloud its own random points, so the
+        # chunk does not compress to a single block.
+        simple_run(factory(), 10.0, cloud_stamp=lambda t: t + (t // 10**8) % 997),
+        compression=compression,
+        chunk_size=64 << 20,
+    )
+    with whole.open("rb") as stream:
+        (chunk,) = SeekingReader(stream).get_summary().chunk_indexes
+    data = whole.read_bytes()
+    cut = chunk.chunk_start_offset + int(chunk.chunk_length * keep)
+    broken = tmp_path / f"cut_{compression}.mcap"
+    broken.write_bytes(data[:cut])
+    return broken
+
+
+def _clouds_read(path) -> int:
+    source = open_source(path, salvage=True)
+    try:
+        topics = source.topics()
+        return sum(t.count for t in topics.values() if t.msgtype == CLOUD_TYPE)
+    finally:
+        source.close()
+
+
+@pytest.mark.parametrize("compression", ["none", "lz4", "zstd"])
+def test_salvage_keeps_what_precedes_damage_inside_a_chunk(tmp_path, compression):
+    broken = _cut_inside_the_chunk(tmp_path, compression)
+    clouds = _clouds_read(broken)
+    # The cut at 70% of the chunk's bytes leaves well over half of the clouds whole; compressed,
+    # whatever the frames decompress to before the cut (lz4 blocks of 64 KiB, zstd blocks).
+    low = 50 if compression == "none" else 1
+    assert low <= clouds < 100
+
+
+def test_salvaged_ingest_says_how_many_clouds_it_saved(tmp_path):
+    broken = _cut_inside_the_chunk(tmp_path, "none")
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["ingest", str(broken), "--out", str(out), "--salvage", "-q"])
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "run.json").read_text())
+    clouds = manifest["counts"]["clouds_seen"]
+    assert clouds >= 50
+    line = f"salvaged {clouds} complete clouds"
+    assert line in result.output
+    assert any(line in w for w in manifest["warnings"])
+    assert manifest["sources"][0]["salvaged"].startswith(line)
+
+
+def test_salvage_that_saves_no_cloud_says_so(tmp_path):
+    broken = _cut_inside_the_chunk(tmp_path, "none", keep=0.005)
+    size = broken.stat().st_size
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["ingest", str(broken), "--out", str(out), "--salvage", "-q"])
+    assert result.exit_code == 1, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1, result.output
+    assert "salvaged no complete cloud before the damage at byte" in lines[0]
+    assert "no topic of type" not in lines[0]
+    assert str(broken) in lines[0]
+    assert size > 0
+    assert not out.exists()
