@@ -136,6 +136,10 @@ def ingest_command(
         str, typer.Option(help="header: message stamps; log: recording time.")
     ] = "header",
     salvage: Salvage = False,
+    max_split_gap: Annotated[
+        float,
+        typer.Option(help="Longest gap (s) between split files of one run; farther apart: --each."),
+    ] = 300.0,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
@@ -156,6 +160,7 @@ def ingest_command(
             roi_range_m=roi_range,
             time_source=time_source,  # type: ignore[arg-type]
             salvage=salvage,
+            max_split_gap_s=max_split_gap,
         )
         if each or workers > 1 or scheduler:
             with progress_bar("ingesting logs", enabled=not quiet) as progress:

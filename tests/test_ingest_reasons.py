@@ -6,6 +6,9 @@ is the truth; refusals name the message, file and time range at fault; nothing u
 
 from __future__ import annotations
 
+import json
+from datetime import datetime, timezone
+
 import pandas as pd
 from typer.testing import CliRunner
 
@@ -135,3 +138,37 @@ def test_undecodable_and_empty_roi(tmp_path):
     topic, msgtype, log_time, _ = clouds[7]
     msgs[msgs.index(clouds[7])] = (topic, msgtype, log_time, empty)
     assert _reasons(_frames(tmp_path, msgs)) == {5: "undecodable", 7: "empty_roi"}
+
+
+# -- logs that do not belong to one run -----------------------------------------------------------
+
+YEAR = 365 * 24 * 3600 * SECOND
+
+
+def _iso(ns: int) -> str:
+    return datetime.fromtimestamp(ns / 1e9, timezone.utc).isoformat(timespec="seconds")
+
+
+def test_logs_years_apart_are_refused(tmp_path):
+    a = write_log(tmp_path / "a.mcap", simple_run(factory()))
+    b = write_log(tmp_path / "b.mcap", simple_run(factory(), t0=T0 + 3 * YEAR))
+    result = _cli("ingest", a, b, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 1
+    (line,) = _lines(result)
+    assert str(a) in line and str(b) in line
+    assert _iso(T0) in line and _iso(T0 + 3 * YEAR) in line
+    assert "--each" in line
+    assert not (tmp_path / "run").exists()
+
+
+def test_split_recording_with_a_small_gap_still_merges(tmp_path):
+    msgs = simple_run(factory(), 4.0)
+    first = [m for m in msgs if m[2] < T0 + 2 * SECOND]
+    second = [m for m in msgs if m[2] >= T0 + 2 * SECOND + SECOND // 2]  # 0.5 s lost between
+    a = write_log(tmp_path / "part_0.mcap", first)
+    b = write_log(tmp_path / "part_1.mcap", second)
+    result = _cli("ingest", a, b, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert manifest["counts"]["clouds_seen"] == 35
+    assert len(manifest["sources"]) == 2

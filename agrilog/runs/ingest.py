@@ -30,6 +30,7 @@ from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
 from agrilog.geo.projection import Projection
 from agrilog.logs.pointcloud import cloud_points
 from agrilog.logs.sources import SALVAGED_NO_CLOUD, LogSet, open_logs
+from agrilog.logs.timespan import check_one_recording
 from agrilog.logs.topics import TopicSelection, require_topics, select_topics
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
 from agrilog.runs.poses import (
@@ -73,9 +74,12 @@ class IngestConfig:
     min_roi_points: int = 10
     time_source: Literal["header", "log"] = "header"
     salvage: bool = False
+    max_split_gap_s: float = 300.0  # longest gap between the split files of one recording
 
     def check(self) -> None:
         """Refuse option values that make no sense."""
+        if not self.max_split_gap_s >= 0:
+            raise ConfigError(f"--max-split-gap {self.max_split_gap_s}: must be 0 or more")
         if self.max_pose_gap_s <= 0:
             raise ConfigError(f"--max-pose-gap {self.max_pose_gap_s}: must be positive")
         if self.roi_range_m <= 0 or self.roi_z_m[0] >= self.roi_z_m[1]:
@@ -501,6 +505,7 @@ def ingest(
         open_logs(paths, salvage=config.salvage) as logs,
         atomic_output_dir(out_dir, force=force) as staging,
     ):
+        check_one_recording(logs.sources, config.max_split_gap_s)
         topics = logs.topics()
         selection = select_topics(
             topics,
