@@ -14,7 +14,7 @@ from agrilog.fleet import expand_logs
 from agrilog.logs.inspect import inspect_logs
 from agrilog.runs.ingest import IngestConfig, IngestResult, ingest, ingest_each
 
-from ._common import console, exit_on_failures, progress_bar, reported_errors
+from ._common import console, exit_empty, exit_on_failures, progress_bar, reported_errors
 from .options import Scheduler, Workers, floats
 
 LogsArg = Annotated[
@@ -177,6 +177,8 @@ def ingest_command(
             with progress_bar("ingesting clouds", enabled=not quiet) as progress:
                 result = ingest(expand_logs(logs), out, config, force=force, progress=progress)
             print_run_summary(result)
+            if result.counts["kept"] == 0:
+                exit_empty(_no_cloud_kept(result.run_dir, result.counts))
             return
     table = Table("log", "run", "kept", "dropped", title=f"ingested into {out}")
     for o in outcomes:
@@ -188,6 +190,18 @@ def ingest_command(
             table.add_row(o.name, "[red]failed[/]", "-", "-")
     console.print(table)
     exit_on_failures(outcomes)
+    empty = [o for o in outcomes if o.value["counts"]["kept"] == 0]
+    if empty:
+        exit_empty(
+            "; ".join(_no_cloud_kept(Path(o.value["run_dir"]), o.value["counts"]) for o in empty)
+        )
+
+
+def _no_cloud_kept(run_dir: Path, counts: dict) -> str:
+    reasons = ", ".join(f"{n} {r}" for r, n in counts["dropped"].items() if n)
+    return (
+        f"{run_dir}: no cloud kept of {counts['clouds_seen']} ({reasons}); see its frames.parquet"
+    )
 
 
 def print_run_summary(result: IngestResult) -> None:

@@ -43,7 +43,7 @@ def _run(args: list[str], out: Path) -> None:
     assert peak < MEMORY_BOUND, f"{peak / 2**20:.0f} MiB for one case"
     assert result.exception is None or isinstance(result.exception, SystemExit), result.exception
     assert "Traceback" not in result.output
-    if result.exit_code == 0:
+    if result.exit_code in (0, 3):  # 3: ran to its end with nothing usable, output written
         assert out.exists()
         return
     assert result.exit_code == 1, result.output

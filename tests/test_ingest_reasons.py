@@ -172,3 +172,39 @@ def test_split_recording_with_a_small_gap_still_merges(tmp_path):
     manifest = json.loads((tmp_path / "run" / "run.json").read_text())
     assert manifest["counts"]["clouds_seen"] == 35
     assert len(manifest["sources"]) == 2
+
+
+# -- nothing usable: exit 3, output written whole ------------------------------------------------
+
+
+def test_ingest_that_keeps_no_cloud_exits_3_with_its_run(tmp_path):
+    log = write_log(tmp_path / "log.mcap", simple_run(factory()))
+    out = tmp_path / "run"
+    result = _cli("ingest", log, "--out", out, "--roi-range", "0.5", "-q")
+    assert result.exit_code == 3, result.output
+    assert "empty: " in result.output and "no cloud" in result.output
+    manifest = json.loads((out / "run.json").read_text())
+    assert manifest["counts"]["kept"] == 0
+    assert manifest["counts"]["dropped"]["empty_roi"] == 30
+    assert len(pd.read_parquet(out / "frames.parquet")) == 30
+
+
+def test_ingest_each_with_a_run_that_keeps_no_cloud_exits_3(tmp_path):
+    logs = tmp_path / "logs"
+    logs.mkdir()
+    write_log(logs / "a.mcap", simple_run(factory()))
+    result = _cli("ingest", logs, "--each", "--out", tmp_path / "runs", "--roi-range", "0.5", "-q")
+    assert result.exit_code == 3, result.output
+    assert "a" in result.output.split("empty: ", 1)[1]
+    assert (tmp_path / "runs" / "a" / "run.json").exists()
+
+
+def test_label_of_a_run_without_kept_frames_says_why(tmp_path, field_run):
+    sim, _ = field_run
+    run = tmp_path / "empty_run"
+    assert _cli("ingest", sim.log, "--out", run, "--roi-range", "0.5", "-q").exit_code == 3
+    result = _cli("label", run, "--field", sim.field, "--out", tmp_path / "ds", "-q")
+    assert result.exit_code == 1
+    (line,) = _lines(result)
+    assert "the runs hold no kept frame" in line, line
+    assert not (tmp_path / "ds").exists()

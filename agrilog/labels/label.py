@@ -104,6 +104,8 @@ def label_frames(run: Run, field: Field, config: LabelConfig) -> pd.DataFrame:
 def _why_empty(
     samples: pd.DataFrame, roles: dict[str, str], rows: list[Row], config: LabelConfig
 ) -> str:
+    if samples.empty:
+        return "the runs hold no kept frame (ingest dropped every cloud: see their drop reasons)"
     train_rows = [r for r in rows if roles[r.row_id] == "train"]
     if not train_rows:
         return "the field has no train row"
