@@ -16,17 +16,22 @@ runner = CliRunner()
 
 
 def test_every_corpus_file_has_an_expectation():
-    files = {p.name for p in CORPUS.iterdir() if p.suffix in (".mcap", ".bag", ".geojson", ".csv")}
-    assert files == set(EXPECTED)
+    files = {
+        p.name
+        for p in CORPUS.iterdir()
+        if p.suffix in (".mcap", ".bag", ".db3", ".geojson", ".csv") or p.is_dir()
+    }
+    files.discard("__pycache__")
+    assert files == {case.get("file", name) for name, case in EXPECTED.items()}
 
 
 @pytest.mark.parametrize("name", sorted(EXPECTED))
 def test_broken_input_gives_its_exact_error(name, field_run, tmp_path):
     case = EXPECTED[name]
-    path = CORPUS / name
+    path = CORPUS / case.get("file", name)
     out = tmp_path / "out"
     if case["command"] == "ingest":
-        args = ["ingest", str(path), "--out", str(out), "-q"]
+        args = ["ingest", str(path), "--out", str(out), "-q", *case.get("args", [])]
     else:
         _, run_dir = field_run
         args = ["label", str(run_dir), "--field", str(path), "--out", str(out), "-q"]

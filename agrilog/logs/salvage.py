@@ -66,10 +66,11 @@ def _describe_at(stream: BinaryIO, offset: int, size: int, after_data: bool) -> 
     where = "the summary section" if after_data else "the record"
     if offset + _HEADER + length > size:
         if opcode in _OPCODE_NAMES and length < _PLAUSIBLE_LENGTH:
+            section = "summary section, in the" if after_data else "data section, in the"
             return Damage(
                 offset,
-                f"the file is cut short at byte {size}, inside the {name} record that starts at "
-                f"byte {offset}",
+                f"the file is cut short at byte {size}, inside its {section} {name} record that "
+                f"starts at byte {offset}",
             )
         return Damage(
             offset,

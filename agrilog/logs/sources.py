@@ -15,6 +15,7 @@ from __future__ import annotations
 import heapq
 import os
 import queue
+import re
 import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -39,6 +40,7 @@ SQLITE_MAGIC = b"SQLite format 3\x00"
 _DEF_SEPARATOR = "=" * 80 + "\n"
 CLOUD_MSGTYPE = "sensor_msgs/msg/PointCloud2"
 SALVAGED_NO_CLOUD = "salvaged no complete cloud"
+KNOWN_COMPRESSIONS = ("", "lz4", "zstd")
 
 
 def normalize_msgtype(name: str) -> str:
@@ -280,6 +282,13 @@ class _McapSource:
                 raise LogReadError(path, self._damage_line()) from err
             summary = None
             self._salvage_scan()
+        if summary is not None and any(
+            c.compression not in KNOWN_COMPRESSIONS for c in summary.chunk_indexes
+        ):  # the mcap reader would take such a chunk's bytes as uncompressed
+            if not salvage:
+                raise LogReadError(path, self._damage_line())
+            summary = None
+            self._salvage_scan()
         if summary is not None:
             schemas = summary.schemas
             for channel in summary.channels.values():
@@ -323,9 +332,11 @@ class _McapSource:
             self._range = (first, last)
 
     def _damage_line(self) -> str:
-        """What is damaged and where, for a refusal without --salvage."""
+        """What is damaged and where, and the way out."""
         damage = scan_mcap(self._stream, self._stream.size).damage
         what = str(damage) if damage else "its summary section is inconsistent"
+        if self._salvage:  # the index was read, so the damage lies in data it points to
+            return f"MCAP is damaged: {what}; its index is intact, so --salvage cannot read around it (try `mcap recover`)"
         return f"MCAP is damaged: {what}; pass --salvage to keep the complete messages before it"
 
     def _salvage_scan(self) -> None:
@@ -406,6 +417,9 @@ def _reader_message(err: Exception) -> str:
     text = " ".join(str(a) for a in err.args) or type(err).__name__
     if "not indexed" in text:
         return "ROS 1 bag is not indexed (was the recording interrupted?); run `rosbag reindex` on it first"
+    if "database files are missing" in text:  # rosbags lists them after a colon
+        missing = ", ".join(Path(p).name for p in re.findall(r"'([^']+)'", text)) or "its files"
+        return f"metadata.yaml names {missing}, which the directory lacks (copied in part?)"
     return text
 
 
@@ -432,6 +446,8 @@ def detect_format(path: Path) -> str:
         return "ros1"
     if head.startswith(SQLITE_MAGIC):
         return "rosbag2"
+    if path.suffix == ".db3":
+        raise LogReadError(path, "not an SQLite database, which a rosbag2 .db3 file must be")
     raise LogReadError(path, "not a log agrilog knows (MCAP, ROS 1 bag, rosbag2 directory or .db3)")
 
 

@@ -66,8 +66,14 @@ def _pick(role: str, topics: dict[str, TopicInfo], named: str | None) -> TopicCh
     if named:
         info = topics.get(named)
         if info is None:
+            same = sorted(t.topic for t in topics.values() if t.msgtype in types)
+            has = (
+                f"its {' or '.join(types)} topics: {', '.join(same)}"
+                if same
+                else "none of its topics carries " + " or ".join(types)
+            )
             raise TopicNotFoundError(
-                f"{ROLE_OPTIONS.get(role, role)} {named}: no such topic in the log"
+                f"{ROLE_OPTIONS.get(role, role)} {named}: no such topic in the log ({has})"
             )
         if info.msgtype not in types:
             raise TopicNotFoundError(

@@ -45,6 +45,7 @@ from agrilog.runs.poses import (
     check_stamps,
     first_projection,
     fix_row,
+    why_no_fix,
     yaw_of_quaternion,
 )
 from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST, CloudWriter
@@ -236,6 +237,7 @@ class _Ingestor:
         self.last_fix_stamp: int | None = None
         self.first_decode_error = ""
         self.heading_source = "track" if self._heading_from_track else "topic"
+        self.headings_refused = 0
 
     @property
     def _heading_from_track(self) -> bool:
@@ -275,6 +277,9 @@ class _Ingestor:
         self.writer.close()
 
     def _add_heading(self, stamp: int, yaw: float) -> None:
+        if np.isnan(yaw):  # a quaternion that is no orientation: not a heading
+            self.headings_refused += 1
+            return
         if self.heading_t and stamp < self.heading_t[-1]:  # rare: keep the lists sorted
             at = bisect.bisect_right(self.heading_t, stamp)
             self.heading_t.insert(at, stamp)
@@ -528,7 +533,8 @@ def ingest(
             raise TopicNotFoundError(f"{selection.fix.topic}: no NavSatFix message in the log")
         if work.projection is None:
             raise TopicNotFoundError(
-                f"{selection.fix.topic}: {len(work.fixes)} NavSatFix messages but not a single fix"
+                f"{selection.fix.topic}: {len(work.fixes)} NavSatFix messages but not a single fix "
+                f"({why_no_fix(work.fixes)})"
             )
         if not work.rows:
             raise AgrilogError(f"{selection.cloud.topic}: the topic is listed but holds no message")
@@ -538,7 +544,18 @@ def ingest(
                 f"{selection.cloud.topic}: none of {len(frames)} clouds decodes; first: {work.first_decode_error}"
             )
         if selection.heading.topic and not work.headings and not config.heading_from_track:
+            if work.headings_refused:
+                raise TopicNotFoundError(
+                    f"{selection.heading.topic}: none of {work.headings_refused} messages holds "
+                    "an orientation (zero or non-finite quaternions); pass --heading-from-track "
+                    "to use the GNSS course instead"
+                )
             work.warnings.append(f"{selection.heading.topic}: no usable message")
+        elif work.headings_refused:
+            work.warnings.append(
+                f"{selection.heading.topic}: {work.headings_refused} messages without an "
+                "orientation (zero or non-finite quaternions) skipped"
+            )
         frames.to_parquet(staging / FRAMES_FILE, index=False)
         dropped = Counter(frames["reason"][frames["status"] == "dropped"])
         kept = int((frames["status"] == "kept").sum())

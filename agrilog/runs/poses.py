@@ -102,8 +102,28 @@ def first_projection(row: FixRow) -> Projection | None:
 
 
 def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
-    """ENU yaw of an orientation quaternion (REP-103: 0 = east, counter-clockwise)."""
+    """ENU yaw of an orientation quaternion (REP-103: 0 = east, counter-clockwise).
+
+    NaN for a quaternion that is no rotation (all zeros, as drivers send before they have an
+    orientation, or not finite): its formula would give a plausible but invented yaw.
+    """
+    norm2 = x * x + y * y + z * z + w * w
+    if not (np.isfinite(norm2) and abs(norm2 - 1.0) < 0.1):
+        return float("nan")
     return float(np.arctan2(2.0 * (w * z + x * y), 1.0 - 2.0 * (y * y + z * z)))
+
+
+def why_no_fix(rows: list[FixRow]) -> str:
+    """Why none of these NavSatFix rows has a position, counted by cause."""
+    status = sum(1 for r in rows if r[4] <= NO_FIX)
+    nan = sum(1 for r in rows if r[4] > NO_FIX and not (np.isfinite(r[1]) and np.isfinite(r[2])))
+    polar = len(rows) - status - nan
+    causes = [
+        f"{status} with status -1 (no fix)" if status else "",
+        f"{nan} with a latitude or longitude that is not a number" if nan else "",
+        f"{polar} beyond latitude 84 (outside UTM)" if polar else "",
+    ]
+    return ", ".join(c for c in causes if c)
 
 
 def check_stamps(stamps: np.ndarray, topic: str, *, first_number: int = 1) -> None:
