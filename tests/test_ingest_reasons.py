@@ -208,3 +208,22 @@ def test_label_of_a_run_without_kept_frames_says_why(tmp_path, field_run):
     (line,) = _lines(result)
     assert "the runs hold no kept frame" in line, line
     assert not (tmp_path / "ds").exists()
+
+
+def test_zero_quaternions_are_skipped_not_read_as_east(tmp_path):
+    f = factory()
+    msgs = simple_run(f)
+    for k in range(30):  # heading north (ENU yaw 90 deg); every other message a zero quaternion
+        t = T0 + k * SECOND // 10
+        imu = f.imu(t, "imu", 1.5708, 0.01)
+        if k % 2:
+            imu.orientation.x = imu.orientation.y = imu.orientation.z = imu.orientation.w = 0.0
+        msgs.append(("/imu/heading", IMU_TYPE, t + 2_000_000, imu))
+    msgs.sort(key=lambda m: m[2])
+    log = write_log(tmp_path / "log.mcap", msgs)
+    result = ingest([log], tmp_path / "run", IngestConfig(max_pose_gap_s=0.25))
+    kept = result.frames[result.frames["status"] == "kept"]
+    assert len(kept) >= 25
+    # Grid yaw is the ENU yaw plus a convergence well under a degree here.
+    assert (abs(kept["yaw"] - 1.5708) < 0.05).all(), kept["yaw"].describe()
+    assert any("15 messages without an orientation" in w for w in result.manifest["warnings"])
