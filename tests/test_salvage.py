@@ -82,3 +82,28 @@ def test_salvage_that_saves_no_cloud_says_so(tmp_path):
     assert str(broken) in lines[0]
     assert size > 0
     assert not out.exists()
+
+
+def test_a_damaged_length_field_is_named_with_its_byte_and_the_way_out(tmp_path):
+    whole = write_mcap(tmp_path / "whole.mcap", simple_run(factory(), 1.0), compression="zstd")
+    with whole.open("rb") as stream:
+        (chunk,) = SeekingReader(stream).get_summary().chunk_indexes
+    at = chunk.chunk_start_offset
+    # The chunk's record length garbled, and the summary (whose index would route around it) lost.
+    data = bytearray(whole.read_bytes()[: at + chunk.chunk_length])
+    data[at + 1 : at + 9] = (2**62).to_bytes(8, "little")
+    broken = tmp_path / "bad_length.mcap"
+    broken.write_bytes(bytes(data))
+    out = tmp_path / "run"
+    result = runner.invoke(app, ["ingest", str(broken), "--out", str(out), "-q"])
+    assert result.exit_code == 1, result.output
+    (line,) = [line for line in result.output.splitlines() if line.strip()]
+    assert line == (
+        f"error: {broken}: MCAP is damaged: the record at byte {at} is damaged (its length field "
+        "points past the end of the file); pass --salvage to keep the complete messages before it"
+    )
+    assert not out.exists()
+    # The chunk's own header still says how long its data is: salvage reads all ten clouds.
+    result = runner.invoke(app, ["ingest", str(broken), "--out", str(out), "-q", "--salvage"])
+    assert result.exit_code == 0, result.output
+    assert json.loads((out / "run.json").read_text())["counts"]["kept"] == 10
