@@ -15,6 +15,7 @@ from __future__ import annotations
 import heapq
 import os
 import queue
+import re
 import threading
 from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
@@ -31,11 +32,15 @@ from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_
 from rosbags.typesys.store import Typestore
 
 from agrilog.errors import LogReadError, MessageDecodeError
+from agrilog.logs.salvage import scan_mcap
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 BAG_MAGIC = b"#ROSBAG V2.0"
 SQLITE_MAGIC = b"SQLite format 3\x00"
 _DEF_SEPARATOR = "=" * 80 + "\n"
+CLOUD_MSGTYPE = "sensor_msgs/msg/PointCloud2"
+SALVAGED_NO_CLOUD = "salvaged no complete cloud"
+KNOWN_COMPRESSIONS = ("", "lz4", "zstd")
 
 
 def normalize_msgtype(name: str) -> str:
@@ -229,6 +234,11 @@ class _ClampedFile:
         self._stream = stream
         self._size = os.fstat(stream.fileno()).st_size
 
+    @property
+    def size(self) -> int:
+        """The file's length in bytes."""
+        return self._size
+
     def read(self, n: int | None = -1) -> bytes:
         if n is None or n < 0:
             return self._stream.read()
@@ -272,10 +282,14 @@ class _McapSource:
             summary = reader.get_summary()
         except _DAMAGE as err:
             if not salvage:
-                raise LogReadError(
-                    path,
-                    f"MCAP is damaged or truncated ({err}); pass --salvage to keep what precedes the damage",
-                ) from err
+                raise LogReadError(path, self._damage_line()) from err
+            summary = None
+            self._salvage_scan()
+        if summary is not None and any(
+            c.compression not in KNOWN_COMPRESSIONS for c in summary.chunk_indexes
+        ):  # the mcap reader would take such a chunk's bytes as uncompressed
+            if not salvage:
+                raise LogReadError(path, self._damage_line())
             summary = None
             self._salvage_scan()
         if summary is not None:
@@ -320,27 +334,43 @@ class _McapSource:
         if first is not None:
             self._range = (first, last)
 
+    def _damage_line(self) -> str:
+        """What is damaged and where, and the way out."""
+        damage = scan_mcap(self._stream, self._stream.size).damage
+        what = str(damage) if damage else "its summary section is inconsistent"
+        if self._salvage:  # the index was read, so the damage lies in data it points to
+            return f"MCAP is damaged: {what}; its index is intact, so --salvage cannot read around it (try `mcap recover`)"
+        return f"MCAP is damaged: {what}; pass --salvage to keep the complete messages before it"
+
     def _salvage_scan(self) -> None:
         """Read records in file order until the damage; keep every complete message before it."""
-        self._stream.seek(0)
+        scan = scan_mcap(self._stream, self._stream.size)
         kept: list[tuple[str, int, bytes]] = []
-        reason = "end of file"
-        try:
-            for schema, channel, message in NonSeekingReader(self._stream).iter_messages(
-                log_time_order=False
-            ):
-                if channel.topic not in self._channels:
-                    self._register(channel.topic, channel.message_encoding, schema)
-                kept.append((channel.topic, message.log_time, message.data))
-        except _DAMAGE as err:
-            reason = str(err) or type(err).__name__
+        clouds = 0
+        for message in scan.messages:
+            channel = scan.channels[message.channel_id]
+            schema = scan.schemas.get(channel.schema_id)
+            if channel.topic not in self._channels:
+                self._register(channel.topic, channel.message_encoding, schema)
+            kept.append((channel.topic, message.log_time, message.data))
+            clouds += self._channels[channel.topic][0] == CLOUD_MSGTYPE
         kept.sort(key=lambda m: m[1])
         self._scan = kept
         for topic, _t, _d in kept:
             self._counts[topic] = self._counts.get(topic, 0) + 1
         if kept:
             self._range = (kept[0][1], kept[-1][1])
-        self.salvaged = f"salvaged {len(kept)} messages before the damage ({reason})"
+        where = f"the damage at byte {scan.damage.offset}" if scan.damage else "the end"
+        if clouds == 0:
+            self.salvaged = f"{SALVAGED_NO_CLOUD} before {where}"
+        else:
+            self.salvaged = (
+                f"salvaged {clouds} complete cloud{'s' * (clouds > 1)} and "
+                f"{len(kept) - clouds} other messages "
+                f"before {where}"
+            )
+        if scan.damage:
+            self.salvaged += f": {scan.damage}"
 
     def topics(self) -> dict[str, TopicInfo]:
         failed = self._types.failed if hasattr(self, "_types") else {}
@@ -371,9 +401,7 @@ class _McapSource:
             ):
                 yield channel.topic, message.log_time, message.data
         except _DAMAGE as err:
-            raise LogReadError(
-                self.path, f"MCAP is damaged ({err}); pass --salvage to keep what precedes it"
-            ) from err
+            raise LogReadError(self.path, self._damage_line()) from err
 
     def deserialize(self, topic: str, raw: bytes | memoryview) -> Any:
         msgtype = self._channels[topic][0]
@@ -392,6 +420,9 @@ def _reader_message(err: Exception) -> str:
     text = " ".join(str(a) for a in err.args) or type(err).__name__
     if "not indexed" in text:
         return "ROS 1 bag is not indexed (was the recording interrupted?); run `rosbag reindex` on it first"
+    if "database files are missing" in text:  # rosbags lists them after a colon
+        missing = ", ".join(Path(p).name for p in re.findall(r"'([^']+)'", text)) or "its files"
+        return f"metadata.yaml names {missing}, which the directory lacks (copied in part?)"
     return text
 
 
@@ -418,6 +449,8 @@ def detect_format(path: Path) -> str:
         return "ros1"
     if head.startswith(SQLITE_MAGIC):
         return "rosbag2"
+    if path.suffix == ".db3":
+        raise LogReadError(path, "not an SQLite database, which a rosbag2 .db3 file must be")
     raise LogReadError(path, "not a log agrilog knows (MCAP, ROS 1 bag, rosbag2 directory or .db3)")
 
 

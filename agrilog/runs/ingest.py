@@ -19,11 +19,18 @@ from typing import Any, Literal
 import numpy as np
 import pandas as pd
 
-from agrilog.errors import AgrilogError, ConfigError, MessageDecodeError, TopicNotFoundError
+from agrilog.errors import (
+    AgrilogError,
+    ConfigError,
+    LogReadError,
+    MessageDecodeError,
+    TopicNotFoundError,
+)
 from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
 from agrilog.geo.projection import Projection
 from agrilog.logs.pointcloud import cloud_points
-from agrilog.logs.sources import LogSet, open_logs
+from agrilog.logs.sources import SALVAGED_NO_CLOUD, LogSet, open_logs
+from agrilog.logs.timespan import check_one_recording
 from agrilog.logs.topics import TopicSelection, require_topics, select_topics
 from agrilog.manifest import (
     atomic_output_dir,
@@ -43,6 +50,7 @@ from agrilog.runs.poses import (
     check_stamps,
     first_projection,
     fix_row,
+    why_no_fix,
     yaw_of_quaternion,
 )
 from agrilog.runs.roi import roi_points
@@ -73,9 +81,12 @@ class IngestConfig:
     min_roi_points: int = 10
     time_source: Literal["header", "log"] = "header"
     salvage: bool = False
+    max_split_gap_s: float = 300.0  # longest gap between the split files of one recording
 
     def check(self) -> None:
         """Refuse option values that make no sense."""
+        if not self.max_split_gap_s >= 0:
+            raise ConfigError(f"--max-split-gap {self.max_split_gap_s}: must be 0 or more")
         if self.max_pose_gap_s <= 0:
             raise ConfigError(f"--max-pose-gap {self.max_pose_gap_s}: must be positive")
         if self.roi_range_m <= 0 or self.roi_z_m[0] >= self.roi_z_m[1]:
@@ -223,6 +234,7 @@ class _Ingestor:
         self.last_fix_stamp: int | None = None
         self.first_decode_error = ""
         self.heading_source = "track" if self._heading_from_track else "topic"
+        self.headings_refused = 0
 
     @property
     def _heading_from_track(self) -> bool:
@@ -262,6 +274,9 @@ class _Ingestor:
         self.writer.close()
 
     def _add_heading(self, stamp: int, yaw: float) -> None:
+        if np.isnan(yaw):  # a quaternion that is no orientation: not a heading
+            self.headings_refused += 1
+            return
         if self.heading_t and stamp < self.heading_t[-1]:  # rare: keep the lists sorted
             at = bisect.bisect_right(self.heading_t, stamp)
             self.heading_t.insert(at, stamp)
@@ -276,6 +291,7 @@ class _Ingestor:
             check_stamps(
                 np.array([stamp] if last is None else [last, stamp], np.int64),
                 self.selection.fix.topic,
+                first_number=max(len(self.fixes), 1),
             )
         self.last_fix_stamp = stamp
         if not self.fix_frame:
@@ -296,6 +312,7 @@ class _Ingestor:
                 check_stamps(
                     np.array([stamp] if last is None else [last, stamp], np.int64),
                     self.selection.cloud.topic,
+                    first_number=max(len(self.rows) + len(self.queue), 1),
                 )
             self.last_cloud_stamp = stamp
         source = self.logs.sources[raw.source].path.name
@@ -491,6 +508,7 @@ def ingest(
         sha256_in_background([s.path for s in logs.sources]) as digest,
         atomic_output_dir(out_dir, force=force) as staging,
     ):
+        check_one_recording(logs.sources, config.max_split_gap_s)
         topics = logs.topics()
         selection = select_topics(
             topics,
@@ -501,6 +519,10 @@ def ingest(
                 "flag": config.flag_topic,
             },
         )
+        if selection.cloud.topic is None:
+            for source in logs.sources:
+                if source.salvaged.startswith(SALVAGED_NO_CLOUD):
+                    raise LogReadError(source.path, source.salvaged)
         require_topics(selection, ", ".join(str(p) for p in paths))
         work = _Ingestor(logs, selection, config, staging, progress)
         work.warnings.extend(f"{s.path}: {s.salvaged}" for s in logs.sources if s.salvaged)
@@ -509,7 +531,8 @@ def ingest(
             raise TopicNotFoundError(f"{selection.fix.topic}: no NavSatFix message in the log")
         if work.projection is None:
             raise TopicNotFoundError(
-                f"{selection.fix.topic}: {len(work.fixes)} NavSatFix messages but not a single fix"
+                f"{selection.fix.topic}: {len(work.fixes)} NavSatFix messages but not a single fix "
+                f"({why_no_fix(work.fixes)})"
             )
         if not work.rows:
             raise AgrilogError(f"{selection.cloud.topic}: the topic is listed but holds no message")
@@ -519,7 +542,18 @@ def ingest(
                 f"{selection.cloud.topic}: none of {len(frames)} clouds decodes; first: {work.first_decode_error}"
             )
         if selection.heading.topic and not work.headings and not config.heading_from_track:
+            if work.headings_refused:
+                raise TopicNotFoundError(
+                    f"{selection.heading.topic}: none of {work.headings_refused} messages holds "
+                    "an orientation (zero or non-finite quaternions); pass --heading-from-track "
+                    "to use the GNSS course instead"
+                )
             work.warnings.append(f"{selection.heading.topic}: no usable message")
+        elif work.headings_refused:
+            work.warnings.append(
+                f"{selection.heading.topic}: {work.headings_refused} messages without an "
+                "orientation (zero or non-finite quaternions) skipped"
+            )
         frames.to_parquet(staging / FRAMES_FILE, index=False)
         dropped = Counter(frames["reason"][frames["status"] == "dropped"])
         kept = int((frames["status"] == "kept").sum())
