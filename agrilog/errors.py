@@ -65,10 +65,13 @@ __all__ = [
     "GeometryError",
     "LogReadError",
     "MessageDecodeError",
+    "ModelFileError",
+    "ModelMismatchError",
     "OutputExistsError",
     "SchemaValidationError",
     "StampError",
     "TopicNotFoundError",
+    "TrainingError",
 ]
 
 
@@ -78,3 +81,7 @@ class TrainingError(AgrilogError):
 
 class ModelMismatchError(AgrilogError):
     """A model meets data made with other Hough parameters, or a model file is unusable."""
+
+
+class ModelFileError(ModelMismatchError):
+    """A model directory whose files are damaged, tampered with, or disagree with each other."""

@@ -158,7 +158,9 @@ def read_manifest(path: Path, schema_name: str) -> dict[str, Any]:
         raise SchemaValidationError(f"{path}: not found") from err
     except (OSError, json.JSONDecodeError) as err:
         raise SchemaValidationError(f"{path}: not readable JSON ({err})") from err
-    version = document.get("schema_version") if isinstance(document, dict) else None
+    if not isinstance(document, dict):
+        raise SchemaValidationError(f"{path}: not a JSON object ({_json_kind(document)})")
+    version = document.get("schema_version")
     if version != SCHEMA_VERSION:
         raise SchemaValidationError(
             f"{path}: schema_version {version!r} is not {SCHEMA_VERSION}, the version this "
@@ -166,6 +168,14 @@ def read_manifest(path: Path, schema_name: str) -> dict[str, Any]:
         )
     validate(document, schema_name, where=str(path))
     return document
+
+
+def _json_kind(value: Any) -> str:
+    if isinstance(value, bool):
+        return "a boolean"
+    if isinstance(value, int | float):
+        return "a number"
+    return {list: "a list", str: "a string"}.get(type(value), "null")
 
 
 @contextlib.contextmanager

@@ -17,7 +17,14 @@ from agrilog.model.score import score_each, score_path
 from agrilog.model.store import load_model
 from agrilog.model.train import QUICK, TrainConfig, TrainResult, quick, train_model
 
-from ._common import console, err_console, exit_on_failures, progress_bar, reported_errors
+from ._common import (
+    console,
+    err_console,
+    exit_empty,
+    exit_on_failures,
+    progress_bar,
+    reported_errors,
+)
 from .options import Scheduler, Workers
 
 _DEFAULT = TrainConfig()
@@ -162,6 +169,8 @@ def score_command(
                 )
             _print_fleet_scores(outcomes, out, as_json)
             exit_on_failures(outcomes)
+            if not sum(o.value["frames"] for o in outcomes):
+                exit_empty("no input holds a frame to score")
             return
         with progress_bar("scoring", enabled=not quiet and not as_json) as progress:
             result = score_path(paths[0], loaded, progress)
@@ -171,9 +180,16 @@ def score_command(
     summary = result.summary()
     if as_json:
         typer.echo(json.dumps(summary, indent=2))
-        return
-    table = Table("frames", "label", "mean score", "delta >= 0.5", title=f"scores of {paths[0]}")
-    table.add_row(str(summary["frames"]), "all", "", f"{summary['share_delta_ge_0_5']:.1%}")
+    else:
+        _print_scores(summary, paths[0], out)
+    if not summary["frames"]:
+        exit_empty(f"{paths[0]}: no frame to score (the {result.kind} holds none)")
+
+
+def _print_scores(summary: dict, source: Path, out: Path | None) -> None:
+    share = summary["share_delta_ge_0_5"]
+    table = Table("frames", "label", "mean score", "delta >= 0.5", title=f"scores of {source}")
+    table.add_row(str(summary["frames"]), "all", "", "-" if share is None else f"{share:.1%}")
     for label, part in summary.get("per_label", {}).items():
         table.add_row(
             str(part["frames"]),
@@ -197,7 +213,8 @@ def _print_fleet_scores(outcomes: list[Outcome], out: Path | None, as_json: bool
     table = Table("input", "frames", "delta >= 0.5", title="scores")
     for o in outcomes:
         if o.ok:
-            table.add_row(o.name, str(o.value["frames"]), f"{o.value['share_delta_ge_0_5']:.1%}")
+            share = o.value["share_delta_ge_0_5"]
+            table.add_row(o.name, str(o.value["frames"]), "-" if share is None else f"{share:.1%}")
         else:
             table.add_row(o.name, "[red]failed[/]", "-")
     console.print(table)

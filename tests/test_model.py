@@ -7,6 +7,7 @@ import warnings
 from dataclasses import replace
 
 import numpy as np
+import pandas as pd
 import pytest
 import torch
 from hypothesis import given
@@ -227,3 +228,23 @@ def test_export_gives_the_library_scores(trained, tmp_path, fmt):
     np.testing.assert_allclose(delta, model.rule.delta(expected), atol=1e-5)
     sidecar = json.loads(path.with_suffix(".json").read_text())
     assert sidecar["hough"] == model.manifest["hough"]
+
+
+def test_score_of_a_run_without_frames_exits_empty_with_its_output(trained, sim_mcap, tmp_path):
+    """No kept frame is no failure to report as a traceback, nor a success: exit 3, output whole."""
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+    from agrilog.runs.ingest import IngestConfig, ingest
+
+    _, result = trained
+    run = ingest([sim_mcap.log], tmp_path / "run", IngestConfig(max_fix_sigma_m=1e-4)).run_dir
+    for extra in ([], ["--json"]):
+        out = tmp_path / f"scores{len(extra)}.parquet"
+        args = ["score", str(run), "--model", str(result.out_dir), "--out", str(out), *extra]
+        scored = CliRunner().invoke(app, args)
+        assert isinstance(scored.exception, SystemExit), repr(scored.exception)
+        assert scored.exit_code == 3, scored.output
+        assert "no frame" in scored.output
+        frames = pd.read_parquet(out)
+        assert frames.empty and {"frame", "score", "s", "delta"} <= set(frames.columns)

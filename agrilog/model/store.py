@@ -2,7 +2,8 @@
 
 Deep SVDD weights (the network's state_dict and the centre c) are a safetensors file, which holds
 tensors only. The scikit-learn baselines are a skops file, loaded only when every type it names
-is on an allowlist of scikit-learn and numpy types. No pickle is ever read.
+beyond skops's defaults is one agrilog's baselines hold (`integrity.BASELINE_EXTRA_TYPES`). No
+pickle is ever read, and nothing is returned that `agrilog.model.integrity` has not checked.
 """
 
 from __future__ import annotations
@@ -16,10 +17,17 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from agrilog.errors import ModelMismatchError, SchemaValidationError
+from agrilog.errors import ModelFileError, ModelMismatchError, SchemaValidationError
 from agrilog.hough.transform import HoughParams
 from agrilog.manifest import read_manifest
 from agrilog.model.features import pooled
+from agrilog.model.integrity import (
+    check_baseline,
+    check_baseline_types,
+    check_manifest,
+    check_svdd_tensors,
+    network,
+)
 from agrilog.model.network import BackgroundNet, ScoringModule
 from agrilog.model.rule import DecisionRule
 
@@ -27,8 +35,6 @@ MODEL_MANIFEST = "model.json"
 SVDD_WEIGHTS = "weights.safetensors"
 BASELINE_FILE = "model.skops"
 METHODS = ("svdd", "ocsvm", "iforest")
-# What a baseline file may contain; anything else is refused before loading.
-TRUSTED_PREFIXES = ("sklearn.", "numpy.", "builtins.")
 
 
 @dataclass
@@ -103,56 +109,71 @@ def save_baseline(path: Path, estimator: Any) -> None:
     skops.io.dump(estimator, path)
 
 
-def _load_svdd(path: Path, architecture: dict[str, Any]) -> ScoringModule:
+def _load_svdd(path: Path, manifest: dict[str, Any], manifest_path: Path) -> ScoringModule:
     try:
         tensors = load_file(str(path))
     except (SafetensorError, OSError, ValueError) as err:
-        raise ModelMismatchError(f"{path}: not a safetensors weights file ({err})") from err
-    net = BackgroundNet(
-        size=int(architecture["input_size"]),
-        width=int(architecture["width"]),
-        features=int(architecture["features"]),
-        head=str(architecture.get("head", "conv")),
-    )
-    state = {k.removeprefix("net."): v for k, v in tensors.items() if k.startswith("net.")}
-    try:
-        net.load_state_dict(state, strict=True)
-        centre = tensors["centre"]
-    except (RuntimeError, KeyError) as err:
-        raise ModelMismatchError(f"{path}: weights do not fit the architecture ({err})") from err
-    return ScoringModule(net, centre).eval()
+        reason = str(err).removeprefix("Error while deserializing header: ")
+        raise ModelFileError(
+            f"{path}: not a safetensors file, or a truncated one ({reason})"
+        ) from err
+    net = network(manifest["architecture"], manifest_path)
+    check_svdd_tensors(tensors, net, manifest, path, manifest_path)
+    net.load_state_dict({k.removeprefix("net."): v for k, v in tensors.items() if k != "centre"})
+    return ScoringModule(net, tensors["centre"]).eval()
 
 
-def _load_baseline(path: Path) -> Any:
+def _load_baseline(path: Path, method: str) -> Any:
     import skops.io
 
     try:
         untrusted = skops.io.get_untrusted_types(file=path)
     except Exception as err:
-        raise ModelMismatchError(f"{path}: not a skops model file ({err})") from err
-    refused = [t for t in untrusted if not t.startswith(TRUSTED_PREFIXES)]
-    if refused:
-        raise ModelMismatchError(f"{path}: refuses to load types {', '.join(refused)}")
-    return skops.io.load(path, trusted=untrusted)
+        raise ModelFileError(f"{path}: not a skops model file ({err})") from err
+    check_baseline_types(untrusted, method, path)
+    try:
+        estimator = skops.io.load(path, trusted=untrusted)
+    except Exception as err:
+        raise ModelFileError(f"{path}: not a skops model file ({err})") from err
+    check_baseline(estimator, method, path)
+    return estimator
 
 
 def load_model(path: Path) -> Model:
-    """Open a model directory written by `agrilog train`."""
+    """Open a model directory written by `agrilog train`, refusing any file that is not sound.
+
+    The single loader of every command (score, evaluate, fuse, export, export-model): the
+    checks of `agrilog.model.integrity` run here, before any input is read.
+    """
     path = Path(path)
     if not path.is_dir():
         raise SchemaValidationError(f"{path}: not a model directory (run `agrilog train` first)")
-    manifest = read_manifest(path / MODEL_MANIFEST, "model")
-    weights = path / manifest["files"]["weights"]
+    manifest_path = path / MODEL_MANIFEST
+    manifest = read_manifest(manifest_path, "model")
+    hough = check_manifest(manifest, manifest_path)
+    method = manifest["method"]
+    name = manifest["files"]["weights"]
+    expected = SVDD_WEIGHTS if method == "svdd" else BASELINE_FILE
+    if Path(name).name != name or name in ("", ".", ".."):
+        raise ModelFileError(
+            f"{manifest_path}: files.weights {name!r} must name a file inside the model directory"
+        )
+    if name != expected:
+        raise ModelFileError(
+            f"{manifest_path}: files.weights is {name!r}, but an {method} model keeps its "
+            f"weights in {expected}"
+        )
+    weights = path / name
     if not weights.is_file():
-        raise ModelMismatchError(f"{weights}: the model's weights file is missing")
-    if manifest["method"] == "svdd":
-        scorer: Any = _load_svdd(weights, manifest["architecture"])
+        raise ModelFileError(f"{weights}: the model's weights file is missing")
+    if method == "svdd":
+        scorer: Any = _load_svdd(weights, manifest, manifest_path)
     else:
-        scorer = _load_baseline(weights)
+        scorer = _load_baseline(weights, method)
     return Model(
         path=path,
         manifest=manifest,
-        hough=HoughParams.from_dict(manifest["hough"]),
+        hough=hough,
         rule=DecisionRule.from_dict(manifest["rule"]),
         scorer=scorer,
     )
