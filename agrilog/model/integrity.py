@@ -65,14 +65,14 @@ def check_manifest(manifest: dict[str, Any], where: Path) -> HoughParams:
     architecture = manifest["architecture"]
     size = int(architecture["input_size"])
     if manifest["method"] == "svdd":
-        network(architecture, where)
+        network(architecture, where, device="meta")
         _check_channels(architecture, where)
     if (hough.n_rho, hough.n_theta) != (size, size):
         raise ModelFileError(
             f"{where}: hough makes {hough.n_rho} x {hough.n_theta} images (n_rho x n_theta), "
             f"but architecture.input_size is {size}: the model takes {size} x {size}"
         )
-    if manifest["method"] != "svdd" and (size % POOLED or hough.n_theta % POOLED):
+    if manifest["method"] != "svdd" and (hough.n_rho % POOLED or hough.n_theta % POOLED):
         raise ModelFileError(
             f"{where}: hough makes {hough.n_rho} x {hough.n_theta} images, but the "
             f"{manifest['method']} baseline pools them to {POOLED} x {POOLED}: each side must be "
@@ -92,15 +92,20 @@ def check_manifest(manifest: dict[str, Any], where: Path) -> HoughParams:
     return hough
 
 
-def network(architecture: dict[str, Any], where: Path) -> BackgroundNet:
-    """The untrained network that model.json's architecture describes."""
+def network(architecture: dict[str, Any], where: Path, *, device: str = "cpu") -> BackgroundNet:
+    """The untrained network that model.json's architecture describes.
+
+    On the `meta` device it has shapes but no storage: a tampered architecture asking for
+    gigabytes of parameters is then refused by the tensors check, not by the memory.
+    """
     try:
-        return BackgroundNet(
-            size=int(architecture["input_size"]),
-            width=int(architecture.get("width", 8)),
-            features=int(architecture["features"]),
-            head=str(architecture.get("head", "conv")),
-        )
+        with torch.device(device):
+            return BackgroundNet(
+                size=int(architecture["input_size"]),
+                width=int(architecture.get("width", 8)),
+                features=int(architecture["features"]),
+                head=str(architecture.get("head", "conv")),
+            )
     except ConfigError as err:
         raise ModelFileError(f"{where}: architecture: {err}") from err
 
@@ -127,7 +132,7 @@ def check_svdd_tensors(
     """Every tensor the architecture needs, of its dtype and shape, finite; no other tensor."""
     needs = "the architecture in model.json needs"
     expected = {f"net.{name}": value for name, value in net.state_dict().items()}
-    expected[CENTRE] = torch.zeros(int(net.features))
+    expected[CENTRE] = torch.zeros(int(net.features), device="meta")
     for name in expected:
         if name not in tensors:
             raise ModelFileError(f"{where}: tensor {name} is missing")

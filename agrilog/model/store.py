@@ -117,8 +117,9 @@ def _load_svdd(path: Path, manifest: dict[str, Any], manifest_path: Path) -> Sco
         raise ModelFileError(
             f"{path}: not a safetensors file, or a truncated one ({reason})"
         ) from err
+    shapes = network(manifest["architecture"], manifest_path, device="meta")
+    check_svdd_tensors(tensors, shapes, manifest, path, manifest_path)
     net = network(manifest["architecture"], manifest_path)
-    check_svdd_tensors(tensors, net, manifest, path, manifest_path)
     net.load_state_dict({k.removeprefix("net."): v for k, v in tensors.items() if k != "centre"})
     return ScoringModule(net, tensors["centre"]).eval()
 
