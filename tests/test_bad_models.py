@@ -23,6 +23,8 @@ from typer.testing import CliRunner
 
 from agrilog import __version__
 from agrilog.cli.main import app
+from agrilog.datasets.dataset import load_dataset
+from agrilog.model.store import load_model
 from agrilog.model.train import train_model
 
 from .conftest import FAST
@@ -185,7 +187,7 @@ def _copy(models, name: str, tmp_path: Path) -> tuple[Path, dict]:
 
 
 @pytest.mark.parametrize("name", sorted(CASES))
-def test_tampered_model_is_refused_in_one_line(name, models, field_run, sim_factory, tmp_path):
+def test_tampered_model_is_refused_in_one_line(name, models, field_run, tmp_path):
     dataset, _ = models
     sim, run = field_run
     model, expected = _copy(models, name, tmp_path)
@@ -215,7 +217,9 @@ def test_every_command_loads_models_the_same_way(name, command, models, field_ru
 
 
 @pytest.mark.parametrize("method", ["svdd", "ocsvm", "iforest"])
-def test_untouched_models_still_load_and_score(method, models, tmp_path):
+def test_untouched_models_still_load_and_score(method, models):
+    """The checks and the narrowed skops allowlist refuse nothing agrilog itself writes."""
     dataset, trained_models = models
-    result = runner.invoke(app, ["score", str(dataset), "--model", str(trained_models[method])])
-    assert result.exit_code == 0, result.output
+    _, images = load_dataset(dataset).split("val")
+    scores = load_model(trained_models[method]).score(images[:16])
+    assert scores.shape == (16,) and np.isfinite(scores).all()
