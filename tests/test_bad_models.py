@@ -220,6 +220,6 @@ def test_every_command_loads_models_the_same_way(name, command, models, field_ru
 def test_untouched_models_still_load_and_score(method, models):
     """The checks and the narrowed skops allowlist refuse nothing agrilog itself writes."""
     dataset, trained_models = models
-    _, images = load_dataset(dataset).split("val")
-    scores = load_model(trained_models[method]).score(images[:16])
+    images = load_dataset(dataset).images[:16]
+    scores = load_model(trained_models[method]).score(images)
     assert scores.shape == (16,) and np.isfinite(scores).all()
