@@ -65,10 +65,13 @@ __all__ = [
     "GeometryError",
     "LogReadError",
     "MessageDecodeError",
+    "ModelFileError",
+    "ModelMismatchError",
     "OutputExistsError",
     "SchemaValidationError",
     "StampError",
     "TopicNotFoundError",
+    "TrainingError",
 ]
 
 
@@ -90,3 +93,7 @@ class ConcurrentOutputError(OutputExistsError):
             "pass --force to replace it",
         )
         self.path = Path(path)
+
+
+class ModelFileError(ModelMismatchError):
+    """A model directory whose files are damaged, tampered with, or disagree with each other."""
