@@ -60,6 +60,7 @@ class EmptyResultError(AgrilogError):
 
 __all__ = [
     "AgrilogError",
+    "ConcurrentOutputError",
     "ConfigError",
     "EmptyResultError",
     "GeometryError",
