@@ -1,18 +1,52 @@
-"""What every command shares: one way to report errors, and a progress bar."""
+"""What every command shares: one way to report errors, a progress bar, and the JSON output.
+
+Only cheap modules are imported here: every command imports this module before it parses.
+"""
 
 from __future__ import annotations
 
 import contextlib
+import json
+import logging
 from collections.abc import Callable, Iterator, Sequence
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.console import Console
-from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeRemainingColumn
+from rich.console import Console, ConsoleDimensions
 
 from agrilog.errors import AgrilogError
-from agrilog.fleet import Outcome, failures_line
 
-console = Console()
+if TYPE_CHECKING:
+    from agrilog.fleet import Outcome
+
+log = logging.getLogger(__name__)  # records what the console said, for --log-file
+PIPED_WIDTH = 10_000
+"""Width of stdout when it is not a terminal: a piped table keeps its cells whole."""
+
+
+class OutputConsole(Console):
+    """A console that is as wide as the terminal, or practically unbounded when piped."""
+
+    @property
+    def size(self) -> ConsoleDimensions:
+        dims = super().size
+        if self._width is None and not self.is_terminal:
+            return ConsoleDimensions(PIPED_WIDTH, dims.height)
+        return dims
+
+    @size.setter
+    def size(self, new_size: tuple[int, int]) -> None:
+        self._width, self._height = new_size
+
+
+JsonFlag = Annotated[
+    bool,
+    typer.Option(
+        "--json", help="Print the summary as one JSON object on stdout (schemas/cli-*.json)."
+    ),
+]
+
+console = OutputConsole()
 err_console = Console(stderr=True)
 
 EXIT_FAILED = 1
@@ -25,6 +59,7 @@ sample written, no frame scored): its output is written, whole, so the reasons c
 def exit_empty(what: str) -> None:
     """Say on stderr that the command produced nothing usable, and exit with EXIT_EMPTY."""
     err_console.print(f"[bold yellow]empty:[/] {what}", highlight=False, soft_wrap=True)
+    log.warning("empty: %s", what)
     raise typer.Exit(code=EXIT_EMPTY)
 
 
@@ -35,15 +70,25 @@ def reported_errors() -> Iterator[None]:
         yield
     except AgrilogError as err:
         err_console.print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
+        log.error("error: %s", err)
         raise typer.Exit(code=EXIT_FAILED) from None
     except KeyboardInterrupt:
         err_console.print("[bold red]interrupted:[/] nothing was written", highlight=False)
+        log.error("interrupted: nothing was written")
         raise typer.Exit(code=130) from None
 
 
 @contextlib.contextmanager
 def progress_bar(description: str, *, enabled: bool = True) -> Iterator[Callable[[int, int], None]]:
     """A rich progress bar driven by the library's (done, total) callbacks."""
+    from rich.progress import (
+        BarColumn,
+        MofNCompleteColumn,
+        Progress,
+        TextColumn,
+        TimeRemainingColumn,
+    )
+
     if not enabled:
         yield lambda done, total, note=None: None
         return
@@ -67,6 +112,8 @@ def progress_bar(description: str, *, enabled: bool = True) -> Iterator[Callable
 
 def exit_on_failures(outcomes: Sequence[Outcome]) -> None:
     """Name every failed log or run and why, one per line, and exit 1 if any failed."""
+    from agrilog.fleet import failures_line
+
     line = failures_line(outcomes)
     if line is None:
         return
@@ -77,3 +124,8 @@ def exit_on_failures(outcomes: Sequence[Outcome]) -> None:
             )
     err_console.print(f"[bold red]error:[/] {line.split(':')[0]}", highlight=False)
     raise typer.Exit(code=EXIT_FAILED)
+
+
+def print_json(summary: dict[str, Any]) -> None:
+    """The command's summary as one JSON object on stdout (`--json`): nothing else goes there."""
+    typer.echo(json.dumps(summary, indent=2, default=str))

@@ -7,14 +7,12 @@ from typing import Annotated
 
 import typer
 
-from agrilog.pipeline import DemoConfig, run_demo
-
-from ._common import console, progress_bar, reported_errors
-from .evaluate import print_review
-from .fuse import print_fusion
-from .label import print_dataset_summary
-from .logs import print_run_summary
-from .model import print_model_summary
+from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from .evaluate import print_review, review_json
+from .fuse import fusion_json, print_fusion
+from .label import dataset_json, print_dataset_summary
+from .logs import print_run_summary, run_json
+from .model import model_json, print_model_summary
 
 
 def demo_command(
@@ -33,18 +31,34 @@ def demo_command(
     ] = False,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Simulate a narrow and a wide vineyard, ingest, label, train, review and replay the test rows.
 
     The rows bend a little and their surveyed end points are 0.2 m off, as in a real field: the
     fusion replay shows what trusting the LiDAR by delta gains over GNSS alone.
     """
+    from agrilog.pipeline import DemoConfig, run_demo
+
+    quiet = quiet or as_json
     with reported_errors():
         config = DemoConfig(
             rows=rows, row_length_m=row_length, seed=seed, columns=columns, paper=paper
         )
         with progress_bar("demo", enabled=not quiet) as progress:
             result = run_demo(config, out, force=force, progress=progress)
+    if as_json:
+        print_json(
+            {
+                "out_dir": str(result.out_dir),
+                "runs": [run_json(run) for run in result.runs],
+                "dataset": dataset_json(result.dataset),
+                "model": model_json(result.model),
+                "reviews": [review_json(review) for review in result.reviews],
+                "fusions": [fusion_json(fusion) for fusion in result.fusions],
+            }
+        )
+        return
     for run in result.runs:
         print_run_summary(run)
     print_dataset_summary(result.dataset)

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
 
-from agrilog.evaluation.evaluate import EvaluateResult, evaluate
+from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
 
-from ._common import console, progress_bar, reported_errors
+if TYPE_CHECKING:
+    from agrilog.evaluation.evaluate import EvaluateResult
 
 
 def evaluate_command(
@@ -33,8 +34,12 @@ def evaluate_command(
     ] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Score the run and review each pass over the rows: report.json, timeline, map, report.html."""
+    from agrilog.evaluation.evaluate import evaluate
+
+    quiet = quiet or as_json
     with reported_errors(), progress_bar("scoring", enabled=not quiet) as progress:
         result = evaluate(
             run,
@@ -47,7 +52,19 @@ def evaluate_command(
             force=force,
             progress=progress,
         )
-    print_review(result)
+    if as_json:
+        print_json(review_json(result))
+    else:
+        print_review(result)
+
+
+def review_json(result: EvaluateResult) -> dict[str, Any]:
+    """`evaluate --json`: where the report is, and report.json itself (schemas/cli-evaluate)."""
+    return {
+        "report_dir": str(result.out_dir),
+        "html": str(result.out_dir / "report.html"),
+        "report": result.report,
+    }
 
 
 def _cell(value: float | None, kind: str) -> str:

@@ -3,14 +3,15 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
 
-from agrilog.navigation.replay import SIGNALS, FusionResult, replay
+from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
 
-from ._common import console, progress_bar, reported_errors
+if TYPE_CHECKING:
+    from agrilog.navigation.replay import FusionResult
 
 
 def fuse_command(
@@ -43,8 +44,12 @@ def fuse_command(
     ] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Replay the hybrid navigation: LiDAR row tracking, GNSS tracking, and their fusion by delta."""
+    from agrilog.navigation.replay import replay
+
+    quiet = quiet or as_json
     with reported_errors(), progress_bar("scoring, then tracking", enabled=not quiet) as progress:
         result = replay(
             run,
@@ -59,7 +64,19 @@ def fuse_command(
             force=force,
             progress=progress,
         )
-    print_fusion(result)
+    if as_json:
+        print_json(fusion_json(result))
+    else:
+        print_fusion(result)
+
+
+def fusion_json(result: FusionResult) -> dict[str, Any]:
+    """`fuse --json`: where the report is, and report.json itself (schemas/cli-fuse)."""
+    return {
+        "report_dir": str(result.out_dir),
+        "html": str(result.out_dir / "report.html"),
+        "report": result.report,
+    }
 
 
 def _cm(value: float | None) -> str:
@@ -68,6 +85,8 @@ def _cm(value: float | None) -> str:
 
 def print_fusion(result: FusionResult) -> None:
     """One line per pass: RMS lateral errors in cm where there is a truth."""
+    from agrilog.navigation.replay import SIGNALS
+
     table = Table(
         "row",
         "pass",

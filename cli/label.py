@@ -3,17 +3,17 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
 
-from agrilog.fleet import expand_runs
-from agrilog.hough.transform import HoughParams
-from agrilog.labels.label import LabelConfig, LabelResult, label_runs
-
-from ._common import console, exit_on_failures, progress_bar, reported_errors
+from ._common import JsonFlag, console, exit_on_failures, print_json, progress_bar, reported_errors
+from .choices import DatasetFormat, Position, Scaling
 from .options import Scheduler, Workers
+
+if TYPE_CHECKING:
+    from agrilog.labels.label import LabelResult
 
 
 def label_command(
@@ -33,12 +33,14 @@ def label_command(
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Dataset directory to write.")],
-    format: Annotated[str, typer.Option("--format", help="Samples as parquet or npz.")] = "parquet",
+    format: Annotated[
+        DatasetFormat, typer.Option("--format", help="Samples as parquet or npz.")
+    ] = "parquet",
     shift: Annotated[
         float, typer.Option(help="Metres the row end points move inwards for normal samples.")
     ] = 5.0,
     position: Annotated[
-        str, typer.Option(help="Label from the sensor's position or the base's.")
+        Position, typer.Option(help="Label from the sensor's position or the base's.")
     ] = "sensor",
     heading_gate: Annotated[
         float, typer.Option(help="Largest angle (deg) between heading and row for normal.")
@@ -60,7 +62,7 @@ def label_command(
         float, typer.Option(help="Region of interest: metres to each side.")
     ] = 5.0,
     scaling: Annotated[
-        str,
+        Scaling,
         typer.Option(
             help="Hough votes to [0, 1]: log (default), sqrt or linear, one scale per dataset."
         ),
@@ -72,8 +74,14 @@ def label_command(
     scheduler: Scheduler = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Label every frame normal / transition / anomalous from the rows' end points and write Hough images."""
+    from agrilog.fleet import expand_runs
+    from agrilog.hough.transform import HoughParams
+    from agrilog.labels.label import LabelConfig, label_runs
+
+    quiet = quiet or as_json
     with reported_errors():
         config = LabelConfig(
             shift_m=shift,
@@ -103,7 +111,10 @@ def label_command(
                 scheduler=scheduler,
                 progress=progress,
             )
-    print_dataset_summary(result)
+    if as_json:
+        print_json(dataset_json(result))
+    else:
+        print_dataset_summary(result)
     exit_on_failures(result.failures)
 
 
@@ -125,3 +136,18 @@ def print_dataset_summary(result: LabelResult) -> None:
     for warning in m["warnings"]:
         if not warning.startswith("left out "):  # failures are listed on their own
             console.print(f"[yellow]warning:[/] {warning}")
+
+
+def dataset_json(result: LabelResult) -> dict[str, Any]:
+    """`label --json` (schemas/cli-label.schema.json)."""
+    m = result.manifest
+    return {
+        "dataset_dir": str(result.out_dir),
+        "samples": m["samples"],
+        "format": m["format"],
+        "counts": m["counts"],
+        "balance": m["balance"],
+        "rows": [{"id": r["id"], "role": r["role"]} for r in m["rows"]],
+        "warnings": m["warnings"],
+        "failures": [{"name": o.name, "error": o.error} for o in result.failures],
+    }

@@ -2,20 +2,20 @@
 
 from __future__ import annotations
 
-import json
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
 
-from agrilog.fleet import expand_logs
-from agrilog.logs.inspect import inspect_logs
-from agrilog.runs.ingest import IngestConfig, IngestResult, ingest, ingest_each
-
-from ._common import console, exit_on_failures, progress_bar, reported_errors
+from ._common import JsonFlag, console, exit_on_failures, print_json, progress_bar, reported_errors
+from .choices import TimeSource
 from .options import Scheduler, Workers, floats
+
+if TYPE_CHECKING:
+    from agrilog.fleet import Outcome
+    from agrilog.runs.ingest import IngestResult
 
 LogsArg = Annotated[
     list[Path],
@@ -47,9 +47,11 @@ def inspect_command(
     heading_topic: HeadingTopic = None,
     flag_topic: FlagTopic = None,
     salvage: Salvage = False,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the report as JSON.")] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Show a log's topics, types, counts, rates and stamps, and which topics ingest would read."""
+    from agrilog.logs.inspect import inspect_logs
+
     with reported_errors():
         named = {
             "cloud": cloud_topic,
@@ -59,7 +61,7 @@ def inspect_command(
         }
         report = inspect_logs(logs, salvage=salvage, named=named)
     if as_json:
-        typer.echo(json.dumps(report.as_dict(), indent=2))
+        print_json(report.as_dict())
         return
     for log in report.logs:
         console.print(
@@ -108,7 +110,8 @@ def ingest_command(
     heading_topic: HeadingTopic = None,
     flag_topic: FlagTopic = None,
     heading_from_track: Annotated[
-        bool, typer.Option(help="Ignore heading topics; use the GNSS course.")
+        bool,
+        typer.Option("--heading-from-track", help="Ignore heading topics; use the GNSS course."),
     ] = False,
     base_frame: Annotated[
         str, typer.Option(help="The robot's body frame in /tf_static.")
@@ -133,13 +136,18 @@ def ingest_command(
         float, typer.Option(help="Keep points within this many metres in x and y.")
     ] = 30.0,
     time_source: Annotated[
-        str, typer.Option(help="header: message stamps; log: recording time.")
+        TimeSource, typer.Option(help="header: message stamps; log: recording time.")
     ] = "header",
     salvage: Salvage = False,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Align every LiDAR cloud with the RTK pose at its time, and write a run directory."""
+    from agrilog.fleet import expand_logs
+    from agrilog.runs.ingest import IngestConfig, ingest, ingest_each
+
+    quiet = quiet or as_json
     with reported_errors():
         config = IngestConfig(
             cloud_topic=cloud_topic,
@@ -171,8 +179,15 @@ def ingest_command(
         else:
             with progress_bar("ingesting clouds", enabled=not quiet) as progress:
                 result = ingest(expand_logs(logs), out, config, force=force, progress=progress)
-            print_run_summary(result)
+            if as_json:
+                print_json(run_json(result))
+            else:
+                print_run_summary(result)
             return
+    if as_json:
+        print_json(runs_json(out, outcomes))
+        exit_on_failures(outcomes)
+        return
     table = Table("log", "run", "kept", "dropped", title=f"ingested into {out}")
     for o in outcomes:
         if o.ok:
@@ -203,3 +218,33 @@ def print_run_summary(result: IngestResult) -> None:
         console.print(f"  {role:8s} {choice['topic'] or '-':28s} {choice['reason']}")
     for warning in m["warnings"]:
         console.print(f"[yellow]warning:[/] {warning}")
+
+
+def run_json(result: IngestResult) -> dict[str, Any]:
+    """`ingest --json` of one run (schemas/cli-ingest.schema.json)."""
+    m = result.manifest
+    return {
+        "run_dir": str(result.run_dir),
+        "crs": m["crs"]["name"],
+        "heading_source": m["heading"]["source"],
+        "counts": m["counts"],
+        "topics": m["topics"],
+        "warnings": m["warnings"],
+    }
+
+
+def runs_json(out: Path, outcomes: list[Outcome]) -> dict[str, Any]:
+    """`ingest --each --json`: one entry per log, its run's counts or why it failed."""
+    return {
+        "out": str(out),
+        "runs": [
+            {
+                "log": o.name,
+                "run_dir": o.value["run_dir"] if o.ok else None,
+                "counts": o.value["counts"] if o.ok else None,
+                "error": o.error,
+            }
+            for o in outcomes
+        ],
+        "failed": sum(not o.ok for o in outcomes),
+    }

@@ -1,7 +1,12 @@
-"""The `agrilog` command: a thin Typer layer over the library."""
+"""The `agrilog` command: a thin Typer layer over the library.
+
+Start-up is kept cheap: the command modules import only typer and rich at the top and the
+library inside their bodies, so `agrilog --help` or `agrilog ingest` never load torch.
+"""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -9,14 +14,20 @@ import typer
 from agrilog import __version__
 
 from . import demo, evaluate, export, fuse, label, logs, model, simulate
+from ._common import reported_errors
+from .conventions import CONTEXT_SETTINGS, AgrilogCommand, AgrilogGroup
+from .verbosity import configure_logging
 
 app = typer.Typer(
     name="agrilog",
+    cls=AgrilogGroup,
     help="Review agricultural-robot runs: where could the LiDAR row tracking be trusted?\n\n"
     "Flow: simulate (or bring logs) -> inspect -> ingest -> label -> train -> score -> evaluate -> fuse; export for Foxglove.",
+    epilog="Example:\n\n  agrilog demo --out demo-out --columns 512",
     no_args_is_help=True,
-    add_completion=False,
+    add_completion=True,
     pretty_exceptions_enable=False,
+    context_settings=CONTEXT_SETTINGS,
 )
 
 
@@ -34,21 +45,49 @@ def _root(
             "--version", callback=_version, is_eager=True, help="Print the version and exit."
         ),
     ] = False,
+    verbose: Annotated[
+        int,
+        typer.Option(
+            "--verbose",
+            "-v",
+            count=True,
+            show_default=False,
+            help="Say what happens on stderr: -v the steps and counts, -vv every detail.",
+        ),
+    ] = 0,
+    log_file: Annotated[
+        Path | None,
+        typer.Option(
+            help="Also append the log to this file, with times (at least the steps), to send.",
+        ),
+    ] = None,
 ) -> None:
     """Agrilog command line."""
+    with reported_errors():
+        configure_logging(verbose, log_file)
 
 
-app.command("simulate")(simulate.simulate_command)
-app.command("inspect")(logs.inspect_command)
-app.command("ingest")(logs.ingest_command)
-app.command("label")(label.label_command)
-app.command("train")(model.train_command)
-app.command("score")(model.score_command)
-app.command("export-model")(model.export_command)
-app.command("evaluate")(evaluate.evaluate_command)
-app.command("fuse")(fuse.fuse_command)
-app.command("export")(export.export_command)
-app.command("demo")(demo.demo_command)
+# (name, function, example); the examples run on the output of the one before.
+COMMANDS = [
+    ("simulate", simulate.simulate_command, "agrilog simulate sim --rows 4 --columns 512"),
+    ("inspect", logs.inspect_command, "agrilog inspect sim/run.mcap"),
+    ("ingest", logs.ingest_command, "agrilog ingest sim/run.mcap --out run"),
+    ("label", label.label_command, "agrilog label run --field sim/field.geojson --out dataset"),
+    ("train", model.train_command, "agrilog train dataset --out model --quick"),
+    ("score", model.score_command, "agrilog score run --model model --out scores.parquet"),
+    ("export-model", model.export_command, "agrilog export-model model --format onnx"),
+    (
+        "evaluate",
+        evaluate.evaluate_command,
+        "agrilog evaluate run -m model -f sim/field.geojson --row all-test --out review",
+    ),
+    ("fuse", fuse.fuse_command, "agrilog fuse run -m model -f sim/field.geojson --out fusion"),
+    ("export", export.export_command, "agrilog export run -m model --out review.mcap"),
+    ("demo", demo.demo_command, "agrilog demo --out demo-out --columns 512"),
+]
+
+for _name, _function, _example in COMMANDS:
+    app.command(_name, cls=AgrilogCommand, epilog=f"Example:\n\n  {_example}")(_function)
 
 
 def main() -> None:

@@ -2,32 +2,37 @@
 
 from __future__ import annotations
 
-import json
-from dataclasses import replace
 from pathlib import Path
-from typing import Annotated
+from types import SimpleNamespace
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
 
-from agrilog.fleet import Outcome, expand_runs
-from agrilog.manifest import atomic_output_file
-from agrilog.model.export import export_model
-from agrilog.model.score import score_each, score_path
-from agrilog.model.store import load_model
-from agrilog.model.train import QUICK, TrainConfig, TrainResult, quick, train_model
-
-from ._common import console, err_console, exit_on_failures, progress_bar, reported_errors
+from ._common import (
+    JsonFlag,
+    console,
+    err_console,
+    exit_on_failures,
+    print_json,
+    progress_bar,
+    reported_errors,
+)
+from .choices import QUICK, TRAIN_DEFAULTS, Device, ExportFormat, Head, Keep, Method
 from .options import Scheduler, Workers
 
-_DEFAULT = TrainConfig()
+if TYPE_CHECKING:
+    from agrilog.fleet import Outcome
+    from agrilog.model.train import TrainResult
+
+_DEFAULT = SimpleNamespace(**TRAIN_DEFAULTS)  # TrainConfig() without importing torch
 
 
 def train_command(
     dataset: Annotated[Path, typer.Argument(help="Dataset directory written by `agrilog label`.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Model directory to write.")],
     method: Annotated[
-        str, typer.Option(help="svdd (the paper's Deep SVDD), or the ocsvm / iforest baselines.")
+        Method, typer.Option(help="svdd (the paper's Deep SVDD), or the ocsvm / iforest baselines.")
     ] = _DEFAULT.method,
     quick_: Annotated[
         bool,
@@ -47,7 +52,7 @@ def train_command(
         int, typer.Option(help="Channels of the first block (doubling up to 128).")
     ] = _DEFAULT.width,
     head: Annotated[
-        str,
+        Head,
         typer.Option(
             help="conv: the last block is its convolution alone (default); block: with "
             "BatchNorm and LeakyReLU like the others (see docs/architecture.md)."
@@ -57,9 +62,9 @@ def train_command(
         float, typer.Option(help="Components of c nearer zero than this are pushed to +-eps.")
     ] = _DEFAULT.centre_eps,
     keep: Annotated[
-        str, typer.Option(help="Keep the best epoch (validation AUC) or the last.")
+        Keep, typer.Option(help="Keep the best epoch (validation AUC) or the last.")
     ] = _DEFAULT.keep,
-    device: Annotated[str, typer.Option(help="cpu, cuda or auto.")] = _DEFAULT.device,
+    device: Annotated[Device, typer.Option(help="cpu, cuda or auto.")] = _DEFAULT.device,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and shuffling.")] = 0,
     nu: Annotated[float, typer.Option(help="ocsvm: bound on the outlier fraction.")] = _DEFAULT.nu,
     trees: Annotated[int, typer.Option(help="iforest: number of trees.")] = _DEFAULT.trees,
@@ -68,8 +73,14 @@ def train_command(
     ] = False,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Train the background model on the normal training images and calibrate its decision rule."""
+    from dataclasses import replace
+
+    from agrilog.model.train import TrainConfig, quick, train_model
+
+    quiet = quiet or as_json
     with reported_errors():
         config = TrainConfig(
             method=method,  # type: ignore[arg-type]
@@ -101,7 +112,27 @@ def train_command(
                     f"continue with: agrilog train {dataset} --out {out} --resume (same options)"
                 )
                 raise typer.Exit(code=130) from None
-    print_model_summary(result)
+    if as_json:
+        print_json(model_json(result))
+    else:
+        print_model_summary(result)
+
+
+def model_json(result: TrainResult) -> dict[str, Any]:
+    """`train --json` (schemas/cli-train.schema.json)."""
+    m = result.manifest
+    training = m["training"]
+    return {
+        "model_dir": str(result.out_dir),
+        "method": m["method"],
+        "samples": training["samples"],
+        "seconds": training["seconds"],
+        "epochs_run": training.get("epochs_run"),
+        "chosen_epoch": training.get("chosen_epoch"),
+        "validation_auc": m["validation"]["auc"],
+        "rule": {k: m["rule"][k] for k in ("threshold", "sigma_normal", "sigma_anomalous")},
+        "warnings": m["warnings"],
+    }
 
 
 def print_model_summary(result: TrainResult) -> None:
@@ -142,20 +173,28 @@ def score_command(
         typer.Option(
             "--out",
             "-o",
-            help="Write per-frame scores as parquet; for several inputs a directory "
-            "partitioned run=<name>/ that DuckDB and Spark read.",
+            help="Write per-frame scores to a .parquet or .csv file (by its extension); for "
+            "several inputs a directory of parquet partitioned run=<name>/ that DuckDB and "
+            "Spark read.",
         ),
     ] = None,
     workers: Workers = 1,
     scheduler: Scheduler = None,
-    as_json: Annotated[bool, typer.Option("--json", help="Print the summary as JSON.")] = False,
+    as_json: JsonFlag = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
     """Raw anomaly score, s and delta (confidence in the LiDAR tracking) for every frame."""
+    from agrilog.fleet import expand_runs
+    from agrilog.manifest import atomic_output_file
+    from agrilog.model.score import score_each, score_path
+    from agrilog.model.store import load_model
+
     with reported_errors():
         loaded = load_model(model)  # a bad model is refused before any input is looked at
         paths = expand_runs(targets)
-        if len(paths) > 1 or workers > 1 or scheduler:
+        fleet = len(paths) > 1 or workers > 1 or scheduler
+        table_format = None if out is None else scores_format(out, fleet=bool(fleet))
+        if fleet:
             with progress_bar("scoring runs", enabled=not quiet and not as_json) as progress:
                 outcomes = score_each(
                     paths, model, out, workers=workers, scheduler=scheduler, progress=progress
@@ -167,10 +206,13 @@ def score_command(
             result = score_path(paths[0], loaded, progress)
         if out is not None:
             with atomic_output_file(out) as staging:
-                result.frames.to_parquet(staging, index=False)
+                if table_format == "csv":
+                    result.frames.to_csv(staging, index=False)
+                else:
+                    result.frames.to_parquet(staging, index=False)
     summary = result.summary()
     if as_json:
-        typer.echo(json.dumps(summary, indent=2))
+        print_json({**summary, "out": None if out is None else str(out)})
         return
     table = Table("frames", "label", "mean score", "delta >= 0.5", title=f"scores of {paths[0]}")
     table.add_row(str(summary["frames"]), "all", "", f"{summary['share_delta_ge_0_5']:.1%}")
@@ -186,13 +228,30 @@ def score_command(
         console.print(f"[green]wrote[/] {out}")
 
 
+def scores_format(out: Path, *, fleet: bool) -> str:
+    """'parquet' or 'csv' from `--out`'s extension; anything else is refused before scoring."""
+    from agrilog.errors import ConfigError
+
+    suffix = out.suffix.lower()
+    if fleet:
+        if suffix not in ("", ".parquet"):
+            raise ConfigError(
+                f"--out {out}: several inputs are written as a directory of parquet "
+                "partitions; name a directory"
+            )
+        return "parquet"
+    if suffix not in (".parquet", ".csv"):
+        raise ConfigError(f"--out {out}: expected a .parquet or .csv file name")
+    return suffix.removeprefix(".")
+
+
 def _print_fleet_scores(outcomes: list[Outcome], out: Path | None, as_json: bool) -> None:
     if as_json:
-        typer.echo(
-            json.dumps(
-                {o.name: o.value if o.ok else {"error": o.error} for o in outcomes}, indent=2
-            )
-        )
+        inputs = [
+            {"name": o.name, "summary": o.value if o.ok else None, "error": o.error}
+            for o in outcomes
+        ]
+        print_json({"inputs": inputs, "out": None if out is None else str(out)})
         return
     table = Table("input", "frames", "delta >= 0.5", title="scores")
     for o in outcomes:
@@ -207,14 +266,23 @@ def _print_fleet_scores(outcomes: list[Outcome], out: Path | None, as_json: bool
 
 def export_command(
     model: Annotated[Path, typer.Argument(help="Model directory written by `agrilog train`.")],
-    format: Annotated[str, typer.Option("--format", help="torchscript or onnx.")] = "torchscript",
+    format: Annotated[
+        ExportFormat, typer.Option("--format", help="torchscript or onnx.")
+    ] = "torchscript",
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="File to write [MODEL/scorer.pt|.onnx].")
     ] = None,
+    as_json: JsonFlag = False,
 ) -> None:
     """Export the scorer with its decision rule (images to score, delta) for the robot."""
+    from agrilog.model.export import export_model
+    from agrilog.model.store import load_model
+
     with reported_errors():
         path = export_model(load_model(model), format, out)
+    if as_json:
+        print_json({"scorer": str(path), "metadata": str(path.with_suffix(".json"))})
+        return
     console.print(
         f"[green]wrote[/] {path} and {path.with_suffix('.json')} (Hough parameters, rule)"
     )

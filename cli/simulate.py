@@ -3,15 +3,18 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any, get_args
 
 import typer
 
-from agrilog.simulation.logwriter import LOG_FORMATS
-from agrilog.simulation.simulate import CHAMPAGNE, SimulationConfig, simulate
-
-from ._common import console, progress_bar, reported_errors
+from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from .choices import CHAMPAGNE, Layout, LogFormat, Storage, Vineyard
 from .options import floats, span
+
+if TYPE_CHECKING:
+    from agrilog.simulation.simulate import SimulationResult
+
+LOG_FORMATS = get_args(LogFormat)
 
 
 def simulate_command(
@@ -20,7 +23,7 @@ def simulate_command(
         typer.Argument(help="Directory to write the log, field.geojson and truth.parquet into."),
     ],
     vineyard: Annotated[
-        str,
+        Vineyard,
         typer.Option(
             help="narrow: 1.0-1.5 m rows, the robot straddles a vine row; "
             "wide: 2.0-3.0 m, it drives between two rows."
@@ -37,16 +40,16 @@ def simulate_command(
         int, typer.Option(help="Seed of the scene, the drive and every sensor's noise.")
     ] = 0,
     format: Annotated[
-        str, typer.Option("--format", help=f"Log format: {', '.join(LOG_FORMATS)}.")
+        LogFormat, typer.Option("--format", help=f"Log format: {', '.join(LOG_FORMATS)}.")
     ] = "mcap",
     storage: Annotated[
-        str, typer.Option(help="rosbag2 storage plugin: sqlite3 or mcap.")
+        Storage, typer.Option(help="rosbag2 storage plugin: sqlite3 or mcap.")
     ] = "sqlite3",
     columns: Annotated[
         int, typer.Option(help="LiDAR columns per revolution: 512, 1024 or 2048.")
     ] = 1024,
     layout: Annotated[
-        str,
+        Layout,
         typer.Option(
             help="Point layout: ouster (ouster-ros, 48 B/point) or compact "
             "(x, y, z, intensity; 16 B/point)."
@@ -74,8 +77,12 @@ def simulate_command(
     ] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Simulate a vineyard run (16-beam LiDAR, RTK GNSS, U-turns) and write it as a real log."""
+    from agrilog.simulation.simulate import SimulationConfig, simulate
+
+    quiet = quiet or as_json
     with reported_errors():
         lat, lon = floats(origin, 2, "LAT,LON")
         config = SimulationConfig(
@@ -97,8 +104,24 @@ def simulate_command(
         )
         with progress_bar("simulating clouds", enabled=not quiet) as progress:
             result = simulate(config, out, force=force, progress=progress)
+    if as_json:
+        print_json(simulation_json(result, config.vineyard))
+        return
     console.print(
         f"[green]wrote[/] {result.log} ({result.clouds} clouds, {result.duration_s:.0f} s, "
         f"{config.vineyard} vineyard, row spacing {result.vineyard.spacing:.2f} m)"
     )
     console.print(f"      {result.field}\n      {result.truth}")
+
+
+def simulation_json(result: SimulationResult, vineyard: str) -> dict[str, Any]:
+    """`simulate --json` (schemas/cli-simulate.schema.json)."""
+    return {
+        "log": str(result.log),
+        "field": str(result.field),
+        "truth": str(result.truth),
+        "clouds": result.clouds,
+        "duration_s": result.duration_s,
+        "vineyard": vineyard,
+        "row_spacing_m": result.vineyard.spacing,
+    }

@@ -76,8 +76,9 @@ def test_simulate_inspect_ingest_from_the_cli(tmp_path):
 
 def test_bad_simulate_option_is_one_line(tmp_path):
     result = runner.invoke(app, ["simulate", str(tmp_path / "s"), "--vineyard", "orchard"])
-    assert result.exit_code == 1
-    assert "--vineyard 'orchard'" in result.output and "Traceback" not in result.output
+    assert result.exit_code == 2  # click's usage error, with the values it takes
+    assert "'orchard' is not one of 'narrow', 'wide'" in result.output
+    assert "Traceback" not in result.output and not (tmp_path / "s").exists()
 
 
 def test_demo_reduced(tmp_path):

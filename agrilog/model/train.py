@@ -16,6 +16,7 @@ seeded per epoch, so a resumed training equals an uninterrupted one.
 from __future__ import annotations
 
 import csv
+import logging
 import pickle
 import shutil
 import time
@@ -47,6 +48,7 @@ from agrilog.model.store import (
 )
 
 ProgressFn = Callable[[int, int, str], None]
+log = logging.getLogger(__name__)
 CHECKPOINT = "checkpoint.pt"
 HISTORY = "history.csv"
 OCSVM_MAX_TRAIN = 4000  # kernel methods grow quadratically; a seeded subsample beyond this
@@ -280,6 +282,14 @@ def _train_svdd(
         scores = svdd_scores(scorer, val_images) if len(val_images) else np.zeros(0)
         auc = _val_auc(scores, anomalous)
         history.append(EpochStats(epoch, loss_sum / max(seen, 1), auc, time.perf_counter() - t0))
+        log.info(
+            "epoch %d/%d: loss %.4g, validation AUC %s, %.1f s",
+            epoch,
+            config.epochs,
+            history[-1].loss,
+            "-" if auc is None else f"{auc:.4f}",
+            history[-1].seconds,
+        )
         if best["state"] is None or (
             auc is not None and (best["auc"] is None or auc > best["auc"])
         ):
@@ -364,6 +374,13 @@ def train_model(
         )
     some_train = data.images[train_rows[:512]]  # for the collapse check, without a full copy
     partial = _prepare(out_dir, force=force, resume=resume)
+    log.info(
+        "training %s on %d samples of %s into %s",
+        config.method,
+        len(train_rows),
+        dataset_path,
+        partial,
+    )
     t0 = time.perf_counter()
     history: list[EpochStats] = []
     chosen: dict[str, Any] = {}

@@ -10,6 +10,7 @@ the log ends up as one row of `frames.parquet`, kept or dropped with its reason.
 from __future__ import annotations
 
 import bisect
+import logging
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -43,6 +44,7 @@ from agrilog.runs.poses import (
 from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST, CloudWriter
 from agrilog.runs.transforms import RigidTransform, TransformTree
 
+log = logging.getLogger(__name__)
 ProgressFn = Callable[[int, int], None]
 BATCH = 32
 
@@ -504,6 +506,8 @@ def ingest(
             },
         )
         require_topics(selection, ", ".join(str(p) for p in paths))
+        for choice in selection.choices():
+            log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
         work = _Ingestor(logs, selection, config, staging, progress)
         work.warnings.extend(f"{s.path}: {s.salvaged}" for s in logs.sources if s.salvaged)
         work.run()
@@ -525,6 +529,9 @@ def ingest(
         frames.to_parquet(staging / FRAMES_FILE, index=False)
         dropped = Counter(frames["reason"][frames["status"] == "dropped"])
         kept = int((frames["status"] == "kept").sum())
+        log.info("%d of %d clouds kept", kept, len(frames))
+        for reason, n in sorted(dropped.items()):
+            log.info("%d dropped: %s", n, reason)
         if kept == 0:
             work.warnings.append("no cloud could be kept: see the drop reasons")
         stamps = frames["stamp_ns"].to_numpy()

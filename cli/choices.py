@@ -1,0 +1,43 @@
+"""The values of every option that is a choice, so that help lists them and click checks them.
+
+They are spelled here, not imported, because the library modules that own them pull in torch,
+numba or the log writers, and a command must parse without those; tests/test_cli_startup.py
+checks that each list equals the library's own.
+"""
+
+from __future__ import annotations
+
+from typing import Literal
+
+Vineyard = Literal["narrow", "wide"]
+LogFormat = Literal["mcap", "mcap-ros1", "ros1", "rosbag2"]
+Storage = Literal["sqlite3", "mcap"]
+Layout = Literal["ouster", "compact"]
+TimeSource = Literal["header", "log"]
+DatasetFormat = Literal["parquet", "npz"]
+Position = Literal["sensor", "base"]
+Scaling = Literal["log", "sqrt", "linear"]
+Method = Literal["svdd", "ocsvm", "iforest"]
+Head = Literal["conv", "block"]
+Keep = Literal["best", "last"]
+Device = Literal["auto", "cpu", "cuda"]
+ExportFormat = Literal["torchscript", "onnx"]
+
+# TrainConfig's defaults, for the same reason (the test compares them with TrainConfig()).
+TRAIN_DEFAULTS = {
+    "method": "svdd",
+    "epochs": 100,
+    "lr": 1e-5,
+    "weight_decay": 1e-6,
+    "batch_size": 64,
+    "width": 8,
+    "head": "conv",
+    "centre_eps": 0.1,
+    "keep": "best",
+    "device": "auto",
+    "seed": 0,
+    "nu": 0.05,
+    "trees": 200,
+}
+QUICK = {"epochs": 12, "lr": 1e-4}
+CHAMPAGNE = (49.0608, 3.9408)

@@ -1,0 +1,118 @@
+"""How the help screens read: conventional metavars, help text shown as written, `-h`.
+
+Typer renders types as `<path>`, `<bool>` or `<list[str]>` and reads help text as rich markup,
+which swallows anything in brackets (`[paper: 100]`, `agrilog[distributed]`). Every command is
+built with `AgrilogCommand`, which gives its parameters the metavars click users know (PATH, N,
+FLOAT, TEXT, a choice's values, none for a flag) and escapes the text it shows.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any, get_args, get_origin
+
+from rich.markup import escape
+from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
+
+CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"]}
+
+_TYPE_NAMES = {int: "N", float: "FLOAT", str: "TEXT", Path: "PATH"}
+
+
+def type_label(param: TyperArgument | TyperOption) -> str | None:
+    """PATH, N, FLOAT, TEXT or [a|b|c]; None for a flag, which takes no value."""
+    if isinstance(param, TyperOption) and (param.is_flag or param.count):
+        return None
+    desc = param.type_descriptor
+    if desc.is_choice:
+        values = (str(getattr(c, "value", c)) for c in desc.choices or ())
+        return f"[{'|'.join(values)}]"
+    if desc.is_path:
+        return "PATH"
+    annotation: Any = desc.annotation
+    if get_origin(annotation) in (list, tuple):
+        annotation = get_args(annotation)[0]
+    return _TYPE_NAMES.get(annotation, "VALUE")
+
+
+class ConventionalArgument(TyperArgument):
+    """A positional shown as its name in capitals (LOG... for many), its type beside it."""
+
+    @property
+    def display_name_raw(self) -> str:
+        """NAME, or NAME without its plural s when it takes many."""
+        name = self.name.upper()
+        return name.removesuffix("S") if self.nargs != 1 else name
+
+    def _name(self) -> str:
+        return self.display_name_raw + ("..." if self.nargs != 1 else "")
+
+    def _rich_display_name(self) -> str:
+        return self._name()
+
+    def _usage_display_name(self) -> str:
+        return self._name() if self.required else f"[{self._name()}]"
+
+    def make_metavar(self, *args: Any, **kwargs: Any) -> str:
+        """The name in usage lines and error messages."""
+        return self._name()
+
+    def display_type_rich(self, ctx: Any) -> str | None:
+        """The type column of the help screen."""
+        return type_label(self)
+
+
+class ConventionalOption(TyperOption):
+    """An option shown with a click-style metavar, or none when it is a flag."""
+
+    def display_type_rich(self, ctx: Any) -> str | None:
+        """The type column of the help screen."""
+        return type_label(self)
+
+    def make_metavar(self, *args: Any, **kwargs: Any) -> str:
+        """The metavar in usage lines and error messages."""
+        return type_label(self) or ""
+
+
+def escape_texts(command: TyperCommand | TyperGroup) -> None:
+    """Show the command's help as written: brackets are text, not rich markup."""
+    for param in command.params:
+        if param.help:
+            param.help = escape(param.help)
+    for text in ("help", "short_help", "epilog"):
+        if getattr(command, text):
+            setattr(command, text, escape(getattr(command, text)))
+
+
+def conventional(params: list[Any]) -> list[Any]:
+    """The parameters, each shown with a conventional metavar unless it names its own."""
+    for param in params:
+        if param.metavar is None and type(param) is TyperArgument:
+            param.__class__ = ConventionalArgument
+        elif param.metavar is None and type(param) is TyperOption:
+            param.__class__ = ConventionalOption
+    return params
+
+
+class AgrilogCommand(TyperCommand):
+    """A Typer command whose help shows what its source says."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        escape_texts(self)
+
+    def get_params(self, ctx: Any) -> list[Any]:
+        """The parameters, help and completion options included, conventionally shown."""
+        return conventional(super().get_params(ctx))
+
+
+class AgrilogGroup(TyperGroup):
+    """The root `agrilog` group, shown by the same conventions as its commands."""
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        escape_texts(self)
+
+    def get_params(self, ctx: Any) -> list[Any]:
+        """The parameters, help and completion options included, conventionally shown."""
+        return conventional(super().get_params(ctx))

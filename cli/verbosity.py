@@ -1,0 +1,51 @@
+"""`-v/--verbose` and `--log-file`: the library's loggers, shown on stderr or kept in a file.
+
+The library logs through `logging.getLogger(__name__)` (topic choices, drop counts, epochs);
+nothing is shown unless asked, since the summaries already say what a person needs. A log file
+records at least the steps, with times, so that a field engineer can send what happened.
+"""
+
+from __future__ import annotations
+
+import logging
+import sys
+from pathlib import Path
+
+from agrilog import __version__
+from agrilog.errors import ConfigError
+
+_OWN = "_agrilog_cli_handler"  # marks the handlers installed here, so a rerun replaces them
+LEVELS = {0: logging.WARNING, 1: logging.INFO}
+
+
+def configure_logging(verbose: int, log_file: Path | None) -> None:
+    """Route the `agrilog` loggers to stderr at the level -v asks, and to LOG_FILE if given."""
+    logger = logging.getLogger("agrilog")
+    for handler in [h for h in logger.handlers if getattr(h, _OWN, False)]:
+        logger.removeHandler(handler)
+        handler.close()
+    shown = LEVELS.get(verbose, logging.DEBUG)
+    handlers: list[logging.Handler] = []
+    if verbose:
+        from rich.logging import RichHandler
+
+        from ._common import err_console
+
+        stderr = RichHandler(console=err_console, show_path=False, show_time=False)
+        stderr.setLevel(shown)
+        stderr.addFilter(lambda record: not record.name.startswith(__package__))  # shown already
+        handlers.append(stderr)
+    if log_file is not None:
+        try:
+            to_file = logging.FileHandler(log_file, encoding="utf-8")
+        except OSError as err:
+            raise ConfigError(f"--log-file {log_file}: {err.strerror}") from None
+        to_file.setLevel(min(shown, logging.INFO))
+        to_file.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        handlers.append(to_file)
+    for handler in handlers:
+        setattr(handler, _OWN, True)
+        logger.addHandler(handler)
+    logger.setLevel(min([h.level for h in handlers], default=logging.WARNING))
+    if log_file is not None:
+        logging.getLogger(__name__).info("agrilog %s: %s", __version__, " ".join(sys.argv))
