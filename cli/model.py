@@ -64,7 +64,9 @@ def train_command(
     keep: Annotated[
         Keep, typer.Option(help="Keep the best epoch (validation AUC) or the last.")
     ] = _DEFAULT.keep,
-    device: Annotated[Device, typer.Option(help="cpu, cuda or auto.")] = _DEFAULT.device,
+    device: Annotated[
+        Device, typer.Option(help="Where to train; auto: CUDA when there is one.")
+    ] = _DEFAULT.device,
     seed: Annotated[int, typer.Option(help="Seed of initialisation and shuffling.")] = 0,
     nu: Annotated[float, typer.Option(help="ocsvm: bound on the outlier fraction.")] = _DEFAULT.nu,
     trees: Annotated[int, typer.Option(help="iforest: number of trees.")] = _DEFAULT.trees,
@@ -267,7 +269,7 @@ def _print_fleet_scores(outcomes: list[Outcome], out: Path | None, as_json: bool
 def export_command(
     model: Annotated[Path, typer.Argument(help="Model directory written by `agrilog train`.")],
     format: Annotated[
-        ExportFormat, typer.Option("--format", help="torchscript or onnx.")
+        ExportFormat, typer.Option("--format", help="Scorer file format.")
     ] = "torchscript",
     out: Annotated[
         Path | None, typer.Option("--out", "-o", help="File to write [MODEL/scorer.pt|.onnx].")

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any, get_args
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
@@ -13,8 +13,6 @@ from .options import floats, span
 
 if TYPE_CHECKING:
     from agrilog.simulation.simulate import SimulationResult
-
-LOG_FORMATS = get_args(LogFormat)
 
 
 def simulate_command(
@@ -40,11 +38,10 @@ def simulate_command(
         int, typer.Option(help="Seed of the scene, the drive and every sensor's noise.")
     ] = 0,
     format: Annotated[
-        LogFormat, typer.Option("--format", help=f"Log format: {', '.join(LOG_FORMATS)}.")
+        LogFormat,
+        typer.Option("--format", help="Log format: MCAP (ROS 2 or ROS 1 messages), bag, rosbag2."),
     ] = "mcap",
-    storage: Annotated[
-        Storage, typer.Option(help="rosbag2 storage plugin: sqlite3 or mcap.")
-    ] = "sqlite3",
+    storage: Annotated[Storage, typer.Option(help="The rosbag2 storage plugin.")] = "sqlite3",
     columns: Annotated[
         int, typer.Option(help="LiDAR columns per revolution: 512, 1024 or 2048.")
     ] = 1024,

@@ -142,11 +142,15 @@ def test_output_exists_needs_force(tmp_path):
     assert (tmp_path / "run" / "run.json").exists() and not (tmp_path / "run" / "keep.txt").exists()
 
 
-@pytest.mark.parametrize("value", ["--max-pose-gap=-1", "--time-source=gps"])
-def test_bad_option_values(tmp_path, value):
+@pytest.mark.parametrize(
+    ("value", "code"),
+    [("--max-pose-gap=-1", 1), ("--time-source=gps", 2)],  # 2: click refuses a choice
+)
+def test_bad_option_values(tmp_path, value, code):
     log = write_log(tmp_path / "ok.mcap", simple_run(factory()))
     result = run_cli("ingest", log, "--out", tmp_path / "run", value, "-q")
-    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert result.exit_code == code and "Traceback" not in result.output
+    assert not (tmp_path / "run").exists()
 
 
 def _field_variant(tmp_path, sim, change) -> str:
@@ -223,9 +227,11 @@ def test_label_explains_an_empty_result(tmp_path, field_run):
 
 def test_label_refuses_unknown_format(tmp_path, field_run):
     sim, run_dir = field_run
-    refused(
-        tmp_path, "label", run_dir, "--field", sim.field, "--format", "csv", match="--format 'csv'"
-    )
+    out = tmp_path / "ds"
+    result = run_cli("label", run_dir, "--field", sim.field, "--format", "csv", "--out", out)
+    assert result.exit_code == 2  # a usage error: click lists the values it takes
+    words = " ".join(result.output.replace("│", " ").split())
+    assert "'csv' is not one of 'parquet', 'npz'" in words and not out.exists()
 
 
 @pytest.fixture(scope="module")

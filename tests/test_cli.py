@@ -77,7 +77,8 @@ def test_simulate_inspect_ingest_from_the_cli(tmp_path):
 def test_bad_simulate_option_is_one_line(tmp_path):
     result = runner.invoke(app, ["simulate", str(tmp_path / "s"), "--vineyard", "orchard"])
     assert result.exit_code == 2  # click's usage error, with the values it takes
-    assert "'orchard' is not one of 'narrow', 'wide'" in result.output
+    words = " ".join(result.output.replace("│", " ").split())
+    assert "'orchard' is not one of 'narrow', 'wide'" in words
     assert "Traceback" not in result.output and not (tmp_path / "s").exists()
 
 

@@ -1,0 +1,136 @@
+"""`--json` prints one object on stdout that validates against schemas/cli-<command>.schema.json;
+piped tables are not cut; `score --out` writes the format its extension names, or refuses."""
+
+from __future__ import annotations
+
+import json
+from importlib.resources import files
+
+import jsonschema
+import pandas as pd
+import pytest
+from referencing import Registry, Resource
+from typer.testing import CliRunner
+
+from agrilog.cli.main import app
+
+runner = CliRunner()
+
+
+def _registry() -> Registry:
+    """Every bundled schema, so that cli-demo can refer to cli-ingest and cli-evaluate."""
+    resources = []
+    for entry in files("agrilog.schemas").iterdir():
+        if entry.name.endswith(".schema.json"):
+            schema = json.loads(entry.read_text(encoding="utf-8"))
+            resources.append((schema["$id"], Resource.from_contents(schema)))
+    return Registry().with_resources(resources)
+
+
+REGISTRY = _registry()
+
+
+def run_json(command: str, *args) -> dict:
+    """Run `agrilog COMMAND ARGS --json`; stdout must be exactly one valid JSON object."""
+    result = runner.invoke(app, [command, *(str(a) for a in args), "--json"])
+    assert result.exit_code == 0, result.output
+    document = json.loads(result.stdout)  # nothing but the object on stdout
+    schema = REGISTRY.contents(f"https://agrilog.dev/schemas/cli-{command}.schema.json")
+    jsonschema.Draft202012Validator(schema, registry=REGISTRY).validate(document)
+    return document
+
+
+def test_simulate_inspect_ingest_json(tmp_path, field_run):
+    sim, _ = field_run
+    made = run_json(
+        "simulate", tmp_path / "sim", "--rows", "2", "--row-length", "15", "--columns", "512",
+        "--layout", "compact", "--duration", "8", "-q",
+    )  # fmt: skip
+    assert made["clouds"] > 0 and made["log"].endswith("run.mcap")
+    report = run_json("inspect", sim.log)
+    assert {c["role"]: c["topic"] for c in report["selection"]}["cloud"] == "/ouster/points"
+    one = run_json("ingest", sim.log, "--out", tmp_path / "run")
+    assert one["counts"]["kept"] > 0 and one["run_dir"] == str(tmp_path / "run")
+    each = run_json("ingest", sim.log, "--each", "--out", tmp_path / "runs")
+    assert each["failed"] == 0 and each["runs"][0]["counts"] == one["counts"]
+
+
+def test_label_train_score_export_json(tmp_path, field_run, trained):
+    sim, run_dir = field_run
+    dataset = run_json("label", run_dir, "--field", sim.field, "--out", tmp_path / "ds")
+    assert dataset["samples"] > 0 and dataset["counts"]["train"]["normal"] > 0
+    model = run_json("train", tmp_path / "ds", "--out", tmp_path / "m", "--quick", "--epochs", "1")
+    assert model["method"] == "svdd" and model["epochs_run"] == 1
+    model_dir = trained[1].out_dir
+    scores = run_json("score", run_dir, "--model", model_dir)
+    assert scores["frames"] > 0 and scores["out"] is None
+    fleet = run_json("score", run_dir, tmp_path / "ds", "--model", model_dir)
+    assert [i["summary"]["frames"] > 0 for i in fleet["inputs"]] == [True, True]
+    exported = run_json("export-model", model_dir, "--out", tmp_path / "scorer.pt")
+    assert exported["scorer"] == str(tmp_path / "scorer.pt")
+    review = run_json("export", run_dir, "-m", model_dir, "--out", tmp_path / "review.mcap")
+    assert review["frames"] == scores["frames"]
+
+
+def test_evaluate_fuse_json(tmp_path, field_run, trained):
+    sim, run_dir = field_run
+    model_dir = trained[1].out_dir
+    base = [run_dir, "-m", model_dir, "-f", sim.field, "--row", "all-test"]
+    review = run_json("evaluate", *base, "--out", tmp_path / "review")
+    assert review["report"]["passes"] and review["html"].endswith("report.html")
+    fusion = run_json("fuse", *base, "--out", tmp_path / "fusion")
+    assert fusion["report"]["passes"]
+
+
+def test_piped_tables_keep_their_cells(field_run):
+    sim, _ = field_run
+    result = runner.invoke(app, ["inspect", str(sim.log)])  # stdout is not a terminal here
+    assert result.exit_code == 0, result.output
+    assert "sensor_msgs/msg/PointCloud2" in result.stdout and "…" not in result.stdout
+
+
+@pytest.mark.parametrize("name", ["scores.csv", "scores.parquet"])
+def test_score_writes_the_format_its_extension_names(tmp_path, field_run, trained, name):
+    _, run_dir = field_run
+    out = tmp_path / name
+    result = runner.invoke(
+        app, ["score", str(run_dir), "--model", str(trained[1].out_dir), "--out", str(out), "-q"]
+    )
+    assert result.exit_code == 0, result.output
+    table = pd.read_csv(out) if name.endswith(".csv") else pd.read_parquet(out)
+    assert {"score", "s", "delta"} <= set(table.columns) and len(table) > 0
+
+
+def test_score_refuses_another_extension(tmp_path, field_run, trained):
+    _, run_dir = field_run
+    out = tmp_path / "scores.txt"
+    result = runner.invoke(
+        app, ["score", str(run_dir), "--model", str(trained[1].out_dir), "--out", str(out), "-q"]
+    )
+    assert result.exit_code == 1
+    assert result.output.strip() == f"error: --out {out}: expected a .parquet or .csv file name"
+    assert list(tmp_path.iterdir()) == []
+
+
+def test_verbose_and_log_file(tmp_path, field_run):
+    sim, _ = field_run
+    log_file = tmp_path / "agrilog.log"
+    args = ["-v", "--log-file", str(log_file), "ingest", str(sim.log), "--out", str(tmp_path / "r")]
+    result = runner.invoke(app, [*args, "-q"])
+    assert result.exit_code == 0, result.output
+    assert "cloud topic: /ouster/points" in result.stderr and "clouds kept" in result.stderr
+    text = log_file.read_text()
+    assert "agrilog.runs.ingest: cloud topic: /ouster/points" in text and "ingest" in text
+    result = runner.invoke(
+        app,
+        [
+            "--log-file",
+            str(log_file),
+            "ingest",
+            str(tmp_path / "none.mcap"),
+            "-o",
+            str(tmp_path / "x"),
+        ],
+    )
+    assert result.exit_code == 1
+    assert "ERROR" in log_file.read_text().splitlines()[-1]
