@@ -255,9 +255,10 @@ def test_score_refuses_other_hough_parameters(tmp_path, field_run, quick_model):
 
 def test_train_refuses_bad_options(tmp_path, labelled):
     _, dataset = labelled
-    for option, match in (("--method=knn", "--method 'knn'"), ("--keep=first", "--keep 'first'")):
-        text = refused(tmp_path, "train", dataset.out_dir, option, match=match)
-        assert "error" in text
+    for option, match in (("--method=knn", "'knn' is not one of"), ("--keep=first", "'first'")):
+        result = run_cli("train", dataset.out_dir, option, "--out", tmp_path / "m", "-q")
+        assert result.exit_code == 2 and match in result.output  # click refuses a choice
+        assert not (tmp_path / "m").exists()
     text = refused(tmp_path, "train", tmp_path / "missing", match="not a dataset directory")
     assert "agrilog label" in text
 
