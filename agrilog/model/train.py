@@ -18,6 +18,7 @@ training equals an uninterrupted one.
 from __future__ import annotations
 
 import csv
+import logging
 import pickle
 import time
 from collections.abc import Callable
@@ -57,6 +58,7 @@ from agrilog.model.store import (
 )
 
 ProgressFn = Callable[[int, int, str], None]
+log = logging.getLogger(__name__)
 HISTORY = "history.csv"
 COLLAPSE_SAMPLE = 512  # training images the collapse check scores
 
@@ -259,6 +261,14 @@ def _train_svdd(
         scores = stream_scores(scorer, val_images)
         auc = _val_auc(scores, anomalous)
         history.append(EpochStats(epoch, loss_sum / max(seen, 1), auc, time.perf_counter() - t0))
+        log.info(
+            "epoch %d/%d: loss %.4g, validation AUC %s, %.1f s",
+            epoch,
+            config.epochs,
+            history[-1].loss,
+            "-" if auc is None else f"{auc:.4f}",
+            history[-1].seconds,
+        )
         if best["state"] is None or (
             auc is not None and (best["auc"] is None or auc > best["auc"])
         ):
@@ -347,6 +357,13 @@ def _train_on(
         )
     some_train = data.train.take(np.arange(min(COLLAPSE_SAMPLE, len(data.train))))
     partial = prepare(out_dir, force=force, resume=resume)
+    log.info(
+        "training %s on %d samples of %s into %s",
+        config.method,
+        len(data.train),
+        dataset_path,
+        partial,
+    )
     try:
         return _train_into(
             data,

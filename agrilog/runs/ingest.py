@@ -10,6 +10,7 @@ the log ends up as one row of `frames.parquet`, kept or dropped with its reason.
 from __future__ import annotations
 
 import bisect
+import logging
 from collections import Counter, deque
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, field
@@ -57,6 +58,7 @@ from agrilog.runs.roi import roi_points
 from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST, CloudWriter
 from agrilog.runs.transforms import RigidTransform, TransformTree
 
+log = logging.getLogger(__name__)
 ProgressFn = Callable[[int, int], None]
 BATCH = 32
 
@@ -524,6 +526,8 @@ def ingest(
                 if source.salvaged.startswith(SALVAGED_NO_CLOUD):
                     raise LogReadError(source.path, source.salvaged)
         require_topics(selection, ", ".join(str(p) for p in paths))
+        for choice in selection.choices():
+            log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
         work = _Ingestor(logs, selection, config, staging, progress)
         work.warnings.extend(f"{s.path}: {s.salvaged}" for s in logs.sources if s.salvaged)
         work.run()
@@ -557,6 +561,9 @@ def ingest(
         frames.to_parquet(staging / FRAMES_FILE, index=False)
         dropped = Counter(frames["reason"][frames["status"] == "dropped"])
         kept = int((frames["status"] == "kept").sum())
+        log.info("%d of %d clouds kept", kept, len(frames))
+        for reason, n in sorted(dropped.items()):
+            log.info("%d dropped: %s", n, reason)
         if kept == 0:
             work.warnings.append("no cloud could be kept: see the drop reasons")
         stamps = frames["stamp_ns"].to_numpy()
