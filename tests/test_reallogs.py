@@ -48,10 +48,13 @@ def test_inspect_and_ingest(name, tmp_path):
     for topic in infos.values():
         assert topic.count >= 0
     if EXPECTED[name] is None:
-        # Synthetic values: 2 clouds of 3 points, fixes of status FIX with a 1 m sigma.
+        # Synthetic values: 2 clouds of 3 points, fixes of status FIX with a 1 m sigma. The
+        # first cloud lies between the two fixes (too poor: fix_quality); the second comes 72 us
+        # after the last fix, so no fix of any quality could place it (no_pose).
         result = ingest([path], tmp_path / "run")
         assert result.counts["clouds_seen"] == 2
-        assert result.counts["dropped"]["fix_quality"] == 2
+        assert result.counts["dropped"]["fix_quality"] == 1
+        assert result.counts["dropped"]["no_pose"] == 1
         return
     with pytest.raises(AgrilogError, match=EXPECTED[name]) as refusal:
         ingest([path], tmp_path / "run")
