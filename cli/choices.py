@@ -22,6 +22,7 @@ Head = Literal["conv", "block"]
 Keep = Literal["best", "last"]
 Device = Literal["auto", "cpu", "cuda"]
 ExportFormat = Literal["torchscript", "onnx"]
+TableFormat = Literal["csv"]
 
 # TrainConfig's defaults, for the same reason (the test compares them with TrainConfig()).
 TRAIN_DEFAULTS = {

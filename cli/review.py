@@ -5,14 +5,15 @@ Heavy library modules are imported inside the commands, so `agrilog --help` stay
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Annotated
 
 import typer
 from rich.table import Table
 
-from ._common import console, progress_bar, reported_errors
+from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from .choices import TableFormat
+from .options import Scheduler, Workers
 
 
 def review_command(
@@ -31,15 +32,15 @@ def review_command(
         float, typer.Option(help="Shortest in-row stretch below delta 0.5 listed as an event (s).")
     ] = 0.5,
     shift: Annotated[float, typer.Option(help="Metres of transition zone at each row end.")] = 5.0,
-    format: Annotated[
-        list[str],
-        typer.Option("--format", help="Also write the tables as csv (parquet is always written)."),
-    ] = [],  # noqa: B006 - Typer reads the default, never mutates it
+    table_format: Annotated[
+        TableFormat | None,
+        typer.Option(
+            "--format", help="Also write the event list and the timeline as csv (parquet always)."
+        ),
+    ] = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print one JSON summary instead of the tables.")
-    ] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Every pass over every row, the low-confidence events and their likely causes: report.html."""
     from agrilog.review.review import review_runs
@@ -52,7 +53,7 @@ def review_command(
             out,
             shift=shift,
             min_event_s=min_event,
-            formats=["parquet", *format],
+            formats=["parquet"] if table_format is None else ["parquet", table_format],
             force=force,
             progress=progress,
         )
@@ -68,7 +69,7 @@ def review_command(
             },
             "notes": result.notes,
         }
-        typer.echo(json.dumps(summary))
+        print_json(summary)
         return
     table = Table(
         "row",
@@ -108,15 +109,11 @@ def season_command(
         float, typer.Option(help="Shortest in-row stretch below delta 0.5 listed as an event (s).")
     ] = 0.5,
     shift: Annotated[float, typer.Option(help="Metres of transition zone at each row end.")] = 5.0,
-    workers: Annotated[int, typer.Option(help="Local processes reviewing runs at once.")] = 1,
-    scheduler: Annotated[
-        str | None, typer.Option(help="Dask scheduler address (tcp://host:8786) instead.")
-    ] = None,
+    workers: Workers = 1,
+    scheduler: Scheduler = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
-    as_json: Annotated[
-        bool, typer.Option("--json", help="Print one JSON summary instead of the table.")
-    ] = False,
+    as_json: JsonFlag = False,
 ) -> None:
     """Rows x runs: confident in-row time, events per row, the rows that got worse: season.html."""
     from agrilog.review.season import season
@@ -138,16 +135,14 @@ def season_command(
         )
     report = result.report
     if as_json:
-        typer.echo(
-            json.dumps(
-                {
-                    "out": str(result.out_dir),
-                    "runs": [r["run"] for r in report["runs"]],
-                    "events": report["events"],
-                    "worse": [w["row"] for w in report["worse"]],
-                    "failed": report["warnings"],
-                }
-            )
+        print_json(
+            {
+                "out": str(result.out_dir),
+                "runs": [r["run"] for r in report["runs"]],
+                "events": report["events"],
+                "worse": [w["row"] for w in report["worse"]],
+                "failed": report["warnings"],
+            }
         )
     else:
         table = Table("row", *[r["run"] for r in report["runs"]], "events", title="season")

@@ -72,6 +72,17 @@ def test_label_train_score_export_json(tmp_path, field_run, trained):
     assert review["frames"] == scores["frames"]
 
 
+def test_review_season_json(tmp_path, field_run, trained):
+    sim, run_dir = field_run
+    model_dir = trained[1].out_dir
+    base = ["-m", model_dir, "-f", sim.field]
+    review = run_json("review", run_dir, *base, "--out", tmp_path / "review", "--format", "csv")
+    assert review["runs"] == [run_dir.name] and review["rows"]
+    assert (tmp_path / "review" / "events.csv").is_file()
+    season = run_json("season", run_dir, *base, "--out", tmp_path / "season")
+    assert season["runs"] == [run_dir.name] and season["failed"] == []
+
+
 def test_evaluate_fuse_json(tmp_path, field_run, trained):
     sim, run_dir = field_run
     model_dir = trained[1].out_dir
