@@ -26,7 +26,7 @@ def export_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Clouds, poses, labels, score and delta as MCAP channels (Foxglove) and a parquet timeline."""
-    from agrilog.reports.review_log import export_review
+    from agrilog.review.review_log import export_review
 
     quiet = quiet or as_json
     with reported_errors(), progress_bar("scoring", enabled=not quiet) as progress:

@@ -137,7 +137,7 @@ def test_export_gives_foxglove_a_map_track_rows_and_events(field_run, trained, t
 
 
 def test_low_delta_episodes_on_a_hand_made_series():
-    from agrilog.reports.review_log import low_delta_episodes
+    from agrilog.review.review_log import low_delta_episodes
 
     stamps = np.arange(100) * 100_000_000  # 10 s at 10 Hz
     delta = np.ones(100)

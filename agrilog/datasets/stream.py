@@ -25,12 +25,14 @@ import pyarrow.parquet as pq
 
 from agrilog.errors import SchemaValidationError
 from agrilog.hough.transform import HoughParams
-from agrilog.labels.zones import LABELS
 from agrilog.manifest import read_manifest
 
 DATASET_MANIFEST = "dataset.json"
 SAMPLE_FILES = {"parquet": "samples", "npz": "samples.npz"}
 SPLITS = ("train", "val", "test", "unused")
+# The label vocabulary of a sample; labels/ assigns them, the dataset only admits them.
+NORMAL, TRANSITION, ANOMALOUS = "normal", "transition", "anomalous"
+LABELS = (NORMAL, TRANSITION, ANOMALOUS)
 IMAGE_BATCH = 256
 # Run names are strings even when they look like numbers.
 RUN_PARTITIONING = ds.partitioning(pa.schema([("run", pa.string())]), flavor="hive")

@@ -160,7 +160,7 @@ def evaluate(
             )
     with atomic_output_dir(out_dir, force=force) as staging:
         report = _report(run, model, field, reports, shift=shift, smooth_tau=smooth_tau)
-        from agrilog.reports.review import write_html, write_map, write_timeline
+        from agrilog.evaluation.figures import write_html, write_map, write_timeline
 
         write_timeline(staging / "timeline.png", reports, f"run {run.path.name}")
         write_map(staging / "map.png", reports, field, run.projection.epsg)

@@ -299,7 +299,7 @@ def label_runs(
         )
         manifest["warnings"] += [f"left out {o.name}: {o.error}" for o in failures]
         if preview:
-            from agrilog.reports.preview import write_preview
+            from agrilog.labels.preview import write_preview
 
             write_preview(
                 staging,

@@ -25,10 +25,20 @@ import shapely
 from shapely.geometry import LineString, Polygon
 from shapely.ops import substring
 
+from agrilog.datasets.stream import ANOMALOUS, LABELS, NORMAL, TRANSITION
 from agrilog.geo.field import Field, Row
 
-NORMAL, TRANSITION, ANOMALOUS = "normal", "transition", "anomalous"
-LABELS = (NORMAL, TRANSITION, ANOMALOUS)
+__all__ = [
+    "ANOMALOUS",
+    "LABELS",
+    "NORMAL",
+    "TRANSITION",
+    "RowZones",
+    "along_row",
+    "label_positions",
+    "owning_rows",
+    "row_zones",
+]
 
 
 @dataclass(frozen=True)

@@ -431,7 +431,7 @@ def _train_into(
         ]
     seconds = time.perf_counter() - t0
 
-    from agrilog.reports.training import write_score_plot, write_training_plot
+    from agrilog.model.figures import write_score_plot, write_training_plot
 
     if history:
         write_training_plot(partial / "training.png", history, chosen.get("epoch"))

@@ -260,7 +260,7 @@ def replay(
             tracker=tracker,
             notes=notes,
         )
-        from agrilog.reports.fusion import write_fusion_html, write_fusion_plot
+        from agrilog.navigation.figures import write_fusion_html, write_fusion_plot
 
         write_fusion_plot(staging / "fusion.png", replayed, f"run {run.path.name}")
         pd.concat(

@@ -9,8 +9,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 from matplotlib.figure import Figure
 
+from agrilog.evaluation.figures import zone_spans
 from agrilog.reports.html import fmt_cell, write_page
-from agrilog.reports.review import zone_spans
 
 if TYPE_CHECKING:
     from agrilog.navigation.replay import FusionPass

@@ -1,0 +1,161 @@
+"""The package layering in docs/architecture.md, checked from the source.
+
+Every `import` of agrilog and cli is read with `ast`, at module level and inside functions
+(and under `if TYPE_CHECKING:`, which is not exempt), and mapped to the part of agrilog it
+names: a subpackage (`agrilog.model`), a top-level module (`agrilog.fleet`) or the CLI. No two
+parts may import each other, directly or round a longer loop, and each part imports only the
+parts of lower layers in LAYERS.
+"""
+
+from __future__ import annotations
+
+import ast
+from pathlib import Path
+
+import pytest
+
+ROOT = Path(__file__).resolve().parents[1]
+
+# Bottom-up; a part may import only parts of strictly lower layers. Keep in step with
+# docs/architecture.md ("Layers: what each may import").
+LAYERS: list[set[str]] = [
+    {"agrilog", "errors"},
+    {"manifest", "fleet", "reports"},
+    {"logs", "geo", "hough"},
+    {"runs", "simulation"},
+    {"datasets"},
+    {"labels"},
+    {"model"},
+    {"evaluation"},
+    {"navigation", "review"},
+    {"pipeline"},
+    {"cli"},
+    {"__main__"},
+]
+RANK = {part: rank for rank, parts in enumerate(LAYERS) for part in parts}
+
+
+def _modules() -> dict[str, Path]:
+    """Dotted module name -> file, for agrilog/ and cli/ (installed as agrilog.cli)."""
+    modules = {}
+    for base, prefix in ((ROOT / "agrilog", ("agrilog",)), (ROOT / "cli", ("agrilog", "cli"))):
+        for path in sorted(base.rglob("*.py")):
+            parts = prefix + path.relative_to(base).with_suffix("").parts
+            if parts[-1] == "__init__":
+                parts = parts[:-1]
+            modules[".".join(parts)] = path
+    return modules
+
+
+def _imported(module: str, path: Path) -> list[tuple[str, int]]:
+    """Every agrilog module `module` imports, with the line, wherever the import sits."""
+    package = module if path.name == "__init__.py" else module.rpartition(".")[0]
+    found = []
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        if isinstance(node, ast.Import):
+            names = [alias.name for alias in node.names]
+        elif isinstance(node, ast.ImportFrom):
+            if node.level:
+                base = package.split(".")[: len(package.split(".")) - node.level + 1]
+                names = [".".join(base + ([node.module] if node.module else []))]
+            else:
+                names = [node.module or ""]
+        else:
+            continue
+        found += [(name, node.lineno) for name in names if name.split(".")[0] == "agrilog"]
+    return found
+
+
+def _part(module: str) -> str:
+    parts = module.split(".")
+    return parts[1] if len(parts) > 1 else "agrilog"
+
+
+def _edges() -> dict[tuple[str, str], list[str]]:
+    """(importing part, imported part) -> where, for every import across parts."""
+    edges: dict[tuple[str, str], list[str]] = {}
+    for module, path in _modules().items():
+        for name, line in _imported(module, path):
+            source, target = _part(module), _part(name)
+            if source != target:
+                where = f"{path.relative_to(ROOT)}:{line} imports {name}"
+                edges.setdefault((source, target), []).append(where)
+    return edges
+
+
+def _cycles(edges: dict[tuple[str, str], list[str]]) -> list[list[str]]:
+    """Strongly connected groups of more than one part (Tarjan)."""
+    graph: dict[str, set[str]] = {}
+    for source, target in edges:
+        graph.setdefault(source, set()).add(target)
+        graph.setdefault(target, set())
+    index: dict[str, int] = {}
+    low: dict[str, int] = {}
+    stack: list[str] = []
+    groups: list[list[str]] = []
+
+    def visit(node: str) -> None:
+        index[node] = low[node] = len(index)
+        stack.append(node)
+        for nxt in sorted(graph[node]):
+            if nxt not in index:
+                visit(nxt)
+                low[node] = min(low[node], low[nxt])
+            elif nxt in stack:
+                low[node] = min(low[node], index[nxt])
+        if low[node] == index[node]:
+            group = []
+            while True:
+                member = stack.pop()
+                group.append(member)
+                if member == node:
+                    break
+            if len(group) > 1:
+                groups.append(sorted(group))
+
+    for node in sorted(graph):
+        if node not in index:
+            visit(node)
+    return groups
+
+
+def test_the_checker_sees_function_level_and_type_checking_imports(tmp_path: Path) -> None:
+    source = tmp_path / "m.py"
+    source.write_text(
+        "from typing import TYPE_CHECKING\n"
+        "if TYPE_CHECKING:\n    from agrilog.model.train import EpochStats\n"
+        "def f():\n    from agrilog.reports import html\n"
+        "from .sibling import x\n"
+    )
+    found = {name for name, _ in _imported("agrilog.labels.m", source)}
+    assert found == {"agrilog.model.train", "agrilog.reports", "agrilog.labels.sibling"}
+    assert _cycles({("a", "b"): [], ("b", "c"): [], ("c", "a"): [], ("c", "d"): []}) == [
+        ["a", "b", "c"]
+    ]
+
+
+def test_every_part_has_a_layer() -> None:
+    parts = {_part(module) for module in _modules()}
+    assert parts - RANK.keys() == set(), "add the new part to LAYERS and docs/architecture.md"
+
+
+def test_no_import_cycle_between_parts() -> None:
+    edges = _edges()
+    lines = []
+    for group in _cycles(edges):
+        lines.append(" <-> ".join(group))
+        for (source, target), where in sorted(edges.items()):
+            if source in group and target in group:
+                lines += [f"    {w}" for w in where]
+    assert not lines, "import cycles:\n" + "\n".join(lines)
+
+
+@pytest.mark.parametrize("rank", range(len(LAYERS)), ids=lambda r: "+".join(sorted(LAYERS[r])))
+def test_parts_import_only_lower_layers(rank: int) -> None:
+    wrong = [
+        where
+        for (source, target), wheres in sorted(_edges().items())
+        if source in LAYERS[rank] and RANK.get(target, len(LAYERS)) >= rank
+        for where in wheres
+    ]
+    assert not wrong, "imports from the same or a higher layer:\n" + "\n".join(wrong)
