@@ -54,7 +54,7 @@ class DemoResult:
 def run_demo(
     config: DemoConfig, out_dir: Path, *, force: bool = False, progress: ProgressFn | None = None
 ) -> DemoResult:
-    """Simulate a narrow and a wide vineyard, ingest each into a run, label both into a dataset."""
+    """Simulate, ingest, label, train, evaluate and replay the test rows, review each run."""
     fresh_output_dir(out_dir, force=force)
     sims, runs = [], []
     for offset, kind in enumerate(("narrow", "wide")):

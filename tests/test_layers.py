@@ -10,6 +10,7 @@ parts of lower layers in LAYERS.
 from __future__ import annotations
 
 import ast
+import re
 from pathlib import Path
 
 import pytest
@@ -159,3 +160,14 @@ def test_parts_import_only_lower_layers(rank: int) -> None:
         for where in wheres
     ]
     assert not wrong, "imports from the same or a higher layer:\n" + "\n".join(wrong)
+
+
+def test_every_subpackage_is_installed() -> None:
+    """pyproject.toml lists the packages by hand; a new part left out is missing from the wheel."""
+    block = re.search(r"^packages = \[(.*?)\]", (ROOT / "pyproject.toml").read_text(), re.M | re.S)
+    assert block is not None
+    listed = set(re.findall(r'"([\w.]+)"', block.group(1)))
+    on_disk = {"agrilog"} | {
+        f"agrilog.{path.parent.name}" for path in (ROOT / "agrilog").glob("*/__init__.py")
+    }
+    assert on_disk - listed == set()

@@ -11,7 +11,8 @@ points on bin edges included.
 
 Normalisation keeps absolute density: with one `count_scale` for a whole dataset (a high
 percentile of its training clouds' cell votes), image = min(log(1 + votes) / log(1 + count_scale), 1)
-(`scaling="log"`, the default) or min(votes / count_scale, 1) (`"linear"`). An almost empty cloud
+(`scaling="log"`, the default), min(sqrt(votes / count_scale), 1) (`"sqrt"`) or
+min(votes / count_scale, 1) (`"linear"`). An almost empty cloud
 at a row end thus stays dark instead of being stretched to look like a full row, as a per-image
 maximum would do. The log keeps fields of very different densities in one dataset usable: a
 LiDAR driving between two canopy walls puts several times more votes in a cell than one
@@ -42,7 +43,7 @@ class HoughParams:
     z_band: tuple[float, float] = (0.4, 2.2)  # metres above the local ground (canopy, not ground)
     rho_max: float | None = None  # default: the farthest corner of the region of interest
     count_scale: float | None = None  # None until derived from a dataset's training clouds
-    scaling: str = "log"  # log or linear, see the module docstring
+    scaling: str = "log"  # one of SCALINGS, see the module docstring
 
     def __post_init__(self) -> None:
         if self.n_theta < 8 or self.n_rho < 8:
@@ -56,7 +57,9 @@ class HoughParams:
                 f"Hough region x {self.x_range}, |y| <= {self.y_half_width}, z {self.z_band} is empty"
             )
         if self.scaling not in SCALINGS:
-            raise ConfigError(f"Hough scaling {self.scaling!r}: expected log or linear")
+            raise ConfigError(
+                f"Hough scaling {self.scaling!r}: expected one of {', '.join(SCALINGS)}"
+            )
 
     @property
     def rho_limit(self) -> float:

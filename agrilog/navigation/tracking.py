@@ -32,7 +32,7 @@ BETWEEN_ROWS = "between_rows"
 
 @dataclass(frozen=True)
 class TrackerParams:
-    """Region and resolution of the row tracker (the model's Hough region by default)."""
+    """Region and resolution of the row tracker (HoughParams' default region, not the model's)."""
 
     x_range: tuple[float, float] = (0.0, 10.0)
     y_half_width: float = 5.0
