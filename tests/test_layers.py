@@ -10,6 +10,7 @@ parts of lower layers in LAYERS.
 from __future__ import annotations
 
 import ast
+import functools
 import re
 from pathlib import Path
 
@@ -36,6 +37,7 @@ LAYERS: list[set[str]] = [
 RANK = {part: rank for rank, parts in enumerate(LAYERS) for part in parts}
 
 
+@functools.cache
 def _modules() -> dict[str, Path]:
     """Dotted module name -> file, for agrilog/ and cli/ (installed as agrilog.cli)."""
     modules = {}
@@ -49,7 +51,7 @@ def _modules() -> dict[str, Path]:
 
 
 def _imported(module: str, path: Path) -> list[tuple[str, int]]:
-    """Every agrilog module `module` imports, with the line, wherever the import sits."""
+    """Every agrilog name `module` imports (modules, and `from` names), with the line, anywhere."""
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
     found = []
     for node in ast.walk(ast.parse(path.read_text(), str(path))):
@@ -61,6 +63,9 @@ def _imported(module: str, path: Path) -> list[tuple[str, int]]:
                 names = [".".join(base + ([node.module] if node.module else []))]
             else:
                 names = [node.module or ""]
+            # `from agrilog.labels import zones` imports the module agrilog.labels.zones
+            submodules = (f"{names[0]}.{alias.name}" for alias in node.names)
+            names += [name for name in submodules if name in _modules()]
         else:
             continue
         found += [(name, node.lineno) for name in names if name.split(".")[0] == "agrilog"]
@@ -129,7 +134,7 @@ def test_the_checker_sees_function_level_and_type_checking_imports(tmp_path: Pat
         "from .sibling import x\n"
     )
     found = {name for name, _ in _imported("agrilog.labels.m", source)}
-    assert found == {"agrilog.model.train", "agrilog.reports", "agrilog.labels.sibling"}
+    assert {"agrilog.model.train", "agrilog.reports.html", "agrilog.labels.sibling"} <= found
     assert _cycles({("a", "b"): [], ("b", "c"): [], ("c", "a"): [], ("c", "d"): []}) == [
         ["a", "b", "c"]
     ]
@@ -171,3 +176,19 @@ def test_every_subpackage_is_installed() -> None:
         f"agrilog.{path.parent.name}" for path in (ROOT / "agrilog").glob("*/__init__.py")
     }
     assert on_disk - listed == set()
+
+
+# model.figures draws train.EpochStats (imported under TYPE_CHECKING) and train.py imports the
+# figures inside train_model: the type moves out of train.py with its split into smaller modules.
+MODULE_CYCLES_PENDING = [["agrilog.model.figures", "agrilog.model.train"]]
+
+
+def test_no_import_cycle_between_modules() -> None:
+    modules = _modules()
+    edges: dict[tuple[str, str], list[str]] = {}
+    for module, path in modules.items():
+        for name, line in _imported(module, path):
+            if name in modules and name != module:
+                edges.setdefault((module, name), []).append(f"{path.relative_to(ROOT)}:{line}")
+    cycles = [group for group in _cycles(edges) if group not in MODULE_CYCLES_PENDING]
+    assert not cycles, f"module import cycles: {cycles}"

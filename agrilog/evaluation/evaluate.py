@@ -12,7 +12,7 @@ import pandas as pd
 
 from agrilog.errors import ConfigError, GeometryError
 from agrilog.evaluation.passes import (
-    PassMetrics,
+    PassReport,
     RowPass,
     causal_smooth,
     pass_metrics,
@@ -26,21 +26,6 @@ from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 
 ProgressFn = Callable[[int, int], None]
 ALL_TEST = "all-test"
-
-
-@dataclass(frozen=True)
-class PassReport:
-    """One evaluated pass: its frames (with delta) and metrics."""
-
-    row_id: str
-    index: int
-    frames: pd.DataFrame
-    flag_source: str
-    metrics: PassMetrics
-    smoothed: PassMetrics | None
-    smooth_tau: float | None
-    rule_upper: float
-    shifted_end_times: list[float]
 
 
 @dataclass(frozen=True)

@@ -4,19 +4,16 @@ from __future__ import annotations
 
 import html
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from matplotlib import colormaps
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-from agrilog.evaluation.passes import CORE, TRANSITION, UTURN
+from agrilog.evaluation.passes import CORE, TRANSITION, UTURN, PassReport
 from agrilog.geo.field import Field
 from agrilog.reports.html import fmt_cell, write_page
-
-if TYPE_CHECKING:
-    from agrilog.evaluation.evaluate import PassReport
 
 ZONE_COLOURS = {CORE: "#d9f0d3", TRANSITION: "#fee8c8", UTURN: "#f4f4f4"}
 

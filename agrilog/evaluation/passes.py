@@ -188,3 +188,18 @@ def pass_metrics(frames: pd.DataFrame, delta: np.ndarray) -> PassMetrics:
         auc=auc,
         mean_score=means,
     )
+
+
+@dataclass(frozen=True)
+class PassReport:
+    """One evaluated pass: its frames (with delta) and metrics."""
+
+    row_id: str
+    index: int
+    frames: pd.DataFrame
+    flag_source: str
+    metrics: PassMetrics
+    smoothed: PassMetrics | None
+    smooth_tau: float | None
+    rule_upper: float
+    shifted_end_times: list[float]

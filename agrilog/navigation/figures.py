@@ -4,16 +4,14 @@ from __future__ import annotations
 
 import html
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import numpy as np
 from matplotlib.figure import Figure
 
 from agrilog.evaluation.figures import zone_spans
+from agrilog.navigation.passes import FusionPass
 from agrilog.reports.html import fmt_cell, write_page
-
-if TYPE_CHECKING:
-    from agrilog.navigation.replay import FusionPass
 
 COLOURS = {"lidar": "#1a9641", "gnss": "#2c7bb6", "fused": "#d7191c", "truth": "k"}
 
