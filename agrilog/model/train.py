@@ -35,6 +35,7 @@ from agrilog.datasets.dataset import DATASET_MANIFEST, SAMPLE_FILES
 from agrilog.errors import ConfigError, EmptyResultError, OutputExistsError, TrainingError
 from agrilog.labels.zones import ANOMALOUS, NORMAL
 from agrilog.manifest import manifest_header, sha256_of, write_manifest
+from agrilog.model.centre import initial_centre
 from agrilog.model.data import (
     TrainingData,
     batch_tensor,
@@ -138,43 +139,6 @@ def _device(name: str) -> torch.device:
     if name == "auto":
         return torch.device("cuda" if torch.cuda.is_available() else "cpu")
     return torch.device(name)
-
-
-def _batchnorms(net: torch.nn.Module) -> list[torch.nn.BatchNorm2d]:
-    return [m for m in net.modules() if isinstance(m, torch.nn.BatchNorm2d)]
-
-
-def initial_centre(
-    net: BackgroundNet, images: Images, batch_size: int, eps: float, device: torch.device
-) -> torch.Tensor:
-    """c: the mean eval-mode feature after BatchNorm has seen the training data (module doc).
-
-    Two streamed passes; the features (128 floats a sample) are kept for the mean.
-    """
-    norms = _batchnorms(net)
-    for bn in norms:
-        bn.reset_running_stats()
-        bn.momentum = None  # cumulative average over the whole pass
-    net.train()
-    with torch.no_grad():
-        for batch in images.batches(batch_size):
-            if len(batch) > 1:
-                net(batch_tensor(batch, device))
-    for bn in norms:
-        bn.momentum = 0.1
-    net.eval()
-    with torch.no_grad():
-        features = torch.cat([net(batch_tensor(b, device)) for b in images.batches(batch_size)])
-    if float(features.std(dim=0).max()) < 1e-7:
-        raise TrainingError(
-            "the untrained network maps every training image to the same features: "
-            "are the training images all equal (check the dataset's Hough images)?"
-        )
-    centre = features.mean(dim=0)
-    small = centre.abs() < eps
-    centre[small & (centre >= 0)] = eps
-    centre[small & (centre < 0)] = -eps
-    return centre
 
 
 def _val_auc(scores: np.ndarray, anomalous: np.ndarray) -> float | None:
