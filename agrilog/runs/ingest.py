@@ -3,21 +3,20 @@
 One streaming pass over the logs in log-time order. Fixes, headings, the in-row flag and
 /tf_static accumulate as they come; each cloud waits in a short queue until the fixes and
 headings that bracket its stamp have arrived, then is placed on the pose track, decoded, cropped
-and written. Memory stays bounded by that queue, whatever the length of the run. Every cloud of
-the log ends up as one row of `frames.parquet`, kept or dropped with its reason.
+and written (the aligner, `agrilog.runs.align`). Memory stays bounded by that queue, whatever the
+length of the run. Every cloud of the log ends up as one row of `frames.parquet`, kept or dropped
+with its reason.
 """
 
 from __future__ import annotations
 
-import bisect
 import logging
-from collections import Counter, deque
-from collections.abc import Callable, Sequence
+from collections import Counter
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any, Literal
 
-import numpy as np
 import pandas as pd
 
 from agrilog.errors import (
@@ -28,39 +27,24 @@ from agrilog.errors import (
     TopicNotFoundError,
 )
 from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
-from agrilog.geo.projection import Projection
-from agrilog.logs.pointcloud import cloud_points
-from agrilog.logs.sources import SALVAGED_NO_CLOUD, LogSet, open_logs
+from agrilog.logs.sources import SALVAGED_NO_CLOUD, open_logs
 from agrilog.logs.timespan import check_one_recording
-from agrilog.logs.topics import TopicSelection, require_topics, select_topics
+from agrilog.logs.topics import require_topics, select_topics
 from agrilog.manifest import (
     atomic_output_dir,
     manifest_header,
     sha256_in_background,
     write_manifest,
 )
+from agrilog.runs.align import ProgressFn, StreamAligner
 from agrilog.runs.poses import (
-    REASON_EMPTY_ROI,
-    REASON_NO_POSE,
     REASON_UNDECODABLE,
     REASONS,
-    FixRow,
-    FixTrack,
-    PoseConfig,
-    PoseTrack,
-    check_stamps,
-    first_projection,
-    fix_row,
     why_no_fix,
-    yaw_of_quaternion,
 )
-from agrilog.runs.roi import roi_points
-from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST, CloudWriter
-from agrilog.runs.transforms import RigidTransform, TransformTree
+from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST
 
 log = logging.getLogger(__name__)
-ProgressFn = Callable[[int, int], None]
-BATCH = 32
 
 
 @dataclass(frozen=True)
@@ -115,384 +99,6 @@ class IngestResult:
         return self.manifest["counts"]
 
 
-def _stamp(msg: Any) -> int:
-    st = msg.header.stamp
-    return int(st.sec) * 1_000_000_000 + int(st.nanosec)
-
-
-def _mounts(
-    tree: TransformTree, config: IngestConfig, cloud_frame: str, fix_frame: str, warnings: list[str]
-) -> tuple[RigidTransform, str, np.ndarray, str]:
-    """LiDAR mount (base <- cloud frame) and antenna lever arm, from options or /tf_static."""
-    if config.lidar_mount is not None:
-        x, y, z, yaw = config.lidar_mount
-        lidar, lidar_src = RigidTransform.from_xyz_yaw((x, y, z), np.radians(yaw)), "options"
-    elif (found := tree.lookup(config.base_frame, cloud_frame)) is not None:
-        lidar, lidar_src = found, "tf_static"
-    else:
-        lidar, lidar_src = RigidTransform.identity(), "assumed"
-        warnings.append(
-            f"no transform {config.base_frame} <- {cloud_frame!r}: the LiDAR is assumed at base_link, "
-            "axes aligned (give --lidar-mount)"
-        )
-    if config.antenna_lever is not None:
-        antenna, antenna_src = np.asarray(config.antenna_lever, float), "options"
-    elif (found := tree.lookup(config.base_frame, fix_frame)) is not None:
-        antenna, antenna_src = found.translation, "tf_static"
-    else:
-        antenna, antenna_src = np.zeros(3), "assumed"
-        warnings.append(
-            f"no transform {config.base_frame} <- {fix_frame!r}: the GNSS antenna is assumed at base_link "
-            "(give --antenna-lever)"
-        )
-    return lidar, lidar_src, antenna, antenna_src
-
-
-class _FlagLookup:
-    """The in-row flag nearest in time to a stamp (flags have no header: log time)."""
-
-    def __init__(self, max_gap_ns: float) -> None:
-        self.t: list[int] = []
-        self.v: list[bool] = []
-        self.max_gap = max_gap_ns
-
-    def add(self, log_time_ns: int, value: bool) -> None:
-        self.t.append(log_time_ns)
-        self.v.append(value)
-
-    def at(self, stamps: np.ndarray) -> pd.array:
-        out = pd.array([pd.NA] * stamps.size, dtype="boolean")
-        if not self.t:
-            return out
-        t, v = np.asarray(self.t, np.int64), np.asarray(self.v, bool)
-        order = np.argsort(t, kind="stable")
-        t, v = t[order], v[order]
-        hi = np.clip(np.searchsorted(t, stamps), 0, t.size - 1)
-        lo = np.clip(hi - 1, 0, t.size - 1)
-        pick = np.where(np.abs(stamps - t[lo]) <= np.abs(t[hi] - stamps), lo, hi)
-        close = np.abs(t[pick] - stamps) <= self.max_gap
-        out[close] = v[pick][close]
-        return out
-
-
-@dataclass
-class _Pending:
-    """A cloud waiting for the poses around its stamp."""
-
-    stamp: int
-    log_time: int
-    source: str
-    msg: Any  # None when the message does not deserialize
-
-
-def _crop(points: np.ndarray, mount: RigidTransform, config: IngestConfig) -> np.ndarray:
-    """Rotate into base_link axes (origin kept at the sensor) and keep the region of interest."""
-    return roi_points(points, mount.rotation, config.roi_range_m, config.roi_z_m)
-
-
-class _Ingestor:
-    """The state of one streaming pass: pose streams so far, the cloud queue, the output."""
-
-    def __init__(
-        self,
-        logs: LogSet,
-        selection: TopicSelection,
-        config: IngestConfig,
-        staging: Path,
-        progress: ProgressFn | None,
-    ) -> None:
-        self.logs, self.selection, self.config = logs, selection, config
-        self.progress = progress
-        self.total = logs.topics()[selection.cloud.topic].count
-        self.gap_ns = int(config.max_pose_gap_s * 1e9)
-        # A cloud is placed once fixes and headings reach this far past its stamp.
-        self.wait_ns = self.gap_ns + (int(0.5e9) if self._heading_from_track else 0)
-        self.fixes: list[FixRow] = []
-        self.fix_t: list[int] = []
-        self.headings: list[tuple[int, float]] = []
-        self.heading_t: list[int] = []
-        self.flags = _FlagLookup(2 * self.gap_ns)
-        self.tree = TransformTree()
-        self.tf_seen = selection.tf.topic is None
-        self.projection: Projection | None = None
-        self.reference_lonlat = (0.0, 0.0)
-        self.pose_config = PoseConfig(
-            config.max_pose_gap_s, config.min_fix_status, config.max_fix_sigma_m
-        )
-        self.fix_frame = ""
-        self.mount: RigidTransform | None = None
-        self.antenna = np.zeros(3)
-        self.mount_info: dict[str, Any] = {
-            "lidar": {**RigidTransform.identity().as_dict(), "source": "assumed"},
-            "antenna": {"translation": [0.0, 0.0, 0.0], "source": "assumed"},
-        }
-        self.cloud_frame = ""
-        self.warnings: list[str] = []
-        self.queue: deque[_Pending] = deque()
-        self.rows: list[dict[str, Any]] = []
-        self.writer = CloudWriter(staging / CLOUDS_FILE)
-        self.first_log_time: int | None = None
-        self.last_cloud_stamp: int | None = None
-        self.last_fix_stamp: int | None = None
-        self.first_decode_error = ""
-        self.heading_source = "track" if self._heading_from_track else "topic"
-        self.headings_refused = 0
-
-    @property
-    def _heading_from_track(self) -> bool:
-        return self.config.heading_from_track or self.selection.heading.topic is None
-
-    def _time(self, msg: Any, log_time: int) -> int:
-        return _stamp(msg) if self.config.time_source == "header" else log_time
-
-    def run(self) -> None:
-        """Read every message of the selected topics and place every cloud."""
-        sel = self.selection
-        heading_topic = None if self._heading_from_track else sel.heading.topic
-        for raw in self.logs.prefetched(sel.topics()):
-            if self.first_log_time is None:
-                self.first_log_time = raw.log_time_ns
-            try:
-                msg = self.logs.deserialize(raw)
-            except MessageDecodeError:
-                msg = None
-            if raw.topic == sel.cloud.topic:
-                self._queue_cloud(raw, msg)
-            elif msg is None:
-                continue  # a garbled message on a small stream is skipped, not fatal
-            elif raw.topic == sel.fix.topic:
-                self._add_fix(self._time(msg, raw.log_time_ns), msg)
-            elif raw.topic == heading_topic:
-                q = msg.orientation if hasattr(msg, "orientation") else msg.quaternion
-                yaw = yaw_of_quaternion(q.x, q.y, q.z, q.w)
-                self._add_heading(self._time(msg, raw.log_time_ns), yaw)
-            elif raw.topic == sel.flag.topic:
-                self.flags.add(raw.log_time_ns, bool(msg.data))
-            elif raw.topic == sel.tf.topic:
-                self.tree.add_message(msg)
-                self.tf_seen = True
-            self._place_ready(raw.log_time_ns)
-        self._place(len(self.queue))
-        self.writer.close()
-
-    def _add_heading(self, stamp: int, yaw: float) -> None:
-        if np.isnan(yaw):  # a quaternion that is no orientation: not a heading
-            self.headings_refused += 1
-            return
-        if self.heading_t and stamp < self.heading_t[-1]:  # rare: keep the lists sorted
-            at = bisect.bisect_right(self.heading_t, stamp)
-            self.heading_t.insert(at, stamp)
-            self.headings.insert(at, (stamp, yaw))
-        else:
-            self.heading_t.append(stamp)
-            self.headings.append((stamp, yaw))
-
-    def _add_fix(self, stamp: int, msg: Any) -> None:
-        if self.config.time_source == "header":
-            last = self.last_fix_stamp
-            check_stamps(
-                np.array([stamp] if last is None else [last, stamp], np.int64),
-                self.selection.fix.topic,
-                first_number=max(len(self.fixes), 1),
-            )
-        self.last_fix_stamp = stamp
-        if not self.fix_frame:
-            self.fix_frame = msg.header.frame_id
-        row = fix_row(stamp, msg)
-        self.fixes.append(row)
-        self.fix_t.append(stamp)
-        if self.projection is None:
-            self.projection = first_projection(row)
-            self.reference_lonlat = (row[2], row[1])
-
-    def _queue_cloud(self, raw: Any, msg: Any) -> None:
-        stamp = raw.log_time_ns
-        if msg is not None:
-            stamp = self._time(msg, raw.log_time_ns)
-            if self.config.time_source == "header":
-                last = self.last_cloud_stamp
-                check_stamps(
-                    np.array([stamp] if last is None else [last, stamp], np.int64),
-                    self.selection.cloud.topic,
-                    first_number=max(len(self.rows) + len(self.queue), 1),
-                )
-            self.last_cloud_stamp = stamp
-        source = self.logs.sources[raw.source].path.name
-        self.queue.append(_Pending(stamp, raw.log_time_ns, source, msg))
-
-    def _place_ready(self, now_log_time: int) -> None:
-        """Place the queued clouds whose surrounding poses have all arrived."""
-        if not self.queue:
-            return
-        # A stream that stops must not hold clouds forever: 2 s of log time is the longest wait.
-        stale = now_log_time - 2_000_000_000
-        if (
-            not self.tf_seen
-            and now_log_time - (self.first_log_time or now_log_time) < 1_000_000_000
-        ):
-            return
-        horizon = self.last_fix_stamp if self.last_fix_stamp is not None else -1
-        if not self._heading_from_track:
-            horizon = min(horizon, self.headings[-1][0] if self.headings else -1)
-        ready = 0
-        for pending in self.queue:
-            if pending.stamp + self.wait_ns <= horizon or pending.log_time <= stale:
-                ready += 1
-            else:
-                break
-        if ready >= BATCH:
-            self._place(ready)
-
-    def _track(self, lo: int, hi: int) -> PoseTrack | None:
-        """The pose track over the fixes and headings near [lo, hi] (ns)."""
-        if self.projection is None:
-            return None
-        margin = self.wait_ns + 1_000_000_000
-        a = bisect.bisect_left(self.fix_t, lo - margin)
-        b = bisect.bisect_right(self.fix_t, hi + margin)
-        window = self.fixes[a:b]
-        if not window:
-            return None
-        heading = None
-        if not self._heading_from_track and self.headings:
-            c = bisect.bisect_left(self.heading_t, lo - margin)
-            d = bisect.bisect_right(self.heading_t, hi + margin)
-            heading = self.headings[c:d]
-        return PoseTrack(
-            FixTrack.from_rows(window),
-            self.projection,
-            heading_ns=np.array([t for t, _ in heading], np.int64) if heading else None,
-            heading_enu_yaw=np.array([y for _, y in heading]) if heading else None,
-            config=self.pose_config,
-            reference_lonlat=self.reference_lonlat,
-        )
-
-    def _set_mount(self, msg: Any) -> None:
-        self.cloud_frame = msg.header.frame_id
-        mount, lidar_src, antenna, antenna_src = _mounts(
-            self.tree, self.config, msg.header.frame_id, self.fix_frame, self.warnings
-        )
-        self.mount, self.antenna = mount, antenna
-        self.mount_info = {
-            "lidar": {**mount.as_dict(), "source": lidar_src},
-            "antenna": {
-                "translation": [round(float(v), 6) for v in antenna],
-                "source": antenna_src,
-            },
-        }
-
-    def _place(self, count: int) -> None:
-        """Place, decode, crop and write the first `count` queued clouds."""
-        while count > 0:
-            batch = [self.queue.popleft() for _ in range(min(count, 4 * BATCH))]
-            count -= len(batch)
-            if self.mount is None:
-                first = next((p.msg for p in batch if p.msg is not None), None)
-                if first is not None:
-                    self._set_mount(first)
-            self._place_batch(batch)
-
-    def _place_batch(self, batch: list[_Pending]) -> None:
-        stamps = np.array([p.stamp for p in batch], np.int64)
-        mount = self.mount or RigidTransform.identity()
-        track = self._track(int(stamps.min()), int(stamps.max()))
-        if track is None:
-            poses = None
-        else:
-            poses = track.sample(stamps, self.antenna)
-            self.heading_source = track.heading_source
-        in_row = self.flags.at(stamps)
-        t = mount.translation
-        for i, pending in enumerate(batch):
-            reason = str(poses.reason[i]) if poses is not None else REASON_NO_POSE
-            n_total = n_valid = n_roi = 0
-            if pending.msg is None:
-                reason = REASON_UNDECODABLE
-            elif not reason:
-                try:
-                    points, n_total = cloud_points(pending.msg)
-                except MessageDecodeError as err:
-                    reason = REASON_UNDECODABLE
-                    self.first_decode_error = self.first_decode_error or str(err)
-                    if len(self.warnings) < 20:
-                        self.warnings.append(
-                            f"{self.selection.cloud.topic} at {pending.stamp / 1e9:.3f} s: {err}"
-                        )
-                else:
-                    n_valid = len(points)
-                    roi = _crop(points, mount, self.config)
-                    n_roi = len(roi)
-                    if n_roi < self.config.min_roi_points:
-                        reason = REASON_EMPTY_ROI
-                    else:
-                        self.writer.add(len(self.rows), roi)
-            row = {
-                "frame": len(self.rows),
-                "source": pending.source,
-                "stamp_ns": pending.stamp,
-                "log_time_ns": pending.log_time,
-                "status": "dropped" if reason else "kept",
-                "reason": reason,
-                "points_total": n_total,
-                "points_valid": n_valid,
-                "points_roi": n_roi,
-                "in_row_flag": in_row[i],
-            }
-            if poses is not None:
-                c, s = np.cos(poses.yaw[i]), np.sin(poses.yaw[i])
-                row.update(
-                    x=poses.x[i],
-                    y=poses.y[i],
-                    z=poses.z[i],
-                    yaw=poses.yaw[i],
-                    sensor_x=poses.x[i] + c * t[0] - s * t[1],
-                    sensor_y=poses.y[i] + s * t[0] + c * t[1],
-                    sensor_z=poses.z[i] + t[2],
-                    fix_status=int(poses.fix_status[i]),
-                    fix_sigma_m=poses.fix_sigma_m[i],
-                    dt_fix_s=poses.dt_fix_s[i],
-                )
-            self.rows.append(row)
-        if self.progress is not None:
-            self.progress(len(self.rows), self.total)
-
-    def frames(self) -> pd.DataFrame:
-        """frames.parquet's table, with every column even where no pose was ever found."""
-        frames = pd.DataFrame(self.rows)
-        for column in FRAME_POSE_COLUMNS:
-            if column not in frames:
-                frames[column] = np.nan
-        frames["fix_status"] = frames["fix_status"].fillna(-2).astype(np.int8)
-        return frames[FRAME_COLUMNS]
-
-
-FRAME_POSE_COLUMNS = (
-    "x",
-    "y",
-    "z",
-    "yaw",
-    "sensor_x",
-    "sensor_y",
-    "sensor_z",
-    "fix_status",
-    "fix_sigma_m",
-    "dt_fix_s",
-)
-FRAME_COLUMNS = [
-    "frame",
-    "source",
-    "stamp_ns",
-    "log_time_ns",
-    "status",
-    "reason",
-    "points_total",
-    "points_valid",
-    "points_roi",
-    *FRAME_POSE_COLUMNS,
-    "in_row_flag",
-]
-
-
 def ingest(
     paths: Sequence[Path],
     out_dir: Path,
@@ -528,7 +134,7 @@ def ingest(
         require_topics(selection, ", ".join(str(p) for p in paths))
         for choice in selection.choices():
             log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
-        work = _Ingestor(logs, selection, config, staging, progress)
+        work = StreamAligner(logs, selection, config, staging, progress)
         work.warnings.extend(f"{s.path}: {s.salvaged}" for s in logs.sources if s.salvaged)
         work.run()
         if not work.fixes:
