@@ -11,7 +11,7 @@ from collections.abc import Sequence
 from datetime import datetime, timezone
 
 from agrilog.errors import ConfigError
-from agrilog.logs.sources import LogSource
+from agrilog.logs.backend import LogSource
 
 
 def _iso(ns: int) -> str:

@@ -12,7 +12,7 @@ from dataclasses import dataclass, field
 from typing import Literal
 
 from agrilog.errors import TopicNotFoundError
-from agrilog.logs.sources import TopicInfo
+from agrilog.logs.backend import TopicInfo
 
 Role = Literal["cloud", "fix", "heading", "flag", "tf"]
 ROLE_TYPES: dict[str, tuple[str, ...]] = {

@@ -27,7 +27,8 @@ from agrilog.errors import (
     TopicNotFoundError,
 )
 from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
-from agrilog.logs.sources import SALVAGED_NO_CLOUD, open_logs
+from agrilog.logs.backend import SALVAGED_NO_CLOUD
+from agrilog.logs.sources import open_logs
 from agrilog.logs.timespan import check_one_recording
 from agrilog.logs.topics import require_topics, select_topics
 from agrilog.manifest import (
