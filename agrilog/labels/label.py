@@ -2,28 +2,19 @@
 
 from __future__ import annotations
 
-import shutil
 from collections.abc import Callable, Sequence
 from dataclasses import asdict, dataclass, replace
 from dataclasses import field as dataclass_field
-from functools import partial
 from pathlib import Path
 from typing import Any, Literal
 
 import numpy as np
 import pandas as pd
-import pyarrow.parquet as pq
 
-from agrilog.datasets.dataset import (
-    DATASET_MANIFEST,
-    FORMATS,
-    RUN_PARTITIONING,
-    SAMPLE_FILES,
-    SampleWriter,
-    partition_file,
-)
+from agrilog.datasets.dataset import DATASET_MANIFEST, FORMATS, SAMPLE_FILES
+from agrilog.datasets.writers import parquet_to_npz, write_partitions
 from agrilog.errors import AgrilogError, ConfigError, EmptyResultError
-from agrilog.fleet import Outcome, failures_line, run_tasks
+from agrilog.fleet import Outcome, failures_line
 from agrilog.geo.field import Field, Row, check_near, load_field
 from agrilog.hough.transform import HoughParams, hough_image, hough_votes, region_points
 from agrilog.labels.splits import Balance, assign_splits, default_roles
@@ -34,7 +25,6 @@ from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 ProgressFn = Callable[[int, int], None]
 SCALE_SAMPLE = 300  # training clouds used to derive the normalisation constant
 SCALE_PERCENTILE = 99.9
-WRITE_BATCH = 256
 
 
 @dataclass(frozen=True)
@@ -267,7 +257,7 @@ def label_runs(
     samples.insert(0, "sample", np.arange(len(samples), dtype=np.int64))
     with atomic_output_dir(out_dir, force=force) as staging:
         skip = {o.name for o in unreadable}
-        outcomes = unreadable + _write_partitions(
+        outcomes = unreadable + write_partitions(
             [r for r in runs if str(r.path) not in skip],
             samples,
             hough,
@@ -286,7 +276,7 @@ def label_runs(
             runs = [r for r in runs if r.path.name not in lost]
             samples = samples[~samples["run"].isin(lost)].reset_index(drop=True)
         if fmt == "npz":
-            _parquet_to_npz(staging, hough)
+            parquet_to_npz(staging, hough)
         manifest = _manifest(
             runs,
             distinct,
@@ -317,102 +307,6 @@ def label_runs(
             ]
         write_manifest(staging / DATASET_MANIFEST, manifest, "dataset")
     return LabelResult(out_dir=out_dir, manifest=manifest, samples=samples, failures=failures)
-
-
-@dataclass(frozen=True)
-class PartitionJob:
-    """One run's samples, to be imaged and written as its dataset partition (picklable)."""
-
-    run_path: Path
-    samples: pd.DataFrame
-    hough: HoughParams
-    out_file: Path
-
-
-def _write_partition(job: PartitionJob, progress: Callable[[int], None] | None = None) -> int:
-    """Hough image of every sample of one run, streamed into its parquet part."""
-    run = load_run(job.run_path)
-    position = {int(f): i for i, f in enumerate(job.samples["frame"])}
-    writer = SampleWriter(job.out_file, "parquet", (job.hough.n_rho, job.hough.n_theta))
-    rows: list[int] = []
-    images: list[np.ndarray] = []
-
-    def flush() -> None:
-        if rows:
-            writer.add(job.samples.iloc[rows].reset_index(drop=True), np.stack(images))
-            if progress is not None:
-                progress(len(rows))
-            rows.clear()
-            images.clear()
-
-    for frame, points in run.iter_clouds():
-        row = position.get(frame)
-        if row is None:
-            continue
-        rows.append(row)
-        images.append(hough_image(points, job.hough))
-        if len(rows) >= WRITE_BATCH:
-            flush()
-    flush()
-    writer.close()
-    if writer.count != len(job.samples):
-        raise EmptyResultError(
-            f"{run.path}: {len(job.samples) - writer.count} labelled frames have no cloud"
-        )
-    return writer.count
-
-
-def _write_partitions(
-    runs: list[Run],
-    samples: pd.DataFrame,
-    hough: HoughParams,
-    samples_dir: Path,
-    *,
-    workers: int,
-    scheduler: str | None,
-    progress: ProgressFn | None,
-) -> list[Outcome]:
-    jobs = [
-        PartitionJob(
-            run.path.resolve(),
-            samples[samples["run"] == run.path.name].reset_index(drop=True),
-            hough,
-            partition_file(samples_dir.resolve(), run.path.name),
-        )
-        for run in runs
-    ]
-    names = [str(run.path) for run in runs]
-    if workers > 1 or scheduler is not None:
-        return run_tasks(
-            _write_partition,
-            jobs,
-            names,
-            workers=workers,
-            scheduler=scheduler,
-            progress=progress,
-        )
-    done = 0
-
-    def frames_done(count: int) -> None:
-        nonlocal done
-        done += count
-        if progress is not None:
-            progress(done, len(samples))
-
-    return run_tasks(partial(_write_partition, progress=frames_done), jobs, names)
-
-
-def _parquet_to_npz(staging: Path, hough: HoughParams) -> None:
-    """The npz layout: the parquet partitions gathered into one file."""
-    parts = staging / SAMPLE_FILES["parquet"]
-    table = pq.read_table(parts, partitioning=RUN_PARTITIONING).sort_by("sample")
-    meta = table.drop(["image"]).to_pandas()
-    meta["run"] = meta["run"].astype(str)
-    images = table.column("image").combine_chunks().flatten().to_numpy(zero_copy_only=False)
-    writer = SampleWriter(staging / SAMPLE_FILES["npz"], "npz", (hough.n_rho, hough.n_theta))
-    writer.add(meta, images.astype(np.float32).reshape(-1, hough.n_rho, hough.n_theta))
-    writer.close()
-    shutil.rmtree(parts)
 
 
 def _preview_images(
