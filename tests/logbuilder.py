@@ -6,8 +6,8 @@ from pathlib import Path
 
 import numpy as np
 
-from agrilog.simulation.logwriter import open_log_writer, ros_version_of
-from agrilog.simulation.messages import CLOUD_TYPE, FIX_TYPE, MessageFactory, point_dtype
+from agrilog.logs.messages import CLOUD_TYPE, FIX_TYPE, MessageFactory, point_dtype
+from agrilog.logs.writer import open_log_writer, ros_version_of
 
 T0 = 1_781_510_400 * 10**9
 

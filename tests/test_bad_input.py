@@ -7,7 +7,7 @@ import pytest
 from typer.testing import CliRunner
 
 from agrilog.cli.main import app
-from agrilog.simulation.messages import CLOUD_TYPE
+from agrilog.logs.messages import CLOUD_TYPE
 
 from .logbuilder import T0, factory, simple_run, write_log
 

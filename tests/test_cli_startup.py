@@ -64,11 +64,11 @@ def test_cheap_copies_equal_the_library():
     """The CLI spells choices and defaults out to stay cheap; they must equal the library's."""
     from agrilog.datasets.dataset import FORMATS
     from agrilog.hough.transform import SCALINGS
+    from agrilog.logs.writer import LOG_FORMATS
     from agrilog.model.export import EXPORT_FORMATS
     from agrilog.model.network import HEADS
     from agrilog.model.store import METHODS
     from agrilog.model.train import QUICK, TrainConfig
-    from agrilog.simulation.logwriter import LOG_FORMATS
     from agrilog.simulation.simulate import CHAMPAGNE
 
     assert asdict(TrainConfig()) == choices.TRAIN_DEFAULTS

@@ -19,8 +19,8 @@ from hypothesis import strategies as st
 from typer.testing import CliRunner
 
 from agrilog.cli.main import app
+from agrilog.logs.messages import CLOUD_TYPE
 from agrilog.runs.run import load_run
-from agrilog.simulation.messages import CLOUD_TYPE
 from tests.logbuilder import factory, simple_run, write_log
 
 MEMORY_BOUND = 512 * 2**20

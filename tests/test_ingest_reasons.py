@@ -13,8 +13,8 @@ import pandas as pd
 from typer.testing import CliRunner
 
 from agrilog.cli.main import app
+from agrilog.logs.messages import CLOUD_TYPE, FIX_TYPE, IMU_TYPE
 from agrilog.runs.ingest import IngestConfig, ingest
-from agrilog.simulation.messages import CLOUD_TYPE, FIX_TYPE, IMU_TYPE
 
 from .logbuilder import T0, cloud, factory, fix, simple_run, write_log
 

@@ -9,8 +9,8 @@ from mcap.reader import SeekingReader
 from typer.testing import CliRunner
 
 from agrilog.cli.main import app
+from agrilog.logs.messages import CLOUD_TYPE
 from agrilog.logs.sources import open_source
-from agrilog.simulation.messages import CLOUD_TYPE
 
 from .logbuilder import factory, simple_run, write_mcap
 

@@ -37,12 +37,7 @@ from agrilog.errors import OutputExistsError
 from agrilog.geo.field import load_field
 from agrilog.labels.label import LabelConfig, label_frames
 from agrilog.labels.zones import ANOMALOUS, NORMAL, TRANSITION
-from agrilog.manifest import atomic_output_file
-from agrilog.model.score import score_run
-from agrilog.model.store import load_model
-from agrilog.runs.run import load_run
-from agrilog.simulation.logwriter import open_log_writer
-from agrilog.simulation.messages import (
+from agrilog.logs.messages import (
     BOOL_TYPE,
     CLOUD_TYPE,
     FIX_TYPE,
@@ -50,6 +45,11 @@ from agrilog.simulation.messages import (
     MessageFactory,
     point_dtype,
 )
+from agrilog.logs.writer import open_log_writer
+from agrilog.manifest import atomic_output_file
+from agrilog.model.score import score_run
+from agrilog.model.store import load_model
+from agrilog.runs.run import load_run
 
 ProgressFn = Callable[[int, int], None]
 FLOAT_TYPE, STRING_TYPE, POSE_TYPE, MARKERS_TYPE = (

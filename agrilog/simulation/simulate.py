@@ -20,16 +20,7 @@ import pandas as pd
 from agrilog import __version__
 from agrilog.errors import ConfigError
 from agrilog.geo.projection import Projection, utm_projection
-from agrilog.manifest import atomic_output_dir
-from agrilog.simulation.lidar import LidarModel, cast
-from agrilog.simulation.logwriter import (
-    LOG_FORMATS,
-    LogFormat,
-    log_path,
-    open_log_writer,
-    ros_version_of,
-)
-from agrilog.simulation.messages import (
+from agrilog.logs.messages import (
     BOOL_TYPE,
     CLOUD_TYPE,
     FIX_TYPE,
@@ -38,6 +29,15 @@ from agrilog.simulation.messages import (
     MessageFactory,
     point_dtype,
 )
+from agrilog.logs.writer import (
+    LOG_FORMATS,
+    LogFormat,
+    log_path,
+    open_log_writer,
+    ros_version_of,
+)
+from agrilog.manifest import atomic_output_dir
+from agrilog.simulation.lidar import LidarModel, cast
 from agrilog.simulation.scene import Vineyard, VineyardKind, make_vineyard
 from agrilog.simulation.trajectory import (
     SEG_APPROACH,

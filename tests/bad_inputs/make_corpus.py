@@ -18,7 +18,7 @@ from mcap.reader import SeekingReader
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parents[1]))
 
-from agrilog.simulation.messages import CLOUD_TYPE, FIX_TYPE, IMU_TYPE  # noqa: E402
+from agrilog.logs.messages import CLOUD_TYPE, FIX_TYPE, IMU_TYPE  # noqa: E402
 from tests.logbuilder import T0, factory, simple_run, write_log, write_mcap  # noqa: E402
 
 

@@ -1,7 +1,7 @@
 """Build real ROS messages (rosbags typestore classes) for ROS 1 and ROS 2 alike.
 
 The two typestores differ in small ways (ROS 1 headers carry `seq`); `MessageFactory` hides that
-so the simulator writes the same content whatever the log format.
+so the simulator and the export write the same content whatever the log format.
 """
 
 from __future__ import annotations

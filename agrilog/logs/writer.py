@@ -1,4 +1,6 @@
-"""Write simulated messages with the official writers: mcap for MCAP, rosbags for bags.
+"""Write ROS messages with the official writers: mcap for MCAP, rosbags for bags.
+
+The simulator and `agrilog export` both write their logs through here.
 
 Formats: `mcap` (ROS 2 CDR in a zstd-chunked MCAP file), `mcap-ros1` (the ROS 1 profile of MCAP),
 `ros1` (a .bag) and `rosbag2` (a directory with sqlite3 or mcap storage).
@@ -16,7 +18,7 @@ from rosbags.rosbag2 import StoragePlugin
 from rosbags.rosbag2 import Writer as Bag2Writer
 
 from agrilog import __version__
-from agrilog.simulation.messages import MessageFactory
+from agrilog.logs.messages import MessageFactory
 
 LogFormat = Literal["mcap", "mcap-ros1", "ros1", "rosbag2"]
 LOG_FORMATS: tuple[str, ...] = ("mcap", "mcap-ros1", "ros1", "rosbag2")
