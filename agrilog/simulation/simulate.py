@@ -39,6 +39,7 @@ from agrilog.logs.writer import (
 from agrilog.manifest import atomic_output_dir
 from agrilog.simulation.lidar import LidarModel, cast
 from agrilog.simulation.scene import Vineyard, VineyardKind, make_vineyard
+from agrilog.simulation.sensors import Clock, event_order, gnss_reading, outage_episodes
 from agrilog.simulation.trajectory import (
     SEG_APPROACH,
     SEG_EXIT,
@@ -50,7 +51,7 @@ from agrilog.simulation.trajectory import (
 
 CHAMPAGNE = (49.0608, 3.9408)  # a vineyard slope above Hautvillers, Marne
 OS_LIDAR_Z = 0.03618  # os_sensor -> os_lidar offset of an OS1 (ouster-sdk metadata)
-RTK_SIGMA_H, RTK_SIGMA_V = 0.01, 0.02  # RTK fixed: about 1 cm (u-blox F9P class)
+BASE_ALT_M = 160.0  # ellipsoidal height of the field's ground datum
 HEADING_SIGMA = np.radians(0.1)  # dual-antenna heading on a 1 m baseline
 SEGMENT_NAMES = {SEG_APPROACH: "approach", SEG_ROW: "row", SEG_TURN: "uturn", SEG_EXIT: "exit"}
 ProgressFn = Callable[[int, int], None]
@@ -140,19 +141,6 @@ def _rotate(yaw: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray
     return np.cos(yaw) * x - np.sin(yaw) * y, np.sin(yaw) * x + np.cos(yaw) * y
 
 
-def _outages(
-    rng: np.random.Generator, count: int, duration: float
-) -> list[tuple[float, float, int]]:
-    """(start, end, status) episodes: RTK float (status 0) or no fix (status -1)."""
-    if count == 0:
-        return []
-    starts = np.sort(rng.uniform(10.0, max(duration - 15.0, 11.0), count))
-    return [
-        (float(s), float(s + rng.uniform(4.0, 8.0)), 0 if k % 2 == 0 else -1)
-        for k, s in enumerate(starts)
-    ]
-
-
 def _survey_errors(rng: np.random.Generator, vineyard: Vineyard, error_m: float) -> np.ndarray:
     """(rows, 2 ends, 2) field-frame displacements of the surveyed end points, each error_m long."""
     angle = rng.uniform(-np.pi, np.pi, (len(vineyard.worked_rows), 2))
@@ -187,17 +175,6 @@ def _field_geojson(vineyard: Vineyard, projection: Projection, survey: np.ndarra
         "name": f"simulated {vineyard.kind} vineyard",
         "features": features,
     }
-
-
-class _Clock:
-    """Sensor stamps in ns: a rate, a phase, a little jitter, and a delivery latency."""
-
-    def __init__(
-        self, rng: np.random.Generator, rate: float, phase: float, duration: float, latency: float
-    ) -> None:
-        n = int((duration - phase) * rate)
-        self.t = phase + np.arange(max(n, 0)) / rate + rng.normal(0, 2e-4, max(n, 0))
-        self.latency = latency + np.abs(rng.normal(0, latency / 5, self.t.size))
 
 
 def simulate(
@@ -285,6 +262,42 @@ def simulate(
     )
 
 
+def _truth_row(
+    vineyard: Vineyard,
+    pose: dict[str, np.ndarray],
+    scan,
+    *,
+    index: int,
+    stamp_ns: int,
+    origin: np.ndarray,
+    lidar_lever: tuple[float, float, float],
+    rows_by_index: dict[int, str],
+) -> dict[str, object]:
+    """truth.parquet's line for one cloud: the true pose of base_link and of the sensor."""
+    field_yaw = float(pose["yaw"][0])
+    gx, gy = _rotate(pose["grid_yaw"], lidar_lever[0], lidar_lever[1])
+    segment = int(pose["segment"][0])
+    row_index = int(pose["row_index"][0])
+    return {
+        "cloud_index": index,
+        "stamp_ns": stamp_ns,
+        "x": float(pose["x"][0]),
+        "y": float(pose["y"][0]),
+        "z": BASE_ALT_M + float(pose["ground"][0]),
+        "yaw": float(pose["grid_yaw"][0]),
+        "sensor_x": float(pose["x"][0] + gx[0]),
+        "sensor_y": float(pose["y"][0] + gy[0]),
+        "sensor_z": BASE_ALT_M + float(origin[2]),
+        "in_row": bool(pose["in_row"][0]),
+        "segment": SEGMENT_NAMES[segment],
+        "row_id": rows_by_index.get(row_index, ""),
+        "u": float(pose["u"][0]),
+        "v": float(pose["v"][0]),
+        "returns": int(np.isfinite(scan.ranges).sum()),
+        **_row_deviation(vineyard, pose["u"][0], pose["v"][0], field_yaw),
+    }
+
+
 def _write_log(
     config: SimulationConfig,
     vineyard: Vineyard,
@@ -304,30 +317,11 @@ def _write_log(
     for topic, msgtype in TOPICS.values():
         writer.add_topic(topic, msgtype)
 
-    lidar = _Clock(rng, config.lidar_rate_hz, 0.05, duration - 0.2, latency=0.108)
-    gnss = _Clock(rng, config.gnss_rate_hz, 0.037, duration, latency=0.03)
-    heading = _Clock(rng, config.heading_rate_hz, 0.011, duration, latency=0.02)
-    outages = _outages(rng, config.gnss_outages, duration)
-    # Every message is written in log-time order, as a recorder would.
-    events = sorted(
-        [(0, "tf", 0)]
-        + [
-            (ns(t + lat), "cloud", i)
-            for i, (t, lat) in enumerate(zip(lidar.t, lidar.latency, strict=True))
-        ]
-        + [
-            (ns(t + lat), "fix", i)
-            for i, (t, lat) in enumerate(zip(gnss.t, gnss.latency, strict=True))
-        ]
-        + [
-            (ns(t + lat), "flag", i)
-            for i, (t, lat) in enumerate(zip(gnss.t, gnss.latency, strict=True))
-        ]
-        + [
-            (ns(t + lat), "heading", i)
-            for i, (t, lat) in enumerate(zip(heading.t, heading.latency, strict=True))
-        ]
-    )
+    lidar = Clock(rng, config.lidar_rate_hz, 0.05, duration - 0.2, latency=0.108)
+    gnss = Clock(rng, config.gnss_rate_hz, 0.037, duration, latency=0.03)
+    heading = Clock(rng, config.heading_rate_hz, 0.011, duration, latency=0.02)
+    outages = outage_episodes(rng, config.gnss_outages, duration)
+    events = event_order(ns, lidar, gnss, heading)
     model = LidarModel(columns=config.columns)
     directions = model.directions()
     dtype = point_dtype(config.layout)
@@ -349,7 +343,6 @@ def _write_log(
     gnss_pose = grid_pose(gnss.t)
     ax, ay = _rotate(gnss_pose["grid_yaw"], antenna_lever[0], antenna_lever[1])
     ant_x, ant_y = gnss_pose["x"] + ax, gnss_pose["y"] + ay
-    base_alt = 160.0
     heading_pose = grid_pose(heading.t)
     hx, hy = heading_pose["x"], heading_pose["y"]
     h_lon, h_lat = projection.to_lonlat(hx, hy)
@@ -368,22 +361,16 @@ def _write_log(
                 TOPICS["tf"][0], t0, factory.serialize(factory.tf_static(t0, links), TF_TYPE)
             )
         elif kind == "fix":
-            status, sigma_h, sigma_v = 2, RTK_SIGMA_H, RTK_SIGMA_V
-            east, north = ant_x[i] + rng.normal(0, sigma_h), ant_y[i] + rng.normal(0, sigma_h)
-            for start, end, episode in outages:
-                if start <= gnss.t[i] <= end:
-                    status = episode
-                    if episode == 0:
-                        sigma_h, sigma_v = 0.3, 0.6
-                        east, north = (
-                            east + 0.3 * float_walk[i, 0] / 0.1,
-                            north + 0.3 * float_walk[i, 1] / 0.1,
-                        )
-                    else:
-                        sigma_h, sigma_v = 5.0, 10.0
-                        east, north = east + rng.normal(0, 3.0), north + rng.normal(0, 3.0)
+            status, sigma_h, sigma_v, east, north = gnss_reading(
+                rng,
+                float(gnss.t[i]),
+                east=ant_x[i],
+                north=ant_y[i],
+                outages=outages,
+                float_walk=float_walk[i],
+            )
             lon, lat = projection.to_lonlat(np.array(east), np.array(north))
-            alt = base_alt + gnss_pose["ground"][i] + antenna_lever[2] + rng.normal(0, sigma_v)
+            alt = BASE_ALT_M + gnss_pose["ground"][i] + antenna_lever[2] + rng.normal(0, sigma_v)
             msg = factory.fix(
                 ns(gnss.t[i]),
                 "gnss_link",
@@ -421,28 +408,17 @@ def _write_log(
                 ns(lidar.t[i]), "os_lidar", points, model.beams, model.columns, seq=i
             )
             writer.write(TOPICS["cloud"][0], log_time, factory.serialize(msg, CLOUD_TYPE))
-            gx, gy = _rotate(pose["grid_yaw"], lidar_lever[0], lidar_lever[1])
-            segment = int(pose["segment"][0])
-            row_index = int(pose["row_index"][0])
             truth.append(
-                {
-                    "cloud_index": i,
-                    "stamp_ns": ns(lidar.t[i]),
-                    "x": float(pose["x"][0]),
-                    "y": float(pose["y"][0]),
-                    "z": base_alt + base_z,
-                    "yaw": float(pose["grid_yaw"][0]),
-                    "sensor_x": float(pose["x"][0] + gx[0]),
-                    "sensor_y": float(pose["y"][0] + gy[0]),
-                    "sensor_z": base_alt + float(origin[2]),
-                    "in_row": bool(pose["in_row"][0]),
-                    "segment": SEGMENT_NAMES[segment],
-                    "row_id": rows_by_index.get(row_index, ""),
-                    "u": float(pose["u"][0]),
-                    "v": float(pose["v"][0]),
-                    "returns": int(np.isfinite(scan.ranges).sum()),
-                    **_row_deviation(vineyard, pose["u"][0], pose["v"][0], field_yaw),
-                }
+                _truth_row(
+                    vineyard,
+                    pose,
+                    scan,
+                    index=i,
+                    stamp_ns=ns(lidar.t[i]),
+                    origin=origin,
+                    lidar_lever=lidar_lever,
+                    rows_by_index=rows_by_index,
+                )
             )
             if progress is not None:
                 progress(i + 1, cloud_total)
