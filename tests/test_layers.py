@@ -178,11 +178,6 @@ def test_every_subpackage_is_installed() -> None:
     assert on_disk - listed == set()
 
 
-# model.figures draws train.EpochStats (imported under TYPE_CHECKING) and train.py imports the
-# figures inside train_model: the type moves out of train.py with its split into smaller modules.
-MODULE_CYCLES_PENDING = [["agrilog.model.figures", "agrilog.model.train"]]
-
-
 def test_no_import_cycle_between_modules() -> None:
     modules = _modules()
     edges: dict[tuple[str, str], list[str]] = {}
@@ -190,5 +185,5 @@ def test_no_import_cycle_between_modules() -> None:
         for name, line in _imported(module, path):
             if name in modules and name != module:
                 edges.setdefault((module, name), []).append(f"{path.relative_to(ROOT)}:{line}")
-    cycles = [group for group in _cycles(edges) if group not in MODULE_CYCLES_PENDING]
+    cycles = _cycles(edges)
     assert not cycles, f"module import cycles: {cycles}"

@@ -15,7 +15,7 @@ from matplotlib.figure import Figure
 from agrilog.model.rule import DecisionRule
 
 if TYPE_CHECKING:
-    from agrilog.model.train import EpochStats
+    from agrilog.model.history import EpochStats
 
 NORMAL_COLOUR, ANOMALOUS_COLOUR = "#2c7bb6", "#d7191c"
 

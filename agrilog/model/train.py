@@ -17,7 +17,6 @@ training equals an uninterrupted one.
 
 from __future__ import annotations
 
-import csv
 import logging
 import pickle
 import time
@@ -44,6 +43,7 @@ from agrilog.model.data import (
     stream_scores,
 )
 from agrilog.model.features import POOLED, fit_baseline
+from agrilog.model.history import EpochStats, write_history
 from agrilog.model.network import BN_EPS, HEADS, BackgroundNet, ScoringModule, channel_plan
 from agrilog.model.rule import DecisionRule, calibrate
 from agrilog.model.staging import CHECKPOINT, failed, finish, interrupted, prepare
@@ -112,16 +112,6 @@ QUICK = {"epochs": 12, "lr": 1e-4}
 def quick(config: TrainConfig) -> TrainConfig:
     """The config with the `--quick` settings."""
     return replace(config, **QUICK)
-
-
-@dataclass(frozen=True)
-class EpochStats:
-    """One line of history.csv."""
-
-    epoch: int
-    loss: float
-    val_auc: float | None
-    seconds: float
 
 
 @dataclass(frozen=True)
@@ -255,7 +245,7 @@ def _train_svdd(
         )
         # Replaced in one rename: a kill while saving leaves the last finished epoch.
         (partial / f"{CHECKPOINT}.tmp").replace(partial / CHECKPOINT)
-        _write_history(partial / HISTORY, history)
+        write_history(partial / HISTORY, history)
         if progress is not None:
             progress(epoch * batches, total, _note(epoch, config, history[-1].loss, history))
     if config.keep == "best" and best["state"] is not None:
@@ -270,15 +260,6 @@ def _note(epoch: int, config: TrainConfig, loss: float, history: list[EpochStats
     auc = next((h.val_auc for h in reversed(history) if h.val_auc is not None), None)
     auc_text = f"{auc:.3f}" if auc is not None else "-"
     return f"epoch {epoch}/{config.epochs}  loss {loss:.4g}  val AUC {auc_text}"
-
-
-def _write_history(path: Path, history: list[EpochStats]) -> None:
-    with path.open("w", newline="") as stream:
-        writer = csv.writer(stream)
-        writer.writerow(["epoch", "loss", "val_auc", "seconds"])
-        for h in history:
-            auc = "" if h.val_auc is None else f"{h.val_auc:.6f}"
-            writer.writerow([h.epoch, f"{h.loss:.8g}", auc, f"{h.seconds:.3f}"])
 
 
 def train_model(

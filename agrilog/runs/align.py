@@ -41,7 +41,7 @@ from agrilog.runs.run import CLOUDS_FILE, CloudWriter
 from agrilog.runs.transforms import RigidTransform, TransformTree
 
 if TYPE_CHECKING:
-    from agrilog.runs.ingest import IngestConfig
+    from agrilog.runs.config import IngestConfig
 
 ProgressFn = Callable[[int, int], None]
 BATCH = 32

@@ -15,13 +15,12 @@ from collections import Counter
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
-from typing import Any, Literal
+from typing import Any
 
 import pandas as pd
 
 from agrilog.errors import (
     AgrilogError,
-    ConfigError,
     LogReadError,
     MessageDecodeError,
     TopicNotFoundError,
@@ -38,6 +37,7 @@ from agrilog.manifest import (
     write_manifest,
 )
 from agrilog.runs.align import ProgressFn, StreamAligner
+from agrilog.runs.config import IngestConfig
 from agrilog.runs.poses import (
     REASON_UNDECODABLE,
     REASONS,
@@ -46,44 +46,6 @@ from agrilog.runs.poses import (
 from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST
 
 log = logging.getLogger(__name__)
-
-
-@dataclass(frozen=True)
-class IngestConfig:
-    """How to read the logs and which clouds to keep. Defaults suit an RTK-guided robot."""
-
-    cloud_topic: str | None = None
-    fix_topic: str | None = None
-    heading_topic: str | None = None
-    flag_topic: str | None = None
-    heading_from_track: bool = False
-    base_frame: str = "base_link"
-    lidar_mount: tuple[float, float, float, float] | None = None  # x, y, z (m), yaw (deg) in base
-    antenna_lever: tuple[float, float, float] | None = None  # x, y, z (m) in base
-    max_pose_gap_s: float = 0.25
-    min_fix_status: int = 2
-    max_fix_sigma_m: float = 0.10
-    roi_range_m: float = 30.0
-    roi_z_m: tuple[float, float] = (-4.0, 4.0)
-    min_roi_points: int = 10
-    time_source: Literal["header", "log"] = "header"
-    salvage: bool = False
-    max_split_gap_s: float = 300.0  # longest gap between the split files of one recording
-
-    def check(self) -> None:
-        """Refuse option values that make no sense."""
-        if not self.max_split_gap_s >= 0:
-            raise ConfigError(f"--max-split-gap {self.max_split_gap_s}: must be 0 or more")
-        if self.max_pose_gap_s <= 0:
-            raise ConfigError(f"--max-pose-gap {self.max_pose_gap_s}: must be positive")
-        if self.roi_range_m <= 0 or self.roi_z_m[0] >= self.roi_z_m[1]:
-            raise ConfigError(
-                f"region of interest range {self.roi_range_m}, z {self.roi_z_m} is empty"
-            )
-        if self.time_source not in ("header", "log"):
-            raise ConfigError(f"--time-source {self.time_source!r}: expected header or log")
-        if self.min_fix_status not in (-1, 0, 1, 2):
-            raise ConfigError(f"--min-fix-status {self.min_fix_status}: expected -1, 0, 1 or 2")
 
 
 @dataclass(frozen=True)
