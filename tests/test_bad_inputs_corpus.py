@@ -22,6 +22,7 @@ def test_every_corpus_file_has_an_expectation():
         if p.suffix in (".mcap", ".bag", ".db3", ".geojson", ".csv") or p.is_dir()
     }
     files.discard("__pycache__")
+    files.discard("fields")  # the field and truth cases, with their own fields.json
     assert files == {case.get("file", name) for name, case in EXPECTED.items()}
 
 
