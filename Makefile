@@ -20,7 +20,7 @@ demo: install
 	$(BIN)/agrilog demo --out $(DEMO_OUT) --force
 
 test: install
-	$(BIN)/python -m pytest -q
+	$(BIN)/python -m pytest -q -n 2
 
 lint: install
 	$(BIN)/ruff check .

@@ -143,3 +143,18 @@ def test_train_score_export_from_the_cli(tmp_path, labelled):
     assert table["score"].nunique() > 10
     result = runner.invoke(app, ["export-model", str(model), "--format", "torchscript"])
     assert result.exit_code == 0 and (model / "scorer.pt").is_file()
+
+
+def test_an_error_is_one_line_from_the_real_command(tmp_path):
+    """The installed command, not CliRunner: the error line is printed once, never twice."""
+    import subprocess
+    import sys
+
+    done = subprocess.run(
+        [sys.executable, "-m", "agrilog", "ingest", str(tmp_path / "missing.mcap"), "--out",
+         str(tmp_path / "run")],
+        capture_output=True, text=True, check=False,
+    )  # fmt: skip
+    lines = [line for line in done.stderr.splitlines() if line.strip()]
+    assert done.returncode == 1
+    assert lines == [f"error: {tmp_path / 'missing.mcap'}: no such file or directory"]
