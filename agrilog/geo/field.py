@@ -141,11 +141,12 @@ def _read_geojson(path: Path) -> tuple[list[RawRow], CRS]:
     if not isinstance(document, dict) or document.get("type") != "FeatureCollection":
         kind = document.get("type") if isinstance(document, dict) else type(document).__name__
         raise SchemaValidationError(f"{path}: expected a GeoJSON FeatureCollection, found {kind!r}")
-    return _rows_of_collection(document, path), _feature_crs(document, path)
+    crs = _feature_crs(document, path)
+    return _rows_of_collection(document, path, crs), crs
 
 
-def _rows_of_collection(document: dict, path: Path) -> list[RawRow]:
-    """The rows of a FeatureCollection, checked with messages that name the feature."""
+def _rows_of_collection(document: dict, path: Path, crs: CRS) -> list[RawRow]:
+    """The rows of a FeatureCollection in `crs`, checked with messages that name the feature."""
     features = document.get("features")
     if features == []:
         raise SchemaValidationError(f"{path}: the FeatureCollection holds no row")
@@ -173,7 +174,7 @@ def _rows_of_collection(document: dict, path: Path) -> list[RawRow]:
         ):
             where = f"feature {i} (id {props['id']})"
             points = np.asarray([c[:2] for c in coords], float).reshape(-1, 2)
-            _check_points(path, where, points, _feature_crs(document, path).is_geographic)
+            _check_points(path, where, points, crs.is_geographic)
             _checked_spacing(path, where, props.get("spacing_m"))
     validate(document, "field", where=str(path))
     rows = []
@@ -245,7 +246,7 @@ def _read_rows(path: Path) -> tuple[list[RawRow], CRS]:
         return _read_csv(path)
     if suffix in GIS_FORMATS:
         document, crs = read_gis_field(path)
-        return _rows_of_collection(document, path), crs
+        return _rows_of_collection(document, path, crs), crs
     return _read_geojson(path)
 
 
