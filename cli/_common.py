@@ -25,18 +25,27 @@ PIPED_WIDTH = 10_000
 
 
 class OutputConsole(Console):
-    """A console that is as wide as the terminal, or practically unbounded when piped."""
+    """A console that is as wide as the terminal, or practically unbounded when piped.
+
+    Piped, even an exported COLUMNS (which rich would honour) does not cut the cells: what reads
+    a pipe is a program or a file, not a terminal of that width. A width set in code still wins.
+    """
+
+    def __init__(self, *args: Any, **kwargs: Any) -> None:
+        super().__init__(*args, **kwargs)
+        self._width_in_code: int | None = kwargs.get("width")
 
     @property
     def size(self) -> ConsoleDimensions:
         dims = super().size
-        if self._width is None and not self.is_terminal:
+        if self._width_in_code is None and not self.is_terminal:
             return ConsoleDimensions(PIPED_WIDTH, dims.height)
         return dims
 
     @size.setter
     def size(self, new_size: tuple[int, int]) -> None:
         self._width, self._height = new_size
+        self._width_in_code = new_size[0]
 
 
 JsonFlag = Annotated[
