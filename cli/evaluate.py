@@ -18,7 +18,10 @@ def evaluate_command(
     run: Annotated[Path, typer.Argument(help="Run directory written by `agrilog ingest`.")],
     model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
     field: Annotated[
-        Path, typer.Option("--field", "-f", help="The field's rows (GeoJSON or CSV).")
+        Path,
+        typer.Option(
+            "--field", "-f", help="The field's rows (GeoJSON, CSV, GeoPackage, Shapefile or KML)."
+        ),
     ],
     row: Annotated[
         list[str],

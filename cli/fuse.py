@@ -18,7 +18,10 @@ def fuse_command(
     run: Annotated[Path, typer.Argument(help="Run directory written by `agrilog ingest`.")],
     model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
     field: Annotated[
-        Path, typer.Option("--field", "-f", help="The field's rows (GeoJSON or CSV).")
+        Path,
+        typer.Option(
+            "--field", "-f", help="The field's rows (GeoJSON, CSV, GeoPackage, Shapefile or KML)."
+        ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],
     row: Annotated[

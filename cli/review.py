@@ -25,7 +25,10 @@ def review_command(
         typer.Option("--model", "-m", help="Model directory; give two to compare their delta."),
     ],
     field: Annotated[
-        Path, typer.Option("--field", "-f", help="The field's rows (GeoJSON or CSV).")
+        Path,
+        typer.Option(
+            "--field", "-f", help="The field's rows (GeoJSON, CSV, GeoPackage, Shapefile or KML)."
+        ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],
     min_event: Annotated[
@@ -102,7 +105,10 @@ def season_command(
     runs: Annotated[list[str], typer.Argument(help="Run directories, folders of runs or globs.")],
     model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
     field: Annotated[
-        Path, typer.Option("--field", "-f", help="The field's rows (GeoJSON or CSV).")
+        Path,
+        typer.Option(
+            "--field", "-f", help="The field's rows (GeoJSON, CSV, GeoPackage, Shapefile or KML)."
+        ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Season directory to write.")],
     min_event: Annotated[
