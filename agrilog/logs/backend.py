@@ -15,6 +15,8 @@ from typing import Any, Protocol
 from rosbags.typesys import Stores, get_types_from_idl, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from agrilog.errors import MessageDecodeError
+
 _DEF_SEPARATOR = "=" * 80 + "\n"
 CLOUD_MSGTYPE = "sensor_msgs/msg/PointCloud2"
 SALVAGED_NO_CLOUD = "salvaged no complete cloud"
@@ -125,3 +127,12 @@ class MessageTypes:
         if self.ros_version == 1:
             return self.store.deserialize_ros1(raw, msgtype)
         return self.store.deserialize_cdr(raw, msgtype)
+
+    def decode(self, path: Path, topic: str, raw: bytes | memoryview, msgtype: str) -> Any:
+        """`deserialize`, with damaged bytes reported as the log's and topic's decode error."""
+        try:
+            return self.deserialize(raw, msgtype)
+        except DAMAGE as err:  # rosbags' deserializers on damaged bytes raise any of many
+            raise MessageDecodeError(
+                f"{path}: topic {topic}: message does not decode as {msgtype} ({err})"
+            ) from err

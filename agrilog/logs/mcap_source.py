@@ -13,7 +13,7 @@ from typing import Any
 from mcap.reader import NonSeekingReader, SeekingReader
 from mcap.records import Schema
 
-from agrilog.errors import LogReadError, MessageDecodeError
+from agrilog.errors import LogReadError
 from agrilog.logs.backend import (
     CLOUD_MSGTYPE,
     DAMAGE,
@@ -212,12 +212,7 @@ class McapSource:
     def deserialize(self, topic: str, raw: bytes | memoryview) -> Any:
         """Decode one raw message of `topic`."""
         msgtype = self._channels[topic][0]
-        try:
-            return self._types.deserialize(raw, msgtype)
-        except DAMAGE as err:  # rosbags' deserializers on damaged bytes raise any of many
-            raise MessageDecodeError(
-                f"{self.path}: topic {topic}: message does not decode as {msgtype} ({err})"
-            ) from err
+        return self._types.decode(self.path, topic, raw, msgtype)
 
     def close(self) -> None:
         """Release the file."""

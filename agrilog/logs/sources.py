@@ -25,9 +25,8 @@ from rosbags.rosbag1 import ReaderError as Bag1Error
 from rosbags.rosbag2 import Reader as Bag2Reader
 from rosbags.rosbag2 import ReaderError as Bag2Error
 
-from agrilog.errors import LogReadError, MessageDecodeError
+from agrilog.errors import LogReadError
 from agrilog.logs.backend import (
-    DAMAGE,
     LogSource,
     MessageTypes,
     TopicInfo,
@@ -105,12 +104,7 @@ class _RosbagsSource:
 
     def deserialize(self, topic: str, raw: bytes | memoryview) -> Any:
         msgtype = normalize_msgtype(self._by_topic[topic][0].msgtype)
-        try:
-            return self._types.deserialize(raw, msgtype)
-        except DAMAGE as err:  # rosbags' deserializers on damaged bytes raise any of many
-            raise MessageDecodeError(
-                f"{self.path}: topic {topic}: message does not decode as {msgtype} ({err})"
-            ) from err
+        return self._types.decode(self.path, topic, raw, msgtype)
 
     def close(self) -> None:
         self._reader.close()
