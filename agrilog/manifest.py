@@ -374,3 +374,12 @@ def atomic_output_file(target: Path) -> Iterator[Path]:
     except BaseException:
         staging.unlink(missing_ok=True)
         raise
+
+
+def require_columns(path: Path, columns: Any, needed: Sequence[str], what: str) -> None:
+    """Refuse a table (a field CSV, a truth file) that lacks any of the `needed` columns."""
+    missing = [c for c in needed if c not in columns]
+    if missing:
+        raise SchemaValidationError(
+            f"{path}: {what} lacks column(s) {', '.join(missing)} (needs {', '.join(needed)})"
+        )

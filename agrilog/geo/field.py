@@ -22,7 +22,7 @@ from shapely.geometry import LineString
 from agrilog.errors import GeometryError, SchemaValidationError
 from agrilog.geo.gis import GIS_FORMATS, read_gis_field
 from agrilog.geo.projection import Projection
-from agrilog.manifest import validate
+from agrilog.manifest import require_columns, validate
 
 ROLES = ("train", "val", "test")
 FAR_FROM_RUN_M = 1000.0
@@ -201,11 +201,7 @@ def _read_csv(path: Path) -> tuple[list[RawRow], CRS]:
         raise SchemaValidationError(f"{path}: the field file is empty") from err
     except (OSError, pd.errors.ParserError, UnicodeDecodeError) as err:
         raise SchemaValidationError(f"{path}: not a readable CSV ({err})") from err
-    missing = [c for c in CSV_COLUMNS if c not in table.columns]
-    if missing:
-        raise SchemaValidationError(
-            f"{path}: CSV lacks column(s) {', '.join(missing)} (needs {', '.join(CSV_COLUMNS)})"
-        )
+    require_columns(path, table.columns, CSV_COLUMNS, "CSV")
     if table.empty:
         raise SchemaValidationError(f"{path}: the CSV holds no row, only its header")
     rows = []

@@ -21,6 +21,7 @@ import numpy as np
 import pandas as pd
 
 from agrilog.errors import SchemaValidationError
+from agrilog.manifest import require_columns
 
 TRUTH_COLUMNS = ("stamp_ns", "track_row", "lateral_m", "heading_dev_rad")
 TRUTH_FORMATS = {".parquet": "parquet", ".pq": "parquet", ".csv": "csv"}
@@ -84,11 +85,7 @@ def load_truth(path: Path, start_ns: int, end_ns: int) -> pd.DataFrame:
     """Read and check a truth file against the run's time span [start_ns, end_ns]."""
     path = Path(path)
     truth = _read(path)
-    missing = [c for c in TRUTH_COLUMNS if c not in truth.columns]
-    if missing:
-        raise SchemaValidationError(
-            f"{path}: truth lacks column(s) {', '.join(missing)} (needs {', '.join(TRUTH_COLUMNS)})"
-        )
+    require_columns(path, truth.columns, TRUTH_COLUMNS, "truth")
     if truth.empty:
         raise SchemaValidationError(f"{path}: the truth holds no row")
     stamps_ns = _stamps(path, truth["stamp_ns"])
