@@ -22,10 +22,10 @@ from pathlib import Path
 from typing import Any
 
 from agrilog.errors import AgrilogError, ConfigError
+from agrilog.progress import ProgressFn
 
 LOG_SUFFIXES = (".mcap", ".bag", ".db3")
 MANIFESTS = ("run.json", "dataset.json")  # a run, or (for score) a dataset, taken as it is
-ProgressFn = Callable[[int, int], None]
 DASK_CONNECT_TIMEOUT_S = 10
 
 
@@ -128,6 +128,18 @@ def _collected(future: Any) -> tuple[Any, str | None]:
         return None, f"its worker died ({type(err).__name__}: {err})"
 
 
+def in_fleet(workers: int, scheduler: str | None, *, many: bool = False) -> bool:
+    """Whether work goes through `run_tasks` as a fleet rather than as one task in this process.
+
+    The one place that decides it for every command: a fleet when there are `many` items of
+    their own (ingest --each, several inputs to score), more than one worker, or a scheduler.
+    Fewer than one worker is refused, whichever way the work would go.
+    """
+    if workers < 1:
+        raise ConfigError(f"--workers {workers}: at least 1")
+    return many or workers > 1 or scheduler is not None
+
+
 def run_tasks(
     fn: Callable[[Any], Any],
     items: Sequence[Any],
@@ -138,8 +150,7 @@ def run_tasks(
     progress: ProgressFn | None = None,
 ) -> list[Outcome]:
     """fn(item) for every item, in the items' order; failures become Outcomes with an error."""
-    if workers < 1:
-        raise ConfigError(f"--workers {workers}: at least 1")
+    in_fleet(workers, scheduler)
     results: dict[int, tuple[Any, str | None]] = {}
 
     def done(k: int, result: tuple[Any, str | None]) -> None:

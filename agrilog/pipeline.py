@@ -6,20 +6,19 @@ hybrid navigation over it, and review each whole run (`agrilog review`).
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
-from agrilog.evaluation.evaluate import ALL_TEST, EvaluateResult, evaluate
+from agrilog.evaluation.evaluate import EvaluateResult, evaluate
+from agrilog.evaluation.opening import ALL_TEST
 from agrilog.labels.label import LabelResult, label_runs
 from agrilog.manifest import fresh_output_dir
 from agrilog.model.train import TrainConfig, TrainResult, quick, train_model
 from agrilog.navigation.replay import FusionResult, replay
+from agrilog.progress import ProgressFn
 from agrilog.review.review import ReviewResult, review_runs
 from agrilog.runs.ingest import IngestResult, ingest
 from agrilog.simulation.simulate import SimulationConfig, SimulationResult, simulate
-
-ProgressFn = Callable[[int, int], None]
 
 
 @dataclass(frozen=True)
@@ -82,7 +81,7 @@ def run_demo(
         dataset.out_dir,
         out_dir / "model",
         config=train_config if config.paper else quick(train_config),
-        progress=None if progress is None else lambda done, total, note: progress(done, total),
+        progress=progress,
     )
     reviews = [
         evaluate(

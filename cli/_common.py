@@ -135,6 +135,12 @@ def exit_on_failures(outcomes: Sequence[Outcome]) -> None:
     raise typer.Exit(code=EXIT_FAILED)
 
 
+def print_warnings(warnings: Sequence[str]) -> None:
+    """Each warning of a result on its own line, after the summary."""
+    for warning in warnings:
+        console.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
+
+
 def print_json(summary: dict[str, Any]) -> None:
     """The command's summary as one JSON object on stdout (`--json`): nothing else goes there."""
     typer.echo(json.dumps(summary, indent=2, default=str))

@@ -41,4 +41,13 @@ TRAIN_DEFAULTS = {
     "trees": 200,
 }
 QUICK = {"epochs": 12, "lr": 1e-4}
+# LabelConfig's defaults (the paper's labelling rule) and HoughParams' image and region.
+LABEL_DEFAULTS = {
+    "shift_m": 5.0,
+    "position": "sensor",
+    "heading_gate_deg": 20.0,
+    "headland_margin_m": 0.0,
+    "seed": 0,
+}
+HOUGH_DEFAULTS = {"size": 128, "roi_ahead_m": 10.0, "roi_half_width_m": 5.0, "scaling": "log"}
 CHAMPAGNE = (49.0608, 3.9408)

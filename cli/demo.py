@@ -13,6 +13,7 @@ from .fuse import fusion_json, print_fusion
 from .label import dataset_json, print_dataset_summary
 from .logs import print_run_summary, run_json
 from .model import model_json, print_model_summary
+from .options import Force, Quiet
 
 
 def demo_command(
@@ -29,8 +30,8 @@ def demo_command(
         bool,
         typer.Option("--paper", help="Train with the paper's settings (100 epochs at lr 1e-5)."),
     ] = False,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bars.")] = False,
+    force: Force = False,
+    quiet: Quiet = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Simulate a narrow and a wide vineyard, ingest, label, train, review and replay the test rows.

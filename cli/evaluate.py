@@ -8,21 +8,17 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.table import Table
 
-from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from ._common import JsonFlag, console, print_json, print_warnings, progress_bar, reported_errors
+from .options import AllowLabelMismatch, FieldRows, Force, ModelDir, Quiet, ReviewShift, RunDir
 
 if TYPE_CHECKING:
     from agrilog.evaluation.evaluate import EvaluateResult
 
 
 def evaluate_command(
-    run: Annotated[Path, typer.Argument(help="Run directory written by `agrilog ingest`.")],
-    model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
-    field: Annotated[
-        Path,
-        typer.Option(
-            "--field", "-f", help="The field's rows (GeoJSON, CSV, GeoPackage, Shapefile or KML)."
-        ),
-    ],
+    run: RunDir,
+    model: ModelDir,
+    field: FieldRows,
     row: Annotated[
         list[str],
         typer.Option(
@@ -30,13 +26,14 @@ def evaluate_command(
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],
-    shift: Annotated[float, typer.Option(help="Metres of transition zone at each row end.")] = 5.0,
+    shift: ReviewShift = None,
+    allow_label_mismatch: AllowLabelMismatch = False,
     smooth: Annotated[
         float | None,
         typer.Option(help="Also report a causally smoothed delta (time constant, seconds)."),
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    force: Force = False,
+    quiet: Quiet = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Score the run and review each pass over the rows: report.json, timeline, map, report.html."""
@@ -51,6 +48,7 @@ def evaluate_command(
             row,
             out,
             shift=shift,
+            allow_label_mismatch=allow_label_mismatch,
             smooth_tau=smooth,
             force=force,
             progress=progress,
@@ -109,3 +107,4 @@ def print_review(result: EvaluateResult) -> None:
             )
     console.print(table)
     console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")
+    print_warnings(result.report["warnings"])

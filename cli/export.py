@@ -7,12 +7,13 @@ from typing import Annotated
 
 import typer
 
-from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from ._common import JsonFlag, console, print_json, print_warnings, progress_bar, reported_errors
+from .options import AllowLabelMismatch, Force, ModelDir, Quiet, ReviewShift, RunDir
 
 
 def export_command(
-    run: Annotated[Path, typer.Argument(help="Run directory written by `agrilog ingest`.")],
-    model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
+    run: RunDir,
+    model: ModelDir,
     out: Annotated[
         Path, typer.Option("--out", "-o", help="MCAP file to write; the timeline goes beside it.")
     ] = Path("review.mcap"),
@@ -20,9 +21,10 @@ def export_command(
         Path | None,
         typer.Option("--field", "-f", help="The field's rows: adds the frames' labels."),
     ] = None,
-    shift: Annotated[float, typer.Option(help="Labels: metres the end points move in.")] = 5.0,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    shift: ReviewShift = None,
+    allow_label_mismatch: AllowLabelMismatch = False,
+    force: Force = False,
+    quiet: Quiet = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Clouds, poses, labels, score and delta as MCAP channels (Foxglove) and a parquet timeline."""
@@ -31,7 +33,14 @@ def export_command(
     quiet = quiet or as_json
     with reported_errors(), progress_bar("scoring", enabled=not quiet) as progress:
         result = export_review(
-            run, model, out, field_path=field, shift=shift, force=force, progress=progress
+            run,
+            model,
+            out,
+            field_path=field,
+            shift=shift,
+            allow_label_mismatch=allow_label_mismatch,
+            force=force,
+            progress=progress,
         )
     if as_json:
         print_json(
@@ -40,9 +49,11 @@ def export_command(
                 "timeline": str(result.timeline),
                 "frames": result.frames,
                 "topics": list(result.topics),
+                "warnings": list(result.warnings),
             }
         )
         return
+    print_warnings(result.warnings)
     console.print(
         f"[green]wrote[/] {result.mcap} ({result.frames} frames; {', '.join(result.topics)})\n"
         f"      {result.timeline} (t in seconds, then one column per signal)"

@@ -8,21 +8,17 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.table import Table
 
-from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from ._common import JsonFlag, console, print_json, print_warnings, progress_bar, reported_errors
+from .options import AllowLabelMismatch, FieldRows, Force, ModelDir, Quiet, ReviewShift, RunDir
 
 if TYPE_CHECKING:
     from agrilog.navigation.replay import FusionResult
 
 
 def fuse_command(
-    run: Annotated[Path, typer.Argument(help="Run directory written by `agrilog ingest`.")],
-    model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
-    field: Annotated[
-        Path,
-        typer.Option(
-            "--field", "-f", help="The field's rows (GeoJSON, CSV, GeoPackage, Shapefile or KML)."
-        ),
-    ],
+    run: RunDir,
+    model: ModelDir,
+    field: FieldRows,
     out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],
     row: Annotated[
         list[str] | None,
@@ -32,7 +28,8 @@ def fuse_command(
             help="Row id to replay; repeat it, or all-test. Default: every row the run drives.",
         ),
     ] = None,
-    shift: Annotated[float, typer.Option(help="Metres of transition zone at each row end.")] = 5.0,
+    shift: ReviewShift = None,
+    allow_label_mismatch: AllowLabelMismatch = False,
     smooth: Annotated[
         float | None,
         typer.Option(help="Fuse with a causally smoothed delta (time constant, seconds)."),
@@ -51,8 +48,8 @@ def fuse_command(
             "truth.parquet beside a simulated log."
         ),
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    force: Force = False,
+    quiet: Quiet = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Replay the hybrid navigation: LiDAR row tracking, GNSS tracking, and their fusion by delta."""
@@ -67,6 +64,7 @@ def fuse_command(
             row or [],
             out,
             shift=shift,
+            allow_label_mismatch=allow_label_mismatch,
             smooth_tau=smooth,
             truth_path=truth,
             hold_s=hold,
@@ -123,3 +121,4 @@ def print_fusion(result: FusionResult) -> None:
         )
     console.print(table)
     console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")
+    print_warnings(result.report["warnings"])

@@ -9,8 +9,8 @@ import typer
 from rich.table import Table
 
 from ._common import JsonFlag, console, exit_on_failures, print_json, progress_bar, reported_errors
-from .choices import DatasetFormat, Position, Scaling
-from .options import Scheduler, Workers
+from .choices import HOUGH_DEFAULTS, LABEL_DEFAULTS, DatasetFormat, Position, Scaling
+from .options import Force, Quiet, Scheduler, Workers
 
 if TYPE_CHECKING:
     from agrilog.labels.label import LabelResult
@@ -37,43 +37,46 @@ def label_command(
         DatasetFormat, typer.Option("--format", help="Samples as parquet or npz.")
     ] = "parquet",
     shift: Annotated[
-        float, typer.Option(help="Metres the row end points move inwards for normal samples.")
-    ] = 5.0,
+        float,
+        typer.Option(min=0.0, help="Metres the row end points move inwards for normal samples."),
+    ] = LABEL_DEFAULTS["shift_m"],
     position: Annotated[
         Position, typer.Option(help="Label from the sensor's position or the base's.")
-    ] = "sensor",
+    ] = LABEL_DEFAULTS["position"],
     heading_gate: Annotated[
         float, typer.Option(help="Largest angle (deg) between heading and row for normal.")
-    ] = 20.0,
+    ] = LABEL_DEFAULTS["heading_gate_deg"],
     headland_margin: Annotated[
         float,
         typer.Option(
             help="Metres of headland past the end points that count as transition (paper: 0)."
         ),
-    ] = 0.0,
+    ] = LABEL_DEFAULTS["headland_margin_m"],
     seed: Annotated[
         int, typer.Option(help="Seed of the default roles and the validation balancing.")
-    ] = 0,
-    hough_size: Annotated[int, typer.Option(help="Hough image size (n_rho = n_theta).")] = 128,
+    ] = LABEL_DEFAULTS["seed"],
+    hough_size: Annotated[
+        int, typer.Option(help="Hough image size (n_rho = n_theta).")
+    ] = HOUGH_DEFAULTS["size"],
     roi_ahead: Annotated[
         float, typer.Option(help="Region of interest: metres ahead of the sensor.")
-    ] = 10.0,
+    ] = HOUGH_DEFAULTS["roi_ahead_m"],
     roi_half_width: Annotated[
         float, typer.Option(help="Region of interest: metres to each side.")
-    ] = 5.0,
+    ] = HOUGH_DEFAULTS["roi_half_width_m"],
     scaling: Annotated[
         Scaling,
         typer.Option(
             help="Hough votes to [0, 1]: log (default), sqrt or linear, one scale per dataset."
         ),
-    ] = "log",
+    ] = HOUGH_DEFAULTS["scaling"],
     preview: Annotated[
         bool, typer.Option("--preview", help="Also write sample sheet, map and labels.geojson.")
     ] = False,
     workers: Workers = 1,
     scheduler: Scheduler = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    force: Force = False,
+    quiet: Quiet = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Label every frame normal / transition / anomalous from the rows' end points and write Hough images."""

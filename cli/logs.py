@@ -19,7 +19,7 @@ from ._common import (
     reported_errors,
 )
 from .choices import TimeSource
-from .options import Scheduler, Workers, floats
+from .options import Force, Quiet, Scheduler, Workers, floats
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
@@ -151,12 +151,12 @@ def ingest_command(
         float,
         typer.Option(help="Longest gap (s) between split files of one run; farther apart: --each."),
     ] = 300.0,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    force: Force = False,
+    quiet: Quiet = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Align every LiDAR cloud with the RTK pose at its time, and write a run directory."""
-    from agrilog.fleet import expand_logs
+    from agrilog.fleet import expand_logs, in_fleet
     from agrilog.runs.ingest import IngestConfig, ingest, ingest_each
 
     quiet = quiet or as_json
@@ -178,7 +178,7 @@ def ingest_command(
             salvage=salvage,
             max_split_gap_s=max_split_gap,
         )
-        if each or workers > 1 or scheduler:
+        if in_fleet(workers, scheduler, many=each):
             with progress_bar("ingesting logs", enabled=not quiet) as progress:
                 outcomes = ingest_each(
                     logs,

@@ -20,7 +20,7 @@ from ._common import (
     reported_errors,
 )
 from .choices import QUICK, TRAIN_DEFAULTS, Device, ExportFormat, Head, Keep, Method
-from .options import Scheduler, Workers
+from .options import Force, ModelDir, Quiet, Scheduler, Workers
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
@@ -74,8 +74,8 @@ def train_command(
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue an interrupted training of OUT.")
     ] = False,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    force: Force = False,
+    quiet: Quiet = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Train the background model on the normal training images and calibrate its decision rule."""
@@ -173,7 +173,7 @@ def score_command(
         list[Path],
         typer.Argument(help="Runs (agrilog ingest) or datasets; several, folders or globs."),
     ],
-    model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
+    model: ModelDir,
     out: Annotated[
         Path | None,
         typer.Option(
@@ -187,10 +187,10 @@ def score_command(
     workers: Workers = 1,
     scheduler: Scheduler = None,
     as_json: JsonFlag = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    quiet: Quiet = False,
 ) -> None:
     """Raw anomaly score, s and delta (confidence in the LiDAR tracking) for every frame."""
-    from agrilog.fleet import expand_runs
+    from agrilog.fleet import expand_runs, in_fleet
     from agrilog.manifest import atomic_output_file
     from agrilog.model.score import score_each, score_path
     from agrilog.model.store import load_model
@@ -198,8 +198,8 @@ def score_command(
     with reported_errors():
         loaded = load_model(model)  # a bad model is refused before any input is looked at
         paths = expand_runs(targets)
-        fleet = len(paths) > 1 or workers > 1 or scheduler
-        table_format = None if out is None else scores_format(out, fleet=bool(fleet))
+        fleet = in_fleet(workers, scheduler, many=len(paths) > 1)
+        table_format = None if out is None else scores_format(out, fleet=fleet)
         if fleet:
             with progress_bar("scoring runs", enabled=not quiet and not as_json) as progress:
                 outcomes = score_each(

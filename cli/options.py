@@ -1,7 +1,13 @@
-"""Parsers for the option values that are more than a number: 'LAT,LON', 'x,y,z', '60-100'."""
+"""The options several commands share, declared once, and parsers for 'LAT,LON', 'x,y,z', '60-100'.
+
+Each alias is one option with one help text: a command that takes it names the alias, so the
+option reads and checks the same wherever it appears. Values are checked here where click can
+(`min`), so a bad one is a usage error (exit 2) before any work starts.
+"""
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Annotated
 
 import typer
@@ -34,8 +40,35 @@ def span(text: str) -> tuple[float, float]:
     return values[0], values[1]
 
 
+Force = Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")]
+Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
+RunDir = Annotated[Path, typer.Argument(help="Run directory written by `agrilog ingest`.")]
+ModelDir = Annotated[Path, typer.Option("--model", "-m", help="Model directory.")]
+FieldRows = Annotated[
+    Path,
+    typer.Option(
+        "--field", "-f", help="The field's rows (GeoJSON, CSV, GeoPackage, Shapefile or KML)."
+    ),
+]
+ReviewShift = Annotated[
+    float | None,
+    typer.Option(
+        "--shift",
+        min=0.0,
+        help="Metres of transition zone at each row end. Default: the shift the model's "
+        "dataset was labelled with (model.json labels); another is refused unless "
+        "--allow-label-mismatch.",
+    ),
+]
+AllowLabelMismatch = Annotated[
+    bool,
+    typer.Option(
+        "--allow-label-mismatch",
+        help="Review at a --shift other than the model's, with a warning instead of a refusal.",
+    ),
+]
 Workers = Annotated[
-    int, typer.Option(help="Local worker processes, one log or run each at a time.")
+    int, typer.Option(min=1, help="Local worker processes, one log or run each at a time.")
 ]
 Scheduler = Annotated[
     str | None,

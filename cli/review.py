@@ -11,9 +11,18 @@ from typing import Annotated
 import typer
 from rich.table import Table
 
-from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from ._common import JsonFlag, console, print_json, print_warnings, progress_bar, reported_errors
 from .choices import TableFormat
-from .options import Scheduler, Workers
+from .options import (
+    AllowLabelMismatch,
+    FieldRows,
+    Force,
+    ModelDir,
+    Quiet,
+    ReviewShift,
+    Scheduler,
+    Workers,
+)
 
 
 def review_command(
@@ -24,25 +33,21 @@ def review_command(
         list[Path],
         typer.Option("--model", "-m", help="Model directory; give two to compare their delta."),
     ],
-    field: Annotated[
-        Path,
-        typer.Option(
-            "--field", "-f", help="The field's rows (GeoJSON, CSV, GeoPackage, Shapefile or KML)."
-        ),
-    ],
+    field: FieldRows,
     out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],
     min_event: Annotated[
         float, typer.Option(help="Shortest in-row stretch below delta 0.5 listed as an event (s).")
     ] = 0.5,
-    shift: Annotated[float, typer.Option(help="Metres of transition zone at each row end.")] = 5.0,
+    shift: ReviewShift = None,
+    allow_label_mismatch: AllowLabelMismatch = False,
     table_format: Annotated[
         TableFormat | None,
         typer.Option(
             "--format", help="Also write the event list and the timeline as csv (parquet always)."
         ),
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    force: Force = False,
+    quiet: Quiet = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Every pass over every row, the low-confidence events and their likely causes: report.html."""
@@ -55,6 +60,7 @@ def review_command(
             field,
             out,
             shift=shift,
+            allow_label_mismatch=allow_label_mismatch,
             min_event_s=min_event,
             formats=["parquet"] if table_format is None else ["parquet", table_format],
             force=force,
@@ -98,27 +104,24 @@ def review_command(
     console.print(table)
     for note in result.notes:
         console.print(f"[yellow]note:[/] {note}")
+    print_warnings(report["warnings"])
     console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")
 
 
 def season_command(
     runs: Annotated[list[str], typer.Argument(help="Run directories, folders of runs or globs.")],
-    model: Annotated[Path, typer.Option("--model", "-m", help="Model directory.")],
-    field: Annotated[
-        Path,
-        typer.Option(
-            "--field", "-f", help="The field's rows (GeoJSON, CSV, GeoPackage, Shapefile or KML)."
-        ),
-    ],
+    model: ModelDir,
+    field: FieldRows,
     out: Annotated[Path, typer.Option("--out", "-o", help="Season directory to write.")],
     min_event: Annotated[
         float, typer.Option(help="Shortest in-row stretch below delta 0.5 listed as an event (s).")
     ] = 0.5,
-    shift: Annotated[float, typer.Option(help="Metres of transition zone at each row end.")] = 5.0,
+    shift: ReviewShift = None,
+    allow_label_mismatch: AllowLabelMismatch = False,
     workers: Workers = 1,
     scheduler: Scheduler = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    force: Force = False,
+    quiet: Quiet = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Rows x runs: confident in-row time, events per row, the rows that got worse: season.html."""
@@ -133,6 +136,7 @@ def season_command(
             field,
             out,
             shift=shift,
+            allow_label_mismatch=allow_label_mismatch,
             min_event_s=min_event,
             workers=workers,
             scheduler=scheduler,
@@ -147,7 +151,7 @@ def season_command(
                 "runs": [r["run"] for r in report["runs"]],
                 "events": report["events"],
                 "worse": [w["row"] for w in report["worse"]],
-                "failed": report["warnings"],
+                "failed": [f"{o.name}: {o.error}" for o in result.outcomes if not o.ok],
             }
         )
     else:

@@ -9,7 +9,7 @@ import typer
 
 from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
 from .choices import CHAMPAGNE, Layout, LogFormat, Storage, Vineyard
-from .options import floats, span
+from .options import Force, Quiet, floats, span
 
 if TYPE_CHECKING:
     from agrilog.simulation.simulate import SimulationResult
@@ -72,8 +72,8 @@ def simulate_command(
     antenna_lever: Annotated[
         str | None, typer.Option(help="GNSS antenna position x,y,z in base_link (m).")
     ] = None,
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    force: Force = False,
+    quiet: Quiet = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Simulate a vineyard run (16-beam LiDAR, RTK GNSS, U-turns) and write it as a real log."""

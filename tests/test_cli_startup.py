@@ -63,7 +63,8 @@ def test_inspect_ingest_label_never_load_torch(tmp_path, field_run):
 def test_cheap_copies_equal_the_library():
     """The CLI spells choices and defaults out to stay cheap; they must equal the library's."""
     from agrilog.datasets.dataset import FORMATS
-    from agrilog.hough.transform import SCALINGS
+    from agrilog.hough.transform import SCALINGS, HoughParams
+    from agrilog.labels.label import LabelConfig
     from agrilog.logs.writer import LOG_FORMATS
     from agrilog.model.export import EXPORT_FORMATS
     from agrilog.model.network import HEADS
@@ -72,6 +73,12 @@ def test_cheap_copies_equal_the_library():
     from agrilog.simulation.simulate import CHAMPAGNE
 
     assert asdict(TrainConfig()) == choices.TRAIN_DEFAULTS
+    assert asdict(LabelConfig()) == choices.LABEL_DEFAULTS
+    hough = HoughParams()
+    assert hough.n_rho == hough.n_theta == choices.HOUGH_DEFAULTS["size"]
+    assert hough.x_range == (0.0, choices.HOUGH_DEFAULTS["roi_ahead_m"])
+    assert hough.y_half_width == choices.HOUGH_DEFAULTS["roi_half_width_m"]
+    assert hough.scaling == choices.HOUGH_DEFAULTS["scaling"]
     assert choices.QUICK == QUICK and choices.CHAMPAGNE == CHAMPAGNE
     assert get_args(choices.LogFormat) == LOG_FORMATS
     assert get_args(choices.Method) == METHODS and get_args(choices.Head) == HEADS

@@ -21,7 +21,7 @@ ROOT = Path(__file__).resolve().parents[1]
 # Bottom-up; a part may import only parts of strictly lower layers. Keep in step with
 # docs/architecture.md ("Layers: what each may import").
 LAYERS: list[set[str]] = [
-    {"agrilog", "errors"},
+    {"agrilog", "errors", "progress"},
     {"manifest", "fleet", "reports"},
     {"logs", "geo", "hough"},
     {"runs", "simulation"},

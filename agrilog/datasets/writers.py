@@ -17,11 +17,11 @@ import pyarrow.parquet as pq
 
 from agrilog.datasets.dataset import RUN_PARTITIONING, SAMPLE_FILES, SampleWriter, partition_file
 from agrilog.errors import EmptyResultError
-from agrilog.fleet import Outcome, run_tasks
+from agrilog.fleet import Outcome, in_fleet, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
+from agrilog.progress import ProgressFn
 from agrilog.runs.run import Run, load_run
 
-ProgressFn = Callable[[int, int], None]
 WRITE_BATCH = 256
 
 
@@ -89,7 +89,7 @@ def write_partitions(
         for run in runs
     ]
     names = [str(run.path) for run in runs]
-    if workers > 1 or scheduler is not None:
+    if in_fleet(workers, scheduler):
         return run_tasks(
             _write_partition,
             jobs,

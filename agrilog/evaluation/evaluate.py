@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -10,22 +10,14 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from agrilog.errors import ConfigError, GeometryError
-from agrilog.evaluation.passes import (
-    PassReport,
-    RowPass,
-    causal_smooth,
-    pass_metrics,
-    row_passes,
-)
-from agrilog.geo.field import Field, Row, load_field
+from agrilog.errors import ConfigError
+from agrilog.evaluation.opening import open_scored_run
+from agrilog.evaluation.passes import PassReport, causal_smooth, pass_metrics
+from agrilog.geo.field import Field
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
-from agrilog.model.score import score_run
-from agrilog.model.store import MODEL_MANIFEST, Model, load_model
-from agrilog.runs.run import RUN_MANIFEST, Run, load_run
-
-ProgressFn = Callable[[int, int], None]
-ALL_TEST = "all-test"
+from agrilog.model.store import MODEL_MANIFEST, Model
+from agrilog.progress import ProgressFn
+from agrilog.runs.run import RUN_MANIFEST, Run
 
 
 @dataclass(frozen=True)
@@ -35,25 +27,6 @@ class EvaluateResult:
     out_dir: Path
     report: dict[str, Any]
     passes: list[PassReport]
-
-
-def chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
-    """The row ids asked for, `all-test` expanded, each once; unknown ids are refused."""
-    ids = [r.row_id for r in field.rows]
-    chosen: list[str] = []
-    for name in rows:
-        if name == ALL_TEST:
-            tests = [r.row_id for r in field.rows if r.role == "test"]
-            if not tests:
-                raise GeometryError(
-                    f"{field.path}: --row all-test, but no row has role test (rows: {', '.join(ids)})"
-                )
-            chosen += tests
-        elif name not in ids:
-            raise GeometryError(f"{field.path}: no row {name!r} (rows: {', '.join(ids)})")
-        else:
-            chosen.append(name)
-    return list(dict.fromkeys(chosen))
 
 
 def check_smooth_tau(smooth_tau: float | None) -> None:
@@ -72,21 +45,6 @@ def review_inputs(run: Run, model_path: Path, field: Field) -> dict[str, dict[st
     }
 
 
-def driven_passes(
-    scored: pd.DataFrame, field: Field, row: Row, *, shift: float, where: Path
-) -> list[RowPass]:
-    """The passes over `row`; an error naming the rows that were driven when there is none."""
-    passes = row_passes(scored, field, row, shift=shift)
-    if not passes:
-        # Only now find the rows that were driven, to name them.
-        driven = [r.row_id for r in field.rows if row_passes(scored, field, r, shift=shift)]
-        raise GeometryError(
-            f"{where}: row {row.row_id} is not driven in this run "
-            f"(rows driven: {', '.join(driven) or 'none'})"
-        )
-    return passes
-
-
 def _shifted_end_times(frames: pd.DataFrame, length: float, shift: float) -> list[float]:
     along, t = frames["along_m"].to_numpy(), frames["t_s"].to_numpy()
     out = []
@@ -103,48 +61,57 @@ def evaluate(
     rows: Sequence[str],
     out_dir: Path,
     *,
-    shift: float = 5.0,
+    shift: float | None = None,
+    allow_label_mismatch: bool = False,
     smooth_tau: float | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> EvaluateResult:
-    """Evaluate delta against the in-row flag over each pass of the chosen rows."""
+    """Evaluate delta against the in-row flag over each pass of the chosen rows.
+
+    `shift` None evaluates at the model's own labelling shift (evaluation.opening).
+    """
     check_smooth_tau(smooth_tau)
     if not rows:
         raise ConfigError("name at least one --row (or --row all-test)")
-    run = load_run(run_path)
-    model = load_model(model_path)
-    field = load_field(field_path, run.projection)
-    chosen = chosen_rows(field, rows)
-    scored = score_run(run, model, progress)
-    if scored.empty:
-        raise GeometryError(f"{run.path}: no kept frame to evaluate")
+    opened = open_scored_run(
+        run_path,
+        [model_path],
+        field_path,
+        rows=rows,
+        shift=shift,
+        allow_label_mismatch=allow_label_mismatch,
+        what="evaluate",
+        progress=progress,
+    )
+    run, model, field, shift = opened.run, opened.models[0], opened.field, opened.shift
+    assert field is not None  # a field path was given
     reports = []
-    for row_id in chosen:
-        row = field.row(row_id)
-        for p in driven_passes(scored, field, row, shift=shift, where=run.path):
-            frames = p.frames
-            smoothed = None
-            if smooth_tau is not None:
-                frames["delta_smooth"] = causal_smooth(
-                    frames["delta"].to_numpy(), frames["t_s"].to_numpy(), smooth_tau
-                )
-                smoothed = pass_metrics(frames, frames["delta_smooth"].to_numpy())
-            reports.append(
-                PassReport(
-                    row_id=row_id,
-                    index=p.index,
-                    frames=frames,
-                    flag_source=p.flag_source,
-                    metrics=pass_metrics(frames, frames["delta"].to_numpy()),
-                    smoothed=smoothed,
-                    smooth_tau=smooth_tau,
-                    rule_upper=model.rule.upper,
-                    shifted_end_times=_shifted_end_times(frames, row.length, shift),
-                )
+    for p in opened.chosen_passes():
+        frames = p.frames
+        smoothed = None
+        if smooth_tau is not None:
+            frames["delta_smooth"] = causal_smooth(
+                frames["delta"].to_numpy(), frames["t_s"].to_numpy(), smooth_tau
             )
+            smoothed = pass_metrics(frames, frames["delta_smooth"].to_numpy())
+        reports.append(
+            PassReport(
+                row_id=p.row_id,
+                index=p.index,
+                frames=frames,
+                flag_source=p.flag_source,
+                metrics=pass_metrics(frames, frames["delta"].to_numpy()),
+                smoothed=smoothed,
+                smooth_tau=smooth_tau,
+                rule_upper=model.rule.upper,
+                shifted_end_times=_shifted_end_times(frames, field.row(p.row_id).length, shift),
+            )
+        )
     with atomic_output_dir(out_dir, force=force) as staging:
-        report = _report(run, model, field, reports, shift=shift, smooth_tau=smooth_tau)
+        report = _report(
+            run, model, field, reports, shift=shift, smooth_tau=smooth_tau, notes=opened.warnings
+        )
         from agrilog.evaluation.figures import write_html, write_map, write_timeline
 
         write_timeline(staging / "timeline.png", reports, f"run {run.path.name}")
@@ -170,6 +137,7 @@ def _report(
     *,
     shift: float,
     smooth_tau: float | None,
+    notes: Sequence[str] = (),
 ) -> dict[str, Any]:
     passes = []
     for r in reports:
@@ -197,6 +165,6 @@ def _report(
         },
         "inputs": review_inputs(run, model.path, field),
         "passes": passes,
-        "warnings": list(field.warnings),
+        "warnings": [*field.warnings, *notes],
         "files": ["report.html", "timeline.png", "map.png", "passes.parquet"],
     }

@@ -2,9 +2,10 @@
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from dataclasses import field as dataclass_field
+from dataclasses import fields as setting_fields
 from pathlib import Path
 from typing import Any, Literal
 
@@ -20,9 +21,9 @@ from agrilog.hough.transform import HoughParams, hough_image, hough_votes, regio
 from agrilog.labels.splits import Balance, assign_splits, default_roles
 from agrilog.labels.zones import LABELS, NORMAL, along_row, label_positions, owning_rows, row_zones
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
+from agrilog.progress import ProgressFn
 from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 
-ProgressFn = Callable[[int, int], None]
 SCALE_SAMPLE = 300  # training clouds used to derive the normalisation constant
 SCALE_PERCENTILE = 99.9
 
@@ -47,6 +48,24 @@ class LabelConfig:
             raise ConfigError(f"--headland-margin {self.headland_margin_m}: must be 0 or more")
         if not 0 < self.heading_gate_deg <= 90:
             raise ConfigError(f"--heading-gate {self.heading_gate_deg}: expected (0, 90] degrees")
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> LabelConfig:
+        """The config a manifest recorded (dataset.json's `config`, model.json's `labels`).
+
+        Settings it does not name keep the paper's defaults; keys that are not settings (a
+        manifest written by another program may add its own) are ignored.
+        """
+        known = {f.name for f in setting_fields(cls)}
+        config = cls(**{k: v for k, v in values.items() if k in known})
+        config.check()
+        return config
+
+    def with_shift(self, shift_m: float) -> LabelConfig:
+        """The same rule with another shift, checked."""
+        config = replace(self, shift_m=float(shift_m))
+        config.check()
+        return config
 
 
 @dataclass(frozen=True)

@@ -20,6 +20,7 @@ import torch
 
 from agrilog.errors import ConfigError, ModelFileError
 from agrilog.hough.transform import HoughParams
+from agrilog.labels.label import LabelConfig
 from agrilog.model.features import POOLED
 from agrilog.model.network import BackgroundNet, channel_plan
 
@@ -90,6 +91,20 @@ def check_manifest(manifest: dict[str, Any], where: Path) -> HoughParams:
                 f"{where}: centre has {len(centre)} values, but architecture.features is {features}"
             )
     return hough
+
+
+def check_labels(manifest: dict[str, Any], where: Path) -> LabelConfig:
+    """The label config the model was trained under: model.json's `labels`.
+
+    A model.json written before the label config travelled with the model has none; it loads
+    with the paper's settings (LabelConfig's defaults: shift 5 m, sensor position, 20 degree
+    heading gate, no headland margin), and a command asked for another shift refuses as it
+    would for any model trained at 5 m.
+    """
+    try:
+        return LabelConfig.from_dict(manifest.get("labels") or {})
+    except (ConfigError, TypeError) as err:
+        raise ModelFileError(f"{where}: labels: {err}") from err
 
 
 def network(architecture: dict[str, Any], where: Path, *, device: str = "cpu") -> BackgroundNet:

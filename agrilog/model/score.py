@@ -7,7 +7,7 @@ the model's Hough parameters.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -23,9 +23,9 @@ from agrilog.fleet import Outcome, distinct_names, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
 from agrilog.manifest import atomic_output_file
 from agrilog.model.store import Model, load_model
+from agrilog.progress import ProgressFn
 from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 
-ProgressFn = Callable[[int, int], None]
 BATCH = 256
 SCORE_COLUMNS = ("score", "s", "delta")
 

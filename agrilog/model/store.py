@@ -8,7 +8,7 @@ pickle is ever read, and nothing is returned that `agrilog.model.integrity` has 
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
@@ -19,11 +19,13 @@ from safetensors.torch import load_file, save_file
 
 from agrilog.errors import ModelFileError, ModelMismatchError, SchemaValidationError
 from agrilog.hough.transform import HoughParams
+from agrilog.labels.label import LabelConfig
 from agrilog.manifest import read_manifest
 from agrilog.model.features import pooled
 from agrilog.model.integrity import (
     check_baseline,
     check_baseline_types,
+    check_labels,
     check_manifest,
     check_svdd_tensors,
     network,
@@ -46,6 +48,7 @@ class Model:
     hough: HoughParams
     rule: DecisionRule
     scorer: ScoringModule | Any  # ScoringModule (svdd) or a fitted scikit-learn estimator
+    labels: LabelConfig = field(default_factory=LabelConfig)  # the training data's label config
 
     @property
     def method(self) -> str:
@@ -63,6 +66,24 @@ class Model:
         if self.method != "svdd":
             return baseline_scores(self.scorer, images)
         return svdd_scores(self.scorer, images, batch_size=batch_size)
+
+    def label_config(
+        self, shift: float | None = None, *, allow_mismatch: bool = False
+    ) -> tuple[LabelConfig, list[str]]:
+        """The label config to review with, and a warning when it departs from the model's.
+
+        No `shift`: the model's own. Another shift than the model was trained with is refused
+        in one line naming both, unless `allow_mismatch` turns the refusal into the warning.
+        """
+        if shift is None or float(shift) == self.labels.shift_m:
+            return self.labels, []
+        line = (
+            f"--shift {float(shift):g} differs from the shift model {self.path} was trained "
+            f"with ({self.labels.shift_m:g} m, model.json labels.shift_m)"
+        )
+        if not allow_mismatch:
+            raise ModelMismatchError(f"{line}: leave --shift out, or pass --allow-label-mismatch")
+        return self.labels.with_shift(shift), [f"{line}; reviewed at {float(shift):g} m"]
 
     def check_hough(self, hough: HoughParams, where: str) -> None:
         """Refuse data made with other Hough parameters, naming them."""
@@ -177,4 +198,5 @@ def load_model(path: Path) -> Model:
         hough=hough,
         rule=DecisionRule.from_dict(manifest["rule"]),
         scorer=scorer,
+        labels=check_labels(manifest, manifest_path),
     )

@@ -20,7 +20,6 @@ from __future__ import annotations
 import logging
 import pickle
 import time
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 from typing import Any, Literal
@@ -32,6 +31,7 @@ from sklearn.metrics import roc_auc_score
 from agrilog.datasets.cache import Images
 from agrilog.datasets.dataset import DATASET_MANIFEST, SAMPLE_FILES
 from agrilog.errors import ConfigError, EmptyResultError, OutputExistsError, TrainingError
+from agrilog.labels.label import LabelConfig
 from agrilog.labels.zones import ANOMALOUS, NORMAL
 from agrilog.manifest import manifest_header, sha256_of, write_manifest
 from agrilog.model.centre import initial_centre
@@ -57,8 +57,8 @@ from agrilog.model.store import (
     save_svdd,
     svdd_scores,
 )
+from agrilog.progress import ProgressFn
 
-ProgressFn = Callable[[int, int, str], None]
 log = logging.getLogger(__name__)
 HISTORY = "history.csv"
 COLLAPSE_SAMPLE = 512  # training images the collapse check scores
@@ -434,6 +434,7 @@ def _manifest(
         "method": config.method,
         "architecture": architecture,
         "hough": data.manifest["hough"],
+        "labels": asdict(LabelConfig.from_dict(data.manifest.get("config") or {})),
         "centre": None if centre is None else [float(v) for v in centre.cpu()],
         "rule": rule.as_dict(),
         "validation": {

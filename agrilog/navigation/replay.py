@@ -19,7 +19,7 @@ largest change of the fused error between consecutive frames there is reported b
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
 from pathlib import Path
@@ -28,26 +28,20 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
-from agrilog.errors import ConfigError, GeometryError
-from agrilog.evaluation.evaluate import (
-    check_smooth_tau,
-    chosen_rows,
-    driven_passes,
-    review_inputs,
-)
-from agrilog.evaluation.passes import CORE, TRANSITION, UTURN, causal_smooth, row_passes
-from agrilog.geo.field import Field, load_field
+from agrilog.errors import ConfigError
+from agrilog.evaluation.evaluate import check_smooth_tau, review_inputs
+from agrilog.evaluation.opening import open_scored_run
+from agrilog.evaluation.passes import CORE, TRANSITION, UTURN, causal_smooth
+from agrilog.geo.field import Field
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
-from agrilog.model.score import score_run
-from agrilog.model.store import load_model
 from agrilog.navigation.fusion import bridge_gaps, fuse, fuse_angle
 from agrilog.navigation.gnss import gnss_deviation, wrap_angle
 from agrilog.navigation.passes import FusionPass, ScopeErrors
 from agrilog.navigation.tracking import RowTrack, TrackerParams, track_rows
 from agrilog.navigation.truth import find_truth, load_truth
-from agrilog.runs.run import Run, load_run
+from agrilog.progress import ProgressFn
+from agrilog.runs.run import Run
 
-ProgressFn = Callable[[int, int], None]
 SIGNALS = ("lidar", "gnss", "fused")
 ALONG_ROW_DEG = 45.0  # errors count where the robot heads within this of the row
 TRACK_BATCH = 256
@@ -150,7 +144,8 @@ def replay(
     rows: Sequence[str],
     out_dir: Path,
     *,
-    shift: float = 5.0,
+    shift: float | None = None,
+    allow_label_mismatch: bool = False,
     smooth_tau: float | None = None,
     truth_path: Path | None = None,
     hold_s: float = 1.0,
@@ -160,16 +155,27 @@ def replay(
 ) -> FusionResult:
     """Replay LiDAR, GNSS and fused row tracking over the passes of the chosen rows.
 
-    No rows: every row of the field that the run drives. `smooth_tau` fuses with a causally
-    smoothed delta instead of the raw one; LiDAR gaps up to `hold_s` are bridged (`fusion`).
+    No rows: every row of the field that the run drives. `shift` None: the model's labelling
+    shift (evaluation.opening). The tracker works over the model's Hough region (`tracker`'s
+    other settings, default TrackerParams()). `smooth_tau` fuses with a causally smoothed
+    delta instead of the raw one; LiDAR gaps up to `hold_s` are bridged (`fusion`).
     """
     check_smooth_tau(smooth_tau)
     if hold_s < 0:
         raise ConfigError(f"--hold {hold_s}: expected 0 (no bridging) or more seconds")
-    tracker = tracker or TrackerParams()
-    run = load_run(run_path)
-    model = load_model(model_path)
-    field = load_field(field_path, run.projection)
+    opened = open_scored_run(
+        run_path,
+        [model_path],
+        field_path,
+        rows=rows,
+        shift=shift,
+        allow_label_mismatch=allow_label_mismatch,
+        what="replay",
+        progress=progress,
+    )
+    run, field, shift = opened.run, opened.field, opened.shift
+    assert field is not None  # a field path was given
+    tracker = (tracker or TrackerParams()).for_region(opened.models[0].hough)
     if truth_path is None:
         truth_path = find_truth([Path(s["path"]) for s in run.manifest.get("sources", [])])
     truth = (
@@ -179,25 +185,13 @@ def replay(
             truth_path, run.manifest["time"]["start_ns"], run.manifest["time"]["end_ns"]
         )
     )
-    scored = score_run(run, model, progress)
-    if scored.empty:
-        raise GeometryError(f"{run.path}: no kept frame to replay")
-    if rows:
-        passes = [
-            p
-            for row_id in chosen_rows(field, rows)
-            for p in driven_passes(scored, field, field.row(row_id), shift=shift, where=run.path)
-        ]
-    else:
-        passes = [p for r in field.rows for p in row_passes(scored, field, r, shift=shift)]
-        if not passes:
-            raise GeometryError(f"{run.path}: the run drives none of the rows of {field.path}")
+    passes = opened.chosen_passes()
     spacing_of = {}
     for p in passes:
         spacing = field.spacing(field.row(p.row_id))
         spacing_of.update(dict.fromkeys(p.frames["frame"].tolist(), spacing))
     tracks = track_run(run, spacing_of, tracker, progress)
-    notes = list(field.warnings)
+    notes = [*field.warnings, *opened.warnings]
     replayed = []
     for p in passes:
         f = _signals(p.frames, field, p.row_id, tracks=tracks, smooth_tau=smooth_tau, hold_s=hold_s)

@@ -18,7 +18,7 @@ the line's left; `heading_rad` is the robot's yaw minus the line's direction.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 
 import numpy as np
 from scipy.signal import find_peaks
@@ -30,18 +30,35 @@ ON_ROW = "on_row"
 BETWEEN_ROWS = "between_rows"
 
 
+_DEFAULT_REGION = HoughParams()
+
+
 @dataclass(frozen=True)
 class TrackerParams:
-    """Region and resolution of the row tracker (HoughParams' default region, not the model's)."""
+    """Region and resolution of the row tracker; `fuse` takes the region from the model.
 
-    x_range: tuple[float, float] = (0.0, 10.0)
-    y_half_width: float = 5.0
-    z_band: tuple[float, float] = (0.4, 2.2)
+    The defaults are HoughParams' default region; `for_region` gives the tracker the region a
+    model's images were made from, so a dataset labelled with `--roi-ahead 12` is tracked over
+    12 m too.
+    """
+
+    x_range: tuple[float, float] = _DEFAULT_REGION.x_range
+    y_half_width: float = _DEFAULT_REGION.y_half_width
+    z_band: tuple[float, float] = _DEFAULT_REGION.z_band
     max_angle_deg: float = 30.0  # rows are sought within this angle of the robot's heading
     rho_step_m: float = 0.05
     band_m: float = 0.3  # half width of a row's band of points around its line
     min_points: int = 40  # points a row line needs to count
     min_peak: float = 0.25  # a row peak holds at least this share of the strongest one
+
+    def for_region(self, region: HoughParams) -> TrackerParams:
+        """These settings over the region (x range, half width, height band) of `region`."""
+        return replace(
+            self,
+            x_range=tuple(region.x_range),
+            y_half_width=region.y_half_width,
+            z_band=tuple(region.z_band),
+        )
 
     def hough(self) -> HoughParams:
         """The Hough parameters of the tracker's accumulator (1 degree, rho_step_m)."""

@@ -3,16 +3,17 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from typing import Any
 
 import numpy as np
 import pandas as pd
 
+from agrilog.evaluation.opening import ScoredRun
 from agrilog.evaluation.passes import CORE, RowPass
 from agrilog.geo.field import Row
 from agrilog.labels.zones import along_row
+from agrilog.progress import ProgressFn
 from agrilog.review.causes import (
     FixLimits,
     Reference,
@@ -22,10 +23,7 @@ from agrilog.review.causes import (
     reference_frames,
 )
 from agrilog.review.events import CONFIDENT, Episode, Filled, fill_gaps, low_episodes
-from agrilog.review.opening import ScoredRun
 from agrilog.review.timeline import iso_utc
-
-ProgressFn = Callable[[int, int], None]
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ formats events.csv and review.csv.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
@@ -17,23 +17,23 @@ import numpy as np
 import pandas as pd
 
 from agrilog.errors import ConfigError
+from agrilog.evaluation.opening import ScoredRun, open_scored_run
 from agrilog.evaluation.passes import CORE
 from agrilog.hough.transform import hough_image
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
 from agrilog.model.store import MODEL_MANIFEST
+from agrilog.progress import ProgressFn
 from agrilog.review import gis
 from agrilog.review.causes import FixLimits, read_clouds
 from agrilog.review.eventlist import Event, events_frame, find_events
 from agrilog.review.events import CONFIDENT, MIN_EVENT_S, disagreements
 from agrilog.review.map import field_origin, write_map
-from agrilog.review.opening import ScoredRun, open_scored_run
 from agrilog.review.page import write_review_page
 from agrilog.review.plots import cloud_thumbnail, fix_class, hough_thumbnail, write_timeline
 from agrilog.review.tables import pass_entry, row_table
 from agrilog.review.timeline import frame_timeline, iso_utc
 from agrilog.runs.run import RUN_MANIFEST
 
-ProgressFn = Callable[[int, int], None]
 FORMATS = ("parquet", "csv")
 MAX_THUMBNAILS = 200
 """Events beyond this many get no thumbnails (the page would grow past a few megabytes)."""
@@ -139,13 +139,17 @@ def review_runs(
     field_path: Path,
     out_dir: Path,
     *,
-    shift: float = 5.0,
+    shift: float | None = None,
+    allow_label_mismatch: bool = False,
     min_event_s: float = MIN_EVENT_S,
     formats: Sequence[str] = ("parquet",),
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> ReviewResult:
-    """Review every pass over every row of the runs; write the report directory atomically."""
+    """Review every pass over every row of the runs; write the report directory atomically.
+
+    `shift` None reviews at the models' own labelling shift (evaluation.opening).
+    """
     if not run_paths:
         raise ConfigError("name at least one run")
     if min_event_s < 0:
@@ -157,7 +161,14 @@ def review_runs(
     scored: dict[str, ScoredRun] = {}
     timelines, events = [], []
     for path in run_paths:
-        s = open_scored_run(path, model_paths, field_path, shift=shift, progress=progress)
+        s = open_scored_run(
+            path,
+            model_paths,
+            field_path,
+            shift=shift,
+            allow_label_mismatch=allow_label_mismatch,
+            progress=progress,
+        )
         if s.run.path.name in scored:
             raise ConfigError(f"{path}: two runs named {s.run.path.name}; rename one")
         scored[s.run.path.name] = s
@@ -173,7 +184,7 @@ def review_runs(
         pass_entry(name, s.field, p, events) for name, s in scored.items() for p in s.passes
     ]
     report = _report(
-        scored, names, field_path, coverage, events, shift=shift, min_event_s=min_event_s
+        scored, names, field_path, coverage, events, shift=first.shift, min_event_s=min_event_s
     )
     if len(model_paths) > 1:
         found, agree, total = [], 0.0, 0.0
@@ -287,5 +298,5 @@ def _report(
         "rows": row_table(field, coverage, events),
         "events": [e.as_dict() for e in events],
         "inputs": inputs,
-        "warnings": sorted({w for s in scored.values() for w in s.field.warnings}),
+        "warnings": sorted({w for s in scored.values() for w in (*s.field.warnings, *s.warnings)}),
     }

@@ -25,7 +25,6 @@ as ISO-8601 text (`time_iso`, for tools whose numbers are doubles and lose nanos
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -34,8 +33,8 @@ import pandas as pd
 from pyproj import Transformer
 
 from agrilog.errors import OutputExistsError
-from agrilog.geo.field import load_field
-from agrilog.labels.label import LabelConfig, label_frames
+from agrilog.evaluation.opening import open_scored_run
+from agrilog.labels.label import label_frames
 from agrilog.labels.zones import ANOMALOUS, NORMAL, TRANSITION
 from agrilog.logs.messages import (
     BOOL_TYPE,
@@ -47,11 +46,8 @@ from agrilog.logs.messages import (
 )
 from agrilog.logs.writer import open_log_writer
 from agrilog.manifest import atomic_output_file
-from agrilog.model.score import score_run
-from agrilog.model.store import load_model
-from agrilog.runs.run import load_run
+from agrilog.progress import ProgressFn
 
-ProgressFn = Callable[[int, int], None]
 FLOAT_TYPE, STRING_TYPE, POSE_TYPE, MARKERS_TYPE = (
     "std_msgs/msg/Float64",
     "std_msgs/msg/String",
@@ -137,6 +133,7 @@ class ReviewLog:
     timeline: Path
     frames: int
     topics: tuple[str, ...]
+    warnings: tuple[str, ...] = ()  # a label mismatch that was allowed
 
 
 def export_review(
@@ -145,23 +142,36 @@ def export_review(
     out: Path,
     *,
     field_path: Path | None = None,
-    shift: float = 5.0,
+    shift: float | None = None,
+    allow_label_mismatch: bool = False,
     min_event_s: float = 0.5,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> ReviewLog:
-    """Score the run and write `out` (MCAP) and its timeline (`out` with .parquet) atomically."""
+    """Score the run and write `out` (MCAP) and its timeline (`out` with .parquet) atomically.
+
+    With a field, the frames are labelled with the model's label config (the dataset's, carried
+    in model.json), `shift` None keeping its shift (evaluation.opening).
+    """
     out = Path(out)
     timeline_path = out.with_suffix(".parquet")
     for target in (out, timeline_path):
         if target.exists() and not force:
             raise OutputExistsError(target)
-    run = load_run(run_path)
-    scored = score_run(run, load_model(model_path), progress)
-    labels, field = None, None
-    if field_path is not None:
-        field = load_field(field_path, run.projection)
-        labelled = label_frames(run, field, LabelConfig(shift_m=shift))
+    opened = open_scored_run(
+        run_path,
+        [model_path],
+        field_path,
+        shift=shift,
+        allow_label_mismatch=allow_label_mismatch,
+        find_passes=False,
+        what="export",
+        progress=progress,
+    )
+    run, field, scored = opened.run, opened.field, opened.scored
+    labels = None
+    if field is not None:
+        labelled = label_frames(run, field, opened.labels)
         labels = dict(zip(labelled["frame"], labelled["label"], strict=True))
     scored = scored.sort_values("stamp_ns").reset_index(drop=True)
     origin = scored[["x", "y"]].iloc[0].to_numpy() if len(scored) else np.zeros(2)
@@ -274,7 +284,7 @@ def export_review(
             writer.close()
         with atomic_output_file(timeline_path) as table:
             _timeline(scored, labels).to_parquet(table, index=False)
-    return ReviewLog(out, timeline_path, len(scored), tuple(topics))
+    return ReviewLog(out, timeline_path, len(scored), tuple(topics), opened.warnings)
 
 
 def _in_row(scored: pd.DataFrame, labels: dict[int, str] | None) -> np.ndarray:

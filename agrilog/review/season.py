@@ -10,7 +10,7 @@ and the others go on.
 from __future__ import annotations
 
 import html
-from collections.abc import Callable, Sequence
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -21,18 +21,18 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from agrilog.errors import AgrilogError, ConfigError
+from agrilog.evaluation.opening import open_scored_run
 from agrilog.fleet import Outcome, expand_runs, run_tasks
 from agrilog.manifest import atomic_output_dir, manifest_header, write_manifest
+from agrilog.progress import ProgressFn
 from agrilog.reports.html import STYLE, embed_image
 from agrilog.review.eventlist import Event, events_frame, find_events
 from agrilog.review.events import MIN_EVENT_S
 from agrilog.review.map import PALETTE
-from agrilog.review.opening import open_scored_run
 from agrilog.review.page import embedded_json, html_table
 from agrilog.review.tables import pass_entry, row_table
 from agrilog.review.timeline import frame_timeline
 
-ProgressFn = Callable[[int, int], None]
 WORSE_BY = 0.10
 """A row got worse when its latest confident share is this much below its earlier median."""
 
@@ -44,13 +44,20 @@ class SeasonJob:
     run: Path
     model: Path
     field: Path
-    shift: float
+    shift: float | None  # None: the model's own
+    allow_label_mismatch: bool
     min_event_s: float
 
 
 def review_one(job: SeasonJob) -> dict[str, Any]:
     """A run's rows and events: what the season needs, small enough to travel back."""
-    scored = open_scored_run(job.run, [job.model], job.field, shift=job.shift)
+    scored = open_scored_run(
+        job.run,
+        [job.model],
+        job.field,
+        shift=job.shift,
+        allow_label_mismatch=job.allow_label_mismatch,
+    )
     events = find_events(scored, frame_timeline(scored), min_event_s=job.min_event_s)
     name = scored.run.path.name
     coverage = [pass_entry(name, scored.field, p, events) for p in scored.passes]
@@ -58,6 +65,8 @@ def review_one(job: SeasonJob) -> dict[str, Any]:
         "run": name,
         "path": str(scored.run.path),
         "start_ns": int(scored.run.frames["stamp_ns"].min()),
+        "shift_m": scored.shift,
+        "warnings": list(scored.warnings),
         "rows": row_table(scored.field, coverage, events),
         "events": [e.as_dict() for e in events],
     }
@@ -119,7 +128,8 @@ def season(
     field_path: Path,
     out_dir: Path,
     *,
-    shift: float = 5.0,
+    shift: float | None = None,
+    allow_label_mismatch: bool = False,
     min_event_s: float = MIN_EVENT_S,
     workers: int = 1,
     scheduler: str | None = None,
@@ -136,6 +146,7 @@ def season(
             Path(model_path).resolve(),
             Path(field_path).resolve(),
             shift,
+            allow_label_mismatch,
             min_event_s,
         )
         for r in runs
@@ -167,7 +178,8 @@ def season(
     table = events_frame([Event(**e) for e in events])
     report = {
         **manifest_header(
-            "season", {"shift_m": shift, "min_event_s": min_event_s, "worse_by": WORSE_BY}
+            "season",
+            {"shift_m": done[0]["shift_m"], "min_event_s": min_event_s, "worse_by": WORSE_BY},
         ),
         "model": str(model_path),
         "field": str(field_path),
@@ -191,7 +203,8 @@ def season(
         ],
         "worse": worse_rows(shares),
         "events": len(events),
-        "warnings": [f"{o.name}: {o.error}" for o in outcomes if not o.ok],
+        "warnings": [f"{o.name}: {o.error}" for o in outcomes if not o.ok]
+        + list(dict.fromkeys(w for v in done for w in v["warnings"])),
         "files": ["season.html", "season.json", "season_events.parquet", "heatmap.png"],
     }
     with atomic_output_dir(out_dir, force=force) as staging:

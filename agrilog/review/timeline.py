@@ -11,7 +11,7 @@ from datetime import datetime, timezone
 import numpy as np
 import pandas as pd
 
-from agrilog.review.opening import ScoredRun
+from agrilog.evaluation.opening import ScoredRun
 
 
 def iso_utc(stamp_ns: int) -> str:

@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import bisect
 from collections import deque
-from collections.abc import Callable
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -23,6 +22,7 @@ from agrilog.geo.projection import Projection
 from agrilog.logs.pointcloud import cloud_points
 from agrilog.logs.sources import LogSet
 from agrilog.logs.topics import TopicSelection
+from agrilog.progress import ProgressFn
 from agrilog.runs.poses import (
     REASON_EMPTY_ROI,
     REASON_NO_POSE,
@@ -43,7 +43,6 @@ from agrilog.runs.transforms import RigidTransform, TransformTree
 if TYPE_CHECKING:
     from agrilog.runs.config import IngestConfig
 
-ProgressFn = Callable[[int, int], None]
 BATCH = 32
 
 

@@ -10,7 +10,6 @@
 from __future__ import annotations
 
 import json
-from collections.abc import Callable
 from dataclasses import asdict, dataclass, field
 from pathlib import Path
 
@@ -37,6 +36,7 @@ from agrilog.logs.writer import (
     ros_version_of,
 )
 from agrilog.manifest import atomic_output_dir
+from agrilog.progress import ProgressFn
 from agrilog.simulation.lidar import LidarModel, cast
 from agrilog.simulation.scene import Vineyard, VineyardKind, make_vineyard
 from agrilog.simulation.sensors import Clock, event_order, gnss_reading, outage_episodes
@@ -54,7 +54,6 @@ OS_LIDAR_Z = 0.03618  # os_sensor -> os_lidar offset of an OS1 (ouster-sdk metad
 BASE_ALT_M = 160.0  # ellipsoidal height of the field's ground datum
 HEADING_SIGMA = np.radians(0.1)  # dual-antenna heading on a 1 m baseline
 SEGMENT_NAMES = {SEG_APPROACH: "approach", SEG_ROW: "row", SEG_TURN: "uturn", SEG_EXIT: "exit"}
-ProgressFn = Callable[[int, int], None]
 
 TOPICS = {
     "cloud": ("/ouster/points", CLOUD_TYPE),

@@ -1,0 +1,212 @@
+"""The opening every review shares: load run, models and field, check them, score, find passes.
+
+`evaluate`, `fuse`, `export`, `review` and `season` all start from a run scored by one or more
+models, the field in the run's CRS, the label config the models were trained with, and the
+passes over the field's rows. It lives here, in the evaluation layer, so that navigation and
+review (one layer up, beside each other) can both use it.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from agrilog.errors import ConfigError, GeometryError, ModelMismatchError
+from agrilog.evaluation.passes import RowPass, row_passes
+from agrilog.geo.field import Field, check_near, load_field
+from agrilog.labels.label import LabelConfig
+from agrilog.model.score import SCORE_COLUMNS, _with_rule, check_coverage, run_images
+from agrilog.model.store import Model, load_model
+from agrilog.progress import ProgressFn
+from agrilog.runs.run import Run, load_run
+
+ALL_TEST = "all-test"
+SCORED_COLUMNS = ["frame", "stamp_ns", "x", "y", "yaw", "sensor_x", "sensor_y", "in_row_flag"]
+
+
+@dataclass(frozen=True)
+class ScoredRun:
+    """A run, the field in its CRS, its kept frames scored by each model, its passes."""
+
+    run: Run
+    field: Field | None  # None only where the caller asked for no field (export)
+    models: tuple[Model, ...]
+    scores: tuple[pd.DataFrame, ...]  # one per model, same frames in the same order (by time)
+    passes: tuple[RowPass, ...]  # over every row the run drives, in time order (first model)
+    labels: LabelConfig  # the models' label config, the shift replaced where that was allowed
+    chosen: tuple[str, ...] = ()  # the rows to review: those named, else every field row
+    named: bool = False  # the rows were named: one the run does not drive is an error
+    warnings: tuple[str, ...] = ()  # a label mismatch that was allowed
+
+    @property
+    def scored(self) -> pd.DataFrame:
+        """The first model's scores."""
+        return self.scores[0]
+
+    @property
+    def shift(self) -> float:
+        """Metres of transition zone at each row end: the models' labelling shift."""
+        return self.labels.shift_m
+
+    def chosen_passes(self) -> list[RowPass]:
+        """The passes over the chosen rows, row by row in that order, each row's in time order.
+
+        A row named that the run does not drive is refused, naming the rows it does drive.
+        """
+        driven = {p.row_id for p in self.passes}
+        missing = [row_id for row_id in self.chosen if row_id not in driven]
+        if missing and self.named and self.field is not None:
+            names = [r.row_id for r in self.field.rows if r.row_id in driven]
+            raise GeometryError(
+                f"{self.run.path}: row {missing[0]} is not driven in this run "
+                f"(rows driven: {', '.join(names) or 'none'})"
+            )
+        return [p for row_id in self.chosen for p in self.passes if p.row_id == row_id]
+
+
+def chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
+    """The row ids asked for, `all-test` expanded, each once; unknown ids are refused."""
+    ids = [r.row_id for r in field.rows]
+    chosen: list[str] = []
+    for name in rows:
+        if name == ALL_TEST:
+            tests = [r.row_id for r in field.rows if r.role == "test"]
+            if not tests:
+                raise GeometryError(
+                    f"{field.path}: --row all-test, but no row has role test (rows: {', '.join(ids)})"
+                )
+            chosen += tests
+        elif name not in ids:
+            raise GeometryError(f"{field.path}: no row {name!r} (rows: {', '.join(ids)})")
+        else:
+            chosen.append(name)
+    return list(dict.fromkeys(chosen))
+
+
+def score_models(
+    run: Run, models: Sequence[Model], progress: ProgressFn | None = None
+) -> tuple[pd.DataFrame, ...]:
+    """Every kept frame scored by each model; Hough images shared by models that share them."""
+    for model in models:
+        check_coverage(run, model)
+    kept = run.kept.set_index("frame")
+    parts: list[list[pd.DataFrame]] = [[] for _ in models]
+    groups: list[list[int]] = []
+    for k, model in enumerate(models):
+        for group in groups:
+            if models[group[0]].hough == model.hough:
+                group.append(k)
+                break
+        else:
+            groups.append([k])
+    total = len(kept) * len(groups)
+    done = 0
+    for group in groups:
+        for frames, images in run_images(run, models[group[0]].hough):
+            meta = kept.loc[frames].reset_index()[SCORED_COLUMNS]
+            for k in group:
+                parts[k].append(_with_rule(meta, models[k].score(images), models[k]))
+            done += len(frames)
+            if progress is not None:
+                progress(done, total)
+    out = []
+    for model_parts in parts:
+        if not model_parts:
+            frame = pd.DataFrame(columns=[*SCORED_COLUMNS, *SCORE_COLUMNS])
+        else:
+            frame = pd.concat(model_parts, ignore_index=True)
+        frame.insert(0, "run", run.path.name)
+        out.append(frame.sort_values("stamp_ns", kind="stable").reset_index(drop=True))
+    return tuple(out)
+
+
+def every_pass(scored: pd.DataFrame, field: Field, *, shift: float) -> tuple[RowPass, ...]:
+    """The passes over every row of the field the run drives, in time order."""
+    passes = [p for row in field.rows for p in row_passes(scored, field, row, shift=shift)]
+    return tuple(sorted(passes, key=lambda p: int(p.frames["stamp_ns"].iloc[0])))
+
+
+def review_labels(
+    models: Sequence[Model], shift: float | None, *, allow_mismatch: bool = False
+) -> tuple[LabelConfig, list[str]]:
+    """The first model's label config at `shift` (None: its own), the others checked against it."""
+    config, warnings = models[0].label_config(shift, allow_mismatch=allow_mismatch)
+    for model in models[1:]:
+        if model.labels.shift_m == config.shift_m:
+            continue
+        line = (
+            f"model {model.path} was trained with shift {model.labels.shift_m:g} m; "
+            f"reviewing every model at {config.shift_m:g} m"
+        )
+        if not allow_mismatch:
+            raise ModelMismatchError(f"{line} is refused: pass --allow-label-mismatch")
+        warnings.append(line)
+    return config, warnings
+
+
+def open_scored_run(
+    run_path: Path,
+    model_paths: Sequence[Path],
+    field_path: Path | None,
+    *,
+    rows: Sequence[str] | None = None,
+    shift: float | None = None,
+    allow_label_mismatch: bool = False,
+    find_passes: bool = True,
+    what: str = "review",
+    progress: ProgressFn | None = None,
+) -> ScoredRun:
+    """Load and check the inputs, score the run with each model and find every pass.
+
+    `shift` None reviews at the models' own shift; another is refused unless
+    `allow_label_mismatch` (model.Model.label_config). `rows` names the rows to review (ids or
+    `all-test`, checked before scoring); none: every row of the field. A run that drives none
+    of the field's rows is refused, unless `find_passes` is False (the export labels frames and
+    needs no pass); without a field (the export's labels are optional) there are no passes.
+    `what` names the command in the refusals.
+    """
+    if not model_paths:
+        raise ConfigError("name at least one --model")
+    if shift is not None and shift < 0:
+        raise ConfigError(f"--shift {shift}: metres must not be negative")
+    run = load_run(run_path)
+    models = tuple(load_model(p) for p in model_paths)
+    labels, warnings = review_labels(models, shift, allow_mismatch=allow_label_mismatch)
+    field = None if field_path is None else load_field(field_path, run.projection)
+    chosen: tuple[str, ...] = ()
+    if field is not None:
+        chosen = tuple(chosen_rows(field, rows) if rows else (r.row_id for r in field.rows))
+        kept = run.kept
+        check_near(field, kept["x"].to_numpy(float), kept["y"].to_numpy(float), str(run.path))
+    scores = score_models(run, models, progress)
+    if scores[0].empty:
+        raise GeometryError(f"{run.path}: no kept frame to {what}")
+    passes: tuple[RowPass, ...] = ()
+    if field is not None and find_passes:
+        passes = every_pass(scores[0], field, shift=labels.shift_m)
+        if not passes:
+            raise GeometryError(
+                f"{run.path}: the run drives none of the rows of {field.path} "
+                f"(rows: {', '.join(r.row_id for r in field.rows)})"
+            )
+    return ScoredRun(
+        run,
+        field,
+        models,
+        scores,
+        passes,
+        labels,
+        chosen=chosen,
+        named=bool(rows),
+        warnings=tuple(warnings),
+    )
+
+
+def run_clock(run: Run) -> tuple[int, int]:
+    """First and last stamp (ns) of every cloud of the run, kept or dropped."""
+    stamps = run.frames["stamp_ns"].to_numpy(np.int64)
+    return int(stamps.min()), int(stamps.max())

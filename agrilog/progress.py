@@ -1,0 +1,19 @@
+"""The one progress callback every stage takes: `progress(done, total)` or with a note.
+
+The library never prints; a stage that has progress to report calls this with the units done so
+far and the total, and may add a short note (training says its epoch and loss). The CLI's
+progress bar accepts both forms, so a callback passes through every stage unchanged.
+"""
+
+from __future__ import annotations
+
+from typing import Protocol
+
+__all__ = ["ProgressFn"]
+
+
+class ProgressFn(Protocol):
+    """Told `done` of `total` units, and optionally a note on where the work stands."""
+
+    def __call__(self, done: int, total: int, note: str | None = None, /) -> None:
+        """Report progress; the note is optional."""
