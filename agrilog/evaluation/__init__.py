@@ -1,1 +1,1 @@
-"""Review of row passes: confidence against the in-row flag."""
+"""Review of row passes: the opening every review shares, and confidence against the in-row flag."""

@@ -1,0 +1,1 @@
+"""Robot logs behind one interface: MCAP, ROS 1 bags and rosbag2 read, described and written."""

@@ -1,1 +1,1 @@
-"""Pictures and files a person opens: previews, maps, timelines, reports."""
+"""Rendering of plain data into the self-contained HTML page every report shares."""

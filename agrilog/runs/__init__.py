@@ -1,0 +1,1 @@
+"""Runs: log clouds aligned with RTK poses, cropped to the region of interest, on disk."""

@@ -1,0 +1,1 @@
+"""Simulated vineyard runs written as real log files, with their field and ground truth."""
