@@ -8,7 +8,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
@@ -18,6 +18,7 @@ from agrilog.errors import AgrilogError
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
+    from agrilog.progress import ProgressFn
 
 log = logging.getLogger(__name__)  # records what the console said, for --log-file
 PIPED_WIDTH = 10_000
@@ -88,8 +89,8 @@ def reported_errors() -> Iterator[None]:
 
 
 @contextlib.contextmanager
-def progress_bar(description: str, *, enabled: bool = True) -> Iterator[Callable[[int, int], None]]:
-    """A rich progress bar driven by the library's (done, total) callbacks."""
+def progress_bar(description: str, *, enabled: bool = True) -> Iterator[ProgressFn]:
+    """A rich progress bar driven by the library's callbacks (agrilog.progress.ProgressFn)."""
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
