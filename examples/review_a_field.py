@@ -2,7 +2,7 @@
 
     python examples/review_a_field.py [OUT]
 
-Simulates a wide vineyard (4 rows of 20 m, rows bending by 0.15 m, end points surveyed 0.2 m
+Simulates a wide vineyard (3 rows of 15 m, rows bending by 0.15 m, end points surveyed 0.2 m
 off), ingests it, labels it, trains a short model (4 epochs), reviews the test row and replays
 the fusion, then prints where the LiDAR sees the rows against the mapped lines. The test suite
 runs it as it is.
@@ -26,8 +26,8 @@ def main(out: Path) -> None:
     sim = simulate(
         SimulationConfig(
             vineyard="wide",
-            rows=4,
-            row_length=(20.0, 20.0),
+            rows=3,
+            row_length=(15.0, 15.0),
             columns=512,
             bend_m=0.15,
             survey_error_m=0.2,

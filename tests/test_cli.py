@@ -6,6 +6,7 @@ from typer.testing import CliRunner
 
 from agrilog import __version__
 from agrilog.cli.main import app
+from agrilog.datasets.dataset import load_dataset
 
 runner = CliRunner()
 
@@ -117,11 +118,10 @@ def test_demo_reduced(tmp_path):
         assert f"review-{kind}" in result.output
 
 
-def test_train_score_export_from_the_cli(tmp_path, labelled):
-    _, dataset = labelled
+def test_train_score_export_from_the_cli(tmp_path, small_dataset):
     model = tmp_path / "model"
     result = runner.invoke(
-        app, ["train", str(dataset.out_dir), "--out", str(model), "--quick", "--epochs", "2", "-q"]
+        app, ["train", str(small_dataset), "--out", str(model), "--quick", "--epochs", "2", "-q"]
     )
     assert result.exit_code == 0, result.output
     assert "validation ROC-AUC" in result.output
@@ -131,12 +131,13 @@ def test_train_score_export_from_the_cli(tmp_path, labelled):
     assert history[0] == "epoch,loss,val_auc,seconds" and len(history) == 3
     scores = tmp_path / "scores.parquet"
     result = runner.invoke(
-        app, ["score", str(dataset.out_dir), "--model", str(model), "--out", str(scores), "--json"]
+        app, ["score", str(small_dataset), "--model", str(model), "--out", str(scores), "--json"]
     )
     assert result.exit_code == 0, result.output
     summary = json.loads(result.output)
-    assert summary["frames"] == len(dataset.samples)
     import pandas as pd
+
+    assert summary["frames"] == len(load_dataset(small_dataset).samples)
 
     table = pd.read_parquet(scores)
     assert {"score", "s", "delta", "label"} <= set(table.columns)

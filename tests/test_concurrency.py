@@ -179,29 +179,27 @@ def _check_model(out: Path, seeds: tuple[int, ...]) -> None:
     assert not (out / "checkpoint.pt").exists()
 
 
-def test_concurrent_trainings_give_one_whole_model(labelled, tmp_path):
-    _, dataset = labelled
+def test_concurrent_trainings_give_one_whole_model(small_dataset, tmp_path):
     out = tmp_path / "model"
-    done = _together(_train_args(dataset.out_dir, out, 0), _train_args(dataset.out_dir, out, 1))
+    done = _together(_train_args(small_dataset, out, 0), _train_args(small_dataset, out, 1))
     winner = _one_won(done, out)
     _check_model(out, (winner,))
     assert not _leftovers(out)
 
 
-def test_concurrent_forced_trainings_both_finish_and_one_model_stays(labelled, tmp_path):
-    _, dataset = labelled
+def test_concurrent_forced_trainings_both_finish_and_one_model_stays(small_dataset, tmp_path):
     out = tmp_path / "model"
     done = _together(
-        [*_train_args(dataset.out_dir, out, 0), "--force"],
-        [*_train_args(dataset.out_dir, out, 1), "--force"],
+        [*_train_args(small_dataset, out, 0), "--force"],
+        [*_train_args(small_dataset, out, 1), "--force"],
     )
     assert [d.returncode for d in done] == [0, 0], [d.stderr for d in done]
     _check_model(out, (0, 1))
     assert not _leftovers(out)
 
 
-def test_interrupt_before_the_first_epoch_says_nothing_is_kept(trained, tmp_path):
-    dataset, _ = trained
+def test_interrupt_before_the_first_epoch_says_nothing_is_kept(small_dataset, tmp_path):
+    dataset = small_dataset
 
     def interrupt(done, total, note):
         raise KeyboardInterrupt
@@ -213,8 +211,8 @@ def test_interrupt_before_the_first_epoch_says_nothing_is_kept(trained, tmp_path
     assert not out.exists() and not _leftovers(out)
 
 
-def test_interrupt_after_an_epoch_says_which_is_kept(trained, tmp_path):
-    dataset, _ = trained
+def test_interrupt_after_an_epoch_says_which_is_kept(small_dataset, tmp_path):
+    dataset = small_dataset
     config = replace(FAST, epochs=3)
 
     def interrupt(done, total, note):
@@ -230,8 +228,8 @@ def test_interrupt_after_an_epoch_says_which_is_kept(trained, tmp_path):
     assert [h.epoch for h in resumed.history] == [1, 2, 3] and not _leftovers(out)
 
 
-def test_resume_adopts_the_newest_checkpoint_of_a_dead_process(trained, tmp_path):
-    dataset, _ = trained
+def test_resume_adopts_the_newest_checkpoint_of_a_dead_process(small_dataset, tmp_path):
+    dataset = small_dataset
     config = replace(FAST, epochs=2)
     out = tmp_path / "cut"
 
@@ -266,8 +264,8 @@ def test_resume_adopts_the_newest_checkpoint_of_a_dead_process(trained, tmp_path
     assert not _leftovers(out)  # the older one is swept
 
 
-def test_resume_with_other_settings_keeps_the_checkpoint(trained, tmp_path):
-    dataset, _ = trained
+def test_resume_with_other_settings_keeps_the_checkpoint(small_dataset, tmp_path):
+    dataset = small_dataset
     config = replace(FAST, epochs=3)
 
     def interrupt(done, total, note):

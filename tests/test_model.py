@@ -96,8 +96,8 @@ def test_svdd_separates_uturns_from_rows(trained):
     assert len(m["centre"]) == 128 and min(abs(c) for c in m["centre"]) >= 0.1
 
 
-def test_same_seed_same_weights_and_scores(trained, tmp_path):
-    dataset, first = trained
+def test_same_seed_same_weights_and_scores(small_trained, tmp_path):
+    dataset, first = small_trained
     again = train_model(dataset, tmp_path / "again", config=FAST)
     a = load_file(str(first.out_dir / "weights.safetensors"))
     b = load_file(str(again.out_dir / "weights.safetensors"))
@@ -107,8 +107,8 @@ def test_same_seed_same_weights_and_scores(trained, tmp_path):
     assert not np.array_equal(first.val_scores, other.val_scores)
 
 
-def test_resumed_training_equals_uninterrupted(trained, tmp_path):
-    dataset, _ = trained
+def test_resumed_training_equals_uninterrupted(small_dataset, tmp_path):
+    dataset = small_dataset
     config = replace(FAST, epochs=4, keep="last")
     whole = train_model(dataset, tmp_path / "whole", config=config)
 
@@ -155,8 +155,8 @@ def test_pickled_model_file_is_refused_without_running_it(trained, tmp_path):
     assert not marker.exists()
 
 
-def test_collapse_guard_on_identical_images(trained, tmp_path):
-    dataset, _ = trained
+def test_collapse_guard_on_identical_images(small_dataset, tmp_path):
+    dataset = small_dataset
     flat = tmp_path / "flat"
     shutil.copytree(dataset, flat)
     data = load_dataset(flat)

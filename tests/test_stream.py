@@ -16,8 +16,8 @@ from . import handwritten
 from .conftest import FAST
 
 
-def test_streamed_training_equals_the_in_memory_one(trained, tmp_path):
-    dataset, streamed = trained
+def test_streamed_training_equals_the_in_memory_one(small_trained, tmp_path):
+    dataset, streamed = small_trained
     held = train_model(dataset, tmp_path / "held", config=FAST, in_memory=True)
     a = load_file(str(streamed.out_dir / "weights.safetensors"))
     b = load_file(str(held.out_dir / "weights.safetensors"))
