@@ -44,12 +44,17 @@ print(json.dumps({"clouds": n, "seconds": dt, "cpu_s": dc, "peak_mb": resource.g
 """
 
 
-def run_probe(mode: str, log: Path, out: Path) -> dict:
+def run_probe(mode: str, log: Path, out: Path, tree: Path | None = None) -> dict:
+    """One measurement in a fresh process; `tree` runs another checkout's agrilog instead."""
+    env = dict(os.environ)
+    if tree is not None:
+        env["PYTHONPATH"] = str(tree)
     done = subprocess.run(
         [sys.executable, "-c", PROBE, mode, str(log), str(out)],
         capture_output=True,
         text=True,
         check=True,
+        env=env,
     )
     return json.loads(done.stdout.strip().splitlines()[-1])
 
@@ -74,12 +79,25 @@ def main() -> None:
     parser.add_argument("--out", type=Path, default=Path("bench-out"))
     parser.add_argument("--minutes", type=float, default=10.0)
     parser.add_argument("--repeat", type=int, default=1)
+    parser.add_argument(
+        "--baseline",
+        type=Path,
+        help="another checkout's source tree (e.g. `git archive` of an older commit): its "
+        "ingest is measured beside this one in every round",
+    )
     args = parser.parse_args()
     short, long = simulated(args.out, 1.0), simulated(args.out, args.minutes)
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")
     ratios, rates = [], []
     for _ in range(args.repeat):
         raw = run_probe("raw", long, args.out / "unused")
+        if args.baseline is not None:
+            old = run_probe("ingest", long, args.out / "run-long", args.baseline)
+            old_rate = old["clouds"] / old["seconds"]
+            print(
+                f"baseline ingest {old['clouds']:6d} clouds {old['seconds']:7.2f} s {old_rate:8.0f} clouds/s"
+                f"  (CPU {old['cpu_s']:.2f} s; peak {old['peak_mb']:.0f} MB)"
+            )
         big = run_probe("ingest", long, args.out / "run-long")
         raw_rate = raw["clouds"] / raw["seconds"]
         rate = big["clouds"] / big["seconds"]

@@ -23,6 +23,7 @@ from agrilog.logs.backend import (
     TopicInfo,
     normalize_msgtype,
 )
+from agrilog.logs.mcap_chunks import chunk_plan, read_ahead
 from agrilog.logs.salvage import scan_mcap
 
 
@@ -52,6 +53,9 @@ class _ClampedFile:
 
     def tell(self) -> int:
         return self._stream.tell()
+
+    def fileno(self) -> int:
+        return self._stream.fileno()
 
     def seekable(self) -> bool:
         return True
@@ -110,6 +114,7 @@ class McapSource:
             else:
                 self._count_by_scan()
         self._reader = reader if summary is not None else None
+        self._summary = summary
         self._types_ready = True
 
     def _register(self, topic: str, encoding: str, schema: Schema | None) -> None:
@@ -202,12 +207,24 @@ class McapSource:
                     yield topic, log_time, data
             return
         try:
+            yield from self._chunks_ahead(wanted)
+        except DAMAGE as err:
+            raise LogReadError(self.path, self._damage_line()) from err
+
+    def _chunks_ahead(self, wanted: set[str]) -> Iterator[tuple[str, int, bytes]]:
+        """The chunks decompressed on a thread pool where their order allows, else the reader's."""
+        channels = self._summary.channels
+        ids = {cid for cid, channel in channels.items() if channel.topic in wanted}
+        plan = chunk_plan(self._summary, ids) if ids else None
+        if plan is None:
             for _schema, channel, message in self._reader.iter_messages(
                 topics=sorted(wanted), log_time_order=True
             ):
                 yield channel.topic, message.log_time, message.data
-        except DAMAGE as err:
-            raise LogReadError(self.path, self._damage_line()) from err
+            return
+        fd = self._stream.fileno()
+        for cid, log_time, data in read_ahead(fd, self._stream.size, plan, ids):
+            yield channels[cid].topic, log_time, data
 
     def deserialize(self, topic: str, raw: bytes | memoryview) -> Any:
         """Decode one raw message of `topic`."""

@@ -1,0 +1,111 @@
+"""Read an indexed MCAP's chunks ahead on a thread pool, in log-time order.
+
+The mcap reader decompresses one chunk after the other on the caller's thread; on a LiDAR log
+that decompression is most of the reading (zstd at 4 MiB a chunk). Decompression releases the
+GIL, so here several chunks are read (`os.pread`, safe across threads) and broken up by the
+mcap library's own `Chunk.read` and `breakup_chunk` on worker threads, a bounded number ahead
+of the consumer, and their messages come back in the order the mcap reader gives.
+
+That order is cheap to keep only where the chunks follow each other in time (what every
+recorder writes): each chunk starts no earlier than every chunk before it ends. `chunk_plan`
+returns None otherwise, and the caller falls back to the mcap reader's own merge.
+"""
+
+from __future__ import annotations
+
+import io
+import os
+from collections import deque
+from collections.abc import Iterator
+from concurrent.futures import Future, ThreadPoolExecutor
+
+from mcap.data_stream import ReadDataStream
+from mcap.exceptions import EndOfFile
+from mcap.records import Chunk, ChunkIndex, Message
+from mcap.stream_reader import breakup_chunk
+from mcap.summary import Summary
+
+RECORD_PREFIX = 1 + 8  # opcode and record length before a chunk's fields
+
+
+def default_workers() -> int:
+    """Threads that decompress: the cores, up to 4 (beyond that the consumer is the limit)."""
+    return max(1, min(4, os.cpu_count() or 1))
+
+
+def chunk_plan(summary: Summary, channel_ids: set[int]) -> list[ChunkIndex] | None:
+    """The chunks that may hold `channel_ids`, in file-time order; None where chunks overlap."""
+    chunks = sorted(
+        summary.chunk_indexes, key=lambda c: (c.message_start_time, c.chunk_start_offset)
+    )
+    if not chunks:
+        return None
+    latest_end, latest_offset = -1, -1
+    for chunk in chunks:
+        if chunk.message_start_time < latest_end or (
+            chunk.message_start_time == latest_end and chunk.chunk_start_offset < latest_offset
+        ):
+            return None  # overlapping chunks: their messages interleave
+        latest_end = max(latest_end, chunk.message_end_time)
+        latest_offset = chunk.chunk_start_offset
+    return [
+        chunk
+        for chunk in chunks
+        # Without message indexes, which channels a chunk holds is known only once it is read.
+        if not chunk.message_index_offsets or channel_ids & chunk.message_index_offsets.keys()
+    ]
+
+
+def _chunk_messages(
+    fd: int, size: int, index: ChunkIndex, channel_ids: set[int]
+) -> list[tuple[int, int, bytes]]:
+    """(channel id, log time, data) of one chunk's wanted messages, sorted by log time."""
+    start = index.chunk_start_offset + RECORD_PREFIX
+    length = max(0, min(index.chunk_length - RECORD_PREFIX, size - start))
+    record = os.pread(fd, length, start) if length else b""
+    if len(record) < index.chunk_length - RECORD_PREFIX:
+        raise EndOfFile()  # the index points past the end of the file
+    chunk = Chunk.read(ReadDataStream(io.BytesIO(record)))
+    found = [
+        (r.channel_id, r.log_time, r.data)
+        for r in breakup_chunk(chunk)
+        if isinstance(r, Message) and r.channel_id in channel_ids
+    ]
+    found.sort(key=lambda m: m[1])  # stable: equal times keep their order in the chunk
+    return found
+
+
+def read_ahead(
+    fd: int,
+    size: int,
+    plan: list[ChunkIndex],
+    channel_ids: set[int],
+    *,
+    workers: int | None = None,
+    ahead: int | None = None,
+) -> Iterator[tuple[int, int, bytes]]:
+    """Yield (channel id, log time, data) of the planned chunks, `ahead` chunks in flight.
+
+    An error in a chunk is raised where that chunk's messages would have come, after every
+    message of the chunks before it.
+    """
+    workers = workers or default_workers()
+    ahead = ahead or 2 * workers
+    pool = ThreadPoolExecutor(max_workers=workers, thread_name_prefix="mcap-chunks")
+    inflight: deque[Future] = deque()
+    todo = iter(plan)
+    try:
+        for index in todo:
+            inflight.append(pool.submit(_chunk_messages, fd, size, index, channel_ids))
+            if len(inflight) >= ahead:
+                break
+        while inflight:
+            messages = inflight.popleft().result()
+            nxt = next(todo, None)
+            if nxt is not None:
+                inflight.append(pool.submit(_chunk_messages, fd, size, nxt, channel_ids))
+            yield from messages
+    finally:
+        for future in inflight:
+            future.cancel()
+        pool.shutdown(wait=True, cancel_futures=True)
