@@ -71,3 +71,32 @@ def test_batches_are_bounded_and_in_sample_order(tmp_path):
     assert reader.samples[
         "sample" if "sample" in reader.samples else "frame"
     ].is_monotonic_increasing
+
+
+def test_npz_is_written_slice_by_slice_in_sample_order(tmp_path, monkeypatch):
+    from agrilog.datasets import npz
+    from agrilog.datasets.dataset import SampleWriter
+    from agrilog.datasets.writers import parquet_to_npz
+
+    meta = handwritten.samples_table()  # runs a and b interleaved: each partition has gaps
+    pixels = handwritten.images(meta)
+    staging = handwritten.write(tmp_path / "ds", "parquet", meta, pixels)
+    monkeypatch.setattr(npz, "COPY_ROWS", 5)  # many slices, the last one short
+    parquet_to_npz(staging, open_samples(staging).hough)
+    assert sorted(p.name for p in staging.iterdir()) == ["dataset.json", "samples.npz"]
+    with np.load(staging / "samples.npz", allow_pickle=False) as arrays:
+        np.testing.assert_array_equal(arrays["images"], pixels)
+        assert arrays["images"].dtype == np.float32
+        assert list(arrays["run"]) == list(meta["run"])
+        np.testing.assert_array_equal(arrays["in_row_flag"], np.ones(len(meta), np.int8))
+    # The writer fed batch by batch gives the same file's arrays, and nothing else behind.
+    out = tmp_path / "direct" / "samples.npz"
+    writer = SampleWriter(out, "npz", pixels.shape[1:])
+    for start in range(0, len(meta), 7):
+        writer.add(meta.iloc[start : start + 7], pixels[start : start + 7])
+    writer.close()
+    assert [p.name for p in out.parent.iterdir()] == ["samples.npz"]
+    with np.load(out, allow_pickle=False) as a, np.load(staging / "samples.npz") as b:
+        assert sorted(a.files) == sorted(b.files)
+        for name in a.files:
+            np.testing.assert_array_equal(a[name], b[name])

@@ -18,13 +18,14 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, BinaryIO
 
 import numpy as np
 import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from agrilog.datasets.npz import IMAGE_DTYPE, finish_spill, spill_path
 from agrilog.datasets.stream import (
     DATASET_MANIFEST,
     META_COLUMNS,
@@ -77,12 +78,15 @@ def partition_file(samples_dir: Path, run: str) -> Path:
 
 
 class SampleWriter:
-    """Writes samples as they come: parquet in row groups (one run's part), npz at the end."""
+    """Writes samples as they come: parquet in row groups (one run's part), npz at the end.
+
+    For npz only the metadata waits in memory; the images go to a spill file until `close`.
+    """
 
     def __init__(self, path: Path, fmt: str, shape: tuple[int, int]) -> None:
         self.path, self.fmt, self.shape = path, fmt, shape
         self._meta: list[pd.DataFrame] = []
-        self._images: list[np.ndarray] = []
+        self._spill: BinaryIO | None = None
         self._writer: pq.ParquetWriter | None = None
         self.count = 0
 
@@ -109,7 +113,10 @@ class SampleWriter:
         self.count += len(meta)
         if self.fmt == "npz":
             self._meta.append(meta)
-            self._images.append(images)
+            if self._spill is None:
+                self.path.parent.mkdir(parents=True, exist_ok=True)
+                self._spill = spill_path(self.path).open("wb")
+            self._spill.write(np.ascontiguousarray(images, IMAGE_DTYPE).data)
             return
         if self._writer is None:
             self._open()
@@ -131,19 +138,14 @@ class SampleWriter:
             self._writer.close()
             return
         meta = pd.concat(self._meta, ignore_index=True) if self._meta else _empty_meta()
-        images = (
-            np.concatenate(self._images) if self._images else np.zeros((0, *self.shape), np.float32)
-        )
-        arrays = {"images": images.astype(np.float32)}
-        for name, kind in META_COLUMNS.items():
-            column = meta[name]
-            if kind == "string":
-                arrays[name] = column.fillna("").astype(str).to_numpy(dtype=str)
-            elif kind == "Int8":
-                arrays[name] = column.astype("Int8").fillna(-1).to_numpy(np.int8)
-            else:
-                arrays[name] = column.to_numpy(kind)
-        np.savez(self.path, **arrays)
+        images: np.ndarray = np.zeros((0, *self.shape), IMAGE_DTYPE)
+        if self._spill is not None:
+            self._spill.close()
+            if self.count:
+                images = np.memmap(
+                    spill_path(self.path), IMAGE_DTYPE, "r", shape=(self.count, *self.shape)
+                )
+        finish_spill(self.path, meta, images)
 
 
 def _open_parquet(path: Path, schema: pa.Schema) -> pq.ParquetWriter:

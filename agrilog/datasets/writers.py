@@ -15,7 +15,14 @@ import numpy as np
 import pandas as pd
 import pyarrow.parquet as pq
 
-from agrilog.datasets.dataset import RUN_PARTITIONING, SAMPLE_FILES, SampleWriter, partition_file
+from agrilog.datasets.dataset import (
+    META_COLUMNS,
+    RUN_PARTITIONING,
+    SAMPLE_FILES,
+    SampleWriter,
+    partition_file,
+)
+from agrilog.datasets.npz import finish_spill, open_spill
 from agrilog.errors import EmptyResultError
 from agrilog.fleet import Outcome, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
@@ -110,13 +117,26 @@ def write_partitions(
 
 
 def parquet_to_npz(staging: Path, hough: HoughParams) -> None:
-    """The npz layout: the parquet partitions gathered into one file."""
+    """The npz layout: the parquet partitions gathered into one file, in sample order.
+
+    Only the metadata is read whole; the images travel a row group at a time into a spill
+    file at their sample's rank, which `finish_spill` then copies into the zip.
+    """
     parts = staging / SAMPLE_FILES["parquet"]
-    table = pq.read_table(parts, partitioning=RUN_PARTITIONING).sort_by("sample")
-    meta = table.drop(["image"]).to_pandas()
+    columns = ["sample", *(name for name in META_COLUMNS if name != "run")]
+    meta = (
+        pq.read_table(parts, partitioning=RUN_PARTITIONING, columns=[*columns, "run"])
+        .sort_by("sample")
+        .to_pandas()
+    )
     meta["run"] = meta["run"].astype(str)
-    images = table.column("image").combine_chunks().flatten().to_numpy(zero_copy_only=False)
-    writer = SampleWriter(staging / SAMPLE_FILES["npz"], "npz", (hough.n_rho, hough.n_theta))
-    writer.add(meta, images.astype(np.float32).reshape(-1, hough.n_rho, hough.n_theta))
-    writer.close()
+    order = meta["sample"].to_numpy(np.int64)
+    target = staging / SAMPLE_FILES["npz"]
+    images = open_spill(target, len(meta), (hough.n_rho, hough.n_theta))
+    for part in sorted(parts.rglob("*.parquet")):
+        for batch in pq.ParquetFile(part).iter_batches(columns=["sample", "image"]):
+            rank = np.searchsorted(order, batch.column(0).to_numpy())
+            flat = batch.column(1).flatten().to_numpy(zero_copy_only=False)
+            images[rank] = flat.reshape(-1, hough.n_rho, hough.n_theta)
+    finish_spill(target, meta, images)
     shutil.rmtree(parts)
