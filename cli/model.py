@@ -191,8 +191,7 @@ def score_command(
 ) -> None:
     """Raw anomaly score, s and delta (confidence in the LiDAR tracking) for every frame."""
     from agrilog.fleet import expand_runs
-    from agrilog.manifest import atomic_output_file
-    from agrilog.model.score import score_each, score_path
+    from agrilog.model.score import score_each, score_path, score_to_file
     from agrilog.model.store import load_model
 
     with reported_errors():
@@ -211,20 +210,17 @@ def score_command(
                 exit_empty("no input holds a frame to score")
             return
         with progress_bar("scoring", enabled=not quiet and not as_json) as progress:
-            result = score_path(paths[0], loaded, progress)
-        if out is not None:
-            with atomic_output_file(out) as staging:
-                if table_format == "csv":
-                    result.frames.to_csv(staging, index=False)
-                else:
-                    result.frames.to_parquet(staging, index=False)
-    summary = result.summary()
+            if out is None:
+                result = score_path(paths[0], loaded, progress)
+                kind, summary = result.kind, result.summary()
+            else:  # written as it is scored: a season's table is never held whole
+                kind, summary = score_to_file(paths[0], loaded, out, table_format, progress)
     if as_json:
         print_json({**summary, "out": None if out is None else str(out)})
     else:
         _print_scores(summary, paths[0], out)
     if not summary["frames"]:
-        exit_empty(f"{paths[0]}: no frame to score (the {result.kind} holds none)")
+        exit_empty(f"{paths[0]}: no frame to score (the {kind} holds none)")
 
 
 def _print_scores(summary: dict, source: Path, out: Path | None) -> None:

@@ -9,6 +9,7 @@ from dataclasses import replace
 
 import numpy as np
 import pandas as pd
+import pyarrow.parquet as pq
 import pytest
 import torch
 from hypothesis import given
@@ -202,6 +203,28 @@ def test_scores_of_run_and_dataset_agree(trained, field_run):
     normal = by_ds[by_ds["label"] == "normal"]["delta"].mean()
     anomalous = by_ds[by_ds["label"] == "anomalous"]["delta"].mean()
     assert normal > 0.6 and anomalous < 0.4
+
+
+@pytest.mark.parametrize("fmt", ["parquet", "csv"])
+def test_a_dataset_scored_to_a_file_in_slices_is_the_whole_table(
+    trained, tmp_path, monkeypatch, fmt
+):
+    from agrilog.model import score
+
+    dataset, result = trained
+    model = load_model(result.out_dir)
+    whole = score_path(dataset, model)
+    out = tmp_path / f"scores.{fmt}"
+    monkeypatch.setattr(score, "WRITE_ROWS", 7)  # many row groups, the last one short
+    kind, summary = score.score_to_file(dataset, model, out, fmt)
+    written = pd.read_parquet(out) if fmt == "parquet" else pd.read_csv(out)
+    assert kind == "dataset" and summary == whole.summary()
+    assert summary["frames"] == len(written) == len(whole.frames) > 7
+    expected = whole.frames.reset_index(drop=True)
+    for column in ("frame", "score", "delta", "label", "split"):
+        assert written[column].astype(str).tolist() == expected[column].astype(str).tolist()
+    if fmt == "parquet":
+        assert pq.ParquetFile(out).metadata.num_row_groups == -(-len(written) // 7)
 
 
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])

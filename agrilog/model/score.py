@@ -7,7 +7,7 @@ the model's Hough parameters.
 
 from __future__ import annotations
 
-from collections.abc import Callable, Iterator, Sequence
+from collections.abc import Callable, Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
 
 from agrilog.datasets.dataset import DATASET_MANIFEST
 from agrilog.datasets.stream import open_samples
@@ -27,6 +29,7 @@ from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 
 ProgressFn = Callable[[int, int], None]
 BATCH = 256
+WRITE_ROWS = 65_536  # rows of a dataset's score table written at a time
 SCORE_COLUMNS = ("score", "s", "delta")
 
 
@@ -40,24 +43,28 @@ class ScoreResult:
 
     def summary(self) -> dict[str, Any]:
         """Counts and score statistics, per label where labels are known."""
-        f = self.frames
-        out: dict[str, Any] = {
-            "source": str(self.source),
-            "kind": self.kind,
-            "frames": len(f),
-            "delta_mean": float(f["delta"].mean()) if len(f) else None,
-            "share_delta_ge_0_5": float((f["delta"] >= 0.5).mean()) if len(f) else None,
-        }
-        if "label" in f:
-            out["per_label"] = {
-                label: {
-                    "frames": len(part),
-                    "score_mean": float(part["score"].mean()),
-                    "share_delta_ge_0_5": float((part["delta"] >= 0.5).mean()),
-                }
-                for label, part in f.groupby("label")
+        return summarise(self.source, self.kind, self.frames)
+
+
+def summarise(source: Path, kind: str, f: pd.DataFrame) -> dict[str, Any]:
+    """Counts and score statistics of a table with score and delta (and label) columns."""
+    out: dict[str, Any] = {
+        "source": str(source),
+        "kind": kind,
+        "frames": len(f),
+        "delta_mean": float(f["delta"].mean()) if len(f) else None,
+        "share_delta_ge_0_5": float((f["delta"] >= 0.5).mean()) if len(f) else None,
+    }
+    if "label" in f:
+        out["per_label"] = {
+            label: {
+                "frames": len(part),
+                "score_mean": float(part["score"].mean()),
+                "share_delta_ge_0_5": float((part["delta"] >= 0.5).mean()),
             }
-        return out
+            for label, part in f.groupby("label")
+        }
+    return out
 
 
 def _with_rule(meta: pd.DataFrame, scores: np.ndarray, model: Model) -> pd.DataFrame:
@@ -115,8 +122,10 @@ def score_run(run: Run, model: Model, progress: ProgressFn | None = None) -> pd.
     return out[["run", *columns, *SCORE_COLUMNS]]
 
 
-def score_dataset(path: Path, model: Model, progress: ProgressFn | None = None) -> pd.DataFrame:
-    """Scores of every sample of a dataset, its images streamed in batches (bounded memory)."""
+def _dataset_scores(
+    path: Path, model: Model, progress: ProgressFn | None
+) -> tuple[pd.DataFrame, np.ndarray]:
+    """Every sample's metadata and raw score, its images streamed in batches (bounded memory)."""
     reader = open_samples(path)
     model.check_hough(reader.hough, str(path / DATASET_MANIFEST))
     scores = np.zeros(len(reader.samples))
@@ -126,7 +135,57 @@ def score_dataset(path: Path, model: Model, progress: ProgressFn | None = None) 
         done += len(positions)
         if progress is not None:
             progress(done, len(scores))
-    return _with_rule(reader.samples, scores, model)
+    return reader.samples, scores
+
+
+def score_dataset(path: Path, model: Model, progress: ProgressFn | None = None) -> pd.DataFrame:
+    """Scores of every sample of a dataset, its images streamed in batches (bounded memory)."""
+    return _with_rule(*_dataset_scores(path, model, progress), model)
+
+
+def write_table(parts: Iterable[pd.DataFrame], out: Path, fmt: str) -> None:
+    """Write tables of the same columns one after the other: parquet row groups, or csv."""
+    writer: pq.ParquetWriter | None = None
+    try:
+        for i, part in enumerate(parts):
+            if fmt == "csv":
+                part.to_csv(out, index=False, mode="w" if i == 0 else "a", header=i == 0)
+                continue
+            table = pa.Table.from_pandas(
+                part, schema=None if writer is None else writer.schema, preserve_index=False
+            )
+            if writer is None:
+                writer = pq.ParquetWriter(out, table.schema)
+            writer.write_table(table)
+    finally:
+        if writer is not None:
+            writer.close()
+
+
+def score_to_file(
+    path: Path, model: Model, out: Path, fmt: str, progress: ProgressFn | None = None
+) -> tuple[str, dict[str, Any]]:
+    """Score a run or dataset into `out` (parquet or csv, atomically); its kind and summary.
+
+    A dataset's table is written WRITE_ROWS rows at a time from its metadata and the raw
+    scores, so a season of samples is never one table in memory beside its metadata.
+    """
+    path = Path(path)
+    if not (path / DATASET_MANIFEST).is_file():
+        result = score_path(path, model, progress)
+        with atomic_output_file(out) as staging:
+            write_table([result.frames], staging, fmt)
+        return result.kind, result.summary()
+    samples, scores = _dataset_scores(path, model, progress)
+    parts = (
+        _with_rule(samples.iloc[at : at + WRITE_ROWS], scores[at : at + WRITE_ROWS], model)
+        for at in range(0, max(len(scores), 1), WRITE_ROWS)
+    )
+    with atomic_output_file(out) as staging:
+        write_table(parts, staging, fmt)
+    light = pd.DataFrame({"score": scores, "delta": 1.0 - model.rule.s(scores)})
+    light["label"] = samples["label"].reset_index(drop=True)  # its dtype, as score_path has it
+    return "dataset", summarise(path, "dataset", light)
 
 
 def score_path(path: Path, model: Model, progress: ProgressFn | None = None) -> ScoreResult:
