@@ -1,5 +1,5 @@
 """`python -m agrilog` runs the command-line interface."""
 
-from agrilog.cli.main import main
+from agrilog.cli.launch import main
 
 main()

@@ -12,6 +12,7 @@ import pytest
 import typer
 from typer.testing import CliRunner
 
+import agrilog
 from agrilog.cli import choices
 from agrilog.cli.conventions import type_label
 from agrilog.cli.main import COMMANDS, app
@@ -30,6 +31,7 @@ except SystemExit:
     pass
 loaded = {{m.split(".")[0] for m in sys.modules}}
 print(json.dumps(sorted(loaded & set({HEAVY!r}))), file=sys.stderr)
+print(json.dumps(sorted(loaded & {{"typer", "rich", "click"}})), file=sys.stderr)
 """
 
 
@@ -38,7 +40,16 @@ def loaded_by(*args: str) -> list[str]:
     done = subprocess.run(
         [sys.executable, "-c", PROBE, *args], capture_output=True, text=True, check=True
     )
-    return json.loads(done.stderr.strip().splitlines()[-1])
+    return json.loads(done.stderr.strip().splitlines()[-2])
+
+
+def test_version_is_answered_before_typer_and_rich_load():
+    done = subprocess.run(
+        [sys.executable, "-c", PROBE, "--version"], capture_output=True, text=True, check=True
+    )
+    assert done.stdout.strip() == f"agrilog {agrilog.__version__}"
+    assert json.loads(done.stderr.strip().splitlines()[-1]) == []
+    assert runner.invoke(app, ["--version"]).stdout == done.stdout  # the Typer app says the same
 
 
 @pytest.mark.parametrize("args", [["--help"], ["--version"], ["-h"]])
