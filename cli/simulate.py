@@ -8,11 +8,11 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
-from .choices import CHAMPAGNE, Layout, LogFormat, Storage, Vineyard
+from .choices import CHAMPAGNE, Layout, LogFormat, Sensor, Storage, Vineyard
 from .options import floats, span
 
 if TYPE_CHECKING:
-    from agrilog.simulation.simulate import SimulationResult
+    from agrilog.simulation.simulate import SimulationConfig, SimulationResult
 
 
 def simulate_command(
@@ -42,16 +42,34 @@ def simulate_command(
         typer.Option("--format", help="Log format: MCAP (ROS 2 or ROS 1 messages), bag, rosbag2."),
     ] = "mcap",
     storage: Annotated[Storage, typer.Option(help="The rosbag2 storage plugin.")] = "sqlite3",
-    columns: Annotated[
-        int, typer.Option(help="LiDAR columns per revolution: 512, 1024 or 2048.")
-    ] = 1024,
-    layout: Annotated[
-        Layout,
+    sensor: Annotated[
+        Sensor,
         typer.Option(
-            help="Point layout: ouster (ouster-ros, 48 B/point) or compact "
-            "(x, y, z, intensity; 16 B/point)."
+            help="The LiDAR: its beams, range, noise, mount and ROS driver "
+            "(Ouster OS1-16, OS1-64, OS0-32; Velodyne VLP-16; Hesai PandarXT-32)."
         ),
-    ] = "ouster",
+    ] = "os1-16",
+    columns: Annotated[
+        int | None,
+        typer.Option(
+            help="LiDAR columns per revolution (OS: 512, 1024, 2048; VLP-16: 900, 1800, 3600; "
+            "PandarXT-32: 1000, 2000). Default: the sensor's usual mode."
+        ),
+    ] = None,
+    layout: Annotated[
+        Layout | None,
+        typer.Option(
+            help="Point layout: ouster (ouster-ros, 48 B/point, organized), velodyne "
+            "(XYZIRT, 22 B), hesai (26 B), compact (x, y, z, intensity; 16 B, organized). "
+            "Default: the sensor driver's own."
+        ),
+    ] = None,
+    mount_pitch: Annotated[
+        float | None,
+        typer.Option(
+            help="How far the LiDAR looks down on its mount (degrees; default: the sensor's)."
+        ),
+    ] = None,
     gnss_outages: Annotated[
         int, typer.Option(help="Number of RTK-float / no-fix episodes (4-8 s each).")
     ] = 0,
@@ -76,7 +94,7 @@ def simulate_command(
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     as_json: JsonFlag = False,
 ) -> None:
-    """Simulate a vineyard run (16-beam LiDAR, RTK GNSS, U-turns) and write it as a real log."""
+    """Simulate a vineyard run (spinning LiDAR, RTK GNSS, U-turns) and write it as a real log."""
     from agrilog.simulation.simulate import SimulationConfig, simulate
 
     quiet = quiet or as_json
@@ -90,8 +108,10 @@ def simulate_command(
             seed=seed,
             format=format,  # type: ignore[arg-type]
             storage=storage,
+            sensor=sensor,
             columns=columns,
             layout=layout,
+            mount_pitch_deg=mount_pitch,
             gnss_outages=gnss_outages,
             bend_m=bend,
             survey_error_m=survey_error,
@@ -102,18 +122,20 @@ def simulate_command(
         with progress_bar("simulating clouds", enabled=not quiet) as progress:
             result = simulate(config, out, force=force, progress=progress)
     if as_json:
-        print_json(simulation_json(result, config.vineyard))
+        print_json(simulation_json(result, config))
         return
     console.print(
         f"[green]wrote[/] {result.log} ({result.clouds} clouds, {result.duration_s:.0f} s, "
-        f"{config.vineyard} vineyard, row spacing {result.vineyard.spacing:.2f} m)"
+        f"{config.vineyard} vineyard, row spacing {result.vineyard.spacing:.2f} m, {config.sensor})"
     )
     console.print(f"      {result.field}\n      {result.truth}")
 
 
-def simulation_json(result: SimulationResult, vineyard: str) -> dict[str, Any]:
+def simulation_json(result: SimulationResult, config: SimulationConfig) -> dict[str, Any]:
     """`simulate --json` (schemas/cli-simulate.schema.json)."""
+    vineyard = config.vineyard
     return {
+        "sensor": config.sensor,
         "log": str(result.log),
         "field": str(result.field),
         "truth": str(result.truth),

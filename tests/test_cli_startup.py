@@ -64,11 +64,13 @@ def test_cheap_copies_equal_the_library():
     """The CLI spells choices and defaults out to stay cheap; they must equal the library's."""
     from agrilog.datasets.dataset import FORMATS
     from agrilog.hough.transform import SCALINGS
+    from agrilog.logs.layouts import LAYOUT_NAMES
     from agrilog.logs.writer import LOG_FORMATS
     from agrilog.model.export import EXPORT_FORMATS
     from agrilog.model.network import HEADS
     from agrilog.model.store import METHODS
     from agrilog.model.train import QUICK, TrainConfig
+    from agrilog.simulation.profiles import SENSORS
     from agrilog.simulation.simulate import CHAMPAGNE
 
     assert asdict(TrainConfig()) == choices.TRAIN_DEFAULTS
@@ -77,6 +79,7 @@ def test_cheap_copies_equal_the_library():
     assert get_args(choices.Method) == METHODS and get_args(choices.Head) == HEADS
     assert get_args(choices.Scaling) == SCALINGS and get_args(choices.DatasetFormat) == FORMATS
     assert set(get_args(choices.ExportFormat)) == set(EXPORT_FORMATS)
+    assert get_args(choices.Sensor) == SENSORS and get_args(choices.Layout) == LAYOUT_NAMES
 
 
 def help_words(*args: str) -> str:

@@ -13,53 +13,18 @@ import numpy as np
 from rosbags.typesys import Stores, get_types_from_msg, get_typestore
 from rosbags.typesys.store import Typestore
 
+from agrilog.logs.layouts import DATATYPE_OF, LAYOUTS
+
 CLOUD_TYPE = "sensor_msgs/msg/PointCloud2"
 FIX_TYPE = "sensor_msgs/msg/NavSatFix"
 IMU_TYPE = "sensor_msgs/msg/Imu"
 BOOL_TYPE = "std_msgs/msg/Bool"
 TF_TYPE = "tf2_msgs/msg/TFMessage"
 
-# PointField datatype codes (sensor_msgs/PointField).
-FLOAT32, UINT16, UINT32 = 7, 4, 6
-
-# ouster-ros "original" point layout (os_point.h, point_step 48).
-OUSTER_FIELDS = (
-    ("x", 0, FLOAT32),
-    ("y", 4, FLOAT32),
-    ("z", 8, FLOAT32),
-    ("intensity", 16, FLOAT32),
-    ("t", 20, UINT32),
-    ("reflectivity", 24, UINT16),
-    ("ring", 26, UINT16),
-    ("ambient", 28, UINT16),
-    ("range", 32, UINT32),
-)
-OUSTER_POINT_STEP = 48
-COMPACT_FIELDS = (
-    ("x", 0, FLOAT32),
-    ("y", 4, FLOAT32),
-    ("z", 8, FLOAT32),
-    ("intensity", 12, FLOAT32),
-)
-COMPACT_POINT_STEP = 16
-_NUMPY_OF = {FLOAT32: "<f4", UINT16: "<u2", UINT32: "<u4"}
-
 
 def point_dtype(layout: str) -> np.dtype:
-    """The numpy structured dtype of a point layout ('ouster' or 'compact')."""
-    fields, step = (
-        (OUSTER_FIELDS, OUSTER_POINT_STEP)
-        if layout == "ouster"
-        else (COMPACT_FIELDS, COMPACT_POINT_STEP)
-    )
-    return np.dtype(
-        {
-            "names": [f[0] for f in fields],
-            "formats": [_NUMPY_OF[f[2]] for f in fields],
-            "offsets": [f[1] for f in fields],
-            "itemsize": step,
-        }
-    )
+    """The numpy structured dtype of a point layout (`agrilog.logs.layouts.LAYOUTS`)."""
+    return LAYOUTS[layout].dtype()
 
 
 @dataclass(frozen=True)
@@ -100,12 +65,15 @@ class MessageFactory:
         width: int,
         *,
         seq: int = 0,
+        is_dense: bool = False,
     ) -> Any:
-        """A PointCloud2 from a structured array (its dtype defines the fields)."""
+        """A PointCloud2 from a structured array (its dtype defines the fields).
+
+        `is_dense` says that no point is invalid (unorganized clouds of returns only).
+        """
         field_cls = self._t("sensor_msgs/msg/PointField")
-        codes = {np.dtype("<f4"): FLOAT32, np.dtype("<u2"): UINT16, np.dtype("<u4"): UINT32}
         fields = [
-            field_cls(name=name, offset=offset, datatype=codes[np.dtype(fmt)], count=1)
+            field_cls(name=name, offset=offset, datatype=DATATYPE_OF[np.dtype(fmt)], count=1)
             for name, (fmt, offset) in points.dtype.fields.items()
         ]
         step = points.dtype.itemsize
@@ -118,7 +86,7 @@ class MessageFactory:
             point_step=step,
             row_step=step * width,
             data=np.frombuffer(points.tobytes(), np.uint8),
-            is_dense=False,
+            is_dense=is_dense,
         )
 
     def fix(
@@ -156,6 +124,12 @@ class MessageFactory:
             x=0.0, y=0.0, z=float(np.sin(yaw / 2)), w=float(np.cos(yaw / 2))
         )
 
+    def _rotation(self, turn: float | tuple[float, ...]) -> Any:
+        if isinstance(turn, tuple):
+            x, y, z, w = (float(q) for q in turn)
+            return self._t("geometry_msgs/msg/Quaternion")(x=x, y=y, z=z, w=w)
+        return self.quaternion(float(turn))
+
     def imu(self, stamp_ns: int, frame_id: str, yaw: float, yaw_sigma: float, seq: int = 0) -> Any:
         """An Imu carrying only an orientation (ENU yaw), as dual-antenna GNSS drivers publish."""
         vec = self._t("geometry_msgs/msg/Vector3")
@@ -179,9 +153,14 @@ class MessageFactory:
         return self._t(BOOL_TYPE)(data=bool(value))
 
     def tf_static(
-        self, stamp_ns: int, links: list[tuple[str, str, tuple[float, float, float], float]]
+        self,
+        stamp_ns: int,
+        links: list[tuple[str, str, tuple[float, float, float], float | tuple[float, ...]]],
     ) -> Any:
-        """A TFMessage of (parent, child, translation, yaw) transforms (static or not)."""
+        """A TFMessage of (parent, child, translation, rotation) transforms (static or not).
+
+        The rotation is a yaw (radians) or a quaternion (x, y, z, w).
+        """
         stamped = self._t("geometry_msgs/msg/TransformStamped")
         transform = self._t("geometry_msgs/msg/Transform")
         vec = self._t("geometry_msgs/msg/Vector3")
@@ -191,10 +170,10 @@ class MessageFactory:
                     header=self.header(stamp_ns, parent),
                     child_frame_id=child,
                     transform=transform(
-                        translation=vec(x=t[0], y=t[1], z=t[2]), rotation=self.quaternion(yaw)
+                        translation=vec(x=t[0], y=t[1], z=t[2]), rotation=self._rotation(turn)
                     ),
                 )
-                for parent, child, t, yaw in links
+                for parent, child, t, turn in links
             ]
         )
 

@@ -1,9 +1,9 @@
-"""A 16-beam Ouster-style spinning LiDAR, ray cast against the simulated vineyard.
+"""A spinning LiDAR (beam layout from `profiles.py`), ray cast against the simulated vineyard.
 
 Rays are cast all at once with numpy: ground with grass, porous canopy slabs (Beer-Lambert: a
 ray's depth of penetration is drawn from an exponential law, so rows hide what lies behind them
 but not completely), trunks and posts at the row planes, and the headland clutter. The result is
-an organized 16 x columns image of ranges with NaN where nothing returned.
+an organized beams x columns image of ranges with NaN where nothing returned.
 """
 
 from __future__ import annotations
@@ -31,11 +31,13 @@ REFLECTIVITY = np.array([0, 22, 35, 60, 45, 140, 90, 50, 80], float)
 
 @dataclass(frozen=True)
 class LidarModel:
-    """Beam layout of the spinning sensor."""
+    """Beam layout, range limits and noise of the spinning sensor (OS1-16 by default)."""
 
     columns: int = 1024
     elevations_deg: tuple[float, ...] = tuple(OS1_16_ELEVATIONS_DEG)
     max_range: float = MAX_RANGE
+    min_range: float = MIN_RANGE
+    range_sigma: float = RANGE_SIGMA
 
     @property
     def beams(self) -> int:
@@ -251,8 +253,8 @@ def cast(
         )
         offer(tf, hit, KIND_FENCE)
 
-    ranges = best + rng.normal(0.0, RANGE_SIGMA, n)
-    lost = ~np.isfinite(best) | (ranges < MIN_RANGE) | (ranges > model.max_range)
+    ranges = best + rng.normal(0.0, model.range_sigma, n)
+    lost = ~np.isfinite(best) | (ranges < model.min_range) | (ranges > model.max_range)
     ranges[lost] = np.nan
     kind[lost] = KIND_NONE
     shape = local.shape[:2]

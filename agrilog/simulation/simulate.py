@@ -20,6 +20,7 @@ import pandas as pd
 from agrilog import __version__
 from agrilog.errors import ConfigError
 from agrilog.geo.projection import Projection, utm_projection
+from agrilog.logs.layouts import LAYOUT_NAMES, LAYOUTS, PointLayout, pack_points
 from agrilog.logs.messages import (
     BOOL_TYPE,
     CLOUD_TYPE,
@@ -27,7 +28,6 @@ from agrilog.logs.messages import (
     IMU_TYPE,
     TF_TYPE,
     MessageFactory,
-    point_dtype,
 )
 from agrilog.logs.writer import (
     LOG_FORMATS,
@@ -38,22 +38,15 @@ from agrilog.logs.writer import (
 )
 from agrilog.manifest import atomic_output_dir
 from agrilog.simulation.lidar import LidarModel, cast
+from agrilog.simulation.mount import Mount, revolution
+from agrilog.simulation.profiles import DEFAULT_SENSOR, SensorProfile, sensor_profile
 from agrilog.simulation.scene import Vineyard, VineyardKind, make_vineyard
 from agrilog.simulation.sensors import Clock, event_order, gnss_reading, outage_episodes
-from agrilog.simulation.trajectory import (
-    SEG_APPROACH,
-    SEG_EXIT,
-    SEG_ROW,
-    SEG_TURN,
-    Trajectory,
-    plan_trajectory,
-)
+from agrilog.simulation.trajectory import Trajectory, plan_trajectory
+from agrilog.simulation.truth import BASE_ALT_M, rotate, truth_row
 
 CHAMPAGNE = (49.0608, 3.9408)  # a vineyard slope above Hautvillers, Marne
-OS_LIDAR_Z = 0.03618  # os_sensor -> os_lidar offset of an OS1 (ouster-sdk metadata)
-BASE_ALT_M = 160.0  # ellipsoidal height of the field's ground datum
 HEADING_SIGMA = np.radians(0.1)  # dual-antenna heading on a 1 m baseline
-SEGMENT_NAMES = {SEG_APPROACH: "approach", SEG_ROW: "row", SEG_TURN: "uturn", SEG_EXIT: "exit"}
 ProgressFn = Callable[[int, int], None]
 
 TOPICS = {
@@ -63,6 +56,11 @@ TOPICS = {
     "flag": ("/localization/in_row", BOOL_TYPE),
     "tf": ("/tf_static", TF_TYPE),
 }
+
+
+def topics_of(profile: SensorProfile) -> dict[str, tuple[str, str]]:
+    """The run's topics: the sensor's driver names the cloud topic."""
+    return {**TOPICS, "cloud": (profile.topic, CLOUD_TYPE)}
 
 
 @dataclass(frozen=True)
@@ -76,8 +74,10 @@ class SimulationConfig:
     seed: int = 0
     format: LogFormat = "mcap"
     storage: str = "sqlite3"
-    columns: int = 1024
-    layout: str = "ouster"
+    sensor: str = DEFAULT_SENSOR
+    columns: int | None = None  # None: the sensor's default
+    layout: str | None = None  # None: the sensor driver's own point layout
+    mount_pitch_deg: float | None = None  # None: the sensor profile's mount
     gnss_outages: int = 0
     bend_m: float = 0.0  # largest lateral excursion of the rows from straight
     survey_error_m: float = 0.0  # how far each surveyed end point in field.geojson is off
@@ -89,12 +89,28 @@ class SimulationConfig:
     gnss_rate_hz: float = 10.0
     heading_rate_hz: float = 20.0
 
+    def profile(self) -> SensorProfile:
+        """The LiDAR's profile (`--sensor`)."""
+        return sensor_profile(self.sensor)
+
+    def resolved_columns(self) -> int:
+        """Columns per revolution: the option, or the sensor's default."""
+        return self.columns if self.columns is not None else self.profile().default_columns
+
+    def resolved_layout(self) -> PointLayout:
+        """The point layout written: the option, or the sensor driver's own."""
+        return LAYOUTS[self.layout if self.layout is not None else self.profile().layout]
+
+    def resolved_pitch_deg(self) -> float:
+        """How far the LiDAR looks down on its mount (degrees)."""
+        if self.mount_pitch_deg is not None:
+            return self.mount_pitch_deg
+        return self.profile().mount_pitch_deg
+
     def resolved_levers(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
         """LiDAR and antenna positions in base_link; straddle robots stand taller."""
-        if self.vineyard == "narrow":
-            lidar, antenna = (0.9, 0.0, 2.3), (-0.4, 0.0, 2.5)
-        else:
-            lidar, antenna = (0.7, 0.0, 1.3), (-0.3, 0.0, 1.6)
+        antenna = (-0.4, 0.0, 2.5) if self.vineyard == "narrow" else (-0.3, 0.0, 1.6)
+        lidar = self.profile().mount(self.vineyard)
         return self.lidar_lever or lidar, self.antenna_lever or antenna
 
     def check(self) -> None:
@@ -105,10 +121,18 @@ class SimulationConfig:
             raise ConfigError(f"--format {self.format!r}: expected one of {', '.join(LOG_FORMATS)}")
         if self.storage not in ("sqlite3", "mcap"):
             raise ConfigError(f"--storage {self.storage!r}: expected sqlite3 or mcap")
-        if self.layout not in ("ouster", "compact"):
-            raise ConfigError(f"--layout {self.layout!r}: expected ouster or compact")
-        if self.columns not in (512, 1024, 2048):
-            raise ConfigError(f"--columns {self.columns}: expected 512, 1024 or 2048")
+        profile = self.profile()
+        if self.layout is not None and self.layout not in LAYOUT_NAMES:
+            raise ConfigError(
+                f"--layout {self.layout!r}: expected one of {', '.join(LAYOUT_NAMES)}"
+            )
+        if self.resolved_columns() not in profile.columns:
+            raise ConfigError(
+                f"--columns {self.columns}: the {profile.name} takes "
+                + ", ".join(str(c) for c in profile.columns)
+            )
+        if not -30.0 <= self.resolved_pitch_deg() <= 30.0:
+            raise ConfigError(f"--mount-pitch {self.mount_pitch_deg}: expected -30 to 30 degrees")
         if self.rows < 1:
             raise ConfigError(f"--rows {self.rows}: at least one row is needed")
         lo, hi = self.row_length
@@ -135,10 +159,6 @@ class SimulationResult:
     clouds: int
     duration_s: float
     vineyard: Vineyard = field(repr=False)
-
-
-def _rotate(yaw: np.ndarray, x: float, y: float) -> tuple[np.ndarray, np.ndarray]:
-    return np.cos(yaw) * x - np.sin(yaw) * y, np.sin(yaw) * x + np.cos(yaw) * y
 
 
 def _survey_errors(rng: np.random.Generator, vineyard: Vineyard, error_m: float) -> np.ndarray:
@@ -248,7 +268,11 @@ def simulate(
                 for row, error in zip(vineyard.worked_rows, survey, strict=True)
             },
             "duration_s": duration,
-            "topics": {k: v[0] for k, v in TOPICS.items()},
+            "sensor": config.sensor,
+            "columns": config.resolved_columns(),
+            "layout": config.resolved_layout().name,
+            "mount_pitch_deg": config.resolved_pitch_deg(),
+            "topics": {k: v[0] for k, v in topics_of(config.profile()).items()},
         }
         (staging / "simulation.json").write_text(json.dumps(description, indent=2) + "\n")
     return SimulationResult(
@@ -260,42 +284,6 @@ def simulate(
         duration_s=duration,
         vineyard=vineyard,
     )
-
-
-def _truth_row(
-    vineyard: Vineyard,
-    pose: dict[str, np.ndarray],
-    scan,
-    *,
-    index: int,
-    stamp_ns: int,
-    origin: np.ndarray,
-    lidar_lever: tuple[float, float, float],
-    rows_by_index: dict[int, str],
-) -> dict[str, object]:
-    """truth.parquet's line for one cloud: the true pose of base_link and of the sensor."""
-    field_yaw = float(pose["yaw"][0])
-    gx, gy = _rotate(pose["grid_yaw"], lidar_lever[0], lidar_lever[1])
-    segment = int(pose["segment"][0])
-    row_index = int(pose["row_index"][0])
-    return {
-        "cloud_index": index,
-        "stamp_ns": stamp_ns,
-        "x": float(pose["x"][0]),
-        "y": float(pose["y"][0]),
-        "z": BASE_ALT_M + float(pose["ground"][0]),
-        "yaw": float(pose["grid_yaw"][0]),
-        "sensor_x": float(pose["x"][0] + gx[0]),
-        "sensor_y": float(pose["y"][0] + gy[0]),
-        "sensor_z": BASE_ALT_M + float(origin[2]),
-        "in_row": bool(pose["in_row"][0]),
-        "segment": SEGMENT_NAMES[segment],
-        "row_id": rows_by_index.get(row_index, ""),
-        "u": float(pose["u"][0]),
-        "v": float(pose["v"][0]),
-        "returns": int(np.isfinite(scan.ranges).sum()),
-        **_row_deviation(vineyard, pose["u"][0], pose["v"][0], field_yaw),
-    }
 
 
 def _write_log(
@@ -314,7 +302,8 @@ def _write_log(
 ) -> pd.DataFrame:
     t0 = config.start_time_ns
     ns = lambda seconds: round(seconds * 1e9) + t0  # noqa: E731
-    for topic, msgtype in TOPICS.values():
+    topics = topics_of(config.profile())
+    for topic, msgtype in topics.values():
         writer.add_topic(topic, msgtype)
 
     lidar = Clock(rng, config.lidar_rate_hz, 0.05, duration - 0.2, latency=0.108)
@@ -322,14 +311,22 @@ def _write_log(
     heading = Clock(rng, config.heading_rate_hz, 0.011, duration, latency=0.02)
     outages = outage_episodes(rng, config.gnss_outages, duration)
     events = event_order(ns, lidar, gnss, heading)
-    model = LidarModel(columns=config.columns)
-    directions = model.directions()
-    dtype = point_dtype(config.layout)
-    ring = np.repeat(np.arange(model.beams, dtype=np.uint16), model.columns)
-    col_time = np.tile(
-        (np.arange(model.columns) * (1e9 / config.lidar_rate_hz / model.columns)).astype(np.uint32),
-        model.beams,
+    profile = config.profile()
+    model = LidarModel(
+        columns=config.resolved_columns(),
+        elevations_deg=profile.elevations_deg,
+        max_range=profile.max_range_m,
+        min_range=profile.min_range_m,
+        range_sigma=profile.range_sigma_m,
     )
+    mount = Mount.of(profile, config.resolved_pitch_deg())
+    local = model.directions()  # the sensor's own frame (os_sensor for an Ouster)
+    cast_directions = mount.to_base(local)  # base_link axes, the mount's pitch applied
+    layout = config.resolved_layout()
+    col_time = (np.arange(model.columns) * (1e9 / config.lidar_rate_hz / model.columns)).astype(
+        np.uint32
+    )
+    firing_rows = profile.firing_rows()
     rows_by_index = {k: r.row_id for k, r in enumerate(vineyard.worked_rows)}
     truth: list[dict] = []
 
@@ -341,7 +338,7 @@ def _write_log(
         return p
 
     gnss_pose = grid_pose(gnss.t)
-    ax, ay = _rotate(gnss_pose["grid_yaw"], antenna_lever[0], antenna_lever[1])
+    ax, ay = rotate(gnss_pose["grid_yaw"], antenna_lever[0], antenna_lever[1])
     ant_x, ant_y = gnss_pose["x"] + ax, gnss_pose["y"] + ay
     heading_pose = grid_pose(heading.t)
     hx, hy = heading_pose["x"], heading_pose["y"]
@@ -353,12 +350,11 @@ def _write_log(
     for log_time, kind, i in events:
         if kind == "tf":
             links = [
-                ("base_link", "os_sensor", lidar_lever, 0.0),
-                ("os_sensor", "os_lidar", (0.0, 0.0, OS_LIDAR_Z), np.pi),
+                *mount.links(profile, lidar_lever),
                 ("base_link", "gnss_link", antenna_lever, 0.0),
             ]
             writer.write(
-                TOPICS["tf"][0], t0, factory.serialize(factory.tf_static(t0, links), TF_TYPE)
+                topics["tf"][0], t0, factory.serialize(factory.tf_static(t0, links), TF_TYPE)
             )
         elif kind == "fix":
             status, sigma_h, sigma_v, east, north = gnss_reading(
@@ -382,10 +378,10 @@ def _write_log(
                 sigma_v=sigma_v,
                 seq=i,
             )
-            writer.write(TOPICS["fix"][0], log_time, factory.serialize(msg, FIX_TYPE))
+            writer.write(topics["fix"][0], log_time, factory.serialize(msg, FIX_TYPE))
         elif kind == "flag":
             writer.write(
-                TOPICS["flag"][0],
+                topics["flag"][0],
                 log_time,
                 factory.serialize(factory.flag(gnss_pose["in_row"][i]), BOOL_TYPE),
             )
@@ -393,23 +389,34 @@ def _write_log(
             yaw = float(enu_yaw[i] + rng.normal(0, HEADING_SIGMA))
             yaw = float(np.angle(np.exp(1j * yaw)))
             msg = factory.imu(ns(heading.t[i]), "gnss_link", yaw, HEADING_SIGMA, seq=i)
-            writer.write(TOPICS["heading"][0], log_time, factory.serialize(msg, IMU_TYPE))
+            writer.write(topics["heading"][0], log_time, factory.serialize(msg, IMU_TYPE))
         else:
             pose = grid_pose(np.array([lidar.t[i]]))
             field_yaw = float(pose["yaw"][0])
-            lu, lv = _rotate(np.array(field_yaw), lidar_lever[0], lidar_lever[1])
+            lu, lv = rotate(np.array(field_yaw), lidar_lever[0], lidar_lever[1])
             base_z = float(pose["ground"][0])
+            ox, oy, oz = mount.lidar_offset
+            lox, loy = rotate(np.array(field_yaw), ox, oy)
             origin = np.array(
-                [pose["u"][0] + lu, pose["v"][0] + lv, base_z + lidar_lever[2] + OS_LIDAR_Z]
+                [pose["u"][0] + lu + lox, pose["v"][0] + lv + loy, base_z + lidar_lever[2] + oz]
             )
-            scan = cast(vineyard, model, origin, field_yaw, rng, directions=directions)
-            points = _cloud_points(scan, dtype, config.layout, ring, col_time)
+            scan = cast(vineyard, model, origin, field_yaw, rng, directions=cast_directions)
+            scan_frame = revolution(
+                scan, local, mount, col_time, firing_rows, stamp_s=ns(lidar.t[i]) / 1e9
+            )
+            points, height, width = pack_points(layout, scan_frame)
             msg = factory.cloud(
-                ns(lidar.t[i]), "os_lidar", points, model.beams, model.columns, seq=i
+                ns(lidar.t[i]),
+                profile.frame,
+                points,
+                height,
+                width,
+                seq=i,
+                is_dense=not layout.organized,
             )
-            writer.write(TOPICS["cloud"][0], log_time, factory.serialize(msg, CLOUD_TYPE))
+            writer.write(topics["cloud"][0], log_time, factory.serialize(msg, CLOUD_TYPE))
             truth.append(
-                _truth_row(
+                truth_row(
                     vineyard,
                     pose,
                     scan,
@@ -423,45 +430,3 @@ def _write_log(
             if progress is not None:
                 progress(i + 1, cloud_total)
     return pd.DataFrame(truth)
-
-
-def _row_deviation(vineyard: Vineyard, u: float, v: float, yaw: float) -> dict[str, object]:
-    """The true deviation of base_link from the nearest worked row as planted (bend included).
-
-    The row's direction is taken the way the robot faces; lateral is positive to its left.
-    """
-    lines = np.array([float(vineyard.row_v(r.v, u)) for r in vineyard.worked_rows])
-    k = int(np.argmin(np.abs(v - lines)))
-    beta = float(np.arctan(vineyard.bend.slope(u)))
-    facing = np.cos(yaw - beta) >= 0
-    sign = 1.0 if facing else -1.0
-    return {
-        "track_row": vineyard.worked_rows[k].row_id,
-        "lateral_m": sign * (v - lines[k]) * np.cos(beta),
-        "heading_dev_rad": float(np.angle(np.exp(1j * (yaw - beta - (0 if facing else np.pi))))),
-    }
-
-
-def _cloud_points(
-    scan, dtype: np.dtype, layout: str, ring: np.ndarray, col_time: np.ndarray
-) -> np.ndarray:
-    """The organized cloud in the os_lidar frame (rotated 180 degrees about z from os_sensor)."""
-    r = scan.ranges.ravel()
-    d = scan.directions.reshape(-1, 3)
-    pts = np.zeros(r.size, dtype)
-    pts["x"] = -r * d[:, 0]
-    pts["y"] = -r * d[:, 1]
-    pts["z"] = r * d[:, 2]
-    from agrilog.simulation.lidar import REFLECTIVITY
-
-    reflect = REFLECTIVITY[scan.kind.ravel()]
-    with np.errstate(invalid="ignore"):
-        intensity = np.where(np.isfinite(r), reflect * 40.0 / np.maximum(r, 1.0), 0.0)
-    pts["intensity"] = intensity
-    if layout == "ouster":
-        pts["t"] = col_time
-        pts["reflectivity"] = reflect.astype(np.uint16)
-        pts["ring"] = ring
-        pts["ambient"] = 300
-        pts["range"] = np.where(np.isfinite(r), np.nan_to_num(r) * 1000.0, 0).astype(np.uint32)
-    return pts
