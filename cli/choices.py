@@ -23,6 +23,7 @@ Keep = Literal["best", "last"]
 Device = Literal["auto", "cpu", "cuda"]
 ExportFormat = Literal["torchscript", "onnx"]
 TableFormat = Literal["csv"]
+RuleKind = Literal["steady", "paper"]
 
 # TrainConfig's defaults, for the same reason (the test compares them with TrainConfig()).
 TRAIN_DEFAULTS = {

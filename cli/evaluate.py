@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from .options import Rule
 
 if TYPE_CHECKING:
     from agrilog.evaluation.evaluate import EvaluateResult
@@ -35,6 +36,7 @@ def evaluate_command(
         float | None,
         typer.Option(help="Also report a causally smoothed delta (time constant, seconds)."),
     ] = None,
+    rule: Rule = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     as_json: JsonFlag = False,
@@ -52,6 +54,7 @@ def evaluate_command(
             out,
             shift=shift,
             smooth_tau=smooth,
+            rule=rule,
             force=force,
             progress=progress,
         )
@@ -93,6 +96,7 @@ def print_review(result: EvaluateResult) -> None:
     )
     for p in result.passes:
         variants = [("", p.metrics)]
+        variants += [(f" {kind} rule", m) for kind, m in (p.by_rule or {}).items()]
         if p.smoothed is not None:
             variants.append((f" τ{p.smooth_tau:g}s", p.smoothed))
         for name, m in variants:

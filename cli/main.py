@@ -13,7 +13,7 @@ import typer
 
 from agrilog import __version__
 
-from . import demo, evaluate, export, fuse, label, logs, model, review, simulate
+from . import calibrate, demo, evaluate, export, fuse, label, logs, model, review, simulate
 from ._common import reported_errors
 from .conventions import CONTEXT_SETTINGS, AgrilogCommand, AgrilogGroup
 from .verbosity import configure_logging
@@ -76,6 +76,11 @@ COMMANDS = [
     ("train", model.train_command, "agrilog train dataset --out model --quick"),
     ("score", model.score_command, "agrilog score run --model model --out scores.parquet"),
     ("export-model", model.export_command, "agrilog export-model model --format onnx"),
+    (
+        "calibrate",
+        calibrate.calibrate_command,
+        "agrilog calibrate model run --field sim/field.geojson --out model-here",
+    ),
     (
         "evaluate",
         evaluate.evaluate_command,

@@ -20,7 +20,7 @@ from ._common import (
     reported_errors,
 )
 from .choices import QUICK, TRAIN_DEFAULTS, Device, ExportFormat, Head, Keep, Method
-from .options import Scheduler, Workers
+from .options import Rule, Scheduler, Workers
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
@@ -186,6 +186,7 @@ def score_command(
     ] = None,
     workers: Workers = 1,
     scheduler: Scheduler = None,
+    rule: Rule = None,
     as_json: JsonFlag = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
 ) -> None:
@@ -197,13 +198,20 @@ def score_command(
 
     with reported_errors():
         loaded = load_model(model)  # a bad model is refused before any input is looked at
+        loaded.rule.kind_of(rule)
         paths = expand_runs(targets)
         fleet = len(paths) > 1 or workers > 1 or scheduler
         table_format = None if out is None else scores_format(out, fleet=bool(fleet))
         if fleet:
             with progress_bar("scoring runs", enabled=not quiet and not as_json) as progress:
                 outcomes = score_each(
-                    paths, model, out, workers=workers, scheduler=scheduler, progress=progress
+                    paths,
+                    model,
+                    out,
+                    workers=workers,
+                    scheduler=scheduler,
+                    progress=progress,
+                    rule=rule,
                 )
             _print_fleet_scores(outcomes, out, as_json)
             exit_on_failures(outcomes)
@@ -211,7 +219,7 @@ def score_command(
                 exit_empty("no input holds a frame to score")
             return
         with progress_bar("scoring", enabled=not quiet and not as_json) as progress:
-            result = score_path(paths[0], loaded, progress)
+            result = score_path(paths[0], loaded, progress, rule)
         if out is not None:
             with atomic_output_file(out) as staging:
                 if table_format == "csv":

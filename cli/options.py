@@ -6,6 +6,8 @@ from typing import Annotated
 
 import typer
 
+from .choices import RuleKind
+
 
 def floats(text: str, count: int, what: str) -> tuple[float, ...]:
     """Parse `count` comma-separated numbers, or fail naming the option."""
@@ -42,5 +44,14 @@ Scheduler = Annotated[
     typer.Option(
         help="Run on a Dask cluster instead (tcp://host:8786; needs agrilog[distributed] and "
         "paths every worker sees)."
+    ),
+]
+Rule = Annotated[
+    RuleKind | None,
+    typer.Option(
+        "--rule",
+        help="Decision rule turning scores into delta: steady (log-score band with hysteresis, "
+        "agrilog's default) or paper (Nehme et al.'s); default: the one the model names.",
+        show_default=False,
     ),
 ]

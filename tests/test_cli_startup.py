@@ -67,6 +67,7 @@ def test_cheap_copies_equal_the_library():
     from agrilog.logs.writer import LOG_FORMATS
     from agrilog.model.export import EXPORT_FORMATS
     from agrilog.model.network import HEADS
+    from agrilog.model.steady import RULE_KINDS
     from agrilog.model.store import METHODS
     from agrilog.model.train import QUICK, TrainConfig
     from agrilog.simulation.simulate import CHAMPAGNE
@@ -77,6 +78,7 @@ def test_cheap_copies_equal_the_library():
     assert get_args(choices.Method) == METHODS and get_args(choices.Head) == HEADS
     assert get_args(choices.Scaling) == SCALINGS and get_args(choices.DatasetFormat) == FORMATS
     assert set(get_args(choices.ExportFormat)) == set(EXPORT_FORMATS)
+    assert get_args(choices.RuleKind) == RULE_KINDS
 
 
 def help_words(*args: str) -> str:

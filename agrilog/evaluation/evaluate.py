@@ -20,7 +20,7 @@ from agrilog.evaluation.passes import (
 )
 from agrilog.geo.field import Field, Row, load_field
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
-from agrilog.model.score import score_run
+from agrilog.model.score import score_run, with_rule
 from agrilog.model.store import MODEL_MANIFEST, Model, load_model
 from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 
@@ -105,10 +105,15 @@ def evaluate(
     *,
     shift: float = 5.0,
     smooth_tau: float | None = None,
+    rule: str | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> EvaluateResult:
-    """Evaluate delta against the in-row flag over each pass of the chosen rows."""
+    """Evaluate delta against the in-row flag over each pass of the chosen rows.
+
+    delta is the named rule's (None: the model's default); every rule the model holds is also
+    reported side by side, on its raw delta, in each pass's `rules`.
+    """
     check_smooth_tau(smooth_tau)
     if not rows:
         raise ConfigError("name at least one --row (or --row all-test)")
@@ -116,9 +121,13 @@ def evaluate(
     model = load_model(model_path)
     field = load_field(field_path, run.projection)
     chosen = chosen_rows(field, rows)
-    scored = score_run(run, model, progress)
+    kind = model.rule.kind_of(rule)
+    scored = score_run(run, model, progress, kind)
     if scored.empty:
         raise GeometryError(f"{run.path}: no kept frame to evaluate")
+    kinds = model.rule.available()
+    for other in kinds:
+        scored[f"delta_{other}"] = with_rule(scored, model, other)["delta"].to_numpy()
     reports = []
     for row_id in chosen:
         row = field.row(row_id)
@@ -139,12 +148,15 @@ def evaluate(
                     metrics=pass_metrics(frames, frames["delta"].to_numpy()),
                     smoothed=smoothed,
                     smooth_tau=smooth_tau,
-                    rule_upper=model.rule.upper,
+                    rule_upper=model.rule.upper_of(kind),
                     shifted_end_times=_shifted_end_times(frames, row.length, shift),
+                    by_rule={
+                        k: pass_metrics(frames, frames[f"delta_{k}"].to_numpy()) for k in kinds
+                    },
                 )
             )
     with atomic_output_dir(out_dir, force=force) as staging:
-        report = _report(run, model, field, reports, shift=shift, smooth_tau=smooth_tau)
+        report = _report(run, model, field, reports, shift=shift, smooth_tau=smooth_tau, kind=kind)
         from agrilog.evaluation.figures import write_html, write_map, write_timeline
 
         write_timeline(staging / "timeline.png", reports, f"run {run.path.name}")
@@ -170,6 +182,7 @@ def _report(
     *,
     shift: float,
     smooth_tau: float | None,
+    kind: str,
 ) -> dict[str, Any]:
     passes = []
     for r in reports:
@@ -181,19 +194,21 @@ def _report(
             "end_ns": int(f["stamp_ns"].iloc[-1]),
             "frames": len(f),
             "metrics": r.metrics.as_dict(),
+            "rules": {k: m.as_dict() for k, m in (r.by_rule or {}).items()},
         }
         if r.smoothed is not None:
             entry["smoothed"] = r.smoothed.as_dict()
             entry["smooth_tau_s"] = smooth_tau
         passes.append(entry)
     return {
-        **manifest_header("report", {"shift_m": shift, "smooth_tau_s": smooth_tau}),
+        **manifest_header("report", {"shift_m": shift, "smooth_tau_s": smooth_tau, "rule": kind}),
         "run": run.path.name,
         "flag_source": reports[0].flag_source if reports else "derived",
         "model": {
             "method": model.method,
             "validation_auc": model.rule.validation_auc,
             "rule": model.rule.as_dict(),
+            "rule_used": kind,
         },
         "inputs": review_inputs(run, model.path, field),
         "passes": passes,

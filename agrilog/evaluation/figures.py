@@ -133,6 +133,14 @@ def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> N
             )
             + "</tr>"
         )
+        for kind, r in p.get("rules", {}).items():
+            rows.append(
+                f"<tr class='rule'><td colspan='2'>raw delta, {html.escape(kind)} rule</td>"
+                f"<td>{fmt_cell(r['rise_lead_s'], ' s')}</td><td>{fmt_cell(r['rise_lead_m'], ' m')}</td>"
+                f"<td>{fmt_cell(r['fall_lead_s'], ' s')}</td><td>{fmt_cell(r['in_row_confident'], '%')}</td>"
+                f"<td>{fmt_cell(r['uturn_unconfident'], '%')}</td><td>{r['extra_crossings']}</td>"
+                f"<td>soft band {fmt_cell(r.get('soft_share'), '%')} of the time</td></tr>"
+            )
         if p.get("smoothed"):
             s = p["smoothed"]
             rows.append(
@@ -143,7 +151,7 @@ def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> N
             )
     body = f"""<h1>Confidence in the LiDAR row tracking</h1>
 <p>Run <b>{html.escape(report["run"])}</b>, model <b>{html.escape(report["model"]["method"])}</b>
-(validation ROC-AUC {fmt_cell(report["model"]["validation_auc"])}), in-row flag from {html.escape(report["flag_source"])}.
+(validation ROC-AUC {fmt_cell(report["model"]["validation_auc"])}), delta by the {html.escape(str(report["model"].get("rule_used", "paper")))} rule, in-row flag from {html.escape(report["flag_source"])}.
 delta &ge; 0.5 means the LiDAR tracking can be trusted.</p>
 <table id="metrics"><tr><th>row</th><th>pass</th><th>delta rose before flag</th><th>(distance)</th>
 <th>delta fell before flag</th><th>in-row time confident</th><th>U-turn time not confident</th>

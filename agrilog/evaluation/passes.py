@@ -124,6 +124,7 @@ class PassMetrics:
     in_row_confident: float | None  # share of in-row core time with delta >= 0.5
     uturn_unconfident: float | None  # share of U-turn time with delta < 0.5
     extra_crossings: int  # crossings of 0.5 beyond one rise and one fall
+    soft_share: float | None  # share of pass time with 0.1 < delta < 0.9: the soft band in use
     auc: float | None  # ROC-AUC of the raw score against the flag (U-turn positive)
     mean_score: dict[str, float]  # per zone
 
@@ -185,6 +186,7 @@ def pass_metrics(frames: pd.DataFrame, delta: np.ndarray) -> PassMetrics:
         in_row_confident=_share(zone == CORE, delta >= 0.5, dt),
         uturn_unconfident=_share(zone == UTURN, delta < 0.5, dt),
         extra_crossings=extra,
+        soft_share=_share(np.ones(len(t), bool), (delta > 0.1) & (delta < 0.9), dt),
         auc=auc,
         mean_score=means,
     )
@@ -203,3 +205,4 @@ class PassReport:
     smooth_tau: float | None
     rule_upper: float
     shifted_end_times: list[float]
+    by_rule: dict[str, PassMetrics] | None = None  # raw delta of every rule the model holds

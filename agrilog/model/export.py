@@ -3,6 +3,10 @@
 The exported graph takes (B, 1, n_rho, n_theta) float32 Hough images and returns the raw score
 and delta per image. A JSON file beside it carries the Hough parameters the robot must use to
 make those images, and the rule.
+
+The graph carries the paper's rule, which maps each score alone. The steady rule is refused: its
+hysteresis play holds a state from one frame to the next, which a graph that scores a batch of
+independent images cannot carry. Its parameters travel in the sidecar for the robot to apply.
 """
 
 from __future__ import annotations
@@ -17,6 +21,7 @@ from torch import nn
 from agrilog.errors import ConfigError, ModelMismatchError
 from agrilog.manifest import atomic_output_file
 from agrilog.model.network import ScoringModule
+from agrilog.model.steady import PAPER, STEADY
 from agrilog.model.store import Model
 
 EXPORT_FORMATS = {"torchscript": ".pt", "onnx": ".onnx"}
@@ -40,8 +45,14 @@ class DeployedModule(nn.Module):
         return score, 1.0 - s
 
 
-def deployed(model: Model) -> DeployedModule:
-    """The model as one torch module, in eval mode, on the CPU."""
+def deployed(model: Model, rule: str | None = PAPER) -> DeployedModule:
+    """The model and its paper rule as one torch module, in eval mode, on the CPU."""
+    if model.rule.kind_of(rule) == STEADY:
+        raise ConfigError(
+            f"{model.path}: the steady rule cannot be exported: its hysteresis holds a state "
+            "from frame to frame, which a graph scoring independent images cannot carry; "
+            "export the paper's rule (the sidecar carries rule.steady for the robot to apply)"
+        )
     if model.method != "svdd":
         raise ModelMismatchError(
             f"{model.path}: export-model supports Deep SVDD models, not {model.method}"
@@ -55,11 +66,11 @@ def deployed(model: Model) -> DeployedModule:
     ).eval()
 
 
-def export_model(model: Model, fmt: str, out: Path | None = None) -> Path:
+def export_model(model: Model, fmt: str, out: Path | None = None, rule: str | None = PAPER) -> Path:
     """Write the model as TorchScript or ONNX (and its sidecar JSON); returns the model file."""
     if fmt not in EXPORT_FORMATS:
         raise ConfigError(f"--format {fmt!r}: expected torchscript or onnx")
-    module = deployed(model)
+    module = deployed(model, rule)
     out = Path(out) if out else model.path / f"scorer{EXPORT_FORMATS[fmt]}"
     example = torch.zeros(2, 1, model.hough.n_rho, model.hough.n_theta)
     try:
@@ -79,7 +90,8 @@ def export_model(model: Model, fmt: str, out: Path | None = None) -> Path:
         "inputs": {"images": ["batch", 1, model.hough.n_rho, model.hough.n_theta]},
         "outputs": ["score", "delta"],
         "hough": model.hough.as_dict(),
-        "rule": model.rule.as_dict(),
+        "rule": {**model.rule.as_dict(), "kind": PAPER},
+        "graph_rule": PAPER,
         "model": str(model.path),
     }
     with atomic_output_file(out.with_suffix(".json")) as staging:

@@ -62,6 +62,7 @@ def check_manifest(manifest: dict[str, Any], where: Path) -> HoughParams:
         hough = HoughParams.from_dict(manifest["hough"])
     except ConfigError as err:
         raise ModelFileError(f"{where}: hough: {err}") from err
+    _check_rule(manifest["rule"], where)
     architecture = manifest["architecture"]
     size = int(architecture["input_size"])
     if manifest["method"] == "svdd":
@@ -90,6 +91,18 @@ def check_manifest(manifest: dict[str, Any], where: Path) -> HoughParams:
                 f"{where}: centre has {len(centre)} values, but architecture.features is {features}"
             )
     return hough
+
+
+def _check_rule(rule: dict[str, Any], where: Path) -> None:
+    """The default rule must be one the model holds, and the steady rule's medians ordered."""
+    if rule.get("kind") == "steady" and "steady" not in rule:
+        raise ModelFileError(f"{where}: rule.kind is steady, but rule.steady is missing")
+    steady = rule.get("steady")
+    if steady is not None and steady["median_anomalous"] < steady["median_normal"]:
+        raise ModelFileError(
+            f"{where}: rule.steady.median_anomalous {steady['median_anomalous']:g} is below "
+            f"median_normal {steady['median_normal']:g}: anomalous scores are the higher ones"
+        )
 
 
 def network(architecture: dict[str, Any], where: Path, *, device: str = "cpu") -> BackgroundNet:

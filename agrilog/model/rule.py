@@ -5,6 +5,10 @@ is positive, higher scores more anomalous). sigma_n and sigma_a are the standard
 the raw validation scores of normal and anomalous samples. s rises through 0.5 at th with slope
 1/sigma_n below it and 1/sigma_a above it, saturating at th - 0.5 sigma_n (s = 0) and
 th + 0.5 sigma_a (s = 1). delta = 1 - s is the confidence given to the LiDAR row tracking.
+
+The model also carries the steady rule (`agrilog.model.steady`), and `kind` says which of the two
+scoring uses by default; a model.json written before the steady rule has neither, and loads as
+the paper's rule.
 """
 
 from __future__ import annotations
@@ -15,7 +19,8 @@ from typing import Any
 import numpy as np
 from sklearn.metrics import roc_auc_score, roc_curve
 
-from agrilog.errors import EmptyResultError
+from agrilog.errors import ConfigError, EmptyResultError
+from agrilog.model.steady import DEFAULT_RULE, PAPER, RULE_KINDS, STEADY, SteadyRule, fit_steady
 
 TINY = 1e-12
 
@@ -30,6 +35,9 @@ class DecisionRule:
     criterion: str = "youden"
     validation_auc: float | None = None
     calibrated_on: dict[str, int] | None = None  # sample counts per label
+    kind: str = PAPER  # the rule scoring uses unless told: paper or steady
+    steady: SteadyRule | None = None
+    calibration: dict[str, Any] | None = None  # set by `agrilog calibrate`: where it came from
 
     @property
     def lower(self) -> float:
@@ -52,18 +60,59 @@ class DecisionRule:
         """Confidence in the structure-based navigation: 1 - s."""
         return 1.0 - self.s(scores)
 
+    def kind_of(self, kind: str | None) -> str:
+        """The rule asked for (None: the model's default), refused when the model lacks it."""
+        kind = self.kind if kind is None else kind
+        if kind not in RULE_KINDS:
+            raise ConfigError(f"--rule {kind!r}: expected {' or '.join(RULE_KINDS)}")
+        if kind == STEADY and self.steady is None:
+            raise ConfigError(
+                "--rule steady: this model.json has only the paper's rule (trained before the "
+                "steady rule): use --rule paper, or `agrilog calibrate` it"
+            )
+        return kind
+
+    def s_of(self, scores: np.ndarray, kind: str | None = None) -> np.ndarray:
+        """The anomaly decision s of scores in time order by the named rule (None: the model's default)."""
+        if self.kind_of(kind) == STEADY:
+            assert self.steady is not None
+            return self.steady.s(scores)
+        return self.s(scores)
+
+    def upper_of(self, kind: str | None = None) -> float:
+        """The score at which the named rule is (nearly) sure of an anomaly, for plots."""
+        if self.kind_of(kind) == STEADY:
+            assert self.steady is not None
+            return self.steady.upper
+        return self.upper
+
+    def available(self) -> list[str]:
+        """The rules this model can apply, its default first."""
+        kinds = [PAPER] if self.steady is None else [STEADY, PAPER]
+        return sorted(kinds, key=lambda k: k != self.kind)
+
     def as_dict(self) -> dict[str, Any]:
         """JSON form."""
-        return asdict(self)
+        out = asdict(self)
+        for optional in ("steady", "calibration"):
+            if out[optional] is None:
+                out.pop(optional)
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> DecisionRule:
-        """Inverse of `as_dict`."""
-        return cls(**data)
+        """Inverse of `as_dict`; a dict without kind is the paper's rule alone."""
+        data = dict(data)
+        steady = data.pop("steady", None)
+        return cls(**data, steady=None if steady is None else SteadyRule.from_dict(steady))
 
 
-def calibrate(scores: np.ndarray, anomalous: np.ndarray) -> tuple[DecisionRule, list[str]]:
-    """The rule from validation scores and their labels (True = anomalous), with warnings.
+def calibrate(
+    scores: np.ndarray, anomalous: np.ndarray, kind: str = DEFAULT_RULE
+) -> tuple[DecisionRule, list[str]]:
+    """Both rules from validation scores and their labels (True = anomalous), with warnings.
+
+    `kind` names the one scoring uses by default.
 
     Without anomalous validation samples there is no ROC curve: th falls back to the 99th
     percentile of the normal scores and sigma_a to sigma_n, and a warning says so.
@@ -87,6 +136,8 @@ def calibrate(scores: np.ndarray, anomalous: np.ndarray) -> tuple[DecisionRule, 
             sigma_n,
             criterion="normal-p99",
             calibrated_on=counts,
+            kind=kind,
+            steady=fit_steady(scores, anomalous),
         )
         return rule, warnings
     fpr, tpr, thresholds = roc_curve(anomalous, scores)
@@ -101,5 +152,7 @@ def calibrate(scores: np.ndarray, anomalous: np.ndarray) -> tuple[DecisionRule, 
         criterion="youden",
         validation_auc=float(roc_auc_score(anomalous, scores)),
         calibrated_on=counts,
+        kind=kind,
+        steady=fit_steady(scores, anomalous),
     )
     return rule, warnings

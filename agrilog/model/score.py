@@ -60,11 +60,25 @@ class ScoreResult:
         return out
 
 
-def _with_rule(meta: pd.DataFrame, scores: np.ndarray, model: Model) -> pd.DataFrame:
-    out = meta.reset_index(drop=True).copy()
-    out["score"] = scores
-    out["s"] = model.rule.s(scores)
-    out["delta"] = 1.0 - out["s"]
+def with_rule(frames: pd.DataFrame, model: Model, rule: str | None = None) -> pd.DataFrame:
+    """The frames (with score, stamp_ns) with s and delta by the named rule (None: the model's).
+
+    The steady rule holds state from frame to frame, so s is computed over each run's frames
+    in time order (a dataset's samples, too, run by run), whatever order the frames come in.
+    """
+    kind = model.rule.kind_of(rule)
+    out = frames.reset_index(drop=True).copy()
+    s = np.zeros(len(out))
+    keys = [c for c in ("run",) if c in out] + (["stamp_ns"] if "stamp_ns" in out else [])
+    order = np.lexsort([out[c].to_numpy() for c in reversed(keys)]) if keys else np.arange(len(out))
+    runs = out["run"].to_numpy()[order] if "run" in out else np.zeros(len(out))
+    starts = np.flatnonzero(np.r_[True, runs[1:] != runs[:-1]]) if len(out) else np.zeros(0, int)
+    scores = out["score"].to_numpy(np.float64)
+    for start, end in zip(starts, [*starts[1:], len(out)], strict=True):
+        picked = order[start:end]
+        s[picked] = model.rule.s_of(scores[picked], kind)
+    out["s"] = s
+    out["delta"] = 1.0 - s
     return out
 
 
@@ -95,27 +109,31 @@ def check_coverage(run: Run, model: Model) -> None:
         )
 
 
-def score_run(run: Run, model: Model, progress: ProgressFn | None = None) -> pd.DataFrame:
-    """Scores of every kept frame of a run."""
+def score_run(
+    run: Run, model: Model, progress: ProgressFn | None = None, rule: str | None = None
+) -> pd.DataFrame:
+    """Scores of every kept frame of a run, delta by the named rule (None: the model's)."""
     check_coverage(run, model)
     kept = run.kept.set_index("frame")
     parts = []
     done = 0
     for frames, images in run_images(run, model.hough):
         meta = kept.loc[frames].reset_index()
-        parts.append(_with_rule(meta, model.score(images), model))
+        parts.append(meta.assign(score=model.score(images)))
         done += len(frames)
         if progress is not None:
             progress(done, len(kept))
     columns = ["frame", "stamp_ns", "x", "y", "yaw", "sensor_x", "sensor_y", "in_row_flag"]
     if not parts:
         return pd.DataFrame(columns=[*columns, *SCORE_COLUMNS])
-    out = pd.concat(parts, ignore_index=True)
+    out = with_rule(pd.concat(parts, ignore_index=True), model, rule)
     out.insert(0, "run", run.path.name)
     return out[["run", *columns, *SCORE_COLUMNS]]
 
 
-def score_dataset(path: Path, model: Model, progress: ProgressFn | None = None) -> pd.DataFrame:
+def score_dataset(
+    path: Path, model: Model, progress: ProgressFn | None = None, rule: str | None = None
+) -> pd.DataFrame:
     """Scores of every sample of a dataset, its images streamed in batches (bounded memory)."""
     reader = open_samples(path)
     model.check_hough(reader.hough, str(path / DATASET_MANIFEST))
@@ -126,16 +144,18 @@ def score_dataset(path: Path, model: Model, progress: ProgressFn | None = None) 
         done += len(positions)
         if progress is not None:
             progress(done, len(scores))
-    return _with_rule(reader.samples, scores, model)
+    return with_rule(reader.samples.assign(score=scores), model, rule)
 
 
-def score_path(path: Path, model: Model, progress: ProgressFn | None = None) -> ScoreResult:
+def score_path(
+    path: Path, model: Model, progress: ProgressFn | None = None, rule: str | None = None
+) -> ScoreResult:
     """Score a run directory or a dataset directory, whichever `path` is."""
     path = Path(path)
     if (path / DATASET_MANIFEST).is_file():
-        return ScoreResult(path, "dataset", score_dataset(path, model, progress))
+        return ScoreResult(path, "dataset", score_dataset(path, model, progress, rule))
     if (path / RUN_MANIFEST).is_file():
-        return ScoreResult(path, "run", score_run(load_run(path), model, progress))
+        return ScoreResult(path, "run", score_run(load_run(path), model, progress, rule))
     raise SchemaValidationError(
         f"{path}: neither a run (run.json) nor a dataset (dataset.json) directory"
     )
@@ -148,10 +168,11 @@ class ScoreJob:
     path: Path
     model_path: Path
     out_file: Path | None
+    rule: str | None = None
 
 
 def _score_job(job: ScoreJob) -> dict[str, Any]:
-    result = score_path(job.path, load_model(job.model_path))
+    result = score_path(job.path, load_model(job.model_path), rule=job.rule)
     if job.out_file is not None:
         # The partition key names the input; a dataset's own run column keeps another name.
         frames = (
@@ -173,19 +194,21 @@ def score_each(
     workers: int = 1,
     scheduler: str | None = None,
     progress: ProgressFn | None = None,
+    rule: str | None = None,
 ) -> list[Outcome]:
     """Score many runs or datasets; with `out_dir`, hive-partitioned: run=<name>/part-0.parquet.
 
     The model is loaded once here to refuse a bad one before any work starts, then again in
     each worker (models are small, and a loaded one does not travel between processes).
     """
-    load_model(model_path)
+    load_model(model_path).rule.kind_of(rule)
     names = distinct_names([Path(p) for p in paths])
     jobs = [
         ScoreJob(
             Path(p).resolve(),
             Path(model_path).resolve(),
             None if out_dir is None else Path(out_dir).resolve() / f"run={name}" / "part-0.parquet",
+            rule,
         )
         for p, name in zip(paths, names, strict=True)
     ]

@@ -16,7 +16,7 @@ import pandas as pd
 from agrilog.errors import ConfigError, GeometryError
 from agrilog.evaluation.passes import RowPass, row_passes
 from agrilog.geo.field import Field, check_near, load_field
-from agrilog.model.score import _with_rule, check_coverage, run_images
+from agrilog.model.score import check_coverage, run_images, with_rule
 from agrilog.model.store import Model, load_model
 from agrilog.runs.run import Run, load_run
 
@@ -60,7 +60,7 @@ def score_models(run: Run, models: Sequence[Model], progress: ProgressFn | None 
         for frames, images in run_images(run, models[group[0]].hough):
             meta = kept.loc[frames].reset_index()[SCORED_COLUMNS]
             for k in group:
-                parts[k].append(_with_rule(meta, models[k].score(images), models[k]))
+                parts[k].append(meta.assign(score=models[k].score(images)))
             done += len(frames)
             if progress is not None:
                 progress(done, total)
@@ -69,7 +69,7 @@ def score_models(run: Run, models: Sequence[Model], progress: ProgressFn | None 
         if not model_parts:
             frame = pd.DataFrame(columns=[*SCORED_COLUMNS, "score", "s", "delta"])
         else:
-            frame = pd.concat(model_parts, ignore_index=True)
+            frame = with_rule(pd.concat(model_parts, ignore_index=True), models[len(out)])
         out.append(frame.sort_values("stamp_ns", kind="stable").reset_index(drop=True))
     return tuple(out)
 

@@ -1,0 +1,128 @@
+"""`agrilog calibrate`: refit a model's decision rules on a new field's run, network untouched.
+
+A model trained elsewhere often still ranks a new sensor's or field's frames well (in-row below
+U-turn) while its threshold, fitted on another score scale, no longer carries: delta is 0 or 1
+everywhere. The run's own automatic labels (the same rule as `agrilog label`: row end points,
+shift, heading gate) give normal and anomalous frames to refit th, the spreads and the steady
+rule on, in seconds, without training. Transition frames are left out, as in training.
+
+The new model directory holds the same weights (copied) and a model.json whose rule records
+where its calibration came from: the runs and field (paths and sha256), the label settings and
+the counts. Calibrating on the run one then evaluates is optimistic; calibrate on one run of
+the field and evaluate on another.
+"""
+
+from __future__ import annotations
+
+import shutil
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass, replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+from sklearn.metrics import roc_auc_score
+
+from agrilog.errors import EmptyResultError
+from agrilog.geo.field import load_field
+from agrilog.labels.label import LabelConfig, label_frames
+from agrilog.labels.zones import ANOMALOUS, NORMAL
+from agrilog.manifest import atomic_output_dir, sha256_of, write_manifest
+from agrilog.model.rule import DecisionRule, calibrate
+from agrilog.model.score import score_run
+from agrilog.model.steady import DEFAULT_RULE
+from agrilog.model.store import MODEL_MANIFEST, load_model
+from agrilog.runs.run import RUN_MANIFEST, load_run
+
+ProgressFn = Callable[[int, int], None]
+MIN_EACH = 20  # fewer normal or anomalous frames than this cannot place a threshold
+
+
+@dataclass(frozen=True)
+class CalibrateResult:
+    """What `calibrate` wrote, and the rule before and after."""
+
+    out_dir: Path
+    manifest: dict[str, Any]
+    before: DecisionRule
+    after: DecisionRule
+    auc: float  # ranking of the run's labelled frames by the (unchanged) network
+
+
+def label_config_of(manifest: dict[str, Any]) -> LabelConfig:
+    """The label settings the model was trained with, where model.json records them."""
+    recorded = manifest.get("label") or {}
+    known = {k: recorded[k] for k in asdict(LabelConfig()) if k in recorded}
+    return LabelConfig(**known)
+
+
+def calibrate_model(
+    model_path: Path,
+    run_paths: Sequence[Path],
+    field_path: Path,
+    out_dir: Path,
+    *,
+    label: LabelConfig | None = None,
+    force: bool = False,
+    progress: ProgressFn | None = None,
+) -> CalibrateResult:
+    """Score the runs, label their frames, refit both rules and write the new model directory."""
+    model = load_model(model_path)
+    config = label if label is not None else label_config_of(model.manifest)
+    config.check()
+    parts, sources = [], []
+    for path in run_paths:
+        run = load_run(path)
+        field = load_field(field_path, run.projection)
+        scored = score_run(run, model, progress)
+        labels = label_frames(run, field, config)[["frame", "label"]]
+        parts.append(scored[["frame", "score"]].merge(labels, on="frame", how="inner"))
+        sources.append({"path": str(run.path), "sha256": sha256_of(run.path / RUN_MANIFEST)})
+    frames = pd.concat(parts, ignore_index=True)
+    used = frames[frames["label"].isin([NORMAL, ANOMALOUS])]
+    counts = {k: int((used["label"] == k).sum()) for k in (NORMAL, ANOMALOUS)}
+    if min(counts.values()) < MIN_EACH:
+        raise EmptyResultError(
+            f"{', '.join(str(p) for p in run_paths)}: {counts[NORMAL]} normal and "
+            f"{counts[ANOMALOUS]} anomalous frames against {field_path}; calibrate needs at least "
+            f"{MIN_EACH} of each (a run over whole rows and their U-turns)"
+        )
+    scores = used["score"].to_numpy(np.float64)
+    anomalous = (used["label"] == ANOMALOUS).to_numpy()
+    before = model.rule
+    kind = before.kind if before.steady is not None else DEFAULT_RULE
+    after, warnings = calibrate(scores, anomalous, kind=kind)
+    after = replace(
+        after,
+        calibration={
+            "source": "run",
+            "runs": sources,
+            "field": {"path": str(field_path), "sha256": sha256_of(Path(field_path))},
+            "label": asdict(config),
+            "counts": counts,
+            "transition_left_out": int(len(frames) - len(used)),
+            "from_model": {
+                "path": str(model.path),
+                "sha256": sha256_of(model.path / MODEL_MANIFEST),
+            },
+        },
+    )
+    auc = float(roc_auc_score(anomalous, scores))
+    manifest = {
+        **model.manifest,
+        "rule": after.as_dict(),
+        "warnings": [*model.manifest["warnings"], *warnings],
+    }
+    with atomic_output_dir(out_dir, force=force) as staging:
+        for name in _model_files(model.manifest):
+            if (model.path / name).is_file():
+                shutil.copy2(model.path / name, staging / name)
+        write_manifest(staging / MODEL_MANIFEST, manifest, "model")
+    return CalibrateResult(Path(out_dir), manifest, before, after, auc)
+
+
+def _model_files(manifest: dict[str, Any]) -> list[str]:
+    files = manifest["files"]
+    names = [files["weights"], files.get("history"), *(files.get("plots") or [])]
+    return [n for n in names if n and Path(n).name == n]

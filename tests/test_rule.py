@@ -1,0 +1,168 @@
+"""The decision rules: the paper's and the steady one, side by side, and `agrilog calibrate`."""
+
+from __future__ import annotations
+
+import json
+import shutil
+
+import numpy as np
+import pytest
+
+from agrilog.errors import ConfigError, ModelFileError
+from agrilog.evaluation.passes import crossings
+from agrilog.model.rule import calibrate
+from agrilog.model.steady import fit_steady
+from agrilog.model.store import load_model
+
+
+def _validation(rng):
+    """Squared-distance-like scores: normal tight near zero, anomalous spread over decades."""
+    normal = rng.lognormal(mean=np.log(0.02), sigma=0.3, size=1000)
+    anomalous = rng.lognormal(mean=np.log(1.0), sigma=0.8, size=1000)
+    scores = np.r_[normal, anomalous]
+    return scores, np.r_[np.zeros(1000, bool), np.ones(1000, bool)]
+
+
+def test_steady_band_is_soft_where_the_paper_rule_is_a_step():
+    rng = np.random.default_rng(0)
+    scores, anomalous = _validation(rng)
+    rule, _ = calibrate(scores, anomalous)
+    assert rule.kind == "steady" and rule.steady is not None
+    assert rule.sigma_normal < rule.sigma_anomalous / 20  # the collapse the steady rule avoids
+    # The lower half of the band (0.1 < s < 0.5), in log-score units: where in-row frames that
+    # start to look odd lose confidence gradually rather than at once.
+    grid = np.geomspace(scores.min(), scores.max(), 20000)
+    step = np.log(grid[1] / grid[0])
+
+    def lower_band(s):
+        return float(np.sum((s > 0.1) & (s < 0.5)) * step)
+
+    assert lower_band(rule.steady.s(grid, stateless=True)) > 5 * lower_band(rule.s(grid))
+    # Both rules put the median normal score confident and the median anomalous one not.
+    for kind in ("paper", "steady"):
+        s = rule.s_of(np.array([0.02]), kind), rule.s_of(np.array([1.0]), kind)
+        assert s[0][0] < 0.5 < s[1][0]
+
+
+def test_steady_rule_does_not_flicker_on_a_noisy_ramp():
+    rng = np.random.default_rng(1)
+    rule, _ = calibrate(*_validation(rng))
+    # A row end: the log score ramps from the normal to the anomalous median, with frame noise.
+    ramp = np.linspace(np.log(0.02), np.log(1.0), 200)
+    series = np.exp(np.r_[ramp, ramp[::-1]] + rng.normal(0, 0.35, 400))
+    up_p, down_p = crossings(1 - rule.s_of(series, "paper"))
+    up_s, down_s = crossings(1 - rule.s_of(series, "steady"))
+    assert up_s.size + down_s.size <= 2 < up_p.size + down_p.size
+
+
+def test_steady_rule_takes_negative_baseline_scores():
+    rng = np.random.default_rng(2)
+    scores = np.r_[rng.normal(-1, 0.1, 500), rng.normal(1, 0.5, 500)]
+    rule = fit_steady(scores, np.r_[np.zeros(500, bool), np.ones(500, bool)])
+    assert rule.transform == "identity"
+    s = rule.s(np.array([-1.0, 1.0]), stateless=True)
+    assert s[0] < 0.1 and s[1] > 0.9
+
+
+def _edit_manifest(model_dir, edit):
+    path = model_dir / "model.json"
+    manifest = json.loads(path.read_text())
+    edit(manifest)
+    path.write_text(json.dumps(manifest))
+
+
+def test_old_model_json_loads_as_the_paper_rule(trained, tmp_path):
+    old = tmp_path / "old"
+    shutil.copytree(trained[1].out_dir, old)
+
+    def strip(m):
+        m["rule"].pop("kind")
+        m["rule"].pop("steady")
+
+    _edit_manifest(old, strip)
+    model = load_model(old)
+    assert model.rule.kind == "paper" and model.rule.available() == ["paper"]
+    with pytest.raises(ConfigError, match="only the paper's rule"):
+        model.rule.kind_of("steady")
+
+
+def test_a_steady_default_without_its_parameters_is_refused(trained, tmp_path):
+    bad = tmp_path / "bad"
+    shutil.copytree(trained[1].out_dir, bad)
+    _edit_manifest(bad, lambda m: m["rule"].pop("steady"))
+    with pytest.raises(ModelFileError, match=r"rule\.steady is missing"):
+        load_model(bad)
+
+
+def test_export_refuses_the_steady_rule(trained, tmp_path):
+    from agrilog.model.export import export_model
+
+    model = load_model(trained[1].out_dir)
+    with pytest.raises(ConfigError, match="steady rule cannot be exported"):
+        export_model(model, "torchscript", tmp_path / "s.pt", rule="steady")
+    assert not (tmp_path / "s.pt").exists()
+
+
+def test_evaluate_reports_both_rules_and_steady_flickers_less(field_run, trained, tmp_path):
+    from agrilog.evaluation.evaluate import evaluate
+
+    sim, run_dir = field_run
+    result = evaluate(run_dir, trained[1].out_dir, sim.field, ["all-test"], tmp_path / "r")
+    passes = result.report["passes"]
+    assert passes and all(set(p["rules"]) == {"steady", "paper"} for p in passes)
+    assert result.report["model"]["rule_used"] == "steady"
+    assert passes[0]["metrics"] == passes[0]["rules"]["steady"]
+    steady = sum(p["rules"]["steady"]["extra_crossings"] for p in passes)
+    paper = sum(p["rules"]["paper"]["extra_crossings"] for p in passes)
+    assert steady <= len(passes) and steady <= paper
+    assert all(p["rules"]["steady"]["in_row_confident"] >= 0.9 for p in passes)
+    assert "steady rule" in (tmp_path / "r" / "report.html").read_text()
+
+
+def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+    from agrilog.model.score import score_run
+    from agrilog.runs.run import load_run
+
+    sim, run_dir = field_run
+    wrong = tmp_path / "wrong"
+    shutil.copytree(trained[1].out_dir, wrong)
+
+    def shift_scale(m):  # as if trained on a sensor whose scores run 100 times lower
+        m["rule"]["threshold"] /= 100
+        m["rule"]["steady"]["centre"] -= np.log(100)
+        m["rule"]["steady"]["median_normal"] -= np.log(100)
+        m["rule"]["steady"]["median_anomalous"] -= np.log(100)
+
+    _edit_manifest(wrong, shift_scale)
+    fixed = tmp_path / "fixed"
+    out = CliRunner().invoke(
+        app,
+        [
+            "calibrate",
+            str(wrong),
+            str(run_dir),
+            "--field",
+            str(sim.field),
+            "--out",
+            str(fixed),
+            "--json",
+        ],
+    )
+    assert out.exit_code == 0, out.output
+    summary = json.loads(out.stdout)
+    assert summary["counts"]["normal"] > 50 and summary["counts"]["anomalous"] > 50
+    assert summary["after"]["calibration"]["runs"][0]["path"] == str(run_dir)
+    run = load_run(run_dir)
+    core = None
+    for kind in ("paper", "steady"):
+        before = score_run(run, load_model(wrong), rule=kind)
+        after = score_run(run, load_model(fixed), rule=kind)
+        np.testing.assert_allclose(before["score"], after["score"])  # the network is untouched
+        core = before["in_row_flag"].fillna(0).astype(bool).to_numpy()
+        assert (before["delta"][core] >= 0.5).mean() < 0.5
+        assert (after["delta"][core] >= 0.5).mean() > 0.8
+        assert (after["delta"][~core] < 0.5).mean() > 0.5
+    assert core is not None
