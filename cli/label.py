@@ -51,6 +51,13 @@ def label_command(
             help="Metres of headland past the end points that count as transition (paper: 0)."
         ),
     ] = 0.0,
+    sight_share: Annotated[
+        float,
+        typer.Option(
+            help="Headland frames whose region of interest lies this share inside the rows "
+            "count as transition (0: off, the paper's rule)."
+        ),
+    ] = 0.0,
     seed: Annotated[
         int, typer.Option(help="Seed of the default roles and the validation balancing.")
     ] = 0,
@@ -88,6 +95,7 @@ def label_command(
             position=position,
             heading_gate_deg=heading_gate,
             headland_margin_m=headland_margin,
+            sight_share=sight_share,
             seed=seed,
         )  # type: ignore[arg-type]
         hough = HoughParams(

@@ -18,7 +18,17 @@ from agrilog.fleet import Outcome, failures_line
 from agrilog.geo.field import Field, Row, check_near, load_field
 from agrilog.hough.transform import HoughParams, hough_image, hough_votes, region_points
 from agrilog.labels.splits import Balance, assign_splits, default_roles
-from agrilog.labels.zones import LABELS, NORMAL, along_row, label_positions, owning_rows, row_zones
+from agrilog.labels.zones import (
+    ANOMALOUS,
+    LABELS,
+    NORMAL,
+    TRANSITION,
+    along_row,
+    label_positions,
+    owning_rows,
+    row_zones,
+    sight_shares,
+)
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
 from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 
@@ -35,6 +45,9 @@ class LabelConfig:
     position: Literal["sensor", "base"] = "sensor"
     heading_gate_deg: float = 20.0
     headland_margin_m: float = 0.0
+    sight_share: float = (
+        0.0  # > 0: headland frames whose region sees this share of rows: transition
+    )
     seed: int = 0
 
     def check(self) -> None:
@@ -45,6 +58,8 @@ class LabelConfig:
             raise ConfigError(f"--position {self.position!r}: expected sensor or base")
         if self.headland_margin_m < 0:
             raise ConfigError(f"--headland-margin {self.headland_margin_m}: must be 0 or more")
+        if not 0 <= self.sight_share <= 1:
+            raise ConfigError(f"--sight-share {self.sight_share}: expected a share in [0, 1]")
         if not 0 < self.heading_gate_deg <= 90:
             raise ConfigError(f"--heading-gate {self.heading_gate_deg}: expected (0, 90] degrees")
 
@@ -59,8 +74,13 @@ class LabelResult:
     failures: list[Outcome] = dataclass_field(default_factory=list)  # runs left out, and why
 
 
-def label_frames(run: Run, field: Field, config: LabelConfig) -> pd.DataFrame:
-    """The label of every kept frame of a run against a field (no images)."""
+def label_frames(
+    run: Run, field: Field, config: LabelConfig, hough: HoughParams | None = None
+) -> pd.DataFrame:
+    """The label of every kept frame of a run against a field (no images).
+
+    `hough` gives the region of interest the sight rule looks at (default: HoughParams()'s).
+    """
     kept = run.kept
     prefix = "sensor_" if config.position == "sensor" else ""
     x, y = kept[f"{prefix}x"].to_numpy(), kept[f"{prefix}y"].to_numpy()
@@ -69,6 +89,18 @@ def label_frames(run: Run, field: Field, config: LabelConfig) -> pd.DataFrame:
     labels = label_positions(
         x, y, kept["yaw"].to_numpy(), zones, np.radians(config.heading_gate_deg)
     )
+    if config.sight_share > 0:
+        region = hough or HoughParams()
+        headland = np.flatnonzero(labels["label"].to_numpy() == ANOMALOUS)
+        shares = sight_shares(
+            kept["sensor_x"].to_numpy()[headland],
+            kept["sensor_y"].to_numpy()[headland],
+            kept["yaw"].to_numpy()[headland],
+            zones,
+            x_range=region.x_range,
+            half_width=region.y_half_width,
+        )
+        labels.loc[headland[shares >= config.sight_share], "label"] = TRANSITION
     owner = owning_rows(kept["stamp_ns"].to_numpy(), labels["row_index"].to_numpy())
     along = np.full(len(kept), np.nan)
     for k, zone in enumerate(zones):
@@ -185,6 +217,7 @@ def _load_labelled(
     run_paths: Sequence[Path],
     field_paths: Sequence[Path],
     config: LabelConfig,
+    hough: HoughParams,
 ) -> tuple[list[Run], list[Field], list[Field], list[pd.DataFrame], list[Outcome]]:
     """Open and label each run; one that cannot be read is reported, not fatal to the others."""
     if len(field_paths) not in (1, len(run_paths)):
@@ -211,7 +244,7 @@ def _load_labelled(
             f"run directory names cannot hold '=' or start with '.': {', '.join(bad)}"
         )
     fields, distinct = _load_fields(runs, [f for _, f in loaded], 2 * config.shift_m)
-    per_run = [label_frames(run, f, config) for run, f in zip(runs, fields, strict=True)]
+    per_run = [label_frames(run, f, config, hough) for run, f in zip(runs, fields, strict=True)]
     return runs, fields, distinct, per_run, failures
 
 
@@ -241,7 +274,9 @@ def label_runs(
         raise ConfigError(f"--format {fmt!r}: expected parquet or npz")
     if isinstance(field_paths, (str, Path)):
         field_paths = [Path(field_paths)]
-    runs, fields, distinct, per_run, failures = _load_labelled(run_paths, list(field_paths), config)
+    runs, fields, distinct, per_run, failures = _load_labelled(
+        run_paths, list(field_paths), config, hough
+    )
     samples = pd.concat(per_run, ignore_index=True) if per_run else pd.DataFrame()
     roles = _roles(distinct, config.seed)
     split, balance = assign_splits(samples, roles, config.seed)

@@ -13,6 +13,11 @@ shifted `shift` metres inwards (the paper's 5 m). A frame is
 `headland_margin` (default 0, the paper's rule) widens the transition beyond the end points:
 frames in the first metres of headland, whose sensor still looks into the rows, then count as
 transition instead of anomalous.
+
+`sight_share` (default 0: off, the paper's rule) looks at what the sensor sees rather than where
+it stands: a headland frame whose region of interest (the Hough box ahead of the sensor, turned
+by the heading) lies at least that share inside the rows' corridors is transition. It catches
+the approach to a row and the turn across the row ends, whatever the headland's width.
 """
 
 from __future__ import annotations
@@ -38,6 +43,7 @@ __all__ = [
     "label_positions",
     "owning_rows",
     "row_zones",
+    "sight_shares",
 ]
 
 
@@ -147,3 +153,38 @@ def owning_rows(stamps: np.ndarray, row_index: np.ndarray) -> np.ndarray:
     first = next((row_index[i] for i in order if row_index[i] >= 0), -1)
     owner[owner < 0] = first
     return owner
+
+
+def sight_shares(
+    x: np.ndarray,
+    y: np.ndarray,
+    yaw: np.ndarray,
+    zones: list[RowZones],
+    *,
+    x_range: tuple[float, float],
+    half_width: float,
+) -> np.ndarray:
+    """Share of each sensor pose's region of interest that lies inside the rows' corridors."""
+    x, y, yaw = (np.asarray(v, np.float64) for v in (x, y, yaw))
+    if not x.size or not zones:
+        return np.zeros(x.size)
+    corridors = shapely.union_all([zone.corridor for zone in zones])
+    local = np.array(
+        [
+            (x_range[0], -half_width),
+            (x_range[1], -half_width),
+            (x_range[1], half_width),
+            (x_range[0], half_width),
+        ]
+    )
+    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
+    corners = np.stack(
+        [
+            x[:, None] + local[:, 0] * c - local[:, 1] * s,
+            y[:, None] + local[:, 0] * s + local[:, 1] * c,
+        ],
+        axis=-1,
+    )
+    boxes = shapely.polygons(corners)
+    area = (x_range[1] - x_range[0]) * 2 * half_width
+    return shapely.area(shapely.intersection(boxes, corridors)) / area

@@ -76,7 +76,7 @@ def calibrate_model(
         run = load_run(path)
         field = load_field(field_path, run.projection)
         scored = score_run(run, model, progress)
-        labels = label_frames(run, field, config)[["frame", "label"]]
+        labels = label_frames(run, field, config, model.hough)[["frame", "label"]]
         parts.append(scored[["frame", "score"]].merge(labels, on="frame", how="inner"))
         sources.append({"path": str(run.path), "sha256": sha256_of(run.path / RUN_MANIFEST)})
     frames = pd.concat(parts, ignore_index=True)
