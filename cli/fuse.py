@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from .options import Rule
 
 if TYPE_CHECKING:
     from agrilog.navigation.replay import FusionResult
@@ -51,6 +52,7 @@ def fuse_command(
             "truth.parquet beside a simulated log."
         ),
     ] = None,
+    rule: Rule = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     as_json: JsonFlag = False,
@@ -70,6 +72,7 @@ def fuse_command(
             smooth_tau=smooth,
             truth_path=truth,
             hold_s=hold,
+            rule=rule,
             force=force,
             progress=progress,
         )

@@ -155,6 +155,7 @@ def replay(
     truth_path: Path | None = None,
     hold_s: float = 1.0,
     tracker: TrackerParams | None = None,
+    rule: str | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> FusionResult:
@@ -179,7 +180,7 @@ def replay(
             truth_path, run.manifest["time"]["start_ns"], run.manifest["time"]["end_ns"]
         )
     )
-    scored = score_run(run, model, progress)
+    scored = score_run(run, model, progress, rule)  # delta by the named rule (None: model's)
     if scored.empty:
         raise GeometryError(f"{run.path}: no kept frame to replay")
     if rows:
