@@ -2,16 +2,21 @@
 
     python benchmarks/rule.py [--out bench-rule] [--rows 6] [--row-length 30] [--epochs 8]
 
-rules: each vineyard (narrow, wide) simulated with seeds 1 and 2 and a quick Deep SVDD trained on
-seed 1; every pass over every row of both runs evaluated with the paper's rule and the steady
-rule, on the raw (unsmoothed) delta: extra crossings per pass, in-row core time with delta >= 0.5,
-U-turn time with delta < 0.5, share of pass time inside the soft band (0.1 < delta < 0.9).
+A narrow vineyard (seed 1) and a wide one (seed 2), 512 columns, simulated and ingested; a quick
+Deep SVDD (`train --quick --epochs E`) trained on the narrow one.
 
-labels: the seed-1 runs labelled with headland margins 0 (the paper), 1 and 2 m, the same
-training seed: validation ROC-AUC of each.
+rules: every pass over every row of the narrow run (and over its test rows alone), reviewed
+with the paper's rule and the steady rule on the raw, unsmoothed delta: extra crossings per
+pass, in-row core time with delta >= 0.5, U-turn time with delta < 0.5, and the share of pass
+time inside the soft band (0.1 < delta < 0.9).
 
-calibrate: the narrow model scores the wide seed-2 run before and after `calibrate` on the wide
-seed-1 run, against the wide model trained from scratch on seed 1.
+labels: validation (and test) ROC-AUC of the narrow model's scores under each row-end labelling
+(the paper's; headland margin 1 and 2 m; sight share 0.5 and 0.25), same frames, same seed.
+Only anomalous frames change label, and training uses normal frames only, so the network is the
+same for every labelling up to the epoch the validation AUC picks.
+
+calibrate: the narrow model reviews the wide run before and after `calibrate` on that run, and
+against a wide model trained from scratch on it (its test rows were never trained on).
 Every step's output is kept under --out and reused when present.
 """
 
@@ -19,20 +24,30 @@ from __future__ import annotations
 
 import argparse
 import json
-from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
+from sklearn.metrics import roc_auc_score
 
 from agrilog.evaluation.evaluate import evaluate
 from agrilog.geo.field import load_field
-from agrilog.labels.label import LabelConfig, label_runs
+from agrilog.labels.label import LabelConfig, label_frames, label_runs
+from agrilog.labels.splits import assign_splits
 from agrilog.model.recalibrate import calibrate_model
+from agrilog.model.score import score_dataset
 from agrilog.model.store import load_model
 from agrilog.model.train import QUICK, TrainConfig, train_model
 from agrilog.runs.ingest import ingest
 from agrilog.runs.run import load_run
 from agrilog.simulation.simulate import SimulationConfig, simulate
+
+ROW_ENDS = {
+    "paper": LabelConfig(),
+    "headland margin 1 m": LabelConfig(headland_margin_m=1.0),
+    "headland margin 2 m": LabelConfig(headland_margin_m=2.0),
+    "sight share 0.5": LabelConfig(sight_share=0.5),
+    "sight share 0.25": LabelConfig(sight_share=0.25),
+}
 
 
 def run_of(out: Path, vineyard: str, seed: int, rows: int, length: float) -> tuple[Path, Path]:
@@ -48,38 +63,61 @@ def run_of(out: Path, vineyard: str, seed: int, rows: int, length: float) -> tup
     return run_dir, sim_dir / "field.geojson"
 
 
-def model_of(out: Path, name: str, run: Path, field: Path, *, epochs: int, label: LabelConfig):
-    """(model dir, validation AUC) trained quickly on one labelled run, made once."""
+def model_of(out: Path, name: str, run: Path, field: Path, *, epochs: int) -> tuple[Path, Path]:
+    """(dataset dir, model dir) labelled and trained quickly on one run, made once."""
     ds, model = out / f"ds-{name}", out / f"model-{name}"
     if not (ds / "dataset.json").exists():
-        label_runs([run], field, ds, config=label)
+        label_runs([run], field, ds)
     if not (model / "model.json").exists():
         train_model(ds, model, config=TrainConfig(epochs=epochs, lr=QUICK["lr"], seed=0))
-    return model, load_model(model).rule.validation_auc
+    return ds, model
 
 
-def review(out: Path, name: str, run: Path, model: Path, field: Path) -> list[dict]:
-    """Every pass over every row of the run, metrics per rule."""
-    rows = [r.row_id for r in load_field(field, load_run(run).projection).rows]
-    result = evaluate(run, model, field, rows, out / f"review-{name}", force=True)
-    return [{"row": p["row"], **p["rules"]} for p in result.report["passes"]]
+def review(out: Path, name: str, run: Path, model: Path, field: Path, *, test_only=False) -> dict:
+    """Mean metrics per rule over every pass (of the test rows, or of every row)."""
+    rows = (
+        ["all-test"]
+        if test_only
+        else [r.row_id for r in load_field(field, load_run(run).projection).rows]
+    )
+    report = evaluate(run, model, field, rows, out / f"review-{name}", force=True).report
+    passes = report["passes"]
+    summary = {}
+    for kind in passes[0]["rules"]:
+        means = {}
+        for key in ("extra_crossings", "in_row_confident", "uturn_unconfident", "soft_share"):
+            values = [p["rules"][kind][key] for p in passes if p["rules"][kind][key] is not None]
+            means[key] = round(float(np.mean(values)), 4) if values else None
+        summary[kind] = {"passes": len(passes), **means}
+    aucs = [p["metrics"]["auc"] for p in passes if p["metrics"]["auc"] is not None]
+    summary["pass_auc_mean"] = round(float(np.mean(aucs)), 4) if aucs else None
+    return summary
 
 
-def summary(passes: list[dict], kind: str) -> dict[str, float]:
-    """Mean of each metric over passes, for one rule."""
-
-    def mean(key: str) -> float:
-        values = [p[kind][key] for p in passes if p[kind][key] is not None]
-        return float(np.mean(values)) if values else float("nan")
-
-    return {
-        "passes": len(passes),
-        "extra_crossings": mean("extra_crossings"),
-        "in_row_confident": mean("in_row_confident"),
-        "uturn_unconfident": mean("uturn_unconfident"),
-        "soft_share": mean("soft_share"),
-        "auc": mean("auc"),
-    }
+def row_end_aucs(ds: Path, run_dir: Path, field_path: Path, model_path: Path) -> dict:
+    """Validation and test AUC of one model's scores under each row-end labelling."""
+    model = load_model(model_path)
+    scored = score_dataset(ds, model)
+    score_of = dict(zip(scored["frame"], scored["score"], strict=True))
+    roles = {r["id"]: r["role"] for r in json.loads((ds / "dataset.json").read_text())["rows"]}
+    run = load_run(run_dir)
+    field = load_field(field_path, run.projection)
+    out = {}
+    for name, config in ROW_ENDS.items():
+        labels = label_frames(run, field, config, model.hough)
+        split, _ = assign_splits(labels, roles, config.seed)
+        entry = {}
+        for part in ("val", "test"):
+            chosen = labels[
+                (split.to_numpy() == part)
+                & labels["label"].isin(["normal", "anomalous"]).to_numpy()
+            ]
+            truth = (chosen["label"] == "anomalous").to_numpy()
+            scores = np.array([score_of[f] for f in chosen["frame"]])
+            entry[f"{part}_auc"] = round(float(roc_auc_score(truth, scores)), 4)
+            entry[f"{part}_counts"] = [int((~truth).sum()), int(truth.sum())]
+        out[name] = entry
+    return out
 
 
 def main() -> None:
@@ -88,47 +126,35 @@ def main() -> None:
     parser.add_argument("--rows", type=int, default=6)
     parser.add_argument("--row-length", type=float, default=30.0)
     parser.add_argument("--epochs", type=int, default=8)
+    parser.add_argument("--scratch-epochs", type=int, default=3)
     parser.add_argument("--parts", default="rules,labels,calibrate")
     args = parser.parse_args()
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     parts = args.parts.split(",")
     results: dict = {}
-    runs = {
-        (v, s): run_of(out, v, s, args.rows, args.row_length)
-        for v in ("narrow", "wide")
-        for s in (1, 2)
-    }
-    models = {
-        v: model_of(out, v, *runs[(v, 1)], epochs=args.epochs, label=LabelConfig())[0]
-        for v in ("narrow", "wide")
-    }
+    narrow, narrow_field = run_of(out, "narrow", 1, args.rows, args.row_length)
+    ds, model = model_of(out, "narrow", narrow, narrow_field, epochs=args.epochs)
     if "rules" in parts:
-        for (v, s), (run, field) in runs.items():
-            passes = review(out, f"{v}-{s}", run, models[v], field)
-            results[f"rules {v} seed {s}"] = {k: summary(passes, k) for k in ("paper", "steady")}
+        results["rules, narrow, every row"] = review(out, "narrow", narrow, model, narrow_field)
+        results["rules, narrow, test rows"] = review(
+            out, "narrow-test", narrow, model, narrow_field, test_only=True
+        )
     if "labels" in parts:
-        for v in ("narrow", "wide"):
-            for margin in (0.0, 1.0, 2.0):
-                label = replace(LabelConfig(), headland_margin_m=margin)
-                _, auc = model_of(
-                    out, f"{v}-margin{margin:g}", *runs[(v, 1)], epochs=args.epochs, label=label
-                )
-                results[f"labels {v} headland margin {margin:g} m"] = {"validation_auc": auc}
+        results["row ends, narrow"] = row_end_aucs(ds, narrow, narrow_field, model)
     if "calibrate" in parts:
-        run_a, field_a = runs[("wide", 1)]
-        run_b, field_b = runs[("wide", 2)]
-        tuned = out / "model-narrow-on-wide"
-        calibrate_model(models["narrow"], [run_a], field_a, tuned, force=True)
-        for name, model in (
-            ("narrow model", models["narrow"]),
-            ("narrow model + calibrate on wide seed 1", tuned),
-            ("wide model from scratch", models["wide"]),
+        wide, wide_field = run_of(out, "wide", 2, args.rows, args.row_length)
+        tuned = out / "model-narrow-calibrated-on-wide"
+        calibrate_model(model, [wide], wide_field, tuned, force=True)
+        _, scratch = model_of(out, "wide", wide, wide_field, epochs=args.scratch_epochs)
+        for name, chosen in (
+            ("narrow model", model),
+            ("narrow model + calibrate", tuned),
+            ("wide model from scratch", scratch),
         ):
-            passes = review(out, f"cal-{name.replace(' ', '_')}", run_b, model, field_b)
-            results[f"calibrate: {name} on wide seed 2"] = {
-                k: summary(passes, k) for k in ("paper", "steady")
-            }
+            results[f"wide test rows: {name}"] = review(
+                out, f"wide-{name.replace(' ', '-')}", wide, chosen, wide_field, test_only=True
+            )
     text = json.dumps(results, indent=2)
     (out / "rule-results.json").write_text(text + "\n")
     print(text)

@@ -120,11 +120,9 @@ def test_evaluate_reports_both_rules_and_steady_flickers_less(field_run, trained
 
 
 def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
-    from typer.testing import CliRunner
-
-    from agrilog.cli.main import app
     from agrilog.model.score import score_run
     from agrilog.runs.run import load_run
+    from tests.test_cli_json import run_json
 
     sim, run_dir = field_run
     wrong = tmp_path / "wrong"
@@ -138,21 +136,7 @@ def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
 
     _edit_manifest(wrong, shift_scale)
     fixed = tmp_path / "fixed"
-    out = CliRunner().invoke(
-        app,
-        [
-            "calibrate",
-            str(wrong),
-            str(run_dir),
-            "--field",
-            str(sim.field),
-            "--out",
-            str(fixed),
-            "--json",
-        ],
-    )
-    assert out.exit_code == 0, out.output
-    summary = json.loads(out.stdout)
+    summary = run_json("calibrate", wrong, run_dir, "--field", sim.field, "--out", fixed)
     assert summary["counts"]["normal"] > 50 and summary["counts"]["anomalous"] > 50
     assert summary["after"]["calibration"]["runs"][0]["path"] == str(run_dir)
     run = load_run(run_dir)

@@ -77,7 +77,15 @@ def write_score_plot(
     ax.set_ylabel("density")
     rule_ax = ax.twinx()
     grid = np.linspace(lo, hi, 400)
-    rule_ax.plot(grid, rule.s(grid), color="0.2", ls="--", label="s(score)")
+    rule_ax.plot(grid, rule.s(grid), color="0.2", ls="--", label="s(score), paper's rule")
+    if rule.steady is not None:
+        rule_ax.plot(
+            grid,
+            rule.steady.s(grid, stateless=True),
+            color="#1b7837",
+            ls="-.",
+            label="s(score), steady rule (before its play)",
+        )
     rule_ax.set_ylim(-0.02, 1.02)
     rule_ax.set_ylabel("s (delta = 1 - s)")
     handles = ax.get_legend_handles_labels()
