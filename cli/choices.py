@@ -24,6 +24,7 @@ Keep = Literal["best", "last"]
 Device = Literal["auto", "cpu", "cuda"]
 ExportFormat = Literal["torchscript", "onnx"]
 TableFormat = Literal["csv"]
+RuleKind = Literal["steady", "paper"]
 
 # TrainConfig's defaults, for the same reason (the test compares them with TrainConfig()).
 TRAIN_DEFAULTS = {
@@ -48,6 +49,7 @@ LABEL_DEFAULTS = {
     "position": "sensor",
     "heading_gate_deg": 20.0,
     "headland_margin_m": 0.0,
+    "sight_share": 0.0,
     "seed": 0,
 }
 HOUGH_DEFAULTS = {"size": 128, "roi_ahead_m": 10.0, "roi_half_width_m": 5.0, "scaling": "log"}

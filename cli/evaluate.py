@@ -9,7 +9,16 @@ import typer
 from rich.table import Table
 
 from ._common import JsonFlag, console, print_json, print_warnings, progress_bar, reported_errors
-from .options import AllowLabelMismatch, FieldRows, Force, ModelDir, Quiet, ReviewShift, RunDir
+from .options import (
+    AllowLabelMismatch,
+    FieldRows,
+    Force,
+    ModelDir,
+    Quiet,
+    ReviewShift,
+    Rule,
+    RunDir,
+)
 
 if TYPE_CHECKING:
     from agrilog.evaluation.evaluate import EvaluateResult
@@ -32,6 +41,7 @@ def evaluate_command(
         float | None,
         typer.Option(help="Also report a causally smoothed delta (time constant, seconds)."),
     ] = None,
+    rule: Rule = None,
     force: Force = False,
     quiet: Quiet = False,
     as_json: JsonFlag = False,
@@ -50,6 +60,7 @@ def evaluate_command(
             shift=shift,
             allow_label_mismatch=allow_label_mismatch,
             smooth_tau=smooth,
+            rule=rule,
             force=force,
             progress=progress,
         )
@@ -91,6 +102,7 @@ def print_review(result: EvaluateResult) -> None:
     )
     for p in result.passes:
         variants = [("", p.metrics)]
+        variants += [(f" {kind} rule", m) for kind, m in (p.by_rule or {}).items()]
         if p.smoothed is not None:
             variants.append((f" τ{p.smooth_tau:g}s", p.smoothed))
         for name, m in variants:

@@ -9,7 +9,16 @@ import typer
 from rich.table import Table
 
 from ._common import JsonFlag, console, print_json, print_warnings, progress_bar, reported_errors
-from .options import AllowLabelMismatch, FieldRows, Force, ModelDir, Quiet, ReviewShift, RunDir
+from .options import (
+    AllowLabelMismatch,
+    FieldRows,
+    Force,
+    ModelDir,
+    Quiet,
+    ReviewShift,
+    Rule,
+    RunDir,
+)
 
 if TYPE_CHECKING:
     from agrilog.navigation.replay import FusionResult
@@ -48,6 +57,7 @@ def fuse_command(
             "truth.parquet beside a simulated log."
         ),
     ] = None,
+    rule: Rule = None,
     force: Force = False,
     quiet: Quiet = False,
     as_json: JsonFlag = False,
@@ -68,6 +78,7 @@ def fuse_command(
             smooth_tau=smooth,
             truth_path=truth,
             hold_s=hold,
+            rule=rule,
             force=force,
             progress=progress,
         )

@@ -52,6 +52,13 @@ def label_command(
             help="Metres of headland past the end points that count as transition (paper: 0)."
         ),
     ] = LABEL_DEFAULTS["headland_margin_m"],
+    sight_share: Annotated[
+        float,
+        typer.Option(
+            help="Headland frames whose region of interest lies this share inside the rows "
+            "count as transition (0: off, the paper's rule)."
+        ),
+    ] = LABEL_DEFAULTS["sight_share"],
     seed: Annotated[
         int, typer.Option(help="Seed of the default roles and the validation balancing.")
     ] = LABEL_DEFAULTS["seed"],
@@ -91,6 +98,7 @@ def label_command(
             position=position,
             heading_gate_deg=heading_gate,
             headland_margin_m=headland_margin,
+            sight_share=sight_share,
             seed=seed,
         )  # type: ignore[arg-type]
         hough = HoughParams(

@@ -20,7 +20,7 @@ from ._common import (
     reported_errors,
 )
 from .choices import QUICK, TRAIN_DEFAULTS, Device, ExportFormat, Head, Keep, Method
-from .options import Force, ModelDir, Quiet, Scheduler, Workers
+from .options import Force, ModelDir, Quiet, Rule, Scheduler, Workers
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
@@ -186,6 +186,7 @@ def score_command(
     ] = None,
     workers: Workers = 1,
     scheduler: Scheduler = None,
+    rule: Rule = None,
     as_json: JsonFlag = False,
     quiet: Quiet = False,
 ) -> None:
@@ -196,13 +197,20 @@ def score_command(
 
     with reported_errors():
         loaded = load_model(model)  # a bad model is refused before any input is looked at
+        loaded.rule.kind_of(rule)
         paths = expand_runs(targets)
         fleet = in_fleet(workers, scheduler, many=len(paths) > 1)
         table_format = None if out is None else scores_format(out, fleet=fleet)
         if fleet:
             with progress_bar("scoring runs", enabled=not quiet and not as_json) as progress:
                 outcomes = score_each(
-                    paths, model, out, workers=workers, scheduler=scheduler, progress=progress
+                    paths,
+                    model,
+                    out,
+                    workers=workers,
+                    scheduler=scheduler,
+                    progress=progress,
+                    rule=rule,
                 )
             _print_fleet_scores(outcomes, out, as_json)
             exit_on_failures(outcomes)
@@ -211,10 +219,12 @@ def score_command(
             return
         with progress_bar("scoring", enabled=not quiet and not as_json) as progress:
             if out is None:
-                result = score_path(paths[0], loaded, progress)
+                result = score_path(paths[0], loaded, progress, rule)
                 kind, summary = result.kind, result.summary()
             else:  # written as it is scored: a season's table is never held whole
-                kind, summary = score_to_file(paths[0], loaded, out, table_format, progress)
+                kind, summary = score_to_file(
+                    paths[0], loaded, out, table_format, progress, rule=rule
+                )
     if as_json:
         print_json({**summary, "out": None if out is None else str(out)})
     else:

@@ -15,6 +15,7 @@ from agrilog.evaluation.opening import open_scored_run
 from agrilog.evaluation.passes import PassReport, causal_smooth, pass_metrics
 from agrilog.geo.field import Field
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
+from agrilog.model.score import with_rule
 from agrilog.model.store import MODEL_MANIFEST, Model
 from agrilog.progress import ProgressFn
 from agrilog.runs.run import RUN_MANIFEST, Run
@@ -64,12 +65,15 @@ def evaluate(
     shift: float | None = None,
     allow_label_mismatch: bool = False,
     smooth_tau: float | None = None,
+    rule: str | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> EvaluateResult:
     """Evaluate delta against the in-row flag over each pass of the chosen rows.
 
-    `shift` None evaluates at the model's own labelling shift (evaluation.opening).
+    `shift` None evaluates at the model's own labelling shift (evaluation.opening). delta is
+    the named rule's (None: the model's default); every rule the model holds is also reported
+    side by side, on its raw delta, in each pass's `rules`.
     """
     check_smooth_tau(smooth_tau)
     if not rows:
@@ -81,14 +85,21 @@ def evaluate(
         rows=rows,
         shift=shift,
         allow_label_mismatch=allow_label_mismatch,
+        rule=rule,
         what="evaluate",
         progress=progress,
     )
     run, model, field, shift = opened.run, opened.models[0], opened.field, opened.shift
     assert field is not None  # a field path was given
+    kind = model.rule.kind_of(rule)
+    kinds = model.rule.available()
+    # every rule over the whole run in time order (the steady rule carries state), then per pass
+    delta_of = {k: with_rule(opened.scored, model, k).set_index("frame")["delta"] for k in kinds}
     reports = []
     for p in opened.chosen_passes():
         frames = p.frames
+        for k in kinds:
+            frames[f"delta_{k}"] = delta_of[k].loc[frames["frame"]].to_numpy()
         smoothed = None
         if smooth_tau is not None:
             frames["delta_smooth"] = causal_smooth(
@@ -104,13 +115,21 @@ def evaluate(
                 metrics=pass_metrics(frames, frames["delta"].to_numpy()),
                 smoothed=smoothed,
                 smooth_tau=smooth_tau,
-                rule_upper=model.rule.upper,
+                rule_upper=model.rule.upper_of(kind),
                 shifted_end_times=_shifted_end_times(frames, field.row(p.row_id).length, shift),
+                by_rule={k: pass_metrics(frames, frames[f"delta_{k}"].to_numpy()) for k in kinds},
             )
         )
     with atomic_output_dir(out_dir, force=force) as staging:
         report = _report(
-            run, model, field, reports, shift=shift, smooth_tau=smooth_tau, notes=opened.warnings
+            run,
+            model,
+            field,
+            reports,
+            shift=shift,
+            smooth_tau=smooth_tau,
+            kind=kind,
+            notes=opened.warnings,
         )
         from agrilog.evaluation.figures import write_html, write_map, write_timeline
 
@@ -137,6 +156,7 @@ def _report(
     *,
     shift: float,
     smooth_tau: float | None,
+    kind: str,
     notes: Sequence[str] = (),
 ) -> dict[str, Any]:
     passes = []
@@ -149,19 +169,21 @@ def _report(
             "end_ns": int(f["stamp_ns"].iloc[-1]),
             "frames": len(f),
             "metrics": r.metrics.as_dict(),
+            "rules": {k: m.as_dict() for k, m in (r.by_rule or {}).items()},
         }
         if r.smoothed is not None:
             entry["smoothed"] = r.smoothed.as_dict()
             entry["smooth_tau_s"] = smooth_tau
         passes.append(entry)
     return {
-        **manifest_header("report", {"shift_m": shift, "smooth_tau_s": smooth_tau}),
+        **manifest_header("report", {"shift_m": shift, "smooth_tau_s": smooth_tau, "rule": kind}),
         "run": run.path.name,
         "flag_source": reports[0].flag_source if reports else "derived",
         "model": {
             "method": model.method,
             "validation_auc": model.rule.validation_auc,
             "rule": model.rule.as_dict(),
+            "rule_used": kind,
         },
         "inputs": review_inputs(run, model.path, field),
         "passes": passes,

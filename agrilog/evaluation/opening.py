@@ -19,7 +19,7 @@ from agrilog.errors import ConfigError, GeometryError, ModelMismatchError
 from agrilog.evaluation.passes import RowPass, row_passes
 from agrilog.geo.field import Field, check_near, load_field
 from agrilog.labels.label import LabelConfig
-from agrilog.model.score import SCORE_COLUMNS, _with_rule, check_coverage, run_images
+from agrilog.model.score import SCORE_COLUMNS, check_coverage, run_images, with_rule
 from agrilog.model.store import Model, load_model
 from agrilog.progress import ProgressFn
 from agrilog.runs.run import Run, load_run
@@ -88,9 +88,16 @@ def chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
 
 
 def score_models(
-    run: Run, models: Sequence[Model], progress: ProgressFn | None = None
+    run: Run,
+    models: Sequence[Model],
+    progress: ProgressFn | None = None,
+    rule: str | None = None,
 ) -> tuple[pd.DataFrame, ...]:
-    """Every kept frame scored by each model; Hough images shared by models that share them."""
+    """Every kept frame scored by each model; Hough images shared by models that share them.
+
+    delta is by the named rule (None: each model's default), applied once over the whole run
+    in time order, because the steady rule carries state from frame to frame.
+    """
     for model in models:
         check_coverage(run, model)
     kept = run.kept.set_index("frame")
@@ -109,16 +116,16 @@ def score_models(
         for frames, images in run_images(run, models[group[0]].hough):
             meta = kept.loc[frames].reset_index()[SCORED_COLUMNS]
             for k in group:
-                parts[k].append(_with_rule(meta, models[k].score(images), models[k]))
+                parts[k].append(meta.assign(score=models[k].score(images)))
             done += len(frames)
             if progress is not None:
                 progress(done, total)
     out = []
-    for model_parts in parts:
+    for model, model_parts in zip(models, parts, strict=True):
         if not model_parts:
             frame = pd.DataFrame(columns=[*SCORED_COLUMNS, *SCORE_COLUMNS])
         else:
-            frame = pd.concat(model_parts, ignore_index=True)
+            frame = with_rule(pd.concat(model_parts, ignore_index=True), model, rule)
         frame.insert(0, "run", run.path.name)
         out.append(frame.sort_values("stamp_ns", kind="stable").reset_index(drop=True))
     return tuple(out)
@@ -157,6 +164,7 @@ def open_scored_run(
     shift: float | None = None,
     allow_label_mismatch: bool = False,
     find_passes: bool = True,
+    rule: str | None = None,
     what: str = "review",
     progress: ProgressFn | None = None,
 ) -> ScoredRun:
@@ -167,7 +175,8 @@ def open_scored_run(
     `all-test`, checked before scoring); none: every row of the field. A run that drives none
     of the field's rows is refused, unless `find_passes` is False (the export labels frames and
     needs no pass); without a field (the export's labels are optional) there are no passes.
-    `what` names the command in the refusals.
+    `rule` names the decision rule of delta (None: each model's default). `what` names the
+    command in the refusals.
     """
     if not model_paths:
         raise ConfigError("name at least one --model")
@@ -175,6 +184,8 @@ def open_scored_run(
         raise ConfigError(f"--shift {shift}: metres must not be negative")
     run = load_run(run_path)
     models = tuple(load_model(p) for p in model_paths)
+    for model in models:
+        model.rule.kind_of(rule)  # a rule the model does not hold is refused before scoring
     labels, warnings = review_labels(models, shift, allow_mismatch=allow_label_mismatch)
     field = None if field_path is None else load_field(field_path, run.projection)
     chosen: tuple[str, ...] = ()
@@ -182,7 +193,7 @@ def open_scored_run(
         chosen = tuple(chosen_rows(field, rows) if rows else (r.row_id for r in field.rows))
         kept = run.kept
         check_near(field, kept["x"].to_numpy(float), kept["y"].to_numpy(float), str(run.path))
-    scores = score_models(run, models, progress)
+    scores = score_models(run, models, progress, rule)
     if scores[0].empty:
         raise GeometryError(f"{run.path}: no kept frame to {what}")
     passes: tuple[RowPass, ...] = ()

@@ -150,6 +150,7 @@ def replay(
     truth_path: Path | None = None,
     hold_s: float = 1.0,
     tracker: TrackerParams | None = None,
+    rule: str | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> FusionResult:
@@ -170,6 +171,7 @@ def replay(
         rows=rows,
         shift=shift,
         allow_label_mismatch=allow_label_mismatch,
+        rule=rule,
         what="replay",
         progress=progress,
     )
