@@ -23,6 +23,8 @@ Keep = Literal["best", "last"]
 Device = Literal["auto", "cpu", "cuda"]
 ExportFormat = Literal["torchscript", "onnx"]
 TableFormat = Literal["csv"]
+Fusion = Literal["paper", "variance"]
+DEFAULT_FUSION = "variance"
 
 # TrainConfig's defaults, for the same reason (the test compares them with TrainConfig()).
 TRAIN_DEFAULTS = {

@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from .choices import DEFAULT_FUSION, Fusion
 
 if TYPE_CHECKING:
     from agrilog.navigation.replay import FusionResult
@@ -51,6 +52,14 @@ def fuse_command(
             "truth.parquet beside a simulated log."
         ),
     ] = None,
+    fusion: Annotated[
+        Fusion,
+        typer.Option(
+            help="The blend behind fused_*: paper (equation (3), weight delta) or variance "
+            "(inverse-variance, the LiDAR's variance from the tracker's own recent spread against "
+            "GNSS, times delta). Both are reported."
+        ),
+    ] = DEFAULT_FUSION,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     as_json: JsonFlag = False,
@@ -70,6 +79,7 @@ def fuse_command(
             smooth_tau=smooth,
             truth_path=truth,
             hold_s=hold,
+            fusion=fusion,
             force=force,
             progress=progress,
         )
@@ -102,11 +112,13 @@ def print_fusion(result: FusionResult) -> None:
         "LiDAR seen",
         "pass L/G/F",
         "in-row G→F",
+        "paper / variance",
         "map off",
         "handover",
-        title=f"fusion replay of {result.report['run']} (delta {result.report['delta']})",
+        title=f"fusion replay of {result.report['run']} ({result.report['config']['fusion']} blend, "
+        f"delta {result.report['delta']})",
         caption="cm; lateral RMS errors against the truth (L LiDAR, G GNSS, F fused); map off: "
-        "LiDAR minus GNSS in the rows; handover: largest jump the blend adds at the row ends",
+        "in-row with each blend (fused is --fusion's); map off: LiDAR minus GNSS in the rows; handover: largest jump the blend adds at the row ends",
     )
     for p in result.passes:
         whole, inside = p.errors.get("pass"), p.errors.get("in_row")
@@ -118,6 +130,9 @@ def print_fusion(result: FusionResult) -> None:
             "-"
             if inside is None
             else f"{_cm(inside.all_rms_lateral_m['gnss'])}→{_cm(inside.all_rms_lateral_m['fused'])}",
+            "-"
+            if inside is None
+            else " / ".join(_cm(inside.all_rms_lateral_m.get(k)) for k in ("paper", "variance")),
             _cm(p.lidar_minus_gnss_m),
             _cm(p.handover_step_m),
         )

@@ -69,6 +69,8 @@ def test_cheap_copies_equal_the_library():
     from agrilog.model.network import HEADS
     from agrilog.model.store import METHODS
     from agrilog.model.train import QUICK, TrainConfig
+    from agrilog.navigation.fusion import FUSIONS
+    from agrilog.navigation.replay import DEFAULT_FUSION
     from agrilog.simulation.simulate import CHAMPAGNE
 
     assert asdict(TrainConfig()) == choices.TRAIN_DEFAULTS
@@ -77,6 +79,7 @@ def test_cheap_copies_equal_the_library():
     assert get_args(choices.Method) == METHODS and get_args(choices.Head) == HEADS
     assert get_args(choices.Scaling) == SCALINGS and get_args(choices.DatasetFormat) == FORMATS
     assert set(get_args(choices.ExportFormat)) == set(EXPORT_FORMATS)
+    assert get_args(choices.Fusion) == FUSIONS and choices.DEFAULT_FUSION == DEFAULT_FUSION
 
 
 def help_words(*args: str) -> str:

@@ -182,3 +182,38 @@ def test_fuse_without_a_truth_reports_what_it_can(bent_run, trained, tmp_path, m
         assert p["errors"] == {} and p["fused_error_step_m"] is None
         # Without a truth the map's error still shows: the LiDAR sees the row off the mapped line.
         assert p["lidar_minus_gnss_m"] is not None and p["handover_step_m"] is not None
+
+
+def _rms(err):
+    # From the second second on: a pass's in-row core starts after the transition zone, where
+    # the blend's estimates warm up.
+    return float(np.sqrt(np.mean(np.square(err[10:]))))
+
+
+@pytest.mark.parametrize("seed", [0, 1])
+def test_variance_fusion_keeps_an_accurate_map_and_corrects_a_bad_one(seed):
+    from agrilog.navigation.fusion import variance_weights
+
+    rng = np.random.default_rng(seed)
+    t = np.arange(400) * 0.1  # a 40 s pass at 10 Hz, driven at 1 m/s
+    truth = 0.03 * np.sin(t / 3.0)
+    delta = np.ones_like(t)  # a confident LiDAR: equation (3) follows it whatever its noise
+    sigma = np.full_like(t, 0.01)
+    gnss_noise = rng.normal(0, 0.009, t.size)
+    # A well-surveyed field: RTK at 0.9 cm, the LiDAR tracker noisy at 4 cm.
+    gnss, lidar = truth + gnss_noise, truth + rng.normal(0, 0.04, t.size)
+    paper = fuse(delta, lidar, gnss)
+    w = variance_weights(delta, lidar, gnss, t, gnss_sigma=sigma)
+    weighted = fuse(w, lidar, gnss)
+    best = min(_rms(lidar - truth), _rms(gnss - truth))
+    assert _rms(paper - truth) > 2 * best
+    assert _rms(weighted - truth) <= 1.1 * best
+    # End points surveyed 0.2 m off: the map's line drifts across the row; the LiDAR is good.
+    gnss = truth + np.linspace(0.2, -0.15, t.size) + gnss_noise
+    lidar = truth + rng.normal(0, 0.015, t.size)
+    w = variance_weights(delta, lidar, gnss, t, gnss_sigma=sigma)
+    weighted = fuse(w, lidar, gnss)
+    assert _rms(weighted - truth) <= 0.7 * _rms(gnss - truth)
+    assert _rms(weighted - truth) <= 1.1 * min(_rms(lidar - truth), _rms(gnss - truth))
+    # An unconfident delta withdraws the LiDAR whatever its spread.
+    assert variance_weights(np.zeros_like(t), lidar, gnss, t, gnss_sigma=sigma).max() == 0.0

@@ -64,6 +64,10 @@ def _with_rule(meta: pd.DataFrame, scores: np.ndarray, model: Model) -> pd.DataF
     out = meta.reset_index(drop=True).copy()
     out["score"] = scores
     out["s"] = model.rule.s(scores)
+    if model.health is not None and model.health.applies(out):
+        # Either detector withdraws the confidence: delta = min(delta_svdd, delta_health).
+        out["delta_health"] = model.health.delta(out)
+        out["s"] = np.maximum(out["s"], 1.0 - out["delta_health"])
     out["delta"] = 1.0 - out["s"]
     return out
 

@@ -21,6 +21,7 @@ from agrilog.errors import ModelFileError, ModelMismatchError, SchemaValidationE
 from agrilog.hough.transform import HoughParams
 from agrilog.manifest import read_manifest
 from agrilog.model.features import pooled
+from agrilog.model.health import HealthEnvelope
 from agrilog.model.integrity import (
     check_baseline,
     check_baseline_types,
@@ -46,6 +47,7 @@ class Model:
     hough: HoughParams
     rule: DecisionRule
     scorer: ScoringModule | Any  # ScoringModule (svdd) or a fitted scikit-learn estimator
+    health: HealthEnvelope | None = None  # the sensor-health detector; None in older models
 
     @property
     def method(self) -> str:
@@ -177,4 +179,5 @@ def load_model(path: Path) -> Model:
         hough=hough,
         rule=DecisionRule.from_dict(manifest["rule"]),
         scorer=scorer,
+        health=HealthEnvelope.from_dict(manifest["health"]) if manifest.get("health") else None,
     )

@@ -43,6 +43,7 @@ from agrilog.model.data import (
     stream_scores,
 )
 from agrilog.model.features import POOLED, fit_baseline
+from agrilog.model.health import fit_health
 from agrilog.model.history import EpochStats, write_history
 from agrilog.model.network import BN_EPS, HEADS, BackgroundNet, ScoringModule, channel_plan
 from agrilog.model.rule import DecisionRule, calibrate
@@ -392,6 +393,9 @@ def _train_into(
         seconds=seconds,
         weights=weights,
     )
+    health = fit_health(data.manifest, data.samples, manifest["warnings"])
+    if health is not None:
+        manifest["health"] = health.as_dict()
     write_manifest(partial / MODEL_MANIFEST, manifest, "model")
     finish(partial, out_dir, force=force)
     return TrainResult(out_dir, manifest, history, val_scores, anomalous)

@@ -8,9 +8,15 @@ a row does not make the fused value jump onto the map's line and back: over a ga
 the last LiDAR-minus-GNSS offset (the map's error, which changes slowly) on the GNSS value,
 fading it out with time constant `hold_s`, so a long gap ends on GNSS without a step. Angles are blended through their wrapped difference, so 179 and -179 degrees
 average to 180, not 0.
+
+Beside it, `variance_weights` gives the weight of an inverse-variance blend whose LiDAR variance
+is the tracker's own measured spread (see there); `fuse` then blends with that weight in place
+of delta. `agrilog fuse --fusion paper|variance` picks one, and the report gives both.
 """
 
 from __future__ import annotations
+
+from dataclasses import dataclass
 
 import numpy as np
 
@@ -47,3 +53,71 @@ def bridge_gaps(
         elif np.isfinite(offset):
             out[i] = gnss[i] + offset * np.exp(-(t_s[i] - since) / hold_s)
     return wrap_angle(out) if angle else out
+
+
+PAPER = "paper"
+VARIANCE = "variance"
+FUSIONS = (PAPER, VARIANCE)
+
+
+@dataclass(frozen=True)
+class VarianceParams:
+    """How the inverse-variance blend estimates the two signals' errors as it goes."""
+
+    window_s: float = 2.0  # time constant of the running offset and residual spread
+    min_frames: int = 5  # confident LiDAR frames before the LiDAR gets any weight
+    min_delta: float = 0.5  # frames below this delta teach the estimates nothing
+
+
+def variance_weights(
+    delta: np.ndarray,
+    lidar: np.ndarray,
+    gnss: np.ndarray,
+    t_s: np.ndarray,
+    *,
+    gnss_sigma: np.ndarray | None = None,
+    params: VarianceParams = VarianceParams(),
+    angle: bool = False,
+) -> np.ndarray:
+    """The LiDAR's weight per frame in the inverse-variance blend with the GNSS, times delta.
+
+    Both see the robot's own motion, so their offset o = lidar - gnss holds only their errors:
+    the map's (slow: a surveyed end point off) and the tracker's (fast: its noise). A causal
+    running mean m of o over `window_s` is the map's error as the confident LiDAR sees it, the
+    running spread of o around m the tracker's variance. The GNSS variance is its fix's own
+    sigma squared plus m squared, so a LiDAR that disagrees with a map on a steady offset is
+    trusted and a noisy one that agrees with an accurate map is not:
+
+        w = delta * var_gnss / (var_gnss + var_lidar)
+
+    Only frames with a LiDAR track and delta >= `min_delta` update the estimates; until
+    `min_frames` have, w is delta (equation (3)). Causal: what a robot could have steered by.
+    """
+    delta = np.clip(np.asarray(delta, float), 0.0, 1.0)
+    lidar, gnss, t_s = (np.asarray(a, float) for a in (lidar, gnss, t_s))
+    sigma2 = np.zeros(delta.size) if gnss_sigma is None else np.asarray(gnss_sigma, float) ** 2
+    sigma2 = np.where(np.isfinite(sigma2), sigma2, 0.0)
+    offset = lidar - gnss
+    if angle:
+        offset = wrap_angle(offset)
+    weights = np.zeros(delta.size)
+    total = mean = spread = 0.0
+    count, last = 0, -np.inf
+    for i in range(delta.size):
+        if np.isfinite(offset[i]) and delta[i] >= params.min_delta:
+            decay = np.exp(-max(t_s[i] - last, 0.0) / params.window_s) if count else 0.0
+            total = decay * total + 1.0
+            step = offset[i] - mean
+            mean += step / total
+            spread = decay * spread + step * (offset[i] - mean)
+            count, last = count + 1, t_s[i]
+        if count >= params.min_frames:
+            var_lidar = max(spread / total, TINY_VARIANCE)
+            var_gnss = sigma2[i] + mean**2
+            weights[i] = delta[i] * var_gnss / (var_gnss + var_lidar)
+        else:  # nothing measured yet: equation (3)
+            weights[i] = delta[i]
+    return weights
+
+
+TINY_VARIANCE = 1e-8  # (0.1 mm)^2: a tracker never agrees with itself better than this

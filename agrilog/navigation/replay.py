@@ -40,7 +40,16 @@ from agrilog.geo.field import Field, load_field
 from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
 from agrilog.model.score import score_run
 from agrilog.model.store import load_model
-from agrilog.navigation.fusion import bridge_gaps, fuse, fuse_angle
+from agrilog.navigation.fusion import (
+    FUSIONS,
+    PAPER,
+    VARIANCE,
+    VarianceParams,
+    bridge_gaps,
+    fuse,
+    fuse_angle,
+    variance_weights,
+)
 from agrilog.navigation.gnss import gnss_deviation, wrap_angle
 from agrilog.navigation.passes import FusionPass, ScopeErrors
 from agrilog.navigation.tracking import RowTrack, TrackerParams, track_rows
@@ -49,6 +58,7 @@ from agrilog.runs.run import Run, load_run
 
 ProgressFn = Callable[[int, int], None]
 SIGNALS = ("lidar", "gnss", "fused")
+DEFAULT_FUSION = VARIANCE
 ALONG_ROW_DEG = 45.0  # errors count where the robot heads within this of the row
 TRACK_BATCH = 256
 
@@ -103,7 +113,7 @@ def _scope_errors(f: pd.DataFrame, scope: np.ndarray) -> ScopeErrors:
     known = scope & along & np.isfinite(f["truth_lateral_m"].to_numpy())
     tracked = known & np.isfinite(f["lidar_lateral_m"].to_numpy())
     lateral, heading, everywhere = {}, {}, {}
-    for name in SIGNALS:
+    for name in (*SIGNALS, *FUSIONS):
         err = (f[f"{name}_lateral_m"] - f["truth_lateral_m"]).to_numpy()
         head = np.degrees(wrap_angle(f[f"{name}_heading_rad"] - f["truth_heading_rad"]))
         lateral[name] = _rms(err[tracked])
@@ -120,7 +130,7 @@ def _pass_numbers(row_id: str, index: int, f: pd.DataFrame, has_truth: bool) -> 
     coverage = float(tracked[row_scope].mean()) if row_scope.any() else None
     offset = (f["lidar_lateral_m"] - f["gnss_lateral_m"]).to_numpy()[core & tracked]
     gap = np.nan_to_num((f["lidar_bridged_lateral_m"] - f["gnss_lateral_m"]).to_numpy())
-    steps = np.abs(np.diff(f["delta_used"].to_numpy())) * np.abs(gap[:-1])
+    steps = np.abs(np.diff(f["lidar_weight"].to_numpy())) * np.abs(gap[:-1])
     at_ends = (zone[1:] == TRANSITION) | (zone[:-1] == TRANSITION)
     error_steps, errors = np.zeros(0), {}
     if has_truth:
@@ -155,6 +165,7 @@ def replay(
     truth_path: Path | None = None,
     hold_s: float = 1.0,
     tracker: TrackerParams | None = None,
+    fusion: str = DEFAULT_FUSION,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> FusionResult:
@@ -162,8 +173,12 @@ def replay(
 
     No rows: every row of the field that the run drives. `smooth_tau` fuses with a causally
     smoothed delta instead of the raw one; LiDAR gaps up to `hold_s` are bridged (`fusion`).
+    `fusion` picks the blend of fused_*: equation (3) (paper) or the inverse-variance one
+    (variance); both are computed and reported.
     """
     check_smooth_tau(smooth_tau)
+    if fusion not in FUSIONS:
+        raise ConfigError(f"--fusion {fusion!r}: expected one of {', '.join(FUSIONS)}")
     if hold_s < 0:
         raise ConfigError(f"--hold {hold_s}: expected 0 (no bridging) or more seconds")
     tracker = tracker or TrackerParams()
@@ -180,6 +195,8 @@ def replay(
         )
     )
     scored = score_run(run, model, progress)
+    sigma = run.kept.set_index("frame")["fix_sigma_m"]
+    scored["fix_sigma_m"] = sigma.reindex(scored["frame"]).to_numpy()
     if scored.empty:
         raise GeometryError(f"{run.path}: no kept frame to replay")
     if rows:
@@ -200,7 +217,15 @@ def replay(
     notes = list(field.warnings)
     replayed = []
     for p in passes:
-        f = _signals(p.frames, field, p.row_id, tracks=tracks, smooth_tau=smooth_tau, hold_s=hold_s)
+        f = _signals(
+            p.frames,
+            field,
+            p.row_id,
+            tracks=tracks,
+            smooth_tau=smooth_tau,
+            hold_s=hold_s,
+            fusion=fusion,
+        )
         has_truth = False
         if truth is not None:
             f, has_truth = _with_truth(f, truth, p.row_id)
@@ -217,6 +242,7 @@ def replay(
             shift=shift,
             smooth_tau=smooth_tau,
             hold_s=hold_s,
+            fusion=fusion,
             tracker=tracker,
             notes=notes,
         )
@@ -240,6 +266,7 @@ def _signals(
     tracks: dict[int, RowTrack],
     smooth_tau: float | None,
     hold_s: float,
+    fusion: str = DEFAULT_FUSION,
 ) -> pd.DataFrame:
     f = frames.copy()
     track = [tracks[int(k)] for k in f["frame"]]
@@ -259,8 +286,18 @@ def _signals(
     lidar = bridge_gaps(f["lidar_lateral_m"], lateral, t, hold_s)
     f["lidar_bridged_lateral_m"] = lidar
     lidar_heading = bridge_gaps(f["lidar_heading_rad"], heading, t, hold_s, angle=True)
-    f["fused_lateral_m"] = fuse(delta, lidar, lateral)
-    f["fused_heading_rad"] = fuse_angle(delta, lidar_heading, heading)
+    f["paper_lateral_m"] = fuse(delta, lidar, lateral)
+    f["paper_heading_rad"] = fuse_angle(delta, lidar_heading, heading)
+    # The inverse-variance blend learns from the tracker's own frames, not the bridged ones.
+    sigma = f["fix_sigma_m"].to_numpy() if "fix_sigma_m" in f else None
+    w_lateral = variance_weights(delta, f["lidar_lateral_m"], lateral, t, gnss_sigma=sigma)
+    w_heading = variance_weights(delta, f["lidar_heading_rad"], heading, t, angle=True)
+    f["variance_weight"] = w_lateral
+    f["variance_lateral_m"] = fuse(w_lateral, lidar, lateral)
+    f["variance_heading_rad"] = fuse_angle(w_heading, lidar_heading, heading)
+    f["lidar_weight"] = delta if fusion == PAPER else w_lateral
+    f["fused_lateral_m"] = f[f"{fusion}_lateral_m"]
+    f["fused_heading_rad"] = f[f"{fusion}_heading_rad"]
     return f
 
 
@@ -288,6 +325,7 @@ def _report(
     shift: float,
     smooth_tau: float | None,
     hold_s: float,
+    fusion: str,
     tracker: TrackerParams,
     notes: list[str],
 ) -> dict[str, Any]:
@@ -306,6 +344,8 @@ def _report(
                 "shift_m": shift,
                 "smooth_tau_s": smooth_tau,
                 "hold_s": hold_s,
+                "fusion": fusion,
+                "variance": asdict(VarianceParams()),
                 "tracker": tracker_config,
             },
         ),

@@ -23,6 +23,7 @@ from agrilog.geo.projection import Projection
 from agrilog.logs.pointcloud import cloud_points
 from agrilog.logs.sources import LogSet
 from agrilog.logs.topics import TopicSelection
+from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH, cloud_health
 from agrilog.runs.poses import (
     REASON_EMPTY_ROI,
     REASON_NO_POSE,
@@ -338,6 +339,7 @@ class StreamAligner:
         for i, pending in enumerate(batch):
             reason = str(poses.reason[i]) if poses is not None else REASON_NO_POSE
             n_total = n_valid = n_roi = 0
+            health = NO_HEALTH
             if pending.msg is None:
                 reason = REASON_UNDECODABLE
             elif not reason:
@@ -352,6 +354,7 @@ class StreamAligner:
                         )
                 else:
                     n_valid = len(points)
+                    health = cloud_health(points, n_total, mount.rotation)  # before the crop
                     roi = _crop(points, mount, self.config)
                     n_roi = len(roi)
                     if n_roi < self.config.min_roi_points:
@@ -369,6 +372,7 @@ class StreamAligner:
                 "points_valid": n_valid,
                 "points_roi": n_roi,
                 "in_row_flag": in_row[i],
+                **health,
             }
             if poses is not None:
                 c, s = np.cos(poses.yaw[i]), np.sin(poses.yaw[i])
@@ -422,4 +426,5 @@ FRAME_COLUMNS = [
     "points_roi",
     *FRAME_POSE_COLUMNS,
     "in_row_flag",
+    *HEALTH_COLUMNS,
 ]

@@ -38,6 +38,7 @@ from agrilog.manifest import (
 )
 from agrilog.runs.align import ProgressFn, StreamAligner
 from agrilog.runs.config import IngestConfig
+from agrilog.runs.health import health_manifest
 from agrilog.runs.poses import (
     REASON_UNDECODABLE,
     REASONS,
@@ -171,6 +172,7 @@ def ingest(
                 "dropped": {reason: int(dropped.get(reason, 0)) for reason in REASONS},
             },
             "files": {"frames": FRAMES_FILE, "clouds": CLOUDS_FILE},
+            "health": health_manifest(),
             "warnings": work.warnings,
         }
         write_manifest(staging / RUN_MANIFEST, manifest, "run")

@@ -1,0 +1,152 @@
+"""A second, cheap detector: the sensor-health statistics against the training frames' envelope.
+
+The network sees only the canopy's Hough image, and dust in front of the window or a sensor
+knocked askew can leave that image looking like a row. The per-cloud statistics of
+`agrilog.runs.health` keep that evidence; this detector learns, for each of them, how far it
+goes on the training split's normal frames and turns an excess into a confidence:
+
+    delta_f = clip(1 - (x_f - high_f) / (2 scale_f), 0, 1),   delta_health = min over f of delta_f
+
+high_f is the 99.5th percentile of the statistic on those frames, scale_f the distance from
+its median to that percentile (what the field itself does to it), never below the statistic's
+resolution `RESOLUTION` (so a statistic that was constant in training does not fire on
+noise). delta_health is 1 inside the envelope, 0.5 one scale beyond it: a frame of another row
+may go past the training frames' 99.5th percentile by as much again as the median is below it. The score combines
+it with the network's delta as delta = min(delta_svdd, delta_health): either detector can
+withdraw the confidence. Every statistic is "larger is worse", so the envelope is one-sided.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from agrilog.runs.health import HEALTH_COLUMNS
+from agrilog.runs.run import FRAMES_FILE
+
+ENVELOPE_QUANTILE = 0.995
+# The smallest change of each statistic that counts, in its own units.
+RESOLUTION = {
+    "health_missing": 0.02,  # share of the points
+    "health_near": 0.005,  # share of the returns
+    "health_gap_deg": 6.0,  # degrees of azimuth
+    "health_pitch_deg": 0.5,  # degrees
+    "health_roll_deg": 0.5,
+}
+MIN_FRAMES = 20
+
+
+@dataclass(frozen=True)
+class HealthEnvelope:
+    """Per statistic: median, envelope high and scale, fitted on the training normal frames."""
+
+    median: dict[str, float]
+    high: dict[str, float]
+    scale: dict[str, float]
+    fitted_on: dict[str, Any] = field(default_factory=dict)
+
+    def applies(self, frames: pd.DataFrame) -> bool:
+        """True when the frames carry the statistics (runs ingested before them do not)."""
+        return any(c in frames for c in self.high)
+
+    def delta(self, frames: pd.DataFrame) -> np.ndarray:
+        """delta_health per frame; a missing or NaN statistic is no evidence (1)."""
+        out = np.ones(len(frames))
+        for name, high in self.high.items():
+            if name not in frames:
+                continue
+            x = pd.to_numeric(frames[name], errors="coerce").to_numpy(np.float64)
+            d = np.clip(1.0 - (x - high) / (2.0 * self.scale[name]), 0.0, 1.0)
+            out = np.minimum(out, np.where(np.isfinite(d), d, 1.0))
+        return out
+
+    def as_dict(self) -> dict[str, Any]:
+        """model.json's `health` (schemas/model.schema.json)."""
+        return {
+            "method": f"quantile envelope, q{ENVELOPE_QUANTILE:g}",
+            "statistics": {
+                name: {
+                    "median": self.median[name],
+                    "high": self.high[name],
+                    "scale": self.scale[name],
+                }
+                for name in self.high
+            },
+            "fitted_on": self.fitted_on,
+        }
+
+    @classmethod
+    def from_dict(cls, data: dict[str, Any]) -> HealthEnvelope:
+        """Inverse of `as_dict`."""
+        stats = data["statistics"]
+        return cls(
+            median={k: float(v["median"]) for k, v in stats.items()},
+            high={k: float(v["high"]) for k, v in stats.items()},
+            scale={k: float(v["scale"]) for k, v in stats.items()},
+            fitted_on=dict(data.get("fitted_on", {})),
+        )
+
+
+def fit_envelope(values: pd.DataFrame, fitted_on: dict[str, Any]) -> HealthEnvelope | None:
+    """The envelope of each statistic present with enough finite values; None if none is."""
+    median, high, scale = {}, {}, {}
+    for name in HEALTH_COLUMNS:
+        if name not in values:
+            continue
+        x = pd.to_numeric(values[name], errors="coerce").to_numpy(np.float64)
+        x = x[np.isfinite(x)]
+        if x.size < MIN_FRAMES:
+            continue
+        mid, top = np.quantile(x, [0.5, ENVELOPE_QUANTILE])
+        median[name], high[name] = float(mid), float(top)
+        scale[name] = float(max(top - mid, RESOLUTION[name]))
+    if not high:
+        return None
+    return HealthEnvelope(median, high, scale, {**fitted_on, "statistics": sorted(high)})
+
+
+def fit_health(
+    dataset_manifest: dict[str, Any], samples: pd.DataFrame, warnings: list[str]
+) -> HealthEnvelope | None:
+    """The envelope of the training split's normal frames, read from their runs' frames tables.
+
+    A run that has moved, or was ingested before the statistics existed, is left out with a
+    warning; without any, the model has no health detector (as models of older versions).
+    """
+    train = samples[(samples["split"] == "train") & (samples["label"] == "normal")]
+    parts, used = [], []
+    for entry in dataset_manifest.get("inputs", {}).get("runs", []):
+        run_dir = Path(entry["path"])
+        frames_file = run_dir / FRAMES_FILE
+        mine = train[train["run"] == run_dir.name]
+        if mine.empty:
+            continue
+        if not frames_file.is_file():
+            warnings.append(f"{frames_file}: not found, its frames are left out of the health fit")
+            continue
+        columns = [c for c in HEALTH_COLUMNS if c in _columns_of(frames_file)]
+        if not columns:
+            continue
+        frames = pd.read_parquet(frames_file, columns=["frame", *columns])
+        parts.append(frames[frames["frame"].isin(mine["frame"])])
+        used.append(str(run_dir))
+    if not parts:
+        warnings.append(
+            "no training run carries health statistics: the model has no health detector"
+        )
+        return None
+    values = pd.concat(parts, ignore_index=True)
+    envelope = fit_envelope(values, {"frames": len(values), "runs": used})
+    if envelope is None:
+        warnings.append("too few training frames with health statistics: no health detector")
+    return envelope
+
+
+def _columns_of(path: Path) -> list[str]:
+    import pyarrow.parquet as pq
+
+    return list(pq.read_schema(path).names)

@@ -1,0 +1,191 @@
+"""Sensor faults and obstacles: how much of their time delta falls below 0.5, with and without
+the sensor-health detector (agrilog/model/health.py).
+
+    python benchmarks/health.py [--out bench-out] [--rows 4] [--row-length 30] [--columns 512]
+
+The demo's narrow and wide vineyards are simulated, ingested, labelled and a quick model
+trained on their train rows (its health envelope from the same frames). Then, on every pass
+over a test row, the in-row core is cut into episodes: 4 s with a fault injected into each cloud,
+4 s clean. The faults act on the clouds as the sensor would have returned them: a sector
+occluded (a leaf: 60 degrees without returns), dust (a tenth of the returns ahead replaced by
+returns 0.4-3 m out on the same ray), rain (a tenth of the returns dropped, a few near ones),
+the sensor pitched 5 degrees after a bump, and obstacles in the lane ahead (a person, a bin, a
+parked vehicle: every ray through the box stops on it). Their health statistics are recomputed
+from the changed cloud, as ingest would have, and scored with the model's rule alone and with
+min(rule, health). Per kind: share of fault time with delta < 0.5, share of episodes where
+delta fell below 0.5 within 1 s of onset, and the clean core's share of delta >= 0.5.
+"""
+
+from __future__ import annotations
+
+import argparse
+import os
+from pathlib import Path
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import numpy as np
+import pandas as pd
+
+from agrilog.evaluation.passes import CORE, row_passes
+from agrilog.geo.field import load_field
+from agrilog.hough.transform import hough_image
+from agrilog.model.score import score_run
+from agrilog.model.store import load_model
+from agrilog.pipeline import DemoConfig, run_demo
+from agrilog.runs.health import cloud_health
+from agrilog.runs.run import load_run
+
+FAULT_S, CLEAN_S = 4.0, 4.0
+KINDS = ("occlusion", "dust", "rain", "tilt", "person", "bin", "vehicle")
+OBSTACLES = {  # centre ahead (m), half sizes x, y (m), height (m)
+    "person": (4.0, 0.25, 0.25, 1.7),
+    "bin": (3.5, 0.5, 0.3, 1.0),
+    "vehicle": (6.0, 1.0, 0.75, 1.8),
+}
+
+
+def _ground_z(xyz: np.ndarray) -> float:
+    r = np.hypot(xyz[:, 0], xyz[:, 1])
+    near = xyz[(r > 2) & (r < 6), 2]
+    return float(np.percentile(near, 5)) if near.size else -1.0
+
+
+def inject(kind: str, points: np.ndarray, rng: np.random.Generator) -> np.ndarray:
+    """The cloud (N, 4: x, y, z, intensity at the sensor, base axes) as the fault leaves it."""
+    pts = points.copy()
+    xyz = pts[:, :3]
+    azimuth = np.degrees(np.arctan2(xyz[:, 1], xyz[:, 0]))
+    rng_m = np.linalg.norm(xyz, axis=1)
+    if kind == "occlusion":
+        centre = rng.uniform(-180, 180)
+        off = np.abs((azimuth - centre + 180) % 360 - 180)
+        return pts[off > 30]
+    if kind == "dust":
+        ahead = np.flatnonzero((np.abs(azimuth) < 60) & (rng.random(len(pts)) < 0.1))
+        scale = rng.uniform(0.4, 3.0, ahead.size) / np.maximum(rng_m[ahead], 1e-6)
+        pts[ahead, :3] *= scale[:, None].astype(np.float32)
+        return pts
+    if kind == "rain":
+        keep = rng.random(len(pts)) >= 0.1
+        drops = np.flatnonzero(rng.random(len(pts)) < 0.003)
+        scale = rng.uniform(0.3, 2.0, drops.size) / np.maximum(rng_m[drops], 1e-6)
+        pts[drops, :3] *= scale[:, None].astype(np.float32)
+        return pts[keep]
+    if kind == "tilt":
+        a = np.radians(5.0)
+        rot = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+        pts[:, :3] = (xyz @ rot.T).astype(np.float32)
+        return pts
+    cx, hx, hy, height = OBSTACLES[kind]
+    z0 = _ground_z(xyz)
+    lo = np.array([cx - hx, -hy, z0])
+    hi = np.array([cx + hx, hy, z0 + height])
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t1, t2 = lo / xyz, hi / xyz
+    t_near = np.nanmax(np.minimum(t1, t2), axis=1)
+    t_far = np.nanmin(np.maximum(t1, t2), axis=1)
+    hit = (t_near <= t_far) & (t_near > 0) & (t_near < 1)
+    pts[hit, :3] = (xyz[hit] * t_near[hit, None]).astype(np.float32)
+    return pts
+
+
+def measure(run_dir: Path, model_dir: Path, field_path: Path, seed: int) -> pd.DataFrame:
+    """One row per (kind, fault frame) and per clean core frame: t, episode, both deltas."""
+    run, model = load_run(run_dir), load_model(model_dir)
+    field = load_field(field_path, run.projection)
+    scored = score_run(run, model)
+    frames = run.kept.set_index("frame")
+    rows = [r for r in field.rows if r.role == "test"]
+    core = []
+    for row in rows:
+        for p in row_passes(scored, field, row, shift=5.0):
+            f = p.frames[p.frames["zone"] == CORE].copy()
+            if f.empty:
+                continue
+            t = f["t_s"].to_numpy() - f["t_s"].iloc[0]
+            period = FAULT_S + CLEAN_S
+            f["episode"] = np.where(t % period < FAULT_S, (t // period).astype(int), -1)
+            f["since_onset_s"] = t % period
+            f["pass"] = f"{row.row_id}/{p.index}"
+            core.append(f)
+    core_frames = pd.concat(core, ignore_index=True)
+    faulty = set(core_frames.loc[core_frames["episode"] >= 0, "frame"])
+    rng = np.random.default_rng(seed)
+    clouds = {frame: pts for frame, pts in run.iter_clouds() if frame in faulty}
+    out = []
+    clean = core_frames[core_frames["episode"] < 0]
+    delta_svdd = model.rule.delta(clean["score"].to_numpy())
+    out.append(clean.assign(kind="clean", delta_svdd=delta_svdd, delta_all=clean["delta"]))
+    for kind in KINDS:
+        part = core_frames[core_frames["episode"] >= 0].copy()
+        images, health = [], []
+        for frame in part["frame"]:
+            pts = inject(kind, clouds[frame], rng)
+            images.append(hough_image(pts, model.hough))
+            # The stored cloud is the crop: points the fault removed count as missing on top
+            # of what ingest found; the rest is as ingest computes it from the whole cloud.
+            total = int(frames.loc[frame, "points_total"])
+            stats = cloud_health(pts, total, np.eye(3))
+            removed = len(clouds[frame]) - len(pts)
+            stats["health_missing"] = frames.loc[frame, "health_missing"] + removed / total
+            health.append(stats)
+        d_svdd = model.rule.delta(model.score(np.stack(images)))
+        d_health = model.health.delta(pd.DataFrame(health)) if model.health else 1.0
+        out.append(
+            part.assign(kind=kind, delta_svdd=d_svdd, delta_all=np.minimum(d_svdd, d_health))
+        )
+    return pd.concat(out, ignore_index=True)
+
+
+def summary(m: pd.DataFrame) -> list[str]:
+    """One markdown line per kind."""
+    lines = []
+    for kind, part in m.groupby("kind", sort=False):
+        if kind == "clean":
+            lines.append(
+                f"| clean core (delta >= 0.5) | {(part['delta_svdd'] >= 0.5).mean():.1%} "
+                f"| {(part['delta_all'] >= 0.5).mean():.1%} | | |"
+            )
+            continue
+        cells = []
+        for column in ("delta_svdd", "delta_all"):
+            low = part[column] < 0.5
+            episodes = part.groupby(["pass", "episode"])
+            caught = episodes.apply(
+                lambda e, c=column: bool(((e[c] < 0.5) & (e["since_onset_s"] <= 1.0)).any()),
+                include_groups=False,
+            )
+            cells.append((low.mean(), caught.mean()))
+        lines.append(
+            f"| {kind} | {cells[0][0]:.0%} | {cells[1][0]:.0%} "
+            f"| {cells[0][1]:.0%} | {cells[1][1]:.0%} |"
+        )
+    return lines
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("bench-out"))
+    parser.add_argument("--rows", type=int, default=4)
+    parser.add_argument("--row-length", type=float, default=30.0)
+    parser.add_argument("--columns", type=int, default=512)
+    parser.add_argument("--seed", type=int, default=0)
+    args = parser.parse_args()
+    out = args.out / "health-demo"
+    config = DemoConfig(rows=args.rows, row_length_m=args.row_length, columns=args.columns)
+    demo = run_demo(config, out, force=True)
+    print(
+        "| kind | fault time delta < 0.5: rule | rule + health "
+        "| episodes caught within 1 s: rule | rule + health |"
+    )
+    print("|---|---|---|---|---|")
+    for sim, run in zip(demo.simulations, demo.runs, strict=True):
+        print(f"| **{sim.vineyard.kind}** | | | | |")
+        m = measure(run.run_dir, demo.model.out_dir, sim.field, args.seed)
+        for line in summary(m):
+            print(line)
+
+
+if __name__ == "__main__":
+    main()
