@@ -3,7 +3,7 @@
 The network sees only the canopy's Hough image, and dust in front of the window or a sensor
 knocked askew can leave that image looking like a row. The per-cloud statistics of
 `agrilog.runs.health` keep that evidence; this detector learns, for each of them, how far it
-goes on the training split's normal frames and turns an excess into a confidence:
+goes on the normal frames of the train and val splits and turns an excess into a confidence:
 
     delta_f = clip(1 - (x_f - high_f) / (2 scale_f), 0, 1),   delta_health = min over f of delta_f
 
@@ -11,8 +11,8 @@ high_f is the 99.5th percentile of the statistic on those frames, scale_f the di
 its median to that percentile (what the field itself does to it), never below the statistic's
 resolution `RESOLUTION` (so a statistic that was constant in training does not fire on
 noise). delta_health is 1 inside the envelope, 0.5 one scale beyond it: a frame of another row
-may go past the training frames' 99.5th percentile by as much again as the median is below it. The score combines
-it with the network's delta as delta = min(delta_svdd, delta_health): either detector can
+may go past the percentile by as much again as the median is below it. The score combines it
+with the network's delta as delta = min(delta_svdd, delta_health): either detector can
 withdraw the confidence. Every statistic is "larger is worse", so the envelope is one-sided.
 """
 
@@ -38,11 +38,12 @@ RESOLUTION = {
     "health_roll_deg": 0.5,
 }
 MIN_FRAMES = 20
+FIT_SPLITS = ("train", "val")
 
 
 @dataclass(frozen=True)
 class HealthEnvelope:
-    """Per statistic: median, envelope high and scale, fitted on the training normal frames."""
+    """Per statistic: median, envelope high and scale, fitted on the train and val normal frames."""
 
     median: dict[str, float]
     high: dict[str, float]
@@ -112,12 +113,14 @@ def fit_envelope(values: pd.DataFrame, fitted_on: dict[str, Any]) -> HealthEnvel
 def fit_health(
     dataset_manifest: dict[str, Any], samples: pd.DataFrame, warnings: list[str]
 ) -> HealthEnvelope | None:
-    """The envelope of the training split's normal frames, read from their runs' frames tables.
+    """The envelope of the train and val normal frames, read from their runs' frames tables.
 
     A run that has moved, or was ingested before the statistics existed, is left out with a
     warning; without any, the model has no health detector (as models of older versions).
     """
-    train = samples[(samples["split"] == "train") & (samples["label"] == "normal")]
+    # Both splits the model was made with: the validation rows show how much a statistic moves
+    # from one row to the next (a row at the block's edge sees a lopsided ground, say).
+    train = samples[samples["split"].isin(FIT_SPLITS) & (samples["label"] == "normal")]
     parts, used = [], []
     for entry in dataset_manifest.get("inputs", {}).get("runs", []):
         run_dir = Path(entry["path"])
