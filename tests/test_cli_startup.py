@@ -64,6 +64,7 @@ def test_cheap_copies_equal_the_library():
     """The CLI spells choices and defaults out to stay cheap; they must equal the library's."""
     from agrilog.datasets.dataset import FORMATS
     from agrilog.hough.transform import SCALINGS
+    from agrilog.logs.layouts import LAYOUT_NAMES
     from agrilog.logs.writer import LOG_FORMATS
     from agrilog.model.export import EXPORT_FORMATS
     from agrilog.model.network import HEADS
@@ -71,6 +72,7 @@ def test_cheap_copies_equal_the_library():
     from agrilog.model.train import QUICK, TrainConfig
     from agrilog.navigation.fusion import FUSIONS
     from agrilog.navigation.replay import DEFAULT_FUSION
+    from agrilog.simulation.profiles import SENSORS
     from agrilog.simulation.simulate import CHAMPAGNE
 
     assert asdict(TrainConfig()) == choices.TRAIN_DEFAULTS
@@ -80,6 +82,7 @@ def test_cheap_copies_equal_the_library():
     assert get_args(choices.Scaling) == SCALINGS and get_args(choices.DatasetFormat) == FORMATS
     assert set(get_args(choices.ExportFormat)) == set(EXPORT_FORMATS)
     assert get_args(choices.Fusion) == FUSIONS and choices.DEFAULT_FUSION == DEFAULT_FUSION
+    assert get_args(choices.Sensor) == SENSORS and get_args(choices.Layout) == LAYOUT_NAMES
 
 
 def help_words(*args: str) -> str:
