@@ -25,6 +25,8 @@ Device = Literal["auto", "cpu", "cuda"]
 ExportFormat = Literal["torchscript", "onnx"]
 TableFormat = Literal["csv"]
 RuleKind = Literal["steady", "paper"]
+Fusion = Literal["paper", "variance"]
+DEFAULT_FUSION = "variance"
 
 # TrainConfig's defaults, for the same reason (the test compares them with TrainConfig()).
 TRAIN_DEFAULTS = {

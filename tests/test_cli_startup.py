@@ -83,6 +83,8 @@ def test_cheap_copies_equal_the_library():
     from agrilog.model.steady import RULE_KINDS
     from agrilog.model.store import METHODS
     from agrilog.model.train import QUICK, TrainConfig
+    from agrilog.navigation.fusion import FUSIONS
+    from agrilog.navigation.replay import DEFAULT_FUSION
     from agrilog.simulation.profiles import SENSORS
     from agrilog.simulation.simulate import CHAMPAGNE
 
@@ -98,6 +100,7 @@ def test_cheap_copies_equal_the_library():
     assert get_args(choices.Method) == METHODS and get_args(choices.Head) == HEADS
     assert get_args(choices.Scaling) == SCALINGS and get_args(choices.DatasetFormat) == FORMATS
     assert set(get_args(choices.ExportFormat)) == set(EXPORT_FORMATS)
+    assert get_args(choices.Fusion) == FUSIONS and choices.DEFAULT_FUSION == DEFAULT_FUSION
     assert get_args(choices.Sensor) == SENSORS and get_args(choices.Layout) == LAYOUT_NAMES
     assert get_args(choices.RuleKind) == RULE_KINDS
 

@@ -22,10 +22,14 @@ from agrilog.labels.label import LabelConfig
 from agrilog.model.score import SCORE_COLUMNS, check_coverage, run_images, with_rule
 from agrilog.model.store import Model, load_model
 from agrilog.progress import ProgressFn
+from agrilog.runs.health import HEALTH_COLUMNS
 from agrilog.runs.run import Run, load_run
 
 ALL_TEST = "all-test"
 SCORED_COLUMNS = ["frame", "stamp_ns", "x", "y", "yaw", "sensor_x", "sensor_y", "in_row_flag"]
+# Carried where the run has them: the fix's sigma (the fusion weighs GNSS by it) and the
+# sensor-health statistics (the model's health envelope reads them).
+OPTIONAL_COLUMNS = ("fix_sigma_m", *HEALTH_COLUMNS)
 
 
 @dataclass(frozen=True)
@@ -101,6 +105,7 @@ def score_models(
     for model in models:
         check_coverage(run, model)
     kept = run.kept.set_index("frame")
+    columns = [*SCORED_COLUMNS, *(c for c in OPTIONAL_COLUMNS if c in kept)]
     parts: list[list[pd.DataFrame]] = [[] for _ in models]
     groups: list[list[int]] = []
     for k, model in enumerate(models):
@@ -114,7 +119,7 @@ def score_models(
     done = 0
     for group in groups:
         for frames, images in run_images(run, models[group[0]].hough):
-            meta = kept.loc[frames].reset_index()[SCORED_COLUMNS]
+            meta = kept.loc[frames].reset_index()[columns]
             for k in group:
                 parts[k].append(meta.assign(score=models[k].score(images)))
             done += len(frames)
@@ -123,7 +128,7 @@ def score_models(
     out = []
     for model, model_parts in zip(models, parts, strict=True):
         if not model_parts:
-            frame = pd.DataFrame(columns=[*SCORED_COLUMNS, *SCORE_COLUMNS])
+            frame = pd.DataFrame(columns=[*columns, *SCORE_COLUMNS])
         else:
             frame = with_rule(pd.concat(model_parts, ignore_index=True), model, rule)
         frame.insert(0, "run", run.path.name)

@@ -85,7 +85,11 @@ def with_rule(frames: pd.DataFrame, model: Model, rule: str | None = None) -> pd
         picked = order[start:end]
         s[picked] = model.rule.s_of(scores[picked], kind)
     out["s"] = s
-    out["delta"] = 1.0 - s
+    if model.health is not None and model.health.applies(out):
+        # Either detector withdraws the confidence: delta = min(delta_rule, delta_health).
+        out["delta_health"] = model.health.delta(out)
+        out["s"] = np.maximum(out["s"], 1.0 - out["delta_health"])
+    out["delta"] = 1.0 - out["s"]
     return out
 
 

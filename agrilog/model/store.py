@@ -22,6 +22,7 @@ from agrilog.hough.transform import HoughParams
 from agrilog.labels.label import LabelConfig
 from agrilog.manifest import read_manifest
 from agrilog.model.features import pooled
+from agrilog.model.health import HealthEnvelope
 from agrilog.model.integrity import (
     check_baseline,
     check_baseline_types,
@@ -49,6 +50,7 @@ class Model:
     rule: DecisionRule
     scorer: ScoringModule | Any  # ScoringModule (svdd) or a fitted scikit-learn estimator
     labels: LabelConfig = field(default_factory=LabelConfig)  # the training data's label config
+    health: HealthEnvelope | None = None  # the sensor-health detector; None in older models
 
     @property
     def method(self) -> str:
@@ -199,4 +201,5 @@ def load_model(path: Path) -> Model:
         rule=DecisionRule.from_dict(manifest["rule"]),
         scorer=scorer,
         labels=check_labels(manifest, manifest_path),
+        health=HealthEnvelope.from_dict(manifest["health"]) if manifest.get("health") else None,
     )
