@@ -9,6 +9,7 @@ import typer
 from rich.table import Table
 
 from ._common import JsonFlag, console, print_json, print_warnings, progress_bar, reported_errors
+from .choices import DEFAULT_FUSION, Fusion
 from .options import (
     AllowLabelMismatch,
     FieldRows,
@@ -19,7 +20,6 @@ from .options import (
     Rule,
     RunDir,
 )
-from .choices import DEFAULT_FUSION, Fusion
 
 if TYPE_CHECKING:
     from agrilog.navigation.replay import FusionResult
