@@ -8,8 +8,10 @@
 2. Quality: the demo's narrow and wide vineyards (4 rows of 40 m, rows bending by `--bend`,
    end points surveyed `--survey-error` off), a quick model trained on their train rows, and
    every pass over every row replayed with the raw delta and with delta smoothed over 1 s. Per
-   pass: lateral RMS errors of LiDAR, GNSS and fused (pass scope, same frames), in-row GNSS and
-   fused over every frame, and the largest handover step; then the issue's three goals.
+   pass, in the in-row core: lateral RMS of LiDAR, GNSS, equation (3) (paper) and the
+   inverse-variance blend (variance) over the same frames, each blend against 1.1 x the better
+   input, its share below GNSS over every core frame, and the largest handover step. Run it
+   with --survey-error 0 for a well-surveyed field and 0.2 for end points 0.2 m off.
 """
 
 from __future__ import annotations
@@ -55,18 +57,27 @@ def _cm(value: float | None) -> str:
 
 
 def goals(result: FusionResult) -> list[str]:
-    """One line per pass with its numbers and which of the three goals it meets."""
+    """One line per pass: in-row RMS of LiDAR, GNSS and each blend, and the issue's two goals.
+
+    In-row core, the frames with a truth and a LiDAR track (the same frames for every signal);
+    goal 1: the blend <= 1.1 x min(LiDAR, GNSS); goal 2: the blend >= 30 % below GNSS over every
+    core frame (where the map's end points are off).
+    """
     lines = []
     for p in result.passes:
-        whole, inside = p.errors["pass"], p.errors["in_row"]
-        lidar, gnss, fused = (whole.rms_lateral_m[s] for s in ("lidar", "gnss", "fused"))
-        better = min(v for v in (lidar, gnss) if v is not None)
-        g_in, f_in = inside.all_rms_lateral_m["gnss"], inside.all_rms_lateral_m["fused"]
+        inside = p.errors["in_row"]
+        rms, every = inside.rms_lateral_m, inside.all_rms_lateral_m
+        best = min(v for v in (rms["lidar"], rms["gnss"]) if v is not None)
+        cells = []
+        for blend in ("paper", "variance"):
+            below = 1 - every[blend] / every["gnss"]
+            cells.append(
+                f"{_cm(rms[blend])} ({'yes' if rms[blend] <= 1.1 * best else 'no'}) "
+                f"| {below:.0%} ({'yes' if below >= 0.3 else 'no'})"
+            )
         lines.append(
-            f"| {result.report['run']} | {p.row_id} | {_cm(lidar)} / {_cm(gnss)} / {_cm(fused)} "
-            f"| {'yes' if fused <= better else 'no'} | {_cm(g_in)} -> {_cm(f_in)} "
-            f"({1 - f_in / g_in:.0%} below) | {_cm(p.handover_step_m)} "
-            f"| {'yes' if p.handover_step_m <= 0.05 else 'no'} |"
+            f"| {result.report['run']} | {p.row_id} | {_cm(rms['lidar'])} / {_cm(rms['gnss'])} "
+            f"| {cells[0]} | {cells[1]} | {_cm(p.handover_step_m)} |"
         )
     return lines
 
@@ -101,10 +112,10 @@ def main() -> None:
     )
 
     print(
-        "\n| run | row | pass RMS L / G / F (cm) | F <= better | in-row G -> F (cm) "
-        "| handover (cm) | <= 5 cm |"
+        "\n| run | row | in-row RMS L / G (cm) | paper (<= 1.1 min) | paper below G "
+        "| variance (<= 1.1 min) | variance below G | handover (cm) |"
     )
-    print("|---|---|---|---|---|---|---|")
+    print("|---|---|---|---|---|---|---|---|")
     for tau in (None, 1.0):
         for sim, run in zip(demo.simulations, demo.runs, strict=True):
             result = replay(

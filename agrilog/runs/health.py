@@ -100,28 +100,67 @@ def _widest_gap(occupied: np.ndarray) -> float:
     """Longest circular run of empty sectors (all of them when the cloud is empty)."""
     if not occupied.any():
         return float(occupied.size)
-    empty = ~np.roll(occupied, -int(np.argmax(occupied)))  # start on an occupied sector
-    best = run = 0
-    for e in empty:
-        run = run + 1 if e else 0
-        best = max(best, run)
-    return float(best)
+    # Rolled to start on an occupied sector, runs of empties lie between occupied ones.
+    seen = np.flatnonzero(np.roll(occupied, -int(np.argmax(occupied))))
+    return float(np.max(np.diff(np.r_[seen, occupied.size])) - 1)
 
 
 def _ground_slopes_deg(ground: np.ndarray, half: float, cell: float) -> dict[str, float]:
     """|Pitch| and |roll| of z = a x + b y + c through the lowest cells (canopy trimmed away)."""
+    x, y, z = _ground_cells(ground, half, cell)
+    slopes = (
+        _trimmed_plane(x, y, z, GROUND_SHARE, GROUND_PASSES) if z.size >= MIN_GROUND_CELLS else None
+    )
+    if slopes is None:
+        return {"health_pitch_deg": float("nan"), "health_roll_deg": float("nan")}
+    pitch, roll = np.degrees(np.arctan(np.abs(np.asarray(slopes))))
+    return {"health_pitch_deg": float(pitch), "health_roll_deg": float(roll)}
+
+
+@numba.njit(cache=True, nogil=True)
+def _trimmed_plane(x, y, z, share, passes):
+    # Least squares z = a x + b y + c on the lowest `share` of the cells, `passes` times: the
+    # ground is the lower part of what the cells hold. Normal equations by Cramer's rule (3x3),
+    # so no BLAS call (and no thread pool) for a few hundred cells.
+    n = z.size
+    keep = np.ones(n, np.bool_)
+    k = max(int(share * n), 3)
+    a = b = 0.0
+    for _ in range(passes):
+        sxx = sxy = sx = syy = sy = s1 = sxz = syz = sz = 0.0
+        for i in range(n):
+            if keep[i]:
+                sxx += x[i] * x[i]
+                sxy += x[i] * y[i]
+                sx += x[i]
+                syy += y[i] * y[i]
+                sy += y[i]
+                s1 += 1.0
+                sxz += x[i] * z[i]
+                syz += y[i] * z[i]
+                sz += z[i]
+        det = sxx * (syy * s1 - sy * sy) - sxy * (sxy * s1 - sy * sx) + sx * (sxy * sy - syy * sx)
+        if abs(det) < 1e-12:
+            return None
+        a = (
+            sxz * (syy * s1 - sy * sy) - sxy * (syz * s1 - sy * sz) + sx * (syz * sy - syy * sz)
+        ) / det
+        b = (
+            sxx * (syz * s1 - sz * sy) - sxz * (sxy * s1 - sy * sx) + sx * (sxy * sz - syz * sx)
+        ) / det
+        c = (
+            sxx * (syy * sz - sy * syz) - sxy * (sxy * sz - syz * sx) + sxz * (sxy * sy - syy * sx)
+        ) / det
+        residual = z - (a * x + b * y + c)
+        cut = np.sort(residual)[k - 1]
+        keep = residual <= cut
+    return a, b
+
+
+def _ground_cells(ground: np.ndarray, half: float, cell: float) -> tuple[np.ndarray, ...]:
+    """Centres and lowest z of the filled cells within GROUND_RANGE_M of the sensor."""
     centres = -half + (np.arange(ground.shape[0]) + 0.5) * cell
     gx, gy = np.meshgrid(centres, centres, indexing="ij")
     r = np.hypot(gx, gy)
     use = np.isfinite(ground) & (r >= GROUND_RANGE_M[0]) & (r <= GROUND_RANGE_M[1])
-    if use.sum() < MIN_GROUND_CELLS:
-        return {"health_pitch_deg": float("nan"), "health_roll_deg": float("nan")}
-    x, y, z = gx[use], gy[use], ground[use].astype(np.float64)
-    keep = np.ones(z.size, bool)
-    for _ in range(GROUND_PASSES):  # the ground is the lower part: drop the highest cells
-        design = np.column_stack([x[keep], y[keep], np.ones(keep.sum())])
-        coef, *_ = np.linalg.lstsq(design, z[keep], rcond=None)
-        residual = z - (coef[0] * x + coef[1] * y + coef[2])
-        keep = residual <= np.quantile(residual, GROUND_SHARE)
-    pitch, roll = np.degrees(np.arctan(np.abs(coef[:2])))
-    return {"health_pitch_deg": float(pitch), "health_roll_deg": float(roll)}
+    return gx[use], gy[use], ground[use].astype(np.float64)
