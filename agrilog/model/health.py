@@ -35,7 +35,7 @@ RESOLUTION = {
     "health_near": 0.005,  # share of the returns
     "health_gap_deg": 6.0,  # degrees of azimuth
     "health_pitch_deg": 0.5,  # degrees
-    "health_roll_deg": 0.5,
+    "health_roll_deg": 1.0,  # inside a row only the lane's strip of ground is seen: about 1 degree
 }
 MIN_FRAMES = 20
 FIT_SPLITS = ("train", "val")
