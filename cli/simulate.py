@@ -8,7 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
-from .choices import CHAMPAGNE, Layout, LogFormat, Sensor, Storage, Vineyard
+from .choices import CHAMPAGNE, ConditionRows, Layout, LogFormat, Sensor, Storage, Vineyard
 from .options import floats, span
 
 if TYPE_CHECKING:
@@ -73,6 +73,25 @@ def simulate_command(
     gnss_outages: Annotated[
         int, typer.Option(help="Number of RTK-float / no-fix episodes (4-8 s each).")
     ] = 0,
+    faults: Annotated[
+        str | None,
+        typer.Option(
+            help="Sensor faults, comma-separated or all: occlusion (a sector blocked), dust "
+            "(spurious near returns), rain (sparse drop-outs), dropout (nothing returns), "
+            "tilt (the sensor knocked off its mount). Each once per in-row pass of "
+            "--condition-rows; truth.parquet and simulation.json mark them."
+        ),
+    ] = None,
+    obstacles: Annotated[
+        str | None,
+        typer.Option(help="Obstacles in the row, comma-separated or all: person, bin, vehicle."),
+    ] = None,
+    condition_rows: Annotated[
+        ConditionRows,
+        typer.Option(
+            help="Where faults and obstacles happen: the test rows' passes, or all rows'."
+        ),
+    ] = "test",
     bend: Annotated[
         float,
         typer.Option(help="Largest lateral excursion of the bending rows from straight (m)."),
@@ -95,6 +114,7 @@ def simulate_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Simulate a vineyard run (spinning LiDAR, RTK GNSS, U-turns) and write it as a real log."""
+    from agrilog.simulation.conditions import FAULT_KINDS, OBSTACLE_KINDS, parse_kinds
     from agrilog.simulation.simulate import SimulationConfig, simulate
 
     quiet = quiet or as_json
@@ -113,6 +133,9 @@ def simulate_command(
             layout=layout,
             mount_pitch_deg=mount_pitch,
             gnss_outages=gnss_outages,
+            faults=parse_kinds(faults, FAULT_KINDS, "--faults"),
+            obstacles=parse_kinds(obstacles, OBSTACLE_KINDS, "--obstacles"),
+            condition_rows=condition_rows,
             bend_m=bend,
             survey_error_m=survey_error,
             max_duration_s=duration,
@@ -143,4 +166,14 @@ def simulation_json(result: SimulationResult, config: SimulationConfig) -> dict[
         "duration_s": result.duration_s,
         "vineyard": vineyard,
         "row_spacing_m": result.vineyard.spacing,
+        "conditions": [
+            {
+                "category": c.category,
+                "kind": c.kind,
+                "row_id": c.row_id,
+                "start_s": round(c.start_s, 3),
+                "end_s": round(c.end_s, 3),
+            }
+            for c in result.conditions
+        ],
     }

@@ -70,6 +70,7 @@ def test_cheap_copies_equal_the_library():
     from agrilog.model.network import HEADS
     from agrilog.model.store import METHODS
     from agrilog.model.train import QUICK, TrainConfig
+    from agrilog.simulation.conditions import CONDITION_ROWS
     from agrilog.simulation.profiles import SENSORS
     from agrilog.simulation.simulate import CHAMPAGNE
 
@@ -80,6 +81,7 @@ def test_cheap_copies_equal_the_library():
     assert get_args(choices.Scaling) == SCALINGS and get_args(choices.DatasetFormat) == FORMATS
     assert set(get_args(choices.ExportFormat)) == set(EXPORT_FORMATS)
     assert get_args(choices.Sensor) == SENSORS and get_args(choices.Layout) == LAYOUT_NAMES
+    assert get_args(choices.ConditionRows) == CONDITION_ROWS
 
 
 def help_words(*args: str) -> str:

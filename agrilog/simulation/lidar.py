@@ -9,10 +9,14 @@ an organized beams x columns image of ranges with NaN where nothing returned.
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 
 from agrilog.simulation.scene import Vineyard
+
+if TYPE_CHECKING:
+    from agrilog.simulation.conditions import Obstacle
 
 # OS1-16 (gen 1) beam elevations, top to bottom, ~2.1 degree steps (ouster-sdk test metadata).
 OS1_16_ELEVATIONS_DEG = np.linspace(14.8, -16.86, 16)
@@ -26,7 +30,8 @@ CROWN_DENSITY = 1.5
 
 KIND_NONE, KIND_GROUND, KIND_GRASS, KIND_CANOPY, KIND_TRUNK, KIND_POST = 0, 1, 2, 3, 4, 5
 KIND_BOX, KIND_TREE, KIND_FENCE = 6, 7, 8
-REFLECTIVITY = np.array([0, 22, 35, 60, 45, 140, 90, 50, 80], float)
+KIND_OBSTACLE, KIND_SPURIOUS = 9, 10  # obstacles in the row; dust, spray and rain returns
+REFLECTIVITY = np.array([0, 22, 35, 60, 45, 140, 90, 50, 80, 60, 8], float)
 
 
 @dataclass(frozen=True)
@@ -103,6 +108,18 @@ def _near_any(u: np.ndarray, marks: np.ndarray, radius: float) -> np.ndarray:
     return np.minimum(np.abs(u - marks[idx - 1]), np.abs(u - marks[idx])) < radius
 
 
+def _vertical_cylinder(
+    pu: float, pv: float, oz: float, d: np.ndarray, radius: float
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Entry parameter, its height and the discriminant of rays against a vertical cylinder."""
+    a = d[:, 0] ** 2 + d[:, 1] ** 2
+    b = 2 * (pu * d[:, 0] + pv * d[:, 1])
+    disc = b * b - 4 * a * (pu * pu + pv * pv - radius**2)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        tt = (-b - np.sqrt(disc)) / (2 * a)
+    return tt, oz + tt * d[:, 2], disc
+
+
 def cast(
     vineyard: Vineyard,
     model: LidarModel,
@@ -111,8 +128,12 @@ def cast(
     rng: np.random.Generator,
     *,
     directions: np.ndarray | None = None,
+    obstacles: tuple[Obstacle, ...] = (),
 ) -> Scan:
-    """Cast one revolution from `origin` (field frame u, v, z) with the sensor's x at `yaw`."""
+    """Cast one revolution from `origin` (field frame u, v, z) with the sensor's x at `yaw`.
+
+    `obstacles` stand in the row for this revolution only (solid, opaque, on the ground).
+    """
     local = model.directions() if directions is None else directions
     c, s = np.cos(yaw), np.sin(yaw)
     flat = local.reshape(-1, 3)
@@ -220,6 +241,17 @@ def cast(
         t0 = np.maximum(np.maximum(a0, b0), c0)
         t1 = np.minimum(np.minimum(a1, b1), c1)
         offer(t0, (t1 > t0) & (t0 > 0), KIND_BOX)
+    for ob in obstacles:
+        if ob.radius > 0:
+            tt, zt, disc = _vertical_cylinder(ou - ob.u, ov - ob.v, oz, d, ob.radius)
+            offer(tt, (disc > 0) & (zt >= 0) & (zt <= ob.height), KIND_OBSTACLE)
+        else:
+            a0, a1 = _interval(ou, d[:, 0], ob.u - ob.half_u, ob.u + ob.half_u)
+            b0, b1 = _interval(ov, d[:, 1], ob.v - ob.half_v, ob.v + ob.half_v)
+            c0, c1 = _interval(oz, d[:, 2], 0.0, ob.height)
+            t0 = np.maximum(np.maximum(a0, b0), c0)
+            t1 = np.minimum(np.minimum(a1, b1), c1)
+            offer(t0, (t1 > t0) & (t0 > 0), KIND_OBSTACLE)
     for tree in vineyard.trees:
         # Trunk: a vertical cylinder, solved in the horizontal plane.
         pu, pv = ou - tree.u, ov - tree.v

@@ -36,8 +36,16 @@ from agrilog.logs.writer import (
     open_log_writer,
     ros_version_of,
 )
-from agrilog.manifest import atomic_output_dir
-from agrilog.simulation.lidar import LidarModel, cast
+from agrilog.manifest import atomic_output_dir, validate
+from agrilog.simulation.conditions import (
+    CONDITION_ROWS,
+    FAULT_KINDS,
+    OBSTACLE_KINDS,
+    Condition,
+    place_conditions,
+)
+from agrilog.simulation.faults import cast_frame
+from agrilog.simulation.lidar import LidarModel
 from agrilog.simulation.mount import Mount, revolution
 from agrilog.simulation.profiles import DEFAULT_SENSOR, SensorProfile, sensor_profile
 from agrilog.simulation.scene import Vineyard, VineyardKind, make_vineyard
@@ -79,6 +87,9 @@ class SimulationConfig:
     layout: str | None = None  # None: the sensor driver's own point layout
     mount_pitch_deg: float | None = None  # None: the sensor profile's mount
     gnss_outages: int = 0
+    faults: tuple[str, ...] = ()  # FAULT_KINDS, each once per in-row pass of condition_rows
+    obstacles: tuple[str, ...] = ()  # OBSTACLE_KINDS, likewise
+    condition_rows: str = "test"  # "test": the test rows' passes; "all": every row's
     bend_m: float = 0.0  # largest lateral excursion of the rows from straight
     survey_error_m: float = 0.0  # how far each surveyed end point in field.geojson is off
     max_duration_s: float | None = None
@@ -144,6 +155,16 @@ class SimulationConfig:
             raise ConfigError(f"--bend {self.bend_m}: expected 0 to 1 m (rows bend slightly)")
         if not 0.0 <= self.survey_error_m <= 2.0:
             raise ConfigError(f"--survey-error {self.survey_error_m}: expected 0 to 2 m")
+        for kind in self.faults:
+            if kind not in FAULT_KINDS:
+                raise ConfigError(f"--faults {kind!r}: expected any of {', '.join(FAULT_KINDS)}")
+        for kind in self.obstacles:
+            if kind not in OBSTACLE_KINDS:
+                raise ConfigError(
+                    f"--obstacles {kind!r}: expected any of {', '.join(OBSTACLE_KINDS)}"
+                )
+        if self.condition_rows not in CONDITION_ROWS:
+            raise ConfigError(f"--condition-rows {self.condition_rows!r}: expected test or all")
         if self.gnss_outages < 0:
             raise ConfigError(f"--gnss-outages {self.gnss_outages}: must be 0 or more")
 
@@ -159,6 +180,7 @@ class SimulationResult:
     clouds: int
     duration_s: float
     vineyard: Vineyard = field(repr=False)
+    conditions: tuple[Condition, ...] = ()
 
 
 def _survey_errors(rng: np.random.Generator, vineyard: Vineyard, error_m: float) -> np.ndarray:
@@ -229,6 +251,18 @@ def simulate(
         else min(trajectory.duration, config.max_duration_s)
     )
     lidar_lever, antenna_lever = config.resolved_levers()
+    # Faults and obstacles draw from a third stream, placement and effects alike.
+    condition_rng = np.random.default_rng([config.seed, 2])
+    conditions = place_conditions(
+        condition_rng,
+        vineyard,
+        trajectory,
+        faults=config.faults,
+        obstacles=config.obstacles,
+        rows=config.condition_rows,
+        lidar_x=lidar_lever[0],
+        duration=duration,
+    )
     factory = MessageFactory.for_ros(ros_version_of(config.format))
 
     with atomic_output_dir(out_dir, force=force) as staging:
@@ -246,6 +280,8 @@ def simulate(
                 factory=factory,
                 writer=writer,
                 rng=rng,
+                conditions=conditions,
+                condition_rng=condition_rng,
                 progress=progress,
             )
         finally:
@@ -268,12 +304,16 @@ def simulate(
                 for row, error in zip(vineyard.worked_rows, survey, strict=True)
             },
             "duration_s": duration,
+            "conditions": [
+                c.describe(lambda t: round(t * 1e9) + config.start_time_ns) for c in conditions
+            ],
             "sensor": config.sensor,
             "columns": config.resolved_columns(),
             "layout": config.resolved_layout().name,
             "mount_pitch_deg": config.resolved_pitch_deg(),
             "topics": {k: v[0] for k, v in topics_of(config.profile()).items()},
         }
+        validate(json.loads(json.dumps(description)), "simulation", where="simulation.json")
         (staging / "simulation.json").write_text(json.dumps(description, indent=2) + "\n")
     return SimulationResult(
         out_dir=out_dir,
@@ -281,6 +321,7 @@ def simulate(
         field=out_dir / "field.geojson",
         truth=out_dir / "truth.parquet",
         clouds=len(truth),
+        conditions=tuple(conditions),
         duration_s=duration,
         vineyard=vineyard,
     )
@@ -298,6 +339,8 @@ def _write_log(
     factory: MessageFactory,
     writer,
     rng: np.random.Generator,
+    conditions: list[Condition],
+    condition_rng: np.random.Generator,
     progress: ProgressFn | None,
 ) -> pd.DataFrame:
     t0 = config.start_time_ns
@@ -400,7 +443,18 @@ def _write_log(
             origin = np.array(
                 [pose["u"][0] + lu + lox, pose["v"][0] + lv + loy, base_z + lidar_lever[2] + oz]
             )
-            scan = cast(vineyard, model, origin, field_yaw, rng, directions=cast_directions)
+            active = [c for c in conditions if c.active(float(lidar.t[i]))]
+            scan = cast_frame(
+                vineyard,
+                model,
+                origin,
+                field_yaw,
+                directions=cast_directions,
+                local=local,
+                active=active,
+                rng=rng,
+                condition_rng=condition_rng,
+            )
             scan_frame = revolution(
                 scan, local, mount, col_time, firing_rows, stamp_s=ns(lidar.t[i]) / 1e9
             )
@@ -425,6 +479,7 @@ def _write_log(
                     origin=origin,
                     lidar_lever=lidar_lever,
                     rows_by_index=rows_by_index,
+                    active=active,
                 )
             )
             if progress is not None:

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from agrilog.simulation.conditions import Condition
 from agrilog.simulation.lidar import Scan
 from agrilog.simulation.scene import Vineyard
 from agrilog.simulation.trajectory import SEG_APPROACH, SEG_EXIT, SEG_ROW, SEG_TURN
@@ -31,6 +32,7 @@ def truth_row(
     origin: np.ndarray,
     lidar_lever: tuple[float, float, float],
     rows_by_index: dict[int, str],
+    active: list[Condition],
 ) -> dict[str, object]:
     """truth.parquet's line for one cloud: the true pose of base_link and of the sensor."""
     field_yaw = float(pose["yaw"][0])
@@ -53,6 +55,9 @@ def truth_row(
         "u": float(pose["u"][0]),
         "v": float(pose["v"][0]),
         "returns": int(np.isfinite(scan.ranges).sum()),
+        "fault": ",".join(c.kind for c in active if c.category == "fault"),
+        "obstacle": ",".join(c.kind for c in active if c.category == "obstacle"),
+        "condition": ",".join(str(c.index) for c in active),
         **row_deviation(vineyard, pose["u"][0], pose["v"][0], field_yaw),
     }
 
