@@ -8,7 +8,16 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
-from .choices import CHAMPAGNE, ConditionRows, Layout, LogFormat, Sensor, Storage, Vineyard
+from .choices import (
+    CHAMPAGNE,
+    ConditionRows,
+    GnssDriver,
+    Layout,
+    LogFormat,
+    Sensor,
+    Storage,
+    Vineyard,
+)
 from .options import floats, span
 
 if TYPE_CHECKING:
@@ -73,6 +82,20 @@ def simulate_command(
     gnss_outages: Annotated[
         int, typer.Option(help="Number of RTK-float / no-fix episodes (4-8 s each).")
     ] = 0,
+    gnss_rate: Annotated[float, typer.Option(help="GNSS fix rate, 1 to 20 Hz.")] = 10.0,
+    rtk_episodes: Annotated[
+        int,
+        typer.Option(
+            help="Number of RTK float (0.1-0.5 m) and single-point (1-3 m) episodes, alternating."
+        ),
+    ] = 0,
+    gnss_driver: Annotated[
+        GnssDriver,
+        typer.Option(
+            help="How fixes report status and covariance: ublox (float -> status 0), "
+            "septentrio (float -> 2, known covariance), nmea (float -> 2, (hdop*epe)^2)."
+        ),
+    ] = "ublox",
     faults: Annotated[
         str | None,
         typer.Option(
@@ -133,6 +156,9 @@ def simulate_command(
             layout=layout,
             mount_pitch_deg=mount_pitch,
             gnss_outages=gnss_outages,
+            gnss_rate_hz=gnss_rate,
+            rtk_episodes=rtk_episodes,
+            gnss_driver=gnss_driver,
             faults=parse_kinds(faults, FAULT_KINDS, "--faults"),
             obstacles=parse_kinds(obstacles, OBSTACLE_KINDS, "--obstacles"),
             condition_rows=condition_rows,

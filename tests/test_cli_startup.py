@@ -71,6 +71,7 @@ def test_cheap_copies_equal_the_library():
     from agrilog.model.store import METHODS
     from agrilog.model.train import QUICK, TrainConfig
     from agrilog.simulation.conditions import CONDITION_ROWS
+    from agrilog.simulation.gnss import GNSS_DRIVERS
     from agrilog.simulation.profiles import SENSORS
     from agrilog.simulation.simulate import CHAMPAGNE
 
@@ -82,6 +83,7 @@ def test_cheap_copies_equal_the_library():
     assert set(get_args(choices.ExportFormat)) == set(EXPORT_FORMATS)
     assert get_args(choices.Sensor) == SENSORS and get_args(choices.Layout) == LAYOUT_NAMES
     assert get_args(choices.ConditionRows) == CONDITION_ROWS
+    assert get_args(choices.GnssDriver) == GNSS_DRIVERS
 
 
 def help_words(*args: str) -> str:

@@ -101,8 +101,12 @@ class MessageFactory:
         sigma_h: float | None,
         sigma_v: float | None,
         seq: int = 0,
+        covariance_type: int | None = None,
     ) -> Any:
-        """A NavSatFix with a diagonal ENU covariance (type unknown when the sigmas are None)."""
+        """A NavSatFix with a diagonal ENU covariance (type unknown when the sigmas are None).
+
+        `covariance_type` overrides the type (2, diagonal known, by default) as drivers set it.
+        """
         cov = np.zeros(9)
         known = sigma_h is not None and sigma_v is not None
         if known:
@@ -115,7 +119,9 @@ class MessageFactory:
             longitude=lon,
             altitude=alt,
             position_covariance=cov,
-            position_covariance_type=2 if known else 0,
+            position_covariance_type=(
+                (2 if covariance_type is None else covariance_type) if known else 0
+            ),
         )
 
     def quaternion(self, yaw: float) -> Any:

@@ -18,9 +18,8 @@ import numpy as np
 import pandas as pd
 
 from agrilog import __version__
-from agrilog.errors import ConfigError
 from agrilog.geo.projection import Projection, utm_projection
-from agrilog.logs.layouts import LAYOUT_NAMES, LAYOUTS, PointLayout, pack_points
+from agrilog.logs.layouts import pack_points
 from agrilog.logs.messages import (
     BOOL_TYPE,
     CLOUD_TYPE,
@@ -30,143 +29,36 @@ from agrilog.logs.messages import (
     MessageFactory,
 )
 from agrilog.logs.writer import (
-    LOG_FORMATS,
-    LogFormat,
     log_path,
     open_log_writer,
     ros_version_of,
 )
 from agrilog.manifest import atomic_output_dir, validate
 from agrilog.simulation.conditions import (
-    CONDITION_ROWS,
-    FAULT_KINDS,
-    OBSTACLE_KINDS,
     Condition,
     place_conditions,
 )
+from agrilog.simulation.config import CHAMPAGNE, SimulationConfig, topics_of
+
+__all__ = ["CHAMPAGNE", "SimulationConfig", "SimulationResult", "simulate"]
 from agrilog.simulation.faults import cast_frame
+from agrilog.simulation.fieldfile import field_geojson, survey_errors
+from agrilog.simulation.gnss import (
+    RtkEpisode,
+    draw_episodes,
+    driver_report,
+    episode_at,
+    quality_at,
+)
 from agrilog.simulation.lidar import LidarModel
 from agrilog.simulation.mount import Mount, revolution
-from agrilog.simulation.profiles import DEFAULT_SENSOR, SensorProfile, sensor_profile
-from agrilog.simulation.scene import Vineyard, VineyardKind, make_vineyard
+from agrilog.simulation.scene import Vineyard, make_vineyard
 from agrilog.simulation.sensors import Clock, event_order, gnss_reading, outage_episodes
 from agrilog.simulation.trajectory import Trajectory, plan_trajectory
 from agrilog.simulation.truth import BASE_ALT_M, rotate, truth_row
 
-CHAMPAGNE = (49.0608, 3.9408)  # a vineyard slope above Hautvillers, Marne
 HEADING_SIGMA = np.radians(0.1)  # dual-antenna heading on a 1 m baseline
 ProgressFn = Callable[[int, int], None]
-
-TOPICS = {
-    "cloud": ("/ouster/points", CLOUD_TYPE),
-    "fix": ("/gnss/fix", FIX_TYPE),
-    "heading": ("/gnss/heading", IMU_TYPE),
-    "flag": ("/localization/in_row", BOOL_TYPE),
-    "tf": ("/tf_static", TF_TYPE),
-}
-
-
-def topics_of(profile: SensorProfile) -> dict[str, tuple[str, str]]:
-    """The run's topics: the sensor's driver names the cloud topic."""
-    return {**TOPICS, "cloud": (profile.topic, CLOUD_TYPE)}
-
-
-@dataclass(frozen=True)
-class SimulationConfig:
-    """Everything that defines a simulated run; the same config and seed give the same log."""
-
-    vineyard: VineyardKind = "narrow"
-    rows: int = 8
-    row_length: tuple[float, float] = (60.0, 100.0)
-    origin: tuple[float, float] = CHAMPAGNE
-    seed: int = 0
-    format: LogFormat = "mcap"
-    storage: str = "sqlite3"
-    sensor: str = DEFAULT_SENSOR
-    columns: int | None = None  # None: the sensor's default
-    layout: str | None = None  # None: the sensor driver's own point layout
-    mount_pitch_deg: float | None = None  # None: the sensor profile's mount
-    gnss_outages: int = 0
-    faults: tuple[str, ...] = ()  # FAULT_KINDS, each once per in-row pass of condition_rows
-    obstacles: tuple[str, ...] = ()  # OBSTACLE_KINDS, likewise
-    condition_rows: str = "test"  # "test": the test rows' passes; "all": every row's
-    bend_m: float = 0.0  # largest lateral excursion of the rows from straight
-    survey_error_m: float = 0.0  # how far each surveyed end point in field.geojson is off
-    max_duration_s: float | None = None
-    lidar_lever: tuple[float, float, float] | None = None
-    antenna_lever: tuple[float, float, float] | None = None
-    start_time_ns: int = 1_781_510_400 * 10**9  # 2026-06-15 08:00 UTC
-    lidar_rate_hz: float = 10.0
-    gnss_rate_hz: float = 10.0
-    heading_rate_hz: float = 20.0
-
-    def profile(self) -> SensorProfile:
-        """The LiDAR's profile (`--sensor`)."""
-        return sensor_profile(self.sensor)
-
-    def resolved_columns(self) -> int:
-        """Columns per revolution: the option, or the sensor's default."""
-        return self.columns if self.columns is not None else self.profile().default_columns
-
-    def resolved_layout(self) -> PointLayout:
-        """The point layout written: the option, or the sensor driver's own."""
-        return LAYOUTS[self.layout if self.layout is not None else self.profile().layout]
-
-    def resolved_pitch_deg(self) -> float:
-        """How far the LiDAR looks down on its mount (degrees)."""
-        if self.mount_pitch_deg is not None:
-            return self.mount_pitch_deg
-        return self.profile().mount_pitch_deg
-
-    def resolved_levers(self) -> tuple[tuple[float, float, float], tuple[float, float, float]]:
-        """LiDAR and antenna positions in base_link; straddle robots stand taller."""
-        antenna = (-0.4, 0.0, 2.5) if self.vineyard == "narrow" else (-0.3, 0.0, 1.6)
-        lidar = self.profile().mount(self.vineyard)
-        return self.lidar_lever or lidar, self.antenna_lever or antenna
-
-    def check(self) -> None:
-        """Refuse values that make no run."""
-        if self.vineyard not in ("narrow", "wide"):
-            raise ConfigError(f"--vineyard {self.vineyard!r}: expected narrow or wide")
-        if self.format not in LOG_FORMATS:
-            raise ConfigError(f"--format {self.format!r}: expected one of {', '.join(LOG_FORMATS)}")
-        if self.storage not in ("sqlite3", "mcap"):
-            raise ConfigError(f"--storage {self.storage!r}: expected sqlite3 or mcap")
-        profile = self.profile()
-        if self.layout is not None and self.layout not in LAYOUT_NAMES:
-            raise ConfigError(
-                f"--layout {self.layout!r}: expected one of {', '.join(LAYOUT_NAMES)}"
-            )
-        if self.resolved_columns() not in profile.columns:
-            raise ConfigError(
-                f"--columns {self.columns}: the {profile.name} takes "
-                + ", ".join(str(c) for c in profile.columns)
-            )
-        if not -30.0 <= self.resolved_pitch_deg() <= 30.0:
-            raise ConfigError(f"--mount-pitch {self.mount_pitch_deg}: expected -30 to 30 degrees")
-        if self.rows < 1:
-            raise ConfigError(f"--rows {self.rows}: at least one row is needed")
-        lo, hi = self.row_length
-        if not 12.0 <= lo <= hi:
-            raise ConfigError(
-                f"--row-length {lo}-{hi}: rows must be at least 12 m long (two 5 m shifts)"
-            )
-        if not 0.0 <= self.bend_m <= 1.0:
-            raise ConfigError(f"--bend {self.bend_m}: expected 0 to 1 m (rows bend slightly)")
-        if not 0.0 <= self.survey_error_m <= 2.0:
-            raise ConfigError(f"--survey-error {self.survey_error_m}: expected 0 to 2 m")
-        for kind in self.faults:
-            if kind not in FAULT_KINDS:
-                raise ConfigError(f"--faults {kind!r}: expected any of {', '.join(FAULT_KINDS)}")
-        for kind in self.obstacles:
-            if kind not in OBSTACLE_KINDS:
-                raise ConfigError(
-                    f"--obstacles {kind!r}: expected any of {', '.join(OBSTACLE_KINDS)}"
-                )
-        if self.condition_rows not in CONDITION_ROWS:
-            raise ConfigError(f"--condition-rows {self.condition_rows!r}: expected test or all")
-        if self.gnss_outages < 0:
-            raise ConfigError(f"--gnss-outages {self.gnss_outages}: must be 0 or more")
 
 
 @dataclass(frozen=True)
@@ -181,42 +73,6 @@ class SimulationResult:
     duration_s: float
     vineyard: Vineyard = field(repr=False)
     conditions: tuple[Condition, ...] = ()
-
-
-def _survey_errors(rng: np.random.Generator, vineyard: Vineyard, error_m: float) -> np.ndarray:
-    """(rows, 2 ends, 2) field-frame displacements of the surveyed end points, each error_m long."""
-    angle = rng.uniform(-np.pi, np.pi, (len(vineyard.worked_rows), 2))
-    return error_m * np.stack([np.cos(angle), np.sin(angle)], axis=-1)
-
-
-def _field_geojson(vineyard: Vineyard, projection: Projection, survey: np.ndarray) -> dict:
-    features = []
-    for row, error in zip(vineyard.worked_rows, survey, strict=True):
-        u = np.array([row.u_start, row.u_end])
-        x, y = vineyard.to_grid(u + error[:, 0], vineyard.row_v(row.v, u) + error[:, 1])
-        lon, lat = projection.to_lonlat(x, y)
-        features.append(
-            {
-                "type": "Feature",
-                "properties": {
-                    "id": row.row_id,
-                    "role": row.role,
-                    "spacing_m": round(vineyard.spacing, 3),
-                },
-                "geometry": {
-                    "type": "LineString",
-                    "coordinates": [
-                        [round(float(a), 9), round(float(b), 9)]
-                        for a, b in zip(lon, lat, strict=True)
-                    ],
-                },
-            }
-        )
-    return {
-        "type": "FeatureCollection",
-        "name": f"simulated {vineyard.kind} vineyard",
-        "features": features,
-    }
 
 
 def simulate(
@@ -243,7 +99,7 @@ def simulate(
         bend_m=config.bend_m,
         bend_rng=imperfections,
     )
-    survey = _survey_errors(imperfections, vineyard, config.survey_error_m)
+    survey = survey_errors(imperfections, vineyard, config.survey_error_m)
     trajectory = plan_trajectory(vineyard, rng)
     duration = (
         trajectory.duration
@@ -263,6 +119,8 @@ def simulate(
         lidar_x=lidar_lever[0],
         duration=duration,
     )
+    gnss_rng = np.random.default_rng([config.seed, 3])  # RTK episodes and driver reports
+    episodes = draw_episodes(gnss_rng, config.rtk_episodes, duration)
     factory = MessageFactory.for_ros(ros_version_of(config.format))
 
     with atomic_output_dir(out_dir, force=force) as staging:
@@ -282,12 +140,14 @@ def simulate(
                 rng=rng,
                 conditions=conditions,
                 condition_rng=condition_rng,
+                episodes=episodes,
+                gnss_rng=gnss_rng,
                 progress=progress,
             )
         finally:
             writer.close()
         (staging / "field.geojson").write_text(
-            json.dumps(_field_geojson(vineyard, projection, survey), indent=1) + "\n"
+            json.dumps(field_geojson(vineyard, projection, survey), indent=1) + "\n"
         )
         truth.to_parquet(staging / "truth.parquet", index=False)
         description = {
@@ -307,6 +167,11 @@ def simulate(
             "conditions": [
                 c.describe(lambda t: round(t * 1e9) + config.start_time_ns) for c in conditions
             ],
+            "gnss": {
+                "rate_hz": config.gnss_rate_hz,
+                "driver": config.gnss_driver,
+                "episodes": [e.describe() for e in episodes],
+            },
             "sensor": config.sensor,
             "columns": config.resolved_columns(),
             "layout": config.resolved_layout().name,
@@ -341,6 +206,8 @@ def _write_log(
     rng: np.random.Generator,
     conditions: list[Condition],
     condition_rng: np.random.Generator,
+    episodes: list[RtkEpisode],
+    gnss_rng: np.random.Generator,
     progress: ProgressFn | None,
 ) -> pd.DataFrame:
     t0 = config.start_time_ns
@@ -408,8 +275,20 @@ def _write_log(
                 outages=outages,
                 float_walk=float_walk[i],
             )
-            lon, lat = projection.to_lonlat(np.array(east), np.array(north))
             alt = BASE_ALT_M + gnss_pose["ground"][i] + antenna_lever[2] + rng.normal(0, sigma_v)
+            t_fix = float(gnss.t[i])
+            episode, cov_type = episode_at(episodes, t_fix), None
+            if episode is not None or (config.gnss_driver != "ublox" and status == 2):
+                quality = "fixed" if episode is None else episode.quality
+                if episode is not None:
+                    de, dn = episode.offset(t_fix)
+                    east, north = ant_x[i] + de, ant_y[i] + dn
+                    sigma_h, sigma_v = episode.sigma_m, 2 * episode.sigma_m
+                    alt += gnss_rng.normal(0, sigma_v)
+                report = driver_report(config.gnss_driver, quality, sigma_h, sigma_v, gnss_rng)
+                status, sigma_h, sigma_v = report.status, report.sigma_h, report.sigma_v
+                cov_type = report.covariance_type
+            lon, lat = projection.to_lonlat(np.array(east), np.array(north))
             msg = factory.fix(
                 ns(gnss.t[i]),
                 "gnss_link",
@@ -420,6 +299,7 @@ def _write_log(
                 sigma_h=sigma_h,
                 sigma_v=sigma_v,
                 seq=i,
+                covariance_type=cov_type,
             )
             writer.write(topics["fix"][0], log_time, factory.serialize(msg, FIX_TYPE))
         elif kind == "flag":
@@ -480,6 +360,7 @@ def _write_log(
                     lidar_lever=lidar_lever,
                     rows_by_index=rows_by_index,
                     active=active,
+                    gnss_quality=quality_at(float(lidar.t[i]), episodes, outages),
                 )
             )
             if progress is not None:

@@ -33,6 +33,7 @@ def truth_row(
     lidar_lever: tuple[float, float, float],
     rows_by_index: dict[int, str],
     active: list[Condition],
+    gnss_quality: str,
 ) -> dict[str, object]:
     """truth.parquet's line for one cloud: the true pose of base_link and of the sensor."""
     field_yaw = float(pose["yaw"][0])
@@ -58,6 +59,7 @@ def truth_row(
         "fault": ",".join(c.kind for c in active if c.category == "fault"),
         "obstacle": ",".join(c.kind for c in active if c.category == "obstacle"),
         "condition": ",".join(str(c.index) for c in active),
+        "gnss_quality": gnss_quality,
         **row_deviation(vineyard, pose["u"][0], pose["v"][0], field_yaw),
     }
 
