@@ -85,6 +85,8 @@ def test_cheap_copies_equal_the_library():
     from agrilog.model.train import QUICK, TrainConfig
     from agrilog.navigation.fusion import FUSIONS
     from agrilog.navigation.replay import DEFAULT_FUSION
+    from agrilog.simulation.conditions import CONDITION_ROWS
+    from agrilog.simulation.gnss import GNSS_DRIVERS
     from agrilog.simulation.profiles import SENSORS
     from agrilog.simulation.simulate import CHAMPAGNE
 
@@ -103,6 +105,8 @@ def test_cheap_copies_equal_the_library():
     assert get_args(choices.Fusion) == FUSIONS and choices.DEFAULT_FUSION == DEFAULT_FUSION
     assert get_args(choices.Sensor) == SENSORS and get_args(choices.Layout) == LAYOUT_NAMES
     assert get_args(choices.RuleKind) == RULE_KINDS
+    assert get_args(choices.ConditionRows) == CONDITION_ROWS
+    assert get_args(choices.GnssDriver) == GNSS_DRIVERS
 
 
 def help_words(*args: str) -> str:
