@@ -1,0 +1,482 @@
+"""Issue 14's generality matrix: sensors x field kinds x clean / faults / obstacles.
+
+    python benchmarks/generality.py [--quick] [--out bench-generality]
+        [--sensors os1-16,vlp-16,...] [--kinds narrow,wide,bent] [--held-out vlp-16]
+
+Field kinds: `narrow` and `wide` are the simulator's two vineyards (`--vineyard`); `bent` is
+the wide vineyard with rows bent up to 0.3 m and surveyed end points 0.2 m off
+(`--bend 0.3 --survey-error 0.2`), the one kind where GNSS alone misses the true row.
+
+Each cell (sensor x kind) simulates one small seeded run (4 rows of 20 m, the sensor's fewest
+columns), ingests and labels it (the default roles: one train... see `labels/splits.py`: one
+test row, one val row, the rest train) and trains the paper's network with the `--quick`
+settings. It is then reviewed on the test rows under three conditions, each a run of the same
+scene and drive (conditions draw from their own stream): clean (the training run itself, whose
+test rows training never saw), faults (every fault kind once per test pass) and obstacles
+(every obstacle kind once per test pass). Per condition, with the raw delta of the default
+(steady) rule and of the paper's rule side by side: in-row core time with delta >= 0.5, U-turn
+time with delta < 0.5, extra crossings per pass (evaluate's report.json, per pass, pooled);
+on faults / obstacles also the share of condition time with delta < 0.5, the worst latency from
+an onset to the first delta < 0.5 (truth.parquet's intervals) and the in-row core time outside
+any condition with delta >= 0.5. The clean run is replayed (`replay`, truth given) for the
+in-row lateral RMS of LiDAR, GNSS and both fusions.
+
+A general model is trained on the clean runs of every cell whose sensor is not `--held-out`
+(a mix of profiles and field kinds) and scored on every cell's clean test rows: ROC-AUC of the
+raw score against the flag per pass (evaluate's `auc`) and the default rule's delta shares.
+
+Every step's output is kept under --out (a cell is skipped when its cell.json is there);
+nothing is cached elsewhere. A markdown table per section and a line per goal are printed, and
+written to --out/generality.md and --out/generality.json.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+from dataclasses import replace
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pandas as pd
+
+from agrilog.evaluation.evaluate import evaluate
+from agrilog.evaluation.opening import ALL_TEST
+from agrilog.labels.label import label_runs
+from agrilog.model.train import TrainConfig, quick, train_model
+from agrilog.navigation.replay import replay
+from agrilog.runs.ingest import ingest
+from agrilog.simulation.conditions import FAULT_KINDS, OBSTACLE_KINDS
+from agrilog.simulation.profiles import sensor_profile
+from agrilog.simulation.simulate import SimulationConfig, simulate
+
+SENSORS = ("os1-16", "vlp-16", "os0-32", "pandar-xt32")
+QUICK_SENSORS = ("os1-16", "vlp-16")
+KINDS = {  # name: (vineyard, bend_m, survey_error_m)
+    "narrow": ("narrow", 0.0, 0.0),
+    "wide": ("wide", 0.0, 0.0),
+    "bent": ("wide", 0.3, 0.2),
+}
+QUICK_KINDS = ("narrow", "wide")
+CONDITIONS = ("clean", "faults", "obstacles")
+RULES = ("steady", "paper")
+FUSION_NAMES = ("lidar", "gnss", "paper", "variance")
+ONSET_S = 1.0  # the goal: delta < 0.5 within this long of a condition's onset
+
+
+def _write_json(path: Path, data: Any) -> None:
+    path.write_text(json.dumps(data, indent=1, default=float))
+
+
+def _sim_config(sensor: str, kind: str, seed: int, args: argparse.Namespace) -> SimulationConfig:
+    vineyard, bend, survey = KINDS[kind]
+    return SimulationConfig(
+        vineyard=vineyard,  # type: ignore[arg-type]
+        rows=args.rows,
+        row_length=(args.row_length, args.row_length),
+        seed=seed,
+        sensor=sensor,
+        columns=min(sensor_profile(sensor).columns),
+        bend_m=bend,
+        survey_error_m=survey,
+    )
+
+
+def _pooled(report: dict[str, Any], rule: str) -> dict[str, float | None]:
+    """A report's per-pass rule metrics pooled over passes, weighted by frames."""
+    rows = [(p["frames"], p["rules"].get(rule) or p["metrics"]) for p in report["passes"]]
+
+    def mean(key: str) -> float | None:
+        pairs = [(n, m[key]) for n, m in rows if m.get(key) is not None]
+        total = sum(n for n, _ in pairs)
+        return sum(n * v for n, v in pairs) / total if total else None
+
+    crossings = [m["extra_crossings"] for _, m in rows]
+    return {
+        "in_row_confident": mean("in_row_confident"),
+        "uturn_unconfident": mean("uturn_unconfident"),
+        "extra_crossings": float(np.mean(crossings)) if crossings else None,
+        "max_extra_crossings": float(max(crossings)) if crossings else None,
+        "auc": mean("auc"),
+        "min_auc": min((m["auc"] for _, m in rows if m.get("auc") is not None), default=None),
+    }
+
+
+def _active(truth: pd.DataFrame, column: str) -> np.ndarray:
+    values = truth[column].fillna("").astype(str).str.strip()
+    return (values != "").to_numpy() & (values != "none").to_numpy()
+
+
+def _condition_numbers(report_dir: Path, truth_path: Path, column: str) -> dict[str, Any]:
+    """Condition time with delta < 0.5, latency from onsets, clean core time confident."""
+    frames = pd.read_parquet(report_dir / "passes.parquet")
+    truth = pd.read_parquet(truth_path).sort_values("stamp_ns").reset_index(drop=True)
+    active = _active(truth, column)
+    edges = np.flatnonzero(np.diff(np.r_[0, active.astype(int), 0]))
+    stamps = truth["stamp_ns"].to_numpy()
+    intervals = [(stamps[a], stamps[b - 1]) for a, b in zip(edges[::2], edges[1::2], strict=True)]
+    on = pd.Series(active, index=stamps)
+    frames = frames[frames["stamp_ns"].isin(on.index)].copy()
+    frames["active"] = on.loc[frames["stamp_ns"]].to_numpy()
+    core = (frames["zone"] == "core").to_numpy() if "zone" in frames else np.ones(len(frames), bool)
+    out: dict[str, Any] = {"intervals": len(intervals)}
+    for rule in RULES:
+        delta = frames[f"delta_{rule}"].to_numpy()
+        t = frames["stamp_ns"].to_numpy()
+        cond = frames["active"].to_numpy()
+        latencies = []
+        for start, end in intervals:
+            inside = (t >= start) & (t <= end)
+            if not inside.any():
+                continue  # an interval outside the reviewed passes
+            low = inside & (delta < 0.5)
+            latencies.append(
+                (t[low].min() - start) / 1e9 if low.any() else (end - start) / 1e9 + np.inf
+            )
+        clean_core = core & ~cond
+        out[rule] = {
+            "unconfident": float((delta[cond] < 0.5).mean()) if cond.any() else None,
+            "max_latency_s": float(max(latencies)) if latencies else None,
+            "clean_in_row_confident": float((delta[clean_core] >= 0.5).mean())
+            if clean_core.any()
+            else None,
+        }
+    return out
+
+
+def _fusion_numbers(report: dict[str, Any]) -> dict[str, float | None]:
+    """In-row lateral RMS per signal, pooled over passes (tracked frames as weights)."""
+    sums = dict.fromkeys(FUSION_NAMES, 0.0)
+    counts = dict.fromkeys(FUSION_NAMES, 0)
+    for p in report["passes"]:
+        errors = p.get("errors", {}).get("in_row")
+        if not errors:
+            continue
+        n = errors["tracked"]
+        for name in FUSION_NAMES:
+            rms = errors["lateral"].get(name)
+            if rms is not None and n:
+                sums[name] += n * rms**2
+                counts[name] += n
+    return {k: float(np.sqrt(sums[k] / counts[k])) if counts[k] else None for k in FUSION_NAMES}
+
+
+def run_cell(sensor: str, kind: str, seed: int, out: Path, args: argparse.Namespace) -> dict:
+    """Simulate, ingest, label, train one cell, and review it under every condition."""
+    done = out / "cell.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    t0 = time.perf_counter()
+    base = _sim_config(sensor, kind, seed, args)
+    configs = {
+        "clean": base,
+        "faults": replace(base, faults=FAULT_KINDS),
+        "obstacles": replace(base, obstacles=OBSTACLE_KINDS),
+    }
+    sims, runs = {}, {}
+    for condition, config in configs.items():
+        sims[condition] = simulate(config, out / f"sim-{condition}", force=True)
+        runs[condition] = ingest([sims[condition].log], out / f"run-{condition}", force=True)
+    dataset = label_runs(
+        [runs["clean"].run_dir], [sims["clean"].field], out / "dataset", force=True
+    )
+    model = train_model(
+        dataset.out_dir,
+        out / "model",
+        config=replace(
+            quick(TrainConfig(seed=seed)), **({"epochs": args.epochs} if args.epochs else {})
+        ),
+        force=True,
+    )
+    t_train = time.perf_counter() - t0
+    cell: dict[str, Any] = {"sensor": sensor, "kind": kind, "seed": seed, "conditions": {}}
+    for condition in CONDITIONS:
+        report = evaluate(
+            runs[condition].run_dir,
+            model.out_dir,
+            sims[condition].field,
+            [ALL_TEST],
+            out / f"report-{condition}",
+            force=True,
+        )
+        entry: dict[str, Any] = {rule: _pooled(report.report, rule) for rule in RULES}
+        if condition != "clean":
+            column = "fault" if condition == "faults" else "obstacle"
+            entry["condition"] = _condition_numbers(
+                out / f"report-{condition}", sims[condition].truth, column
+            )
+        cell["conditions"][condition] = entry
+        cell["validation_auc"] = report.report["model"]["validation_auc"]
+    fusion = replay(
+        runs["clean"].run_dir,
+        model.out_dir,
+        sims["clean"].field,
+        [ALL_TEST],
+        out / "fusion-clean",
+        truth_path=sims["clean"].truth,
+        force=True,
+    )
+    cell["fusion"] = _fusion_numbers(fusion.report)
+    cell["seconds"] = {"build": t_train, "total": time.perf_counter() - t0}
+    cell["run_dirs"] = {c: str(runs[c].run_dir) for c in CONDITIONS}
+    cell["fields"] = {c: str(sims[c].field) for c in CONDITIONS}
+    _write_json(done, cell)
+    return cell
+
+
+def run_general(cells: list[dict], out: Path, held_out: str, args: argparse.Namespace) -> dict:
+    """Train on every cell but the held-out sensor's; score every cell's clean test rows."""
+    done = out / "general.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    t0 = time.perf_counter()
+    train_cells = [c for c in cells if c["sensor"] != held_out]
+    dataset = label_runs(
+        [Path(c["run_dirs"]["clean"]) for c in train_cells],
+        [Path(c["fields"]["clean"]) for c in train_cells],
+        out / "dataset",
+        force=True,
+    )
+    model = train_model(
+        dataset.out_dir,
+        out / "model",
+        config=replace(
+            quick(TrainConfig(seed=0)), **({"epochs": args.epochs} if args.epochs else {})
+        ),
+        force=True,
+    )
+    scored: dict[str, Any] = {}
+    for c in cells:
+        name = f"{c['sensor']}/{c['kind']}"
+        report = evaluate(
+            Path(c["run_dirs"]["clean"]),
+            model.out_dir,
+            Path(c["fields"]["clean"]),
+            [ALL_TEST],
+            out / f"report-{c['sensor']}-{c['kind']}",
+            force=True,
+        )
+        scored[name] = {rule: _pooled(report.report, rule) for rule in RULES}
+        scored[name]["held_out"] = c["sensor"] == held_out
+    general = {
+        "held_out": held_out,
+        "trained_on": [f"{c['sensor']}/{c['kind']}" for c in train_cells],
+        "validation_auc": model.manifest["validation"]["auc"],
+        "cells": scored,
+        "seconds": time.perf_counter() - t0,
+    }
+    _write_json(done, general)
+    return general
+
+
+def _f(value: float | None, digits: int = 3) -> str:
+    if value is None:
+        return "-"
+    if not np.isfinite(value):
+        return "never"
+    return f"{value:.{digits}f}"
+
+
+def _tables(cells: list[dict], general: dict | None) -> list[str]:
+    lines = ["## Per cell: validation ROC-AUC and time", ""]
+    lines += ["| sensor | kind | val AUC | build s | total s |", "|---|---|---|---|---|"]
+    for c in cells:
+        s = c["seconds"]
+        lines.append(
+            f"| {c['sensor']} | {c['kind']} | {_f(c['validation_auc'], 4)} "
+            f"| {s['build']:.0f} | {s['total']:.0f} |"
+        )
+    lines += ["", "## Test rows, raw delta: steady (default) / paper", ""]
+    lines += [
+        "| sensor | kind | condition | in-row δ≥0.5 | U-turn δ<0.5 | extra crossings/pass (max) |",
+        "|---|---|---|---|---|---|",
+    ]
+    for c in cells:
+        for condition in CONDITIONS:
+            e = c["conditions"][condition]
+            s, p = e["steady"], e["paper"]
+            lines.append(
+                f"| {c['sensor']} | {c['kind']} | {condition} "
+                f"| {_f(s['in_row_confident'])} / {_f(p['in_row_confident'])} "
+                f"| {_f(s['uturn_unconfident'])} / {_f(p['uturn_unconfident'])} "
+                f"| {_f(s['extra_crossings'], 2)} ({_f(s['max_extra_crossings'], 0)}) / "
+                f"{_f(p['extra_crossings'], 2)} ({_f(p['max_extra_crossings'], 0)}) |"
+            )
+    lines += ["", "## Faults and obstacles: steady (default) / paper", ""]
+    lines += [
+        "| sensor | kind | condition | intervals | condition time δ<0.5 | worst latency s "
+        "| clean in-row δ≥0.5 |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c in cells:
+        for condition in ("faults", "obstacles"):
+            k = c["conditions"][condition]["condition"]
+            s, p = k["steady"], k["paper"]
+            lines.append(
+                f"| {c['sensor']} | {c['kind']} | {condition} | {k['intervals']} "
+                f"| {_f(s['unconfident'])} / {_f(p['unconfident'])} "
+                f"| {_f(s['max_latency_s'], 1)} / {_f(p['max_latency_s'], 1)} "
+                f"| {_f(s['clean_in_row_confident'])} / {_f(p['clean_in_row_confident'])} |"
+            )
+    lines += ["", "## Fusion: in-row lateral RMS (m), clean test rows", ""]
+    lines += [
+        "| sensor | kind | LiDAR | GNSS | paper eq. (3) | variance |",
+        "|---|---|---|---|---|---|",
+    ]
+    for c in cells:
+        f = c["fusion"]
+        lines.append(
+            f"| {c['sensor']} | {c['kind']} | {_f(f['lidar'], 4)} | {_f(f['gnss'], 4)} "
+            f"| {_f(f['paper'], 4)} | {_f(f['variance'], 4)} |"
+        )
+    if general:
+        lines += [
+            "",
+            f"## General model (held out: {general['held_out']}; trained on "
+            f"{', '.join(general['trained_on'])}; {general['seconds']:.0f} s)",
+            "",
+            "| cell | held out | pass AUC mean (min) | in-row δ≥0.5 | U-turn δ<0.5 | extra/pass |",
+            "|---|---|---|---|---|---|",
+        ]
+        for name, g in general["cells"].items():
+            s = g["steady"]
+            lines.append(
+                f"| {name} | {'yes' if g['held_out'] else ''} | {_f(s['auc'], 4)} "
+                f"({_f(s['min_auc'], 4)}) | {_f(s['in_row_confident'])} "
+                f"| {_f(s['uturn_unconfident'])} | {_f(s['extra_crossings'], 2)} |"
+            )
+    return lines
+
+
+def _goals(cells: list[dict], general: dict | None) -> list[str]:
+    """One line per goal: met / not met, in how many cells, the worst value."""
+
+    def line(name: str, oks: list[bool], worst: str) -> str:
+        verdict = "met" if oks and all(oks) else "NOT met"
+        return f"- {name}: **{verdict}** ({sum(oks)}/{len(oks)} cells; worst {worst})"
+
+    def ge(v: float | None, floor: float) -> bool:
+        return v is not None and v >= floor
+
+    out = ["## Goals (default rule, raw delta)", ""]
+    aucs = [c["validation_auc"] for c in cells]
+    out.append(line("validation ROC-AUC ≥ 0.99", [ge(a, 0.99) for a in aucs], _f(min(aucs), 4)))
+    clean = [c["conditions"]["clean"]["steady"] for c in cells]
+    ir = [m["in_row_confident"] for m in clean]
+    ut = [m["uturn_unconfident"] for m in clean]
+    xc = [m["extra_crossings"] for m in clean]
+    out.append(
+        line("in-row core δ≥0.5 ≥ 98%", [ge(v, 0.98) for v in ir], _f(min(ir, default=None)))
+    )
+    out.append(line("U-turn δ<0.5 ≥ 98%", [ge(v, 0.98) for v in ut], _f(min(ut, default=None))))
+    out.append(
+        line("≤ 1 extra crossing per pass", [v is not None and v <= 1 for v in xc], _f(max(xc), 2))
+    )
+    for condition in ("faults", "obstacles"):
+        k = [c["conditions"][condition]["condition"]["steady"] for c in cells]
+        share = [m["unconfident"] for m in k]
+        lat = [m["max_latency_s"] for m in k]
+        keep = [m["clean_in_row_confident"] for m in k]
+        out.append(
+            line(
+                f"{condition}: δ<0.5 for ≥ 90% of the time",
+                [ge(v, 0.9) for v in share],
+                _f(min((v for v in share if v is not None), default=None)),
+            )
+        )
+        out.append(
+            line(
+                f"{condition}: δ<0.5 within {ONSET_S:g} s of every onset",
+                [v is not None and v <= ONSET_S for v in lat],
+                _f(max((v for v in lat if v is not None), default=None), 1),
+            )
+        )
+        out.append(
+            line(
+                f"{condition} runs: clean in-row δ≥0.5 ≥ 98%",
+                [ge(v, 0.98) for v in keep],
+                _f(min((v for v in keep if v is not None), default=None)),
+            )
+        )
+    ratios = []
+    for c in cells:
+        f = c["fusion"]
+        best = min(v for v in (f["lidar"], f["gnss"]) if v is not None) if f["gnss"] else None
+        ratios.append(f["variance"] / best if best and f["variance"] is not None else None)
+    out.append(
+        line(
+            "fused (variance) ≤ 1.1 × min(LiDAR, GNSS)",
+            [r is not None and r <= 1.1 for r in ratios],
+            _f(max((r for r in ratios if r is not None), default=None), 2) + "×",
+        )
+    )
+    surveyed = [c for c in cells if KINDS[c["kind"]][2] >= 0.2]
+    gains = [
+        1 - c["fusion"]["variance"] / c["fusion"]["gnss"]
+        for c in surveyed
+        if c["fusion"]["variance"] is not None and c["fusion"]["gnss"]
+    ]
+    out.append(
+        line(
+            "fused ≥ 30% below GNSS where the survey is 0.2 m off",
+            [g >= 0.3 for g in gains],
+            _f(min(gains, default=None), 2),
+        )
+    )
+    if general:
+        g = [(n, v["steady"]["auc"]) for n, v in general["cells"].items()]
+        out.append(
+            line(
+                "general model: pass AUC ≥ 0.98 in every cell",
+                [ge(a, 0.98) for _, a in g],
+                _f(min((a for _, a in g if a is not None), default=None), 4),
+            )
+        )
+    return out
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--out", type=Path, default=Path("bench-generality"))
+    parser.add_argument("--quick", action="store_true", help="2 sensors x 2 kinds, to try it")
+    parser.add_argument(
+        "--sensors", help="comma-separated profiles (default: 4, or 2 with --quick)"
+    )
+    parser.add_argument("--kinds", help="comma-separated of narrow, wide, bent")
+    parser.add_argument("--held-out", default="vlp-16", help="sensor the general model never sees")
+    parser.add_argument("--rows", type=int, default=4)
+    parser.add_argument("--row-length", type=float, default=20.0)
+    parser.add_argument("--epochs", type=int, default=None, help="default: --quick's")
+    parser.add_argument("--no-general", action="store_true")
+    args = parser.parse_args()
+    sensors = (
+        args.sensors.split(",") if args.sensors else (QUICK_SENSORS if args.quick else SENSORS)
+    )
+    kinds = args.kinds.split(",") if args.kinds else (QUICK_KINDS if args.quick else tuple(KINDS))
+    args.out.mkdir(parents=True, exist_ok=True)
+    cells = []
+    for sensor in sensors:
+        for kind in kinds:
+            seed = 100 + 10 * SENSORS.index(sensor) if sensor in SENSORS else 190
+            seed += list(KINDS).index(kind)
+            t = time.perf_counter()
+            cells.append(run_cell(sensor, kind, seed, args.out / f"{sensor}-{kind}", args))
+            print(
+                f"cell {sensor}/{kind}: {time.perf_counter() - t:.0f} s, load {os.getloadavg()[0]:.1f}",
+                flush=True,
+            )
+    general = None
+    if not args.no_general and any(c["sensor"] != args.held_out for c in cells):
+        general = run_general(cells, args.out / "general", args.held_out, args)
+    lines = [*_tables(cells, general), "", *_goals(cells, general)]
+    text = "\n".join(lines)
+    print(text)
+    (args.out / "generality.md").write_text(text + "\n")
+    _write_json(args.out / "generality.json", {"cells": cells, "general": general})
+
+
+if __name__ == "__main__":
+    main()
