@@ -8,21 +8,22 @@ the wide vineyard with rows bent up to 0.3 m and surveyed end points 0.2 m off
 (`--bend 0.3 --survey-error 0.2`), the one kind where GNSS alone misses the true row.
 
 Each cell (sensor x kind) simulates one small seeded run (4 rows of 20 m, the sensor's fewest
-columns), ingests and labels it (the default roles: one train... see `labels/splits.py`: one
-test row, one val row, the rest train) and trains the paper's network with the `--quick`
-settings. It is then reviewed on the test rows under three conditions, each a run of the same
-scene and drive (conditions draw from their own stream): clean (the training run itself, whose
-test rows training never saw), faults (every fault kind once per test pass) and obstacles
-(every obstacle kind once per test pass). Per condition, with the raw delta of the default
-(steady) rule and of the paper's rule side by side: in-row core time with delta >= 0.5, U-turn
-time with delta < 0.5, extra crossings per pass (evaluate's report.json, per pass, pooled);
-on faults / obstacles also the share of condition time with delta < 0.5, the worst latency from
-an onset to the first delta < 0.5 (truth.parquet's intervals) and the in-row core time outside
-any condition with delta >= 0.5. The clean run is replayed (`replay`, truth given) for the
-in-row lateral RMS of LiDAR, GNSS and both fusions.
+columns), ingests and labels it (default roles: one test row, one val row, the rest train) and
+trains the paper's network with the `--quick` settings. Its test rows are reviewed clean (the
+training run itself: training never saw them) and under conditions: a second run of the same
+scene and drive (conditions draw from their own stream) with every fault kind and every
+obstacle kind once per test pass, each in its own interval. One conditions run rather than one
+per category keeps a cell at two simulations; faults and obstacles are scored apart on
+truth.parquet's `fault` and `obstacle` intervals. Clean: with the raw delta of the default
+(steady) rule and of the paper's rule side by side, in-row core time with delta >= 0.5, U-turn
+time with delta < 0.5, extra crossings per pass (evaluate's report.json per pass, pooled by
+frames). Faults / obstacles: the share of their time with delta < 0.5, the worst latency from
+an onset to the first delta < 0.5, and the run's in-row core time outside every condition with
+delta >= 0.5. The clean run is replayed (`replay`, truth given) for the in-row lateral RMS of
+LiDAR, GNSS and both fusions.
 
-A general model is trained on the clean runs of every cell whose sensor is not `--held-out`
-(a mix of profiles and field kinds) and scored on every cell's clean test rows: ROC-AUC of the
+A general model is trained on the clean runs of the first `--general-cells` cells whose sensor
+is not `--held-out` (cells run in a diagonal order, so that is a mix of profiles and kinds) and scored on every cell's clean test rows: ROC-AUC of the
 raw score against the flag per pass (evaluate's `auc`) and the default rule's delta shares.
 
 Every step's output is kept under --out (a cell is skipped when its cell.json is there);
@@ -121,7 +122,14 @@ def _condition_numbers(report_dir: Path, truth_path: Path, column: str) -> dict[
     on = pd.Series(active, index=stamps)
     frames = frames[frames["stamp_ns"].isin(on.index)].copy()
     frames["active"] = on.loc[frames["stamp_ns"]].to_numpy()
-    core = (frames["zone"] == "core").to_numpy() if "zone" in frames else np.ones(len(frames), bool)
+    # "clean" in-row time: outside every condition, fault or obstacle, of this run
+    any_on = pd.Series(_active(truth, "fault") | _active(truth, "obstacle"), index=stamps)
+    frames["any"] = any_on.loc[frames["stamp_ns"]].to_numpy()
+    core = (
+        (frames["zone"] == "in_row_core").to_numpy()
+        if "zone" in frames
+        else np.ones(len(frames), bool)
+    )
     out: dict[str, Any] = {"intervals": len(intervals)}
     for rule in RULES:
         delta = frames[f"delta_{rule}"].to_numpy()
@@ -136,7 +144,7 @@ def _condition_numbers(report_dir: Path, truth_path: Path, column: str) -> dict[
             latencies.append(
                 (t[low].min() - start) / 1e9 if low.any() else (end - start) / 1e9 + np.inf
             )
-        clean_core = core & ~cond
+        clean_core = core & ~frames["any"].to_numpy()
         out[rule] = {
             "unconfident": float((delta[cond] < 0.5).mean()) if cond.any() else None,
             "max_latency_s": float(max(latencies)) if latencies else None,
@@ -157,11 +165,17 @@ def _fusion_numbers(report: dict[str, Any]) -> dict[str, float | None]:
             continue
         n = errors["tracked"]
         for name in FUSION_NAMES:
-            rms = errors["lateral"].get(name)
+            rms = errors["rms_lateral_m"].get(name)
             if rms is not None and n:
                 sums[name] += n * rms**2
                 counts[name] += n
     return {k: float(np.sqrt(sums[k] / counts[k])) if counts[k] else None for k in FUSION_NAMES}
+
+
+def _train_config(seed: int, args: argparse.Namespace) -> TrainConfig:
+    """The `--quick` settings (the paper's network), `--epochs` where given."""
+    config = quick(TrainConfig(seed=seed))
+    return replace(config, epochs=args.epochs) if args.epochs else config
 
 
 def run_cell(sensor: str, kind: str, seed: int, out: Path, args: argparse.Namespace) -> dict:
@@ -173,43 +187,39 @@ def run_cell(sensor: str, kind: str, seed: int, out: Path, args: argparse.Namesp
     base = _sim_config(sensor, kind, seed, args)
     configs = {
         "clean": base,
-        "faults": replace(base, faults=FAULT_KINDS),
-        "obstacles": replace(base, obstacles=OBSTACLE_KINDS),
+        "conditions": replace(base, faults=FAULT_KINDS, obstacles=OBSTACLE_KINDS),
     }
     sims, runs = {}, {}
-    for condition, config in configs.items():
-        sims[condition] = simulate(config, out / f"sim-{condition}", force=True)
-        runs[condition] = ingest([sims[condition].log], out / f"run-{condition}", force=True)
+    for name, config in configs.items():
+        sims[name] = simulate(config, out / f"sim-{name}", force=True)
+        runs[name] = ingest([sims[name].log], out / f"run-{name}", force=True)
     dataset = label_runs(
         [runs["clean"].run_dir], [sims["clean"].field], out / "dataset", force=True
     )
     model = train_model(
-        dataset.out_dir,
-        out / "model",
-        config=replace(
-            quick(TrainConfig(seed=seed)), **({"epochs": args.epochs} if args.epochs else {})
-        ),
-        force=True,
+        dataset.out_dir, out / "model", config=_train_config(seed, args), force=True
     )
     t_train = time.perf_counter() - t0
     cell: dict[str, Any] = {"sensor": sensor, "kind": kind, "seed": seed, "conditions": {}}
-    for condition in CONDITIONS:
-        report = evaluate(
-            runs[condition].run_dir,
+    reports = {
+        name: evaluate(
+            runs[name].run_dir,
             model.out_dir,
-            sims[condition].field,
+            sims[name].field,
             [ALL_TEST],
-            out / f"report-{condition}",
+            out / f"report-{name}",
             force=True,
         )
-        entry: dict[str, Any] = {rule: _pooled(report.report, rule) for rule in RULES}
-        if condition != "clean":
-            column = "fault" if condition == "faults" else "obstacle"
-            entry["condition"] = _condition_numbers(
-                out / f"report-{condition}", sims[condition].truth, column
+        for name in configs
+    }
+    cell["validation_auc"] = reports["clean"].report["model"]["validation_auc"]
+    cell["conditions"]["clean"] = {r: _pooled(reports["clean"].report, r) for r in RULES}
+    for condition, column in (("faults", "fault"), ("obstacles", "obstacle")):
+        cell["conditions"][condition] = {
+            "condition": _condition_numbers(
+                out / "report-conditions", sims["conditions"].truth, column
             )
-        cell["conditions"][condition] = entry
-        cell["validation_auc"] = report.report["model"]["validation_auc"]
+        }
     fusion = replay(
         runs["clean"].run_dir,
         model.out_dir,
@@ -221,8 +231,8 @@ def run_cell(sensor: str, kind: str, seed: int, out: Path, args: argparse.Namesp
     )
     cell["fusion"] = _fusion_numbers(fusion.report)
     cell["seconds"] = {"build": t_train, "total": time.perf_counter() - t0}
-    cell["run_dirs"] = {c: str(runs[c].run_dir) for c in CONDITIONS}
-    cell["fields"] = {c: str(sims[c].field) for c in CONDITIONS}
+    cell["run_dirs"] = {c: str(runs[c].run_dir) for c in configs}
+    cell["fields"] = {c: str(sims[c].field) for c in configs}
     _write_json(done, cell)
     return cell
 
@@ -233,7 +243,9 @@ def run_general(cells: list[dict], out: Path, held_out: str, args: argparse.Name
     if done.exists():
         return json.loads(done.read_text())
     t0 = time.perf_counter()
-    train_cells = [c for c in cells if c["sensor"] != held_out]
+    # A mix of profiles and kinds, at most --general-cells of them (the cells run in an order
+    # that varies both), so that its training stays as cheap as a few cells'.
+    train_cells = [c for c in cells if c["sensor"] != held_out][: args.general_cells]
     dataset = label_runs(
         [Path(c["run_dirs"]["clean"]) for c in train_cells],
         [Path(c["fields"]["clean"]) for c in train_cells],
@@ -243,9 +255,7 @@ def run_general(cells: list[dict], out: Path, held_out: str, args: argparse.Name
     model = train_model(
         dataset.out_dir,
         out / "model",
-        config=replace(
-            quick(TrainConfig(seed=0)), **({"epochs": args.epochs} if args.epochs else {})
-        ),
+        config=_train_config(0, args),
         force=True,
     )
     scored: dict[str, Any] = {}
@@ -289,17 +299,17 @@ def _tables(cells: list[dict], general: dict | None) -> list[str]:
             f"| {c['sensor']} | {c['kind']} | {_f(c['validation_auc'], 4)} "
             f"| {s['build']:.0f} | {s['total']:.0f} |"
         )
-    lines += ["", "## Test rows, raw delta: steady (default) / paper", ""]
+    lines += ["", "## Clean test rows, raw delta: steady (default) / paper", ""]
     lines += [
-        "| sensor | kind | condition | in-row δ≥0.5 | U-turn δ<0.5 | extra crossings/pass (max) |",
-        "|---|---|---|---|---|---|",
+        "| sensor | kind | in-row δ≥0.5 | U-turn δ<0.5 | extra crossings/pass (max) |",
+        "|---|---|---|---|---|",
     ]
     for c in cells:
-        for condition in CONDITIONS:
+        for condition in ("clean",):
             e = c["conditions"][condition]
             s, p = e["steady"], e["paper"]
             lines.append(
-                f"| {c['sensor']} | {c['kind']} | {condition} "
+                f"| {c['sensor']} | {c['kind']} "
                 f"| {_f(s['in_row_confident'])} / {_f(p['in_row_confident'])} "
                 f"| {_f(s['uturn_unconfident'])} / {_f(p['uturn_unconfident'])} "
                 f"| {_f(s['extra_crossings'], 2)} ({_f(s['max_extra_crossings'], 0)}) / "
@@ -451,23 +461,34 @@ def main() -> None:
     parser.add_argument("--row-length", type=float, default=20.0)
     parser.add_argument("--epochs", type=int, default=None, help="default: --quick's")
     parser.add_argument("--no-general", action="store_true")
+    parser.add_argument("--general-cells", type=int, default=4, help="cells the general trains on")
+    parser.add_argument(
+        "--budget-min", type=float, default=None, help="start no new cell after this many minutes"
+    )
     args = parser.parse_args()
     sensors = (
         args.sensors.split(",") if args.sensors else (QUICK_SENSORS if args.quick else SENSORS)
     )
     kinds = args.kinds.split(",") if args.kinds else (QUICK_KINDS if args.quick else tuple(KINDS))
     args.out.mkdir(parents=True, exist_ok=True)
-    cells = []
-    for sensor in sensors:
-        for kind in kinds:
-            seed = 100 + 10 * SENSORS.index(sensor) if sensor in SENSORS else 190
-            seed += list(KINDS).index(kind)
-            t = time.perf_counter()
-            cells.append(run_cell(sensor, kind, seed, args.out / f"{sensor}-{kind}", args))
-            print(
-                f"cell {sensor}/{kind}: {time.perf_counter() - t:.0f} s, load {os.getloadavg()[0]:.1f}",
-                flush=True,
-            )
+    # Diagonal order: the first cells differ in both sensor and kind, so that a run cut short
+    # by --budget-min (and the general model's mix) still covers both.
+    order = sorted(
+        ((i, j) for i in range(len(sensors)) for j in range(len(kinds))),
+        key=lambda ij: ((ij[1] - ij[0]) % len(kinds), ij[0]),
+    )
+    cells, started = [], time.perf_counter()
+    for i, j in order:
+        sensor, kind = sensors[i], kinds[j]
+        if args.budget_min is not None and time.perf_counter() - started > 60 * args.budget_min:
+            print(f"budget spent: cell {sensor}/{kind} not run", flush=True)
+            continue
+        seed = 100 + 10 * SENSORS.index(sensor) if sensor in SENSORS else 190
+        seed += list(KINDS).index(kind)
+        t = time.perf_counter()
+        cells.append(run_cell(sensor, kind, seed, args.out / f"{sensor}-{kind}", args))
+        load = os.getloadavg()[0]
+        print(f"cell {sensor}/{kind}: {time.perf_counter() - t:.0f} s, load {load:.1f}", flush=True)
     general = None
     if not args.no_general and any(c["sensor"] != args.held_out for c in cells):
         general = run_general(cells, args.out / "general", args.held_out, args)
