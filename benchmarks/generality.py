@@ -23,8 +23,9 @@ delta >= 0.5. The clean run is replayed (`replay`, truth given) for the in-row l
 LiDAR, GNSS and both fusions.
 
 A general model is trained on the clean runs of the first `--general-cells` cells whose sensor
-is not `--held-out` (cells run in a diagonal order, so that is a mix of profiles and kinds) and scored on every cell's clean test rows: ROC-AUC of the
-raw score against the flag per pass (evaluate's `auc`) and the default rule's delta shares.
+is not `--held-out` (cells run in a diagonal order, so that is a mix of profiles and kinds),
+and scored on every cell's clean test rows: ROC-AUC of the raw score against the flag per pass
+(evaluate's `auc`) and the default rule's delta shares.
 
 Every step's output is kept under --out (a cell is skipped when its cell.json is there);
 nothing is cached elsewhere. A markdown table per section and a line per goal are printed, and
@@ -37,6 +38,7 @@ import argparse
 import json
 import os
 import time
+import traceback
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
@@ -486,7 +488,12 @@ def main() -> None:
         seed = 100 + 10 * SENSORS.index(sensor) if sensor in SENSORS else 190
         seed += list(KINDS).index(kind)
         t = time.perf_counter()
-        cells.append(run_cell(sensor, kind, seed, args.out / f"{sensor}-{kind}", args))
+        try:
+            cells.append(run_cell(sensor, kind, seed, args.out / f"{sensor}-{kind}", args))
+        except Exception:  # one cell's crash is reported, the others still run
+            traceback.print_exc()
+            print(f"cell {sensor}/{kind}: FAILED", flush=True)
+            continue
         load = os.getloadavg()[0]
         print(f"cell {sensor}/{kind}: {time.perf_counter() - t:.0f} s, load {load:.1f}", flush=True)
     general = None
