@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Literal
 
-Vineyard = Literal["narrow", "wide"]
+Vineyard = Literal["narrow", "wide", "orchard"]
 LogFormat = Literal["mcap", "mcap-ros1", "ros1", "rosbag2"]
 Storage = Literal["sqlite3", "mcap"]
 Layout = Literal["ouster", "velodyne", "hesai", "compact"]

@@ -33,7 +33,8 @@ def simulate_command(
         Vineyard,
         typer.Option(
             help="narrow: 1.0-1.5 m rows, the robot straddles a vine row; "
-            "wide: 2.0-3.0 m, it drives between two rows."
+            "wide: 2.0-3.0 m, it drives between two rows; orchard: 3.0-3.5 m between "
+            "trellised fruit walls up to 3 m high."
         ),
     ] = "narrow",
     rows: Annotated[int, typer.Option(help="Number of rows the robot works.")] = 8,
@@ -115,6 +116,24 @@ def simulate_command(
             help="Where faults and obstacles happen: the test rows' passes, or all rows'."
         ),
     ] = "test",
+    spacing: Annotated[
+        float | None,
+        typer.Option(help="Row spacing in metres (1.0-3.5) instead of the kind's draw."),
+    ] = None,
+    canopy: Annotated[
+        float | None,
+        typer.Option(help="Canopy from 0 (leafless winter vines) to 1 (full summer canopy)."),
+    ] = None,
+    missing_vines: Annotated[
+        float | None, typer.Option(help="Share of missing vines (0-0.5) instead of 3-8 %.")
+    ] = None,
+    long_gaps: Annotated[
+        int, typer.Option(help="Stretches of 2-6 m without vines, per vine row.")
+    ] = 0,
+    slope: Annotated[float, typer.Option(help="Ground slope along the rows (degrees).")] = 0.0,
+    cross_slope: Annotated[
+        float, typer.Option(help="Ground slope across the rows (degrees).")
+    ] = 0.0,
     bend: Annotated[
         float,
         typer.Option(help="Largest lateral excursion of the bending rows from straight (m)."),
@@ -163,6 +182,12 @@ def simulate_command(
             obstacles=parse_kinds(obstacles, OBSTACLE_KINDS, "--obstacles"),
             condition_rows=condition_rows,
             bend_m=bend,
+            spacing_m=spacing,
+            canopy=canopy,
+            missing_vines=missing_vines,
+            long_gaps=long_gaps,
+            slope_deg=slope,
+            cross_slope_deg=cross_slope,
             survey_error_m=survey_error,
             max_duration_s=duration,
             lidar_lever=floats(lidar_lever, 3, "x,y,z") if lidar_lever else None,  # type: ignore[arg-type]

@@ -73,6 +73,7 @@ def test_cheap_copies_equal_the_library():
     from agrilog.simulation.conditions import CONDITION_ROWS
     from agrilog.simulation.gnss import GNSS_DRIVERS
     from agrilog.simulation.profiles import SENSORS
+    from agrilog.simulation.scene import VINEYARD_KINDS
     from agrilog.simulation.simulate import CHAMPAGNE
 
     assert asdict(TrainConfig()) == choices.TRAIN_DEFAULTS
@@ -84,6 +85,7 @@ def test_cheap_copies_equal_the_library():
     assert get_args(choices.Sensor) == SENSORS and get_args(choices.Layout) == LAYOUT_NAMES
     assert get_args(choices.ConditionRows) == CONDITION_ROWS
     assert get_args(choices.GnssDriver) == GNSS_DRIVERS
+    assert get_args(choices.Vineyard) == VINEYARD_KINDS
 
 
 def help_words(*args: str) -> str:
@@ -116,12 +118,12 @@ def metavars(name: str) -> dict[str, str | None]:
 def test_choices_list_their_values():
     assert metavars("train")["--method"] == "[svdd|ocsvm|iforest]"
     simulate = metavars("simulate")
-    assert simulate["--vineyard"] == "[narrow|wide]"
+    assert simulate["--vineyard"] == "[narrow|wide|orchard]"
     assert simulate["--format"] == "[mcap|mcap-ros1|ros1|rosbag2]"
     assert metavars("label")["--format"] == "[parquet|npz]"
     assert metavars("export-model")["--format"] == "[torchscript|onnx]"
     assert metavars("ingest")["--force"] is None  # a flag takes no value
-    assert "--vineyard [narrow|wide]" in help_words("simulate")
+    assert "--vineyard [narrow|wide|orchard]" in help_words("simulate")
     assert "Usage: agrilog ingest [OPTIONS] LOG..." in help_words("ingest")
     assert "--out -o PATH" in help_words("ingest") and "--rows N" in help_words("simulate")
 

@@ -11,7 +11,7 @@ from agrilog.logs.writer import LOG_FORMATS, LogFormat
 from agrilog.simulation.conditions import CONDITION_ROWS, FAULT_KINDS, OBSTACLE_KINDS
 from agrilog.simulation.gnss import GNSS_DRIVERS
 from agrilog.simulation.profiles import DEFAULT_SENSOR, SensorProfile, sensor_profile
-from agrilog.simulation.scene import VineyardKind
+from agrilog.simulation.scene import VINEYARD_KINDS, FieldVariety, VineyardKind
 
 CHAMPAGNE = (49.0608, 3.9408)  # a vineyard slope above Hautvillers, Marne
 
@@ -51,6 +51,12 @@ class SimulationConfig:
     obstacles: tuple[str, ...] = ()  # OBSTACLE_KINDS, likewise
     condition_rows: str = "test"  # "test": the test rows' passes; "all": every row's
     bend_m: float = 0.0  # largest lateral excursion of the rows from straight
+    spacing_m: float | None = None  # row spacing instead of the kind's draw (1.0-3.5 m)
+    canopy: float | None = None  # 0 leafless winter vines .. 1 full summer canopy
+    missing_vines: float | None = None  # share of missing vines instead of 3-8 %
+    long_gaps: int = 0  # per vine row, stretches of 2-6 m without vines
+    slope_deg: float = 0.0  # ground slope along the rows
+    cross_slope_deg: float = 0.0  # and across them
     survey_error_m: float = 0.0  # how far each surveyed end point in field.geojson is off
     max_duration_s: float | None = None
     lidar_lever: tuple[float, float, float] | None = None
@@ -59,6 +65,17 @@ class SimulationConfig:
     lidar_rate_hz: float = 10.0
     gnss_rate_hz: float = 10.0
     heading_rate_hz: float = 20.0
+
+    def variety(self) -> FieldVariety:
+        """What the options set instead of the field's draw."""
+        return FieldVariety(
+            spacing_m=self.spacing_m,
+            canopy=self.canopy,
+            missing=self.missing_vines,
+            long_gaps=self.long_gaps,
+            slope_deg=self.slope_deg,
+            cross_slope_deg=self.cross_slope_deg,
+        )
 
     def profile(self) -> SensorProfile:
         """The LiDAR's profile (`--sensor`)."""
@@ -86,8 +103,19 @@ class SimulationConfig:
 
     def check(self) -> None:
         """Refuse values that make no run."""
-        if self.vineyard not in ("narrow", "wide"):
-            raise ConfigError(f"--vineyard {self.vineyard!r}: expected narrow or wide")
+        if self.vineyard not in VINEYARD_KINDS:
+            raise ConfigError(f"--vineyard {self.vineyard!r}: expected narrow, wide or orchard")
+        if self.spacing_m is not None and not 1.0 <= self.spacing_m <= 3.5:
+            raise ConfigError(f"--spacing {self.spacing_m}: expected 1.0 to 3.5 m")
+        if self.canopy is not None and not 0.0 <= self.canopy <= 1.0:
+            raise ConfigError(f"--canopy {self.canopy}: expected 0 (winter) to 1 (summer)")
+        if self.missing_vines is not None and not 0.0 <= self.missing_vines <= 0.5:
+            raise ConfigError(f"--missing-vines {self.missing_vines}: expected 0 to 0.5")
+        if self.long_gaps < 0:
+            raise ConfigError(f"--long-gaps {self.long_gaps}: must be 0 or more")
+        for name, angle in (("--slope", self.slope_deg), ("--cross-slope", self.cross_slope_deg)):
+            if not -20.0 <= angle <= 20.0:
+                raise ConfigError(f"{name} {angle}: expected -20 to 20 degrees")
         if self.format not in LOG_FORMATS:
             raise ConfigError(f"--format {self.format!r}: expected one of {', '.join(LOG_FORMATS)}")
         if self.storage not in ("sqlite3", "mcap"):

@@ -120,6 +120,24 @@ def _vertical_cylinder(
     return tt, oz + tt * d[:, 2], disc
 
 
+def _on_slope(d: np.ndarray, slope: tuple[float, float]) -> np.ndarray:
+    """Rays of a robot standing on the sloping plane, in the frame sheared by that plane.
+
+    The robot tilts with the ground (its z along the plane's normal); in the sheared frame the
+    plane is flat and everything on it stands as on level ground, while a ray's parameter is
+    still its true range.
+    """
+    from scipy.spatial.transform import Rotation
+
+    ku, kv = slope
+    normal = np.array([-ku, -kv, 1.0]) / np.sqrt(ku * ku + kv * kv + 1.0)
+    axis = np.cross([0.0, 0.0, 1.0], normal)
+    turn = Rotation.from_rotvec(axis / np.linalg.norm(axis) * np.arccos(normal[2]))
+    tilted = d @ turn.as_matrix().T
+    tilted[:, 2] -= ku * tilted[:, 0] + kv * tilted[:, 1]
+    return tilted
+
+
 def cast(
     vineyard: Vineyard,
     model: LidarModel,
@@ -140,6 +158,8 @@ def cast(
     d = np.column_stack(
         [c * flat[:, 0] - s * flat[:, 1], s * flat[:, 0] + c * flat[:, 1], flat[:, 2]]
     )
+    if vineyard.slope != (0.0, 0.0):
+        d = _on_slope(d, vineyard.slope)
     ou, ov, oz = (float(x) for x in origin)
     n = d.shape[0]
     best = np.full(n, np.inf)

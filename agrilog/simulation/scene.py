@@ -13,7 +13,8 @@ from typing import Literal
 
 import numpy as np
 
-VineyardKind = Literal["narrow", "wide"]
+VineyardKind = Literal["narrow", "wide", "orchard"]
+VINEYARD_KINDS: tuple[str, ...] = ("narrow", "wide", "orchard")
 
 HEADLAND_WIDTH_M = 9.0
 
@@ -132,6 +133,15 @@ class Vineyard:
     origin_xy: tuple[float, float]  # UTM easting/northing of the field frame origin
     bearing: float  # grid yaw of the +u axis, radians
     bend: RowBend = field(default_factory=RowBend)
+    slope: tuple[float, float] = (0.0, 0.0)  # tangent of the ground plane along u and along v
+
+    def plane(self, u: np.ndarray, v: np.ndarray) -> np.ndarray:
+        """Height of the sloping ground plane (m) under which `ground` adds the terrain's waves.
+
+        The ray caster works in a frame sheared by this plane (everything stands on it), so
+        `ground` and the scene's heights are above the plane; altitudes add it back.
+        """
+        return self.slope[0] * np.asarray(u, float) + self.slope[1] * np.asarray(v, float)
 
     def row_v(self, row_v: float, u: np.ndarray) -> np.ndarray:
         """Where a row planted at nominal `row_v` really runs at `u` (rows bend together)."""
@@ -164,6 +174,42 @@ class Vineyard:
         return c * dx + s * dy, -s * dx + c * dy
 
 
+WINTER_DENSITY, WINTER_TOP, WINTER_THICKNESS = 0.6, 1.15, 0.12  # bare canes on the cordon
+
+
+@dataclass(frozen=True)
+class FieldVariety:
+    """What `agrilog simulate` may set instead of drawing: None / 0 keep the drawn field."""
+
+    spacing_m: float | None = None  # row spacing, 1.0-3.5 m
+    canopy: float | None = None  # 0 leafless winter vines .. 1 full summer canopy
+    missing: float | None = None  # share of missing vines, each leaving a vine-wide hole
+    long_gaps: int = 0  # per vine row: stretches of 2-6 m without vines (dead or replanted)
+    slope_deg: float = 0.0  # ground slope along the rows
+    cross_slope_deg: float = 0.0  # and across them
+
+
+def _inside(u: np.ndarray, gaps: np.ndarray) -> np.ndarray:
+    if gaps.size == 0:
+        return np.zeros(u.shape, bool)
+    return ((u[:, None] >= gaps[None, :, 0]) & (u[:, None] <= gaps[None, :, 1])).any(axis=1)
+
+
+def _long_gaps(
+    rng: np.random.Generator, gaps: np.ndarray, u0: float, u1: float, count: int
+) -> np.ndarray:
+    """The row's gaps with `count` long ones added, merged so that they stay disjoint."""
+    starts = rng.uniform(u0 + 2.0, max(u1 - 8.0, u0 + 2.5), count)
+    extra = np.column_stack([starts, starts + rng.uniform(2.0, 6.0, count)])
+    merged: list[list[float]] = []
+    for a, b in sorted(np.concatenate([gaps.reshape(-1, 2), extra]).tolist()):
+        if merged and a <= merged[-1][1]:
+            merged[-1][1] = max(merged[-1][1], b)
+        else:
+            merged.append([a, b])
+    return np.array(merged, float).reshape(-1, 2)
+
+
 def _gaps_and_vines(
     rng: np.random.Generator, u0: float, u1: float, vine_step: float, missing: float
 ) -> tuple[np.ndarray, np.ndarray]:
@@ -185,21 +231,35 @@ def make_vineyard(
     *,
     bend_m: float = 0.0,
     bend_rng: np.random.Generator | None = None,
+    variety: FieldVariety | None = None,
 ) -> Vineyard:
     """Draw a vineyard: spacing, row lengths, canopy, clutter, terrain; all from `rng`.
 
     `bend_m` is the largest lateral excursion of the rows from straight; the bend's shape comes
-    from `bend_rng`, so a straight and a bent field are otherwise the same scene.
+    from `bend_rng`, so a straight and a bent field are otherwise the same scene. `variety`
+    overrides what was drawn (spacing, canopy, missing vines, long gaps, slope), drawing what
+    it needs from `bend_rng` too.
     """
-    if kind == "narrow":
+    variety = variety or FieldVariety()
+    if kind == "orchard":
+        spacing = rng.uniform(3.0, 3.5)
+        vine_vs = np.arange(-2, n_rows + 3) * spacing
+        worked_vs = (np.arange(n_rows) + 0.5) * spacing
+    elif kind == "narrow":
         spacing = rng.uniform(1.0, 1.5)
         # The robot straddles vine row k; the block carries two more rows on each side.
         vine_vs = np.arange(-2, n_rows + 2) * spacing
         worked_vs = np.arange(n_rows) * spacing
     else:
         spacing = rng.uniform(2.0, 3.0)
+    if variety.spacing_m is not None:
+        spacing = variety.spacing_m
+    if kind != "narrow":
         vine_vs = np.arange(-2, n_rows + 3) * spacing
         worked_vs = (np.arange(n_rows) + 0.5) * spacing
+    else:
+        vine_vs = np.arange(-2, n_rows + 2) * spacing
+        worked_vs = np.arange(n_rows) * spacing
     length = rng.uniform(*row_length)
     # Row ends are staggered a little, as in a real block whose headland is not square.
     starts = rng.uniform(-0.6, 0.6, size=vine_vs.size)
@@ -208,11 +268,27 @@ def make_vineyard(
     canopy_low = rng.uniform(0.45, 0.6)
     canopy_high = rng.uniform(1.6, 1.9)
     thickness = rng.uniform(0.3, 0.4)
+    if kind == "orchard":  # a trellised fruit wall: taller, thicker, trees closer
+        vine_step, canopy_high, thickness = 0.6 * vine_step, 1.6 * canopy_high, 2.8 * thickness
     rows = []
     for v, u0, u1 in zip(vine_vs, starts, ends, strict=True):
-        vines, gaps = _gaps_and_vines(rng, u0, u1, vine_step, missing=rng.uniform(0.03, 0.08))
-        post_step = rng.uniform(5.0, 6.0)
+        missing = rng.uniform(0.03, 0.08)
+        if variety.missing is not None:
+            missing = variety.missing
+        vines, gaps = _gaps_and_vines(rng, u0, u1, vine_step, missing=missing)
+        if variety.long_gaps and bend_rng is not None:
+            gaps = _long_gaps(bend_rng, gaps, u0, u1, variety.long_gaps)
+            vines = vines[~_inside(vines, gaps)]
+        post_step = rng.uniform(5.0, 6.0) * (1.8 if kind == "orchard" else 1.0)
         posts = np.concatenate([[u0], np.arange(u0 + post_step, u1 - 1.0, post_step), [u1]])
+        density = rng.uniform(5.0, 9.0) * (0.5 if kind == "orchard" else 1.0)
+        low, high, thick = canopy_low, canopy_high, thickness
+        if variety.canopy is not None:
+            # 0: leafless winter vines (cordon and bare canes), 1: full summer canopy.
+            c = variety.canopy
+            density = WINTER_DENSITY + c * (density - WINTER_DENSITY)
+            high = WINTER_TOP + c * (canopy_high - WINTER_TOP)
+            thick = WINTER_THICKNESS + c * (thickness - WINTER_THICKNESS)
         rows.append(
             VineRow(
                 v=float(v),
@@ -221,10 +297,10 @@ def make_vineyard(
                 vines_u=vines,
                 posts_u=posts,
                 gaps=gaps,
-                canopy_low=canopy_low,
-                canopy_high=canopy_high,
-                thickness=thickness,
-                density=rng.uniform(5.0, 9.0),
+                canopy_low=low,
+                canopy_high=high,
+                thickness=thick,
+                density=density,
             )
         )
     vine_row_at = {round(r.v, 6): r for r in rows}
@@ -307,6 +383,10 @@ def make_vineyard(
         origin_xy=origin_xy,
         bearing=float(rng.uniform(-np.pi, np.pi)),
         bend=_draw_bend(bend_rng, bend_m, float(np.mean(starts)), float(np.mean(ends))),
+        slope=(
+            float(np.tan(np.radians(variety.slope_deg))),
+            float(np.tan(np.radians(variety.cross_slope_deg))),
+        ),
     )
 
 

@@ -98,6 +98,7 @@ def simulate(
         (float(ox), float(oy)),
         bend_m=config.bend_m,
         bend_rng=imperfections,
+        variety=config.variety(),
     )
     survey = survey_errors(imperfections, vineyard, config.survey_error_m)
     trajectory = plan_trajectory(vineyard, rng)
@@ -245,6 +246,7 @@ def _write_log(
         x, y = vineyard.to_grid(p["u"], p["v"])
         p["x"], p["y"], p["grid_yaw"] = x, y, p["yaw"] + vineyard.bearing
         p["ground"] = vineyard.ground(p["u"], p["v"])
+        p["plane"] = vineyard.plane(p["u"], p["v"])  # the slope: altitudes add it
         return p
 
     gnss_pose = grid_pose(gnss.t)
@@ -276,6 +278,7 @@ def _write_log(
                 float_walk=float_walk[i],
             )
             alt = BASE_ALT_M + gnss_pose["ground"][i] + antenna_lever[2] + rng.normal(0, sigma_v)
+            alt += gnss_pose["plane"][i]
             t_fix = float(gnss.t[i])
             episode, cov_type = episode_at(episodes, t_fix), None
             if episode is not None or (config.gnss_driver != "ublox" and status == 2):
