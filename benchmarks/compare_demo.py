@@ -8,6 +8,11 @@ and compare:
     agrilog demo --out /tmp/after --force --rows 4 --row-length 20 --columns 512 -q
     python benchmarks/compare_demo.py /tmp/before /tmp/after
 
+Where a whole second demo costs too much, AFTER may hold only the review stages rerun by the
+new code over BEFORE's runs and model (`report-*`, `fusion-*`, `review-*` named as the demo
+names them), e.g. `agrilog evaluate /tmp/before/run-narrow -m /tmp/before/model -f
+/tmp/before/sim-narrow/field.geojson -r all-test --smooth 1 -o /tmp/after/report-narrow`.
+
 Every report.json of the demo (evaluation, fusion, run review) is read, each output directory's
 own path replaced by `<out>`, and the values that carry a clock dropped: `created`, training
 `seconds`, and the `sha256` of input manifests (which hold their own `created`). What is left
@@ -41,14 +46,19 @@ TABLES = [
 CLOCK_KEYS = {"created", "seconds", "sha256", "samples_sha256"}
 
 
-def normalised(value: Any, out: Path) -> Any:
-    """The document with the output directory's path replaced and clock-bound values dropped."""
+def normalised(value: Any, *outs: Path) -> Any:
+    """The document with the output directories' paths replaced and clock-bound values dropped.
+
+    Both directories are replaced in both documents: a stage rerun after the change over the
+    inputs the first demo wrote names those inputs by their first path.
+    """
     if isinstance(value, dict):
-        return {k: normalised(v, out) for k, v in value.items() if k not in CLOCK_KEYS}
+        return {k: normalised(v, *outs) for k, v in value.items() if k not in CLOCK_KEYS}
     if isinstance(value, list):
-        return [normalised(v, out) for v in value]
+        return [normalised(v, *outs) for v in value]
     if isinstance(value, str):
-        return value.replace(str(out.resolve()), "<out>").replace(str(out), "<out>")
+        for out in outs:
+            value = value.replace(str(out.resolve()), "<out>").replace(str(out), "<out>")
     return value
 
 
@@ -77,8 +87,8 @@ def compare(before: Path, after: Path) -> list[str]:
     """The differences between two demo directories (empty when they agree)."""
     found = []
     for name in REPORTS:
-        a = normalised(json.loads((before / name).read_text()), before)
-        b = normalised(json.loads((after / name).read_text()), after)
+        a = normalised(json.loads((before / name).read_text()), before, after)
+        b = normalised(json.loads((after / name).read_text()), before, after)
         found += [f"{name}{d}" for d in differences(a, b)]
     for name in TABLES:
         a, b = pd.read_parquet(before / name), pd.read_parquet(after / name)
