@@ -39,3 +39,64 @@ def test_prefetched_delivers_what_precedes_damage_then_the_error(sim_mcap, tmp_p
                 ahead.append(_key(m))
     assert direct and ahead == direct
     assert str(second.value) == str(first.value)
+
+
+def _library_order(path, topics):
+    from mcap.reader import make_reader
+
+    with path.open("rb") as stream:
+        return [
+            (channel.topic, message.log_time, bytes(message.data))
+            for _s, channel, message in make_reader(stream).iter_messages(
+                topics=topics, log_time_order=True
+            )
+        ]
+
+
+def test_chunks_read_ahead_come_in_the_mcap_readers_order(sim_mcap):
+    from agrilog.logs.mcap_source import McapSource
+
+    source = McapSource(sim_mcap.log)
+    try:
+        topics = sorted(source.topics())
+        ours = [(t, lt, bytes(d)) for t, lt, d in source.messages(topics)]
+        assert len(source._summary.chunk_indexes) > 2  # several chunks read ahead
+    finally:
+        source.close()
+    assert ours == _library_order(sim_mcap.log, topics)
+
+
+@pytest.mark.parametrize(
+    ("compression", "chunk_size", "overlap"),
+    [("zstd", 64, False), ("lz4", 64, False), ("none", 64, False), ("zstd", 256, True)],
+)
+def test_unordered_messages_keep_log_time_order(tmp_path, compression, chunk_size, overlap):
+    """One message a chunk: read ahead, ties between chunks included; several: chunks overlap
+    in time and the mcap reader's own merge takes over."""
+    from mcap.writer import CompressionType, Writer
+
+    from agrilog.logs.mcap_chunks import chunk_plan
+    from agrilog.logs.mcap_source import McapSource
+
+    path = tmp_path / f"{compression}.mcap"
+    times = [5, 1, 9, 3, 3, 7, 2, 8, 6, 4, 0, 9] * 4  # out of order, ties between chunks
+    with path.open("wb") as stream:
+        writer = Writer(
+            stream, chunk_size=chunk_size, compression=CompressionType[compression.upper()]
+        )
+        writer.start("ros2", "test")
+        schema = writer.register_schema("std_msgs/msg/Bool", "ros2msg", b"bool data")
+        a = writer.register_channel("/a", "cdr", schema)
+        b = writer.register_channel("/b", "cdr", schema)
+        for i, t in enumerate(times):
+            payload = bytes([0, 1, 0, 0, i % 2]) + bytes(40)
+            writer.add_message(a if i % 3 else b, t * 1000, payload, t * 1000, sequence=i)
+        writer.finish()
+    source = McapSource(path)
+    try:
+        assert (chunk_plan(source._summary, {1, 2}) is None) == overlap
+        for topics in (["/a", "/b"], ["/b"]):
+            ours = [(t, lt, bytes(d)) for t, lt, d in source.messages(topics)]
+            assert ours == _library_order(path, topics)
+    finally:
+        source.close()
