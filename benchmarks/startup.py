@@ -21,6 +21,10 @@ CASES = [
     ("python -c pass", ["-c", "pass"]),
     ("agrilog --help", ["-m", "agrilog", "--help"]),
     ("agrilog --version", ["-m", "agrilog", "--version"]),
+    (
+        "agrilog --version via the Typer app",  # the path before cli/launch.py answered it
+        ["-c", "from agrilog.cli.main import main; main()", "--version"],
+    ),
     ("agrilog ingest --help", ["-m", "agrilog", "ingest", "--help"]),
     ("agrilog train --help", ["-m", "agrilog", "train", "--help"]),
     ("python -c 'import torch' (scale)", ["-c", "import torch"]),
