@@ -188,7 +188,7 @@ def test_two_fields_keep_their_rows_apart(labelled, field_run, sim_factory, tmp_
 
     sim, _ = labelled
     _, run_dir = field_run
-    wide = sim_factory(vineyard="wide", rows=3, row_length=(24.0, 24.0), seed=4)
+    wide = sim_factory(vineyard="wide", rows=3, row_length=(15.0, 15.0), seed=4)
     wide_run = ingest([wide.log], tmp_path / "wide-run").run_dir
     both = label_runs([run_dir, wide_run], [sim.field, wide.field], tmp_path / "both", fmt="npz")
     rows = [r["id"] for r in both.manifest["rows"]]
