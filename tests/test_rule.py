@@ -150,3 +150,23 @@ def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
         assert (after["delta"][core] >= 0.5).mean() > 0.8
         assert (after["delta"][~core] < 0.5).mean() > 0.5
     assert core is not None
+
+
+def test_sight_share_makes_headland_frames_that_see_rows_transition(field_run):
+    from agrilog.geo.field import load_field
+    from agrilog.labels.label import LabelConfig, label_frames
+    from agrilog.runs.run import load_run
+
+    sim, run_dir = field_run
+    run = load_run(run_dir)
+    field = load_field(sim.field, run.projection)
+    paper = label_frames(run, field, LabelConfig())["label"].to_numpy()
+    sight = label_frames(run, field, LabelConfig(sight_share=0.5))["label"].to_numpy()
+    changed = paper != sight
+    assert changed.any()
+    assert set(paper[changed]) == {"anomalous"} and set(sight[changed]) == {"transition"}
+    # A share of 1 asks the whole region to lie in the rows: fewer frames move than at 0.5.
+    strict = label_frames(run, field, LabelConfig(sight_share=1.0))["label"].to_numpy()
+    assert (paper != strict).sum() < changed.sum()
+    with pytest.raises(ConfigError, match="sight-share"):
+        LabelConfig(sight_share=1.5).check()
