@@ -13,7 +13,7 @@ from rich.table import Table
 
 from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
 from .choices import TableFormat
-from .options import Scheduler, Workers
+from .options import Rule, Scheduler, Workers
 
 
 def review_command(
@@ -41,6 +41,7 @@ def review_command(
             "--format", help="Also write the event list and the timeline as csv (parquet always)."
         ),
     ] = None,
+    rule: Rule = None,
     force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
     quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
     as_json: JsonFlag = False,
@@ -57,6 +58,7 @@ def review_command(
             shift=shift,
             min_event_s=min_event,
             formats=["parquet"] if table_format is None else ["parquet", table_format],
+            rule=rule,
             force=force,
             progress=progress,
         )

@@ -40,7 +40,12 @@ class ScoredRun:
         return self.scores[0]
 
 
-def score_models(run: Run, models: Sequence[Model], progress: ProgressFn | None = None):
+def score_models(
+    run: Run,
+    models: Sequence[Model],
+    progress: ProgressFn | None = None,
+    rule: str | None = None,
+):
     """Every kept frame scored by each model; Hough images shared by models that share them."""
     for model in models:
         check_coverage(run, model)
@@ -69,7 +74,7 @@ def score_models(run: Run, models: Sequence[Model], progress: ProgressFn | None 
         if not model_parts:
             frame = pd.DataFrame(columns=[*SCORED_COLUMNS, "score", "s", "delta"])
         else:
-            frame = with_rule(pd.concat(model_parts, ignore_index=True), models[len(out)])
+            frame = with_rule(pd.concat(model_parts, ignore_index=True), models[len(out)], rule)
         out.append(frame.sort_values("stamp_ns", kind="stable").reset_index(drop=True))
     return tuple(out)
 
@@ -87,6 +92,7 @@ def open_scored_run(
     *,
     shift: float = 5.0,
     progress: ProgressFn | None = None,
+    rule: str | None = None,
 ) -> ScoredRun:
     """Load and check the inputs, score the run with each model and find every pass."""
     if not model_paths:
@@ -98,7 +104,9 @@ def open_scored_run(
     field = load_field(field_path, run.projection)
     kept = run.kept
     check_near(field, kept["x"].to_numpy(float), kept["y"].to_numpy(float), str(run.path))
-    scores = score_models(run, models, progress)
+    for model in models:
+        model.rule.kind_of(rule)  # refuse a rule a model lacks before scoring anything
+    scores = score_models(run, models, progress, rule)
     if scores[0].empty:
         raise GeometryError(f"{run.path}: no kept frame to review")
     passes = every_pass(scores[0], field, shift=shift)

@@ -142,10 +142,14 @@ def review_runs(
     shift: float = 5.0,
     min_event_s: float = MIN_EVENT_S,
     formats: Sequence[str] = ("parquet",),
+    rule: str | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> ReviewResult:
-    """Review every pass over every row of the runs; write the report directory atomically."""
+    """Review every pass over every row of the runs; write the report directory atomically.
+
+    `rule` names the decision rule of every model (None: each model's own default).
+    """
     if not run_paths:
         raise ConfigError("name at least one run")
     if min_event_s < 0:
@@ -157,7 +161,9 @@ def review_runs(
     scored: dict[str, ScoredRun] = {}
     timelines, events = [], []
     for path in run_paths:
-        s = open_scored_run(path, model_paths, field_path, shift=shift, progress=progress)
+        s = open_scored_run(
+            path, model_paths, field_path, shift=shift, progress=progress, rule=rule
+        )
         if s.run.path.name in scored:
             raise ConfigError(f"{path}: two runs named {s.run.path.name}; rename one")
         scored[s.run.path.name] = s
