@@ -52,7 +52,7 @@ class CalibrateResult:
 
 def label_config_of(manifest: dict[str, Any]) -> LabelConfig:
     """The label settings the model was trained with, where model.json records them."""
-    recorded = manifest.get("label") or {}
+    recorded = manifest.get("labels") or manifest.get("label") or {}
     known = {k: recorded[k] for k in asdict(LabelConfig()) if k in recorded}
     return LabelConfig(**known)
 
