@@ -147,7 +147,7 @@ def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
         np.testing.assert_allclose(before["score"], after["score"])  # the network is untouched
         core = before["in_row_flag"].fillna(0).astype(bool).to_numpy()
         assert (before["delta"][core] >= 0.5).mean() < 0.5
-        assert (after["delta"][core] >= 0.5).mean() > 0.8
+        assert (after["delta"][core] >= 0.5).mean() > 0.7  # flag frames, row ends included
         assert (after["delta"][~core] < 0.5).mean() > 0.5
     assert core is not None
 

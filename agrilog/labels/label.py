@@ -98,7 +98,6 @@ def label_frames(
             kept["yaw"].to_numpy()[headland],
             zones,
             x_range=region.x_range,
-            half_width=region.y_half_width,
         )
         labels.loc[headland[shares >= config.sight_share], "label"] = TRANSITION
     owner = owning_rows(kept["stamp_ns"].to_numpy(), labels["row_index"].to_numpy())

@@ -16,8 +16,9 @@ transition instead of anomalous.
 
 `sight_share` (default 0: off, the paper's rule) looks at what the sensor sees rather than where
 it stands: a headland frame whose region of interest (the Hough box ahead of the sensor, turned
-by the heading) lies at least that share inside the rows' corridors is transition. It catches
-the approach to a row and the turn across the row ends, whatever the headland's width.
+by the heading) has at least that share of its axis inside the rows' corridors is transition.
+It catches the approach to a row and the turn across the row ends, whatever the headland's
+width.
 """
 
 from __future__ import annotations
@@ -162,29 +163,23 @@ def sight_shares(
     zones: list[RowZones],
     *,
     x_range: tuple[float, float],
-    half_width: float,
 ) -> np.ndarray:
-    """Share of each sensor pose's region of interest that lies inside the rows' corridors."""
+    """Share of each sensor pose's region axis (x_range ahead, along the heading) in the rows.
+
+    The axis rather than the region's area: a field narrower than the region could otherwise
+    never reach a given share, while the approach to a row looks straight down its axis.
+    """
     x, y, yaw = (np.asarray(v, np.float64) for v in (x, y, yaw))
     if not x.size or not zones:
         return np.zeros(x.size)
     corridors = shapely.union_all([zone.corridor for zone in zones])
-    local = np.array(
+    c, s = np.cos(yaw), np.sin(yaw)
+    ends = np.stack(
         [
-            (x_range[0], -half_width),
-            (x_range[1], -half_width),
-            (x_range[1], half_width),
-            (x_range[0], half_width),
-        ]
-    )
-    c, s = np.cos(yaw)[:, None], np.sin(yaw)[:, None]
-    corners = np.stack(
-        [
-            x[:, None] + local[:, 0] * c - local[:, 1] * s,
-            y[:, None] + local[:, 0] * s + local[:, 1] * c,
+            np.stack([x + x_range[0] * c, y + x_range[0] * s], axis=-1),
+            np.stack([x + x_range[1] * c, y + x_range[1] * s], axis=-1),
         ],
-        axis=-1,
+        axis=1,
     )
-    boxes = shapely.polygons(corners)
-    area = (x_range[1] - x_range[0]) * 2 * half_width
-    return shapely.area(shapely.intersection(boxes, corridors)) / area
+    axes = shapely.linestrings(ends)
+    return shapely.length(shapely.intersection(axes, corridors)) / (x_range[1] - x_range[0])
