@@ -20,6 +20,7 @@ from .options import (
     ModelDir,
     Quiet,
     ReviewShift,
+    Rule,
     Scheduler,
     Workers,
 )
@@ -46,6 +47,7 @@ def review_command(
             "--format", help="Also write the event list and the timeline as csv (parquet always)."
         ),
     ] = None,
+    rule: Rule = None,
     force: Force = False,
     quiet: Quiet = False,
     as_json: JsonFlag = False,
@@ -63,6 +65,7 @@ def review_command(
             allow_label_mismatch=allow_label_mismatch,
             min_event_s=min_event,
             formats=["parquet"] if table_format is None else ["parquet", table_format],
+            rule=rule,
             force=force,
             progress=progress,
         )

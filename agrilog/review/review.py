@@ -143,12 +143,14 @@ def review_runs(
     allow_label_mismatch: bool = False,
     min_event_s: float = MIN_EVENT_S,
     formats: Sequence[str] = ("parquet",),
+    rule: str | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> ReviewResult:
     """Review every pass over every row of the runs; write the report directory atomically.
 
-    `shift` None reviews at the models' own labelling shift (evaluation.opening).
+    `shift` None reviews at the models' own labelling shift (evaluation.opening). `rule` names the
+    decision rule of every model (None: each model's own default).
     """
     if not run_paths:
         raise ConfigError("name at least one run")
@@ -167,6 +169,7 @@ def review_runs(
             field_path,
             shift=shift,
             allow_label_mismatch=allow_label_mismatch,
+            rule=rule,
             progress=progress,
         )
         if s.run.path.name in scored:
