@@ -386,7 +386,9 @@ def _goals(cells: list[dict], general: dict | None) -> list[str]:
     """One line per goal: met / not met, in how many cells, the worst value."""
 
     def line(name: str, oks: list[bool], worst: str) -> str:
-        verdict = "met" if oks and all(oks) else "NOT met"
+        if not oks:
+            return f"- {name}: not measured (no cell of that kind ran)"
+        verdict = "met" if all(oks) else "NOT met"
         return f"- {name}: **{verdict}** ({sum(oks)}/{len(oks)} cells; worst {worst})"
 
     def ge(v: float | None, floor: float) -> bool:
