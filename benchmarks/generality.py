@@ -511,7 +511,9 @@ def main() -> None:
     cells, started = [], time.perf_counter()
     for i, j in order:
         sensor, kind = sensors[i], kinds[j]
-        if args.budget_min is not None and time.perf_counter() - started > 60 * args.budget_min:
+        spent = time.perf_counter() - started > 60 * (args.budget_min or 0)
+        cached = (args.out / f"{sensor}-{kind}" / "cell.json").exists()
+        if args.budget_min is not None and spent and not cached:
             print(f"budget spent: cell {sensor}/{kind} not run", flush=True)
             continue
         seed = 100 + 10 * SENSORS.index(sensor) if sensor in SENSORS else 190
