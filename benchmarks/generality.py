@@ -263,8 +263,17 @@ def run_general(cells: list[dict], out: Path, held_out: str, args: argparse.Name
     # A mix of profiles and kinds, at most --general-cells of them (the cells run in an order
     # that varies both), so that its training stays as cheap as a few cells'.
     train_cells = [c for c in cells if c["sensor"] != held_out][: args.general_cells]
+    # label needs distinct run directory names: each cell's clean run under its cell's name
+    links = out / "runs"
+    links.mkdir(parents=True, exist_ok=True)
+    named = []
+    for c in train_cells:
+        link = links / f"{c['sensor']}-{c['kind']}"
+        if not link.exists():
+            link.symlink_to(Path(c["run_dirs"]["clean"]).resolve(), target_is_directory=True)
+        named.append(link)
     dataset = label_runs(
-        [Path(c["run_dirs"]["clean"]) for c in train_cells],
+        named,
         [Path(c["fields"]["clean"]) for c in train_cells],
         out / "dataset",
         force=True,
