@@ -8,6 +8,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 
 from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from .options import Force, Quiet
 
 if TYPE_CHECKING:
     from agrilog.model.recalibrate import CalibrateResult
@@ -22,8 +23,8 @@ def calibrate_command(
         Path, typer.Option("--field", "-f", help="The new field's rows, to label the runs' frames.")
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="New model directory to write.")],
-    force: Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")] = False,
-    quiet: Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")] = False,
+    force: Force = False,
+    quiet: Quiet = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Refit th, the spreads and the steady rule on the runs' own labels; the network is kept."""

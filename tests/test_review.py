@@ -31,9 +31,16 @@ def reviewed(trained, field_run, tmp_path_factory):
     _, model = trained
     sim, run_dir = field_run
     out = tmp_path_factory.mktemp("rev") / "review"
-    # A short minimum so that the quick model's dips at the row ends make events to check.
+    # The paper's rule and a short minimum, so that the quick model's dips at the row ends make
+    # events to check (the default steady rule does not dip there).
     result = review_runs(
-        [run_dir], [model.out_dir], sim.field, out, min_event_s=0.1, formats=["parquet", "csv"]
+        [run_dir],
+        [model.out_dir],
+        sim.field,
+        out,
+        min_event_s=0.1,
+        formats=["parquet", "csv"],
+        rule="paper",
     )
     return result, sim, run_dir
 
