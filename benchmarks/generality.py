@@ -334,16 +334,14 @@ def _tables(cells: list[dict], general: dict | None) -> list[str]:
         "|---|---|---|---|---|",
     ]
     for c in cells:
-        for condition in ("clean",):
-            e = c["conditions"][condition]
-            s, p = e["steady"], e["paper"]
-            lines.append(
-                f"| {c['sensor']} | {c['kind']} "
-                f"| {_f(s['in_row_confident'])} / {_f(p['in_row_confident'])} "
-                f"| {_f(s['uturn_unconfident'])} / {_f(p['uturn_unconfident'])} "
-                f"| {_f(s['extra_crossings'], 2)} ({_f(s['max_extra_crossings'], 0)}) / "
-                f"{_f(p['extra_crossings'], 2)} ({_f(p['max_extra_crossings'], 0)}) |"
-            )
+        s, p = c["conditions"]["clean"]["steady"], c["conditions"]["clean"]["paper"]
+        lines.append(
+            f"| {c['sensor']} | {c['kind']} "
+            f"| {_f(s['in_row_confident'])} / {_f(p['in_row_confident'])} "
+            f"| {_f(s['uturn_unconfident'])} / {_f(p['uturn_unconfident'])} "
+            f"| {_f(s['extra_crossings'], 2)} ({_f(s['max_extra_crossings'], 0)}) / "
+            f"{_f(p['extra_crossings'], 2)} ({_f(p['max_extra_crossings'], 0)}) |"
+        )
     lines += ["", "## Faults and obstacles: steady (default) / paper", ""]
     lines += [
         "| sensor | kind | condition | intervals | condition time δ<0.5 | worst latency s "

@@ -76,7 +76,7 @@ def with_rule(frames: pd.DataFrame, model: Model, rule: str | None = None) -> pd
     kind = model.rule.kind_of(rule)
     out = frames.reset_index(drop=True).copy()
     s = np.zeros(len(out))
-    keys = [c for c in ("run",) if c in out] + (["stamp_ns"] if "stamp_ns" in out else [])
+    keys = [c for c in ("run", "stamp_ns") if c in out]
     order = np.lexsort([out[c].to_numpy() for c in reversed(keys)]) if keys else np.arange(len(out))
     runs = out["run"].to_numpy()[order] if "run" in out else np.zeros(len(out))
     starts = np.flatnonzero(np.r_[True, runs[1:] != runs[:-1]]) if len(out) else np.zeros(0, int)
