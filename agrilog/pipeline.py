@@ -6,7 +6,7 @@ hybrid navigation over it, and review each whole run (`agrilog review`).
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 from agrilog.evaluation.evaluate import EvaluateResult, evaluate
@@ -31,6 +31,7 @@ class DemoConfig:
     columns: int = 1024
     layout: str = "compact"
     paper: bool = False  # the paper's training settings instead of --quick
+    epochs: int | None = None  # None: those settings' own (12 quick, 100 the paper's)
     bend_m: float = 0.15  # rows bend a little ...
     survey_error_m: float = 0.2  # ... and their surveyed end points are off: why LiDAR matters
     smooth_tau_s: float = 1.0  # delta's causal smoothing for the review and the fusion
@@ -77,12 +78,10 @@ def run_demo(
         progress=progress,
     )
     train_config = TrainConfig(seed=config.seed)
-    model = train_model(
-        dataset.out_dir,
-        out_dir / "model",
-        config=train_config if config.paper else quick(train_config),
-        progress=progress,
-    )
+    train_config = train_config if config.paper else quick(train_config)
+    if config.epochs is not None:
+        train_config = replace(train_config, epochs=config.epochs)
+    model = train_model(dataset.out_dir, out_dir / "model", config=train_config, progress=progress)
     reviews = [
         evaluate(
             run.run_dir,

@@ -30,6 +30,10 @@ def demo_command(
         bool,
         typer.Option("--paper", help="Train with the paper's settings (100 epochs at lr 1e-5)."),
     ] = False,
+    epochs: Annotated[
+        int | None,
+        typer.Option(min=1, help="Training epochs (default: 12, or 100 with --paper)."),
+    ] = None,
     force: Force = False,
     quiet: Quiet = False,
     as_json: JsonFlag = False,
@@ -44,7 +48,12 @@ def demo_command(
     quiet = quiet or as_json
     with reported_errors():
         config = DemoConfig(
-            rows=rows, row_length_m=row_length, seed=seed, columns=columns, paper=paper
+            rows=rows,
+            row_length_m=row_length,
+            seed=seed,
+            columns=columns,
+            paper=paper,
+            epochs=epochs,
         )
         with progress_bar("demo", enabled=not quiet) as progress:
             result = run_demo(config, out, force=force, progress=progress)

@@ -96,6 +96,8 @@ def test_demo_reduced(tmp_path):
             "15",
             "--columns",
             "512",
+            "--epochs",
+            "4",
             "-q",
         ],
     )
@@ -105,7 +107,7 @@ def test_demo_reduced(tmp_path):
     dataset = json.loads((tmp_path / "demo" / "dataset" / "dataset.json").read_text())
     assert dataset["counts"]["train"]["normal"] > 0 and len(dataset["rows"]) == 6
     model = json.loads((tmp_path / "demo" / "model" / "model.json").read_text())
-    assert model["validation"]["auc"] > 0.8
+    assert model["validation"]["auc"] > 0.8 and model["config"]["epochs"] == 4
     for kind in ("narrow", "wide"):
         report = json.loads((tmp_path / "demo" / f"report-{kind}" / "report.json").read_text())
         assert report["passes"] and report["passes"][0]["row"] == "r03"

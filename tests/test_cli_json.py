@@ -57,7 +57,9 @@ def test_simulate_inspect_ingest_json(tmp_path, field_run):
 
 def test_label_train_score_export_json(tmp_path, field_run, trained):
     sim, run_dir = field_run
-    dataset = run_json("label", run_dir, "--field", sim.field, "--out", tmp_path / "ds")
+    dataset = run_json(
+        "label", run_dir, "--field", sim.field, "--out", tmp_path / "ds", "--hough-size", "32"
+    )
     assert dataset["samples"] > 0 and dataset["counts"]["train"]["normal"] > 0
     model = run_json("train", tmp_path / "ds", "--out", tmp_path / "m", "--quick", "--epochs", "1")
     assert model["method"] == "svdd" and model["epochs_run"] == 1

@@ -67,7 +67,8 @@ def test_inspect_ingest_label_never_load_torch(tmp_path, field_run):
     assert "torch" not in loaded_by("inspect", str(sim.log))
     assert "torch" not in loaded_by("ingest", str(sim.log), "--out", str(tmp_path / "r"), "-q")
     out = tmp_path / "ds"
-    assert "torch" not in loaded_by("label", str(run_dir), "-f", str(sim.field), "-o", str(out))
+    label = ("label", str(run_dir), "-f", str(sim.field), "-o", str(out), "--hough-size", "32")
+    assert "torch" not in loaded_by(*label)
     assert (tmp_path / "r" / "run.json").exists() and (out / "dataset.json").exists()
 
 

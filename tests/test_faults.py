@@ -16,12 +16,20 @@ from agrilog.manifest import sha256_of
 from agrilog.runs.run import load_run
 
 
+def _default_sigint() -> None:
+    # A shell without job control starts background commands with SIGINT ignored, and children
+    # inherit that: Python then installs no KeyboardInterrupt handler and Ctrl-C does nothing.
+    # The command under test gets SIGINT as a user's terminal delivers it, however pytest was run.
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def _start(*args: str) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "agrilog", *args, "-q"],
         stdout=subprocess.PIPE,
         stderr=subprocess.PIPE,
         text=True,
+        preexec_fn=_default_sigint,  # noqa: PLW1509 (the test starts no thread of its own)
     )
 
 
@@ -98,12 +106,11 @@ def test_killed_label_keeps_no_half_dataset(field_run, tmp_path):
     assert len(load_dataset(out).samples) > 0 and not _leftovers(tmp_path, "ds")
 
 
-def test_killed_training_resumes_from_its_last_epoch(labelled, tmp_path):
-    _, dataset = labelled
+def test_killed_training_resumes_from_its_last_epoch(small_dataset, tmp_path):
     out = tmp_path / "model"
     args = [
         "train",
-        str(dataset.out_dir),
+        str(small_dataset),
         "--out",
         str(out),
         "--quick",
@@ -124,9 +131,9 @@ def test_killed_training_resumes_from_its_last_epoch(labelled, tmp_path):
     assert epochs == [1, 2, 3, 4]
 
 
-def test_killed_evaluate_keeps_the_previous_report(field_run, trained, tmp_path):
+def test_killed_evaluate_keeps_the_previous_report(field_run, small_trained, tmp_path):
     sim, run_dir = field_run
-    _, model = trained
+    _, model = small_trained
     out = tmp_path / "review"
     args = ["evaluate", str(run_dir), "--model", str(model.out_dir), "--field", str(sim.field)]
     args += ["--row", "all-test", "--out", str(out)]
@@ -144,10 +151,9 @@ def test_killed_evaluate_keeps_the_previous_report(field_run, trained, tmp_path)
     assert not _leftovers(tmp_path, "review")
 
 
-def test_interrupted_training_says_truly_whether_it_can_resume(labelled, tmp_path):
-    _, dataset = labelled
+def test_interrupted_training_says_truly_whether_it_can_resume(small_dataset, tmp_path):
     out = tmp_path / "model"
-    args = ["train", str(dataset.out_dir), "--out", str(out), "--epochs", "3", "--batch-size", "2"]
+    args = ["train", str(small_dataset), "--out", str(out), "--epochs", "6", "--batch-size", "2"]
     proc = _start(*args)
     _wait_for(".model.partial-*", tmp_path, proc, timeout=300)
     proc.send_signal(signal.SIGINT)

@@ -9,6 +9,7 @@ import pytest
 import shapely.geometry
 
 from agrilog.datasets.dataset import load_dataset
+from agrilog.hough.transform import HoughParams
 from agrilog.labels.label import LabelConfig, label_runs
 from agrilog.manifest import load_schema, validate
 
@@ -190,7 +191,10 @@ def test_two_fields_keep_their_rows_apart(labelled, field_run, sim_factory, tmp_
     _, run_dir = field_run
     wide = sim_factory(vineyard="wide", rows=3, row_length=(15.0, 15.0), seed=4)
     wide_run = ingest([wide.log], tmp_path / "wide-run").run_dir
-    both = label_runs([run_dir, wide_run], [sim.field, wide.field], tmp_path / "both", fmt="npz")
+    small = HoughParams(n_theta=32, n_rho=32)  # labels do not depend on the image size
+    both = label_runs(
+        [run_dir, wide_run], [sim.field, wide.field], tmp_path / "both", fmt="npz", hough=small
+    )
     rows = [r["id"] for r in both.manifest["rows"]]
     assert len(rows) == 7 and len(set(rows)) == 7
     prefixes = {r.rsplit("/", 1)[0] for r in rows}

@@ -161,7 +161,7 @@ def review_labels(
 
 
 def open_scored_run(
-    run_path: Path,
+    run_path: Path | Run,
     model_paths: Sequence[Path],
     field_path: Path | None,
     *,
@@ -175,6 +175,9 @@ def open_scored_run(
 ) -> ScoredRun:
     """Load and check the inputs, score the run with each model and find every pass.
 
+    `run_path` may be a run already opened, by a caller that checks more inputs against it
+    before the scoring.
+
     `shift` None reviews at the models' own shift; another is refused unless
     `allow_label_mismatch` (model.Model.label_config). `rows` names the rows to review (ids or
     `all-test`, checked before scoring); none: every row of the field. A run that drives none
@@ -187,7 +190,7 @@ def open_scored_run(
         raise ConfigError("name at least one --model")
     if shift is not None and shift < 0:
         raise ConfigError(f"--shift {shift}: metres must not be negative")
-    run = load_run(run_path)
+    run = run_path if isinstance(run_path, Run) else load_run(run_path)
     models = tuple(load_model(p) for p in model_paths)
     for model in models:
         model.rule.kind_of(rule)  # a rule the model does not hold is refused before scoring

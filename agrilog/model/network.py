@@ -57,7 +57,9 @@ class BackgroundNet(nn.Module):
             raise ConfigError(f"network head {head!r}: expected conv or block")
         self.size, self.width, self.features, self.head = size, width, features, head
         for module in self.modules():
-            if isinstance(module, nn.Conv2d):
+            # A network on the meta device only describes shapes; drawing its weights there
+            # would load torch's compiler stack (seconds) for nothing.
+            if isinstance(module, nn.Conv2d) and not module.weight.is_meta:
                 nn.init.kaiming_normal_(module.weight, a=0.2, nonlinearity="leaky_relu")
 
     def forward(self, images: torch.Tensor) -> torch.Tensor:

@@ -17,7 +17,6 @@ from dataclasses import asdict, dataclass
 from typing import Any
 
 import numpy as np
-from sklearn.metrics import roc_auc_score, roc_curve
 
 from agrilog.errors import ConfigError, EmptyResultError
 from agrilog.model.steady import DEFAULT_RULE, PAPER, RULE_KINDS, STEADY, SteadyRule, fit_steady
@@ -117,6 +116,8 @@ def calibrate(
     Without anomalous validation samples there is no ROC curve: th falls back to the 99th
     percentile of the normal scores and sigma_a to sigma_n, and a warning says so.
     """
+    from sklearn.metrics import roc_auc_score, roc_curve  # scikit-learn: seconds to import
+
     scores = np.asarray(scores, np.float64)
     anomalous = np.asarray(anomalous, bool)
     normal_scores, anomalous_scores = scores[~anomalous], scores[anomalous]

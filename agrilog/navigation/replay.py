@@ -49,7 +49,7 @@ from agrilog.navigation.passes import FusionPass, ScopeErrors
 from agrilog.navigation.tracking import RowTrack, TrackerParams, track_rows
 from agrilog.navigation.truth import find_truth, load_truth
 from agrilog.progress import ProgressFn
-from agrilog.runs.run import Run
+from agrilog.runs.run import Run, load_run
 
 SIGNALS = ("lidar", "gnss", "fused")
 DEFAULT_FUSION = VARIANCE
@@ -179,8 +179,14 @@ def replay(
         raise ConfigError(f"--fusion {fusion!r}: expected one of {', '.join(FUSIONS)}")
     if hold_s < 0:
         raise ConfigError(f"--hold {hold_s}: expected 0 (no bridging) or more seconds")
+    run = load_run(run_path)
+    if truth_path is None:
+        truth_path = find_truth([Path(s["path"]) for s in run.manifest.get("sources", [])])
+    # The truth is checked before the scoring, so that a wrong file is refused at once.
+    time = run.manifest["time"]
+    truth = None if truth_path is None else load_truth(truth_path, time["start_ns"], time["end_ns"])
     opened = open_scored_run(
-        run_path,
+        run,
         [model_path],
         field_path,
         rows=rows,
@@ -190,18 +196,9 @@ def replay(
         what="replay",
         progress=progress,
     )
-    run, field, shift = opened.run, opened.field, opened.shift
+    field, shift = opened.field, opened.shift
     assert field is not None  # a field path was given
     tracker = (tracker or TrackerParams()).for_region(opened.models[0].hough)
-    if truth_path is None:
-        truth_path = find_truth([Path(s["path"]) for s in run.manifest.get("sources", [])])
-    truth = (
-        None
-        if truth_path is None
-        else load_truth(
-            truth_path, run.manifest["time"]["start_ns"], run.manifest["time"]["end_ns"]
-        )
-    )
     passes = opened.chosen_passes()
     spacing_of = {}
     for p in passes:
