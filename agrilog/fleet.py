@@ -19,7 +19,7 @@ from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Generic, TypeVar
 
 from agrilog.errors import AgrilogError, ConfigError
 from agrilog.progress import ProgressFn
@@ -27,14 +27,15 @@ from agrilog.progress import ProgressFn
 LOG_SUFFIXES = (".mcap", ".bag", ".db3")
 MANIFESTS = ("run.json", "dataset.json")  # a run, or (for score) a dataset, taken as it is
 DASK_CONNECT_TIMEOUT_S = 10
+T = TypeVar("T")
 
 
 @dataclass(frozen=True)
-class Outcome:
-    """What one task gave: its value, or the one-line reason it failed."""
+class Outcome(Generic[T]):
+    """What one task gave: its value (a stage's typed summary), or the one-line reason it failed."""
 
     name: str
-    value: Any = None
+    value: T | None = None
     error: str | None = None
 
     @property

@@ -68,10 +68,10 @@ def main() -> None:
             shutil.rmtree(path, ignore_errors=True)
         t_ingest, outcomes = timed(ingest_each, logs, runs_dir, **options)
         assert all(o.ok for o in outcomes), [o.error for o in outcomes]
-        runs = [Path(o.value["run_dir"]) for o in outcomes]
+        runs = [o.value.run_dir for o in outcomes]
         t_label, _ = timed(label_runs, runs, fields, ds_dir, **options)
         times[way] = {"ingest": t_ingest, "label": t_label}
-        kept = sum(o.value["counts"]["kept"] for o in outcomes)
+        kept = sum(o.value.counts.kept for o in outcomes)
         datasets[way] = load_dataset(ds_dir)
     cluster.close()
     base = datasets["serial"]

@@ -11,7 +11,7 @@ from ._common import JsonFlag, console, print_json, progress_bar, reported_error
 from .options import Force, Quiet
 
 if TYPE_CHECKING:
-    from agrilog.model.recalibrate import CalibrateResult
+    from agrilog.model.summary import CalibrateSummary
 
 
 def calibrate_command(
@@ -32,30 +32,26 @@ def calibrate_command(
 
     with reported_errors(), progress_bar("scoring", enabled=not (quiet or as_json)) as progress:
         result = calibrate_model(model, runs, field, out, force=force, progress=progress)
+    summary = result.summary
     if as_json:
-        print_json(calibrate_json(result))
+        print_json(calibrate_json(summary))
         return
-    summary = calibrate_json(result)
-    counts = summary["counts"]
     console.print(
-        f"[green]wrote[/] {result.out_dir}  (from {counts['normal']} normal and "
-        f"{counts['anomalous']} anomalous frames; their ranking AUC {result.auc:.3f})"
+        f"[green]wrote[/] {summary.model_dir}  (from {summary.normal} normal and "
+        f"{summary.anomalous} anomalous frames; their ranking AUC {summary.auc:.3f})"
     )
-    for kind in ("before", "after"):
-        r = summary[kind]
-        steady = r.get("steady") or {}
-        centre = f", steady centre {steady['centre']:.3g}" if steady else ""
-        console.print(f"  {kind}: th {r['threshold']:.4g}{centre} (default rule {r['kind']})")
+    for kind, rule in (("before", summary.before), ("after", summary.after)):
+        centre = "" if rule.steady is None else f", steady centre {rule.steady.centre:.3g}"
+        console.print(f"  {kind}: th {rule.threshold:.4g}{centre} (default rule {rule.kind})")
 
 
-def calibrate_json(result: CalibrateResult) -> dict[str, Any]:
+def calibrate_json(summary: CalibrateSummary) -> dict[str, Any]:
     """`calibrate --json` (schemas/cli-calibrate.schema.json)."""
-    calibration = result.after.calibration or {}
     return {
-        "model_dir": str(result.out_dir),
-        "auc": result.auc,
-        "counts": calibration.get("counts", {}),
-        "before": result.before.as_dict(),
-        "after": result.after.as_dict(),
-        "warnings": result.manifest["warnings"],
+        "model_dir": str(summary.model_dir),
+        "auc": summary.auc,
+        "counts": {"normal": summary.normal, "anomalous": summary.anomalous},
+        "before": summary.before.as_dict(),
+        "after": summary.after.as_dict(),
+        "warnings": list(summary.warnings),
     }

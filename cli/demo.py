@@ -52,18 +52,18 @@ def demo_command(
         print_json(
             {
                 "out_dir": str(result.out_dir),
-                "runs": [run_json(run) for run in result.runs],
-                "dataset": dataset_json(result.dataset),
-                "model": model_json(result.model),
+                "runs": [run_json(run.summary) for run in result.runs],
+                "dataset": dataset_json(result.dataset.summary),
+                "model": model_json(result.model.summary),
                 "reviews": [review_json(review) for review in result.reviews],
                 "fusions": [fusion_json(fusion) for fusion in result.fusions],
             }
         )
         return
     for run in result.runs:
-        print_run_summary(run)
-    print_dataset_summary(result.dataset)
-    print_model_summary(result.model)
+        print_run_summary(run.summary)
+    print_dataset_summary(result.dataset.summary)
+    print_model_summary(result.model.summary)
     for review in result.reviews:
         print_review(review)
     for fusion in result.fusions:

@@ -87,6 +87,7 @@ def _cell(value: float | None, kind: str) -> str:
 
 def print_review(result: EvaluateResult) -> None:
     """One line per row pass (leads > 0: delta crossed 0.5 before the flag changed)."""
+    heading = result.summary
     table = Table(
         "row",
         "pass",
@@ -97,7 +98,7 @@ def print_review(result: EvaluateResult) -> None:
         "U-turn δ<0.5",
         "flicker",
         "AUC",
-        title=f"review of {result.report['run']} (flag: {result.report['flag_source']})",
+        title=f"review of {heading.run} (flag: {heading.flag_source})",
         caption="leads > 0: delta crossed 0.5 before the flag changed; flicker: extra crossings",
     )
     for p in result.passes:
@@ -119,4 +120,4 @@ def print_review(result: EvaluateResult) -> None:
             )
     console.print(table)
     console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")
-    print_warnings(result.report["warnings"])
+    print_warnings(heading.warnings)

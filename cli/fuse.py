@@ -115,6 +115,7 @@ def print_fusion(result: FusionResult) -> None:
     """One line per pass: RMS lateral errors in cm where there is a truth."""
     from agrilog.navigation.replay import SIGNALS
 
+    heading = result.summary
     table = Table(
         "row",
         "pass",
@@ -124,8 +125,7 @@ def print_fusion(result: FusionResult) -> None:
         "paper / variance",
         "map off",
         "handover",
-        title=f"fusion replay of {result.report['run']} ({result.report['config']['fusion']} blend, "
-        f"delta {result.report['delta']})",
+        title=f"fusion replay of {heading.run} ({heading.fusion} blend, delta {heading.delta})",
         caption="cm; lateral RMS errors against the truth (L LiDAR, G GNSS, F fused); map off: "
         "in-row with each blend (fused is --fusion's); map off: LiDAR minus GNSS in the rows; handover: largest jump the blend adds at the row ends",
     )
@@ -147,4 +147,4 @@ def print_fusion(result: FusionResult) -> None:
         )
     console.print(table)
     console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")
-    print_warnings(result.report["warnings"])
+    print_warnings(heading.warnings)

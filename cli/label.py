@@ -13,7 +13,7 @@ from .choices import HOUGH_DEFAULTS, LABEL_DEFAULTS, DatasetFormat, Position, Sc
 from .options import Force, Quiet, Scheduler, Workers
 
 if TYPE_CHECKING:
-    from agrilog.labels.label import LabelResult
+    from agrilog.labels.summary import DatasetSummary
 
 
 def label_command(
@@ -122,43 +122,51 @@ def label_command(
                 scheduler=scheduler,
                 progress=progress,
             )
+    summary = result.summary
     if as_json:
-        print_json(dataset_json(result))
+        print_json(dataset_json(summary))
     else:
-        print_dataset_summary(result)
+        print_dataset_summary(summary)
     exit_on_failures(result.failures)
 
 
-def print_dataset_summary(result: LabelResult) -> None:
+def print_dataset_summary(dataset: DatasetSummary) -> None:
     """Counts per split and label, and the balancing."""
-    m = result.manifest
-    console.print(f"[green]wrote[/] {result.out_dir}  ({m['samples']} samples, {m['format']})")
-    table = Table("split", "normal", "transition", "anomalous", title="samples")
-    for split, counts in m["counts"].items():
-        table.add_row(split, *(str(counts[k]) for k in ("normal", "transition", "anomalous")))
-    console.print(table)
-    b = m["balance"]
     console.print(
-        f"  validation balanced 50/50: {b['val_each']} of each "
-        f"(from {b['val_normal_before']} normal, {b['val_anomalous_before']} anomalous)"
+        f"[green]wrote[/] {dataset.dataset_dir}  ({dataset.samples} samples, {dataset.format})"
     )
-    roles = ", ".join(f"{r['id']}={r['role']}" for r in m["rows"])
+    table = Table("split", "normal", "transition", "anomalous", title="samples")
+    for split, counts in dataset.counts.items():
+        table.add_row(
+            split, *(str(n) for n in (counts.normal, counts.transition, counts.anomalous))
+        )
+    console.print(table)
+    b = dataset.balance
+    console.print(
+        f"  validation balanced 50/50: {b.kept_each} of each "
+        f"(from {b.normal_before} normal, {b.anomalous_before} anomalous)"
+    )
+    roles = ", ".join(f"{r.id}={r.role}" for r in dataset.rows)
     console.print(f"  rows: {roles}")
-    for warning in m["warnings"]:
+    for warning in dataset.warnings:
         if not warning.startswith("left out "):  # failures are listed on their own
             console.print(f"[yellow]warning:[/] {warning}")
 
 
-def dataset_json(result: LabelResult) -> dict[str, Any]:
+def dataset_json(dataset: DatasetSummary) -> dict[str, Any]:
     """`label --json` (schemas/cli-label.schema.json)."""
-    m = result.manifest
+    b = dataset.balance
     return {
-        "dataset_dir": str(result.out_dir),
-        "samples": m["samples"],
-        "format": m["format"],
-        "counts": m["counts"],
-        "balance": m["balance"],
-        "rows": [{"id": r["id"], "role": r["role"]} for r in m["rows"]],
-        "warnings": m["warnings"],
-        "failures": [{"name": o.name, "error": o.error} for o in result.failures],
+        "dataset_dir": str(dataset.dataset_dir),
+        "samples": dataset.samples,
+        "format": dataset.format,
+        "counts": {split: counts.as_dict() for split, counts in dataset.counts.items()},
+        "balance": {
+            "val_normal_before": b.normal_before,
+            "val_anomalous_before": b.anomalous_before,
+            "val_each": b.kept_each,
+        },
+        "rows": [{"id": r.id, "role": r.role} for r in dataset.rows],
+        "warnings": list(dataset.warnings),
+        "failures": [{"name": f.name, "error": f.error} for f in dataset.failures],
     }

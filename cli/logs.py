@@ -23,7 +23,7 @@ from .options import Force, Quiet, Scheduler, Workers, floats
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
-    from agrilog.runs.ingest import IngestResult
+    from agrilog.runs.summary import RunSummary
 
 LogsArg = Annotated[
     list[Path],
@@ -192,12 +192,13 @@ def ingest_command(
         else:
             with progress_bar("ingesting clouds", enabled=not quiet) as progress:
                 result = ingest(expand_logs(logs), out, config, force=force, progress=progress)
+            summary = result.summary
             if as_json:
-                print_json(run_json(result))
+                print_json(run_json(summary))
             else:
-                print_run_summary(result)
-            if result.counts["kept"] == 0:
-                exit_empty(_no_cloud_kept(result.run_dir, result.counts))
+                print_run_summary(summary)
+            if summary.counts.kept == 0:
+                exit_empty(_no_cloud_kept(summary))
             return
     if as_json:
         print_json(runs_json(out, outcomes))
@@ -205,70 +206,60 @@ def ingest_command(
         return
     table = Table("log", "run", "kept", "dropped", title=f"ingested into {out}")
     for o in outcomes:
-        if o.ok:
-            counts = o.value["counts"]
-            dropped = sum(counts["dropped"].values())
-            table.add_row(o.name, Path(o.value["run_dir"]).name, str(counts["kept"]), str(dropped))
+        if o.value is not None:
+            counts = o.value.counts
+            table.add_row(o.name, o.value.run_dir.name, str(counts.kept), str(counts.dropped_total))
         else:
             table.add_row(o.name, "[red]failed[/]", "-", "-")
     console.print(table)
     exit_on_failures(outcomes)
-    empty = [o for o in outcomes if o.value["counts"]["kept"] == 0]
+    empty = [o.value for o in outcomes if o.value is not None and o.value.counts.kept == 0]
     if empty:
-        exit_empty(
-            "; ".join(_no_cloud_kept(Path(o.value["run_dir"]), o.value["counts"]) for o in empty)
-        )
+        exit_empty("; ".join(_no_cloud_kept(run) for run in empty))
 
 
-def _no_cloud_kept(run_dir: Path, counts: dict) -> str:
-    reasons = ", ".join(f"{n} {r}" for r, n in counts["dropped"].items() if n)
-    return (
-        f"{run_dir}: no cloud kept of {counts['clouds_seen']} ({reasons}); see its frames.parquet"
-    )
+def _no_cloud_kept(run: RunSummary) -> str:
+    reasons = ", ".join(f"{n} {r}" for r, n in run.counts.dropped.items() if n)
+    return f"{run.run_dir}: no cloud kept of {run.counts.seen} ({reasons}); see its frames.parquet"
 
 
-def print_run_summary(result: IngestResult) -> None:
+def print_run_summary(run: RunSummary) -> None:
     """The run's counts, topics and warnings as a person reads them."""
-    m = result.manifest
-    counts = m["counts"]
-    console.print(
-        f"[green]wrote[/] {result.run_dir}  ({m['crs']['name']}, heading from {m['heading']['source']})"
-    )
+    console.print(f"[green]wrote[/] {run.run_dir}  ({run.crs}, heading from {run.heading_source})")
     table = Table("clouds", "count", title="frames")
-    table.add_row("seen", str(counts["clouds_seen"]))
-    table.add_row("kept", str(counts["kept"]))
-    for reason, n in counts["dropped"].items():
+    table.add_row("seen", str(run.counts.seen))
+    table.add_row("kept", str(run.counts.kept))
+    for reason, n in run.counts.dropped.items():
         if n:
             table.add_row(f"dropped: {reason}", str(n))
     console.print(table)
-    for role, choice in m["topics"].items():
-        console.print(f"  {role:8s} {choice['topic'] or '-':28s} {choice['reason']}")
-    for warning in m["warnings"]:
+    for role, choice in run.topics.items():
+        console.print(f"  {role:8s} {choice.topic or '-':28s} {choice.reason}")
+    for warning in run.warnings:
         console.print(f"[yellow]warning:[/] {warning}")
 
 
-def run_json(result: IngestResult) -> dict[str, Any]:
+def run_json(run: RunSummary) -> dict[str, Any]:
     """`ingest --json` of one run (schemas/cli-ingest.schema.json)."""
-    m = result.manifest
     return {
-        "run_dir": str(result.run_dir),
-        "crs": m["crs"]["name"],
-        "heading_source": m["heading"]["source"],
-        "counts": m["counts"],
-        "topics": m["topics"],
-        "warnings": m["warnings"],
+        "run_dir": str(run.run_dir),
+        "crs": run.crs,
+        "heading_source": run.heading_source,
+        "counts": run.counts.as_dict(),
+        "topics": {role: {"topic": c.topic, "reason": c.reason} for role, c in run.topics.items()},
+        "warnings": list(run.warnings),
     }
 
 
-def runs_json(out: Path, outcomes: list[Outcome]) -> dict[str, Any]:
+def runs_json(out: Path, outcomes: list[Outcome[RunSummary]]) -> dict[str, Any]:
     """`ingest --each --json`: one entry per log, its run's counts or why it failed."""
     return {
         "out": str(out),
         "runs": [
             {
                 "log": o.name,
-                "run_dir": o.value["run_dir"] if o.ok else None,
-                "counts": o.value["counts"] if o.ok else None,
+                "run_dir": None if o.value is None else str(o.value.run_dir),
+                "counts": None if o.value is None else o.value.counts.as_dict(),
                 "error": o.error,
             }
             for o in outcomes

@@ -24,7 +24,7 @@ from .options import Force, ModelDir, Quiet, Rule, Scheduler, Workers
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
-    from agrilog.model.train import TrainResult
+    from agrilog.model.summary import ScoreSummary, TrainSummary
 
 _DEFAULT = SimpleNamespace(**TRAIN_DEFAULTS)  # TrainConfig() without importing torch
 
@@ -119,52 +119,51 @@ def train_command(
                 )
                 raise typer.Exit(code=130) from None
     if as_json:
-        print_json(model_json(result))
+        print_json(model_json(result.summary))
     else:
-        print_model_summary(result)
+        print_model_summary(result.summary)
 
 
-def model_json(result: TrainResult) -> dict[str, Any]:
+def model_json(model: TrainSummary) -> dict[str, Any]:
     """`train --json` (schemas/cli-train.schema.json)."""
-    m = result.manifest
-    training = m["training"]
+    rule = model.rule
     return {
-        "model_dir": str(result.out_dir),
-        "method": m["method"],
-        "samples": training["samples"],
-        "seconds": training["seconds"],
-        "epochs_run": training.get("epochs_run"),
-        "chosen_epoch": training.get("chosen_epoch"),
-        "validation_auc": m["validation"]["auc"],
-        "rule": {k: m["rule"][k] for k in ("threshold", "sigma_normal", "sigma_anomalous")},
-        "warnings": m["warnings"],
+        "model_dir": str(model.model_dir),
+        "method": model.method,
+        "samples": model.samples,
+        "seconds": model.seconds,
+        "epochs_run": model.epochs_run,
+        "chosen_epoch": model.chosen_epoch,
+        "validation_auc": model.validation_auc,
+        "rule": {
+            "threshold": rule.threshold,
+            "sigma_normal": rule.sigma_normal,
+            "sigma_anomalous": rule.sigma_anomalous,
+        },
+        "warnings": list(model.warnings),
     }
 
 
-def print_model_summary(result: TrainResult) -> None:
+def print_model_summary(model: TrainSummary) -> None:
     """Validation AUC, the decision rule, and where the files are."""
-    m = result.manifest
-    rule = m["rule"]
-    auc = m["validation"]["auc"]
+    rule, auc = model.rule, model.validation_auc
     console.print(
-        f"[green]wrote[/] {result.out_dir}  ({m['method']}, {m['training']['samples']} training "
-        f"samples, {m['training']['seconds']:.0f} s)"
+        f"[green]wrote[/] {model.model_dir}  ({model.method}, {model.samples} training "
+        f"samples, {model.seconds:.0f} s)"
     )
     table = Table("validation ROC-AUC", "th", "sigma_n", "sigma_a", "s = 0 below", "s = 1 above")
     table.add_row(
         "-" if auc is None else f"{auc:.4f}",
-        f"{rule['threshold']:.4g}",
-        f"{rule['sigma_normal']:.4g}",
-        f"{rule['sigma_anomalous']:.4g}",
-        f"{rule['threshold'] - 0.5 * rule['sigma_normal']:.4g}",
-        f"{rule['threshold'] + 0.5 * rule['sigma_anomalous']:.4g}",
+        f"{rule.threshold:.4g}",
+        f"{rule.sigma_normal:.4g}",
+        f"{rule.sigma_anomalous:.4g}",
+        f"{rule.lower:.4g}",
+        f"{rule.upper:.4g}",
     )
     console.print(table)
-    if m["training"]["chosen_epoch"]:
-        console.print(
-            f"  kept epoch {m['training']['chosen_epoch']} of {m['training']['epochs_run']}"
-        )
-    for warning in m["warnings"]:
+    if model.chosen_epoch:
+        console.print(f"  kept epoch {model.chosen_epoch} of {model.epochs_run}")
+    for warning in model.warnings:
         console.print(f"[yellow]warning:[/] {warning}")
 
 
@@ -214,35 +213,32 @@ def score_command(
                 )
             _print_fleet_scores(outcomes, out, as_json)
             exit_on_failures(outcomes)
-            if not sum(o.value["frames"] for o in outcomes):
+            if not sum(o.value.frames for o in outcomes if o.value is not None):
                 exit_empty("no input holds a frame to score")
             return
         with progress_bar("scoring", enabled=not quiet and not as_json) as progress:
             if out is None:
-                result = score_path(paths[0], loaded, progress, rule)
-                kind, summary = result.kind, result.summary()
+                summary = score_path(paths[0], loaded, progress, rule).summary()
             else:  # written as it is scored: a season's table is never held whole
-                kind, summary = score_to_file(
-                    paths[0], loaded, out, table_format, progress, rule=rule
-                )
+                summary = score_to_file(paths[0], loaded, out, table_format, progress, rule=rule)
     if as_json:
-        print_json({**summary, "out": None if out is None else str(out)})
+        print_json({**summary.as_dict(), "out": None if out is None else str(out)})
     else:
         _print_scores(summary, paths[0], out)
-    if not summary["frames"]:
-        exit_empty(f"{paths[0]}: no frame to score (the {kind} holds none)")
+    if not summary.frames:
+        exit_empty(f"{paths[0]}: no frame to score (the {summary.kind} holds none)")
 
 
-def _print_scores(summary: dict, source: Path, out: Path | None) -> None:
-    share = summary["share_delta_ge_0_5"]
+def _print_scores(summary: ScoreSummary, source: Path, out: Path | None) -> None:
+    share = summary.share_delta_ge_0_5
     table = Table("frames", "label", "mean score", "delta >= 0.5", title=f"scores of {source}")
-    table.add_row(str(summary["frames"]), "all", "", "-" if share is None else f"{share:.1%}")
-    for label, part in summary.get("per_label", {}).items():
+    table.add_row(str(summary.frames), "all", "", "-" if share is None else f"{share:.1%}")
+    for label, part in (summary.per_label or {}).items():
         table.add_row(
-            str(part["frames"]),
+            str(part.frames),
             label,
-            f"{part['score_mean']:.4g}",
-            f"{part['share_delta_ge_0_5']:.1%}",
+            f"{part.score_mean:.4g}",
+            f"{part.share_delta_ge_0_5:.1%}",
         )
     console.print(table)
     if out is not None:
@@ -266,19 +262,25 @@ def scores_format(out: Path, *, fleet: bool) -> str:
     return suffix.removeprefix(".")
 
 
-def _print_fleet_scores(outcomes: list[Outcome], out: Path | None, as_json: bool) -> None:
+def _print_fleet_scores(
+    outcomes: list[Outcome[ScoreSummary]], out: Path | None, as_json: bool
+) -> None:
     if as_json:
         inputs = [
-            {"name": o.name, "summary": o.value if o.ok else None, "error": o.error}
+            {
+                "name": o.name,
+                "summary": None if o.value is None else o.value.as_dict(),
+                "error": o.error,
+            }
             for o in outcomes
         ]
         print_json({"inputs": inputs, "out": None if out is None else str(out)})
         return
     table = Table("input", "frames", "delta >= 0.5", title="scores")
     for o in outcomes:
-        if o.ok:
-            share = o.value["share_delta_ge_0_5"]
-            table.add_row(o.name, str(o.value["frames"]), "-" if share is None else f"{share:.1%}")
+        if o.value is not None:
+            share = o.value.share_delta_ge_0_5
+            table.add_row(o.name, str(o.value.frames), "-" if share is None else f"{share:.1%}")
         else:
             table.add_row(o.name, "[red]failed[/]", "-")
     console.print(table)

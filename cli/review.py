@@ -6,7 +6,7 @@ Heavy library modules are imported inside the commands, so `agrilog --help` stay
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 from rich.table import Table
@@ -24,6 +24,9 @@ from .options import (
     Scheduler,
     Workers,
 )
+
+if TYPE_CHECKING:
+    from agrilog.review.summary import ReviewSummary, SeasonSummary
 
 
 def review_command(
@@ -69,20 +72,28 @@ def review_command(
             force=force,
             progress=progress,
         )
-    report = result.report
+    summary = result.summary
     if as_json:
-        summary = {
-            "out": str(result.out_dir),
-            "runs": [r["name"] for r in report["runs"]],
-            "events": len(report["events"]),
-            "rows": {
-                r["row"]: {"confident_share": r["confident_share"], "events": r["events"]}
-                for r in report["rows"]
-            },
-            "notes": result.notes,
-        }
-        print_json(summary)
-        return
+        print_json(review_json(summary))
+    else:
+        print_review_summary(summary)
+
+
+def review_json(review: ReviewSummary) -> dict[str, Any]:
+    """`review --json` (schemas/cli-review.schema.json)."""
+    return {
+        "out": str(review.out_dir),
+        "runs": list(review.runs),
+        "events": review.events,
+        "rows": {
+            r.row: {"confident_share": r.confident_share, "events": r.events} for r in review.rows
+        },
+        "notes": list(review.notes),
+    }
+
+
+def print_review_summary(review: ReviewSummary) -> None:
+    """One line per row: passes, metres, confident in-row share, events; then notes, warnings."""
     table = Table(
         "row",
         "role",
@@ -91,24 +102,24 @@ def review_command(
         "in-row δ≥0.5",
         "events",
         "event time",
-        title=f"review of {', '.join(r['name'] for r in report['runs'])}",
+        title=f"review of {', '.join(review.runs)}",
     )
-    for r in report["rows"]:
-        share = "-" if r["confident_share"] is None else f"{r['confident_share']:.0%}"
+    for r in review.rows:
+        share = "-" if r.confident_share is None else f"{r.confident_share:.0%}"
         table.add_row(
-            r["row"],
-            r["role"] or "-",
-            str(r["passes"]),
-            f"{r['metres_driven']:.0f}",
+            r.row,
+            r.role or "-",
+            str(r.passes),
+            f"{r.metres_driven:.0f}",
             share,
-            str(r["events"]),
-            f"{r['event_s']:.1f} s",
+            str(r.events),
+            f"{r.event_s:.1f} s",
         )
     console.print(table)
-    for note in result.notes:
+    for note in review.notes:
         console.print(f"[yellow]note:[/] {note}")
-    print_warnings(report["warnings"])
-    console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")
+    print_warnings(review.warnings)
+    console.print(f"[green]report:[/] {review.out_dir / 'report.html'}")
 
 
 def season_command(
@@ -146,26 +157,32 @@ def season_command(
             force=force,
             progress=progress,
         )
-    report = result.report
+    summary = result.summary
     if as_json:
-        print_json(
-            {
-                "out": str(result.out_dir),
-                "runs": [r["run"] for r in report["runs"]],
-                "events": report["events"],
-                "worse": [w["row"] for w in report["worse"]],
-                "failed": [f"{o.name}: {o.error}" for o in result.outcomes if not o.ok],
-            }
-        )
+        print_json(season_json(summary))
     else:
-        table = Table("row", *[r["run"] for r in report["runs"]], "events", title="season")
-        for r in report["rows"]:
-            cells = ["-" if s is None else f"{s:.0%}" for s in r["confident_share"]]
-            table.add_row(r["row"], *cells, str(r["events_total"]))
-        console.print(table)
-        for w in report["worse"]:
-            console.print(
-                f"[yellow]worse:[/] row {w['row']}: {w['before']:.0%} -> {w['latest']:.0%}"
-            )
-        console.print(f"[green]season:[/] {result.out_dir / 'season.html'}")
+        print_season_summary(summary)
     exit_on_failures(result.outcomes)
+
+
+def season_json(season: SeasonSummary) -> dict[str, Any]:
+    """`season --json` (schemas/cli-season.schema.json)."""
+    return {
+        "out": str(season.out_dir),
+        "runs": list(season.runs),
+        "events": season.events,
+        "worse": [w.row for w in season.worse],
+        "failed": list(season.failed),
+    }
+
+
+def print_season_summary(season: SeasonSummary) -> None:
+    """Rows x runs of confident in-row share, the events per row, and the rows that got worse."""
+    table = Table("row", *season.runs, "events", title="season")
+    for r in season.rows:
+        cells = ["-" if s is None else f"{s:.0%}" for s in r.confident_share]
+        table.add_row(r.row, *cells, str(r.events_total))
+    console.print(table)
+    for w in season.worse:
+        console.print(f"[yellow]worse:[/] row {w.row}: {w.before:.0%} -> {w.latest:.0%}")
+    console.print(f"[green]season:[/] {season.out_dir / 'season.html'}")

@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-from pathlib import Path
-
 import numpy as np
 import pandas as pd
 import pytest
@@ -64,10 +62,6 @@ def fleet_logs(sim_factory, tmp_path_factory):
     return logs, broken
 
 
-def _name(run_dir: str) -> str:
-    return Path(run_dir).name
-
-
 def _frames(run_dir):
     frames = pd.read_parquet(run_dir / "frames.parquet")
     clouds = pd.read_parquet(run_dir / "clouds.parquet")
@@ -116,7 +110,7 @@ def test_label_in_parallel_writes_the_same_hive_dataset(fleet_logs, tmp_path):
     np.testing.assert_array_equal(a.images, b.images)
     pd.testing.assert_frame_equal(a.samples, b.samples)
     parts = sorted(p.name for p in (tmp_path / "par" / "samples").iterdir())
-    assert parts == sorted(f"run={_name(o.value['run_dir'])}" for o in outcomes)
+    assert parts == sorted(f"run={o.value.run_dir.name}" for o in outcomes)
 
 
 def test_label_leaves_out_a_broken_run_and_names_it(fleet_logs, tmp_path):
@@ -162,7 +156,7 @@ def test_dask_local_cluster_gives_the_serial_outputs(fleet_logs, trained, tmp_pa
     serial = ingest_each(logs, tmp_path / "ser")
     assert all(o.ok for o in on_dask) and all(o.ok for o in serial)
     for o in serial:
-        name = _name(o.value["run_dir"])
+        name = o.value.run_dir.name
         a, b = _frames(tmp_path / "dask" / name), _frames(tmp_path / "ser" / name)
         pd.testing.assert_frame_equal(a[0], b[0])
         pd.testing.assert_frame_equal(a[1], b[1])
@@ -187,7 +181,7 @@ def test_dask_local_cluster_gives_the_serial_outputs(fleet_logs, trained, tmp_pa
     b = pd.read_parquet(tmp_path / "scores").sort_values(["run", "frame"]).reset_index(drop=True)
     pd.testing.assert_frame_equal(a, b)
     assert a["delta"].std() > 0 and set(a["run"].astype(str)) == {
-        _name(o.value["run_dir"]) for o in serial
+        o.value.run_dir.name for o in serial
     }
 
 

@@ -216,10 +216,10 @@ def test_a_dataset_scored_to_a_file_in_slices_is_the_whole_table(
     whole = score_path(dataset, model)
     out = tmp_path / f"scores.{fmt}"
     monkeypatch.setattr(score, "WRITE_ROWS", 7)  # many row groups, the last one short
-    kind, summary = score.score_to_file(dataset, model, out, fmt)
+    summary = score.score_to_file(dataset, model, out, fmt)
     written = pd.read_parquet(out) if fmt == "parquet" else pd.read_csv(out)
-    assert kind == "dataset" and summary == whole.summary()
-    assert summary["frames"] == len(written) == len(whole.frames) > 7
+    assert summary.kind == "dataset" and summary == whole.summary()
+    assert summary.frames == len(written) == len(whole.frames) > 7
     expected = whole.frames.reset_index(drop=True)
     for column in ("frame", "score", "delta", "label", "split"):
         assert written[column].astype(str).tolist() == expected[column].astype(str).tolist()

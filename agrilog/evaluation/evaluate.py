@@ -22,12 +22,31 @@ from agrilog.runs.run import RUN_MANIFEST, Run
 
 
 @dataclass(frozen=True)
+class EvaluateSummary:
+    """What the CLI prints above and below the passes: the run, the flag's source, warnings."""
+
+    run: str
+    flag_source: str
+    warnings: tuple[str, ...]
+
+    @classmethod
+    def from_report(cls, report: dict[str, Any]) -> EvaluateSummary:
+        """From report.json."""
+        return cls(str(report["run"]), str(report["flag_source"]), tuple(report["warnings"]))
+
+
+@dataclass(frozen=True)
 class EvaluateResult:
     """What `evaluate` wrote."""
 
     out_dir: Path
     report: dict[str, Any]
     passes: list[PassReport]
+
+    @property
+    def summary(self) -> EvaluateSummary:
+        """The report's typed heading, what the CLI prints with the passes."""
+        return EvaluateSummary.from_report(self.report)
 
 
 def check_smooth_tau(smooth_tau: float | None) -> None:

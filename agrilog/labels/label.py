@@ -19,6 +19,7 @@ from agrilog.fleet import Outcome, failures_line
 from agrilog.geo.field import Field, Row, check_near, load_field
 from agrilog.hough.transform import HoughParams, hough_image, hough_votes, region_points
 from agrilog.labels.splits import Balance, assign_splits, default_roles
+from agrilog.labels.summary import DatasetSummary, LeftOut
 from agrilog.labels.zones import (
     ANOMALOUS,
     LABELS,
@@ -90,6 +91,12 @@ class LabelResult:
     manifest: dict[str, Any]
     samples: pd.DataFrame
     failures: list[Outcome] = dataclass_field(default_factory=list)  # runs left out, and why
+
+    @property
+    def summary(self) -> DatasetSummary:
+        """The dataset's typed summary, what the CLI reports."""
+        left_out = tuple(LeftOut(o.name, o.error or "") for o in self.failures)
+        return DatasetSummary.from_manifest(self.out_dir, self.manifest, left_out)
 
 
 def label_frames(

@@ -33,6 +33,7 @@ from agrilog.model.rule import DecisionRule, calibrate
 from agrilog.model.score import score_run
 from agrilog.model.steady import DEFAULT_RULE
 from agrilog.model.store import MODEL_MANIFEST, load_model
+from agrilog.model.summary import CalibrateSummary
 from agrilog.runs.run import RUN_MANIFEST, load_run
 
 ProgressFn = Callable[[int, int], None]
@@ -48,6 +49,11 @@ class CalibrateResult:
     before: DecisionRule
     after: DecisionRule
     auc: float  # ranking of the run's labelled frames by the (unchanged) network
+
+    @property
+    def summary(self) -> CalibrateSummary:
+        """The new model's typed summary, what the CLI reports."""
+        return CalibrateSummary.from_manifest(self.out_dir, self.manifest, self.before, self.auc)
 
 
 def label_config_of(manifest: dict[str, Any]) -> LabelConfig:

@@ -25,6 +25,7 @@ from agrilog.fleet import Outcome, distinct_names, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
 from agrilog.manifest import atomic_output_file
 from agrilog.model.store import Model, load_model
+from agrilog.model.summary import LabelScores, ScoreSummary
 from agrilog.progress import ProgressFn
 from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 
@@ -41,30 +42,31 @@ class ScoreResult:
     kind: str  # run or dataset
     frames: pd.DataFrame  # metadata columns, then score, s, delta
 
-    def summary(self) -> dict[str, Any]:
+    def summary(self) -> ScoreSummary:
         """Counts and score statistics, per label where labels are known."""
         return summarise(self.source, self.kind, self.frames)
 
 
-def summarise(source: Path, kind: str, f: pd.DataFrame) -> dict[str, Any]:
+def summarise(source: Path, kind: str, f: pd.DataFrame) -> ScoreSummary:
     """Counts and score statistics of a table with score and delta (and label) columns."""
-    out: dict[str, Any] = {
-        "source": str(source),
-        "kind": kind,
-        "frames": len(f),
-        "delta_mean": float(f["delta"].mean()) if len(f) else None,
-        "share_delta_ge_0_5": float((f["delta"] >= 0.5).mean()) if len(f) else None,
-    }
+    per_label = None
     if "label" in f:
-        out["per_label"] = {
-            label: {
-                "frames": len(part),
-                "score_mean": float(part["score"].mean()),
-                "share_delta_ge_0_5": float((part["delta"] >= 0.5).mean()),
-            }
+        per_label = {
+            label: LabelScores(
+                frames=len(part),
+                score_mean=float(part["score"].mean()),
+                share_delta_ge_0_5=float((part["delta"] >= 0.5).mean()),
+            )
             for label, part in f.groupby("label")
         }
-    return out
+    return ScoreSummary(
+        source=Path(source),
+        kind=kind,
+        frames=len(f),
+        delta_mean=float(f["delta"].mean()) if len(f) else None,
+        share_delta_ge_0_5=float((f["delta"] >= 0.5).mean()) if len(f) else None,
+        per_label=per_label,
+    )
 
 
 def with_rule(frames: pd.DataFrame, model: Model, rule: str | None = None) -> pd.DataFrame:
@@ -202,8 +204,8 @@ def score_to_file(
     progress: ProgressFn | None = None,
     *,
     rule: str | None = None,
-) -> tuple[str, dict[str, Any]]:
-    """Score a run or dataset into `out` (parquet or csv, atomically); its kind and summary.
+) -> ScoreSummary:
+    """Score a run or dataset into `out` (parquet or csv, atomically); its summary (and kind).
 
     A dataset's table is written WRITE_ROWS rows at a time from its metadata and the raw
     scores, so a season of samples is never one table in memory beside its metadata.
@@ -213,7 +215,7 @@ def score_to_file(
         result = score_path(path, model, progress, rule)
         with atomic_output_file(out) as staging:
             write_table([result.frames], staging, fmt)
-        return result.kind, result.summary()
+        return result.summary()
     samples, scores = _dataset_scores(path, model, progress)
     s = _dataset_s(samples, scores, model, rule)
     parts = (
@@ -227,7 +229,7 @@ def score_to_file(
         write_table(parts, staging, fmt)
     light = pd.DataFrame({"score": scores, "delta": 1.0 - s})
     light["label"] = samples["label"].reset_index(drop=True)  # its dtype, as score_path has it
-    return "dataset", summarise(path, "dataset", light)
+    return summarise(path, "dataset", light)
 
 
 def score_path(
@@ -254,7 +256,7 @@ class ScoreJob:
     rule: str | None = None
 
 
-def _score_job(job: ScoreJob) -> dict[str, Any]:
+def _score_job(job: ScoreJob) -> ScoreSummary:
     result = score_path(job.path, load_model(job.model_path), rule=job.rule)
     if job.out_file is not None:
         # The partition key names the input; a dataset's own run column keeps another name.
@@ -278,7 +280,7 @@ def score_each(
     scheduler: str | None = None,
     progress: ProgressFn | None = None,
     rule: str | None = None,
-) -> list[Outcome]:
+) -> list[Outcome[ScoreSummary]]:
     """Score many runs or datasets; with `out_dir`, hive-partitioned: run=<name>/part-0.parquet.
 
     The model is loaded once here to refuse a bad one before any work starts, then again in

@@ -58,6 +58,7 @@ from agrilog.model.store import (
     save_svdd,
     svdd_scores,
 )
+from agrilog.model.summary import TrainSummary
 from agrilog.progress import ProgressFn
 
 log = logging.getLogger(__name__)
@@ -124,6 +125,11 @@ class TrainResult:
     history: list[EpochStats]
     val_scores: np.ndarray
     val_anomalous: np.ndarray
+
+    @property
+    def summary(self) -> TrainSummary:
+        """The model's typed summary, what the CLI reports."""
+        return TrainSummary.from_manifest(self.out_dir, self.manifest)
 
 
 def _device(name: str) -> torch.device:

@@ -58,12 +58,37 @@ TRACK_BATCH = 256
 
 
 @dataclass(frozen=True)
+class FusionSummary:
+    """What the CLI prints around the passes: the run, the blend, which delta, warnings."""
+
+    run: str
+    fusion: str
+    delta: str  # raw, or how it was smoothed
+    warnings: tuple[str, ...]
+
+    @classmethod
+    def from_report(cls, report: dict[str, Any]) -> FusionSummary:
+        """From the fusion report.json."""
+        return cls(
+            run=str(report["run"]),
+            fusion=str(report["config"]["fusion"]),
+            delta=str(report["delta"]),
+            warnings=tuple(report["warnings"]),
+        )
+
+
+@dataclass(frozen=True)
 class FusionResult:
     """What `replay` wrote."""
 
     out_dir: Path
     report: dict[str, Any]
     passes: list[FusionPass]
+
+    @property
+    def summary(self) -> FusionSummary:
+        """The report's typed heading, what the CLI prints with the passes."""
+        return FusionSummary.from_report(self.report)
 
 
 def track_run(

@@ -30,6 +30,7 @@ from agrilog.review.events import CONFIDENT, MIN_EVENT_S, disagreements
 from agrilog.review.map import field_origin, write_map
 from agrilog.review.page import write_review_page
 from agrilog.review.plots import cloud_thumbnail, fix_class, hough_thumbnail, write_timeline
+from agrilog.review.summary import ReviewSummary
 from agrilog.review.tables import pass_entry, row_table
 from agrilog.review.timeline import frame_timeline, iso_utc
 from agrilog.runs.run import RUN_MANIFEST
@@ -47,6 +48,11 @@ class ReviewResult:
     report: dict[str, Any]
     events: list[Event]
     notes: list[str]  # e.g. an output skipped for a missing optional dependency
+
+    @property
+    def summary(self) -> ReviewSummary:
+        """The review's typed summary, what the CLI reports."""
+        return ReviewSummary.from_report(self.out_dir, self.report, tuple(self.notes))
 
 
 def model_names(paths: Sequence[Path]) -> list[str]:

@@ -30,6 +30,7 @@ from agrilog.review.eventlist import Event, events_frame, find_events
 from agrilog.review.events import MIN_EVENT_S
 from agrilog.review.map import PALETTE
 from agrilog.review.page import embedded_json, html_table
+from agrilog.review.summary import SeasonSummary
 from agrilog.review.tables import pass_entry, row_table
 from agrilog.review.timeline import frame_timeline
 
@@ -79,6 +80,12 @@ class SeasonResult:
     out_dir: Path
     report: dict[str, Any]
     outcomes: list[Outcome]
+
+    @property
+    def summary(self) -> SeasonSummary:
+        """The season's typed summary, what the CLI reports."""
+        failed = tuple(f"{o.name}: {o.error}" for o in self.outcomes if not o.ok)
+        return SeasonSummary.from_report(self.out_dir, self.report, failed)
 
 
 def worse_rows(shares: pd.DataFrame) -> list[dict[str, Any]]:

@@ -45,6 +45,7 @@ from agrilog.runs.poses import (
     why_no_fix,
 )
 from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST
+from agrilog.runs.summary import RunSummary
 
 log = logging.getLogger(__name__)
 
@@ -59,8 +60,13 @@ class IngestResult:
 
     @property
     def counts(self) -> dict[str, Any]:
-        """Clouds seen, kept and dropped per reason."""
+        """Clouds seen, kept and dropped per reason (the manifest's dict)."""
         return self.manifest["counts"]
+
+    @property
+    def summary(self) -> RunSummary:
+        """The run's typed summary, what the CLI reports."""
+        return RunSummary.from_manifest(self.run_dir, self.manifest)
 
 
 def ingest(
@@ -197,9 +203,8 @@ class IngestJob:
     force: bool
 
 
-def _ingest_job(job: IngestJob) -> dict[str, Any]:
-    result = ingest([job.log], job.out_dir, job.config, force=job.force)
-    return {"run_dir": str(result.run_dir), "counts": result.counts}
+def _ingest_job(job: IngestJob) -> RunSummary:
+    return ingest([job.log], job.out_dir, job.config, force=job.force).summary
 
 
 def ingest_each(
@@ -211,11 +216,11 @@ def ingest_each(
     scheduler: str | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
-) -> list[Outcome]:
+) -> list[Outcome[RunSummary]]:
     """Ingest every log into its own run under `out_root`, in parallel; a failure stops no other.
 
     Runs are named after the logs (stems, with parent folders where stems clash). Each outcome's
-    value is {"run_dir", "counts"}.
+    value is the run's `RunSummary`.
     """
     config = config or IngestConfig()
     config.check()
