@@ -66,7 +66,7 @@ def test_label_train_score_export_json(tmp_path, field_run, trained):
     model_dir = trained[1].out_dir
     scores = run_json("score", run_dir, "--model", model_dir)
     assert scores["frames"] > 0 and scores["out"] is None
-    fleet = run_json("score", run_dir, tmp_path / "ds", "--model", model_dir)
+    fleet = run_json("score", run_dir, tmp_path / "ds", "--model", tmp_path / "m")  # 32 x 32
     assert [i["summary"]["frames"] > 0 for i in fleet["inputs"]] == [True, True]
     exported = run_json("export-model", model_dir, "--out", tmp_path / "scorer.pt")
     assert exported["scorer"] == str(tmp_path / "scorer.pt")

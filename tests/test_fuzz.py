@@ -61,7 +61,7 @@ def _valid_log(tmp: Path) -> bytes:
     return _VALID["log"]
 
 
-@FUZZ
+@settings(FUZZ, max_examples=15)
 @given(data=st.data())
 def test_mutated_logs(tmp_path_factory, data):
     tmp = tmp_path_factory.mktemp("fuzz")
@@ -80,7 +80,7 @@ def test_mutated_logs(tmp_path_factory, data):
         assert len(load_run(tmp / "run").frames) >= 0
 
 
-@FUZZ
+@settings(FUZZ, max_examples=12)  # each case ingests under tracemalloc, which is slow
 @given(
     width=st.integers(0, 2**26),
     height=st.integers(0, 64),

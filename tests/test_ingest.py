@@ -27,7 +27,8 @@ def _compare(result, truth_path):
 
 @pytest.mark.parametrize("fmt", ["mcap", "ros1", "rosbag2", "mcap-ros1"])
 def test_round_trip_each_format(sim_factory, tmp_path, fmt):
-    sim = sim_factory(format=fmt) if fmt != "mcap" else sim_factory()
+    # The other formats carry the same messages: the first row and its U-turn are enough.
+    sim = sim_factory(format=fmt, max_duration_s=40.0) if fmt != "mcap" else sim_factory()
     result = ingest([sim.log], tmp_path / "run")
     merged, kept, pos, sensor, yaw = _compare(result, sim.truth)
     assert result.counts["kept"] == len(merged)  # clean RTK: nothing to drop

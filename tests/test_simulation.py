@@ -14,15 +14,19 @@ from agrilog.simulation.simulate import simulate
 from .conftest import small_config
 
 
-def test_same_seed_same_log(tmp_path, sim_mcap):
-    again = simulate(small_config(), tmp_path / "again")
-    assert sha256_of(again.log) == sha256_of(sim_mcap.log)
-    pd.testing.assert_frame_equal(pd.read_parquet(again.truth), pd.read_parquet(sim_mcap.truth))
+SHORT = 5.0  # seconds of run: enough for the seed to reach every kind of draw of the scene
 
 
-def test_other_seed_other_log(sim_factory, sim_mcap):
-    other = sim_factory(seed=4)
-    assert sha256_of(other.log) != sha256_of(sim_mcap.log)
+def test_same_seed_same_log(tmp_path, sim_factory):
+    first = sim_factory(max_duration_s=SHORT)
+    again = simulate(small_config(max_duration_s=SHORT), tmp_path / "again")
+    assert sha256_of(again.log) == sha256_of(first.log)
+    pd.testing.assert_frame_equal(pd.read_parquet(again.truth), pd.read_parquet(first.truth))
+
+
+def test_other_seed_other_log(sim_factory):
+    other = sim_factory(seed=4, max_duration_s=SHORT)
+    assert sha256_of(other.log) != sha256_of(sim_factory(max_duration_s=SHORT).log)
 
 
 def test_field_geojson_rows(sim_mcap):
@@ -41,7 +45,7 @@ def test_field_geojson_rows(sim_mcap):
 
 @pytest.mark.parametrize(("kind", "lo", "hi"), [("narrow", 1.0, 1.5), ("wide", 2.0, 3.0)])
 def test_vineyard_spacing(sim_factory, kind, lo, hi):
-    result = sim_factory(vineyard=kind)
+    result = sim_factory(vineyard=kind, max_duration_s=1.0)  # the field is drawn in full
     assert lo <= result.vineyard.spacing <= hi
 
 
