@@ -1,0 +1,520 @@
+"""The ray caster's geometry, compiled: one pass per ray instead of whole-array temporaries.
+
+`lidar.cast` draws the random numbers (the same draws, in the same order and sizes, as a
+whole-array caster would) and hands them to two kernels:
+
+- `row_intervals`: each ray's parameter interval inside each vine row's canopy slab (a bent row
+  refined by a few fixed-point steps), and per row how many rays enter it; those counts size the
+  row's penetration draws.
+- `nearest_hits`: each ray in turn against the ground and grass, the rows' canopy, trunks and
+  posts, the headland boxes, the obstacles, the trees and the fences, keeping the nearest.
+
+The operations are the whole-array caster's, in its order, so the results match it up to the
+last bits of the trigonometry (numba's `sin` against numpy's). NaN is carried as numpy's
+`minimum` / `maximum` / `clip` carry it, so degenerate rays (exactly flat, exactly along a row)
+end the same way.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+
+from agrilog.simulation.lidar import (
+    KIND_BOX,
+    KIND_CANOPY,
+    KIND_FENCE,
+    KIND_GRASS,
+    KIND_GROUND,
+    KIND_OBSTACLE,
+    KIND_POST,
+    KIND_TREE,
+    KIND_TRUNK,
+    POST_RADIUS,
+    TRUNK_RADIUS,
+)
+from agrilog.simulation.scene import Vineyard
+
+OBSTACLE_CYLINDER, OBSTACLE_BOX = 1.0, 0.0
+
+_jit = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
+
+
+@dataclass(frozen=True)
+class PackedScene:
+    """The vineyard as flat arrays for the kernels (built once per vineyard)."""
+
+    waves: np.ndarray  # (k, 4) amplitude, ku, kv, phase
+    grass_cells: np.ndarray  # (nu, nv)
+    grass_origin: np.ndarray  # (2,)
+    rows: np.ndarray  # (R, 6) v, u_start, u_end, canopy_low, canopy_high, half thickness
+    vines: np.ndarray  # all rows' trunk positions, row k at vine_at[k]:vine_at[k + 1]
+    vine_at: np.ndarray
+    posts: np.ndarray
+    post_at: np.ndarray
+    gap_starts: np.ndarray
+    gap_ends: np.ndarray
+    gap_at: np.ndarray
+    bend: np.ndarray  # (4,) u0, length, a1, a2
+    bent: bool
+    reach: float  # the bend's largest possible excursion, |a1| + |a2|
+    boxes: np.ndarray  # (B, 8) u, v, half_u, half_v, height, cos(-yaw), sin(-yaw), sphere r^2
+    trees: np.ndarray  # (T, 6) u, v, trunk r^2, crown z, crown r^2, r^2 of a circle around both
+    fences: np.ndarray  # (F, 6) v, u_start, u_end, height, opacity, unused
+
+    def arrays(self) -> tuple[np.ndarray, ...]:
+        """The arrays in the order `nearest_hits` unpacks them."""
+        return (
+            self.waves,
+            self.grass_cells,
+            self.grass_origin,
+            self.rows,
+            self.vines,
+            self.vine_at,
+            self.posts,
+            self.post_at,
+            self.gap_starts,
+            self.gap_ends,
+            self.gap_at,
+            self.bend,
+            self.boxes,
+            self.trees,
+            self.fences,
+        )
+
+
+def _concat(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
+    at = np.zeros(len(parts) + 1, np.int64)
+    at[1:] = np.cumsum([p.size for p in parts])
+    flat = np.concatenate(parts) if parts else np.zeros(0)
+    return np.ascontiguousarray(flat, float), at
+
+
+def _bounding_r2(*half_sides: float) -> float:
+    """Squared radius of a sphere safely around a box (a margin far above any rounding)."""
+    return float(np.sum(np.square(half_sides))) * (1 + 1e-6) + 1e-6
+
+
+_PACKED: list[tuple[Vineyard, PackedScene]] = []
+
+
+def packed(vineyard: Vineyard) -> PackedScene:
+    """The kernels' arrays for `vineyard` (the last one packed is kept)."""
+    if _PACKED and _PACKED[0][0] is vineyard:
+        return _PACKED[0][1]
+    rows = vineyard.vine_rows
+    gaps = [r.gaps.reshape(-1, 2) for r in rows]
+    gap_starts, gap_at = _concat([g[:, 0] for g in gaps])
+    vines, vine_at = _concat([np.asarray(r.vines_u, float) for r in rows])
+    posts, post_at = _concat([np.asarray(r.posts_u, float) for r in rows])
+    b = vineyard.bend
+    scene = PackedScene(
+        waves=np.ascontiguousarray(vineyard.ground_waves, float).reshape(-1, 4),
+        grass_cells=np.ascontiguousarray(vineyard.grass_cells, float),
+        grass_origin=np.array(vineyard.grass_origin, float),
+        rows=np.array(
+            [[r.v, r.u_start, r.u_end, r.canopy_low, r.canopy_high, r.thickness / 2] for r in rows],
+            float,
+        ).reshape(-1, 6),
+        vines=vines,
+        vine_at=vine_at,
+        posts=posts,
+        post_at=post_at,
+        gap_starts=gap_starts,
+        gap_ends=_concat([g[:, 1] for g in gaps])[0],
+        gap_at=gap_at,
+        bend=np.array([b.u0, b.length, b.a1, b.a2], float),
+        bent=not b.straight,
+        reach=abs(b.a1) + abs(b.a2),
+        boxes=np.array(
+            [
+                [
+                    x.u,
+                    x.v,
+                    x.half_u,
+                    x.half_v,
+                    x.height,
+                    np.cos(-x.yaw),
+                    np.sin(-x.yaw),
+                    _bounding_r2(x.half_u, x.half_v, x.height / 2),
+                ]
+                for x in vineyard.boxes
+            ],
+            float,
+        ).reshape(-1, 8),
+        trees=np.array(
+            [
+                [
+                    t.u,
+                    t.v,
+                    t.trunk_radius**2,
+                    t.crown_z,
+                    t.crown_radius**2,
+                    _bounding_r2(max(t.trunk_radius, t.crown_radius)),
+                ]
+                for t in vineyard.trees
+            ],
+            float,
+        ).reshape(-1, 6),
+        fences=np.array(
+            [[f.v, f.u_start, f.u_end, f.height, f.opacity, 0.0] for f in vineyard.fences],
+            float,
+        ).reshape(-1, 6),
+    )
+    _PACKED[:] = [(vineyard, scene)]
+    return scene
+
+
+@_jit
+def _max(a, b):
+    """np.maximum: NaN wins."""
+    return a if (a > b or np.isnan(a)) else b
+
+
+@_jit
+def _min(a, b):
+    """np.minimum: NaN wins."""
+    return a if (a < b or np.isnan(a)) else b
+
+
+@_jit
+def _interval(o, d, lo, hi):
+    """Ray parameter interval where o + t d lies in [lo, hi] on one axis."""
+    if d == 0:
+        if lo <= o <= hi:
+            return -np.inf, np.inf
+        return np.inf, -np.inf
+    a = (lo - o) / d
+    b = (hi - o) / d
+    return _min(a, b), _max(a, b)
+
+
+@_jit
+def _offset(u, bend):
+    """RowBend.offset at one u."""
+    xi = (u - bend[0]) / bend[1]
+    if not np.isnan(xi):  # np.clip keeps NaN
+        xi = min(max(xi, 0.0), 1.0)
+    return bend[2] * np.sin(np.pi * xi) + bend[3] * np.sin(2 * np.pi * xi)
+
+
+@_jit
+def _ground(waves, u, v):
+    """Vineyard.ground at one point."""
+    z = 0.0
+    for k in range(waves.shape[0]):
+        z += waves[k, 0] * np.sin(waves[k, 1] * u + waves[k, 2] * v + waves[k, 3])
+    return z
+
+
+@_jit
+def _cell(x, size):
+    """(x).astype(int64) clipped to [0, size - 1], NaN and out-of-range included."""
+    if not x >= 1.0:
+        return 0
+    if x >= size - 1:
+        return size - 1
+    return int(x)
+
+
+@_jit
+def _first_at_least(marks, lo, hi, u, strictly):
+    """np.searchsorted(marks[lo:hi], u, side="right" if strictly else "left") + lo."""
+    while lo < hi:
+        mid = (lo + hi) // 2
+        if marks[mid] < u or (strictly and marks[mid] == u):
+            lo = mid + 1
+        else:
+            hi = mid
+    return lo
+
+
+@_jit
+def _near_any(u, marks, start, stop, radius):
+    """True where u lies within `radius` of its neighbours among the sorted marks[start:stop]."""
+    m = stop - start
+    if m == 0:
+        return False
+    j = _first_at_least(marks, start, stop, u, False) - start
+    j = min(max(j, 1), m - 1)  # one mark: j = 0 and its neighbour is itself
+    lo = marks[start + j - 1] if j >= 1 else marks[start]
+    return min(abs(u - lo), abs(u - marks[start + j])) < radius
+
+
+@_jit
+def _in_gaps(u, starts, ends, start, stop):
+    """True where u lies inside one of the sorted, disjoint gaps start..stop."""
+    if stop == start:
+        return False
+    j = _first_at_least(starts, start, stop, u, True) - 1
+    return j >= start and u < ends[j]
+
+
+@_jit
+def _away(o, d, lo, hi):
+    """True when the ray starts outside [lo, hi] on this axis and moves away from it."""
+    return (d > 0 and o > hi) or (d < 0 and o < lo)
+
+
+@_jit
+def row_intervals(d, ou, ov, oz, rows, bend, bent, reach):
+    """Per vine row and ray, the parameter interval inside its canopy slab, and per-row counts.
+
+    Returns (t_in, t_out), each (R, n), and counts (R,): how many rays have t_out > t_in.
+    """
+    n, nrows = d.shape[0], rows.shape[0]
+    t_in = np.full((nrows, n), np.inf)
+    t_out = np.full((nrows, n), -np.inf)
+    counts = np.zeros(nrows, np.int64)
+    for i in range(n):
+        dv, dz = d[i, 1], d[i, 2]
+        low, high = np.nan, np.nan
+        for k in range(nrows):
+            v, half = rows[k, 0], rows[k, 5]
+            if not (rows[k, 3] == low and rows[k, 4] == high):  # rows mostly share the band
+                low, high = rows[k, 3], rows[k, 4]
+                z_away = _away(oz, dz, low, high)
+                z0, z1 = _interval(oz, dz, low, high)
+            # A ray leaving the slab (widened by the bend) or its height band cannot enter it.
+            if z_away or _away(ov, dv, v - half - reach, v + half + reach):
+                continue
+            v0, v1 = _interval(ov, dv, v - half - reach, v + half + reach)
+            a, b = _max(_max(v0, z0), 0.0), _min(v1, z1)
+            if bent:
+                if not b > a:
+                    continue
+                lo, hi = _interval(ov, dv, v - half, v + half)
+                for _ in range(3):
+                    a, b = _max(_max(lo, z0), 0.0), _min(hi, z1)
+                    mid = 0.5 * (a + b) if b > a else (a if np.isfinite(a) else 0.0)
+                    centre = v + _offset(ou + mid * d[i, 0], bend)
+                    lo, hi = _interval(ov, dv, centre - half, centre + half)
+                a, b = _max(_max(lo, z0), 0.0), _min(hi, z1)
+            if b > a:
+                t_in[k, i] = a
+                t_out[k, i] = b
+                counts[k] += 1
+    return t_in, t_out, counts
+
+
+@_jit
+def _box_entry(lu, lv, oz, du, dv, dz, half_u, half_v, height):
+    """Entry parameter of a ray into a box in its own frame, or -1 when it misses."""
+    a0, a1 = _interval(lu, du, -half_u, half_u)
+    b0, b1 = _interval(lv, dv, -half_v, half_v)
+    c0, c1 = _interval(oz, dz, 0.0, height)
+    t0 = _max(_max(a0, b0), c0)
+    t1 = _min(_min(a1, b1), c1)
+    return t0 if (t1 > t0 > 0) else -1.0
+
+
+@_jit
+def _misses_sphere(pu, pv, pz, dx, dy, dz, r2):
+    """True when the ray certainly misses the sphere of squared radius r2 at o - p (a cull)."""
+    c = pu * pu + pv * pv + pz * pz - r2
+    if c <= 0:
+        return False  # starts inside
+    b = pu * dx + pv * dy + pz * dz
+    return b >= 0 or b * b <= (dx * dx + dy * dy + dz * dz) * c
+
+
+@_jit
+def _misses_column(pu, pv, dx, dy, r2):
+    """True when the ray certainly stays outside the vertical column of squared radius r2.
+
+    Seen from above, the ray's line passes too far from the axis, or it starts outside and
+    moves away (its distance to the axis only grows); a sphere inside the column is missed too.
+    """
+    c = pu * pu + pv * pv - r2
+    if c <= 0:
+        return False
+    b = pu * dx + pv * dy
+    cross = pu * dy - pv * dx
+    return b >= 0 or cross * cross >= r2 * (dx * dx + dy * dy)
+
+
+@_jit
+def _cylinder_entry(pu, pv, oz, dx, dy, dz, r2, height):
+    """Entry parameter into a vertical cylinder standing on the ground, or -1 when it misses."""
+    a = dx * dx + dy * dy
+    b = 2 * (pu * dx + pv * dy)
+    disc = b * b - 4 * a * (pu * pu + pv * pv - r2)
+    if not disc > 0:
+        return -1.0
+    tt = (-b - np.sqrt(disc)) / (2 * a)
+    zt = oz + tt * dz
+    return tt if (disc > 0 and zt >= 0 and zt <= height) else -1.0
+
+
+@_jit
+def nearest_hits(
+    d,
+    origin,
+    g0,
+    scene_arrays,
+    bent,
+    t_in,
+    t_out,
+    row_depth,
+    row_at,
+    grass_depth,
+    crown_depth,
+    fence_draw,
+    obstacles,
+):
+    """Nearest hit parameter (inf for none) and kind code of every ray."""
+    (
+        waves,
+        cells,
+        grass_origin,
+        rows,
+        vines,
+        vine_at,
+        posts,
+        post_at,
+        gap_starts,
+        gap_ends,
+        gap_at,
+        bend,
+        boxes,
+        trees,
+        fences,
+    ) = scene_arrays
+    ou, ov, oz = origin[0], origin[1], origin[2]
+    n, nrows = d.shape[0], rows.shape[0]
+    nu, nv = cells.shape
+    best = np.full(n, np.inf)
+    kind = np.zeros(n, np.int8)
+    used = np.zeros(nrows, np.int64)
+    for i in range(n):
+        dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
+        bt, kd = np.inf, 0
+        unit = abs(dx * dx + dy * dy + dz * dz - 1.0) < 1e-9
+        # Ground, iterated on the uneven surface, and the porous grass above it.
+        if dz < -1e-6:
+            t = (g0 - oz) / dz
+            for _ in range(2):
+                t = (_ground(waves, ou + t * dx, ov + t * dy) - oz) / dz
+            if t > 0 and t < bt:
+                bt, kd = t, KIND_GROUND
+            hu, hv = ou + t * dx, ov + t * dy
+            grass = cells[_cell(hu - grass_origin[0], nu), _cell(hv - grass_origin[1], nv)]
+            path = grass / -dz
+            tg = t - path + grass_depth[i]
+            if grass_depth[i] < path and tg > 0 and tg < bt:
+                bt, kd = tg, KIND_GRASS
+        for k in range(nrows):
+            v, u_start, u_end = rows[k, 0], rows[k, 1], rows[k, 2]
+            low, high = rows[k, 3], rows[k, 4]
+            a, b = t_in[k, i], t_out[k, i]
+            if b > a:
+                depth = row_depth[row_at[k] + used[k]]
+                used[k] += 1
+                th = a + depth
+                uh = ou + th * dx
+                if (
+                    depth < b - a
+                    and uh >= u_start
+                    and uh <= u_end
+                    and not _in_gaps(uh, gap_starts, gap_ends, gap_at[k], gap_at[k + 1])
+                    and th > 0
+                    and th < bt
+                ):
+                    bt, kd = th, KIND_CANOPY
+            # Trunks and posts stand at the row plane: only rays heading for it can meet them.
+            if not ((dy > 0 and v > ov) or (dy < 0 and v < ov)):
+                continue
+            tc = (v - ov) / dy
+            if bent:
+                zx = oz + tc * dz
+                if tc > 0 and tc < bt + 1.0 and zx >= -0.5 and zx <= high + 0.6:
+                    for _ in range(2):
+                        tc = (v + _offset(ou + tc * dx, bend) - ov) / dy
+            zc = oz + tc * dz
+            if tc > 0 and tc < bt and zc >= 0 and zc <= high + 0.1:
+                uc = ou + tc * dx
+                if _near_any(uc, posts, post_at[k], post_at[k + 1], POST_RADIUS):
+                    bt, kd = tc, KIND_POST
+                elif zc <= low and _near_any(uc, vines, vine_at[k], vine_at[k + 1], TRUNK_RADIUS):
+                    bt, kd = tc, KIND_TRUNK
+        # Headland clutter and the obstacles in the row.
+        for j in range(boxes.shape[0]):
+            bu, bv, cb, sb = boxes[j, 0], boxes[j, 1], boxes[j, 5], boxes[j, 6]
+            if _misses_sphere(ou - bu, ov - bv, oz - boxes[j, 4] / 2, dx, dy, dz, boxes[j, 7]):
+                continue
+            lu = cb * (ou - bu) - sb * (ov - bv)
+            lv = sb * (ou - bu) + cb * (ov - bv)
+            t = _box_entry(
+                lu,
+                lv,
+                oz,
+                cb * dx - sb * dy,
+                sb * dx + cb * dy,
+                dz,
+                boxes[j, 2],
+                boxes[j, 3],
+                boxes[j, 4],
+            )
+            if t > 0 and t < bt:
+                bt, kd = t, KIND_BOX
+        for j in range(obstacles.shape[0]):
+            if obstacles[j, 0] == OBSTACLE_CYLINDER:
+                t = _cylinder_entry(
+                    ou - obstacles[j, 1],
+                    ov - obstacles[j, 2],
+                    oz,
+                    dx,
+                    dy,
+                    dz,
+                    obstacles[j, 3],
+                    obstacles[j, 4],
+                )
+            else:
+                a0, a1 = _interval(ou, dx, obstacles[j, 1], obstacles[j, 2])
+                b0, b1 = _interval(ov, dy, obstacles[j, 3], obstacles[j, 4])
+                c0, c1 = _interval(oz, dz, 0.0, obstacles[j, 5])
+                t0 = _max(_max(a0, b0), c0)
+                t1 = _min(_min(a1, b1), c1)
+                t = t0 if (t1 > t0 > 0) else -1.0
+            if t > 0 and t < bt:
+                bt, kd = t, KIND_OBSTACLE
+        for j in range(trees.shape[0]):
+            pu, pv = ou - trees[j, 0], ov - trees[j, 1]
+            # The crown's formula takes the ray as a unit vector; a sheared one is not culled.
+            if unit and _misses_column(pu, pv, dx, dy, trees[j, 5]):
+                continue
+            t = _cylinder_entry(pu, pv, oz, dx, dy, dz, trees[j, 2], trees[j, 3])
+            if t > 0 and t < bt:
+                bt, kd = t, KIND_TREE
+            # The crown: a porous sphere.
+            pz = oz - trees[j, 3]
+            bs = pu * dx + pv * dy + pz * dz
+            disc = bs * bs - (pu * pu + pv * pv + pz * pz - trees[j, 4])
+            if not disc > 0:
+                continue
+            root = np.sqrt(disc)
+            t0, t1 = _max(-bs - root, 0.0), -bs + root
+            depth = crown_depth[j, i]
+            t = t0 + depth
+            if t1 > 0 and depth < t1 - t0 and t > 0 and t < bt:
+                bt, kd = t, KIND_TREE
+        for j in range(fences.shape[0]):
+            if not ((dy > 0 and fences[j, 0] > ov) or (dy < 0 and fences[j, 0] < ov)):
+                continue  # it cannot reach the fence's plane ahead
+            t = (fences[j, 0] - ov) / dy
+            uf, zf = ou + t * dx, oz + t * dz
+            if (
+                np.isfinite(t)
+                and uf >= fences[j, 1]
+                and uf <= fences[j, 2]
+                and zf >= 0
+                and zf <= fences[j, 3]
+                and fence_draw[j, i] < fences[j, 4]
+                and t > 0
+                and t < bt
+            ):
+                bt, kd = t, KIND_FENCE
+        best[i], kind[i] = bt, kd
+    return best, kind
