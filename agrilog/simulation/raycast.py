@@ -17,154 +17,18 @@ end the same way.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
-
 import numba
 import numpy as np
 
-from agrilog.simulation.lidar import (
-    KIND_BOX,
-    KIND_CANOPY,
-    KIND_FENCE,
-    KIND_GRASS,
-    KIND_GROUND,
-    KIND_OBSTACLE,
-    KIND_POST,
-    KIND_TREE,
-    KIND_TRUNK,
-    POST_RADIUS,
-    TRUNK_RADIUS,
-)
-from agrilog.simulation.scene import Vineyard
-
+# What a ray hit (lidar.py re-exports these codes with the rest of the scan's vocabulary).
+KIND_NONE, KIND_GROUND, KIND_GRASS, KIND_CANOPY, KIND_TRUNK, KIND_POST = 0, 1, 2, 3, 4, 5
+KIND_BOX, KIND_TREE, KIND_FENCE = 6, 7, 8
+KIND_OBSTACLE, KIND_SPURIOUS = 9, 10  # obstacles in the row; dust, spray and rain returns
+POST_RADIUS = 0.05
+TRUNK_RADIUS = 0.04
 OBSTACLE_CYLINDER, OBSTACLE_BOX = 1.0, 0.0
 
 _jit = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False)
-
-
-@dataclass(frozen=True)
-class PackedScene:
-    """The vineyard as flat arrays for the kernels (built once per vineyard)."""
-
-    waves: np.ndarray  # (k, 4) amplitude, ku, kv, phase
-    grass_cells: np.ndarray  # (nu, nv)
-    grass_origin: np.ndarray  # (2,)
-    rows: np.ndarray  # (R, 6) v, u_start, u_end, canopy_low, canopy_high, half thickness
-    vines: np.ndarray  # all rows' trunk positions, row k at vine_at[k]:vine_at[k + 1]
-    vine_at: np.ndarray
-    posts: np.ndarray
-    post_at: np.ndarray
-    gap_starts: np.ndarray
-    gap_ends: np.ndarray
-    gap_at: np.ndarray
-    bend: np.ndarray  # (4,) u0, length, a1, a2
-    bent: bool
-    reach: float  # the bend's largest possible excursion, |a1| + |a2|
-    boxes: np.ndarray  # (B, 8) u, v, half_u, half_v, height, cos(-yaw), sin(-yaw), sphere r^2
-    trees: np.ndarray  # (T, 6) u, v, trunk r^2, crown z, crown r^2, r^2 of a circle around both
-    fences: np.ndarray  # (F, 6) v, u_start, u_end, height, opacity, unused
-
-    def arrays(self) -> tuple[np.ndarray, ...]:
-        """The arrays in the order `nearest_hits` unpacks them."""
-        return (
-            self.waves,
-            self.grass_cells,
-            self.grass_origin,
-            self.rows,
-            self.vines,
-            self.vine_at,
-            self.posts,
-            self.post_at,
-            self.gap_starts,
-            self.gap_ends,
-            self.gap_at,
-            self.bend,
-            self.boxes,
-            self.trees,
-            self.fences,
-        )
-
-
-def _concat(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
-    at = np.zeros(len(parts) + 1, np.int64)
-    at[1:] = np.cumsum([p.size for p in parts])
-    flat = np.concatenate(parts) if parts else np.zeros(0)
-    return np.ascontiguousarray(flat, float), at
-
-
-def _bounding_r2(*half_sides: float) -> float:
-    """Squared radius of a sphere safely around a box (a margin far above any rounding)."""
-    return float(np.sum(np.square(half_sides))) * (1 + 1e-6) + 1e-6
-
-
-_PACKED: list[tuple[Vineyard, PackedScene]] = []
-
-
-def packed(vineyard: Vineyard) -> PackedScene:
-    """The kernels' arrays for `vineyard` (the last one packed is kept)."""
-    if _PACKED and _PACKED[0][0] is vineyard:
-        return _PACKED[0][1]
-    rows = vineyard.vine_rows
-    gaps = [r.gaps.reshape(-1, 2) for r in rows]
-    gap_starts, gap_at = _concat([g[:, 0] for g in gaps])
-    vines, vine_at = _concat([np.asarray(r.vines_u, float) for r in rows])
-    posts, post_at = _concat([np.asarray(r.posts_u, float) for r in rows])
-    b = vineyard.bend
-    scene = PackedScene(
-        waves=np.ascontiguousarray(vineyard.ground_waves, float).reshape(-1, 4),
-        grass_cells=np.ascontiguousarray(vineyard.grass_cells, float),
-        grass_origin=np.array(vineyard.grass_origin, float),
-        rows=np.array(
-            [[r.v, r.u_start, r.u_end, r.canopy_low, r.canopy_high, r.thickness / 2] for r in rows],
-            float,
-        ).reshape(-1, 6),
-        vines=vines,
-        vine_at=vine_at,
-        posts=posts,
-        post_at=post_at,
-        gap_starts=gap_starts,
-        gap_ends=_concat([g[:, 1] for g in gaps])[0],
-        gap_at=gap_at,
-        bend=np.array([b.u0, b.length, b.a1, b.a2], float),
-        bent=not b.straight,
-        reach=abs(b.a1) + abs(b.a2),
-        boxes=np.array(
-            [
-                [
-                    x.u,
-                    x.v,
-                    x.half_u,
-                    x.half_v,
-                    x.height,
-                    np.cos(-x.yaw),
-                    np.sin(-x.yaw),
-                    _bounding_r2(x.half_u, x.half_v, x.height / 2),
-                ]
-                for x in vineyard.boxes
-            ],
-            float,
-        ).reshape(-1, 8),
-        trees=np.array(
-            [
-                [
-                    t.u,
-                    t.v,
-                    t.trunk_radius**2,
-                    t.crown_z,
-                    t.crown_radius**2,
-                    _bounding_r2(max(t.trunk_radius, t.crown_radius)),
-                ]
-                for t in vineyard.trees
-            ],
-            float,
-        ).reshape(-1, 6),
-        fences=np.array(
-            [[f.v, f.u_start, f.u_end, f.height, f.opacity, 0.0] for f in vineyard.fences],
-            float,
-        ).reshape(-1, 6),
-    )
-    _PACKED[:] = [(vineyard, scene)]
-    return scene
 
 
 @_jit
