@@ -132,8 +132,8 @@ class PackedScene:
     bend: np.ndarray  # (4,) u0, length, a1, a2
     bent: bool
     reach: float  # the bend's largest possible excursion, |a1| + |a2|
-    boxes: np.ndarray  # (B, 8) u, v, half_u, half_v, height, cos(-yaw), sin(-yaw), sphere r^2
-    trees: np.ndarray  # (T, 6) u, v, trunk r^2, crown z, crown r^2, r^2 of a circle around both
+    boxes: np.ndarray  # (B, 7) u, v, half_u, half_v, height, cos(-yaw), sin(-yaw)
+    trees: np.ndarray  # (T, 5) u, v, trunk radius^2, crown z, crown radius^2
     fences: np.ndarray  # (F, 6) v, u_start, u_end, height, opacity, unused
 
     def arrays(self) -> tuple[np.ndarray, ...]:
@@ -162,11 +162,6 @@ def _concat(parts: list[np.ndarray]) -> tuple[np.ndarray, np.ndarray]:
     at[1:] = np.cumsum([p.size for p in parts])
     flat = np.concatenate(parts) if parts else np.zeros(0)
     return np.ascontiguousarray(flat, float), at
-
-
-def _bounding_r2(*half_sides: float) -> float:
-    """Squared radius of a sphere safely around a box (a margin far above any rounding)."""
-    return float(np.sum(np.square(half_sides))) * (1 + 1e-6) + 1e-6
 
 
 _PACKED: list[tuple[Vineyard, PackedScene]] = []
@@ -210,12 +205,11 @@ def packed(vineyard: Vineyard) -> PackedScene:
                     x.height,
                     np.cos(-x.yaw),
                     np.sin(-x.yaw),
-                    _bounding_r2(x.half_u, x.half_v, x.height / 2),
                 ]
                 for x in vineyard.boxes
             ],
             float,
-        ).reshape(-1, 8),
+        ).reshape(-1, 7),
         trees=np.array(
             [
                 [
@@ -224,12 +218,11 @@ def packed(vineyard: Vineyard) -> PackedScene:
                     t.trunk_radius**2,
                     t.crown_z,
                     t.crown_radius**2,
-                    _bounding_r2(max(t.trunk_radius, t.crown_radius)),
                 ]
                 for t in vineyard.trees
             ],
             float,
-        ).reshape(-1, 6),
+        ).reshape(-1, 5),
         fences=np.array(
             [[f.v, f.u_start, f.u_end, f.height, f.opacity, 0.0] for f in vineyard.fences],
             float,

@@ -34,13 +34,13 @@ _jit = numba.njit(cache=True, nogil=True, error_model="numpy", boundscheck=False
 @_jit
 def _max(a, b):
     """np.maximum: NaN wins."""
-    return a if (a > b or np.isnan(a)) else b
+    return a if ((a > b) | np.isnan(a)) else b
 
 
 @_jit
 def _min(a, b):
     """np.minimum: NaN wins."""
-    return a if (a < b or np.isnan(a)) else b
+    return a if ((a < b) | np.isnan(a)) else b
 
 
 @_jit
@@ -53,6 +53,19 @@ def _interval(o, d, lo, hi):
     a = (lo - o) / d
     b = (hi - o) / d
     return _min(a, b), _max(a, b)
+
+
+@_jit
+def _slab(o, d, lo, hi):
+    """`_interval` without branches, so that a loop of it compiles to vector instructions."""
+    a = (lo - o) / d
+    b = (hi - o) / d
+    t0, t1 = _min(a, b), _max(a, b)
+    inside = (lo <= o) & (o <= hi)
+    flat = d == 0
+    t0 = (-np.inf if inside else np.inf) if flat else t0
+    t1 = (np.inf if inside else -np.inf) if flat else t1
+    return t0, t1
 
 
 @_jit
@@ -129,87 +142,68 @@ def row_intervals(d, ou, ov, oz, rows, bend, bent, reach):
     Returns (t_in, t_out), each (R, n), and counts (R,): how many rays have t_out > t_in.
     """
     n, nrows = d.shape[0], rows.shape[0]
-    t_in = np.full((nrows, n), np.inf)
-    t_out = np.full((nrows, n), -np.inf)
+    dx, dy, dz = d[:, 0].copy(), d[:, 1].copy(), d[:, 2].copy()
+    t_in = np.empty((nrows, n))
+    t_out = np.empty((nrows, n))
     counts = np.zeros(nrows, np.int64)
-    for i in range(n):
-        dv, dz = d[i, 1], d[i, 2]
-        low, high = np.nan, np.nan
-        for k in range(nrows):
-            v, half = rows[k, 0], rows[k, 5]
-            if not (rows[k, 3] == low and rows[k, 4] == high):  # rows mostly share the band
-                low, high = rows[k, 3], rows[k, 4]
-                z_away = _away(oz, dz, low, high)
-                z0, z1 = _interval(oz, dz, low, high)
-            # A ray leaving the slab (widened by the bend) or its height band cannot enter it.
-            if z_away or _away(ov, dv, v - half - reach, v + half + reach):
-                continue
-            v0, v1 = _interval(ov, dv, v - half - reach, v + half + reach)
+    for k in range(nrows):
+        v, low, high, half = rows[k, 0], rows[k, 3], rows[k, 4], rows[k, 5]
+        # The slab widened by the bend's reach (zero for straight rows); every ray at once.
+        lo_v, hi_v = v - half - reach, v + half + reach
+        row_in, row_out = t_in[k], t_out[k]
+        entering = 0
+        for i in range(n):
+            z0, z1 = _slab(oz, dz[i], low, high)
+            v0, v1 = _slab(ov, dy[i], lo_v, hi_v)
             a, b = _max(_max(v0, z0), 0.0), _min(v1, z1)
-            if bent:
-                if not b > a:
+            row_in[i], row_out[i] = a, b
+            entering += 1 if b > a else 0
+        if bent:
+            # The rays that may meet the bent slab, refined by a few fixed-point steps.
+            entering = 0
+            for i in range(n):
+                if not row_out[i] > row_in[i]:
                     continue
-                lo, hi = _interval(ov, dv, v - half, v + half)
+                z0, z1 = _slab(oz, dz[i], low, high)
+                lo, hi = _interval(ov, dy[i], v - half, v + half)
                 for _ in range(3):
                     a, b = _max(_max(lo, z0), 0.0), _min(hi, z1)
                     mid = 0.5 * (a + b) if b > a else (a if np.isfinite(a) else 0.0)
-                    centre = v + _offset(ou + mid * d[i, 0], bend)
-                    lo, hi = _interval(ov, dv, centre - half, centre + half)
+                    centre = v + _offset(ou + mid * dx[i], bend)
+                    lo, hi = _interval(ov, dy[i], centre - half, centre + half)
                 a, b = _max(_max(lo, z0), 0.0), _min(hi, z1)
-            if b > a:
-                t_in[k, i] = a
-                t_out[k, i] = b
-                counts[k] += 1
+                row_in[i], row_out[i] = a, b
+                entering += 1 if b > a else 0
+        counts[k] = entering
     return t_in, t_out, counts
 
 
 @_jit
 def _box_entry(lu, lv, oz, du, dv, dz, half_u, half_v, height):
-    """Entry parameter of a ray into a box in its own frame, or -1 when it misses."""
-    a0, a1 = _interval(lu, du, -half_u, half_u)
-    b0, b1 = _interval(lv, dv, -half_v, half_v)
-    c0, c1 = _interval(oz, dz, 0.0, height)
+    """Entry parameter of a ray into a box in its own frame (u, v centred), or -1: a miss."""
+    return _block_entry(lu, lv, oz, du, dv, dz, -half_u, half_u, -half_v, half_v, height)
+
+
+@_jit
+def _block_entry(ou, ov, oz, du, dv, dz, u0, u1, v0, v1, height):
+    """Entry parameter of a ray into [u0, u1] x [v0, v1] x [0, height], or -1: a miss."""
+    a0, a1 = _slab(ou, du, u0, u1)
+    b0, b1 = _slab(ov, dv, v0, v1)
+    c0, c1 = _slab(oz, dz, 0.0, height)
     t0 = _max(_max(a0, b0), c0)
     t1 = _min(_min(a1, b1), c1)
-    return t0 if (t1 > t0 > 0) else -1.0
-
-
-@_jit
-def _misses_sphere(pu, pv, pz, dx, dy, dz, r2):
-    """True when the ray certainly misses the sphere of squared radius r2 at o - p (a cull)."""
-    c = pu * pu + pv * pv + pz * pz - r2
-    if c <= 0:
-        return False  # starts inside
-    b = pu * dx + pv * dy + pz * dz
-    return b >= 0 or b * b <= (dx * dx + dy * dy + dz * dz) * c
-
-
-@_jit
-def _misses_column(pu, pv, dx, dy, r2):
-    """True when the ray certainly stays outside the vertical column of squared radius r2.
-
-    Seen from above, the ray's line passes too far from the axis, or it starts outside and
-    moves away (its distance to the axis only grows); a sphere inside the column is missed too.
-    """
-    c = pu * pu + pv * pv - r2
-    if c <= 0:
-        return False
-    b = pu * dx + pv * dy
-    cross = pu * dy - pv * dx
-    return b >= 0 or cross * cross >= r2 * (dx * dx + dy * dy)
+    return t0 if ((t1 > t0) & (t0 > 0)) else -1.0
 
 
 @_jit
 def _cylinder_entry(pu, pv, oz, dx, dy, dz, r2, height):
-    """Entry parameter into a vertical cylinder standing on the ground, or -1 when it misses."""
+    """Entry parameter into a vertical cylinder standing on the ground, or -1: a miss."""
     a = dx * dx + dy * dy
     b = 2 * (pu * dx + pv * dy)
     disc = b * b - 4 * a * (pu * pu + pv * pv - r2)
-    if not disc > 0:
-        return -1.0
     tt = (-b - np.sqrt(disc)) / (2 * a)
     zt = oz + tt * dz
-    return tt if (disc > 0 and zt >= 0 and zt <= height) else -1.0
+    return tt if ((disc > 0) & (zt >= 0) & (zt <= height)) else -1.0
 
 
 @_jit
@@ -255,7 +249,6 @@ def nearest_hits(
     for i in range(n):
         dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
         bt, kd = np.inf, 0
-        unit = abs(dx * dx + dy * dy + dz * dz - 1.0) < 1e-9
         # Ground, iterated on the uneven surface, and the porous grass above it.
         if dz < -1e-6:
             t = (g0 - oz) / dz
@@ -303,82 +296,65 @@ def nearest_hits(
                     bt, kd = tc, KIND_POST
                 elif zc <= low and _near_any(uc, vines, vine_at[k], vine_at[k + 1], TRUNK_RADIUS):
                     bt, kd = tc, KIND_TRUNK
-        # Headland clutter and the obstacles in the row.
-        for j in range(boxes.shape[0]):
-            bu, bv, cb, sb = boxes[j, 0], boxes[j, 1], boxes[j, 5], boxes[j, 6]
-            if _misses_sphere(ou - bu, ov - bv, oz - boxes[j, 4] / 2, dx, dy, dz, boxes[j, 7]):
-                continue
-            lu = cb * (ou - bu) - sb * (ov - bv)
-            lv = sb * (ou - bu) + cb * (ov - bv)
-            t = _box_entry(
-                lu,
-                lv,
-                oz,
-                cb * dx - sb * dy,
-                sb * dx + cb * dy,
-                dz,
-                boxes[j, 2],
-                boxes[j, 3],
-                boxes[j, 4],
-            )
-            if t > 0 and t < bt:
-                bt, kd = t, KIND_BOX
-        for j in range(obstacles.shape[0]):
-            if obstacles[j, 0] == OBSTACLE_CYLINDER:
-                t = _cylinder_entry(
-                    ou - obstacles[j, 1],
-                    ov - obstacles[j, 2],
-                    oz,
-                    dx,
-                    dy,
-                    dz,
-                    obstacles[j, 3],
-                    obstacles[j, 4],
-                )
+        best[i], kind[i] = bt, kd
+    # Headland clutter, the obstacles in the row, the trees and the fences: one pass per object
+    # over every ray, without branches (compiled to vector instructions).
+    rx, ry, rz = d[:, 0].copy(), d[:, 1].copy(), d[:, 2].copy()
+    for j in range(boxes.shape[0]):
+        bu, bv, cb, sb = boxes[j, 0], boxes[j, 1], boxes[j, 5], boxes[j, 6]
+        lu = cb * (ou - bu) - sb * (ov - bv)
+        lv = sb * (ou - bu) + cb * (ov - bv)
+        for i in range(n):
+            du, dv = cb * rx[i] - sb * ry[i], sb * rx[i] + cb * ry[i]
+            t = _box_entry(lu, lv, oz, du, dv, rz[i], boxes[j, 2], boxes[j, 3], boxes[j, 4])
+            hit = (t > 0) & (t < best[i])
+            best[i], kind[i] = (t, KIND_BOX) if hit else (best[i], kind[i])
+    for j in range(obstacles.shape[0]):
+        ob = obstacles[j]
+        cylinder = ob[0] == OBSTACLE_CYLINDER
+        for i in range(n):
+            if cylinder:
+                t = _cylinder_entry(ou - ob[1], ov - ob[2], oz, rx[i], ry[i], rz[i], ob[3], ob[4])
             else:
-                a0, a1 = _interval(ou, dx, obstacles[j, 1], obstacles[j, 2])
-                b0, b1 = _interval(ov, dy, obstacles[j, 3], obstacles[j, 4])
-                c0, c1 = _interval(oz, dz, 0.0, obstacles[j, 5])
-                t0 = _max(_max(a0, b0), c0)
-                t1 = _min(_min(a1, b1), c1)
-                t = t0 if (t1 > t0 > 0) else -1.0
-            if t > 0 and t < bt:
-                bt, kd = t, KIND_OBSTACLE
-        for j in range(trees.shape[0]):
-            pu, pv = ou - trees[j, 0], ov - trees[j, 1]
-            # The crown's formula takes the ray as a unit vector; a sheared one is not culled.
-            if unit and _misses_column(pu, pv, dx, dy, trees[j, 5]):
-                continue
-            t = _cylinder_entry(pu, pv, oz, dx, dy, dz, trees[j, 2], trees[j, 3])
-            if t > 0 and t < bt:
-                bt, kd = t, KIND_TREE
+                t = _block_entry(ou, ov, oz, rx[i], ry[i], rz[i], ob[1], ob[2], ob[3], ob[4], ob[5])
+            hit = (t > 0) & (t < best[i])
+            best[i], kind[i] = (t, KIND_OBSTACLE) if hit else (best[i], kind[i])
+    for j in range(trees.shape[0]):
+        pu, pv, pz = ou - trees[j, 0], ov - trees[j, 1], oz - trees[j, 3]
+        cs = pu * pu + pv * pv + pz * pz - trees[j, 4]
+        for i in range(n):
+            t = _cylinder_entry(pu, pv, oz, rx[i], ry[i], rz[i], trees[j, 2], trees[j, 3])
+            hit = (t > 0) & (t < best[i])
+            best[i], kind[i] = (t, KIND_TREE) if hit else (best[i], kind[i])
             # The crown: a porous sphere.
-            pz = oz - trees[j, 3]
-            bs = pu * dx + pv * dy + pz * dz
-            disc = bs * bs - (pu * pu + pv * pv + pz * pz - trees[j, 4])
-            if not disc > 0:
-                continue
-            root = np.sqrt(disc)
+            bs = pu * rx[i] + pv * ry[i] + pz * rz[i]
+            disc = bs * bs - cs
+            root = np.sqrt(_max(disc, 0.0))
             t0, t1 = _max(-bs - root, 0.0), -bs + root
             depth = crown_depth[j, i]
             t = t0 + depth
-            if t1 > 0 and depth < t1 - t0 and t > 0 and t < bt:
-                bt, kd = t, KIND_TREE
-        for j in range(fences.shape[0]):
-            if not ((dy > 0 and fences[j, 0] > ov) or (dy < 0 and fences[j, 0] < ov)):
-                continue  # it cannot reach the fence's plane ahead
-            t = (fences[j, 0] - ov) / dy
-            uf, zf = ou + t * dx, oz + t * dz
-            if (
+            hit = (disc > 0) & (t1 > 0) & (depth < t1 - t0) & (t > 0) & (t < best[i])
+            best[i], kind[i] = (t, KIND_TREE) if hit else (best[i], kind[i])
+    for j in range(fences.shape[0]):
+        fv, u0, u1, height, opacity = (
+            fences[j, 0],
+            fences[j, 1],
+            fences[j, 2],
+            fences[j, 3],
+            fences[j, 4],
+        )
+        for i in range(n):
+            t = (fv - ov) / ry[i]
+            uf, zf = ou + t * rx[i], oz + t * rz[i]
+            hit = (
                 np.isfinite(t)
-                and uf >= fences[j, 1]
-                and uf <= fences[j, 2]
-                and zf >= 0
-                and zf <= fences[j, 3]
-                and fence_draw[j, i] < fences[j, 4]
-                and t > 0
-                and t < bt
-            ):
-                bt, kd = t, KIND_FENCE
-        best[i], kind[i] = bt, kd
+                & (uf >= u0)
+                & (uf <= u1)
+                & (zf >= 0)
+                & (zf <= height)
+                & (fence_draw[j, i] < opacity)
+                & (t > 0)
+                & (t < best[i])
+            )
+            best[i], kind[i] = (t, KIND_FENCE) if hit else (best[i], kind[i])
     return best, kind
