@@ -245,61 +245,70 @@ def nearest_hits(
     nu, nv = cells.shape
     best = np.full(n, np.inf)
     kind = np.zeros(n, np.int8)
-    used = np.zeros(nrows, np.int64)
+    rx, ry, rz = d[:, 0].copy(), d[:, 1].copy(), d[:, 2].copy()
+    # Ground, iterated on the uneven surface, and the porous grass above it.
     for i in range(n):
-        dx, dy, dz = d[i, 0], d[i, 1], d[i, 2]
-        bt, kd = np.inf, 0
-        # Ground, iterated on the uneven surface, and the porous grass above it.
+        dx, dy, dz = rx[i], ry[i], rz[i]
         if dz < -1e-6:
             t = (g0 - oz) / dz
             for _ in range(2):
                 t = (_ground(waves, ou + t * dx, ov + t * dy) - oz) / dz
-            if t > 0 and t < bt:
-                bt, kd = t, KIND_GROUND
+            if t > 0:
+                best[i], kind[i] = t, KIND_GROUND  # best is still inf
             hu, hv = ou + t * dx, ov + t * dy
             grass = cells[_cell(hu - grass_origin[0], nu), _cell(hv - grass_origin[1], nv)]
             path = grass / -dz
             tg = t - path + grass_depth[i]
-            if grass_depth[i] < path and tg > 0 and tg < bt:
-                bt, kd = tg, KIND_GRASS
-        for k in range(nrows):
-            v, u_start, u_end = rows[k, 0], rows[k, 1], rows[k, 2]
-            low, high = rows[k, 3], rows[k, 4]
-            a, b = t_in[k, i], t_out[k, i]
-            if b > a:
-                depth = row_depth[row_at[k] + used[k]]
-                used[k] += 1
-                th = a + depth
-                uh = ou + th * dx
-                if (
-                    depth < b - a
-                    and uh >= u_start
-                    and uh <= u_end
-                    and not _in_gaps(uh, gap_starts, gap_ends, gap_at[k], gap_at[k + 1])
-                    and th > 0
-                    and th < bt
-                ):
-                    bt, kd = th, KIND_CANOPY
-            # Trunks and posts stand at the row plane: only rays heading for it can meet them.
-            if not ((dy > 0 and v > ov) or (dy < 0 and v < ov)):
+            if grass_depth[i] < path and tg > 0 and tg < best[i]:
+                best[i], kind[i] = tg, KIND_GRASS
+    # The vine rows in turn: the canopy slab, then the trunks and posts at the row plane.
+    tcs = np.empty(n)
+    for k in range(nrows):
+        v, u_start, u_end = rows[k, 0], rows[k, 1], rows[k, 2]
+        low, high = rows[k, 3], rows[k, 4]
+        row_in, row_out = t_in[k], t_out[k]
+        drawn = row_at[k]  # the row's draws go to its entering rays in turn
+        for i in range(n):
+            a, b = row_in[i], row_out[i]
+            if not b > a:
                 continue
-            tc = (v - ov) / dy
-            if bent:
-                zx = oz + tc * dz
-                if tc > 0 and tc < bt + 1.0 and zx >= -0.5 and zx <= high + 0.6:
+            depth = row_depth[drawn]
+            drawn += 1
+            th = a + depth
+            uh = ou + th * rx[i]
+            if (
+                depth < b - a
+                and uh >= u_start
+                and uh <= u_end
+                and not _in_gaps(uh, gap_starts, gap_ends, gap_at[k], gap_at[k + 1])
+                and th > 0
+                and th < best[i]
+            ):
+                best[i], kind[i] = th, KIND_CANOPY
+        for i in range(n):
+            tcs[i] = (v - ov) / ry[i]
+        if bent:
+            # Only rays that cross the plane near the trunks' and posts' heights, before
+            # anything nearer, can hit them (the bend moves the crossing a little).
+            for i in range(n):
+                tc = tcs[i]
+                zx = oz + tc * rz[i]
+                if tc > 0 and tc < best[i] + 1.0 and zx >= -0.5 and zx <= high + 0.6:
                     for _ in range(2):
-                        tc = (v + _offset(ou + tc * dx, bend) - ov) / dy
-            zc = oz + tc * dz
-            if tc > 0 and tc < bt and zc >= 0 and zc <= high + 0.1:
-                uc = ou + tc * dx
-                if _near_any(uc, posts, post_at[k], post_at[k + 1], POST_RADIUS):
-                    bt, kd = tc, KIND_POST
-                elif zc <= low and _near_any(uc, vines, vine_at[k], vine_at[k + 1], TRUNK_RADIUS):
-                    bt, kd = tc, KIND_TRUNK
-        best[i], kind[i] = bt, kd
+                        tc = (v + _offset(ou + tc * rx[i], bend) - ov) / ry[i]
+                    tcs[i] = tc
+        for i in range(n):
+            tc = tcs[i]
+            zc = oz + tc * rz[i]
+            if not ((tc > 0) & (tc < best[i]) & (zc >= 0) & (zc <= high + 0.1)):
+                continue
+            uc = ou + tc * rx[i]
+            if _near_any(uc, posts, post_at[k], post_at[k + 1], POST_RADIUS):
+                best[i], kind[i] = tc, KIND_POST
+            elif zc <= low and _near_any(uc, vines, vine_at[k], vine_at[k + 1], TRUNK_RADIUS):
+                best[i], kind[i] = tc, KIND_TRUNK
     # Headland clutter, the obstacles in the row, the trees and the fences: one pass per object
     # over every ray, without branches (compiled to vector instructions).
-    rx, ry, rz = d[:, 0].copy(), d[:, 1].copy(), d[:, 2].copy()
     for j in range(boxes.shape[0]):
         bu, bv, cb, sb = boxes[j, 0], boxes[j, 1], boxes[j, 5], boxes[j, 6]
         lu = cb * (ou - bu) - sb * (ov - bv)
