@@ -34,6 +34,7 @@ from agrilog.simulation.raycast import (  # noqa: F401  (the kind codes are lida
     TRUNK_RADIUS,
     nearest_hits,
     row_intervals,
+    turned,
 )
 from agrilog.simulation.scene import Vineyard
 
@@ -269,19 +270,20 @@ def cast(
     """
     local = model.directions() if directions is None else directions
     c, s = np.cos(yaw), np.sin(yaw)
-    flat = local.reshape(-1, 3)
-    d = np.column_stack(
-        [c * flat[:, 0] - s * flat[:, 1], s * flat[:, 0] + c * flat[:, 1], flat[:, 2]]
-    )
+    flat = np.ascontiguousarray(local.reshape(-1, 3), float)
     if vineyard.slope != (0.0, 0.0):
-        d = _on_slope(d, vineyard.slope)
-    d = np.ascontiguousarray(d, float)
+        d = np.column_stack(
+            [c * flat[:, 0] - s * flat[:, 1], s * flat[:, 0] + c * flat[:, 1], flat[:, 2]]
+        )
+        rays = np.ascontiguousarray(_on_slope(d, vineyard.slope).T)
+    else:
+        rays = turned(flat, c, s)  # the same products and sums, without temporaries
     o = np.array([float(x) for x in origin])
-    n = d.shape[0]
+    n = rays.shape[1]
     scene = packed(vineyard)
     g0 = float(vineyard.ground(np.array(o[0]), np.array(o[1])))
     t_in, t_out, counts = row_intervals(
-        d, o[0], o[1], o[2], scene.rows, scene.bend, scene.bent, scene.reach
+        rays, o[0], o[1], o[2], scene.rows, scene.bend, scene.bent, scene.reach
     )
     # rng.exponential(1.0, size) and standard_exponential draw the same numbers.
     grass_depth = rng.standard_exponential(n) / GRASS_DENSITY
@@ -300,8 +302,9 @@ def cast(
     fence_draw = np.empty((len(vineyard.fences), n))
     for fence_draws in fence_draw:
         rng.random(out=fence_draws)
-    best, kind = nearest_hits(
-        d,
+    noise = rng.normal(0.0, model.range_sigma, n)
+    ranges, kind = nearest_hits(
+        rays,
         o,
         g0,
         scene.arrays(),
@@ -314,10 +317,8 @@ def cast(
         crown_depth,
         fence_draw,
         _obstacle_array(obstacles),
+        noise,
+        (model.min_range, model.max_range),
     )
-    ranges = best + rng.normal(0.0, model.range_sigma, n)
-    lost = ~np.isfinite(best) | (ranges < model.min_range) | (ranges > model.max_range)
-    ranges[lost] = np.nan
-    kind[lost] = KIND_NONE
     shape = local.shape[:2]
     return Scan(ranges=ranges.reshape(shape), kind=kind.reshape(shape), directions=local)

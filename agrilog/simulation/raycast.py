@@ -136,13 +136,25 @@ def _away(o, d, lo, hi):
 
 
 @_jit
-def row_intervals(d, ou, ov, oz, rows, bend, bent, reach):
+def turned(flat, c, s):
+    """Sensor rays (n, 3) turned by the yaw (cos c, sin c) about z, as rows x, y, z (3, n)."""
+    n = flat.shape[0]
+    rays = np.empty((3, n))
+    for i in range(n):
+        rays[0, i] = c * flat[i, 0] - s * flat[i, 1]
+        rays[1, i] = s * flat[i, 0] + c * flat[i, 1]
+        rays[2, i] = flat[i, 2]
+    return rays
+
+
+@_jit
+def row_intervals(rays, ou, ov, oz, rows, bend, bent, reach):
     """Per vine row and ray, the parameter interval inside its canopy slab, and per-row counts.
 
     Returns (t_in, t_out), each (R, n), and counts (R,): how many rays have t_out > t_in.
     """
-    n, nrows = d.shape[0], rows.shape[0]
-    dx, dy, dz = d[:, 0].copy(), d[:, 1].copy(), d[:, 2].copy()
+    n, nrows = rays.shape[1], rows.shape[0]
+    dx, dy, dz = rays[0], rays[1], rays[2]
     t_in = np.empty((nrows, n))
     t_out = np.empty((nrows, n))
     counts = np.zeros(nrows, np.int64)
@@ -208,7 +220,7 @@ def _cylinder_entry(pu, pv, oz, dx, dy, dz, r2, height):
 
 @_jit
 def nearest_hits(
-    d,
+    rays,
     origin,
     g0,
     scene_arrays,
@@ -221,8 +233,10 @@ def nearest_hits(
     crown_depth,
     fence_draw,
     obstacles,
+    noise,
+    range_limits,
 ):
-    """Nearest hit parameter (inf for none) and kind code of every ray."""
+    """Every ray's range (its nearest hit plus `noise`; NaN for none or out of range), and kind."""
     (
         waves,
         cells,
@@ -241,11 +255,11 @@ def nearest_hits(
         fences,
     ) = scene_arrays
     ou, ov, oz = origin[0], origin[1], origin[2]
-    n, nrows = d.shape[0], rows.shape[0]
+    n, nrows = rays.shape[1], rows.shape[0]
     nu, nv = cells.shape
     best = np.full(n, np.inf)
     kind = np.zeros(n, np.int8)
-    rx, ry, rz = d[:, 0].copy(), d[:, 1].copy(), d[:, 2].copy()
+    rx, ry, rz = rays[0], rays[1], rays[2]
     # Ground, iterated on the uneven surface, and the porous grass above it.
     for i in range(n):
         dx, dy, dz = rx[i], ry[i], rz[i]
@@ -366,4 +380,11 @@ def nearest_hits(
                 & (t < best[i])
             )
             best[i], kind[i] = (t, KIND_FENCE) if hit else (best[i], kind[i])
+    # The range noise, and what the sensor reports as no return.
+    for i in range(n):
+        r = best[i] + noise[i]
+        if not np.isfinite(best[i]) or r < range_limits[0] or r > range_limits[1]:
+            best[i], kind[i] = np.nan, KIND_NONE
+        else:
+            best[i] = r
     return best, kind
