@@ -10,7 +10,10 @@
 2. End to end: `simulate` of a 2-row x 20 m field and of a 3-row x 15 m bent field (0.15 m
    bend, 0.2 m survey error), once with the compiled caster and once with the reference swapped
    in, and the sha256 of both logs. Without --full both runs stop after 30 s of drive.
-Run it with `nice` on a quiet machine; on a loaded one only the ratios mean something.
+Times are CPU seconds of this process (the casters are single-threaded); wall seconds beside
+the end-to-end ones. The reference runs second, so the compiled caster's numbers include
+numba's start-up where the per-revolution part did not already pay it. Run it with `nice` on
+a quiet machine; on a loaded one only the ratios mean something.
 """
 
 from __future__ import annotations
@@ -113,9 +116,10 @@ def end_to_end(config: SimulationConfig, out: Path, label: str) -> dict[str, obj
     for name, caster in (("fast", cast), ("reference", cast_reference)):
         faults.cast = caster  # the one place simulate's frames are cast from
         try:
-            t0 = time.perf_counter()
+            t0, w0 = time.process_time(), time.perf_counter()
             run = simulate(config, out / f"sim-{label}-{name}", force=True)
-            result[f"{name}_s"] = time.perf_counter() - t0
+            result[f"{name}_s"] = time.process_time() - t0
+            result[f"{name}_wall_s"] = time.perf_counter() - w0
         finally:
             faults.cast = cast
         result[f"{name}_sha"] = sha256(run.log)
@@ -166,7 +170,8 @@ def main() -> None:
         same = r["fast_sha"] == r["reference_sha"]
         print(
             f"{label:<22} {r['clouds']:>6} {r['fast_s']:>10.1f} {r['reference_s']:>8.1f} "
-            f"{r['reference_s'] / r['fast_s']:>7.1f}x {'yes' if same else 'NO':>8}"
+            f"{r['reference_s'] / r['fast_s']:>7.1f}x "
+            f"{r['fast_wall_s']:>5.1f} / {r['reference_wall_s']:<5.1f} {'yes' if same else 'NO':>8}"
         )
     print(f"load average {os.getloadavg()[0]:.2f}")
 
