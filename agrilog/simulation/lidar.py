@@ -318,7 +318,7 @@ def cast(
         fence_draw,
         _obstacle_array(obstacles),
         noise,
-        (model.min_range, model.max_range),
+        (float(model.min_range), float(model.max_range)),
     )
     shape = local.shape[:2]
     return Scan(ranges=ranges.reshape(shape), kind=kind.reshape(shape), directions=local)
