@@ -13,7 +13,6 @@ from agrilog.simulation.simulate import simulate
 
 from .conftest import small_config
 
-
 SHORT = 5.0  # seconds of run: enough for the seed to reach every kind of draw of the scene
 
 
