@@ -1,7 +1,9 @@
 """The `agrilog` command: a thin Typer layer over the library.
 
-Start-up is kept cheap: the command modules import only typer and rich at the top and the
-library inside their bodies, so `agrilog --help` or `agrilog ingest` never load torch.
+Start-up is kept cheap. The root group lists the commands from the table below and imports a
+command's module only when that command runs (`cli/lazy.py`); the command modules import only
+typer and rich at the top and the library inside their bodies, so `agrilog --help` loads no
+command module and `agrilog ingest` never loads torch.
 """
 
 from __future__ import annotations
@@ -13,14 +15,117 @@ import typer
 
 from agrilog import __version__
 
-from . import calibrate, demo, evaluate, export, fuse, label, logs, model, review, simulate
-from ._common import reported_errors
-from .conventions import CONTEXT_SETTINGS, AgrilogCommand, AgrilogGroup
+from .conventions import CONTEXT_SETTINGS
+from .lazy import CommandEntry, LazyGroup
 from .verbosity import configure_logging
+
+_CLI = "agrilog.cli"
+
+# In the order of the flow; each example runs on the output of the one before. The summary is
+# the first paragraph of the function's docstring (tests/test_cli_startup.py keeps them equal).
+COMMANDS = (
+    CommandEntry(
+        "simulate",
+        f"{_CLI}.simulate:simulate_command",
+        "Simulate a vineyard run (spinning LiDAR, RTK GNSS, U-turns) and write it as a real log.",
+        "agrilog simulate sim --rows 4 --columns 512",
+    ),
+    CommandEntry(
+        "inspect",
+        f"{_CLI}.logs:inspect_command",
+        "Show a log's topics, types, counts, rates and stamps, and which topics ingest would read.",
+        "agrilog inspect sim/run.mcap",
+    ),
+    CommandEntry(
+        "ingest",
+        f"{_CLI}.logs:ingest_command",
+        "Align every LiDAR cloud with the RTK pose at its time, and write a run directory.",
+        "agrilog ingest sim/run.mcap --out run",
+    ),
+    CommandEntry(
+        "label",
+        f"{_CLI}.label:label_command",
+        "Label every frame normal / transition / anomalous from the rows' end points and write"
+        " Hough images.",
+        "agrilog label run --field sim/field.geojson --out dataset",
+    ),
+    CommandEntry(
+        "train",
+        f"{_CLI}.model:train_command",
+        "Train the background model on the normal training images and calibrate its decision rule.",
+        "agrilog train dataset --out model --quick",
+    ),
+    CommandEntry(
+        "score",
+        f"{_CLI}.model:score_command",
+        "Raw anomaly score, s and delta (confidence in the LiDAR tracking) for every frame.",
+        "agrilog score run --model model --out scores.parquet",
+    ),
+    CommandEntry(
+        "export-model",
+        f"{_CLI}.model:export_command",
+        "Export the scorer with its decision rule (images to score, delta) for the robot.",
+        "agrilog export-model model --format onnx",
+    ),
+    CommandEntry(
+        "calibrate",
+        f"{_CLI}.calibrate:calibrate_command",
+        "Refit th, the spreads and the steady rule on the runs' own labels; the network is kept.",
+        "agrilog calibrate model run --field sim/field.geojson --out model-here",
+    ),
+    CommandEntry(
+        "evaluate",
+        f"{_CLI}.evaluate:evaluate_command",
+        "Score the run and review each pass over the rows: report.json, timeline, map,"
+        " report.html.",
+        "agrilog evaluate run -m model -f sim/field.geojson --row all-test --out review",
+    ),
+    CommandEntry(
+        "fuse",
+        f"{_CLI}.fuse:fuse_command",
+        "Replay the hybrid navigation: LiDAR row tracking, GNSS tracking, and their fusion by"
+        " delta.",
+        "agrilog fuse run -m model -f sim/field.geojson --out fusion",
+    ),
+    CommandEntry(
+        "export",
+        f"{_CLI}.export:export_command",
+        "Clouds, poses, labels, score and delta as MCAP channels (Foxglove) and a parquet"
+        " timeline.",
+        "agrilog export run -m model --out review.mcap",
+    ),
+    CommandEntry(
+        "review",
+        f"{_CLI}.review:review_command",
+        "Every pass over every row, the low-confidence events and their likely causes:"
+        " report.html.",
+        "agrilog review run -m model -f sim/field.geojson --out run-review",
+    ),
+    CommandEntry(
+        "season",
+        f"{_CLI}.review:season_command",
+        "Rows x runs: confident in-row time, events per row, the rows that got worse: season.html.",
+        "agrilog season runs -m model -f field.geojson --out season",
+    ),
+    CommandEntry(
+        "demo",
+        f"{_CLI}.demo:demo_command",
+        "Simulate a narrow and a wide vineyard, ingest, label, train, review and replay the test"
+        " rows.",
+        "agrilog demo --out demo-out --columns 512",
+    ),
+)
+
+
+class AgrilogRoot(LazyGroup):
+    """The `agrilog` group over the table above."""
+
+    entries = COMMANDS
+
 
 app = typer.Typer(
     name="agrilog",
-    cls=AgrilogGroup,
+    cls=AgrilogRoot,
     help="Review agricultural-robot runs: where could the LiDAR row tracking be trusted?\n\n"
     "Flow: simulate (or bring logs) -> inspect -> ingest -> label -> train -> score -> evaluate -> fuse; export for Foxglove.",
     epilog="Example:\n\n  agrilog demo --out demo-out --columns 512",
@@ -63,46 +168,10 @@ def _root(
     ] = None,
 ) -> None:
     """Agrilog command line."""
+    from ._common import reported_errors
+
     with reported_errors():
         configure_logging(verbose, log_file)
-
-
-# (name, function, example); the examples run on the output of the one before.
-COMMANDS = [
-    ("simulate", simulate.simulate_command, "agrilog simulate sim --rows 4 --columns 512"),
-    ("inspect", logs.inspect_command, "agrilog inspect sim/run.mcap"),
-    ("ingest", logs.ingest_command, "agrilog ingest sim/run.mcap --out run"),
-    ("label", label.label_command, "agrilog label run --field sim/field.geojson --out dataset"),
-    ("train", model.train_command, "agrilog train dataset --out model --quick"),
-    ("score", model.score_command, "agrilog score run --model model --out scores.parquet"),
-    ("export-model", model.export_command, "agrilog export-model model --format onnx"),
-    (
-        "calibrate",
-        calibrate.calibrate_command,
-        "agrilog calibrate model run --field sim/field.geojson --out model-here",
-    ),
-    (
-        "evaluate",
-        evaluate.evaluate_command,
-        "agrilog evaluate run -m model -f sim/field.geojson --row all-test --out review",
-    ),
-    ("fuse", fuse.fuse_command, "agrilog fuse run -m model -f sim/field.geojson --out fusion"),
-    ("export", export.export_command, "agrilog export run -m model --out review.mcap"),
-    (
-        "review",
-        review.review_command,
-        "agrilog review run -m model -f sim/field.geojson --out run-review",
-    ),
-    (
-        "season",
-        review.season_command,
-        "agrilog season runs -m model -f field.geojson --out season",
-    ),
-    ("demo", demo.demo_command, "agrilog demo --out demo-out --columns 512"),
-]
-
-for _name, _function, _example in COMMANDS:
-    app.command(_name, cls=AgrilogCommand, epilog=f"Example:\n\n  {_example}")(_function)
 
 
 def main() -> None:

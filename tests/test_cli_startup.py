@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import inspect
 import json
+import os
 import subprocess
 import sys
 from dataclasses import asdict
 from typing import get_args
 
+import click
 import pytest
 import typer
 from typer.testing import CliRunner
@@ -18,10 +21,12 @@ from agrilog.cli.conventions import type_label
 from agrilog.cli.main import COMMANDS, app
 
 runner = CliRunner()
-NAMES = [name for name, _, _ in COMMANDS]
+NAMES = [entry.name for entry in COMMANDS]
 HEAVY = ("torch", "numba", "pandas", "pyarrow", "sklearn", "matplotlib", "scipy", "numpy")
+COMMAND_MODULES = sorted({entry.target.partition(":")[0] for entry in COMMANDS})
 
-# Runs the console script's code in a fresh interpreter, then names the heavy packages loaded.
+# Runs the console script's code in a fresh interpreter, then says on stderr (last line, JSON)
+# which heavy packages, which of typer / rich / click and which command modules were loaded.
 PROBE = f"""
 import runpy, sys, json
 sys.argv = ["agrilog", *sys.argv[1:]]
@@ -30,26 +35,84 @@ try:
 except SystemExit:
     pass
 loaded = {{m.split(".")[0] for m in sys.modules}}
-print(json.dumps(sorted(loaded & set({HEAVY!r}))), file=sys.stderr)
-print(json.dumps(sorted(loaded & {{"typer", "rich", "click"}})), file=sys.stderr)
+print(json.dumps({{
+    "heavy": sorted(loaded & set({HEAVY!r})),
+    "ui": sorted(loaded & {{"typer", "rich", "click"}}),
+    "commands": sorted(set(sys.modules) & set({COMMAND_MODULES!r})),
+}}), file=sys.stderr)
 """
+
+
+def probe(*args: str, env: dict[str, str] | None = None) -> tuple[str, dict[str, list[str]]]:
+    """stdout of `agrilog ARGS` in a subprocess, and what it loaded."""
+    done = subprocess.run(
+        [sys.executable, "-c", PROBE, *args],
+        capture_output=True,
+        text=True,
+        check=True,
+        env=None if env is None else {**os.environ, **env},
+    )
+    return done.stdout, json.loads(done.stderr.strip().splitlines()[-1])
 
 
 def loaded_by(*args: str) -> list[str]:
     """Heavy packages imported by `agrilog ARGS` in a subprocess."""
-    done = subprocess.run(
-        [sys.executable, "-c", PROBE, *args], capture_output=True, text=True, check=True
-    )
-    return json.loads(done.stderr.strip().splitlines()[-2])
+    return probe(*args)[1]["heavy"]
 
 
 def test_version_is_answered_before_typer_and_rich_load():
-    done = subprocess.run(
-        [sys.executable, "-c", PROBE, "--version"], capture_output=True, text=True, check=True
-    )
-    assert done.stdout.strip() == f"agrilog {agrilog.__version__}"
-    assert json.loads(done.stderr.strip().splitlines()[-1]) == []
-    assert runner.invoke(app, ["--version"]).stdout == done.stdout  # the Typer app says the same
+    stdout, loaded = probe("--version")
+    assert stdout.strip() == f"agrilog {agrilog.__version__}"
+    assert loaded["ui"] == []
+    assert runner.invoke(app, ["--version"]).stdout == stdout  # the Typer app says the same
+
+
+@pytest.mark.parametrize("args", [["--help"], ["-h"], []])
+def test_root_help_imports_no_command_module(args):
+    stdout, loaded = probe(*args)
+    assert "ingest" in stdout and "Simulate a vineyard run" in stdout
+    assert loaded["commands"] == [], "the root help lists the commands from COMMANDS alone"
+
+
+def test_a_command_imports_its_own_module_alone():
+    stdout, loaded = probe("ingest", "--help")
+    assert "Usage: agrilog ingest [OPTIONS] LOG..." in stdout
+    assert loaded["commands"] == ["agrilog.cli.logs"]
+    assert probe("train", "--help")[1]["commands"] == ["agrilog.cli.model"]
+
+
+def test_command_names_complete_without_importing_them():
+    env = {"_AGRILOG_COMPLETE": "complete_bash", "COMP_WORDS": "agrilog e", "COMP_CWORD": "1"}
+    stdout, loaded = probe(env=env)
+    assert stdout.split() == ["export-model", "evaluate", "export"]
+    assert loaded["commands"] == []
+    env = {**env, "COMP_WORDS": "agrilog ingest --cl", "COMP_CWORD": "2"}
+    assert probe(env=env)[0].split() == ["--cloud-topic"]  # a command's own options complete
+
+
+def test_show_completion_names_the_command():
+    stdout, loaded = probe("--show-completion", "bash")
+    assert "_AGRILOG_COMPLETE=complete_bash" in stdout and "complete" in stdout
+    assert loaded["commands"] == []
+
+
+def test_the_table_says_what_the_commands_say():
+    """The listing's summary is the docstring's first paragraph; each name appears once."""
+    assert len(set(NAMES)) == len(NAMES)
+    group = typer.main.get_command(app)
+    with click.Context(group) as ctx:
+        for entry in COMMANDS:
+            command = group.get_command(ctx, entry.name)
+            assert command.name == entry.name
+            assert inspect.getdoc(entry.function()).split("\n\n")[0] == entry.summary
+            assert command.help.split("\n\n")[0] == group.commands[entry.name].help
+            assert command.params, f"{entry.name} is built, not its stand-in"
+
+
+def test_unknown_command_is_one_usage_error():
+    result = runner.invoke(app, ["evalute", "run"])
+    assert result.exit_code == 2
+    assert "No such command 'evalute'. Did you mean 'evaluate'?" in result.output
 
 
 @pytest.mark.parametrize("args", [["--help"], ["--version"], ["-h"]])
@@ -134,7 +197,9 @@ def test_help_has_conventional_metavars_and_an_example(name):
 
 def metavars(name: str) -> dict[str, str | None]:
     """Each option of a command (by its long name) and the metavar its help shows."""
-    command = typer.main.get_command(app).commands[name]
+    group = typer.main.get_command(app)
+    with click.Context(group) as ctx:
+        command = group.get_command(ctx, name)
     return {p.opts[0]: type_label(p) for p in command.params if p.opts[0].startswith("--")}
 
 
