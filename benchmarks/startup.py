@@ -1,11 +1,15 @@
 """Start-up of the `agrilog` command, whole process, against a bare Python start in the same run.
 
-    python benchmarks/startup.py [--runs 15]
+    python benchmarks/startup.py [--runs 15] [--baseline OTHER_TREE/.venv/bin/python] [--torch]
 
-Each line is the median wall time of RUNS fresh processes of this interpreter (`python -m agrilog
-...`, which is what the console script runs), after one warm-up run that leaves the bytecode
-caches behind as an installed package has them. `import torch` is shown for scale: it is what
-every command paid before the command modules imported the library lazily.
+Each line is the median wall time of RUNS fresh processes (`python -m agrilog ...`, which is what
+the console script runs), after one warm-up run that leaves the bytecode caches behind as an
+installed package has them. With `--baseline`, the same commands also run on that interpreter
+(another checkout's venv, e.g. the code before a change), one process of each in turn, so that
+both columns see the same load. Every process starts in an empty folder, so that `-m agrilog`
+imports each interpreter's own install and not a tree in the working directory. `--torch` adds
+`import torch` for scale: what every command paid before the command modules imported the
+library lazily.
 """
 
 from __future__ import annotations
@@ -15,45 +19,64 @@ import os
 import statistics
 import subprocess
 import sys
+import tempfile
 import time
 
-CASES = [
-    ("python -c pass", ["-c", "pass"]),
+AGRILOG = [
     ("agrilog --help", ["-m", "agrilog", "--help"]),
     ("agrilog --version", ["-m", "agrilog", "--version"]),
-    (
-        "agrilog --version via the Typer app",  # the path before cli/launch.py answered it
-        ["-c", "from agrilog.cli.main import main; main()", "--version"],
-    ),
     ("agrilog ingest --help", ["-m", "agrilog", "ingest", "--help"]),
     ("agrilog train --help", ["-m", "agrilog", "train", "--help"]),
-    ("python -c 'import torch' (scale)", ["-c", "import torch"]),
 ]
+PASS = ("python -c pass", ["-c", "pass"])
+TORCH = ("python -c 'import torch' (scale)", ["-c", "import torch"])
 
 
-def median_seconds(args: list[str], runs: int, env: dict[str, str]) -> float:
-    """Median wall time of `runs` fresh processes, after one warm-up."""
-    command = [sys.executable, *args]
-    subprocess.run(command, env=env, capture_output=True, check=True)
-    times = []
+def seconds(python: str, args: list[str], cwd: str, env: dict[str, str]) -> float:
+    """Wall time of one fresh process."""
+    t0 = time.perf_counter()
+    subprocess.run([python, *args], cwd=cwd, env=env, capture_output=True, check=True)
+    return time.perf_counter() - t0
+
+
+def medians(
+    pythons: list[str], args: list[str], runs: int, cwd: str, env: dict[str, str]
+) -> list[float]:
+    """Median wall time of `runs` processes per interpreter, taken in turn, after a warm-up."""
+    for python in pythons:
+        seconds(python, args, cwd, env)
+    times: list[list[float]] = [[] for _ in pythons]
     for _ in range(runs):
-        t0 = time.perf_counter()
-        subprocess.run(command, env=env, capture_output=True, check=True)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
+        for column, python in zip(times, pythons, strict=True):
+            column.append(seconds(python, args, cwd, env))
+    return [statistics.median(column) for column in times]
 
 
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--runs", type=int, default=15)
-    runs = parser.parse_args().runs
-    env = {k: v for k, v in os.environ.items() if k != "PYTHONDONTWRITEBYTECODE"}
-    baseline = None
-    print(f"{'command':36s} {'median s':>9s} {'x python -c pass':>17s}")
-    for name, args in CASES:
-        seconds = median_seconds(args, runs, env)
-        baseline = baseline or seconds
-        print(f"{name:36s} {seconds:9.3f} {seconds / baseline:16.1f}x")
+    parser.add_argument("--baseline", help="another tree's python, measured side by side")
+    parser.add_argument("--torch", action="store_true", help="add `import torch` for scale")
+    options = parser.parse_args()
+    pythons = [sys.executable] + ([options.baseline] if options.baseline else [])
+    env = {k: v for k, v in os.environ.items() if k not in ("PYTHONDONTWRITEBYTECODE", "COLUMNS")}
+    cases = [PASS, *AGRILOG] + ([TORCH] if options.torch else [])
+    print(f"load average at start: {os.getloadavg()[0]:.2f} (cores: {os.cpu_count()})")
+    header = f"{'command':34s} {'this tree s':>12s} {'x pass':>7s}"
+    if options.baseline:
+        header += f" {'baseline s':>11s} {'x pass':>7s} {'speed-up':>9s}"
+    print(header)
+    with tempfile.TemporaryDirectory() as cwd:
+        bare = None
+        for name, args in cases:
+            # python -c pass is the same interpreter start for both: measured once
+            row = medians(pythons[:1] if args == PASS[1] else pythons, args, options.runs, cwd, env)
+            bare = bare or row[0]
+            line = f"{name:34s} {row[0]:12.3f} {row[0] / bare:6.1f}x"
+            if len(row) == 2:
+                line += f" {row[1]:11.3f} {row[1] / bare:6.1f}x {row[1] / row[0]:8.2f}x"
+            print(line, flush=True)
+    print(f"load average at end: {os.getloadavg()[0]:.2f}")
 
 
 if __name__ == "__main__":
