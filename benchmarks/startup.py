@@ -2,11 +2,12 @@
 
     python benchmarks/startup.py [--runs 15] [--baseline OTHER_TREE/.venv/bin/python] [--torch]
 
-Each line is the median wall time of RUNS fresh processes (`python -m agrilog ...`, which is what
-the console script runs), after one warm-up run that leaves the bytecode caches behind as an
-installed package has them. With `--baseline`, the same commands also run on that interpreter
-(another checkout's venv, e.g. the code before a change), one process of each in turn, so that
-both columns see the same load. Every process starts in an empty folder, so that `-m agrilog`
+Each line is the median wall and CPU (user + system) time of RUNS fresh processes (`python -m
+agrilog ...`, which is what the console script runs), after one warm-up run that leaves the
+bytecode caches behind as an installed package has them. With `--baseline`, the same commands
+also run on that interpreter (another checkout's venv, e.g. the code before a change), one
+process of each in turn, so that both columns see the same load; on a shared machine the CPU
+time is the steadier figure. Every process starts in an empty folder, so that `-m agrilog`
 imports each interpreter's own install and not a tree in the working directory. `--torch` adds
 `import torch` for scale: what every command paid before the command modules imported the
 library lazily.
@@ -16,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import os
+import resource
 import statistics
 import subprocess
 import sys
@@ -32,24 +34,30 @@ PASS = ("python -c pass", ["-c", "pass"])
 TORCH = ("python -c 'import torch' (scale)", ["-c", "import torch"])
 
 
-def seconds(python: str, args: list[str], cwd: str, env: dict[str, str]) -> float:
-    """Wall time of one fresh process."""
+def seconds(python: str, args: list[str], cwd: str, env: dict[str, str]) -> tuple[float, float]:
+    """Wall time and CPU time (user + system) of one fresh process."""
+    before = resource.getrusage(resource.RUSAGE_CHILDREN)
     t0 = time.perf_counter()
     subprocess.run([python, *args], cwd=cwd, env=env, capture_output=True, check=True)
-    return time.perf_counter() - t0
+    wall = time.perf_counter() - t0
+    after = resource.getrusage(resource.RUSAGE_CHILDREN)
+    return wall, after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
 
 
 def medians(
     pythons: list[str], args: list[str], runs: int, cwd: str, env: dict[str, str]
-) -> list[float]:
-    """Median wall time of `runs` processes per interpreter, taken in turn, after a warm-up."""
+) -> list[tuple[float, float]]:
+    """Median wall and CPU time of `runs` processes per interpreter, in turn, after a warm-up."""
     for python in pythons:
         seconds(python, args, cwd, env)
-    times: list[list[float]] = [[] for _ in pythons]
+    times: list[list[tuple[float, float]]] = [[] for _ in pythons]
     for _ in range(runs):
         for column, python in zip(times, pythons, strict=True):
             column.append(seconds(python, args, cwd, env))
-    return [statistics.median(column) for column in times]
+    return [
+        (statistics.median(w for w, _ in column), statistics.median(c for _, c in column))
+        for column in times
+    ]
 
 
 def main() -> None:
@@ -62,19 +70,21 @@ def main() -> None:
     env = {k: v for k, v in os.environ.items() if k not in ("PYTHONDONTWRITEBYTECODE", "COLUMNS")}
     cases = [PASS, *AGRILOG] + ([TORCH] if options.torch else [])
     print(f"load average at start: {os.getloadavg()[0]:.2f} (cores: {os.cpu_count()})")
-    header = f"{'command':34s} {'this tree s':>12s} {'x pass':>7s}"
+    header = f"{'command':26s} {'wall s':>7s} {'x pass':>7s} {'cpu s':>6s}"
     if options.baseline:
-        header += f" {'baseline s':>11s} {'x pass':>7s} {'speed-up':>9s}"
+        header += f" | {'baseline wall s':>15s} {'x pass':>7s} {'cpu s':>6s} | {'wall, cpu speed-up':>18s}"
     print(header)
     with tempfile.TemporaryDirectory() as cwd:
         bare = None
         for name, args in cases:
             # python -c pass is the same interpreter start for both: measured once
             row = medians(pythons[:1] if args == PASS[1] else pythons, args, options.runs, cwd, env)
-            bare = bare or row[0]
-            line = f"{name:34s} {row[0]:12.3f} {row[0] / bare:6.1f}x"
-            if len(row) == 2:
-                line += f" {row[1]:11.3f} {row[1] / bare:6.1f}x {row[1] / row[0]:8.2f}x"
+            (wall, cpu), *baseline = row
+            bare = bare or wall
+            line = f"{name:26s} {wall:7.3f} {wall / bare:6.1f}x {cpu:6.3f}"
+            for base_wall, base_cpu in baseline:
+                line += f" | {base_wall:15.3f} {base_wall / bare:6.1f}x {base_cpu:6.3f}"
+                line += f" | {base_wall / wall:7.2f}x {base_cpu / cpu:9.2f}x"
             print(line, flush=True)
     print(f"load average at end: {os.getloadavg()[0]:.2f}")
 
