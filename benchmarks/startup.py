@@ -10,7 +10,8 @@ process of each in turn, so that both columns see the same load; on a shared mac
 time is the steadier figure. Every process starts in an empty folder, so that `-m agrilog`
 imports each interpreter's own install and not a tree in the working directory. `--torch` adds
 `import torch` for scale: what every command paid before the command modules imported the
-library lazily.
+library lazily. Last, each interpreter's CPU time split in one process: typer with its rich help
+renderer, then agrilog's app with one command (`ingest`) built.
 """
 
 from __future__ import annotations
@@ -33,6 +34,21 @@ AGRILOG = [
 PASS = ("python -c pass", ["-c", "pass"])
 TORCH = ("python -c 'import torch' (scale)", ["-c", "import torch"])
 
+# In one fresh process: CPU time of typer with its rich help renderer (what any help costs), then
+# of agrilog's own part: its app and the click command of `ingest`, ready to parse.
+SPLIT = """
+import time
+t0 = time.process_time()
+import click, typer, typer.rich_utils
+t1 = time.process_time()
+from agrilog.cli.main import app
+group = typer.main.get_command(app)
+with click.Context(group) as ctx:
+    group.get_command(ctx, "ingest")
+t2 = time.process_time()
+print(t1 - t0, t2 - t1)
+"""
+
 
 def seconds(python: str, args: list[str], cwd: str, env: dict[str, str]) -> tuple[float, float]:
     """Wall time and CPU time (user + system) of one fresh process."""
@@ -42,6 +58,15 @@ def seconds(python: str, args: list[str], cwd: str, env: dict[str, str]) -> tupl
     wall = time.perf_counter() - t0
     after = resource.getrusage(resource.RUSAGE_CHILDREN)
     return wall, after.ru_utime + after.ru_stime - before.ru_utime - before.ru_stime
+
+
+def split_seconds(python: str, cwd: str, env: dict[str, str]) -> tuple[float, float]:
+    """CPU time of typer with its rich help renderer, and of agrilog's app with one command."""
+    done = subprocess.run(
+        [python, "-c", SPLIT], cwd=cwd, env=env, capture_output=True, text=True, check=True
+    )
+    typer_rich, own = (float(x) for x in done.stdout.split())
+    return typer_rich, own
 
 
 def medians(
@@ -86,6 +111,13 @@ def main() -> None:
                 line += f" | {base_wall:15.3f} {base_wall / bare:6.1f}x {base_cpu:6.3f}"
                 line += f" | {base_wall / wall:7.2f}x {base_cpu / cpu:9.2f}x"
             print(line, flush=True)
+        print(
+            f"\nCPU s, median of {options.runs} processes: typer + rich help | agrilog app + ingest"
+        )
+        for python in pythons:
+            splits = [split_seconds(python, cwd, env) for _ in range(options.runs)]
+            typer_rich, own = (statistics.median(column) for column in zip(*splits, strict=True))
+            print(f"{python:50s} {typer_rich:6.3f} | {own:6.3f}")
     print(f"load average at end: {os.getloadavg()[0]:.2f}")
 
 
