@@ -5,6 +5,7 @@ from __future__ import annotations
 import inspect
 import json
 import os
+import shlex
 import subprocess
 import sys
 from dataclasses import asdict
@@ -91,9 +92,12 @@ def test_command_names_complete_without_importing_them():
 
 
 def test_show_completion_names_the_command():
-    stdout, loaded = probe("--show-completion", "bash")
-    assert "_AGRILOG_COMPLETE=complete_bash" in stdout and "complete" in stdout
-    assert loaded["commands"] == []
+    # Typer takes the shell from the process's parents (shellingham), so the probe gets a bash
+    # parent whatever started pytest; `; exit` keeps bash from exec-ing the probe in its place.
+    script = f"{shlex.quote(sys.executable)} -c {shlex.quote(PROBE)} --show-completion; exit $?"
+    done = subprocess.run(["bash", "-c", script], capture_output=True, text=True, check=True)
+    assert "_AGRILOG_COMPLETE=complete_bash" in done.stdout and "complete" in done.stdout
+    assert json.loads(done.stderr.strip().splitlines()[-1])["commands"] == []
 
 
 def test_the_table_says_what_the_commands_say():

@@ -10,10 +10,14 @@ import time
 from pathlib import Path
 
 import pytest
+from typer.testing import CliRunner
 
+from agrilog.cli.main import app
 from agrilog.datasets.dataset import load_dataset
 from agrilog.manifest import sha256_of
 from agrilog.runs.run import load_run
+
+runner = CliRunner()
 
 
 def _default_sigint() -> None:
@@ -51,9 +55,9 @@ def _leftovers(parent: Path, name: str) -> list[Path]:
 
 
 def _cli(*args: str) -> subprocess.CompletedProcess:
-    return subprocess.run(
-        [sys.executable, "-m", "agrilog", *args, "-q"], capture_output=True, text=True, check=False
-    )
+    """The same command run to its end, in this process: only the interrupted ones need their own."""
+    result = runner.invoke(app, [*args, "-q"])
+    return subprocess.CompletedProcess(args, result.exit_code, result.stdout, result.stderr)
 
 
 def test_interrupted_ingest_keeps_the_previous_run(sim_mcap, tmp_path):
