@@ -120,7 +120,7 @@ def test_evaluate_reports_both_rules_and_steady_flickers_less(field_run, trained
 
 
 def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
-    from agrilog.model.score import score_run
+    from agrilog.model.score import score_run, with_rule
     from agrilog.runs.run import load_run
     from tests.test_cli_json import run_json
 
@@ -140,11 +140,12 @@ def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
     assert summary["counts"]["normal"] > 50 and summary["counts"]["anomalous"] > 50
     assert summary["after"]["calibration"]["runs"][0]["path"] == str(run_dir)
     run = load_run(run_dir)
+    models = load_model(wrong), load_model(fixed)
+    scored = [score_run(run, model) for model in models]
+    np.testing.assert_allclose(scored[0]["score"], scored[1]["score"])  # the network is untouched
     core = None
     for kind in ("paper", "steady"):
-        before = score_run(run, load_model(wrong), rule=kind)
-        after = score_run(run, load_model(fixed), rule=kind)
-        np.testing.assert_allclose(before["score"], after["score"])  # the network is untouched
+        before, after = (with_rule(f, m, kind) for f, m in zip(scored, models, strict=True))
         core = before["in_row_flag"].fillna(0).astype(bool).to_numpy()
         assert (before["delta"][core] >= 0.5).mean() < 0.5
         assert (after["delta"][core] >= 0.5).mean() > 0.7  # flag frames, row ends included
