@@ -126,8 +126,10 @@ def print_fusion(result: FusionResult) -> None:
         "map off",
         "handover",
         title=f"fusion replay of {heading.run} ({heading.fusion} blend, delta {heading.delta})",
-        caption="cm; lateral RMS errors against the truth (L LiDAR, G GNSS, F fused); map off: "
-        "in-row with each blend (fused is --fusion's); map off: LiDAR minus GNSS in the rows; handover: largest jump the blend adds at the row ends",
+        caption="cm; lateral RMS errors against the truth (L LiDAR, G GNSS, F fused) over the "
+        "pass; in-row G→F: GNSS, then fused, inside the rows; paper / variance: fused inside the "
+        "rows by each blend (F is --fusion's); map off: LiDAR minus GNSS in the rows; handover: "
+        "largest jump the blend adds at the row ends",
     )
     for p in result.passes:
         whole, inside = p.errors.get("pass"), p.errors.get("in_row")

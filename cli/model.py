@@ -232,7 +232,7 @@ def score_command(
 def _print_scores(summary: ScoreSummary, source: Path, out: Path | None) -> None:
     share = summary.share_delta_ge_0_5
     table = Table("frames", "label", "mean score", "delta >= 0.5", title=f"scores of {source}")
-    table.add_row(str(summary.frames), "all", "", "-" if share is None else f"{share:.1%}")
+    table.add_row(str(summary.frames), "all", "-", "-" if share is None else f"{share:.1%}")
     for label, part in (summary.per_label or {}).items():
         table.add_row(
             str(part.frames),

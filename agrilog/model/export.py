@@ -12,6 +12,7 @@ independent images cannot carry. Its parameters travel in the sidecar for the ro
 from __future__ import annotations
 
 import json
+import logging
 import warnings
 from pathlib import Path
 
@@ -108,13 +109,23 @@ def _export_onnx(module: nn.Module, example: torch.Tensor, out: Path) -> None:
             "ONNX export needs the onnx and onnxscript packages: pip install 'agrilog[export]'"
         ) from err
     batch = torch.export.Dim("batch", min=1, max=4096)
-    program = torch.onnx.export(
-        module,
-        (example,),
-        input_names=["images"],
-        output_names=["score", "delta"],
-        dynamic_shapes={"images": {0: batch}},
-        dynamo=True,
-        verbose=False,
-    )
+    # The exporter warns about torchvision operators (not used here) and its own deprecations:
+    # noise for a user of agrilog, who can do nothing about either.
+    registration = logging.getLogger("torch.onnx._internal.exporter._registration")
+    level = registration.level
+    registration.setLevel(logging.ERROR)
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", FutureWarning)
+            program = torch.onnx.export(
+                module,
+                (example,),
+                input_names=["images"],
+                output_names=["score", "delta"],
+                dynamic_shapes={"images": {0: batch}},
+                dynamo=True,
+                verbose=False,
+            )
+    finally:
+        registration.setLevel(level)
     program.save(str(out))
