@@ -127,7 +127,9 @@ app = typer.Typer(
     name="agrilog",
     cls=AgrilogRoot,
     help="Review agricultural-robot runs: where could the LiDAR row tracking be trusted?\n\n"
-    "Flow: simulate (or bring logs) -> inspect -> ingest -> label -> train -> score -> evaluate -> fuse; export for Foxglove.",
+    "Flow: simulate (or bring logs) -> inspect -> ingest -> label -> train -> score -> evaluate"
+    " -> fuse; review a whole run, season many; calibrate a model on a new field; export-model for"
+    " the robot, export for Foxglove.",
     epilog="Example:\n\n  agrilog demo --out demo-out --columns 512",
     no_args_is_help=True,
     add_completion=True,
