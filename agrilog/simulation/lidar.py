@@ -269,15 +269,10 @@ def cast(
     compiled kernels of `raycast.py` do the geometry.
     """
     local = model.directions() if directions is None else directions
-    c, s = np.cos(yaw), np.sin(yaw)
     flat = np.ascontiguousarray(local.reshape(-1, 3), float)
+    rays = turned(flat, np.cos(yaw), np.sin(yaw))
     if vineyard.slope != (0.0, 0.0):
-        d = np.column_stack(
-            [c * flat[:, 0] - s * flat[:, 1], s * flat[:, 0] + c * flat[:, 1], flat[:, 2]]
-        )
-        rays = np.ascontiguousarray(_on_slope(d, vineyard.slope).T)
-    else:
-        rays = turned(flat, c, s)  # the same products and sums, without temporaries
+        rays = np.ascontiguousarray(_on_slope(rays.T, vineyard.slope).T)
     o = np.array([float(x) for x in origin])
     n = rays.shape[1]
     scene = packed(vineyard)
