@@ -23,8 +23,8 @@ def test_every_corpus_file_has_an_expectation():
 
 
 @pytest.fixture(scope="module")
-def model_dir(trained):
-    _, result = trained
+def model_dir(small_trained):
+    _, result = small_trained
     return result.out_dir
 
 
@@ -52,9 +52,9 @@ def test_broken_field_or_truth_gives_its_exact_line(name, field_run, request, tm
     assert not out.exists() and not list(tmp_path.glob(".out.*"))
 
 
-def test_csv_truth_gives_the_numbers_of_the_parquet_truth(field_run, trained, tmp_path):
+def test_csv_truth_gives_the_numbers_of_the_parquet_truth(field_run, small_trained, tmp_path):
     sim, run_dir = field_run
-    _, model = trained
+    _, model = small_trained
     csv_truth = tmp_path / "truth.csv"
     pd.read_parquet(sim.truth).to_csv(csv_truth, index=False)
     common = {"rows": ["r04"], "force": True}

@@ -55,7 +55,7 @@ def test_simulate_inspect_ingest_json(tmp_path, field_run):
     assert each["failed"] == 0 and each["runs"][0]["counts"] == one["counts"]
 
 
-def test_label_train_score_export_json(tmp_path, field_run, trained):
+def test_label_train_score_export_json(tmp_path, field_run, small_trained):
     sim, run_dir = field_run
     dataset = run_json(
         "label", run_dir, "--field", sim.field, "--out", tmp_path / "ds", "--hough-size", "32"
@@ -63,7 +63,7 @@ def test_label_train_score_export_json(tmp_path, field_run, trained):
     assert dataset["samples"] > 0 and dataset["counts"]["train"]["normal"] > 0
     model = run_json("train", tmp_path / "ds", "--out", tmp_path / "m", "--quick", "--epochs", "1")
     assert model["method"] == "svdd" and model["epochs_run"] == 1
-    model_dir = trained[1].out_dir
+    model_dir = small_trained[1].out_dir
     scores = run_json("score", run_dir, "--model", model_dir)
     assert scores["frames"] > 0 and scores["out"] is None
     fleet = run_json("score", run_dir, tmp_path / "ds", "--model", tmp_path / "m")  # 32 x 32
@@ -74,9 +74,9 @@ def test_label_train_score_export_json(tmp_path, field_run, trained):
     assert review["frames"] == scores["frames"]
 
 
-def test_review_season_json(tmp_path, field_run, trained):
+def test_review_season_json(tmp_path, field_run, small_trained):
     sim, run_dir = field_run
-    model_dir = trained[1].out_dir
+    model_dir = small_trained[1].out_dir
     base = ["-m", model_dir, "-f", sim.field]
     review = run_json("review", run_dir, *base, "--out", tmp_path / "review", "--format", "csv")
     assert review["runs"] == [run_dir.name] and review["rows"]
@@ -85,9 +85,9 @@ def test_review_season_json(tmp_path, field_run, trained):
     assert season["runs"] == [run_dir.name] and season["failed"] == []
 
 
-def test_evaluate_fuse_json(tmp_path, field_run, trained):
+def test_evaluate_fuse_json(tmp_path, field_run, small_trained):
     sim, run_dir = field_run
-    model_dir = trained[1].out_dir
+    model_dir = small_trained[1].out_dir
     base = [run_dir, "-m", model_dir, "-f", sim.field, "--row", "all-test"]
     review = run_json("evaluate", *base, "--out", tmp_path / "review")
     assert review["report"]["passes"] and review["html"].endswith("report.html")
@@ -103,22 +103,24 @@ def test_piped_tables_keep_their_cells(field_run):
 
 
 @pytest.mark.parametrize("name", ["scores.csv", "scores.parquet"])
-def test_score_writes_the_format_its_extension_names(tmp_path, field_run, trained, name):
+def test_score_writes_the_format_its_extension_names(tmp_path, field_run, small_trained, name):
     _, run_dir = field_run
     out = tmp_path / name
     result = runner.invoke(
-        app, ["score", str(run_dir), "--model", str(trained[1].out_dir), "--out", str(out), "-q"]
+        app,
+        ["score", str(run_dir), "--model", str(small_trained[1].out_dir), "--out", str(out), "-q"],
     )
     assert result.exit_code == 0, result.output
     table = pd.read_csv(out) if name.endswith(".csv") else pd.read_parquet(out)
     assert {"score", "s", "delta"} <= set(table.columns) and len(table) > 0
 
 
-def test_score_refuses_another_extension(tmp_path, field_run, trained):
+def test_score_refuses_another_extension(tmp_path, field_run, small_trained):
     _, run_dir = field_run
     out = tmp_path / "scores.txt"
     result = runner.invoke(
-        app, ["score", str(run_dir), "--model", str(trained[1].out_dir), "--out", str(out), "-q"]
+        app,
+        ["score", str(run_dir), "--model", str(small_trained[1].out_dir), "--out", str(out), "-q"],
     )
     assert result.exit_code == 1
     assert result.output.strip() == f"error: --out {out}: expected a .parquet or .csv file name"

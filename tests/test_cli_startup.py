@@ -129,10 +129,10 @@ def test_command_help_loads_no_heavy_library(name):
     assert loaded_by(name, "--help") == []
 
 
-def test_inspect_ingest_label_never_load_torch(tmp_path, field_run):
-    sim, run_dir = field_run
+def test_inspect_ingest_label_never_load_torch(tmp_path, sim_mcap):
+    sim, run_dir = sim_mcap, tmp_path / "r"
     assert "torch" not in loaded_by("inspect", str(sim.log))
-    assert "torch" not in loaded_by("ingest", str(sim.log), "--out", str(tmp_path / "r"), "-q")
+    assert "torch" not in loaded_by("ingest", str(sim.log), "--out", str(run_dir), "-q")
     out = tmp_path / "ds"
     label = ("label", str(run_dir), "-f", str(sim.field), "-o", str(out), "--hough-size", "32")
     assert "torch" not in loaded_by(*label)

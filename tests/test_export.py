@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import numpy as np
 import pandas as pd
+import pytest
 from mcap.reader import make_reader
 from mcap_ros2.decoder import DecoderFactory
 from typer.testing import CliRunner
@@ -16,24 +17,24 @@ from agrilog.runs.run import load_run
 runner = CliRunner()
 
 
-def test_export_writes_channels_foxglove_reads(field_run, trained, tmp_path):
+@pytest.fixture(scope="module")
+def exported(field_run, trained, tmp_path_factory):
+    """One `agrilog export` of the four-row run, and the library's scores of the same run:
+    (export arguments, review.mcap, scored frames in time order, run)."""
     sim, run_dir = field_run
     _, model = trained
-    out = tmp_path / "review.mcap"
+    out = tmp_path_factory.mktemp("export") / "review.mcap"
     args = ["export", str(run_dir), "--model", str(model.out_dir), "--out", str(out)]
     result = runner.invoke(app, [*args, "--field", str(sim.field), "-q"])
     assert result.exit_code == 0, result.output
     run = load_run(run_dir)
     scored = score_run(run, load_model(model.out_dir)).sort_values("stamp_ns")
-    messages: dict[str, list] = {}
-    with out.open("rb") as stream:
-        reader = make_reader(stream, decoder_factories=[DecoderFactory()])
-        schemas = {
-            c.topic: reader.get_summary().schemas[c.schema_id].name
-            for c in reader.get_summary().channels.values()
-        }
-        for _, channel, message, decoded in reader.iter_decoded_messages():
-            messages.setdefault(channel.topic, []).append((message.log_time, decoded))
+    return args, out, scored, run
+
+
+def test_export_writes_channels_foxglove_reads(exported):
+    args, out, scored, _ = exported
+    messages, schemas, _ = read_review(out)
     assert schemas["/agrilog/points"] == "sensor_msgs/msg/PointCloud2"
     assert schemas["/agrilog/delta"] == "std_msgs/msg/Float64"
     n = len(scored)
@@ -73,19 +74,13 @@ def read_review(path):
     return messages, schemas, metadata
 
 
-def test_export_gives_foxglove_a_map_track_rows_and_events(field_run, trained, tmp_path):
+def test_export_gives_foxglove_a_map_track_rows_and_events(exported, field_run):
     from pyproj import Transformer
 
     from agrilog.geo.field import load_field
 
-    sim, run_dir = field_run
-    _, model = trained
-    out = tmp_path / "review.mcap"
-    args = ["export", str(run_dir), "--model", str(model.out_dir), "--out", str(out)]
-    result = runner.invoke(app, [*args, "--field", str(sim.field), "-q"])
-    assert result.exit_code == 0, result.output
-    run = load_run(run_dir)
-    scored = score_run(run, load_model(model.out_dir)).sort_values("stamp_ns")
+    sim, _ = field_run
+    _, out, scored, run = exported
     messages, schemas, metadata = read_review(out)
 
     # The map panel's track: NavSatFix in WGS84, at every frame, where the run's poses are.

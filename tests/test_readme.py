@@ -3,7 +3,11 @@
 Every fenced bash (or sh, shell) block of README.md runs, line by line, in one temporary
 directory with this environment's `agrilog` and `python` first on PATH, unless the line right
 above the block is the marker `*Not run by the README test: <reason>.*` (see
-docs/architecture.md). Each command must exit 0 without a traceback, and write what it says:
+docs/architecture.md). A plain `agrilog ...` line (no pipe, redirect, variable or unquoted glob)
+runs in this process through the Typer app the console script calls, so the tour does not pay
+torch's import once per command; every other line runs in bash, and `tests/test_cli_startup.py`
+starts the real console script. Each command must exit 0 without a traceback, and write what
+it says:
 
 - the `out` parameter of an `agrilog` command (`--out X`, or simulate's `OUT`), read with the
   command's own parser, so any command added to the README later is checked the same way;
@@ -25,6 +29,7 @@ from pathlib import Path
 import click
 import pytest
 import typer
+from typer.testing import CliRunner
 
 from agrilog.cli.main import app
 
@@ -37,6 +42,7 @@ FENCE = re.compile(r"^```(?P<info>[\w-]*)\s*$")
 PATH_TOKEN = re.compile(r"^[\w.-]+(?:/[\w.-]+)*/?$")  # a relative path: no globs, no <name>
 HOLDS = re.compile(r"^- `(?P<dir>[\w.-]+)/` holds ")
 COMMAND_TIMEOUT_S = 1800  # generous: a shared, loaded CI machine runs ten times slower
+SHELL_ONLY = re.compile(r"[|&;<>$`*?(){}]")  # what only bash can carry out
 
 
 @dataclass(frozen=True)
@@ -136,6 +142,33 @@ def environment(tmp: Path) -> dict[str, str]:
     return env
 
 
+def agrilog_args(command: str) -> list[str] | None:
+    """The arguments of a plain `agrilog` line, which runs in-process; None for a shell line.
+
+    Quoted globs (`'*/run.mcap'`) are agrilog's to expand, as they are when bash runs the line.
+    """
+    if SHELL_ONLY.search(re.sub(r"'[^']*'|#.*$", "", command)):
+        return None
+    args = shlex.split(command, comments=True)
+    return args[1:] if args and args[0] == "agrilog" else None
+
+
+def run_in_process(args: list[str], cwd: Path, env: dict[str, str], monkeypatch) -> float:
+    """`agrilog ARGS` through the app in this process, in `cwd` with `env`'s variables."""
+    started = time.perf_counter()
+    with monkeypatch.context() as patched:
+        patched.chdir(cwd)
+        for name in ("HOME", "COLUMNS", "MPLBACKEND"):
+            patched.setenv(name, env[name])
+        done = CliRunner().invoke(app, args, catch_exceptions=True)
+    shown = shlex.join(["agrilog", *args])
+    if done.exception is not None and not isinstance(done.exception, SystemExit):
+        raise AssertionError(f"`{shown}` raised:\n{done.output[-3000:]}") from done.exception
+    assert done.exit_code == 0, f"`{shown}` exited {done.exit_code}:\n{done.output[-3000:]}"
+    assert "Traceback" not in done.output, f"`{shown}` printed a traceback:\n{done.output}"
+    return time.perf_counter() - started
+
+
 def run(command: list[str] | str, cwd: Path, env: dict[str, str]) -> tuple[float, str]:
     started = time.perf_counter()
     done = subprocess.run(
@@ -177,7 +210,16 @@ def test_output_of_a_command_is_read_by_its_own_parser():
     assert declared_output("python examples/x.py") is None
 
 
-def test_readme_commands_run_and_write_what_they_say(tmp_path):
+def test_plain_agrilog_lines_run_in_process_and_the_rest_in_bash():
+    assert agrilog_args("agrilog ingest sim/run.mcap --out run  # a comment") == [
+        "ingest", "sim/run.mcap", "--out", "run",
+    ]  # fmt: skip
+    assert agrilog_args("agrilog ingest '*/run.mcap' --each") == ["ingest", "*/run.mcap", "--each"]
+    for shell_line in ("agrilog inspect */run.mcap", "agrilog score x | head", "make demo"):
+        assert agrilog_args(shell_line) is None
+
+
+def test_readme_commands_run_and_write_what_they_say(tmp_path, monkeypatch):
     text = README.read_text(encoding="utf-8")
     env = environment(tmp_path)
     outputs, timings = set(), []
@@ -185,7 +227,11 @@ def test_readme_commands_run_and_write_what_they_say(tmp_path):
         if block.skip_reason is not None:
             continue
         for command in block.commands:
-            seconds, _ = run(command, tmp_path, env)
+            args = agrilog_args(command)
+            if args is None:
+                seconds, _ = run(command, tmp_path, env)
+            else:
+                seconds = run_in_process(args, tmp_path, env, monkeypatch)
             timings.append((seconds, command))
             out = declared_output(command)
             if out is not None:

@@ -257,10 +257,10 @@ def test_rows_that_got_worse():
     assert worse[0]["before"] == pytest.approx(0.925) and worse[0]["run"] == "d3"
 
 
-def test_season_is_the_same_on_one_process_or_two(trained, field_run, tmp_path):
+def test_season_is_the_same_on_one_process_or_two(small_trained, field_run, tmp_path):
     from agrilog.review.season import season
 
-    _, model = trained
+    _, model = small_trained
     sim, run_dir = field_run
     second = tmp_path / "runs" / "second"
     shutil.copytree(run_dir, second)
