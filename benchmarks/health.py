@@ -33,7 +33,7 @@ from agrilog.hough.transform import hough_image
 from agrilog.model.score import score_run
 from agrilog.model.store import load_model
 from agrilog.pipeline import DemoConfig, run_demo
-from agrilog.runs.health import cloud_health
+from agrilog.runs.cloud_pass import cloud_health
 from agrilog.runs.run import load_run
 
 FAULT_S, CLEAN_S = 4.0, 4.0

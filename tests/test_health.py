@@ -11,7 +11,8 @@ from agrilog.hough.transform import hough_image
 from agrilog.manifest import validate
 from agrilog.model.health import HealthEnvelope, fit_envelope
 from agrilog.model.store import load_model
-from agrilog.runs.health import HEALTH_COLUMNS, cloud_health
+from agrilog.runs.cloud_pass import cloud_health
+from agrilog.runs.health import HEALTH_COLUMNS
 from agrilog.runs.run import load_run
 
 

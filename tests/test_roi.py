@@ -1,7 +1,7 @@
 import numpy as np
 import pytest
 
-from agrilog.runs.roi import roi_points
+from agrilog.runs.cloud_pass import roi_points
 from agrilog.runs.transforms import RigidTransform
 
 

@@ -12,6 +12,7 @@ whole-array operations. Both give the same array, bit for bit.
 
 from __future__ import annotations
 
+from dataclasses import dataclass
 from functools import lru_cache
 from typing import Any
 
@@ -50,6 +51,54 @@ def _dtype(
     )
 
 
+@dataclass(frozen=True)
+class CloudFields:
+    """A cloud's x, y, z and intensity as 1-D arrays a compiled pass reads without a copy.
+
+    Where the fields are native-endian scalars they view the message's data, every point, and
+    `checked` is False (the no-returns are still among them); otherwise they are the columns of
+    the numpy decode, whose points are the valid ones already (`checked`).
+    """
+
+    x: np.ndarray
+    y: np.ndarray
+    z: np.ndarray
+    intensity: np.ndarray | None  # None: the cloud has no intensity field
+    n_total: int  # points the message carried
+    checked: bool
+
+    @classmethod
+    def of_points(cls, points: np.ndarray, n_total: int | None = None) -> CloudFields:
+        """Fields over decoded valid points: (N, 3) x, y, z or (N, >=4) with intensity."""
+        pts = np.asarray(points, np.float32)
+        intensity = pts[:, 3] if pts.shape[1] > 3 else None
+        total = len(pts) if n_total is None else n_total
+        return cls(pts[:, 0], pts[:, 1], pts[:, 2], intensity, total, True)
+
+
+def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
+    """Check a PointCloud2 against its own descriptors and give its fields (see CloudFields).
+
+    `compiled=False` forces the numpy decode (the reference the compiled passes are tested
+    against).
+
+    Raises:
+        MessageDecodeError: the sizes or fields do not match the data.
+
+    """
+    view = _point_view(msg)
+    if view is None:
+        empty = np.zeros(0, np.float32)
+        return CloudFields(empty, empty, empty, None, 0, True)
+    has_intensity = "intensity" in view.dtype.names
+    if compiled and _compilable(view.dtype):
+        intensity = view["intensity"] if has_intensity else None
+        return CloudFields(view["x"], view["y"], view["z"], intensity, view.size, False)
+    points = _valid_points_numpy(view)
+    intensity = points[:, 3] if has_intensity else None
+    return CloudFields(points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True)
+
+
 def cloud_points(msg: Any, *, compiled: bool = True) -> tuple[np.ndarray, int]:
     """Return the valid points of a PointCloud2 as an (N, 4) float32 array x, y, z, intensity.
 
@@ -61,6 +110,20 @@ def cloud_points(msg: Any, *, compiled: bool = True) -> tuple[np.ndarray, int]:
         MessageDecodeError: the sizes or fields do not match the data.
 
     """
+    view = _point_view(msg)
+    if view is None:
+        return np.zeros((0, 4), np.float32), 0
+    if compiled and _compilable(view.dtype):
+        x, y, z = view["x"], view["y"], view["z"]
+        has_intensity = "intensity" in view.dtype.names
+        return _pack_valid(
+            x, y, z, view["intensity"] if has_intensity else x, has_intensity
+        ), view.size
+    return _valid_points_numpy(view), view.size
+
+
+def _point_view(msg: Any) -> np.ndarray | None:
+    """The message's points as a 1-D structured view of its data; None when it holds none."""
     height, width, step, row_step = (
         int(msg.height),
         int(msg.width),
@@ -93,18 +156,11 @@ def cloud_points(msg: Any, *, compiled: bool = True) -> tuple[np.ndarray, int]:
             )
     dtype = _dtype(fields, step, bool(msg.is_bigendian))
     if height == 0 or width == 0:
-        return np.zeros((0, 4), np.float32), 0
+        return None
     buffer = np.frombuffer(data, np.uint8) if not isinstance(data, np.ndarray) else data
-    view = np.ndarray(
+    return np.ndarray(
         (height, width), dtype=dtype, buffer=buffer, strides=(row_step, step)
     ).reshape(-1)
-    if compiled and _compilable(dtype):
-        x, y, z = view["x"], view["y"], view["z"]
-        has_intensity = "intensity" in dtype.names
-        return _pack_valid(
-            x, y, z, view["intensity"] if has_intensity else x, has_intensity
-        ), view.size
-    return _valid_points_numpy(view), view.size
 
 
 def _compilable(dtype: np.dtype) -> bool:

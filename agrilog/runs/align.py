@@ -19,11 +19,12 @@ import pandas as pd
 
 from agrilog.errors import MessageDecodeError
 from agrilog.geo.projection import Projection
-from agrilog.logs.pointcloud import cloud_points
+from agrilog.logs.pointcloud import cloud_fields
 from agrilog.logs.sources import LogSet
 from agrilog.logs.topics import TopicSelection
 from agrilog.progress import ProgressFn
-from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH, cloud_health
+from agrilog.runs.cloud_pass import cloud_pass
+from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH, health_statistics
 from agrilog.runs.poses import (
     REASON_EMPTY_ROI,
     REASON_NO_POSE,
@@ -37,7 +38,6 @@ from agrilog.runs.poses import (
     fix_row,
     yaw_of_quaternion,
 )
-from agrilog.runs.roi import roi_points
 from agrilog.runs.run import CLOUDS_FILE, CloudWriter
 from agrilog.runs.transforms import RigidTransform, TransformTree
 
@@ -115,11 +115,6 @@ class _Pending:
     log_time: int
     source: str
     msg: Any  # None when the message does not deserialize
-
-
-def _crop(points: np.ndarray, mount: RigidTransform, config: IngestConfig) -> np.ndarray:
-    """Rotate into base_link axes (origin kept at the sensor) and keep the region of interest."""
-    return roi_points(points, mount.rotation, config.roi_range_m, config.roi_z_m)
 
 
 class StreamAligner:
@@ -335,6 +330,7 @@ class StreamAligner:
             self.heading_source = track.heading_source
         in_row = self.flags.at(stamps)
         t = mount.translation
+        roi_range, roi_z = self.config.roi_range_m, self.config.roi_z_m
         for i, pending in enumerate(batch):
             reason = str(poses.reason[i]) if poses is not None else REASON_NO_POSE
             n_total = n_valid = n_roi = 0
@@ -343,7 +339,7 @@ class StreamAligner:
                 reason = REASON_UNDECODABLE
             elif not reason:
                 try:
-                    points, n_total = cloud_points(pending.msg)
+                    fields = cloud_fields(pending.msg)
                 except MessageDecodeError as err:
                     reason = REASON_UNDECODABLE
                     self.first_decode_error = self.first_decode_error or str(err)
@@ -352,14 +348,16 @@ class StreamAligner:
                             f"{self.selection.cloud.topic} at {pending.stamp / 1e9:.3f} s: {err}"
                         )
                 else:
-                    n_valid = len(points)
-                    health = cloud_health(points, n_total, mount.rotation)  # before the crop
-                    roi = _crop(points, mount, self.config)
-                    n_roi = len(roi)
+                    # Health (of the whole cloud) and the crop into base_link axes, one pass.
+                    done = cloud_pass(fields, mount.rotation, roi_range, roi_z)
+                    n_total, n_valid, n_roi = fields.n_total, done.n_valid, len(done.roi)
+                    health = health_statistics(
+                        n_total, n_valid, done.near, done.gap_sectors, done.plane
+                    )
                     if n_roi < self.config.min_roi_points:
                         reason = REASON_EMPTY_ROI
                     else:
-                        self.writer.add(len(self.rows), roi)
+                        self.writer.add(len(self.rows), done.roi)
             row = {
                 "frame": len(self.rows),
                 "source": pending.source,

@@ -15,7 +15,8 @@ compares them with the training run's normal frames. Each is larger when the sen
   around the robot. They are kept apart because inside a row only the lane's strip of ground is
   seen, which fixes the pitch well and the roll poorly.
 
-Everything is one compiled pass over the points plus a least-squares fit on a few hundred cells.
+The tallies come from the compiled pass over the points that also crops the cloud
+(`agrilog.runs.cloud_pass`); the ground fit is a least-squares plane on a few hundred cells.
 """
 
 from __future__ import annotations
@@ -53,75 +54,33 @@ def health_manifest() -> dict[str, Any]:
     }
 
 
-def cloud_health(points: np.ndarray, n_total: int, rotation: np.ndarray) -> dict[str, float]:
-    """The health statistics of one decoded cloud: (N, >=3) valid points in the sensor frame.
-
-    `rotation` turns the sensor's axes into base_link's (the LiDAR mount), for the tilt.
-    """
+def health_statistics(
+    n_total: int, n_valid: int, near: int, gap_sectors: int, plane: tuple[float, float] | None
+) -> dict[str, float]:
+    """The statistics from one cloud's tallies (`agrilog.runs.cloud_pass` counts them)."""
     if n_total <= 0:
         return dict(NO_HEALTH)
-    xyz = np.ascontiguousarray(points[:, :3], dtype=np.float32) @ rotation.T.astype(np.float32)
-    n_sectors = round(360.0 / SECTOR_DEG)
-    half = GROUND_RANGE_M[1]
-    n_cells = int(np.ceil(2 * half / GROUND_CELL_M))
-    grid = (np.float32(half), np.float32(GROUND_CELL_M), n_cells)
-    near, occupied, ground = _one_pass(xyz, np.float32(NEAR_M), n_sectors, grid)
-    n_valid = len(xyz)
+    if plane is None:
+        pitch = roll = float("nan")
+    else:
+        pitch, roll = (float(v) for v in np.degrees(np.arctan(np.abs(np.asarray(plane)))))
     return {
         "health_missing": float(1.0 - n_valid / n_total),
         "health_near": float(near / n_valid) if n_valid else 1.0,
-        "health_gap_deg": _widest_gap(occupied) * SECTOR_DEG,
-        **_ground_slopes_deg(ground, half, GROUND_CELL_M),
+        "health_gap_deg": float(gap_sectors) * SECTOR_DEG,
+        "health_pitch_deg": pitch,
+        "health_roll_deg": roll,
     }
 
 
 @numba.njit(cache=True, nogil=True)
-def _one_pass(xyz, near_m, n_sectors, grid):
-    half, cell, n_cells = grid
-    near = 0
-    occupied = np.zeros(n_sectors, np.bool_)
-    ground = np.full((n_cells, n_cells), np.inf, np.float32)
-    near2 = near_m * near_m
-    for i in range(xyz.shape[0]):
-        x, y, z = xyz[i, 0], xyz[i, 1], xyz[i, 2]
-        if x * x + y * y + z * z < near2:
-            near += 1
-        a = np.arctan2(y, x)
-        k = int((a + np.pi) / (2 * np.pi) * n_sectors)
-        occupied[min(max(k, 0), n_sectors - 1)] = True
-        if -half <= x < half and -half <= y < half:
-            cx, cy = int((x + half) / cell), int((y + half) / cell)
-            if cx < n_cells and cy < n_cells and z < ground[cx, cy]:
-                ground[cx, cy] = z
-    return near, occupied, ground
+def trimmed_plane(x, y, z, share, passes):
+    """(fitted, a, b): slopes of z = a x + b y + c through the lowest cells (fitted False: degenerate).
 
-
-def _widest_gap(occupied: np.ndarray) -> float:
-    """Longest circular run of empty sectors (all of them when the cloud is empty)."""
-    if not occupied.any():
-        return float(occupied.size)
-    # Rolled to start on an occupied sector, runs of empties lie between occupied ones.
-    seen = np.flatnonzero(np.roll(occupied, -int(np.argmax(occupied))))
-    return float(np.max(np.diff(np.r_[seen, occupied.size])) - 1)
-
-
-def _ground_slopes_deg(ground: np.ndarray, half: float, cell: float) -> dict[str, float]:
-    """|Pitch| and |roll| of z = a x + b y + c through the lowest cells (canopy trimmed away)."""
-    x, y, z = _ground_cells(ground, half, cell)
-    slopes = (
-        _trimmed_plane(x, y, z, GROUND_SHARE, GROUND_PASSES) if z.size >= MIN_GROUND_CELLS else None
-    )
-    if slopes is None:
-        return {"health_pitch_deg": float("nan"), "health_roll_deg": float("nan")}
-    pitch, roll = np.degrees(np.arctan(np.abs(np.asarray(slopes))))
-    return {"health_pitch_deg": float(pitch), "health_roll_deg": float(roll)}
-
-
-@numba.njit(cache=True, nogil=True)
-def _trimmed_plane(x, y, z, share, passes):
-    # Least squares z = a x + b y + c on the lowest `share` of the cells, `passes` times: the
-    # ground is the lower part of what the cells hold. Normal equations by Cramer's rule (3x3),
-    # so no BLAS call (and no thread pool) for a few hundred cells.
+    Least squares on the lowest `share` of the cells, `passes` times: the ground is the lower
+    part of what the cells hold. Normal equations by Cramer's rule (3x3), so no BLAS call (and
+    no thread pool) for a few hundred cells.
+    """
     n = z.size
     keep = np.ones(n, np.bool_)
     k = max(int(share * n), 3)
@@ -141,7 +100,7 @@ def _trimmed_plane(x, y, z, share, passes):
                 sz += z[i]
         det = sxx * (syy * s1 - sy * sy) - sxy * (sxy * s1 - sy * sx) + sx * (sxy * sy - syy * sx)
         if abs(det) < 1e-12:
-            return None
+            return False, 0.0, 0.0
         a = (
             sxz * (syy * s1 - sy * sy) - sxy * (syz * s1 - sy * sz) + sx * (syz * sy - syy * sz)
         ) / det
@@ -154,13 +113,4 @@ def _trimmed_plane(x, y, z, share, passes):
         residual = z - (a * x + b * y + c)
         cut = np.sort(residual)[k - 1]
         keep = residual <= cut
-    return a, b
-
-
-def _ground_cells(ground: np.ndarray, half: float, cell: float) -> tuple[np.ndarray, ...]:
-    """Centres and lowest z of the filled cells within GROUND_RANGE_M of the sensor."""
-    centres = -half + (np.arange(ground.shape[0]) + 0.5) * cell
-    gx, gy = np.meshgrid(centres, centres, indexing="ij")
-    r = np.hypot(gx, gy)
-    use = np.isfinite(ground) & (r >= GROUND_RANGE_M[0]) & (r <= GROUND_RANGE_M[1])
-    return gx[use], gy[use], ground[use].astype(np.float64)
+    return True, a, b

@@ -1,0 +1,208 @@
+"""One compiled pass over a cloud: valid points, mount rotation, health tallies and the ROI crop.
+
+Ingest spent most of its main thread here as separate steps: the decode packed the valid points,
+the health statistics and the crop each rotated them with a BLAS matmul (slow for 3 columns) and
+ran their own loop. Now each point is read once from the message's field views and goes through
+all of it while it is in registers; only the kept region of interest is written out.
+
+The results are the separate steps' bit for bit. The rotation is the chain of fused
+multiply-adds that OpenBLAS's x86-64 and arm64 kernels compute for a k = 3 product
+(`fma(z, r2, fma(y, r1, x * r0))`), and every comparison keeps its float32 operands;
+tests/test_roi.py and tests/test_cloud_pass.py hold it to numpy's matmul.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from functools import lru_cache
+
+import numba
+import numpy as np
+from llvmlite import ir
+from numba import types
+from numba.extending import intrinsic
+
+from agrilog.logs.pointcloud import CloudFields
+from agrilog.runs.health import (
+    GROUND_CELL_M,
+    GROUND_PASSES,
+    GROUND_RANGE_M,
+    GROUND_SHARE,
+    MIN_GROUND_CELLS,
+    NEAR_M,
+    NO_HEALTH,
+    SECTOR_DEG,
+    health_statistics,
+    trimmed_plane,
+)
+
+
+@dataclass(frozen=True)
+class CloudPass:
+    """What the pass gives: the cropped points and the tallies the health statistics come from."""
+
+    roi: np.ndarray  # (M, 4) float32 x, y, z, intensity in base_link axes, sensor origin
+    n_valid: int
+    near: int  # valid returns within NEAR_M
+    gap_sectors: int  # the widest run of SECTOR_DEG sectors without a return
+    plane: tuple[float, float] | None  # ground slopes dz/dx, dz/dy; None: too few ground cells
+
+
+def cloud_pass(
+    fields: CloudFields, rotation: np.ndarray, range_m: float, z_range: tuple[float, float]
+) -> CloudPass:
+    """Run the pass over a cloud's fields; `rotation` turns the sensor's axes into base_link's."""
+    n_sectors = round(360.0 / SECTOR_DEG)
+    half = GROUND_RANGE_M[1]
+    n_cells = int(np.ceil(2 * half / GROUND_CELL_M))
+    cell_x, cell_y, in_range = _ground_cells(n_cells, half, GROUND_CELL_M)
+    has_intensity = fields.intensity is not None
+    z0, z1 = z_range
+    roi, n_valid, near, gap, fitted, a, b = _pass(
+        (fields.x, fields.y, fields.z, fields.intensity if has_intensity else fields.x),
+        (has_intensity, fields.checked),
+        np.ascontiguousarray(rotation.T, dtype=np.float32),
+        (
+            np.float32(NEAR_M),
+            n_sectors,
+            (np.float32(half), np.float32(GROUND_CELL_M), n_cells),
+            (cell_x, cell_y, in_range),
+            (GROUND_SHARE, GROUND_PASSES, MIN_GROUND_CELLS),
+        ),
+        (np.float32(range_m), np.float32(z0), np.float32(z1)),
+    )
+    return CloudPass(roi, n_valid, near, gap, (a, b) if fitted else None)
+
+
+def cloud_health(points: np.ndarray, n_total: int, rotation: np.ndarray) -> dict[str, float]:
+    """The health statistics of one decoded cloud: (N, >=3) valid points in the sensor frame.
+
+    `rotation` turns the sensor's axes into base_link's (the LiDAR mount), for the tilt.
+    """
+    if n_total <= 0:
+        return dict(NO_HEALTH)
+    everything = (float("inf"), (float("-inf"), float("inf")))
+    tally = cloud_pass(CloudFields.of_points(points, n_total), rotation, *everything)
+    return health_statistics(n_total, tally.n_valid, tally.near, tally.gap_sectors, tally.plane)
+
+
+def roi_points(
+    points: np.ndarray, rotation: np.ndarray, range_m: float, z_range: tuple[float, float]
+) -> np.ndarray:
+    """Rotate (N, 4) x, y, z, intensity into base_link axes; keep |x|, |y| <= range and z in range.
+
+    Bounds compare in float32, as numpy compares a float32 array with a Python float. The
+    result is a view into an array with room for every input point.
+    """
+    return cloud_pass(CloudFields.of_points(points), rotation, range_m, z_range).roi
+
+
+@lru_cache(maxsize=4)
+def _ground_cells(n_cells: int, half: float, cell: float) -> tuple[np.ndarray, ...]:
+    """Centres of the ground cells (x, y, float64) and whether each lies within GROUND_RANGE_M."""
+    centres = -half + (np.arange(n_cells) + 0.5) * cell
+    gx, gy = np.meshgrid(centres, centres, indexing="ij")
+    r = np.hypot(gx, gy)
+    use = (r >= GROUND_RANGE_M[0]) & (r <= GROUND_RANGE_M[1])
+    return gx, gy, use
+
+
+@intrinsic
+def _fma32(typingctx, a, b, c):
+    """Fused multiply-add a * b + c, rounded once (LLVM's fma: one instruction where the CPU has it)."""
+    sig = types.float32(types.float32, types.float32, types.float32)
+
+    def codegen(context, builder, signature, args):
+        f32 = ir.FloatType()
+        fma = builder.module.declare_intrinsic(
+            "llvm.fma", [f32], ir.FunctionType(f32, [f32, f32, f32])
+        )
+        return builder.call(fma, args)
+
+    return sig, codegen
+
+
+@numba.njit(cache=True, nogil=True)
+def _pass(columns, flags, rt, health, box):
+    x, y, z, intensity = columns
+    has_intensity, checked = flags
+    near_m, n_sectors, grid, cells, fit = health
+    half, cell, n_cells = grid
+    r, z0, z1 = box
+    roi = np.empty((x.size, 4), np.float32)
+    occupied = np.zeros(n_sectors, np.bool_)
+    ground = np.full((n_cells, n_cells), np.inf, np.float32)
+    near2 = near_m * near_m
+    n_valid = near = j = 0
+    for i in range(x.size):
+        xi, yi, zi = x[i], y[i], z[i]
+        # The decode's no-return test, in the fields' own precision (NaN or overflow fails).
+        if not checked and not (np.isfinite(xi + yi + zi) and (xi != 0 or yi != 0 or zi != 0)):
+            continue
+        n_valid += 1
+        px, py, pz = np.float32(xi), np.float32(yi), np.float32(zi)
+        bx = _fma32(pz, rt[2, 0], _fma32(py, rt[1, 0], px * rt[0, 0]))
+        by = _fma32(pz, rt[2, 1], _fma32(py, rt[1, 1], px * rt[0, 1]))
+        bz = _fma32(pz, rt[2, 2], _fma32(py, rt[1, 2], px * rt[0, 2]))
+        # Health: near returns, occupied azimuth sectors, the lowest return of each ground cell.
+        if bx * bx + by * by + bz * bz < near2:
+            near += 1
+        a = np.arctan2(by, bx)
+        k = int((a + np.pi) / (2 * np.pi) * n_sectors)
+        occupied[min(max(k, 0), n_sectors - 1)] = True
+        if -half <= bx < half and -half <= by < half:
+            cx, cy = int((bx + half) / cell), int((by + half) / cell)
+            if cx < n_cells and cy < n_cells and bz < ground[cx, cy]:
+                ground[cx, cy] = bz
+        # The region of interest.
+        if abs(bx) <= r and abs(by) <= r and z0 <= bz <= z1:
+            roi[j, 0] = bx
+            roi[j, 1] = by
+            roi[j, 2] = bz
+            roi[j, 3] = np.float32(intensity[i]) if has_intensity else np.float32(0.0)
+            j += 1
+    fitted, a_slope, b_slope = _ground_plane(ground, cells, fit)
+    return roi[:j], n_valid, near, _widest_gap(occupied), fitted, a_slope, b_slope
+
+
+@numba.njit(cache=True, nogil=True)
+def _widest_gap(occupied):
+    """Longest circular run of empty sectors (all of them when the cloud is empty)."""
+    n = occupied.size
+    start = -1
+    for i in range(n):
+        if occupied[i]:
+            start = i
+            break
+    if start < 0:
+        return n
+    widest = run = 0
+    for step in range(1, n + 1):  # once round, from the first occupied sector back to it
+        if occupied[(start + step) % n]:
+            widest = max(widest, run)
+            run = 0
+        else:
+            run += 1
+    return widest
+
+
+@numba.njit(cache=True, nogil=True)
+def _ground_plane(ground, cells, fit):
+    """The trimmed ground plane through the filled cells in range, in the cells' C order."""
+    cell_x, cell_y, in_range = cells
+    share, passes, min_cells = fit
+    n = 0
+    for i in range(ground.shape[0]):
+        for j in range(ground.shape[1]):
+            if in_range[i, j] and np.isfinite(ground[i, j]):
+                n += 1
+    gx, gy, gz = np.empty(n), np.empty(n), np.empty(n)
+    m = 0
+    for i in range(ground.shape[0]):
+        for j in range(ground.shape[1]):
+            if in_range[i, j] and np.isfinite(ground[i, j]):
+                gx[m], gy[m], gz[m] = cell_x[i, j], cell_y[i, j], np.float64(ground[i, j])
+                m += 1
+    if n < min_cells:
+        return False, 0.0, 0.0
+    return trimmed_plane(gx, gy, gz, share, passes)
