@@ -36,6 +36,17 @@ from agrilog.runs.health import (
     trimmed_plane,
 )
 
+# atan2f errs by an ulp or two (about 5e-7 rad near +-pi): a point this far (rad) inside a
+# sector's edges lies in that sector whatever the rounding of the arctangent.
+SECTOR_MARGIN = 1e-5
+# The health statistics' constants, as the kernel reads them (numba freezes globals, so a
+# division by a one-metre cell costs nothing).
+_N_SECTORS = round(360.0 / SECTOR_DEG)
+_HALF = GROUND_RANGE_M[1]
+_N_CELLS = int(np.ceil(2 * _HALF / GROUND_CELL_M))
+_EDGES = -np.pi + np.arange(_N_SECTORS + 1) * (2 * np.pi / _N_SECTORS)
+_EDGE_COS, _EDGE_SIN = np.cos(_EDGES), np.sin(_EDGES)
+
 
 @dataclass(frozen=True)
 class CloudPass:
@@ -52,24 +63,24 @@ def cloud_pass(
     fields: CloudFields, rotation: np.ndarray, range_m: float, z_range: tuple[float, float]
 ) -> CloudPass:
     """Run the pass over a cloud's fields; `rotation` turns the sensor's axes into base_link's."""
-    n_sectors = round(360.0 / SECTOR_DEG)
-    half = GROUND_RANGE_M[1]
-    n_cells = int(np.ceil(2 * half / GROUND_CELL_M))
-    cell_x, cell_y, in_range = _ground_cells(n_cells, half, GROUND_CELL_M)
+    cell_x, cell_y, in_range = _ground_cells(_N_CELLS, _HALF, GROUND_CELL_M)
     has_intensity = fields.intensity is not None
     z0, z1 = z_range
+    # Plain arrays and scalars only: numba types a tuple of arrays in Python, ~1 ms a call.
     roi, n_valid, near, gap, fitted, a, b = _pass(
-        (fields.x, fields.y, fields.z, fields.intensity if has_intensity else fields.x),
-        (has_intensity, fields.checked),
+        fields.x,
+        fields.y,
+        fields.z,
+        fields.intensity if has_intensity else fields.x,
+        has_intensity,
+        fields.checked,
         np.ascontiguousarray(rotation.T, dtype=np.float32),
-        (
-            np.float32(NEAR_M),
-            n_sectors,
-            (np.float32(half), np.float32(GROUND_CELL_M), n_cells),
-            (cell_x, cell_y, in_range),
-            (GROUND_SHARE, GROUND_PASSES, MIN_GROUND_CELLS),
-        ),
-        (np.float32(range_m), np.float32(z0), np.float32(z1)),
+        cell_x,
+        cell_y,
+        in_range,
+        np.float32(range_m),
+        np.float32(z0),
+        np.float32(z1),
     )
     return CloudPass(roi, n_valid, near, gap, (a, b) if fitted else None)
 
@@ -123,17 +134,16 @@ def _fma32(typingctx, a, b, c):
 
 
 @numba.njit(cache=True, nogil=True)
-def _pass(columns, flags, rt, health, box):
-    x, y, z, intensity = columns
-    has_intensity, checked = flags
-    near_m, n_sectors, grid, cells, fit = health
-    half, cell, n_cells = grid
-    r, z0, z1 = box
+def _pass(x, y, z, intensity, has_intensity, checked, rt, cell_x, cell_y, in_range, r, z0, z1):
+    n_sectors, n_cells = _N_SECTORS, _N_CELLS
+    half, cell, near_m = np.float32(_HALF), np.float32(GROUND_CELL_M), np.float32(NEAR_M)
+    edge_cos, edge_sin = _EDGE_COS, _EDGE_SIN
     roi = np.empty((x.size, 4), np.float32)
     occupied = np.zeros(n_sectors, np.bool_)
     ground = np.full((n_cells, n_cells), np.inf, np.float32)
     near2 = near_m * near_m
     n_valid = near = j = 0
+    last = -1  # the sector of the last point that took the arctangent
     for i in range(x.size):
         xi, yi, zi = x[i], y[i], z[i]
         # The decode's no-return test, in the fields' own precision (NaN or overflow fails).
@@ -147,9 +157,20 @@ def _pass(columns, flags, rt, health, box):
         # Health: near returns, occupied azimuth sectors, the lowest return of each ground cell.
         if bx * bx + by * by + bz * bz < near2:
             near += 1
-        a = np.arctan2(by, bx)
-        k = int((a + np.pi) / (2 * np.pi) * n_sectors)
-        occupied[min(max(k, 0), n_sectors - 1)] = True
+        # A point well inside the sector of the point before adds nothing; the others take
+        # the arctangent. Neighbours in a scan mostly share a sector, so few points need it.
+        inside = False
+        if last >= 0:
+            ex, ey = np.float64(bx), np.float64(by)
+            lo = ey * edge_cos[last] - ex * edge_sin[last]  # r sin(angle - sector start)
+            hi = ex * edge_sin[last + 1] - ey * edge_cos[last + 1]  # r sin(sector end - angle)
+            margin = SECTOR_MARGIN * SECTOR_MARGIN * (ex * ex + ey * ey)
+            inside = lo > 0 and hi > 0 and lo * lo > margin and hi * hi > margin
+        if not inside:  # NaN and inf from an overflowing rotation land here too
+            a = np.arctan2(by, bx)
+            k = int((a + np.pi) / (2 * np.pi) * n_sectors)
+            last = min(max(k, 0), n_sectors - 1)
+            occupied[last] = True
         if -half <= bx < half and -half <= by < half:
             cx, cy = int((bx + half) / cell), int((by + half) / cell)
             if cx < n_cells and cy < n_cells and bz < ground[cx, cy]:
@@ -161,7 +182,7 @@ def _pass(columns, flags, rt, health, box):
             roi[j, 2] = bz
             roi[j, 3] = np.float32(intensity[i]) if has_intensity else np.float32(0.0)
             j += 1
-    fitted, a_slope, b_slope = _ground_plane(ground, cells, fit)
+    fitted, a_slope, b_slope = _ground_plane(ground, cell_x, cell_y, in_range)
     return roi[:j], n_valid, near, _widest_gap(occupied), fitted, a_slope, b_slope
 
 
@@ -187,10 +208,8 @@ def _widest_gap(occupied):
 
 
 @numba.njit(cache=True, nogil=True)
-def _ground_plane(ground, cells, fit):
+def _ground_plane(ground, cell_x, cell_y, in_range):
     """The trimmed ground plane through the filled cells in range, in the cells' C order."""
-    cell_x, cell_y, in_range = cells
-    share, passes, min_cells = fit
     n = 0
     for i in range(ground.shape[0]):
         for j in range(ground.shape[1]):
@@ -203,6 +222,6 @@ def _ground_plane(ground, cells, fit):
             if in_range[i, j] and np.isfinite(ground[i, j]):
                 gx[m], gy[m], gz[m] = cell_x[i, j], cell_y[i, j], np.float64(ground[i, j])
                 m += 1
-    if n < min_cells:
+    if n < MIN_GROUND_CELLS:
         return False, 0.0, 0.0
-    return trimmed_plane(gx, gy, gz, share, passes)
+    return trimmed_plane(gx, gy, gz, GROUND_SHARE, GROUND_PASSES)
