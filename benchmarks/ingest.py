@@ -44,13 +44,18 @@ print(json.dumps({"clouds": n, "seconds": dt, "cpu_s": dc, "peak_mb": resource.g
 """
 
 
+HERE = Path(__file__).resolve().parents[1]
+
+
 def run_probe(mode: str, log: Path, out: Path, tree: Path | None = None) -> dict:
-    """One measurement in a fresh process; `tree` runs another checkout's agrilog instead."""
-    env = dict(os.environ)
-    if tree is not None:
-        env["PYTHONPATH"] = str(tree)
+    """One measurement in a fresh process; `tree` runs another checkout's agrilog instead.
+
+    `-P` and PYTHONPATH pick the tree: neither the working directory (which `-c` would put
+    first on sys.path) nor the venv's editable install can shadow it.
+    """
+    env = {**os.environ, "PYTHONPATH": str((tree or HERE).resolve())}
     done = subprocess.run(
-        [sys.executable, "-c", PROBE, mode, str(log), str(out)],
+        [sys.executable, "-P", "-c", PROBE, mode, str(log), str(out)],
         capture_output=True,
         text=True,
         check=True,
