@@ -26,6 +26,7 @@ from agrilog.progress import ProgressFn
 from agrilog.runs.cloud_pass import cloud_pass
 from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH, health_statistics
 from agrilog.runs.poses import (
+    EPOCH_2000_NS,
     REASON_EMPTY_ROI,
     REASON_NO_POSE,
     REASON_UNDECODABLE,
@@ -50,6 +51,16 @@ BATCH = 32
 def _stamp(msg: Any) -> int:
     st = msg.header.stamp
     return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+
+
+def _check_next_stamp(stamp: int, last: int | None, topic: str, number: int) -> None:
+    """`check_stamps` on the last stamp and the next, with numpy only where one is wrong."""
+    if stamp < EPOCH_2000_NS or (last is not None and stamp < last):
+        check_stamps(
+            np.array([stamp] if last is None else [last, stamp], np.int64),
+            topic,
+            first_number=number,
+        )
 
 
 def _mounts(
@@ -216,11 +227,8 @@ class StreamAligner:
 
     def _add_fix(self, stamp: int, msg: Any) -> None:
         if self.config.time_source == "header":
-            last = self.last_fix_stamp
-            check_stamps(
-                np.array([stamp] if last is None else [last, stamp], np.int64),
-                self.selection.fix.topic,
-                first_number=max(len(self.fixes), 1),
+            _check_next_stamp(
+                stamp, self.last_fix_stamp, self.selection.fix.topic, max(len(self.fixes), 1)
             )
         self.last_fix_stamp = stamp
         if not self.fix_frame:
@@ -237,11 +245,11 @@ class StreamAligner:
         if msg is not None:
             stamp = self._time(msg, raw.log_time_ns)
             if self.config.time_source == "header":
-                last = self.last_cloud_stamp
-                check_stamps(
-                    np.array([stamp] if last is None else [last, stamp], np.int64),
+                _check_next_stamp(
+                    stamp,
+                    self.last_cloud_stamp,
                     self.selection.cloud.topic,
-                    first_number=max(len(self.rows) + len(self.queue), 1),
+                    max(len(self.rows) + len(self.queue), 1),
                 )
             self.last_cloud_stamp = stamp
         source = self.logs.sources[raw.source].path.name

@@ -52,7 +52,8 @@ _EDGE_COS, _EDGE_SIN = np.cos(_EDGES), np.sin(_EDGES)
 class CloudPass:
     """What the pass gives: the cropped points and the tallies the health statistics come from."""
 
-    roi: np.ndarray  # (M, 4) float32 x, y, z, intensity in base_link axes, sensor origin
+    roi: np.ndarray  # (M, 4) float32 x, y, z, intensity in base_link axes, sensor origin;
+    # a view of its (4, M) transpose, whose rows the cloud writer copies
     n_valid: int
     near: int  # valid returns within NEAR_M
     gap_sectors: int  # the widest run of SECTOR_DEG sectors without a return
@@ -82,7 +83,7 @@ def cloud_pass(
         np.float32(z0),
         np.float32(z1),
     )
-    return CloudPass(roi, n_valid, near, gap, (a, b) if fitted else None)
+    return CloudPass(roi.T, n_valid, near, gap, (a, b) if fitted else None)
 
 
 def cloud_health(points: np.ndarray, n_total: int, rotation: np.ndarray) -> dict[str, float]:
@@ -138,7 +139,7 @@ def _pass(x, y, z, intensity, has_intensity, checked, rt, cell_x, cell_y, in_ran
     n_sectors, n_cells = _N_SECTORS, _N_CELLS
     half, cell, near_m = np.float32(_HALF), np.float32(GROUND_CELL_M), np.float32(NEAR_M)
     edge_cos, edge_sin = _EDGE_COS, _EDGE_SIN
-    roi = np.empty((x.size, 4), np.float32)
+    roi = np.empty((4, x.size), np.float32)  # by column: the cloud writer copies rows of it
     occupied = np.zeros(n_sectors, np.bool_)
     ground = np.full((n_cells, n_cells), np.inf, np.float32)
     near2 = near_m * near_m
@@ -177,13 +178,13 @@ def _pass(x, y, z, intensity, has_intensity, checked, rt, cell_x, cell_y, in_ran
                 ground[cx, cy] = bz
         # The region of interest.
         if abs(bx) <= r and abs(by) <= r and z0 <= bz <= z1:
-            roi[j, 0] = bx
-            roi[j, 1] = by
-            roi[j, 2] = bz
-            roi[j, 3] = np.float32(intensity[i]) if has_intensity else np.float32(0.0)
+            roi[0, j] = bx
+            roi[1, j] = by
+            roi[2, j] = bz
+            roi[3, j] = np.float32(intensity[i]) if has_intensity else np.float32(0.0)
             j += 1
     fitted, a_slope, b_slope = _ground_plane(ground, cell_x, cell_y, in_range)
-    return roi[:j], n_valid, near, _widest_gap(occupied), fitted, a_slope, b_slope
+    return roi[:, :j], n_valid, near, _widest_gap(occupied), fitted, a_slope, b_slope
 
 
 @numba.njit(cache=True, nogil=True)
