@@ -124,6 +124,10 @@ def main() -> None:
         )
     small = run_probe("ingest", short, args.out / "run-short")
     print(
+        f"agrilog ingest  {small['clouds']:6d} clouds {small['seconds']:7.2f} s"
+        f" {small['clouds'] / small['seconds']:8.0f} clouds/s  (1-minute run, CPU {small['cpu_s']:.2f} s)"
+    )
+    print(
         f"peak memory     1 min {small['peak_mb']:.0f} MB, {args.minutes:g} min {big['peak_mb']:.0f} MB"
         f"  (ratio {big['peak_mb'] / small['peak_mb']:.2f})"
     )

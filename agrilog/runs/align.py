@@ -9,6 +9,7 @@ that queue, whatever the length of the run. `agrilog.runs.ingest` drives it over
 from __future__ import annotations
 
 import bisect
+import itertools
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -167,6 +168,8 @@ class StreamAligner:
         self.cloud_frame = ""
         self.warnings: list[str] = []
         self.queue: deque[_Pending] = deque()
+        self.ready_known = 0  # clouds at the head of the queue already found ready
+        self.ready_bounds = (-1, -(2**63))  # the horizon and stale time they were found with
         self.rows: list[dict[str, Any]] = []
         self.writer = CloudWriter(staging / CLOUDS_FILE)
         self.first_log_time: int | None = None
@@ -269,12 +272,18 @@ class StreamAligner:
         horizon = self.last_fix_stamp if self.last_fix_stamp is not None else -1
         if not self._heading_from_track:
             horizon = min(horizon, self.headings[-1][0] if self.headings else -1)
-        ready = 0
-        for pending in self.queue:
+        # Readiness only grows while the horizon and the stale time do, so the clouds at the
+        # head known ready need no second look (not a scan of the whole queue per message).
+        ready = self.ready_known
+        if horizon < self.ready_bounds[0] or stale < self.ready_bounds[1]:
+            ready = 0
+        self.ready_bounds = (horizon, stale)
+        for pending in itertools.islice(self.queue, ready, None):
             if pending.stamp + self.wait_ns <= horizon or pending.log_time <= stale:
                 ready += 1
             else:
                 break
+        self.ready_known = ready
         if ready >= BATCH:
             self._place(ready)
 
@@ -321,6 +330,7 @@ class StreamAligner:
         while count > 0:
             batch = [self.queue.popleft() for _ in range(min(count, 4 * BATCH))]
             count -= len(batch)
+            self.ready_known = max(0, self.ready_known - len(batch))
             if self.mount is None:
                 first = next((p.msg for p in batch if p.msg is not None), None)
                 if first is not None:
