@@ -6,9 +6,10 @@ ran their own loop. Now each point is read once from the message's field views a
 all of it while it is in registers; only the kept region of interest is written out.
 
 The results are the separate steps' bit for bit. The rotation is the chain of fused
-multiply-adds that OpenBLAS's x86-64 and arm64 kernels compute for a k = 3 product
-(`fma(z, r2, fma(y, r1, x * r0))`), and every comparison keeps its float32 operands;
-tests/test_roi.py and tests/test_cloud_pass.py hold it to numpy's matmul.
+multiply-adds that OpenBLAS's FMA kernels compute for a k = 3 product
+(`fma(z, r2, fma(y, r1, x * r0))`; a BLAS without FMA would round differently, by an ulp),
+and every comparison keeps its float32 operands; tests/test_roi.py and tests/test_cloud_pass.py
+hold it to numpy's matmul.
 """
 
 from __future__ import annotations
@@ -67,7 +68,7 @@ def cloud_pass(
     cell_x, cell_y, in_range = _ground_cells(_N_CELLS, _HALF, GROUND_CELL_M)
     has_intensity = fields.intensity is not None
     z0, z1 = z_range
-    # Plain arrays and scalars only: numba types a tuple of arrays in Python, ~1 ms a call.
+    # Plain arrays and scalars only: numba types a tuple of arrays in Python (about 1 ms).
     roi, n_valid, near, gap, fitted, a, b = _pass(
         fields.x,
         fields.y,
