@@ -9,6 +9,7 @@ that queue, whatever the length of the run. `agrilog.runs.ingest` drives it over
 from __future__ import annotations
 
 import bisect
+import itertools
 from collections import deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -19,12 +20,14 @@ import pandas as pd
 
 from agrilog.errors import MessageDecodeError
 from agrilog.geo.projection import Projection
-from agrilog.logs.pointcloud import cloud_points
+from agrilog.logs.pointcloud import cloud_fields
 from agrilog.logs.sources import LogSet
 from agrilog.logs.topics import TopicSelection
 from agrilog.progress import ProgressFn
-from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH, cloud_health
+from agrilog.runs.cloud_pass import cloud_pass
+from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH, health_statistics
 from agrilog.runs.poses import (
+    EPOCH_2000_NS,
     REASON_EMPTY_ROI,
     REASON_NO_POSE,
     REASON_UNDECODABLE,
@@ -37,7 +40,6 @@ from agrilog.runs.poses import (
     fix_row,
     yaw_of_quaternion,
 )
-from agrilog.runs.roi import roi_points
 from agrilog.runs.run import CLOUDS_FILE, CloudWriter
 from agrilog.runs.transforms import RigidTransform, TransformTree
 
@@ -50,6 +52,16 @@ BATCH = 32
 def _stamp(msg: Any) -> int:
     st = msg.header.stamp
     return int(st.sec) * 1_000_000_000 + int(st.nanosec)
+
+
+def _check_next_stamp(stamp: int, last: int | None, topic: str, number: int) -> None:
+    """`check_stamps` on the last stamp and the next, with numpy only where one is wrong."""
+    if stamp < EPOCH_2000_NS or (last is not None and stamp < last):
+        check_stamps(
+            np.array([stamp] if last is None else [last, stamp], np.int64),
+            topic,
+            first_number=number,
+        )
 
 
 def _mounts(
@@ -117,11 +129,6 @@ class _Pending:
     msg: Any  # None when the message does not deserialize
 
 
-def _crop(points: np.ndarray, mount: RigidTransform, config: IngestConfig) -> np.ndarray:
-    """Rotate into base_link axes (origin kept at the sensor) and keep the region of interest."""
-    return roi_points(points, mount.rotation, config.roi_range_m, config.roi_z_m)
-
-
 class StreamAligner:
     """The state of one streaming pass: pose streams so far, the cloud queue, the output."""
 
@@ -161,6 +168,8 @@ class StreamAligner:
         self.cloud_frame = ""
         self.warnings: list[str] = []
         self.queue: deque[_Pending] = deque()
+        self.ready_known = 0  # clouds at the head of the queue already found ready
+        self.ready_bounds = (-1, -(2**63))  # the horizon and stale time they were found with
         self.rows: list[dict[str, Any]] = []
         self.writer = CloudWriter(staging / CLOUDS_FILE)
         self.first_log_time: int | None = None
@@ -221,11 +230,8 @@ class StreamAligner:
 
     def _add_fix(self, stamp: int, msg: Any) -> None:
         if self.config.time_source == "header":
-            last = self.last_fix_stamp
-            check_stamps(
-                np.array([stamp] if last is None else [last, stamp], np.int64),
-                self.selection.fix.topic,
-                first_number=max(len(self.fixes), 1),
+            _check_next_stamp(
+                stamp, self.last_fix_stamp, self.selection.fix.topic, max(len(self.fixes), 1)
             )
         self.last_fix_stamp = stamp
         if not self.fix_frame:
@@ -242,11 +248,11 @@ class StreamAligner:
         if msg is not None:
             stamp = self._time(msg, raw.log_time_ns)
             if self.config.time_source == "header":
-                last = self.last_cloud_stamp
-                check_stamps(
-                    np.array([stamp] if last is None else [last, stamp], np.int64),
+                _check_next_stamp(
+                    stamp,
+                    self.last_cloud_stamp,
                     self.selection.cloud.topic,
-                    first_number=max(len(self.rows) + len(self.queue), 1),
+                    max(len(self.rows) + len(self.queue), 1),
                 )
             self.last_cloud_stamp = stamp
         source = self.logs.sources[raw.source].path.name
@@ -266,12 +272,18 @@ class StreamAligner:
         horizon = self.last_fix_stamp if self.last_fix_stamp is not None else -1
         if not self._heading_from_track:
             horizon = min(horizon, self.headings[-1][0] if self.headings else -1)
-        ready = 0
-        for pending in self.queue:
+        # Readiness only grows while the horizon and the stale time do, so the clouds at the
+        # head known ready need no second look (not a scan of the whole queue per message).
+        ready = self.ready_known
+        if horizon < self.ready_bounds[0] or stale < self.ready_bounds[1]:
+            ready = 0
+        self.ready_bounds = (horizon, stale)
+        for pending in itertools.islice(self.queue, ready, None):
             if pending.stamp + self.wait_ns <= horizon or pending.log_time <= stale:
                 ready += 1
             else:
                 break
+        self.ready_known = ready
         if ready >= BATCH:
             self._place(ready)
 
@@ -318,6 +330,7 @@ class StreamAligner:
         while count > 0:
             batch = [self.queue.popleft() for _ in range(min(count, 4 * BATCH))]
             count -= len(batch)
+            self.ready_known = max(0, self.ready_known - len(batch))
             if self.mount is None:
                 first = next((p.msg for p in batch if p.msg is not None), None)
                 if first is not None:
@@ -335,6 +348,7 @@ class StreamAligner:
             self.heading_source = track.heading_source
         in_row = self.flags.at(stamps)
         t = mount.translation
+        roi_range, roi_z = self.config.roi_range_m, self.config.roi_z_m
         for i, pending in enumerate(batch):
             reason = str(poses.reason[i]) if poses is not None else REASON_NO_POSE
             n_total = n_valid = n_roi = 0
@@ -343,7 +357,7 @@ class StreamAligner:
                 reason = REASON_UNDECODABLE
             elif not reason:
                 try:
-                    points, n_total = cloud_points(pending.msg)
+                    fields = cloud_fields(pending.msg)
                 except MessageDecodeError as err:
                     reason = REASON_UNDECODABLE
                     self.first_decode_error = self.first_decode_error or str(err)
@@ -352,14 +366,16 @@ class StreamAligner:
                             f"{self.selection.cloud.topic} at {pending.stamp / 1e9:.3f} s: {err}"
                         )
                 else:
-                    n_valid = len(points)
-                    health = cloud_health(points, n_total, mount.rotation)  # before the crop
-                    roi = _crop(points, mount, self.config)
-                    n_roi = len(roi)
+                    # Health (of the whole cloud) and the crop into base_link axes, one pass.
+                    done = cloud_pass(fields, mount.rotation, roi_range, roi_z)
+                    n_total, n_valid, n_roi = fields.n_total, done.n_valid, len(done.roi)
+                    health = health_statistics(
+                        n_total, n_valid, done.near, done.gap_sectors, done.plane
+                    )
                     if n_roi < self.config.min_roi_points:
                         reason = REASON_EMPTY_ROI
                     else:
-                        self.writer.add(len(self.rows), roi)
+                        self.writer.add(len(self.rows), done.roi)
             row = {
                 "frame": len(self.rows),
                 "source": pending.source,
