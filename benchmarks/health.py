@@ -14,12 +14,27 @@ parked vehicle: every ray through the box stops on it). Their health statistics 
 from the changed cloud, as ingest would have, and scored with the model's rule alone and with
 min(rule, health). Per kind: share of fault time with delta < 0.5, share of episodes where
 delta fell below 0.5 within 1 s of onset, and the clean core's share of delta >= 0.5.
+
+    python benchmarks/health.py --simulated [--sensors os1-16,vlp-16] [--kinds narrow,wide]
+
+With `--simulated` the faults and obstacles are the simulator's own (`--faults all --obstacles
+all --condition-rows all`: every kind once in every in-row pass, marked in truth.parquet), one
+cell per sensor and field kind: a clean run of 4 rows of 30 m trains a `--quick` model (its
+health envelope from the same frames), a second run of the same scene and drive carries the
+conditions, and both are scored as `agrilog score` does. Per kind: share of its time with
+delta < 0.5 (rule alone, rule + health without the lane statistic, rule + full health),
+the share of its intervals with delta < 0.5 within 1 s of onset and the worst onset latency;
+and the share of clean in-row core time (5 m inside the row ends, no condition active) with
+delta >= 0.5, on the test row of the clean run and on every row of the conditions run.
+Finished steps (simulations, runs, model) are read back from `--out`.
 """
 
 from __future__ import annotations
 
 import argparse
+import json
 import os
+from dataclasses import replace
 from pathlib import Path
 
 os.environ.setdefault("NUMBA_NUM_THREADS", "1")
@@ -164,6 +179,139 @@ def summary(m: pd.DataFrame) -> list[str]:
     return lines
 
 
+ONSET_S = 1.0
+CONDITION_KINDS = ("occlusion", "dust", "rain", "dropout", "tilt", "person", "bin", "vehicle")
+
+
+def simulated_cell(sensor: str, kind: str, out: Path, args: argparse.Namespace) -> pd.DataFrame:
+    """Every scored frame of the conditions run and the clean run's test row, with truth."""
+    from agrilog.labels.label import LabelConfig, label_frames, label_runs
+    from agrilog.model.health import HealthEnvelope
+    from agrilog.model.train import TrainConfig, quick, train_model
+    from agrilog.runs.ingest import ingest
+    from agrilog.simulation.conditions import FAULT_KINDS, OBSTACLE_KINDS
+    from agrilog.simulation.profiles import sensor_profile
+    from agrilog.simulation.simulate import SimulationConfig, simulate
+
+    base = SimulationConfig(
+        vineyard=kind,  # type: ignore[arg-type]
+        rows=args.rows,
+        row_length=(args.row_length, args.row_length),
+        seed=args.seed,
+        sensor=sensor,
+        columns=min(sensor_profile(sensor).columns),
+    )
+    configs = {
+        "clean": base,
+        "cond": replace(base, faults=FAULT_KINDS, obstacles=OBSTACLE_KINDS, condition_rows="all"),
+    }
+    runs = {}
+    for name, config in configs.items():
+        sim_dir, run_dir = out / f"sim-{name}", out / f"run-{name}"
+        if not (sim_dir / "simulation.json").is_file():
+            simulate(config, sim_dir, force=True)
+        if not (run_dir / "run.json").is_file():
+            ingest([sim_dir / "run.mcap"], run_dir, force=True)
+        runs[name] = run_dir
+    model_dir = out / "model"
+    if not (model_dir / "model.json").is_file():
+        label_runs([runs["clean"]], [out / "sim-clean" / "field.geojson"], out / "ds", force=True)
+        train = replace(quick(TrainConfig(seed=args.seed)), epochs=args.epochs)
+        train_model(out / "ds", model_dir, config=train, force=True)
+    model = load_model(model_dir)
+    without_lane = None
+    if model.health is not None:
+        keep = [k for k in model.health.high if not k.startswith("health_lane")]
+        without_lane = HealthEnvelope(
+            {k: model.health.median[k] for k in keep},
+            {k: model.health.high[k] for k in keep},
+            {k: model.health.scale[k] for k in keep},
+        )
+    parts = []
+    for name, run_dir in runs.items():
+        run = load_run(run_dir)
+        field = load_field(out / f"sim-{name}" / "field.geojson", run.projection)
+        scored = score_run(run, model).sort_values("stamp_ns").reset_index(drop=True)
+        # The model's own rule (steady by default) in time order, before the health detector.
+        scored["delta_rule"] = 1.0 - model.rule.s_of(scored["score"].to_numpy())
+        scored = scored.merge(
+            label_frames(run, field, LabelConfig())[["frame", "label", "row_id"]], on="frame"
+        )
+        truth = pd.read_parquet(out / f"sim-{name}" / "truth.parquet")
+        scored = scored.merge(truth[["stamp_ns", "fault", "obstacle"]], on="stamp_ns", how="left")
+        scored["run_name"] = name
+        scored["delta_no_lane"] = np.minimum(
+            scored["delta_rule"],
+            without_lane.delta(scored) if without_lane and without_lane.high else 1.0,
+        )
+        roles = {r.row_id: r.role for r in field.rows}
+        scored["role"] = scored["row_id"].map(roles)
+        parts.append(scored)
+    return pd.concat(parts, ignore_index=True)
+
+
+def simulated_summary(frames: pd.DataFrame, meta: dict) -> list[str]:
+    """One markdown line per condition kind, then the clean in-row lines."""
+    cond = frames[frames["run_name"] == "cond"].sort_values("stamp_ns")
+    lines = []
+    for kind in CONDITION_KINDS:
+        column = "obstacle" if kind in OBSTACLES else "fault"
+        mine = cond[cond[column].fillna("") == kind]
+        if mine.empty:
+            lines.append(f"| {kind} | 0 frames scored | | | | |")
+            continue
+        shares = [(mine[c] < 0.5).mean() for c in ("delta_rule", "delta_no_lane", "delta")]
+        caught, latencies = [], []
+        for c in meta["conditions"]:
+            if c["kind"] != kind:
+                continue
+            inside = mine[mine["stamp_ns"].between(c["start_ns"], c["end_ns"])]
+            if inside.empty:
+                continue
+            low = inside.loc[inside["delta"] < 0.5, "stamp_ns"]
+            latency = (low.min() - c["start_ns"]) / 1e9 if len(low) else np.inf
+            latencies.append(latency)
+            caught.append(latency <= ONSET_S)
+        worst = max(latencies) if latencies else np.nan
+        lines.append(
+            f"| {kind} | {shares[0]:.0%} | {shares[1]:.0%} | {shares[2]:.0%} "
+            f"| {np.mean(caught):.0%} of {len(caught)} "
+            f"| {'never' if np.isinf(worst) else f'{worst:.1f}'} |"
+        )
+    clean = (frames["fault"].fillna("") == "") & (frames["obstacle"].fillna("") == "")
+    core = frames[clean & (frames["label"] == "normal")]
+    for name, part, what in (
+        ("clean", core[(core["run_name"] == "clean") & (core["role"] == "test")], "test row"),
+        ("cond", core[core["run_name"] == "cond"], "every row, outside the intervals"),
+    ):
+        shares = [(part[c] >= 0.5).mean() for c in ("delta_rule", "delta_no_lane", "delta")]
+        lines.append(
+            f"| clean in-row core δ≥0.5 ({name} run, {what}, {len(part)} frames) "
+            f"| {shares[0]:.1%} | {shares[1]:.1%} | {shares[2]:.1%} | | |"
+        )
+    return lines
+
+
+def main_simulated(args: argparse.Namespace) -> None:
+    """The --simulated benchmark: one table per sensor x field kind."""
+    for sensor in args.sensors.split(","):
+        for kind in args.kinds.split(","):
+            out = args.out / "health-simulated" / f"{sensor}-{kind}"
+            frames = simulated_cell(sensor, kind, out, args)
+            meta = json.loads((out / "sim-cond" / "simulation.json").read_text())
+            model = json.loads((out / "model" / "model.json").read_text())
+            auc = model.get("validation", {}).get(
+                "auc", model.get("rule", {}).get("validation_auc")
+            )
+            print(f"\n**{sensor}, {kind}** (spacing {meta['spacing_m']:.2f} m, val AUC {auc})\n")
+            print(
+                "| kind | time δ<0.5: rule | + health, no lane | + health with lane "
+                "| intervals δ<0.5 within 1 s | worst onset latency (s) |"
+            )
+            print("|---|---|---|---|---|---|")
+            print(*simulated_summary(frames, meta), sep="\n", flush=True)
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--out", type=Path, default=Path("bench-out"))
@@ -171,7 +319,14 @@ def main() -> None:
     parser.add_argument("--row-length", type=float, default=30.0)
     parser.add_argument("--columns", type=int, default=512)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--simulated", action="store_true", help="the simulator's conditions")
+    parser.add_argument("--sensors", default="os1-16,vlp-16")
+    parser.add_argument("--kinds", default="narrow,wide")
+    parser.add_argument("--epochs", type=int, default=12, help="--simulated: training epochs")
     args = parser.parse_args()
+    if args.simulated:
+        main_simulated(args)
+        return
     out = args.out / "health-demo"
     config = DemoConfig(rows=args.rows, row_length_m=args.row_length, columns=args.columns)
     demo = run_demo(config, out, force=True)

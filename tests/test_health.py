@@ -6,13 +6,16 @@ import json
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from agrilog.hough.transform import hough_image
 from agrilog.manifest import validate
 from agrilog.model.health import HealthEnvelope, fit_envelope
 from agrilog.model.store import load_model
 from agrilog.runs.health import HEALTH_COLUMNS, cloud_health
+from agrilog.runs.lane import LANE_HALF_WIDTH_M
 from agrilog.runs.run import load_run
+from agrilog.simulation.conditions import OBSTACLE_KINDS
 
 
 def _ground_and_walls(rng: np.random.Generator) -> np.ndarray:
@@ -70,6 +73,27 @@ def test_envelope_is_one_sided_and_round_trips():
     assert not envelope.applies(pd.DataFrame({"frame": [1]}))
 
 
+def test_lane_envelope_learns_the_rows_own_strips_and_reads_old_runs_and_models():
+    # Strips 6-9 (the straddled vine row) are blocked in every frame, strip 2 in 3 % of them
+    # (inside the envelope, though not one of the row's own strips); a frame blocking strips
+    # 12-15 as well is an obstacle; one of an older run has no mask.
+    rng = np.random.default_rng(2)
+    row = 0b1111 << 6
+    masks = np.where(rng.random(400) < 0.03, row | 0b100, row).astype(float)
+    values = pd.DataFrame({"health_lane_strips": masks, "health_lane_blocked_m": 0.4})
+    envelope = fit_envelope(values, {"frames": 400})
+    assert envelope is not None and envelope.lane_usual == row
+    probe = pd.DataFrame({"health_lane_strips": [row, row | 0b100, row | (0b1111 << 12), np.nan]})
+    np.testing.assert_array_equal(envelope.delta(probe), [1.0, 1.0, 0.0, 1.0])
+    again = HealthEnvelope.from_dict(json.loads(json.dumps(envelope.as_dict())))
+    np.testing.assert_array_equal(again.delta(probe), envelope.delta(probe))
+    assert envelope.delta(pd.DataFrame({"health_near": [0.0]}))[0] == 1.0  # a run without it
+    old = envelope.as_dict()
+    del old["lane"]  # a model.json written before the lane: its statistic has no mask to read
+    old["statistics"].pop("health_lane_unusual_m")
+    assert HealthEnvelope.from_dict(old).delta(probe)[2] == 1.0
+
+
 def test_dusty_frames_lose_the_confidence_the_network_alone_keeps(field_run, trained):
     _, run_dir = field_run
     _, result = trained
@@ -77,6 +101,8 @@ def test_dusty_frames_lose_the_confidence_the_network_alone_keeps(field_run, tra
     assert set(HEALTH_COLUMNS) <= set(run.frames) and "health" in run.manifest
     validate(run.manifest, "run", where="run.json")
     assert model.health is not None and "health" in result.manifest
+    assert {"health_lane_blocked_m", "health_lane_unusual_m"} <= set(model.health.high)
+    validate(result.manifest, "model", where="model.json")
     frames = run.kept.set_index("frame")
     core = frames.index[frames["in_row_flag"].fillna(False).astype(bool)]
     pick = set(core[:: max(1, len(core) // 24)][:24])
@@ -93,3 +119,88 @@ def test_dusty_frames_lose_the_confidence_the_network_alone_keeps(field_run, tra
     assert (clean_health >= 0.5).mean() >= 0.9  # the detector leaves clean rows confident
     assert (combined < 0.5).mean() >= 0.9
     assert (combined < 0.5).mean() > (network_alone < 0.5).mean()
+
+
+def _scan_points(scan) -> np.ndarray:
+    """A cast revolution as the decoded cloud: the returns' x, y, z, intensity."""
+    hit = np.isfinite(scan.ranges)
+    xyz = scan.ranges[hit][:, None] * scan.directions[hit]
+    return np.column_stack([xyz, np.ones(len(xyz))]).astype(np.float32)
+
+
+# A straddle robot in these 1.04 m rows has its wheels 0.52 m either side of the vine row: its
+# lane is narrower than the default's 1.6 m robot. The bin stands beside the straddled canopy,
+# below its top: from a sensor above the row's centre the canopy hides it (not asserted there).
+@pytest.mark.parametrize(
+    ("kind", "half_width", "seen"),
+    [("narrow", 0.6, ("person", "vehicle")), ("wide", LANE_HALF_WIDTH_M, OBSTACLE_KINDS)],
+)
+def test_an_obstacle_in_the_lane_is_caught_and_clean_rows_stay_confident(kind, half_width, seen):
+    # A seeded three-row scene and drive with a person, a bin and a vehicle in every in-row
+    # pass, cast as simulate casts it (without writing a log). The lane statistic's envelope
+    # is fitted on the in-row core of two rows driven without them, and judged on the third
+    # row's core and on every obstacle frame.
+    from agrilog.simulation.conditions import in_row_passes, place_conditions
+    from agrilog.simulation.faults import cast_frame
+    from agrilog.simulation.lidar import LidarModel
+    from agrilog.simulation.profiles import sensor_profile
+    from agrilog.simulation.scene import make_vineyard
+    from agrilog.simulation.trajectory import plan_trajectory
+
+    rng = np.random.default_rng(3)
+    vineyard = make_vineyard(kind, 3, (20.0, 20.0), rng, (0.0, 0.0))
+    trajectory = plan_trajectory(vineyard, rng)
+    lever = sensor_profile("os1-16").mount(kind)
+    lidar = LidarModel(columns=512)
+    conditions = place_conditions(
+        np.random.default_rng(7),
+        vineyard,
+        trajectory,
+        faults=(),
+        obstacles=OBSTACLE_KINDS,
+        rows="all",
+        lidar_x=lever[0],
+        duration=trajectory.duration,
+    )
+
+    def stats(t: float, active: list) -> dict:
+        pose = trajectory.at(np.array([t]))
+        yaw = float(pose["yaw"][0])
+        u = pose["u"][0] + np.cos(yaw) * lever[0]
+        v = pose["v"][0] + np.sin(yaw) * lever[0]
+        z = float(vineyard.ground(pose["u"], pose["v"])[0]) + lever[2]
+        local = lidar.directions()
+        scan = cast_frame(
+            vineyard,
+            lidar,
+            np.array([u, v, z]),
+            yaw,
+            directions=local,
+            local=local,
+            active=active,
+            rng=np.random.default_rng(int(t * 10)),
+            condition_rng=np.random.default_rng(1),
+        )
+        return cloud_health(_scan_points(scan), scan.ranges.size, np.eye(3), half_width)
+
+    clean, obstacle = {}, []
+    for row, t0, t1 in in_row_passes(trajectory):
+        core = np.arange(t0 + 5.0, t1 - 5.0, 0.25)  # more than 5 m inside the row ends
+        clean.setdefault(row, []).extend(stats(t, []) for t in core)  # the same drive, no obstacle
+    for c in conditions:
+        obstacle.extend(
+            {**stats(t, [c]), "kind": c.kind} for t in np.arange(c.start_s, c.end_s, 0.25)
+        )
+    fit = pd.DataFrame(clean[0] + clean[1])
+    lane = [c for c in fit if c.startswith("health_lane")]
+    envelope = fit_envelope(fit[lane], {"frames": len(fit)})
+    assert envelope is not None and set(envelope.high) == {
+        "health_lane_blocked_m",
+        "health_lane_unusual_m",
+    }
+    held_out = envelope.delta(pd.DataFrame(clean[2]))
+    frames = pd.DataFrame(obstacle)
+    caught = pd.Series(envelope.delta(frames) < 0.5).groupby(frames["kind"]).mean()
+    assert len(held_out) >= 20 and len(frames) >= 100
+    assert (held_out >= 0.5).mean() >= 0.95
+    assert (caught[list(seen)] >= 0.9).all(), caught

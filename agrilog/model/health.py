@@ -14,6 +14,13 @@ noise). delta_health is 1 inside the envelope, 0.5 one scale beyond it: a frame 
 may go past the percentile by as much again as the median is below it. The score combines it
 with the network's delta as delta = min(delta_svdd, delta_health): either detector can
 withdraw the confidence. Every statistic is "larger is worse", so the envelope is one-sided.
+
+The lane statistic (`health_lane_blocked_m`, an obstacle in the robot's lane) is one of them:
+its envelope is the width the row itself keeps in the lane in normal frames (nothing for a
+robot between two rows, the vine row for a straddler), so an obstacle counts only for what it
+blocks beyond that. A model fitted before the statistic existed has no entry for it and reads
+it as no evidence; a run ingested before it has no column, or NaN where the ground could not
+be fitted, and is read the same way.
 """
 
 from __future__ import annotations
@@ -26,7 +33,12 @@ import numpy as np
 import pandas as pd
 
 from agrilog.runs.health import HEALTH_COLUMNS
+from agrilog.runs.lane import LANE_STRIP_M
 from agrilog.runs.run import FRAMES_FILE
+
+LANE_STRIPS = "health_lane_strips"  # a bit mask per frame, read through the usual strips
+LANE_UNUSUAL = "health_lane_unusual_m"  # the width blocked in strips the row leaves free
+USUAL_SHARE = 0.05  # a strip blocked in this share of the normal frames is the row's own
 
 ENVELOPE_QUANTILE = 0.995
 # The smallest change of each statistic that counts, in its own units.
@@ -36,6 +48,8 @@ RESOLUTION = {
     "health_gap_deg": 6.0,  # degrees of azimuth
     "health_pitch_deg": 0.5,  # degrees
     "health_roll_deg": 1.0,  # inside a row only the lane's strip of ground is seen: about 1 degree
+    "health_lane_blocked_m": LANE_STRIP_M,  # one strip of the lane
+    LANE_UNUSUAL: LANE_STRIP_M,
 }
 MIN_FRAMES = 20
 FIT_SPLITS = ("train", "val")
@@ -49,25 +63,26 @@ class HealthEnvelope:
     high: dict[str, float]
     scale: dict[str, float]
     fitted_on: dict[str, Any] = field(default_factory=dict)
+    lane_usual: int | None = None  # the strips the row itself blocks (bit mask); None: no lane
 
     def applies(self, frames: pd.DataFrame) -> bool:
         """True when the frames carry the statistics (runs ingested before them do not)."""
-        return any(c in frames for c in self.high)
+        return any(_column(name) in frames for name in self.high)
 
     def delta(self, frames: pd.DataFrame) -> np.ndarray:
         """delta_health per frame; a missing or NaN statistic is no evidence (1)."""
         out = np.ones(len(frames))
         for name, high in self.high.items():
-            if name not in frames:
+            x = _values(self, frames, name)
+            if x is None:
                 continue
-            x = pd.to_numeric(frames[name], errors="coerce").to_numpy(np.float64)
             d = np.clip(1.0 - (x - high) / (2.0 * self.scale[name]), 0.0, 1.0)
             out = np.minimum(out, np.where(np.isfinite(d), d, 1.0))
         return out
 
     def as_dict(self) -> dict[str, Any]:
         """model.json's `health` (schemas/model.schema.json)."""
-        return {
+        out: dict[str, Any] = {
             "method": f"quantile envelope, q{ENVELOPE_QUANTILE:g}",
             "statistics": {
                 name: {
@@ -79,27 +94,74 @@ class HealthEnvelope:
             },
             "fitted_on": self.fitted_on,
         }
+        if self.lane_usual is not None:
+            out["lane"] = {
+                "usual_strips": self.lane_usual,
+                "strip_m": LANE_STRIP_M,
+                "usual_share": USUAL_SHARE,
+            }
+        return out
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> HealthEnvelope:
-        """Inverse of `as_dict`."""
+        """Inverse of `as_dict` (models without `lane`, written before it, have no lane mask)."""
         stats = data["statistics"]
+        lane = data.get("lane")
         return cls(
             median={k: float(v["median"]) for k, v in stats.items()},
             high={k: float(v["high"]) for k, v in stats.items()},
             scale={k: float(v["scale"]) for k, v in stats.items()},
             fitted_on=dict(data.get("fitted_on", {})),
+            lane_usual=int(lane["usual_strips"]) if lane else None,
         )
+
+
+def _column(name: str) -> str:
+    """The frames column a statistic is read from."""
+    return LANE_STRIPS if name == LANE_UNUSUAL else name
+
+
+def _values(envelope: HealthEnvelope, frames: pd.DataFrame, name: str) -> np.ndarray | None:
+    """A statistic per frame (NaN where unknown), or None when the frames lack its column."""
+    column = _column(name)
+    if column not in frames:
+        return None
+    x = pd.to_numeric(frames[column], errors="coerce").to_numpy(np.float64)
+    if name != LANE_UNUSUAL:
+        return x
+    if envelope.lane_usual is None:
+        return None
+    return unusual_width(x, envelope.lane_usual)
+
+
+def unusual_width(masks: np.ndarray, usual: int) -> np.ndarray:
+    """Width (m) blocked in strips outside `usual`, per frame mask (NaN stays NaN)."""
+    known = np.isfinite(masks)
+    bits = np.where(known, masks, 0).astype(np.int64) & ~np.int64(usual)
+    return np.where(known, np.bitwise_count(bits) * LANE_STRIP_M, np.nan)
+
+
+def usual_strips(masks: np.ndarray) -> int:
+    """The strips blocked in at least USUAL_SHARE of the frames (the row's own canopy, posts)."""
+    m = masks[np.isfinite(masks)].astype(np.int64)
+    bits = (m[:, None] >> np.arange(63, dtype=np.int64)) & 1
+    return int(np.sum((bits.mean(axis=0) >= USUAL_SHARE).astype(np.int64) << np.arange(63)))
 
 
 def fit_envelope(values: pd.DataFrame, fitted_on: dict[str, Any]) -> HealthEnvelope | None:
     """The envelope of each statistic present with enough finite values; None if none is."""
     median, high, scale = {}, {}, {}
+    lane_usual = None
+    columns: dict[str, np.ndarray] = {}
     for name in HEALTH_COLUMNS:
-        if name not in values:
-            continue
-        x = pd.to_numeric(values[name], errors="coerce").to_numpy(np.float64)
-        x = x[np.isfinite(x)]
+        if name in values:
+            columns[name] = pd.to_numeric(values[name], errors="coerce").to_numpy(np.float64)
+    masks = columns.pop(LANE_STRIPS, None)
+    if masks is not None and np.isfinite(masks).sum() >= MIN_FRAMES:
+        lane_usual = usual_strips(masks)
+        columns[LANE_UNUSUAL] = unusual_width(masks, lane_usual)
+    for name, raw in columns.items():
+        x = raw[np.isfinite(raw)]
         if x.size < MIN_FRAMES:
             continue
         mid, top = np.quantile(x, [0.5, ENVELOPE_QUANTILE])
@@ -107,7 +169,11 @@ def fit_envelope(values: pd.DataFrame, fitted_on: dict[str, Any]) -> HealthEnvel
         scale[name] = float(max(top - mid, RESOLUTION[name]))
     if not high:
         return None
-    return HealthEnvelope(median, high, scale, {**fitted_on, "statistics": sorted(high)})
+    if LANE_UNUSUAL not in high:
+        lane_usual = None
+    return HealthEnvelope(
+        median, high, scale, {**fitted_on, "statistics": sorted(high)}, lane_usual
+    )
 
 
 def fit_health(

@@ -14,8 +14,12 @@ compares them with the training run's normal frames. Each is larger when the sen
   and across the robot (a sensor knocked askew), fitted to the lowest return of each ground cell
   around the robot. They are kept apart because inside a row only the lane's strip of ground is
   seen, which fixes the pitch well and the roll poorly.
+- `health_lane_blocked_m`, `health_lane_strips`: width of the robot's lane ahead that holds
+  something standing above that ground plane (a person, a bin, a vehicle in the row), and which
+  of the lane's strips hold it (a bit mask): `agrilog.runs.lane`.
 
-Everything is one compiled pass over the points plus a least-squares fit on a few hundred cells.
+Everything is one compiled pass over the points, a least-squares fit on a few hundred cells,
+and one compiled pass over the points for the lane (it needs the fitted ground).
 """
 
 from __future__ import annotations
@@ -24,6 +28,8 @@ from typing import Any
 
 import numba
 import numpy as np
+
+from agrilog.runs.lane import LANE_HALF_WIDTH_M, lane_manifest, lane_statistics
 
 NEAR_M = 1.5  # a return this close to the window is not the field's structure
 SECTOR_DEG = 2.0  # azimuth resolution of the empty-sector search (coarser than any LiDAR's)
@@ -38,6 +44,8 @@ HEALTH_COLUMNS = (
     "health_gap_deg",
     "health_pitch_deg",
     "health_roll_deg",
+    "health_lane_blocked_m",
+    "health_lane_strips",
 )
 NO_HEALTH = dict.fromkeys(HEALTH_COLUMNS, float("nan"))
 
@@ -50,13 +58,20 @@ def health_manifest() -> dict[str, Any]:
         "sector_deg": SECTOR_DEG,
         "ground_cell_m": GROUND_CELL_M,
         "ground_range_m": list(GROUND_RANGE_M),
+        "lane": lane_manifest(),
     }
 
 
-def cloud_health(points: np.ndarray, n_total: int, rotation: np.ndarray) -> dict[str, float]:
+def cloud_health(
+    points: np.ndarray,
+    n_total: int,
+    rotation: np.ndarray,
+    lane_half_width_m: float = LANE_HALF_WIDTH_M,
+) -> dict[str, float]:
     """The health statistics of one decoded cloud: (N, >=3) valid points in the sensor frame.
 
-    `rotation` turns the sensor's axes into base_link's (the LiDAR mount), for the tilt.
+    `rotation` turns the sensor's axes into base_link's (the LiDAR mount), for the tilt;
+    `lane_half_width_m` is half the width the robot sweeps (`agrilog.runs.lane`).
     """
     if n_total <= 0:
         return dict(NO_HEALTH)
@@ -66,12 +81,14 @@ def cloud_health(points: np.ndarray, n_total: int, rotation: np.ndarray) -> dict
     n_cells = int(np.ceil(2 * half / GROUND_CELL_M))
     grid = (np.float32(half), np.float32(GROUND_CELL_M), n_cells)
     near, occupied, ground = _one_pass(xyz, np.float32(NEAR_M), n_sectors, grid)
+    plane = _ground_plane(ground, half, GROUND_CELL_M)
     n_valid = len(xyz)
     return {
         "health_missing": float(1.0 - n_valid / n_total),
         "health_near": float(near / n_valid) if n_valid else 1.0,
         "health_gap_deg": _widest_gap(occupied) * SECTOR_DEG,
-        **_ground_slopes_deg(ground, half, GROUND_CELL_M),
+        **_ground_slopes_deg(plane),
+        **lane_statistics(xyz, plane, lane_half_width_m),
     }
 
 
@@ -105,15 +122,19 @@ def _widest_gap(occupied: np.ndarray) -> float:
     return float(np.max(np.diff(np.r_[seen, occupied.size])) - 1)
 
 
-def _ground_slopes_deg(ground: np.ndarray, half: float, cell: float) -> dict[str, float]:
-    """|Pitch| and |roll| of z = a x + b y + c through the lowest cells (canopy trimmed away)."""
+def _ground_plane(ground: np.ndarray, half: float, cell: float) -> tuple[float, ...] | None:
+    """(a, b, c) of z = a x + b y + c through the lowest cells (canopy trimmed away), or None."""
     x, y, z = _ground_cells(ground, half, cell)
-    slopes = (
-        _trimmed_plane(x, y, z, GROUND_SHARE, GROUND_PASSES) if z.size >= MIN_GROUND_CELLS else None
-    )
-    if slopes is None:
+    if z.size < MIN_GROUND_CELLS:
+        return None
+    return _trimmed_plane(x, y, z, GROUND_SHARE, GROUND_PASSES)
+
+
+def _ground_slopes_deg(plane: tuple[float, ...] | None) -> dict[str, float]:
+    """|Pitch| and |roll| of the ground plane, in degrees."""
+    if plane is None:
         return {"health_pitch_deg": float("nan"), "health_roll_deg": float("nan")}
-    pitch, roll = np.degrees(np.arctan(np.abs(np.asarray(slopes))))
+    pitch, roll = np.degrees(np.arctan(np.abs(np.asarray(plane[:2]))))
     return {"health_pitch_deg": float(pitch), "health_roll_deg": float(roll)}
 
 
@@ -125,7 +146,7 @@ def _trimmed_plane(x, y, z, share, passes):
     n = z.size
     keep = np.ones(n, np.bool_)
     k = max(int(share * n), 3)
-    a = b = 0.0
+    a = b = c = 0.0
     for _ in range(passes):
         sxx = sxy = sx = syy = sy = s1 = sxz = syz = sz = 0.0
         for i in range(n):
@@ -154,7 +175,7 @@ def _trimmed_plane(x, y, z, share, passes):
         residual = z - (a * x + b * y + c)
         cut = np.sort(residual)[k - 1]
         keep = residual <= cut
-    return a, b
+    return a, b, c
 
 
 def _ground_cells(ground: np.ndarray, half: float, cell: float) -> tuple[np.ndarray, ...]:

@@ -1,0 +1,126 @@
+"""How much of the robot's own lane ahead is blocked: the obstacle statistic of `runs.health`.
+
+A person, a harvest bin or a parked vehicle in the row is not a sensor fault, and the Hough
+image of the canopy hardly changes around it. What it changes is the lane the robot is about
+to drive through. `health_lane_blocked_m` measures that lane's width, in metres, that holds
+something standing above the ground within `LANE_AHEAD_M` ahead of the sensor:
+
+- The corridor is the robot's swept lane: centred on the sensor, along the robot's heading
+  (base_link's x axis, after the mount's rotation), `LANE_HALF_WIDTH_M` either side, cut into
+  `LANE_STRIP_M` strips across. The default half-width, 0.8 m, is half a 1.6 m wide robot: a
+  straddle robot whose wheels run in the inter-rows either side of the vine row it straddles
+  (1.0-1.5 m rows), and more than an inter-row robot sweeps. It is a property of the robot,
+  not of a field: a different robot passes its own (`cloud_health(lane_half_width_m=...)`).
+- Height is taken above the ground plane the health pass already fits (its lowest cells), so
+  slopes and cross slopes, and a sensor that looks down on its mount, do not read as walls.
+  A return counts from `LANE_LOW_M` above that plane (grass, weeds and clods below it) up to
+  `LANE_HEADROOM_M` above the sensor's own height over it (what is higher passes over a robot
+  that carries its sensor on top: branches, wires, an orchard's arch).
+- A strip is blocked when at least `LANE_MIN_RETURNS` returns stand in it, so one stray return
+  (a raindrop, a midge) does not block it.
+- Forward, the corridor starts `LANE_AHEAD_M[0]` ahead of the sensor (the robot's own bonnet
+  and the sensor's blind range) and stops at `LANE_AHEAD_M[1]` = 8 m: the paper's in-row zone
+  stops 5 m inside the row ends, and a headland wide enough to turn in keeps its first 3 m past
+  the row end free, so a clean in-row frame never sees the headland's clutter in its lane.
+
+What must not trigger it, and why it does not: the canopy of the row a straddle robot
+straddles, or canopy leaning into the lane, is there in every normal frame; the detector
+(`agrilog.model.health`) learns its width from the training run's normal frames, as it does for
+every statistic, and reacts only to what goes beyond (for an inter-row robot that is 0 m, for a
+straddler the width of the vine row). Row ends seen ahead make the lane freer, never more
+blocked. The statistic counts points, not beams or columns, so organised and unorganised clouds
+and every beam layout give the same width; a sparse sensor blocks fewer strips of a far
+obstacle, and the detector compares each sensor with its own training run.
+
+What it cannot see: an obstacle lower than the sensor's lowest beam reaches at its distance (a
+bin close in front of a tall straddle robot), and an obstacle beyond 8 m.
+"""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numba
+import numpy as np
+
+from agrilog.errors import ConfigError
+
+LANE_HALF_WIDTH_M = 0.8
+LANE_AHEAD_M = (1.0, 8.0)
+LANE_STRIP_M = 0.1
+LANE_LOW_M = 0.5
+LANE_HEADROOM_M = 0.3
+LANE_MIN_RETURNS = 2
+MAX_STRIPS = 52  # the bits a float64 holds exactly, for frames.parquet's mask column
+
+
+def lane_manifest(half_width_m: float = LANE_HALF_WIDTH_M) -> dict[str, Any]:
+    """What run.json records of the lane statistic's corridor (schemas/run.schema.json)."""
+    return {
+        "half_width_m": half_width_m,
+        "ahead_m": list(LANE_AHEAD_M),
+        "strip_m": LANE_STRIP_M,
+        "low_m": LANE_LOW_M,
+        "headroom_m": LANE_HEADROOM_M,
+        "min_returns": LANE_MIN_RETURNS,
+    }
+
+
+def lane_statistics(
+    xyz: np.ndarray, plane: tuple[float, ...] | None, half_width_m: float = LANE_HALF_WIDTH_M
+) -> dict[str, float]:
+    """The lane's blocked width (m) and which strips are blocked (a bit mask, bit 0 rightmost).
+
+    `xyz` is (N, 3) float32 in base_link axes with the sensor at the origin; `plane` the
+    ground's (a, b, c) of z = a x + b y + c in the same axes, or None (NaN: no evidence).
+    """
+    if plane is None or not np.all(np.isfinite(plane)):
+        return {"health_lane_blocked_m": float("nan"), "health_lane_strips": float("nan")}
+    a, b, c = (float(v) for v in plane)
+    n = lane_strip_count(half_width_m)
+    counts = _strip_counts(
+        xyz,
+        (a, b, c),
+        (float(LANE_AHEAD_M[0]), float(LANE_AHEAD_M[1])),
+        (float(half_width_m), n),
+        (float(LANE_LOW_M), -c + LANE_HEADROOM_M),
+    )
+    blocked = counts >= LANE_MIN_RETURNS
+    mask = int(np.sum(blocked.astype(np.int64) << np.arange(n, dtype=np.int64)))
+    return {
+        "health_lane_blocked_m": float(np.count_nonzero(blocked) * LANE_STRIP_M),
+        "health_lane_strips": float(mask),  # exact: at most MAX_STRIPS bits
+    }
+
+
+def lane_strip_count(half_width_m: float) -> int:
+    """Strips across a lane of that half-width, refused where a float64 mask cannot hold them."""
+    n = max(1, round(2 * half_width_m / LANE_STRIP_M))
+    if not (half_width_m > 0 and n <= MAX_STRIPS):
+        raise ConfigError(
+            f"lane half-width {half_width_m} m: expected more than 0 and at most "
+            f"{MAX_STRIPS * LANE_STRIP_M / 2:g} m"
+        )
+    return n
+
+
+@numba.njit(cache=True, nogil=True)
+def _strip_counts(xyz, plane, ahead, strips, band):
+    # One pass: the returns standing in each strip across the corridor.
+    a, b, c = plane
+    x0, x1 = ahead
+    half, n = strips
+    low, top = band
+    counts = np.zeros(n, np.int32)
+    width = 2.0 * half / n  # the strip of a point: bit 0 on the right (y < 0), as base_link
+    for i in range(xyz.shape[0]):
+        x = xyz[i, 0]
+        if x < x0 or x >= x1:
+            continue
+        y = xyz[i, 1]
+        if y <= -half or y >= half:
+            continue
+        h = xyz[i, 2] - (a * x + b * y + c)
+        if low <= h <= top:
+            counts[min(int((y + half) / width), n - 1)] += 1
+    return counts
