@@ -56,5 +56,6 @@ LABEL_DEFAULTS = {
     "sight_share": 0.0,
     "seed": 0,
 }
+LANE_HALF_WIDTH_M = 0.8  # IngestConfig's: half the width the robot sweeps (runs/lane.py)
 HOUGH_DEFAULTS = {"size": 128, "roi_ahead_m": 10.0, "roi_half_width_m": 5.0, "scaling": "log"}
 CHAMPAGNE = (49.0608, 3.9408)

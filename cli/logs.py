@@ -18,7 +18,7 @@ from ._common import (
     progress_bar,
     reported_errors,
 )
-from .choices import TimeSource
+from .choices import LANE_HALF_WIDTH_M, TimeSource
 from .options import Force, Quiet, Scheduler, Workers, floats
 
 if TYPE_CHECKING:
@@ -151,6 +151,13 @@ def ingest_command(
         float,
         typer.Option(help="Longest gap (s) between split files of one run; farther apart: --each."),
     ] = 300.0,
+    lane_half_width: Annotated[
+        float,
+        typer.Option(
+            help="Half the width (m) the robot sweeps: the lane ahead whose blocking the "
+            "health detector watches for obstacles."
+        ),
+    ] = LANE_HALF_WIDTH_M,
     force: Force = False,
     quiet: Quiet = False,
     as_json: JsonFlag = False,
@@ -177,6 +184,7 @@ def ingest_command(
             time_source=time_source,  # type: ignore[arg-type]
             salvage=salvage,
             max_split_gap_s=max_split_gap,
+            lane_half_width_m=lane_half_width,
         )
         if in_fleet(workers, scheduler, many=each):
             with progress_bar("ingesting logs", enabled=not quiet) as progress:

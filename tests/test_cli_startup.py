@@ -153,6 +153,7 @@ def test_cheap_copies_equal_the_library():
     from agrilog.model.train import QUICK, TrainConfig
     from agrilog.navigation.fusion import FUSIONS
     from agrilog.navigation.replay import DEFAULT_FUSION
+    from agrilog.runs.config import IngestConfig
     from agrilog.simulation.conditions import CONDITION_ROWS
     from agrilog.simulation.gnss import GNSS_DRIVERS
     from agrilog.simulation.profiles import SENSORS
@@ -167,6 +168,7 @@ def test_cheap_copies_equal_the_library():
     assert hough.y_half_width == choices.HOUGH_DEFAULTS["roi_half_width_m"]
     assert hough.scaling == choices.HOUGH_DEFAULTS["scaling"]
     assert choices.QUICK == QUICK and choices.CHAMPAGNE == CHAMPAGNE
+    assert IngestConfig().lane_half_width_m == choices.LANE_HALF_WIDTH_M
     assert get_args(choices.LogFormat) == LOG_FORMATS
     assert get_args(choices.Method) == METHODS and get_args(choices.Head) == HEADS
     assert get_args(choices.Scaling) == SCALINGS and get_args(choices.DatasetFormat) == FORMATS

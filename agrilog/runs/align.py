@@ -353,7 +353,9 @@ class StreamAligner:
                         )
                 else:
                     n_valid = len(points)
-                    health = cloud_health(points, n_total, mount.rotation)  # before the crop
+                    health = cloud_health(  # before the crop
+                        points, n_total, mount.rotation, self.config.lane_half_width_m
+                    )
                     roi = _crop(points, mount, self.config)
                     n_roi = len(roi)
                     if n_roi < self.config.min_roi_points:

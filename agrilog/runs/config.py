@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from agrilog.errors import ConfigError
+from agrilog.runs.lane import LANE_HALF_WIDTH_M, LANE_STRIP_M, MAX_STRIPS
 
 
 @dataclass(frozen=True)
@@ -29,11 +30,17 @@ class IngestConfig:
     time_source: Literal["header", "log"] = "header"
     salvage: bool = False
     max_split_gap_s: float = 300.0  # longest gap between the split files of one recording
+    lane_half_width_m: float = LANE_HALF_WIDTH_M  # half the robot's swept width (runs/lane.py)
 
     def check(self) -> None:
         """Refuse option values that make no sense."""
         if not self.max_split_gap_s >= 0:
             raise ConfigError(f"--max-split-gap {self.max_split_gap_s}: must be 0 or more")
+        if not 0 < self.lane_half_width_m <= MAX_STRIPS * LANE_STRIP_M / 2:
+            raise ConfigError(
+                f"--lane-half-width {self.lane_half_width_m}: expected more than 0 and at most "
+                f"{MAX_STRIPS * LANE_STRIP_M / 2:g} m"
+            )
         if self.max_pose_gap_s <= 0:
             raise ConfigError(f"--max-pose-gap {self.max_pose_gap_s}: must be positive")
         if self.roi_range_m <= 0 or self.roi_z_m[0] >= self.roi_z_m[1]:

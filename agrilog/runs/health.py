@@ -50,7 +50,7 @@ HEALTH_COLUMNS = (
 NO_HEALTH = dict.fromkeys(HEALTH_COLUMNS, float("nan"))
 
 
-def health_manifest() -> dict[str, Any]:
+def health_manifest(lane_half_width_m: float = LANE_HALF_WIDTH_M) -> dict[str, Any]:
     """What run.json records of how the statistics were taken (schemas/run.schema.json)."""
     return {
         "columns": list(HEALTH_COLUMNS),
@@ -58,7 +58,7 @@ def health_manifest() -> dict[str, Any]:
         "sector_deg": SECTOR_DEG,
         "ground_cell_m": GROUND_CELL_M,
         "ground_range_m": list(GROUND_RANGE_M),
-        "lane": lane_manifest(),
+        "lane": lane_manifest(lane_half_width_m),
     }
 
 

@@ -178,7 +178,7 @@ def ingest(
                 "dropped": {reason: int(dropped.get(reason, 0)) for reason in REASONS},
             },
             "files": {"frames": FRAMES_FILE, "clouds": CLOUDS_FILE},
-            "health": health_manifest(),
+            "health": health_manifest(config.lane_half_width_m),
             "warnings": work.warnings,
         }
         write_manifest(staging / RUN_MANIFEST, manifest, "run")

@@ -3,7 +3,8 @@
 A person, a harvest bin or a parked vehicle in the row is not a sensor fault, and the Hough
 image of the canopy hardly changes around it. What it changes is the lane the robot is about
 to drive through. `health_lane_blocked_m` measures that lane's width, in metres, that holds
-something standing above the ground within `LANE_AHEAD_M` ahead of the sensor:
+something standing above the ground within `LANE_AHEAD_M` ahead of the sensor, in one
+compiled pass over the points once the health pass has fitted the ground:
 
 - The corridor is the robot's swept lane: centred on the sensor, along the robot's heading
   (base_link's x axis, after the mount's rotation), `LANE_HALF_WIDTH_M` either side, cut into
@@ -23,17 +24,28 @@ something standing above the ground within `LANE_AHEAD_M` ahead of the sensor:
   stops 5 m inside the row ends, and a headland wide enough to turn in keeps its first 3 m past
   the row end free, so a clean in-row frame never sees the headland's clutter in its lane.
 
-What must not trigger it, and why it does not: the canopy of the row a straddle robot
-straddles, or canopy leaning into the lane, is there in every normal frame; the detector
-(`agrilog.model.health`) learns its width from the training run's normal frames, as it does for
-every statistic, and reacts only to what goes beyond (for an inter-row robot that is 0 m, for a
-straddler the width of the vine row). Row ends seen ahead make the lane freer, never more
-blocked. The statistic counts points, not beams or columns, so organised and unorganised clouds
-and every beam layout give the same width; a sparse sensor blocks fewer strips of a far
-obstacle, and the detector compares each sensor with its own training run.
+What must not trigger it, and why it does not:
+- The canopy of the row a straddle robot straddles, its posts, and the neighbouring rows'
+  canopy leaning into the lane are there in every normal frame. Each frame therefore also
+  records which strips are blocked (`health_lane_strips`, a bit mask, bit 0 on the right). The
+  detector (`agrilog.model.health`) learns from the training run's normal frames which strips
+  the row itself keeps blocked and reads, beside the plain width, the width blocked outside
+  them (`health_lane_unusual_m`): 0 m in a clean row whatever the robot and the field, the
+  obstacle's own width when one stands in the free part of the lane. No spacing, canopy or
+  robot kind is written into either number.
+- Row ends seen ahead make the lane freer, never more blocked; the 8 m reach keeps the
+  headland's clutter out of in-row frames (above).
+- Slopes, cross slopes, a sensor pitched on its mount, uneven ground and weeds: height is
+  taken above the fitted plane, and from 0.5 m up.
+- Other sensors and clouds: it counts points, not beams or columns, so organised and
+  unorganised clouds and every beam layout give a width in metres; a sparse sensor blocks fewer
+  strips of a far obstacle, and the detector compares each sensor with its own training run.
 
 What it cannot see: an obstacle lower than the sensor's lowest beam reaches at its distance (a
-bin close in front of a tall straddle robot), and an obstacle beyond 8 m.
+bin close in front of a tall straddle robot) or hidden behind the canopy from where the sensor
+sits (a low bin beside the vine row, seen from above the row's centre), and an obstacle
+beyond 8 m. The plane is fitted to the lowest 1 m cells within 2-12 m; a hollow or a ridge
+under the lane deeper than about 0.5 m would read as blocked.
 """
 
 from __future__ import annotations
