@@ -9,11 +9,13 @@ from agrilog.review.causes import (
     CANOPY_GAP,
     CLOUDS_DROPPED,
     FIX_DEGRADED,
+    LANE_BLOCKED,
     NEAR_RETURNS,
     SECTOR_MISSING,
     FixLimits,
     Reference,
     cloud_stats,
+    lane_usual_strips,
     likely_causes,
 )
 from agrilog.review.events import disagreements, low_episodes
@@ -134,6 +136,24 @@ def test_fix_and_dropped_clouds_are_read_from_frames():
     )
     assert causes == [CLOUDS_DROPPED]
     assert evidence["clouds_dropped"] == {"empty_roi": 1, "no_pose": 1}
+
+
+def test_a_blocked_lane_is_named_against_the_runs_own_strips():
+    row = 0b1111 << 6  # the vine row a straddle robot straddles, blocked in every frame
+    usual = lane_usual_strips(window(20, health_lane_strips=[float(row)] * 20))
+    assert usual == row
+    clean = window(health_lane_strips=[float(row)] * 5)
+    assert likely_causes(clean, [], Reference(None, None, None), LIMITS, lane_usual=usual)[0] == []
+    person = window(health_lane_strips=[float(row | 0b111 << 12)] * 4 + [np.nan])
+    causes, evidence = likely_causes(
+        person, [], Reference(None, None, None), LIMITS, lane_usual=usual
+    )
+    assert causes == [LANE_BLOCKED] and evidence["lane_blocked_m"] == pytest.approx(0.3)
+    # A run ingested before the lane statistic: no column, no cause.
+    assert lane_usual_strips(window()) is None
+    assert (
+        likely_causes(window(), [], Reference(None, None, None), LIMITS, lane_usual=None)[0] == []
+    )
 
 
 def canopy_cloud(rng, *, gap=False, dust=False, blind_sector=None):

@@ -15,6 +15,10 @@ simulator: clouds are compared with the *reference*, the run's own confident in-
   `NEAR_MIN_POINTS`).
 - **gap in the canopy**: fewer points in the model's Hough region than `CANOPY_GAP_SHARE` of
   the reference.
+- **something in the lane ahead (an obstacle)**: the robot's lane ahead (ingest's
+  `health_lane_strips`, `agrilog.runs.lane`) is blocked over at least `LANE_BLOCKED_M` in
+  strips that the reference's frames keep free (those the row itself blocks are learnt from
+  them, as the model's health detector learns them from its training frames).
 - **row end in view**: when the episode ends, the sensor is closer to the row's far end (in the
   direction of travel) than the model's Hough region reaches, so the region already holds
   headland: delta falling there is the expected early warning, not a fault.
@@ -34,6 +38,7 @@ import pyarrow.parquet as pq
 
 from agrilog.errors import SchemaValidationError
 from agrilog.hough.transform import GROUND_PERCENTILE, GROUND_RADIUS, HoughParams, region_points
+from agrilog.model.health import LANE_STRIPS, unusual_width, usual_strips
 from agrilog.runs.run import CLOUDS_FILE, Run
 
 FIX_STALE_S = 0.5
@@ -45,6 +50,7 @@ NEAR_MIN_HEIGHT_M = 0.3
 NEAR_FACTOR = 3.0
 NEAR_MIN_POINTS = 20
 CANOPY_GAP_SHARE = 0.5
+LANE_BLOCKED_M = 0.2  # two strips of the lane: wider than one stray return
 REFERENCE_FRAMES = 100
 """At most this many confident in-row frames, evenly spread, make the reference."""
 
@@ -54,6 +60,7 @@ SECTOR_MISSING = "returns missing in a sector"
 NEAR_RETURNS = "near returns (dust or an obstacle)"
 CANOPY_GAP = "gap in the canopy"
 ROW_END_IN_VIEW = "row end in view"
+LANE_BLOCKED = "something in the lane ahead (an obstacle)"
 
 
 @dataclass(frozen=True)
@@ -123,6 +130,14 @@ class Reference:
         )
 
 
+def lane_usual_strips(frames: pd.DataFrame) -> int | None:
+    """The lane strips the reference frames (frames.parquet rows) keep blocked, None unknown."""
+    if LANE_STRIPS not in frames:
+        return None
+    masks = frames[LANE_STRIPS].to_numpy(float)
+    return usual_strips(masks) if np.isfinite(masks).any() else None
+
+
 def reference_frames(frames: pd.DataFrame, limit: int = REFERENCE_FRAMES) -> list[int]:
     """Up to `limit` frame numbers spread evenly over the given frames."""
     if frames.empty:
@@ -153,12 +168,14 @@ def likely_causes(
     *,
     end_ahead_m: float | None = None,
     reach_m: float | None = None,
+    lane_usual: int | None = None,
 ) -> tuple[list[str], dict[str, object]]:
     """The causes the data supports for one episode, and the numbers behind them.
 
     `window` holds every cloud of the run (frames.parquet rows, kept or dropped) stamped within
     the episode; `stats` the counts of its kept clouds; `end_ahead_m` the sensor's distance to
-    the row's far end at the episode's end, `reach_m` how far ahead the Hough region reaches.
+    the row's far end at the episode's end, `reach_m` how far ahead the Hough region reaches,
+    `lane_usual` the lane strips the reference keeps blocked (`lane_usual_strips`).
     """
     causes: list[str] = []
     evidence: dict[str, object] = {}
@@ -184,6 +201,12 @@ def likely_causes(
         evidence["clouds_dropped"] = {
             str(k): int(v) for k, v in dropped["reason"].value_counts().sort_index().items()
         }
+    kept = window[window["status"] == "kept"]
+    if lane_usual is not None and LANE_STRIPS in kept:
+        blocked = unusual_width(kept[LANE_STRIPS].to_numpy(float), lane_usual)
+        if np.isfinite(blocked).any() and np.nanmedian(blocked) >= LANE_BLOCKED_M:
+            causes.append(LANE_BLOCKED)
+            evidence["lane_blocked_m"] = float(np.nanmedian(blocked))
     if not stats:
         return causes, evidence
     region = float(np.median([s.region for s in stats]))

@@ -18,6 +18,7 @@ from agrilog.review.causes import (
     FixLimits,
     Reference,
     cloud_stats,
+    lane_usual_strips,
     likely_causes,
     read_clouds,
     reference_frames,
@@ -110,6 +111,7 @@ def find_events(
         [cloud_stats(clouds[f], hough) for f in reference_frames(confident) if f in clouds]
     )
     limits = FixLimits.of(run)
+    lane_usual = lane_usual_strips(all_frames[all_frames["frame"].isin(confident["frame"])])
     events = []
     for k, (p, filled, e) in enumerate(found):
         f = p.frames
@@ -142,6 +144,7 @@ def find_events(
             limits,
             end_ahead_m=_end_ahead(p, located, scored_run.field.row(p.row_id)),
             reach_m=float(hough.x_range[1]),
+            lane_usual=lane_usual,
         )
         lon, lat = run.projection.to_lonlat(np.array([at["x"]]), np.array([at["y"]]))
         events.append(
