@@ -48,7 +48,7 @@ from agrilog.hough.transform import hough_image
 from agrilog.model.score import score_run
 from agrilog.model.store import load_model
 from agrilog.pipeline import DemoConfig, run_demo
-from agrilog.runs.health import cloud_health
+from agrilog.runs.health import HEALTH_COLUMNS, cloud_health
 from agrilog.runs.run import load_run
 
 FAULT_S, CLEAN_S = 4.0, 4.0
@@ -232,6 +232,8 @@ def simulated_cell(sensor: str, kind: str, out: Path, args: argparse.Namespace) 
         run = load_run(run_dir)
         field = load_field(out / f"sim-{name}" / "field.geojson", run.projection)
         scored = score_run(run, model).sort_values("stamp_ns").reset_index(drop=True)
+        health = [c for c in HEALTH_COLUMNS if c in run.kept and c not in scored]
+        scored = scored.merge(run.kept[["frame", *health]], on="frame", how="left")
         # The model's own rule (steady by default) in time order, before the health detector.
         scored["delta_rule"] = 1.0 - model.rule.s_of(scored["score"].to_numpy())
         scored = scored.merge(

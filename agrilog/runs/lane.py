@@ -11,7 +11,9 @@ compiled pass over the points once the health pass has fitted the ground:
   `LANE_STRIP_M` strips across. The default half-width, 0.8 m, is half a 1.6 m wide robot: a
   straddle robot whose wheels run in the inter-rows either side of the vine row it straddles
   (1.0-1.5 m rows), and more than an inter-row robot sweeps. It is a property of the robot,
-  not of a field: a different robot passes its own (`cloud_health(lane_half_width_m=...)`).
+  not of a field: a different robot passes its own (`agrilog ingest --lane-half-width`).
+  The corridor is straight and centred on the sensor; a sensor mounted off the robot's centre
+  line shifts it by as much, which the learnt strips (below) take up as they take a bent row.
 - Height is taken above the ground plane the health pass already fits (its lowest cells), so
   slopes and cross slopes, and a sensor that looks down on its mount, do not read as walls.
   A return counts from `LANE_LOW_M` above that plane (grass, weeds and clods below it) up to
