@@ -16,6 +16,7 @@ min(rule, health). Per kind: share of fault time with delta < 0.5, share of epis
 delta fell below 0.5 within 1 s of onset, and the clean core's share of delta >= 0.5.
 
     python benchmarks/health.py --simulated [--sensors os1-16,vlp-16] [--kinds narrow,wide]
+    python benchmarks/health.py --simulated --sensors os1-16 --kinds narrow@1.0,wide@2.0
 
 With `--simulated` the faults and obstacles are the simulator's own (`--faults all --obstacles
 all --condition-rows all`: every kind once in every in-row pass, marked in truth.parquet), one
@@ -26,7 +27,9 @@ delta < 0.5 (rule alone, rule + health without the lane statistic, rule + full h
 the share of its intervals with delta < 0.5 within 1 s of onset and the worst onset latency;
 and the share of clean in-row core time (5 m inside the row ends, no condition active) with
 delta >= 0.5, on the test row of the clean run and on every row of the conditions run.
-Finished steps (simulations, runs, model) are read back from `--out`.
+A kind `K@S` sets the row spacing to S m (the tight cases: a straddler's wheel tracks in 1.0 m
+rows, a neighbour's canopy at the lane's edge in 2.0 m rows). Finished steps (simulations,
+runs, model) are read back from `--out`.
 """
 
 from __future__ import annotations
@@ -193,8 +196,10 @@ def simulated_cell(sensor: str, kind: str, out: Path, args: argparse.Namespace) 
     from agrilog.simulation.profiles import sensor_profile
     from agrilog.simulation.simulate import SimulationConfig, simulate
 
+    kind, _, spacing = kind.partition("@")  # "wide@2.0": a wide vineyard of 2.0 m rows
     base = SimulationConfig(
         vineyard=kind,  # type: ignore[arg-type]
+        spacing_m=float(spacing) if spacing else None,
         rows=args.rows,
         row_length=(args.row_length, args.row_length),
         seed=args.seed,
