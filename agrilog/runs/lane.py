@@ -96,7 +96,7 @@ def lane_statistics(
         xyz,
         (a, b, c),
         (float(LANE_AHEAD_M[0]), float(LANE_AHEAD_M[1])),
-        (float(half_width_m), n),
+        (n * LANE_STRIP_M / 2, n),  # whole strips of LANE_STRIP_M, centred on the sensor
         (float(LANE_LOW_M), -c + LANE_HEADROOM_M),
     )
     blocked = counts >= LANE_MIN_RETURNS
@@ -108,7 +108,7 @@ def lane_statistics(
 
 
 def lane_strip_count(half_width_m: float) -> int:
-    """Strips across a lane of that half-width, refused where a float64 mask cannot hold them."""
+    """Whole strips across a lane of that half-width, refused where a mask cannot hold them."""
     n = max(1, round(2 * half_width_m / LANE_STRIP_M))
     if not (half_width_m > 0 and n <= MAX_STRIPS):
         raise ConfigError(
