@@ -25,7 +25,7 @@ from agrilog.logs.sources import LogSet
 from agrilog.logs.topics import TopicSelection
 from agrilog.progress import ProgressFn
 from agrilog.runs.cloud_pass import cloud_pass
-from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH, health_statistics
+from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH
 from agrilog.runs.poses import (
     EPOCH_2000_NS,
     REASON_EMPTY_ROI,
@@ -367,11 +367,10 @@ class StreamAligner:
                         )
                 else:
                     # Health (of the whole cloud) and the crop into base_link axes, one pass.
-                    done = cloud_pass(fields, mount.rotation, roi_range, roi_z)
+                    lane_half_width = self.config.lane_half_width_m
+                    done = cloud_pass(fields, mount.rotation, roi_range, roi_z, lane_half_width)
                     n_total, n_valid, n_roi = fields.n_total, done.n_valid, len(done.roi)
-                    health = health_statistics(
-                        n_total, n_valid, done.near, done.gap_sectors, done.plane
-                    )
+                    health = done.health(n_total, lane_half_width)
                     if n_roi < self.config.min_roi_points:
                         reason = REASON_EMPTY_ROI
                     else:

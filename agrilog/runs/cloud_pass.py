@@ -1,5 +1,9 @@
 """One compiled pass over a cloud: valid points, mount rotation, health tallies and the ROI crop.
 
+It also keeps the returns of the robot's lane ahead (`agrilog.runs.lane`), whatever the region
+of interest: the lane's strips are counted against the ground plane, which is known only at
+the end of the pass.
+
 Ingest spent most of its main thread here as separate steps: the decode packed the valid points,
 the health statistics and the crop each rotated them with a BLAS matmul (slow for 3 columns) and
 ran their own loop. Now each point is read once from the message's field views and goes through
@@ -36,6 +40,7 @@ from agrilog.runs.health import (
     health_statistics,
     trimmed_plane,
 )
+from agrilog.runs.lane import LANE_AHEAD_M, LANE_HALF_WIDTH_M, LANE_STRIP_M, lane_strip_count
 
 # atan2f errs by an ulp or two (about 5e-7 rad near +-pi): a point this far (rad) inside a
 # sector's edges lies in that sector whatever the rounding of the arctangent.
@@ -58,18 +63,34 @@ class CloudPass:
     n_valid: int
     near: int  # valid returns within NEAR_M
     gap_sectors: int  # the widest run of SECTOR_DEG sectors without a return
-    plane: tuple[float, float] | None  # ground slopes dz/dx, dz/dy; None: too few ground cells
+    plane: tuple[float, float, float] | None  # ground z = a x + b y + c; None: too few cells
+    lane: np.ndarray  # (K, 3) float32 x, y, z of the returns in the lane's corridor
+
+    def health(self, n_total: int, lane_half_width_m: float) -> dict[str, float]:
+        """The health statistics of the cloud (`agrilog.runs.health`)."""
+        return health_statistics(
+            n_total, self.n_valid, self.near, self.gap_sectors, self.plane,
+            lane_xyz=self.lane, lane_half_width_m=lane_half_width_m,
+        )  # fmt: skip
 
 
 def cloud_pass(
-    fields: CloudFields, rotation: np.ndarray, range_m: float, z_range: tuple[float, float]
+    fields: CloudFields,
+    rotation: np.ndarray,
+    range_m: float,
+    z_range: tuple[float, float],
+    lane_half_width_m: float = LANE_HALF_WIDTH_M,
 ) -> CloudPass:
     """Run the pass over a cloud's fields; `rotation` turns the sensor's axes into base_link's."""
     cell_x, cell_y, in_range = _ground_cells(_N_CELLS, _HALF, GROUND_CELL_M)
     has_intensity = fields.intensity is not None
     z0, z1 = z_range
+    # The corridor's half-width as lane.py counts it, widened by a float32 step: this pass
+    # keeps a superset of the returns that `lane_statistics` counts.
+    lane_half = lane_strip_count(lane_half_width_m) * LANE_STRIP_M / 2
+    lane_half = np.nextafter(np.float32(lane_half), np.float32(np.inf))
     # Plain arrays and scalars only: numba types a tuple of arrays in Python (about 1 ms).
-    roi, n_valid, near, gap, fitted, a, b = _pass(
+    roi, lane, n_valid, near, gap, fitted, a, b, c = _pass(
         fields.x,
         fields.y,
         fields.z,
@@ -83,20 +104,31 @@ def cloud_pass(
         np.float32(range_m),
         np.float32(z0),
         np.float32(z1),
+        np.float32(LANE_AHEAD_M[0]),
+        np.float32(LANE_AHEAD_M[1]),
+        lane_half,
     )
-    return CloudPass(roi.T, n_valid, near, gap, (a, b) if fitted else None)
+    plane = (a, b, c) if fitted else None
+    return CloudPass(roi.T, n_valid, near, gap, plane, lane.T)
 
 
-def cloud_health(points: np.ndarray, n_total: int, rotation: np.ndarray) -> dict[str, float]:
+def cloud_health(
+    points: np.ndarray,
+    n_total: int,
+    rotation: np.ndarray,
+    lane_half_width_m: float = LANE_HALF_WIDTH_M,
+) -> dict[str, float]:
     """The health statistics of one decoded cloud: (N, >=3) valid points in the sensor frame.
 
-    `rotation` turns the sensor's axes into base_link's (the LiDAR mount), for the tilt.
+    `rotation` turns the sensor's axes into base_link's (the LiDAR mount), for the tilt;
+    `lane_half_width_m` is half the width the robot sweeps (`agrilog.runs.lane`).
     """
     if n_total <= 0:
         return dict(NO_HEALTH)
     everything = (float("inf"), (float("-inf"), float("inf")))
-    tally = cloud_pass(CloudFields.of_points(points, n_total), rotation, *everything)
-    return health_statistics(n_total, tally.n_valid, tally.near, tally.gap_sectors, tally.plane)
+    fields = CloudFields.of_points(points, n_total)
+    tally = cloud_pass(fields, rotation, *everything, lane_half_width_m)
+    return tally.health(n_total, lane_half_width_m)
 
 
 def roi_points(
@@ -136,15 +168,19 @@ def _fma32(typingctx, a, b, c):
 
 
 @numba.njit(cache=True, nogil=True)
-def _pass(x, y, z, intensity, has_intensity, checked, rt, cell_x, cell_y, in_range, r, z0, z1):
+def _pass(
+    x, y, z, intensity, has_intensity, checked, rt, cell_x, cell_y, in_range, r, z0, z1,
+    lane_x0, lane_x1, lane_half,
+):  # fmt: skip
     n_sectors, n_cells = _N_SECTORS, _N_CELLS
     half, cell, near_m = np.float32(_HALF), np.float32(GROUND_CELL_M), np.float32(NEAR_M)
     edge_cos, edge_sin = _EDGE_COS, _EDGE_SIN
     roi = np.empty((4, x.size), np.float32)  # by column: the cloud writer copies rows of it
+    lane = np.empty((3, x.size), np.float32)
     occupied = np.zeros(n_sectors, np.bool_)
     ground = np.full((n_cells, n_cells), np.inf, np.float32)
     near2 = near_m * near_m
-    n_valid = near = j = 0
+    n_valid = near = j = k_lane = 0
     last = -1  # the sector of the last point that took the arctangent
     for i in range(x.size):
         xi, yi, zi = x[i], y[i], z[i]
@@ -184,8 +220,15 @@ def _pass(x, y, z, intensity, has_intensity, checked, rt, cell_x, cell_y, in_ran
             roi[2, j] = bz
             roi[3, j] = np.float32(intensity[i]) if has_intensity else np.float32(0.0)
             j += 1
-    fitted, a_slope, b_slope = _ground_plane(ground, cell_x, cell_y, in_range)
-    return roi[:, :j], n_valid, near, _widest_gap(occupied), fitted, a_slope, b_slope
+        # The lane's corridor, at every height: its strips are counted above the ground plane.
+        if lane_x0 <= bx < lane_x1 and -lane_half < by < lane_half:
+            lane[0, k_lane] = bx
+            lane[1, k_lane] = by
+            lane[2, k_lane] = bz
+            k_lane += 1
+    fitted, a, b, c = _ground_plane(ground, cell_x, cell_y, in_range)
+    gap = _widest_gap(occupied)
+    return roi[:, :j], lane[:, :k_lane], n_valid, near, gap, fitted, a, b, c
 
 
 @numba.njit(cache=True, nogil=True)
@@ -225,5 +268,5 @@ def _ground_plane(ground, cell_x, cell_y, in_range):
                 gx[m], gy[m], gz[m] = cell_x[i, j], cell_y[i, j], np.float64(ground[i, j])
                 m += 1
     if n < MIN_GROUND_CELLS:
-        return False, 0.0, 0.0
+        return False, 0.0, 0.0, 0.0
     return trimmed_plane(gx, gy, gz, GROUND_SHARE, GROUND_PASSES)

@@ -14,9 +14,13 @@ compares them with the training run's normal frames. Each is larger when the sen
   and across the robot (a sensor knocked askew), fitted to the lowest return of each ground cell
   around the robot. They are kept apart because inside a row only the lane's strip of ground is
   seen, which fixes the pitch well and the roll poorly.
+- `health_lane_blocked_m`, `health_lane_strips`: width of the robot's lane ahead that holds
+  something standing above that ground plane (a person, a bin, a vehicle in the row), and which
+  of the lane's strips hold it (a bit mask): `agrilog.runs.lane`.
 
-The tallies come from the compiled pass over the points that also crops the cloud
-(`agrilog.runs.cloud_pass`); the ground fit is a least-squares plane on a few hundred cells.
+The tallies come from the compiled pass over the points that also crops the cloud and keeps the
+lane's corridor (`agrilog.runs.cloud_pass`); the ground fit is a least-squares plane on a few
+hundred cells, and the lane's strips are counted over the corridor once the plane is known.
 """
 
 from __future__ import annotations
@@ -25,6 +29,8 @@ from typing import Any
 
 import numba
 import numpy as np
+
+from agrilog.runs.lane import LANE_HALF_WIDTH_M, lane_manifest, lane_statistics
 
 NEAR_M = 1.5  # a return this close to the window is not the field's structure
 SECTOR_DEG = 2.0  # azimuth resolution of the empty-sector search (coarser than any LiDAR's)
@@ -39,11 +45,13 @@ HEALTH_COLUMNS = (
     "health_gap_deg",
     "health_pitch_deg",
     "health_roll_deg",
+    "health_lane_blocked_m",
+    "health_lane_strips",
 )
 NO_HEALTH = dict.fromkeys(HEALTH_COLUMNS, float("nan"))
 
 
-def health_manifest() -> dict[str, Any]:
+def health_manifest(lane_half_width_m: float = LANE_HALF_WIDTH_M) -> dict[str, Any]:
     """What run.json records of how the statistics were taken (schemas/run.schema.json)."""
     return {
         "columns": list(HEALTH_COLUMNS),
@@ -51,31 +59,44 @@ def health_manifest() -> dict[str, Any]:
         "sector_deg": SECTOR_DEG,
         "ground_cell_m": GROUND_CELL_M,
         "ground_range_m": list(GROUND_RANGE_M),
+        "lane": lane_manifest(lane_half_width_m),
     }
 
 
 def health_statistics(
-    n_total: int, n_valid: int, near: int, gap_sectors: int, plane: tuple[float, float] | None
+    n_total: int,
+    n_valid: int,
+    near: int,
+    gap_sectors: int,
+    plane: tuple[float, float, float] | None,
+    *,
+    lane_xyz: np.ndarray,
+    lane_half_width_m: float = LANE_HALF_WIDTH_M,
 ) -> dict[str, float]:
-    """The statistics from one cloud's tallies (`agrilog.runs.cloud_pass` counts them)."""
+    """The statistics from one cloud's tallies (`agrilog.runs.cloud_pass` counts them).
+
+    `plane` is the ground's (a, b, c) of z = a x + b y + c, or None; `lane_xyz` the (N, 3)
+    returns of the lane's corridor, in base_link axes.
+    """
     if n_total <= 0:
         return dict(NO_HEALTH)
     if plane is None:
         pitch = roll = float("nan")
     else:
-        pitch, roll = (float(v) for v in np.degrees(np.arctan(np.abs(np.asarray(plane)))))
+        pitch, roll = (float(v) for v in np.degrees(np.arctan(np.abs(np.asarray(plane[:2])))))
     return {
         "health_missing": float(1.0 - n_valid / n_total),
         "health_near": float(near / n_valid) if n_valid else 1.0,
         "health_gap_deg": float(gap_sectors) * SECTOR_DEG,
         "health_pitch_deg": pitch,
         "health_roll_deg": roll,
+        **lane_statistics(lane_xyz, plane, lane_half_width_m),
     }
 
 
 @numba.njit(cache=True, nogil=True)
 def trimmed_plane(x, y, z, share, passes):
-    """(fitted, a, b): slopes of z = a x + b y + c through the lowest cells (fitted False: degenerate).
+    """(fitted, a, b, c) of z = a x + b y + c through the lowest cells (fitted False: degenerate).
 
     Least squares on the lowest `share` of the cells, `passes` times: the ground is the lower
     part of what the cells hold. Normal equations by Cramer's rule (3x3), so no BLAS call (and
@@ -84,7 +105,7 @@ def trimmed_plane(x, y, z, share, passes):
     n = z.size
     keep = np.ones(n, np.bool_)
     k = max(int(share * n), 3)
-    a = b = 0.0
+    a = b = c = 0.0
     for _ in range(passes):
         sxx = sxy = sx = syy = sy = s1 = sxz = syz = sz = 0.0
         for i in range(n):
@@ -100,7 +121,7 @@ def trimmed_plane(x, y, z, share, passes):
                 sz += z[i]
         det = sxx * (syy * s1 - sy * sy) - sxy * (sxy * s1 - sy * sx) + sx * (sxy * sy - syy * sx)
         if abs(det) < 1e-12:
-            return False, 0.0, 0.0
+            return False, 0.0, 0.0, 0.0
         a = (
             sxz * (syy * s1 - sy * sy) - sxy * (syz * s1 - sy * sz) + sx * (syz * sy - syy * sz)
         ) / det
@@ -113,4 +134,4 @@ def trimmed_plane(x, y, z, share, passes):
         residual = z - (a * x + b * y + c)
         cut = np.sort(residual)[k - 1]
         keep = residual <= cut
-    return True, a, b
+    return True, a, b, c
