@@ -102,7 +102,8 @@ def print_review_summary(review: ReviewSummary) -> None:
         "in-row δ≥0.5",
         "events",
         "event time",
-        title=f"review of {', '.join(review.runs)}",
+        title=f"review of {', '.join(review.runs)}"
+        + (f" by {review.models[0]}" if len(review.models) > 1 else ""),
     )
     for r in review.rows:
         share = "-" if r.confident_share is None else f"{r.confident_share:.0%}"
@@ -116,6 +117,15 @@ def print_review_summary(review: ReviewSummary) -> None:
             f"{r.event_s:.1f} s",
         )
     console.print(table)
+    if review.disagreements is not None:
+        first, second = review.models[:2]
+        agree = "-" if review.agreement_share is None else f"{review.agreement_share:.0%}"
+        console.print(
+            f"{first} and {second} agree on {agree} of the in-row core time; "
+            f"{review.disagreements} stretches where one trusts the tracking and the other not "
+            "(listed in the report)",
+            markup=False,
+        )
     for note in review.notes:
         console.print(f"[yellow]note:[/] {note}")
     print_warnings(review.warnings)

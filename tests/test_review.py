@@ -297,3 +297,22 @@ def test_geopackage_layers_read_back_like_the_geojson(reviewed):
     stamps = dict(zip(meta["fields"], fields, strict=True))["start_ns"]
     track = json.loads((result.out_dir / "track.geojson").read_text())["features"]
     assert stamps.tolist() == [f["properties"]["start_ns"] for f in track]  # nanoseconds kept
+
+
+def test_two_models_name_who_trusted_each_disagreement(trained, small_trained, field_run, tmp_path):
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    sim, run_dir = field_run
+    models = [str(trained[1].out_dir), str(small_trained[1].out_dir)]
+    out = tmp_path / "r"
+    args = ["review", str(run_dir), "-m", models[0], "-m", models[1], "-f", str(sim.field)]
+    result = CliRunner().invoke(app, [*args, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    report = json.loads((out / "report.json").read_text())
+    names = [m["name"] for m in report["models"]]
+    assert {d["trusted_by"] for d in report["disagreements"]} <= set(names)
+    said = f"{names[0]} and {names[1]} agree on {report['agreement_share']:.0%}"
+    assert said in " ".join(result.output.split())
+    assert f"{len(report['disagreements'])} stretches" in " ".join(result.output.split())

@@ -92,9 +92,12 @@ def _run_summary(scored: ScoredRun, limits: FixLimits) -> dict[str, Any]:
 
 
 def _disagreements(
-    scored: ScoredRun, min_event_s: float
+    scored: ScoredRun, min_event_s: float, names: list[str]
 ) -> tuple[list[dict[str, Any]], float, float]:
-    """Episodes in the core where the first two models disagree; core time agreeing, total."""
+    """Episodes in the core where the first two models disagree; core time agreeing, total.
+
+    Each episode names the model that trusted the tracking there (`names`: the models').
+    """
     by_frame = scored.scores[1].set_index("frame")["delta"]
     out, agree, total = [], 0.0, 0.0
     for p in scored.passes:
@@ -120,7 +123,7 @@ def _disagreements(
                     "start_utc": iso_utc(start_ns),
                     "duration_s": e.duration_s,
                     "along_start_m": float(f["along_m"].iloc[e.first]),
-                    "trusted_by": trusted,
+                    "trusted_by": names[0] if trusted == "a" else names[1],
                 }
             )
     return out, agree, total
@@ -198,7 +201,7 @@ def review_runs(
     if len(model_paths) > 1:
         found, agree, total = [], 0.0, 0.0
         for s in scored.values():
-            part, a, t = _disagreements(s, min_event_s)
+            part, a, t = _disagreements(s, min_event_s, names)
             found += part
             agree, total = agree + a, total + t
         report["disagreements"] = found

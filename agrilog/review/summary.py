@@ -30,6 +30,9 @@ class ReviewSummary:
     rows: tuple[RowReview, ...]
     warnings: tuple[str, ...]
     notes: tuple[str, ...]  # outputs skipped, e.g. for a missing optional dependency
+    models: tuple[str, ...] = ()
+    disagreements: int | None = None  # with two models: core episodes where they disagree
+    agreement_share: float | None = None  # of the in-row core time where they agree
 
     @classmethod
     def from_report(
@@ -54,6 +57,11 @@ class ReviewSummary:
             ),
             warnings=tuple(report["warnings"]),
             notes=tuple(notes),
+            models=tuple(m["name"] for m in report["models"]),
+            disagreements=(
+                None if report.get("disagreements") is None else len(report["disagreements"])
+            ),
+            agreement_share=report.get("agreement_share"),
         )
 
 
