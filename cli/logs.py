@@ -107,8 +107,9 @@ def ingest_command(
         bool,
         typer.Option(
             "--each",
-            help="Every log is a run of its own, written to OUT/<log name>; without it, the "
-            "logs are the split files of one run.",
+            help="Every log is a run of its own, written to OUT/<name>: the log's file name, "
+            "prefixed by its folders where two logs share one (sim/run.mcap, bent/run.mcap: "
+            "sim-run, bent-run); without it, the logs are the split files of one run.",
         ),
     ] = False,
     workers: Workers = 1,

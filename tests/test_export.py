@@ -150,3 +150,13 @@ def test_low_delta_episodes_on_a_hand_made_series():
     ]
     assert [e.min_delta for e in episodes] == [0.2, 0.3, 0.4]
     assert [e.first_frame for e in episodes] == [10, 50, 90]
+
+
+def test_export_refuses_an_out_that_is_not_mcap(field_run, small_trained, tmp_path):
+    _, run_dir = field_run
+    out = tmp_path / "review.txt"
+    args = ["export", str(run_dir), "--model", str(small_trained[1].out_dir), "--out", str(out)]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 1
+    assert result.output.strip() == f"error: --out {out}: expected an .mcap file name"
+    assert list(tmp_path.iterdir()) == []

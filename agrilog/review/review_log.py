@@ -32,7 +32,7 @@ import numpy as np
 import pandas as pd
 from pyproj import Transformer
 
-from agrilog.errors import OutputExistsError
+from agrilog.errors import ConfigError, OutputExistsError
 from agrilog.evaluation.opening import open_scored_run
 from agrilog.labels.label import label_frames
 from agrilog.labels.zones import ANOMALOUS, NORMAL, TRANSITION
@@ -154,6 +154,8 @@ def export_review(
     in model.json), `shift` None keeping its shift (evaluation.opening).
     """
     out = Path(out)
+    if out.suffix.lower() != ".mcap":  # Foxglove opens an MCAP by its extension
+        raise ConfigError(f"--out {out}: expected an .mcap file name")
     timeline_path = out.with_suffix(".parquet")
     for target in (out, timeline_path):
         if target.exists() and not force:
