@@ -153,6 +153,12 @@ def agrilog_args(command: str) -> list[str] | None:
     return args[1:] if args and args[0] == "agrilog" else None
 
 
+def assert_ran(shown: str, code: int, output: str) -> None:
+    """A README command must exit 0 and print no traceback."""
+    assert code == 0, f"`{shown}` exited {code}:\n{output[-3000:]}"
+    assert "Traceback" not in output, f"`{shown}` printed a traceback:\n{output[-3000:]}"
+
+
 def run_in_process(args: list[str], cwd: Path, env: dict[str, str], monkeypatch) -> float:
     """`agrilog ARGS` through the app in this process, in `cwd` with `env`'s variables."""
     started = time.perf_counter()
@@ -164,8 +170,7 @@ def run_in_process(args: list[str], cwd: Path, env: dict[str, str], monkeypatch)
     shown = shlex.join(["agrilog", *args])
     if done.exception is not None and not isinstance(done.exception, SystemExit):
         raise AssertionError(f"`{shown}` raised:\n{done.output[-3000:]}") from done.exception
-    assert done.exit_code == 0, f"`{shown}` exited {done.exit_code}:\n{done.output[-3000:]}"
-    assert "Traceback" not in done.output, f"`{shown}` printed a traceback:\n{done.output}"
+    assert_ran(shown, done.exit_code, done.output)
     return time.perf_counter() - started
 
 
@@ -185,8 +190,7 @@ def run(command: list[str] | str, cwd: Path, env: dict[str, str]) -> tuple[float
     seconds = time.perf_counter() - started
     output = done.stdout + done.stderr
     shown = command if isinstance(command, str) else shlex.join(command)
-    assert done.returncode == 0, f"`{shown}` exited {done.returncode}:\n{output[-3000:]}"
-    assert "Traceback" not in output, f"`{shown}` printed a traceback:\n{output[-3000:]}"
+    assert_ran(shown, done.returncode, output)
     return seconds, output
 
 
