@@ -90,7 +90,11 @@ def reported_errors() -> Iterator[None]:
 
 @contextlib.contextmanager
 def progress_bar(description: str, *, enabled: bool = True) -> Iterator[ProgressFn]:
-    """A rich progress bar driven by the library's callbacks (agrilog.progress.ProgressFn)."""
+    """A rich progress bar driven by the library's callbacks (agrilog.progress.ProgressFn).
+
+    Drawn only on a terminal: redirected to a file or a pipe, a bar is noise (and rich leaves
+    an empty line where it stood, right above any error line).
+    """
     from rich.progress import (
         BarColumn,
         MofNCompleteColumn,
@@ -99,7 +103,7 @@ def progress_bar(description: str, *, enabled: bool = True) -> Iterator[Progress
         TimeRemainingColumn,
     )
 
-    if not enabled:
+    if not enabled or not err_console.is_terminal:
         yield lambda done, total, note=None: None
         return
     columns = (

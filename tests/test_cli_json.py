@@ -95,6 +95,31 @@ def test_evaluate_fuse_json(tmp_path, field_run, small_trained):
     assert fusion["report"]["passes"]
 
 
+def said(result) -> str:
+    """What -v wrote on stderr, with the console's line wrapping undone."""
+    return " ".join(result.stderr.split())
+
+
+def test_verbose_says_what_label_score_and_evaluate_did(tmp_path, field_run, small_trained):
+    sim, run_dir = field_run
+    model_dir = small_trained[1].out_dir
+    label = ["label", str(run_dir), "--field", str(sim.field), "--hough-size", "32"]
+    result = runner.invoke(app, ["-v", *label, "--out", str(tmp_path / "ds"), "-q"])
+    assert result.exit_code == 0, result.output
+    assert "row roles (seed 0): " in said(result) and f"run {run_dir.name}: " in said(result)
+    score = ["score", str(run_dir), "-m", str(model_dir), "--out", str(tmp_path / "s.csv")]
+    result = runner.invoke(app, ["-v", *score, "-q"])
+    assert result.exit_code == 0, result.output
+    assert f"model {model_dir}: svdd on 32 x 32 Hough images" in said(result)
+    assert "frames scored, delta >= 0.5 on" in said(result) and "(csv)" in said(result)
+    evaluate = ["evaluate", str(run_dir), "-m", str(model_dir), "-f", str(sim.field)]
+    result = runner.invoke(
+        app, ["-v", *evaluate, "--row", "all-test", "--out", str(tmp_path / "e")]
+    )
+    assert result.exit_code == 0, result.output
+    assert "passes over 4 rows of" in said(result)
+
+
 def test_piped_tables_keep_their_cells(field_run):
     sim, _ = field_run
     result = runner.invoke(app, ["inspect", str(sim.log)])  # stdout is not a terminal here

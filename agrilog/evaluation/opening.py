@@ -8,6 +8,7 @@ review (one layer up, beside each other) can both use it.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +31,8 @@ SCORED_COLUMNS = ["frame", "stamp_ns", "x", "y", "yaw", "sensor_x", "sensor_y", 
 # Carried where the run has them: the fix's sigma (the fusion weighs GNSS by it) and the
 # sensor-health statistics (the model's health envelope reads them).
 OPTIONAL_COLUMNS = ("fix_sigma_m", *HEALTH_COLUMNS)
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -212,6 +215,14 @@ def open_scored_run(
                 f"{run.path}: the run drives none of the rows of {field.path} "
                 f"(rows: {', '.join(r.row_id for r in field.rows)})"
             )
+        log.info(
+            "%d passes over %d rows of %s (shift %g m); reviewing rows %s",
+            len(passes),
+            len({p.row_id for p in passes}),
+            field.path,
+            labels.shift_m,
+            ", ".join(chosen),
+        )
     return ScoredRun(
         run,
         field,

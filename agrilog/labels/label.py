@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import asdict, dataclass, replace
 from dataclasses import field as dataclass_field
@@ -37,6 +38,8 @@ from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 
 SCALE_SAMPLE = 300  # training clouds used to derive the normalisation constant
 SCALE_PERCENTILE = 99.9
+
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -305,6 +308,7 @@ def label_runs(
     roles = _roles(distinct, config.seed)
     split, balance = assign_splits(samples, roles, config.seed)
     samples["split"] = split.to_numpy()
+    _log_labels(samples, roles, config.seed)
     if not ((samples["split"] == "train") & (samples["label"] == NORMAL)).any():
         rows = [r for f in distinct for r in f.rows]
         raise EmptyResultError(
@@ -366,6 +370,23 @@ def label_runs(
             ]
         write_manifest(staging / DATASET_MANIFEST, manifest, "dataset")
     return LabelResult(out_dir=out_dir, manifest=manifest, samples=samples, failures=failures)
+
+
+def _log_labels(samples: pd.DataFrame, roles: dict[str, str], seed: int) -> None:
+    """Say (at -v) which role each row got and how each run's frames were labelled."""
+    by_role: dict[str, list[str]] = {}
+    for row, role in sorted(roles.items()):
+        by_role.setdefault(role, []).append(row)
+    log.info(
+        "row roles (seed %d): %s",
+        seed,
+        "; ".join(f"{k} {', '.join(v)}" for k, v in by_role.items()),
+    )
+    if samples.empty:
+        return
+    for run, labels in samples.groupby("run", sort=False)["label"]:
+        counts = labels.value_counts()
+        log.info("run %s: %s", run, ", ".join(f"{n} {label}" for label, n in counts.items()))
 
 
 def _preview_images(

@@ -7,6 +7,7 @@ the model's Hough parameters.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -32,6 +33,7 @@ from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 BATCH = 256
 WRITE_ROWS = 65_536  # rows of a dataset's score table written at a time
 SCORE_COLUMNS = ("score", "s", "delta")
+log = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -141,6 +143,13 @@ def score_run(
         return pd.DataFrame(columns=[*columns, *SCORE_COLUMNS])
     out = with_rule(pd.concat(parts, ignore_index=True), model, rule)
     out.insert(0, "run", run.path.name)
+    log.info(
+        "run %s: %d frames scored, delta >= 0.5 on %.1f %% of them (%s rule)",
+        run.path,
+        len(out),
+        100 * float((out["delta"] >= 0.5).mean()),
+        model.rule.kind_of(rule),
+    )
     return out[["run", *columns, *SCORE_COLUMNS]]
 
 
@@ -215,6 +224,7 @@ def score_to_file(
         result = score_path(path, model, progress, rule)
         with atomic_output_file(out) as staging:
             write_table([result.frames], staging, fmt)
+        log.info("wrote %s (%s)", out, fmt)
         return result.summary()
     samples, scores = _dataset_scores(path, model, progress)
     s = _dataset_s(samples, scores, model, rule)
@@ -227,6 +237,7 @@ def score_to_file(
     )
     with atomic_output_file(out) as staging:
         write_table(parts, staging, fmt)
+    log.info("dataset %s: %d samples scored; wrote %s (%s)", path, len(scores), out, fmt)
     light = pd.DataFrame({"score": scores, "delta": 1.0 - s})
     light["label"] = samples["label"].reset_index(drop=True)  # its dtype, as score_path has it
     return summarise(path, "dataset", light)

@@ -8,6 +8,7 @@ pickle is ever read, and nothing is returned that `agrilog.model.integrity` has 
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -38,6 +39,7 @@ MODEL_MANIFEST = "model.json"
 SVDD_WEIGHTS = "weights.safetensors"
 BASELINE_FILE = "model.skops"
 METHODS = ("svdd", "ocsvm", "iforest")
+log = logging.getLogger(__name__)
 
 
 @dataclass
@@ -194,7 +196,7 @@ def load_model(path: Path) -> Model:
         scorer: Any = _load_svdd(weights, manifest, manifest_path)
     else:
         scorer = _load_baseline(weights, method)
-    return Model(
+    model = Model(
         path=path,
         manifest=manifest,
         hough=hough,
@@ -203,3 +205,14 @@ def load_model(path: Path) -> Model:
         labels=check_labels(manifest, manifest_path),
         health=HealthEnvelope.from_dict(manifest["health"]) if manifest.get("health") else None,
     )
+    log.info(
+        "model %s: %s on %d x %d Hough images, %s rule, th %.4g%s",
+        path,
+        method,
+        hough.n_rho,
+        hough.n_theta,
+        model.rule.kind,
+        model.rule.threshold,
+        "" if model.health is None else ", with its sensor-health envelope",
+    )
+    return model

@@ -8,6 +8,7 @@ formats events.csv and review.csv.
 
 from __future__ import annotations
 
+import logging
 from collections.abc import Sequence
 from dataclasses import dataclass, replace
 from pathlib import Path
@@ -34,6 +35,8 @@ from agrilog.review.summary import ReviewSummary
 from agrilog.review.tables import pass_entry, row_table
 from agrilog.review.timeline import frame_timeline, iso_utc
 from agrilog.runs.run import RUN_MANIFEST
+
+log = logging.getLogger(__name__)
 
 FORMATS = ("parquet", "csv")
 MAX_THUMBNAILS = 200
@@ -185,7 +188,11 @@ def review_runs(
             raise ConfigError(f"{path}: two runs named {s.run.path.name}; rename one")
         scored[s.run.path.name] = s
         timelines.append((s, frame_timeline(s)))
-        events += find_events(s, timelines[-1][1], min_event_s=min_event_s)
+        run_events = find_events(s, timelines[-1][1], min_event_s=min_event_s)
+        log.info(
+            "run %s: %d low-confidence events of %g s or more", path, len(run_events), min_event_s
+        )
+        events += run_events
     events = [
         replace(e, number=k + 1)
         for k, e in enumerate(sorted(events, key=lambda e: (e.start_ns, e.run)))
