@@ -50,6 +50,7 @@ def _modules() -> dict[str, Path]:
     return modules
 
 
+@functools.cache  # parsed once per process: every layer test reads the same graph
 def _imported(module: str, path: Path) -> list[tuple[str, int]]:
     """Every agrilog name `module` imports (modules, and `from` names), with the line, anywhere."""
     package = module if path.name == "__init__.py" else module.rpartition(".")[0]
@@ -77,6 +78,7 @@ def _part(module: str) -> str:
     return parts[1] if len(parts) > 1 else "agrilog"
 
 
+@functools.cache
 def _edges() -> dict[tuple[str, str], list[str]]:
     """(importing part, imported part) -> where, for every import across parts."""
     edges: dict[tuple[str, str], list[str]] = {}

@@ -20,9 +20,10 @@ from agrilog.datasets.dataset import load_dataset
 from agrilog.errors import ModelMismatchError, TrainingError
 from agrilog.model.network import BackgroundNet, channel_plan
 from agrilog.model.rule import DecisionRule, calibrate
-from agrilog.model.score import score_path
+from agrilog.model.score import score_path, score_run
 from agrilog.model.store import load_model
 from agrilog.model.train import train_model
+from agrilog.runs.run import load_run
 
 from .conftest import FAST
 
@@ -106,6 +107,30 @@ def test_same_seed_same_weights_and_scores(small_trained, tmp_path):
     np.testing.assert_array_equal(first.val_scores, again.val_scores)
     other = train_model(dataset, tmp_path / "other", config=replace(FAST, seed=1))
     assert not np.array_equal(first.val_scores, other.val_scores)
+
+
+def test_a_run_scored_again_is_remembered_until_its_model_changes(
+    small_trained, field_run, tmp_path
+):
+    """Evaluate, fuse, review and export of one run in one process score it once; a model
+    rewritten in place (here: its weights touched) is scored afresh, to the same numbers."""
+    _, run_dir = field_run
+    model_dir = tmp_path / "model"
+    shutil.copytree(small_trained[1].out_dir, model_dir)
+    run, model = load_run(run_dir), load_model(model_dir)
+    calls = []
+    first = score_run(run, model, lambda done, total: calls.append(done))
+    fresh = len(calls)
+    again = score_run(run, model, lambda done, total: calls.append(done))
+    assert fresh > 1 and len(calls) == fresh + 1  # the second time: one call, all done
+    pd.testing.assert_frame_equal(first, again)
+    assert first["score"].nunique() > 10
+    weights = model_dir / model.manifest["files"]["weights"]
+    os.utime(weights, ns=(weights.stat().st_atime_ns, weights.stat().st_mtime_ns + 10**9))
+    calls.clear()
+    rescored = score_run(run, load_model(model_dir), lambda done, total: calls.append(done))
+    assert len(calls) == fresh
+    np.testing.assert_array_equal(rescored["score"], first["score"])
 
 
 def test_resumed_training_equals_uninterrupted(small_dataset, tmp_path):

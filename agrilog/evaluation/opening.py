@@ -20,7 +20,7 @@ from agrilog.errors import ConfigError, GeometryError, ModelMismatchError
 from agrilog.evaluation.passes import RowPass, row_passes
 from agrilog.geo.field import Field, check_near, load_field
 from agrilog.labels.label import LabelConfig
-from agrilog.model.score import SCORE_COLUMNS, check_coverage, run_images, with_rule
+from agrilog.model.score import SCORE_COLUMNS, check_coverage, raw_scores, with_rule
 from agrilog.model.store import Model, load_model
 from agrilog.progress import ProgressFn
 from agrilog.runs.health import HEALTH_COLUMNS
@@ -109,31 +109,14 @@ def score_models(
         check_coverage(run, model)
     kept = run.kept.set_index("frame")
     columns = [*SCORED_COLUMNS, *(c for c in OPTIONAL_COLUMNS if c in kept)]
-    parts: list[list[pd.DataFrame]] = [[] for _ in models]
-    groups: list[list[int]] = []
-    for k, model in enumerate(models):
-        for group in groups:
-            if models[group[0]].hough == model.hough:
-                group.append(k)
-                break
-        else:
-            groups.append([k])
-    total = len(kept) * len(groups)
-    done = 0
-    for group in groups:
-        for frames, images in run_images(run, models[group[0]].hough):
-            meta = kept.loc[frames].reset_index()[columns]
-            for k in group:
-                parts[k].append(meta.assign(score=models[k].score(images)))
-            done += len(frames)
-            if progress is not None:
-                progress(done, total)
+    frames, scores = raw_scores(run, models, progress)
+    meta = kept.loc[frames].reset_index()[columns]
     out = []
-    for model, model_parts in zip(models, parts, strict=True):
-        if not model_parts:
+    for model, model_scores in zip(models, scores, strict=True):
+        if not len(frames):
             frame = pd.DataFrame(columns=[*columns, *SCORE_COLUMNS])
         else:
-            frame = with_rule(pd.concat(model_parts, ignore_index=True), model, rule)
+            frame = with_rule(meta.assign(score=model_scores), model, rule)
         frame.insert(0, "run", run.path.name)
         out.append(frame.sort_values("stamp_ns", kind="stable").reset_index(drop=True))
     return tuple(out)

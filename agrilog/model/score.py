@@ -3,11 +3,17 @@
 A run is scored from its clouds, with the Hough parameters stored in the model (so they match
 by construction); a dataset is scored from its images, after checking that they were made with
 the model's Hough parameters.
+
+A process remembers the raw scores of the last few (run, model) pairs it scored, keyed by the
+files' identity: a run that is evaluated, replayed, reviewed and exported in one process (the
+demo, a notebook) is scored once, and a run or model rewritten since is scored afresh.
 """
 
 from __future__ import annotations
 
+import hashlib
 import logging
+from collections import OrderedDict
 from collections.abc import Iterable, Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -25,15 +31,18 @@ from agrilog.errors import ModelMismatchError, SchemaValidationError
 from agrilog.fleet import Outcome, distinct_names, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
 from agrilog.manifest import atomic_output_file
-from agrilog.model.store import Model, load_model
+from agrilog.model.store import MODEL_MANIFEST, Model, load_model
 from agrilog.model.summary import LabelScores, ScoreSummary
 from agrilog.progress import ProgressFn
-from agrilog.runs.run import RUN_MANIFEST, Run, load_run
+from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST, Run, load_run
 
 BATCH = 256
 WRITE_ROWS = 65_536  # rows of a dataset's score table written at a time
 SCORE_COLUMNS = ("score", "s", "delta")
 log = logging.getLogger(__name__)
+REMEMBERED = 8
+"""(run, model) pairs whose raw scores this process keeps (a few floats per frame each)."""
+_remembered: OrderedDict[tuple[Any, ...], tuple[np.ndarray, np.ndarray]] = OrderedDict()
 
 
 @dataclass(frozen=True)
@@ -113,6 +122,75 @@ def run_images(run: Run, hough: HoughParams) -> Iterator[tuple[list[int], np.nda
             yield [f for f, _ in pending], np.stack([job.result() for _, job in pending])
 
 
+def _file_identity(path: Path) -> tuple[Any, ...]:
+    stat = path.stat()
+    return (str(path.resolve()), stat.st_dev, stat.st_ino, stat.st_size, stat.st_mtime_ns)
+
+
+def _identity(run: Run, model: Model) -> tuple[Any, ...] | None:
+    """What the scores of `model` on `run` depend on: its files and the kept frames.
+
+    None when a file cannot be looked at: then nothing is remembered.
+    """
+    files = [run.path / name for name in (RUN_MANIFEST, FRAMES_FILE, CLOUDS_FILE)]
+    files += [model.path / MODEL_MANIFEST, model.path / model.manifest["files"]["weights"]]
+    try:
+        stats = [_file_identity(path) for path in files]
+    except OSError:
+        return None
+    kept = run.kept["frame"].to_numpy(np.int64)
+    return (*stats, hashlib.blake2b(kept.tobytes(), digest_size=16).digest())
+
+
+def raw_scores(
+    run: Run, models: Sequence[Model], progress: ProgressFn | None = None
+) -> tuple[np.ndarray, list[np.ndarray]]:
+    """(frames, one raw score array per model) over the run's kept clouds, in cloud order.
+
+    Models with the same Hough parameters share one pass over the clouds; a pair scored
+    recently in this process is not scored again.
+    """
+    keys = [_identity(run, model) for model in models]
+    frames = np.empty(0, np.int64)
+    scores: list[np.ndarray | None] = [None] * len(models)
+    for k, key in enumerate(keys):
+        if key is not None and key in _remembered:
+            _remembered.move_to_end(key)
+            frames, remembered = _remembered[key]
+            scores[k] = remembered.copy()
+    groups: list[list[int]] = []
+    for k in (k for k, s in enumerate(scores) if s is None):
+        same = next((g for g in groups if models[g[0]].hough == models[k].hough), None)
+        if same is None:
+            groups.append([k])
+        else:
+            same.append(k)
+    total = len(run.kept) * max(len(groups), 1)
+    done = 0
+    for group in groups:
+        seen: list[int] = []
+        parts: list[list[np.ndarray]] = [[] for _ in group]
+        for batch, images in run_images(run, models[group[0]].hough):
+            seen += batch
+            for part, k in zip(parts, group, strict=True):
+                part.append(models[k].score(images))
+            done += len(batch)
+            if progress is not None:
+                progress(done, total)
+        frames = np.asarray(seen, np.int64)
+        for part, k in zip(parts, group, strict=True):
+            got = np.concatenate(part) if part else np.empty(0)
+            scores[k] = got
+            key = keys[k]
+            if key is not None:
+                _remembered[key] = (frames, got.copy())
+                while len(_remembered) > REMEMBERED:
+                    _remembered.popitem(last=False)
+    if not groups and progress is not None:
+        progress(total, total)
+    return frames, [s for s in scores if s is not None]
+
+
 def check_coverage(run: Run, model: Model) -> None:
     """The run's cropped clouds must hold the model's whole Hough region."""
     kept = float(run.manifest["config"]["roi_range_m"])
@@ -130,18 +208,11 @@ def score_run(
     """Scores of every kept frame of a run, delta by the named rule (None: the model's)."""
     check_coverage(run, model)
     kept = run.kept.set_index("frame")
-    parts = []
-    done = 0
-    for frames, images in run_images(run, model.hough):
-        meta = kept.loc[frames].reset_index()
-        parts.append(meta.assign(score=model.score(images)))
-        done += len(frames)
-        if progress is not None:
-            progress(done, len(kept))
+    frames, (scores,) = raw_scores(run, [model], progress)
     columns = ["frame", "stamp_ns", "x", "y", "yaw", "sensor_x", "sensor_y", "in_row_flag"]
-    if not parts:
+    if not len(frames):
         return pd.DataFrame(columns=[*columns, *SCORE_COLUMNS])
-    out = with_rule(pd.concat(parts, ignore_index=True), model, rule)
+    out = with_rule(kept.loc[frames].reset_index().assign(score=scores), model, rule)
     out.insert(0, "run", run.path.name)
     log.info(
         "run %s: %d frames scored, delta >= 0.5 on %.1f %% of them (%s rule)",
