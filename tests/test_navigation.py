@@ -192,7 +192,7 @@ def _rms(err):
 
 @pytest.mark.parametrize("seed", [0, 1])
 def test_variance_fusion_keeps_an_accurate_map_and_corrects_a_bad_one(seed):
-    from agrilog.navigation.fusion import variance_weights
+    from agrilog.navigation.fusion import variance_blend
 
     rng = np.random.default_rng(seed)
     t = np.arange(400) * 0.1  # a 40 s pass at 10 Hz, driven at 1 m/s
@@ -203,17 +203,44 @@ def test_variance_fusion_keeps_an_accurate_map_and_corrects_a_bad_one(seed):
     # A well-surveyed field: RTK at 0.9 cm, the LiDAR tracker noisy at 4 cm.
     gnss, lidar = truth + gnss_noise, truth + rng.normal(0, 0.04, t.size)
     paper = fuse(delta, lidar, gnss)
-    w = variance_weights(delta, lidar, gnss, t, gnss_sigma=sigma)
-    weighted = fuse(w, lidar, gnss)
+    blend = variance_blend(delta, lidar, gnss, t, gnss_sigma=sigma)
+    weighted = fuse(blend.weight, lidar, gnss + blend.gnss_correction)
     best = min(_rms(lidar - truth), _rms(gnss - truth))
     assert _rms(paper - truth) > 2 * best
     assert _rms(weighted - truth) <= 1.1 * best
     # End points surveyed 0.2 m off: the map's line drifts across the row; the LiDAR is good.
     gnss = truth + np.linspace(0.2, -0.15, t.size) + gnss_noise
     lidar = truth + rng.normal(0, 0.015, t.size)
-    w = variance_weights(delta, lidar, gnss, t, gnss_sigma=sigma)
-    weighted = fuse(w, lidar, gnss)
+    blend = variance_blend(delta, lidar, gnss, t, gnss_sigma=sigma)
+    weighted = fuse(blend.weight, lidar, gnss + blend.gnss_correction)
     assert _rms(weighted - truth) <= 0.7 * _rms(gnss - truth)
     assert _rms(weighted - truth) <= 1.1 * min(_rms(lidar - truth), _rms(gnss - truth))
     # An unconfident delta withdraws the LiDAR whatever its spread.
-    assert variance_weights(np.zeros_like(t), lidar, gnss, t, gnss_sigma=sigma).max() == 0.0
+    unconfident = variance_blend(np.zeros_like(t), lidar, gnss, t, gnss_sigma=sigma)
+    assert unconfident.weight.max() == 0.0 and not unconfident.gnss_correction.any()
+
+
+def test_variance_fusion_carries_the_maps_error_over_unconfident_stretches():
+    from agrilog.navigation.fusion import variance_blend
+
+    rng = np.random.default_rng(4)
+    t = np.arange(400) * 0.1
+    truth = 0.03 * np.sin(t / 3.0)
+    delta = np.where((t > 15) & (t < 25), 0.1, 0.9)  # ten seconds the LiDAR is not trusted
+    sigma = np.full_like(t, 0.01)
+    gnss_noise = rng.normal(0, 0.009, t.size)
+    # End points 0.25 m off: over the stretch, the map's error seen before it is taken off GNSS.
+    gnss = truth + 0.25 + np.linspace(0, 0.03, t.size) + gnss_noise
+    lidar = truth + rng.normal(0, 0.015, t.size)
+    blend = variance_blend(delta, lidar, gnss, t, gnss_sigma=sigma)
+    fused = fuse(blend.weight, lidar, gnss + blend.gnss_correction)
+    stretch = (t > 15) & (t < 25)
+    assert _rms((fused - truth)[stretch]) < 0.2 * _rms((gnss - truth)[stretch])
+    assert _rms(fused - truth) <= 1.1 * min(_rms(lidar - truth), _rms(gnss - truth))
+    # An accurate map and a tracker with a steady 1.5 cm bias: the map is left nearly as it is.
+    gnss = truth + gnss_noise
+    lidar = truth + 0.015 + rng.normal(0, 0.01, t.size)
+    blend = variance_blend(delta, lidar, gnss, t, gnss_sigma=sigma)
+    assert np.abs(blend.gnss_correction).max() < 0.005  # a third of the bias at most
+    fused = fuse(blend.weight, lidar, gnss + blend.gnss_correction)
+    assert _rms((fused - truth)[stretch]) <= 1.1 * _rms((gnss - truth)[stretch])

@@ -42,7 +42,7 @@ from agrilog.navigation.fusion import (
     bridge_gaps,
     fuse,
     fuse_angle,
-    variance_weights,
+    variance_blend,
 )
 from agrilog.navigation.gnss import gnss_deviation, wrap_angle
 from agrilog.navigation.passes import FusionPass, ScopeErrors
@@ -306,12 +306,14 @@ def _signals(
     f["paper_heading_rad"] = fuse_angle(delta, lidar_heading, heading)
     # The inverse-variance blend learns from the tracker's own frames, not the bridged ones.
     sigma = f["fix_sigma_m"].to_numpy() if "fix_sigma_m" in f else None
-    w_lateral = variance_weights(delta, f["lidar_lateral_m"], lateral, t, gnss_sigma=sigma)
-    w_heading = variance_weights(delta, f["lidar_heading_rad"], heading, t, angle=True)
-    f["variance_weight"] = w_lateral
-    f["variance_lateral_m"] = fuse(w_lateral, lidar, lateral)
-    f["variance_heading_rad"] = fuse_angle(w_heading, lidar_heading, heading)
-    f["lidar_weight"] = delta if fusion == PAPER else w_lateral
+    on_lateral = variance_blend(delta, f["lidar_lateral_m"], lateral, t, gnss_sigma=sigma)
+    on_heading = variance_blend(delta, f["lidar_heading_rad"], heading, t, angle=True)
+    f["variance_weight"] = on_lateral.weight
+    f["map_correction_m"] = on_lateral.gnss_correction
+    corrected = lateral + on_lateral.gnss_correction
+    f["variance_lateral_m"] = fuse(on_lateral.weight, lidar, corrected)
+    f["variance_heading_rad"] = fuse_angle(on_heading.weight, lidar_heading, heading)
+    f["lidar_weight"] = delta if fusion == PAPER else on_lateral.weight
     f["fused_lateral_m"] = f[f"{fusion}_lateral_m"]
     f["fused_heading_rad"] = f[f"{fusion}_heading_rad"]
     return f
