@@ -102,8 +102,12 @@ def print_review(result: EvaluateResult) -> None:
         caption="leads > 0: delta crossed 0.5 before the flag changed; flicker: extra crossings",
     )
     for p in result.passes:
-        variants = [("", p.metrics)]
-        variants += [(f" {kind} rule", m) for kind, m in (p.by_rule or {}).items()]
+        # each rule the model holds on its raw delta, the one behind delta first and marked
+        rules = dict(sorted((p.by_rule or {}).items(), key=lambda kv: kv[0] != heading.rule))
+        variants = [
+            (f" {kind} rule" + (" (delta)" if kind == heading.rule else ""), m)
+            for kind, m in rules.items()
+        ] or [("", p.metrics)]
         if p.smoothed is not None:
             variants.append((f" τ{p.smooth_tau:g}s", p.smoothed))
         for name, m in variants:

@@ -242,6 +242,13 @@ def test_evaluate_from_the_cli_without_smoothing(trained, field_run, tmp_path):
     assert outcome.exception is None
     assert "τ" not in outcome.output  # no smoothed line without --smooth
     assert (out / "report.html").is_file()
+    # one line per rule and pass, the rule behind delta first and marked
+    report = json.loads((out / "report.json").read_text())
+    used = report["config"]["rule"]
+    for p in report["passes"]:
+        for rule in p["rules"]:
+            line = f"{p['row']} {rule} rule" + (" (delta)" if rule == used else "")
+            assert outcome.output.count(line) == 1, outcome.output
 
 
 @pytest.mark.skipif(

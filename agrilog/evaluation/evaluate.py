@@ -28,11 +28,17 @@ class EvaluateSummary:
     run: str
     flag_source: str
     warnings: tuple[str, ...]
+    rule: str  # the decision rule behind each pass's delta
 
     @classmethod
     def from_report(cls, report: dict[str, Any]) -> EvaluateSummary:
         """From report.json."""
-        return cls(str(report["run"]), str(report["flag_source"]), tuple(report["warnings"]))
+        return cls(
+            str(report["run"]),
+            str(report["flag_source"]),
+            tuple(report["warnings"]),
+            str(report["config"]["rule"]),
+        )
 
 
 @dataclass(frozen=True)
