@@ -141,9 +141,9 @@ def exit_on_failures(outcomes: Sequence[Outcome]) -> None:
 
 
 def print_warnings(warnings: Sequence[str]) -> None:
-    """Each warning of a result on its own line, after the summary."""
+    """Each warning of a result on its own line on stderr, after the summary."""
     for warning in warnings:
-        console.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
+        err_console.print(f"[yellow]warning:[/] {warning}", highlight=False, soft_wrap=True)
 
 
 def print_json(summary: dict[str, Any]) -> None:

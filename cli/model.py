@@ -162,7 +162,10 @@ def print_model_summary(model: TrainSummary) -> None:
     )
     console.print(table)
     if model.chosen_epoch:
-        console.print(f"  kept epoch {model.chosen_epoch} of {model.epochs_run}")
+        why = ""
+        if model.chosen_epoch != model.epochs_run:
+            why = ": the best validation ROC-AUC (--keep last keeps the last)"
+        console.print(f"  kept epoch {model.chosen_epoch} of {model.epochs_run}{why}")
     for warning in model.warnings:
         console.print(f"[yellow]warning:[/] {warning}")
 
@@ -232,7 +235,8 @@ def score_command(
 def _print_scores(summary: ScoreSummary, source: Path, out: Path | None) -> None:
     share = summary.share_delta_ge_0_5
     table = Table("frames", "label", "mean score", "delta >= 0.5", title=f"scores of {source}")
-    table.add_row(str(summary.frames), "all", "-", "-" if share is None else f"{share:.1%}")
+    mean = "-" if summary.score_mean is None else f"{summary.score_mean:.4g}"
+    table.add_row(str(summary.frames), "all", mean, "-" if share is None else f"{share:.1%}")
     for label, part in (summary.per_label or {}).items():
         table.add_row(
             str(part.frames),

@@ -27,11 +27,16 @@ def configure_logging(verbose: int, log_file: Path | None) -> None:
     shown = LEVELS.get(verbose, logging.DEBUG)
     handlers: list[logging.Handler] = []
     if verbose:
-        from rich.logging import RichHandler
-
         from ._common import err_console
 
-        stderr = RichHandler(console=err_console, show_path=False, show_time=False)
+        stderr: logging.Handler
+        if err_console.is_terminal:
+            from rich.logging import RichHandler
+
+            stderr = RichHandler(console=err_console, show_path=False, show_time=False)
+        else:  # a file or a pipe: one unwrapped line per message, to grep
+            stderr = logging.StreamHandler(sys.stderr)
+            stderr.setFormatter(logging.Formatter("%(levelname)s %(message)s"))
         stderr.setLevel(shown)
         stderr.addFilter(lambda record: not record.name.startswith(__package__))  # shown already
         handlers.append(stderr)

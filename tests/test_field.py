@@ -166,6 +166,9 @@ def test_unreadable_and_missing_gis_files(tmp_path, sim_mcap):
         load_field(broken, projection)
     with pytest.raises(SchemaValidationError, match=r"nope\.kml: no such field file"):
         load_field(tmp_path / "nope.kml", projection)
+    (tmp_path / "rows").mkdir()
+    with pytest.raises(SchemaValidationError, match=r"rows: a directory; --field takes the field"):
+        load_field(tmp_path / "rows", projection)
 
 
 def test_without_pyogrio_the_error_names_the_extra(tmp_path, sim_mcap, monkeypatch):

@@ -119,6 +119,13 @@ def score_models(
             frame = with_rule(meta.assign(score=model_scores), model, rule)
         frame.insert(0, "run", run.path.name)
         out.append(frame.sort_values("stamp_ns", kind="stable").reset_index(drop=True))
+        log.info(
+            "run %s: %d frames scored by model %s, delta >= 0.5 on %.1f %% of them",
+            run.path,
+            len(frame),
+            model.path,
+            100 * float((frame["delta"] >= 0.5).mean()) if len(frame) else 0.0,
+        )
     return tuple(out)
 
 

@@ -136,7 +136,13 @@ def _read_geojson(path: Path) -> tuple[list[RawRow], CRS]:
         document = json.loads(path.read_text(encoding="utf-8"))
     except FileNotFoundError as err:
         raise SchemaValidationError(f"{path}: no such field file") from err
-    except (OSError, UnicodeDecodeError, json.JSONDecodeError) as err:
+    except IsADirectoryError as err:
+        raise SchemaValidationError(
+            f"{path}: a directory; --field takes the field file (.geojson or .csv)"
+        ) from err
+    except OSError as err:
+        raise SchemaValidationError(f"{path}: unreadable ({err.strerror})") from err
+    except (UnicodeDecodeError, json.JSONDecodeError) as err:
         raise SchemaValidationError(f"{path}: not valid JSON ({err})") from err
     if not isinstance(document, dict) or document.get("type") != "FeatureCollection":
         kind = document.get("type") if isinstance(document, dict) else type(document).__name__

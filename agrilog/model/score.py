@@ -74,6 +74,7 @@ def summarise(source: Path, kind: str, f: pd.DataFrame) -> ScoreSummary:
         source=Path(source),
         kind=kind,
         frames=len(f),
+        score_mean=float(f["score"].mean()) if len(f) else None,
         delta_mean=float(f["delta"].mean()) if len(f) else None,
         share_delta_ge_0_5=float((f["delta"] >= 0.5).mean()) if len(f) else None,
         per_label=per_label,

@@ -60,7 +60,8 @@ class ScoreSummary:
     source: Path
     kind: str  # run or dataset
     frames: int
-    delta_mean: float | None  # None when there is no frame
+    score_mean: float | None  # None when there is no frame
+    delta_mean: float | None
     share_delta_ge_0_5: float | None
     per_label: dict[str, LabelScores] | None = None  # None when the frames carry no label
 
@@ -70,6 +71,7 @@ class ScoreSummary:
             "source": str(self.source),
             "kind": self.kind,
             "frames": self.frames,
+            "score_mean": self.score_mean,
             "delta_mean": self.delta_mean,
             "share_delta_ge_0_5": self.share_delta_ge_0_5,
         }

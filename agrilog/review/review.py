@@ -190,7 +190,7 @@ def review_runs(
         timelines.append((s, frame_timeline(s)))
         run_events = find_events(s, timelines[-1][1], min_event_s=min_event_s)
         log.info(
-            "run %s: %d low-confidence events of %g s or more", path, len(run_events), min_event_s
+            "run %s: low-confidence events of %g s or more: %d", path, min_event_s, len(run_events)
         )
         events += run_events
     events = [
