@@ -106,13 +106,14 @@ def variance_blend(
 
         w = delta * var_gnss / (var_gnss + var_lidar)
 
-    Where the LiDAR is not followed (delta low, or lost) the GNSS value is corrected by
-    M * M^2 / (M^2 + tracker_bias_m^2 + var(M)), with M the same offset's mean over the longer
-    `map_window_s` (the map's error changes slowly; a noisy tracker's mean settles), held
-    while no confident frame comes, counted as the map's error in the measure it exceeds what a
-    tracker's bias and the mean's own uncertainty could be: an offset of decimetres moves a
-    badly surveyed line onto the row, one of a centimetre or two leaves an accurate map as it
-    is. Angles get no correction (pass `angle=True`): a map's heading error is a fraction of a
+    The GNSS side of the blend is corrected by the map's error, which counts where the LiDAR
+    is not followed (delta low, or lost; `agrilog fuse` bridges the LiDAR's gaps towards the
+    corrected value). M, the same offset's mean over the longer `map_window_s` (a map's error
+    changes slowly, and a noisy tracker's mean settles), is held while no confident frame comes
+    and added as M * M^2 / (M^2 + tracker_bias_m^2 + var(M)): in the measure it exceeds what a
+    tracker's own bias and the mean's uncertainty could be. An offset of decimetres moves a
+    badly surveyed line onto the row; one of a centimetre or two leaves an accurate map as it
+    is. Angles get no correction (`angle=True`): a map's heading error is a fraction of a
     degree, no larger than a tracker's.
 
     Only frames with a LiDAR track and delta >= `min_delta` update the estimates; until
