@@ -204,7 +204,7 @@ def test_variance_fusion_keeps_an_accurate_map_and_corrects_a_bad_one(seed):
     gnss, lidar = truth + gnss_noise, truth + rng.normal(0, 0.04, t.size)
     paper = fuse(delta, lidar, gnss)
     blend = variance_blend(delta, lidar, gnss, t, gnss_sigma=sigma)
-    weighted = fuse(blend.weight, lidar, gnss + blend.gnss_correction)
+    weighted = blend.fused(lidar, gnss)
     best = min(_rms(lidar - truth), _rms(gnss - truth))
     assert _rms(paper - truth) > 2 * best
     assert _rms(weighted - truth) <= 1.1 * best
@@ -212,7 +212,7 @@ def test_variance_fusion_keeps_an_accurate_map_and_corrects_a_bad_one(seed):
     gnss = truth + np.linspace(0.2, -0.15, t.size) + gnss_noise
     lidar = truth + rng.normal(0, 0.015, t.size)
     blend = variance_blend(delta, lidar, gnss, t, gnss_sigma=sigma)
-    weighted = fuse(blend.weight, lidar, gnss + blend.gnss_correction)
+    weighted = blend.fused(lidar, gnss)
     assert _rms(weighted - truth) <= 0.7 * _rms(gnss - truth)
     assert _rms(weighted - truth) <= 1.1 * min(_rms(lidar - truth), _rms(gnss - truth))
     # An unconfident delta withdraws the LiDAR whatever its spread.
@@ -233,7 +233,7 @@ def test_variance_fusion_carries_the_maps_error_over_unconfident_stretches():
     gnss = truth + 0.25 + np.linspace(0, 0.03, t.size) + gnss_noise
     lidar = truth + rng.normal(0, 0.015, t.size)
     blend = variance_blend(delta, lidar, gnss, t, gnss_sigma=sigma)
-    fused = fuse(blend.weight, lidar, gnss + blend.gnss_correction)
+    fused = blend.fused(lidar, gnss)
     stretch = (t > 15) & (t < 25)
     assert _rms((fused - truth)[stretch]) < 0.2 * _rms((gnss - truth)[stretch])
     assert _rms(fused - truth) <= 1.1 * min(_rms(lidar - truth), _rms(gnss - truth))
@@ -242,5 +242,5 @@ def test_variance_fusion_carries_the_maps_error_over_unconfident_stretches():
     lidar = truth + 0.015 + rng.normal(0, 0.01, t.size)
     blend = variance_blend(delta, lidar, gnss, t, gnss_sigma=sigma)
     assert np.abs(blend.gnss_correction).max() < 0.005  # a third of the bias at most
-    fused = fuse(blend.weight, lidar, gnss + blend.gnss_correction)
+    fused = blend.fused(lidar, gnss)
     assert _rms((fused - truth)[stretch]) <= 1.1 * _rms((gnss - truth)[stretch])

@@ -82,6 +82,10 @@ class VarianceBlend:
     weight: np.ndarray
     gnss_correction: np.ndarray
 
+    def fused(self, lidar: np.ndarray, gnss: np.ndarray) -> np.ndarray:
+        """The blend of a lateral deviation: the corrected GNSS, moved towards the LiDAR by w."""
+        return fuse(self.weight, lidar, np.asarray(gnss, float) + self.gnss_correction)
+
 
 def variance_blend(
     delta: np.ndarray,

@@ -313,7 +313,7 @@ def _signals(
     corrected = lateral + on_lateral.gnss_correction
     # its LiDAR gaps are bridged towards the corrected GNSS, not the map's line
     bridged = bridge_gaps(f["lidar_lateral_m"], corrected, t, hold_s)
-    f["variance_lateral_m"] = fuse(on_lateral.weight, bridged, corrected)
+    f["variance_lateral_m"] = on_lateral.fused(bridged, lateral)
     f["variance_heading_rad"] = fuse_angle(on_heading.weight, lidar_heading, heading)
     f["lidar_weight"] = delta if fusion == PAPER else on_lateral.weight
     f["fused_lateral_m"] = f[f"{fusion}_lateral_m"]
