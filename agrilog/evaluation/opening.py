@@ -20,7 +20,13 @@ from agrilog.errors import ConfigError, GeometryError, ModelMismatchError
 from agrilog.evaluation.passes import RowPass, row_passes
 from agrilog.geo.field import Field, check_near, load_field
 from agrilog.labels.label import LabelConfig
-from agrilog.model.score import SCORE_COLUMNS, check_coverage, raw_scores, with_rule
+from agrilog.model.score import (
+    SCORE_COLUMNS,
+    check_coverage,
+    log_scored,
+    raw_scores,
+    with_rule,
+)
 from agrilog.model.store import Model, load_model
 from agrilog.progress import ProgressFn
 from agrilog.runs.health import HEALTH_COLUMNS
@@ -119,13 +125,7 @@ def score_models(
             frame = with_rule(meta.assign(score=model_scores), model, rule)
         frame.insert(0, "run", run.path.name)
         out.append(frame.sort_values("stamp_ns", kind="stable").reset_index(drop=True))
-        log.info(
-            "run %s: %d frames scored by model %s, delta >= 0.5 on %.1f %% of them",
-            run.path,
-            len(frame),
-            model.path,
-            100 * float((frame["delta"] >= 0.5).mean()) if len(frame) else 0.0,
-        )
+        log_scored(run, frame, model, rule)
     return tuple(out)
 
 

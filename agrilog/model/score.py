@@ -215,14 +215,20 @@ def score_run(
         return pd.DataFrame(columns=[*columns, *SCORE_COLUMNS])
     out = with_rule(kept.loc[frames].reset_index().assign(score=scores), model, rule)
     out.insert(0, "run", run.path.name)
+    log_scored(run, out, model, rule)
+    return out[["run", *columns, *SCORE_COLUMNS]]
+
+
+def log_scored(run: Run, scored: pd.DataFrame, model: Model, rule: str | None) -> None:
+    """Say (at -v) how many frames of the run a model scored, and how many it trusted."""
     log.info(
-        "run %s: %d frames scored, delta >= 0.5 on %.1f %% of them (%s rule)",
+        "run %s: %d frames scored, delta >= 0.5 on %.1f %% of them (model %s, %s rule)",
         run.path,
-        len(out),
-        100 * float((out["delta"] >= 0.5).mean()),
+        len(scored),
+        100 * float((scored["delta"] >= 0.5).mean()) if len(scored) else 0.0,
+        model.path,
         model.rule.kind_of(rule),
     )
-    return out[["run", *columns, *SCORE_COLUMNS]]
 
 
 def _dataset_scores(

@@ -82,9 +82,13 @@ class VarianceBlend:
     weight: np.ndarray
     gnss_correction: np.ndarray
 
+    def corrected(self, gnss: np.ndarray) -> np.ndarray:
+        """The GNSS values with the map's error taken off."""
+        return np.asarray(gnss, float) + self.gnss_correction
+
     def fused(self, lidar: np.ndarray, gnss: np.ndarray) -> np.ndarray:
         """The blend of a lateral deviation: the corrected GNSS, moved towards the LiDAR by w."""
-        return fuse(self.weight, lidar, np.asarray(gnss, float) + self.gnss_correction)
+        return fuse(self.weight, lidar, self.corrected(gnss))
 
 
 def variance_blend(

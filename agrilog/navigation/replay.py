@@ -310,9 +310,8 @@ def _signals(
     on_heading = variance_blend(delta, f["lidar_heading_rad"], heading, t, angle=True)
     f["variance_weight"] = on_lateral.weight
     f["map_correction_m"] = on_lateral.gnss_correction
-    corrected = lateral + on_lateral.gnss_correction
     # its LiDAR gaps are bridged towards the corrected GNSS, not the map's line
-    bridged = bridge_gaps(f["lidar_lateral_m"], corrected, t, hold_s)
+    bridged = bridge_gaps(f["lidar_lateral_m"], on_lateral.corrected(lateral), t, hold_s)
     f["variance_lateral_m"] = on_lateral.fused(bridged, lateral)
     f["variance_heading_rad"] = fuse_angle(on_heading.weight, lidar_heading, heading)
     f["lidar_weight"] = delta if fusion == PAPER else on_lateral.weight

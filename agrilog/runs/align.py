@@ -349,6 +349,7 @@ class StreamAligner:
         in_row = self.flags.at(stamps)
         t = mount.translation
         roi_range, roi_z = self.config.roi_range_m, self.config.roi_z_m
+        lane_half_width = self.config.lane_half_width_m
         for i, pending in enumerate(batch):
             reason = str(poses.reason[i]) if poses is not None else REASON_NO_POSE
             n_total = n_valid = n_roi = 0
@@ -367,7 +368,6 @@ class StreamAligner:
                         )
                 else:
                     # Health (of the whole cloud) and the crop into base_link axes, one pass.
-                    lane_half_width = self.config.lane_half_width_m
                     done = cloud_pass(fields, mount.rotation, roi_range, roi_z, lane_half_width)
                     n_total, n_valid, n_roi = fields.n_total, done.n_valid, len(done.roi)
                     health = done.health(n_total, lane_half_width)
