@@ -74,6 +74,32 @@ def test_envelope_is_one_sided_and_round_trips():
     assert not envelope.applies(pd.DataFrame({"frame": [1]}))
 
 
+def test_missing_returns_of_a_cloud_that_drops_them_count_only_for_a_model_that_knows_it():
+    # Velodyne-like frames: the message carries the returns only, its room is estimated.
+    rng = np.random.default_rng(3)
+    slots = np.full(300, 28_800)
+    total = (slots * rng.uniform(0.5, 0.53, 300)).astype(int)
+    values = pd.DataFrame(
+        {"health_missing": 1 - total / slots, "points_slots": slots, "points_total": total}
+    )
+    envelope = fit_envelope(values, {"frames": 300})
+    assert envelope is not None and envelope.missing_of == "slots"
+    rain = pd.DataFrame(
+        {"health_missing": [0.48, 0.6], "points_slots": 28_800, "points_total": [14_900, 11_500]}
+    )
+    np.testing.assert_array_equal(envelope.delta(rain), [1.0, 0.0])
+    again = HealthEnvelope.from_dict(json.loads(json.dumps(envelope.as_dict())))
+    np.testing.assert_array_equal(again.delta(rain), [1.0, 0.0])
+    # A model fitted before the room was estimated learnt 0 for such clouds: no evidence.
+    old = envelope.as_dict()
+    del old["missing_of"]
+    old["statistics"]["health_missing"] = {"median": 0.0, "high": 0.0, "scale": 0.02}
+    np.testing.assert_array_equal(HealthEnvelope.from_dict(old).delta(rain), [1.0, 1.0])
+    # ...while on an organized cloud (room = points carried) it still reads the share.
+    organized = rain.assign(points_total=28_800)
+    np.testing.assert_array_equal(HealthEnvelope.from_dict(old).delta(organized), [0.0, 0.0])
+
+
 def test_lane_envelope_learns_the_rows_own_strips_and_reads_old_runs_and_models():
     # Strips 6-9 (the straddled vine row) are blocked in every frame, strip 2 in 3 % of them
     # (inside the envelope, though not one of the row's own strips); a frame blocking strips
@@ -120,6 +146,32 @@ def test_dusty_frames_lose_the_confidence_the_network_alone_keeps(field_run, tra
     assert (clean_health >= 0.5).mean() >= 0.9  # the detector leaves clean rows confident
     assert (combined < 0.5).mean() >= 0.9
     assert (combined < 0.5).mean() > (network_alone < 0.5).mean()
+
+
+def test_rain_on_a_sensor_whose_driver_drops_no_returns_is_caught(sim_factory, tmp_path):
+    # Velodyne's (and Hesai's) drivers leave the no-returns out of the cloud, so before the
+    # revolution's room was estimated, health_missing read 0 there and rain went unseen. The
+    # envelope of the run's clean in-row frames is judged on its rain frames.
+    from agrilog.runs.ingest import ingest
+
+    sim = sim_factory(
+        sensor="vlp-16",
+        columns=900,
+        layout=None,
+        row_length=(12.0, 12.0),
+        faults=("rain",),
+        condition_rows="all",
+    )
+    frames = load_run(ingest([sim.log], tmp_path / "run").run_dir).kept
+    truth = pd.read_parquet(sim.truth, columns=["stamp_ns", "in_row", "fault"])
+    frames = frames.merge(truth, on="stamp_ns")
+    inside = frames[frames["in_row"]]
+    rain = inside[inside["fault"] == "rain"]
+    clean = inside[inside["fault"].fillna("") == ""]
+    assert (frames["points_slots"] > frames["points_total"]).all()
+    envelope = fit_envelope(clean[["health_missing", "points_slots"]], {"frames": len(clean)})
+    assert envelope is not None and envelope.missing_of == "slots"
+    assert len(rain) >= 20 and (envelope.delta(rain) < 0.5).mean() >= 0.9
 
 
 def _scan_points(scan) -> np.ndarray:

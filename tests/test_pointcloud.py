@@ -176,3 +176,50 @@ def test_compiled_decode_equals_numpy_decode(layout, big):
     assert fast.dtype == slow.dtype == np.float32 and fast.shape == slow.shape
     assert 0 < len(slow) < 16 * 64
     assert fast.tobytes() == slow.tobytes()  # bit for bit, NaN-free by construction
+
+
+def _revolution(beams: int, columns: int, drop: float, rng) -> "Revolution":
+    """A revolution inside a 6 m cylinder (every ray returns), with a random share dropped."""
+    from agrilog.logs.layouts import Revolution
+
+    azimuth = -np.linspace(0, 2 * np.pi, columns, endpoint=False)  # clockwise, as Velodyne spins
+    elevation = np.radians(np.linspace(15, -15, beams))
+    ranges = np.full((beams, columns), 6.0)
+    ranges[rng.random(ranges.shape) < drop] = np.nan
+    xyz = np.stack(
+        [
+            ranges * np.cos(elevation)[:, None] * np.cos(azimuth),
+            ranges * np.cos(elevation)[:, None] * np.sin(azimuth),
+            ranges * np.sin(elevation)[:, None] * np.ones(columns),
+        ],
+        axis=-1,
+    )
+    return Revolution(
+        xyz=xyz,
+        ranges=ranges,
+        intensity=np.ones_like(ranges),
+        reflectivity=np.ones_like(ranges),
+        column_time_ns=np.arange(columns) * 100_000 // columns,
+        stamp_s=1.0,
+        firing_rows=np.arange(beams),
+    )
+
+
+@pytest.mark.parametrize("layout", ["velodyne", "hesai"])
+@pytest.mark.parametrize("drop", [0.0, 0.2, 0.4])
+def test_a_cloud_without_its_no_returns_knows_how_many_went_missing(layout, drop):
+    """Drivers that drop no-returns: the beams x firings estimate gives the missing share back."""
+    from agrilog.logs.layouts import LAYOUTS, pack_points
+    from agrilog.logs.pointcloud import cloud_fields
+
+    rng = np.random.default_rng(7)
+    kind = LAYOUTS[layout]
+    points, height, width = pack_points(kind, _revolution(16, 900, drop, rng))
+    fields = [(name, offset, datatype) for name, offset, datatype in kind.fields]
+    cloud = cloud_fields(make_cloud(points, fields, height, width))
+    assert cloud.n_total == width < 16 * 900 or drop == 0.0
+    assert cloud.slots == 16 * 900
+    assert abs((1 - width / cloud.slots) - drop) < 0.02
+    # The same points in another order tell nothing: no more room than points.
+    rng.shuffle(points)
+    assert cloud_fields(make_cloud(points, fields, height, width)).slots == width

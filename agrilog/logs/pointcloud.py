@@ -66,6 +66,17 @@ class CloudFields:
     intensity: np.ndarray | None  # None: the cloud has no intensity field
     n_total: int  # points the message carried
     checked: bool
+    n_slots: int = 0  # returns the revolution had room for, where more than n_total: see below
+
+    @property
+    def slots(self) -> int:
+        """Points the revolution could have returned: what `health_missing` is a share of.
+
+        An organized cloud carries a point for every beam and firing, returned or not. An
+        unorganized one carries only the returns; where it has a `ring` field its room is
+        estimated as beams x firings (`revolution_slots`).
+        """
+        return max(self.n_total, self.n_slots)
 
     @classmethod
     def of_points(cls, points: np.ndarray, n_total: int | None = None) -> CloudFields:
@@ -91,12 +102,49 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
         empty = np.zeros(0, np.float32)
         return CloudFields(empty, empty, empty, None, 0, True)
     has_intensity = "intensity" in view.dtype.names
+    slots = revolution_slots(view) if int(msg.height) == 1 else 0
     if compiled and _compilable(view.dtype):
         intensity = view["intensity"] if has_intensity else None
-        return CloudFields(view["x"], view["y"], view["z"], intensity, view.size, False)
+        return CloudFields(view["x"], view["y"], view["z"], intensity, view.size, False, slots)
     points = _valid_points_numpy(view)
     intensity = points[:, 3] if has_intensity else None
-    return CloudFields(points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True)
+    return CloudFields(
+        points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, slots
+    )
+
+
+MIN_RING_STEPS = 32  # azimuth steps of one beam needed to trust its firing interval
+MAX_RINGS = 512
+
+
+def revolution_slots(view: np.ndarray) -> int:
+    """Beams x firings of an unorganized cloud with a `ring` field; 0 where it cannot be told.
+
+    Drivers such as velodyne_pointcloud and Hesai's drop the no-returns, so the count of points
+    says nothing of what went missing (rain, a wet window). The beams are the highest ring + 1;
+    the firings a revolution holds are 2 pi over the median azimuth step between successive
+    returns of the beam with the most returns. That median is the firing interval as long as
+    most successive returns are neighbours, so under half of them missing. Points in another
+    order than the beam's own (a filtered or shuffled cloud) give a median step far too large,
+    and so no more slots than points.
+    """
+    if "ring" not in view.dtype.names or view.size < MIN_RING_STEPS:
+        return 0
+    ring = view["ring"]
+    if ring.dtype.kind not in "iu" or ring.shape != view.shape:
+        return 0
+    rings = int(ring.max()) + 1
+    if ring.min() < 0 or rings > MAX_RINGS:
+        return 0
+    beam = int(np.bincount(ring.astype(np.intp), minlength=rings).argmax())
+    mine = ring == beam
+    azimuth = np.arctan2(view["y"][mine].astype(np.float64), view["x"][mine].astype(np.float64))
+    step = np.abs((np.diff(azimuth) + np.pi) % (2 * np.pi) - np.pi)  # either spin direction
+    step = step[np.isfinite(step) & (step > 0)]  # dual returns repeat an azimuth
+    if step.size < MIN_RING_STEPS:
+        return 0
+    firings = round(2 * np.pi / float(np.median(step)))
+    return rings * firings
 
 
 def cloud_points(msg: Any, *, compiled: bool = True) -> tuple[np.ndarray, int]:

@@ -21,6 +21,11 @@ robot between two rows, the vine row for a straddler), so an obstacle counts onl
 blocks beyond that. A model fitted before the statistic existed has no entry for it and reads
 it as no evidence; a run ingested before it has no column, or NaN where the ground could not
 be fitted, and is read the same way.
+
+`health_missing` of a cloud that drops its no-returns (Velodyne, Hesai) is a share of the
+revolution's estimated room (`points_slots`) since that column exists; before, it read 0. A
+model fitted on runs without the column (`missing_of` "points") reads such a cloud's share as
+no evidence, instead of a fault on every frame.
 """
 
 from __future__ import annotations
@@ -36,6 +41,7 @@ from agrilog.runs.health import HEALTH_COLUMNS
 from agrilog.runs.lane import LANE_STRIP_M
 from agrilog.runs.run import FRAMES_FILE
 
+MISSING, SLOTS = "health_missing", "points_slots"
 LANE_STRIPS = "health_lane_strips"  # a bit mask per frame, read through the usual strips
 LANE_UNUSUAL = "health_lane_unusual_m"  # the width blocked in strips the row leaves free
 USUAL_SHARE = 0.05  # a strip blocked in this share of the normal frames is the row's own
@@ -64,6 +70,7 @@ class HealthEnvelope:
     scale: dict[str, float]
     fitted_on: dict[str, Any] = field(default_factory=dict)
     lane_usual: int | None = None  # the strips the row itself blocks (bit mask); None: no lane
+    missing_of: str = "points"  # "slots": health_missing was a share of points_slots
 
     def applies(self, frames: pd.DataFrame) -> bool:
         """True when the frames carry the statistics (runs ingested before them do not)."""
@@ -93,6 +100,7 @@ class HealthEnvelope:
                 for name in self.high
             },
             "fitted_on": self.fitted_on,
+            "missing_of": self.missing_of,
         }
         if self.lane_usual is not None:
             out["lane"] = {
@@ -113,6 +121,7 @@ class HealthEnvelope:
             scale={k: float(v["scale"]) for k, v in stats.items()},
             fitted_on=dict(data.get("fitted_on", {})),
             lane_usual=int(lane["usual_strips"]) if lane else None,
+            missing_of=str(data.get("missing_of", "points")),
         )
 
 
@@ -127,6 +136,9 @@ def _values(envelope: HealthEnvelope, frames: pd.DataFrame, name: str) -> np.nda
     if column not in frames:
         return None
     x = pd.to_numeric(frames[column], errors="coerce").to_numpy(np.float64)
+    if name == MISSING and envelope.missing_of != "slots" and SLOTS in frames:
+        estimated = frames[SLOTS].to_numpy(np.float64) > frames["points_total"].to_numpy(np.float64)
+        return np.where(estimated, np.nan, x)
     if name != LANE_UNUSUAL:
         return x
     if envelope.lane_usual is None:
@@ -171,8 +183,14 @@ def fit_envelope(values: pd.DataFrame, fitted_on: dict[str, Any]) -> HealthEnvel
         return None
     if LANE_UNUSUAL not in high:
         lane_usual = None
+    slots = SLOTS in values and bool(values[SLOTS].notna().all())
     return HealthEnvelope(
-        median, high, scale, {**fitted_on, "statistics": sorted(high)}, lane_usual
+        median,
+        high,
+        scale,
+        {**fitted_on, "statistics": sorted(high)},
+        lane_usual,
+        missing_of="slots" if slots else "points",
     )
 
 
@@ -197,9 +215,11 @@ def fit_health(
         if not frames_file.is_file():
             warnings.append(f"{frames_file}: not found, its frames are left out of the health fit")
             continue
-        columns = [c for c in HEALTH_COLUMNS if c in _columns_of(frames_file)]
+        names = _columns_of(frames_file)
+        columns = [c for c in HEALTH_COLUMNS if c in names]
         if not columns:
             continue
+        columns += [SLOTS] if SLOTS in names else []
         frames = pd.read_parquet(frames_file, columns=["frame", *columns])
         parts.append(frames[frames["frame"].isin(mine["frame"])])
         used.append(str(run_dir))

@@ -352,7 +352,7 @@ class StreamAligner:
         lane_half_width = self.config.lane_half_width_m
         for i, pending in enumerate(batch):
             reason = str(poses.reason[i]) if poses is not None else REASON_NO_POSE
-            n_total = n_valid = n_roi = 0
+            n_total = n_slots = n_valid = n_roi = 0
             health = NO_HEALTH
             if pending.msg is None:
                 reason = REASON_UNDECODABLE
@@ -369,8 +369,9 @@ class StreamAligner:
                 else:
                     # Health (of the whole cloud) and the crop into base_link axes, one pass.
                     done = cloud_pass(fields, mount.rotation, roi_range, roi_z, lane_half_width)
-                    n_total, n_valid, n_roi = fields.n_total, done.n_valid, len(done.roi)
-                    health = done.health(n_total, lane_half_width)
+                    n_total, n_slots = fields.n_total, fields.slots
+                    n_valid, n_roi = done.n_valid, len(done.roi)
+                    health = done.health(n_slots, lane_half_width)
                     if n_roi < self.config.min_roi_points:
                         reason = REASON_EMPTY_ROI
                     else:
@@ -383,6 +384,7 @@ class StreamAligner:
                 "status": "dropped" if reason else "kept",
                 "reason": reason,
                 "points_total": n_total,
+                "points_slots": n_slots,
                 "points_valid": n_valid,
                 "points_roi": n_roi,
                 "in_row_flag": in_row[i],
@@ -436,6 +438,7 @@ FRAME_COLUMNS = [
     "status",
     "reason",
     "points_total",
+    "points_slots",
     "points_valid",
     "points_roi",
     *FRAME_POSE_COLUMNS,

@@ -6,8 +6,10 @@ the window, a blocked sector, a sensor knocked out of its mount. These few numbe
 keep that evidence in `frames.parquet`, where a second, cheap detector (`agrilog.model.health`)
 compares them with the training run's normal frames. Each is larger when the sensor is worse:
 
-- `health_missing`: share of the cloud's points that hold no return (NaN or zero). An
-  unorganised cloud drops those points, so it reads 0: the detector then learns a constant.
+- `health_missing`: share of the revolution's points that hold no return (NaN or zero). An
+  organized cloud carries every point; an unorganized one drops the no-returns, and its room
+  is estimated from its `ring` field as beams x firings (`agrilog.logs.pointcloud`). Without a
+  ring field it reads 0: the detector then learns a constant.
 - `health_near`: share of the returns within `NEAR_M` of the sensor (dust, spray, a leaf).
 - `health_gap_deg`: the widest azimuth sector, in `SECTOR_DEG` steps, without any return.
 - `health_pitch_deg`, `health_roll_deg`: slopes of the ground plane in base_link axes, along
