@@ -3,7 +3,9 @@ import pytest
 from rosbags.typesys import Stores, get_typestore
 
 from agrilog.errors import MessageDecodeError
-from agrilog.logs.pointcloud import cloud_points
+from agrilog.logs.layouts import LAYOUTS as DRIVER_LAYOUTS
+from agrilog.logs.layouts import Revolution, pack_points
+from agrilog.logs.pointcloud import cloud_fields, cloud_points
 
 STORE = get_typestore(Stores.ROS2_HUMBLE)
 PointField = STORE.types["sensor_msgs/msg/PointField"]
@@ -178,10 +180,8 @@ def test_compiled_decode_equals_numpy_decode(layout, big):
     assert fast.tobytes() == slow.tobytes()  # bit for bit, NaN-free by construction
 
 
-def _revolution(beams: int, columns: int, drop: float, rng) -> "Revolution":
+def _revolution(beams: int, columns: int, drop: float, rng) -> Revolution:
     """A revolution inside a 6 m cylinder (every ray returns), with a random share dropped."""
-    from agrilog.logs.layouts import Revolution
-
     azimuth = -np.linspace(0, 2 * np.pi, columns, endpoint=False)  # clockwise, as Velodyne spins
     elevation = np.radians(np.linspace(15, -15, beams))
     ranges = np.full((beams, columns), 6.0)
@@ -209,11 +209,8 @@ def _revolution(beams: int, columns: int, drop: float, rng) -> "Revolution":
 @pytest.mark.parametrize("drop", [0.0, 0.2, 0.4])
 def test_a_cloud_without_its_no_returns_knows_how_many_went_missing(layout, drop):
     """Drivers that drop no-returns: the beams x firings estimate gives the missing share back."""
-    from agrilog.logs.layouts import LAYOUTS, pack_points
-    from agrilog.logs.pointcloud import cloud_fields
-
     rng = np.random.default_rng(7)
-    kind = LAYOUTS[layout]
+    kind = DRIVER_LAYOUTS[layout]
     points, height, width = pack_points(kind, _revolution(16, 900, drop, rng))
     fields = [(name, offset, datatype) for name, offset, datatype in kind.fields]
     cloud = cloud_fields(make_cloud(points, fields, height, width))

@@ -108,9 +108,7 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
         return CloudFields(view["x"], view["y"], view["z"], intensity, view.size, False, slots)
     points = _valid_points_numpy(view)
     intensity = points[:, 3] if has_intensity else None
-    return CloudFields(
-        points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, slots
-    )
+    return CloudFields(points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, slots)
 
 
 MIN_RING_STEPS = 32  # azimuth steps of one beam needed to trust its firing interval
