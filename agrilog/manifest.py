@@ -102,6 +102,25 @@ STAGING = "partial"
 TRASH = "old"
 
 
+def check_output_dir(target: Path, *, force: bool = False) -> None:
+    """Give at once the refusals `atomic_output_dir` would give once the work is done.
+
+    A command that scores a run for a minute should not learn only then that its `--out`
+    exists (without `force`) or lies under a file or an unwritable directory.
+    """
+    target = Path(target)
+    if target.exists() and not force:
+        raise OutputExistsError(target)
+    ancestor = next(p for p in (target.parent, *target.parent.parents) if p.exists())
+    problem = None
+    if not ancestor.is_dir():
+        problem = f"{ancestor} is not a directory"
+    elif not os.access(ancestor, os.W_OK | os.X_OK):
+        problem = f"{ancestor} is not writable"
+    if problem:
+        raise AgrilogError(f"{target}: cannot create the output directory ({problem})")
+
+
 def _owner(leftover: Path, name: str, kind: str) -> int | None:
     """The pid in a staging or trash name `.<name>.<kind>-<pid>-<random>`, if it has one."""
     pid = leftover.name[len(f".{name}.{kind}-") :].split("-")[0]

@@ -304,6 +304,15 @@ def test_evaluate_refuses_a_row_not_driven(tmp_path, field_run, quick_model):
     text = _evaluate(tmp_path, run_dir, quick_model, field, "far", match="row far is not driven")
     assert "rows driven: r01, r02, r03, r04" in text
 
+    def only_the_far_row(document):
+        extra_row(document)
+        document["features"] = document["features"][-1:]
+
+    field = _field_variant(tmp_path, sim, only_the_far_row)
+    for command, rows in (("evaluate", ["--row", "all-test"]), ("review", []), ("fuse", [])):
+        args = [command, run_dir, "--model", quick_model, "--field", field, *rows]
+        refused(tmp_path, *args, match="the run drives none of the rows")
+
 
 def test_evaluate_refuses_a_run_cropped_too_tight(tmp_path, field_run, quick_model):
     sim, _ = field_run
@@ -313,11 +322,22 @@ def test_evaluate_refuses_a_run_cropped_too_tight(tmp_path, field_run, quick_mod
     _evaluate(tmp_path, tight, quick_model, sim.field, "r04", match="roi_range_m 6 keeps less")
 
 
-def test_evaluate_refuses_an_unwritable_output(tmp_path, field_run, quick_model):
+@pytest.mark.parametrize("command", ["evaluate", "fuse", "review", "season", "calibrate"])
+def test_an_unwritable_or_existing_output_is_refused_before_the_scoring(
+    tmp_path, field_run, quick_model, command
+):
     sim, run_dir = field_run
     blocker = tmp_path / "file"
     blocker.write_text("not a directory")
-    args = ["evaluate", run_dir, "--model", quick_model, "--field", sim.field, "--row", "r04"]
-    result = run_cli(*args, "--out", blocker / "report", "-q")
-    assert result.exit_code == 1 and "Traceback" not in result.output
-    assert "cannot create the output directory" in result.output
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    if command == "calibrate":
+        args = [command, quick_model, run_dir, "--field", sim.field]
+    else:
+        args = [command, run_dir, "--model", quick_model, "--field", sim.field]
+        args += ["--row", "r04"] if command == "evaluate" else []
+    for out, match in ((blocker / "report", "file is not a directory"), (taken, "--force")):
+        result = run_cli(*args, "--out", out, "-q")
+        assert result.exit_code == 1 and "Traceback" not in result.output
+        assert match in result.output, result.output
+    assert list(taken.iterdir()) == []

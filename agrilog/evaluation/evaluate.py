@@ -14,7 +14,13 @@ from agrilog.errors import ConfigError
 from agrilog.evaluation.opening import open_scored_run
 from agrilog.evaluation.passes import PassReport, causal_smooth, pass_metrics
 from agrilog.geo.field import Field
-from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
+from agrilog.manifest import (
+    atomic_output_dir,
+    check_output_dir,
+    manifest_header,
+    sha256_of,
+    write_manifest,
+)
 from agrilog.model.score import with_rule
 from agrilog.model.store import MODEL_MANIFEST, Model
 from agrilog.progress import ProgressFn
@@ -103,6 +109,7 @@ def evaluate(
     check_smooth_tau(smooth_tau)
     if not rows:
         raise ConfigError("name at least one --row (or --row all-test)")
+    check_output_dir(out_dir, force=force)
     opened = open_scored_run(
         run_path,
         [model_path],

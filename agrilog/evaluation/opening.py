@@ -52,7 +52,6 @@ class ScoredRun:
     passes: tuple[RowPass, ...]  # over every row the run drives, in time order (first model)
     labels: LabelConfig  # the models' label config, the shift replaced where that was allowed
     chosen: tuple[str, ...] = ()  # the rows to review: those named, else every field row
-    named: bool = False  # the rows were named: one the run does not drive is an error
     warnings: tuple[str, ...] = ()  # a label mismatch that was allowed
 
     @property
@@ -66,18 +65,7 @@ class ScoredRun:
         return self.labels.shift_m
 
     def chosen_passes(self) -> list[RowPass]:
-        """The passes over the chosen rows, row by row in that order, each row's in time order.
-
-        A row named that the run does not drive is refused, naming the rows it does drive.
-        """
-        driven = {p.row_id for p in self.passes}
-        missing = [row_id for row_id in self.chosen if row_id not in driven]
-        if missing and self.named and self.field is not None:
-            names = [r.row_id for r in self.field.rows if r.row_id in driven]
-            raise GeometryError(
-                f"{self.run.path}: row {missing[0]} is not driven in this run "
-                f"(rows driven: {', '.join(names) or 'none'})"
-            )
+        """The passes over the chosen rows, row by row in that order, each row's in time order."""
         return [p for row_id in self.chosen for p in self.passes if p.row_id == row_id]
 
 
@@ -133,6 +121,28 @@ def every_pass(scored: pd.DataFrame, field: Field, *, shift: float) -> tuple[Row
     """The passes over every row of the field the run drives, in time order."""
     passes = [p for row in field.rows for p in row_passes(scored, field, row, shift=shift)]
     return tuple(sorted(passes, key=lambda p: int(p.frames["stamp_ns"].iloc[0])))
+
+
+def check_driven(run: Run, field: Field, named: Sequence[str], *, shift: float) -> None:
+    """Refuse a run that drives none of the field's rows, or a named row it does not drive.
+
+    Passes depend on the kept frames' positions and flags alone, so they are found here on
+    those, before any scoring: a wrong --row or field costs seconds of loading, not a scoring
+    of the whole run.
+    """
+    driven = {p.row_id for p in every_pass(run.kept[SCORED_COLUMNS], field, shift=shift)}
+    if not driven:
+        raise GeometryError(
+            f"{run.path}: the run drives none of the rows of {field.path} "
+            f"(rows: {', '.join(r.row_id for r in field.rows)})"
+        )
+    missing = [row_id for row_id in named if row_id not in driven]
+    if missing:
+        names = [r.row_id for r in field.rows if r.row_id in driven]
+        raise GeometryError(
+            f"{run.path}: row {missing[0]} is not driven in this run "
+            f"(rows driven: {', '.join(names) or 'none'})"
+        )
 
 
 def review_labels(
@@ -194,17 +204,14 @@ def open_scored_run(
         chosen = tuple(chosen_rows(field, rows) if rows else (r.row_id for r in field.rows))
         kept = run.kept
         check_near(field, kept["x"].to_numpy(float), kept["y"].to_numpy(float), str(run.path))
+        if find_passes:
+            check_driven(run, field, chosen if rows else (), shift=labels.shift_m)
     scores = score_models(run, models, progress, rule)
     if scores[0].empty:
         raise GeometryError(f"{run.path}: no kept frame to {what}")
     passes: tuple[RowPass, ...] = ()
     if field is not None and find_passes:
         passes = every_pass(scores[0], field, shift=labels.shift_m)
-        if not passes:
-            raise GeometryError(
-                f"{run.path}: the run drives none of the rows of {field.path} "
-                f"(rows: {', '.join(r.row_id for r in field.rows)})"
-            )
         log.info(
             "%d passes over %d rows of %s (shift %g m); reviewing rows %s",
             len(passes),
@@ -221,7 +228,6 @@ def open_scored_run(
         passes,
         labels,
         chosen=chosen,
-        named=bool(rows),
         warnings=tuple(warnings),
     )
 

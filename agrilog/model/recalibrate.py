@@ -28,7 +28,7 @@ from agrilog.errors import EmptyResultError
 from agrilog.geo.field import load_field
 from agrilog.labels.label import LabelConfig, label_frames
 from agrilog.labels.zones import ANOMALOUS, NORMAL
-from agrilog.manifest import atomic_output_dir, sha256_of, write_manifest
+from agrilog.manifest import atomic_output_dir, check_output_dir, sha256_of, write_manifest
 from agrilog.model.rule import DecisionRule, calibrate
 from agrilog.model.score import score_run
 from agrilog.model.steady import DEFAULT_RULE
@@ -74,6 +74,7 @@ def calibrate_model(
     progress: ProgressFn | None = None,
 ) -> CalibrateResult:
     """Score the runs, label their frames, refit both rules and write the new model directory."""
+    check_output_dir(out_dir, force=force)
     model = load_model(model_path)
     config = label if label is not None else label_config_of(model.manifest)
     config.check()

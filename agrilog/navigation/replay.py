@@ -33,7 +33,13 @@ from agrilog.evaluation.evaluate import check_smooth_tau, review_inputs
 from agrilog.evaluation.opening import open_scored_run
 from agrilog.evaluation.passes import CORE, TRANSITION, UTURN, causal_smooth
 from agrilog.geo.field import Field
-from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
+from agrilog.manifest import (
+    atomic_output_dir,
+    check_output_dir,
+    manifest_header,
+    sha256_of,
+    write_manifest,
+)
 from agrilog.navigation.fusion import (
     FUSIONS,
     PAPER,
@@ -204,6 +210,7 @@ def replay(
         raise ConfigError(f"--fusion {fusion!r}: expected one of {', '.join(FUSIONS)}")
     if hold_s < 0:
         raise ConfigError(f"--hold {hold_s}: expected 0 (no bridging) or more seconds")
+    check_output_dir(out_dir, force=force)
     run = load_run(run_path)
     if truth_path is None:
         truth_path = find_truth([Path(s["path"]) for s in run.manifest.get("sources", [])])

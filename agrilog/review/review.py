@@ -21,7 +21,13 @@ from agrilog.errors import ConfigError
 from agrilog.evaluation.opening import ScoredRun, open_scored_run
 from agrilog.evaluation.passes import CORE
 from agrilog.hough.transform import hough_image
-from agrilog.manifest import atomic_output_dir, manifest_header, sha256_of, write_manifest
+from agrilog.manifest import (
+    atomic_output_dir,
+    check_output_dir,
+    manifest_header,
+    sha256_of,
+    write_manifest,
+)
 from agrilog.model.store import MODEL_MANIFEST
 from agrilog.progress import ProgressFn
 from agrilog.review import gis
@@ -171,6 +177,7 @@ def review_runs(
     unknown = sorted(set(formats) - set(FORMATS))
     if unknown:
         raise ConfigError(f"--format {', '.join(unknown)}: expected {' or '.join(FORMATS)}")
+    check_output_dir(out_dir, force=force)
     names = model_names(model_paths)
     scored: dict[str, ScoredRun] = {}
     timelines, events = [], []

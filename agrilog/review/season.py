@@ -23,7 +23,7 @@ from matplotlib.figure import Figure
 from agrilog.errors import AgrilogError, ConfigError
 from agrilog.evaluation.opening import open_scored_run
 from agrilog.fleet import Outcome, expand_runs, run_tasks
-from agrilog.manifest import atomic_output_dir, manifest_header, write_manifest
+from agrilog.manifest import atomic_output_dir, check_output_dir, manifest_header, write_manifest
 from agrilog.progress import ProgressFn
 from agrilog.reports.html import STYLE, embed_image
 from agrilog.review.eventlist import Event, events_frame, find_events
@@ -147,6 +147,7 @@ def season(
     runs = expand_runs(inputs)
     if not runs:
         raise ConfigError("no run found in the inputs")
+    check_output_dir(out_dir, force=force)
     jobs = [
         SeasonJob(
             Path(r).resolve(),
