@@ -254,13 +254,20 @@ def test_a_dataset_scored_to_a_file_in_slices_is_the_whole_table(
 
 @pytest.mark.parametrize("fmt", ["torchscript", "onnx"])
 def test_export_gives_the_library_scores(trained, tmp_path, fmt):
-    from agrilog.model.export import export_model
+    # Through the command the README shows (its tour leaves the slow ONNX export to this test).
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
 
     dataset, result = trained
     model = load_model(result.out_dir)
     _, images = load_dataset(dataset).split("val")
     images = np.ascontiguousarray(images[:40])
-    path = export_model(model, fmt, tmp_path / f"scorer.{fmt}")
+    path = tmp_path / f"scorer.{fmt}"
+    args = ["export-model", str(result.out_dir), "--format", fmt, "--out", str(path)]
+    exported = CliRunner().invoke(app, args)
+    assert exported.exit_code == 0, exported.output
+    assert path.is_file() and path.with_suffix(".json").is_file()
     if fmt == "torchscript":
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
