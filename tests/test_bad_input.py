@@ -188,6 +188,7 @@ def _far(document):
     [
         (lambda d: d.update(type="GeometryCollection"), "expected a GeoJSON FeatureCollection"),
         (_point, "feature 1 (id r02) is a 'Point', expected a LineString"),
+        (lambda d: d["features"][1].pop("geometry"), "feature 1 (id r02) has no geometry"),
         (_set(0, "id", None), "feature 0 has no 'id' property"),
         (_set(1, "id", "r01"), "duplicate row id(s) r01"),
         (_set(2, "role", "training"), "role 'training' is not train, val or test"),

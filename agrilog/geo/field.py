@@ -163,8 +163,9 @@ def _rows_of_collection(document: dict, path: Path, crs: CRS) -> list[RawRow]:
         geometry = feature.get("geometry") if isinstance(feature.get("geometry"), dict) else {}
         props = feature.get("properties") if isinstance(feature.get("properties"), dict) else {}
         if geometry.get("type") != "LineString":
+            found = f"is a {geometry['type']!r}" if "type" in geometry else "has no geometry"
             raise SchemaValidationError(
-                f"{path}: feature {i} (id {props.get('id', '?')}) is a {geometry.get('type')!r}, "
+                f"{path}: feature {i} (id {props.get('id', '?')}) {found}, "
                 "expected a LineString row"
             )
         if "id" not in props:
