@@ -20,12 +20,17 @@ runner = CliRunner()
 @pytest.fixture(scope="module")
 def exported(field_run, trained, tmp_path_factory):
     """One `agrilog export` of the four-row run, and the library's scores of the same run:
-    (export arguments, review.mcap, scored frames in time order, run)."""
+    (export arguments, review.mcap, scored frames in time order, run).
+
+    The row ends are shifted 1 m inwards instead of the model's 5 m: the rows' core then
+    reaches where the confidence falls at the row ends, so the export has events to check.
+    """
     sim, run_dir = field_run
     _, model = trained
     out = tmp_path_factory.mktemp("export") / "review.mcap"
     args = ["export", str(run_dir), "--model", str(model.out_dir), "--out", str(out)]
-    result = runner.invoke(app, [*args, "--field", str(sim.field), "-q"])
+    shift = ["--shift", "1", "--allow-label-mismatch"]
+    result = runner.invoke(app, [*args, "--field", str(sim.field), *shift, "-q"])
     assert result.exit_code == 0, result.output
     run = load_run(run_dir)
     scored = score_run(run, load_model(model.out_dir)).sort_values("stamp_ns")
@@ -113,13 +118,17 @@ def test_export_gives_foxglove_a_map_track_rows_and_events(exported, field_run):
         drawn = np.array([[p.x, p.y] for p in marker.points])
         np.testing.assert_allclose(drawn, line - origin, atol=1e-6)
 
-    # Events: as many metadata records as /agrilog/events messages, each a low-delta stretch.
+    # Events: as many metadata records as /agrilog/events messages, each a low-delta stretch
+    # of a row's core (labelled normal), as `agrilog review` counts its events.
     events = [data for name, data in metadata if name == "agrilog.event"]
     assert len(events) == len(messages.get("/agrilog/events", []))
     stamps = scored["stamp_ns"].to_numpy()
+    label_at = dict(zip(*zip(*messages["/agrilog/label"], strict=True), strict=True))
+    assert events
     for event in events:
         inside = (stamps >= int(event["start_ns"])) & (stamps < int(event["end_ns"]))
         assert inside.any() and (scored["delta"].to_numpy()[inside] < 0.5).all()
+        assert {label_at[t].data for t in stamps[inside]} == {"normal"}
         assert float(event["duration_s"]) >= 0.5
         assert pd.Timestamp(event["start_utc"]) == pd.Timestamp(int(event["start_ns"]), tz="UTC")
 

@@ -13,8 +13,9 @@ The MCAP (ROS 2 types, CDR) holds, at each cloud's stamp:
   std_msgs/Bool where the log had one, and with a field `/agrilog/label` std_msgs/String
   (normal, transition, anomalous), `/agrilog/label_code` Float64 (1, 0.5, 0) to plot and
   `/agrilog/rows` visualization_msgs/MarkerArray (each row a line strip in map, with its id),
-- `/agrilog/events` std_msgs/String at the start of each low-delta episode in a row (delta < 0.5
-  for at least `min_event_s`), also an `agrilog.event` MCAP metadata record each,
+- `/agrilog/events` std_msgs/String at the start of each low-delta episode (delta < 0.5 for at
+  least `min_event_s`) in a row's core (with a field; without one, where the in-row flag is
+  up), also an `agrilog.event` MCAP metadata record each,
 - the metadata record `agrilog.map`: the CRS, and the origin of map in it and in WGS84.
 
 Foxglove's 3D panel then shows the cloud on the robot's path, and a plot panel delta beside it.
@@ -290,11 +291,16 @@ def export_review(
 
 
 def _in_row(scored: pd.DataFrame, labels: dict[int, str] | None) -> np.ndarray:
-    """Where the robot is in a row: the log's flag, else inside a row's corridor, else always."""
+    """Where a low delta is an event: a row's core, as `agrilog review` counts its events.
+
+    With a field that is the frames labelled normal (between the row ends shifted inwards: the
+    transition zones and U-turns are expected to be low); without one, the log's in-row flag,
+    else every frame.
+    """
+    if labels is not None:
+        return np.array([labels[f] == NORMAL for f in scored["frame"]])
     if scored["in_row_flag"].notna().any():
         return scored["in_row_flag"].fillna(False).to_numpy(bool)
-    if labels is not None:
-        return np.array([labels[f] != ANOMALOUS for f in scored["frame"]])
     return np.ones(len(scored), bool)
 
 
