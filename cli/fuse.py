@@ -126,10 +126,17 @@ def print_fusion(result: FusionResult) -> None:
         "map off",
         "handover",
         title=f"fusion replay of {heading.run} ({heading.fusion} blend, delta {heading.delta})",
-        caption="cm; lateral RMS errors against the truth (L LiDAR, G GNSS, F fused) over the "
-        "pass; in-row G→F: GNSS, then fused, inside the rows; paper / variance: fused inside the "
-        "rows by each blend (F is --fusion's); map off: LiDAR minus GNSS in the rows; handover: "
-        "largest jump the blend adds at the row ends",
+        caption="\n".join(
+            [
+                "cm; lateral RMS errors against the truth:",
+                "  pass L/G/F        LiDAR, GNSS and fused over the whole pass",
+                "  in-row G→F        GNSS, then fused, inside the rows",
+                "  paper / variance  fused inside the rows by each blend (F is --fusion's)",
+                "  map off           LiDAR minus GNSS inside the rows",
+                "  handover          largest jump the blend adds at the row ends",
+            ]
+        ),
+        caption_justify="left",
     )
     for p in result.passes:
         whole, inside = p.errors.get("pass"), p.errors.get("in_row")
