@@ -112,6 +112,7 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
 
 
 MIN_RING_STEPS = 32  # azimuth steps of one beam needed to trust its firing interval
+MAX_RING_STEPS = 1024  # steps enough for the median: the rest of the beam is not looked at
 MAX_RINGS = 512
 
 
@@ -129,20 +130,40 @@ def revolution_slots(view: np.ndarray) -> int:
     if "ring" not in view.dtype.names or view.size < MIN_RING_STEPS:
         return 0
     ring = view["ring"]
-    if ring.dtype.kind not in "iu" or ring.shape != view.shape:
+    if ring.dtype.kind not in "iu" or ring.shape != view.shape or not ring.dtype.isnative:
         return 0
-    rings = int(ring.max()) + 1
-    if ring.min() < 0 or rings > MAX_RINGS:
+    if not (view["x"].dtype.isnative and view["y"].dtype.isnative):
         return 0
-    beam = int(np.bincount(ring.astype(np.intp), minlength=rings).argmax())
-    mine = ring == beam
-    azimuth = np.arctan2(view["y"][mine].astype(np.float64), view["x"][mine].astype(np.float64))
-    step = np.abs((np.diff(azimuth) + np.pi) % (2 * np.pi) - np.pi)  # either spin direction
-    step = step[np.isfinite(step) & (step > 0)]  # dual returns repeat an azimuth
-    if step.size < MIN_RING_STEPS:
+    return _ring_slots(view["x"], view["y"], ring)
+
+
+@numba.njit(cache=True, nogil=True)
+def _ring_slots(x, y, ring):
+    counts = np.zeros(MAX_RINGS, np.int64)
+    top = 0
+    for i in range(ring.size):
+        r = int(ring[i])
+        if r < 0 or r >= MAX_RINGS:
+            return 0
+        counts[r] += 1
+        top = max(top, r)
+    beam = int(np.argmax(counts))
+    steps = np.empty(MAX_RING_STEPS, np.float64)
+    k, last = 0, np.nan
+    for i in range(ring.size):
+        if ring[i] != beam:
+            continue
+        a = np.arctan2(np.float64(y[i]), np.float64(x[i]))
+        d = abs((a - last + np.pi) % (2 * np.pi) - np.pi)  # either spin direction
+        if np.isfinite(d) and d > 0:  # NaN: a no-return or the first; 0: a dual return
+            steps[k] = d
+            k += 1
+            if k == MAX_RING_STEPS:
+                break
+        last = a
+    if k < MIN_RING_STEPS:
         return 0
-    firings = round(2 * np.pi / float(np.median(step)))
-    return rings * firings
+    return (top + 1) * round(2 * np.pi / np.median(steps[:k]))
 
 
 def cloud_points(msg: Any, *, compiled: bool = True) -> tuple[np.ndarray, int]:
