@@ -199,8 +199,7 @@ def new_staging_dir(target: Path, *, force: bool = False) -> Path:
     Refuses an existing `target` without `force`, and first removes what dead processes left.
     """
     target = Path(target)
-    if target.exists() and not force:
-        raise OutputExistsError(target)
+    check_output_dir(target, force=force)
     parent = target.parent if str(target.parent) else Path()
     try:
         parent.mkdir(parents=True, exist_ok=True)
