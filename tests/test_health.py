@@ -169,6 +169,7 @@ def test_rain_on_a_sensor_whose_driver_drops_no_returns_is_caught(sim_factory, t
     rain = inside[inside["fault"] == "rain"]
     clean = inside[inside["fault"].fillna("") == ""]
     assert (frames["points_slots"] > frames["points_total"]).all()
+    assert set(frames["points_slots"]) == {16 * 900}  # every beam, where the top one saw sky
     envelope = fit_envelope(clean[["health_missing", "points_slots"]], {"frames": len(clean)})
     assert envelope is not None and envelope.missing_of == "slots"
     assert len(rain) >= 20 and (envelope.delta(rain) < 0.5).mean() >= 0.9

@@ -66,7 +66,8 @@ class CloudFields:
     intensity: np.ndarray | None  # None: the cloud has no intensity field
     n_total: int  # points the message carried
     checked: bool
-    n_slots: int = 0  # returns the revolution had room for, where more than n_total: see below
+    beams: int = 0  # of an unorganized cloud with a ring field: its highest ring + 1; else 0
+    firings: int = 0  # and the firings its revolution holds (`revolution_slots`)
 
     @property
     def slots(self) -> int:
@@ -74,9 +75,10 @@ class CloudFields:
 
         An organized cloud carries a point for every beam and firing, returned or not. An
         unorganized one carries only the returns; where it has a `ring` field its room is
-        estimated as beams x firings (`revolution_slots`).
+        estimated as beams x firings (ingest then takes the run's most beams: a revolution
+        whose top beam saw only sky shows one ring fewer than the sensor has).
         """
-        return max(self.n_total, self.n_slots)
+        return max(self.n_total, self.beams * self.firings)
 
     @classmethod
     def of_points(cls, points: np.ndarray, n_total: int | None = None) -> CloudFields:
@@ -102,13 +104,13 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
         empty = np.zeros(0, np.float32)
         return CloudFields(empty, empty, empty, None, 0, True)
     has_intensity = "intensity" in view.dtype.names
-    slots = revolution_slots(view) if int(msg.height) == 1 else 0
+    room = revolution_slots(view) if int(msg.height) == 1 else (0, 0)
     if compiled and _compilable(view.dtype):
         intensity = view["intensity"] if has_intensity else None
-        return CloudFields(view["x"], view["y"], view["z"], intensity, view.size, False, slots)
+        return CloudFields(view["x"], view["y"], view["z"], intensity, view.size, False, *room)
     points = _valid_points_numpy(view)
     intensity = points[:, 3] if has_intensity else None
-    return CloudFields(points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, slots)
+    return CloudFields(points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, *room)
 
 
 MIN_RING_STEPS = 32  # azimuth steps of one beam needed to trust its firing interval
@@ -116,8 +118,8 @@ MAX_RING_STEPS = 1024  # steps enough for the median: the rest of the beam is no
 MAX_RINGS = 512
 
 
-def revolution_slots(view: np.ndarray) -> int:
-    """Beams x firings of an unorganized cloud with a `ring` field; 0 where it cannot be told.
+def revolution_slots(view: np.ndarray) -> tuple[int, int]:
+    """(beams, firings) of an unorganized cloud with a `ring` field; (0, 0) where not told.
 
     Drivers such as velodyne_pointcloud and Hesai's drop the no-returns, so the count of points
     says nothing of what went missing (rain, a wet window). The beams are the highest ring + 1;
@@ -128,12 +130,12 @@ def revolution_slots(view: np.ndarray) -> int:
     and so no more slots than points.
     """
     if "ring" not in view.dtype.names or view.size < MIN_RING_STEPS:
-        return 0
+        return 0, 0
     ring = view["ring"]
     if ring.dtype.kind not in "iu" or ring.shape != view.shape or not ring.dtype.isnative:
-        return 0
+        return 0, 0
     if not (view["x"].dtype.isnative and view["y"].dtype.isnative):
-        return 0
+        return 0, 0
     return _ring_slots(view["x"], view["y"], ring)
 
 
@@ -144,7 +146,7 @@ def _ring_slots(x, y, ring):
     for i in range(ring.size):
         r = int(ring[i])
         if r < 0 or r >= MAX_RINGS:
-            return 0
+            return 0, 0
         counts[r] += 1
         top = max(top, r)
     beam = int(np.argmax(counts))
@@ -162,8 +164,8 @@ def _ring_slots(x, y, ring):
                 break
         last = a
     if k < MIN_RING_STEPS:
-        return 0
-    return (top + 1) * round(2 * np.pi / np.median(steps[:k]))
+        return 0, 0
+    return top + 1, round(2 * np.pi / np.median(steps[:k]))
 
 
 def cloud_points(msg: Any, *, compiled: bool = True) -> tuple[np.ndarray, int]:

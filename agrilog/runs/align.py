@@ -352,7 +352,7 @@ class StreamAligner:
         lane_half_width = self.config.lane_half_width_m
         for i, pending in enumerate(batch):
             reason = str(poses.reason[i]) if poses is not None else REASON_NO_POSE
-            n_total = n_slots = n_valid = n_roi = 0
+            n_total = n_slots = n_valid = n_roi = beams = firings = 0
             health = NO_HEALTH
             if pending.msg is None:
                 reason = REASON_UNDECODABLE
@@ -370,6 +370,7 @@ class StreamAligner:
                     # Health (of the whole cloud) and the crop into base_link axes, one pass.
                     done = cloud_pass(fields, mount.rotation, roi_range, roi_z, lane_half_width)
                     n_total, n_slots = fields.n_total, fields.slots
+                    beams, firings = fields.beams, fields.firings
                     n_valid, n_roi = done.n_valid, len(done.roi)
                     health = done.health(n_slots, lane_half_width)
                     if n_roi < self.config.min_roi_points:
@@ -389,6 +390,8 @@ class StreamAligner:
                 "points_roi": n_roi,
                 "in_row_flag": in_row[i],
                 **health,
+                "beams": beams,
+                "firings": firings,
             }
             if poses is not None:
                 c, s = np.cos(poses.yaw[i]), np.sin(poses.yaw[i])
@@ -415,7 +418,26 @@ class StreamAligner:
             if column not in frames:
                 frames[column] = np.nan
         frames["fix_status"] = frames["fix_status"].fillna(-2).astype(np.int8)
-        return frames[FRAME_COLUMNS]
+        return _every_beams_room(frames)[FRAME_COLUMNS]
+
+
+def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
+    """points_slots and health_missing over all the sensor's beams, where clouds drop no-returns.
+
+    Such a cloud's beams are its highest ring + 1, so a revolution whose top beam saw nothing
+    (open sky in a headland) counts one ring fewer than the sensor has. The run's most beams
+    is the sensor's count; each estimated cloud's room is taken with it.
+    """
+    beams, firings = frames["beams"].to_numpy(), frames["firings"].to_numpy()
+    estimated = beams > 0
+    if not estimated.any():
+        return frames
+    room = np.maximum(frames["points_total"].to_numpy(), beams.max() * firings)
+    grown = estimated & (room > frames["points_slots"].to_numpy())
+    frames.loc[grown, "points_slots"] = room[grown]
+    # health_missing as agrilog.runs.health takes it: the share of the room without a return.
+    frames.loc[grown, "health_missing"] = 1.0 - frames.loc[grown, "points_valid"] / room[grown]
+    return frames
 
 
 FRAME_POSE_COLUMNS = (
