@@ -9,6 +9,7 @@ import contextlib
 import json
 import logging
 from collections.abc import Iterator, Sequence
+from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
@@ -86,6 +87,18 @@ def reported_errors() -> Iterator[None]:
         err_console.print("[bold red]interrupted:[/] nothing was written", highlight=False)
         log.error("interrupted: nothing was written")
         raise typer.Exit(code=130) from None
+
+
+def refuse_bad_output(out: Path, *, force: bool) -> None:
+    """The library's `check_output_dir`, before a command imports torch and the rest of it.
+
+    The library checks again (for its own callers); here a wrong `--out` costs a fraction of a
+    second instead of the seconds the imports take.
+    """
+    from agrilog.manifest import check_output_dir
+
+    with reported_errors():
+        check_output_dir(out, force=force)
 
 
 @contextlib.contextmanager

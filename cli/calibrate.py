@@ -7,7 +7,14 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from ._common import (
+    JsonFlag,
+    console,
+    print_json,
+    progress_bar,
+    refuse_bad_output,
+    reported_errors,
+)
 from .options import Force, Quiet
 
 if TYPE_CHECKING:
@@ -28,6 +35,7 @@ def calibrate_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Refit th, the spreads and the steady rule on the runs' own labels; the network is kept."""
+    refuse_bad_output(out, force=force)
     from agrilog.model.recalibrate import calibrate_model
 
     with reported_errors(), progress_bar("scoring", enabled=not (quiet or as_json)) as progress:

@@ -8,7 +8,15 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.table import Table
 
-from ._common import JsonFlag, console, print_json, print_warnings, progress_bar, reported_errors
+from ._common import (
+    JsonFlag,
+    console,
+    print_json,
+    print_warnings,
+    progress_bar,
+    refuse_bad_output,
+    reported_errors,
+)
 from .options import (
     AllowLabelMismatch,
     FieldRows,
@@ -47,6 +55,7 @@ def evaluate_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Score the run and review each pass over the rows: report.json, timeline, map, report.html."""
+    refuse_bad_output(out, force=force)
     from agrilog.evaluation.evaluate import evaluate
 
     quiet = quiet or as_json

@@ -8,7 +8,15 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.table import Table
 
-from ._common import JsonFlag, console, print_json, print_warnings, progress_bar, reported_errors
+from ._common import (
+    JsonFlag,
+    console,
+    print_json,
+    print_warnings,
+    progress_bar,
+    refuse_bad_output,
+    reported_errors,
+)
 from .choices import DEFAULT_FUSION, Fusion
 from .options import (
     AllowLabelMismatch,
@@ -72,6 +80,7 @@ def fuse_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Replay the hybrid navigation: LiDAR row tracking, GNSS tracking, and their fusion by delta."""
+    refuse_bad_output(out, force=force)
     from agrilog.navigation.replay import replay
 
     quiet = quiet or as_json

@@ -234,7 +234,7 @@ def _no_cloud_kept(run: RunSummary) -> str:
 
 def print_run_summary(run: RunSummary) -> None:
     """The run's counts, topics and warnings as a person reads them."""
-    console.print(f"[green]wrote[/] {run.run_dir}  ({run.crs}, heading from {run.heading_source})")
+    console.print(f"[green]wrote[/] {run.run_dir} ({run.crs}, heading from {run.heading_source})")
     table = Table("clouds", "count", title="frames")
     table.add_row("seen", str(run.counts.seen))
     table.add_row("kept", str(run.counts.kept))

@@ -11,7 +11,15 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.table import Table
 
-from ._common import JsonFlag, console, print_json, print_warnings, progress_bar, reported_errors
+from ._common import (
+    JsonFlag,
+    console,
+    print_json,
+    print_warnings,
+    progress_bar,
+    refuse_bad_output,
+    reported_errors,
+)
 from .choices import TableFormat
 from .options import (
     AllowLabelMismatch,
@@ -56,6 +64,7 @@ def review_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Every pass over every row, the low-confidence events and their likely causes: report.html."""
+    refuse_bad_output(out, force=force)
     from agrilog.review.review import review_runs
 
     with reported_errors(), progress_bar("reviewing", enabled=not (quiet or as_json)) as progress:
@@ -149,6 +158,7 @@ def season_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Rows x runs: confident in-row time, events per row, the rows that got worse: season.html."""
+    refuse_bad_output(out, force=force)
     from agrilog.review.season import season
 
     from ._common import exit_on_failures

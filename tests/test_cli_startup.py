@@ -31,12 +31,14 @@ COMMAND_MODULES = sorted({entry.target.partition(":")[0] for entry in COMMANDS})
 PROBE = f"""
 import runpy, sys, json
 sys.argv = ["agrilog", *sys.argv[1:]]
+code = 0
 try:
     runpy.run_module("agrilog", run_name="__main__")
-except SystemExit:
-    pass
+except SystemExit as stop:
+    code = stop.code
 loaded = {{m.split(".")[0] for m in sys.modules}}
 print(json.dumps({{
+    "exit": code,
     "heavy": sorted(loaded & set({HEAVY!r})),
     "ui": sorted(loaded & {{"typer", "rich", "click"}}),
     "commands": sorted(set(sys.modules) & set({COMMAND_MODULES!r})),
@@ -137,6 +139,19 @@ def test_inspect_ingest_label_never_load_torch(tmp_path, sim_mcap):
     label = ("label", str(run_dir), "-f", str(sim.field), "-o", str(out), "--hough-size", "32")
     assert "torch" not in loaded_by(*label)
     assert (tmp_path / "r" / "run.json").exists() and (out / "dataset.json").exists()
+
+
+@pytest.mark.parametrize("command", ["evaluate", "fuse", "review", "season", "calibrate"])
+def test_an_existing_output_is_refused_before_torch_loads(tmp_path, command):
+    taken = tmp_path / "taken"
+    taken.mkdir()
+    inputs = [str(tmp_path / "m"), str(tmp_path / "r")] if command == "calibrate" else [
+        str(tmp_path / "r"), "--model", str(tmp_path / "m")
+    ]  # fmt: skip
+    rows = ["--row", "r1"] if command == "evaluate" else []
+    _, loaded = probe(command, *inputs, "--field", "f.geojson", *rows, "--out", str(taken))
+    assert loaded["exit"] == 1 and "torch" not in loaded["heavy"]
+    assert list(taken.iterdir()) == []
 
 
 def test_cheap_copies_equal_the_library():
