@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.table import Table
+from rich.table import Column, Table
 
 from ._common import (
     JsonFlag,
@@ -116,6 +116,18 @@ def fusion_json(result: FusionResult) -> dict[str, Any]:
     }
 
 
+FUSE_LEGEND = """\
+  seen        share of the in-row frames the LiDAR tracked
+lateral RMS errors against the truth, in cm:
+  L/G/F       LiDAR, GNSS, fused over the whole pass
+  in G→F      GNSS, then fused, inside the rows
+  paper/var   fused inside the rows by each blend
+              (F is the blend of --fusion)
+  map off     LiDAR minus GNSS inside the rows
+  handover    largest jump the blend adds at the
+              row ends"""
+
+
 def _cm(value: float | None) -> str:
     return "-" if value is None else f"{100 * value:.1f}"
 
@@ -125,27 +137,23 @@ def print_fusion(result: FusionResult) -> None:
     from agrilog.navigation.replay import SIGNALS
 
     heading = result.summary
+    # On a narrow terminal the numbers fold rather than end in an ellipsis; the legend is
+    # printed below the table in short lines of its own.
     table = Table(
-        "row",
-        "pass",
-        "LiDAR seen",
-        "pass L/G/F",
-        "in-row G→F",
-        "paper / variance",
-        "map off",
-        "handover",
-        title=f"fusion replay of {heading.run} ({heading.fusion} blend, delta {heading.delta})",
-        caption="\n".join(
-            [
-                "cm; lateral RMS errors against the truth:",
-                "  pass L/G/F        LiDAR, GNSS and fused over the whole pass",
-                "  in-row G→F        GNSS, then fused, inside the rows",
-                "  paper / variance  fused inside the rows by each blend (F is --fusion's)",
-                "  map off           LiDAR minus GNSS inside the rows",
-                "  handover          largest jump the blend adds at the row ends",
-            ]
+        *(
+            Column(name, overflow="fold")
+            for name in (
+                "row",
+                "pass",
+                "seen",
+                "L/G/F",
+                "in G→F",
+                "paper/var",
+                "map off",
+                "handover",
+            )
         ),
-        caption_justify="left",
+        title=f"fusion replay of {heading.run} ({heading.fusion} blend, delta {heading.delta})",
     )
     for p in result.passes:
         whole, inside = p.errors.get("pass"), p.errors.get("in_row")
@@ -159,10 +167,11 @@ def print_fusion(result: FusionResult) -> None:
             else f"{_cm(inside.all_rms_lateral_m['gnss'])}→{_cm(inside.all_rms_lateral_m['fused'])}",
             "-"
             if inside is None
-            else " / ".join(_cm(inside.all_rms_lateral_m.get(k)) for k in ("paper", "variance")),
+            else "/".join(_cm(inside.all_rms_lateral_m.get(k)) for k in ("paper", "variance")),
             _cm(p.lidar_minus_gnss_m),
             _cm(p.handover_step_m),
         )
     console.print(table)
+    console.print(FUSE_LEGEND, highlight=False)
     console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")
     print_warnings(heading.warnings)
