@@ -54,7 +54,9 @@ def export_command(
         )
         return
     print_warnings(result.warnings)
+    events = " and events" if "/agrilog/events" in result.topics else ""
     console.print(
-        f"[green]wrote[/] {result.mcap} ({result.frames} frames; {', '.join(result.topics)})\n"
-        f"      {result.timeline} (t in seconds, then one column per signal)"
+        f"[green]wrote[/] {result.mcap} ({result.frames} frames, {len(result.topics)} topics: "
+        f"clouds, pose, delta{events}; `--json` lists them)\n"
+        f"      {result.timeline} (its timeline: t in seconds, then one column per signal)"
     )
