@@ -6,7 +6,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
-from rich.table import Table
+from rich.table import Column, Table
 
 from ._common import (
     JsonFlag,
@@ -100,8 +100,7 @@ def print_review(result: EvaluateResult) -> None:
     table = Table(
         "row",
         "pass",
-        "rise lead",
-        "(m)",
+        Column("rise lead", no_wrap=True),  # seconds (metres)
         "fall lead",
         "in-row δ≥0.5",
         "U-turn δ<0.5",
@@ -123,9 +122,9 @@ def print_review(result: EvaluateResult) -> None:
             table.add_row(
                 p.row_id + name,
                 str(p.index + 1),
-                _cell(m.rise_lead_s, "s"),
-                _cell(m.rise_lead_m, ""),
-                _cell(m.fall_lead_s, "s"),
+                _cell(m.rise_lead_s, " s")
+                + ("" if m.rise_lead_m is None else f" ({_cell(m.rise_lead_m, ' m')})"),
+                _cell(m.fall_lead_s, " s"),
                 _cell(m.in_row_confident, "%"),
                 _cell(m.uturn_unconfident, "%"),
                 str(m.extra_crossings),
