@@ -11,10 +11,12 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any, get_args, get_origin
 
+import typer
 from rich.markup import escape
 from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
 
 CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"]}
+PYDANTIC_PREFIX = "Value error, "  # how Typer's pydantic coercion words a ValueError
 
 _TYPE_NAMES = {int: "N", float: "FLOAT", str: "TEXT", Path: "PATH"}
 
@@ -68,6 +70,14 @@ class ConventionalOption(TyperOption):
     def display_type_rich(self, ctx: Any) -> str | None:
         """The type column of the help screen."""
         return type_label(self)
+
+    def process_value(self, ctx: Any, value: Any) -> Any:
+        """Typer's value check, its message without the "Value error, " of pydantic's wording."""
+        try:
+            return super().process_value(ctx, value)
+        except typer.BadParameter as err:
+            err.message = err.message.removeprefix(PYDANTIC_PREFIX)
+            raise
 
     def make_metavar(self, *args: Any, **kwargs: Any) -> str:
         """The metavar in usage lines and error messages."""

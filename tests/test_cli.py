@@ -79,7 +79,7 @@ def test_bad_simulate_option_is_one_line(tmp_path):
     result = runner.invoke(app, ["simulate", str(tmp_path / "s"), "--vineyard", "meadow"])
     assert result.exit_code == 2  # click's usage error, with the values it takes
     words = " ".join(result.output.replace("│", " ").split())
-    assert "'meadow' is not one of 'narrow', 'wide', 'orchard'" in words
+    assert "--vineyard': 'meadow' is not one of 'narrow', 'wide', 'orchard'" in words
     assert "Traceback" not in result.output and not (tmp_path / "s").exists()
 
 
