@@ -77,7 +77,7 @@ def test_salvage_that_saves_no_cloud_says_so(tmp_path):
     assert result.exit_code == 1, result.output
     lines = [line for line in result.output.splitlines() if line.strip()]
     assert len(lines) == 1, result.output
-    assert "salvaged no complete cloud before the damage at byte" in lines[0]
+    assert "salvaged no complete cloud up to the damage: " in lines[0]
     assert "no topic of type" not in lines[0]
     assert str(broken) in lines[0]
     assert size > 0

@@ -168,14 +168,14 @@ class McapSource:
             self._counts[topic] = self._counts.get(topic, 0) + 1
         if kept:
             self._range = (kept[0][1], kept[-1][1])
-        where = f"the damage at byte {scan.damage.offset}" if scan.damage else "the end"
+        # The damage is a record (a chunk, say); what of it could be read is kept too.
+        where = "up to the damage" if scan.damage else "up to the end"
         if clouds == 0:
-            self.salvaged = f"{SALVAGED_NO_CLOUD} before {where}"
+            self.salvaged = f"{SALVAGED_NO_CLOUD} {where}"
         else:
             self.salvaged = (
                 f"salvaged {clouds} complete cloud{'s' * (clouds > 1)} and "
-                f"{len(kept) - clouds} other messages "
-                f"before {where}"
+                f"{len(kept) - clouds} other messages, every complete one {where}"
             )
         if scan.damage:
             self.salvaged += f": {scan.damage}"
