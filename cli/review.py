@@ -198,7 +198,12 @@ def season_json(season: SeasonSummary) -> dict[str, Any]:
 
 def print_season_summary(season: SeasonSummary) -> None:
     """Rows x runs of confident in-row share, the events per row, and the rows that got worse."""
-    table = Table("row", *season.runs, "events", title="season")
+    table = Table(
+        "row",
+        *season.runs,
+        "events",
+        title="season: in-row core time with δ ≥ 0.5, per run",
+    )
     for r in season.rows:
         cells = ["-" if s is None else f"{s:.0%}" for s in r.confident_share]
         table.add_row(r.row, *cells, str(r.events_total))
