@@ -162,8 +162,9 @@ def test_interrupted_training_says_truly_whether_it_can_resume(small_dataset, tm
     _wait_for(".model.partial-*", tmp_path, proc, timeout=300)
     proc.send_signal(signal.SIGINT)
     # 130 after the message; or, about one time in six here, the same message and then the
-    # end by the signal itself (a shell reads both as 130): Python does that when the interrupt
-    # landed in code a C extension ran through PyRun_String, even though agrilog caught it.
+    # end by the signal itself (a shell reads both as 130). CPython ends that way when it takes
+    # the interrupt for unhandled; why it does so here though agrilog caught it and printed its
+    # line is not pinned down (the ingest test above sees the same inside pyarrow).
     assert proc.wait(timeout=120) in (130, -2)
     said = proc.stderr.read()
     resumed = _cli(*args, "--resume")
