@@ -130,6 +130,16 @@ def test_dusty_frames_lose_the_confidence_the_network_alone_keeps(field_run, tra
     assert model.health is not None and "health" in result.manifest
     assert {"health_lane_blocked_m", "health_lane_unusual_m"} <= set(model.health.high)
     validate(result.manifest, "model", where="model.json")
+    # What the reviews score carries every column the envelope reads (its compatibility
+    # rule reads the points' counts), so that they and `score` give one delta.
+    from agrilog.evaluation.opening import score_models
+    from agrilog.model.health import ENVELOPE_INPUTS
+    from agrilog.model.score import score_run
+
+    reviewed = score_models(run, [model])[0]
+    assert set(ENVELOPE_INPUTS) <= set(reviewed.columns)
+    scored = score_run(run, model).set_index("frame").loc[reviewed["frame"]]
+    np.testing.assert_allclose(reviewed["delta"], scored["delta"])
     frames = run.kept.set_index("frame")
     core = frames.index[frames["in_row_flag"].fillna(False).astype(bool)]
     pick = set(core[:: max(1, len(core) // 24)][:24])
@@ -146,6 +156,37 @@ def test_dusty_frames_lose_the_confidence_the_network_alone_keeps(field_run, tra
     assert (clean_health >= 0.5).mean() >= 0.9  # the detector leaves clean rows confident
     assert (combined < 0.5).mean() >= 0.9
     assert (combined < 0.5).mean() > (network_alone < 0.5).mean()
+
+
+def test_a_cloud_that_lost_most_returns_is_measured_with_the_sensors_room():
+    # 300 clouds of a 16-beam, 900-firing sensor: one saw only sky with its top beam (15
+    # rings), one lost 70 % of its returns (its own firing estimate halves), one lost nearly
+    # all (no estimate), and one carries a stray ring value 300.
+    from agrilog.runs.align import _every_beams_room
+
+    beams = np.full(300, 16)
+    firings = np.full(300, 900)
+    valid = np.full(300, 7200)
+    beams[1], (firings[2], valid[2]), (firings[3], valid[3]), beams[4] = (
+        15,
+        (450, 4320),
+        (0, 40),
+        300,
+    )
+    total = valid.copy()
+    frames = pd.DataFrame(
+        {
+            "beams": beams,
+            "firings": firings,
+            "points_total": total,
+            "points_valid": valid,
+            "points_slots": np.maximum(total, beams * firings),
+            "health_missing": 0.0,
+        }
+    )
+    out = _every_beams_room(frames)
+    assert set(out["points_slots"]) == {16 * 900}
+    np.testing.assert_allclose(out["health_missing"].iloc[[0, 2, 3]], [0.5, 0.7, 1 - 40 / 14400])
 
 
 def test_rain_on_a_sensor_whose_driver_drops_no_returns_is_caught(sim_factory, tmp_path):

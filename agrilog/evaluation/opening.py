@@ -20,6 +20,7 @@ from agrilog.errors import ConfigError, GeometryError, ModelMismatchError
 from agrilog.evaluation.passes import RowPass, row_passes
 from agrilog.geo.field import Field, check_near, load_field
 from agrilog.labels.label import LabelConfig
+from agrilog.model.health import ENVELOPE_INPUTS
 from agrilog.model.score import (
     SCORE_COLUMNS,
     check_coverage,
@@ -29,14 +30,13 @@ from agrilog.model.score import (
 )
 from agrilog.model.store import Model, load_model
 from agrilog.progress import ProgressFn
-from agrilog.runs.health import HEALTH_COLUMNS
 from agrilog.runs.run import Run, load_run
 
 ALL_TEST = "all-test"
 SCORED_COLUMNS = ["frame", "stamp_ns", "x", "y", "yaw", "sensor_x", "sensor_y", "in_row_flag"]
-# Carried where the run has them: the fix's sigma (the fusion weighs GNSS by it) and the
-# sensor-health statistics (the model's health envelope reads them).
-OPTIONAL_COLUMNS = ("fix_sigma_m", *HEALTH_COLUMNS)
+# Carried where the run has them: the fix's sigma (the fusion weighs GNSS by it) and what the
+# model's health envelope reads (the sensor-health statistics and the points' counts).
+OPTIONAL_COLUMNS = ("fix_sigma_m", *ENVELOPE_INPUTS)
 
 log = logging.getLogger(__name__)
 

@@ -75,8 +75,9 @@ class CloudFields:
 
         An organized cloud carries a point for every beam and firing, returned or not. An
         unorganized one carries only the returns; where it has a `ring` field its room is
-        estimated as beams x firings (ingest then takes the run's most beams: a revolution
-        whose top beam saw only sky shows one ring fewer than the sensor has).
+        estimated as beams x firings, from this revolution alone (ingest then takes the run's
+        constants: a revolution whose top beam saw only sky shows a ring fewer, one that lost
+        most of its returns too few firings).
         """
         return max(self.n_total, self.beams * self.firings)
 
@@ -119,15 +120,16 @@ MAX_RINGS = 512
 
 
 def revolution_slots(view: np.ndarray) -> tuple[int, int]:
-    """(beams, firings) of an unorganized cloud with a `ring` field; (0, 0) where not told.
+    """(beams, firings) of an unorganized cloud with a `ring` field; 0 where not told.
 
     Drivers such as velodyne_pointcloud and Hesai's drop the no-returns, so the count of points
     says nothing of what went missing (rain, a wet window). The beams are the highest ring + 1;
     the firings a revolution holds are 2 pi over the median azimuth step between successive
     returns of the beam with the most returns. That median is the firing interval as long as
-    most successive returns are neighbours, so under half of them missing. Points in another
-    order than the beam's own (a filtered or shuffled cloud) give a median step far too large,
-    and so no more slots than points.
+    most successive returns are neighbours, so under half of them missing: ingest therefore
+    takes the run's median firings and its most beams for every such cloud (runs/align.py).
+    Points in another order than the beam's own (a filtered or shuffled cloud) give a median
+    step far too large, and so no more slots than points.
     """
     if "ring" not in view.dtype.names or view.size < MIN_RING_STEPS:
         return 0, 0
@@ -164,7 +166,7 @@ def _ring_slots(x, y, ring):
                 break
         last = a
     if k < MIN_RING_STEPS:
-        return 0, 0
+        return top + 1, 0  # too few returns to time the firings: ingest takes the run's
     return top + 1, round(2 * np.pi / np.median(steps[:k]))
 
 

@@ -42,6 +42,8 @@ from agrilog.runs.lane import LANE_STRIP_M
 from agrilog.runs.run import FRAMES_FILE
 
 MISSING, SLOTS = "health_missing", "points_slots"
+# Every frames column `HealthEnvelope.delta` reads: a caller that hands it frames carries these.
+ENVELOPE_INPUTS = (*HEALTH_COLUMNS, SLOTS, "points_total")
 LANE_STRIPS = "health_lane_strips"  # a bit mask per frame, read through the usual strips
 LANE_UNUSUAL = "health_lane_unusual_m"  # the width blocked in strips the row leaves free
 USUAL_SHARE = 0.05  # a strip blocked in this share of the normal frames is the row's own

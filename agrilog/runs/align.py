@@ -421,22 +421,31 @@ class StreamAligner:
         return _every_beams_room(frames)[FRAME_COLUMNS]
 
 
-def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
-    """points_slots and health_missing over all the sensor's beams, where clouds drop no-returns.
+STRAY_SHARE = 0.01  # a beam count seen in fewer of a run's clouds is a stray ring value
 
-    Such a cloud's beams are its highest ring + 1, so a revolution whose top beam saw nothing
-    (open sky in a headland) counts one ring fewer than the sensor has. The run's most beams
-    is the sensor's count; each estimated cloud's room is taken with it.
+
+def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
+    """points_slots and health_missing of clouds that drop no-returns, with the sensor's room.
+
+    Beams and firings are the sensor's, not the revolution's: a revolution whose top beam saw
+    nothing (open sky in a headland) shows a ring fewer, and one that lost most of its returns
+    (heavy rain, a blinded window) gives too few firings, or none, and so would read healthier
+    the worse it is. The run's clouds tell the constants: the most beams seen in at least
+    STRAY_SHARE of them, and their median firings.
     """
     beams, firings = frames["beams"].to_numpy(), frames["firings"].to_numpy()
     estimated = beams > 0
-    if not estimated.any():
+    if not (estimated & (firings > 0)).any():
         return frames
-    room = np.maximum(frames["points_total"].to_numpy(), beams.max() * firings)
-    grown = estimated & (room > frames["points_slots"].to_numpy())
-    frames.loc[grown, "points_slots"] = room[grown]
+    counts = pd.Series(beams[estimated]).value_counts(normalize=True)
+    sensor_beams = int(counts[counts >= STRAY_SHARE].index.max())
+    sensor_firings = int(np.median(firings[estimated & (firings > 0)]))
+    total = frames["points_total"].to_numpy()
+    room = np.where(estimated, np.maximum(total, sensor_beams * sensor_firings), total)
+    frames["points_slots"] = np.where(estimated, room, frames["points_slots"].to_numpy())
     # health_missing as agrilog.runs.health takes it: the share of the room without a return.
-    frames.loc[grown, "health_missing"] = 1.0 - frames.loc[grown, "points_valid"] / room[grown]
+    share = 1.0 - frames["points_valid"].to_numpy() / np.maximum(room, 1)
+    frames["health_missing"] = np.where(estimated, share, frames["health_missing"].to_numpy())
     return frames
 
 
