@@ -129,7 +129,8 @@ def revolution_slots(view: np.ndarray) -> tuple[int, int]:
     most successive returns are neighbours, so under half of them missing: ingest therefore
     takes the run's median firings and its most beams for every such cloud (runs/align.py).
     Points in another order than the beam's own (a filtered or shuffled cloud) give a median
-    step far too large, and so no more slots than points.
+    step far too large, and so no more slots than points. Big-endian fields are not read here
+    (no driver writes them): such a cloud's room is its points, as before.
     """
     if "ring" not in view.dtype.names or view.size < MIN_RING_STEPS:
         return 0, 0

@@ -231,6 +231,11 @@ def fit_health(
         )
         return None
     values = pd.concat(parts, ignore_index=True)
+    if SLOTS in values and values[SLOTS].isna().any():
+        warnings.append(
+            "some training runs were ingested before points_slots: their health_missing of "
+            "clouds that drop no-returns reads 0; ingest them again for a sound health fit"
+        )
     envelope = fit_envelope(values, {"frames": len(values), "runs": used})
     if envelope is None:
         warnings.append("too few training frames with health statistics: no health detector")

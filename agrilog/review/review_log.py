@@ -14,8 +14,8 @@ The MCAP (ROS 2 types, CDR) holds, at each cloud's stamp:
   (normal, transition, anomalous), `/agrilog/label_code` Float64 (1, 0.5, 0) to plot and
   `/agrilog/rows` visualization_msgs/MarkerArray (each row a line strip in map, with its id),
 - `/agrilog/events` std_msgs/String at the start of each low-delta episode (delta < 0.5 for at
-  least `min_event_s`) in a row's core (with a field; without one, where the in-row flag is
-  up), also an `agrilog.event` MCAP metadata record each,
+  least `min_event_s`) in a row's core (with a field the frames labelled normal; without one,
+  where the in-row flag is up), also an `agrilog.event` MCAP metadata record each,
 - the metadata record `agrilog.map`: the CRS, and the origin of map in it and in WGS84.
 
 Foxglove's 3D panel then shows the cloud on the robot's path, and a plot panel delta beside it.
@@ -291,11 +291,11 @@ def export_review(
 
 
 def _in_row(scored: pd.DataFrame, labels: dict[int, str] | None) -> np.ndarray:
-    """Where a low delta is an event: a row's core, as `agrilog review` counts its events.
+    """Where a low delta is an event: a row's core, near what `agrilog review` counts.
 
     With a field that is the frames labelled normal (between the row ends shifted inwards: the
-    transition zones and U-turns are expected to be low); without one, the log's in-row flag,
-    else every frame.
+    transition zones and U-turns are expected to be low; review's core also needs the log's
+    in-row flag where there is one); without a field, the log's in-row flag, else every frame.
     """
     if labels is not None:
         return np.array([labels[f] == NORMAL for f in scored["frame"]])
