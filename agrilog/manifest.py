@@ -109,11 +109,11 @@ def check_output_dir(target: Path, *, force: bool = False) -> None:
     exists (without `force`) or lies under a file or an unwritable directory.
     """
     target = Path(target)
-    if target.exists() and not force:
+    if os.path.lexists(target) and not force:  # a dangling link too: it is in the way
         raise OutputExistsError(target)
-    ancestor = next(p for p in (target.parent, *target.parent.parents) if p.exists())
+    ancestor = next(p for p in (target.parent, *target.parent.parents) if os.path.lexists(p))
     problem = None
-    if not ancestor.is_dir():
+    if not ancestor.is_dir():  # a file, or a link to nothing
         problem = f"{ancestor} is not a directory"
     elif not os.access(ancestor, os.W_OK | os.X_OK):
         problem = f"{ancestor} is not writable"

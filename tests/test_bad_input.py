@@ -332,12 +332,18 @@ def test_an_unwritable_or_existing_output_is_refused_before_the_scoring(
     blocker.write_text("not a directory")
     taken = tmp_path / "taken"
     taken.mkdir()
+    dangling = tmp_path / "dangling"
+    dangling.symlink_to(tmp_path / "gone")
     if command == "calibrate":
         args = [command, quick_model, run_dir, "--field", sim.field]
     else:
         args = [command, run_dir, "--model", quick_model, "--field", sim.field]
         args += ["--row", "r04"] if command == "evaluate" else []
-    for out, match in ((blocker / "report", "file is not a directory"), (taken, "--force")):
+    for out, match in (
+        (blocker / "report", "file is not a directory"),
+        (dangling / "report", "dangling is not a directory"),
+        (taken, "--force"),
+    ):
         result = run_cli(*args, "--out", out, "-q")
         assert result.exit_code == 1 and "Traceback" not in result.output
         assert match in result.output, result.output
