@@ -25,7 +25,7 @@ from agrilog.logs.sources import LogSet
 from agrilog.logs.topics import TopicSelection
 from agrilog.progress import ProgressFn
 from agrilog.runs.cloud_pass import cloud_pass
-from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH
+from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH, missing_share
 from agrilog.runs.poses import (
     EPOCH_2000_NS,
     REASON_EMPTY_ROI,
@@ -352,7 +352,7 @@ class StreamAligner:
         lane_half_width = self.config.lane_half_width_m
         for i, pending in enumerate(batch):
             reason = str(poses.reason[i]) if poses is not None else REASON_NO_POSE
-            n_total = n_slots = n_valid = n_roi = beams = firings = 0
+            n_total = n_valid = n_roi = beams = firings = 0
             health = NO_HEALTH
             if pending.msg is None:
                 reason = REASON_UNDECODABLE
@@ -369,10 +369,11 @@ class StreamAligner:
                 else:
                     # Health (of the whole cloud) and the crop into base_link axes, one pass.
                     done = cloud_pass(fields, mount.rotation, roi_range, roi_z, lane_half_width)
-                    n_total, n_slots = fields.n_total, fields.slots
-                    beams, firings = fields.beams, fields.firings
+                    # A cloud that drops its no-returns gets its room in _every_beams_room,
+                    # from the run's beams and firings; until then, its points.
+                    n_total, beams, firings = fields.n_total, fields.beams, fields.firings
                     n_valid, n_roi = done.n_valid, len(done.roi)
-                    health = done.health(n_slots, lane_half_width)
+                    health = done.health(n_total, lane_half_width)
                     if n_roi < self.config.min_roi_points:
                         reason = REASON_EMPTY_ROI
                     else:
@@ -385,7 +386,7 @@ class StreamAligner:
                 "status": "dropped" if reason else "kept",
                 "reason": reason,
                 "points_total": n_total,
-                "points_slots": n_slots,
+                "points_slots": n_total,
                 "points_valid": n_valid,
                 "points_roi": n_roi,
                 "in_row_flag": in_row[i],
@@ -443,8 +444,7 @@ def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
     total = frames["points_total"].to_numpy()
     room = np.where(estimated, np.maximum(total, sensor_beams * sensor_firings), total)
     frames["points_slots"] = np.where(estimated, room, frames["points_slots"].to_numpy())
-    # health_missing as agrilog.runs.health takes it: the share of the room without a return.
-    share = 1.0 - frames["points_valid"].to_numpy() / np.maximum(room, 1)
+    share = missing_share(frames["points_valid"].to_numpy(), np.maximum(room, 1))
     frames["health_missing"] = np.where(estimated, share, frames["health_missing"].to_numpy())
     return frames
 

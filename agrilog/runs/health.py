@@ -65,6 +65,11 @@ def health_manifest(lane_half_width_m: float = LANE_HALF_WIDTH_M) -> dict[str, A
     }
 
 
+def missing_share(n_valid: Any, room: Any) -> Any:
+    """`health_missing`: the share of the revolution's room (points or slots) without a return."""
+    return 1.0 - n_valid / room
+
+
 def health_statistics(
     n_total: int,
     n_valid: int,
@@ -87,7 +92,7 @@ def health_statistics(
     else:
         pitch, roll = (float(v) for v in np.degrees(np.arctan(np.abs(np.asarray(plane[:2])))))
     return {
-        "health_missing": float(1.0 - n_valid / n_total),
+        "health_missing": float(missing_share(n_valid, n_total)),
         "health_near": float(near / n_valid) if n_valid else 1.0,
         "health_gap_deg": float(gap_sectors) * SECTOR_DEG,
         "health_pitch_deg": pitch,
