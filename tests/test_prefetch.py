@@ -59,7 +59,9 @@ def test_chunks_read_ahead_come_in_the_mcap_readers_order(sim_mcap):
     source = McapSource(sim_mcap.log)
     try:
         topics = sorted(source.topics())
-        ours = [(t, lt, bytes(d)) for t, lt, d in source.messages(topics)]
+        read = list(source.messages(topics))
+        assert all(isinstance(d, memoryview) for _t, _lt, d in read)  # views, not copies
+        ours = [(t, lt, bytes(d)) for t, lt, d in read]
         assert len(source._summary.chunk_indexes) > 2  # several chunks read ahead
     finally:
         source.close()

@@ -9,20 +9,27 @@ of the consumer, and their messages come back in the order the mcap reader gives
 That order is cheap to keep only where the chunks follow each other in time (what every
 recorder writes): each chunk starts no earlier than every chunk before it ends. `chunk_plan`
 returns None otherwise, and the caller falls back to the mcap reader's own merge.
+
+The messages come back as views into their decompressed chunk, not copies. The library's
+`breakup_chunk` copies each one out (4.7 GB for a 10-minute OS1-16 log), and that pattern of
+large short-lived buffers made glibc trim and refault its heap: 2.8 million page faults and
+twice the CPU for the same chunks. The records are still read by the library's own
+`Chunk.read` and `Message.read`, over a stream whose reads are slices.
 """
 
 from __future__ import annotations
 
-import io
 import os
 from collections import deque
 from collections.abc import Iterator
 from concurrent.futures import Future, ThreadPoolExecutor
 
+import lz4.frame
+import zstandard
 from mcap.data_stream import ReadDataStream
-from mcap.exceptions import EndOfFile
+from mcap.exceptions import EndOfFile, UnsupportedCompressionError
+from mcap.opcode import Opcode
 from mcap.records import Chunk, ChunkIndex, Message
-from mcap.stream_reader import breakup_chunk
 from mcap.summary import Summary
 
 RECORD_PREFIX = 1 + 8  # opcode and record length before a chunk's fields
@@ -56,21 +63,51 @@ def chunk_plan(summary: Summary, channel_ids: set[int]) -> list[ChunkIndex] | No
     ]
 
 
+class _Slices:
+    """A binary stream over a buffer whose reads are views into it (as BytesIO's, uncopied)."""
+
+    def __init__(self, buffer: bytes) -> None:
+        self._view = memoryview(buffer)
+        self._at = 0
+
+    def read(self, n: int = -1) -> memoryview:
+        end = len(self._view) if n < 0 else self._at + n
+        piece = self._view[self._at : end]
+        self._at += len(piece)
+        return piece
+
+
+def _decompressed(chunk: Chunk) -> bytes:
+    """A chunk's records, as the mcap reader decompresses them."""
+    if chunk.compression == "zstd":
+        return zstandard.decompress(chunk.data, chunk.uncompressed_size)
+    if chunk.compression == "lz4":
+        return lz4.frame.decompress(chunk.data)
+    if chunk.compression == "":
+        return chunk.data
+    raise UnsupportedCompressionError(chunk.compression)
+
+
 def _chunk_messages(
     fd: int, size: int, index: ChunkIndex, channel_ids: set[int]
-) -> list[tuple[int, int, bytes]]:
-    """(channel id, log time, data) of one chunk's wanted messages, sorted by log time."""
+) -> list[tuple[int, int, memoryview]]:
+    """(channel id, log time, data view) of one chunk's wanted messages, sorted by log time."""
     start = index.chunk_start_offset + RECORD_PREFIX
     length = max(0, min(index.chunk_length - RECORD_PREFIX, size - start))
     record = os.pread(fd, length, start) if length else b""
     if len(record) < index.chunk_length - RECORD_PREFIX:
         raise EndOfFile()  # the index points past the end of the file
-    chunk = Chunk.read(ReadDataStream(io.BytesIO(record)))
-    found = [
-        (r.channel_id, r.log_time, r.data)
-        for r in breakup_chunk(chunk)
-        if isinstance(r, Message) and r.channel_id in channel_ids
-    ]
+    data = _decompressed(Chunk.read(ReadDataStream(_Slices(record))))
+    stream = ReadDataStream(_Slices(data))
+    found = []
+    while stream.count < len(data):  # breakup_chunk's walk, keeping only the messages
+        opcode, length = stream.read1(), stream.read8()
+        if opcode == Opcode.MESSAGE:
+            message = Message.read(stream, length)
+            if message.channel_id in channel_ids:
+                found.append((message.channel_id, message.log_time, message.data))
+        else:
+            stream.read(length)
     found.sort(key=lambda m: m[1])  # stable: equal times keep their order in the chunk
     return found
 
@@ -83,7 +120,7 @@ def read_ahead(
     *,
     workers: int | None = None,
     ahead: int | None = None,
-) -> Iterator[tuple[int, int, bytes]]:
+) -> Iterator[tuple[int, int, memoryview]]:
     """Yield (channel id, log time, data) of the planned chunks, `ahead` chunks in flight.
 
     An error in a chunk is raised where that chunk's messages would have come, after every
