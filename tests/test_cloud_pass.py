@@ -58,6 +58,30 @@ def test_sector_shortcut_equals_an_arctangent_per_point():
         assert got == want
 
 
+def test_steps_to_the_next_sector_equal_an_arctangent_per_point():
+    # Short sweeps as a scan line makes them: each point in the sector after or before the
+    # last one (across the +-pi seam too), some a hair inside that sector's edge, a few jumps.
+    rng = np.random.default_rng(5)
+    n = cp._N_SECTORS
+    width = 2 * np.pi / n
+    for _ in range(1500):
+        k, sweep = int(rng.integers(0, n)), []
+        for _ in range(rng.integers(3, 25)):
+            k = (k + int(rng.choice([1, -1, 0, 7], p=[0.45, 0.35, 0.1, 0.1]))) % n
+            start = -np.pi + k * width
+            if rng.random() < 0.3:  # a hair inside one of the sector's edges
+                hair = rng.uniform(0, 4e-7)
+                sweep.append(start + hair if rng.random() < 0.5 else start + width - hair)
+            else:
+                sweep.append(start + rng.uniform(0, width))
+        angle = np.asarray(sweep)
+        r = rng.uniform(0.5, 40, angle.size)
+        xy = np.column_stack([r * np.cos(angle), r * np.sin(angle)]).astype(np.float32)
+        points = np.column_stack([xy, np.ones(len(xy)), np.zeros(len(xy))]).astype(np.float32)
+        got, want = _gaps(points)
+        assert got == want
+
+
 @pytest.mark.filterwarnings("ignore:overflow encountered:RuntimeWarning")
 @pytest.mark.filterwarnings("ignore:invalid value encountered:RuntimeWarning")
 @pytest.mark.parametrize("layout", sorted(LAYOUTS))

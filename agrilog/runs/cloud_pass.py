@@ -195,24 +195,33 @@ def _pass(
         # Health: near returns, occupied azimuth sectors, the lowest return of each ground cell.
         if bx * bx + by * by + bz * bz < near2:
             near += 1
-        # A point well inside the sector of the point before adds nothing; the others take
-        # the arctangent. Neighbours in a scan mostly share a sector, so few points need it.
-        inside = False
+        # A point well inside the sector of the point before adds nothing, and one well inside
+        # the next sector along the sweep marks that one; only the others take the arctangent.
+        # Neighbours in a scan share a sector or step to the next, so few points need it.
+        sector = -1
         if last >= 0:
             ex, ey = np.float64(bx), np.float64(by)
+            margin = SECTOR_MARGIN * SECTOR_MARGIN * (ex * ex + ey * ey)
             lo = ey * edge_cos[last] - ex * edge_sin[last]  # r sin(angle - sector start)
             hi = ex * edge_sin[last + 1] - ey * edge_cos[last + 1]  # r sin(sector end - angle)
-            margin = SECTOR_MARGIN * SECTOR_MARGIN * (ex * ex + ey * ey)
-            inside = lo > 0 and hi > 0 and lo * lo > margin and hi * hi > margin
-        if not inside:  # NaN and inf from an overflowing rotation land here too
+            if lo > 0 and hi > 0 and lo * lo > margin and hi * hi > margin:
+                sector = last
+            else:
+                k = (last + (1 if hi <= 0 else -1)) % n_sectors  # past the end, or the start
+                lo = ey * edge_cos[k] - ex * edge_sin[k]
+                hi = ex * edge_sin[k + 1] - ey * edge_cos[k + 1]
+                if lo > 0 and hi > 0 and lo * lo > margin and hi * hi > margin:
+                    sector = last = k
+                    occupied[k] = True
+        if sector < 0:  # NaN and inf from an overflowing rotation land here too
             a = np.arctan2(by, bx)
             k = int((a + np.pi) / (2 * np.pi) * n_sectors)
             last = min(max(k, 0), n_sectors - 1)
             occupied[last] = True
         if -half <= bx < half and -half <= by < half:
             cx, cy = int((bx + half) / cell), int((by + half) / cell)
-            if cx < n_cells and cy < n_cells and bz < ground[cx, cy]:
-                ground[cx, cy] = bz
+            if cx < n_cells and cy < n_cells:  # a store whatever bz: no branch to mispredict
+                ground[cx, cy] = min(ground[cx, cy], bz)
         # The region of interest.
         if abs(bx) <= r and abs(by) <= r and z0 <= bz <= z1:
             roi[0, j] = bx
