@@ -1,10 +1,12 @@
-"""Does this tree's ingest write what another tree's wrote? Byte for byte, on any logs.
+"""Does this tree's ingest write what another tree's wrote? On any logs.
 
     python benchmarks/ingest_same.py --baseline /tmp/ingest-base LOG [LOG ...] [--out DIR]
 
 Each log is ingested by both trees, in fresh processes; frames.parquet and clouds.parquet must be
-equal byte for byte and run.json equal but for its creation time. A log that one tree refuses
-must be refused by the other with the same message. Exits non-zero on any difference.
+equal byte for byte, or hold the same columns, values and row groups where only their encoding
+changed (said so in the output), and run.json must be equal but for its creation time. A log
+that one tree refuses must be refused by the other with the same message. Exits non-zero on any
+difference.
 """
 
 from __future__ import annotations
@@ -17,6 +19,8 @@ import subprocess
 import sys
 import tempfile
 from pathlib import Path
+
+import pyarrow.parquet as pq
 
 HERE = Path(__file__).resolve().parents[1]
 PROBE = r"""
@@ -46,11 +50,27 @@ def ingest_with(tree: Path, log: Path, out: Path) -> str:
     return done.stdout.strip()
 
 
-def differences(old: Path, new: Path) -> list[str]:
-    """What differs between two run directories."""
+def same_values(old: Path, new: Path) -> bool:
+    """Two parquet files with the same columns, types, values and row groups, however encoded."""
+    a, b = pq.ParquetFile(old), pq.ParquetFile(new)
+    groups = [[f.metadata.row_group(i).num_rows for i in range(f.num_row_groups)] for f in (a, b)]
+    ta, tb = a.read(), b.read()
+    return (
+        groups[0] == groups[1]
+        and ta.column_names == tb.column_names
+        and all(ta.column(c).equals(tb.column(c)) for c in ta.column_names)
+    )
+
+
+def differences(old: Path, new: Path, notes: list[str]) -> list[str]:
+    """What differs between two run directories; `notes` gets what differs only in encoding."""
     found = []
     for name in ("frames.parquet", "clouds.parquet"):
-        if not filecmp.cmp(old / name, new / name, shallow=False):
+        if filecmp.cmp(old / name, new / name, shallow=False):
+            continue
+        if same_values(old / name, new / name):
+            notes.append(f"{name}: same values, encoded differently")
+        else:
             found.append(f"{name} differs")
     a, b = (json.loads((d / "run.json").read_text()) for d in (old, new))
     for manifest in (a, b):
@@ -75,14 +95,15 @@ def main() -> None:
             side: ingest_with(tree, log.resolve(), runs[side])
             for side, tree in (("old", args.baseline.resolve()), ("new", HERE))
         }
+        notes: list[str] = []
         if said["old"] or said["new"]:
             same = said["old"] == said["new"]
             problems = [] if same else [f"old said {said['old']!r}, new said {said['new']!r}"]
         else:
-            problems = differences(runs["old"], runs["new"])
+            problems = differences(runs["old"], runs["new"], notes)
         counts = "" if said["old"] else json.loads((runs["new"] / "run.json").read_text())["counts"]
         print(f"{'SAME' if not problems else 'DIFF'}  {log}  {counts or said['old']}")
-        for line in problems:
+        for line in notes + problems:
             print(f"      {line}")
         failed += bool(problems)
     print(f"{len(args.logs) - failed} of {len(args.logs)} logs give the same outputs")

@@ -26,13 +26,15 @@ from agrilog.manifest import read_manifest
 RUN_MANIFEST = "run.json"
 FRAMES_FILE = "frames.parquet"
 CLOUDS_FILE = "clouds.parquet"
+# Never null: a required column carries no definition levels, which parquet would otherwise
+# encode for every point (a quarter of the writer's CPU).
 CLOUD_SCHEMA = pa.schema(
     [
-        ("frame", pa.uint32()),
-        ("x", pa.float32()),
-        ("y", pa.float32()),
-        ("z", pa.float32()),
-        ("intensity", pa.float32()),
+        pa.field("frame", pa.uint32(), nullable=False),
+        pa.field("x", pa.float32(), nullable=False),
+        pa.field("y", pa.float32(), nullable=False),
+        pa.field("z", pa.float32(), nullable=False),
+        pa.field("intensity", pa.float32(), nullable=False),
     ]
 )
 
@@ -46,12 +48,12 @@ class CloudWriter:
     """
 
     def __init__(self, path: Path, frames_per_group: int = 64) -> None:
-        # Coordinates are noise to dictionaries and heavy codecs: lz4 and a dictionary for the
-        # frame column only keep writing at a fraction of a millisecond per frame.
+        # Coordinates are noise to dictionaries and codecs (lz4 made a 10-minute run's file
+        # 0.4 % larger): no codec, and a dictionary for the frame column only.
         self._writer = pq.ParquetWriter(
             path,
             CLOUD_SCHEMA,
-            compression="lz4",
+            compression="none",
             use_dictionary=["frame"],
             write_statistics=["frame"],
         )
