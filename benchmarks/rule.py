@@ -11,13 +11,20 @@ pass, in-row core time with delta >= 0.5, U-turn time with delta < 0.5, and the 
 time inside the soft band (0.1 < delta < 0.9).
 
 labels: validation (and test) ROC-AUC of the narrow model's scores under each row-end labelling
-(the paper's; headland margin 1 and 2 m; sight share 0.5 and 0.25), same frames, same seed.
+(the paper's; headland margin 1 and 2 m; sight share 0.5, the default, and 0.25), same frames,
+same seed.
 Only anomalous frames change label, and training uses normal frames only, so the network is the
 same for every labelling up to the epoch the validation AUC picks.
 
 calibrate: the narrow model reviews the wide run before and after `calibrate` on that run, and
 against a wide model trained from scratch on it (its test rows were never trained on).
 Every step's output is kept under --out and reused when present.
+
+    python benchmarks/rule.py --matrix bench-generality
+
+labels over the cells of a generality matrix (`benchmarks/generality.py --out DIR`): the same
+row-end labellings, with each cell's own model, dataset, clean run and field; nothing is
+simulated or trained.
 """
 
 from __future__ import annotations
@@ -42,9 +49,9 @@ from agrilog.runs.run import load_run
 from agrilog.simulation.simulate import SimulationConfig, simulate
 
 ROW_ENDS = {
-    "paper": LabelConfig(),
-    "headland margin 1 m": LabelConfig(headland_margin_m=1.0),
-    "headland margin 2 m": LabelConfig(headland_margin_m=2.0),
+    "paper": LabelConfig(sight_share=0.0),
+    "headland margin 1 m": LabelConfig(headland_margin_m=1.0, sight_share=0.0),
+    "headland margin 2 m": LabelConfig(headland_margin_m=2.0, sight_share=0.0),
     "sight share 0.5": LabelConfig(sight_share=0.5),
     "sight share 0.25": LabelConfig(sight_share=0.25),
 }
@@ -120,6 +127,23 @@ def row_end_aucs(ds: Path, run_dir: Path, field_path: Path, model_path: Path) ->
     return out
 
 
+def matrix_row_ends(matrix: Path) -> None:
+    """Validation AUC under each row-end labelling, in every cell of a generality matrix."""
+    cells = sorted(p.parent.parent for p in matrix.glob("*/model/model.json"))
+    results = {}
+    for cell in (c for c in cells if (c / "run-clean").is_dir()):
+        field = cell / "sim-clean" / "field.geojson"
+        results[cell.name] = row_end_aucs(
+            cell / "dataset", cell / "run-clean", field, cell / "model"
+        )
+        print(cell.name, {k: v["val_auc"] for k, v in results[cell.name].items()}, flush=True)
+    for name in ROW_ENDS:
+        aucs = [r[name]["val_auc"] for r in results.values()]
+        print(f"{name}: validation AUC {min(aucs):.4f}-{max(aucs):.4f}, "
+              f">= 0.99 in {sum(a >= 0.99 for a in aucs)} of {len(aucs)} cells")  # fmt: skip
+    (matrix / "row-ends.json").write_text(json.dumps(results, indent=2) + "\n")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__)
     parser.add_argument("--out", type=Path, default=Path("bench-rule"))
@@ -128,7 +152,11 @@ def main() -> None:
     parser.add_argument("--epochs", type=int, default=8)
     parser.add_argument("--scratch-epochs", type=int, default=3)
     parser.add_argument("--parts", default="rules,labels,calibrate")
+    parser.add_argument("--matrix", type=Path, help="a generality matrix's --out: labels per cell")
     args = parser.parse_args()
+    if args.matrix is not None:
+        matrix_row_ends(args.matrix)
+        return
     out: Path = args.out
     out.mkdir(parents=True, exist_ok=True)
     parts = args.parts.split(",")

@@ -47,13 +47,14 @@ TRAIN_DEFAULTS = {
     "trees": 200,
 }
 QUICK = {"epochs": 12, "lr": 1e-4}
-# LabelConfig's defaults (the paper's labelling rule) and HoughParams' image and region.
+# LabelConfig's defaults (the paper's labelling rule, but for the sight share at row ends) and
+# HoughParams' image and region.
 LABEL_DEFAULTS = {
     "shift_m": 5.0,
     "position": "sensor",
     "heading_gate_deg": 20.0,
     "headland_margin_m": 0.0,
-    "sight_share": 0.0,
+    "sight_share": 0.5,
     "seed": 0,
 }
 LANE_HALF_WIDTH_M = 0.8  # IngestConfig's: half the width the robot sweeps (runs/lane.py)

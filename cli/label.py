@@ -56,7 +56,7 @@ def label_command(
         float,
         typer.Option(
             help="Headland frames whose region of interest lies this share inside the rows "
-            "count as transition (0: off, the paper's rule)."
+            "count as transition, not U-turn (0: off, the paper's rule)."
         ),
     ] = LABEL_DEFAULTS["sight_share"],
     seed: Annotated[

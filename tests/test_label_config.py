@@ -51,7 +51,25 @@ def test_training_copies_the_dataset_label_config(trained):
 def test_an_old_model_json_loads_with_the_papers_label_config(trained, tmp_path):
     _, result = trained
     old = _model_variant(result.out_dir, tmp_path, "old", lambda m: m.pop("labels"))
-    assert load_model(old).labels == LabelConfig()
+    assert load_model(old).labels == LabelConfig(sight_share=0.0)
+
+
+def test_a_manifest_naming_no_row_end_setting_was_labelled_with_the_papers_rule(trained, tmp_path):
+    # The row-end settings came after the first models: one that names neither was made with
+    # the paper's rule, not today's default sight share.
+    _, result = trained
+    assert result.manifest["labels"]["sight_share"] == LabelConfig().sight_share == 0.5
+
+    def drop(m):
+        m["labels"].pop("sight_share")
+        m["labels"].pop("headland_margin_m")
+
+    older = _model_variant(result.out_dir, tmp_path, "older", drop)
+    labels = load_model(older).labels
+    assert (labels.sight_share, labels.headland_margin_m) == (0.0, 0.0)
+    assert labels.shift_m == result.manifest["labels"]["shift_m"]
+    named = LabelConfig.from_dict({"sight_share": 0.25})
+    assert (named.sight_share, named.headland_margin_m) == (0.25, 0.0)
 
 
 def test_a_bad_label_config_is_refused_naming_the_file(trained, tmp_path):

@@ -161,7 +161,7 @@ def test_sight_share_makes_headland_frames_that_see_rows_transition(field_run):
     sim, run_dir = field_run
     run = load_run(run_dir)
     field = load_field(sim.field, run.projection)
-    paper = label_frames(run, field, LabelConfig())["label"].to_numpy()
+    paper = label_frames(run, field, LabelConfig(sight_share=0.0))["label"].to_numpy()
     sight = label_frames(run, field, LabelConfig(sight_share=0.5))["label"].to_numpy()
     changed = paper != sight
     assert changed.any()

@@ -42,6 +42,10 @@ SCALE_PERCENTILE = 99.9
 log = logging.getLogger(__name__)
 
 
+# The row-end treatments of a manifest that names none: the paper's rule, what it was made with.
+UNNAMED_ROW_ENDS = {"headland_margin_m": 0.0, "sight_share": 0.0}
+
+
 @dataclass(frozen=True)
 class LabelConfig:
     """The labelling rule and the split's seed."""
@@ -50,8 +54,10 @@ class LabelConfig:
     position: Literal["sensor", "base"] = "sensor"
     heading_gate_deg: float = 20.0
     headland_margin_m: float = 0.0
-    # > 0: headland frames whose region of interest sees this share of rows are transition
-    sight_share: float = 0.0
+    # > 0: headland frames whose region of interest sees this share of rows are transition.
+    # 0 is the paper's rule; 0.5 took the validation ROC-AUC of 4 sensors x 3 field kinds from
+    # 0.972-0.999 to 0.999-1.000 (docs/benchmarks.md, labels near row ends).
+    sight_share: float = 0.5
     seed: int = 0
 
     def check(self) -> None:
@@ -71,11 +77,13 @@ class LabelConfig:
     def from_dict(cls, values: dict[str, Any]) -> LabelConfig:
         """The config a manifest recorded (dataset.json's `config`, model.json's `labels`).
 
-        Settings it does not name keep the paper's defaults; keys that are not settings (a
-        manifest written by another program may add its own) are ignored.
+        Settings it does not name keep the defaults, but for the row-end treatments: a manifest
+        that names none predates them, so it was labelled with the paper's rule. Keys that are
+        not settings (a manifest written by another program may add its own) are ignored.
         """
         known = {f.name for f in setting_fields(cls)}
-        config = cls(**{k: v for k, v in values.items() if k in known})
+        named = {k: v for k, v in values.items() if k in known}
+        config = cls(**{**UNNAMED_ROW_ENDS, **named})
         config.check()
         return config
 

@@ -58,9 +58,7 @@ class CalibrateResult:
 
 def label_config_of(manifest: dict[str, Any]) -> LabelConfig:
     """The label settings the model was trained with, where model.json records them."""
-    recorded = manifest.get("labels") or manifest.get("label") or {}
-    known = {k: recorded[k] for k in asdict(LabelConfig()) if k in recorded}
-    return LabelConfig(**known)
+    return LabelConfig.from_dict(manifest.get("labels") or manifest.get("label") or {})
 
 
 def calibrate_model(
