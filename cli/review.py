@@ -93,35 +93,43 @@ def review_json(review: ReviewSummary) -> dict[str, Any]:
     return {
         "out": str(review.out_dir),
         "runs": list(review.runs),
+        "models": list(review.models),
         "events": review.events,
         "rows": {
-            r.row: {"confident_share": r.confident_share, "events": r.events} for r in review.rows
+            r.row: {
+                "confident_share": r.confident_share,
+                "confident_share_by_model": list(r.confident_share_by_model),
+                "events": r.events,
+            }
+            for r in review.rows
         },
         "notes": list(review.notes),
     }
 
 
 def print_review_summary(review: ReviewSummary) -> None:
-    """One line per row: passes, metres, confident in-row share, events; then notes, warnings."""
+    """One line per row: passes, metres, confident in-row share (by each model), events."""
+    compared = len(review.models) > 1
+    shares = [f"δ≥0.5 {name}" for name in review.models] if compared else ["in-row δ≥0.5"]
     table = Table(
         "row",
         "role",
         "passes",
         "metres",
-        "in-row δ≥0.5",
+        *shares,
         "events",
         "event time",
         title=f"review of {', '.join(review.runs)}"
-        + (f" by {review.models[0]}" if len(review.models) > 1 else ""),
+        + (f" (events: {review.models[0]}'s)" if compared else ""),
     )
     for r in review.rows:
-        share = "-" if r.confident_share is None else f"{r.confident_share:.0%}"
+        by_model = r.confident_share_by_model if compared else (r.confident_share,)
         table.add_row(
             r.row,
             r.role or "-",
             str(r.passes),
             f"{r.metres_driven:.0f}",
-            share,
+            *("-" if share is None else f"{share:.0%}" for share in by_model),
             str(r.events),
             f"{r.event_s:.1f} s",
         )

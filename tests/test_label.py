@@ -34,14 +34,29 @@ def truth_labels(sim) -> pd.DataFrame:
     return pd.DataFrame({"stamp_ns": truth["stamp_ns"], "expected": label})
 
 
-def test_labels_agree_with_truth(labelled):
+def test_labels_agree_with_truth(labelled, field_run):
+    from agrilog.geo.field import load_field
+    from agrilog.labels.label import label_frames
+    from agrilog.runs.run import load_run
+
     sim, result = labelled
-    merged = result.samples.merge(truth_labels(sim), on="stamp_ns", how="inner")
-    assert len(merged) == len(result.samples)
+    run = load_run(field_run[1])
+    field = load_field(sim.field, run.projection)
+    paper = label_frames(run, field, LabelConfig(sight_share=0.0))
+    merged = paper.merge(truth_labels(sim), on="stamp_ns", how="inner")
+    assert len(merged) == len(paper) == len(result.samples)
     agreement = (merged["label"] == merged["expected"]).mean()
     assert agreement >= 0.98, merged.groupby(["expected", "label"]).size()
+    # The default labelling differs from the paper's only where a U-turn frame sees the rows.
+    both = result.samples.merge(
+        paper[["stamp_ns", "label"]], on="stamp_ns", suffixes=("", "_paper")
+    )
+    changed = (both["label"] != both["label_paper"]).to_numpy()
+    assert changed.any()
+    assert set(both["label_paper"][changed]) == {"anomalous"}
+    assert set(both["label"][changed]) == {"transition"}
     for label in ("normal", "transition", "anomalous"):
-        assert (merged["label"] == label).sum() > 20
+        assert (result.samples["label"] == label).sum() > 20
 
 
 def test_splits_keep_test_rows_apart(labelled):

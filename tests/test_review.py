@@ -31,8 +31,9 @@ def reviewed(trained, field_run, tmp_path_factory):
     _, model = trained
     sim, run_dir = field_run
     out = tmp_path_factory.mktemp("rev") / "review"
-    # The paper's rule and a short minimum, so that the quick model's dips at the row ends make
-    # events to check (the default steady rule does not dip there).
+    # The paper's rule, a short minimum and a core reaching 3 m from the row ends, so that the
+    # quick model's dips near the row ends make events to check (the default steady rule does
+    # not dip there, and at the model's own 5 m the core holds none).
     result = review_runs(
         [run_dir],
         [model.out_dir],
@@ -41,6 +42,8 @@ def reviewed(trained, field_run, tmp_path_factory):
         min_event_s=0.1,
         formats=["parquet", "csv"],
         rule="paper",
+        shift=3.0,
+        allow_label_mismatch=True,
     )
     return result, sim, run_dir
 
@@ -216,6 +219,10 @@ def test_two_models_share_one_timeline(trained, field_run, tmp_path):
     frames = pd.read_parquet(tmp_path / "r" / "review.parquet")
     assert np.array_equal(frames["delta"], frames["delta_2"])
     assert [m["name"] for m in result.report["models"]] == ["svdd (1)", "svdd (2)"]
+    driven = [r for r in result.report["rows"] if r["confident_share"] is not None]
+    assert driven and all(
+        r["confident_share_by_model"] == [r["confident_share"]] * 2 for r in driven
+    )
 
 
 def test_a_field_elsewhere_is_refused_in_one_line(trained, field_run, tmp_path):
@@ -316,3 +323,15 @@ def test_two_models_name_who_trusted_each_disagreement(trained, small_trained, f
     said = f"{names[0]} and {names[1]} agree on {report['agreement_share']:.0%}"
     assert said in " ".join(result.output.split())
     assert f"{len(report['disagreements'])} stretches" in " ".join(result.output.split())
+    # The table gives each model's confident share of every row, the first model's first.
+    shares = {r["row"]: r["confident_share_by_model"] for r in report["rows"]}
+    assert all(len(v) == 2 for v in shares.values())
+    for r in report["rows"]:
+        assert shares[r["row"]][0] == r["confident_share"]
+    lines = result.output.splitlines()  # piped: the table is not cut to a terminal's width
+    header = next(line for line in lines if "row" in line and "role" in line)
+    assert all(f"δ≥0.5 {name}" in header for name in names), header
+    for r in report["rows"]:
+        line = next(x for x in lines if x.split("│")[1:2] == [f" {r['row']} "])
+        for share in shares[r["row"]]:
+            assert ("-" if share is None else f"{share:.0%}") in line

@@ -19,7 +19,7 @@ import pandas as pd
 
 from agrilog.errors import ConfigError
 from agrilog.evaluation.opening import ScoredRun, open_scored_run
-from agrilog.evaluation.passes import CORE
+from agrilog.evaluation.passes import CORE, RowPass
 from agrilog.hough.transform import hough_image
 from agrilog.manifest import (
     atomic_output_dir,
@@ -100,6 +100,14 @@ def _run_summary(scored: ScoredRun, limits: FixLimits) -> dict[str, Any]:
     }
 
 
+def _other_deltas(scored: ScoredRun, p: RowPass) -> list[np.ndarray]:
+    """The delta of every model but the first on a pass's frames (NaN where one has none)."""
+    return [
+        other.set_index("frame")["delta"].reindex(p.frames["frame"]).to_numpy(float)
+        for other in scored.scores[1:]
+    ]
+
+
 def _disagreements(
     scored: ScoredRun, min_event_s: float, names: list[str]
 ) -> tuple[list[dict[str, Any]], float, float]:
@@ -107,11 +115,10 @@ def _disagreements(
 
     Each episode names the model that trusted the tracking there (`names`: the models').
     """
-    by_frame = scored.scores[1].set_index("frame")["delta"]
     out, agree, total = [], 0.0, 0.0
     for p in scored.passes:
         f = p.frames
-        other = by_frame.reindex(f["frame"]).to_numpy(float)
+        other = _other_deltas(scored, p)[0]
         core = (f["zone"] == CORE).to_numpy()
         t = f["t_s"].to_numpy()
         dt = np.diff(t, append=t[-1] + (np.median(np.diff(t)) if len(t) > 1 else 0.1))
@@ -207,7 +214,9 @@ def review_runs(
     first = next(iter(scored.values()))
     field = first.field
     coverage = [
-        pass_entry(name, s.field, p, events) for name, s in scored.items() for p in s.passes
+        pass_entry(name, s.field, p, events, _other_deltas(s, p))
+        for name, s in scored.items()
+        for p in s.passes
     ]
     report = _report(
         scored, names, field_path, coverage, events, shift=first.shift, min_event_s=min_event_s
@@ -321,7 +330,7 @@ def _report(
             "origin": {"x": ox, "y": oy, "lat": float(lat[0]), "lon": float(lon[0])},
         },
         "coverage": coverage,
-        "rows": row_table(field, coverage, events),
+        "rows": row_table(field, coverage, events, len(names)),
         "events": [e.as_dict() for e in events],
         "inputs": inputs,
         "warnings": sorted({w for s in scored.values() for w in (*s.field.warnings, *s.warnings)}),

@@ -18,6 +18,7 @@ class RowReview:
     confident_share: float | None  # of the in-row core time with delta >= 0.5; None: not driven
     events: int
     event_s: float
+    confident_share_by_model: tuple[float | None, ...] = ()  # the same, by each model reviewed
 
 
 @dataclass(frozen=True)
@@ -52,6 +53,7 @@ class ReviewSummary:
                     confident_share=r["confident_share"],
                     events=int(r["events"]),
                     event_s=float(r["event_s"]),
+                    confident_share_by_model=tuple(r.get("confident_share_by_model", ())),
                 )
                 for r in report["rows"]
             ),

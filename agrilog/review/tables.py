@@ -7,6 +7,7 @@ the in-row core, the part of the row more than the shift from both end points.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from typing import Any
 
 import numpy as np
@@ -23,14 +24,21 @@ def _weights(t: np.ndarray) -> np.ndarray:
     return np.diff(t, append=t[-1] + period)
 
 
-def pass_entry(run_name: str, field: Field, p: RowPass, events: list[Event]) -> dict[str, Any]:
-    """One line of the coverage table."""
+def pass_entry(
+    run_name: str,
+    field: Field,
+    p: RowPass,
+    events: list[Event],
+    other_deltas: Sequence[np.ndarray] = (),
+) -> dict[str, Any]:
+    """One line of the coverage table; `other_deltas`: the other models' delta on its frames."""
     f = p.frames
     t = f["t_s"].to_numpy()
     dt = _weights(t)
     flag = f["flag"].to_numpy(bool)
     core = (f["zone"] == CORE).to_numpy()
     confident = f["delta"].to_numpy(float) >= CONFIDENT
+    by_model = [confident, *(np.asarray(d, float) >= CONFIDENT for d in other_deltas)]
     steps = np.r_[np.diff(f["path_m"].to_numpy()), 0.0]
     along = f["along_m"].to_numpy()[flag]
     mine = [
@@ -55,13 +63,14 @@ def pass_entry(run_name: str, field: Field, p: RowPass, events: list[Event]) -> 
         "confident_share": float(dt[core & confident].sum() / dt[core].sum())
         if core.any()
         else None,
+        "confident_s_by_model": [float(dt[core & c].sum()) for c in by_model],
         "events": len(mine),
         "event_s": float(sum(e.duration_s for e in mine)),
     }
 
 
 def row_table(
-    field: Field, coverage: list[dict[str, Any]], events: list[Event]
+    field: Field, coverage: list[dict[str, Any]], events: list[Event], models: int = 1
 ) -> list[dict[str, Any]]:
     """One line per row of the field, driven or not, summed over every pass of every run."""
     out = []
@@ -70,6 +79,9 @@ def row_table(
         mine = [e for e in events if e.row == row.row_id]
         core = sum(c["core_s"] for c in passes)
         confident = sum(c["confident_s"] for c in passes)
+        by_model = np.zeros(models)
+        for c in passes:
+            by_model += c["confident_s_by_model"]
         out.append(
             {
                 "row": row.row_id,
@@ -81,6 +93,9 @@ def row_table(
                 "core_s": float(core),
                 "confident_s": float(confident),
                 "confident_share": float(confident / core) if core > 0 else None,
+                "confident_share_by_model": [
+                    float(c / core) if core > 0 else None for c in by_model
+                ],
                 "events": len(mine),
                 "event_s": float(sum(e.duration_s for e in mine)),
                 "event_m": float(sum(abs(e.along_end_m - e.along_start_m) for e in mine)),
