@@ -49,14 +49,17 @@ def label_command(
     headland_margin: Annotated[
         float,
         typer.Option(
-            help="Metres of headland past the end points that count as transition (paper: 0)."
+            min=0.0,
+            help="Metres of headland past the end points that count as transition (paper: 0).",
         ),
     ] = LABEL_DEFAULTS["headland_margin_m"],
     sight_share: Annotated[
         float,
         typer.Option(
-            help="Headland frames whose region of interest lies this share inside the rows "
-            "count as transition, not U-turn (0: off, the paper's rule)."
+            min=0.0,
+            max=1.0,
+            help="Headland frames whose region of interest lies at least this share inside the "
+            "rows count as transition, not U-turn (0: off, the paper's rule).",
         ),
     ] = LABEL_DEFAULTS["sight_share"],
     seed: Annotated[

@@ -120,7 +120,7 @@ def print_review_summary(review: ReviewSummary) -> None:
         "events",
         "event time",
         title=f"review of {', '.join(review.runs)}"
-        + (f" (events: {review.models[0]}'s)" if compared else ""),
+        + (f" (events by {review.models[0]})" if compared else ""),
     )
     for r in review.rows:
         by_model = r.confident_share_by_model if compared else (r.confident_share,)
