@@ -100,25 +100,28 @@ def _run_summary(scored: ScoredRun, limits: FixLimits) -> dict[str, Any]:
     }
 
 
-def _other_deltas(scored: ScoredRun, p: RowPass) -> list[np.ndarray]:
-    """The delta of every model but the first on a pass's frames (NaN where one has none)."""
-    return [
-        other.set_index("frame")["delta"].reindex(p.frames["frame"]).to_numpy(float)
-        for other in scored.scores[1:]
-    ]
+def _other_deltas(scored: ScoredRun) -> list[pd.Series]:
+    """The delta of every model but the first, by frame."""
+    return [other.set_index("frame")["delta"] for other in scored.scores[1:]]
+
+
+def _on_pass(deltas: list[pd.Series], p: RowPass) -> list[np.ndarray]:
+    """Those deltas on a pass's frames (NaN where a model has none)."""
+    return [d.reindex(p.frames["frame"]).to_numpy(float) for d in deltas]
 
 
 def _disagreements(
-    scored: ScoredRun, min_event_s: float, names: list[str]
+    scored: ScoredRun, others: list[pd.Series], min_event_s: float, names: list[str]
 ) -> tuple[list[dict[str, Any]], float, float]:
     """Episodes in the core where the first two models disagree; core time agreeing, total.
 
-    Each episode names the model that trusted the tracking there (`names`: the models').
+    `others`: `_other_deltas` of the run. Each episode names the model that trusted the
+    tracking there (`names`: the models').
     """
     out, agree, total = [], 0.0, 0.0
     for p in scored.passes:
         f = p.frames
-        other = _other_deltas(scored, p)[0]
+        other = _on_pass(others[:1], p)[0]
         core = (f["zone"] == CORE).to_numpy()
         t = f["t_s"].to_numpy()
         dt = np.diff(t, append=t[-1] + (np.median(np.diff(t)) if len(t) > 1 else 0.1))
@@ -213,8 +216,9 @@ def review_runs(
     ]
     first = next(iter(scored.values()))
     field = first.field
+    others = {name: _other_deltas(s) for name, s in scored.items()}
     coverage = [
-        pass_entry(name, s.field, p, events, _other_deltas(s, p))
+        pass_entry(name, s.field, p, events, _on_pass(others[name], p))
         for name, s in scored.items()
         for p in s.passes
     ]
@@ -223,8 +227,8 @@ def review_runs(
     )
     if len(model_paths) > 1:
         found, agree, total = [], 0.0, 0.0
-        for s in scored.values():
-            part, a, t = _disagreements(s, min_event_s, names)
+        for name, s in scored.items():
+            part, a, t = _disagreements(s, others[name], min_event_s, names)
             found += part
             agree, total = agree + a, total + t
         report["disagreements"] = found

@@ -369,8 +369,8 @@ class StreamAligner:
                 else:
                     # Health (of the whole cloud) and the crop into base_link axes, one pass.
                     done = cloud_pass(fields, mount.rotation, roi_range, roi_z, lane_half_width)
-                    # A cloud that drops its no-returns gets its room in _every_beams_room,
-                    # from the run's beams and firings; until then, its points.
+                    # Its room (points_slots) is set in _every_beams_room: its points, or for
+                    # a cloud that drops its no-returns, the run's beams x firings.
                     n_total, beams, firings = fields.n_total, fields.beams, fields.firings
                     n_valid, n_roi = done.n_valid, len(done.roi)
                     health = done.health(n_total, lane_half_width)
@@ -386,7 +386,6 @@ class StreamAligner:
                 "status": "dropped" if reason else "kept",
                 "reason": reason,
                 "points_total": n_total,
-                "points_slots": n_total,
                 "points_valid": n_valid,
                 "points_roi": n_roi,
                 "in_row_flag": in_row[i],
@@ -426,7 +425,7 @@ STRAY_SHARE = 0.01  # a beam count seen in fewer of a run's clouds is a stray ri
 
 
 def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
-    """points_slots and health_missing of clouds that drop no-returns, with the sensor's room.
+    """points_slots of every cloud, and health_missing of those that drop no-returns.
 
     Beams and firings are the sensor's, not the revolution's: a revolution whose top beam saw
     nothing (open sky in a headland) shows a ring fewer, and one that lost most of its returns
@@ -435,15 +434,16 @@ def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
     STRAY_SHARE of them, and their median firings.
     """
     beams, firings = frames["beams"].to_numpy(), frames["firings"].to_numpy()
+    total = frames["points_total"].to_numpy()
+    frames["points_slots"] = total  # an organized cloud's room: a point for every slot
     estimated = beams > 0
     if not (estimated & (firings > 0)).any():
         return frames
     counts = pd.Series(beams[estimated]).value_counts(normalize=True)
     sensor_beams = int(counts[counts >= STRAY_SHARE].index.max())
     sensor_firings = int(np.median(firings[estimated & (firings > 0)]))
-    total = frames["points_total"].to_numpy()
     room = np.where(estimated, np.maximum(total, sensor_beams * sensor_firings), total)
-    frames["points_slots"] = np.where(estimated, room, frames["points_slots"].to_numpy())
+    frames["points_slots"] = room
     share = missing_share(frames["points_valid"].to_numpy(), np.maximum(room, 1))
     frames["health_missing"] = np.where(estimated, share, frames["health_missing"].to_numpy())
     return frames
