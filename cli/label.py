@@ -149,6 +149,11 @@ def print_dataset_summary(dataset: DatasetSummary) -> None:
         f"  validation balanced 50/50: {b.kept_each} of each "
         f"(from {b.normal_before} normal, {b.anomalous_before} anomalous)"
     )
+    if dataset.sight_share > 0:
+        console.print(
+            f"  row ends: {dataset.sight_transitions} frames past a row end still see the rows "
+            f"(--sight-share {dataset.sight_share:g}): transition, not anomalous"
+        )
     roles = ", ".join(f"{r.id}={r.role}" for r in dataset.rows)
     console.print(f"  rows: {roles}")
     for warning in dataset.warnings:
@@ -162,6 +167,7 @@ def dataset_json(dataset: DatasetSummary) -> dict[str, Any]:
     return {
         "dataset_dir": str(dataset.dataset_dir),
         "samples": dataset.samples,
+        "sight_transitions": dataset.sight_transitions,
         "format": dataset.format,
         "counts": {split: counts.as_dict() for split, counts in dataset.counts.items()},
         "balance": {

@@ -161,3 +161,20 @@ def test_an_error_is_one_line_from_the_real_command(tmp_path):
     lines = [line for line in done.stderr.splitlines() if line.strip()]
     assert done.returncode == 1
     assert lines == [f"error: {tmp_path / 'missing.mcap'}: no such file or directory"]
+
+
+def test_label_says_how_many_frames_the_sight_share_made_transition(tmp_path, field_run):
+    sim, run_dir = field_run
+    base = ["label", str(run_dir), "--field", str(sim.field), "--hough-size", "32", "-q"]
+    result = runner.invoke(app, [*base, "--out", str(tmp_path / "ds")])
+    assert result.exit_code == 0, result.output
+    count = json.loads((tmp_path / "ds" / "dataset.json").read_text())["sight_transitions"]
+    words = " ".join(result.output.split())
+    assert count > 0
+    assert (
+        f"row ends: {count} frames past a row end still see the rows (--sight-share 0.5)" in words
+    )
+    paper = runner.invoke(app, [*base, "--sight-share", "0", "--out", str(tmp_path / "paper")])
+    assert paper.exit_code == 0, paper.output
+    assert "row ends:" not in paper.output
+    assert json.loads((tmp_path / "paper" / "dataset.json").read_text())["sight_transitions"] == 0

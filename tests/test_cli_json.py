@@ -61,6 +61,8 @@ def test_label_train_score_export_json(tmp_path, field_run, small_trained):
         "label", run_dir, "--field", sim.field, "--out", tmp_path / "ds", "--hough-size", "32"
     )
     assert dataset["samples"] > 0 and dataset["counts"]["train"]["normal"] > 0
+    written = json.loads((tmp_path / "ds" / "dataset.json").read_text())
+    assert dataset["sight_transitions"] == written["sight_transitions"] > 0
     model = run_json("train", tmp_path / "ds", "--out", tmp_path / "m", "--quick", "--epochs", "1")
     assert model["method"] == "svdd" and model["epochs_run"] == 1
     model_dir = small_trained[1].out_dir

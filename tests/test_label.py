@@ -55,6 +55,8 @@ def test_labels_agree_with_truth(labelled, field_run):
     assert changed.any()
     assert set(both["label_paper"][changed]) == {"anomalous"}
     assert set(both["label"][changed]) == {"transition"}
+    assert result.manifest["sight_transitions"] == changed.sum() == both["by_sight"].sum()
+    assert not paper["by_sight"].any()
     for label in ("normal", "transition", "anomalous"):
         assert (result.samples["label"] == label).sum() > 20
 

@@ -125,6 +125,7 @@ def label_frames(
     labels = label_positions(
         x, y, kept["yaw"].to_numpy(), zones, np.radians(config.heading_gate_deg)
     )
+    by_sight = np.zeros(len(kept), bool)
     if config.sight_share > 0:
         region = hough or HoughParams()
         headland = np.flatnonzero(labels["label"].to_numpy() == ANOMALOUS)
@@ -135,7 +136,8 @@ def label_frames(
             zones,
             x_range=region.x_range,
         )
-        labels.loc[headland[shares >= config.sight_share], "label"] = TRANSITION
+        by_sight[headland[shares >= config.sight_share]] = True
+        labels.loc[by_sight, "label"] = TRANSITION
     owner = owning_rows(kept["stamp_ns"].to_numpy(), labels["row_index"].to_numpy())
     along = np.full(len(kept), np.nan)
     for k, zone in enumerate(zones):
@@ -154,6 +156,8 @@ def label_frames(
             "row_id": [zones[k].row.row_id if k >= 0 else "" for k in owner],
             "along_m": along,
             "in_row_flag": flag.astype("Int8"),
+            # the U-turn frames the sight share made transition (not written to the dataset)
+            "by_sight": by_sight,
         }
     )
 
@@ -474,6 +478,7 @@ def _manifest(
         "hough": hough.as_dict(),
         "format": fmt,
         "counts": counts,
+        "sight_transitions": int(samples["by_sight"].sum()) if "by_sight" in samples else 0,
         "samples": len(samples),
         "balance": {
             "val_normal_before": balance.normal_before,

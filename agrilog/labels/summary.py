@@ -50,6 +50,8 @@ class DatasetSummary:
     rows: tuple[RowRole, ...]
     warnings: tuple[str, ...]
     failures: tuple[LeftOut, ...] = ()
+    sight_transitions: int = 0  # U-turn frames that still see the rows, made transition
+    sight_share: float = 0.0  # the share that rule asked for (0: off, the paper's rule)
 
     @classmethod
     def from_manifest(
@@ -77,4 +79,6 @@ class DatasetSummary:
             rows=tuple(RowRole(id=r["id"], role=r["role"]) for r in manifest["rows"]),
             warnings=tuple(manifest["warnings"]),
             failures=failures,
+            sight_transitions=int(manifest.get("sight_transitions", 0)),
+            sight_share=float(manifest["config"].get("sight_share", 0.0)),
         )
