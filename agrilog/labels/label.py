@@ -478,7 +478,7 @@ def _manifest(
         "hough": hough.as_dict(),
         "format": fmt,
         "counts": counts,
-        "sight_transitions": int(samples["by_sight"].sum()) if "by_sight" in samples else 0,
+        "sight_transitions": int(samples["by_sight"].sum()),
         "samples": len(samples),
         "balance": {
             "val_normal_before": balance.normal_before,
