@@ -116,6 +116,7 @@ def label_frames(
     """The label of every kept frame of a run against a field (no images).
 
     `hough` gives the region of interest the sight rule looks at (default: HoughParams()'s).
+    `by_sight` marks the frames that rule made transition; the dataset's files do not carry it.
     """
     kept = run.kept
     prefix = "sensor_" if config.position == "sensor" else ""
@@ -156,7 +157,6 @@ def label_frames(
             "row_id": [zones[k].row.row_id if k >= 0 else "" for k in owner],
             "along_m": along,
             "in_row_flag": flag.astype("Int8"),
-            # the U-turn frames the sight share made transition (not written to the dataset)
             "by_sight": by_sight,
         }
     )
