@@ -189,7 +189,8 @@ CONDITION_KINDS = ("occlusion", "dust", "rain", "dropout", "tilt", "person", "bi
 
 def simulated_cell(sensor: str, kind: str, out: Path, args: argparse.Namespace) -> pd.DataFrame:
     """Every scored frame of the conditions run and the clean run's test row, with truth."""
-    from agrilog.labels.label import LabelConfig, label_frames, label_runs
+    from agrilog.labels.config import LabelConfig
+    from agrilog.labels.label import label_frames, label_runs
     from agrilog.model.health import HealthEnvelope
     from agrilog.model.train import TrainConfig, quick, train_model
     from agrilog.runs.ingest import ingest

@@ -38,7 +38,8 @@ from sklearn.metrics import roc_auc_score
 
 from agrilog.evaluation.evaluate import evaluate
 from agrilog.geo.field import load_field
-from agrilog.labels.label import LabelConfig, label_frames, label_runs
+from agrilog.labels.config import LabelConfig
+from agrilog.labels.label import label_frames, label_runs
 from agrilog.labels.splits import assign_splits
 from agrilog.model.recalibrate import calibrate_model
 from agrilog.model.score import score_dataset

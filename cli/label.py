@@ -92,7 +92,8 @@ def label_command(
     """Label every frame normal / transition / anomalous from the rows' end points and write Hough images."""
     from agrilog.fleet import expand_runs
     from agrilog.hough.transform import HoughParams
-    from agrilog.labels.label import LabelConfig, label_runs
+    from agrilog.labels.config import LabelConfig
+    from agrilog.labels.label import label_runs
 
     quiet = quiet or as_json
     with reported_errors():

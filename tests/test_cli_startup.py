@@ -158,7 +158,7 @@ def test_cheap_copies_equal_the_library():
     """The CLI spells choices and defaults out to stay cheap; they must equal the library's."""
     from agrilog.datasets.dataset import FORMATS
     from agrilog.hough.transform import SCALINGS, HoughParams
-    from agrilog.labels.label import LabelConfig
+    from agrilog.labels.config import LabelConfig
     from agrilog.logs.layouts import LAYOUT_NAMES
     from agrilog.logs.writer import LOG_FORMATS
     from agrilog.model.export import EXPORT_FORMATS

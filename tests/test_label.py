@@ -10,7 +10,8 @@ import shapely.geometry
 
 from agrilog.datasets.dataset import load_dataset
 from agrilog.hough.transform import HoughParams
-from agrilog.labels.label import LabelConfig, label_runs
+from agrilog.labels.config import LabelConfig
+from agrilog.labels.label import label_runs
 from agrilog.manifest import load_schema, validate
 
 SHIFT = 5.0

@@ -18,7 +18,8 @@ from typer.testing import CliRunner
 from agrilog.cli.main import app
 from agrilog.evaluation.evaluate import evaluate
 from agrilog.geo.field import load_field
-from agrilog.labels.label import LabelConfig, label_frames
+from agrilog.labels.config import LabelConfig
+from agrilog.labels.label import label_frames
 from agrilog.model.store import load_model
 from agrilog.navigation.replay import replay
 from agrilog.review.review_log import LABEL_CODES, export_review

@@ -155,7 +155,8 @@ def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
 
 def test_sight_share_makes_headland_frames_that_see_rows_transition(field_run):
     from agrilog.geo.field import load_field
-    from agrilog.labels.label import LabelConfig, label_frames
+    from agrilog.labels.config import LabelConfig
+    from agrilog.labels.label import label_frames
     from agrilog.runs.run import load_run
 
     sim, run_dir = field_run

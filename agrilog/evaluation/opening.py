@@ -19,7 +19,7 @@ import pandas as pd
 from agrilog.errors import ConfigError, GeometryError, ModelMismatchError
 from agrilog.evaluation.passes import RowPass, row_passes
 from agrilog.geo.field import Field, check_near, load_field
-from agrilog.labels.label import LabelConfig
+from agrilog.labels.config import LabelConfig
 from agrilog.model.health import ENVELOPE_INPUTS
 from agrilog.model.score import (
     SCORE_COLUMNS,

@@ -4,12 +4,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from pathlib import Path
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
+from agrilog.labels.config import LabelConfig
 from agrilog.labels.splits import Balance
-
-if TYPE_CHECKING:  # label.py imports this module
-    from agrilog.labels.label import LabelConfig
 
 
 @dataclass(frozen=True)
@@ -83,12 +81,5 @@ class DatasetSummary:
             warnings=tuple(manifest["warnings"]),
             failures=failures,
             sight_transitions=int(manifest.get("sight_transitions", 0)),
-            sight_share=_label_config(manifest).sight_share,
+            sight_share=LabelConfig.from_dict(manifest["config"]).sight_share,
         )
-
-
-def _label_config(manifest: dict[str, Any]) -> LabelConfig:
-    """The labelling rule dataset.json records, read as `label` reads every manifest's."""
-    from agrilog.labels.label import LabelConfig
-
-    return LabelConfig.from_dict(manifest["config"])

@@ -20,7 +20,7 @@ import torch
 
 from agrilog.errors import ConfigError, ModelFileError
 from agrilog.hough.transform import HoughParams
-from agrilog.labels.label import LabelConfig
+from agrilog.labels.config import LabelConfig
 from agrilog.model.features import POOLED
 from agrilog.model.network import BackgroundNet, channel_plan
 

@@ -26,7 +26,8 @@ from sklearn.metrics import roc_auc_score
 
 from agrilog.errors import EmptyResultError
 from agrilog.geo.field import load_field
-from agrilog.labels.label import LabelConfig, label_frames
+from agrilog.labels.config import LabelConfig
+from agrilog.labels.label import label_frames
 from agrilog.labels.zones import ANOMALOUS, NORMAL
 from agrilog.manifest import atomic_output_dir, check_output_dir, sha256_of, write_manifest
 from agrilog.model.rule import DecisionRule, calibrate

@@ -20,7 +20,7 @@ from safetensors.torch import load_file, save_file
 
 from agrilog.errors import ModelFileError, ModelMismatchError, SchemaValidationError
 from agrilog.hough.transform import HoughParams
-from agrilog.labels.label import LabelConfig
+from agrilog.labels.config import LabelConfig
 from agrilog.manifest import read_manifest
 from agrilog.model.features import pooled
 from agrilog.model.health import HealthEnvelope

@@ -31,7 +31,7 @@ from sklearn.metrics import roc_auc_score
 from agrilog.datasets.cache import Images
 from agrilog.datasets.dataset import DATASET_MANIFEST, SAMPLE_FILES
 from agrilog.errors import ConfigError, EmptyResultError, OutputExistsError, TrainingError
-from agrilog.labels.label import LabelConfig
+from agrilog.labels.config import LabelConfig
 from agrilog.labels.zones import ANOMALOUS, NORMAL
 from agrilog.manifest import manifest_header, sha256_of, write_manifest
 from agrilog.model.centre import initial_centre
