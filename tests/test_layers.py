@@ -30,7 +30,7 @@ LAYERS: list[set[str]] = [
     {"model"},
     {"evaluation"},
     {"navigation", "review"},
-    {"pipeline"},
+    {"pipeline", "compile_kernels"},
     {"cli"},
     {"__main__"},
 ]

@@ -1,0 +1,60 @@
+"""Compile agrilog's numba kernels into numba's on-disk cache, once, right after installing.
+
+    python -m agrilog.compile_kernels
+
+numba compiles a kernel on its first call for each argument type and caches the machine code
+beside the source (`cache=True`). Without this step the first simulate, ingest and label after
+an install pay about 25 s of compilation (and every process that starts before the cache is
+written pays it again). `make install` runs it: a short run of every point layout and log format
+is simulated and ingested in a temporary directory and the Hough transform votes once, which
+calls each kernel with the types the commands use. Nothing is kept but the cache.
+"""
+
+from __future__ import annotations
+
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+from agrilog.hough.transform import HoughParams, hough_votes
+from agrilog.logs.layouts import LAYOUT_NAMES
+from agrilog.runs.ingest import ingest
+from agrilog.simulation.simulate import SimulationConfig, simulate
+
+
+def compile_kernels(work_dir: Path) -> None:
+    """Simulate and ingest a short run per point layout and log format in `work_dir`; vote.
+
+    The decoding kernels see other array types per layout (the fields' dtypes) and per format
+    (an MCAP message is read in place, so its arrays are read-only).
+    """
+    runs = [(layout, "mcap") for layout in LAYOUT_NAMES]
+    runs += [(LAYOUT_NAMES[0], log_format) for log_format in ("ros1", "rosbag2")]
+    for layout, log_format in runs:
+        config = SimulationConfig(
+            rows=2,
+            row_length=(12.0, 12.0),
+            columns=512,
+            layout=layout,
+            format=log_format,
+            bend_m=0.1,
+            max_duration_s=10.0,
+        )
+        sim = simulate(config, work_dir / f"sim-{layout}-{log_format}")
+        ingest([sim.log], work_dir / f"run-{layout}-{log_format}")
+    points = np.random.default_rng(0).uniform(-4.0, 4.0, (2, 1000))  # as region_points gives
+    hough_votes(points[0], points[1], HoughParams())
+
+
+def main() -> None:
+    """Compile in a temporary directory and say how long it took."""
+    started = time.perf_counter()
+    with tempfile.TemporaryDirectory(prefix="agrilog-kernels-") as work:
+        compile_kernels(Path(work))
+    print(f"agrilog: numba kernels compiled and cached in {time.perf_counter() - started:.0f} s")
+
+
+if __name__ == "__main__":
+    main()
