@@ -4,12 +4,13 @@ from __future__ import annotations
 
 import json
 
+import jsonschema
 import numpy as np
 import pandas as pd
 import pytest
 
 from agrilog.hough.transform import hough_image
-from agrilog.manifest import validate
+from agrilog.manifest import load_schema, validate
 from agrilog.model.health import HealthEnvelope, fit_envelope
 from agrilog.model.store import load_model
 from agrilog.runs.cloud_pass import cloud_health
@@ -72,6 +73,22 @@ def test_envelope_is_one_sided_and_round_trips():
     np.testing.assert_array_equal(again.delta(probe), delta)
     # Frames without the statistics (older runs): no evidence, full confidence.
     assert not envelope.applies(pd.DataFrame({"frame": [1]}))
+
+
+def test_the_band_past_the_envelope_is_stored_and_older_models_keep_theirs():
+    rng = np.random.default_rng(4)
+    envelope = fit_envelope(
+        pd.DataFrame({"health_near": rng.normal(0.5, 0.01, 400)}), {"frames": 400}
+    )
+    assert envelope is not None
+    high, scale = envelope.high["health_near"], envelope.scale["health_near"]
+    past = pd.DataFrame({"health_near": high + scale * np.array([0.0, 1.0, 1.5, 3.0])})
+    np.testing.assert_allclose(envelope.delta(past), [1.0, 2 / 3, 0.5, 0.0])
+    stored = envelope.as_dict()
+    assert stored["half_at_scales"] == 1.5
+    jsonschema.validate(stored, load_schema("model")["properties"]["health"])
+    del stored["half_at_scales"]  # a model.json written before the band was stored
+    np.testing.assert_allclose(HealthEnvelope.from_dict(stored).delta(past), [1.0, 0.5, 0.25, 0.0])
 
 
 def test_missing_returns_of_a_cloud_that_drops_them_count_only_for_a_model_that_knows_it():

@@ -5,13 +5,16 @@ knocked askew can leave that image looking like a row. The per-cloud statistics 
 `agrilog.runs.health` keep that evidence; this detector learns, for each of them, how far it
 goes on the normal frames of the train and val splits and turns an excess into a confidence:
 
-    delta_f = clip(1 - (x_f - high_f) / (2 scale_f), 0, 1),   delta_health = min over f of delta_f
+    delta_f = clip(1 - (x_f - high_f) / (2 k scale_f), 0, 1),   delta_health = min over f of delta_f
 
 high_f is the 99.5th percentile of the statistic on those frames, scale_f the distance from
 its median to that percentile (what the field itself does to it), never below the statistic's
 resolution `RESOLUTION` (so a statistic that was constant in training does not fire on
-noise). delta_health is 1 inside the envelope, 0.5 one scale beyond it: a frame of another row
-may go past the percentile by as much again as the median is below it. The score combines it
+noise). delta_health is 1 inside the envelope and 0.5 k scales beyond it (`half_at_scales`).
+k is 1.5: the clean in-row frames of rows the model never saw went past the envelope by up
+to 1.4 scales in the statistic that fired (the near share of a bent row whose canopy comes
+closer, say), while every simulated fault went past it by 2.4 or more in its own statistic
+(docs/benchmarks.md, the health band). Models fitted before k was stored read 1. The score combines it
 with the network's delta as delta = min(delta_svdd, delta_health): either detector can
 withdraw the confidence. Every statistic is "larger is worse", so the envelope is one-sided.
 
@@ -49,6 +52,7 @@ LANE_UNUSUAL = "health_lane_unusual_m"  # the width blocked in strips the row le
 USUAL_SHARE = 0.05  # a strip blocked in this share of the normal frames is the row's own
 
 ENVELOPE_QUANTILE = 0.995
+HALF_AT_SCALES = 1.5  # delta_health is 0.5 this many scales past the envelope
 # The smallest change of each statistic that counts, in its own units.
 RESOLUTION = {
     "health_missing": 0.02,  # share of the points
@@ -73,6 +77,7 @@ class HealthEnvelope:
     fitted_on: dict[str, Any] = field(default_factory=dict)
     lane_usual: int | None = None  # the strips the row itself blocks (bit mask); None: no lane
     missing_of: str = "points"  # "slots": health_missing was a share of points_slots
+    half_at_scales: float = HALF_AT_SCALES
 
     def applies(self, frames: pd.DataFrame) -> bool:
         """True when the frames carry the statistics (runs ingested before them do not)."""
@@ -85,7 +90,8 @@ class HealthEnvelope:
             x = _values(self, frames, name)
             if x is None:
                 continue
-            d = np.clip(1.0 - (x - high) / (2.0 * self.scale[name]), 0.0, 1.0)
+            excess = (x - high) / self.scale[name]
+            d = np.clip(1.0 - excess / (2.0 * self.half_at_scales), 0.0, 1.0)
             out = np.minimum(out, np.where(np.isfinite(d), d, 1.0))
         return out
 
@@ -103,6 +109,7 @@ class HealthEnvelope:
             },
             "fitted_on": self.fitted_on,
             "missing_of": self.missing_of,
+            "half_at_scales": self.half_at_scales,
         }
         if self.lane_usual is not None:
             out["lane"] = {
@@ -114,7 +121,11 @@ class HealthEnvelope:
 
     @classmethod
     def from_dict(cls, data: dict[str, Any]) -> HealthEnvelope:
-        """Inverse of `as_dict` (models without `lane`, written before it, have no lane mask)."""
+        """Inverse of `as_dict`; what an older model lacks reads as it was scored.
+
+        That is: no lane mask, health_missing a share of points, and delta_health 0.5 one
+        scale past the envelope.
+        """
         stats = data["statistics"]
         lane = data.get("lane")
         return cls(
@@ -124,6 +135,7 @@ class HealthEnvelope:
             fitted_on=dict(data.get("fitted_on", {})),
             lane_usual=int(lane["usual_strips"]) if lane else None,
             missing_of=str(data.get("missing_of", "points")),
+            half_at_scales=float(data.get("half_at_scales", 1.0)),
         )
 
 
