@@ -6,6 +6,7 @@ from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+from rich import box
 from rich.table import Column, Table
 
 from ._common import (
@@ -100,28 +101,36 @@ def print_review(result: EvaluateResult) -> None:
     table = Table(
         "row",
         "pass",
+        "delta",
         Column("rise lead", no_wrap=True),  # seconds (metres)
-        "fall lead",
-        "in-row δ≥0.5",
-        "U-turn δ<0.5",
+        "fall\nlead",
+        "in-row\nδ≥0.5",
+        "U-turn\nδ<0.5",
         "flicker",
         "AUC",
         title=f"review of {heading.run} (flag: {heading.flag_source})",
-        caption="leads > 0: delta crossed 0.5 before the flag changed; flicker: extra crossings",
+        box=box.SIMPLE_HEAD,  # no vertical rules: the table fits 80 columns
+        pad_edge=False,
+        collapse_padding=True,
+        caption=(
+            "delta: each rule's raw delta (* the one the run's delta uses)"
+            + ("; τ: smoothed" if any(p.smoothed is not None for p in result.passes) else "")
+            + "\nleads > 0: delta crossed 0.5 before the flag changed; flicker: extra crossings"
+        ),
     )
     for p in result.passes:
         # each rule the model holds on its raw delta, the one behind delta first and marked
         rules = dict(sorted((p.by_rule or {}).items(), key=lambda kv: kv[0] != heading.rule))
         variants = [
-            (f" {kind} rule" + (" (delta)" if kind == heading.rule else ""), m)
-            for kind, m in rules.items()
+            (kind + (" *" if kind == heading.rule else ""), m) for kind, m in rules.items()
         ] or [("", p.metrics)]
         if p.smoothed is not None:
-            variants.append((f" τ{p.smooth_tau:g}s", p.smoothed))
+            variants.append((f"τ {p.smooth_tau:g} s", p.smoothed))
         for name, m in variants:
             table.add_row(
-                p.row_id + name,
+                p.row_id,
                 str(p.index + 1),
+                name,
                 _cell(m.rise_lead_s, " s")
                 + ("" if m.rise_lead_m is None else f" ({_cell(m.rise_lead_m, ' m')})"),
                 _cell(m.fall_lead_s, " s"),

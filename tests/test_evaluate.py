@@ -247,8 +247,9 @@ def test_evaluate_from_the_cli_without_smoothing(trained, field_run, tmp_path):
     used = report["config"]["rule"]
     for p in report["passes"]:
         for rule in p["rules"]:
-            line = f"{p['row']} {rule} rule" + (" (delta)" if rule == used else "")
-            assert outcome.output.count(line) == 1, outcome.output
+            marked = r" \*" if rule == used else ""
+            line = re.compile(rf"^\s*{p['row']}\s+\d+\s+{rule}{marked}\s+[-+]", re.MULTILINE)
+            assert len(line.findall(outcome.output)) == 1, outcome.output
 
 
 @pytest.mark.skipif(
