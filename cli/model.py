@@ -63,7 +63,10 @@ def train_command(
         float, typer.Option(help="Components of c nearer zero than this are pushed to +-eps.")
     ] = _DEFAULT.centre_eps,
     keep: Annotated[
-        Keep, typer.Option(help="Keep the best epoch (validation AUC) or the last.")
+        Keep,
+        typer.Option(
+            help="Keep the best epoch (validation AUC; the latest of equals) or the last."
+        ),
     ] = _DEFAULT.keep,
     device: Annotated[
         Device, typer.Option(help="Where to train; auto: CUDA when there is one.")
@@ -164,7 +167,7 @@ def print_model_summary(model: TrainSummary) -> None:
     if model.chosen_epoch:
         why = ""
         if model.chosen_epoch != model.epochs_run:
-            why = ": the best validation ROC-AUC (--keep last keeps the last)"
+            why = ": the best validation ROC-AUC, the latest of equals (--keep last keeps the last)"
         console.print(f"  kept epoch {model.chosen_epoch} of {model.epochs_run}{why}")
     for warning in model.warnings:
         console.print(f"[yellow]warning:[/] {warning}")

@@ -22,7 +22,7 @@ from agrilog.model.network import BackgroundNet, channel_plan
 from agrilog.model.rule import DecisionRule, calibrate
 from agrilog.model.score import score_path, score_run
 from agrilog.model.store import load_model
-from agrilog.model.train import train_model
+from agrilog.model.train import replaces_best, train_model
 from agrilog.runs.run import load_run
 
 from .conftest import FAST
@@ -96,6 +96,15 @@ def test_svdd_separates_uturns_from_rows(trained):
         assert (result.out_dir / name).is_file(), name
     assert not (result.out_dir / "checkpoint.pt").exists()
     assert len(m["centre"]) == 128 and min(abs(c) for c in m["centre"]) >= 0.1
+
+
+def test_the_kept_epoch_is_the_latest_of_the_best_validation_auc(trained):
+    assert replaces_best(1.0, 1.0) and replaces_best(0.9, None) and replaces_best(0.95, 0.9)
+    assert not replaces_best(0.9, 0.95) and not replaces_best(None, 0.9)
+    _, result = trained
+    aucs = [h.val_auc for h in result.history]
+    latest_best = max(h.epoch for h in result.history if h.val_auc == max(aucs))
+    assert result.manifest["training"]["chosen_epoch"] == latest_best
 
 
 def test_same_seed_same_weights_and_scores(small_trained, tmp_path):

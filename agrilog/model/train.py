@@ -154,6 +154,15 @@ def _check_not_collapsed(scores: np.ndarray, what: str) -> None:
             )
 
 
+def replaces_best(auc: float | None, best_auc: float | None) -> bool:
+    """Whether an epoch's validation AUC makes it the one `--keep best` keeps.
+
+    Ties go to the later epoch: once the AUC saturates (1.0 from the first epoch on an easy
+    field) it cannot tell epochs apart, and the first of them is barely trained.
+    """
+    return auc is not None and (best_auc is None or auc >= best_auc)
+
+
 def _train_svdd(
     data: TrainingData,
     partial: Path,
@@ -230,9 +239,7 @@ def _train_svdd(
             "-" if auc is None else f"{auc:.4f}",
             history[-1].seconds,
         )
-        if best["state"] is None or (
-            auc is not None and (best["auc"] is None or auc > best["auc"])
-        ):
+        if best["state"] is None or replaces_best(auc, best["auc"]):
             best = {
                 "auc": auc,
                 "epoch": epoch,
