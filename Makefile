@@ -20,9 +20,11 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 	touch $@
 
 # numba compiles each kernel on its first call and caches it beside the source: do it once here
-# (about 50 s), not in the first simulate / ingest / label, and again whenever agrilog changes.
-$(VENV)/.kernels-compiled: $(VENV)/.installed $(shell find agrilog -name '*.py')
-	$(BIN)/python -m agrilog.compile_kernels
+# (about 45 s), not in the first simulate / ingest / label, and again when a kernel's file (or
+# the install) changes. A failure here only warns: the commands then compile on first use.
+KERNEL_SOURCES := $(shell grep -rlE --include='*.py' 'numba\.njit|^_jit = ' agrilog) agrilog/compile_kernels.py
+$(VENV)/.kernels-compiled: $(VENV)/.installed $(KERNEL_SOURCES)
+	$(BIN)/python -m agrilog.compile_kernels || echo "warning: numba kernels not compiled ahead"
 	touch $@
 
 demo: install
@@ -31,7 +33,7 @@ demo: install
 test: install
 	$(BIN)/python -m pytest -q -n 2
 
-lint: install
+lint: $(VENV)/.installed
 	$(BIN)/ruff check .
 	$(BIN)/ruff format --check .
 

@@ -20,6 +20,7 @@ import numpy as np
 
 from agrilog.hough.transform import HoughParams, hough_votes
 from agrilog.logs.layouts import LAYOUT_NAMES
+from agrilog.logs.writer import LOG_FORMATS
 from agrilog.runs.ingest import ingest
 from agrilog.simulation.simulate import SimulationConfig, simulate
 
@@ -31,7 +32,7 @@ def compile_kernels(work_dir: Path) -> None:
     (an MCAP message is read in place, so its arrays are read-only).
     """
     runs = [(layout, "mcap") for layout in LAYOUT_NAMES]
-    runs += [(LAYOUT_NAMES[0], log_format) for log_format in ("ros1", "rosbag2")]
+    runs += [(LAYOUT_NAMES[0], log_format) for log_format in LOG_FORMATS if log_format != "mcap"]
     for layout, log_format in runs:
         config = SimulationConfig(
             rows=2,
@@ -44,7 +45,8 @@ def compile_kernels(work_dir: Path) -> None:
         )
         sim = simulate(config, work_dir / f"sim-{layout}-{log_format}")
         ingest([sim.log], work_dir / f"run-{layout}-{log_format}")
-    points = np.random.default_rng(0).uniform(-4.0, 4.0, (2, 1000))  # as region_points gives
+    # A region of fewer points than uint16 counts (a denser one compiles int32 counters).
+    points = np.random.default_rng(0).uniform(-4.0, 4.0, (2, 1000))
     hough_votes(points[0], points[1], HoughParams())
 
 

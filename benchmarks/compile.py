@@ -2,8 +2,9 @@
 
     python benchmarks/compile.py [--repeat 2]
 
-Each round, in fresh processes sharing one empty numba cache directory (NUMBA_CACHE_DIR):
-1. the first simulate, ingest and label of a small run (2 rows of 20 m, 512 columns): cold;
+Each round, in fresh processes, with two empty numba cache directories (NUMBA_CACHE_DIR):
+1. the first simulate, ingest and label of a small run (2 rows of 20 m, 512 columns) on the
+   first cache: cold;
 2. `python -m agrilog.compile_kernels` into a second empty cache, then the same first commands
    against it: what a user gets after `make install`;
 3. the same commands once more: warm, the floor.
@@ -40,20 +41,24 @@ print(json.dumps({"imports": t1 - t0, "simulate": t2 - t1, "ingest": t3 - t2, "l
 """
 
 
-def first_commands(cache: str) -> dict[str, float]:
+def _run(args: list[str], cache: str) -> str:
+    """stdout of `python ARGS` with its own numba cache, one math thread; stderr on failure."""
     env = {**os.environ, "NUMBA_CACHE_DIR": cache, "OMP_NUM_THREADS": "1"}
     done = subprocess.run(
-        [sys.executable, "-c", FIRST_COMMANDS], env=env, capture_output=True, text=True, check=True
+        [sys.executable, *args], env=env, capture_output=True, text=True, check=False
     )
-    return json.loads(done.stdout.strip().splitlines()[-1])
+    if done.returncode != 0:
+        sys.exit(f"{' '.join(args[:2])} failed:\n{done.stderr[-3000:]}")
+    return done.stdout
+
+
+def first_commands(cache: str) -> dict[str, float]:
+    return json.loads(_run(["-c", FIRST_COMMANDS], cache).strip().splitlines()[-1])
 
 
 def compile_into(cache: str) -> float:
-    env = {**os.environ, "NUMBA_CACHE_DIR": cache}
     started = time.perf_counter()
-    subprocess.run(
-        [sys.executable, "-m", "agrilog.compile_kernels"], env=env, capture_output=True, check=True
-    )
+    _run(["-m", "agrilog.compile_kernels"], cache)
     return time.perf_counter() - started
 
 

@@ -191,7 +191,6 @@ def simulated_cell(sensor: str, kind: str, out: Path, args: argparse.Namespace) 
     """Every scored frame of the conditions run and the clean run's test row, with truth."""
     from agrilog.labels.config import LabelConfig
     from agrilog.labels.label import label_frames, label_runs
-    from agrilog.model.health import HealthEnvelope
     from agrilog.model.train import TrainConfig, quick, train_model
     from agrilog.runs.ingest import ingest
     from agrilog.simulation.conditions import FAULT_KINDS, OBSTACLE_KINDS
@@ -229,10 +228,12 @@ def simulated_cell(sensor: str, kind: str, out: Path, args: argparse.Namespace) 
     without_lane = None
     if model.health is not None:
         keep = [k for k in model.health.high if not k.startswith("health_lane")]
-        without_lane = HealthEnvelope(
-            {k: model.health.median[k] for k in keep},
-            {k: model.health.high[k] for k in keep},
-            {k: model.health.scale[k] for k in keep},
+        without_lane = replace(
+            model.health,
+            median={k: model.health.median[k] for k in keep},
+            high={k: model.health.high[k] for k in keep},
+            scale={k: model.health.scale[k] for k in keep},
+            lane_usual=None,
         )
     parts = []
     for name, run_dir in runs.items():

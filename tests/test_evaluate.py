@@ -228,27 +228,35 @@ def test_report_renders_in_headless_chromium(review, tmp_path):
     assert reds > 200 and blues > 200  # delta (red) and the flag (blue) of the timeline
 
 
-def test_evaluate_from_the_cli_without_smoothing(trained, field_run, tmp_path):
+def test_evaluate_from_the_cli_without_smoothing(trained, field_run, tmp_path, monkeypatch):
     from typer.testing import CliRunner
 
+    from agrilog.cli._common import console
     from agrilog.cli.main import app
 
     _, result = trained
     sim, run_dir = field_run
     out = tmp_path / "review"
+    # as in an 80-column terminal: a width set in code holds even though the output is captured
+    monkeypatch.setattr(console, "_width_in_code", 80)
+    monkeypatch.setattr(console, "_width", 80)
     args = ["evaluate", str(run_dir), "--model", str(result.out_dir), "--field", str(sim.field)]
     outcome = CliRunner().invoke(app, [*args, "--row", "all-test", "--out", str(out), "-q"])
     assert outcome.exit_code == 0, outcome.output
     assert outcome.exception is None
     assert "τ" not in outcome.output  # no smoothed line without --smooth
     assert (out / "report.html").is_file()
-    # one line per rule and pass, the rule behind delta first and marked
+    assert max(len(line) for line in outcome.output.splitlines()) <= 80
+    # one unwrapped line per rule and pass, the rule behind delta first and marked
     report = json.loads((out / "report.json").read_text())
     used = report["config"]["rule"]
     for p in report["passes"]:
         for rule in p["rules"]:
             marked = r" \*" if rule == used else ""
-            line = re.compile(rf"^\s*{p['row']}\s+\d+\s+{rule}{marked}\s+[-+]", re.MULTILINE)
+            line = re.compile(
+                rf"^\s*{re.escape(p['row'])}\s+{p['index'] + 1}\s+{re.escape(rule)}{marked}\s+[-+]",
+                re.MULTILINE,
+            )
             assert len(line.findall(outcome.output)) == 1, outcome.output
 
 

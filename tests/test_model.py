@@ -101,6 +101,7 @@ def test_svdd_separates_uturns_from_rows(trained):
 def test_the_kept_epoch_is_the_latest_of_the_best_validation_auc(trained):
     assert replaces_best(1.0, 1.0) and replaces_best(0.9, None) and replaces_best(0.95, 0.9)
     assert not replaces_best(0.9, 0.95) and not replaces_best(None, 0.9)
+    assert replaces_best(None, None)  # no AUC at all: the latest epoch
     _, result = trained
     aucs = [h.val_auc for h in result.history]
     latest_best = max(h.epoch for h in result.history if h.val_auc == max(aucs))

@@ -158,9 +158,12 @@ def replaces_best(auc: float | None, best_auc: float | None) -> bool:
     """Whether an epoch's validation AUC makes it the one `--keep best` keeps.
 
     Ties go to the later epoch: once the AUC saturates (1.0 from the first epoch on an easy
-    field) it cannot tell epochs apart, and the first of them is barely trained.
+    field) it cannot tell epochs apart, and the first of them is barely trained. Without any
+    AUC (a validation split with no anomalous sample) every epoch ties, so the last is kept.
     """
-    return auc is not None and (best_auc is None or auc >= best_auc)
+    if auc is None:
+        return best_auc is None
+    return best_auc is None or auc >= best_auc
 
 
 def _train_svdd(
