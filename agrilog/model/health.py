@@ -11,10 +11,10 @@ high_f is the 99.5th percentile of the statistic on those frames, scale_f the di
 its median to that percentile (what the field itself does to it), never below the statistic's
 resolution `RESOLUTION` (so a statistic that was constant in training does not fire on
 noise). delta_health is 1 inside the envelope and 0.5 k scales beyond it (`half_at_scales`).
-k is 1.5: the clean in-row frames of rows the model never saw went past the envelope by up
-to 1.4 scales in the statistic that fired (the near share of a bent row whose canopy comes
-closer, say), while every simulated fault went past it by 2.4 or more in its own statistic
-(docs/benchmarks.md, the health band). Models fitted before k was stored read 1. The score combines it
+k is 1.5, a trade measured on 12 sensor x field cells (docs/benchmarks.md, "The health band"):
+clean in-row frames of test rows went up to 1.4-1.8 scales past the envelope (the near share
+of a bent row whose canopy comes closer, say), most faults 2.4 or more, but rain in the wide
+fields only 1.1-1.6. Models fitted before k was stored read 1. The score combines it
 with the network's delta as delta = min(delta_svdd, delta_health): either detector can
 withdraw the confidence. Every statistic is "larger is worse", so the envelope is one-sided.
 
