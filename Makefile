@@ -22,7 +22,7 @@ $(VENV)/.installed: $(BIN)/python pyproject.toml
 # numba compiles each kernel on its first call and caches it beside the source: do it once here
 # (about 45 s), not in the first simulate / ingest / label, and again when a kernel's file (or
 # the install) changes. A failure here only warns: the commands then compile on first use.
-KERNEL_SOURCES := $(shell grep -rlE --include='*.py' 'numba\.njit|^_jit = ' agrilog) agrilog/compile_kernels.py
+KERNEL_SOURCES := $(shell grep -rl --include='*.py' 'numba\.njit' agrilog) agrilog/compile_kernels.py
 $(VENV)/.kernels-compiled: $(VENV)/.installed $(KERNEL_SOURCES)
 	$(BIN)/python -m agrilog.compile_kernels || echo "warning: numba kernels not compiled ahead"
 	touch $@

@@ -167,9 +167,11 @@ def print_model_summary(model: TrainSummary) -> None:
     if model.chosen_epoch:
         why = ""
         if model.chosen_epoch != model.epochs_run:
-            why = ": the best validation ROC-AUC, the latest of equals (--keep last keeps the last)"
-            if model.validation_auc is None:
-                why = ": no validation ROC-AUC to choose by"
+            why = (
+                ": no validation ROC-AUC to choose by"
+                if model.validation_auc is None
+                else ": the best validation ROC-AUC, the latest of equals (--keep last keeps the last)"
+            )
         console.print(f"  kept epoch {model.chosen_epoch} of {model.epochs_run}{why}")
     for warning in model.warnings:
         console.print(f"[yellow]warning:[/] {warning}")

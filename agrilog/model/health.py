@@ -53,6 +53,7 @@ USUAL_SHARE = 0.05  # a strip blocked in this share of the normal frames is the 
 
 ENVELOPE_QUANTILE = 0.995
 HALF_AT_SCALES = 1.5  # delta_health is 0.5 this many scales past the envelope
+UNSTORED_HALF_AT_SCALES = 1.0  # the band of a model.json written before it was stored
 # The smallest change of each statistic that counts, in its own units.
 RESOLUTION = {
     "health_missing": 0.02,  # share of the points
@@ -135,7 +136,7 @@ class HealthEnvelope:
             fitted_on=dict(data.get("fitted_on", {})),
             lane_usual=int(lane["usual_strips"]) if lane else None,
             missing_of=str(data.get("missing_of", "points")),
-            half_at_scales=float(data.get("half_at_scales", 1.0)),
+            half_at_scales=float(data.get("half_at_scales", UNSTORED_HALF_AT_SCALES)),
         )
 
 
