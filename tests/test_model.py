@@ -291,7 +291,10 @@ def test_export_gives_the_library_scores(trained, tmp_path, fmt):
         score, delta = session.run(None, {"images": images[:, None]})
     expected = model.score(images)
     np.testing.assert_allclose(score, expected, rtol=1e-5, atol=1e-5)
-    np.testing.assert_allclose(delta, model.rule.delta(expected), atol=1e-5)
+    # The graph carries the rule: its delta is the rule of its own score. (Against the library's
+    # score, a validation sample that sits on th, as the ROC threshold is one, could flip by
+    # the rule's slope times the float32 rounding of the score.)
+    np.testing.assert_allclose(delta, model.rule.delta(score.astype(np.float64)), atol=1e-6)
     sidecar = json.loads(path.with_suffix(".json").read_text())
     assert sidecar["hough"] == model.manifest["hough"]
 
