@@ -233,6 +233,39 @@ def test_rain_on_a_sensor_whose_driver_drops_no_returns_is_caught(sim_factory, t
     assert len(rain) >= 20 and (envelope.delta(rain) < 0.5).mean() >= 0.9
 
 
+@pytest.mark.parametrize(("sensor", "columns"), [("os1-16", 512), ("vlp-16", 900)])
+def test_rain_in_a_wide_field_is_caught_by_its_holes_where_the_missing_share_hides_it(
+    sim_factory, tmp_path, sensor, columns
+):
+    # Between two wide rows the share of rays that see nothing moves with the canopy and the
+    # sky so much that rain's drop-outs stay inside its envelope; the one-point holes of the
+    # ground beams do not move. Organized (ouster-ros) and no-return-dropping (Velodyne) clouds.
+    from agrilog.runs.ingest import ingest
+
+    sim = sim_factory(
+        sensor=sensor,
+        vineyard="wide",
+        columns=columns,
+        layout=None,
+        row_length=(12.0, 12.0),
+        faults=("rain",),
+        condition_rows="all",
+    )
+    frames = load_run(ingest([sim.log], tmp_path / "run").run_dir).kept
+    truth = pd.read_parquet(sim.truth, columns=["stamp_ns", "in_row", "fault"])
+    inside = frames.merge(truth, on="stamp_ns").query("in_row")
+    rain = inside[inside["fault"] == "rain"]
+    clean = inside[inside["fault"].fillna("") == ""]
+    both = fit_envelope(clean[["health_missing", "health_holes"]], {"frames": len(clean)})
+    assert both is not None and set(both.high) == {"health_missing", "health_holes"}
+    assert len(rain) >= 20 and (both.delta(rain) < 0.5).mean() >= 0.95
+    missing_alone = fit_envelope(clean[["health_missing"]], {"frames": len(clean)})
+    assert missing_alone is not None and (missing_alone.delta(rain) < 0.5).mean() < 0.5
+    holes_alone = fit_envelope(clean[["health_holes"]], {"frames": len(clean)})
+    assert (holes_alone.delta(rain) < 0.5).mean() >= 0.95
+    assert (holes_alone.delta(clean) == 1.0).mean() >= 0.99
+
+
 def _scan_points(scan) -> np.ndarray:
     """A cast revolution as the decoded cloud: the returns' x, y, z, intensity."""
     hit = np.isfinite(scan.ranges)

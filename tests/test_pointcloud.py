@@ -1,3 +1,5 @@
+from dataclasses import replace
+
 import numpy as np
 import pytest
 from rosbags.typesys import Stores, get_typestore
@@ -220,3 +222,31 @@ def test_a_cloud_without_its_no_returns_knows_how_many_went_missing(layout, drop
     # The same points in another order tell nothing: no more room than points.
     rng.shuffle(points)
     assert cloud_fields(make_cloud(points, fields, height, width)).slots == width
+
+
+@pytest.mark.parametrize("layout", sorted(DRIVER_LAYOUTS))
+def test_scattered_drop_outs_read_as_one_point_holes_and_runs_of_misses_do_not(layout):
+    """health_holes: rain's scattered misses, not the sky, a blocked sector or a shuffled cloud."""
+    kind = DRIVER_LAYOUTS[layout]
+    fields = [(name, offset, datatype) for name, offset, datatype in kind.fields]
+
+    def holes(rev: Revolution, shuffle: bool = False) -> float:
+        points, height, width = pack_points(kind, rev)
+        if shuffle:
+            np.random.default_rng(1).shuffle(points)
+        return cloud_fields(make_cloud(points, fields, height, width)).holes
+
+    rng = np.random.default_rng(3)
+    for drop in (0.1, 0.25):  # each firing of the best beam lost with this chance
+        assert abs(holes(_revolution(16, 900, drop, rng)) - drop * (1 - drop)) < 0.03
+    clean = _revolution(16, 900, 0.0, rng)
+    assert holes(clean) == 0.0
+    # The top four beams see only sky, and a leaf blocks 60 degrees of every beam.
+    ranges = clean.ranges.copy()
+    ranges[:4] = np.nan
+    azimuth = np.degrees(np.arctan2(clean.xyz[..., 1], clean.xyz[..., 0]))
+    ranges[np.abs(azimuth - 90) < 30] = np.nan
+    xyz = np.where(np.isfinite(ranges)[..., None], clean.xyz, np.nan)
+    assert holes(replace(clean, ranges=ranges, xyz=xyz)) == 0.0
+    if not kind.organized:  # points out of the beam's order say nothing of its firings
+        assert np.isnan(holes(_revolution(16, 900, 0.1, rng), shuffle=True))

@@ -68,6 +68,7 @@ class CloudFields:
     checked: bool
     beams: int = 0  # of an unorganized cloud with a ring field: its highest ring + 1; else 0
     firings: int = 0  # and the firings its revolution holds (`revolution_slots`)
+    holes: float = float("nan")  # one-point holes along its best beam (`one_point_holes`)
 
     @property
     def slots(self) -> int:
@@ -105,7 +106,12 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
         empty = np.zeros(0, np.float32)
         return CloudFields(empty, empty, empty, None, 0, True)
     has_intensity = "intensity" in view.dtype.names
-    room = revolution_slots(view) if int(msg.height) == 1 else (0, 0)
+    height = int(msg.height)
+    if height == 1:
+        beams, firings, holes = revolution_slots(view)
+    else:
+        beams, firings, holes = 0, 0, one_point_holes(view, height)
+    room = (beams, firings, holes)
     if compiled and _compilable(view.dtype):
         intensity = view["intensity"] if has_intensity else None
         return CloudFields(view["x"], view["y"], view["z"], intensity, view.size, False, *room)
@@ -114,13 +120,49 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
     return CloudFields(points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, *room)
 
 
+def one_point_holes(view: np.ndarray, height: int) -> float:
+    """`health_holes` of an organized cloud: its rows are the beams, its columns the firings.
+
+    The share of the best-returned beam's returns that follow a single no-return which itself
+    follows a return: a hole one firing wide. Rain, spray on the window or a wet window scatter
+    such holes over everything, the ground included, that the sensor otherwise sees every
+    firing; the sky and the canopy's gaps leave runs of no-returns, and a blocked sector one
+    wide run. The beam with the most returns is the one that sees most of the ground.
+    """
+    width = view.size // height
+    x, y, z = view["x"], view["y"], view["z"]
+    if not _compilable(view.dtype):  # big-endian or multi-valued fields: a native copy
+        x, y, z = (np.ascontiguousarray(c, np.float64).reshape(-1) for c in (x, y, z))
+    return _row_holes(x, y, z, height, width)
+
+
+@numba.njit(cache=True, nogil=True)
+def _row_holes(x, y, z, height, width):
+    best_returns, best_holes = 0, 0
+    for row in range(height):
+        returns = holes = 0
+        two_before = one_before = False  # whether the firings c - 2 and c - 1 returned
+        for c in range(width):
+            i = row * width + c
+            xi, yi, zi = x[i], y[i], z[i]
+            returned = np.isfinite(xi + yi + zi) and (xi != 0 or yi != 0 or zi != 0)
+            if returned:
+                returns += 1
+                if two_before and not one_before:
+                    holes += 1
+            two_before, one_before = one_before, returned
+        if returns > best_returns:
+            best_returns, best_holes = returns, holes
+    return best_holes / best_returns if best_returns else np.nan
+
+
 MIN_RING_STEPS = 32  # azimuth steps of one beam needed to trust its firing interval
 MAX_RING_STEPS = 1024  # steps enough for the median: the rest of the beam is not looked at
 MAX_RINGS = 512
 
 
-def revolution_slots(view: np.ndarray) -> tuple[int, int]:
-    """(beams, firings) of an unorganized cloud with a `ring` field; 0 where not told.
+def revolution_slots(view: np.ndarray) -> tuple[int, int, float]:
+    """(beams, firings, holes) of an unorganized cloud with a `ring` field; 0, 0, NaN where not told.
 
     Drivers such as velodyne_pointcloud and Hesai's drop the no-returns, so the count of points
     says nothing of what went missing (rain, a wet window). The beams are the highest ring + 1;
@@ -131,14 +173,20 @@ def revolution_slots(view: np.ndarray) -> tuple[int, int]:
     Points in another order than the beam's own (a filtered or shuffled cloud) give a median
     step far too large, and so no more slots than points. Big-endian fields are not read here
     (no driver writes them): such a cloud's room is its points, as before.
+
+    `holes` is `health_holes` (`one_point_holes`) on that beam: the share of its steps that
+    span two firings. It is NaN where the firings are not known, or where the revolution
+    seems to hold fewer firings than the beam has returns (points out of the beam's order, or
+    two returns per firing).
     """
+    unknown = (0, 0, float("nan"))
     if "ring" not in view.dtype.names or view.size < MIN_RING_STEPS:
-        return 0, 0
+        return unknown
     ring = view["ring"]
     if ring.dtype.kind not in "iu" or ring.shape != view.shape or not ring.dtype.isnative:
-        return 0, 0
+        return unknown
     if not (view["x"].dtype.isnative and view["y"].dtype.isnative):
-        return 0, 0
+        return unknown
     return _ring_slots(view["x"], view["y"], ring)
 
 
@@ -149,7 +197,7 @@ def _ring_slots(x, y, ring):
     for i in range(ring.size):
         r = int(ring[i])
         if r < 0 or r >= MAX_RINGS:
-            return 0, 0
+            return 0, 0, np.nan
         counts[r] += 1
         top = max(top, r)
     beam = int(np.argmax(counts))
@@ -167,8 +215,16 @@ def _ring_slots(x, y, ring):
                 break
         last = a
     if k < MIN_RING_STEPS:
-        return top + 1, 0  # too few returns to time the firings: ingest takes the run's
-    return top + 1, round(2 * np.pi / np.median(steps[:k]))
+        return top + 1, 0, np.nan  # too few returns to time the firings: ingest takes the run's
+    firing = np.median(steps[:k])
+    firings = round(2 * np.pi / firing)
+    if firings < counts[beam]:
+        return top + 1, firings, np.nan  # not in the beam's order: the steps are not firings
+    holes = 0
+    for d in steps[:k]:
+        if 1.5 * firing < d < 2.5 * firing:
+            holes += 1
+    return top + 1, firings, holes / k
 
 
 def cloud_points(msg: Any, *, compiled: bool = True) -> tuple[np.ndarray, int]:

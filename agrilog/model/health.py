@@ -59,6 +59,7 @@ RESOLUTION = {
     "health_missing": 0.02,  # share of the points
     "health_near": 0.005,  # share of the returns
     "health_gap_deg": 6.0,  # degrees of azimuth
+    "health_holes": 0.01,  # share of a beam's returns
     "health_pitch_deg": 0.5,  # degrees
     "health_roll_deg": 1.0,  # inside a row only the lane's strip of ground is seen: about 1 degree
     "health_lane_blocked_m": LANE_STRIP_M,  # one strip of the lane

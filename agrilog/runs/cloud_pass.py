@@ -66,11 +66,13 @@ class CloudPass:
     plane: tuple[float, float, float] | None  # ground z = a x + b y + c; None: too few cells
     lane: np.ndarray  # (K, 3) float32 x, y, z of the returns in the lane's corridor
 
-    def health(self, n_total: int, lane_half_width_m: float) -> dict[str, float]:
-        """The health statistics of the cloud (`agrilog.runs.health`)."""
+    def health(
+        self, n_total: int, lane_half_width_m: float, holes: float = float("nan")
+    ) -> dict[str, float]:
+        """The health statistics of the cloud (`agrilog.runs.health`); `holes` is the decode's."""
         return health_statistics(
             n_total, self.n_valid, self.near, self.gap_sectors, self.plane,
-            lane_xyz=self.lane, lane_half_width_m=lane_half_width_m,
+            lane_xyz=self.lane, lane_half_width_m=lane_half_width_m, holes=holes,
         )  # fmt: skip
 
 

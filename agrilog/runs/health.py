@@ -12,6 +12,12 @@ compares them with the training run's normal frames. Each is larger when the sen
   ring field it reads 0: the detector then learns a constant.
 - `health_near`: share of the returns within `NEAR_M` of the sensor (dust, spray, a leaf).
 - `health_gap_deg`: the widest azimuth sector, in `SECTOR_DEG` steps, without any return.
+- `health_holes`: on the beam with the most returns, the share of its returns that come just
+  after a hole one firing wide (`agrilog.logs.pointcloud.one_point_holes`). Rain, spray or a
+  wet window scatter such holes over the ground too, which a clean sensor sees every firing;
+  the sky, the canopy's gaps and a blocked sector leave runs instead. Where the missing share
+  grows with the field (a wide lane, open sky), this does not. NaN where the cloud does not
+  tell its beams and firings (an unorganized cloud without a ring field).
 - `health_pitch_deg`, `health_roll_deg`: slopes of the ground plane in base_link axes, along
   and across the robot (a sensor knocked askew), fitted to the lowest return of each ground cell
   around the robot. They are kept apart because inside a row only the lane's strip of ground is
@@ -45,6 +51,7 @@ HEALTH_COLUMNS = (
     "health_missing",
     "health_near",
     "health_gap_deg",
+    "health_holes",
     "health_pitch_deg",
     "health_roll_deg",
     "health_lane_blocked_m",
@@ -79,11 +86,12 @@ def health_statistics(
     *,
     lane_xyz: np.ndarray,
     lane_half_width_m: float = LANE_HALF_WIDTH_M,
+    holes: float = float("nan"),
 ) -> dict[str, float]:
     """The statistics from one cloud's tallies (`agrilog.runs.cloud_pass` counts them).
 
     `plane` is the ground's (a, b, c) of z = a x + b y + c, or None; `lane_xyz` the (N, 3)
-    returns of the lane's corridor, in base_link axes.
+    returns of the lane's corridor, in base_link axes; `holes` the decode's `health_holes`.
     """
     if n_total <= 0:
         return dict(NO_HEALTH)
@@ -95,6 +103,7 @@ def health_statistics(
         "health_missing": float(missing_share(n_valid, n_total)),
         "health_near": float(near / n_valid) if n_valid else 1.0,
         "health_gap_deg": float(gap_sectors) * SECTOR_DEG,
+        "health_holes": float(holes),
         "health_pitch_deg": pitch,
         "health_roll_deg": roll,
         **lane_statistics(lane_xyz, plane, lane_half_width_m),
