@@ -11,12 +11,14 @@ from agrilog.review.causes import (
     FIX_DEGRADED,
     LANE_BLOCKED,
     NEAR_RETURNS,
+    SCATTERED_HOLES,
     SECTOR_MISSING,
     FixLimits,
     Reference,
     cloud_stats,
     lane_usual_strips,
     likely_causes,
+    usual_holes,
 )
 from agrilog.review.events import disagreements, low_episodes
 from agrilog.review.timeline import iso_utc, iso_utc_column
@@ -154,6 +156,20 @@ def test_a_blocked_lane_is_named_against_the_runs_own_strips():
     assert (
         likely_causes(window(), [], Reference(None, None, None), LIMITS, lane_usual=None)[0] == []
     )
+
+
+def test_scattered_drop_outs_are_named_against_the_runs_own_holes():
+    usual = usual_holes(window(20, health_holes=[0.0, 0.004] * 10))
+    assert usual == pytest.approx(0.002)
+    quiet = window(health_holes=[0.01, 0.02, 0.01, np.nan, 0.02])
+    assert likely_causes(quiet, [], Reference(None, None, None), LIMITS, holes_usual=usual)[0] == []
+    rain = window(health_holes=[0.12, 0.15, 0.09, 0.14, np.nan])
+    causes, evidence = likely_causes(
+        rain, [], Reference(None, None, None), LIMITS, holes_usual=usual
+    )
+    assert causes == [SCATTERED_HOLES] and evidence["holes_share"] == pytest.approx(0.13)
+    # A run ingested before the statistic: no column, no cause.
+    assert usual_holes(window()) is None
 
 
 def canopy_cloud(rng, *, gap=False, dust=False, blind_sector=None):

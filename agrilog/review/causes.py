@@ -19,6 +19,9 @@ simulator: clouds are compared with the *reference*, the run's own confident in-
   `health_lane_strips`, `agrilog.runs.lane`) is blocked over at least `LANE_BLOCKED_M` in
   strips that the reference's frames keep free (those the row itself blocks are learnt from
   them, as the model's health detector learns them from its training frames).
+- **scattered drop-outs (rain, spray or a wet window)**: the one-point holes of the best
+  returned beam (ingest's `health_holes`, `agrilog.runs.health`) exceed the reference's by
+  `HOLES_MARGIN` of that beam's returns.
 - **row end in view**: when the episode ends, the sensor is closer to the row's far end (in the
   direction of travel) than the model's Hough region reaches, so the region already holds
   headland: delta falling there is the expected early warning, not a fault.
@@ -51,6 +54,7 @@ NEAR_FACTOR = 3.0
 NEAR_MIN_POINTS = 20
 CANOPY_GAP_SHARE = 0.5
 LANE_BLOCKED_M = 0.2  # two strips of the lane: wider than one stray return
+HOLES_MARGIN = 0.03  # three holes in a hundred returns: three times the statistic's resolution
 REFERENCE_FRAMES = 100
 """At most this many confident in-row frames, evenly spread, make the reference."""
 
@@ -61,6 +65,8 @@ NEAR_RETURNS = "near returns (dust or an obstacle)"
 CANOPY_GAP = "gap in the canopy"
 ROW_END_IN_VIEW = "row end in view"
 LANE_BLOCKED = "something in the lane ahead (an obstacle)"
+SCATTERED_HOLES = "scattered drop-outs (rain, spray or a wet window)"
+HOLES = "health_holes"
 
 
 @dataclass(frozen=True)
@@ -138,6 +144,14 @@ def lane_usual_strips(frames: pd.DataFrame) -> int | None:
     return usual_strips(masks) if np.isfinite(masks).any() else None
 
 
+def usual_holes(frames: pd.DataFrame) -> float | None:
+    """The median `health_holes` of the reference frames (frames.parquet rows), None unknown."""
+    if HOLES not in frames:
+        return None
+    holes = frames[HOLES].to_numpy(float)
+    return float(np.nanmedian(holes)) if np.isfinite(holes).any() else None
+
+
 def reference_frames(frames: pd.DataFrame, limit: int = REFERENCE_FRAMES) -> list[int]:
     """Up to `limit` frame numbers spread evenly over the given frames."""
     if frames.empty:
@@ -169,13 +183,15 @@ def likely_causes(
     end_ahead_m: float | None = None,
     reach_m: float | None = None,
     lane_usual: int | None = None,
+    holes_usual: float | None = None,
 ) -> tuple[list[str], dict[str, object]]:
     """The causes the data supports for one episode, and the numbers behind them.
 
     `window` holds every cloud of the run (frames.parquet rows, kept or dropped) stamped within
     the episode; `stats` the counts of its kept clouds; `end_ahead_m` the sensor's distance to
     the row's far end at the episode's end, `reach_m` how far ahead the Hough region reaches,
-    `lane_usual` the lane strips the reference keeps blocked (`lane_usual_strips`).
+    `lane_usual` the lane strips the reference keeps blocked (`lane_usual_strips`),
+    `holes_usual` the reference's one-point holes (`usual_holes`).
     """
     causes: list[str] = []
     evidence: dict[str, object] = {}
@@ -207,6 +223,12 @@ def likely_causes(
         if np.isfinite(blocked).any() and np.nanmedian(blocked) >= LANE_BLOCKED_M:
             causes.append(LANE_BLOCKED)
             evidence["lane_blocked_m"] = float(np.nanmedian(blocked))
+    if holes_usual is not None and HOLES in kept:
+        holes = kept[HOLES].to_numpy(float)
+        if np.isfinite(holes).any() and np.nanmedian(holes) >= holes_usual + HOLES_MARGIN:
+            causes.append(SCATTERED_HOLES)
+            evidence["holes_share"] = float(np.nanmedian(holes))
+            evidence["reference_holes_share"] = holes_usual
     if not stats:
         return causes, evidence
     region = float(np.median([s.region for s in stats]))

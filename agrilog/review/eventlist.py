@@ -22,6 +22,7 @@ from agrilog.review.causes import (
     likely_causes,
     read_clouds,
     reference_frames,
+    usual_holes,
 )
 from agrilog.review.events import CONFIDENT, Episode, Filled, fill_gaps, low_episodes
 from agrilog.review.timeline import iso_utc
@@ -111,7 +112,8 @@ def find_events(
         [cloud_stats(clouds[f], hough) for f in reference_frames(confident) if f in clouds]
     )
     limits = FixLimits.of(run)
-    lane_usual = lane_usual_strips(all_frames[all_frames["frame"].isin(confident["frame"])])
+    confident_frames = all_frames[all_frames["frame"].isin(confident["frame"])]
+    lane_usual, holes_usual = lane_usual_strips(confident_frames), usual_holes(confident_frames)
     events = []
     for k, (p, filled, e) in enumerate(found):
         f = p.frames
@@ -145,6 +147,7 @@ def find_events(
             end_ahead_m=_end_ahead(p, located, scored_run.field.row(p.row_id)),
             reach_m=float(hough.x_range[1]),
             lane_usual=lane_usual,
+            holes_usual=holes_usual,
         )
         lon, lat = run.projection.to_lonlat(np.array([at["x"]]), np.array([at["y"]]))
         events.append(
