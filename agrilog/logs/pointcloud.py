@@ -111,13 +111,13 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
         beams, firings, holes = revolution_slots(view)
     else:
         beams, firings, holes = 0, 0, one_point_holes(view, height)
-    room = (beams, firings, holes)
+    structure = (beams, firings, holes)
     if compiled and _compilable(view.dtype):
         intensity = view["intensity"] if has_intensity else None
-        return CloudFields(view["x"], view["y"], view["z"], intensity, view.size, False, *room)
+        return CloudFields(view["x"], view["y"], view["z"], intensity, view.size, False, *structure)
     points = _valid_points_numpy(view)
     intensity = points[:, 3] if has_intensity else None
-    return CloudFields(points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, *room)
+    return CloudFields(points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, *structure)
 
 
 def one_point_holes(view: np.ndarray, height: int) -> float:
