@@ -8,6 +8,11 @@ an install pay about 25 s of compilation (and every process that starts before t
 written pays it again). `make install` runs it: a short run of every point layout and log format
 is simulated and ingested in a temporary directory and the Hough transform votes once, which
 calls each kernel with the types the commands use. Nothing is kept but the cache.
+
+It first removes agrilog's cached kernels. numba checks a cached kernel only against its own
+source file, while the kernels read module constants of other files as compile-time constants
+(`cloud_pass._pass` freezes `runs.health.NEAR_M`, say): after a `git pull` that changes only
+the constant's file, the old machine code would otherwise still load.
 """
 
 from __future__ import annotations
@@ -50,9 +55,21 @@ def compile_kernels(work_dir: Path) -> None:
     hough_votes(points[0], points[1], HoughParams())
 
 
+PACKAGE = Path(__file__).resolve().parent
+
+
+def clear_cache(package: Path = PACKAGE) -> int:
+    """Remove the numba cache files (index and machine code) under `package`; how many."""
+    stale = [p for pattern in ("*.nbi", "*.nbc") for p in package.rglob(f"__pycache__/{pattern}")]
+    for path in stale:
+        path.unlink(missing_ok=True)
+    return len(stale)
+
+
 def main() -> None:
     """Compile in a temporary directory and say how long it took."""
     started = time.perf_counter()
+    clear_cache()
     with tempfile.TemporaryDirectory(prefix="agrilog-kernels-") as work:
         compile_kernels(Path(work))
     print(f"agrilog: numba kernels compiled and cached in {time.perf_counter() - started:.0f} s")

@@ -189,3 +189,24 @@ def test_no_import_cycle_between_modules() -> None:
                 edges.setdefault((module, name), []).append(f"{path.relative_to(ROOT)}:{line}")
     cycles = _cycles(edges)
     assert not cycles, f"module import cycles: {cycles}"
+
+
+def test_the_install_step_removes_every_cached_kernel_and_nothing_else(tmp_path):
+    # numba checks a cached kernel only against its own file, not against the constants it froze
+    # from other modules: the install step starts from an empty cache.
+    from agrilog.compile_kernels import clear_cache
+
+    cached = [
+        tmp_path / "runs" / "__pycache__" / "cloud_pass._pass-172.py311.nbi",
+        tmp_path / "runs" / "__pycache__" / "cloud_pass._pass-172.py311.1.nbc",
+        tmp_path / "hough" / "__pycache__" / "transform.hough_votes-90.py311.2.nbc",
+    ]
+    kept = [
+        tmp_path / "runs" / "__pycache__" / "cloud_pass.cpython-311.pyc",
+        tmp_path / "runs" / "cloud_pass.py",
+    ]
+    for path in cached + kept:
+        path.parent.mkdir(parents=True, exist_ok=True)
+        path.write_bytes(b"x")
+    assert clear_cache(tmp_path) == len(cached)
+    assert not any(p.exists() for p in cached) and all(p.exists() for p in kept)

@@ -117,7 +117,9 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
         return CloudFields(view["x"], view["y"], view["z"], intensity, view.size, False, *structure)
     points = _valid_points_numpy(view)
     intensity = points[:, 3] if has_intensity else None
-    return CloudFields(points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, *structure)
+    return CloudFields(
+        points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, *structure
+    )
 
 
 def one_point_holes(view: np.ndarray, height: int) -> float:
