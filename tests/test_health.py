@@ -59,6 +59,25 @@ def test_statistics_see_a_blocked_sector_near_returns_missing_points_and_a_tilt(
     assert 4.5 < tilted["health_pitch_deg"] < 5.5 and tilted["health_roll_deg"] < 0.5
 
 
+def test_the_ground_is_found_where_it_shows_in_a_tenth_of_the_cells():
+    # A sensor high above a narrow vineyard: the ground 2.3 m below shows only ahead, along
+    # the lane (about a tenth of the cells); behind and beside, the lowest return of every
+    # cell is a canopy top 1.4-1.9 m above the ground.
+    rng = np.random.default_rng(4)
+    x, y = rng.uniform(5, 12, 3000), rng.uniform(-1.5, 1.5, 3000)
+    ground = np.column_stack([x, y, rng.normal(-2.3, 0.02, x.size)])
+    x, y = rng.uniform(-12, 2, 20000), rng.uniform(-6, 6, 20000)
+    canopy = np.column_stack([x, y, -2.3 + rng.uniform(1.4, 1.9, x.size)])
+    xyz = np.vstack([ground, canopy])
+    cloud = np.column_stack([xyz, np.ones(len(xyz))]).astype(np.float32)
+    level = cloud_health(cloud, len(cloud), np.eye(3))
+    assert level["health_pitch_deg"] < 0.5 and level["health_roll_deg"] < 1.0
+    a = np.radians(5.0)
+    pitch = np.array([[np.cos(a), 0, np.sin(a)], [0, 1, 0], [-np.sin(a), 0, np.cos(a)]])
+    knocked = cloud_health(cloud, len(cloud), pitch)
+    assert 4.5 < knocked["health_pitch_deg"] < 5.5
+
+
 def test_envelope_is_one_sided_and_round_trips():
     rng = np.random.default_rng(1)
     values = pd.DataFrame(

@@ -45,8 +45,13 @@ SECTOR_DEG = 2.0  # azimuth resolution of the empty-sector search (coarser than 
 GROUND_CELL_M = 1.0
 GROUND_RANGE_M = (2.0, 12.0)  # horizontal ranges of the ground cells the plane is fitted to
 MIN_GROUND_CELLS = 12
-GROUND_SHARE = 0.3  # share of cells taken as ground in each pass of the fit
+# The ground can show in as few as a tenth of the cells: a sensor 2.3 m above a narrow
+# vineyard (VLP-16/narrow) sees it in about 20 of 177 cells, canopy tops in the rest. A share of
+# 0.3 then ran the plane through the canopy (pitch 4.7 deg median on clean frames).
+GROUND_SHARE = 0.1  # share of cells taken as ground in each pass of the trimmed fit
 GROUND_PASSES = 4
+GROUND_INLIER_M = 0.2  # then the cells this close to it: the ground's roughness, not canopy
+INLIER_PASSES = 2
 HEALTH_COLUMNS = (
     "health_missing",
     "health_near",
@@ -112,42 +117,61 @@ def health_statistics(
 
 @numba.njit(cache=True, nogil=True)
 def trimmed_plane(x, y, z, share, passes):
-    """(fitted, a, b, c) of z = a x + b y + c through the lowest cells (fitted False: degenerate).
+    """(fitted, a, b, c) of z = a x + b y + c through the ground's cells (fitted False: degenerate).
 
-    Least squares on the lowest `share` of the cells, `passes` times: the ground is the lower
-    part of what the cells hold. Normal equations by Cramer's rule (3x3), so no BLAS call (and
-    no thread pool) for a few hundred cells.
+    Least squares on the lowest `share` of the cells, `passes` times (the lowest in height, then
+    the lowest against the plane of the pass before): the ground is the lower part of what the
+    cells hold, however little of it shows. Then, `INLIER_PASSES` times, on
+    every cell within `GROUND_INLIER_M` of that plane: the lowest cells alone set it on the
+    lower tail of the ground's roughness, a few centimetres under it, which the lane's heights
+    and the slopes would carry.
     """
-    n = z.size
-    keep = np.ones(n, np.bool_)
-    k = max(int(share * n), 3)
+    k = max(int(share * z.size), 3)
+    keep = z <= np.sort(z)[k - 1]  # the lowest cells first, then the lowest against the plane
     a = b = c = 0.0
     for _ in range(passes):
-        sxx = sxy = sx = syy = sy = s1 = sxz = syz = sz = 0.0
-        for i in range(n):
-            if keep[i]:
-                sxx += x[i] * x[i]
-                sxy += x[i] * y[i]
-                sx += x[i]
-                syy += y[i] * y[i]
-                sy += y[i]
-                s1 += 1.0
-                sxz += x[i] * z[i]
-                syz += y[i] * z[i]
-                sz += z[i]
-        det = sxx * (syy * s1 - sy * sy) - sxy * (sxy * s1 - sy * sx) + sx * (sxy * sy - syy * sx)
-        if abs(det) < 1e-12:
+        fitted, a, b, c = _least_squares_plane(x, y, z, keep)
+        if not fitted:
             return False, 0.0, 0.0, 0.0
-        a = (
-            sxz * (syy * s1 - sy * sy) - sxy * (syz * s1 - sy * sz) + sx * (syz * sy - syy * sz)
-        ) / det
-        b = (
-            sxx * (syz * s1 - sz * sy) - sxz * (sxy * s1 - sy * sx) + sx * (sxy * sz - syz * sx)
-        ) / det
-        c = (
-            sxx * (syy * sz - sy * syz) - sxy * (sxy * sz - syz * sx) + sxz * (sxy * sy - syy * sx)
-        ) / det
         residual = z - (a * x + b * y + c)
         cut = np.sort(residual)[k - 1]
         keep = residual <= cut
+    for _ in range(INLIER_PASSES):
+        keep = np.abs(z - (a * x + b * y + c)) <= GROUND_INLIER_M
+        if keep.sum() < MIN_GROUND_CELLS:
+            break
+        fitted, na, nb, nc = _least_squares_plane(x, y, z, keep)
+        if not fitted:
+            break
+        a, b, c = na, nb, nc
+    return True, a, b, c
+
+
+@numba.njit(cache=True, nogil=True)
+def _least_squares_plane(x, y, z, keep):
+    """(fitted, a, b, c) of the least-squares plane through the kept cells.
+
+    Normal equations by Cramer's rule (3x3), so no BLAS call (and no thread pool) for a few
+    hundred cells.
+    """
+    sxx = sxy = sx = syy = sy = s1 = sxz = syz = sz = 0.0
+    for i in range(z.size):
+        if keep[i]:
+            sxx += x[i] * x[i]
+            sxy += x[i] * y[i]
+            sx += x[i]
+            syy += y[i] * y[i]
+            sy += y[i]
+            s1 += 1.0
+            sxz += x[i] * z[i]
+            syz += y[i] * z[i]
+            sz += z[i]
+    det = sxx * (syy * s1 - sy * sy) - sxy * (sxy * s1 - sy * sx) + sx * (sxy * sy - syy * sx)
+    if abs(det) < 1e-12:
+        return False, 0.0, 0.0, 0.0
+    a = (sxz * (syy * s1 - sy * sy) - sxy * (syz * s1 - sy * sz) + sx * (syz * sy - syy * sz)) / det
+    b = (sxx * (syz * s1 - sz * sy) - sxz * (sxy * s1 - sy * sx) + sx * (sxy * sz - syz * sx)) / det
+    c = (
+        sxx * (syy * sz - sy * syz) - sxy * (sxy * sz - syz * sx) + sxz * (sxy * sy - syy * sx)
+    ) / det
     return True, a, b, c
