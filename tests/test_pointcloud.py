@@ -8,6 +8,7 @@ from agrilog.errors import MessageDecodeError
 from agrilog.logs.layouts import LAYOUTS as DRIVER_LAYOUTS
 from agrilog.logs.layouts import Revolution, pack_points
 from agrilog.logs.pointcloud import cloud_fields, cloud_points
+from agrilog.runs.cloud_pass import cloud_pass
 
 STORE = get_typestore(Stores.ROS2_HUMBLE)
 PointField = STORE.types["sensor_msgs/msg/PointField"]
@@ -234,7 +235,8 @@ def test_scattered_drop_outs_read_as_one_point_holes_and_runs_of_misses_do_not(l
         points, height, width = pack_points(kind, rev)
         if shuffle:
             np.random.default_rng(1).shuffle(points)
-        return cloud_fields(make_cloud(points, fields, height, width)).holes
+        cloud = cloud_fields(make_cloud(points, fields, height, width))
+        return cloud_pass(cloud, np.eye(3), np.inf, (-np.inf, np.inf)).holes
 
     rng = np.random.default_rng(3)
     for drop in (0.1, 0.25):  # each firing of the best beam lost with this chance

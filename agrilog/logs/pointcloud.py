@@ -69,6 +69,7 @@ class CloudFields:
     beams: int = 0  # of an unorganized cloud with a ring field: its highest ring + 1; else 0
     firings: int = 0  # and the firings its revolution holds (`revolution_slots`)
     holes: float = float("nan")  # one-point holes along its best beam (`one_point_holes`)
+    rows: int = 0  # of an organized cloud read in place: its rows, whose holes the pass counts
 
     @property
     def slots(self) -> int:
@@ -107,23 +108,29 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
         return CloudFields(empty, empty, empty, None, 0, True)
     has_intensity = "intensity" in view.dtype.names
     height = int(msg.height)
-    if height == 1:
-        beams, firings, holes = revolution_slots(view)
-    else:
-        beams, firings, holes = 0, 0, one_point_holes(view, height)
-    structure = (beams, firings, holes)
+    beams, firings, holes = revolution_slots(view) if height == 1 else (0, 0, float("nan"))
     if compiled and _compilable(view.dtype):
+        # An organized cloud's holes are counted by the pass that reads every point anyway.
         intensity = view["intensity"] if has_intensity else None
-        return CloudFields(view["x"], view["y"], view["z"], intensity, view.size, False, *structure)
+        rows = height if height > 1 else 0
+        return CloudFields(
+            view["x"], view["y"], view["z"], intensity, view.size, False,
+            beams, firings, holes, rows,
+        )  # fmt: skip
+    if height > 1:
+        holes = one_point_holes(view, height)  # the packed points below lose the rows
     points = _valid_points_numpy(view)
     intensity = points[:, 3] if has_intensity else None
     return CloudFields(
-        points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, *structure
+        points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, beams, firings, holes
     )
 
 
 def one_point_holes(view: np.ndarray, height: int) -> float:
     """`health_holes` of an organized cloud: its rows are the beams, its columns the firings.
+
+    The compiled cloud pass counts the same along the rows it reads (`runs.cloud_pass`); this is
+    its reference, and what the numpy decode (fields it cannot compile) uses.
 
     The share of the best-returned beam's returns that follow a single no-return which itself
     follows a return: a hole one firing wide. Rain, spray on the window or a wet window scatter

@@ -373,7 +373,7 @@ class StreamAligner:
                     # a cloud that drops its no-returns, the run's beams x firings.
                     n_total, beams, firings = fields.n_total, fields.beams, fields.firings
                     n_valid, n_roi = done.n_valid, len(done.roi)
-                    health = done.health(n_total, lane_half_width, fields.holes)
+                    health = done.health(n_total, lane_half_width)
                     if n_roi < self.config.min_roi_points:
                         reason = REASON_EMPTY_ROI
                     else:

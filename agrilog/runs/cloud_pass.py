@@ -65,14 +65,13 @@ class CloudPass:
     gap_sectors: int  # the widest run of SECTOR_DEG sectors without a return
     plane: tuple[float, float, float] | None  # ground z = a x + b y + c; None: too few cells
     lane: np.ndarray  # (K, 3) float32 x, y, z of the returns in the lane's corridor
+    holes: float  # `health_holes`: counted here along an organized cloud's rows, or the decode's
 
-    def health(
-        self, n_total: int, lane_half_width_m: float, holes: float = float("nan")
-    ) -> dict[str, float]:
-        """The health statistics of the cloud (`agrilog.runs.health`); `holes` is the decode's."""
+    def health(self, n_total: int, lane_half_width_m: float) -> dict[str, float]:
+        """The health statistics of the cloud (`agrilog.runs.health`)."""
         return health_statistics(
             n_total, self.n_valid, self.near, self.gap_sectors, self.plane,
-            lane_xyz=self.lane, lane_half_width_m=lane_half_width_m, holes=holes,
+            lane_xyz=self.lane, lane_half_width_m=lane_half_width_m, holes=self.holes,
         )  # fmt: skip
 
 
@@ -92,13 +91,14 @@ def cloud_pass(
     lane_half = lane_strip_count(lane_half_width_m) * LANE_STRIP_M / 2
     lane_half = np.nextafter(np.float32(lane_half), np.float32(np.inf))
     # Plain arrays and scalars only: numba types a tuple of arrays in Python (about 1 ms).
-    roi, lane, n_valid, near, gap, fitted, a, b, c = _pass(
+    roi, lane, n_valid, near, gap, fitted, a, b, c, holes = _pass(
         fields.x,
         fields.y,
         fields.z,
         fields.intensity if has_intensity else fields.x,
         has_intensity,
         fields.checked,
+        fields.rows,
         np.ascontiguousarray(rotation.T, dtype=np.float32),
         cell_x,
         cell_y,
@@ -111,7 +111,8 @@ def cloud_pass(
         lane_half,
     )
     plane = (a, b, c) if fitted else None
-    return CloudPass(roi.T, n_valid, near, gap, plane, lane.T)
+    holes = holes if fields.rows > 0 else fields.holes
+    return CloudPass(roi.T, n_valid, near, gap, plane, lane.T, float(holes))
 
 
 def cloud_health(
@@ -171,7 +172,7 @@ def _fma32(typingctx, a, b, c):
 
 @numba.njit(cache=True, nogil=True)
 def _pass(
-    x, y, z, intensity, has_intensity, checked, rt, cell_x, cell_y, in_range, r, z0, z1,
+    x, y, z, intensity, has_intensity, checked, rows, rt, cell_x, cell_y, in_range, r, z0, z1,
     lane_x0, lane_x1, lane_half,
 ):  # fmt: skip
     n_sectors, n_cells = _N_SECTORS, _N_CELLS
@@ -184,10 +185,25 @@ def _pass(
     near2 = near_m * near_m
     n_valid = near = j = k_lane = 0
     last = -1  # the sector of the last point that took the arctangent
+    # One-point holes along each row of an organized cloud (`one_point_holes`, whose count
+    # this is): its returns, and those that follow a single no-return after a return.
+    # The last three firings of the row, one bit each (1: returned): 0b101 is such a hole.
+    width = x.size // rows if rows > 0 else 0
+    best_returns = best_holes = returns = holes = history = column = 0
     for i in range(x.size):
         xi, yi, zi = x[i], y[i], z[i]
         # The decode's no-return test, in the fields' own precision (NaN or overflow fails).
-        if not checked and not (np.isfinite(xi + yi + zi) and (xi != 0 or yi != 0 or zi != 0)):
+        returned = checked or (np.isfinite(xi + yi + zi) and (xi != 0 or yi != 0 or zi != 0))
+        if width > 0:
+            history = ((history << 1) | returned) & 7
+            returns += returned
+            holes += history == 5
+            column += 1
+            if column == width:
+                if returns > best_returns:
+                    best_returns, best_holes = returns, holes
+                returns = holes = history = column = 0
+        if not returned:
             continue
         n_valid += 1
         px, py, pz = np.float32(xi), np.float32(yi), np.float32(zi)
@@ -239,7 +255,8 @@ def _pass(
             k_lane += 1
     fitted, a, b, c = _ground_plane(ground, cell_x, cell_y, in_range)
     gap = _widest_gap(occupied)
-    return roi[:, :j], lane[:, :k_lane], n_valid, near, gap, fitted, a, b, c
+    holes = best_holes / best_returns if best_returns else np.nan
+    return roi[:, :j], lane[:, :k_lane], n_valid, near, gap, fitted, a, b, c, holes
 
 
 @numba.njit(cache=True, nogil=True)

@@ -121,10 +121,10 @@ def trimmed_plane(x, y, z, share, passes):
 
     Least squares on the lowest `share` of the cells, `passes` times (the lowest in height, then
     the lowest against the plane of the pass before): the ground is the lower part of what the
-    cells hold, however little of it shows. Then, `INLIER_PASSES` times, on
-    every cell within `GROUND_INLIER_M` of that plane: the lowest cells alone set it on the
-    lower tail of the ground's roughness, a few centimetres under it, which the lane's heights
-    and the slopes would carry.
+    cells hold, however little of it shows. Then, `INLIER_PASSES` times, on every cell within
+    `GROUND_INLIER_M` of that plane: the lowest cells alone lay it on the low side of the
+    ground's roughness (5-7 cm under it in clean VLP-16 frames of a wide vineyard), and the
+    lane's heights are taken above it.
     """
     k = max(int(share * z.size), 3)
     keep = z <= np.sort(z)[k - 1]  # the lowest cells first, then the lowest against the plane
