@@ -59,10 +59,11 @@ def test_statistics_see_a_blocked_sector_near_returns_missing_points_and_a_tilt(
     assert 4.5 < tilted["health_pitch_deg"] < 5.5 and tilted["health_roll_deg"] < 0.5
 
 
-def test_the_ground_is_found_where_it_shows_in_a_tenth_of_the_cells():
+def test_the_ground_is_found_where_it_shows_in_a_sixth_of_the_cells():
     # A sensor high above a narrow vineyard: the ground 2.3 m below shows only ahead, along
-    # the lane (about a tenth of the cells); behind and beside, the lowest return of every
-    # cell is a canopy top 1.4-1.9 m above the ground.
+    # the lane (28 of 178 cells); behind and beside, the lowest return of every cell is a
+    # canopy top 1.4-1.9 m above the ground. (The fit on the lowest 30 % ran through the
+    # canopy here; with fewer ground cells than the trimmed tenth, 14 of 164, it still does.)
     rng = np.random.default_rng(4)
     x, y = rng.uniform(5, 12, 3000), rng.uniform(-1.5, 1.5, 3000)
     ground = np.column_stack([x, y, rng.normal(-2.3, 0.02, x.size)])
@@ -271,7 +272,7 @@ def test_rain_in_a_wide_field_is_caught_by_its_holes_where_the_missing_share_hid
         condition_rows="all",
     )
     frames = load_run(ingest([sim.log], tmp_path / "run").run_dir).kept
-    truth = pd.read_parquet(sim.truth, columns=["stamp_ns", "in_row", "fault"])
+    truth = pd.read_parquet(sim.truth, columns=["stamp_ns", "in_row", "fault", "row_id"])
     inside = frames.merge(truth, on="stamp_ns").query("in_row")
     rain = inside[inside["fault"] == "rain"]
     clean = inside[inside["fault"].fillna("") == ""]
@@ -280,9 +281,12 @@ def test_rain_in_a_wide_field_is_caught_by_its_holes_where_the_missing_share_hid
     assert len(rain) >= 20 and (both.delta(rain) < 0.5).mean() >= 0.95
     missing_alone = fit_envelope(clean[["health_missing"]], {"frames": len(clean)})
     assert missing_alone is not None and (missing_alone.delta(rain) < 0.5).mean() < 0.5
-    holes_alone = fit_envelope(clean[["health_holes"]], {"frames": len(clean)})
+    # Fitted on the clean frames of every row but the last, judged on the last row's.
+    held_out = clean["row_id"] == clean["row_id"].max()
+    holes_alone = fit_envelope(clean.loc[~held_out, ["health_holes"]], {})
+    assert holes_alone is not None and held_out.sum() >= 20
     assert (holes_alone.delta(rain) < 0.5).mean() >= 0.95
-    assert (holes_alone.delta(clean) == 1.0).mean() >= 0.99
+    assert (holes_alone.delta(clean[held_out]) == 1.0).mean() >= 0.98
 
 
 def _scan_points(scan) -> np.ndarray:

@@ -252,3 +252,55 @@ def test_scattered_drop_outs_read_as_one_point_holes_and_runs_of_misses_do_not(l
     assert holes(replace(clean, ranges=ranges, xyz=xyz)) == 0.0
     if not kind.organized:  # points out of the beam's order say nothing of its firings
         assert np.isnan(holes(_revolution(16, 900, 0.1, rng), shuffle=True))
+
+
+def _turned(points: np.ndarray, angles: np.ndarray) -> np.ndarray:
+    """The points turned about z by `angles` (radians), one each."""
+    out = points.copy()
+    c, s = np.cos(angles), np.sin(angles)
+    out["x"] = c * points["x"] - s * points["y"]
+    out["y"] = s * points["x"] + c * points["y"]
+    return out
+
+
+def test_holes_count_the_whole_revolution_through_jitter_and_kept_no_returns():
+    kind = DRIVER_LAYOUTS["velodyne"]
+    fields = [(name, offset, datatype) for name, offset, datatype in kind.fields]
+    rng = np.random.default_rng(5)
+
+    def holes(points: np.ndarray) -> float:
+        return cloud_fields(make_cloud(points, fields, 1, len(points))).holes
+
+    clean = _revolution(16, 1800, 0.0, rng)
+    points, _, _ = pack_points(kind, clean)
+    # A beam that returns every firing, its azimuths jittered by 2 % of a firing: no holes, and
+    # not "more returns than firings" either.
+    jitter = rng.normal(0.0, 0.02 * 2 * np.pi / 1800, len(points))
+    assert holes(_turned(points, jitter)) == 0.0
+    # Rain on the second half of the revolution only: its holes are counted past the 1024
+    # steps the firing interval is timed on.
+    ranges = clean.ranges.copy()
+    ranges[:, 900:][rng.random((16, 900)) < 0.2] = np.nan
+    xyz = np.where(np.isfinite(ranges)[..., None], clean.xyz, np.nan)
+    rained, _, _ = pack_points(kind, replace(clean, ranges=ranges, xyz=xyz))
+    assert abs(holes(rained) - 0.2 * 0.8 / 2) < 0.02
+    # A driver that keeps its no-returns as NaN points in an unorganized cloud.
+    kept = points.copy()
+    lost = rng.random(len(kept)) < 0.1
+    for name in ("x", "y", "z"):
+        kept[name][lost] = np.nan
+    assert abs(holes(kept) - 0.1 * 0.9) < 0.02
+
+
+def test_an_organized_cloud_with_a_row_per_firing_counts_its_holes_down_the_columns():
+    # velodyne_pointcloud's organized cloud: a row per firing, a column per laser.
+    rng = np.random.default_rng(6)
+    rev = _revolution(16, 900, 0.2, rng)
+    dtype = np.dtype({"names": ["x", "y", "z"], "formats": ["<f4"] * 3, "itemsize": 12})
+    points = np.zeros((900, 16), dtype)
+    for k, name in enumerate(("x", "y", "z")):
+        points[name] = rev.xyz[..., k].T
+    fields = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7)]
+    cloud = cloud_fields(make_cloud(points.reshape(-1), fields, 900, 16))
+    done = cloud_pass(cloud, np.eye(3), np.inf, (-np.inf, np.inf))
+    assert cloud.rows == 0 and abs(done.holes - 0.2 * 0.8) < 0.03

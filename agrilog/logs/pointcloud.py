@@ -68,8 +68,9 @@ class CloudFields:
     checked: bool
     beams: int = 0  # of an unorganized cloud with a ring field: its highest ring + 1; else 0
     firings: int = 0  # and the firings its revolution holds (`revolution_slots`)
-    holes: float = float("nan")  # one-point holes along its best beam (`one_point_holes`)
-    rows: int = 0  # of an organized cloud read in place: its rows, whose holes the pass counts
+    holes: float = float("nan")  # one-point holes along its best beam (`one_point_holes`);
+    # NaN where the cloud pass counts them instead (`CloudPass.holes`)
+    rows: int = 0  # of an organized cloud read in place whose rows are beams: the pass counts
 
     @property
     def slots(self) -> int:
@@ -112,7 +113,9 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
     if compiled and _compilable(view.dtype):
         # An organized cloud's holes are counted by the pass that reads every point anyway.
         intensity = view["intensity"] if has_intensity else None
-        rows = height if height > 1 else 0
+        rows = height if height > 1 and beams_in_rows(height, int(msg.width)) else 0
+        if height > 1 and not rows:  # a row per firing: the pass reads across the beams
+            holes = one_point_holes(view, height)
         return CloudFields(
             view["x"], view["y"], view["z"], intensity, view.size, False,
             beams, firings, holes, rows,
@@ -140,19 +143,32 @@ def one_point_holes(view: np.ndarray, height: int) -> float:
     """
     width = view.size // height
     x, y, z = view["x"], view["y"], view["z"]
-    if not _compilable(view.dtype):  # big-endian or multi-valued fields: a native copy
-        x, y, z = (np.ascontiguousarray(c, np.float64).reshape(-1) for c in (x, y, z))
-    return _row_holes(x, y, z, height, width)
+    if not _compilable(view.dtype):  # big-endian: the same values in native order
+        if any(c.dtype.shape for c in (x, y, z)):
+            return float("nan")
+        x, y, z = (c.astype(c.dtype.newbyteorder("=")) for c in (x, y, z))
+    if beams_in_rows(height, width):
+        return _beam_holes(x, y, z, height, width, width, 1)
+    return _beam_holes(x, y, z, width, height, 1, width)
+
+
+def beams_in_rows(height: int, width: int) -> bool:
+    """Whether an organized cloud's rows are its beams, not its firings.
+
+    ouster-ros lays 16-128 rows of 512-2048 firings; velodyne_pointcloud's organized cloud a row
+    per firing and a column per laser. A spinning LiDAR fires more often than it has beams.
+    """
+    return height <= width
 
 
 @numba.njit(cache=True, nogil=True)
-def _row_holes(x, y, z, height, width):
+def _beam_holes(x, y, z, beams, firings, beam_step, firing_step):
     best_returns, best_holes = 0, 0
-    for row in range(height):
+    for beam in range(beams):
         returns = holes = 0
         two_before = one_before = False  # whether the firings c - 2 and c - 1 returned
-        for c in range(width):
-            i = row * width + c
+        for c in range(firings):
+            i = beam * beam_step + c * firing_step
             xi, yi, zi = x[i], y[i], z[i]
             returned = np.isfinite(xi + yi + zi) and (xi != 0 or yi != 0 or zi != 0)
             if returned:
@@ -166,7 +182,7 @@ def _row_holes(x, y, z, height, width):
 
 
 MIN_RING_STEPS = 32  # azimuth steps of one beam needed to trust its firing interval
-MAX_RING_STEPS = 1024  # steps enough for the median: the rest of the beam is not looked at
+MAX_RING_STEPS = 1024  # steps enough for the median (the holes are counted over all of them)
 MAX_RINGS = 512
 
 
@@ -184,9 +200,8 @@ def revolution_slots(view: np.ndarray) -> tuple[int, int, float]:
     (no driver writes them): such a cloud's room is its points, as before.
 
     `holes` is `health_holes` (`one_point_holes`) on that beam: the share of its steps that
-    span two firings. It is NaN where the firings are not known, or where the revolution
-    seems to hold fewer firings than the beam has returns (points out of the beam's order, or
-    two returns per firing).
+    span two firings. It is NaN where the firings are not known, or where the beam has more
+    than 1.5 returns a firing (two returns a firing, or points out of the beam's order).
     """
     unknown = (0, 0, float("nan"))
     if "ring" not in view.dtype.names or view.size < MIN_RING_STEPS:
@@ -210,27 +225,29 @@ def _ring_slots(x, y, ring):
         counts[r] += 1
         top = max(top, r)
     beam = int(np.argmax(counts))
-    steps = np.empty(MAX_RING_STEPS, np.float64)
-    k, last = 0, np.nan
+    steps = np.empty(counts[beam], np.float64)
+    k, returns, last = 0, 0, np.nan
     for i in range(ring.size):
         if ring[i] != beam:
             continue
-        a = np.arctan2(np.float64(y[i]), np.float64(x[i]))
+        xi, yi = np.float64(x[i]), np.float64(y[i])
+        if not (np.isfinite(xi) and np.isfinite(yi)) or (xi == 0 and yi == 0):
+            continue  # a no-return the cloud kept: the step to the next return spans it
+        returns += 1
+        a = np.arctan2(yi, xi)
         d = abs((a - last + np.pi) % (2 * np.pi) - np.pi)  # either spin direction
-        if np.isfinite(d) and d > 0:  # NaN: a no-return or the first; 0: a dual return
+        if np.isfinite(d) and d > 0:  # NaN: the first return; 0: a dual return
             steps[k] = d
             k += 1
-            if k == MAX_RING_STEPS:
-                break
         last = a
     if k < MIN_RING_STEPS:
         return top + 1, 0, np.nan  # too few returns to time the firings: ingest takes the run's
-    firing = np.median(steps[:k])
+    firing = np.median(steps[: min(k, MAX_RING_STEPS)])
     firings = round(2 * np.pi / firing)
-    if firings < counts[beam]:
-        return top + 1, firings, np.nan  # not in the beam's order: the steps are not firings
+    if returns > 1.5 * firings:
+        return top + 1, firings, np.nan  # two returns a firing, or not in the beam's order
     holes = 0
-    for d in steps[:k]:
+    for d in steps[:k]:  # the whole revolution's steps, not only those the median read
         if 1.5 * firing < d < 2.5 * firing:
             holes += 1
     return top + 1, firings, holes / k

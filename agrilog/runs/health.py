@@ -45,9 +45,10 @@ SECTOR_DEG = 2.0  # azimuth resolution of the empty-sector search (coarser than 
 GROUND_CELL_M = 1.0
 GROUND_RANGE_M = (2.0, 12.0)  # horizontal ranges of the ground cells the plane is fitted to
 MIN_GROUND_CELLS = 12
-# The ground can show in as few as a tenth of the cells: a sensor 2.3 m above a narrow
+# The ground can show in as few as a ninth of the cells: a sensor 2.3 m above a narrow
 # vineyard (VLP-16/narrow) sees it in about 20 of 177 cells, canopy tops in the rest. A share of
-# 0.3 then ran the plane through the canopy (pitch 4.7 deg median on clean frames).
+# 0.3 then ran the plane through the canopy (pitch 4.7 deg median on clean frames). With fewer
+# ground cells than the share, it still does.
 GROUND_SHARE = 0.1  # share of cells taken as ground in each pass of the trimmed fit
 GROUND_PASSES = 4
 GROUND_INLIER_M = 0.2  # then the cells this close to it: the ground's roughness, not canopy
@@ -126,16 +127,22 @@ def trimmed_plane(x, y, z, share, passes):
     ground's roughness (5-7 cm under it in clean VLP-16 frames of a wide vineyard), and the
     lane's heights are taken above it.
     """
-    k = max(int(share * z.size), 3)
-    keep = z <= np.sort(z)[k - 1]  # the lowest cells first, then the lowest against the plane
-    a = b = c = 0.0
-    for _ in range(passes):
+    k = min(max(int(share * z.size), MIN_GROUND_CELLS // 2), z.size)
+    lowest = np.sort(z)
+    keep = z <= lowest[k - 1]  # the lowest cells first, then the lowest against the plane
+    fitted, a, b, c = _least_squares_plane(x, y, z, keep)
+    while not fitted and k < z.size:  # the lowest cells in a line: take more of them
+        k = min(2 * k, z.size)
+        keep = z <= lowest[k - 1]
+        fitted, a, b, c = _least_squares_plane(x, y, z, keep)
+    if not fitted:
+        return False, 0.0, 0.0, 0.0
+    for _ in range(passes - 1):
+        residual = z - (a * x + b * y + c)
+        keep = residual <= np.sort(residual)[k - 1]
         fitted, a, b, c = _least_squares_plane(x, y, z, keep)
         if not fitted:
             return False, 0.0, 0.0, 0.0
-        residual = z - (a * x + b * y + c)
-        cut = np.sort(residual)[k - 1]
-        keep = residual <= cut
     for _ in range(INLIER_PASSES):
         keep = np.abs(z - (a * x + b * y + c)) <= GROUND_INLIER_M
         if keep.sum() < MIN_GROUND_CELLS:
