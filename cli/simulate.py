@@ -202,7 +202,8 @@ def simulate_command(
         f"[green]wrote[/] {result.log} ({result.clouds} clouds, {result.duration_s:.0f} s, "
         f"{config.vineyard} vineyard, row spacing {result.vineyard.spacing:.2f} m, {config.sensor})"
     )
-    console.print(f"      {result.field}\n      {result.truth}")
+    description = result.out_dir / "simulation.json"
+    console.print(f"      {result.field}\n      {result.truth}\n      {description}")
 
 
 def simulation_json(result: SimulationResult, config: SimulationConfig) -> dict[str, Any]:

@@ -14,7 +14,8 @@ noise). delta_health is 1 inside the envelope and 0.5 k scales beyond it (`half_
 k is 1.5, a trade measured on 12 sensor x field cells (docs/benchmarks.md, "The health band"):
 clean in-row frames of test rows went up to 1.4-1.8 scales past the envelope (the near share
 of a bent row whose canopy comes closer, say), most faults 2.4 or more, but rain in the wide
-fields only 1.1-1.6. Models fitted before k was stored read 1. The score combines it
+fields only 1.1-1.6 in the missing share (it stands far out in `health_holes` since).
+Models fitted before k was stored read 1. The score combines it
 with the network's delta as delta = min(delta_svdd, delta_health): either detector can
 withdraw the confidence. Every statistic is "larger is worse", so the envelope is one-sided.
 

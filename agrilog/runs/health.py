@@ -74,6 +74,12 @@ def health_manifest(lane_half_width_m: float = LANE_HALF_WIDTH_M) -> dict[str, A
         "sector_deg": SECTOR_DEG,
         "ground_cell_m": GROUND_CELL_M,
         "ground_range_m": list(GROUND_RANGE_M),
+        "ground_fit": {
+            "share": GROUND_SHARE,
+            "passes": GROUND_PASSES,
+            "inlier_m": GROUND_INLIER_M,
+            "inlier_passes": INLIER_PASSES,
+        },
         "lane": lane_manifest(lane_half_width_m),
     }
 
