@@ -12,7 +12,9 @@ calls each kernel with the types the commands use. Nothing is kept but the cache
 It first removes agrilog's cached kernels. numba checks a cached kernel only against its own
 source file, while the kernels read module constants of other files as compile-time constants
 (`cloud_pass._pass` freezes `runs.health.NEAR_M`, say): after a `git pull` that changes only
-the constant's file, the old machine code would otherwise still load.
+the constant's file, the old machine code would otherwise still load. (Where numba keeps its
+cache elsewhere, under NUMBA_CACHE_DIR or a per-user directory for a read-only install, that
+cache is not removed here.)
 """
 
 from __future__ import annotations

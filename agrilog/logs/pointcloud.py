@@ -26,6 +26,18 @@ _DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: 
 _DATATYPE_NAMES = {1: "INT8", 2: "UINT8", 3: "INT16", 4: "UINT16", 5: "INT32", 6: "UINT32"}
 
 
+NO_STRUCTURE = (0, 0, float("nan"))  # beams, firings, holes of a cloud that tells none
+
+
+@numba.njit(inline="always")
+def is_return(x, y, z):
+    """Whether a point is a return, tested in the fields' own precision.
+
+    A NaN or an overflow in the sum, or all-zero coordinates (older drivers' no-returns), is not.
+    """
+    return np.isfinite(x + y + z) and (x != 0 or y != 0 or z != 0)
+
+
 @lru_cache(maxsize=64)
 def _dtype(
     fields: tuple[tuple[str, int, int, int], ...], point_step: int, bigendian: bool
@@ -109,7 +121,7 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
         return CloudFields(empty, empty, empty, None, 0, True)
     has_intensity = "intensity" in view.dtype.names
     height = int(msg.height)
-    beams, firings, holes = revolution_slots(view) if height == 1 else (0, 0, float("nan"))
+    beams, firings, holes = revolution_slots(view) if height == 1 else NO_STRUCTURE
     if compiled and _compilable(view.dtype):
         # An organized cloud's holes are counted by the pass that reads every point anyway.
         intensity = view["intensity"] if has_intensity else None
@@ -170,7 +182,7 @@ def _beam_holes(x, y, z, beams, firings, beam_step, firing_step):
         for c in range(firings):
             i = beam * beam_step + c * firing_step
             xi, yi, zi = x[i], y[i], z[i]
-            returned = np.isfinite(xi + yi + zi) and (xi != 0 or yi != 0 or zi != 0)
+            returned = is_return(xi, yi, zi)
             if returned:
                 returns += 1
                 if two_before and not one_before:
@@ -203,14 +215,13 @@ def revolution_slots(view: np.ndarray) -> tuple[int, int, float]:
     span two firings. It is NaN where the firings are not known, or where the beam has more
     than 1.5 returns a firing (two returns a firing, or points out of the beam's order).
     """
-    unknown = (0, 0, float("nan"))
     if "ring" not in view.dtype.names or view.size < MIN_RING_STEPS:
-        return unknown
+        return NO_STRUCTURE
     ring = view["ring"]
     if ring.dtype.kind not in "iu" or ring.shape != view.shape or not ring.dtype.isnative:
-        return unknown
+        return NO_STRUCTURE
     if not (view["x"].dtype.isnative and view["y"].dtype.isnative):
-        return unknown
+        return NO_STRUCTURE
     return _ring_slots(view["x"], view["y"], ring)
 
 
@@ -347,8 +358,7 @@ def _pack_valid(x, y, z, intensity, has_intensity):
     j = 0
     for i in range(x.size):
         xi, yi, zi = x[i], y[i], z[i]
-        # The sum in the fields' own precision, as numpy computes it: NaN or overflow fails.
-        if np.isfinite(xi + yi + zi) and (xi != 0 or yi != 0 or zi != 0):
+        if is_return(xi, yi, zi):  # as numpy computes the sum: NaN or overflow fails
             out[j, 0] = xi
             out[j, 1] = yi
             out[j, 2] = zi

@@ -27,7 +27,7 @@ from llvmlite import ir
 from numba import types
 from numba.extending import intrinsic
 
-from agrilog.logs.pointcloud import CloudFields
+from agrilog.logs.pointcloud import CloudFields, is_return
 from agrilog.runs.health import (
     GROUND_CELL_M,
     GROUND_PASSES,
@@ -192,8 +192,7 @@ def _pass(
     best_returns = best_holes = returns = holes = history = column = 0
     for i in range(x.size):
         xi, yi, zi = x[i], y[i], z[i]
-        # The decode's no-return test, in the fields' own precision (NaN or overflow fails).
-        returned = checked or (np.isfinite(xi + yi + zi) and (xi != 0 or yi != 0 or zi != 0))
+        returned = checked or is_return(xi, yi, zi)  # the decode's test
         if width > 0:
             history = ((history << 1) | returned) & 7
             returns += returned
