@@ -208,6 +208,11 @@ def _revolution(beams: int, columns: int, drop: float, rng) -> Revolution:
     )
 
 
+def _pointfields(kind) -> list[tuple[str, int, int]]:
+    """A driver layout's fields as `make_cloud` takes them."""
+    return [(name, offset, datatype) for name, offset, datatype in kind.fields]
+
+
 @pytest.mark.parametrize("layout", ["velodyne", "hesai"])
 @pytest.mark.parametrize("drop", [0.0, 0.2, 0.4])
 def test_a_cloud_without_its_no_returns_knows_how_many_went_missing(layout, drop):
@@ -215,7 +220,7 @@ def test_a_cloud_without_its_no_returns_knows_how_many_went_missing(layout, drop
     rng = np.random.default_rng(7)
     kind = DRIVER_LAYOUTS[layout]
     points, height, width = pack_points(kind, _revolution(16, 900, drop, rng))
-    fields = [(name, offset, datatype) for name, offset, datatype in kind.fields]
+    fields = _pointfields(kind)
     cloud = cloud_fields(make_cloud(points, fields, height, width))
     assert cloud.n_total == width < 16 * 900 or drop == 0.0
     assert cloud.slots == 16 * 900
@@ -229,7 +234,7 @@ def test_a_cloud_without_its_no_returns_knows_how_many_went_missing(layout, drop
 def test_scattered_drop_outs_read_as_one_point_holes_and_runs_of_misses_do_not(layout):
     """health_holes: rain's scattered misses, not the sky, a blocked sector or a shuffled cloud."""
     kind = DRIVER_LAYOUTS[layout]
-    fields = [(name, offset, datatype) for name, offset, datatype in kind.fields]
+    fields = _pointfields(kind)
 
     def holes(rev: Revolution, shuffle: bool = False) -> float:
         points, height, width = pack_points(kind, rev)
@@ -265,7 +270,7 @@ def _turned(points: np.ndarray, angles: np.ndarray) -> np.ndarray:
 
 def test_holes_count_the_whole_revolution_through_jitter_and_kept_no_returns():
     kind = DRIVER_LAYOUTS["velodyne"]
-    fields = [(name, offset, datatype) for name, offset, datatype in kind.fields]
+    fields = _pointfields(kind)
     rng = np.random.default_rng(5)
 
     def holes(points: np.ndarray) -> float:

@@ -122,18 +122,18 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
     has_intensity = "intensity" in view.dtype.names
     height = int(msg.height)
     beams, firings, holes = revolution_slots(view) if height == 1 else NO_STRUCTURE
-    if compiled and _compilable(view.dtype):
-        # An organized cloud's holes are counted by the pass that reads every point anyway.
+    in_place = compiled and _compilable(view.dtype)
+    # The pass that reads every point anyway counts an organized cloud's holes along its rows;
+    # here only where it cannot: a row per firing, or the packed points of the numpy decode.
+    rows = height if in_place and height > 1 and beams_in_rows(height, int(msg.width)) else 0
+    if height > 1 and not rows:
+        holes = one_point_holes(view, height)
+    if in_place:
         intensity = view["intensity"] if has_intensity else None
-        rows = height if height > 1 and beams_in_rows(height, int(msg.width)) else 0
-        if height > 1 and not rows:  # a row per firing: the pass reads across the beams
-            holes = one_point_holes(view, height)
         return CloudFields(
             view["x"], view["y"], view["z"], intensity, view.size, False,
             beams, firings, holes, rows,
         )  # fmt: skip
-    if height > 1:
-        holes = one_point_holes(view, height)  # the packed points below lose the rows
     points = _valid_points_numpy(view)
     intensity = points[:, 3] if has_intensity else None
     return CloudFields(
@@ -175,19 +175,17 @@ def beams_in_rows(height: int, width: int) -> bool:
 
 @numba.njit(cache=True, nogil=True)
 def _beam_holes(x, y, z, beams, firings, beam_step, firing_step):
+    # The cloud pass's count (`runs.cloud_pass._pass`), with strides: the last three firings of
+    # the beam, one bit each (1: returned), read 0b101 after a one-point hole.
     best_returns, best_holes = 0, 0
     for beam in range(beams):
-        returns = holes = 0
-        two_before = one_before = False  # whether the firings c - 2 and c - 1 returned
+        returns = holes = history = 0
         for c in range(firings):
             i = beam * beam_step + c * firing_step
-            xi, yi, zi = x[i], y[i], z[i]
-            returned = is_return(xi, yi, zi)
-            if returned:
-                returns += 1
-                if two_before and not one_before:
-                    holes += 1
-            two_before, one_before = one_before, returned
+            returned = is_return(x[i], y[i], z[i])
+            history = ((history << 1) | returned) & 7
+            returns += returned
+            holes += history == 5
         if returns > best_returns:
             best_returns, best_holes = returns, holes
     return best_holes / best_returns if best_returns else np.nan
