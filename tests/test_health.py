@@ -15,7 +15,7 @@ from agrilog.model.health import HealthEnvelope, fit_envelope
 from agrilog.model.store import load_model
 from agrilog.runs.cloud_pass import cloud_health
 from agrilog.runs.health import HEALTH_COLUMNS
-from agrilog.runs.lane import LANE_HALF_WIDTH_M
+from agrilog.runs.lane import LANE_HALF_WIDTH_M, lane_statistics
 from agrilog.runs.run import load_run
 from agrilog.simulation.conditions import OBSTACLE_KINDS
 
@@ -135,6 +135,23 @@ def test_missing_returns_of_a_cloud_that_drops_them_count_only_for_a_model_that_
     # ...while on an organized cloud (room = points carried) it still reads the share.
     organized = rain.assign(points_total=28_800)
     np.testing.assert_array_equal(HealthEnvelope.from_dict(old).delta(organized), [0.0, 0.0])
+
+
+def test_a_sparse_low_obstacle_blocks_its_strips_and_one_stray_return_blocks_none():
+    # Flat ground 1 m under the sensor; what stands in the lane 7 m ahead, 0.6 m above it.
+    def blocked(*lateral: float, height: float = 0.6) -> float:
+        ground = [(x, y, -1.0) for x in np.arange(2.0, 12.0, 0.5) for y in (-3.0, 3.0)]
+        standing = [(7.0, y, height - 1.0) for y in lateral]
+        xyz = np.asarray(ground + standing, np.float32)
+        return lane_statistics(xyz, (0.0, 0.0, -1.0))["health_lane_blocked_m"]
+
+    # One return in each 0.1 m strip (a sparse sensor's one beam across a bin's top): each
+    # strip has a neighbour's return beside its own.
+    assert blocked(*np.arange(-0.25, 0.3, 0.1)) == pytest.approx(0.6)
+    assert blocked(0.05) == 0.0  # a raindrop, a midge
+    assert blocked(-0.45, 0.05, 0.55) == 0.0  # strays apart from each other
+    assert blocked(0.04, 0.06) == pytest.approx(0.1)  # two in one strip
+    assert blocked(*np.arange(-0.25, 0.3, 0.1), height=0.3) == 0.0  # grass under LANE_LOW_M
 
 
 def test_lane_envelope_learns_the_rows_own_strips_and_reads_old_runs_and_models():
@@ -372,3 +389,33 @@ def test_an_obstacle_in_the_lane_is_caught_and_clean_rows_stay_confident(kind, h
     assert len(held_out) >= 20 and len(frames) >= 100
     assert (held_out >= 0.5).mean() >= 0.95
     assert (caught[list(seen)] >= 0.9).all(), caught
+
+
+def test_a_run_ingested_unlike_the_models_training_runs_is_named(field_run, trained, tmp_path):
+    # The model records how its training runs' statistics were taken; a run whose run.json
+    # tells another ground fit and lane rule (an older ingest) is named when it is scored.
+    import shutil
+    import subprocess
+    import sys
+
+    from agrilog.model.health import health_pass, health_pass_warning
+
+    _, run_dir = field_run
+    _, result = trained
+    model = load_model(result.out_dir)
+    assert model.health.fitted_on["taken_with"] == health_pass(load_run(run_dir).manifest)
+    assert health_pass_warning(run_dir, load_run(run_dir).manifest, model) is None
+    old = tmp_path / "old-run"
+    shutil.copytree(run_dir, old)
+    manifest = json.loads((old / "run.json").read_text())
+    del manifest["health"]["ground_fit"], manifest["health"]["lane"]["min_returns_over_strips"]
+    (old / "run.json").write_text(json.dumps(manifest))
+    done = subprocess.run(
+        [sys.executable, "-m", "agrilog", "score", str(old), "--model", str(result.out_dir)],
+        check=False,
+        capture_output=True,
+        text=True,
+    )
+    assert done.returncode == 0, done.stderr
+    lines = [line for line in done.stderr.splitlines() if "health statistics were taken" in line]
+    assert len(lines) == 1 and "ground_fit, lane.min_returns_over_strips" in lines[0], lines

@@ -19,8 +19,11 @@ compiled pass over the points once the health pass has fitted the ground:
   A return counts from `LANE_LOW_M` above that plane (grass, weeds and clods below it) up to
   `LANE_HEADROOM_M` above the sensor's own height over it (what is higher passes over a robot
   that carries its sensor on top: branches, wires, an orchard's arch).
-- A strip is blocked when at least `LANE_MIN_RETURNS` returns stand in it, so one stray return
-  (a raindrop, a midge) does not block it.
+- A strip is blocked when a return stands in it and at least `LANE_MIN_RETURNS` stand in it and
+  its two neighbours together, so one stray return (a raindrop, a midge) does not block it. A
+  sparse sensor puts about one return per 0.1 m strip on a low obstacle 6-8 m ahead (an OS0-32's
+  one beam across a 0.75 m bin's top quarter: 11-13 returns over its ten strips), which a count
+  per strip alone would read as free.
 - Forward, the corridor starts `LANE_AHEAD_M[0]` ahead of the sensor (the robot's own bonnet
   and the sensor's blind range) and stops at `LANE_AHEAD_M[1]` = 8 m: the paper's in-row zone
   stops 5 m inside the row ends, and a headland wide enough to turn in keeps its first 3 m past
@@ -65,6 +68,7 @@ LANE_STRIP_M = 0.1
 LANE_LOW_M = 0.5
 LANE_HEADROOM_M = 0.3
 LANE_MIN_RETURNS = 2
+LANE_SUPPORT_STRIPS = 3  # the strips LANE_MIN_RETURNS are counted over: a strip and its neighbours
 MAX_STRIPS = 52  # the bits a float64 holds exactly, for frames.parquet's mask column
 
 
@@ -77,6 +81,7 @@ def lane_manifest(half_width_m: float = LANE_HALF_WIDTH_M) -> dict[str, Any]:
         "low_m": LANE_LOW_M,
         "headroom_m": LANE_HEADROOM_M,
         "min_returns": LANE_MIN_RETURNS,
+        "min_returns_over_strips": LANE_SUPPORT_STRIPS,
     }
 
 
@@ -99,12 +104,18 @@ def lane_statistics(
         (n * LANE_STRIP_M / 2, n),  # whole strips of LANE_STRIP_M, centred on the sensor
         (float(LANE_LOW_M), -c + LANE_HEADROOM_M),
     )
-    blocked = counts >= LANE_MIN_RETURNS
+    blocked = blocked_strips(counts)
     mask = int(np.sum(blocked.astype(np.int64) << np.arange(n, dtype=np.int64)))
     return {
         "health_lane_blocked_m": float(np.count_nonzero(blocked) * LANE_STRIP_M),
         "health_lane_strips": float(mask),  # exact: at most MAX_STRIPS bits
     }
+
+
+def blocked_strips(counts: np.ndarray) -> np.ndarray:
+    """Strips holding a return with at least LANE_MIN_RETURNS in them and their neighbours."""
+    beside = np.convolve(counts, np.ones(LANE_SUPPORT_STRIPS, counts.dtype), mode="same")
+    return (counts >= 1) & (beside >= LANE_MIN_RETURNS)
 
 
 def lane_strip_count(half_width_m: float) -> int:
