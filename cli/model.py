@@ -16,6 +16,7 @@ from ._common import (
     exit_empty,
     exit_on_failures,
     print_json,
+    print_warnings,
     progress_bar,
     reported_errors,
 )
@@ -235,6 +236,7 @@ def score_command(
         print_json({**summary.as_dict(), "out": None if out is None else str(out)})
     else:
         _print_scores(summary, paths[0], out)
+        print_warnings(summary.warnings)
     if not summary.frames:
         exit_empty(f"{paths[0]}: no frame to score (the {summary.kind} holds none)")
 
@@ -297,6 +299,7 @@ def _print_fleet_scores(
     console.print(table)
     if out is not None:
         console.print(f"[green]wrote[/] {out}/run=*/part-0.parquet")
+    print_warnings([w for o in outcomes if o.value is not None for w in o.value.warnings])
 
 
 def export_command(

@@ -20,7 +20,7 @@ from agrilog.errors import ConfigError, GeometryError, ModelMismatchError
 from agrilog.evaluation.passes import RowPass, row_passes
 from agrilog.geo.field import Field, check_near, load_field
 from agrilog.labels.config import LabelConfig
-from agrilog.model.health import ENVELOPE_INPUTS
+from agrilog.model.health import ENVELOPE_INPUTS, health_pass_warning
 from agrilog.model.score import (
     SCORE_COLUMNS,
     check_coverage,
@@ -206,6 +206,9 @@ def open_scored_run(
         check_near(field, kept["x"].to_numpy(float), kept["y"].to_numpy(float), str(run.path))
         if find_passes:
             check_driven(run, field, chosen if rows else (), shift=labels.shift_m)
+    for model in models:
+        line = health_pass_warning(run.path, run.manifest, model)
+        warnings += [line] if line else []
     scores = score_models(run, models, progress, rule)
     if scores[0].empty:
         raise GeometryError(f"{run.path}: no kept frame to {what}")

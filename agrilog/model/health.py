@@ -34,6 +34,7 @@ no evidence, instead of a fault on every frame.
 
 from __future__ import annotations
 
+import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -43,7 +44,7 @@ import pandas as pd
 
 from agrilog.runs.health import HEALTH_COLUMNS
 from agrilog.runs.lane import LANE_STRIP_M
-from agrilog.runs.run import FRAMES_FILE
+from agrilog.runs.run import FRAMES_FILE, RUN_MANIFEST
 
 MISSING, SLOTS = "health_missing", "points_slots"
 # Every frames column `HealthEnvelope.delta` reads: a caller that hands it frames carries these.
@@ -222,7 +223,7 @@ def fit_health(
     # Both splits the model was made with: the validation rows show how much a statistic moves
     # from one row to the next (a row at the block's edge sees a lopsided ground, say).
     train = samples[samples["split"].isin(FIT_SPLITS) & (samples["label"] == "normal")]
-    parts, used = [], []
+    parts, used, passes = [], [], []
     for entry in dataset_manifest.get("inputs", {}).get("runs", []):
         run_dir = Path(entry["path"])
         frames_file = run_dir / FRAMES_FILE
@@ -240,6 +241,7 @@ def fit_health(
         frames = pd.read_parquet(frames_file, columns=["frame", *columns])
         parts.append(frames[frames["frame"].isin(mine["frame"])])
         used.append(str(run_dir))
+        passes.append(health_pass(_run_manifest(run_dir)))
     if not parts:
         warnings.append(
             "no training run carries health statistics: the model has no health detector"
@@ -251,10 +253,63 @@ def fit_health(
             "some training runs were ingested before points_slots: their health_missing of "
             "clouds that drop no-returns reads 0; ingest them again for a sound health fit"
         )
-    envelope = fit_envelope(values, {"frames": len(values), "runs": used})
+    if any(p != passes[0] for p in passes[1:]):
+        warnings.append(
+            "the training runs' health statistics were taken by different versions of ingest "
+            f"({', '.join(pass_differences(passes[0], next(p for p in passes if p != passes[0])))}"
+            "): ingest them again with this version for a sound health fit"
+        )
+    envelope = fit_envelope(values, {"frames": len(values), "runs": used, "taken_with": passes[0]})
     if envelope is None:
         warnings.append("too few training frames with health statistics: no health detector")
     return envelope
+
+
+def health_pass(run_manifest: dict[str, Any]) -> dict[str, Any]:
+    """How a run's statistics were taken (run.json's `health`, without its column list)."""
+    taken = dict(run_manifest.get("health") or {})
+    taken.pop("columns", None)
+    return taken
+
+
+def pass_differences(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> list[str]:
+    """The dotted keys whose values differ between two health passes (absent counts)."""
+    out = []
+    for key in sorted(set(a) | set(b)):
+        x, y = a.get(key), b.get(key)
+        if isinstance(x, dict) and isinstance(y, dict):
+            out += pass_differences(x, y, f"{prefix}{key}.")
+        elif x != y:
+            out.append(f"{prefix}{key}")
+    return out
+
+
+def health_pass_warning(run_path: Path, run_manifest: dict[str, Any], model: Any) -> str | None:
+    """A line when the run's statistics were taken unlike those the model's health was fitted on.
+
+    The envelope compares a run's statistics with its training runs' values: taken by another
+    version of ingest (another ground fit, another lane rule), they are not comparable. Models
+    of older versions do not record their runs' pass and are not checked.
+    """
+    health = getattr(model, "health", None)
+    taken = None if health is None else health.fitted_on.get("taken_with")
+    if taken is None:
+        return None
+    differ = pass_differences(taken, health_pass(run_manifest))
+    if not differ:
+        return None
+    return (
+        f"{run_path}: its health statistics were taken unlike model {model.path}'s training "
+        f"runs ({', '.join(differ)}): ingest it again with this version for a sound health "
+        "detector"
+    )
+
+
+def _run_manifest(run_dir: Path) -> dict[str, Any]:
+    try:
+        return json.loads((run_dir / RUN_MANIFEST).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return {}
 
 
 def _columns_of(path: Path) -> list[str]:

@@ -31,6 +31,7 @@ from agrilog.errors import ModelMismatchError, SchemaValidationError
 from agrilog.fleet import Outcome, distinct_names, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
 from agrilog.manifest import atomic_output_file
+from agrilog.model.health import health_pass_warning
 from agrilog.model.store import MODEL_MANIFEST, Model, load_model
 from agrilog.model.summary import LabelScores, ScoreSummary
 from agrilog.progress import ProgressFn
@@ -52,13 +53,16 @@ class ScoreResult:
     source: Path
     kind: str  # run or dataset
     frames: pd.DataFrame  # metadata columns, then score, s, delta
+    warnings: tuple[str, ...] = ()
 
     def summary(self) -> ScoreSummary:
         """Counts and score statistics, per label where labels are known."""
-        return summarise(self.source, self.kind, self.frames)
+        return summarise(self.source, self.kind, self.frames, self.warnings)
 
 
-def summarise(source: Path, kind: str, f: pd.DataFrame) -> ScoreSummary:
+def summarise(
+    source: Path, kind: str, f: pd.DataFrame, warnings: tuple[str, ...] = ()
+) -> ScoreSummary:
     """Counts and score statistics of a table with score and delta (and label) columns."""
     per_label = None
     if "label" in f:
@@ -78,6 +82,7 @@ def summarise(source: Path, kind: str, f: pd.DataFrame) -> ScoreSummary:
         delta_mean=float(f["delta"].mean()) if len(f) else None,
         share_delta_ge_0_5=float((f["delta"] >= 0.5).mean()) if len(f) else None,
         per_label=per_label,
+        warnings=warnings,
     )
 
 
@@ -329,7 +334,10 @@ def score_path(
     if (path / DATASET_MANIFEST).is_file():
         return ScoreResult(path, "dataset", score_dataset(path, model, progress, rule))
     if (path / RUN_MANIFEST).is_file():
-        return ScoreResult(path, "run", score_run(load_run(path), model, progress, rule))
+        run = load_run(path)
+        differs = health_pass_warning(run.path, run.manifest, model)
+        frames = score_run(run, model, progress, rule)
+        return ScoreResult(path, "run", frames, (differs,) if differs else ())
     raise SchemaValidationError(
         f"{path}: neither a run (run.json) nor a dataset (dataset.json) directory"
     )

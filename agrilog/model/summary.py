@@ -64,6 +64,7 @@ class ScoreSummary:
     delta_mean: float | None
     share_delta_ge_0_5: float | None
     per_label: dict[str, LabelScores] | None = None  # None when the frames carry no label
+    warnings: tuple[str, ...] = ()
 
     def as_dict(self) -> dict[str, Any]:
         """The JSON form (schemas/cli-score.schema.json, less `out`)."""
@@ -84,6 +85,8 @@ class ScoreSummary:
                 }
                 for label, part in self.per_label.items()
             }
+        if self.warnings:
+            out["warnings"] = list(self.warnings)
         return out
 
 
