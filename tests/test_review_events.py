@@ -158,6 +158,34 @@ def test_a_blocked_lane_is_named_against_the_runs_own_strips():
     )
 
 
+@pytest.mark.parametrize("toward_start", [False, True])
+def test_a_lane_that_reaches_past_the_row_end_names_no_obstacle(toward_start):
+    # A 20 m row along x, driven either way; the lane reaches 8 m ahead of the sensor. The
+    # headland's clutter blocks the lane of the frames within 8 m of the far end only.
+    from shapely.geometry import LineString
+
+    from agrilog.evaluation.passes import RowPass
+    from agrilog.geo.field import Row
+    from agrilog.review.eventlist import _lane_inside_row
+
+    row = Row("r01", None, None, LineString([(0.0, 0.0), (20.0, 0.0)]))
+    along = np.arange(0.0, 20.0, 0.5)
+    along = along[::-1] if toward_start else along
+    driven = pd.DataFrame({"along_m": along, "flag": True})
+    p = RowPass("r01", 0, driven, "log")
+    usual = 0b1111 << 6
+    ahead = along if toward_start else 20.0 - along
+    clutter = np.where(ahead < 8.0, usual | 0b111 << 12, usual).astype(float)
+    frames = window(along.size, health_lane_strips=clutter).assign(sensor_x=along, sensor_y=0.0)
+    inside = _lane_inside_row(p, frames, row, 8.0)
+    assert len(inside) == int((ahead >= 8.0).sum()) > 0
+    end = frames[ahead < 10.0]  # an episode in the last 10 m: its lane mostly sees the headland
+    ref = Reference(None, None, None)
+    assert likely_causes(end, [], ref, LIMITS, lane_usual=usual)[0] == [LANE_BLOCKED]
+    lane_frames = _lane_inside_row(p, end, row, 8.0)
+    assert likely_causes(end, [], ref, LIMITS, lane_usual=usual, lane_frames=lane_frames)[0] == []
+
+
 def test_scattered_drop_outs_are_named_against_the_runs_own_holes():
     usual = usual_holes(window(20, health_holes=[0.0, 0.004] * 10))
     assert usual == pytest.approx(0.002)

@@ -18,7 +18,8 @@ simulator: clouds are compared with the *reference*, the run's own confident in-
 - **something in the lane ahead (an obstacle)**: the robot's lane ahead (ingest's
   `health_lane_strips`, `agrilog.runs.lane`) is blocked over at least `LANE_BLOCKED_M` in
   strips that the reference's frames keep free (those the row itself blocks are learnt from
-  them, as the model's health detector learns them from its training frames).
+  them, as the model's health detector learns them from its training frames), in the frames
+  whose lane ends short of the row's far end (nearer, it reads the headland).
 - **scattered drop-outs (rain, spray or a wet window)**: the one-point holes of the best
   returned beam (ingest's `health_holes`, `agrilog.runs.health`) exceed the reference's by
   `HOLES_MARGIN` of that beam's returns.
@@ -183,6 +184,7 @@ def likely_causes(
     end_ahead_m: float | None = None,
     reach_m: float | None = None,
     lane_usual: int | None = None,
+    lane_frames: pd.DataFrame | None = None,
     holes_usual: float | None = None,
 ) -> tuple[list[str], dict[str, object]]:
     """The causes the data supports for one episode, and the numbers behind them.
@@ -190,8 +192,9 @@ def likely_causes(
     `window` holds every cloud of the run (frames.parquet rows, kept or dropped) stamped within
     the episode; `stats` the counts of its kept clouds; `end_ahead_m` the sensor's distance to
     the row's far end at the episode's end, `reach_m` how far ahead the Hough region reaches,
-    `lane_usual` the lane strips the reference keeps blocked (`lane_usual_strips`),
-    `holes_usual` the reference's one-point holes (`usual_holes`).
+    `lane_usual` the lane strips the reference keeps blocked (`lane_usual_strips`), read on
+    `lane_frames` (default: the window's kept frames; a caller leaves out those whose lane
+    reaches past the row end), `holes_usual` the reference's one-point holes (`usual_holes`).
     """
     causes: list[str] = []
     evidence: dict[str, object] = {}
@@ -218,8 +221,9 @@ def likely_causes(
             str(k): int(v) for k, v in dropped["reason"].value_counts().sort_index().items()
         }
     kept = window[window["status"] == "kept"]
-    if lane_usual is not None and LANE_STRIPS in kept:
-        blocked = unusual_width(kept[LANE_STRIPS].to_numpy(float), lane_usual)
+    lane = kept if lane_frames is None else lane_frames
+    if lane_usual is not None and LANE_STRIPS in lane:
+        blocked = unusual_width(lane[LANE_STRIPS].to_numpy(float), lane_usual)
         if np.isfinite(blocked).any() and np.nanmedian(blocked) >= LANE_BLOCKED_M:
             causes.append(LANE_BLOCKED)
             evidence["lane_blocked_m"] = float(np.nanmedian(blocked))

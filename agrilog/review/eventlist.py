@@ -26,6 +26,7 @@ from agrilog.review.causes import (
 )
 from agrilog.review.events import CONFIDENT, Episode, Filled, fill_gaps, low_episodes
 from agrilog.review.timeline import iso_utc
+from agrilog.runs.lane import LANE_AHEAD_M
 
 
 @dataclass(frozen=True)
@@ -66,14 +67,24 @@ def _real(filled: Filled, e: Episode) -> np.ndarray:
     return filled.origin[span][~filled.filler[span]]
 
 
-def _end_ahead(p: RowPass, part: pd.DataFrame, row: Row) -> float | None:
-    """The sensor's distance to the row's far end (the way the robot drives) at the episode's end."""
+def _ends_ahead(p: RowPass, frames: pd.DataFrame, row: Row) -> np.ndarray | None:
+    """Each frame's sensor distance to the row's far end (the way the robot drives the pass)."""
     inside = p.frames["along_m"].to_numpy()[p.frames["flag"].to_numpy(bool)]
     if inside.size < 2:
         return None
-    last = part.iloc[-1]
-    along = float(along_row(np.array([last["sensor_x"]]), np.array([last["sensor_y"]]), row)[0])
+    along = along_row(frames["sensor_x"].to_numpy(float), frames["sensor_y"].to_numpy(float), row)
     return row.length - along if inside[-1] >= inside[0] else along
+
+
+def _lane_inside_row(p: RowPass, window: pd.DataFrame, row: Row, reach_m: float) -> pd.DataFrame:
+    """The window's kept frames whose lane (`reach_m` ahead of the sensor) ends inside the row.
+
+    Nearer the row's far end the lane statistic reads the headland's trees, fences and parked
+    machines, which say nothing of the row.
+    """
+    kept = window[window["status"] == "kept"]
+    ahead = _ends_ahead(p, kept, row) if len(kept) else None
+    return kept if ahead is None else kept[ahead >= reach_m]
 
 
 def find_events(
@@ -114,6 +125,8 @@ def find_events(
     limits = FixLimits.of(run)
     confident_frames = all_frames[all_frames["frame"].isin(confident["frame"])]
     lane_usual, holes_usual = lane_usual_strips(confident_frames), usual_holes(confident_frames)
+    lane = run.manifest.get("health", {}).get("lane", {})
+    lane_reach = float(lane.get("ahead_m", LANE_AHEAD_M)[1])
     events = []
     for k, (p, filled, e) in enumerate(found):
         f = p.frames
@@ -139,14 +152,17 @@ def find_events(
         if at is None:
             at = part.iloc[int(np.nanargmin(delta)) if np.isfinite(delta).any() else 0]
         located = part if not part.empty else f.iloc[[int(filled.origin[e.first])]]
+        row = scored_run.field.row(p.row_id)
+        ahead = _ends_ahead(p, located.iloc[[-1]], row)
         causes, evidence = likely_causes(
             window,
             stats,
             reference,
             limits,
-            end_ahead_m=_end_ahead(p, located, scored_run.field.row(p.row_id)),
+            end_ahead_m=None if ahead is None else float(ahead[0]),
             reach_m=float(hough.x_range[1]),
             lane_usual=lane_usual,
+            lane_frames=_lane_inside_row(p, window, row, lane_reach),
             holes_usual=holes_usual,
         )
         lon, lat = run.projection.to_lonlat(np.array([at["x"]]), np.array([at["y"]]))
