@@ -143,7 +143,12 @@ def _read_geojson(path: Path) -> tuple[list[RawRow], CRS]:
     except OSError as err:
         raise SchemaValidationError(f"{path}: unreadable ({err.strerror})") from err
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
-        raise SchemaValidationError(f"{path}: not valid JSON ({err})") from err
+        if path.suffix.lower() in (".geojson", ".json"):
+            raise SchemaValidationError(f"{path}: not valid JSON ({err})") from err
+        raise SchemaValidationError(
+            f"{path}: not a field file: expected GeoJSON (.geojson, .json), CSV (.csv), "
+            f"{', '.join(sorted(set(GIS_FORMATS.values())))} ({', '.join(GIS_FORMATS)})"
+        ) from err
     if not isinstance(document, dict) or document.get("type") != "FeatureCollection":
         kind = document.get("type") if isinstance(document, dict) else type(document).__name__
         raise SchemaValidationError(f"{path}: expected a GeoJSON FeatureCollection, found {kind!r}")

@@ -71,6 +71,7 @@ def main() -> None:
     _geojson("far_from_run.geojson", far)
     (HERE / "empty_file.geojson").write_text("")
     (HERE / "empty_file.csv").write_text("")
+    (HERE / "notes.txt").write_text("rows 1-4 of the north block, surveyed in May\n")
     _csv("header_only.csv", CSV_HEADER)
     _csv(
         "nan_coordinate.csv",
