@@ -20,7 +20,8 @@ time with delta < 0.5, extra crossings per pass (evaluate's report.json per pass
 frames). Faults / obstacles: the share of their time with delta < 0.5, the worst latency from
 an onset to the first delta < 0.5, and the run's in-row core time outside every condition with
 delta >= 0.5. The clean run is replayed (`replay`, truth given) for the in-row lateral RMS of
-LiDAR, GNSS and both fusions.
+LiDAR, GNSS and both fusions, and for the in-row core frames the default rule doubts, how the
+LiDAR tracker did there against the frames it trusts (its error against the truth, rows lost).
 
 A general model is trained on the clean runs of the first `--general-cells` cells whose sensor
 is not `--held-out` (cells run in a diagonal order, so that is a mix of profiles and kinds),
@@ -170,6 +171,35 @@ def core_auc(report_dir: Path) -> float | None:
     if picked["zone"].nunique() < 2:
         return None
     return float(roc_auc_score(picked["zone"] == "uturn", picked["score"]))
+
+
+def doubted_frames(fusion_dir: Path) -> dict[str, float | int | None]:
+    """How the LiDAR tracker did on the clean test rows' in-row core: trusted against doubted.
+
+    The in-row goal counts every core frame with delta < 0.5 as a miss; this says whether the
+    frames the default rule doubts are those where the tracker really erred (its lateral error
+    against the simulator's truth) or lost the rows.
+    """
+    columns = ["zone", "delta", "lidar_lateral_m", "truth_lateral_m", "lidar_mode"]
+    frames = pd.read_parquet(fusion_dir / "fusion.parquet", columns=columns)
+    core = frames[frames["zone"] == "in_row_core"]
+    error = (core["lidar_lateral_m"] - core["truth_lateral_m"]).abs()
+    doubted = core["delta"] < 0.5
+    lost = core["lidar_mode"] == "lost"
+
+    def q(values: pd.Series, quantile: float) -> float | None:
+        values = values.dropna()
+        return float(values.quantile(quantile)) if len(values) else None
+
+    return {
+        "core": len(core),
+        "doubted": int(doubted.sum()),
+        "trusted_error_median_m": q(error[~doubted], 0.5),
+        "trusted_error_p95_m": q(error[~doubted], 0.95),
+        "doubted_error_median_m": q(error[doubted], 0.5),
+        "trusted_lost": int((lost & ~doubted).sum()),
+        "doubted_lost": int((lost & doubted).sum()),
+    }
 
 
 def _fusion_numbers(report: dict[str, Any]) -> dict[str, float | None]:
@@ -341,6 +371,24 @@ def _tables(cells: list[dict], general: dict | None) -> list[str]:
             f"| {_f(s['uturn_unconfident'])} / {_f(p['uturn_unconfident'])} "
             f"| {_f(s['extra_crossings'], 2)} ({_f(s['max_extra_crossings'], 0)}) / "
             f"{_f(p['extra_crossings'], 2)} ({_f(p['max_extra_crossings'], 0)}) |"
+        )
+    lines += [
+        "",
+        "## Clean in-row core: the LiDAR tracker where the default rule trusts it and doubts it",
+        "",
+        "Lateral error of the LiDAR tracker against the simulator's truth (m), and its frames "
+        "without a row fit (lost).",
+        "",
+        "| sensor | kind | core frames | doubted | error trusted, median / 95th "
+        "| error doubted, median | lost trusted / doubted |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c in cells:
+        d = c["doubted"]
+        lines.append(
+            f"| {c['sensor']} | {c['kind']} | {d['core']} | {d['doubted']} "
+            f"| {_f(d['trusted_error_median_m'])} / {_f(d['trusted_error_p95_m'])} "
+            f"| {_f(d['doubted_error_median_m'])} | {d['trusted_lost']} / {d['doubted_lost']} |"
         )
     lines += ["", "## Faults and obstacles: steady (default) / paper", ""]
     lines += [
@@ -538,7 +586,9 @@ def main() -> None:
     if not args.no_general and any(c["sensor"] != args.held_out for c in cells):
         general = run_general(cells, args.out / "general", args.held_out, args)
     for c in cells:
-        c["test_core_auc"] = core_auc(args.out / f"{c['sensor']}-{c['kind']}" / "report-clean")
+        cell_dir = args.out / f"{c['sensor']}-{c['kind']}"
+        c["test_core_auc"] = core_auc(cell_dir / "report-clean")
+        c["doubted"] = doubted_frames(cell_dir / "fusion-clean")
     if general:
         for name, g in general["cells"].items():
             g["core_auc"] = core_auc(args.out / "general" / f"report-{name.replace('/', '-')}")
