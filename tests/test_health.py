@@ -404,7 +404,9 @@ def test_a_run_ingested_unlike_the_models_training_runs_is_named(field_run, trai
     _, result = trained
     model = load_model(result.out_dir)
     assert model.health.fitted_on["taken_with"] == health_pass(load_run(run_dir).manifest)
-    assert health_pass_warning(run_dir, load_run(run_dir).manifest, model) is None
+    assert (
+        health_pass_warning(run_dir, load_run(run_dir).manifest, model.health, model.path) is None
+    )
     old = tmp_path / "old-run"
     shutil.copytree(run_dir, old)
     manifest = json.loads((old / "run.json").read_text())

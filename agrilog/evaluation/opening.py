@@ -207,7 +207,7 @@ def open_scored_run(
         if find_passes:
             check_driven(run, field, chosen if rows else (), shift=labels.shift_m)
     for model in models:
-        line = health_pass_warning(run.path, run.manifest, model)
+        line = health_pass_warning(run.path, run.manifest, model.health, model.path)
         warnings += [line] if line else []
     scores = score_models(run, models, progress, rule)
     if scores[0].empty:

@@ -253,11 +253,12 @@ def fit_health(
             "some training runs were ingested before points_slots: their health_missing of "
             "clouds that drop no-returns reads 0; ingest them again for a sound health fit"
         )
-    if any(p != passes[0] for p in passes[1:]):
+    other = next((p for p in passes if p != passes[0]), None)
+    if other is not None:
         warnings.append(
             "the training runs' health statistics were taken by different versions of ingest "
-            f"({', '.join(pass_differences(passes[0], next(p for p in passes if p != passes[0])))}"
-            "): ingest them again with this version for a sound health fit"
+            f"({', '.join(pass_differences(passes[0], other))}): ingest them again with this "
+            "version for a sound health fit"
         )
     envelope = fit_envelope(values, {"frames": len(values), "runs": used, "taken_with": passes[0]})
     if envelope is None:
@@ -284,14 +285,15 @@ def pass_differences(a: dict[str, Any], b: dict[str, Any], prefix: str = "") -> 
     return out
 
 
-def health_pass_warning(run_path: Path, run_manifest: dict[str, Any], model: Any) -> str | None:
-    """A line when the run's statistics were taken unlike those the model's health was fitted on.
+def health_pass_warning(
+    run_path: Path, run_manifest: dict[str, Any], health: HealthEnvelope | None, model_path: Path
+) -> str | None:
+    """A line when the run's statistics were taken unlike those `health` was fitted on.
 
     The envelope compares a run's statistics with its training runs' values: taken by another
     version of ingest (another ground fit, another lane rule), they are not comparable. Models
     of older versions do not record their runs' pass and are not checked.
     """
-    health = getattr(model, "health", None)
     taken = None if health is None else health.fitted_on.get("taken_with")
     if taken is None:
         return None
@@ -299,7 +301,7 @@ def health_pass_warning(run_path: Path, run_manifest: dict[str, Any], model: Any
     if not differ:
         return None
     return (
-        f"{run_path}: its health statistics were taken unlike model {model.path}'s training "
+        f"{run_path}: its health statistics were taken unlike model {model_path}'s training "
         f"runs ({', '.join(differ)}): ingest it again with this version for a sound health "
         "detector"
     )

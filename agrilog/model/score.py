@@ -335,7 +335,7 @@ def score_path(
         return ScoreResult(path, "dataset", score_dataset(path, model, progress, rule))
     if (path / RUN_MANIFEST).is_file():
         run = load_run(path)
-        differs = health_pass_warning(run.path, run.manifest, model)
+        differs = health_pass_warning(run.path, run.manifest, model.health, model.path)
         frames = score_run(run, model, progress, rule)
         return ScoreResult(path, "run", frames, (differs,) if differs else ())
     raise SchemaValidationError(
