@@ -119,10 +119,11 @@ def fusion_json(result: FusionResult) -> dict[str, Any]:
 FUSE_LEGEND = """\
   seen        share of the in-row frames the LiDAR tracked
 lateral RMS errors against the truth, in cm:
-  L/G/F       LiDAR, GNSS, fused over the whole pass
-  in G→F      GNSS, then fused, inside the rows
-  paper/var   fused inside the rows by each blend
-              (F is the blend of --fusion)
+  L/G/F       LiDAR, GNSS and fused, inside the rows,
+              on the frames the LiDAR tracked
+  paper/var   fused inside the rows, every frame, by
+              each blend (F is the blend of --fusion)
+  pass F      fused over the whole pass, headlands too
   map off     LiDAR minus GNSS inside the rows
   handover    largest jump the blend adds at the
               row ends"""
@@ -147,8 +148,8 @@ def print_fusion(result: FusionResult) -> None:
                 "pass",
                 "seen",
                 "L/G/F",
-                "in G→F",
                 "paper/var",
+                "pass F",
                 "map off",
                 "handover",
             )
@@ -161,13 +162,11 @@ def print_fusion(result: FusionResult) -> None:
             p.row_id,
             str(p.index + 1),
             "-" if p.lidar_coverage is None else f"{p.lidar_coverage:.0%}",
-            "-" if whole is None else "/".join(_cm(whole.rms_lateral_m[s]) for s in SIGNALS),
-            "-"
-            if inside is None
-            else f"{_cm(inside.all_rms_lateral_m['gnss'])}→{_cm(inside.all_rms_lateral_m['fused'])}",
+            "-" if inside is None else "/".join(_cm(inside.rms_lateral_m[s]) for s in SIGNALS),
             "-"
             if inside is None
             else "/".join(_cm(inside.all_rms_lateral_m.get(k)) for k in ("paper", "variance")),
+            "-" if whole is None else _cm(whole.all_rms_lateral_m.get("fused")),
             _cm(p.lidar_minus_gnss_m),
             _cm(p.handover_step_m),
         )
