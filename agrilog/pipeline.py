@@ -10,7 +10,7 @@ from dataclasses import dataclass, replace
 from pathlib import Path
 
 from agrilog.evaluation.evaluate import EvaluateResult, evaluate
-from agrilog.evaluation.opening import ALL_TEST
+from agrilog.geo.field import ALL_TEST
 from agrilog.labels.label import LabelResult, label_runs
 from agrilog.manifest import fresh_output_dir
 from agrilog.model.train import TrainConfig, TrainResult, quick, train_model

@@ -27,7 +27,10 @@ A general model is trained on the clean runs of the first `--general-cells` cell
 is not `--held-out` (cells run in a diagonal order, so that is a mix of profiles and kinds),
 and scored on every cell's clean test rows: ROC-AUC of the raw score, in-row core frames
 against U-turn frames (the validation AUC's question; evaluate's per-pass `auc` against the
-flag, transitions included, is shown beside it) and the default rule's delta shares.
+flag, transitions included, is shown beside it) and the default rule's delta shares. Then,
+for each cell, the general model is calibrated on the cell's clean train and val rows (`agrilog
+calibrate --row all-train --row all-val`: the rules refitted, the network kept) and its test
+rows reviewed again, beside the cell's own model trained from scratch.
 
 Every step's output is kept under --out (a cell is skipped when its cell.json is there);
 nothing is cached elsewhere. A markdown table per section and a line per goal are printed, and
@@ -50,8 +53,9 @@ import pandas as pd
 from sklearn.metrics import roc_auc_score
 
 from agrilog.evaluation.evaluate import evaluate
-from agrilog.evaluation.opening import ALL_TEST
+from agrilog.geo.field import ALL_TEST
 from agrilog.labels.label import label_runs
+from agrilog.model.recalibrate import calibrate_model
 from agrilog.model.train import TrainConfig, quick, train_model
 from agrilog.navigation.replay import replay
 from agrilog.runs.ingest import ingest
@@ -338,6 +342,38 @@ def run_general(cells: list[dict], out: Path, held_out: str, args: argparse.Name
     return general
 
 
+CALIBRATION_ROWS = ("all-train", "all-val")
+
+
+def run_calibrated(cells: list[dict], general: dict, out: Path) -> dict:
+    """The general model calibrated on each cell's train and val rows, its test rows reviewed.
+
+    `agrilog calibrate --row all-train --row all-val` refits the rules on the cell's clean run,
+    leaving its test rows unseen: what a user with a new sensor or field gets without training,
+    beside the cell's own model trained from scratch.
+    """
+    done = out / "calibrated.json"
+    if done.exists():
+        return json.loads(done.read_text())
+    scored: dict[str, Any] = {}
+    for c in cells:
+        name, tag = f"{c['sensor']}/{c['kind']}", f"{c['sensor']}-{c['kind']}"
+        run, field = Path(c["run_dirs"]["clean"]), Path(c["fields"]["clean"])
+        t0 = time.perf_counter()
+        calibrated = calibrate_model(
+            out / "model", [run], field, out / f"model-{tag}", rows=CALIBRATION_ROWS, force=True
+        )
+        seconds = time.perf_counter() - t0
+        report = evaluate(
+            run, calibrated.out_dir, field, [ALL_TEST], out / f"report-calibrated-{tag}", force=True
+        )
+        scored[name] = {rule: _pooled(report.report, rule) for rule in RULES}
+        scored[name]["held_out"] = c["sensor"] == general["held_out"]
+        scored[name]["seconds"] = seconds
+    _write_json(done, {"rows": list(CALIBRATION_ROWS), "cells": scored})
+    return {"rows": list(CALIBRATION_ROWS), "cells": scored}
+
+
 def _f(value: float | None, digits: int = 3) -> str:
     if value is None:
         return "-"
@@ -433,6 +469,27 @@ def _tables(cells: list[dict], general: dict | None) -> list[str]:
                 f"| {name} | {'yes' if g['held_out'] else ''} | {_f(g.get('core_auc'), 4)} "
                 f"| {_f(s['auc'], 4)} | {_f(s['in_row_confident'])} "
                 f"| {_f(s['uturn_unconfident'])} | {_f(s['extra_crossings'], 2)} |"
+            )
+    if general and general.get("calibrated"):
+        lines += [
+            "",
+            "## General model calibrated on each cell's train and val rows (`agrilog calibrate "
+            "--row all-train --row all-val`), against the cell's own model",
+            "",
+            "Test rows, raw delta of the default rule: calibrated general model / the cell's "
+            "model trained from scratch.",
+            "",
+            "| cell | held out | calibrate s | in-row δ≥0.5 | U-turn δ<0.5 | extra/pass |",
+            "|---|---|---|---|---|---|",
+        ]
+        own = {f"{c['sensor']}/{c['kind']}": c["conditions"]["clean"]["steady"] for c in cells}
+        for name, g in general["calibrated"]["cells"].items():
+            s, o = g["steady"], own[name]
+            lines.append(
+                f"| {name} | {'yes' if g['held_out'] else ''} | {g['seconds']:.0f} "
+                f"| {_f(s['in_row_confident'])} / {_f(o['in_row_confident'])} "
+                f"| {_f(s['uturn_unconfident'])} / {_f(o['uturn_unconfident'])} "
+                f"| {_f(s['extra_crossings'], 2)} / {_f(o['extra_crossings'], 2)} |"
             )
     return lines
 
@@ -531,6 +588,15 @@ def _goals(cells: list[dict], general: dict | None) -> list[str]:
                 _f(min((a for _, a in g if a is not None), default=None), 4),
             )
         )
+    if general and general.get("calibrated"):
+        shares = [v["steady"]["in_row_confident"] for v in general["calibrated"]["cells"].values()]
+        out.append(
+            line(
+                "(beside it) general model calibrated on train and val rows: in-row δ≥0.5 ≥ 98%",
+                [ge(v, 0.98) for v in shares],
+                _f(min((v for v in shares if v is not None), default=None)),
+            )
+        )
     return out
 
 
@@ -585,6 +651,7 @@ def main() -> None:
     general = None
     if not args.no_general and any(c["sensor"] != args.held_out for c in cells):
         general = run_general(cells, args.out / "general", args.held_out, args)
+        general["calibrated"] = run_calibrated(cells, general, args.out / "general")
     for c in cells:
         cell_dir = args.out / f"{c['sensor']}-{c['kind']}"
         c["test_core_auc"] = core_auc(cell_dir / "report-clean")

@@ -145,7 +145,7 @@ def quality(out: Path, epochs: int) -> None:
 def review(out: Path) -> None:
     """The test rows of both vineyards, reviewed with the paper-trained Deep SVDD model."""
     from agrilog.evaluation.evaluate import evaluate
-    from agrilog.evaluation.opening import ALL_TEST
+    from agrilog.geo.field import ALL_TEST
 
     print(
         "test rows (paper-trained svdd): in-row core delta>=0.5, U-turn delta<0.5, "

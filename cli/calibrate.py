@@ -30,6 +30,16 @@ def calibrate_command(
         Path, typer.Option("--field", "-f", help="The new field's rows, to label the runs' frames.")
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="New model directory to write.")],
+    row: Annotated[
+        list[str] | None,
+        typer.Option(
+            "--row",
+            "-r",
+            help="Calibrate on this row's frames only (its in-row frames and the U-turn after "
+            "it); repeat it, or all-train, all-val. Default: every row. Leave out the rows you "
+            "will evaluate.",
+        ),
+    ] = None,
     force: Force = False,
     quiet: Quiet = False,
     as_json: JsonFlag = False,
@@ -39,7 +49,9 @@ def calibrate_command(
     from agrilog.model.recalibrate import calibrate_model
 
     with reported_errors(), progress_bar("scoring", enabled=not (quiet or as_json)) as progress:
-        result = calibrate_model(model, runs, field, out, force=force, progress=progress)
+        result = calibrate_model(
+            model, runs, field, out, rows=row or (), force=force, progress=progress
+        )
     summary = result.summary
     if as_json:
         print_json(calibrate_json(summary))

@@ -71,7 +71,7 @@ COMMANDS = (
         "calibrate",
         f"{_CLI}.calibrate:calibrate_command",
         "Refit th, the spreads and the steady rule on the runs' own labels; the network is kept.",
-        "agrilog calibrate model run --field sim/field.geojson --out model-here",
+        "agrilog calibrate model run --field sim/field.geojson --row all-train --out model-here",
     ),
     CommandEntry(
         "evaluate",

@@ -151,6 +151,24 @@ def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
         assert (after["delta"][core] >= 0.5).mean() > 0.7  # flag frames, row ends included
         assert (after["delta"][~core] < 0.5).mean() > 0.5
     assert core is not None
+    # On the train rows alone: fewer frames, the rows recorded, the test rows left unseen.
+    part = tmp_path / "part"
+    some = run_json(
+        "calibrate", wrong, run_dir, "--field", sim.field, "--row", "all-train", "--out", part
+    )
+    assert 20 <= some["counts"]["normal"] < summary["counts"]["normal"]
+    features = json.loads(sim.field.read_text())["features"]
+    trains = [f["properties"]["id"] for f in features if f["properties"].get("role") == "train"]
+    assert some["after"]["calibration"]["rows"] == trains
+    assert some["after"]["threshold"] != summary["before"]["threshold"]
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    args = ["calibrate", str(wrong), str(run_dir), "--field", str(sim.field), "--row", "r99"]
+    refused = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "none")])
+    assert refused.exit_code != 0 and "no row 'r99'" in refused.output
+    assert not (tmp_path / "none").exists()
 
 
 def test_sight_share_makes_headland_frames_that_see_rows_transition(field_run):

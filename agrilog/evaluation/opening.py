@@ -18,7 +18,7 @@ import pandas as pd
 
 from agrilog.errors import ConfigError, GeometryError, ModelMismatchError
 from agrilog.evaluation.passes import RowPass, row_passes
-from agrilog.geo.field import Field, check_near, load_field
+from agrilog.geo.field import Field, check_near, chosen_rows, load_field
 from agrilog.labels.config import LabelConfig
 from agrilog.model.health import ENVELOPE_INPUTS, health_pass_warning
 from agrilog.model.score import (
@@ -32,7 +32,6 @@ from agrilog.model.store import Model, load_model
 from agrilog.progress import ProgressFn
 from agrilog.runs.run import Run, load_run
 
-ALL_TEST = "all-test"
 SCORED_COLUMNS = ["frame", "stamp_ns", "x", "y", "yaw", "sensor_x", "sensor_y", "in_row_flag"]
 # Carried where the run has them: the fix's sigma (the fusion weighs GNSS by it) and what the
 # model's health envelope reads (the sensor-health statistics and the points' counts).
@@ -67,25 +66,6 @@ class ScoredRun:
     def chosen_passes(self) -> list[RowPass]:
         """The passes over the chosen rows, row by row in that order, each row's in time order."""
         return [p for row_id in self.chosen for p in self.passes if p.row_id == row_id]
-
-
-def chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
-    """The row ids asked for, `all-test` expanded, each once; unknown ids are refused."""
-    ids = [r.row_id for r in field.rows]
-    chosen: list[str] = []
-    for name in rows:
-        if name == ALL_TEST:
-            tests = [r.row_id for r in field.rows if r.role == "test"]
-            if not tests:
-                raise GeometryError(
-                    f"{field.path}: --row all-test, but no row has role test (rows: {', '.join(ids)})"
-                )
-            chosen += tests
-        elif name not in ids:
-            raise GeometryError(f"{field.path}: no row {name!r} (rows: {', '.join(ids)})")
-        else:
-            chosen.append(name)
-    return list(dict.fromkeys(chosen))
 
 
 def score_models(

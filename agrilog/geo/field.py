@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import contextlib
 import json
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -25,6 +26,7 @@ from agrilog.geo.projection import Projection
 from agrilog.manifest import require_columns, validate
 
 ROLES = ("train", "val", "test")
+ALL_TEST = "all-test"  # `--row all-test`: every test row (all-train and all-val alike)
 FAR_FROM_RUN_M = 1000.0
 CSV_COLUMNS = ("id", "start_lat", "start_lon", "end_lat", "end_lon")
 
@@ -304,3 +306,27 @@ def check_near(field: Field, x: np.ndarray, y: np.ndarray, where: str) -> None:
             f"{field.path}: no row within {FAR_FROM_RUN_M:.0f} m of run {where} "
             f"(nearest {float(np.min(distance)) / 1000:.1f} km): is it the field of this run?"
         )
+
+
+def chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
+    """The row ids asked for, each once; `all-test`, `all-train`, `all-val`: that role's rows.
+
+    Unknown ids, and a role no row has, are refused.
+    """
+    ids = [r.row_id for r in field.rows]
+    chosen: list[str] = []
+    for name in rows:
+        role = name.removeprefix("all-") if name.startswith("all-") else None
+        if role in ROLES:
+            of_role = [r.row_id for r in field.rows if r.role == role]
+            if not of_role:
+                raise GeometryError(
+                    f"{field.path}: --row {name}, but no row has role {role} "
+                    f"(rows: {', '.join(ids)})"
+                )
+            chosen += of_role
+        elif name not in ids:
+            raise GeometryError(f"{field.path}: no row {name!r} (rows: {', '.join(ids)})")
+        else:
+            chosen.append(name)
+    return list(dict.fromkeys(chosen))

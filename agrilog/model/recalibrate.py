@@ -9,7 +9,7 @@ rule on, in seconds, without training. Transition frames are left out, as in tra
 The new model directory holds the same weights (copied) and a model.json whose rule records
 where its calibration came from: the runs and field (paths and sha256), the label settings and
 the counts. Calibrating on the run one then evaluates is optimistic; calibrate on one run of
-the field and evaluate on another.
+the field and evaluate on another, or on some of its rows (`rows`) and evaluate the others.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import pandas as pd
 from sklearn.metrics import roc_auc_score
 
 from agrilog.errors import EmptyResultError
-from agrilog.geo.field import load_field
+from agrilog.geo.field import chosen_rows, load_field
 from agrilog.labels.config import LabelConfig
 from agrilog.labels.label import label_frames
 from agrilog.labels.zones import ANOMALOUS, NORMAL
@@ -69,30 +69,43 @@ def calibrate_model(
     out_dir: Path,
     *,
     label: LabelConfig | None = None,
+    rows: Sequence[str] = (),
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> CalibrateResult:
-    """Score the runs, label their frames, refit both rules and write the new model directory."""
+    """Score the runs, label their frames, refit both rules and write the new model directory.
+
+    `rows` (ids, or `all-train` and the like) keeps the frames those rows own: their in-row
+    frames and the U-turns that follow them, so that other rows of the same run stay unseen for
+    an evaluation. None given: every row.
+    """
     check_output_dir(out_dir, force=force)
     model = load_model(model_path)
     config = label if label is not None else label_config_of(model.manifest)
     config.check()
-    parts, sources = [], []
+    parts, sources, kept_rows = [], [], None
     for path in run_paths:
         run = load_run(path)
         field = load_field(field_path, run.projection)
+        if rows:
+            kept_rows = chosen_rows(field, rows)
         scored = score_run(run, model, progress)
-        labels = label_frames(run, field, config, model.hough)[["frame", "label"]]
-        parts.append(scored[["frame", "score"]].merge(labels, on="frame", how="inner"))
+        labels = label_frames(run, field, config, model.hough)
+        if kept_rows is not None:
+            labels = labels[labels["row_id"].isin(kept_rows)]
+        parts.append(
+            scored[["frame", "score"]].merge(labels[["frame", "label"]], on="frame", how="inner")
+        )
         sources.append({"path": str(run.path), "sha256": sha256_of(run.path / RUN_MANIFEST)})
     frames = pd.concat(parts, ignore_index=True)
     used = frames[frames["label"].isin([NORMAL, ANOMALOUS])]
     counts = {k: int((used["label"] == k).sum()) for k in (NORMAL, ANOMALOUS)}
     if min(counts.values()) < MIN_EACH:
+        of_rows = f" (rows {', '.join(kept_rows)})" if kept_rows else ""
         raise EmptyResultError(
             f"{', '.join(str(p) for p in run_paths)}: {counts[NORMAL]} normal and "
-            f"{counts[ANOMALOUS]} anomalous frames against {field_path}; calibrate needs at least "
-            f"{MIN_EACH} of each (a run over whole rows and their U-turns)"
+            f"{counts[ANOMALOUS]} anomalous frames against {field_path}{of_rows}; calibrate "
+            f"needs at least {MIN_EACH} of each (a run over whole rows and their U-turns)"
         )
     scores = used["score"].to_numpy(np.float64)
     anomalous = (used["label"] == ANOMALOUS).to_numpy()
@@ -105,6 +118,7 @@ def calibrate_model(
             "source": "run",
             "runs": sources,
             "field": {"path": str(field_path), "sha256": sha256_of(Path(field_path))},
+            "rows": kept_rows,
             "label": asdict(config),
             "counts": counts,
             "transition_left_out": int(len(frames) - len(used)),
