@@ -63,6 +63,8 @@ def calibrate_command(
     for kind, rule in (("before", summary.before), ("after", summary.after)):
         centre = "" if rule.steady is None else f", steady centre {rule.steady.centre:.3g}"
         console.print(f"  {kind}: th {rule.threshold:.4g}{centre} (default rule {rule.kind})")
+    if summary.health_frames is not None:
+        console.print(f"  health envelope refitted on {summary.health_frames} normal frames")
 
 
 def calibrate_json(summary: CalibrateSummary) -> dict[str, Any]:
@@ -74,4 +76,5 @@ def calibrate_json(summary: CalibrateSummary) -> dict[str, Any]:
         "before": summary.before.as_dict(),
         "after": summary.after.as_dict(),
         "warnings": list(summary.warnings),
+        "health_frames": summary.health_frames,
     }

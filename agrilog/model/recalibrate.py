@@ -1,10 +1,12 @@
-"""`agrilog calibrate`: refit a model's decision rules on a new field's run, network untouched.
+"""`agrilog calibrate`: refit a model's decision rules and health envelope on a new field's run.
 
 A model trained elsewhere often still ranks a new sensor's or field's frames well (in-row below
 U-turn) while its threshold, fitted on another score scale, no longer carries: delta is 0 or 1
 everywhere. The run's own automatic labels (the same rule as `agrilog label`: row end points,
 shift, heading gate) give normal and anomalous frames to refit th, the spreads and the steady
-rule on, in seconds, without training. Transition frames are left out, as in training.
+rule on, in seconds, without training. Transition frames are left out, as in training. The
+health envelope (`agrilog.model.health`) is refitted on the same normal frames: another
+sensor's missing share, near returns or lane strips are not the training sensor's.
 
 The new model directory holds the same weights (copied) and a model.json whose rule records
 where its calibration came from: the runs and field (paths and sha256), the label settings and
@@ -30,6 +32,7 @@ from agrilog.labels.config import LabelConfig
 from agrilog.labels.label import label_frames
 from agrilog.labels.zones import ANOMALOUS, NORMAL
 from agrilog.manifest import atomic_output_dir, check_output_dir, sha256_of, write_manifest
+from agrilog.model.health import fit_health
 from agrilog.model.rule import DecisionRule, calibrate
 from agrilog.model.score import score_run
 from agrilog.model.steady import DEFAULT_RULE
@@ -50,11 +53,14 @@ class CalibrateResult:
     before: DecisionRule
     after: DecisionRule
     auc: float  # ranking of the run's labelled frames by the (unchanged) network
+    health_frames: int | None = None  # normal frames the health envelope was refitted on
 
     @property
     def summary(self) -> CalibrateSummary:
         """The new model's typed summary, what the CLI reports."""
-        return CalibrateSummary.from_manifest(self.out_dir, self.manifest, self.before, self.auc)
+        return CalibrateSummary.from_manifest(
+            self.out_dir, self.manifest, self.before, self.auc, self.health_frames
+        )
 
 
 def label_config_of(manifest: dict[str, Any]) -> LabelConfig:
@@ -83,7 +89,7 @@ def calibrate_model(
     model = load_model(model_path)
     config = label if label is not None else label_config_of(model.manifest)
     config.check()
-    parts, sources, kept_rows = [], [], None
+    parts, sources, kept_rows, normal_frames = [], [], None, []
     for path in run_paths:
         run = load_run(path)
         field = load_field(field_path, run.projection)
@@ -96,6 +102,7 @@ def calibrate_model(
         parts.append(
             scored[["frame", "score"]].merge(labels[["frame", "label"]], on="frame", how="inner")
         )
+        normal_frames.append(labels.loc[labels["label"] == NORMAL, ["run", "frame", "label"]])
         sources.append({"path": str(run.path), "sha256": sha256_of(run.path / RUN_MANIFEST)})
     frames = pd.concat(parts, ignore_index=True)
     used = frames[frames["label"].isin([NORMAL, ANOMALOUS])]
@@ -134,12 +141,28 @@ def calibrate_model(
         "rule": after.as_dict(),
         "warnings": [*model.manifest["warnings"], *warnings],
     }
+    # The health envelope is a sensor's and a field's as much as the rule is: refitted on the
+    # same normal frames, as `train` fits it on its dataset's (kept where the runs lack it).
+    health_warnings: list[str] = []
+    envelope = fit_health(
+        {"inputs": {"runs": [{"path": str(p)} for p in run_paths]}},
+        pd.concat(normal_frames, ignore_index=True).assign(split="train"),
+        health_warnings,
+    )
+    if envelope is not None:
+        manifest["health"] = envelope.as_dict()
+        manifest["warnings"] += health_warnings
+    elif "health" in model.manifest:
+        manifest["warnings"].append(
+            "the runs carry no health statistics: the health envelope is the original model's"
+        )
     with atomic_output_dir(out_dir, force=force) as staging:
         for name in _model_files(model.manifest):
             if (model.path / name).is_file():
                 shutil.copy2(model.path / name, staging / name)
         write_manifest(staging / MODEL_MANIFEST, manifest, "model")
-    return CalibrateResult(Path(out_dir), manifest, before, after, auc)
+    frames = None if envelope is None else int(envelope.fitted_on["frames"])
+    return CalibrateResult(Path(out_dir), manifest, before, after, auc, frames)
 
 
 def _model_files(manifest: dict[str, Any]) -> list[str]:

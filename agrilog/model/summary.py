@@ -101,10 +101,16 @@ class CalibrateSummary:
     before: DecisionRule
     after: DecisionRule
     warnings: tuple[str, ...]
+    health_frames: int | None = None  # normal frames the health envelope was refitted on
 
     @classmethod
     def from_manifest(
-        cls, model_dir: Path, manifest: dict[str, Any], before: DecisionRule, auc: float
+        cls,
+        model_dir: Path,
+        manifest: dict[str, Any],
+        before: DecisionRule,
+        auc: float,
+        health_frames: int | None = None,
     ) -> CalibrateSummary:
         """From the new model directory, its model.json, the rule it replaced and the AUC."""
         after = DecisionRule.from_dict(manifest["rule"])
@@ -117,4 +123,5 @@ class CalibrateSummary:
             before=before,
             after=after,
             warnings=tuple(manifest["warnings"]),
+            health_frames=health_frames,
         )
