@@ -53,7 +53,8 @@ class OutputConsole(Console):
 JsonFlag = Annotated[
     bool,
     typer.Option(
-        "--json", help="Print the summary as one JSON object on stdout (schemas/cli-*.json)."
+        "--json",
+        help="Print the summary as one JSON object on stdout (schemas/cli-<command>.schema.json).",
     ),
 ]
 

@@ -44,12 +44,14 @@ def train_command(
             f"{QUICK['lr']:g} instead of the paper's 100 at 1e-5 (explicit options win).",
         ),
     ] = False,
-    epochs: Annotated[int | None, typer.Option(help="Training epochs [paper: 100].")] = None,
+    epochs: Annotated[int | None, typer.Option(min=1, help="Training epochs [paper: 100].")] = None,
     lr: Annotated[float | None, typer.Option(help="Adam learning rate [paper: 1e-5].")] = None,
     weight_decay: Annotated[
         float, typer.Option(help="lambda, the weight decay of the SVDD loss.")
     ] = _DEFAULT.weight_decay,
-    batch_size: Annotated[int, typer.Option(help="Training batch size.")] = _DEFAULT.batch_size,
+    batch_size: Annotated[
+        int, typer.Option(min=2, help="Training batch size.")
+    ] = _DEFAULT.batch_size,
     width: Annotated[
         int, typer.Option(help="Channels of the first block (doubling up to 128).")
     ] = _DEFAULT.width,

@@ -48,7 +48,10 @@ def review_command(
     field: FieldRows,
     out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],
     min_event: Annotated[
-        float, typer.Option(help="Shortest in-row stretch below delta 0.5 listed as an event (s).")
+        float,
+        typer.Option(
+            min=0.0, help="Shortest in-row stretch below delta 0.5 listed as an event (s)."
+        ),
     ] = 0.5,
     shift: ReviewShift = None,
     allow_label_mismatch: AllowLabelMismatch = False,
@@ -155,7 +158,10 @@ def season_command(
     field: FieldRows,
     out: Annotated[Path, typer.Option("--out", "-o", help="Season directory to write.")],
     min_event: Annotated[
-        float, typer.Option(help="Shortest in-row stretch below delta 0.5 listed as an event (s).")
+        float,
+        typer.Option(
+            min=0.0, help="Shortest in-row stretch below delta 0.5 listed as an event (s)."
+        ),
     ] = 0.5,
     shift: ReviewShift = None,
     allow_label_mismatch: AllowLabelMismatch = False,

@@ -301,9 +301,9 @@ def health_pass_warning(
     if not differ:
         return None
     return (
-        f"{run_path}: its health statistics were taken unlike model {model_path}'s training "
-        f"runs ({', '.join(differ)}): ingest it again with this version for a sound health "
-        "detector"
+        f"{run_path}: its health statistics were taken unlike the training runs of model "
+        f"{model_path} ({', '.join(differ)}): ingest it again with this version for a sound "
+        "health detector"
     )
 
 

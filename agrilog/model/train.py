@@ -88,10 +88,10 @@ class TrainConfig:
         """Refuse settings that cannot train."""
         if self.method not in METHODS:
             raise ConfigError(f"--method {self.method!r}: expected svdd, ocsvm or iforest")
-        if self.epochs < 1 or self.batch_size < 2:
-            raise ConfigError(
-                f"--epochs {self.epochs} / --batch-size {self.batch_size}: need >= 1 and >= 2"
-            )
+        if self.epochs < 1:
+            raise ConfigError(f"--epochs {self.epochs}: expected at least 1")
+        if self.batch_size < 2:
+            raise ConfigError(f"--batch-size {self.batch_size}: expected at least 2")
         if self.lr <= 0 or self.weight_decay < 0 or self.centre_eps < 0:
             raise ConfigError("--lr must be positive, --weight-decay and --centre-eps >= 0")
         if self.head not in HEADS:
