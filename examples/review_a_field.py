@@ -15,7 +15,7 @@ from dataclasses import replace
 from pathlib import Path
 
 from agrilog.evaluation.evaluate import evaluate
-from agrilog.evaluation.opening import ALL_TEST
+from agrilog.geo.field import ALL_TEST
 from agrilog.labels.label import label_runs
 from agrilog.model.train import TrainConfig, quick, train_model
 from agrilog.navigation.replay import replay

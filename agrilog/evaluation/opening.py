@@ -18,7 +18,13 @@ import pandas as pd
 
 from agrilog.errors import ConfigError, GeometryError, ModelMismatchError
 from agrilog.evaluation.passes import RowPass, row_passes
-from agrilog.geo.field import Field, check_near, chosen_rows, load_field
+from agrilog.geo.field import (
+    ALL_TEST,  # noqa: F401 (scripts of earlier versions import it here)
+    Field,
+    check_near,
+    chosen_rows,
+    load_field,
+)
 from agrilog.labels.config import LabelConfig
 from agrilog.model.health import ENVELOPE_INPUTS, health_pass_warning
 from agrilog.model.score import (
