@@ -353,8 +353,8 @@ def run_calibrated(cells: list[dict], general: dict, out: Path) -> dict:
     beside the cell's own model trained from scratch.
     """
     done = out / "calibrated.json"
-    if done.exists():
-        return json.loads(done.read_text())
+    if done.exists() and done.stat().st_mtime >= (out / "general.json").stat().st_mtime:
+        return json.loads(done.read_text())  # kept unless the general model was trained since
     scored: dict[str, Any] = {}
     for c in cells:
         name, tag = f"{c['sensor']}/{c['kind']}", f"{c['sensor']}-{c['kind']}"

@@ -11,6 +11,7 @@ from ._common import (
     JsonFlag,
     console,
     print_json,
+    print_warnings,
     progress_bar,
     refuse_bad_output,
     reported_errors,
@@ -65,6 +66,7 @@ def calibrate_command(
         console.print(f"  {kind}: th {rule.threshold:.4g}{centre} (default rule {rule.kind})")
     if summary.health_frames is not None:
         console.print(f"  health envelope refitted on {summary.health_frames} normal frames")
+    print_warnings(summary.added_warnings)
 
 
 def calibrate_json(summary: CalibrateSummary) -> dict[str, Any]:

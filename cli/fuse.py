@@ -123,7 +123,8 @@ lateral RMS errors against the truth, in cm:
               on the frames the LiDAR tracked
   paper/var   fused inside the rows, every frame, by
               each blend (F is the blend of --fusion)
-  pass F      fused over the whole pass, headlands too
+  pass F      fused over the whole pass, row ends
+              included (frames heading along the row)
   map off     LiDAR minus GNSS inside the rows
   handover    largest jump the blend adds at the
               row ends"""

@@ -225,3 +225,4 @@ def print_season_summary(season: SeasonSummary) -> None:
     for w in season.worse:
         console.print(f"[yellow]worse:[/] row {w.row}: {w.before:.0%} -> {w.latest:.0%}")
     console.print(f"[green]season:[/] {season.out_dir / 'season.html'}")
+    print_warnings(season.warnings)

@@ -152,6 +152,12 @@ def test_a_sparse_low_obstacle_blocks_its_strips_and_one_stray_return_blocks_non
     assert blocked(-0.45, 0.05, 0.55) == 0.0  # strays apart from each other
     assert blocked(0.04, 0.06) == pytest.approx(0.1)  # two in one strip
     assert blocked(*np.arange(-0.25, 0.3, 0.1), height=0.3) == 0.0  # grass under LANE_LOW_M
+    # A lane of one or two strips (a narrow robot): its strips and no more.
+    xyz = np.asarray([(7.0, y, -0.4) for y in (-0.05, -0.04, 0.03)], np.float32)
+    for half, strips in ((0.05, 1), (0.1, 2)):
+        stats = lane_statistics(xyz, (0.0, 0.0, -1.0), half)
+        assert stats["health_lane_blocked_m"] == pytest.approx(strips * 0.1)
+        assert int(stats["health_lane_strips"]) == 2**strips - 1
 
 
 def test_lane_envelope_learns_the_rows_own_strips_and_reads_old_runs_and_models():
@@ -421,3 +427,21 @@ def test_a_run_ingested_unlike_the_models_training_runs_is_named(field_run, trai
     assert done.returncode == 0, done.stderr
     lines = [line for line in done.stderr.splitlines() if "health statistics were taken" in line]
     assert len(lines) == 1 and "ground_fit, lane.min_returns_over_strips" in lines[0], lines
+    # The reviews (evaluate, fuse, review, export) carry it in their warnings.
+    from agrilog.evaluation.opening import open_scored_run
+
+    sim, _ = field_run
+    opened = open_scored_run(old, [result.out_dir], sim.field, rows=["all-test"])
+    assert sum("health statistics were taken" in w for w in opened.warnings) == 1
+    # Only the lane's width differs: the option is named, with both values.
+    wide = json.loads((run_dir / "run.json").read_text())
+    wide["health"]["lane"]["half_width_m"] = 0.5
+    line = health_pass_warning(run_dir, wide, model.health, model.path)
+    assert line is not None and "--lane-half-width 0.5" in line and "with 0.8" in line
+    # A model of an earlier version records no pass: it says so instead of staying silent.
+    older = model.health.as_dict()
+    del older["fitted_on"]["taken_with"]
+    line = health_pass_warning(
+        run_dir, load_run(run_dir).manifest, HealthEnvelope.from_dict(older), model.path
+    )
+    assert line is not None and "does not record" in line

@@ -162,10 +162,10 @@ def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
     assert some["after"]["calibration"]["rows"] == trains
     assert some["after"]["threshold"] != summary["before"]["threshold"]
     # The health envelope is refitted on the same normal frames, from the run's statistics.
-    assert some["health_frames"] == some["counts"]["normal"]
     health = load_model(part).health
     assert health is not None and health.fitted_on["runs"] == [str(run_dir)]
-    assert health.fitted_on["frames"] == some["counts"]["normal"]
+    assert some["health_frames"] == health.fitted_on["frames"] > 0
+    assert health.fitted_on["frames"] <= some["counts"]["normal"] < summary["counts"]["normal"]
     from typer.testing import CliRunner
 
     from agrilog.cli.main import app

@@ -26,7 +26,7 @@ from agrilog.geo.projection import Projection
 from agrilog.manifest import require_columns, validate
 
 ROLES = ("train", "val", "test")
-ALL_TEST = "all-test"  # `--row all-test`: every test row (all-train and all-val alike)
+ALL_TEST = "all-test"  # `--row all-test`: every test row; all-train and all-val likewise
 FAR_FROM_RUN_M = 1000.0
 CSV_COLUMNS = ("id", "start_lat", "start_lon", "end_lat", "end_lon")
 
@@ -147,9 +147,12 @@ def _read_geojson(path: Path) -> tuple[list[RawRow], CRS]:
     except (UnicodeDecodeError, json.JSONDecodeError) as err:
         if path.suffix.lower() in (".geojson", ".json"):
             raise SchemaValidationError(f"{path}: not valid JSON ({err})") from err
+        kinds: dict[str, list[str]] = {}
+        for suffix, kind in GIS_FORMATS.items():
+            kinds.setdefault(kind, []).append(suffix)
+        gis = ", ".join(f"{kind} ({', '.join(suffixes)})" for kind, suffixes in kinds.items())
         raise SchemaValidationError(
-            f"{path}: not a field file: expected GeoJSON (.geojson, .json), CSV (.csv), "
-            f"{', '.join(sorted(set(GIS_FORMATS.values())))} ({', '.join(GIS_FORMATS)})"
+            f"{path}: not a field file: expected GeoJSON (.geojson, .json), CSV (.csv), {gis}"
         ) from err
     if not isinstance(document, dict) or document.get("type") != "FeatureCollection":
         kind = document.get("type") if isinstance(document, dict) else type(document).__name__
@@ -316,8 +319,8 @@ def chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
     ids = [r.row_id for r in field.rows]
     chosen: list[str] = []
     for name in rows:
-        role = name.removeprefix("all-") if name.startswith("all-") else None
-        if role in ROLES:
+        role = name.removeprefix("all-")
+        if name.startswith("all-") and role in ROLES:
             of_role = [r.row_id for r in field.rows if r.role == role]
             if not of_role:
                 raise GeometryError(

@@ -291,15 +291,30 @@ def health_pass_warning(
     """A line when the run's statistics were taken unlike those `health` was fitted on.
 
     The envelope compares a run's statistics with its training runs' values: taken by another
-    version of ingest (another ground fit, another lane rule), they are not comparable. Models
-    of older versions do not record their runs' pass and are not checked.
+    version of ingest (another ground fit, another lane rule) or another lane width, they are
+    not comparable. A run without statistics is not scored by the envelope: nothing to say.
     """
-    taken = None if health is None else health.fitted_on.get("taken_with")
-    if taken is None:
+    if health is None or "health" not in run_manifest:
         return None
-    differ = pass_differences(taken, health_pass(run_manifest))
+    taken = health.fitted_on.get("taken_with")
+    if taken is None:
+        return (
+            f"model {model_path} does not record how its training runs' health statistics "
+            f"were taken (a model of an earlier version): {run_path} may have been ingested "
+            "with another ground fit or lane rule; train the model again, or refit it on this "
+            "field with `agrilog calibrate`"
+        )
+    run_pass = health_pass(run_manifest)
+    differ = pass_differences(taken, run_pass)
     if not differ:
         return None
+    if differ == ["lane.half_width_m"]:
+        theirs, ours = taken["lane"]["half_width_m"], run_pass["lane"]["half_width_m"]
+        return (
+            f"{run_path}: ingested with --lane-half-width {ours:g}, the training runs of model "
+            f"{model_path} with {theirs:g}: ingest it again with --lane-half-width {theirs:g} "
+            "for a sound lane statistic"
+        )
     return (
         f"{run_path}: its health statistics were taken unlike the training runs of model "
         f"{model_path} ({', '.join(differ)}): ingest it again with this version for a sound "

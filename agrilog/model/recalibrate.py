@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 from sklearn.metrics import roc_auc_score
 
-from agrilog.errors import EmptyResultError
+from agrilog.errors import ConfigError, EmptyResultError
 from agrilog.geo.field import chosen_rows, load_field
 from agrilog.labels.config import LabelConfig
 from agrilog.labels.label import label_frames
@@ -42,6 +42,7 @@ from agrilog.runs.run import RUN_MANIFEST, load_run
 
 ProgressFn = Callable[[int, int], None]
 MIN_EACH = 20  # fewer normal or anomalous frames than this cannot place a threshold
+FEW_HEALTH_FRAMES = 200  # below this, an envelope's 99.5th percentile is about the maximum
 
 
 @dataclass(frozen=True)
@@ -54,12 +55,18 @@ class CalibrateResult:
     after: DecisionRule
     auc: float  # ranking of the run's labelled frames by the (unchanged) network
     health_frames: int | None = None  # normal frames the health envelope was refitted on
+    added_warnings: tuple[str, ...] = ()  # this calibration's, beside the model's own
 
     @property
     def summary(self) -> CalibrateSummary:
         """The new model's typed summary, what the CLI reports."""
         return CalibrateSummary.from_manifest(
-            self.out_dir, self.manifest, self.before, self.auc, self.health_frames
+            self.out_dir,
+            self.manifest,
+            self.before,
+            self.auc,
+            health_frames=self.health_frames,
+            added_warnings=self.added_warnings,
         )
 
 
@@ -86,6 +93,10 @@ def calibrate_model(
     an evaluation. None given: every row.
     """
     check_output_dir(out_dir, force=force)
+    names = [Path(p).resolve().name for p in run_paths]
+    if len(set(names)) != len(names):
+        # Frames are keyed by their run's directory name, as in a dataset (`agrilog label`).
+        raise ConfigError(f"runs must have distinct directory names, got {', '.join(names)}")
     model = load_model(model_path)
     config = label if label is not None else label_config_of(model.manifest)
     config.check()
@@ -136,11 +147,7 @@ def calibrate_model(
         },
     )
     auc = float(roc_auc_score(anomalous, scores))
-    manifest = {
-        **model.manifest,
-        "rule": after.as_dict(),
-        "warnings": [*model.manifest["warnings"], *warnings],
-    }
+    manifest = {**model.manifest, "rule": after.as_dict()}
     # The health envelope is a sensor's and a field's as much as the rule is: refitted on the
     # same normal frames, as `train` fits it on its dataset's (kept where the runs lack it).
     health_warnings: list[str] = []
@@ -151,18 +158,23 @@ def calibrate_model(
     )
     if envelope is not None:
         manifest["health"] = envelope.as_dict()
-        manifest["warnings"] += health_warnings
+        if envelope.fitted_on["frames"] < FEW_HEALTH_FRAMES:
+            health_warnings.append(
+                f"the health envelope rests on {envelope.fitted_on['frames']} normal frames: its "
+                "99.5th percentiles are about their maxima; calibrate on more rows for a "
+                "steadier one"
+            )
     elif "health" in model.manifest:
-        manifest["warnings"].append(
-            "the runs carry no health statistics: the health envelope is the original model's"
-        )
+        health_warnings.append("the health envelope is the original model's")
+    added = [*warnings, *health_warnings]
+    manifest["warnings"] = [*model.manifest["warnings"], *added]
     with atomic_output_dir(out_dir, force=force) as staging:
         for name in _model_files(model.manifest):
             if (model.path / name).is_file():
                 shutil.copy2(model.path / name, staging / name)
         write_manifest(staging / MODEL_MANIFEST, manifest, "model")
     frames = None if envelope is None else int(envelope.fitted_on["frames"])
-    return CalibrateResult(Path(out_dir), manifest, before, after, auc, frames)
+    return CalibrateResult(Path(out_dir), manifest, before, after, auc, frames, tuple(added))
 
 
 def _model_files(manifest: dict[str, Any]) -> list[str]:

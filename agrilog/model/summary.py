@@ -102,6 +102,7 @@ class CalibrateSummary:
     after: DecisionRule
     warnings: tuple[str, ...]
     health_frames: int | None = None  # normal frames the health envelope was refitted on
+    added_warnings: tuple[str, ...] = ()  # the calibration's own, beside the model's
 
     @classmethod
     def from_manifest(
@@ -110,7 +111,9 @@ class CalibrateSummary:
         manifest: dict[str, Any],
         before: DecisionRule,
         auc: float,
+        *,
         health_frames: int | None = None,
+        added_warnings: tuple[str, ...] = (),
     ) -> CalibrateSummary:
         """From the new model directory, its model.json, the rule it replaced and the AUC."""
         after = DecisionRule.from_dict(manifest["rule"])
@@ -124,4 +127,5 @@ class CalibrateSummary:
             after=after,
             warnings=tuple(manifest["warnings"]),
             health_frames=health_frames,
+            added_warnings=added_warnings,
         )

@@ -124,9 +124,16 @@ def find_events(
     )
     limits = FixLimits.of(run)
     confident_frames = all_frames[all_frames["frame"].isin(confident["frame"])]
-    lane_usual, holes_usual = lane_usual_strips(confident_frames), usual_holes(confident_frames)
     lane = run.manifest.get("health", {}).get("lane", {})
     lane_reach = float(lane.get("ahead_m", LANE_AHEAD_M)[1])
+    # The lane's usual strips, too, from frames whose lane stays inside the row.
+    sees_headland: set[int] = set()
+    for p in scored_run.passes:
+        ahead = _ends_ahead(p, p.frames, scored_run.field.row(p.row_id))
+        if ahead is not None:
+            sees_headland.update(int(v) for v in p.frames["frame"].to_numpy()[ahead < lane_reach])
+    lane_usual = lane_usual_strips(confident_frames[~confident_frames["frame"].isin(sees_headland)])
+    holes_usual = usual_holes(confident_frames)
     events = []
     for k, (p, filled, e) in enumerate(found):
         f = p.frames

@@ -262,7 +262,7 @@ share is more than {report["config"]["worse_by"]:.0%} below its median over the 
 <figure id="heatmap"><img src='{embed_image(heatmap)}' alt='rows by runs heatmap'></figure>
 <h2>Rows that got worse</h2>{worse}
 <h2>Events per row and run</h2>{rows}
-{f"<h2>Runs that failed</h2><ul>{warnings}</ul>" if warnings else ""}
+{f"<h2>Warnings and runs that failed</h2><ul>{warnings}</ul>" if warnings else ""}
 <script type="application/json" id="report-data">{embedded_json(report)}</script>
 </body></html>
 """

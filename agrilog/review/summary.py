@@ -96,6 +96,7 @@ class SeasonSummary:
     worse: tuple[WorseRow, ...]
     events: int
     failed: tuple[str, ...]  # 'run: why' for each run that could not be reviewed
+    warnings: tuple[str, ...] = ()  # what the runs' reviews noticed (an old run, a shift)
 
     @classmethod
     def from_report(
@@ -119,4 +120,5 @@ class SeasonSummary:
             ),
             events=int(report["events"]),
             failed=tuple(failed),
+            warnings=tuple(w for w in report.get("warnings", []) if w not in failed),
         )

@@ -114,7 +114,9 @@ def lane_statistics(
 
 def blocked_strips(counts: np.ndarray) -> np.ndarray:
     """Strips holding a return with at least LANE_MIN_RETURNS in them and their neighbours."""
-    beside = np.convolve(counts, np.ones(LANE_SUPPORT_STRIPS, counts.dtype), mode="same")
+    beside = counts.copy()  # LANE_SUPPORT_STRIPS: the strip and one neighbour either side
+    beside[1:] += counts[:-1]
+    beside[:-1] += counts[1:]
     return (counts >= 1) & (beside >= LANE_MIN_RETURNS)
 
 
