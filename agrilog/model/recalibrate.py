@@ -90,7 +90,7 @@ def calibrate_model(
 
     `rows` (ids, or `all-train` and the like) keeps the frames those rows own: their in-row
     frames and the U-turns that follow them, so that other rows of the same run stay unseen for
-    an evaluation. None given: every row.
+    an evaluation. Empty: every row.
     """
     check_output_dir(out_dir, force=force)
     names = [Path(p).resolve().name for p in run_paths]
