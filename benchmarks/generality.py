@@ -360,18 +360,19 @@ def run_calibrated(cells: list[dict], general: dict, out: Path) -> dict:
         name, tag = f"{c['sensor']}/{c['kind']}", f"{c['sensor']}-{c['kind']}"
         run, field = Path(c["run_dirs"]["clean"]), Path(c["fields"]["clean"])
         t0 = time.perf_counter()
-        calibrated = calibrate_model(
+        model = calibrate_model(
             out / "model", [run], field, out / f"model-{tag}", rows=CALIBRATION_ROWS, force=True
         )
         seconds = time.perf_counter() - t0
         report = evaluate(
-            run, calibrated.out_dir, field, [ALL_TEST], out / f"report-calibrated-{tag}", force=True
+            run, model.out_dir, field, [ALL_TEST], out / f"report-calibrated-{tag}", force=True
         )
         scored[name] = {rule: _pooled(report.report, rule) for rule in RULES}
         scored[name]["held_out"] = c["sensor"] == general["held_out"]
         scored[name]["seconds"] = seconds
-    _write_json(done, {"rows": list(CALIBRATION_ROWS), "cells": scored})
-    return {"rows": list(CALIBRATION_ROWS), "cells": scored}
+    calibrated = {"rows": list(CALIBRATION_ROWS), "cells": scored}
+    _write_json(done, calibrated)
+    return calibrated
 
 
 def _f(value: float | None, digits: int = 3) -> str:

@@ -62,6 +62,10 @@ ReviewShift = Annotated[
         "--allow-label-mismatch.",
     ),
 ]
+MinEvent = Annotated[
+    float,
+    typer.Option(min=0.0, help="Shortest in-row stretch below delta 0.5 listed as an event (s)."),
+]
 AllowLabelMismatch = Annotated[
     bool,
     typer.Option(

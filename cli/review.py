@@ -25,6 +25,7 @@ from .options import (
     AllowLabelMismatch,
     FieldRows,
     Force,
+    MinEvent,
     ModelDir,
     Quiet,
     ReviewShift,
@@ -47,12 +48,7 @@ def review_command(
     ],
     field: FieldRows,
     out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],
-    min_event: Annotated[
-        float,
-        typer.Option(
-            min=0.0, help="Shortest in-row stretch below delta 0.5 listed as an event (s)."
-        ),
-    ] = 0.5,
+    min_event: MinEvent = 0.5,
     shift: ReviewShift = None,
     allow_label_mismatch: AllowLabelMismatch = False,
     table_format: Annotated[
@@ -157,12 +153,7 @@ def season_command(
     model: ModelDir,
     field: FieldRows,
     out: Annotated[Path, typer.Option("--out", "-o", help="Season directory to write.")],
-    min_event: Annotated[
-        float,
-        typer.Option(
-            min=0.0, help="Shortest in-row stretch below delta 0.5 listed as an event (s)."
-        ),
-    ] = 0.5,
+    min_event: MinEvent = 0.5,
     shift: ReviewShift = None,
     allow_label_mismatch: AllowLabelMismatch = False,
     workers: Workers = 1,

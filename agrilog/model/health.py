@@ -34,7 +34,6 @@ no evidence, instead of a fault on every frame.
 
 from __future__ import annotations
 
-import json
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -42,6 +41,8 @@ from typing import Any
 import numpy as np
 import pandas as pd
 
+from agrilog.errors import SchemaValidationError
+from agrilog.manifest import read_manifest
 from agrilog.runs.health import HEALTH_COLUMNS
 from agrilog.runs.lane import LANE_STRIP_M
 from agrilog.runs.run import FRAMES_FILE, RUN_MANIFEST
@@ -323,9 +324,10 @@ def health_pass_warning(
 
 
 def _run_manifest(run_dir: Path) -> dict[str, Any]:
+    """The run's run.json, or nothing where it cannot be read (its pass is then unknown)."""
     try:
-        return json.loads((run_dir / RUN_MANIFEST).read_text(encoding="utf-8"))
-    except (OSError, ValueError):
+        return read_manifest(run_dir / RUN_MANIFEST, "run")
+    except SchemaValidationError:
         return {}
 
 

@@ -76,15 +76,14 @@ def _ends_ahead(p: RowPass, frames: pd.DataFrame, row: Row) -> np.ndarray | None
     return row.length - along if inside[-1] >= inside[0] else along
 
 
-def _lane_inside_row(p: RowPass, window: pd.DataFrame, row: Row, reach_m: float) -> pd.DataFrame:
-    """The window's kept frames whose lane (`reach_m` ahead of the sensor) ends inside the row.
+def _lane_inside_row(p: RowPass, frames: pd.DataFrame, row: Row, reach_m: float) -> pd.DataFrame:
+    """The frames of the pass whose lane (`reach_m` ahead of the sensor) ends inside the row.
 
     Nearer the row's far end the lane statistic reads the headland's trees, fences and parked
     machines, which say nothing of the row.
     """
-    kept = window[window["status"] == "kept"]
-    ahead = _ends_ahead(p, kept, row) if len(kept) else None
-    return kept if ahead is None else kept[ahead >= reach_m]
+    ahead = _ends_ahead(p, frames, row) if len(frames) else None
+    return frames if ahead is None else frames[ahead >= reach_m]
 
 
 def find_events(
@@ -126,12 +125,11 @@ def find_events(
     confident_frames = all_frames[all_frames["frame"].isin(confident["frame"])]
     lane = run.manifest.get("health", {}).get("lane", {})
     lane_reach = float(lane.get("ahead_m", LANE_AHEAD_M)[1])
-    # The lane's usual strips, too, from frames whose lane stays inside the row.
+    # The lane is read, for the usual strips and for each episode, where it stays in the row.
     sees_headland: set[int] = set()
     for p in scored_run.passes:
-        ahead = _ends_ahead(p, p.frames, scored_run.field.row(p.row_id))
-        if ahead is not None:
-            sees_headland.update(int(v) for v in p.frames["frame"].to_numpy()[ahead < lane_reach])
+        inside = _lane_inside_row(p, p.frames, scored_run.field.row(p.row_id), lane_reach)
+        sees_headland.update(set(p.frames["frame"]) - set(inside["frame"]))
     lane_usual = lane_usual_strips(confident_frames[~confident_frames["frame"].isin(sees_headland)])
     holes_usual = usual_holes(confident_frames)
     events = []
@@ -169,7 +167,7 @@ def find_events(
             end_ahead_m=None if ahead is None else float(ahead[0]),
             reach_m=float(hough.x_range[1]),
             lane_usual=lane_usual,
-            lane_frames=_lane_inside_row(p, window, row, lane_reach),
+            lane_frames=window[(window["status"] == "kept") & ~window["frame"].isin(sees_headland)],
             holes_usual=holes_usual,
         )
         lon, lat = run.projection.to_lonlat(np.array([at["x"]]), np.array([at["y"]]))
