@@ -143,12 +143,17 @@ def test_killed_evaluate_keeps_the_previous_report(field_run, small_trained, tmp
     args += ["--row", "all-test", "--out", str(out)]
     done = _cli(*args)
     assert done.returncode == 0, done.stderr
-    before = sha256_of(out)
     for sig in (signal.SIGINT, signal.SIGKILL):
-        proc = _start(*args, "--force")
-        _wait_for(".review.partial-*", tmp_path, proc, timeout=300)
-        proc.send_signal(sig)
-        proc.wait(timeout=60)
+        # A small review can publish between the staging folder's appearance and the signal:
+        # that round interrupted nothing, so it is tried again on the report it published.
+        for _ in range(3):
+            before = sha256_of(out)
+            proc = _start(*args, "--force")
+            _wait_for(".review.partial-*", tmp_path, proc, timeout=300)
+            proc.send_signal(sig)
+            if proc.wait(timeout=60) != 0:
+                break
+        assert proc.returncode != 0, "evaluate finished before each of 3 signals"
         assert sha256_of(out) == before  # the old report, whole
     rerun = _cli(*args, "--force")
     assert rerun.returncode == 0, rerun.stderr

@@ -129,3 +129,25 @@ def test_split_logs_of_one_run_merge(sim_mcap, tmp_path):
     assert np.all(np.diff(split.frames["log_time_ns"]) >= 0)
     cols = ["stamp_ns", "status", "x", "y", "yaw", "points_roi"]
     pd.testing.assert_frame_equal(split.frames[cols], whole.frames[cols])
+
+
+def test_in_row_flags_are_looked_up_near_the_batch_alone():
+    # The flags near a batch give what all of them give, in log order or out of it.
+    from agrilog.runs.align import _FlagLookup
+
+    rng = np.random.default_rng(3)
+    times = np.cumsum(rng.integers(50, 150, 400)) * 1_000_000  # a flag every 0.05-0.15 s
+    values = rng.random(400) < 0.5
+    in_order, shuffled = _FlagLookup(100e6), _FlagLookup(100e6)
+    for t, v in zip(times, values, strict=True):
+        in_order.add(int(t), bool(v))
+    for i in rng.permutation(400):
+        shuffled.add(int(times[i]), bool(values[i]))
+    assert in_order.in_order and not shuffled.in_order
+    stamps = np.sort(rng.integers(times[0] - 10**9, times[-1] + 10**9, 64))
+    nearest = np.abs(stamps[:, None] - times[None, :]).argmin(axis=1)
+    close = np.abs(stamps - times[nearest]) <= 100e6
+    for lookup in (in_order, shuffled):
+        got = lookup.at(stamps)
+        assert got.isna().tolist() == (~close).tolist()
+        assert got[close].astype(bool).tolist() == values[nearest][close].tolist()

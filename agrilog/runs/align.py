@@ -93,14 +93,20 @@ def _mounts(
 
 
 class _FlagLookup:
-    """The in-row flag nearest in time to a stamp (flags have no header: log time)."""
+    """The in-row flag nearest in time to a stamp (flags have no header: log time).
+
+    Flags come in log-time order, so a batch of stamps looks only at the flags near it: not
+    at every flag so far, which would grow with the run (quadratic over a day's log).
+    """
 
     def __init__(self, max_gap_ns: float) -> None:
         self.t: list[int] = []
         self.v: list[bool] = []
         self.max_gap = max_gap_ns
+        self.in_order = True
 
     def add(self, log_time_ns: int, value: bool) -> None:
+        self.in_order = self.in_order and (not self.t or log_time_ns >= self.t[-1])
         self.t.append(log_time_ns)
         self.v.append(value)
 
@@ -108,9 +114,14 @@ class _FlagLookup:
         out = pd.array([pd.NA] * stamps.size, dtype="boolean")
         if not self.t:
             return out
-        t, v = np.asarray(self.t, np.int64), np.asarray(self.v, bool)
-        order = np.argsort(t, kind="stable")
-        t, v = t[order], v[order]
+        if self.in_order:  # the flags within reach of the batch, and one beyond each end
+            lo = max(bisect.bisect_left(self.t, int(stamps.min()) - self.max_gap) - 1, 0)
+            hi = bisect.bisect_right(self.t, int(stamps.max()) + self.max_gap) + 1
+            t, v = np.asarray(self.t[lo:hi], np.int64), np.asarray(self.v[lo:hi], bool)
+        else:
+            t, v = np.asarray(self.t, np.int64), np.asarray(self.v, bool)
+            order = np.argsort(t, kind="stable")
+            t, v = t[order], v[order]
         hi = np.clip(np.searchsorted(t, stamps), 0, t.size - 1)
         lo = np.clip(hi - 1, 0, t.size - 1)
         pick = np.where(np.abs(stamps - t[lo]) <= np.abs(t[hi] - stamps), lo, hi)

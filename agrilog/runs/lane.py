@@ -93,25 +93,24 @@ def lane_statistics(
     `xyz` is (N, 3) float32 in base_link axes with the sensor at the origin; `plane` the
     ground's (a, b, c) of z = a x + b y + c in the same axes, or None (NaN: no evidence).
     """
-    if plane is None or not np.all(np.isfinite(plane)):
+    if plane is None or not all(np.isfinite(v) for v in plane):
         return {"health_lane_blocked_m": float("nan"), "health_lane_strips": float("nan")}
     a, b, c = (float(v) for v in plane)
     n = lane_strip_count(half_width_m)
-    counts = _strip_counts(
-        xyz,
-        (a, b, c),
-        (float(LANE_AHEAD_M[0]), float(LANE_AHEAD_M[1])),
-        (n * LANE_STRIP_M / 2, n),  # whole strips of LANE_STRIP_M, centred on the sensor
-        (float(LANE_LOW_M), -c + LANE_HEADROOM_M),
-    )
-    blocked = blocked_strips(counts)
-    mask = int(np.sum(blocked.astype(np.int64) << np.arange(n, dtype=np.int64)))
+    # Scalars only: numba types a tuple argument in Python on every call.
+    blocked, mask = _blocked_tally(
+        xyz, a, b, c,
+        float(LANE_AHEAD_M[0]), float(LANE_AHEAD_M[1]),
+        n * LANE_STRIP_M / 2, n,  # whole strips of LANE_STRIP_M, centred on the sensor
+        float(LANE_LOW_M), -c + LANE_HEADROOM_M,
+    )  # fmt: skip
     return {
-        "health_lane_blocked_m": float(np.count_nonzero(blocked) * LANE_STRIP_M),
+        "health_lane_blocked_m": float(blocked * LANE_STRIP_M),
         "health_lane_strips": float(mask),  # exact: at most MAX_STRIPS bits
     }
 
 
+@numba.njit(cache=True, nogil=True)
 def blocked_strips(counts: np.ndarray) -> np.ndarray:
     """Strips holding a return with at least LANE_MIN_RETURNS in them and their neighbours."""
     beside = counts.copy()  # LANE_SUPPORT_STRIPS: the strip and one neighbour either side
@@ -132,12 +131,8 @@ def lane_strip_count(half_width_m: float) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _strip_counts(xyz, plane, ahead, strips, band):
-    # One pass: the returns standing in each strip across the corridor.
-    a, b, c = plane
-    x0, x1 = ahead
-    half, n = strips
-    low, top = band
+def _blocked_tally(xyz, a, b, c, x0, x1, half, n, low, top):
+    """(blocked strips, their bit mask): the returns standing in each strip, in one pass."""
     counts = np.zeros(n, np.int32)
     width = 2.0 * half / n  # the strip of a point: bit 0 on the right (y < 0), as base_link
     for i in range(xyz.shape[0]):
@@ -150,4 +145,9 @@ def _strip_counts(xyz, plane, ahead, strips, band):
         h = xyz[i, 2] - (a * x + b * y + c)
         if low <= h <= top:
             counts[min(int((y + half) / width), n - 1)] += 1
-    return counts
+    blocked = blocked_strips(counts)
+    mask = 0
+    for k in range(n):
+        if blocked[k]:
+            mask |= 1 << k
+    return int(blocked.sum()), mask

@@ -222,15 +222,17 @@ class PoseTrack:
         self._x, self._y, self._z = x, y, fixes.alt[good]
         self._status, self._sigma = fixes.status, fixes.sigma_h
         if heading_ns is not None and heading_enu_yaw is not None and heading_ns.size:
-            # Convergence at each heading sample, from the nearest fix with a position.
+            # Convergence at each heading sample, from the nearest fix with a position:
+            # worked out once a fix, as headings often come faster than fixes.
             ft = fixes.stamp_ns[finite]
             if ft.size:
                 near = np.clip(np.searchsorted(ft, heading_ns), 0, ft.size - 1)
-                lon, lat = fixes.lon[finite][near], fixes.lat[finite][near]
+                lon, lat = fixes.lon[finite], fixes.lat[finite]
+                to_grid = projection.grid_yaw(np.zeros(lon.size), lon, lat)[near]
             else:  # no position nearby: the convergence of the zone's reference point
-                lon, lat = reference_lonlat
+                to_grid = projection.grid_yaw(0.0, *reference_lonlat)
             self._yaw_t = heading_ns
-            self._yaw = np.unwrap(projection.grid_yaw(heading_enu_yaw, lon, lat))
+            self._yaw = np.unwrap(np.asarray(heading_enu_yaw, float) + to_grid)
             self.heading_source = "topic"
         else:
             self._yaw_t, self._yaw = self._track_heading()
