@@ -221,23 +221,27 @@ def test_dusty_frames_lose_the_confidence_the_network_alone_keeps(field_run, tra
 def test_a_cloud_that_lost_most_returns_is_measured_with_the_sensors_room():
     # 300 clouds of a 16-beam, 900-firing sensor: one saw only sky with its top beam (15
     # rings), one lost 70 % of its returns (its own firing estimate halves), one lost nearly
-    # all (no estimate), and one carries a stray ring value 300.
+    # all (no estimate), one carries a stray ring value 300, and one is a dual-return cloud
+    # with 20 000 points, 9 000 of them its firings' second returns.
     from agrilog.runs.align import _every_beams_room
 
     beams = np.full(300, 16)
     firings = np.full(300, 900)
     valid = np.full(300, 7200)
+    second = np.zeros(300, int)
     beams[1], (firings[2], valid[2]), (firings[3], valid[3]), beams[4] = (
         15,
         (450, 4320),
         (0, 40),
         300,
     )
+    valid[5], second[5] = 20_000, 9_000
     total = valid.copy()
     frames = pd.DataFrame(
         {
             "beams": beams,
             "firings": firings,
+            "second_returns": second,
             "points_total": total,
             "points_valid": valid,
             "points_slots": np.maximum(total, beams * firings),
@@ -246,7 +250,9 @@ def test_a_cloud_that_lost_most_returns_is_measured_with_the_sensors_room():
     )
     out = _every_beams_room(frames)
     assert set(out["points_slots"]) == {16 * 900}
-    np.testing.assert_allclose(out["health_missing"].iloc[[0, 2, 3]], [0.5, 0.7, 1 - 40 / 14400])
+    np.testing.assert_allclose(
+        out["health_missing"].iloc[[0, 2, 3, 5]], [0.5, 0.7, 1 - 40 / 14400, 1 - 11_000 / 14400]
+    )
 
 
 def test_rain_on_a_sensor_whose_driver_drops_no_returns_is_caught(sim_factory, tmp_path):

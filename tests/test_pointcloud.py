@@ -309,3 +309,45 @@ def test_an_organized_cloud_with_a_row_per_firing_counts_its_holes_down_the_colu
     cloud = cloud_fields(make_cloud(points.reshape(-1), fields, 900, 16))
     done = cloud_pass(cloud, np.eye(3), np.inf, (-np.inf, np.inf))
     assert cloud.rows == 0 and abs(done.holes - 0.2 * 0.8) < 0.03
+
+
+def _dual(beams: int, firings: int, drop: float, single: float, rng) -> Revolution:
+    """A dual-return revolution: each firing's first and second return, as two columns in a row.
+
+    A firing is lost whole with chance `drop`; one that returned sends its second return too
+    unless it comes back once only (chance `single`, as a driver leaves out a second return
+    equal to the first). The second return lies 30 % farther, on the same ray.
+    """
+    first = _revolution(beams, firings, drop, rng)
+    ranges = np.repeat(first.ranges, 2, axis=1)
+    ranges[:, 1::2] *= 1.3
+    ranges[:, 1::2][rng.random((beams, firings)) < single] = np.nan
+    xyz = np.repeat(first.xyz, 2, axis=1)
+    xyz[:, 1::2] *= 1.3
+    xyz = np.where(np.isfinite(ranges)[..., None], xyz, np.nan)
+    return replace(
+        first,
+        xyz=xyz,
+        ranges=ranges,
+        intensity=np.ones_like(ranges),
+        reflectivity=np.ones_like(ranges),
+        column_time_ns=np.repeat(first.column_time_ns, 2),
+    )
+
+
+@pytest.mark.parametrize("layout", ["velodyne", "hesai"])
+def test_a_dual_return_cloud_counts_its_firings_not_its_returns(layout):
+    """Rain on a dual-return sensor: the missing share and the holes of its firings."""
+    rng = np.random.default_rng(11)
+    kind = DRIVER_LAYOUTS[layout]
+    for drop in (0.0, 0.1, 0.25):
+        points, height, width = pack_points(kind, _dual(16, 900, drop, 0.3, rng))
+        cloud = cloud_fields(make_cloud(points, _pointfields(kind), height, width))
+        assert cloud.n_total == width > 16 * 900 * (1 - drop)  # more points than firings
+        assert (cloud.beams, cloud.firings) == (16, 900) and cloud.slots == 16 * 900
+        missing = 1 - (cloud.n_total - cloud.second_returns) / cloud.slots
+        assert abs(missing - drop) < 0.02
+        assert abs(cloud.holes - drop * (1 - drop)) < 0.03
+    # A single-return cloud has no second returns to take out.
+    points, height, width = pack_points(kind, _revolution(16, 900, 0.1, rng))
+    assert cloud_fields(make_cloud(points, _pointfields(kind), height, width)).second_returns == 0

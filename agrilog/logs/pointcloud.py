@@ -26,7 +26,7 @@ _DATATYPES = {1: "i1", 2: "u1", 3: "i2", 4: "u2", 5: "i4", 6: "u4", 7: "f4", 8: 
 _DATATYPE_NAMES = {1: "INT8", 2: "UINT8", 3: "INT16", 4: "UINT16", 5: "INT32", 6: "UINT32"}
 
 
-NO_STRUCTURE = (0, 0, float("nan"))  # beams, firings, holes of a cloud that tells none
+NO_STRUCTURE = (0, 0, float("nan"), 0)  # beams, firings, holes, second returns: none told
 
 
 @numba.njit(inline="always")
@@ -83,6 +83,7 @@ class CloudFields:
     holes: float = float("nan")  # one-point holes along its best beam (`one_point_holes`);
     # NaN where the cloud pass counts them instead (`CloudPass.holes`)
     rows: int = 0  # of an organized cloud read in place whose rows are beams: the pass counts
+    second_returns: int = 0  # of a dual-return cloud: returns of a firing after its first
 
     @property
     def slots(self) -> int:
@@ -92,9 +93,10 @@ class CloudFields:
         unorganized one carries only the returns; where it has a `ring` field its room is
         estimated as beams x firings, from this revolution alone (ingest then takes the run's
         constants: a revolution whose top beam saw only sky shows a ring fewer, one that lost
-        most of its returns too few firings).
+        most of its returns too few firings). A dual-return cloud's second returns take no room:
+        a firing that returned twice is one slot.
         """
-        return max(self.n_total, self.beams * self.firings)
+        return max(self.n_total - self.second_returns, self.beams * self.firings)
 
     @classmethod
     def of_points(cls, points: np.ndarray, n_total: int | None = None) -> CloudFields:
@@ -121,7 +123,7 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
         return CloudFields(empty, empty, empty, None, 0, True)
     has_intensity = "intensity" in view.dtype.names
     height = int(msg.height)
-    beams, firings, holes = revolution_slots(view) if height == 1 else NO_STRUCTURE
+    beams, firings, holes, second = revolution_slots(view) if height == 1 else NO_STRUCTURE
     in_place = compiled and _compilable(view.dtype)
     # The pass that reads every point anyway counts an organized cloud's holes along its rows;
     # here only where it cannot: a row per firing, or the packed points of the numpy decode.
@@ -132,12 +134,21 @@ def cloud_fields(msg: Any, *, compiled: bool = True) -> CloudFields:
         intensity = view["intensity"] if has_intensity else None
         return CloudFields(
             view["x"], view["y"], view["z"], intensity, view.size, False,
-            beams, firings, holes, rows,
+            beams, firings, holes, rows, second,
         )  # fmt: skip
     points = _valid_points_numpy(view)
     intensity = points[:, 3] if has_intensity else None
     return CloudFields(
-        points[:, 0], points[:, 1], points[:, 2], intensity, view.size, True, beams, firings, holes
+        points[:, 0],
+        points[:, 1],
+        points[:, 2],
+        intensity,
+        view.size,
+        True,
+        beams,
+        firings,
+        holes,
+        second_returns=second,
     )
 
 
@@ -194,10 +205,16 @@ def _beam_holes(x, y, z, beams, firings, beam_step, firing_step):
 MIN_RING_STEPS = 32  # azimuth steps of one beam needed to trust its firing interval
 MAX_RING_STEPS = 1024  # steps enough for the median (the holes are counted over all of them)
 MAX_RINGS = 512
+# Two returns of a beam this close in azimuth (rad) are one firing's: a dual-return driver
+# gives both the same azimuth, up to float32 rounding (1e-7). The finest firing step of the
+# sensor profiles is 2 pi / 2048 = 3e-3 rad.
+SAME_FIRING_RAD = 1e-4
 
 
-def revolution_slots(view: np.ndarray) -> tuple[int, int, float]:
-    """(beams, firings, holes) of an unorganized cloud with a `ring` field; 0, 0, NaN where not told.
+def revolution_slots(view: np.ndarray) -> tuple[int, int, float, int]:
+    """(beams, firings, holes, second returns) of an unorganized cloud with a `ring` field.
+
+    0, 0, NaN, 0 where the cloud tells none of it.
 
     Drivers such as velodyne_pointcloud and Hesai's drop the no-returns, so the count of points
     says nothing of what went missing (rain, a wet window). The beams are the highest ring + 1;
@@ -211,7 +228,11 @@ def revolution_slots(view: np.ndarray) -> tuple[int, int, float]:
 
     `holes` is `health_holes` (`one_point_holes`) on that beam: the share of its steps that
     span two firings. It is NaN where the firings are not known, or where the beam has more
-    than 1.5 returns a firing (two returns a firing, or points out of the beam's order).
+    than 1.5 returns a firing (points out of the beam's order).
+
+    A dual-return driver (Velodyne's and Hesai's in dual mode) sends a firing's second return
+    beside its first, at the same azimuth: such returns, counted over every beam as the last
+    value, are not steps, and take no room of their own (`CloudFields.slots`).
     """
     if "ring" not in view.dtype.names or view.size < MIN_RING_STEPS:
         return NO_STRUCTURE
@@ -226,40 +247,60 @@ def revolution_slots(view: np.ndarray) -> tuple[int, int, float]:
 @numba.njit(cache=True, nogil=True)
 def _ring_slots(x, y, ring):
     counts = np.zeros(MAX_RINGS, np.int64)
-    top = 0
+    last_x, last_y = np.zeros(MAX_RINGS), np.zeros(MAX_RINGS)  # 0, 0: no return yet
+    near = np.sin(SAME_FIRING_RAD) ** 2
+    top = second = 0
     for i in range(ring.size):
         r = int(ring[i])
         if r < 0 or r >= MAX_RINGS:
-            return 0, 0, np.nan
+            return 0, 0, np.nan, 0
         counts[r] += 1
         top = max(top, r)
+        xi, yi = np.float64(x[i]), np.float64(y[i])
+        if not (np.isfinite(xi) and np.isfinite(yi)) or (xi == 0 and yi == 0):
+            continue
+        if _same_azimuth(last_x[r], last_y[r], xi, yi, near):
+            second += 1
+        last_x[r], last_y[r] = xi, yi
     beam = int(np.argmax(counts))
     steps = np.empty(counts[beam], np.float64)
     k, returns, last = 0, 0, np.nan
+    near_x = near_y = 0.0
     for i in range(ring.size):
         if ring[i] != beam:
             continue
         xi, yi = np.float64(x[i]), np.float64(y[i])
         if not (np.isfinite(xi) and np.isfinite(yi)) or (xi == 0 and yi == 0):
             continue  # a no-return the cloud kept: the step to the next return spans it
+        if _same_azimuth(near_x, near_y, xi, yi, near):
+            continue  # the firing's second return
+        near_x, near_y = xi, yi
         returns += 1
         a = np.arctan2(yi, xi)
         d = abs((a - last + np.pi) % (2 * np.pi) - np.pi)  # either spin direction
-        if np.isfinite(d) and d > 0:  # NaN: the first return; 0: a dual return
+        if np.isfinite(d):  # NaN: the first return
             steps[k] = d
             k += 1
         last = a
     if k < MIN_RING_STEPS:
-        return top + 1, 0, np.nan  # too few returns to time the firings: ingest takes the run's
+        return top + 1, 0, np.nan, second  # too few returns to time the firings: the run's
     firing = np.median(steps[: min(k, MAX_RING_STEPS)])
     firings = round(2 * np.pi / firing)
     if returns > 1.5 * firings:
-        return top + 1, firings, np.nan  # two returns a firing, or not in the beam's order
+        return top + 1, firings, np.nan, second  # not in the beam's order
     holes = 0
     for d in steps[:k]:  # the whole revolution's steps, not only those the median read
         if 1.5 * firing < d < 2.5 * firing:
             holes += 1
-    return top + 1, firings, holes / k
+    return top + 1, firings, holes / k, second
+
+
+@numba.njit(inline="always")
+def _same_azimuth(ax, ay, bx, by, near):
+    """Whether b lies in a's direction from the sensor, within SAME_FIRING_RAD (a = 0, 0: no)."""
+    cross = ax * by - ay * bx
+    dot = ax * bx + ay * by
+    return dot > 0 and cross * cross <= near * (ax * ax + ay * ay) * (bx * bx + by * by)
 
 
 def cloud_points(msg: Any, *, compiled: bool = True) -> tuple[np.ndarray, int]:

@@ -363,7 +363,7 @@ class StreamAligner:
         lane_half_width = self.config.lane_half_width_m
         for i, pending in enumerate(batch):
             reason = str(poses.reason[i]) if poses is not None else REASON_NO_POSE
-            n_total = n_valid = n_roi = beams = firings = 0
+            n_total = n_valid = n_roi = beams = firings = second = 0
             health = NO_HEALTH
             if pending.msg is None:
                 reason = REASON_UNDECODABLE
@@ -383,6 +383,7 @@ class StreamAligner:
                     # Its room (points_slots) is set in _every_beams_room: its points, or for
                     # a cloud that drops its no-returns, the run's beams x firings.
                     n_total, beams, firings = fields.n_total, fields.beams, fields.firings
+                    second = fields.second_returns
                     n_valid, n_roi = done.n_valid, len(done.roi)
                     health = done.health(n_total, lane_half_width)
                     if n_roi < self.config.min_roi_points:
@@ -403,6 +404,7 @@ class StreamAligner:
                 **health,
                 "beams": beams,
                 "firings": firings,
+                "second_returns": second,
             }
             if poses is not None:
                 c, s = np.cos(poses.yaw[i]), np.sin(poses.yaw[i])
@@ -442,7 +444,8 @@ def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
     nothing (open sky in a headland) shows a ring fewer, and one that lost most of its returns
     (heavy rain, a blinded window) gives too few firings, or none, and so would read healthier
     the worse it is. The run's clouds tell the constants: the most beams seen in at least
-    STRAY_SHARE of them, and their median firings.
+    STRAY_SHARE of them, and their median firings. A dual-return cloud's second returns fill
+    no slot of their own (`CloudFields.slots`).
     """
     beams, firings = frames["beams"].to_numpy(), frames["firings"].to_numpy()
     total = frames["points_total"].to_numpy()
@@ -453,9 +456,12 @@ def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
     counts = pd.Series(beams[estimated]).value_counts(normalize=True)
     sensor_beams = int(counts[counts >= STRAY_SHARE].index.max())
     sensor_firings = int(np.median(firings[estimated & (firings > 0)]))
-    room = np.where(estimated, np.maximum(total, sensor_beams * sensor_firings), total)
+    second = frames["second_returns"].to_numpy()
+    firsts = np.maximum(total - second, sensor_beams * sensor_firings)
+    room = np.where(estimated, firsts, total)
     frames["points_slots"] = room
-    share = missing_share(frames["points_valid"].to_numpy(), np.maximum(room, 1))
+    returned = frames["points_valid"].to_numpy() - np.where(estimated, second, 0)
+    share = missing_share(returned, np.maximum(room, 1))
     frames["health_missing"] = np.where(estimated, share, frames["health_missing"].to_numpy())
     return frames
 
