@@ -6,6 +6,8 @@ Simulates a 1-minute and an N-minute narrow-vineyard run (OS1-16, 1024 columns, 
 layout, zstd MCAP; kept in --out for later runs), then measures, each in a fresh process:
 - the raw read rate: every cloud message read with the mcap reader (no decoding),
 - `agrilog ingest`: clouds per second, and peak resident memory for both runs.
+`--flags` times instead the in-row flag lookup of a batch late in a long log (10 minutes to
+8 hours of 10 Hz flags): the flags near the batch, against every flag so far (the lookup before).
 Raw read and ingest alternate `--repeat` times, so that each ratio compares neighbours in time on
 a shared machine; CPU seconds (all threads, imports included) are printed beside the wall time.
 """
@@ -90,7 +92,13 @@ def main() -> None:
         help="another checkout's source tree (e.g. `git archive` of an older commit): its "
         "ingest is measured beside this one in every round",
     )
+    parser.add_argument(
+        "--flags", action="store_true", help="time the in-row flag lookup on long logs instead"
+    )
     args = parser.parse_args()
+    if args.flags:
+        flag_lookup()
+        return
     short, long = simulated(args.out, 1.0), simulated(args.out, args.minutes)
     print(f"machine: {os.cpu_count()} cores, load average {os.getloadavg()[0]:.1f} at start")
     ratios, rates = [], []
@@ -132,6 +140,36 @@ def main() -> None:
         f"  (ratio {big['peak_mb'] / small['peak_mb']:.2f})"
     )
     print(f"load average {os.getloadavg()[0]:.1f} at the end")
+
+
+def flag_lookup() -> None:
+    """A batch of 128 stamps looked up late in logs of 10 Hz flags, windowed and over all."""
+    import numpy as np
+
+    from agrilog.runs.align import BATCH, _FlagLookup
+
+    for hours in (1 / 6, 1.0, 8.0):
+        n = int(hours * 3600 * 10)
+        flags = _FlagLookup(0.5e9)
+        for i in range(n):
+            flags.add(i * 100_000_000, i % 7 < 3)
+        stamps = np.arange(n - 4 * BATCH, n, dtype=np.int64) * 100_000_000 + 3
+        timings = {}
+        for mode, in_order in (("near", True), ("all", False)):
+            flags.in_order = in_order  # False: the path that sorts every flag (the old lookup)
+            t0 = time.perf_counter()
+            for _ in range(10):
+                got = flags.at(stamps)
+            timings[mode] = (time.perf_counter() - t0) / 10
+            timings[mode + "_out"] = got
+        assert (timings["near_out"] == timings["all_out"]).all()
+        batches = n / (4 * BATCH)
+        print(
+            f"{hours:5.2f} h ({n:6d} flags): a batch {timings['near'] * 1e3:6.2f} ms near it, "
+            f"{timings['all'] * 1e3:6.2f} ms over all ({timings['all'] / timings['near']:.0f}x); "
+            f"the whole log about {batches * timings['near']:.1f} s against "
+            f"{batches * timings['all'] / 2:.1f} s"
+        )
 
 
 if __name__ == "__main__":

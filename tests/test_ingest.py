@@ -151,3 +151,55 @@ def test_in_row_flags_are_looked_up_near_the_batch_alone():
         got = lookup.at(stamps)
         assert got.isna().tolist() == (~close).tolist()
         assert got[close].astype(bool).tolist() == values[nearest][close].tolist()
+
+
+def _turn_headings(src, dst, degrees: float) -> None:
+    """Copy an MCAP with the yaw of every Imu orientation turned by `degrees`."""
+    from rosbags.typesys import Stores, get_typestore
+
+    store = get_typestore(Stores.ROS2_HUMBLE)
+    half = np.radians(degrees) / 2
+    turn = np.array([0.0, 0.0, np.sin(half), np.cos(half)])  # x, y, z, w about z
+    with open(src, "rb") as stream, open(dst, "wb") as out:
+        reader, writer = make_reader(stream), Writer(out)
+        writer.start(profile="ros2", library="test turn")
+        ids = {}
+        for schema, channel, message in reader.iter_messages():
+            if channel.id not in ids:
+                sid = writer.register_schema(schema.name, schema.encoding, schema.data)
+                ids[channel.id] = writer.register_channel(
+                    channel.topic, channel.message_encoding, sid
+                )
+            data = message.data
+            if schema.name == "sensor_msgs/msg/Imu":
+                msg = store.deserialize_cdr(data, schema.name)
+                q = msg.orientation
+                x, y, z, w = q.x, q.y, q.z, q.w
+                tx, ty, tz, tw = turn  # turn * q: the orientation yawed in the world
+                q.x = tw * x + tx * w + ty * z - tz * y
+                q.y = tw * y - tx * z + ty * w + tz * x
+                q.z = tw * z + tx * y - ty * x + tz * w
+                q.w = tw * w - tx * x - ty * y - tz * z
+                data = store.serialize_cdr(msg, schema.name)
+            writer.add_message(ids[channel.id], message.log_time, data, message.publish_time)
+        writer.finish()
+
+
+def test_a_heading_that_is_not_the_way_the_robot_drove_is_named(sim_mcap, tmp_path):
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    turned = tmp_path / "turned.mcap"
+    _turn_headings(sim_mcap.log, turned, 90.0)
+    done = CliRunner().invoke(app, ["ingest", str(turned), "--out", str(tmp_path / "run")])
+    assert done.exit_code == 0, done.output
+    warned = json.loads((tmp_path / "run" / "run.json").read_text())["warnings"]
+    said = [w for w in warned if "course over ground" in w]
+    assert len(said) == 1 and "/gnss/heading" in said[0] and "--heading-from-track" in said[0]
+    assert "median 90 degrees" in said[0]
+    assert "course over ground" in " ".join(done.output.split())
+    # The log as recorded, and the GNSS course itself, are the way the robot drove.
+    for config in (IngestConfig(), IngestConfig(heading_from_track=True)):
+        result = ingest([sim_mcap.log], tmp_path / "plain", config, force=True)
+        assert not [w for w in result.manifest["warnings"] if "course over ground" in w]

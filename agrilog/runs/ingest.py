@@ -40,8 +40,10 @@ from agrilog.runs.align import ProgressFn, StreamAligner
 from agrilog.runs.config import IngestConfig
 from agrilog.runs.health import health_manifest
 from agrilog.runs.poses import (
+    HEADING_CHECK_DEG,
     REASON_UNDECODABLE,
     REASONS,
+    heading_against_course,
     why_no_fix,
 )
 from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST
@@ -134,6 +136,8 @@ def ingest(
                 f"{selection.heading.topic}: {work.headings_refused} messages without an "
                 "orientation (zero or non-finite quaternions) skipped"
             )
+        if work.heading_source == "topic":
+            work.warnings.extend(_heading_warning(frames, selection.heading.topic))
         frames.to_parquet(staging / FRAMES_FILE, index=False)
         dropped = Counter(frames["reason"][frames["status"] == "dropped"])
         kept = int((frames["status"] == "kept").sum())
@@ -183,6 +187,26 @@ def ingest(
         }
         write_manifest(staging / RUN_MANIFEST, manifest, "run")
     return IngestResult(run_dir=out_dir, manifest=manifest, frames=frames)
+
+
+def _heading_warning(frames: pd.DataFrame, topic: str | None) -> list[str]:
+    """One line where the heading topic's yaw is not the way the robot drove."""
+    kept = frames[frames["status"] == "kept"]
+    found = heading_against_course(
+        kept["stamp_ns"].to_numpy(),
+        kept["x"].to_numpy(float),
+        kept["y"].to_numpy(float),
+        kept["yaw"].to_numpy(float),
+    )
+    if found is None or found[0] <= HEADING_CHECK_DEG:
+        return []
+    off, driving_s = found
+    return [
+        f"{topic}: its yaw and the GNSS course over ground differ by a median {off:.0f} degrees "
+        f"over {driving_s:.0f} s of driving (an IMU without a north reference, one mounted "
+        "turned, or a magnetic heading?); where it is no true-north ENU heading, ingest with "
+        "--heading-from-track"
+    ]
 
 
 def _config_json(config: IngestConfig) -> dict[str, Any]:

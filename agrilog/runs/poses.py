@@ -301,3 +301,43 @@ class PoseTrack:
             dt_fix_s=dt_any,
             reason=reason,
         )
+
+
+HEADING_CHECK_DEG = 20.0  # a heading topic further than this from the course warns
+HEADING_CHECK_MIN_S = 10.0  # driving needed before the heading topic is judged
+
+
+def heading_against_course(
+    stamps_ns: np.ndarray,
+    x: np.ndarray,
+    y: np.ndarray,
+    yaw: np.ndarray,
+    *,
+    window_s: float = 1.0,
+    min_speed: float = 0.3,
+) -> tuple[float, float] | None:
+    """(median |yaw - course| in degrees, seconds of driving it rests on); None: too little.
+
+    The course over ground is that of the placed poses across `window_s`, where they move
+    faster than `min_speed` (m/s); the yaw is the mean of the window's two ends. A dual-antenna
+    heading agrees with it to a degree or two; an IMU without a north reference, one mounted
+    turned, or a magnetic heading does not. Reversing reads 180 degrees: the median looks past
+    it as long as most of the driving is forward.
+    """
+    good = np.isfinite(x) & np.isfinite(y) & np.isfinite(yaw)
+    t, x, y, yaw = np.asarray(stamps_ns)[good], x[good], y[good], yaw[good]
+    if t.size < 2:
+        return None
+    after = np.searchsorted(t, t + int(window_s * 1e9))
+    inside = after < t.size
+    i, j = np.flatnonzero(inside), after[inside]
+    dt = (t[j] - t[i]) / 1e9
+    dx, dy = x[j] - x[i], y[j] - y[i]
+    moving = (dt < 2 * window_s) & (np.hypot(dx, dy) >= min_speed * dt)
+    driving_s = int(moving.sum()) * float(np.median(np.diff(t))) / 1e9  # a window a frame
+    if driving_s < HEADING_CHECK_MIN_S:
+        return None
+    i, j, dx, dy = i[moving], j[moving], dx[moving], dy[moving]
+    heading = np.angle(np.exp(1j * yaw[i]) + np.exp(1j * yaw[j]))
+    off = np.abs(np.angle(np.exp(1j * (heading - np.arctan2(dy, dx)))))
+    return float(np.degrees(np.median(off))), driving_s
