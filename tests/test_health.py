@@ -15,7 +15,7 @@ from agrilog.model.health import HealthEnvelope, fit_envelope
 from agrilog.model.store import load_model
 from agrilog.runs.cloud_pass import cloud_health
 from agrilog.runs.health import HEALTH_COLUMNS
-from agrilog.runs.lane import LANE_HALF_WIDTH_M, lane_statistics
+from agrilog.runs.lane import LANE_HALF_WIDTH_M, lane_path, lane_statistics
 from agrilog.runs.run import load_run
 from agrilog.simulation.conditions import OBSTACLE_KINDS
 
@@ -158,6 +158,44 @@ def test_a_sparse_low_obstacle_blocks_its_strips_and_one_stray_return_blocks_non
         stats = lane_statistics(xyz, (0.0, 0.0, -1.0), half)
         assert stats["health_lane_blocked_m"] == pytest.approx(strips * 0.1)
         assert int(stats["health_lane_strips"]) == 2**strips - 1
+
+
+def test_the_lane_follows_the_path_the_robot_drove_through_a_bend():
+    # A row bending right (its centre y = -0.015 x^2) with its canopy 0.85-0.95 m either side,
+    # and the robot driving down its centre: 7 m ahead the canopy's inner edge stands 0.74 m
+    # to the right of the sensor's heading, inside a straight lane.
+    def centre(x):
+        return -0.015 * x**2
+
+    x = np.arange(1.0, 8.0, 0.05)
+    ground = [(gx, gy, -1.0) for gx in np.arange(2.0, 12.0, 0.5) for gy in (-3.0, 3.0)]
+    canopy = [
+        (cx, centre(cx) + side * off, 0.0) for cx in x for off in (0.85, 0.95) for side in (-1, 1)
+    ]
+    xyz = np.asarray(ground + canopy, np.float32)
+    driven = np.arange(0.0, 10.0, 0.1)
+    path, known = lane_path(driven, centre(driven))
+    assert known
+    plane = (0.0, 0.0, -1.0)
+    assert lane_statistics(xyz, plane)["health_lane_blocked_m"] >= 0.3  # straight on: walls
+    assert lane_statistics(xyz, plane, path=path)["health_lane_blocked_m"] == 0.0
+    # A bin on the path 6 m on, 0.4 m wide: in the bent lane, across its four centre strips.
+    bin_ = [(6.0, centre(6.0) + y, -0.3) for y in np.arange(-0.19, 0.2, 0.038)]
+    both = np.asarray(ground + canopy + bin_, np.float32)
+    stats = lane_statistics(both, plane, path=path)
+    assert stats["health_lane_blocked_m"] == pytest.approx(0.4)
+    assert int(stats["health_lane_strips"]) == 0b1111000000
+
+
+def test_the_driven_path_stops_where_it_turned_back_and_is_known_when_it_reaches_the_lane_end():
+    # Standing still adds no point; 3 m of driving is not known yet; turning back is.
+    path, known = lane_path(np.r_[0.0, 0.0, 0.01, 0.005, 1.0, 2.0, 3.0], np.zeros(7))
+    assert path[0].tolist() == [0.0, 0.01, 1.0, 2.0, 3.0] and not known
+    path, known = lane_path(np.r_[0.0, 1.0, 2.0, 1.2, 0.5], np.r_[0.0, 0.1, 0.3, 0.6, 0.8])
+    assert path[0].tolist() == [0.0, 1.0, 2.0] and known
+    path, known = lane_path(np.r_[0.0, 1.0, 2.0, 3.0], np.r_[0.0, 0.4, 1.2, 2.0])  # sideways
+    assert path[0].tolist() == [0.0, 1.0] and known
+    assert lane_path(np.arange(0.0, 9.0), np.zeros(9))[1]
 
 
 def test_lane_envelope_learns_the_rows_own_strips_and_reads_old_runs_and_models():

@@ -4,6 +4,9 @@ Fixes, headings, the in-row flag and /tf_static accumulate as they come; each cl
 the fixes and headings that bracket its stamp have arrived (or its stream has gone quiet), then
 is placed in batches on the pose track, decoded, cropped and written. Memory stays bounded by
 that queue, whatever the length of the run. `agrilog.runs.ingest` drives it over the logs.
+
+A cloud's lane statistic waits longer, in a second queue of its lane's few returns: until the
+poses of the clouds after it tell the path the robot drove (`agrilog.runs.lane`).
 """
 
 from __future__ import annotations
@@ -26,6 +29,7 @@ from agrilog.logs.topics import TopicSelection
 from agrilog.progress import ProgressFn
 from agrilog.runs.cloud_pass import cloud_pass
 from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH, missing_share
+from agrilog.runs.lane import LANE_WAIT_FRAMES, lane_path, lane_statistics
 from agrilog.runs.poses import (
     EPOCH_2000_NS,
     REASON_EMPTY_ROI,
@@ -140,6 +144,15 @@ class _Pending:
     msg: Any  # None when the message does not deserialize
 
 
+@dataclass
+class _PendingLane:
+    """A placed cloud's lane returns, waiting for the path the robot drove after it."""
+
+    row: int
+    lane: np.ndarray  # (K, 3) float32, the cloud pass's corridor (a copy: it is small)
+    plane: tuple[float, float, float] | None
+
+
 class StreamAligner:
     """The state of one streaming pass: pose streams so far, the cloud queue, the output."""
 
@@ -182,6 +195,8 @@ class StreamAligner:
         self.ready_known = 0  # clouds at the head of the queue already found ready
         self.ready_bounds = (-1, -(2**63))  # the horizon and stale time they were found with
         self.rows: list[dict[str, Any]] = []
+        self.track: list[tuple[float, float, float]] = []  # each row's x, y, yaw (NaN: no pose)
+        self.lanes: deque[_PendingLane] = deque()
         self.writer = CloudWriter(staging / CLOUDS_FILE)
         self.first_log_time: int | None = None
         self.last_cloud_stamp: int | None = None
@@ -225,6 +240,7 @@ class StreamAligner:
                 self.tf_seen = True
             self._place_ready(raw.log_time_ns)
         self._place(len(self.queue))
+        self._tally_lanes(final=True)
         self.writer.close()
 
     def _add_heading(self, stamp: int, yaw: float) -> None:
@@ -386,6 +402,9 @@ class StreamAligner:
                     second = fields.second_returns
                     n_valid, n_roi = done.n_valid, len(done.roi)
                     health = done.health(n_total, lane_half_width)
+                    if n_total > 0:  # its lane waits for the driven path
+                        lane = np.ascontiguousarray(done.lane)
+                        self.lanes.append(_PendingLane(len(self.rows), lane, done.plane))
                     if n_roi < self.config.min_roi_points:
                         reason = REASON_EMPTY_ROI
                     else:
@@ -406,6 +425,9 @@ class StreamAligner:
                 "firings": firings,
                 "second_returns": second,
             }
+            self.track.append(
+                (poses.x[i], poses.y[i], poses.yaw[i]) if poses is not None else (np.nan,) * 3
+            )
             if poses is not None:
                 c, s = np.cos(poses.yaw[i]), np.sin(poses.yaw[i])
                 row.update(
@@ -421,8 +443,33 @@ class StreamAligner:
                     dt_fix_s=poses.dt_fix_s[i],
                 )
             self.rows.append(row)
+        self._tally_lanes(final=False)
         if self.progress is not None:
             self.progress(len(self.rows), self.total)
+
+    def _tally_lanes(self, *, final: bool) -> None:
+        """The lane statistics of the clouds whose driven path is known (all of them: `final`)."""
+        half = self.config.lane_half_width_m
+        while self.lanes:
+            pending = self.lanes[0]
+            path, known = self._driven_path(pending.row)
+            waited = len(self.rows) - 1 - pending.row >= LANE_WAIT_FRAMES
+            if not (known or waited or final):
+                return
+            self.lanes.popleft()
+            self.rows[pending.row].update(lane_statistics(pending.lane, pending.plane, half, path))
+
+    def _driven_path(self, row: int) -> tuple[tuple[np.ndarray, np.ndarray], bool]:
+        """`lane_path` of the poses after `row`, in its cloud's axes with the sensor at the origin."""
+        x0, y0, yaw = self.track[row]
+        later = np.array(self.track[row + 1 : row + 1 + LANE_WAIT_FRAMES]).reshape(-1, 3)
+        later = later[np.isfinite(later[:, 0])]
+        dx, dy = later[:, 0] - x0, later[:, 1] - y0
+        c, s = np.cos(yaw), np.sin(yaw)
+        t = (self.mount or RigidTransform.identity()).translation
+        forward = np.concatenate([[0.0], c * dx + s * dy]) - t[0]
+        sideways = np.concatenate([[0.0], c * dy - s * dx]) - t[1]
+        return lane_path(forward, sideways)
 
     def frames(self) -> pd.DataFrame:
         """frames.parquet's table, with every column even where no pose was ever found."""

@@ -40,7 +40,13 @@ from agrilog.runs.health import (
     health_statistics,
     trimmed_plane,
 )
-from agrilog.runs.lane import LANE_AHEAD_M, LANE_HALF_WIDTH_M, LANE_STRIP_M, lane_strip_count
+from agrilog.runs.lane import (
+    LANE_AHEAD_M,
+    LANE_HALF_WIDTH_M,
+    LANE_PATH_MARGIN_M,
+    LANE_STRIP_M,
+    lane_strip_count,
+)
 
 # atan2f errs by an ulp or two (about 5e-7 rad near +-pi): a point this far (rad) inside a
 # sector's edges lies in that sector whatever the rounding of the arctangent.
@@ -86,9 +92,10 @@ def cloud_pass(
     cell_x, cell_y, in_range = _ground_cells(_N_CELLS, _HALF, GROUND_CELL_M)
     has_intensity = fields.intensity is not None
     z0, z1 = z_range
-    # The corridor's half-width as lane.py counts it, widened by a float32 step: this pass
-    # keeps a superset of the returns that `lane_statistics` counts.
-    lane_half = lane_strip_count(lane_half_width_m) * LANE_STRIP_M / 2
+    # The corridor's half-width as lane.py counts it, and as far again as the driven path may
+    # take it sideways, widened by a float32 step: this pass keeps a superset of the returns
+    # that `lane_statistics` counts.
+    lane_half = lane_strip_count(lane_half_width_m) * LANE_STRIP_M / 2 + LANE_PATH_MARGIN_M
     lane_half = np.nextafter(np.float32(lane_half), np.float32(np.inf))
     # Plain arrays and scalars only: numba types a tuple of arrays in Python (about 1 ms).
     roi, lane, n_valid, near, gap, fitted, a, b, c, holes = _pass(

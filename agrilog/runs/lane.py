@@ -6,14 +6,20 @@ to drive through. `health_lane_blocked_m` measures that lane's width, in metres,
 something standing above the ground within `LANE_AHEAD_M` ahead of the sensor, in one
 compiled pass over the points once the health pass has fitted the ground:
 
-- The corridor is the robot's swept lane: centred on the sensor, along the robot's heading
-  (base_link's x axis, after the mount's rotation), `LANE_HALF_WIDTH_M` either side, cut into
+- The corridor is the robot's swept lane: centred on the path the robot's base_link drove next
+  (in the cloud's axes, after the mount's rotation), `LANE_HALF_WIDTH_M` either side, cut into
   `LANE_STRIP_M` strips across. The default half-width, 0.8 m, is half a 1.6 m wide robot: a
   straddle robot whose wheels run in the inter-rows either side of the vine row it straddles
   (1.0-1.5 m rows), and more than an inter-row robot sweeps. It is a property of the robot,
   not of a field: a different robot passes its own (`agrilog ingest --lane-half-width`).
-  The corridor is straight and centred on the sensor; a sensor mounted off the robot's centre
-  line shifts it by as much, which the learnt strips (below) take up as they take a bent row.
+- The path is known because the log is: ingest holds each cloud's lane until the poses of the
+  next `LANE_AHEAD_M[1]` metres of driving have come (`lane_path`), so the lane bends with a
+  bent row, and a robot a few centimetres off the row's centre, or heading a degree off it,
+  does not sweep a straight lane into the canopy 8 m on. Where the path is not known (a cloud
+  without a pose, the log's last metres, a robot that turned or reversed, or one that stood
+  longer than `LANE_WAIT_FRAMES`), the lane goes on straight from the last point known. The
+  path may wander `LANE_PATH_MARGIN_M` either side of the sensor's heading; beyond it, it goes
+  straight on from there.
 - Height is taken above the ground plane the health pass already fits (its lowest cells), so
   slopes and cross slopes, and a sensor that looks down on its mount, do not read as walls.
   A return counts from `LANE_LOW_M` above that plane (grass, weeds and clods below it) up to
@@ -68,6 +74,9 @@ LANE_STRIP_M = 0.1
 LANE_LOW_M = 0.5
 LANE_HEADROOM_M = 0.3
 LANE_MIN_RETURNS = 2
+LANE_PATH_MARGIN_M = 1.0  # how far sideways the driven path may take the lane within its reach
+LANE_WAIT_FRAMES = 600  # clouds a lane waits for its path at most (a minute at 10 Hz)
+LANE_TURNED_BACK_M = 0.5  # a path that comes this far back towards the sensor stops there
 LANE_SUPPORT_STRIPS = 3  # the strips LANE_MIN_RETURNS are counted over: a strip and its neighbours
 MAX_STRIPS = 52  # the bits a float64 holds exactly, for frames.parquet's mask column
 
@@ -82,16 +91,25 @@ def lane_manifest(half_width_m: float = LANE_HALF_WIDTH_M) -> dict[str, Any]:
         "headroom_m": LANE_HEADROOM_M,
         "min_returns": LANE_MIN_RETURNS,
         "min_returns_over_strips": LANE_SUPPORT_STRIPS,
+        "follows": "driven path",
+        "path_margin_m": LANE_PATH_MARGIN_M,
     }
 
 
+STRAIGHT = (np.zeros(1), np.zeros(1))  # a path straight on along the sensor's heading
+
+
 def lane_statistics(
-    xyz: np.ndarray, plane: tuple[float, ...] | None, half_width_m: float = LANE_HALF_WIDTH_M
+    xyz: np.ndarray,
+    plane: tuple[float, ...] | None,
+    half_width_m: float = LANE_HALF_WIDTH_M,
+    path: tuple[np.ndarray, np.ndarray] = STRAIGHT,
 ) -> dict[str, float]:
     """The lane's blocked width (m) and which strips are blocked (a bit mask, bit 0 rightmost).
 
     `xyz` is (N, 3) float32 in base_link axes with the sensor at the origin; `plane` the
-    ground's (a, b, c) of z = a x + b y + c in the same axes, or None (NaN: no evidence).
+    ground's (a, b, c) of z = a x + b y + c in the same axes, or None (NaN: no evidence);
+    `path` the lane's centre line as (forward x, sideways y) points, x increasing (`lane_path`).
     """
     if plane is None or not all(np.isfinite(v) for v in plane):
         return {"health_lane_blocked_m": float("nan"), "health_lane_strips": float("nan")}
@@ -103,6 +121,7 @@ def lane_statistics(
         float(LANE_AHEAD_M[0]), float(LANE_AHEAD_M[1]),
         n * LANE_STRIP_M / 2, n,  # whole strips of LANE_STRIP_M, centred on the sensor
         float(LANE_LOW_M), -c + LANE_HEADROOM_M,
+        np.asarray(path[0], np.float64), np.asarray(path[1], np.float64),
     )  # fmt: skip
     return {
         "health_lane_blocked_m": float(blocked * LANE_STRIP_M),
@@ -131,7 +150,7 @@ def lane_strip_count(half_width_m: float) -> int:
 
 
 @numba.njit(cache=True, nogil=True)
-def _blocked_tally(xyz, a, b, c, x0, x1, half, n, low, top):
+def _blocked_tally(xyz, a, b, c, x0, x1, half, n, low, top, path_x, path_y):
     """(blocked strips, their bit mask): the returns standing in each strip, in one pass."""
     counts = np.zeros(n, np.int32)
     width = 2.0 * half / n  # the strip of a point: bit 0 on the right (y < 0), as base_link
@@ -139,10 +158,10 @@ def _blocked_tally(xyz, a, b, c, x0, x1, half, n, low, top):
         x = xyz[i, 0]
         if x < x0 or x >= x1:
             continue
-        y = xyz[i, 1]
+        y = xyz[i, 1] - np.interp(x, path_x, path_y)  # across the lane, from its centre
         if y <= -half or y >= half:
             continue
-        h = xyz[i, 2] - (a * x + b * y + c)
+        h = xyz[i, 2] - (a * x + xyz[i, 1] * b + c)
         if low <= h <= top:
             counts[min(int((y + half) / width), n - 1)] += 1
     blocked = blocked_strips(counts)
@@ -151,3 +170,25 @@ def _blocked_tally(xyz, a, b, c, x0, x1, half, n, low, top):
         if blocked[k]:
             mask |= 1 << k
     return int(blocked.sum()), mask
+
+
+def lane_path(
+    forward: np.ndarray, sideways: np.ndarray
+) -> tuple[tuple[np.ndarray, np.ndarray], bool]:
+    """The lane's centre line from the driven path, and whether it is known to the lane's end.
+
+    `forward`, `sideways` are base_link's next positions in the cloud's axes, sensor at the
+    origin, the robot's own position first. The line keeps the points that go further forward
+    than every one before (a robot that stands still adds none) up to where the path comes
+    `LANE_TURNED_BACK_M` back or leaves `LANE_PATH_MARGIN_M` sideways; past its last point the
+    lane goes straight on. Known: it reaches `LANE_AHEAD_M[1]`, or it stopped where it did.
+    """
+    ahead = np.maximum.accumulate(forward)
+    gone = (forward < ahead - LANE_TURNED_BACK_M) | (np.abs(sideways) > LANE_PATH_MARGIN_M)
+    stop = int(np.argmax(gone)) if gone.any() else forward.size
+    forward, sideways, ahead = forward[:stop], sideways[:stop], ahead[:stop]
+    if forward.size == 0:
+        return STRAIGHT, True
+    new = np.concatenate([[True], forward[1:] > ahead[:-1]])
+    line = (forward[new].astype(np.float64), sideways[new].astype(np.float64))
+    return line, stop < gone.size or ahead[-1] >= LANE_AHEAD_M[1]
