@@ -155,8 +155,8 @@ def ingest_command(
     lane_half_width: Annotated[
         float,
         typer.Option(
-            help="Half the width (m) the robot sweeps: the lane ahead whose blocking the "
-            "health detector watches for obstacles."
+            help="Half the width (m) the robot sweeps: the lane ahead, along the path it drove "
+            "next, whose blocking the health detector watches for obstacles."
         ),
     ] = LANE_HALF_WIDTH_M,
     force: Force = False,
