@@ -195,7 +195,7 @@ class StreamAligner:
         self.ready_known = 0  # clouds at the head of the queue already found ready
         self.ready_bounds = (-1, -(2**63))  # the horizon and stale time they were found with
         self.rows: list[dict[str, Any]] = []
-        self.track: list[tuple[float, float, float]] = []  # each row's x, y, yaw (NaN: no pose)
+        self.track = np.full((1024, 3), np.nan)  # each row's x, y, yaw (NaN: no pose), grown
         self.lanes: deque[_PendingLane] = deque()
         self.writer = CloudWriter(staging / CLOUDS_FILE)
         self.first_log_time: int | None = None
@@ -401,7 +401,7 @@ class StreamAligner:
                     n_total, beams, firings = fields.n_total, fields.beams, fields.firings
                     second = fields.second_returns
                     n_valid, n_roi = done.n_valid, len(done.roi)
-                    health = done.health(n_total, lane_half_width)
+                    health = done.health(n_total, lane_half_width, lane=False)
                     if n_total > 0:  # its lane waits for the driven path
                         lane = np.ascontiguousarray(done.lane)
                         self.lanes.append(_PendingLane(len(self.rows), lane, done.plane))
@@ -425,10 +425,10 @@ class StreamAligner:
                 "firings": firings,
                 "second_returns": second,
             }
-            self.track.append(
-                (poses.x[i], poses.y[i], poses.yaw[i]) if poses is not None else (np.nan,) * 3
-            )
+            if len(self.rows) == len(self.track):
+                self.track = np.concatenate([self.track, np.full_like(self.track, np.nan)])
             if poses is not None:
+                self.track[len(self.rows)] = poses.x[i], poses.y[i], poses.yaw[i]
                 c, s = np.cos(poses.yaw[i]), np.sin(poses.yaw[i])
                 row.update(
                     x=poses.x[i],
@@ -462,7 +462,7 @@ class StreamAligner:
     def _driven_path(self, row: int) -> tuple[tuple[np.ndarray, np.ndarray], bool]:
         """`lane_path` of the poses after `row`, in its cloud's axes with the sensor at the origin."""
         x0, y0, yaw = self.track[row]
-        later = np.array(self.track[row + 1 : row + 1 + LANE_WAIT_FRAMES]).reshape(-1, 3)
+        later = self.track[row + 1 : min(row + 1 + LANE_WAIT_FRAMES, len(self.rows))]
         later = later[np.isfinite(later[:, 0])]
         dx, dy = later[:, 0] - x0, later[:, 1] - y0
         c, s = np.cos(yaw), np.sin(yaw)

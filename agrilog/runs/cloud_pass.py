@@ -73,11 +73,14 @@ class CloudPass:
     lane: np.ndarray  # (K, 3) float32 x, y, z of the returns in the lane's corridor
     holes: float  # `health_holes`: counted here along an organized cloud's rows, or the decode's
 
-    def health(self, n_total: int, lane_half_width_m: float) -> dict[str, float]:
-        """The health statistics of the cloud (`agrilog.runs.health`)."""
+    def health(
+        self, n_total: int, lane_half_width_m: float, *, lane: bool = True
+    ) -> dict[str, float]:
+        """The health statistics of the cloud (`agrilog.runs.health`); `lane` False: NaN there."""
         return health_statistics(
             n_total, self.n_valid, self.near, self.gap_sectors, self.plane,
-            lane_xyz=self.lane, lane_half_width_m=lane_half_width_m, holes=self.holes,
+            lane_xyz=self.lane if lane else None, lane_half_width_m=lane_half_width_m,
+            holes=self.holes,
         )  # fmt: skip
 
 

@@ -38,7 +38,7 @@ from typing import Any
 import numba
 import numpy as np
 
-from agrilog.runs.lane import LANE_HALF_WIDTH_M, lane_manifest, lane_statistics
+from agrilog.runs.lane import LANE_HALF_WIDTH_M, NO_LANE, lane_manifest, lane_statistics
 
 NEAR_M = 1.5  # a return this close to the window is not the field's structure
 SECTOR_DEG = 2.0  # azimuth resolution of the empty-sector search (coarser than any LiDAR's)
@@ -96,14 +96,15 @@ def health_statistics(
     gap_sectors: int,
     plane: tuple[float, float, float] | None,
     *,
-    lane_xyz: np.ndarray,
+    lane_xyz: np.ndarray | None,
     lane_half_width_m: float = LANE_HALF_WIDTH_M,
     holes: float = float("nan"),
 ) -> dict[str, float]:
     """The statistics from one cloud's tallies (`agrilog.runs.cloud_pass` counts them).
 
     `plane` is the ground's (a, b, c) of z = a x + b y + c, or None; `lane_xyz` the (N, 3)
-    returns of the lane's corridor, in base_link axes; `holes` the decode's `health_holes`.
+    returns of the lane's corridor, in base_link axes, or None where the lane is tallied later
+    (ingest, once the driven path is known); `holes` the decode's `health_holes`.
     """
     if n_total <= 0:
         return dict(NO_HEALTH)
@@ -118,7 +119,9 @@ def health_statistics(
         "health_holes": float(holes),
         "health_pitch_deg": pitch,
         "health_roll_deg": roll,
-        **lane_statistics(lane_xyz, plane, lane_half_width_m),
+        **(
+            lane_statistics(lane_xyz, plane, lane_half_width_m) if lane_xyz is not None else NO_LANE
+        ),
     }
 
 

@@ -77,6 +77,7 @@ LANE_MIN_RETURNS = 2
 LANE_PATH_MARGIN_M = 1.0  # how far sideways the driven path may take the lane within its reach
 LANE_WAIT_FRAMES = 600  # clouds a lane waits for its path at most (a minute at 10 Hz)
 LANE_TURNED_BACK_M = 0.5  # a path that comes this far back towards the sensor stops there
+PATH_STEP_M = 0.05  # the centre line is read between its values this far apart
 LANE_SUPPORT_STRIPS = 3  # the strips LANE_MIN_RETURNS are counted over: a strip and its neighbours
 MAX_STRIPS = 52  # the bits a float64 holds exactly, for frames.parquet's mask column
 
@@ -97,6 +98,7 @@ def lane_manifest(half_width_m: float = LANE_HALF_WIDTH_M) -> dict[str, Any]:
 
 
 STRAIGHT = (np.zeros(1), np.zeros(1))  # a path straight on along the sensor's heading
+NO_LANE = {"health_lane_blocked_m": float("nan"), "health_lane_strips": float("nan")}
 
 
 def lane_statistics(
@@ -112,7 +114,7 @@ def lane_statistics(
     `path` the lane's centre line as (forward x, sideways y) points, x increasing (`lane_path`).
     """
     if plane is None or not all(np.isfinite(v) for v in plane):
-        return {"health_lane_blocked_m": float("nan"), "health_lane_strips": float("nan")}
+        return dict(NO_LANE)
     a, b, c = (float(v) for v in plane)
     n = lane_strip_count(half_width_m)
     # Scalars only: numba types a tuple argument in Python on every call.
@@ -154,11 +156,17 @@ def _blocked_tally(xyz, a, b, c, x0, x1, half, n, low, top, path_x, path_y):
     """(blocked strips, their bit mask): the returns standing in each strip, in one pass."""
     counts = np.zeros(n, np.int32)
     width = 2.0 * half / n  # the strip of a point: bit 0 on the right (y < 0), as base_link
+    # The centre line every PATH_STEP_M forward, read linearly between (np.interp per point
+    # would search the path for each return).
+    steps = int(np.ceil((x1 - x0) / PATH_STEP_M)) + 1
+    centre = np.interp(x0 + PATH_STEP_M * np.arange(steps + 1), path_x, path_y)
     for i in range(xyz.shape[0]):
         x = xyz[i, 0]
         if x < x0 or x >= x1:
             continue
-        y = xyz[i, 1] - np.interp(x, path_x, path_y)  # across the lane, from its centre
+        at = (x - x0) / PATH_STEP_M
+        k = min(int(at), steps - 1)
+        y = xyz[i, 1] - (centre[k] + (at - k) * (centre[k + 1] - centre[k]))  # across the lane
         if y <= -half or y >= half:
             continue
         h = xyz[i, 2] - (a * x + xyz[i, 1] * b + c)
