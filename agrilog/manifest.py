@@ -33,6 +33,7 @@ from agrilog import __version__
 from agrilog.errors import (
     AgrilogError,
     ConcurrentOutputError,
+    ConfigError,
     OutputExistsError,
     SchemaValidationError,
 )
@@ -102,15 +103,27 @@ STAGING = "partial"
 TRASH = "old"
 
 
-def check_output_dir(target: Path, *, force: bool = False) -> None:
+# The manifests agrilog writes at the top of its output directories.
+OUTPUT_MANIFESTS = (
+    "run.json", "dataset.json", "model.json", "report.json", "season.json", "simulation.json",
+)  # fmt: skip
+
+
+def check_output_dir(target: Path, *, force: bool = False, manifest: str | None = None) -> None:
     """Give at once the refusals `atomic_output_dir` would give once the work is done.
 
     A command that scores a run for a minute should not learn only then that its `--out`
-    exists (without `force`) or lies under a file or an unwritable directory.
+    exists (without `force`) or lies under a file or an unwritable directory. An empty
+    directory is no output and needs no `force`; `force` replaces an earlier output of the
+    same kind, a directory whose `manifest` (any of OUTPUT_MANIFESTS where None) agrilog
+    wrote. Anything else (a log, a field file, a folder of the user's, an output of another
+    kind that holds the inputs) is refused: `--force` never deletes what agrilog did not write.
     """
     target = Path(target)
-    if os.path.lexists(target) and not force:  # a dangling link too: it is in the way
-        raise OutputExistsError(target)
+    if os.path.lexists(target) and not _empty_dir(target):  # a dangling link is in the way
+        if not force:
+            raise OutputExistsError(target)
+        _check_replaceable(target, manifest)
     ancestor = next(p for p in (target.parent, *target.parent.parents) if os.path.lexists(p))
     problem = None
     if not ancestor.is_dir():  # a file, or a link to nothing
@@ -119,6 +132,41 @@ def check_output_dir(target: Path, *, force: bool = False) -> None:
         problem = f"{ancestor} is not writable"
     if problem:
         raise AgrilogError(f"{target}: cannot create the output directory ({problem})")
+
+
+def _empty_dir(path: Path) -> bool:
+    """An empty directory (not a link): an output's place with nothing in it to lose."""
+    try:
+        return path.is_dir() and not path.is_symlink() and not any(path.iterdir())
+    except OSError:
+        return False
+
+
+def _check_replaceable(target: Path, manifest: str | None) -> None:
+    """Refuse, in one line, a `--force` target that is not an earlier output of this kind."""
+    if target.is_dir() and not target.is_symlink():
+        names = (manifest,) if manifest else OUTPUT_MANIFESTS
+        if any(_written_by_agrilog(target / name) for name in names):
+            return
+        holds = f"no {manifest}" if manifest else "no agrilog manifest"
+        raise AgrilogError(
+            f"{target}: --force replaces only an earlier output of this command, and this "
+            f"directory holds {holds} of agrilog's; nothing was removed: choose another --out"
+        )
+    what = "a link" if target.is_symlink() else "a file"
+    raise AgrilogError(
+        f"{target}: --force replaces only an earlier output directory of this command, and "
+        f"this is {what}; nothing was removed: choose another --out"
+    )
+
+
+def _written_by_agrilog(path: Path) -> bool:
+    """Whether `path` is a JSON manifest with agrilog's header (`manifest_header`)."""
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(document, dict) and "agrilog_version" in document
 
 
 def _owner(leftover: Path, name: str, kind: str) -> int | None:
@@ -193,13 +241,14 @@ def rename_noreplace(source: Path, target: Path) -> None:
         raise
 
 
-def new_staging_dir(target: Path, *, force: bool = False) -> Path:
+def new_staging_dir(target: Path, *, force: bool = False, manifest: str | None = None) -> Path:
     """A fresh staging directory `.<name>.partial-<pid>-<random>` beside `target`.
 
-    Refuses an existing `target` without `force`, and first removes what dead processes left.
+    Refuses an existing `target` without `force` (`check_output_dir`), and first removes what
+    dead processes left.
     """
     target = Path(target)
-    check_output_dir(target, force=force)
+    check_output_dir(target, force=force, manifest=manifest)
     parent = target.parent if str(target.parent) else Path()
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -268,6 +317,9 @@ def publish_dir(staging: Path, target: Path, *, force: bool = False) -> None:
     for _ in range(10):
         trash = None
         try:
+            if _empty_dir(target):  # an empty folder in the output's place: nothing to keep
+                with contextlib.suppress(OSError):
+                    target.rmdir()
             if force and os.path.lexists(target):
                 trash = Path(
                     tempfile.mkdtemp(prefix=f".{target.name}.{TRASH}-{os.getpid()}-", dir=parent)
@@ -290,14 +342,17 @@ def publish_dir(staging: Path, target: Path, *, force: bool = False) -> None:
 
 
 @contextlib.contextmanager
-def atomic_output_dir(target: Path, *, force: bool = False) -> Iterator[Path]:
+def atomic_output_dir(
+    target: Path, *, force: bool = False, manifest: str | None = None
+) -> Iterator[Path]:
     """Yield a staging directory of this process that replaces `target` only if the block succeeds.
 
     An interrupted or failing stage therefore leaves the previous output, or none, never a
     half-written one; two processes writing the same `target` never mix (see `publish_dir`).
+    `manifest` names what an earlier output of the kind holds (`check_output_dir`).
     """
     target = Path(target)
-    staging = new_staging_dir(target, force=force)
+    staging = new_staging_dir(target, force=force, manifest=manifest)
     try:
         yield staging
         publish_dir(staging, target, force=force)
@@ -365,6 +420,24 @@ def _json_kind(value: Any) -> str:
     if isinstance(value, int | float):
         return "a number"
     return {list: "a list", str: "a string"}.get(type(value), "null")
+
+
+def check_output_file(target: Path, suffixes: tuple[str, ...], *, force: bool = False) -> None:
+    """Refuse an output file of another kind (by its suffix), or one there already unless `force`.
+
+    The suffix check keeps a mistyped `--out` from landing on a field file or a log; `force`
+    then replaces only a plain file.
+    """
+    target = Path(target)
+    if target.suffix.lower() not in suffixes:
+        raise ConfigError(f"{target}: expected a {' or '.join(suffixes)} file; nothing was written")
+    if os.path.lexists(target):
+        if not force:
+            raise OutputExistsError(target)
+        if target.is_symlink() or not target.is_file():
+            raise AgrilogError(
+                f"{target}: --force replaces only a file, and this is not one; nothing was removed"
+            )
 
 
 @contextlib.contextmanager

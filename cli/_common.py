@@ -85,9 +85,30 @@ def reported_errors() -> Iterator[None]:
         log.error("error: %s", err)
         raise typer.Exit(code=EXIT_FAILED) from None
     except KeyboardInterrupt:
-        err_console.print("[bold red]interrupted:[/] nothing was written", highlight=False)
-        log.error("interrupted: nothing was written")
-        raise typer.Exit(code=130) from None
+        _interrupted()
+    except SystemError as err:
+        # Ctrl-C inside a compiled (numba) kernel surfaces as "returned a result with an
+        # exception set", the KeyboardInterrupt in its context: the same interrupt.
+        if not _caused_by_interrupt(err):
+            raise
+        _interrupted()
+
+
+def _interrupted() -> None:
+    err_console.print("[bold red]interrupted:[/] nothing was written", highlight=False)
+    log.error("interrupted: nothing was written")
+    raise typer.Exit(code=130) from None
+
+
+def _caused_by_interrupt(err: BaseException) -> bool:
+    seen: set[int] = set()
+    cause: BaseException | None = err
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return True
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return False
 
 
 def refuse_bad_output(out: Path, *, force: bool) -> None:

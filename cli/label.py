@@ -63,7 +63,7 @@ def label_command(
         ),
     ] = LABEL_DEFAULTS["sight_share"],
     seed: Annotated[
-        int, typer.Option(help="Seed of the default roles and the validation balancing.")
+        int, typer.Option(min=0, help="Seed of the default roles and the validation balancing.")
     ] = LABEL_DEFAULTS["seed"],
     hough_size: Annotated[
         int, typer.Option(help="Hough image size (n_rho = n_theta).")

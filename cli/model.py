@@ -53,7 +53,7 @@ def train_command(
         int, typer.Option(min=2, help="Training batch size.")
     ] = _DEFAULT.batch_size,
     width: Annotated[
-        int, typer.Option(help="Channels of the first block (doubling up to 128).")
+        int, typer.Option(min=1, help="Channels of the first block (doubling up to 128).")
     ] = _DEFAULT.width,
     head: Annotated[
         Head,
@@ -74,9 +74,12 @@ def train_command(
     device: Annotated[
         Device, typer.Option(help="Where to train; auto: CUDA when there is one.")
     ] = _DEFAULT.device,
-    seed: Annotated[int, typer.Option(help="Seed of initialisation and shuffling.")] = 0,
-    nu: Annotated[float, typer.Option(help="ocsvm: bound on the outlier fraction.")] = _DEFAULT.nu,
-    trees: Annotated[int, typer.Option(help="iforest: number of trees.")] = _DEFAULT.trees,
+    seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation and shuffling.")] = 0,
+    nu: Annotated[
+        float,
+        typer.Option(help="ocsvm: bound on the outlier fraction, in (0, 1]."),
+    ] = _DEFAULT.nu,
+    trees: Annotated[int, typer.Option(min=1, help="iforest: number of trees.")] = _DEFAULT.trees,
     resume: Annotated[
         bool, typer.Option("--resume", help="Continue an interrupted training of OUT.")
     ] = False,
@@ -199,11 +202,13 @@ def score_command(
     workers: Workers = 1,
     scheduler: Scheduler = None,
     rule: Rule = None,
+    force: Force = False,
     as_json: JsonFlag = False,
     quiet: Quiet = False,
 ) -> None:
     """Raw anomaly score, s and delta (confidence in the LiDAR tracking) for every frame."""
     from agrilog.fleet import expand_runs, in_fleet
+    from agrilog.manifest import check_output_file
     from agrilog.model.score import score_each, score_path, score_to_file
     from agrilog.model.store import load_model
 
@@ -213,6 +218,8 @@ def score_command(
         paths = expand_runs(targets)
         fleet = in_fleet(workers, scheduler, many=len(paths) > 1)
         table_format = None if out is None else scores_format(out, fleet=fleet)
+        if out is not None and not fleet:
+            check_output_file(out, (f".{table_format}",), force=force)
         if fleet:
             with progress_bar("scoring runs", enabled=not quiet and not as_json) as progress:
                 outcomes = score_each(
@@ -310,8 +317,12 @@ def export_command(
         ExportFormat, typer.Option("--format", help="Scorer file format.")
     ] = "torchscript",
     out: Annotated[
-        Path | None, typer.Option("--out", "-o", help="File to write [MODEL/scorer.pt|.onnx].")
+        Path | None,
+        typer.Option(
+            "--out", "-o", help="File to write, .pt or .onnx as the format [MODEL/scorer.pt|.onnx]."
+        ),
     ] = None,
+    force: Force = False,
     as_json: JsonFlag = False,
 ) -> None:
     """Export the scorer with its decision rule (images to score, delta) for the robot."""
@@ -319,7 +330,7 @@ def export_command(
     from agrilog.model.store import load_model
 
     with reported_errors():
-        path = export_model(load_model(model), format, out)
+        path = export_model(load_model(model), format, out, force=force)
     if as_json:
         print_json({"scorer": str(path), "metadata": str(path.with_suffix(".json"))})
         return

@@ -45,7 +45,7 @@ def simulate_command(
         str, typer.Option(help="LAT,LON of the field (southern hemisphere works too).")
     ] = f"{CHAMPAGNE[0]},{CHAMPAGNE[1]}",
     seed: Annotated[
-        int, typer.Option(help="Seed of the scene, the drive and every sensor's noise.")
+        int, typer.Option(min=0, help="Seed of the scene, the drive and every sensor's noise.")
     ] = 0,
     format: Annotated[
         LogFormat,
@@ -143,7 +143,8 @@ def simulate_command(
         typer.Option(help="How far each surveyed row end point in field.geojson is off (m)."),
     ] = 0.0,
     duration: Annotated[
-        float | None, typer.Option(help="Stop the run after this many seconds.")
+        float | None,
+        typer.Option(min=0.1, help="Stop the run after this many seconds."),
     ] = None,
     lidar_lever: Annotated[
         str | None, typer.Option(help="LiDAR position x,y,z in base_link (m).")

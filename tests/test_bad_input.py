@@ -132,14 +132,39 @@ def test_stamps_going_backwards(tmp_path):
 
 def test_output_exists_needs_force(tmp_path):
     log = write_log(tmp_path / "ok.mcap", simple_run(factory()))
-    (tmp_path / "run").mkdir()
-    (tmp_path / "run" / "keep.txt").write_text("previous output")
-    result = run_cli("ingest", log, "--out", tmp_path / "run", "-q")
+    out = tmp_path / "run"
+    assert run_cli("ingest", log, "--out", out, "-q").exit_code == 0
+    result = run_cli("ingest", log, "--out", out, "-q")
     assert result.exit_code == 1 and "--force" in result.output
-    assert (tmp_path / "run" / "keep.txt").exists()
-    result = run_cli("ingest", log, "--out", tmp_path / "run", "--force", "-q")
+    (out / "note.txt").write_text("an earlier run's")
+    result = run_cli("ingest", log, "--out", out, "--force", "-q")
     assert result.exit_code == 0, result.output
-    assert (tmp_path / "run" / "run.json").exists() and not (tmp_path / "run" / "keep.txt").exists()
+    assert (out / "run.json").exists() and not (out / "note.txt").exists()
+    (tmp_path / "empty").mkdir()  # an empty folder (an interrupted command's): nothing to lose
+    assert run_cli("ingest", log, "--out", tmp_path / "empty", "-q").exit_code == 0
+    assert (tmp_path / "empty" / "run.json").is_file()
+
+
+def test_force_never_removes_what_agrilog_did_not_write(tmp_path, sim_mcap):
+    log = write_log(tmp_path / "ok.mcap", simple_run(factory()))
+    mine = tmp_path / "precious"
+    mine.mkdir()
+    (mine / "data.txt").write_text("keep")
+    field = tmp_path / "field.geojson"
+    field.write_text("{}")
+    # A folder of the user's, a file, and an output of another kind holding the inputs.
+    sim_dir = tmp_path / "sim"
+    shutil.copytree(sim_mcap.log.parent, sim_dir)
+    for out, what in ((mine, "no run.json"), (field, "this is a file"), (sim_dir, "no run.json")):
+        result = run_cli("ingest", sim_dir / "run.mcap", "--out", out, "--force", "-q")
+        text = result.output.strip()
+        assert result.exit_code == 1 and what in text and "nothing was removed" in text, text
+        assert "Traceback" not in text
+    assert (mine / "data.txt").read_text() == "keep" and field.read_text() == "{}"
+    assert sorted(p.name for p in sim_dir.iterdir()) == sorted(
+        p.name for p in sim_mcap.log.parent.iterdir()
+    )
+    assert run_cli("ingest", log, "--out", tmp_path / "fresh", "-q").exit_code == 0
 
 
 @pytest.mark.parametrize(
@@ -332,6 +357,7 @@ def test_an_unwritable_or_existing_output_is_refused_before_the_scoring(
     blocker.write_text("not a directory")
     taken = tmp_path / "taken"
     taken.mkdir()
+    (taken / "keep.txt").write_text("an earlier output")  # an empty folder would be no output
     dangling = tmp_path / "dangling"
     dangling.symlink_to(tmp_path / "gone")
     if command == "calibrate":
@@ -347,4 +373,69 @@ def test_an_unwritable_or_existing_output_is_refused_before_the_scoring(
         result = run_cli(*args, "--out", out, "-q")
         assert result.exit_code == 1 and "Traceback" not in result.output
         assert match in result.output, result.output
-    assert list(taken.iterdir()) == []
+    assert [p.name for p in taken.iterdir()] == ["keep.txt"]
+
+
+def test_model_and_score_files_are_not_written_over_what_they_are_not(
+    tmp_path, field_run, quick_model
+):
+    _, run_dir = field_run
+    field = tmp_path / "field.geojson"
+    field.write_text("{}")
+    result = run_cli("export-model", quick_model, "--format", "onnx", "--out", field)
+    assert result.exit_code == 1 and "expected a .onnx file" in result.output
+    assert field.read_text() == "{}" and not (tmp_path / "field.json").exists()
+    scores = tmp_path / "scores.parquet"
+    scores.write_text("not scores")
+    args = ("score", run_dir, "--model", quick_model, "--out", scores, "-q")
+    result = run_cli(*args)
+    assert result.exit_code == 1 and "--force" in result.output
+    assert scores.read_text() == "not scores"
+    assert run_cli(*args, "--force").exit_code == 0 and scores.read_bytes()[:4] == b"PAR1"
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("simulate", "s", "--seed", "-1"),
+        ("simulate", "s", "--duration", "0"),
+        ("train", "ds", "--out", "m", "--width", "0"),
+        ("train", "ds", "--out", "m", "--method", "iforest", "--trees", "0"),
+        ("label", "run", "--field", "f.geojson", "--out", "l", "--seed", "-1"),
+    ],
+)
+def test_option_values_out_of_range_are_refused_while_parsing(tmp_path, args):
+    result = run_cli(*(a.replace("ds", str(tmp_path / "ds")) for a in args))
+    assert result.exit_code == 2 and "Invalid value" in result.output, result.output
+    assert "Traceback" not in result.output
+
+
+def test_a_training_that_diverges_says_so(tmp_path, small_dataset):
+    text = refused(
+        tmp_path, "train", small_dataset, "--epochs", "2", "--lr", "1e30",
+        match="training diverged in epoch",
+    )  # fmt: skip
+    assert "lower --lr" in text
+
+
+def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt():
+    # numba turns a KeyboardInterrupt raised in a kernel into a SystemError over it.
+    import typer
+
+    from agrilog.cli._common import reported_errors
+
+    def kernel_interrupted():
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise SystemError("returned a result with an exception set") from None
+
+    for error, code in ((kernel_interrupted, 130), (None, None)):
+        with pytest.raises((typer.Exit, SystemError)) as caught, reported_errors():
+            if error is None:
+                raise SystemError("a real one")
+            error()
+        if code is None:
+            assert isinstance(caught.value, SystemError)
+        else:
+            assert caught.value.exit_code == code

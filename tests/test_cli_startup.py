@@ -145,13 +145,14 @@ def test_inspect_ingest_label_never_load_torch(tmp_path, sim_mcap):
 def test_an_existing_output_is_refused_before_torch_loads(tmp_path, command):
     taken = tmp_path / "taken"
     taken.mkdir()
+    (taken / "keep.txt").write_text("an earlier output")  # an empty folder would be no output
     inputs = [str(tmp_path / "m"), str(tmp_path / "r")] if command == "calibrate" else [
         str(tmp_path / "r"), "--model", str(tmp_path / "m")
     ]  # fmt: skip
     rows = ["--row", "r1"] if command == "evaluate" else []
     _, loaded = probe(command, *inputs, "--field", "f.geojson", *rows, "--out", str(taken))
     assert loaded["exit"] == 1 and "torch" not in loaded["heavy"]
-    assert list(taken.iterdir()) == []
+    assert [p.name for p in taken.iterdir()] == ["keep.txt"]
 
 
 def test_cheap_copies_equal_the_library():

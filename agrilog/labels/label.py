@@ -278,7 +278,7 @@ def label_runs(
     scale, unreadable = _count_scale(runs, samples, hough)
     hough = hough.with_scale(scale if hough.count_scale is None else hough.count_scale)
     samples.insert(0, "sample", np.arange(len(samples), dtype=np.int64))
-    with atomic_output_dir(out_dir, force=force) as staging:
+    with atomic_output_dir(out_dir, force=force, manifest=DATASET_MANIFEST) as staging:
         skip = {o.name for o in unreadable}
         outcomes = unreadable + write_partitions(
             [r for r in runs if str(r.path) not in skip],

@@ -20,12 +20,14 @@ import torch
 from torch import nn
 
 from agrilog.errors import ConfigError, ModelMismatchError
-from agrilog.manifest import atomic_output_file
+from agrilog.manifest import atomic_output_file, check_output_file
 from agrilog.model.network import ScoringModule
 from agrilog.model.steady import PAPER, STEADY
 from agrilog.model.store import Model
 
 EXPORT_FORMATS = {"torchscript": ".pt", "onnx": ".onnx"}
+# What an `--out` of each format may be called (the first is the default's).
+EXPORT_SUFFIXES = {"torchscript": (".pt", ".pth", ".ts", ".torchscript"), "onnx": (".onnx",)}
 
 
 class DeployedModule(nn.Module):
@@ -67,10 +69,25 @@ def deployed(model: Model, rule: str | None = PAPER) -> DeployedModule:
     ).eval()
 
 
-def export_model(model: Model, fmt: str, out: Path | None = None, rule: str | None = PAPER) -> Path:
-    """Write the model as TorchScript or ONNX (and its sidecar JSON); returns the model file."""
+def export_model(
+    model: Model,
+    fmt: str,
+    out: Path | None = None,
+    rule: str | None = PAPER,
+    *,
+    force: bool = False,
+) -> Path:
+    """Write the model as TorchScript or ONNX (and its sidecar JSON); returns the model file.
+
+    The default file, in the model's directory, is replaced as the model's own; an `out`
+    elsewhere must carry the format's suffix, and one that exists (or its sidecar) needs
+    `force`.
+    """
     if fmt not in EXPORT_FORMATS:
         raise ConfigError(f"--format {fmt!r}: expected torchscript or onnx")
+    if out is not None:
+        check_output_file(Path(out), EXPORT_SUFFIXES[fmt], force=force)
+        check_output_file(Path(out).with_suffix(".json"), (".json",), force=force)
     module = deployed(model, rule)
     out = Path(out) if out else model.path / f"scorer{EXPORT_FORMATS[fmt]}"
     example = torch.zeros(2, 1, model.hough.n_rho, model.hough.n_theta)

@@ -92,7 +92,7 @@ def calibrate_model(
     frames and the U-turns that follow them, so that other rows of the same run stay unseen for
     an evaluation. Empty: every row.
     """
-    check_output_dir(out_dir, force=force)
+    check_output_dir(out_dir, force=force, manifest=MODEL_MANIFEST)
     names = [Path(p).resolve().name for p in run_paths]
     if len(set(names)) != len(names):
         # Frames are keyed by their run's directory name, as in a dataset (`agrilog label`).
@@ -168,7 +168,7 @@ def calibrate_model(
         health_warnings.append("the health envelope is the original model's")
     added = [*warnings, *health_warnings]
     manifest["warnings"] = [*model.manifest["warnings"], *added]
-    with atomic_output_dir(out_dir, force=force) as staging:
+    with atomic_output_dir(out_dir, force=force, manifest=MODEL_MANIFEST) as staging:
         for name in _model_files(model.manifest):
             if (model.path / name).is_file():
                 shutil.copy2(model.path / name, staging / name)

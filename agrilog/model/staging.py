@@ -17,6 +17,7 @@ import torch
 
 from agrilog.errors import ConfigError, OutputExistsError
 from agrilog.manifest import adopt_staging_dir, new_staging_dir, publish_dir, running_stagings
+from agrilog.model.store import MODEL_MANIFEST
 
 CHECKPOINT = "checkpoint.pt"
 
@@ -24,7 +25,7 @@ CHECKPOINT = "checkpoint.pt"
 def prepare(out_dir: Path, *, force: bool, resume: bool) -> Path:
     """The staging directory of this process (`.<name>.partial-<pid>-*`), new or adopted."""
     if not resume:
-        return new_staging_dir(out_dir, force=force)
+        return new_staging_dir(out_dir, force=force, manifest=MODEL_MANIFEST)
     if out_dir.exists() and not force:
         raise OutputExistsError(out_dir)
     adopted = adopt_staging_dir(out_dir, CHECKPOINT)

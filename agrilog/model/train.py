@@ -232,6 +232,11 @@ def _train_svdd(
                     (epoch - 1) * batches + b, total, _note(epoch, config, loss_sum / seen, history)
                 )
         scores = stream_scores(scorer, val_images)
+        if not (np.isfinite(loss_sum) and np.isfinite(scores).all()):
+            raise TrainingError(
+                f"training diverged in epoch {epoch}: the loss is {loss_sum:g} at lr "
+                f"{config.lr:g}; train with a lower --lr (the paper's is 1e-5)"
+            )
         auc = _val_auc(scores, anomalous)
         history.append(EpochStats(epoch, loss_sum / max(seen, 1), auc, time.perf_counter() - t0))
         log.info(

@@ -187,7 +187,7 @@ def review_runs(
     unknown = sorted(set(formats) - set(FORMATS))
     if unknown:
         raise ConfigError(f"--format {', '.join(unknown)}: expected {' or '.join(FORMATS)}")
-    check_output_dir(out_dir, force=force)
+    check_output_dir(out_dir, force=force, manifest="report.json")
     names = model_names(model_paths)
     scored: dict[str, ScoredRun] = {}
     timelines, events = [], []
@@ -235,7 +235,7 @@ def review_runs(
         report["agreement_share"] = agree / total if total > 0 else None
     notes = []
     timeline = pd.concat([t for _, t in timelines], ignore_index=True)
-    with atomic_output_dir(out_dir, force=force) as staging:
+    with atomic_output_dir(out_dir, force=force, manifest="report.json") as staging:
         map_info = write_map(
             staging / "map.png",
             timeline,

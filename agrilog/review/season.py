@@ -147,7 +147,7 @@ def season(
     runs = expand_runs(inputs)
     if not runs:
         raise ConfigError("no run found in the inputs")
-    check_output_dir(out_dir, force=force)
+    check_output_dir(out_dir, force=force, manifest="season.json")
     jobs = [
         SeasonJob(
             Path(r).resolve(),
@@ -215,7 +215,7 @@ def season(
         + list(dict.fromkeys(w for v in done for w in v["warnings"])),
         "files": ["season.html", "season.json", "season_events.parquet", "heatmap.png"],
     }
-    with atomic_output_dir(out_dir, force=force) as staging:
+    with atomic_output_dir(out_dir, force=force, manifest="season.json") as staging:
         _heatmap(staging / "heatmap.png", shares, labels)
         table.to_parquet(staging / "season_events.parquet", index=False)
         write_manifest(staging / "season.json", report, "season")

@@ -86,7 +86,7 @@ def ingest(
     with (
         open_logs(paths, salvage=config.salvage) as logs,
         sha256_in_background([s.path for s in logs.sources]) as digest,
-        atomic_output_dir(out_dir, force=force) as staging,
+        atomic_output_dir(out_dir, force=force, manifest=RUN_MANIFEST) as staging,
     ):
         check_one_recording(logs.sources, config.max_split_gap_s)
         topics = logs.topics()

@@ -123,7 +123,7 @@ def simulate(
     episodes = draw_episodes(gnss_rng, config.rtk_episodes, duration)
     factory = MessageFactory.for_ros(ros_version_of(config.format))
 
-    with atomic_output_dir(out_dir, force=force) as staging:
+    with atomic_output_dir(out_dir, force=force, manifest="simulation.json") as staging:
         log = log_path(staging, config.format)
         writer = open_log_writer(log, config.format, factory, config.storage)
         try:
