@@ -1,6 +1,7 @@
 """Labelling: labels follow the rule, splits keep the test rows apart, datasets round trip."""
 
 import json
+from pathlib import Path
 
 import matplotlib.image
 import numpy as np
@@ -230,3 +231,21 @@ def test_two_fields_keep_their_rows_apart(labelled, field_run, sim_factory, tmp_
 
 def result_labels(labelled):
     return labelled[1].samples["label"].to_numpy()
+
+
+def test_a_dataset_names_its_runs_whatever_directory_it_is_trained_from(
+    field_run, tmp_path, monkeypatch
+):
+    from agrilog.model.health import fit_health
+
+    sim, run_dir = field_run
+    monkeypatch.chdir(run_dir.parent)  # labelled with a relative run path
+    result = label_runs(
+        [Path(run_dir.name)], sim.field, tmp_path / "ds", hough=HoughParams(n_theta=32, n_rho=32)
+    )
+    manifest = json.loads((tmp_path / "ds" / "dataset.json").read_text())
+    assert manifest["inputs"]["runs"][0]["path"] == str(run_dir.resolve())
+    monkeypatch.chdir(tmp_path)  # and trained from elsewhere: the health fit still finds it
+    warnings: list[str] = []
+    samples = load_dataset(result.out_dir).samples
+    assert fit_health(manifest, samples, warnings) is not None and not warnings

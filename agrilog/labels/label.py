@@ -404,14 +404,16 @@ def _manifest(
         "inputs": {
             "runs": [
                 {
-                    "path": str(r.path),
+                    "path": str(r.path.resolve()),  # whatever directory train runs from
                     "sha256": sha256_of(r.path / RUN_MANIFEST),
                     "sources": [s["sha256"] for s in r.manifest["sources"]],
                     "epsg": r.projection.epsg,
                 }
                 for r in runs
             ],
-            "fields": [{"path": str(f.path), "sha256": sha256_of(f.path)} for f in fields],
+            "fields": [
+                {"path": str(Path(f.path).resolve()), "sha256": sha256_of(f.path)} for f in fields
+            ],
         },
         "rows": [
             {
