@@ -102,7 +102,10 @@ class MessageTypes:
             if msgtype in self._fallback.types:
                 self._register_fallback()
                 return
-            self.failed[msgtype] = f"definition of {msgtype} unusable ({err})"
+            # The parser's message can quote the whole definition: its first line is enough.
+            reason = " ".join(str(err).split())
+            reason = reason if len(reason) <= 80 else reason[:77] + "..."
+            self.failed[msgtype] = f"definition of {msgtype} unusable ({reason})"
 
     def add_known(self, msgtype: str) -> None:
         """For logs without definitions: take the type from the standard store if it is there."""
