@@ -208,10 +208,16 @@ def _far(document):
         ]
 
 
+def _swapped_end(document):
+    lon, lat = document["features"][0]["geometry"]["coordinates"][0]
+    document["features"][0]["geometry"]["coordinates"][0] = [lat, lon]
+
+
 @pytest.mark.parametrize(
     ("change", "match"),
     [
         (lambda d: d.update(type="GeometryCollection"), "expected a GeoJSON FeatureCollection"),
+        (_swapped_end, "is a latitude swapped with its longitude?"),
         (_point, "feature 1 (id r02) is a 'Point', expected a LineString"),
         (lambda d: d["features"][1].pop("geometry"), "feature 1 (id r02) has no geometry"),
         (_set(0, "id", None), "feature 0 has no 'id' property"),

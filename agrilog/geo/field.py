@@ -33,6 +33,8 @@ CSV_COLUMNS = ("id", "start_lat", "start_lon", "end_lat", "end_lon")
 RawRow = tuple[str, str | None, float | None, np.ndarray]
 """A row as read from its file: id, role, spacing_m, (lon, lat) or projected coordinates."""
 
+MAX_ROW_M = 5000.0  # longer than any vineyard or orchard row: a coordinate is wrong
+
 
 @dataclass(frozen=True)
 class Row:
@@ -284,6 +286,11 @@ def load_field(path: Path, projection: Projection, *, min_length_m: float = 0.0)
         line = LineString(np.column_stack([x, y]))
         if line.length <= 0:
             raise GeometryError(f"{path}: row {row_id} has zero length")
+        if line.length > MAX_ROW_M:  # a swapped or garbled coordinate, not a row
+            raise GeometryError(
+                f"{path}: row {row_id} is {line.length / 1000:.1f} km long (at most "
+                f"{MAX_ROW_M / 1000:g} km): is a latitude swapped with its longitude?"
+            )
         rows.append(Row(row_id, role, spacing, line))
     warnings = []
     for i, a in enumerate(rows):
