@@ -117,6 +117,12 @@ def _reader_message(err: Exception) -> str:
     if "database files are missing" in text:  # rosbags lists them after a colon
         missing = ", ".join(Path(p).name for p in re.findall(r"'([^']+)'", text)) or "its files"
         return f"metadata.yaml names {missing}, which the directory lacks (copied in part?)"
+    if "index looks damaged" in text:  # rosbags quotes the args tuple of its own error
+        detail = "; ".join(re.findall(r"'([^']+)'", text)) or "unreadable"
+        return (
+            f"the bag's index is damaged ({detail}): a cut or interrupted copy? "
+            "`rosbag reindex` rebuilds it where the messages are whole"
+        )
     return text
 
 

@@ -137,7 +137,8 @@ class SimulationConfig:
         lo, hi = self.row_length
         if not 12.0 <= lo <= hi:
             raise ConfigError(
-                f"--row-length {lo}-{hi}: rows must be at least 12 m long (two 5 m shifts)"
+                f"--row-length {lo:g}{'' if lo == hi else f'-{hi:g}'}: rows must be at least "
+                "12 m long (two 5 m shifts)"
             )
         if not 0.0 <= self.bend_m <= 1.0:
             raise ConfigError(f"--bend {self.bend_m}: expected 0 to 1 m (rows bend slightly)")
