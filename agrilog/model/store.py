@@ -125,6 +125,7 @@ def save_svdd(path: Path, net: BackgroundNet, centre: torch.Tensor) -> None:
     tensors = {f"net.{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
     tensors["centre"] = centre.detach().cpu().contiguous()
     save_file(tensors, str(path))
+    Path(path).chmod(0o644)  # safetensors writes 0600; every other output is the user's to read
 
 
 def save_baseline(path: Path, estimator: Any) -> None:
