@@ -168,9 +168,10 @@ def exit_on_failures(outcomes: Sequence[Outcome]) -> None:
         return
     for o in outcomes:
         if not o.ok:
-            err_console.print(
-                f"[bold red]failed:[/] {o.name}: {o.error}", highlight=False, soft_wrap=True
-            )
+            # Most errors start with the path they are about: the name once is enough.
+            said = str(o.error)
+            line_of = said if said.startswith(f"{o.name}:") else f"{o.name}: {said}"
+            err_console.print(f"[bold red]failed:[/] {line_of}", highlight=False, soft_wrap=True)
     err_console.print(f"[bold red]error:[/] {line.split(':')[0]}", highlight=False)
     raise typer.Exit(code=EXIT_FAILED)
 
