@@ -114,13 +114,17 @@ def check_output_dir(target: Path, *, force: bool = False, manifest: str | None 
 
     A command that scores a run for a minute should not learn only then that its `--out`
     exists (without `force`) or lies under a file or an unwritable directory. An empty
-    directory is no output and needs no `force`; `force` replaces an earlier output of the
-    same kind, a directory whose `manifest` (any of OUTPUT_MANIFESTS where None) agrilog
+    directory there now is no output: it is removed, no `force` needed (one that appears while
+    the command runs is still refused, `publish_dir`). `force` replaces an earlier output of
+    the same kind, a directory whose `manifest` (any of OUTPUT_MANIFESTS where None) agrilog
     wrote. Anything else (a log, a field file, a folder of the user's, an output of another
     kind that holds the inputs) is refused: `--force` never deletes what agrilog did not write.
     """
     target = Path(target)
-    if os.path.lexists(target) and not _empty_dir(target):  # a dangling link is in the way
+    if _empty_dir(target):  # no output: removed, so that the output's rename can take its place
+        with contextlib.suppress(OSError):
+            target.rmdir()
+    if os.path.lexists(target):  # a dangling link too: it is in the way
         if not force:
             raise OutputExistsError(target)
         _check_replaceable(target, manifest)
@@ -317,9 +321,6 @@ def publish_dir(staging: Path, target: Path, *, force: bool = False) -> None:
     for _ in range(10):
         trash = None
         try:
-            if _empty_dir(target):  # an empty folder in the output's place: nothing to keep
-                with contextlib.suppress(OSError):
-                    target.rmdir()
             if force and os.path.lexists(target):
                 trash = Path(
                     tempfile.mkdtemp(prefix=f".{target.name}.{TRASH}-{os.getpid()}-", dir=parent)
