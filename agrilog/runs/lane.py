@@ -121,7 +121,7 @@ def lane_statistics(
     blocked, mask = _blocked_tally(
         xyz, a, b, c,
         float(LANE_AHEAD_M[0]), float(LANE_AHEAD_M[1]),
-        n * LANE_STRIP_M / 2, n,  # whole strips of LANE_STRIP_M, centred on the sensor
+        n * LANE_STRIP_M / 2, n,  # whole strips of LANE_STRIP_M, centred on the path
         float(LANE_LOW_M), -c + LANE_HEADROOM_M,
         np.asarray(path[0], np.float64), np.asarray(path[1], np.float64),
     )  # fmt: skip
