@@ -24,6 +24,7 @@ from typer.testing import CliRunner
 from agrilog import __version__
 from agrilog.cli.main import app
 from agrilog.datasets.dataset import load_dataset
+from agrilog.manifest import sha256_of
 from agrilog.model.store import load_model
 from agrilog.model.train import train_model
 
@@ -123,6 +124,21 @@ def _edit_skops(model: Path, step: dict, others: dict[str, Path]) -> None:
     skops.io.dump(estimator, path)
 
 
+def _rehash_weights(model: Path) -> None:
+    """Record the tampered weights' sha256 in model.json: a forged pair, so that the checks
+    behind the hash (tensor names, shapes, values) are the ones tried."""
+    path = model / "model.json"
+    try:
+        document = json.loads(path.read_text())
+        files = document["files"]
+    except (ValueError, KeyError, TypeError):  # model.json itself is what was tampered with
+        return
+    weights = model / str(files.get("weights", ""))
+    if "weights_sha256" in files and weights.is_file():
+        files["weights_sha256"] = sha256_of(weights)
+        path.write_text(json.dumps(document, indent=2))
+
+
 def apply(recipe: dict, model: Path, others: dict[str, Path]) -> None:
     """Tamper with the model copy at `model`, step by step."""
     for step in recipe["steps"]:
@@ -130,16 +146,20 @@ def apply(recipe: dict, model: Path, others: dict[str, Path]) -> None:
             _edit_json(model, step)
         elif "write" in step:
             (model / step["write"]).write_text(step["text"])
+            _rehash_weights(model)
         elif "remove" in step:
             (model / step["remove"]).unlink()
         elif "truncate" in step:
             file = model / step["truncate"]
             data = file.read_bytes()
             file.write_bytes(data[: int(len(data) * step["keep"])])
+            _rehash_weights(model)
         elif "tensor" in step or "add_tensor" in step:
             _edit_tensor(model, step)
+            _rehash_weights(model)
         else:
             _edit_skops(model, step, others)
+            _rehash_weights(model)
 
 
 # --- the commands ----------------------------------------------------------------------------
@@ -223,3 +243,18 @@ def test_untouched_models_still_load_and_score(method, models):
     images = load_dataset(dataset).images[:16]
     scores = load_model(trained_models[method]).score(images)
     assert scores.shape == (16,) and np.isfinite(scores).all()
+
+
+def test_weights_of_another_model_beside_this_model_json_are_refused(models, tmp_path):
+    dataset, trained_models = models
+    model = tmp_path / "mixed"
+    shutil.copytree(trained_models["svdd"], model)
+    other = tmp_path / "other"
+    shutil.copytree(trained_models["svdd"], other)
+    tensors = load_file(str(other / "weights.safetensors"))
+    name = next(k for k in tensors if k != "centre" and tensors[k].is_floating_point())
+    tensors[name] = tensors[name] * 1.01  # another training's weights, the same architecture
+    save_file(tensors, str(model / "weights.safetensors"))
+    result = runner.invoke(app, ["score", str(dataset), "--model", str(model)])
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    assert "come from different models" in result.output, result.output

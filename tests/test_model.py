@@ -17,7 +17,8 @@ from hypothesis import strategies as st
 from safetensors.torch import load_file
 
 from agrilog.datasets.dataset import load_dataset
-from agrilog.errors import ModelMismatchError, TrainingError
+from agrilog.errors import ModelFileError, ModelMismatchError, TrainingError
+from agrilog.manifest import sha256_of
 from agrilog.model.network import BackgroundNet, channel_plan
 from agrilog.model.rule import DecisionRule, calibrate
 from agrilog.model.score import score_path, score_run
@@ -179,6 +180,11 @@ def test_pickled_model_file_is_refused_without_running_it(trained, tmp_path):
     shutil.copytree(result.out_dir, evil)
     marker = tmp_path / "pwned"
     (evil / "weights.safetensors").write_bytes(pickle.dumps(Payload(marker)))
+    with pytest.raises(ModelFileError, match="come from different models"):
+        load_model(evil)  # model.json's sha256 of the weights refuses it first
+    manifest = json.loads((evil / "model.json").read_text())
+    manifest["files"]["weights_sha256"] = sha256_of(evil / "weights.safetensors")
+    (evil / "model.json").write_text(json.dumps(manifest))  # a forged pair: the loader refuses
     with pytest.raises(ModelMismatchError, match="not a safetensors"):
         load_model(evil)
     # The resume checkpoint is read with torch.load(weights_only=True): refused too.

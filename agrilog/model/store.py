@@ -21,7 +21,7 @@ from safetensors.torch import load_file, save_file
 from agrilog.errors import ModelFileError, ModelMismatchError, SchemaValidationError
 from agrilog.hough.transform import HoughParams
 from agrilog.labels.config import LabelConfig
-from agrilog.manifest import read_manifest
+from agrilog.manifest import read_manifest, sha256_of
 from agrilog.model.features import pooled
 from agrilog.model.health import HealthEnvelope
 from agrilog.model.integrity import (
@@ -193,6 +193,12 @@ def load_model(path: Path) -> Model:
     weights = path / name
     if not weights.is_file():
         raise ModelFileError(f"{weights}: the model's weights file is missing")
+    recorded = manifest["files"].get("weights_sha256")  # absent: a model of an older version
+    if recorded is not None and sha256_of(weights) != recorded:
+        raise ModelFileError(
+            f"{weights}: not the weights {manifest_path} was written with (sha256 differs): "
+            "the two files come from different models; copy a model directory whole"
+        )
     if method == "svdd":
         scorer: Any = _load_svdd(weights, manifest, manifest_path)
     else:

@@ -413,6 +413,7 @@ def _train_into(
         warnings=warnings,
         seconds=seconds,
         weights=weights,
+        data_dir=partial,
     )
     health = fit_health(data.manifest, data.samples, manifest["warnings"])
     if health is not None:
@@ -433,6 +434,7 @@ def _manifest(
     warnings: list[str],
     seconds: float,
     weights: str,
+    data_dir: Path,
 ) -> dict[str, Any]:
     size = data.hough.n_rho
     if config.method == "svdd":
@@ -482,6 +484,7 @@ def _manifest(
         },
         "files": {
             "weights": weights,
+            "weights_sha256": sha256_of(data_dir / weights),
             "history": HISTORY if history else None,
             "plots": ["training.png", "scores.png"] if history else ["scores.png"],
         },
