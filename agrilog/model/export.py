@@ -25,9 +25,9 @@ from agrilog.model.network import ScoringModule
 from agrilog.model.steady import PAPER, STEADY
 from agrilog.model.store import Model
 
-EXPORT_FORMATS = {"torchscript": ".pt", "onnx": ".onnx"}
-# What an `--out` of each format may be called (the first is the default's).
+# What an `--out` of each format may be called; the first is the default file's.
 EXPORT_SUFFIXES = {"torchscript": (".pt", ".pth", ".ts", ".torchscript"), "onnx": (".onnx",)}
+EXPORT_FORMATS = {fmt: suffixes[0] for fmt, suffixes in EXPORT_SUFFIXES.items()}
 
 
 class DeployedModule(nn.Module):

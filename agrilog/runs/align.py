@@ -402,7 +402,9 @@ class StreamAligner:
                     second = fields.second_returns
                     n_valid, n_roi = done.n_valid, len(done.roi)
                     health = done.health(n_total, lane_half_width, lane=False)
-                    if n_total > 0:  # its lane waits for the driven path
+                    # Its lane waits for the driven path; without a ground plane it has no
+                    # evidence, NaN as health() left it.
+                    if done.plane is not None:
                         lane = np.ascontiguousarray(done.lane)
                         self.lanes.append(_PendingLane(len(self.rows), lane, done.plane))
                     if n_roi < self.config.min_roi_points:
