@@ -98,3 +98,23 @@ class ConcurrentOutputError(OutputExistsError):
 
 class ModelFileError(ModelMismatchError):
     """A model directory whose files are damaged, tampered with, or disagree with each other."""
+
+
+class Interrupted(KeyboardInterrupt):
+    """Ctrl-C, with a message that says truly what was kept and what was not written."""
+
+
+def caused_by_interrupt(err: BaseException) -> bool:
+    """Whether a KeyboardInterrupt is behind `err`.
+
+    Ctrl-C inside a compiled (numba) kernel surfaces as a SystemError ("returned a result with
+    an exception set") whose context is the interrupt.
+    """
+    seen: set[int] = set()
+    cause: BaseException | None = err
+    while cause is not None and id(cause) not in seen:
+        if isinstance(cause, KeyboardInterrupt):
+            return True
+        seen.add(id(cause))
+        cause = cause.__cause__ or cause.__context__
+    return False

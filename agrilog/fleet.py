@@ -12,21 +12,24 @@ so quoting them past the shell works too).
 
 from __future__ import annotations
 
+import contextlib
 import glob
 import multiprocessing
 import os
+import signal
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
-from agrilog.errors import AgrilogError, ConfigError
+from agrilog.errors import AgrilogError, ConfigError, Interrupted, caused_by_interrupt
 from agrilog.progress import ProgressFn
 
 LOG_SUFFIXES = (".mcap", ".bag", ".db3")
 MANIFESTS = ("run.json", "dataset.json")  # a run, or (for score) a dataset, taken as it is
 DASK_CONNECT_TIMEOUT_S = 10
+INTERRUPTED = "interrupted"
 T = TypeVar("T")
 
 
@@ -113,12 +116,54 @@ def distinct_names(paths: Sequence[Path]) -> list[str]:
 
 def _guarded(fn: Callable[[Any], Any], item: Any) -> tuple[Any, str | None]:
     """Run one task where it runs, turning its failure into a picklable line."""
+    _Worker.in_task = True
     try:
         return fn(item), None
     except AgrilogError as err:
         return None, str(err)
     except Exception as err:  # a worker must report, not die: the message names the type
+        if caused_by_interrupt(err):
+            raise KeyboardInterrupt from None
         return None, f"unexpected {type(err).__name__}: {err}"
+    finally:
+        _Worker.in_task = False
+
+
+def _worker_task(fn: Callable[[Any], Any], item: Any) -> tuple[Any, str | None]:
+    """`_guarded` in a worker process, where Ctrl-C ends the task (its output cleaned up)."""
+    if _Worker.interrupted:  # the parent cancels what it can; this one was on its way
+        return None, INTERRUPTED
+    try:
+        return _guarded(fn, item)
+    except KeyboardInterrupt:
+        return None, INTERRUPTED
+
+
+class _Worker:
+    """A worker process's Ctrl-C state: plain flags, since a signal handler must take no lock."""
+
+    in_task = False
+    interrupted = False
+
+
+def _worker_started() -> None:
+    """A worker's own Ctrl-C handling: no traceback, and a clean exit through the pool.
+
+    The terminal sends Ctrl-C to the workers as well as to the parent. Inside a task it raises,
+    so that the task's output is cleaned up; otherwise it is noted, and no task starts after it.
+    The worker was started with SIGINT blocked (see `_in_processes`): one during its start
+    arrives here. It never exits on its own: one that died holding the pool's queue lock would
+    hang the others.
+    """
+    signal.signal(signal.SIGINT, _worker_interrupted)
+    _block_sigint(False)
+
+
+def _worker_interrupted(signum: int, frame: Any) -> None:
+    _Worker.interrupted = True
+    if _Worker.in_task:
+        signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent forwards it too: once is enough
+        raise KeyboardInterrupt
 
 
 def _collected(future: Any) -> tuple[Any, str | None]:
@@ -153,6 +198,36 @@ def run_tasks(
     """fn(item) for every item, in the items' order; failures become Outcomes with an error."""
     in_fleet(workers, scheduler)
     results: dict[int, tuple[Any, str | None]] = {}
+    try:
+        _run_all(fn, items, results, workers=workers, scheduler=scheduler, progress=progress)
+    except KeyboardInterrupt:
+        raise _fleet_interrupted(names, results) from None
+    return [Outcome(name, *results[k]) for k, name in enumerate(names)]
+
+
+def _fleet_interrupted(
+    names: Sequence[str], results: dict[int, tuple[Any, str | None]]
+) -> Interrupted:
+    finished = [names[k] for k, (_, error) in sorted(results.items()) if error is None]
+    if not finished:
+        return Interrupted(f"none of the {len(names)} had finished, so nothing was written")
+    if len(finished) == len(names):
+        return Interrupted(f"all {len(names)} had finished, and their outputs are kept")
+    return Interrupted(
+        f"{len(finished)} of {len(names)} had finished, and their outputs are kept "
+        f"({', '.join(finished)}); the others were not written"
+    )
+
+
+def _run_all(
+    fn: Callable[[Any], Any],
+    items: Sequence[Any],
+    results: dict[int, tuple[Any, str | None]],
+    *,
+    workers: int,
+    scheduler: str | None,
+    progress: ProgressFn | None,
+) -> None:
 
     def done(k: int, result: tuple[Any, str | None]) -> None:
         results[k] = result
@@ -165,13 +240,46 @@ def run_tasks(
         for k, item in enumerate(items):
             done(k, _guarded(fn, item))
     else:
-        # spawn, not fork: the parent may hold threads (numba, torch, pyarrow) a fork would copy.
-        context = multiprocessing.get_context("spawn")
-        with ProcessPoolExecutor(min(workers, len(items)), mp_context=context) as pool:
-            futures = {pool.submit(_guarded, fn, item): k for k, item in enumerate(items)}
-            for future in as_completed(futures):
-                done(futures[future], _collected(future))
-    return [Outcome(name, *results[k]) for k, name in enumerate(names)]
+        _in_processes(fn, items, workers, done)
+
+
+def _in_processes(
+    fn: Callable[[Any], Any],
+    items: Sequence[Any],
+    workers: int,
+    done: Callable[[int, tuple[Any, str | None]], None],
+) -> None:
+    # spawn, not fork: the parent may hold threads (numba, torch, pyarrow) a fork would copy.
+    context = multiprocessing.get_context("spawn")
+    # The workers start with SIGINT blocked (a mask survives exec) until their handler is set.
+    _block_sigint(True)
+    pool = ProcessPoolExecutor(
+        min(workers, len(items)), mp_context=context, initializer=_worker_started
+    )
+    collected: set[int] = set()
+    try:
+        futures = {pool.submit(_worker_task, fn, item): k for k, item in enumerate(items)}
+        _block_sigint(False)  # a Ctrl-C while the workers started lands here
+        for future in as_completed(futures):
+            done(futures[future], _collected(future))
+            collected.add(futures[future])
+    except KeyboardInterrupt:
+        for child in multiprocessing.active_children():  # a kill -INT of the parent alone
+            with contextlib.suppress(ProcessLookupError):
+                os.kill(child.pid, signal.SIGINT)
+        pool.shutdown(wait=True, cancel_futures=True)  # running tasks clean up and return
+        for future, k in futures.items():  # a task may have finished as the interrupt came
+            if k not in collected and future.done() and not future.cancelled():
+                done(k, _collected(future))
+        raise
+    finally:
+        _block_sigint(False)
+        pool.shutdown(wait=True, cancel_futures=True)
+
+
+def _block_sigint(block: bool) -> None:
+    if hasattr(signal, "pthread_sigmask"):  # POSIX; elsewhere a worker's start is not guarded
+        signal.pthread_sigmask(signal.SIG_BLOCK if block else signal.SIG_UNBLOCK, {signal.SIGINT})
 
 
 def _on_dask(

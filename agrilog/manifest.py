@@ -41,6 +41,14 @@ from agrilog.errors import (
 SCHEMA_VERSION = 1
 
 
+_PUBLISHED: list[Path] = []
+
+
+def published_outputs() -> tuple[Path, ...]:
+    """Every output this process has moved into place, whole, in order: what Ctrl-C keeps."""
+    return tuple(_PUBLISHED)
+
+
 def sha256_of(path: Path, stop: threading.Event | None = None) -> str:
     """Return the sha256 of a file, or of a directory's files in name order (rosbag2 dirs).
 
@@ -328,6 +336,7 @@ def publish_dir(staging: Path, target: Path, *, force: bool = False) -> None:
                 with contextlib.suppress(FileNotFoundError):  # another --force moved it first
                     target.rename(trash / target.name)
             rename_noreplace(staging, target)
+            _PUBLISHED.append(target)
             return
         except FileExistsError:
             if not force:
@@ -463,6 +472,7 @@ def atomic_output_file(target: Path) -> Iterator[Path]:
     try:
         yield staging
         staging.replace(target)
+        _PUBLISHED.append(target)
     except BaseException:
         staging.unlink(missing_ok=True)
         raise

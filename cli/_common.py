@@ -8,6 +8,7 @@ from __future__ import annotations
 import contextlib
 import json
 import logging
+import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
@@ -84,31 +85,47 @@ def reported_errors() -> Iterator[None]:
         err_console.print(f"[bold red]error:[/] {err}", highlight=False, soft_wrap=True)
         log.error("error: %s", err)
         raise typer.Exit(code=EXIT_FAILED) from None
+
+
+@contextlib.contextmanager
+def reported_interrupts() -> Iterator[None]:
+    """Turn Ctrl-C, wherever it lands, into one line that says what was kept, and exit 130.
+
+    The root command wraps everything in it, imports and printing included. What a command
+    finished before the interrupt is whole and kept (outputs are renamed into place only when
+    complete); the line names it, so that "nothing was written" is never said of a run on disk.
+    """
+    from agrilog.errors import Interrupted, caused_by_interrupt
+
+    before = len(_published())
+    try:
+        yield
+    except Interrupted as err:
+        _interrupted(str(err))
     except KeyboardInterrupt:
-        _interrupted()
+        _interrupted(_what_was_kept(_published()[before:]))
     except SystemError as err:
-        # Ctrl-C inside a compiled (numba) kernel surfaces as "returned a result with an
-        # exception set", the KeyboardInterrupt in its context: the same interrupt.
-        if not _caused_by_interrupt(err):
+        if not caused_by_interrupt(err):  # Ctrl-C inside a numba kernel
             raise
-        _interrupted()
+        _interrupted(_what_was_kept(_published()[before:]))
 
 
-def _interrupted() -> None:
-    err_console.print("[bold red]interrupted:[/] nothing was written", highlight=False)
-    log.error("interrupted: nothing was written")
+def _published() -> Sequence[Path]:
+    """What this process has finished writing (none before the library's manifest is loaded)."""
+    manifest = sys.modules.get("agrilog.manifest")
+    return manifest.published_outputs() if manifest is not None else ()
+
+
+def _what_was_kept(written: Sequence[Path]) -> str:
+    if not written:
+        return "nothing was written"
+    return f"{', '.join(map(str, written))} had been written whole and is kept; nothing else was"
+
+
+def _interrupted(what: str) -> None:
+    err_console.print(f"[bold red]interrupted:[/] {what}", highlight=False, soft_wrap=True)
+    log.error("interrupted: %s", what)
     raise typer.Exit(code=130) from None
-
-
-def _caused_by_interrupt(err: BaseException) -> bool:
-    seen: set[int] = set()
-    cause: BaseException | None = err
-    while cause is not None and id(cause) not in seen:
-        if isinstance(cause, KeyboardInterrupt):
-            return True
-        seen.add(id(cause))
-        cause = cause.__cause__ or cause.__context__
-    return False
 
 
 def refuse_bad_output(out: Path, *, force: bool) -> None:

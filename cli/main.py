@@ -9,7 +9,7 @@ command module and `agrilog ingest` never loads torch.
 from __future__ import annotations
 
 from pathlib import Path
-from typing import Annotated
+from typing import Annotated, Any
 
 import typer
 
@@ -121,6 +121,13 @@ class AgrilogRoot(LazyGroup):
     """The `agrilog` group over the table above."""
 
     entries = COMMANDS
+
+    def invoke(self, ctx: Any) -> Any:
+        """Run the command; Ctrl-C anywhere in it (imports and printing too) is one line."""
+        from ._common import reported_interrupts
+
+        with reported_interrupts():
+            return super().invoke(ctx)
 
 
 app = typer.Typer(

@@ -428,7 +428,7 @@ def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt():
     # numba turns a KeyboardInterrupt raised in a kernel into a SystemError over it.
     import typer
 
-    from agrilog.cli._common import reported_errors
+    from agrilog.cli._common import reported_interrupts
 
     def kernel_interrupted():
         try:
@@ -437,7 +437,7 @@ def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt():
             raise SystemError("returned a result with an exception set") from None
 
     for error, code in ((kernel_interrupted, 130), (None, None)):
-        with pytest.raises((typer.Exit, SystemError)) as caught, reported_errors():
+        with pytest.raises((typer.Exit, SystemError)) as caught, reported_interrupts():
             if error is None:
                 raise SystemError("a real one")
             error()
@@ -445,3 +445,23 @@ def test_ctrl_c_inside_a_compiled_kernel_is_an_interrupt():
             assert isinstance(caught.value, SystemError)
         else:
             assert caught.value.exit_code == code
+
+
+def test_ctrl_c_says_what_had_been_written(tmp_path, capsys):
+    # A late Ctrl-C (the output is in place, the summary is printing) must not say "nothing".
+    import typer
+
+    from agrilog.cli._common import reported_interrupts
+    from agrilog.manifest import atomic_output_file
+
+    target = tmp_path / "scores.csv"
+    for written in (False, True):
+        with pytest.raises(typer.Exit) as caught, reported_interrupts():
+            if written:
+                with atomic_output_file(target) as staging:
+                    staging.write_text("t,delta\n")
+            raise KeyboardInterrupt
+        said = capsys.readouterr().err
+        assert caught.value.exit_code == 130
+        assert ("nothing was written" in said) is not written, said
+        assert (str(target) in said) is written, said

@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import csv
+import os
 import signal
 import subprocess
 import sys
@@ -79,6 +80,33 @@ def test_interrupted_ingest_keeps_the_previous_run(sim_mcap, tmp_path):
     rerun = _cli("ingest", str(sim_mcap.log), "--out", str(out), "--force")
     assert rerun.returncode == 0, rerun.stderr
     assert not _leftovers(tmp_path, "run")
+
+
+def test_ctrl_c_of_a_fleet_says_which_logs_are_kept(sim_mcap, tmp_path):
+    # The terminal sends Ctrl-C to the whole group: the parent and its worker processes.
+    for name in ("a", "b", "c"):
+        (tmp_path / "logs" / name).mkdir(parents=True)
+        (tmp_path / "logs" / name / "run.mcap").symlink_to(sim_mcap.log)
+    out = tmp_path / "runs"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agrilog", "ingest", str(tmp_path / "logs"), "--each", "--out",
+         str(out), "--workers", "2", "-q"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=_default_sigint,  # noqa: PLW1509
+    )  # fmt: skip
+    _wait_for("runs/[!.]*/run.json", tmp_path, proc)  # the first log is done, the others are not
+    os.killpg(proc.pid, signal.SIGINT)
+    assert proc.wait(timeout=60) == 130
+    said = proc.stderr.read()
+    assert "Traceback" not in said and said.count("\n") == 1, said
+    kept = sorted(p.name for p in out.iterdir())
+    assert kept and all((out / name / "run.json").is_file() for name in kept), kept
+    if len(kept) == 3:
+        assert "all 3 had finished" in said, said
+    else:
+        assert f"{len(kept)} of 3 had finished" in said, said
+        assert all(f"logs/{name.split('-')[0]}/run.mcap" in said for name in kept), said
+    assert not list(out.glob(".*")), "an interrupted task left its staging behind"
 
 
 def test_killed_label_keeps_no_half_dataset(field_run, tmp_path):
