@@ -424,6 +424,28 @@ def read_manifest(path: Path, schema_name: str) -> dict[str, Any]:
     return document
 
 
+INPUT_KINDS = {"run": "ingest", "dataset": "label", "model": "train"}
+"""The directories commands read, by kind (their manifest is `<kind>.json`), and who writes them."""
+
+
+def read_input_manifest(path: Path, kind: str) -> dict[str, Any]:
+    """The manifest of a run, dataset or model directory, or the refusal that says what is wrong.
+
+    Cheap (no torch, no table): the command line calls it on its inputs before its imports, so
+    that a mistyped path is refused at once; the loaders call it as their first check.
+    """
+    path = Path(path)
+    manifest = path / f"{kind}.json"
+    if not path.is_dir() or not manifest.exists():
+        held = [other for other in INPUT_KINDS if (path / f"{other}.json").is_file()]
+        what = f"; it is a {held[0]} directory" if held else ""
+        missing = f" (no {manifest.name}{what})" if path.is_dir() else ""
+        raise SchemaValidationError(
+            f"{path}: not a {kind} directory{missing}; run `agrilog {INPUT_KINDS[kind]}` first"
+        )
+    return read_manifest(manifest, kind)
+
+
 def _json_kind(value: Any) -> str:
     if isinstance(value, bool):
         return "a boolean"

@@ -16,14 +16,14 @@ from ._common import (
     refuse_bad_output,
     reported_errors,
 )
-from .options import Force, Quiet
+from .options import Force, ModelArg, Quiet
 
 if TYPE_CHECKING:
     from agrilog.model.summary import CalibrateSummary
 
 
 def calibrate_command(
-    model: Annotated[Path, typer.Argument(help="Model directory written by `agrilog train`.")],
+    model: ModelArg,
     runs: Annotated[
         list[Path], typer.Argument(help="Runs of the new field or sensor (`agrilog ingest`).")
     ],

@@ -21,7 +21,7 @@ from ._common import (
     reported_errors,
 )
 from .choices import QUICK, TRAIN_DEFAULTS, Device, ExportFormat, Head, Keep, Method
-from .options import Force, ModelDir, Quiet, Rule, Scheduler, Workers
+from .options import Force, ModelArg, ModelDir, Quiet, Rule, Scheduler, Workers, input_dir
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
@@ -31,7 +31,12 @@ _DEFAULT = SimpleNamespace(**TRAIN_DEFAULTS)  # TrainConfig() without importing 
 
 
 def train_command(
-    dataset: Annotated[Path, typer.Argument(help="Dataset directory written by `agrilog label`.")],
+    dataset: Annotated[
+        Path,
+        typer.Argument(
+            help="Dataset directory written by `agrilog label`.", callback=input_dir("dataset")
+        ),
+    ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Model directory to write.")],
     method: Annotated[
         Method, typer.Option(help="svdd (the paper's Deep SVDD), or the ocsvm / iforest baselines.")
@@ -312,7 +317,7 @@ def _print_fleet_scores(
 
 
 def export_command(
-    model: Annotated[Path, typer.Argument(help="Model directory written by `agrilog train`.")],
+    model: ModelArg,
     format: Annotated[
         ExportFormat, typer.Option("--format", help="Scorer file format.")
     ] = "torchscript",

@@ -32,6 +32,7 @@ from .options import (
     Rule,
     Scheduler,
     Workers,
+    input_dir,
 )
 
 if TYPE_CHECKING:
@@ -44,7 +45,12 @@ def review_command(
     ],
     model: Annotated[
         list[Path],
-        typer.Option("--model", "-m", help="Model directory; give two to compare their delta."),
+        typer.Option(
+            "--model",
+            "-m",
+            help="Model directory; give two to compare their delta.",
+            callback=input_dir("model"),
+        ),
     ],
     field: FieldRows,
     out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],

@@ -55,7 +55,8 @@ def probe(*args: str, env: dict[str, str] | None = None) -> tuple[str, dict[str,
         check=True,
         env=None if env is None else {**os.environ, **env},
     )
-    return done.stdout, json.loads(done.stderr.strip().splitlines()[-1])
+    *said, report = done.stderr.strip().splitlines()
+    return done.stdout, {**json.loads(report), "said": said}
 
 
 def loaded_by(*args: str) -> list[str]:
@@ -142,17 +143,46 @@ def test_inspect_ingest_label_never_load_torch(tmp_path, sim_mcap):
 
 
 @pytest.mark.parametrize("command", ["evaluate", "fuse", "review", "season", "calibrate"])
-def test_an_existing_output_is_refused_before_torch_loads(tmp_path, command):
+def test_an_existing_output_is_refused_before_torch_loads(tmp_path, command, small_trained):
+    model = str(small_trained[1].out_dir)
     taken = tmp_path / "taken"
     taken.mkdir()
     (taken / "keep.txt").write_text("an earlier output")  # an empty folder would be no output
-    inputs = [str(tmp_path / "m"), str(tmp_path / "r")] if command == "calibrate" else [
-        str(tmp_path / "r"), "--model", str(tmp_path / "m")
+    inputs = [model, str(tmp_path / "r")] if command == "calibrate" else [
+        str(tmp_path / "r"), "--model", model
     ]  # fmt: skip
     rows = ["--row", "r1"] if command == "evaluate" else []
     _, loaded = probe(command, *inputs, "--field", "f.geojson", *rows, "--out", str(taken))
     assert loaded["exit"] == 1 and "torch" not in loaded["heavy"]
+    assert loaded["said"] == [f"error: {taken}: output exists already; pass --force to replace it"]
     assert [p.name for p in taken.iterdir()] == ["keep.txt"]
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ["train", "{run}", "--out", "{tmp}/m"],
+        ["score", "{run}", "--model", "{run}", "--out", "{tmp}/s.parquet"],
+        ["evaluate", "{run}", "-m", "{run}", "-f", "f.geojson", "--row", "r1", "--out", "{tmp}/e"],
+        ["review", "{run}", "-m", "{tmp}/m", "-m", "{run}", "-f", "f.geojson", "--out", "{tmp}/v"],
+        ["calibrate", "{run}", "{run}", "-f", "f.geojson", "--out", "{tmp}/c"],
+        ["export-model", "{run}"],
+    ],
+    ids=lambda args: args[0],
+)
+def test_an_input_of_the_wrong_kind_is_refused_before_torch_loads(tmp_path, args, field_run):
+    """A run given as the model (or the dataset) is named for what it is, in well under 1 s."""
+    run = field_run[1]
+    (tmp_path / "m").mkdir()
+    _, loaded = probe(*(a.format(run=run, tmp=tmp_path) for a in args))
+    assert loaded["exit"] == 1 and "torch" not in loaded["heavy"]
+    wanted, command = ("dataset", "label") if args[0] == "train" else ("model", "train")
+    where = tmp_path / "m" if args[0] == "review" else run
+    held = "" if args[0] == "review" else "; it is a run directory"
+    assert loaded["said"] == [
+        f"error: {where}: not a {wanted} directory (no {wanted}.json{held}); "
+        f"run `agrilog {command}` first"
+    ]
 
 
 def test_cheap_copies_equal_the_library():

@@ -25,7 +25,7 @@ import pyarrow.parquet as pq
 
 from agrilog.errors import SchemaValidationError
 from agrilog.hough.transform import HoughParams
-from agrilog.manifest import read_manifest
+from agrilog.manifest import read_input_manifest
 
 DATASET_MANIFEST = "dataset.json"
 SAMPLE_FILES = {"parquet": "samples", "npz": "samples.npz"}
@@ -106,9 +106,7 @@ class SampleReader:
 def open_samples(path: Path) -> SampleReader:
     """Open a dataset directory (parquet or npz): manifest, then every sample's metadata."""
     path = Path(path)
-    if not path.is_dir():
-        raise SchemaValidationError(f"{path}: not a dataset directory (run `agrilog label` first)")
-    manifest = read_manifest(path / DATASET_MANIFEST, "dataset")
+    manifest = read_input_manifest(path, "dataset")
     fmt = manifest["format"]
     where = path / SAMPLE_FILES[fmt]
     try:

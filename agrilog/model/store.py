@@ -18,10 +18,10 @@ import torch
 from safetensors import SafetensorError
 from safetensors.torch import load_file, save_file
 
-from agrilog.errors import ModelFileError, ModelMismatchError, SchemaValidationError
+from agrilog.errors import ModelFileError, ModelMismatchError
 from agrilog.hough.transform import HoughParams
 from agrilog.labels.config import LabelConfig
-from agrilog.manifest import read_manifest, sha256_of
+from agrilog.manifest import read_input_manifest, sha256_of
 from agrilog.model.features import pooled
 from agrilog.model.health import HealthEnvelope
 from agrilog.model.integrity import (
@@ -173,10 +173,8 @@ def load_model(path: Path) -> Model:
     checks of `agrilog.model.integrity` run here, before any input is read.
     """
     path = Path(path)
-    if not path.is_dir():
-        raise SchemaValidationError(f"{path}: not a model directory (run `agrilog train` first)")
+    manifest = read_input_manifest(path, "model")
     manifest_path = path / MODEL_MANIFEST
-    manifest = read_manifest(manifest_path, "model")
     hough = check_manifest(manifest, manifest_path)
     method = manifest["method"]
     name = manifest["files"]["weights"]

@@ -21,7 +21,7 @@ import pyarrow.parquet as pq
 
 from agrilog.errors import SchemaValidationError
 from agrilog.geo.projection import Projection
-from agrilog.manifest import read_manifest
+from agrilog.manifest import read_input_manifest
 
 RUN_MANIFEST = "run.json"
 FRAMES_FILE = "frames.parquet"
@@ -160,9 +160,7 @@ class Run:
 def load_run(path: Path) -> Run:
     """Open a run directory written by `agrilog ingest`."""
     path = Path(path)
-    if not path.is_dir():
-        raise SchemaValidationError(f"{path}: not a run directory (run `agrilog ingest` first)")
-    manifest = read_manifest(path / RUN_MANIFEST, "run")
+    manifest = read_input_manifest(path, "run")
     try:
         frames = pd.read_parquet(path / FRAMES_FILE)
     except (OSError, pa.ArrowException) as err:
