@@ -10,10 +10,12 @@ import pytest
 import shapely.geometry
 
 from agrilog.datasets.dataset import load_dataset
+from agrilog.geo.field import load_field
 from agrilog.hough.transform import HoughParams
 from agrilog.labels.config import LabelConfig
 from agrilog.labels.label import label_runs
 from agrilog.manifest import load_schema, validate
+from agrilog.runs.run import load_run
 
 SHIFT = 5.0
 GATE = np.radians(20.0)
@@ -168,6 +170,15 @@ def test_csv_field_gives_the_same_labels(labelled, field_run, tmp_path):
     again = label_runs([run_dir], csv, tmp_path / "csv-ds", fmt="npz")
     assert (again.samples["label"].to_numpy() == result.samples["label"].to_numpy()).all()
     assert again.manifest["counts"] == result.manifest["counts"]
+    # A spreadsheet's export in much of Europe: semicolons, decimal commas, a byte-order mark.
+    european = tmp_path / "field-eu.csv"
+    pd.DataFrame(rows).to_csv(european, index=False, sep=";", decimal=",", encoding="utf-8-sig")
+    assert "49,0" in european.read_text(encoding="utf-8-sig")
+    projection = load_run(run_dir).projection
+    same, eu = load_field(csv, projection), load_field(european, projection)
+    assert [r.row_id for r in eu.rows] == [r.row_id for r in same.rows]
+    assert [r.line.coords[:] for r in eu.rows] == [r.line.coords[:] for r in same.rows]
+    assert [(r.role, r.spacing_m) for r in eu.rows] == [(r.role, r.spacing_m) for r in same.rows]
 
 
 def test_same_seed_same_split(labelled, field_run, tmp_path):

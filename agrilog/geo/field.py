@@ -211,9 +211,20 @@ def _rows_of_collection(document: dict, path: Path, crs: CRS) -> list[RawRow]:
     return rows
 
 
+def _csv_dialect(path: Path) -> dict[str, str]:
+    """Comma, or the semicolon and decimal comma of spreadsheets in much of Europe, or tabs.
+
+    Told from the header, which names the columns: its separator splits it into the most.
+    """
+    with path.open(encoding="utf-8-sig", errors="replace") as handle:
+        header = handle.readline()
+    sep = max((",", ";", "\t"), key=header.count)
+    return {"sep": sep, "decimal": "," if sep == ";" else "."}
+
+
 def _read_csv(path: Path) -> tuple[list[RawRow], CRS]:
     try:
-        table = pd.read_csv(path, dtype={"id": str})
+        table = pd.read_csv(path, dtype={"id": str}, encoding="utf-8-sig", **_csv_dialect(path))
     except FileNotFoundError as err:
         raise SchemaValidationError(f"{path}: no such field file") from err
     except pd.errors.EmptyDataError as err:
