@@ -78,7 +78,7 @@ def inspect_command(
         )
         if log.salvaged:
             console.print(f"  [yellow]{log.salvaged}[/]")
-    table = Table("topic", "type", "count", "rate Hz", "stamp offset s", "note", title="topics")
+    table = Table("topic", "type", "count", "rate Hz", "logged - stamp s", "note", title="topics")
     for t in report.topics:
         table.add_row(
             t.topic,

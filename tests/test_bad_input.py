@@ -121,6 +121,23 @@ def test_stamps_near_1970(tmp_path):
     refused(tmp_path, "ingest", log, match="near 1970")
 
 
+@pytest.mark.parametrize(
+    ("shift_s", "said"),
+    [
+        (-18.0, "/points: messages were logged 18.0"),  # stamps in GPS time, 18 s behind UTC
+        (0.5, "/points: header stamps lie 0.49"),
+    ],
+)
+def test_inspect_says_which_way_stamps_are_off(tmp_path, shift_s, said):
+    msgs = simple_run(factory(), cloud_stamp=lambda t: t + int(shift_s * 1e9))
+    log = write_log(tmp_path / "shifted.mcap", msgs)
+    result = runner.invoke(app, ["inspect", str(log)])
+    warning = next(line for line in result.stdout.splitlines() if "/points:" in line)
+    assert result.exit_code == 0 and said in warning, result.stdout
+    assert ("about GPS-UTC, 18 s" in warning) is (shift_s == -18.0), warning
+    assert "/gps/fix:" not in result.stdout  # its stamps are 1 ms from the log time
+
+
 def test_stamps_going_backwards(tmp_path):
     msgs = simple_run(factory(), cloud_stamp=lambda t: t if t < T0 + 10**9 else t - 5 * 10**8)
     log = write_log(tmp_path / "back.mcap", msgs)

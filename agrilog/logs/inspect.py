@@ -65,6 +65,19 @@ def _size(path: Path) -> int:
     return path.stat().st_size
 
 
+def _stamp_offset_words(offset_s: float, hint: str) -> str:
+    """What log time minus header stamp means, in words a field engineer acts on."""
+    if offset_s > 0:
+        return (
+            f"messages were logged {offset_s:.3f} s after their header stamps (transport "
+            f"latency, or the sensor's clock behind the recorder's{hint})"
+        )
+    return (
+        f"header stamps lie {-offset_s:.3f} s after the moment the message was logged "
+        f"(the sensor's clock ahead of the recorder's{hint})"
+    )
+
+
 def _sample_topic(logs: LogSet, topic: str) -> tuple[float | None, float | None]:
     """Rate and header offset from the first messages of a topic."""
     times, offsets = [], []
@@ -116,18 +129,17 @@ def inspect_logs(
         selection = select_topics(infos, named)
         warnings = []
         for t in topics:
-            if t.stamp_offset_s is not None and abs(t.stamp_offset_s) > 0.2:
-                hint = ""
-                for known, what in ((18.0, "GPS-UTC"), (37.0, "TAI-UTC")):
-                    if abs(abs(t.stamp_offset_s) - known) < 0.5:
-                        hint = f" (about {what}, {known:.0f} s)"
-                warnings.append(
-                    f"{t.topic}: header stamps sit {t.stamp_offset_s:+.3f} s from log time{hint}"
-                )
-            if t.stamp_offset_s is not None and abs(t.stamp_offset_s) > 1e8:
+            offset = t.stamp_offset_s
+            if offset is not None and abs(offset) > 1e8:
                 warnings.append(
                     f"{t.topic}: header stamps near 1970; ingest with --time-source log"
                 )
+            elif offset is not None and abs(offset) > 0.2:
+                hint = ""
+                for known, what in ((18.0, "GPS-UTC"), (37.0, "TAI-UTC")):
+                    if abs(abs(offset) - known) < 0.5:
+                        hint = f"; about {what}, {known:.0f} s"
+                warnings.append(f"{t.topic}: {_stamp_offset_words(offset, hint)}")
         if not infos:
             warnings.append("the log holds no topic")
         return InspectReport(logs_out, topics, selection.choices(), warnings)
