@@ -140,6 +140,19 @@ def refuse_bad_output(out: Path, *, force: bool) -> None:
         check_output_dir(out, force=force)
 
 
+def refuse_bad_input(paths: Path | Sequence[Path], kind: str) -> None:
+    """The library's first check of a run, dataset or model directory, before the imports.
+
+    A mistyped model or dataset (or a run given in its place) is refused in a fraction of a
+    second instead of after the seconds torch takes to load; the loader checks again.
+    """
+    from agrilog.manifest import read_input_manifest
+
+    with reported_errors():
+        for path in [paths] if isinstance(paths, Path) else paths:
+            read_input_manifest(path, kind)
+
+
 @contextlib.contextmanager
 def progress_bar(description: str, *, enabled: bool = True) -> Iterator[ProgressFn]:
     """A rich progress bar driven by the library's callbacks (agrilog.progress.ProgressFn).

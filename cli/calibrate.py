@@ -13,6 +13,7 @@ from ._common import (
     print_json,
     print_warnings,
     progress_bar,
+    refuse_bad_input,
     refuse_bad_output,
     reported_errors,
 )
@@ -46,6 +47,7 @@ def calibrate_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Refit th, the spreads and the steady rule on the runs' own labels; the network is kept."""
+    refuse_bad_input(model, "model")
     refuse_bad_output(out, force=force)
     from agrilog.model.recalibrate import calibrate_model
 

@@ -15,6 +15,7 @@ from ._common import (
     print_json,
     print_warnings,
     progress_bar,
+    refuse_bad_input,
     refuse_bad_output,
     reported_errors,
 )
@@ -56,6 +57,7 @@ def evaluate_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Score the run and review each pass over the rows: report.json, timeline, map, report.html."""
+    refuse_bad_input(model, "model")
     refuse_bad_output(out, force=force)
     from agrilog.evaluation.evaluate import evaluate
 

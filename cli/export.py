@@ -7,7 +7,15 @@ from typing import Annotated
 
 import typer
 
-from ._common import JsonFlag, console, print_json, print_warnings, progress_bar, reported_errors
+from ._common import (
+    JsonFlag,
+    console,
+    print_json,
+    print_warnings,
+    progress_bar,
+    refuse_bad_input,
+    reported_errors,
+)
 from .options import AllowLabelMismatch, Force, ModelDir, Quiet, ReviewShift, RunDir
 
 
@@ -28,6 +36,7 @@ def export_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Clouds, poses, labels, score and delta as MCAP channels (Foxglove) and a parquet timeline."""
+    refuse_bad_input(model, "model")
     from agrilog.review.review_log import export_review
 
     quiet = quiet or as_json

@@ -14,6 +14,7 @@ from ._common import (
     print_json,
     print_warnings,
     progress_bar,
+    refuse_bad_input,
     refuse_bad_output,
     reported_errors,
 )
@@ -80,6 +81,7 @@ def fuse_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Replay the hybrid navigation: LiDAR row tracking, GNSS tracking, and their fusion by delta."""
+    refuse_bad_input(model, "model")
     refuse_bad_output(out, force=force)
     from agrilog.navigation.replay import replay
 

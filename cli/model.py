@@ -18,10 +18,11 @@ from ._common import (
     print_json,
     print_warnings,
     progress_bar,
+    refuse_bad_input,
     reported_errors,
 )
 from .choices import QUICK, TRAIN_DEFAULTS, Device, ExportFormat, Head, Keep, Method
-from .options import Force, ModelArg, ModelDir, Quiet, Rule, Scheduler, Workers, input_dir
+from .options import Force, ModelArg, ModelDir, Quiet, Rule, Scheduler, Workers
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
@@ -31,12 +32,7 @@ _DEFAULT = SimpleNamespace(**TRAIN_DEFAULTS)  # TrainConfig() without importing 
 
 
 def train_command(
-    dataset: Annotated[
-        Path,
-        typer.Argument(
-            help="Dataset directory written by `agrilog label`.", callback=input_dir("dataset")
-        ),
-    ],
+    dataset: Annotated[Path, typer.Argument(help="Dataset directory written by `agrilog label`.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Model directory to write.")],
     method: Annotated[
         Method, typer.Option(help="svdd (the paper's Deep SVDD), or the ocsvm / iforest baselines.")
@@ -93,6 +89,7 @@ def train_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Train the background model on the normal training images and calibrate its decision rule."""
+    refuse_bad_input(dataset, "dataset")
     from dataclasses import replace
 
     from agrilog.model.staging import TrainingInterrupted
@@ -212,6 +209,7 @@ def score_command(
     quiet: Quiet = False,
 ) -> None:
     """Raw anomaly score, s and delta (confidence in the LiDAR tracking) for every frame."""
+    refuse_bad_input(model, "model")
     from agrilog.fleet import expand_runs, in_fleet
     from agrilog.manifest import check_output_file
     from agrilog.model.score import score_each, score_path, score_to_file
@@ -331,6 +329,7 @@ def export_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Export the scorer with its decision rule (images to score, delta) for the robot."""
+    refuse_bad_input(model, "model")
     from agrilog.model.export import export_model
     from agrilog.model.store import load_model
 

@@ -7,9 +7,8 @@ option reads and checks the same wherever it appears. Values are checked here wh
 
 from __future__ import annotations
 
-from collections.abc import Callable
 from pathlib import Path
-from typing import Annotated, Any
+from typing import Annotated
 
 import typer
 
@@ -48,35 +47,8 @@ Quiet = Annotated[bool, typer.Option("--quiet", "-q", help="No progress bar.")]
 RunDir = Annotated[Path, typer.Argument(help="Run directory written by `agrilog ingest`.")]
 
 
-def input_dir(kind: str) -> Callable[[typer.Context, Any], Any]:
-    """A parameter callback that refuses a path that is not a `kind` directory while parsing.
-
-    The command's own loader checks again; this way a mistyped model or dataset is refused in
-    a fraction of a second, before the command imports torch (seconds).
-    """
-
-    def check(ctx: typer.Context, value: Any) -> Any:
-        if ctx.resilient_parsing or value is None:  # shell completion reads nothing
-            return value
-        from agrilog.manifest import read_input_manifest
-
-        from ._common import reported_errors
-
-        with reported_errors():
-            for path in value if isinstance(value, list) else [value]:
-                read_input_manifest(path, kind)
-        return value
-
-    return check
-
-
-ModelDir = Annotated[
-    Path, typer.Option("--model", "-m", help="Model directory.", callback=input_dir("model"))
-]
-ModelArg = Annotated[
-    Path,
-    typer.Argument(help="Model directory written by `agrilog train`.", callback=input_dir("model")),
-]
+ModelDir = Annotated[Path, typer.Option("--model", "-m", help="Model directory.")]
+ModelArg = Annotated[Path, typer.Argument(help="Model directory written by `agrilog train`.")]
 FieldRows = Annotated[
     Path,
     typer.Option(

@@ -17,6 +17,7 @@ from ._common import (
     print_json,
     print_warnings,
     progress_bar,
+    refuse_bad_input,
     refuse_bad_output,
     reported_errors,
 )
@@ -32,7 +33,6 @@ from .options import (
     Rule,
     Scheduler,
     Workers,
-    input_dir,
 )
 
 if TYPE_CHECKING:
@@ -45,12 +45,7 @@ def review_command(
     ],
     model: Annotated[
         list[Path],
-        typer.Option(
-            "--model",
-            "-m",
-            help="Model directory; give two to compare their delta.",
-            callback=input_dir("model"),
-        ),
+        typer.Option("--model", "-m", help="Model directory; give two to compare their delta."),
     ],
     field: FieldRows,
     out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],
@@ -69,6 +64,7 @@ def review_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Every pass over every row, the low-confidence events and their likely causes: report.html."""
+    refuse_bad_input(model, "model")
     refuse_bad_output(out, force=force)
     from agrilog.review.review import review_runs
 
@@ -169,6 +165,7 @@ def season_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Rows x runs: confident in-row time, events per row, the rows that got worse: season.html."""
+    refuse_bad_input(model, "model")
     refuse_bad_output(out, force=force)
     from agrilog.review.season import season
 
