@@ -194,28 +194,36 @@ def run_tasks(
     workers: int = 1,
     scheduler: str | None = None,
     progress: ProgressFn | None = None,
+    keeps: str | None = None,
 ) -> list[Outcome]:
-    """fn(item) for every item, in the items' order; failures become Outcomes with an error."""
+    """fn(item) for every item, in the items' order; failures become Outcomes with an error.
+
+    `keeps` names what a finished task leaves behind on its own ("runs"), where each task
+    publishes its output: Ctrl-C then raises `Interrupted`, saying which items had finished.
+    Without it, the tasks' results are the caller's to write, and Ctrl-C stays as it is.
+    """
     in_fleet(workers, scheduler)
     results: dict[int, tuple[Any, str | None]] = {}
     try:
         _run_all(fn, items, results, workers=workers, scheduler=scheduler, progress=progress)
     except KeyboardInterrupt:
-        raise _fleet_interrupted(names, results) from None
+        if keeps is None:
+            raise
+        raise _fleet_interrupted(names, results, keeps) from None
     return [Outcome(name, *results[k]) for k, name in enumerate(names)]
 
 
 def _fleet_interrupted(
-    names: Sequence[str], results: dict[int, tuple[Any, str | None]]
+    names: Sequence[str], results: dict[int, tuple[Any, str | None]], keeps: str
 ) -> Interrupted:
     finished = [names[k] for k, (_, error) in sorted(results.items()) if error is None]
     if not finished:
-        return Interrupted(f"none of the {len(names)} had finished, so nothing was written")
+        return Interrupted("nothing was written")
     if len(finished) == len(names):
-        return Interrupted(f"all {len(names)} had finished, and their outputs are kept")
+        return Interrupted(f"all {len(names)} had finished, and their {keeps} are kept")
     return Interrupted(
-        f"{len(finished)} of {len(names)} had finished, and their outputs are kept "
-        f"({', '.join(finished)}); the others were not written"
+        f"{len(finished)} of {len(names)} had finished, and their {keeps} are kept "
+        f"({', '.join(finished)}); nothing else was written"
     )
 
 

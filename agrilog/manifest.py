@@ -454,11 +454,18 @@ def _json_kind(value: Any) -> str:
     return {list: "a list", str: "a string"}.get(type(value), "null")
 
 
-def check_output_file(target: Path, suffixes: tuple[str, ...], *, force: bool = False) -> None:
+def check_output_file(
+    target: Path,
+    suffixes: tuple[str, ...],
+    *,
+    force: bool = False,
+    ours: tuple[str, Callable[[Path], bool]] | None = None,
+) -> None:
     """Refuse an output file of another kind (by its suffix), or one there already unless `force`.
 
-    The suffix check keeps a mistyped `--out` from landing on a field file or a log; `force`
-    then replaces only a plain file.
+    The suffix check keeps a mistyped `--out` from landing on a field file or a log. `ours`
+    (what the command writes, and a test of a file for it) limits `force` to an earlier output
+    of the command's kind: a field CSV or a run's frames.parquet is never replaced.
     """
     target = Path(target)
     if target.suffix.lower() not in suffixes:
@@ -469,6 +476,11 @@ def check_output_file(target: Path, suffixes: tuple[str, ...], *, force: bool = 
         if target.is_symlink() or not target.is_file():
             raise AgrilogError(
                 f"{target}: --force replaces only a file, and this is not one; nothing was removed"
+            )
+        if ours is not None and not ours[1](target):
+            raise AgrilogError(
+                f"{target}: --force replaces only {ours[0]}, and this is not one; nothing was "
+                "removed (move it away, or choose another --out)"
             )
 
 

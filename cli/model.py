@@ -212,7 +212,13 @@ def score_command(
     refuse_bad_input(model, "model")
     from agrilog.fleet import expand_runs, in_fleet
     from agrilog.manifest import check_output_file
-    from agrilog.model.score import score_each, score_path, score_to_file
+    from agrilog.model.score import (
+        SCORES_FILE,
+        is_scores_file,
+        score_each,
+        score_path,
+        score_to_file,
+    )
     from agrilog.model.store import load_model
 
     with reported_errors():
@@ -222,7 +228,9 @@ def score_command(
         fleet = in_fleet(workers, scheduler, many=len(paths) > 1)
         table_format = None if out is None else scores_format(out, fleet=fleet)
         if out is not None and not fleet:
-            check_output_file(out, (f".{table_format}",), force=force)
+            check_output_file(
+                out, (f".{table_format}",), force=force, ours=(SCORES_FILE, is_scores_file)
+            )
         if fleet:
             with progress_bar("scoring runs", enabled=not quiet and not as_json) as progress:
                 outcomes = score_each(

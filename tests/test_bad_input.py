@@ -408,13 +408,36 @@ def test_model_and_score_files_are_not_written_over_what_they_are_not(
     result = run_cli("export-model", quick_model, "--format", "onnx", "--out", field)
     assert result.exit_code == 1 and "expected a .onnx file" in result.output
     assert field.read_text() == "{}" and not (tmp_path / "field.json").exists()
+    # --force replaces an earlier output of the command, never a file of another kind.
+    sidecar = tmp_path / "rows.json"
+    sidecar.write_text('{"type": "FeatureCollection", "features": []}')
+    args = ("export-model", quick_model, "--format", "onnx", "--out", tmp_path / "rows.onnx")
+    result = run_cli(*args, "--force")
+    assert result.exit_code == 1 and "nothing was removed" in result.output, result.output
+    assert "FeatureCollection" in sidecar.read_text()
+    frames = tmp_path / "run-copy" / "frames.parquet"
+    shutil.copytree(run_dir, frames.parent)
+    before = frames.read_bytes()
+    for table, kind in ((frames, "parquet"), (tmp_path / "rows.csv", "csv")):
+        if kind == "csv":
+            table.write_text("id,start_lat,start_lon,end_lat,end_lon\nr1,49.06,3.94,49.07,3.94\n")
+        result = run_cli("score", run_dir, "--model", quick_model, "--out", table, "--force")
+        assert result.exit_code == 1 and "only a scores file" in result.output, result.output
+    assert frames.read_bytes() == before and "start_lat" in (tmp_path / "rows.csv").read_text()
     scores = tmp_path / "scores.parquet"
     scores.write_text("not scores")
     args = ("score", run_dir, "--model", quick_model, "--out", scores, "-q")
     result = run_cli(*args)
     assert result.exit_code == 1 and "--force" in result.output
     assert scores.read_text() == "not scores"
-    assert run_cli(*args, "--force").exit_code == 0 and scores.read_bytes()[:4] == b"PAR1"
+    scores.unlink()
+    assert run_cli(*args).exit_code == 0 and scores.read_bytes()[:4] == b"PAR1"
+    assert run_cli(*args, "--force").exit_code == 0  # its own earlier output
+    csv_scores = ("score", run_dir, "--model", quick_model, "--out", tmp_path / "scores.csv")
+    exported = ("export-model", quick_model, "--format", "onnx", "--out", tmp_path / "m.onnx")
+    for earlier in (csv_scores, exported):  # a CSV of scores, and an exported pair, the same
+        assert run_cli(*earlier).exit_code == 0
+        assert run_cli(*earlier, "--force").exit_code == 0
 
 
 @pytest.mark.parametrize(

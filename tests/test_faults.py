@@ -102,9 +102,9 @@ def test_ctrl_c_of_a_fleet_says_which_logs_are_kept(sim_mcap, tmp_path):
     kept = sorted(p.name for p in out.iterdir())
     assert kept and all((out / name / "run.json").is_file() for name in kept), kept
     if len(kept) == 3:
-        assert "all 3 had finished" in said, said
+        assert "all 3 had finished, and their runs are kept" in said, said
     else:
-        assert f"{len(kept)} of 3 had finished" in said, said
+        assert f"{len(kept)} of 3 had finished, and their runs are kept" in said, said
         assert all(f"logs/{name.split('-')[0]}/run.mcap" in said for name in kept), said
     assert not list(out.glob(".*")), "an interrupted task left its staging behind"
 

@@ -86,8 +86,10 @@ def export_model(
     if fmt not in EXPORT_FORMATS:
         raise ConfigError(f"--format {fmt!r}: expected torchscript or onnx")
     if out is not None:
-        check_output_file(Path(out), EXPORT_SUFFIXES[fmt], force=force)
-        check_output_file(Path(out).with_suffix(".json"), (".json",), force=force)
+        # The scorer and its sidecar are written, and replaced, as a pair.
+        pair = (EXPORTED, lambda path: _is_sidecar(Path(out).with_suffix(".json")))
+        check_output_file(Path(out), EXPORT_SUFFIXES[fmt], force=force, ours=pair)
+        check_output_file(Path(out).with_suffix(".json"), (".json",), force=force, ours=pair)
     module = deployed(model, rule)
     out = Path(out) if out else model.path / f"scorer{EXPORT_FORMATS[fmt]}"
     example = torch.zeros(2, 1, model.hough.n_rho, model.hough.n_theta)
@@ -115,6 +117,19 @@ def export_model(
     with atomic_output_file(out.with_suffix(".json")) as staging:
         staging.write_text(json.dumps(sidecar, indent=2) + "\n")
     return out
+
+
+EXPORTED = "a scorer and its sidecar written by `agrilog export-model`"
+SIDECAR_KEYS = {"format", "inputs", "outputs", "hough", "rule", "graph_rule"}
+
+
+def _is_sidecar(path: Path) -> bool:
+    """Whether `path` is the JSON that `export_model` writes beside a scorer."""
+    try:
+        document = json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return False
+    return isinstance(document, dict) and set(document) >= SIDECAR_KEYS
 
 
 def _export_onnx(module: nn.Module, example: torch.Tensor, out: Path) -> None:

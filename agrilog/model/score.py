@@ -269,6 +269,26 @@ def score_dataset(
     return with_rule(samples.assign(score=scores), model, rule)
 
 
+SCORES_MARK, SCORES_KIND = b"agrilog", b"scores"
+"""The key and value in a scores parquet's metadata that say `agrilog score` wrote it."""
+SCORES_FILE = "a scores file written by `agrilog score`"
+
+
+def is_scores_file(path: Path) -> bool:
+    """Whether `path` is a table `agrilog score` wrote, which `score --force` may replace.
+
+    A parquet file carries the mark in its metadata; a CSV, which has none, its header.
+    """
+    try:
+        if path.suffix.lower() == ".csv":
+            with path.open(encoding="utf-8", errors="replace") as handle:
+                header = handle.readline().strip().split(",")
+            return {"score", "s", "delta"} <= set(header)
+        return (pq.read_schema(path).metadata or {}).get(SCORES_MARK) == SCORES_KIND
+    except (OSError, pa.ArrowException):
+        return False
+
+
 def write_table(parts: Iterable[pd.DataFrame], out: Path, fmt: str) -> None:
     """Write tables of the same columns one after the other: parquet row groups, or csv."""
     writer: pq.ParquetWriter | None = None
@@ -281,7 +301,8 @@ def write_table(parts: Iterable[pd.DataFrame], out: Path, fmt: str) -> None:
                 part, schema=None if writer is None else writer.schema, preserve_index=False
             )
             if writer is None:
-                writer = pq.ParquetWriter(out, table.schema)
+                marked = {**(table.schema.metadata or {}), SCORES_MARK: SCORES_KIND}
+                writer = pq.ParquetWriter(out, table.schema.with_metadata(marked))
             writer.write_table(table)
     finally:
         if writer is not None:
@@ -401,4 +422,5 @@ def score_each(
         workers=workers,
         scheduler=scheduler,
         progress=progress,
+        keeps=None if out_dir is None else "scores",
     )

@@ -267,4 +267,5 @@ def ingest_each(
         workers=workers,
         scheduler=scheduler,
         progress=progress,
+        keeps="runs",
     )
