@@ -8,6 +8,7 @@ FLOAT, TEXT, a choice's values, none for a flag) and escapes the text it shows.
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Any, get_args, get_origin
 
@@ -114,6 +115,21 @@ class AgrilogCommand(TyperCommand):
     def get_params(self, ctx: Any) -> list[Any]:
         """The parameters, help and completion options included, conventionally shown."""
         return conventional(super().get_params(ctx))
+
+    def invoke(self, ctx: Any) -> Any:
+        """Run the command once every number given is finite (a usage error otherwise)."""
+        refuse_non_finite(ctx, self.params)
+        return super().invoke(ctx)
+
+
+def refuse_non_finite(ctx: Any, params: list[Any]) -> None:
+    """No option of agrilog means anything at nan or inf, which every range check lets pass."""
+    for param in params:
+        value = ctx.params.get(param.name)
+        values = value if isinstance(value, list | tuple) else [value]
+        bad = [v for v in values if isinstance(v, float) and not math.isfinite(v)]
+        if bad:
+            raise typer.BadParameter(f"{bad[0]} is not a finite number.", ctx=ctx, param=param)
 
 
 class AgrilogGroup(TyperGroup):

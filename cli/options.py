@@ -7,6 +7,7 @@ option reads and checks the same wherever it appears. Values are checked here wh
 
 from __future__ import annotations
 
+import math
 from pathlib import Path
 from typing import Annotated
 
@@ -23,8 +24,10 @@ def floats(text: str, count: int, what: str) -> tuple[float, ...]:
         raise typer.BadParameter(
             f"{text!r}: expected {count} comma-separated numbers ({what})"
         ) from None
-    if len(values) != count:
-        raise typer.BadParameter(f"{text!r}: expected {count} comma-separated numbers ({what})")
+    if len(values) != count or not all(math.isfinite(v) for v in values):
+        raise typer.BadParameter(
+            f"{text!r}: expected {count} comma-separated finite numbers ({what})"
+        )
     return values
 
 
@@ -35,6 +38,8 @@ def span(text: str) -> tuple[float, float]:
         values = [float(p) for p in parts]
     except ValueError:
         raise typer.BadParameter(f"{text!r}: expected a length or a range such as 60-100") from None
+    if not all(math.isfinite(v) for v in values):
+        raise typer.BadParameter(f"{text!r}: expected finite lengths, such as 60-100")
     if len(values) == 1:
         return values[0], values[0]
     if len(values) != 2 or values[0] > values[1]:

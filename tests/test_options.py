@@ -32,6 +32,26 @@ def test_workers_below_one_is_a_usage_error(args):
     assert "--workers" in result.output
 
 
+@pytest.mark.parametrize(
+    ("args", "option"),
+    [
+        (["train", "d", "-o", "m", "--lr", "nan"], "--lr"),
+        (["ingest", "x.mcap", "-o", "r", "--max-pose-gap", "inf"], "--max-pose-gap"),
+        (["evaluate", "r", "-m", "m", "-f", "f", "--row", "r1", "-o", "e", "--smooth", "nan"],
+         "--smooth"),
+        (["fuse", "r", "-m", "m", "-f", "f", "-o", "u", "--smooth", "-inf"], "--smooth"),
+        (["simulate", "s", "--row-length", "nan"], "'nan'"),
+        (["ingest", "x.mcap", "-o", "r", "--lidar-mount", "0,0,inf,0"], "'0,0,inf,0'"),
+    ],
+)  # fmt: skip
+def test_a_number_that_is_not_finite_is_a_usage_error(args, option):
+    # A range check lets nan through (every comparison with it is false), and inf means nothing
+    # in any option: both are refused while parsing, before anything is read or written.
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2 and option in result.output, result.output
+    assert "finite" in result.output and "Traceback" not in result.output
+
+
 def test_one_place_decides_serial_or_fleet():
     assert not in_fleet(1, None)
     assert in_fleet(2, None) and in_fleet(1, "tcp://host:8786") and in_fleet(1, None, many=True)
@@ -54,3 +74,17 @@ def test_every_review_takes_the_models_shift_by_default(command):
     words = " ".join(runner.invoke(app, [command, "-h"]).output.replace("│", " ").split())
     assert "Default: the shift the model's dataset was labelled with" in words, words
     assert "--allow-label-mismatch" in words
+
+
+@pytest.mark.parametrize(
+    ("args", "said"),
+    [
+        (["--rows", "100000"], "--rows 100000: expected 1 to 200 rows"),
+        (["--row-length", "1e9"], "to 5000 m long"),
+    ],
+)
+def test_a_simulation_too_large_to_hold_is_refused_before_it_starts(tmp_path, args, said):
+    # 100 000 rows of 1e9 m grew to 22 GB before the kernel killed it.
+    result = runner.invoke(app, ["simulate", str(tmp_path / "sim"), *args])
+    assert result.exit_code == 1 and said in result.output, result.output
+    assert not (tmp_path / "sim").exists()

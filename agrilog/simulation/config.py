@@ -5,6 +5,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 from agrilog.errors import ConfigError
+from agrilog.geo.field import MAX_ROW_M
 from agrilog.logs.layouts import LAYOUT_NAMES, LAYOUTS, PointLayout
 from agrilog.logs.messages import BOOL_TYPE, CLOUD_TYPE, FIX_TYPE, IMU_TYPE, TF_TYPE
 from agrilog.logs.writer import LOG_FORMATS, LogFormat
@@ -13,6 +14,7 @@ from agrilog.simulation.gnss import GNSS_DRIVERS
 from agrilog.simulation.profiles import DEFAULT_SENSOR, SensorProfile, sensor_profile
 from agrilog.simulation.scene import VINEYARD_KINDS, FieldVariety, VineyardKind
 
+MAX_ROWS = 200  # a block a robot works in one run: hours of log already
 CHAMPAGNE = (49.0608, 3.9408)  # a vineyard slope above Hautvillers, Marne
 
 TOPICS = {
@@ -132,13 +134,16 @@ class SimulationConfig:
             )
         if not -30.0 <= self.resolved_pitch_deg() <= 30.0:
             raise ConfigError(f"--mount-pitch {self.mount_pitch_deg}: expected -30 to 30 degrees")
-        if self.rows < 1:
-            raise ConfigError(f"--rows {self.rows}: at least one row is needed")
-        lo, hi = self.row_length
-        if not 12.0 <= lo <= hi:
+        if not 1 <= self.rows <= MAX_ROWS:
             raise ConfigError(
-                f"--row-length {lo:g}{'' if lo == hi else f'-{hi:g}'}: rows must be at least "
-                "12 m long (two 5 m shifts)"
+                f"--rows {self.rows}: expected 1 to {MAX_ROWS} rows (a larger block is several "
+                "runs, as a robot works it)"
+            )
+        lo, hi = self.row_length
+        if not 12.0 <= lo <= hi <= MAX_ROW_M:
+            raise ConfigError(
+                f"--row-length {lo:g}{'' if lo == hi else f'-{hi:g}'}: rows must be 12 m (two "
+                f"5 m shifts) to {MAX_ROW_M:g} m long"
             )
         if not 0.0 <= self.bend_m <= 1.0:
             raise ConfigError(f"--bend {self.bend_m}: expected 0 to 1 m (rows bend slightly)")
