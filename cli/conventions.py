@@ -9,6 +9,7 @@ FLOAT, TEXT, a choice's values, none for a flag) and escapes the text it shows.
 from __future__ import annotations
 
 import math
+import os
 from pathlib import Path
 from typing import Any, get_args, get_origin
 
@@ -117,19 +118,36 @@ class AgrilogCommand(TyperCommand):
         return conventional(super().get_params(ctx))
 
     def invoke(self, ctx: Any) -> Any:
-        """Run the command once every number given is finite (a usage error otherwise)."""
-        refuse_non_finite(ctx, self.params)
+        """Run the command once every value can be used (a usage error otherwise)."""
+        refuse_unusable_values(ctx, self.params)
         return super().invoke(ctx)
 
 
-def refuse_non_finite(ctx: Any, params: list[Any]) -> None:
-    """No option of agrilog means anything at nan or inf, which every range check lets pass."""
+def refuse_unusable_values(ctx: Any, params: list[Any]) -> None:
+    """Values no option means anything with, which Typer's own checks let through.
+
+    nan and inf pass every range check (a comparison with nan is false). A path whose name is
+    not UTF-8 (a byte the shell passed through) cannot be stored in a manifest or a parquet
+    file's metadata, which are UTF-8: it is refused here rather than half-way through the work.
+    """
     for param in params:
         value = ctx.params.get(param.name)
-        values = value if isinstance(value, list | tuple) else [value]
-        bad = [v for v in values if isinstance(v, float) and not math.isfinite(v)]
-        if bad:
-            raise typer.BadParameter(f"{bad[0]} is not a finite number.", ctx=ctx, param=param)
+        for item in value if isinstance(value, list | tuple) else [value]:
+            if isinstance(item, float) and not math.isfinite(item):
+                raise typer.BadParameter(f"{item} is not a finite number.", ctx=ctx, param=param)
+            if isinstance(item, str | Path) and not _utf8(str(item)):
+                shown = os.fsencode(str(item)).decode("utf-8", "backslashreplace")
+                raise typer.BadParameter(
+                    f"{shown} is not valid UTF-8; rename it.", ctx=ctx, param=param
+                )
+
+
+def _utf8(text: str) -> bool:
+    try:
+        text.encode("utf-8")
+    except UnicodeEncodeError:
+        return False
+    return True
 
 
 class AgrilogGroup(TyperGroup):

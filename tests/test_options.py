@@ -44,7 +44,7 @@ def test_workers_below_one_is_a_usage_error(args):
         (["ingest", "x.mcap", "-o", "r", "--lidar-mount", "0,0,inf,0"], "'0,0,inf,0'"),
     ],
 )  # fmt: skip
-def test_a_number_that_is_not_finite_is_a_usage_error(args, option):
+def test_a_value_that_is_not_finite_is_a_usage_error(args, option):
     # A range check lets nan through (every comparison with it is false), and inf means nothing
     # in any option: both are refused while parsing, before anything is read or written.
     result = runner.invoke(app, args)
@@ -88,3 +88,14 @@ def test_a_simulation_too_large_to_hold_is_refused_before_it_starts(tmp_path, ar
     result = runner.invoke(app, ["simulate", str(tmp_path / "sim"), *args])
     assert result.exit_code == 1 and said in result.output, result.output
     assert not (tmp_path / "sim").exists()
+
+
+@pytest.mark.parametrize(
+    "command", [["ingest", "{name}", "-o", "r"], ["label", "r", "-f", "f", "-o", "{name}"]]
+)
+def test_a_path_that_is_not_utf8_is_a_usage_error(command):
+    # A byte the shell passed through (Latin-1 "ü") arrives as a lone surrogate.
+    name = "r" + b"\xfc".decode("utf-8", "surrogateescape") + "n.mcap"
+    result = runner.invoke(app, [a.format(name=name) for a in command])
+    assert result.exit_code == 2 and "is not valid UTF-8; rename it" in result.output, result.output
+    assert "r\\xfcn.mcap is not" in result.output  # the byte, as `ls -b` shows it
