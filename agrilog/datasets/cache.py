@@ -27,6 +27,7 @@ from typing import IO, Protocol
 import numpy as np
 
 from agrilog.datasets.stream import SampleReader
+from agrilog.errors import AgrilogError
 from agrilog.hough.transform import HoughParams, normalise
 
 MAX_CODES = 1 << 16
@@ -163,7 +164,12 @@ def cache_images(
     table = vote_table(reader.hough)
     while True:
         # The cache owns the file and closes it (`ImageCache.close`).
-        file = tempfile.TemporaryFile(dir=directory)  # noqa: SIM115
+        try:
+            file = tempfile.TemporaryFile(dir=directory)  # noqa: SIM115
+        except OSError as err:
+            raise AgrilogError(
+                f"{directory}: cannot hold the training's image cache ({err.strerror})"
+            ) from err
         cache = ImageCache(file, table, reader.shape)
         try:
             return cache, _fill(cache, reader, groups)

@@ -30,10 +30,10 @@ from sklearn.metrics import roc_auc_score
 
 from agrilog.datasets.cache import Images
 from agrilog.datasets.dataset import DATASET_MANIFEST, SAMPLE_FILES
-from agrilog.errors import ConfigError, EmptyResultError, OutputExistsError, TrainingError
+from agrilog.errors import ConfigError, EmptyResultError, TrainingError
 from agrilog.labels.config import LabelConfig
 from agrilog.labels.zones import ANOMALOUS, NORMAL
-from agrilog.manifest import manifest_header, sha256_of, write_manifest
+from agrilog.manifest import check_output_dir, manifest_header, sha256_of, write_manifest
 from agrilog.model.centre import initial_centre
 from agrilog.model.data import (
     TrainingData,
@@ -298,8 +298,7 @@ def train_model(
     config = config or TrainConfig()
     config.check()
     out_dir = Path(out_dir)
-    if out_dir.exists() and not force:  # before the images are read, which takes a while
-        raise OutputExistsError(out_dir)
+    check_output_dir(out_dir, force=force, manifest="model.json")  # before the images are read
     cache_dir = next(p for p in Path(out_dir).resolve().parents if p.is_dir())
     with open_training_data(dataset_path, cache_dir, in_memory=in_memory) as data:
         return _train_on(
