@@ -3,6 +3,7 @@
 import json
 import shutil
 
+import pandas as pd
 import pytest
 from typer.testing import CliRunner
 
@@ -505,3 +506,13 @@ def test_ctrl_c_says_what_had_been_written(tmp_path, capsys):
         assert caught.value.exit_code == 130
         assert ("nothing was written" in said) is not written, said
         assert (str(target) in said) is written, said
+
+
+def test_a_run_whose_frame_table_is_not_one_is_named(tmp_path, field_run):
+    sim, run_dir = field_run
+    copy = tmp_path / "broken"
+    shutil.copytree(run_dir, copy)
+    pd.DataFrame({"t": [0.0], "score": [1.0]}).to_parquet(copy / "frames.parquet")
+    text = refused(tmp_path, "label", copy, "--field", sim.field,
+                   match="frames.parquet: a run's frame table lacks column(s) frame")  # fmt: skip
+    assert "status" in text

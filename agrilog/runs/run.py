@@ -21,9 +21,11 @@ import pyarrow.parquet as pq
 
 from agrilog.errors import SchemaValidationError
 from agrilog.geo.projection import Projection
-from agrilog.manifest import read_input_manifest
+from agrilog.manifest import read_input_manifest, require_columns
 
 RUN_MANIFEST = "run.json"
+FRAME_KEYS = ("frame", "stamp_ns", "status", "reason", "x", "y", "yaw", "sensor_x", "sensor_y")
+"""What every later stage reads of frames.parquet: a file without them is not a run's."""
 FRAMES_FILE = "frames.parquet"
 CLOUDS_FILE = "clouds.parquet"
 # Never null: a required column carries no definition levels, which parquet would otherwise
@@ -165,4 +167,5 @@ def load_run(path: Path) -> Run:
         frames = pd.read_parquet(path / FRAMES_FILE)
     except (OSError, pa.ArrowException) as err:
         raise SchemaValidationError(f"{path / FRAMES_FILE}: unreadable ({err})") from err
+    require_columns(path / FRAMES_FILE, frames.columns, FRAME_KEYS, "a run's frame table")
     return Run(path=path, manifest=manifest, frames=frames)
