@@ -107,3 +107,30 @@ def test_a_damaged_length_field_is_named_with_its_byte_and_the_way_out(tmp_path)
     result = runner.invoke(app, ["ingest", str(broken), "--out", str(out), "-q", "--salvage"])
     assert result.exit_code == 0, result.output
     assert json.loads((out / "run.json").read_text())["counts"]["kept"] == 10
+
+
+@pytest.mark.parametrize("compression", ["none", "zstd"])
+def test_a_flipped_byte_inside_a_chunk_is_caught_by_its_crc(tmp_path, compression):
+    # 30 s in chunks of ~1 s; a byte flipped in a middle chunk's points still decompresses.
+    msgs = simple_run(factory(), 30.0, cloud_stamp=lambda t: t + (t // 10**8) % 997)
+    whole = write_mcap(tmp_path / "whole.mcap", msgs, compression=compression, chunk_size=20_000)
+    with whole.open("rb") as stream:
+        chunks = SeekingReader(stream).get_summary().chunk_indexes
+    middle = chunks[len(chunks) // 2]
+    data = bytearray(whole.read_bytes())
+    at = middle.chunk_start_offset + middle.chunk_length - 200  # inside its records, near the end
+    data[at] ^= 0x01
+    broken = tmp_path / "flipped.mcap"
+    broken.write_bytes(bytes(data))
+    result = runner.invoke(app, ["ingest", str(broken), "--out", str(tmp_path / "r"), "-q"])
+    assert result.exit_code == 1 and not (tmp_path / "r").exists()
+    said = f"the chunk at byte {middle.chunk_start_offset}"
+    assert said in result.output and "--salvage" in result.output, result.output
+    out = tmp_path / "salvaged"
+    result = runner.invoke(app, ["ingest", str(broken), "--out", str(out), "--salvage", "-q"])
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((out / "run.json").read_text())
+    note = manifest["sources"][0]["salvaged"]
+    assert note.startswith("skipped 1 damaged chunk") and said in note, note
+    assert any(note in w for w in manifest["warnings"])
+    assert 200 < manifest["counts"]["clouds_seen"] < 300  # the other chunks' clouds, every one

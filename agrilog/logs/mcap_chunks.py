@@ -26,6 +26,7 @@ from concurrent.futures import Future, ThreadPoolExecutor
 
 import lz4.frame
 import zstandard
+from isal.isal_zlib import crc32
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, UnsupportedCompressionError
 from mcap.opcode import Opcode
@@ -33,6 +34,14 @@ from mcap.records import Chunk, ChunkIndex, Message
 from mcap.summary import Summary
 
 RECORD_PREFIX = 1 + 8  # opcode and record length before a chunk's fields
+
+
+class DamagedChunkError(Exception):
+    """A chunk that cannot be read, or whose records fail the CRC its writer recorded."""
+
+    def __init__(self, index: ChunkIndex, reason: str) -> None:
+        super().__init__(f"the chunk at byte {index.chunk_start_offset} {reason}")
+        self.index = index
 
 
 def default_workers() -> int:
@@ -97,17 +106,29 @@ def _chunk_messages(
     record = os.pread(fd, length, start) if length else b""
     if len(record) < index.chunk_length - RECORD_PREFIX:
         raise EndOfFile()  # the index points past the end of the file
-    data = _decompressed(Chunk.read(ReadDataStream(_Slices(record))))
+    try:
+        chunk = Chunk.read(ReadDataStream(_Slices(record)))
+        data = _decompressed(chunk)
+    except UnsupportedCompressionError:
+        raise
+    except Exception as err:  # zstd, lz4 and record errors alike: the bytes are damaged
+        raise DamagedChunkError(index, f"does not decompress ({err})") from err
+    # A flipped byte can decompress fine: the CRC tells (isa-l's, 4x zlib's: 2-3 % of ingest).
+    if chunk.uncompressed_crc and crc32(data) != chunk.uncompressed_crc:
+        raise DamagedChunkError(index, "fails its CRC check")
     stream = ReadDataStream(_Slices(data))
     found = []
-    while stream.count < len(data):  # breakup_chunk's walk, keeping only the messages
-        opcode, length = stream.read1(), stream.read8()
-        if opcode == Opcode.MESSAGE:
-            message = Message.read(stream, length)
-            if message.channel_id in channel_ids:
-                found.append((message.channel_id, message.log_time, message.data))
-        else:
-            stream.read(length)
+    try:
+        while stream.count < len(data):  # breakup_chunk's walk, keeping only the messages
+            opcode, length = stream.read1(), stream.read8()
+            if opcode == Opcode.MESSAGE:
+                message = Message.read(stream, length)
+                if message.channel_id in channel_ids:
+                    found.append((message.channel_id, message.log_time, message.data))
+            else:
+                stream.read(length)
+    except Exception as err:
+        raise DamagedChunkError(index, f"holds a damaged record ({err})") from err
     found.sort(key=lambda m: m[1])  # stable: equal times keep their order in the chunk
     return found
 
@@ -120,11 +141,13 @@ def read_ahead(
     *,
     workers: int | None = None,
     ahead: int | None = None,
+    skipped: list[DamagedChunkError] | None = None,
 ) -> Iterator[tuple[int, int, memoryview]]:
     """Yield (channel id, log time, data) of the planned chunks, `ahead` chunks in flight.
 
     An error in a chunk is raised where that chunk's messages would have come, after every
-    message of the chunks before it.
+    message of the chunks before it; with a `skipped` list, a damaged chunk goes there instead
+    and the chunks after it are read on.
     """
     workers = workers or default_workers()
     ahead = ahead or 2 * workers
@@ -137,7 +160,13 @@ def read_ahead(
             if len(inflight) >= ahead:
                 break
         while inflight:
-            messages = inflight.popleft().result()
+            try:
+                messages = inflight.popleft().result()
+            except DamagedChunkError as damage:
+                if skipped is None:
+                    raise
+                skipped.append(damage)
+                messages = []
             nxt = next(todo, None)
             if nxt is not None:
                 inflight.append(pool.submit(_chunk_messages, fd, size, nxt, channel_ids))

@@ -23,7 +23,7 @@ from agrilog.logs.backend import (
     TopicInfo,
     normalize_msgtype,
 )
-from agrilog.logs.mcap_chunks import chunk_plan, read_ahead
+from agrilog.logs.mcap_chunks import DamagedChunkError, chunk_plan, read_ahead
 from agrilog.logs.salvage import scan_mcap
 
 
@@ -208,6 +208,12 @@ class McapSource:
             return
         try:
             yield from self._chunks_ahead(wanted)
+        except DamagedChunkError as err:
+            raise LogReadError(
+                self.path,
+                f"MCAP is damaged: {err}; pass --salvage to skip the damaged chunks "
+                "(their messages are lost, and said so)",
+            ) from err
         except DAMAGE as err:
             raise LogReadError(self.path, self._damage_line()) from err
 
@@ -223,8 +229,13 @@ class McapSource:
                 yield channel.topic, message.log_time, message.data
             return
         fd = self._stream.fileno()
-        for cid, log_time, data in read_ahead(fd, self._stream.size, plan, ids):
-            yield channels[cid].topic, log_time, data
+        skipped: list[DamagedChunkError] | None = [] if self._salvage else None
+        try:
+            for cid, log_time, data in read_ahead(fd, self._stream.size, plan, ids, skipped=skipped):
+                yield channels[cid].topic, log_time, data
+        finally:
+            if skipped:
+                self.salvaged = _skipped_words(skipped)
 
     def deserialize(self, topic: str, raw: bytes | memoryview) -> Any:
         """Decode one raw message of `topic`."""
@@ -234,3 +245,11 @@ class McapSource:
     def close(self) -> None:
         """Release the file."""
         self._stream.close()
+
+
+def _skipped_words(skipped: list[DamagedChunkError]) -> str:
+    """What `--salvage` skipped of an indexed MCAP: how much log time, and where the damage is."""
+    seconds = sum(d.index.message_end_time - d.index.message_start_time for d in skipped) / 1e9
+    chunks = f"{len(skipped)} damaged chunk{'s' * (len(skipped) > 1)}"
+    where = "; ".join(str(d) for d in skipped[:3]) + ("; ..." if len(skipped) > 3 else "")
+    return f"skipped {chunks}, whose {seconds:.1f} s of messages are lost: {where}"

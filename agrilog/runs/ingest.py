@@ -107,8 +107,9 @@ def ingest(
         for choice in selection.choices():
             log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
         work = StreamAligner(logs, selection, config, staging, progress)
-        work.warnings.extend(f"{s.path}: {s.salvaged}" for s in logs.sources if s.salvaged)
         work.run()
+        # After the read: what --salvage skipped of an indexed log is known only then.
+        work.warnings.extend(f"{s.path}: {s.salvaged}" for s in logs.sources if s.salvaged)
         if not work.fixes:
             raise TopicNotFoundError(f"{selection.fix.topic}: no NavSatFix message in the log")
         if work.projection is None:
