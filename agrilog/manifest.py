@@ -440,6 +440,8 @@ def read_input_manifest(path: Path, kind: str) -> dict[str, Any]:
         held = [other for other in INPUT_KINDS if (path / f"{other}.json").is_file()]
         what = f"; it is a {held[0]} directory" if held else ""
         missing = f" (no {manifest.name}{what})" if path.is_dir() else ""
+        if not os.path.lexists(path):
+            missing = " (there is nothing at that path)"
         raise SchemaValidationError(
             f"{path}: not a {kind} directory{missing}; run `agrilog {INPUT_KINDS[kind]}` first"
         )

@@ -2,11 +2,14 @@
 
 from __future__ import annotations
 
+import shlex
+import sys
 from pathlib import Path
 from types import SimpleNamespace
 from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
+from rich.markup import escape
 from rich.table import Table
 
 from ._common import (
@@ -122,9 +125,9 @@ def train_command(
                     dataset, out, config=config, resume=resume, force=force, progress=progress
                 )
             except TrainingInterrupted as err:
-                again = f"; continue with: agrilog train {dataset} --out {out} --resume"
+                again = f"; continue with: {_resume_command(dataset, out)}"
                 err_console.print(
-                    f"[bold red]interrupted:[/] {err}{again + ' (same options)' if err.resumable else ''}",
+                    f"[bold red]interrupted:[/] {err}{again if err.resumable else ''}",
                     highlight=False,
                     soft_wrap=True,
                 )
@@ -133,6 +136,12 @@ def train_command(
         print_json(model_json(result.summary))
     else:
         print_model_summary(result.summary)
+
+
+def _resume_command(dataset: Path, out: Path) -> str:
+    """The interrupted command as it was typed, with --resume: the same options continue it."""
+    typed = sys.argv[1:] if "train" in sys.argv[1:] else ["train", str(dataset), "--out", str(out)]
+    return escape(shlex.join(["agrilog", *(a for a in typed if a != "--resume"), "--resume"]))
 
 
 def model_json(model: TrainSummary) -> dict[str, Any]:

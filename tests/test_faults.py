@@ -206,5 +206,6 @@ def test_interrupted_training_says_truly_whether_it_can_resume(small_dataset, tm
         assert resumed.returncode == 1 and "no interrupted training" in resumed.stderr
     else:
         assert "is kept for --resume; continue with: agrilog train" in said, said
+        assert f"--out {out} --epochs 6 --batch-size 2 -q --resume" in said, said  # as typed
         assert resumed.returncode == 0, resumed.stderr
     assert "Traceback" not in said

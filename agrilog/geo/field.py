@@ -110,9 +110,10 @@ def _check_points(path: Path, where: str, coords: np.ndarray, geographic: bool) 
     bad = ~np.isfinite(coords).all(axis=1)
     if bad.any():
         k = int(np.flatnonzero(bad)[0])
+        x, y = ("lon ", "lat ") if geographic else ("", "")
         raise SchemaValidationError(
-            f"{path}: {where}: point {k + 1} ({coords[k, 0]:g}, {coords[k, 1]:g}) is not two "
-            "finite numbers"
+            f"{path}: {where}: point {k + 1} ({x}{coords[k, 0]:g}, {y}{coords[k, 1]:g}) is not "
+            "two finite numbers"
         )
     if geographic:
         lon, lat = coords[:, 0], coords[:, 1]
@@ -325,7 +326,8 @@ def check_near(field: Field, x: np.ndarray, y: np.ndarray, where: str) -> None:
     if float(np.min(distance)) > FAR_FROM_RUN_M:
         raise GeometryError(
             f"{field.path}: no row within {FAR_FROM_RUN_M:.0f} m of run {where} "
-            f"(nearest {float(np.min(distance)) / 1000:.1f} km): is it the field of this run?"
+            f"(nearest {float(np.min(distance)) / 1000:.1f} km): is it the field of this run, "
+            "with each latitude and longitude in its place?"
         )
 
 

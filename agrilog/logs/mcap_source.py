@@ -231,7 +231,9 @@ class McapSource:
         fd = self._stream.fileno()
         skipped: list[DamagedChunkError] | None = [] if self._salvage else None
         try:
-            for cid, log_time, data in read_ahead(fd, self._stream.size, plan, ids, skipped=skipped):
+            for cid, log_time, data in read_ahead(
+                fd, self._stream.size, plan, ids, skipped=skipped
+            ):
                 yield channels[cid].topic, log_time, data
         finally:
             if skipped:

@@ -127,6 +127,10 @@ def select_topics(
     """Pick a topic per role; named topics must exist and carry the right type."""
     named = named or {}
     choices = {role: _pick(role, topics, named.get(role)) for role in ROLE_TYPES}
+    if choices["fix"].topic is None and choices["heading"].topic is None:
+        choices["heading"] = TopicChoice(
+            "heading", None, "no heading topic, and no NavSatFix for a GNSS course either"
+        )
     used = {c.topic for c in choices.values()}
     return TopicSelection(**choices, others=sorted(t for t in topics if t not in used))
 

@@ -92,8 +92,14 @@ class TrainConfig:
             raise ConfigError(f"--epochs {self.epochs}: expected at least 1")
         if self.batch_size < 2:
             raise ConfigError(f"--batch-size {self.batch_size}: expected at least 2")
-        if self.lr <= 0 or self.weight_decay < 0 or self.centre_eps < 0:
-            raise ConfigError("--lr must be positive, --weight-decay and --centre-eps >= 0")
+        if self.lr <= 0:
+            raise ConfigError(f"--lr {self.lr:g}: expected a positive learning rate")
+        for option, value in (
+            ("--weight-decay", self.weight_decay),
+            ("--centre-eps", self.centre_eps),
+        ):
+            if value < 0:
+                raise ConfigError(f"{option} {value:g}: expected 0 or more")
         if self.head not in HEADS:
             raise ConfigError(f"--head {self.head!r}: expected conv or block")
         if self.keep not in ("best", "last"):

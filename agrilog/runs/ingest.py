@@ -10,6 +10,7 @@ with its reason.
 
 from __future__ import annotations
 
+import contextlib
 import logging
 from collections import Counter
 from collections.abc import Sequence
@@ -261,12 +262,17 @@ def ingest_each(
         IngestJob(path, out_root / name, config, force)
         for path, name in zip(paths, distinct_names(paths), strict=True)
     ]
-    return run_tasks(
-        _ingest_job,
-        jobs,
-        [str(p) for p in paths],
-        workers=workers,
-        scheduler=scheduler,
-        progress=progress,
-        keeps="runs",
-    )
+    try:
+        return run_tasks(
+            _ingest_job,
+            jobs,
+            [str(p) for p in paths],
+            workers=workers,
+            scheduler=scheduler,
+            progress=progress,
+            keeps="runs",
+        )
+    except KeyboardInterrupt:
+        with contextlib.suppress(OSError):  # made above: an interrupt with no run leaves nothing
+            out_root.rmdir()
+        raise
