@@ -221,18 +221,9 @@ def score_command(
     refuse_bad_input(model, "model")
     from agrilog.fleet import expand_runs, in_fleet
     from agrilog.manifest import check_output_file
-    from agrilog.model.score import (
-        SCORES_FILE,
-        is_scores_file,
-        score_each,
-        score_path,
-        score_to_file,
-    )
-    from agrilog.model.store import load_model
+    from agrilog.model.score_table import SCORES_FILE, is_scores_file
 
-    with reported_errors():
-        loaded = load_model(model)  # a bad model is refused before any input is looked at
-        loaded.rule.kind_of(rule)
+    with reported_errors():  # what is cheap to refuse, before torch loads (seconds)
         paths = expand_runs(targets)
         fleet = in_fleet(workers, scheduler, many=len(paths) > 1)
         table_format = None if out is None else scores_format(out, fleet=fleet)
@@ -240,6 +231,12 @@ def score_command(
             check_output_file(
                 out, (f".{table_format}",), force=force, ours=(SCORES_FILE, is_scores_file)
             )
+    from agrilog.model.score import score_each, score_path, score_to_file
+    from agrilog.model.store import load_model
+
+    with reported_errors():
+        loaded = load_model(model)  # a bad model is refused before any input is read
+        loaded.rule.kind_of(rule)
         if fleet:
             with progress_bar("scoring runs", enabled=not quiet and not as_json) as progress:
                 outcomes = score_each(

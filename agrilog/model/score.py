@@ -14,7 +14,7 @@ from __future__ import annotations
 import hashlib
 import logging
 from collections import OrderedDict
-from collections.abc import Iterable, Iterator, Sequence
+from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
@@ -22,8 +22,6 @@ from typing import Any
 
 import numpy as np
 import pandas as pd
-import pyarrow as pa
-import pyarrow.parquet as pq
 
 from agrilog.datasets.dataset import DATASET_MANIFEST
 from agrilog.datasets.stream import open_samples
@@ -32,6 +30,7 @@ from agrilog.fleet import Outcome, distinct_names, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
 from agrilog.manifest import atomic_output_file
 from agrilog.model.health import health_pass_warning
+from agrilog.model.score_table import write_table
 from agrilog.model.store import MODEL_MANIFEST, Model, load_model
 from agrilog.model.summary import LabelScores, ScoreSummary
 from agrilog.progress import ProgressFn
@@ -267,46 +266,6 @@ def score_dataset(
     """Scores of every sample of a dataset, its images streamed in batches (bounded memory)."""
     samples, scores = _dataset_scores(path, model, progress)
     return with_rule(samples.assign(score=scores), model, rule)
-
-
-SCORES_MARK, SCORES_KIND = b"agrilog", b"scores"
-"""The key and value in a scores parquet's metadata that say `agrilog score` wrote it."""
-SCORES_FILE = "a scores file written by `agrilog score`"
-
-
-def is_scores_file(path: Path) -> bool:
-    """Whether `path` is a table `agrilog score` wrote, which `score --force` may replace.
-
-    A parquet file carries the mark in its metadata; a CSV, which has none, its header.
-    """
-    try:
-        if path.suffix.lower() == ".csv":
-            with path.open(encoding="utf-8", errors="replace") as handle:
-                header = handle.readline().strip().split(",")
-            return {"score", "s", "delta"} <= set(header)
-        return (pq.read_schema(path).metadata or {}).get(SCORES_MARK) == SCORES_KIND
-    except (OSError, pa.ArrowException):
-        return False
-
-
-def write_table(parts: Iterable[pd.DataFrame], out: Path, fmt: str) -> None:
-    """Write tables of the same columns one after the other: parquet row groups, or csv."""
-    writer: pq.ParquetWriter | None = None
-    try:
-        for i, part in enumerate(parts):
-            if fmt == "csv":
-                part.to_csv(out, index=False, mode="w" if i == 0 else "a", header=i == 0)
-                continue
-            table = pa.Table.from_pandas(
-                part, schema=None if writer is None else writer.schema, preserve_index=False
-            )
-            if writer is None:
-                marked = {**(table.schema.metadata or {}), SCORES_MARK: SCORES_KIND}
-                writer = pq.ParquetWriter(out, table.schema.with_metadata(marked))
-            writer.write_table(table)
-    finally:
-        if writer is not None:
-            writer.close()
 
 
 def score_to_file(

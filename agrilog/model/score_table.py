@@ -1,0 +1,53 @@
+"""The scores table `agrilog score` writes: parquet row groups or CSV, and how it is known again.
+
+Light on purpose (pandas and pyarrow, no torch): the command line checks an existing `--out`
+with `is_scores_file` before it loads the model.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Iterable
+from pathlib import Path
+
+import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+
+SCORES_MARK, SCORES_KIND = b"agrilog", b"scores"
+"""The key and value in a scores parquet's metadata that say `agrilog score` wrote it."""
+SCORES_FILE = "a scores file written by `agrilog score`"
+
+
+def is_scores_file(path: Path) -> bool:
+    """Whether `path` is a table `agrilog score` wrote, which `score --force` may replace.
+
+    A parquet file carries the mark in its metadata; a CSV, which has none, its header.
+    """
+    try:
+        if path.suffix.lower() == ".csv":
+            with path.open(encoding="utf-8", errors="replace") as handle:
+                header = handle.readline().strip().split(",")
+            return {"score", "s", "delta"} <= set(header)
+        return (pq.read_schema(path).metadata or {}).get(SCORES_MARK) == SCORES_KIND
+    except (OSError, pa.ArrowException):
+        return False
+
+
+def write_table(parts: Iterable[pd.DataFrame], out: Path, fmt: str) -> None:
+    """Write tables of the same columns one after the other: parquet row groups, or csv."""
+    writer: pq.ParquetWriter | None = None
+    try:
+        for i, part in enumerate(parts):
+            if fmt == "csv":
+                part.to_csv(out, index=False, mode="w" if i == 0 else "a", header=i == 0)
+                continue
+            table = pa.Table.from_pandas(
+                part, schema=None if writer is None else writer.schema, preserve_index=False
+            )
+            if writer is None:
+                marked = {**(table.schema.metadata or {}), SCORES_MARK: SCORES_KIND}
+                writer = pq.ParquetWriter(out, table.schema.with_metadata(marked))
+            writer.write_table(table)
+    finally:
+        if writer is not None:
+            writer.close()
