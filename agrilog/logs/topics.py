@@ -139,6 +139,4 @@ def require_topics(selection: TopicSelection, log_names: str) -> None:
     """Ingest needs a cloud and a fix topic; say which is missing and what the log has."""
     for choice in (selection.cloud, selection.fix):
         if choice.topic is None:
-            raise TopicNotFoundError(
-                f"{log_names}: {choice.reason}; ingest needs one ({ROLE_OPTIONS[choice.role]})"
-            )
+            raise TopicNotFoundError(f"{log_names}: {choice.reason}; ingest needs one")
