@@ -271,7 +271,11 @@ def open_logs(paths: Iterable[Path], *, salvage: bool = False) -> LogSet:
         if path.is_dir() and not (path / "metadata.yaml").exists():
             parts = sorted(path.glob("*.mcap")) or sorted(path.glob("*.bag"))
             if not parts:
-                raise LogReadError(path, "directory holds no metadata.yaml, .mcap or .bag file")
+                made = [k for k in ("run", "dataset", "model") if (path / f"{k}.json").is_file()]
+                what = f" (it is an agrilog {made[0]} directory, not a log)" if made else ""
+                raise LogReadError(
+                    path, f"directory holds no metadata.yaml, .mcap or .bag file{what}"
+                )
             expanded.extend(parts)
         else:
             expanded.append(path)
