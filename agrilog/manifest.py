@@ -428,6 +428,11 @@ INPUT_KINDS = {"run": "ingest", "dataset": "label", "model": "train"}
 """The directories commands read, by kind (their manifest is `<kind>.json`), and who writes them."""
 
 
+def input_kind_of(path: Path) -> str | None:
+    """Which of agrilog's input directories `path` is (by its manifest's name), if any."""
+    return next((kind for kind in INPUT_KINDS if (Path(path) / f"{kind}.json").is_file()), None)
+
+
 def read_input_manifest(path: Path, kind: str) -> dict[str, Any]:
     """The manifest of a run, dataset or model directory, or the refusal that says what is wrong.
 
@@ -437,8 +442,8 @@ def read_input_manifest(path: Path, kind: str) -> dict[str, Any]:
     path = Path(path)
     manifest = path / f"{kind}.json"
     if not path.is_dir() or not manifest.exists():
-        held = [other for other in INPUT_KINDS if (path / f"{other}.json").is_file()]
-        what = f"; it is a {held[0]} directory" if held else ""
+        held = input_kind_of(path)
+        what = f"; it is a {held} directory" if held else ""
         missing = f" (no {manifest.name}{what})" if path.is_dir() else ""
         if not os.path.lexists(path):
             missing = " (there is nothing at that path)"

@@ -119,7 +119,10 @@ def _published() -> Sequence[Path]:
 def _what_was_kept(written: Sequence[Path]) -> str:
     if not written:
         return "nothing was written"
-    return f"{', '.join(map(str, written))} had been written whole and is kept; nothing else was"
+    verb = "is" if len(written) == 1 else "are"
+    return (
+        f"{', '.join(map(str, written))} had been written whole and {verb} kept; nothing else was"
+    )
 
 
 def _interrupted(what: str) -> None:

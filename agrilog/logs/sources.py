@@ -33,6 +33,7 @@ from agrilog.logs.backend import (
     normalize_msgtype,
 )
 from agrilog.logs.mcap_source import McapSource
+from agrilog.manifest import input_kind_of
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 BAG_MAGIC = b"#ROSBAG V2.0"
@@ -271,8 +272,8 @@ def open_logs(paths: Iterable[Path], *, salvage: bool = False) -> LogSet:
         if path.is_dir() and not (path / "metadata.yaml").exists():
             parts = sorted(path.glob("*.mcap")) or sorted(path.glob("*.bag"))
             if not parts:
-                made = [k for k in ("run", "dataset", "model") if (path / f"{k}.json").is_file()]
-                what = f" (it is an agrilog {made[0]} directory, not a log)" if made else ""
+                made = input_kind_of(path)
+                what = f" (it is an agrilog {made} directory, not a log)" if made else ""
                 raise LogReadError(
                     path, f"directory holds no metadata.yaml, .mcap or .bag file{what}"
                 )

@@ -86,10 +86,11 @@ def export_model(
     if fmt not in EXPORT_FORMATS:
         raise ConfigError(f"--format {fmt!r}: expected torchscript or onnx")
     if out is not None:
-        # The scorer and its sidecar are written, and replaced, as a pair.
-        pair = (EXPORTED, lambda path: _is_sidecar(Path(out).with_suffix(".json")))
+        # The scorer and its sidecar are written, and replaced, as a pair: the sidecar tells.
+        sidecar = Path(out).with_suffix(".json")
+        pair = (EXPORTED, lambda _file: _is_sidecar(sidecar))
         check_output_file(Path(out), EXPORT_SUFFIXES[fmt], force=force, ours=pair)
-        check_output_file(Path(out).with_suffix(".json"), (".json",), force=force, ours=pair)
+        check_output_file(sidecar, (".json",), force=force, ours=pair)
     module = deployed(model, rule)
     out = Path(out) if out else model.path / f"scorer{EXPORT_FORMATS[fmt]}"
     example = torch.zeros(2, 1, model.hough.n_rho, model.hough.n_theta)
