@@ -10,6 +10,7 @@ import json
 from datetime import datetime, timezone
 
 import pandas as pd
+import pytest
 from typer.testing import CliRunner
 
 from agrilog.cli.main import app
@@ -227,3 +228,20 @@ def test_zero_quaternions_are_skipped_not_read_as_east(tmp_path):
     # Grid yaw is the ENU yaw plus a convergence well under a degree here.
     assert (abs(kept["yaw"] - 1.5708) < 0.05).all(), kept["yaw"].describe()
     assert any("15 messages without an orientation" in w for w in result.manifest["warnings"])
+
+
+@pytest.mark.parametrize("shift_s", [-2.0, 0.0, 0.3])
+def test_clouds_stamped_by_another_clock_than_the_fixes_are_warned_of(tmp_path, shift_s):
+    # A LiDAR stamped 2 s behind the GNSS: paired by stamps, each cloud gets another moment's
+    # pose. The log's own times show it; a lag within transport latency says nothing.
+    msgs = simple_run(factory(), 12.0, cloud_stamp=lambda t: t + int(shift_s * 1e9))
+    log = write_log(tmp_path / "clocks.mcap", msgs)
+    run = ingest([log], tmp_path / "run")
+    said = [w for w in run.summary.warnings if "header stamps are" in w]
+    if abs(shift_s) > 0.5:
+        assert len(said) == 1 and "2.00 s apart" in said[0] and "(clouds behind)" in said[0]
+        assert "--time-source log" in said[0]
+        again = ingest([log], tmp_path / "by-log", IngestConfig(time_source="log"))
+        assert not [w for w in again.summary.warnings if "header stamps are" in w]
+    else:
+        assert said == [], said

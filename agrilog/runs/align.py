@@ -204,6 +204,7 @@ class StreamAligner:
         self.first_decode_error = ""
         self.heading_source = "track" if self._heading_from_track else "topic"
         self.headings_refused = 0
+        self.fix_lags: list[int] = []  # log time - header stamp of the first fixes (clocks)
 
     @property
     def _heading_from_track(self) -> bool:
@@ -228,6 +229,8 @@ class StreamAligner:
             elif msg is None:
                 continue  # a garbled message on a small stream is skipped, not fatal
             elif raw.topic == sel.fix.topic:
+                if len(self.fix_lags) < CLOCK_SAMPLE:
+                    self.fix_lags.append(raw.log_time_ns - _stamp(msg))
                 self._add_fix(self._time(msg, raw.log_time_ns), msg)
             elif raw.topic == heading_topic:
                 q = msg.orientation if hasattr(msg, "orientation") else msg.quaternion
@@ -513,6 +516,24 @@ def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
     share = missing_share(returned, np.maximum(room, 1))
     frames["health_missing"] = np.where(estimated, share, frames["health_missing"].to_numpy())
     return frames
+
+
+CLOCK_SAMPLE = 200  # messages whose log time - stamp tells a stream's clock from the recorder's
+CLOCKS_APART_S = 0.5  # beyond transport latency: the clouds' and the fixes' clocks disagree
+
+
+def clocks_apart(frames: pd.DataFrame, fix_lags: list[int]) -> float | None:
+    """How far the clouds' stamps sit from the fixes' (s), each against the log's time.
+
+    Clouds and fixes are paired by their header stamps; a LiDAR stamped in GPS time (18 s
+    ahead of UTC) or by an unsynchronised clock gets every cloud the pose of another moment,
+    which no later check sees. The log time, one recorder's clock for both, shows it.
+    """
+    if not fix_lags or frames.empty:
+        return None
+    clouds = frames.head(CLOCK_SAMPLE)
+    cloud_lag = float(np.median(clouds["log_time_ns"] - clouds["stamp_ns"]))
+    return (cloud_lag - float(np.median(fix_lags))) / 1e9
 
 
 FRAME_POSE_COLUMNS = (

@@ -37,7 +37,7 @@ from agrilog.manifest import (
     sha256_in_background,
     write_manifest,
 )
-from agrilog.runs.align import ProgressFn, StreamAligner
+from agrilog.runs.align import CLOCKS_APART_S, ProgressFn, StreamAligner, clocks_apart
 from agrilog.runs.config import IngestConfig
 from agrilog.runs.health import health_manifest
 from agrilog.runs.poses import (
@@ -140,6 +140,14 @@ def ingest(
             )
         if work.heading_source == "topic":
             work.warnings.extend(_heading_warning(frames, selection.heading.topic))
+        apart = clocks_apart(frames, work.fix_lags) if config.time_source == "header" else None
+        if apart is not None and abs(apart) > CLOCKS_APART_S:
+            work.warnings.append(
+                f"{selection.cloud.topic} and {selection.fix.topic}: their header stamps are "
+                f"{abs(apart):.2f} s apart against the log's time (clouds {'behind' if apart > 0 else 'ahead'}): "
+                "each cloud got the pose of another moment; if the two clocks differ, ingest "
+                "with --time-source log"
+            )
         frames.to_parquet(staging / FRAMES_FILE, index=False)
         dropped = Counter(frames["reason"][frames["status"] == "dropped"])
         kept = int((frames["status"] == "kept").sum())
