@@ -68,7 +68,22 @@ def expand_logs(inputs: Iterable[str | Path]) -> list[Path]:
                 out.append(path)
     if not out:
         raise ConfigError(f"no log found in {', '.join(map(str, inputs))}")
+    for path in out:
+        refuse_undecodable_name(path)
     return list(dict.fromkeys(out))
+
+
+def refuse_undecodable_name(path: Path) -> None:
+    """Refuse a name that is not UTF-8 (a byte a shell or a copy passed through).
+
+    run.json and parquet metadata are UTF-8 and cannot hold it: refused here, naming the byte,
+    rather than half-way through the work.
+    """
+    try:
+        str(path).encode("utf-8")
+    except UnicodeEncodeError:
+        shown = os.fsencode(str(path)).decode("utf-8", "backslashreplace")
+        raise ConfigError(f"{shown}: the name is not valid UTF-8; rename it") from None
 
 
 def _logs_under(root: Path) -> list[Path]:
@@ -102,6 +117,8 @@ def expand_runs(inputs: Iterable[str | Path]) -> list[Path]:
                     "and no run directory in it"
                 )
             out += runs
+    for path in out:
+        refuse_undecodable_name(path)
     return list(dict.fromkeys(out))
 
 

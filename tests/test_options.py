@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 import pytest
@@ -99,3 +100,14 @@ def test_a_path_that_is_not_utf8_is_a_usage_error(command):
     result = runner.invoke(app, [a.format(name=name) for a in command])
     assert result.exit_code == 2 and "is not valid UTF-8; rename it" in result.output, result.output
     assert "r\\xfcn.mcap is not" in result.output  # the byte, as `ls -b` shows it
+
+
+def test_a_log_found_in_a_folder_whose_name_is_not_utf8_is_named(tmp_path, sim_mcap):
+    folder = tmp_path / "logs"
+    folder.mkdir()
+    (folder / os.fsdecode(b"r\xfcn.mcap")).symlink_to(sim_mcap.log)
+    for each in ([], ["--each"]):
+        result = runner.invoke(app, ["ingest", str(folder), "--out", str(tmp_path / "r"), *each])
+        assert result.exit_code == 1, result.output
+        assert "r\\xfcn.mcap: the name is not valid UTF-8; rename it" in result.output
+        assert not (tmp_path / "r").exists()
