@@ -221,7 +221,7 @@ def score_command(
     refuse_bad_input(model, "model")
     from agrilog.fleet import expand_runs, in_fleet
     from agrilog.manifest import check_output_file
-    from agrilog.model.score_table import SCORES_FILE, is_scores_file
+    from agrilog.model.score_table import SCORES_FILE, check_scores_dir, is_scores_file
 
     with reported_errors():  # what is cheap to refuse, before torch loads (seconds)
         paths = expand_runs(targets)
@@ -231,6 +231,8 @@ def score_command(
             check_output_file(
                 out, (f".{table_format}",), force=force, ours=(SCORES_FILE, is_scores_file)
             )
+        elif out is not None:
+            check_scores_dir(out, force=force)
     from agrilog.model.score import score_each, score_path, score_to_file
     from agrilog.model.store import load_model
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import shutil
+
 import numpy as np
 import pandas as pd
 import pytest
@@ -203,3 +205,32 @@ def test_scheduler_that_is_not_there_is_one_clear_line(fleet_logs, tmp_path, mon
     )
     assert result.exit_code == 1 and "cannot connect" in result.output
     assert "Traceback" not in result.output
+
+
+def test_a_fleet_score_writes_only_into_a_new_folder_or_an_earlier_fleet_score(
+    field_run, small_trained, tmp_path
+):
+    _, run_dir = field_run
+    runs = tmp_path / "runs"
+    for name in ("a", "b"):
+        shutil.copytree(run_dir, runs / name)
+    model = str(small_trained[1].out_dir)
+
+    def score(out, *extra):
+        return runner.invoke(
+            app, ["score", str(runs), "-m", model, "--out", str(out), "-q", *extra]
+        )
+
+    mine = tmp_path / "mine"
+    mine.mkdir()
+    (mine / "notes.txt").write_text("mine")
+    assert "output exists already" in score(mine).output
+    refused = score(mine, "--force")
+    assert refused.exit_code == 1 and "nothing was removed" in refused.output, refused.output
+    assert score(runs / "a", "--force").exit_code == 1  # inside a run: not a fleet score either
+    assert [p.name for p in mine.iterdir()] == ["notes.txt"]
+    scores = tmp_path / "scores"
+    assert score(scores).exit_code == 0
+    assert sorted(p.name for p in scores.iterdir()) == ["run=a", "run=b"]
+    assert score(scores).exit_code == 1  # an earlier output needs --force, as everywhere
+    assert score(scores, "--force").exit_code == 0

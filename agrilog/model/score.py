@@ -30,7 +30,7 @@ from agrilog.fleet import Outcome, distinct_names, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
 from agrilog.manifest import atomic_output_file
 from agrilog.model.health import health_pass_warning
-from agrilog.model.score_table import write_table
+from agrilog.model.score_table import PARTITION_FILE, write_table
 from agrilog.model.store import MODEL_MANIFEST, Model, load_model
 from agrilog.model.summary import LabelScores, ScoreSummary
 from agrilog.progress import ProgressFn
@@ -369,7 +369,7 @@ def score_each(
         ScoreJob(
             Path(p).resolve(),
             Path(model_path).resolve(),
-            None if out_dir is None else Path(out_dir).resolve() / f"run={name}" / "part-0.parquet",
+            None if out_dir is None else Path(out_dir).resolve() / f"run={name}" / PARTITION_FILE,
             rule,
         )
         for p, name in zip(paths, names, strict=True)

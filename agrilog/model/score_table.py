@@ -13,6 +13,8 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
+from agrilog.errors import AgrilogError, OutputExistsError
+
 SCORES_MARK, SCORES_KIND = b"agrilog", b"scores"
 """The key and value in a scores parquet's metadata that say `agrilog score` wrote it."""
 SCORES_FILE = "a scores file written by `agrilog score`"
@@ -31,6 +33,35 @@ def is_scores_file(path: Path) -> bool:
         return (pq.read_schema(path).metadata or {}).get(SCORES_MARK) == SCORES_KIND
     except (OSError, pa.ArrowException):
         return False
+
+
+PARTITION_FILE = "part-0.parquet"
+
+
+def check_scores_dir(out: Path, *, force: bool = False) -> None:
+    """Refuse a fleet score's `--out` folder unless it is new, empty, or (with `force`) one.
+
+    A fleet writes `run=<name>/part-0.parquet` per input. Without `force` an existing folder is
+    refused as every output is; with it, only a folder of such partitions (an earlier fleet
+    score) is written into: the inputs' partitions are replaced, others already there stay,
+    as a partitioned table's overwrite of the partitions it writes.
+    """
+    out = Path(out)
+    if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+        return
+    if not force:
+        raise OutputExistsError(out)
+    partitions = out.is_dir() and all(
+        child.is_dir()
+        and child.name.startswith("run=")
+        and {f.name for f in child.iterdir()} <= {PARTITION_FILE}
+        for child in out.iterdir()
+    )
+    if not partitions:
+        raise AgrilogError(
+            f"{out}: --force writes only into an earlier fleet score (run=*/{PARTITION_FILE} "
+            "folders), and this is not one; nothing was removed"
+        )
 
 
 def write_table(parts: Iterable[pd.DataFrame], out: Path, fmt: str) -> None:
