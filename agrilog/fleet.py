@@ -83,7 +83,7 @@ def refuse_undecodable_name(path: Path) -> None:
         str(path).encode("utf-8")
     except UnicodeEncodeError:
         shown = os.fsencode(str(path)).decode("utf-8", "backslashreplace")
-        raise ConfigError(f"{shown}: the name is not valid UTF-8; rename it") from None
+        raise ConfigError(f"{shown}: the name is not valid UTF-8; rename it to UTF-8") from None
 
 
 def _logs_under(root: Path) -> list[Path]:

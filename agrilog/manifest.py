@@ -428,9 +428,10 @@ INPUT_KINDS = {"run": "ingest", "dataset": "label", "model": "train"}
 """The directories commands read, by kind (their manifest is `<kind>.json`), and who writes them."""
 
 
-def input_kind_of(path: Path) -> str | None:
-    """Which of agrilog's input directories `path` is (by its manifest's name), if any."""
-    return next((kind for kind in INPUT_KINDS if (Path(path) / f"{kind}.json").is_file()), None)
+def output_kind_of(path: Path) -> str | None:
+    """Which of agrilog's outputs the directory `path` is (run, dataset, ...), by its manifest."""
+    held = (name for name in OUTPUT_MANIFESTS if (Path(path) / name).is_file())
+    return next((name.removesuffix(".json") for name in held), None)
 
 
 def read_input_manifest(path: Path, kind: str) -> dict[str, Any]:
@@ -442,7 +443,7 @@ def read_input_manifest(path: Path, kind: str) -> dict[str, Any]:
     path = Path(path)
     manifest = path / f"{kind}.json"
     if not path.is_dir() or not manifest.exists():
-        held = input_kind_of(path)
+        held = output_kind_of(path)
         what = f"; it is a {held} directory" if held else ""
         missing = f" (no {manifest.name}{what})" if path.is_dir() else ""
         if not os.path.lexists(path):

@@ -138,7 +138,7 @@ def refuse_unusable_values(ctx: Any, params: list[Any]) -> None:
             if isinstance(item, str | Path) and not _utf8(str(item)):
                 shown = os.fsencode(str(item)).decode("utf-8", "backslashreplace")
                 raise typer.BadParameter(
-                    f"{shown} is not valid UTF-8; rename it.", ctx=ctx, param=param
+                    f"{shown} is not valid UTF-8; use a UTF-8 name.", ctx=ctx, param=param
                 )
 
 

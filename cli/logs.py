@@ -176,8 +176,12 @@ def ingest_command(
             flag_topic=flag_topic,
             heading_from_track=heading_from_track,
             base_frame=base_frame,
-            lidar_mount=floats(lidar_mount, 4, "x,y,z,yaw_deg") if lidar_mount else None,  # type: ignore[arg-type]
-            antenna_lever=floats(antenna_lever, 3, "x,y,z") if antenna_lever else None,  # type: ignore[arg-type]
+            lidar_mount=floats(lidar_mount, 4, "x,y,z,yaw_deg", "--lidar-mount")
+            if lidar_mount
+            else None,  # type: ignore[arg-type]
+            antenna_lever=floats(antenna_lever, 3, "x,y,z", "--antenna-lever")
+            if antenna_lever
+            else None,  # type: ignore[arg-type]
             max_pose_gap_s=max_pose_gap,
             min_fix_status=min_fix_status,
             max_fix_sigma_m=max_fix_sigma,

@@ -16,35 +16,32 @@ import typer
 from .choices import RuleKind
 
 
-def floats(text: str, count: int, what: str) -> tuple[float, ...]:
-    """Parse `count` comma-separated numbers, or fail naming the option."""
+def floats(text: str, count: int, what: str, option: str) -> tuple[float, ...]:
+    """Parse `count` comma-separated finite numbers, or fail naming the option."""
     try:
         values = tuple(float(v) for v in text.split(","))
     except ValueError:
-        raise typer.BadParameter(
-            f"{text!r}: expected {count} comma-separated numbers ({what})"
-        ) from None
+        values = ()
     if len(values) != count or not all(math.isfinite(v) for v in values):
         raise typer.BadParameter(
-            f"{text!r}: expected {count} comma-separated finite numbers ({what})"
+            f"{option} {text!r}: expected {count} comma-separated finite numbers ({what})"
         )
     return values
 
 
-def span(text: str) -> tuple[float, float]:
-    """'25' or '60-100' as (min, max)."""
-    parts = text.split("-")
+def span(text: str, option: str) -> tuple[float, float]:
+    """'25' or '60-100' as (min, max), or fail naming the option."""
     try:
-        values = [float(p) for p in parts]
+        values = [float(p) for p in text.split("-")]
     except ValueError:
-        raise typer.BadParameter(f"{text!r}: expected a length or a range such as 60-100") from None
-    if not all(math.isfinite(v) for v in values):
-        raise typer.BadParameter(f"{text!r}: expected finite lengths, such as 60-100")
-    if len(values) == 1:
-        return values[0], values[0]
-    if len(values) != 2 or values[0] > values[1]:
-        raise typer.BadParameter(f"{text!r}: expected a length or a range such as 60-100")
-    return values[0], values[1]
+        values = []
+    if len(values) not in (1, 2) or not all(math.isfinite(v) for v in values):
+        raise typer.BadParameter(
+            f"{option} {text!r}: expected a finite length or a range such as 60-100"
+        )
+    if len(values) == 2 and values[0] > values[1]:
+        raise typer.BadParameter(f"{option} {text!r}: the range's low end comes first")
+    return values[0], values[-1]
 
 
 Force = Annotated[bool, typer.Option("--force", help="Replace OUT if it exists.")]

@@ -162,11 +162,11 @@ def simulate_command(
 
     quiet = quiet or as_json
     with reported_errors():
-        lat, lon = floats(origin, 2, "LAT,LON")
+        lat, lon = floats(origin, 2, "LAT,LON", "--origin")
         config = SimulationConfig(
             vineyard=vineyard,  # type: ignore[arg-type]
             rows=rows,
-            row_length=span(row_length),
+            row_length=span(row_length, "--row-length"),
             origin=(lat, lon),
             seed=seed,
             format=format,  # type: ignore[arg-type]
@@ -191,8 +191,10 @@ def simulate_command(
             cross_slope_deg=cross_slope,
             survey_error_m=survey_error,
             max_duration_s=duration,
-            lidar_lever=floats(lidar_lever, 3, "x,y,z") if lidar_lever else None,  # type: ignore[arg-type]
-            antenna_lever=floats(antenna_lever, 3, "x,y,z") if antenna_lever else None,  # type: ignore[arg-type]
+            lidar_lever=floats(lidar_lever, 3, "x,y,z", "--lidar-lever") if lidar_lever else None,  # type: ignore[arg-type]
+            antenna_lever=floats(antenna_lever, 3, "x,y,z", "--antenna-lever")
+            if antenna_lever
+            else None,  # type: ignore[arg-type]
         )
         with progress_bar("simulating clouds", enabled=not quiet) as progress:
             result = simulate(config, out, force=force, progress=progress)

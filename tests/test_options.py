@@ -41,8 +41,8 @@ def test_workers_below_one_is_a_usage_error(args):
         (["evaluate", "r", "-m", "m", "-f", "f", "--row", "r1", "-o", "e", "--smooth", "nan"],
          "--smooth"),
         (["fuse", "r", "-m", "m", "-f", "f", "-o", "u", "--smooth", "-inf"], "--smooth"),
-        (["simulate", "s", "--row-length", "nan"], "'nan'"),
-        (["ingest", "x.mcap", "-o", "r", "--lidar-mount", "0,0,inf,0"], "'0,0,inf,0'"),
+        (["simulate", "s", "--row-length", "nan"], "--row-length 'nan'"),
+        (["ingest", "x.mcap", "-o", "r", "--lidar-mount", "0,0,inf,0"], "--lidar-mount '0,0,inf,0'"),
     ],
 )  # fmt: skip
 def test_a_value_that_is_not_finite_is_a_usage_error(args, option):
@@ -98,7 +98,7 @@ def test_a_path_that_is_not_utf8_is_a_usage_error(command):
     # A byte the shell passed through (Latin-1 "ü") arrives as a lone surrogate.
     name = "r" + b"\xfc".decode("utf-8", "surrogateescape") + "n.mcap"
     result = runner.invoke(app, [a.format(name=name) for a in command])
-    assert result.exit_code == 2 and "is not valid UTF-8; rename it" in result.output, result.output
+    assert result.exit_code == 2 and "is not valid UTF-8" in result.output, result.output
     assert "r\\xfcn.mcap is not" in result.output  # the byte, as `ls -b` shows it
 
 
@@ -109,5 +109,5 @@ def test_a_log_found_in_a_folder_whose_name_is_not_utf8_is_named(tmp_path, sim_m
     for each in ([], ["--each"]):
         result = runner.invoke(app, ["ingest", str(folder), "--out", str(tmp_path / "r"), *each])
         assert result.exit_code == 1, result.output
-        assert "r\\xfcn.mcap: the name is not valid UTF-8; rename it" in result.output
+        assert "r\\xfcn.mcap: the name is not valid UTF-8; rename it to UTF-8" in result.output
         assert not (tmp_path / "r").exists()

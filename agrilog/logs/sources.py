@@ -33,7 +33,7 @@ from agrilog.logs.backend import (
     normalize_msgtype,
 )
 from agrilog.logs.mcap_source import McapSource
-from agrilog.manifest import input_kind_of
+from agrilog.manifest import output_kind_of
 
 MCAP_MAGIC = b"\x89MCAP0\r\n"
 BAG_MAGIC = b"#ROSBAG V2.0"
@@ -272,7 +272,7 @@ def open_logs(paths: Iterable[Path], *, salvage: bool = False) -> LogSet:
         if path.is_dir() and not (path / "metadata.yaml").exists():
             parts = sorted(path.glob("*.mcap")) or sorted(path.glob("*.bag"))
             if not parts:
-                made = input_kind_of(path)
+                made = output_kind_of(path)
                 what = f" (it is an agrilog {made} directory, not a log)" if made else ""
                 raise LogReadError(
                     path, f"directory holds no metadata.yaml, .mcap or .bag file{what}"
