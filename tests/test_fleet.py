@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import shutil
+import subprocess
+import sys
 
 import numpy as np
 import pandas as pd
@@ -234,3 +236,28 @@ def test_a_fleet_score_writes_only_into_a_new_folder_or_an_earlier_fleet_score(
     assert sorted(p.name for p in scores.iterdir()) == ["run=a", "run=b"]
     assert score(scores).exit_code == 1  # an earlier output needs --force, as everywhere
     assert score(scores, "--force").exit_code == 0
+
+
+def test_a_worker_interrupt_swallowed_by_a_finalizer_comes_back_unprinted():
+    # Ctrl-C landing in a parquet writer's __del__ printed "Exception ignored ... Traceback"
+    # and was lost; in a worker it is raised again a moment later, and nothing is printed.
+    probe = """
+import sys, time
+from agrilog import fleet
+fleet._worker_started()
+fleet._Worker.in_task = True
+class Finalized:
+    def __del__(self):
+        raise KeyboardInterrupt
+try:
+    f = Finalized(); del f
+    t = time.monotonic()
+    while time.monotonic() - t < 5: pass
+    print("lost")
+except KeyboardInterrupt:
+    print("raised again")
+"""
+    done = subprocess.run(
+        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True
+    )
+    assert done.stdout.strip() == "raised again" and done.stderr == "", done.stderr
