@@ -6,6 +6,7 @@ line and exit non-zero without a traceback.
 
 from __future__ import annotations
 
+import os
 from pathlib import Path
 
 
@@ -102,6 +103,19 @@ class ModelFileError(ModelMismatchError):
 
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C, with a message that says truly what was kept and what was not written."""
+
+
+def undecodable_name(path: str | Path) -> str | None:
+    """A path whose name is not UTF-8, as `ls -b` shows its bytes; None for a UTF-8 name.
+
+    run.json, manifests and parquet metadata are UTF-8 and cannot hold such a name (a byte a
+    shell or a copy passed through), so it is refused before any work starts.
+    """
+    try:
+        str(path).encode("utf-8")
+    except UnicodeEncodeError:
+        return os.fsencode(str(path)).decode("utf-8", "backslashreplace")
+    return None
 
 
 def caused_by_interrupt(err: BaseException) -> bool:

@@ -24,7 +24,13 @@ from dataclasses import dataclass
 from pathlib import Path
 from typing import Any, Generic, TypeVar
 
-from agrilog.errors import AgrilogError, ConfigError, Interrupted, caused_by_interrupt
+from agrilog.errors import (
+    AgrilogError,
+    ConfigError,
+    Interrupted,
+    caused_by_interrupt,
+    undecodable_name,
+)
 from agrilog.progress import ProgressFn
 
 LOG_SUFFIXES = (".mcap", ".bag", ".db3")
@@ -75,16 +81,10 @@ def expand_logs(inputs: Iterable[str | Path]) -> list[Path]:
 
 
 def refuse_undecodable_name(path: Path) -> None:
-    """Refuse a name that is not UTF-8 (a byte a shell or a copy passed through).
-
-    run.json and parquet metadata are UTF-8 and cannot hold it: refused here, naming the byte,
-    rather than half-way through the work.
-    """
-    try:
-        str(path).encode("utf-8")
-    except UnicodeEncodeError:
-        shown = os.fsencode(str(path)).decode("utf-8", "backslashreplace")
-        raise ConfigError(f"{shown}: the name is not valid UTF-8; rename it to UTF-8") from None
+    """Refuse a log or run whose name is not UTF-8 (`errors.undecodable_name`), naming it."""
+    shown = undecodable_name(path)
+    if shown is not None:
+        raise ConfigError(f"{shown}: the name is not valid UTF-8; rename it to UTF-8")
 
 
 def _logs_under(root: Path) -> list[Path]:

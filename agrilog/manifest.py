@@ -172,13 +172,21 @@ def _check_replaceable(target: Path, manifest: str | None) -> None:
     )
 
 
+def json_keys(path: Path) -> set[str]:
+    """The keys of the JSON object in `path`; none where it is missing, unreadable or no object.
+
+    Enough to tell whether agrilog wrote a file, before `--force` replaces it.
+    """
+    try:
+        document = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return set()
+    return set(document) if isinstance(document, dict) else set()
+
+
 def _written_by_agrilog(path: Path) -> bool:
     """Whether `path` is a JSON manifest with agrilog's header (`manifest_header`)."""
-    try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    return isinstance(document, dict) and "agrilog_version" in document
+    return "agrilog_version" in json_keys(path)
 
 
 def _owner(leftover: Path, name: str, kind: str) -> int | None:
@@ -443,13 +451,14 @@ def read_input_manifest(path: Path, kind: str) -> dict[str, Any]:
     path = Path(path)
     manifest = path / f"{kind}.json"
     if not path.is_dir() or not manifest.exists():
-        held = output_kind_of(path)
-        what = f"; it is a {held} directory" if held else ""
-        missing = f" (no {manifest.name}{what})" if path.is_dir() else ""
+        why = ""
         if not os.path.lexists(path):
-            missing = " (there is nothing at that path)"
+            why = " (there is nothing at that path)"
+        elif path.is_dir():
+            held = output_kind_of(path)
+            why = f" (no {manifest.name}{f'; it is a {held} directory' if held else ''})"
         raise SchemaValidationError(
-            f"{path}: not a {kind} directory{missing}; run `agrilog {INPUT_KINDS[kind]}` first"
+            f"{path}: not a {kind} directory{why}; run `agrilog {INPUT_KINDS[kind]}` first"
         )
     return read_manifest(manifest, kind)
 

@@ -9,13 +9,14 @@ FLOAT, TEXT, a choice's values, none for a flag) and escapes the text it shows.
 from __future__ import annotations
 
 import math
-import os
 from pathlib import Path
 from typing import Any, get_args, get_origin
 
 import typer
 from rich.markup import escape
 from typer.core import TyperArgument, TyperCommand, TyperGroup, TyperOption
+
+from agrilog.errors import undecodable_name
 
 CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"]}
 PYDANTIC_PREFIX = "Value error, "  # how Typer's pydantic coercion words a ValueError
@@ -135,19 +136,11 @@ def refuse_unusable_values(ctx: Any, params: list[Any]) -> None:
         for item in value if isinstance(value, list | tuple) else [value]:
             if isinstance(item, float) and not math.isfinite(item):
                 raise typer.BadParameter(f"{item} is not a finite number.", ctx=ctx, param=param)
-            if isinstance(item, str | Path) and not _utf8(str(item)):
-                shown = os.fsencode(str(item)).decode("utf-8", "backslashreplace")
+            shown = undecodable_name(item) if isinstance(item, str | Path) else None
+            if shown is not None:
                 raise typer.BadParameter(
                     f"{shown} is not valid UTF-8; use a UTF-8 name.", ctx=ctx, param=param
                 )
-
-
-def _utf8(text: str) -> bool:
-    try:
-        text.encode("utf-8")
-    except UnicodeEncodeError:
-        return False
-    return True
 
 
 class AgrilogGroup(TyperGroup):

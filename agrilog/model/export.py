@@ -20,7 +20,7 @@ import torch
 from torch import nn
 
 from agrilog.errors import ConfigError, ModelMismatchError
-from agrilog.manifest import atomic_output_file, check_output_file
+from agrilog.manifest import atomic_output_file, check_output_file, json_keys
 from agrilog.model.network import ScoringModule
 from agrilog.model.steady import PAPER, STEADY
 from agrilog.model.store import Model
@@ -126,11 +126,7 @@ SIDECAR_KEYS = {"format", "inputs", "outputs", "hough", "rule", "graph_rule"}
 
 def _is_sidecar(path: Path) -> bool:
     """Whether `path` is the JSON that `export_model` writes beside a scorer."""
-    try:
-        document = json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, ValueError):
-        return False
-    return isinstance(document, dict) and set(document) >= SIDECAR_KEYS
+    return json_keys(path) >= SIDECAR_KEYS
 
 
 def _export_onnx(module: nn.Module, example: torch.Tensor, out: Path) -> None:
