@@ -136,14 +136,23 @@ def check_output_dir(target: Path, *, force: bool = False, manifest: str | None 
         if not force:
             raise OutputExistsError(target)
         _check_replaceable(target, manifest)
-    ancestor = next(p for p in (target.parent, *target.parent.parents) if os.path.lexists(p))
+    check_creatable(target, "the output directory")
+
+
+def check_creatable(target: Path, what: str, *, folder: Path | None = None) -> None:
+    """Refuse a `target` that cannot be made: its folder is a file or is not writable.
+
+    `folder` (the target's parent unless given) or the nearest of its parents that exists.
+    """
+    folder = Path(target).parent if folder is None else Path(folder)
+    ancestor = next(p for p in (folder, *folder.parents) if os.path.lexists(p))
     problem = None
     if not ancestor.is_dir():  # a file, or a link to nothing
         problem = f"{ancestor} is not a directory"
     elif not os.access(ancestor, os.W_OK | os.X_OK):
         problem = f"{ancestor} is not writable"
     if problem:
-        raise AgrilogError(f"{target}: cannot create the output directory ({problem})")
+        raise AgrilogError(f"{target}: cannot create {what} ({problem})")
 
 
 def _empty_dir(path: Path) -> bool:
@@ -478,11 +487,12 @@ def check_output_file(
     force: bool = False,
     ours: tuple[str, Callable[[Path], bool]] | None = None,
 ) -> None:
-    """Refuse an output file of another kind (by its suffix), or one there already unless `force`.
+    """Refuse, before the work, an output file of another kind, one there already, or unwritable.
 
     The suffix check keeps a mistyped `--out` from landing on a field file or a log. `ours`
     (what the command writes, and a test of a file for it) limits `force` to an earlier output
-    of the command's kind: a field CSV or a run's frames.parquet is never replaced.
+    of the command's kind: a field CSV or a run's frames.parquet is never replaced. A folder that
+    is a file or cannot be written to is named now, not after a minute of scoring.
     """
     target = Path(target)
     if target.suffix.lower() not in suffixes:
@@ -499,6 +509,7 @@ def check_output_file(
                 f"{target}: --force replaces only {ours[0]}, and this is not one; nothing was "
                 "removed (move it away, or choose another --out)"
             )
+    check_creatable(target, "the output file")
 
 
 @contextlib.contextmanager

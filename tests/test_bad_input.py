@@ -1,7 +1,9 @@
 """Every refusal is one clear line, a non-zero exit, no traceback and no half-written run."""
 
 import json
+import os
 import shutil
+import subprocess
 
 import pandas as pd
 import pytest
@@ -398,6 +400,46 @@ def test_an_unwritable_or_existing_output_is_refused_before_the_scoring(
         assert result.exit_code == 1 and "Traceback" not in result.output
         assert match in result.output, result.output
     assert [p.name for p in taken.iterdir()] == ["keep.txt"]
+
+
+@pytest.fixture
+def read_only_dir(tmp_path):
+    """A folder nobody may write in: a read-only tmpfs as root (root ignores modes), else 0o555."""
+    folder = tmp_path / "read-only"
+    folder.mkdir()
+    if os.geteuid() != 0:
+        folder.chmod(0o555)
+        yield folder
+        folder.chmod(0o755)
+        return
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "ro", "tmpfs", str(folder)], check=False
+    )
+    if mounted.returncode != 0:
+        pytest.skip("cannot mount a read-only tmpfs here")
+    yield folder
+    subprocess.run(["umount", str(folder)], check=False)
+
+
+def test_score_and_export_refuse_an_unwritable_out_before_the_work(
+    tmp_path, field_run, quick_model, read_only_dir
+):
+    _, run_dir = field_run
+    blocker = tmp_path / "file"
+    blocker.write_text("not a directory")
+    for folder, why in ((blocker, "file is not a directory"), (read_only_dir, "is not writable")):
+        for args, what in (
+            (("score", run_dir, "--model", quick_model, "--out", folder / "s.parquet"), "file"),
+            (("export-model", quick_model, "--format", "onnx", "--out", folder / "m.onnx"), "file"),
+            (
+                ("score", run_dir, "--model", quick_model, "--workers", "2", "--out", folder / "f"),
+                "folder",
+            ),
+        ):
+            result = run_cli(*args)
+            assert result.exit_code == 1 and "Traceback" not in result.output, result.output
+            assert f"cannot create the output {what} ({folder}" in result.output, result.output
+            assert why in result.output
 
 
 def test_model_and_score_files_are_not_written_over_what_they_are_not(

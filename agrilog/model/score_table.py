@@ -14,6 +14,7 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from agrilog.errors import AgrilogError, OutputExistsError
+from agrilog.manifest import check_creatable
 
 SCORES_MARK, SCORES_KIND = b"agrilog", b"scores"
 """The key and value in a scores parquet's metadata that say `agrilog score` wrote it."""
@@ -48,6 +49,7 @@ def check_scores_dir(out: Path, *, force: bool = False) -> None:
     """
     out = Path(out)
     if not out.exists() or (out.is_dir() and not any(out.iterdir())):
+        check_creatable(out, "the output folder", folder=out)
         return
     if not force:
         raise OutputExistsError(out)
