@@ -134,3 +134,9 @@ def test_a_flipped_byte_inside_a_chunk_is_caught_by_its_crc(tmp_path, compressio
     assert note.startswith("skipped 1 damaged chunk") and said in note, note
     assert any(note in w for w in manifest["warnings"])
     assert 200 < manifest["counts"]["clouds_seen"] < 300  # the other chunks' clouds, every one
+    # The skipped clouds are counted, from the chunk's message index: none is lost unsaid.
+    with whole.open("rb") as stream:
+        reader = SeekingReader(stream)
+        every = sum(1 for _ in reader.iter_messages(topics=["/points"]))
+    lost = every - manifest["counts"]["clouds_seen"]
+    assert lost > 0 and f"{lost} on /points" in note, note

@@ -30,7 +30,7 @@ from isal.isal_zlib import crc32
 from mcap.data_stream import ReadDataStream
 from mcap.exceptions import EndOfFile, UnsupportedCompressionError
 from mcap.opcode import Opcode
-from mcap.records import Chunk, ChunkIndex, Message
+from mcap.records import Chunk, ChunkIndex, Message, MessageIndex
 from mcap.summary import Summary
 
 RECORD_PREFIX = 1 + 8  # opcode and record length before a chunk's fields
@@ -131,6 +131,33 @@ def _chunk_messages(
         raise DamagedChunkError(index, f"holds a damaged record ({err})") from err
     found.sort(key=lambda m: m[1])  # stable: equal times keep their order in the chunk
     return found
+
+
+def indexed_counts(fd: int, index: ChunkIndex) -> dict[int, int] | None:
+    """Messages per channel of a chunk, from its message indexes (None where they are unread).
+
+    The indexes follow the chunk outside its compressed records, so a chunk whose records are
+    damaged still tells how many messages of each channel it held.
+    """
+    if not index.message_index_offsets:
+        return None
+    start = min(index.message_index_offsets.values())
+    raw = os.pread(fd, index.message_index_length, start)
+    stream = ReadDataStream(_Slices(raw))
+    counts: dict[int, int] = {}
+    try:
+        while stream.count < len(raw):
+            opcode, length = stream.read1(), stream.read8()
+            end = stream.count + length
+            if opcode != Opcode.MESSAGE_INDEX:
+                return None
+            entry = MessageIndex.read(stream)
+            if stream.count != end:
+                return None
+            counts[entry.channel_id] = counts.get(entry.channel_id, 0) + len(entry.records)
+    except Exception:  # damaged too: the counts are unknown, not zero
+        return None
+    return counts
 
 
 def read_ahead(

@@ -6,6 +6,7 @@ It can also salvage the messages that precede damage in a truncated file.
 from __future__ import annotations
 
 import os
+from collections import Counter
 from collections.abc import Iterable, Iterator
 from pathlib import Path
 from typing import Any
@@ -23,7 +24,7 @@ from agrilog.logs.backend import (
     TopicInfo,
     normalize_msgtype,
 )
-from agrilog.logs.mcap_chunks import DamagedChunkError, chunk_plan, read_ahead
+from agrilog.logs.mcap_chunks import DamagedChunkError, chunk_plan, indexed_counts, read_ahead
 from agrilog.logs.salvage import scan_mcap
 
 
@@ -237,7 +238,13 @@ class McapSource:
                 yield channels[cid].topic, log_time, data
         finally:
             if skipped:
-                self.salvaged = _skipped_words(skipped)
+                counts = [indexed_counts(fd, d.index) for d in skipped]
+                lost: Counter[str] | None = None
+                if all(c is not None for c in counts):
+                    lost = Counter()
+                    for c in counts:
+                        lost.update({channels[i].topic: n for i, n in c.items() if i in ids})
+                self.salvaged = _skipped_words(skipped, lost)
 
     def deserialize(self, topic: str, raw: bytes | memoryview) -> Any:
         """Decode one raw message of `topic`."""
@@ -249,9 +256,18 @@ class McapSource:
         self._stream.close()
 
 
-def _skipped_words(skipped: list[DamagedChunkError]) -> str:
-    """What `--salvage` skipped of an indexed MCAP: how much log time, and where the damage is."""
+def _skipped_words(skipped: list[DamagedChunkError], lost: Counter[str] | None) -> str:
+    """What `--salvage` skipped of an indexed MCAP: the log time, the messages, the damage.
+
+    `lost`: the messages of each topic read, from the chunks' message indexes (None: unknown).
+    """
     seconds = sum(d.index.message_end_time - d.index.message_start_time for d in skipped) / 1e9
     chunks = f"{len(skipped)} damaged chunk{'s' * (len(skipped) > 1)}"
     where = "; ".join(str(d) for d in skipped[:3]) + ("; ..." if len(skipped) > 3 else "")
-    return f"skipped {chunks}, whose {seconds:.1f} s of messages are lost: {where}"
+    if lost is None:
+        what = "how many is unknown: their message indexes are damaged too"
+    elif lost:
+        what = ", ".join(f"{n} on {topic}" for topic, n in sorted(lost.items()))
+    else:
+        what = "none on the topics read"
+    return f"skipped {chunks}, whose {seconds:.1f} s of messages ({what}) are lost: {where}"
