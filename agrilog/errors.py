@@ -7,7 +7,11 @@ line and exit non-zero without a traceback.
 from __future__ import annotations
 
 import os
+import signal
+import sys
+from collections.abc import Callable
 from pathlib import Path
+from typing import Any
 
 
 class AgrilogError(Exception):
@@ -132,3 +136,22 @@ def caused_by_interrupt(err: BaseException) -> bool:
         seen.add(id(cause))
         cause = cause.__cause__ or cause.__context__
     return False
+
+
+def raise_swallowed_interrupts(handler: Callable[[int, Any], None]) -> None:
+    """Have a Ctrl-C that a finalizer swallowed raised again, by `handler`, and printed nowhere.
+
+    An interrupt that lands in a `__del__` (a parquet writer's) is lost there, with "Exception
+    ignored" and a traceback on stderr, and the work goes on. The hook set here prints nothing
+    and calls `handler` 10 ms later from a timer (an exception raised in the hook itself is
+    swallowed too), so that the command sees the interrupt and stops as for any other.
+    """
+
+    def hook(unraisable: Any) -> None:
+        if isinstance(unraisable.exc_value, KeyboardInterrupt) and hasattr(signal, "setitimer"):
+            signal.signal(signal.SIGALRM, handler)
+            signal.setitimer(signal.ITIMER_REAL, 0.01)
+            return
+        sys.__unraisablehook__(unraisable)
+
+    sys.unraisablehook = hook

@@ -17,7 +17,6 @@ import glob
 import multiprocessing
 import os
 import signal
-import sys
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -29,6 +28,7 @@ from agrilog.errors import (
     ConfigError,
     Interrupted,
     caused_by_interrupt,
+    raise_swallowed_interrupts,
     undecodable_name,
 )
 from agrilog.progress import ProgressFn
@@ -174,22 +174,8 @@ def _worker_started() -> None:
     hang the others.
     """
     signal.signal(signal.SIGINT, _worker_interrupted)
-    sys.unraisablehook = _unraisable_in_worker
+    raise_swallowed_interrupts(_worker_interrupted)
     _block_sigint(False)
-
-
-def _unraisable_in_worker(unraisable: Any) -> None:
-    """Raise again a Ctrl-C that a finalizer swallowed, and print nothing.
-
-    An interrupt that lands in a `__del__` (a parquet writer's) is lost there, with a traceback
-    on stderr; raised again a moment later, the task sees it and cleans up.
-    """
-    if isinstance(unraisable.exc_value, KeyboardInterrupt) and hasattr(signal, "setitimer"):
-        # Not raised here (a hook's exception is swallowed too): 10 ms later, by a timer.
-        signal.signal(signal.SIGALRM, _worker_interrupted)
-        signal.setitimer(signal.ITIMER_REAL, 0.01)
-        return
-    sys.__unraisablehook__(unraisable)
 
 
 def _worker_interrupted(signum: int, frame: Any) -> None:

@@ -95,9 +95,13 @@ def reported_interrupts() -> Iterator[None]:
     finished before the interrupt is whole and kept (outputs are renamed into place only when
     complete); the line names it, so that "nothing was written" is never said of a run on disk.
     """
-    from agrilog.errors import Interrupted, caused_by_interrupt
+    import signal
+
+    from agrilog.errors import Interrupted, caused_by_interrupt, raise_swallowed_interrupts
 
     before = len(_published())
+    hook = sys.unraisablehook
+    raise_swallowed_interrupts(signal.default_int_handler)  # one lost in a finalizer, here too
     try:
         yield
     except Interrupted as err:
@@ -108,6 +112,10 @@ def reported_interrupts() -> Iterator[None]:
         if not caused_by_interrupt(err):  # Ctrl-C inside a numba kernel
             raise
         _interrupted(_what_was_kept(_published()[before:]))
+    finally:
+        sys.unraisablehook = hook
+        if hasattr(signal, "setitimer"):
+            signal.setitimer(signal.ITIMER_REAL, 0)  # a re-raise still pending has no one to stop
 
 
 def _published() -> Sequence[Path]:
