@@ -62,14 +62,31 @@ def simple_run(
     return out
 
 
-def write_mcap(path: Path, messages, *, compression: str = "none", chunk_size: int = 1 << 20):
-    """Like `write_log` for ROS 2 MCAP, with the chunk compression chosen ('none', 'lz4', 'zstd')."""
-    from mcap.writer import CompressionType, Writer
+def write_mcap(
+    path: Path,
+    messages,
+    *,
+    compression: str = "none",
+    chunk_size: int = 1 << 20,
+    summary: bool = True,
+):
+    """Like `write_log` for ROS 2 MCAP, with the chunk compression chosen ('none', 'lz4', 'zstd').
+
+    `summary` False writes no summary section at all (no index, no statistics): it is optional.
+    """
+    from mcap.writer import CompressionType, IndexType, Writer
 
     f = factory("mcap")
+    bare = {} if summary else {
+        "index_types": IndexType.NONE,
+        "repeat_channels": False,
+        "repeat_schemas": False,
+        "use_statistics": False,
+        "use_summary_offsets": False,
+    }  # fmt: skip
     with path.open("wb") as stream:
         writer = Writer(
-            stream, chunk_size=chunk_size, compression=CompressionType[compression.upper()]
+            stream, chunk_size=chunk_size, compression=CompressionType[compression.upper()], **bare
         )
         writer.start(profile="ros2", library="agrilog tests")
         schemas: dict[str, int] = {}

@@ -102,3 +102,30 @@ def test_unordered_messages_keep_log_time_order(tmp_path, compression, chunk_siz
             assert ours == _library_order(path, topics)
     finally:
         source.close()
+
+
+@pytest.mark.parametrize("in_order", [True, False])
+def test_an_mcap_without_a_summary_is_read_through(tmp_path, in_order):
+    # The summary section is optional: without it (no index, no statistics) the file is read
+    # in one pass, and sorted in memory where its messages are not in log-time order.
+    import pandas as pd
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    from .logbuilder import factory, simple_run, write_mcap
+
+    messages = simple_run(factory(), 5.0)
+    if not in_order:  # neighbours swapped, as a recorder with two writer threads may leave them
+        messages[0::2], messages[1::2] = messages[1::2], messages[0::2]
+    kwargs = {"compression": "zstd", "chunk_size": 20_000}
+    frames = []
+    for name, summary in (("indexed", True), ("bare", False)):
+        (tmp_path / name).mkdir()
+        log = write_mcap(tmp_path / name / "run.mcap", messages, summary=summary, **kwargs)
+        out = tmp_path / name / "run"
+        result = CliRunner().invoke(app, ["ingest", str(log), "--out", str(out), "-q"])
+        assert result.exit_code == 0, result.output
+        frames.append(pd.read_parquet(out / "frames.parquet"))
+    assert len(frames[1]) == 50
+    pd.testing.assert_frame_equal(frames[0], frames[1])

@@ -84,6 +84,7 @@ class McapSource:
         self._counts: dict[str, int] = {}
         self._range: tuple[int, int] | None = None
         self._scan: list[tuple[str, int, bytes]] | None = None
+        self._in_order = True  # of a file without a summary, found by `_count_by_scan`
         schemas: dict[int, Schema] = {}
         try:
             reader = SeekingReader(self._stream)
@@ -114,6 +115,8 @@ class McapSource:
                     self._range = (stats.message_start_time, stats.message_end_time)
             else:
                 self._count_by_scan()
+        elif self._scan is None:  # no summary section at all (it is optional): read it through
+            self._count_by_scan(register=True)
         self._reader = reader if summary is not None else None
         self._summary = summary
         self._types_ready = True
@@ -131,15 +134,27 @@ class McapSource:
             self._types.add(msgtype, schema.data.decode("utf-8", "replace"), schema.encoding)
         self._channels[topic] = (msgtype, encoding)
 
-    def _count_by_scan(self) -> None:
+    def _count_by_scan(self, *, register: bool = False) -> None:
+        """Count the messages in one pass over the file; `register` its channels too (no summary).
+
+        It also notes whether the messages lie in log-time order, as a recorder writes them:
+        then a file without an index is read as a stream, else sorted in memory.
+        """
         self._stream.seek(0)
         first = last = None
-        for _schema, channel, message in NonSeekingReader(self._stream).iter_messages(
-            log_time_order=False
-        ):
-            self._counts[channel.topic] = self._counts.get(channel.topic, 0) + 1
-            first = message.log_time if first is None else min(first, message.log_time)
-            last = message.log_time if last is None else max(last, message.log_time)
+        self._in_order = True
+        try:
+            for schema, channel, message in NonSeekingReader(self._stream).iter_messages(
+                log_time_order=False
+            ):
+                if register and channel.topic not in self._channels:
+                    self._register(channel.topic, channel.message_encoding, schema)
+                self._counts[channel.topic] = self._counts.get(channel.topic, 0) + 1
+                self._in_order &= last is None or message.log_time >= last
+                first = message.log_time if first is None else min(first, message.log_time)
+                last = message.log_time if last is None else max(last, message.log_time)
+        except DAMAGE as err:
+            raise LogReadError(self.path, self._damage_line()) from err
         if first is not None:
             self._range = (first, last)
 
@@ -208,7 +223,10 @@ class McapSource:
                     yield topic, log_time, data
             return
         try:
-            yield from self._chunks_ahead(wanted)
+            if self._summary is None:
+                yield from self._unindexed(wanted)
+            else:
+                yield from self._chunks_ahead(wanted)
         except DamagedChunkError as err:
             raise LogReadError(
                 self.path,
@@ -217,6 +235,18 @@ class McapSource:
             ) from err
         except DAMAGE as err:
             raise LogReadError(self.path, self._damage_line()) from err
+
+    def _unindexed(self, wanted: set[str]) -> Iterator[tuple[str, int, bytes]]:
+        """The messages of a file without a summary, in one pass (sorted first if need be)."""
+        self._stream.seek(0)
+        reader = NonSeekingReader(self._stream)
+        found = (
+            (channel.topic, message.log_time, message.data)
+            for _schema, channel, message in reader.iter_messages(
+                topics=sorted(wanted), log_time_order=False
+            )
+        )
+        yield from found if self._in_order else sorted(found, key=lambda m: m[1])
 
     def _chunks_ahead(self, wanted: set[str]) -> Iterator[tuple[str, int, bytes]]:
         """The chunks decompressed on a thread pool where their order allows, else the reader's."""
