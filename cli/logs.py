@@ -133,7 +133,11 @@ def ingest_command(
         str | None, typer.Option(help="x,y,z of the GNSS antenna in base_link.")
     ] = None,
     max_pose_gap: Annotated[
-        float, typer.Option(help="Longest time (s) from a cloud to a usable fix.")
+        float,
+        typer.Option(
+            help="Longest time (s) from a cloud to its nearer fix; the two fixes around it may "
+            "be at most twice this apart (GNSS slower than 2 Hz needs more: ingest says how much)."
+        ),
     ] = 0.25,
     min_fix_status: Annotated[
         int, typer.Option(help="Least NavSatStatus kept: 2 RTK (GBAS), 1 SBAS, 0 any fix.")

@@ -175,6 +175,61 @@ def test_split_recording_with_a_small_gap_still_merges(tmp_path):
     assert len(manifest["sources"]) == 2
 
 
+def test_a_hole_between_split_files_is_said(tmp_path):
+    msgs = simple_run(factory(), 20.0)
+    parts = [
+        [m for m in msgs if lo <= m[2] - T0 < hi]
+        for lo, hi in ((0, 4 * SECOND), (4 * SECOND, 12 * SECOND), (12 * SECOND, 20 * SECOND))
+    ]
+    logs = [write_log(tmp_path / f"part_{i}.mcap", part) for i, part in enumerate(parts)]
+    # The middle file left out: 8 s of the recording are missing, and the warning says where.
+    result = _cli("ingest", logs[0], logs[2], "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 0, result.output
+    warnings = json.loads((tmp_path / "run" / "run.json").read_text())["warnings"]
+    (hole,) = [w for w in warnings if "nothing was recorded" in w]
+    assert f"{logs[0]} ends 8 s before {logs[2]} begins" in hole, hole
+    result = _cli("ingest", *logs, "--out", tmp_path / "whole", "-q")
+    assert "nothing was recorded" not in result.output
+
+
+def test_the_same_clouds_twice_are_dropped_as_duplicates(tmp_path):
+    msgs = simple_run(factory(), 3.0)
+    twice = [m for m in msgs for _ in range(1 + (m[0] == "/points"))]  # a recorder's repeat
+    frames = _frames(tmp_path, twice)
+    assert len(frames) == 60 and (frames["reason"] == "duplicate").sum() == 30
+    kept = frames[frames["status"] == "kept"]
+    assert kept["stamp_ns"].is_unique and len(kept) == 30
+    # Split files that overlap: a copy of one given beside the others.
+    a = write_log(tmp_path / "part_0.mcap", [m for m in msgs if m[2] < T0 + 2 * SECOND])
+    b = write_log(tmp_path / "part_1.mcap", [m for m in msgs if m[2] >= T0 + 2 * SECOND])
+    copy = tmp_path / "copy" / "part_1.mcap"
+    copy.parent.mkdir()
+    copy.write_bytes(b.read_bytes())
+    result = _cli("ingest", a, b, copy, "--out", tmp_path / "run-split", "-q")
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((tmp_path / "run-split" / "run.json").read_text())
+    assert manifest["counts"]["dropped"]["duplicate"] == 10
+    assert manifest["counts"]["kept"] == 30
+    assert any("10 clouds repeat the stamp" in w for w in manifest["warnings"])
+
+
+def test_fixes_slower_than_the_pose_gap_allows_are_said_with_the_gap_that_works(tmp_path):
+    # 1 Hz fixes: no cloud has its two fixes within twice --max-pose-gap 0.25 s.
+    slow = [m for m in simple_run(factory(), 10.0) if m[0] != "/gps/fix" or m[2] % SECOND < 10**8]
+    log = write_log(tmp_path / "slow.mcap", slow)
+    result = _cli("inspect", log)
+    hint = "/gps/fix: fixes come every 1.00 s, more than twice --max-pose-gap 0.25 s"
+    assert result.exit_code == 0 and hint in result.output.replace("\n", " "), result.output
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert "a cloud between two of them is not placed; pass --max-pose-gap 0.60" in result.output
+    manifest = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert manifest["counts"]["kept"] == 10  # only the clouds stamped at a fix's own time
+    result = _cli("ingest", log, "--out", tmp_path / "run-0.6", "-q", "--max-pose-gap", "0.6")
+    manifest = json.loads((tmp_path / "run-0.6" / "run.json").read_text())
+    assert result.exit_code == 0 and manifest["counts"]["kept"] == 91, manifest["counts"]
+    assert not any("fixes come every" in w for w in manifest["warnings"])
+
+
 # -- nothing usable: exit 3, output written whole ------------------------------------------------
 
 

@@ -15,6 +15,7 @@ import numpy as np
 
 from agrilog.errors import AgrilogError
 from agrilog.logs.sources import LogSet, open_logs
+from agrilog.logs.timespan import MAX_POSE_GAP_S, slow_fixes_hint
 from agrilog.logs.topics import TopicChoice, select_topics
 
 SAMPLE = 50
@@ -140,6 +141,10 @@ def inspect_logs(
                     if abs(abs(offset) - known) < 0.5:
                         hint = f"; about {what}, {known:.0f} s"
                 warnings.append(f"{t.topic}: {_stamp_offset_words(offset, hint)}")
+        fix = next((t for t in topics if t.topic == selection.fix.topic), None)
+        if fix is not None and fix.rate_hz:
+            slow = slow_fixes_hint(fix.topic, 1.0 / fix.rate_hz, MAX_POSE_GAP_S)
+            warnings.extend([slow] if slow else [])
         if not infos:
             warnings.append("the log holds no topic")
         return InspectReport(logs_out, topics, selection.choices(), warnings)

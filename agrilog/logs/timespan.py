@@ -1,4 +1,4 @@
-"""Whether several logs are the split files of one recording, judged by their time ranges.
+"""Time in the logs: are several the split files of one recording; are fixes often enough.
 
 A recorder that splits by size or duration leaves files that follow each other within seconds
 (or overlap, when topics go to separate files). Logs far apart in time are separate runs; read
@@ -7,6 +7,7 @@ as one, they would make a single run that jumps across days.
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 from datetime import datetime, timezone
 
@@ -25,16 +26,28 @@ def _span(seconds: float) -> str:
     return f"{seconds:.0f} s"
 
 
-def check_one_recording(sources: Sequence[LogSource], max_gap_s: float) -> None:
-    """Refuse logs whose time ranges leave a gap longer than `max_gap_s` between them."""
+SPLIT_HOLE_S = 5.0  # a hole between split files that long is said: a file may be missing
+
+
+def check_one_recording(sources: Sequence[LogSource], max_gap_s: float) -> list[str]:
+    """Refuse logs whose time ranges leave a gap longer than `max_gap_s` between them.
+
+    Returns a warning for each shorter hole over SPLIT_HOLE_S: one split file left out, say.
+    """
     ranged = sorted(
         ((r, s) for s in sources if (r := s.time_range()) is not None), key=lambda x: x[0][0]
     )
+    holes: list[str] = []
     if not ranged:
-        return
+        return holes
     (before, a) = ranged[0]
     for after, b in ranged[1:]:
         gap_s = (after[0] - before[1]) / 1e9
+        if SPLIT_HOLE_S < gap_s <= max_gap_s:
+            holes.append(
+                f"{a.path} ends {_span(gap_s)} before {b.path} begins: nothing was recorded in "
+                "between (is a split file missing?)"
+            )
         if gap_s > max_gap_s:
             raise ConfigError(
                 f"{a.path} ({_iso(before[0])} .. {_iso(before[1])}) and {b.path} "
@@ -44,3 +57,23 @@ def check_one_recording(sources: Sequence[LogSource], max_gap_s: float) -> None:
             )
         if after[1] > before[1]:  # the log that ends last is the one the next must follow
             before, a = after, b
+    return holes
+
+
+MAX_POSE_GAP_S = 0.25  # the default: a cloud's nearest fix within it, its two within twice it
+
+
+def slow_fixes_hint(topic: str, interval_s: float, max_pose_gap_s: float) -> str | None:
+    """Why fixes this far apart place no cloud under `max_pose_gap_s`, and the gap that would.
+
+    A cloud is placed between the fixes around it when the nearer lies within the gap and the
+    two within twice it (a longer span is a GNSS outage): fixes slower than that never are.
+    """
+    if interval_s <= 2 * max_pose_gap_s:
+        return None
+    enough = math.ceil(0.6 * interval_s / 0.05) * 0.05  # their span within 1.2 x the interval
+    return (
+        f"{topic}: fixes come every {interval_s:.2f} s, more than twice --max-pose-gap "
+        f"{max_pose_gap_s:g} s: a cloud between two of them is not placed; pass --max-pose-gap "
+        f"{enough:.2f}"
+    )

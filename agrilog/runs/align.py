@@ -32,6 +32,7 @@ from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH, missing_share
 from agrilog.runs.lane import LANE_WAIT_FRAMES, lane_path, lane_statistics
 from agrilog.runs.poses import (
     EPOCH_2000_NS,
+    REASON_DUPLICATE,
     REASON_EMPTY_ROI,
     REASON_NO_POSE,
     REASON_UNDECODABLE,
@@ -51,6 +52,7 @@ if TYPE_CHECKING:
     from agrilog.runs.config import IngestConfig
 
 BATCH = 32
+RECENT_CLOUDS = 64  # (stamp, size) of the clouds just read: a repeat among them is a duplicate
 
 
 def _stamp(msg: Any) -> int:
@@ -142,6 +144,7 @@ class _Pending:
     log_time: int
     source: str
     msg: Any  # None when the message does not deserialize
+    duplicate: bool = False  # the stamp and size of a cloud just before it
 
 
 @dataclass
@@ -192,6 +195,7 @@ class StreamAligner:
         self.cloud_frame = ""
         self.warnings: list[str] = []
         self.queue: deque[_Pending] = deque()
+        self.recent_clouds: deque[tuple[int, int]] = deque(maxlen=RECENT_CLOUDS)
         self.ready_known = 0  # clouds at the head of the queue already found ready
         self.ready_bounds = (-1, -(2**63))  # the horizon and stale time they were found with
         self.rows: list[dict[str, Any]] = []
@@ -286,7 +290,12 @@ class StreamAligner:
                 )
             self.last_cloud_stamp = stamp
         source = self.logs.sources[raw.source].path.name
-        self.queue.append(_Pending(stamp, raw.log_time_ns, source, msg))
+        # The same message twice (a log given twice, split files that overlap, a recorder that
+        # wrote it twice) comes within a few clouds in log-time order: dropped, and counted.
+        key = (stamp, len(raw.data))
+        duplicate = key in self.recent_clouds
+        self.recent_clouds.append(key)
+        self.queue.append(_Pending(stamp, raw.log_time_ns, source, msg, duplicate))
 
     def _place_ready(self, now_log_time: int) -> None:
         """Place the queued clouds whose surrounding poses have all arrived."""
@@ -384,7 +393,9 @@ class StreamAligner:
             reason = str(poses.reason[i]) if poses is not None else REASON_NO_POSE
             n_total = n_valid = n_roi = beams = firings = second = 0
             health = NO_HEALTH
-            if pending.msg is None:
+            if pending.duplicate:
+                reason = REASON_DUPLICATE
+            elif pending.msg is None:
                 reason = REASON_UNDECODABLE
             elif not reason:
                 try:

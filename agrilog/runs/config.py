@@ -6,6 +6,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from agrilog.errors import ConfigError
+from agrilog.logs.timespan import MAX_POSE_GAP_S
 from agrilog.runs.lane import LANE_HALF_WIDTH_M, LANE_STRIP_M, MAX_STRIPS
 
 
@@ -21,7 +22,7 @@ class IngestConfig:
     base_frame: str = "base_link"
     lidar_mount: tuple[float, float, float, float] | None = None  # x, y, z (m), yaw (deg) in base
     antenna_lever: tuple[float, float, float] | None = None  # x, y, z (m) in base
-    max_pose_gap_s: float = 0.25
+    max_pose_gap_s: float = MAX_POSE_GAP_S
     min_fix_status: int = 2
     max_fix_sigma_m: float = 0.10
     roi_range_m: float = 30.0

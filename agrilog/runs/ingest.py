@@ -18,6 +18,7 @@ from dataclasses import asdict, dataclass, field
 from pathlib import Path
 from typing import Any
 
+import numpy as np
 import pandas as pd
 
 from agrilog.errors import (
@@ -29,7 +30,7 @@ from agrilog.errors import (
 from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
 from agrilog.logs.backend import SALVAGED_NO_CLOUD
 from agrilog.logs.sources import open_logs
-from agrilog.logs.timespan import check_one_recording
+from agrilog.logs.timespan import check_one_recording, slow_fixes_hint
 from agrilog.logs.topics import require_topics, select_topics
 from agrilog.manifest import (
     atomic_output_dir,
@@ -42,6 +43,7 @@ from agrilog.runs.config import IngestConfig
 from agrilog.runs.health import health_manifest
 from agrilog.runs.poses import (
     HEADING_CHECK_DEG,
+    REASON_DUPLICATE,
     REASON_UNDECODABLE,
     REASONS,
     heading_against_course,
@@ -89,7 +91,7 @@ def ingest(
         sha256_in_background([s.path for s in logs.sources]) as digest,
         atomic_output_dir(out_dir, force=force, manifest=RUN_MANIFEST) as staging,
     ):
-        check_one_recording(logs.sources, config.max_split_gap_s)
+        holes = check_one_recording(logs.sources, config.max_split_gap_s)
         topics = logs.topics()
         selection = select_topics(
             topics,
@@ -109,6 +111,7 @@ def ingest(
             log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
         work = StreamAligner(logs, selection, config, staging, progress)
         work.run()
+        work.warnings.extend(holes)
         # After the read: what --salvage skipped of an indexed log is known only then.
         work.warnings.extend(f"{s.path}: {s.salvaged}" for s in logs.sources if s.salvaged)
         if not work.fixes:
@@ -148,12 +151,23 @@ def ingest(
                 "each cloud got the pose of another moment; if the two clocks differ, ingest "
                 "with --time-source log"
             )
+        fix_stamps = np.unique([f[0] for f in work.fixes])
+        if fix_stamps.size > 2:
+            interval_s = float(np.median(np.diff(fix_stamps))) / 1e9
+            slow = slow_fixes_hint(selection.fix.topic, interval_s, config.max_pose_gap_s)
+            work.warnings.extend([slow] if slow else [])
         frames.to_parquet(staging / FRAMES_FILE, index=False)
         dropped = Counter(frames["reason"][frames["status"] == "dropped"])
         kept = int((frames["status"] == "kept").sum())
         log.info("%d of %d clouds kept", kept, len(frames))
         for reason, n in sorted(dropped.items()):
             log.info("%d dropped: %s", n, reason)
+        if dropped[REASON_DUPLICATE]:
+            work.warnings.append(
+                f"{selection.cloud.topic}: {dropped[REASON_DUPLICATE]} clouds repeat the stamp and "
+                "size of one just before (the same message twice: a log given twice, split files "
+                "that overlap, or a recorder that wrote it twice); dropped as duplicate"
+            )
         if kept == 0:
             work.warnings.append("no cloud could be kept: see the drop reasons")
         stamps = frames["stamp_ns"].to_numpy()

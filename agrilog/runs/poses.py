@@ -20,12 +20,14 @@ NO_FIX, FIX, SBAS_FIX, GBAS_FIX = -1, 0, 1, 2
 EPOCH_2000_NS = 946_684_800 * 10**9
 
 # Drop reasons, in the order they are tested.
+REASON_DUPLICATE = "duplicate"  # the stamp and size of a cloud just before: the same message again
 REASON_UNDECODABLE = "undecodable"
 REASON_NO_POSE = "no_pose"
 REASON_FIX_QUALITY = "fix_quality"
 REASON_NO_HEADING = "no_heading"
 REASON_EMPTY_ROI = "empty_roi"
 REASONS = (
+    REASON_DUPLICATE,
     REASON_UNDECODABLE,
     REASON_NO_POSE,
     REASON_FIX_QUALITY,
@@ -242,10 +244,12 @@ class PoseTrack:
         """Course over ground across about a second of usable fixes; undefined when standing still.
 
         A one-second baseline keeps centimetre fix noise to under a degree at walking speed.
+        Fixes slower than 2 Hz get a fix either side instead (their usual interval, jitter
+        allowed), else no fix would have a neighbour within the window.
         """
         if self._t.size < 3:
             return self._t[:0], self._x[:0]
-        half = int(half_window_s * 1e9)
+        half = max(int(half_window_s * 1e9), int(1.1 * np.median(np.diff(self._t))))
         before = np.clip(np.searchsorted(self._t, self._t - half), 0, self._t.size - 1)
         after = np.clip(
             np.searchsorted(self._t, self._t + half, side="right") - 1, 0, self._t.size - 1
