@@ -230,6 +230,68 @@ def test_fixes_slower_than_the_pose_gap_allows_are_said_with_the_gap_that_works(
     assert not any("fixes come every" in w for w in manifest["warnings"])
 
 
+def test_of_two_fix_topics_the_rtk_one_is_read_and_a_tie_is_called_one(tmp_path):
+    f = factory()
+    msgs = simple_run(f, 3.0)
+    # An SBAS receiver beside the RTK one, first by name and at twice the rate.
+    sbas = [("/a/fix", FIX_TYPE, m[2], fix(f, m[2] - 1_000_000, status=1)) for m in msgs]
+    sbas = [m for m in sbas if m[0] == "/a/fix"][::5] + sbas  # more messages than the RTK topic
+    log = write_log(tmp_path / "two.mcap", sorted(msgs + sbas, key=lambda m: m[2]))
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert manifest["topics"]["fix"]["topic"] == "/gps/fix"
+    assert manifest["topics"]["fix"]["reason"].startswith("the most RTK fixes (100% of its first")
+    assert "also: /a/fix (0% RTK)" in manifest["topics"]["fix"]["reason"]
+    assert manifest["counts"]["kept"] == 30
+    # Two RTK topics alike: nothing tells them apart, and the reason says so.
+    twin = [("/b/fix", FIX_TYPE, m[2], m[3]) for m in msgs if m[0] == "/gps/fix"]
+    log = write_log(tmp_path / "twin.mcap", sorted(msgs + twin, key=lambda m: m[2]))
+    result = _cli("inspect", log)
+    assert "the first by name of 2 candidates alike" in result.output.replace("\n", " ")
+    assert "--fix-topic" in result.output
+
+
+def _garbled_fixes(path, msgs, garbled):
+    """An MCAP of `msgs` whose fixes numbered in `garbled` are cut to 12 bytes: no NavSatFix."""
+    from mcap.writer import Writer
+
+    f = factory()
+    with path.open("wb") as stream:
+        writer = Writer(stream)
+        writer.start("ros2", "test")
+        channels = {}
+        n_fix = 0
+        for topic, msgtype, log_time, msg in msgs:
+            if topic not in channels:
+                schema = writer.register_schema(msgtype, "ros2msg", f.msgdef(msgtype).encode())
+                channels[topic] = writer.register_channel(topic, "cdr", schema)
+            data = bytes(f.serialize(msg, msgtype))
+            if topic == "/gps/fix":
+                data = data[:12] if n_fix in garbled else data
+                n_fix += 1
+            writer.add_message(channels[topic], log_time, data, log_time)
+        writer.finish()
+    return path
+
+
+def test_fixes_that_do_not_decode_are_said_not_called_absent(tmp_path):
+    msgs = simple_run(factory(), 3.0)
+    log = _garbled_fixes(tmp_path / "none.mcap", msgs, range(30))
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 1 and not (tmp_path / "run").exists()
+    (line,) = _lines(result)
+    assert "/gps/fix: none of its 30 messages decodes; first: " in line, line
+    # A few garbled among good ones: skipped, and counted in a warning.
+    log = _garbled_fixes(tmp_path / "some.mcap", msgs, {3, 17})
+    result = _cli("ingest", log, "--out", tmp_path / "run-some", "-q")
+    assert result.exit_code == 0, result.output
+    warnings = json.loads((tmp_path / "run-some" / "run.json").read_text())["warnings"]
+    assert any(
+        w.startswith("/gps/fix: 2 messages do not decode and were skipped") for w in warnings
+    )
+
+
 # -- nothing usable: exit 3, output written whole ------------------------------------------------
 
 

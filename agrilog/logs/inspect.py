@@ -16,7 +16,7 @@ import numpy as np
 from agrilog.errors import AgrilogError
 from agrilog.logs.sources import LogSet, open_logs
 from agrilog.logs.timespan import MAX_POSE_GAP_S, slow_fixes_hint
-from agrilog.logs.topics import TopicChoice, select_topics
+from agrilog.logs.topics import TopicChoice, rtk_shares, select_topics
 
 SAMPLE = 50
 
@@ -127,7 +127,8 @@ def inspect_logs(
                     name, info.msgtype, info.count, rate, offset, info.decodable, info.problem
                 )
             )
-        selection = select_topics(infos, named)
+        rtk = {} if (named or {}).get("fix") else rtk_shares(logs, infos)
+        selection = select_topics(infos, named, rtk)
         warnings = []
         for t in topics:
             offset = t.stamp_offset_s

@@ -8,10 +8,12 @@ anything.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from typing import Literal
+from itertools import islice
+from typing import Any, Literal
 
-from agrilog.errors import TopicNotFoundError
+from agrilog.errors import AgrilogError, TopicNotFoundError
 from agrilog.logs.backend import TopicInfo
 
 Role = Literal["cloud", "fix", "heading", "flag", "tf"]
@@ -61,7 +63,64 @@ class TopicSelection:
         return [c.topic for c in self.choices() if c.topic]
 
 
-def _pick(role: str, topics: dict[str, TopicInfo], named: str | None) -> TopicChoice:
+FIX_SAMPLE = 50  # fixes read of each NavSatFix topic when there are several to choose from
+RTK_STATUS = 2  # NavSatStatus.STATUS_GBAS_FIX: what RTK receivers report
+
+
+def rtk_shares(logs: Any, topics: dict[str, TopicInfo]) -> dict[str, float]:
+    """The share of RTK fixes among the first FIX_SAMPLE of each NavSatFix topic, where several.
+
+    A robot may log an SBAS receiver beside its RTK one, or the same fix twice: the topic with
+    the most messages is not the one to trust. One topic alone needs no reading.
+    """
+    fixes = [
+        t.topic
+        for t in topics.values()
+        if t.msgtype in ROLE_TYPES["fix"] and t.decodable and t.count
+    ]
+    if len(fixes) < 2:
+        return {}
+    shares = {}
+    for topic in fixes:
+        good = seen = 0
+        for raw in islice(logs.messages([topic]), FIX_SAMPLE):
+            try:
+                msg = logs.deserialize(raw)
+                good += int(msg.status.status) >= RTK_STATUS and math.isfinite(msg.latitude)
+            except (AgrilogError, AttributeError, TypeError, ValueError):
+                pass
+            seen += 1
+        shares[topic] = good / seen if seen else 0.0
+    return shares
+
+
+def _ranked(role: str, candidates: list[TopicInfo], rtk: dict[str, float]) -> TopicChoice:
+    """The best of several candidates, and why in words: RTK share, then count, then name."""
+    share = {t.topic: rtk.get(t.topic, 0.0) for t in candidates} if rtk else {}
+    candidates.sort(key=lambda t: (-share.get(t.topic, 0.0), -t.count, t.topic))
+    best, second = candidates[0], candidates[1]
+
+    def said(t: TopicInfo) -> str:
+        return f"{t.topic} ({share[t.topic]:.0%} RTK)" if share else t.topic
+
+    rest = ", ".join(said(t) for t in candidates[1:])
+    n = len(candidates)
+    if share and share[best.topic] > share[second.topic]:
+        why = f"the most RTK fixes ({share[best.topic]:.0%} of its first {FIX_SAMPLE}) of {n}"
+    elif best.count > second.count:
+        why = f"most messages of {n}"
+    else:  # nothing tells them apart: say so, and how to choose
+        option = ROLE_OPTIONS.get(role)
+        hint = f"; name one with {option}" if option else ""
+        return TopicChoice(
+            role, best.topic, f"the first by name of {n} candidates alike (also: {rest}){hint}"
+        )
+    return TopicChoice(role, best.topic, f"{why} candidates (also: {rest})")
+
+
+def _pick(
+    role: str, topics: dict[str, TopicInfo], named: str | None, rtk: dict[str, float]
+) -> TopicChoice:
     types = ROLE_TYPES[role]
     if named:
         info = topics.get(named)
@@ -111,22 +170,22 @@ def _pick(role: str, topics: dict[str, TopicInfo], named: str | None) -> TopicCh
     if not candidates:
         detail = f" ({broken[0].topic}: {broken[0].problem})" if broken else ""
         return TopicChoice(role, None, f"no topic of type {' or '.join(types)}{detail}")
-    candidates.sort(key=lambda t: (-t.count, t.topic))
-    best = candidates[0]
     if len(candidates) == 1:
-        return TopicChoice(role, best.topic, f"the only {best.msgtype} topic")
-    rest = ", ".join(t.topic for t in candidates[1:])
-    return TopicChoice(
-        role, best.topic, f"most messages of {len(candidates)} candidates (also: {rest})"
-    )
+        return TopicChoice(role, candidates[0].topic, f"the only {candidates[0].msgtype} topic")
+    return _ranked(role, candidates, rtk if role == "fix" else {})
 
 
 def select_topics(
-    topics: dict[str, TopicInfo], named: dict[str, str | None] | None = None
+    topics: dict[str, TopicInfo],
+    named: dict[str, str | None] | None = None,
+    rtk: dict[str, float] | None = None,
 ) -> TopicSelection:
-    """Pick a topic per role; named topics must exist and carry the right type."""
+    """Pick a topic per role; named topics must exist and carry the right type.
+
+    `rtk`: the share of RTK fixes of each NavSatFix topic (`rtk_shares`), which ranks them.
+    """
     named = named or {}
-    choices = {role: _pick(role, topics, named.get(role)) for role in ROLE_TYPES}
+    choices = {role: _pick(role, topics, named.get(role), rtk or {}) for role in ROLE_TYPES}
     if choices["fix"].topic is None and choices["heading"].topic is None:
         choices["heading"] = TopicChoice(
             "heading", None, "no heading topic, and no NavSatFix for a GNSS course either"

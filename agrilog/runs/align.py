@@ -13,7 +13,7 @@ from __future__ import annotations
 
 import bisect
 import itertools
-from collections import deque
+from collections import Counter, deque
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING, Any
@@ -196,6 +196,8 @@ class StreamAligner:
         self.warnings: list[str] = []
         self.queue: deque[_Pending] = deque()
         self.recent_clouds: deque[tuple[int, int]] = deque(maxlen=RECENT_CLOUDS)
+        self.undecodable: Counter[str] = Counter()  # messages per topic that do not decode
+        self.first_undecodable: dict[str, str] = {}  # and why the first did not
         self.ready_known = 0  # clouds at the head of the queue already found ready
         self.ready_bounds = (-1, -(2**63))  # the horizon and stale time they were found with
         self.rows: list[dict[str, Any]] = []
@@ -226,12 +228,14 @@ class StreamAligner:
                 self.first_log_time = raw.log_time_ns
             try:
                 msg = self.logs.deserialize(raw)
-            except MessageDecodeError:
+            except MessageDecodeError as err:
                 msg = None
+                self.undecodable[raw.topic] += 1
+                self.first_undecodable.setdefault(raw.topic, str(err))
             if raw.topic == sel.cloud.topic:
                 self._queue_cloud(raw, msg)
             elif msg is None:
-                continue  # a garbled message on a small stream is skipped, not fatal
+                continue  # a garbled message on a small stream is skipped, and counted
             elif raw.topic == sel.fix.topic:
                 if len(self.fix_lags) < CLOCK_SAMPLE:
                     self.fix_lags.append(raw.log_time_ns - _stamp(msg))

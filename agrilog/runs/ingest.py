@@ -31,7 +31,7 @@ from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
 from agrilog.logs.backend import SALVAGED_NO_CLOUD
 from agrilog.logs.sources import open_logs
 from agrilog.logs.timespan import check_one_recording, slow_fixes_hint
-from agrilog.logs.topics import require_topics, select_topics
+from agrilog.logs.topics import require_topics, rtk_shares, select_topics
 from agrilog.manifest import (
     atomic_output_dir,
     manifest_header,
@@ -101,6 +101,7 @@ def ingest(
                 "heading": config.heading_topic,
                 "flag": config.flag_topic,
             },
+            {} if config.fix_topic else rtk_shares(logs, topics),
         )
         if selection.cloud.topic is None:
             for source in logs.sources:
@@ -114,8 +115,20 @@ def ingest(
         work.warnings.extend(holes)
         # After the read: what --salvage skipped of an indexed log is known only then.
         work.warnings.extend(f"{s.path}: {s.salvaged}" for s in logs.sources if s.salvaged)
+        fix_topic = selection.fix.topic
+        if not work.fixes and work.undecodable[fix_topic]:
+            raise MessageDecodeError(
+                f"{fix_topic}: none of its {work.undecodable[fix_topic]} messages decodes; first: "
+                f"{work.first_undecodable[fix_topic]}"
+            )
         if not work.fixes:
-            raise TopicNotFoundError(f"{selection.fix.topic}: no NavSatFix message in the log")
+            raise TopicNotFoundError(f"{fix_topic}: no NavSatFix message in the log")
+        for topic, n in sorted(work.undecodable.items()):
+            if topic != selection.cloud.topic:  # clouds: their own drop reason, 'undecodable'
+                work.warnings.append(
+                    f"{topic}: {n} messages do not decode and were skipped; first: "
+                    f"{work.first_undecodable[topic]}"
+                )
         if work.projection is None:
             raise TopicNotFoundError(
                 f"{selection.fix.topic}: {len(work.fixes)} NavSatFix messages but not a single fix "
