@@ -282,6 +282,7 @@ def test_fixes_that_do_not_decode_are_said_not_called_absent(tmp_path):
     assert result.exit_code == 1 and not (tmp_path / "run").exists()
     (line,) = _lines(result)
     assert "/gps/fix: none of its 30 messages decodes; first: " in line, line
+    assert "none of its first 30 decodes" in _cli("inspect", log).output
     # A few garbled among good ones: skipped, and counted in a warning.
     log = _garbled_fixes(tmp_path / "some.mcap", msgs, {3, 17})
     result = _cli("ingest", log, "--out", tmp_path / "run-some", "-q")

@@ -79,22 +79,30 @@ def _stamp_offset_words(offset_s: float, hint: str) -> str:
     )
 
 
-def _sample_topic(logs: LogSet, topic: str) -> tuple[float | None, float | None]:
-    """Rate and header offset from the first messages of a topic."""
+def _sample_topic(logs: LogSet, topic: str) -> tuple[float | None, float | None, str]:
+    """Rate and header offset from the first messages of a topic, and why none decodes."""
     times, offsets = [], []
+    decoded, failed = 0, ""
     for raw in islice(logs.messages([topic]), SAMPLE):
         times.append(raw.log_time_ns)
         try:
             msg = logs.deserialize(raw)
-            stamp = msg.header.stamp
-            offsets.append((raw.log_time_ns - (int(stamp.sec) * 10**9 + int(stamp.nanosec))) / 1e9)
-        except (AgrilogError, AttributeError):
+        except AgrilogError as err:
+            failed = failed or str(err)
             continue
+        decoded += 1
+        header = getattr(msg, "header", None)
+        if header is not None:
+            stamp = header.stamp
+            offsets.append((raw.log_time_ns - (int(stamp.sec) * 10**9 + int(stamp.nanosec))) / 1e9)
     rate = None
     if len(times) >= 2 and times[-1] > times[0]:
         rate = (len(times) - 1) / ((times[-1] - times[0]) / 1e9)
     offset = float(np.median(offsets)) if offsets else None
-    return rate, offset
+    undecodable = (
+        "" if decoded or not times else f"none of its first {len(times)} decodes: {failed}"
+    )
+    return rate, offset, undecodable
 
 
 def inspect_logs(
@@ -119,13 +127,13 @@ def inspect_logs(
         topics = []
         for name in sorted(infos):
             info = infos[name]
-            rate, offset = (
-                _sample_topic(logs, name) if info.decodable and info.count else (None, None)
+            rate, offset, undecodable = (
+                _sample_topic(logs, name) if info.decodable and info.count else (None, None, "")
             )
+            decodable = info.decodable and not undecodable
+            problem = info.problem or undecodable
             topics.append(
-                TopicReport(
-                    name, info.msgtype, info.count, rate, offset, info.decodable, info.problem
-                )
+                TopicReport(name, info.msgtype, info.count, rate, offset, decodable, problem)
             )
         rtk = {} if (named or {}).get("fix") else rtk_shares(logs, infos)
         selection = select_topics(infos, named, rtk)
