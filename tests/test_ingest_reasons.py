@@ -14,7 +14,7 @@ import pytest
 from typer.testing import CliRunner
 
 from agrilog.cli.main import app
-from agrilog.logs.messages import CLOUD_TYPE, FIX_TYPE, IMU_TYPE
+from agrilog.logs.messages import CLOUD_TYPE, FIX_TYPE, IMU_TYPE, TF_TYPE
 from agrilog.runs.ingest import IngestConfig, ingest
 
 from .logbuilder import T0, cloud, factory, fix, simple_run, write_log
@@ -291,6 +291,31 @@ def test_fixes_that_do_not_decode_are_said_not_called_absent(tmp_path):
     assert any(
         w.startswith("/gps/fix: 2 messages do not decode and were skipped") for w in warnings
     )
+
+
+@pytest.mark.parametrize("fmt", ["bag", "mcap"])
+def test_mounts_repeated_on_tf_are_read_when_there_is_no_tf_static(tmp_path, fmt):
+    # ROS 1's static_transform_publisher repeats its transforms on /tf, beside odom's moving one.
+    f = factory(fmt)
+    msgs = simple_run(f, 3.0)
+    for k in range(30):
+        t = T0 + k * 100_000_000
+        links = [
+            ("odom", "base_link", (0.1 * k, 0.0, 0.0), 0.01 * k),
+            ("base_link", "lidar", (0.8, 0.0, 1.2), 0.0),
+            ("base_link", "gps", (-0.3, 0.1, 1.5), 0.0),
+        ]
+        msgs.append(("/tf", TF_TYPE, t + 2_000_000, f.tf_static(t, links)))
+    log = write_log(tmp_path / f"tf.{fmt}", sorted(msgs, key=lambda m: m[2]), fmt)
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert manifest["topics"]["tf"]["topic"] == "/tf"
+    mounts = manifest["mounts"]
+    assert mounts["lidar"]["source"] == "tf" and mounts["antenna"]["source"] == "tf"
+    assert mounts["lidar"]["translation"] == pytest.approx([0.8, 0.0, 1.2], abs=1e-6)
+    assert mounts["antenna"]["translation"] == pytest.approx([-0.3, 0.1, 1.5], abs=1e-6)
+    assert not any("no transform" in w for w in manifest["warnings"])
 
 
 # -- nothing usable: exit 3, output written whole ------------------------------------------------

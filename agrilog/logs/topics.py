@@ -144,7 +144,18 @@ def _pick(
     candidates = [t for t in topics.values() if t.msgtype in types and t.decodable and t.count > 0]
     broken = [t for t in topics.values() if t.msgtype in types and not t.decodable]
     if role == "tf":
-        candidates = [t for t in candidates if t.topic.rstrip("/").endswith("tf_static")]
+        static = [t for t in candidates if t.topic.rstrip("/").endswith("tf_static")]
+        # ROS 1's static_transform_publisher repeats its transforms on /tf: read them there.
+        dynamic = [t for t in candidates if t.topic.rstrip("/").split("/")[-1] == "tf"]
+        if not static and dynamic:
+            dynamic.sort(key=lambda t: (-t.count, t.topic))
+            return TopicChoice(
+                role,
+                dynamic[0].topic,
+                "no /tf_static: the mounts are read from the latest transforms on "
+                f"{dynamic[0].topic} (a static_transform_publisher's)",
+            )
+        candidates = static
         if not candidates:
             return TopicChoice(
                 role, None, "no /tf_static: lever arms come from the options (or zero)"

@@ -71,14 +71,24 @@ def _check_next_stamp(stamp: int, last: int | None, topic: str, number: int) -> 
 
 
 def _mounts(
-    tree: TransformTree, config: IngestConfig, cloud_frame: str, fix_frame: str, warnings: list[str]
+    tree: TransformTree,
+    config: IngestConfig,
+    cloud_frame: str,
+    fix_frame: str,
+    warnings: list[str],
+    *,
+    tf_source: str = "tf_static",
 ) -> tuple[RigidTransform, str, np.ndarray, str]:
-    """LiDAR mount (base <- cloud frame) and antenna lever arm, from options or /tf_static."""
+    """LiDAR mount (base <- cloud frame) and antenna lever arm, from options or the tf topic.
+
+    `tf_source` names where the tree's transforms came from: "tf_static", or "tf" (a log
+    that repeats its static transforms on /tf).
+    """
     if config.lidar_mount is not None:
         x, y, z, yaw = config.lidar_mount
         lidar, lidar_src = RigidTransform.from_xyz_yaw((x, y, z), np.radians(yaw)), "options"
     elif (found := tree.lookup(config.base_frame, cloud_frame)) is not None:
-        lidar, lidar_src = found, "tf_static"
+        lidar, lidar_src = found, tf_source
     else:
         lidar, lidar_src = RigidTransform.identity(), "assumed"
         warnings.append(
@@ -88,7 +98,7 @@ def _mounts(
     if config.antenna_lever is not None:
         antenna, antenna_src = np.asarray(config.antenna_lever, float), "options"
     elif (found := tree.lookup(config.base_frame, fix_frame)) is not None:
-        antenna, antenna_src = found.translation, "tf_static"
+        antenna, antenna_src = found.translation, tf_source
     else:
         antenna, antenna_src = np.zeros(3), "assumed"
         warnings.append(
@@ -356,8 +366,14 @@ class StreamAligner:
 
     def _set_mount(self, msg: Any) -> None:
         self.cloud_frame = msg.header.frame_id
+        tf = self.selection.tf.topic or "tf_static"
         mount, lidar_src, antenna, antenna_src = _mounts(
-            self.tree, self.config, msg.header.frame_id, self.fix_frame, self.warnings
+            self.tree,
+            self.config,
+            msg.header.frame_id,
+            self.fix_frame,
+            self.warnings,
+            tf_source="tf_static" if tf.rstrip("/").endswith("tf_static") else "tf",
         )
         self.mount, self.antenna = mount, antenna
         self.mount_info = {
