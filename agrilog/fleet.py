@@ -70,7 +70,12 @@ def expand_logs(inputs: Iterable[str | Path]) -> list[Path]:
             raise ConfigError(f"{item}: no file matches")
         for path in found:
             if path.is_dir() and not (path / "metadata.yaml").exists():
-                out += _logs_under(path)
+                under = _logs_under(path)
+                if not under:
+                    from agrilog.logs.sources import no_log_in  # the log readers: only now
+
+                    raise no_log_in(path)
+                out += under
             else:
                 out.append(path)
     if not out:

@@ -558,3 +558,13 @@ def test_a_run_whose_frame_table_is_not_one_is_named(tmp_path, field_run):
     text = refused(tmp_path, "label", copy, "--field", sim.field,
                    match="frames.parquet: a run's frame table lacks column(s) frame")  # fmt: skip
     assert "status" in text
+
+
+def test_a_folder_without_a_log_is_refused_alike_by_inspect_and_ingest(tmp_path):
+    empty = tmp_path / "empty"
+    (empty / "notes").mkdir(parents=True)
+    (empty / "notes" / "readme.txt").write_text("no log here")
+    said = f"{empty}: directory holds no metadata.yaml, .mcap, .bag or .db3 file"
+    inspected = run_cli("inspect", empty)
+    assert inspected.exit_code == 1 and said in inspected.output, inspected.output
+    refused(tmp_path, "ingest", empty, match=said)

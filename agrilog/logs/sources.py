@@ -118,6 +118,11 @@ def _reader_message(err: Exception) -> str:
     if "database files are missing" in text:  # rosbags lists them after a colon
         missing = ", ".join(Path(p).name for p in re.findall(r"'([^']+)'", text)) or "its files"
         return f"metadata.yaml names {missing}, which the directory lacks (copied in part?)"
+    if "Invalid bag metadata" in text:  # an empty or foreign metadata.yaml: its Python error
+        return "its metadata.yaml is empty or not a rosbag2 bag's (no rosbag2_bagfile_information)"
+    if "metadata key is missing" in text:
+        key = ", ".join(re.findall(r"KeyError\('([^']+)'\)", text)) or "a key"
+        return f"its metadata.yaml lacks {key}: not a whole rosbag2 metadata file"
     if "index looks damaged" in text:  # rosbags quotes the args tuple of its own error
         detail = "; ".join(re.findall(r"'([^']+)'", text)) or "unreadable"
         return (
@@ -265,18 +270,27 @@ class LogSet:
         self.close()
 
 
+def no_log_in(directory: Path) -> LogReadError:
+    """The refusal of a directory that holds no log, naming what agrilog wrote it as, if it did."""
+    made = output_kind_of(directory)
+    what = f" (it is an agrilog {made} directory, not a log)" if made else ""
+    return LogReadError(
+        directory, f"directory holds no metadata.yaml, .mcap, .bag or .db3 file{what}"
+    )
+
+
 def open_logs(paths: Iterable[Path], *, salvage: bool = False) -> LogSet:
     """Open the logs of one run; a directory of split MCAP files without metadata is expanded."""
     expanded: list[Path] = []
     for path in (Path(p) for p in paths):
         if path.is_dir() and not (path / "metadata.yaml").exists():
-            parts = sorted(path.glob("*.mcap")) or sorted(path.glob("*.bag"))
+            parts = (
+                sorted(path.glob("*.mcap"))
+                or sorted(path.glob("*.bag"))
+                or sorted(path.glob("*.db3"))
+            )
             if not parts:
-                made = output_kind_of(path)
-                what = f" (it is an agrilog {made} directory, not a log)" if made else ""
-                raise LogReadError(
-                    path, f"directory holds no metadata.yaml, .mcap or .bag file{what}"
-                )
+                raise no_log_in(path)
             expanded.extend(parts)
         else:
             expanded.append(path)

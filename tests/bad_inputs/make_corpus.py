@@ -122,6 +122,8 @@ def main() -> None:
     _unindexed_bag(HERE / "unindexed.bag")
     _rosbag2_without_db(HERE / "rosbag2_without_db")
     (HERE / "not_sqlite.db3").write_text("a text file named like a rosbag2 database\n")
+    (HERE / "rosbag2_empty_metadata").mkdir(exist_ok=True)
+    (HERE / "rosbag2_empty_metadata" / "metadata.yaml").write_text("")
     write_log(HERE / "fix_nan_position.mcap", _fixes(_nan_position))
     write_log(HERE / "fix_status_no_fix.mcap", _fixes(_no_fix))
     write_log(HERE / "point_step_zero.mcap", _clouds(_zero_step))
