@@ -139,6 +139,16 @@ def test_undecodable_and_empty_roi(tmp_path):
     topic, msgtype, log_time, _ = clouds[7]
     msgs[msgs.index(clouds[7])] = (topic, msgtype, log_time, empty)
     assert _reasons(_frames(tmp_path, msgs)) == {5: "undecodable", 7: "empty_roi"}
+    # Many clouds that do not decode are one warning line, not one each.
+    for m in clouds[10:25]:
+        m[3].width *= 2
+        m[3].row_step *= 2
+    log = write_log(tmp_path / "many.mcap", msgs)
+    assert _cli("ingest", log, "--out", tmp_path / "run-many", "-q").exit_code == 0
+    warnings = json.loads((tmp_path / "run-many" / "run.json").read_text())["warnings"]
+    (line,) = [w for w in warnings if "decode" in w]
+    assert line.startswith("/points: 16 of 30 clouds do not decode (dropped as undecodable)")
+    assert f"the first, stamped {(T0 + SECOND // 2) / 1e9:.3f} s: data holds" in line, line
 
 
 # -- logs that do not belong to one run -----------------------------------------------------------

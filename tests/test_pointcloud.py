@@ -112,6 +112,11 @@ def test_missing_xyz_and_bad_offsets():
     pts = np.zeros(2, dtype)
     with pytest.raises(MessageDecodeError, match="does not fit point_step 12"):
         cloud_points(make_cloud(pts, [("x", 0, 7), ("y", 4, 7), ("z", 10, 7)], 1, 2))
+    dtype = np.dtype({"names": ["x"], "formats": ["<f4"], "offsets": [0], "itemsize": 16})
+    pts = np.zeros(2, dtype)
+    twice = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("x", 12, 7)]  # which x is the point's?
+    with pytest.raises(MessageDecodeError, match="field\\(s\\) 'x' listed twice"):
+        cloud_points(make_cloud(pts, twice, 1, 2))
 
 
 def _layout(fields, step, order="<"):

@@ -218,6 +218,7 @@ class StreamAligner:
         self.last_cloud_stamp: int | None = None
         self.last_fix_stamp: int | None = None
         self.first_decode_error = ""
+        self.first_decode_stamp = 0
         self.heading_source = "track" if self._heading_from_track else "topic"
         self.headings_refused = 0
         self.fix_lags: list[int] = []  # log time - header stamp of the first fixes (clocks)
@@ -422,11 +423,9 @@ class StreamAligner:
                     fields = cloud_fields(pending.msg)
                 except MessageDecodeError as err:
                     reason = REASON_UNDECODABLE
-                    self.first_decode_error = self.first_decode_error or str(err)
-                    if len(self.warnings) < 20:
-                        self.warnings.append(
-                            f"{self.selection.cloud.topic} at {pending.stamp / 1e9:.3f} s: {err}"
-                        )
+                    if not self.first_decode_error:  # the others: one line, in ingest
+                        self.first_decode_error = str(err)
+                        self.first_decode_stamp = pending.stamp
                 else:
                     # Health (of the whole cloud) and the crop into base_link axes, one pass.
                     done = cloud_pass(fields, mount.rotation, roi_range, roi_z, lane_half_width)

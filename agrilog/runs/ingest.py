@@ -137,9 +137,17 @@ def ingest(
         if not work.rows:
             raise AgrilogError(f"{selection.cloud.topic}: the topic is listed but holds no message")
         frames = work.frames()
-        if work.first_decode_error and (frames["reason"] == REASON_UNDECODABLE).all():
+        undecodable = int((frames["reason"] == REASON_UNDECODABLE).sum())
+        if work.first_decode_error and undecodable == len(frames):
             raise MessageDecodeError(
-                f"{selection.cloud.topic}: none of {len(frames)} clouds decodes; first: {work.first_decode_error}"
+                f"{selection.cloud.topic}: none of {len(frames)} clouds decodes; first: "
+                f"{work.first_decode_error}"
+            )
+        if work.first_decode_error:
+            work.warnings.append(
+                f"{selection.cloud.topic}: {undecodable} of {len(frames)} clouds do not decode "
+                f"(dropped as undecodable); the first, stamped {work.first_decode_stamp / 1e9:.3f} s: "
+                f"{work.first_decode_error}"
             )
         if selection.heading.topic and not work.headings and not config.heading_from_track:
             if work.headings_refused:
