@@ -117,6 +117,8 @@ def test_missing_xyz_and_bad_offsets():
     twice = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("x", 12, 7)]  # which x is the point's?
     with pytest.raises(MessageDecodeError, match="field\\(s\\) 'x' listed twice"):
         cloud_points(make_cloud(pts, twice, 1, 2))
+    padded = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("_", 12, 2), ("_", 13, 2)]
+    assert len(cloud_points(make_cloud(pts, padded, 1, 2))[0]) == 0  # padding twice: fine
 
 
 def _layout(fields, step, order="<"):

@@ -350,8 +350,9 @@ def _point_view(msg: Any) -> np.ndarray | None:
             f"data holds {len(data)} bytes but width {width} x height {height} x point_step {step} needs {need}"
         )
     names = {f[0] for f in fields}
-    if len(names) < len(fields):  # which of the two would be the point's x?
-        twice = sorted({f[0] for f in fields if [g[0] for g in fields].count(f[0]) > 1})
+    listed = [f[0] for f in fields]
+    twice = [n for n in ("x", "y", "z", "intensity") if listed.count(n) > 1]
+    if twice:  # which of the two is the point's x? (repeated padding fields are harmless)
         raise MessageDecodeError(f"field(s) {', '.join(map(repr, twice))} listed twice")
     if not {"x", "y", "z"} <= names:
         raise MessageDecodeError(f"PointCloud2 without x, y, z fields (has {sorted(names)})")
