@@ -4,6 +4,7 @@ import json
 import os
 import shutil
 import subprocess
+from pathlib import Path
 
 import pandas as pd
 import pytest
@@ -568,3 +569,12 @@ def test_a_folder_without_a_log_is_refused_alike_by_inspect_and_ingest(tmp_path)
     inspected = run_cli("inspect", empty)
     assert inspected.exit_code == 1 and said in inspected.output, inspected.output
     refused(tmp_path, "ingest", empty, match=said)
+
+
+def test_inspect_warns_of_clouds_ingest_would_refuse():
+    corpus = Path(__file__).parent / "bad_inputs"
+    result = run_cli("inspect", corpus / "wrong_point_field_type.mcap")
+    assert result.exit_code == 0, result.output
+    said = "/points: ingest cannot read its first cloud: field 'x' is UINT8"
+    assert said in result.output.replace("\n", " "), result.output
+    assert "cannot read" not in run_cli("inspect", corpus / "no_fix.mcap").output

@@ -105,6 +105,20 @@ def _sample_topic(logs: LogSet, topic: str) -> tuple[float | None, float | None,
     return rate, offset, undecodable
 
 
+def _cloud_layout_problem(logs: LogSet, topic: str | None) -> str | None:
+    """Why ingest would refuse the first cloud of `topic` (its fields, sizes), or None."""
+    if topic is None:
+        return None
+    from agrilog.logs.pointcloud import cloud_fields  # numba: only where there is a cloud
+
+    for raw in islice(logs.messages([topic]), 1):
+        try:
+            cloud_fields(logs.deserialize(raw))
+        except AgrilogError as err:
+            return f"{topic}: ingest cannot read its first cloud: {err}"
+    return None
+
+
 def inspect_logs(
     paths: list[Path], *, salvage: bool = False, named: dict[str, str | None] | None = None
 ) -> InspectReport:
@@ -150,6 +164,8 @@ def inspect_logs(
                     if abs(abs(offset) - known) < 0.5:
                         hint = f"; about {what}, {known:.0f} s"
                 warnings.append(f"{t.topic}: {_stamp_offset_words(offset, hint)}")
+        layout = _cloud_layout_problem(logs, selection.cloud.topic)
+        warnings.extend([layout] if layout else [])
         fix = next((t for t in topics if t.topic == selection.fix.topic), None)
         if fix is not None and fix.rate_hz:
             slow = slow_fixes_hint(fix.topic, 1.0 / fix.rate_hz, MAX_POSE_GAP_S)
