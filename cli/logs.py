@@ -149,8 +149,13 @@ def ingest_command(
         float, typer.Option(help="Keep points within this many metres in x and y.")
     ] = 30.0,
     time_source: Annotated[
-        TimeSource, typer.Option(help="header: message stamps; log: recording time.")
-    ] = "header",
+        TimeSource | None,
+        typer.Option(
+            help="header: message stamps (the default; clouds and fixes whose clocks are "
+            "seconds apart are refused unless it is given); log: recording time.",
+            show_default=False,
+        ),
+    ] = None,
     salvage: Salvage = False,
     max_split_gap: Annotated[
         float,
@@ -190,7 +195,8 @@ def ingest_command(
             min_fix_status=min_fix_status,
             max_fix_sigma_m=max_fix_sigma,
             roi_range_m=roi_range,
-            time_source=time_source,  # type: ignore[arg-type]
+            time_source=time_source or "header",  # type: ignore[arg-type]
+            trust_stamps=time_source == "header",
             salvage=salvage,
             max_split_gap_s=max_split_gap,
             lane_half_width_m=lane_half_width,

@@ -383,18 +383,33 @@ def test_zero_quaternions_are_skipped_not_read_as_east(tmp_path):
     assert any("15 messages without an orientation" in w for w in result.manifest["warnings"])
 
 
-@pytest.mark.parametrize("shift_s", [-2.0, 0.0, 0.3])
+@pytest.mark.parametrize("shift_s", [-1.5, 0.0, 0.3])
 def test_clouds_stamped_by_another_clock_than_the_fixes_are_warned_of(tmp_path, shift_s):
-    # A LiDAR stamped 2 s behind the GNSS: paired by stamps, each cloud gets another moment's
+    # A LiDAR stamped 1.5 s behind the GNSS: paired by stamps, each cloud gets another moment's
     # pose. The log's own times show it; a lag within transport latency says nothing.
     msgs = simple_run(factory(), 12.0, cloud_stamp=lambda t: t + int(shift_s * 1e9))
     log = write_log(tmp_path / "clocks.mcap", msgs)
     run = ingest([log], tmp_path / "run")
     said = [w for w in run.summary.warnings if "header stamps are" in w]
     if abs(shift_s) > 0.5:
-        assert len(said) == 1 and "2.00 s apart" in said[0] and "(clouds behind)" in said[0]
+        assert len(said) == 1 and "1.50 s apart" in said[0] and "(clouds behind)" in said[0]
         assert "--time-source log" in said[0]
         again = ingest([log], tmp_path / "by-log", IngestConfig(time_source="log"))
         assert not [w for w in again.summary.warnings if "header stamps are" in w]
     else:
         assert said == [], said
+
+
+def test_clocks_seconds_apart_are_refused_unless_the_stamps_are_vouched_for(tmp_path):
+    # A LiDAR stamped in GPS time, 18 s ahead of the GNSS's UTC: no recorder lags that long.
+    msgs = simple_run(factory(), 40.0, cloud_stamp=lambda t: t + 18 * SECOND)
+    log = write_log(tmp_path / "gps-time.mcap", msgs)
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 1 and not (tmp_path / "run").exists(), result.output
+    (line,) = _lines(result)
+    assert "18.00 s apart" in line and "--time-source log" in line, line
+    by_log = _cli("ingest", log, "--out", tmp_path / "by-log", "-q", "--time-source", "log")
+    assert by_log.exit_code == 0 and "s apart" not in by_log.output, by_log.output
+    # Vouched for: read by the stamps, warned of (no fix lies 18 s on in the log: none is kept).
+    vouched = _cli("ingest", log, "--out", tmp_path / "kept", "-q", "--time-source", "header")
+    assert vouched.exit_code == 3 and "18.00 s apart" in vouched.output, vouched.output

@@ -550,6 +550,7 @@ def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
 
 CLOCK_SAMPLE = 200  # messages whose log time - stamp tells a stream's clock from the recorder's
 CLOCKS_APART_S = 0.5  # beyond transport latency: the clouds' and the fixes' clocks disagree
+CLOCKS_REFUSED_S = 2.0  # no recorder lags this long: refused unless --time-source header is given
 
 
 def clocks_apart(frames: pd.DataFrame, fix_lags: list[int]) -> float | None:

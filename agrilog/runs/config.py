@@ -29,6 +29,9 @@ class IngestConfig:
     roi_z_m: tuple[float, float] = (-4.0, 4.0)
     min_roi_points: int = 10
     time_source: Literal["header", "log"] = "header"
+    # --time-source header given: clouds and fixes whose clocks are seconds apart are warned of,
+    # not refused (the user vouches for the stamps)
+    trust_stamps: bool = False
     salvage: bool = False
     max_split_gap_s: float = 300.0  # longest gap between the split files of one recording
     lane_half_width_m: float = LANE_HALF_WIDTH_M  # half the robot's swept width (runs/lane.py)

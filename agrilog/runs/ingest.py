@@ -25,6 +25,7 @@ from agrilog.errors import (
     AgrilogError,
     LogReadError,
     MessageDecodeError,
+    StampError,
     TopicNotFoundError,
 )
 from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
@@ -38,7 +39,13 @@ from agrilog.manifest import (
     sha256_in_background,
     write_manifest,
 )
-from agrilog.runs.align import CLOCKS_APART_S, ProgressFn, StreamAligner, clocks_apart
+from agrilog.runs.align import (
+    CLOCKS_APART_S,
+    CLOCKS_REFUSED_S,
+    ProgressFn,
+    StreamAligner,
+    clocks_apart,
+)
 from agrilog.runs.config import IngestConfig
 from agrilog.runs.health import health_manifest
 from agrilog.runs.poses import (
@@ -166,12 +173,17 @@ def ingest(
             work.warnings.extend(_heading_warning(frames, selection.heading.topic))
         apart = clocks_apart(frames, work.fix_lags) if config.time_source == "header" else None
         if apart is not None and abs(apart) > CLOCKS_APART_S:
-            work.warnings.append(
+            skew = (
                 f"{selection.cloud.topic} and {selection.fix.topic}: their header stamps are "
-                f"{abs(apart):.2f} s apart against the log's time (clouds {'behind' if apart > 0 else 'ahead'}): "
-                "each cloud got the pose of another moment; if the two clocks differ, ingest "
-                "with --time-source log"
+                f"{abs(apart):.2f} s apart against the log's time (clouds "
+                f"{'behind' if apart > 0 else 'ahead'}): each cloud got the pose of another moment"
             )
+            if abs(apart) > CLOCKS_REFUSED_S and not config.trust_stamps:
+                raise StampError(
+                    f"{skew}; nothing was written: ingest with --time-source log (the recorder's "
+                    "clock for both), or --time-source header to keep the stamps as they are"
+                )
+            work.warnings.append(f"{skew}; if the two clocks differ, ingest with --time-source log")
         fix_stamps = np.unique([f[0] for f in work.fixes])
         if fix_stamps.size > 2:
             interval_s = float(np.median(np.diff(fix_stamps))) / 1e9
