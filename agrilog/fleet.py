@@ -70,12 +70,8 @@ def expand_logs(inputs: Iterable[str | Path]) -> list[Path]:
             raise ConfigError(f"{item}: no file matches")
         for path in found:
             if path.is_dir() and not (path / "metadata.yaml").exists():
-                under = _logs_under(path)
-                if not under:
-                    from agrilog.logs.sources import no_log_in  # the log readers: only now
-
-                    raise no_log_in(path)
-                out += under
+                # A folder without any is kept as it is: opening it says what it holds instead.
+                out += _logs_under(path) or [path]
             else:
                 out.append(path)
     if not out:
