@@ -480,6 +480,26 @@ def _json_kind(value: Any) -> str:
     return {list: "a list", str: "a string"}.get(type(value), "null")
 
 
+OUTPUT_MARK = b"agrilog"
+"""The key in a parquet file's metadata whose value says which agrilog output the file is."""
+
+
+def marked_schema(schema: Any, kind: bytes) -> Any:
+    """A pyarrow schema with the mark of `kind` added to its metadata (`parquet_marked`)."""
+    return schema.with_metadata({**(schema.metadata or {}), OUTPUT_MARK: kind})
+
+
+def parquet_marked(path: Path, kind: bytes) -> bool:
+    """Whether `path` is a parquet file agrilog wrote as `kind`, which `--force` may replace."""
+    import pyarrow as pa  # not at import: the command line's start stays light
+    import pyarrow.parquet as pq
+
+    try:
+        return (pq.read_schema(path).metadata or {}).get(OUTPUT_MARK) == kind
+    except (OSError, pa.ArrowException):
+        return False
+
+
 def check_output_file(
     target: Path,
     suffixes: tuple[str, ...],

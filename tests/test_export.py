@@ -169,3 +169,34 @@ def test_export_refuses_an_out_that_is_not_mcap(field_run, small_trained, tmp_pa
     assert result.exit_code == 1
     assert result.output.strip() == f"error: --out {out}: expected an .mcap file name"
     assert list(tmp_path.iterdir()) == []
+
+
+def test_export_force_replaces_only_an_earlier_export(field_run, small_trained, tmp_path):
+    # --force once replaced the run's frames.parquet (the timeline beside frames.mcap) and the
+    # simulated log itself; now it replaces an earlier export's pair and nothing else.
+    import shutil
+
+    sim, run_dir = field_run
+    run_copy = tmp_path / "run"
+    shutil.copytree(run_dir, run_copy)
+    log_copy = tmp_path / "run.mcap"
+    shutil.copy(sim.log, log_copy)
+    model = str(small_trained[1].out_dir)
+
+    def export(out, *extra):
+        args = ["export", str(run_dir), "--model", model, "--out", str(out), "-q", *extra]
+        return runner.invoke(app, args)
+
+    frames = (run_copy / "frames.parquet").read_bytes()
+    result = export(run_copy / "frames.mcap", "--force")
+    assert result.exit_code == 1 and "nothing was removed" in result.output, result.output
+    assert (run_copy / "frames.parquet").read_bytes() == frames
+    assert not (run_copy / "frames.mcap").exists()
+    log = log_copy.read_bytes()
+    result = export(log_copy, "--force")
+    assert result.exit_code == 1 and "nothing was removed" in result.output, result.output
+    assert log_copy.read_bytes() == log
+    review = tmp_path / "review.mcap"
+    assert export(review).exit_code == 0
+    assert export(review).exit_code == 1  # an earlier export needs --force, as every output
+    assert export(review, "--force").exit_code == 0, "an earlier export is replaced"

@@ -14,10 +14,10 @@ import pyarrow as pa
 import pyarrow.parquet as pq
 
 from agrilog.errors import AgrilogError, OutputExistsError
-from agrilog.manifest import check_creatable
+from agrilog.manifest import check_creatable, marked_schema, parquet_marked
 
-SCORES_MARK, SCORES_KIND = b"agrilog", b"scores"
-"""The key and value in a scores parquet's metadata that say `agrilog score` wrote it."""
+SCORES_KIND = b"scores"
+"""The mark (`manifest.OUTPUT_MARK`) in a scores parquet's metadata: `agrilog score` wrote it."""
 SCORES_FILE = "a scores file written by `agrilog score`"
 
 
@@ -31,9 +31,9 @@ def is_scores_file(path: Path) -> bool:
             with path.open(encoding="utf-8", errors="replace") as handle:
                 header = handle.readline().strip().split(",")
             return {"score", "s", "delta"} <= set(header)
-        return (pq.read_schema(path).metadata or {}).get(SCORES_MARK) == SCORES_KIND
-    except (OSError, pa.ArrowException):
+    except OSError:
         return False
+    return parquet_marked(path, SCORES_KIND)
 
 
 PARTITION_FILE = "part-0.parquet"
@@ -78,8 +78,7 @@ def write_table(parts: Iterable[pd.DataFrame], out: Path, fmt: str) -> None:
                 part, schema=None if writer is None else writer.schema, preserve_index=False
             )
             if writer is None:
-                marked = {**(table.schema.metadata or {}), SCORES_MARK: SCORES_KIND}
-                writer = pq.ParquetWriter(out, table.schema.with_metadata(marked))
+                writer = pq.ParquetWriter(out, marked_schema(table.schema, SCORES_KIND))
             writer.write_table(table)
     finally:
         if writer is not None:

@@ -31,9 +31,12 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
+import pyarrow as pa
+import pyarrow.parquet as pq
+from mcap.reader import make_reader
 from pyproj import Transformer
 
-from agrilog.errors import ConfigError, OutputExistsError
+from agrilog.errors import ConfigError
 from agrilog.evaluation.opening import open_scored_run
 from agrilog.labels.label import label_frames
 from agrilog.labels.zones import ANOMALOUS, NORMAL, TRANSITION
@@ -46,7 +49,12 @@ from agrilog.logs.messages import (
     point_dtype,
 )
 from agrilog.logs.writer import open_log_writer
-from agrilog.manifest import atomic_output_file
+from agrilog.manifest import (
+    atomic_output_file,
+    check_output_file,
+    marked_schema,
+    parquet_marked,
+)
 from agrilog.progress import ProgressFn
 
 FLOAT_TYPE, STRING_TYPE, POSE_TYPE, MARKERS_TYPE = (
@@ -137,6 +145,26 @@ class ReviewLog:
     warnings: tuple[str, ...] = ()  # a label mismatch that was allowed
 
 
+REVIEW_LOG = "an MCAP written by `agrilog export`"
+TIMELINE = "a timeline written by `agrilog export`"
+TIMELINE_KIND = b"review-timeline"  # its mark (manifest.OUTPUT_MARK)
+MAP_METADATA = "agrilog.map"  # the metadata record that every export holds, and no log
+
+
+def is_review_log(path: Path) -> bool:
+    """Whether `path` is an MCAP `agrilog export` wrote: it holds the map metadata record."""
+    try:
+        with path.open("rb") as stream:
+            return any(m.name == MAP_METADATA for m in make_reader(stream).iter_metadata())
+    except Exception:  # not an MCAP, or a damaged one: not ours either
+        return False
+
+
+def is_review_timeline(path: Path) -> bool:
+    """Whether `path` is the parquet timeline beside an export."""
+    return parquet_marked(path, TIMELINE_KIND)
+
+
 def export_review(
     run_path: Path,
     model_path: Path,
@@ -158,9 +186,11 @@ def export_review(
     if out.suffix.lower() != ".mcap":  # Foxglove opens an MCAP by its extension
         raise ConfigError(f"--out {out}: expected an .mcap file name")
     timeline_path = out.with_suffix(".parquet")
-    for target in (out, timeline_path):
-        if target.exists() and not force:
-            raise OutputExistsError(target)
+    # --force replaces an earlier export (both files), never a log or a run's own table.
+    check_output_file(out, (".mcap",), force=force, ours=(REVIEW_LOG, is_review_log))
+    check_output_file(
+        timeline_path, (".parquet",), force=force, ours=(TIMELINE, is_review_timeline)
+    )
     opened = open_scored_run(
         run_path,
         [model_path],
@@ -210,7 +240,7 @@ def export_review(
             writer.write("/tf_static", t0, factory.serialize(static, TF_TYPE))
             (lon0,), (lat0,) = to_wgs84.transform([origin[0]], [origin[1]])
             writer.add_metadata(
-                "agrilog.map",
+                MAP_METADATA,
                 {
                     "frame_id": "map",
                     "crs": f"EPSG:{run.projection.epsg}",
@@ -286,7 +316,8 @@ def export_review(
         finally:
             writer.close()
         with atomic_output_file(timeline_path) as table:
-            _timeline(scored, labels).to_parquet(table, index=False)
+            timeline = pa.Table.from_pandas(_timeline(scored, labels), preserve_index=False)
+            pq.write_table(timeline.cast(marked_schema(timeline.schema, TIMELINE_KIND)), table)
     return ReviewLog(out, timeline_path, len(scored), tuple(topics), opened.warnings)
 
 
