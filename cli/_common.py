@@ -6,6 +6,7 @@ Only cheap modules are imported here: every command imports this module before i
 from __future__ import annotations
 
 import contextlib
+import errno
 import json
 import logging
 import sys
@@ -116,6 +117,32 @@ def reported_interrupts() -> Iterator[None]:
         sys.unraisablehook = hook
         if hasattr(signal, "setitimer"):
             signal.setitimer(signal.ITIMER_REAL, 0)  # a re-raise still pending has no one to stop
+
+
+@contextlib.contextmanager
+def reported_system_errors() -> Iterator[None]:
+    """Turn an OSError no check foresaw into one line that says what was kept, and exit 1.
+
+    A full disk, a read-only mount, a lost network share. Every output is staged and renamed into place only when whole, so the staging is gone by
+    the time the error arrives here; the traceback goes to the log (-vv, --log-file) only.
+    """
+    before = len(_published())
+    try:
+        yield
+    except BrokenPipeError:  # `agrilog inspect LOG | head`: click's own quiet exit, as ever
+        raise
+    except OSError as err:
+        where = f"{err.filename}: " if err.filename else ""
+        what = err.strerror or str(err) or type(err).__name__
+        if err.errno in (errno.ENOSPC, errno.EDQUOT):
+            what += " (free some space, or write the output elsewhere)"
+        kept = _what_was_kept(_published()[before:])
+        err_console.print(
+            f"[bold red]error:[/] {where}{what}; {kept}", highlight=False, soft_wrap=True
+        )
+        log.error("error: %s%s; %s", where, what, kept)
+        log.debug("the system error", exc_info=True)
+        raise typer.Exit(code=EXIT_FAILED) from None
 
 
 def _published() -> Sequence[Path]:

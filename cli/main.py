@@ -124,9 +124,9 @@ class AgrilogRoot(LazyGroup):
 
     def invoke(self, ctx: Any) -> Any:
         """Run the command; Ctrl-C anywhere in it (imports and printing too) is one line."""
-        from ._common import reported_interrupts
+        from ._common import reported_interrupts, reported_system_errors
 
-        with reported_interrupts():
+        with reported_interrupts(), reported_system_errors():
             return super().invoke(ctx)
 
 

@@ -18,6 +18,16 @@ _OWN = "_agrilog_cli_handler"  # marks the handlers installed here, so a rerun r
 LEVELS = {0: logging.WARNING, 1: logging.INFO}
 
 
+class _LogFile(logging.FileHandler):
+    """--log-file: a write that fails (a full disk) is said once, on stderr, not per record."""
+
+    def handleError(self, record: logging.LogRecord) -> None:  # noqa: N802 (logging's name)
+        error = sys.exc_info()[1]
+        if not getattr(self, "failed", False):
+            self.failed = True
+            sys.stderr.write(f"warning: --log-file {self.baseFilename}: {error}; not logged\n")
+
+
 def configure_logging(verbose: int, log_file: Path | None) -> None:
     """Route the `agrilog` loggers to stderr at the level -v asks, and to LOG_FILE if given."""
     logger = logging.getLogger("agrilog")
@@ -42,7 +52,7 @@ def configure_logging(verbose: int, log_file: Path | None) -> None:
         handlers.append(stderr)
     if log_file is not None:
         try:
-            to_file = logging.FileHandler(log_file, encoding="utf-8")
+            to_file = _LogFile(log_file, encoding="utf-8")
         except OSError as err:
             raise ConfigError(f"--log-file {log_file}: {err.strerror}") from None
         to_file.setLevel(min(shown, logging.INFO))

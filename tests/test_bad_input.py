@@ -422,6 +422,36 @@ def read_only_dir(tmp_path):
     subprocess.run(["umount", str(folder)], check=False)
 
 
+@pytest.fixture
+def full_disk(tmp_path):
+    """A 512 KiB tmpfs: a disk that fills during the write (root only; skipped elsewhere)."""
+    folder = tmp_path / "full"
+    folder.mkdir()
+    if os.geteuid() != 0:
+        pytest.skip("mounting a tmpfs needs root")
+    mounted = subprocess.run(
+        ["mount", "-t", "tmpfs", "-o", "size=512k", "tmpfs", str(folder)], check=False
+    )
+    if mounted.returncode != 0:
+        pytest.skip("cannot mount a tmpfs here")
+    yield folder
+    subprocess.run(["umount", str(folder)], check=False)
+
+
+def test_a_full_disk_is_one_line_and_leaves_nothing(field_run, quick_model, full_disk):
+    sim, run_dir = field_run
+    for args in (
+        ("ingest", sim.log, "--out", full_disk / "run", "-q"),
+        ("export", run_dir, "--model", quick_model, "--out", full_disk / "review.mcap", "-q"),
+        ("export-model", quick_model, "--format", "torchscript", "--out", full_disk / "m.pt"),
+    ):
+        result = run_cli(*args)
+        assert result.exit_code == 1 and "Traceback" not in result.output, result.output
+        lines = [line for line in result.output.splitlines() if line.strip()]
+        assert len(lines) == 1 and "No space left on device" in lines[0], result.output
+        assert list(full_disk.iterdir()) == [], list(full_disk.iterdir())
+
+
 def test_score_and_export_refuse_an_unwritable_out_before_the_work(
     tmp_path, field_run, quick_model, read_only_dir
 ):

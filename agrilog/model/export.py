@@ -11,6 +11,7 @@ independent images cannot carry. Its parameters travel in the sidecar for the ro
 
 from __future__ import annotations
 
+import io
 import json
 import logging
 import warnings
@@ -99,9 +100,13 @@ def export_model(
         with torch.no_grad(), atomic_output_file(out) as staging:
             if fmt == "torchscript":
                 # Deprecated in recent torch, but what libtorch (C++) on a robot loads today.
+                # Into memory, then the file: libtorch's own writer aborts the process on a
+                # full disk, where Python's write raises an error that can be reported.
+                buffer = io.BytesIO()
                 with warnings.catch_warnings():
                     warnings.simplefilter("ignore", DeprecationWarning)
-                    torch.jit.trace(module, example).save(str(staging))
+                    torch.jit.save(torch.jit.trace(module, example), buffer)
+                staging.write_bytes(buffer.getvalue())
             else:
                 _export_onnx(module, example, staging)
     except OSError as err:
