@@ -8,7 +8,15 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.table import Table
 
-from ._common import JsonFlag, console, exit_on_failures, print_json, progress_bar, reported_errors
+from ._common import (
+    JsonFlag,
+    console,
+    exit_on_failures,
+    print_json,
+    print_warnings,
+    progress_bar,
+    reported_errors,
+)
 from .choices import HOUGH_DEFAULTS, LABEL_DEFAULTS, DatasetFormat, Position, Scaling
 from .options import Force, Quiet, Scheduler, Workers
 
@@ -157,9 +165,8 @@ def print_dataset_summary(dataset: DatasetSummary) -> None:
         )
     roles = ", ".join(f"{r.id}={r.role}" for r in dataset.rows)
     console.print(f"  rows: {roles}")
-    for warning in dataset.warnings:
-        if not warning.startswith("left out "):  # failures are listed on their own
-            console.print(f"[yellow]warning:[/] {warning}")
+    # Failures ("left out ...") are listed on their own.
+    print_warnings([w for w in dataset.warnings if not w.startswith("left out ")])
 
 
 def dataset_json(dataset: DatasetSummary) -> dict[str, Any]:

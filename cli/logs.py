@@ -15,6 +15,7 @@ from ._common import (
     exit_empty,
     exit_on_failures,
     print_json,
+    print_warnings,
     progress_bar,
     reported_errors,
 )
@@ -93,8 +94,7 @@ def inspect_command(
     for choice in report.selection:
         picks.add_row(choice.role, choice.topic or "[red]none[/]", choice.reason)
     console.print(picks)
-    for warning in report.warnings:
-        console.print(f"[yellow]warning:[/] {warning}")
+    print_warnings(report.warnings)
 
 
 def ingest_command(
@@ -258,8 +258,7 @@ def print_run_summary(run: RunSummary) -> None:
     console.print(table)
     for role, choice in run.topics.items():
         console.print(f"  {role:8s} {choice.topic or '-':28s} {choice.reason}")
-    for warning in run.warnings:
-        console.print(f"[yellow]warning:[/] {warning}")
+    print_warnings(run.warnings)
 
 
 def run_json(run: RunSummary) -> dict[str, Any]:

@@ -190,8 +190,7 @@ def print_model_summary(model: TrainSummary) -> None:
                 else ": the best validation ROC-AUC, the latest of equals (--keep last keeps the last)"
             )
         console.print(f"  kept epoch {model.chosen_epoch} of {model.epochs_run}{why}")
-    for warning in model.warnings:
-        console.print(f"[yellow]warning:[/] {warning}")
+    print_warnings(model.warnings)
 
 
 def score_command(

@@ -136,10 +136,12 @@ def test_inspect_says_which_way_stamps_are_off(tmp_path, shift_s, said):
     msgs = simple_run(factory(), cloud_stamp=lambda t: t + int(shift_s * 1e9))
     log = write_log(tmp_path / "shifted.mcap", msgs)
     result = runner.invoke(app, ["inspect", str(log)])
-    warning = next(line for line in result.stdout.splitlines() if "/points:" in line)
-    assert result.exit_code == 0 and said in warning, result.stdout
+    # A warning, so on stderr: stdout keeps the tables a pipe reads.
+    warning = next(line for line in result.stderr.splitlines() if "/points:" in line)
+    assert result.exit_code == 0 and said in warning, result.stderr
     assert ("about GPS-UTC, 18 s" in warning) is (shift_s == -18.0), warning
-    assert "/gps/fix:" not in result.stdout  # its stamps are 1 ms from the log time
+    assert "/gps/fix:" not in result.stderr  # its stamps are 1 ms from the log time
+    assert "warning:" not in result.stdout
 
 
 def test_stamps_going_backwards(tmp_path):
