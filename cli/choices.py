@@ -59,4 +59,5 @@ LABEL_DEFAULTS = {
 }
 LANE_HALF_WIDTH_M = 0.8  # IngestConfig's: half the width the robot sweeps (runs/lane.py)
 HOUGH_DEFAULTS = {"size": 128, "roi_ahead_m": 10.0, "roi_half_width_m": 5.0, "scaling": "log"}
+NETWORK_SIZES = (32, 64, 128, 256)  # the Hough image sizes model.network.channel_plan takes
 CHAMPAGNE = (49.0608, 3.9408)

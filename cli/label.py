@@ -17,11 +17,24 @@ from ._common import (
     progress_bar,
     reported_errors,
 )
-from .choices import HOUGH_DEFAULTS, LABEL_DEFAULTS, DatasetFormat, Position, Scaling
+from .choices import HOUGH_DEFAULTS, LABEL_DEFAULTS, NETWORK_SIZES, DatasetFormat, Position, Scaling
 from .options import Force, Quiet, Scheduler, Workers
 
 if TYPE_CHECKING:
     from agrilog.labels.summary import DatasetSummary
+
+
+def _network_size(size: int) -> int:
+    if size not in NETWORK_SIZES:
+        sizes = ", ".join(map(str, NETWORK_SIZES))
+        raise typer.BadParameter(f"{size}: expected {sizes} (the sizes the network takes)")
+    return size
+
+
+def _positive(metres: float) -> float:
+    if not metres > 0:
+        raise typer.BadParameter(f"{metres:g}: the region must be more than 0 m")
+    return metres
 
 
 def label_command(
@@ -74,13 +87,20 @@ def label_command(
         int, typer.Option(min=0, help="Seed of the default roles and the validation balancing.")
     ] = LABEL_DEFAULTS["seed"],
     hough_size: Annotated[
-        int, typer.Option(help="Hough image size (n_rho = n_theta).")
+        int,
+        typer.Option(
+            help="Hough image size (n_rho = n_theta): 32, 64, 128 or 256, the sizes the paper's "
+            "network takes.",
+            callback=_network_size,
+        ),
     ] = HOUGH_DEFAULTS["size"],
     roi_ahead: Annotated[
-        float, typer.Option(help="Region of interest: metres ahead of the sensor.")
+        float,
+        typer.Option(help="Region of interest: metres ahead of the sensor.", callback=_positive),
     ] = HOUGH_DEFAULTS["roi_ahead_m"],
     roi_half_width: Annotated[
-        float, typer.Option(help="Region of interest: metres to each side.")
+        float,
+        typer.Option(help="Region of interest: metres to each side.", callback=_positive),
     ] = HOUGH_DEFAULTS["roi_half_width_m"],
     scaling: Annotated[
         Scaling,

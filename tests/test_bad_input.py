@@ -610,3 +610,17 @@ def test_inspect_warns_of_clouds_ingest_would_refuse():
     said = "/points: ingest cannot read its first cloud: field 'x' is UINT8"
     assert said in result.output.replace("\n", " "), result.output
     assert "cannot read" not in run_cli("inspect", corpus / "no_fix.mcap").output
+
+
+def test_label_refuses_hough_sizes_and_regions_the_network_cannot_take(field_run, tmp_path):
+    sim, run_dir = field_run
+    for option, value, said in (
+        ("--hough-size", "100", "100: expected 32, 64, 128, 256"),
+        ("--roi-ahead", "-3", "-3: the region must be more than 0 m"),
+        ("--roi-half-width", "0", "0: the region must be more than 0 m"),
+    ):
+        args = ("label", run_dir, "--field", sim.field, "--out", tmp_path / "d", option, value)
+        result = run_cli(*args)
+        assert result.exit_code == 2 and option in result.output, result.output
+        assert said in " ".join(result.output.replace("│", " ").split()), result.output
+    assert not (tmp_path / "d").exists()

@@ -185,6 +185,16 @@ def test_an_input_of_the_wrong_kind_is_refused_before_torch_loads(tmp_path, args
     ]
 
 
+def _network_takes(size: int) -> bool:
+    from agrilog.errors import ConfigError
+    from agrilog.model.network import channel_plan
+
+    try:
+        return bool(channel_plan(size))
+    except ConfigError:
+        return False
+
+
 def test_cheap_copies_equal_the_library():
     """The CLI spells choices and defaults out to stay cheap; they must equal the library's."""
     from agrilog.datasets.dataset import FORMATS
@@ -213,6 +223,7 @@ def test_cheap_copies_equal_the_library():
     assert hough.x_range == (0.0, choices.HOUGH_DEFAULTS["roi_ahead_m"])
     assert hough.y_half_width == choices.HOUGH_DEFAULTS["roi_half_width_m"]
     assert hough.scaling == choices.HOUGH_DEFAULTS["scaling"]
+    assert tuple(n for n in range(8, 513) if _network_takes(n)) == choices.NETWORK_SIZES
     assert choices.QUICK == QUICK and choices.CHAMPAGNE == CHAMPAGNE
     assert IngestConfig().lane_half_width_m == choices.LANE_HALF_WIDTH_M
     assert get_args(choices.LogFormat) == LOG_FORMATS
