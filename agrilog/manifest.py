@@ -84,15 +84,16 @@ def sha256_in_background(paths: Sequence[Path]) -> Iterator[Callable[[Path], str
         pool.shutdown(wait=True)
 
 
-def fresh_output_dir(target: Path, *, force: bool = False) -> Path:
-    """Create `target` empty (replacing it only with `force`), for multi-stage outputs.
+def fresh_output_dir(target: Path, *, force: bool = False, manifest: str) -> Path:
+    """Create `target` empty for a multi-stage output, and mark it with `manifest` at once.
 
     Each stage inside then writes its own directory atomically, so every path a manifest records
-    is final, and an interruption leaves whole stages behind, never a half-written one.
+    is final, and an interruption leaves whole stages behind, never a half-written one. The
+    rules are `check_output_dir`'s: an empty folder is taken, and `force` replaces only an
+    earlier output of the same kind (the mark written here), never a folder of the user's.
     """
     target = Path(target)
-    if target.exists() and not force:
-        raise OutputExistsError(target)
+    check_output_dir(target, force=force, manifest=manifest)
     try:
         if target.exists():
             shutil.rmtree(target)
@@ -104,6 +105,8 @@ def fresh_output_dir(target: Path, *, force: bool = False) -> Path:
         raise AgrilogError(
             f"{target}: cannot create the output directory ({err.strerror})"
         ) from err
+    header = manifest_header(manifest.removesuffix(".json"), {})
+    (target / manifest).write_text(json.dumps(header, indent=2) + "\n")
     return target
 
 
@@ -114,6 +117,7 @@ TRASH = "old"
 # The manifests agrilog writes at the top of its output directories.
 OUTPUT_MANIFESTS = (
     "run.json", "dataset.json", "model.json", "report.json", "season.json", "simulation.json",
+    "demo.json",
 )  # fmt: skip
 
 

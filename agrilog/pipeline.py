@@ -6,6 +6,7 @@ hybrid navigation over it, and review each whole run (`agrilog review`).
 
 from __future__ import annotations
 
+import shutil
 from dataclasses import dataclass, replace
 from pathlib import Path
 
@@ -51,11 +52,23 @@ class DemoResult:
     run_reviews: list[ReviewResult]
 
 
+DEMO_MANIFEST = "demo.json"  # marks the demo's folder, which --force may then replace
+
+
 def run_demo(
     config: DemoConfig, out_dir: Path, *, force: bool = False, progress: ProgressFn | None = None
 ) -> DemoResult:
     """Simulate, ingest, label, train, evaluate and replay the test rows, review each run."""
-    fresh_output_dir(out_dir, force=force)
+    fresh_output_dir(out_dir, force=force, manifest=DEMO_MANIFEST)
+    try:
+        return _demo_stages(config, out_dir, progress)
+    except BaseException:
+        if [p.name for p in out_dir.iterdir()] == [DEMO_MANIFEST]:  # no stage finished
+            shutil.rmtree(out_dir, ignore_errors=True)
+        raise
+
+
+def _demo_stages(config: DemoConfig, out_dir: Path, progress: ProgressFn | None) -> DemoResult:
     sims, runs = [], []
     for offset, kind in enumerate(("narrow", "wide")):
         sim_cfg = SimulationConfig(

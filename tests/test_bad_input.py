@@ -624,3 +624,21 @@ def test_label_refuses_hough_sizes_and_regions_the_network_cannot_take(field_run
         assert result.exit_code == 2 and option in result.output, result.output
         assert said in " ".join(result.output.replace("│", " ").split()), result.output
     assert not (tmp_path / "d").exists()
+
+
+def test_demo_force_never_deletes_a_folder_it_did_not_write(tmp_path):
+    from agrilog.manifest import fresh_output_dir
+
+    mine = tmp_path / "thesis"
+    mine.mkdir()
+    (mine / "chapter1.tex").write_text("precious")
+    result = run_cli("demo", "--out", mine, "--force", "-q")
+    assert result.exit_code == 1 and "nothing was removed" in result.output, result.output
+    assert (mine / "chapter1.tex").read_text() == "precious"
+    empty = tmp_path / "empty"
+    empty.mkdir()  # an empty folder is no output: taken without --force
+    assert fresh_output_dir(empty, manifest="demo.json") == empty
+    assert [p.name for p in empty.iterdir()] == ["demo.json"]
+    (empty / "run-narrow").mkdir()  # a stage of it, then --force: an earlier demo is replaced
+    fresh_output_dir(empty, force=True, manifest="demo.json")
+    assert [p.name for p in empty.iterdir()] == ["demo.json"]
