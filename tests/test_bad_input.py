@@ -642,3 +642,12 @@ def test_demo_force_never_deletes_a_folder_it_did_not_write(tmp_path):
     (empty / "run-narrow").mkdir()  # a stage of it, then --force: an earlier demo is replaced
     fresh_output_dir(empty, force=True, manifest="demo.json")
     assert [p.name for p in empty.iterdir()] == ["demo.json"]
+
+
+def test_calibrate_refuses_to_write_over_the_model_it_calibrates(field_run, quick_model):
+    sim, run_dir = field_run
+    weights = (Path(quick_model) / "weights.safetensors").read_bytes()
+    args = ("calibrate", quick_model, run_dir, "--field", sim.field, "--out", quick_model)
+    result = run_cli(*args, "--force", "-q")
+    assert result.exit_code == 1 and "is the model being calibrated" in result.output
+    assert (Path(quick_model) / "weights.safetensors").read_bytes() == weights

@@ -92,6 +92,11 @@ def calibrate_model(
     frames and the U-turns that follow them, so that other rows of the same run stay unseen for
     an evaluation. Empty: every row.
     """
+    if Path(out_dir).resolve() == Path(model_path).resolve():
+        raise ConfigError(
+            f"--out {out_dir}: is the model being calibrated; write the calibrated model to "
+            "a new directory (the original stays the reference it is measured against)"
+        )
     check_output_dir(out_dir, force=force, manifest=MODEL_MANIFEST)
     names = [Path(p).resolve().name for p in run_paths]
     if len(set(names)) != len(names):
