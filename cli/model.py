@@ -224,7 +224,8 @@ def score_command(
 
     with reported_errors():  # what is cheap to refuse, before torch loads (seconds)
         paths = expand_runs(targets)
-        fleet = in_fleet(workers, scheduler, many=len(paths) > 1)
+        # An existing folder as --out is a fleet score's, even for one run: its partition.
+        fleet = in_fleet(workers, scheduler, many=len(paths) > 1 or bool(out and out.is_dir()))
         table_format = None if out is None else scores_format(out, fleet=fleet)
         if out is not None and not fleet:
             check_output_file(

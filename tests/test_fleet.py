@@ -236,6 +236,12 @@ def test_a_fleet_score_writes_only_into_a_new_folder_or_an_earlier_fleet_score(
     assert sorted(p.name for p in scores.iterdir()) == ["run=a", "run=b"]
     assert score(scores).exit_code == 1  # an earlier output needs --force, as everywhere
     assert score(scores, "--force").exit_code == 0
+    # One run scored again into the fleet's folder: its partition is replaced, the other stays.
+    before = (scores / "run=b" / "part-0.parquet").read_bytes()
+    args = ["score", str(runs / "a"), "-m", model, "--out", str(scores), "-q", "--force"]
+    again = runner.invoke(app, args)
+    assert again.exit_code == 0, again.output
+    assert (scores / "run=b" / "part-0.parquet").read_bytes() == before
 
 
 def test_a_worker_interrupt_swallowed_by_a_finalizer_comes_back_unprinted():
