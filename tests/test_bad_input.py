@@ -421,7 +421,7 @@ def read_only_dir(tmp_path):
     if mounted.returncode != 0:
         pytest.skip("cannot mount a read-only tmpfs here")
     yield folder
-    subprocess.run(["umount", str(folder)], check=False)
+    subprocess.run(["umount", "--lazy", str(folder)], check=False)  # an open fd may linger
 
 
 @pytest.fixture
@@ -437,7 +437,7 @@ def full_disk(tmp_path):
     if mounted.returncode != 0:
         pytest.skip("cannot mount a tmpfs here")
     yield folder
-    subprocess.run(["umount", str(folder)], check=False)
+    subprocess.run(["umount", "--lazy", str(folder)], check=False)  # an open fd may linger
 
 
 def test_a_full_disk_is_one_line_and_leaves_nothing(field_run, quick_model, full_disk):
