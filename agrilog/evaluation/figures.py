@@ -70,9 +70,8 @@ def write_timeline(path: Path, passes: list[PassReport], title: str) -> None:
         ax.set_xlabel("time since the start of the pass (s)")
         ax.set_ylabel("delta, flag, score")
         m = p.metrics
-        lead = "-" if m.rise_lead_s is None else f"{m.rise_lead_s:+.1f} s"
         ax.set_title(
-            f"row {p.row_id}, pass {p.index + 1}: delta rose {lead} before the flag; "
+            f"row {p.row_id}, pass {p.index + 1}: {_rise_words(m.rise_lead_s)}; "
             f"{_pct(m.in_row_confident)} of in-row time confident, {_pct(m.uturn_unconfident)} of "
             f"U-turn time not; {m.extra_crossings} extra crossing(s)",
             fontsize=9,
@@ -159,3 +158,12 @@ delta &ge; 0.5 means the LiDAR tracking can be trusted.</p>
     write_page(
         path, title=f"agrilog review: {report['run']}", body=body, report=report, images=images
     )
+
+
+def _rise_words(lead_s: float | None) -> str:
+    """When delta rose against the in-row flag, in words that need no sign convention."""
+    if lead_s is None:
+        return "no rise of delta and of the flag to compare"
+    if abs(lead_s) < 0.05:
+        return "delta rose with the flag"
+    return f"delta rose {abs(lead_s):.1f} s {'before' if lead_s > 0 else 'after'} the flag"
