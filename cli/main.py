@@ -105,7 +105,7 @@ COMMANDS = (
         "season",
         f"{_CLI}.review:season_command",
         "Rows x runs: confident in-row time, events per row, the rows that got worse: season.html.",
-        "agrilog season runs -m model -f field.geojson --out season",
+        "agrilog season run -m model -f sim/field.geojson --out season",
     ),
     CommandEntry(
         "demo",
