@@ -49,8 +49,9 @@ def label_command(
         typer.Option(
             "--field",
             "-f",
-            help="Rows as GeoJSON LineStrings (or CSV of end points): one for all runs, "
-            "or repeated, one per run in order.",
+            help="The field's rows (GeoJSON, CSV, GeoPackage, Shapefile or KML): one for all "
+            "runs, or repeated, one per run in order (a folder's runs come sorted by name; the "
+            "summary says which field labelled which).",
         ),
     ],
     out: Annotated[Path, typer.Option("--out", "-o", help="Dataset directory to write.")],
@@ -185,6 +186,8 @@ def print_dataset_summary(dataset: DatasetSummary) -> None:
         )
     roles = ", ".join(f"{r.id}={r.role}" for r in dataset.rows)
     console.print(f"  rows: {roles}")
+    for run, field in dataset.pairs:  # a folder's runs come sorted: say which field took which
+        console.print(f"  {run} labelled with {field}")
     # Failures ("left out ...") are listed on their own.
     print_warnings([w for w in dataset.warnings if not w.startswith("left out ")])
 

@@ -260,3 +260,26 @@ def test_a_dataset_names_its_runs_whatever_directory_it_is_trained_from(
     warnings: list[str] = []
     samples = load_dataset(result.out_dir).samples
     assert fit_health(manifest, samples, warnings) is not None and not warnings
+
+
+def test_the_summary_says_which_field_labelled_which_run(field_run, tmp_path):
+    import shutil
+
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    sim, run_dir = field_run
+    runs = tmp_path / "runs"
+    for name in ("b-run", "a-run"):
+        shutil.copytree(run_dir, runs / name)
+    fields = [tmp_path / f"{name}.geojson" for name in ("first", "second")]
+    for field in fields:
+        shutil.copy(sim.field, field)
+    args = ["label", str(runs), "--field", str(fields[0]), "--field", str(fields[1])]
+    result = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "d"), "-q"])
+    assert result.exit_code == 0, result.output
+    said = " ".join(result.stdout.split())
+    # The folder's runs come sorted: a-run takes the first field, b-run the second.
+    assert f"{runs / 'a-run'} labelled with {fields[0]}" in said, said
+    assert f"{runs / 'b-run'} labelled with {fields[1]}" in said, said

@@ -53,6 +53,7 @@ class DatasetSummary:
     failures: tuple[LeftOut, ...] = ()
     sight_transitions: int = 0  # U-turn frames that still see the rows, made transition
     sight_share: float = 0.0  # the share that rule asked for (0: off, the paper's rule)
+    pairs: tuple[tuple[str, str], ...] = ()  # (run, field) where each run has its own field
 
     @classmethod
     def from_manifest(
@@ -82,4 +83,13 @@ class DatasetSummary:
             failures=failures,
             sight_transitions=int(manifest.get("sight_transitions", 0)),
             sight_share=LabelConfig.from_dict(manifest["config"]).sight_share,
+            pairs=_pairs(manifest.get("inputs", {})),
         )
+
+
+def _pairs(inputs: dict[str, Any]) -> tuple[tuple[str, str], ...]:
+    """Which field labelled which run, where there are several fields (one per run, in order)."""
+    runs, fields = inputs.get("runs", []), inputs.get("fields", [])
+    if len(fields) < 2 or len(fields) != len(runs):
+        return ()
+    return tuple((r["path"], f["path"]) for r, f in zip(runs, fields, strict=True))
