@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 
 import typer
 
-from ._common import JsonFlag, console, print_json, progress_bar, reported_errors
+from ._common import JsonFlag, console, exit_empty, print_json, progress_bar, reported_errors
 from .choices import (
     CHAMPAGNE,
     ConditionRows,
@@ -200,13 +200,16 @@ def simulate_command(
             result = simulate(config, out, force=force, progress=progress)
     if as_json:
         print_json(simulation_json(result, config))
-        return
-    console.print(
-        f"[green]wrote[/] {result.log} ({result.clouds} clouds, {result.duration_s:.0f} s, "
-        f"{config.vineyard} vineyard, row spacing {result.vineyard.spacing:.2f} m, {config.sensor})"
-    )
-    description = result.out_dir / "simulation.json"
-    console.print(f"      {result.field}\n      {result.truth}\n      {description}")
+    else:
+        console.print(
+            f"[green]wrote[/] {result.log} ({result.clouds} clouds, {result.duration_s:.0f} s, "
+            f"{config.vineyard} vineyard, row spacing {result.vineyard.spacing:.2f} m, "
+            f"{config.sensor})"
+        )
+        description = result.out_dir / "simulation.json"
+        console.print(f"      {result.field}\n      {result.truth}\n      {description}")
+    if result.clouds == 0:  # the log is written whole, as with every exit 3
+        exit_empty(f"{result.log}: no cloud in {result.duration_s:g} s: give a longer --duration")
 
 
 def simulation_json(result: SimulationResult, config: SimulationConfig) -> dict[str, Any]:

@@ -651,3 +651,10 @@ def test_calibrate_refuses_to_write_over_the_model_it_calibrates(field_run, quic
     result = run_cli(*args, "--force", "-q")
     assert result.exit_code == 1 and "is the model being calibrated" in result.output
     assert (Path(quick_model) / "weights.safetensors").read_bytes() == weights
+
+
+def test_a_simulation_without_a_cloud_exits_3(tmp_path):
+    args = ("simulate", tmp_path / "sim", "--duration", "0.1", "--rows", "2", "--columns", "512")
+    for extra in ((), ("--json",)):
+        result = run_cli(*args, "--force", "-q", *extra)
+        assert result.exit_code == 3 and "no cloud in 0.1 s" in result.output, result.output
