@@ -192,15 +192,17 @@ def load_model(path: Path) -> Model:
     if not weights.is_file():
         raise ModelFileError(f"{weights}: the model's weights file is missing")
     recorded = manifest["files"].get("weights_sha256")  # absent: a model of an older version
-    if recorded is not None and sha256_of(weights) != recorded:
-        raise ModelFileError(
-            f"{weights}: not the weights {manifest_path} was written with (sha256 differs): "
-            "the two files come from different models; copy a model directory whole"
-        )
+    differs = recorded is not None and sha256_of(weights) != recorded
+    # Read first (both readers are safe on any bytes): a damaged file is named for what it is.
     if method == "svdd":
         scorer: Any = _load_svdd(weights, manifest, manifest_path)
     else:
         scorer = _load_baseline(weights, method)
+    if differs:
+        raise ModelFileError(
+            f"{weights}: not the weights {manifest_path} was written with (sha256 differs): "
+            "the two files come from different models; copy a model directory whole"
+        )
     model = Model(
         path=path,
         manifest=manifest,
