@@ -31,7 +31,7 @@ def write_training_plot(path: Path, history: list[EpochStats], chosen_epoch: int
     loss_ax.set_ylabel("Deep SVDD loss (train)")
     loss_ax.set_title("training loss")
     aucs = [np.nan if h.val_auc is None else h.val_auc for h in history]
-    auc_ax.plot(epochs, aucs, color=ANOMALOUS_COLOUR, marker=".")
+    auc_ax.plot(epochs, aucs, color=ANOMALOUS_COLOUR, marker="o", ms=4, clip_on=False)
     if chosen_epoch is not None:
         for ax in (loss_ax, auc_ax):
             ax.axvline(
@@ -41,9 +41,11 @@ def write_training_plot(path: Path, history: list[EpochStats], chosen_epoch: int
     auc_ax.set_xlabel("epoch")
     auc_ax.set_ylabel("ROC-AUC")
     auc_ax.set_title("validation ROC-AUC (U-turn vs in-row)")
-    auc_ax.set_ylim(min(0.5, np.nanmin(aucs) if np.isfinite(aucs).any() else 0.5), 1.0)
+    # A margin above 1.0, so that the usual AUC of 1 is a line of dots, not the plot's frame.
+    auc_ax.set_ylim(min(0.5, np.nanmin(aucs) if np.isfinite(aucs).any() else 0.5), 1.02)
     for ax in (loss_ax, auc_ax):
         ax.grid(alpha=0.3)
+        ax.xaxis.get_major_locator().set_params(integer=True)  # epochs, not 1.2 or 1.4
     fig.savefig(path, dpi=100)
 
 
@@ -90,7 +92,15 @@ def write_score_plot(
     rule_ax.set_ylabel("s (delta = 1 - s)")
     handles = ax.get_legend_handles_labels()
     more = rule_ax.get_legend_handles_labels()
-    ax.legend(handles[0] + more[0], handles[1] + more[1], loc="upper right", fontsize=8)
+    # Below the plot, where it hides no bar and no curve.
+    fig.legend(
+        handles[0] + more[0],
+        handles[1] + more[1],
+        loc="outside lower center",
+        ncols=3,
+        fontsize=8,
+        frameon=False,
+    )
     auc = "" if rule.validation_auc is None else f", validation ROC-AUC {rule.validation_auc:.3f}"
     ax.set_title(f"Validation scores and the soft decision rule{auc}")
     fig.savefig(path, dpi=100)

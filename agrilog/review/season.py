@@ -120,10 +120,11 @@ def _heatmap(path: Path, shares: pd.DataFrame, labels: list[str]) -> None:
             text,
             ha="center",
             va="center",
-            fontsize=7,
+            fontsize=10,
             color="white" if not value > 0.6 else "black",
         )
-    fig.colorbar(image, ax=ax, label="in-row core time with delta >= 0.5")
+    # Two short lines: one long label ran off a small figure's edge.
+    fig.colorbar(image, ax=ax, label="share of in-row core time\nwith delta ≥ 0.5")
     ax.set_xlabel("run (UTC start)")
     ax.set_ylabel("row")
     fig.savefig(path, dpi=100)
