@@ -127,6 +127,7 @@ def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> N
                     fmt_cell(m["in_row_confident"], "%"),
                     fmt_cell(m["uturn_unconfident"], "%"),
                     m["extra_crossings"],
+                    fmt_cell(m.get("soft_share"), "%"),
                     fmt_cell(m["auc"]),
                 )
             )
@@ -138,7 +139,7 @@ def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> N
                 f"<td>{fmt_cell(r['rise_lead_s'], ' s')}</td><td>{fmt_cell(r['rise_lead_m'], ' m')}</td>"
                 f"<td>{fmt_cell(r['fall_lead_s'], ' s')}</td><td>{fmt_cell(r['in_row_confident'], '%')}</td>"
                 f"<td>{fmt_cell(r['uturn_unconfident'], '%')}</td><td>{r['extra_crossings']}</td>"
-                f"<td>soft band {fmt_cell(r.get('soft_share'), '%')} of the time</td></tr>"
+                f"<td>{fmt_cell(r.get('soft_share'), '%')}</td><td></td></tr>"
             )
         if p.get("smoothed"):
             s = p["smoothed"]
@@ -146,7 +147,8 @@ def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> N
                 f"<tr class='smooth'><td colspan='2'>smoothed, tau {p['smooth_tau_s']:g} s</td>"
                 f"<td>{fmt_cell(s['rise_lead_s'], ' s')}</td><td>{fmt_cell(s['rise_lead_m'], ' m')}</td>"
                 f"<td>{fmt_cell(s['fall_lead_s'], ' s')}</td><td>{fmt_cell(s['in_row_confident'], '%')}</td>"
-                f"<td>{fmt_cell(s['uturn_unconfident'], '%')}</td><td>{s['extra_crossings']}</td><td></td></tr>"
+                f"<td>{fmt_cell(s['uturn_unconfident'], '%')}</td><td>{s['extra_crossings']}</td>"
+                f"<td>{fmt_cell(s.get('soft_share'), '%')}</td><td></td></tr>"
             )
     body = f"""<h1>Confidence in the LiDAR row tracking</h1>
 <p>Run <b>{html.escape(report["run"])}</b>, model <b>{html.escape(report["model"]["method"])}</b>
@@ -154,7 +156,7 @@ def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> N
 delta &ge; 0.5 means the LiDAR tracking can be trusted.</p>
 <table id="metrics"><tr><th>row</th><th>pass</th><th>delta rose before flag</th><th>(distance)</th>
 <th>delta fell before flag</th><th>in-row time confident</th><th>U-turn time not confident</th>
-<th>extra crossings</th><th>ROC-AUC</th></tr>{"".join(rows)}</table>"""
+<th>extra crossings</th><th>soft band (0.1 &lt; delta &lt; 0.9)</th><th>ROC-AUC</th></tr>{"".join(rows)}</table>"""
     write_page(
         path, title=f"agrilog review: {report['run']}", body=body, report=report, images=images
     )
