@@ -6,6 +6,7 @@ which topics ingest would read and why (or why none fits).
 
 from __future__ import annotations
 
+import logging
 from dataclasses import asdict, dataclass, field
 from itertools import islice
 from pathlib import Path
@@ -18,6 +19,7 @@ from agrilog.logs.sources import LogSet, open_logs
 from agrilog.logs.timespan import MAX_POSE_GAP_S, slow_fixes_hint
 from agrilog.logs.topics import TopicChoice, rtk_shares, select_topics
 
+log = logging.getLogger(__name__)
 SAMPLE = 50
 
 
@@ -151,6 +153,10 @@ def inspect_logs(
             )
         rtk = {} if (named or {}).get("fix") else rtk_shares(logs, infos)
         selection = select_topics(infos, named, rtk)
+        for source in logs.sources:
+            log.info("%s: %s, %d topics", source.path, source.format, len(source.topics()))
+        for choice in selection.choices():
+            log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
         warnings = []
         for t in topics:
             offset = t.stamp_offset_s
