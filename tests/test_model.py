@@ -180,8 +180,9 @@ def test_pickled_model_file_is_refused_without_running_it(trained, tmp_path):
     shutil.copytree(result.out_dir, evil)
     marker = tmp_path / "pwned"
     (evil / "weights.safetensors").write_bytes(pickle.dumps(Payload(marker)))
-    with pytest.raises(ModelFileError, match="come from different models"):
-        load_model(evil)  # model.json's sha256 of the weights refuses it first
+    with pytest.raises(ModelFileError, match="not a safetensors file"):
+        load_model(evil)  # read as safetensors (never unpickled), it is named for what it is
+    assert not marker.exists()
     manifest = json.loads((evil / "model.json").read_text())
     manifest["files"]["weights_sha256"] = sha256_of(evil / "weights.safetensors")
     (evil / "model.json").write_text(json.dumps(manifest))  # a forged pair: the loader refuses
