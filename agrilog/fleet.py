@@ -78,7 +78,11 @@ def expand_logs(inputs: Iterable[str | Path]) -> list[Path]:
         raise ConfigError(f"no log found in {', '.join(map(str, inputs))}")
     for path in out:
         refuse_undecodable_name(path)
-    return list(dict.fromkeys(out))
+    # One log named twice (sim/run.mcap, ./sim/../sim/run.mcap) is read once.
+    first: dict[Path, Path] = {}
+    for path in out:
+        first.setdefault(path.resolve(), path)
+    return list(first.values())
 
 
 def refuse_undecodable_name(path: Path) -> None:
@@ -121,7 +125,11 @@ def expand_runs(inputs: Iterable[str | Path]) -> list[Path]:
             out += runs
     for path in out:
         refuse_undecodable_name(path)
-    return list(dict.fromkeys(out))
+    # One log named twice (sim/run.mcap, ./sim/../sim/run.mcap) is read once.
+    first: dict[Path, Path] = {}
+    for path in out:
+        first.setdefault(path.resolve(), path)
+    return list(first.values())
 
 
 def distinct_names(paths: Sequence[Path]) -> list[str]:

@@ -544,6 +544,7 @@ def atomic_output_file(target: Path) -> Iterator[Path]:
     the same file, the last to finish wins, and the file is always one of theirs, whole.
     """
     target = Path(target)
+    made = [p for p in (target.parent, *target.parent.parents) if not os.path.lexists(p)]
     try:
         target.parent.mkdir(parents=True, exist_ok=True)
         _remove_orphans(target.parent, target.name)
@@ -561,6 +562,9 @@ def atomic_output_file(target: Path) -> Iterator[Path]:
         _PUBLISHED.append(target)
     except BaseException:
         staging.unlink(missing_ok=True)
+        for folder in made:  # the folders made for it, innermost first, if still empty
+            with contextlib.suppress(OSError):
+                folder.rmdir()
         raise
 
 

@@ -325,7 +325,7 @@ def _print_fleet_scores(
         else:
             table.add_row(o.name, "[red]failed[/]", "-")
     console.print(table)
-    if out is not None:
+    if out is not None and any(o.value is not None for o in outcomes):
         console.print(f"[green]wrote[/] {out}/run=*/part-0.parquet")
     print_warnings([w for o in outcomes if o.value is not None for w in o.value.warnings])
 

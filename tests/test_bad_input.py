@@ -454,6 +454,15 @@ def test_a_full_disk_is_one_line_and_leaves_nothing(field_run, quick_model, full
         assert list(full_disk.iterdir()) == [], list(full_disk.iterdir())
 
 
+def test_a_fleet_on_a_full_disk_leaves_no_empty_folders(field_run, quick_model, full_disk):
+    _, run_dir = field_run
+    (full_disk / "fill").write_bytes(b"\0" * (500 << 10))  # a few KiB left
+    out = full_disk / "scores"
+    result = run_cli("score", run_dir, "--model", quick_model, "--workers", "2", "--out", out)
+    assert result.exit_code == 1 and "Traceback" not in result.output, result.output
+    assert "wrote" not in result.output and not out.exists(), result.output
+
+
 def test_score_and_export_refuse_an_unwritable_out_before_the_work(
     tmp_path, field_run, quick_model, read_only_dir
 ):

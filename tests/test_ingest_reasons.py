@@ -215,6 +215,10 @@ def test_the_same_clouds_twice_are_dropped_as_duplicates(tmp_path):
     copy = tmp_path / "copy" / "part_1.mcap"
     copy.parent.mkdir()
     copy.write_bytes(b.read_bytes())
+    # The same file named two ways is one log, read once.
+    _cli("ingest", a, tmp_path / "." / a.name, "--out", tmp_path / "run-once", "-q")
+    once = json.loads((tmp_path / "run-once" / "run.json").read_text())
+    assert once["counts"]["clouds_seen"] == 20
     result = _cli("ingest", a, b, copy, "--out", tmp_path / "run-split", "-q")
     assert result.exit_code == 0, result.output
     manifest = json.loads((tmp_path / "run-split" / "run.json").read_text())
@@ -230,6 +234,7 @@ def test_fixes_slower_than_the_pose_gap_allows_are_said_with_the_gap_that_works(
     result = _cli("inspect", log)
     hint = "/gps/fix: fixes come every 1.00 s, more than twice --max-pose-gap 0.25 s"
     assert result.exit_code == 0 and hint in result.output.replace("\n", " "), result.output
+    assert "pass --max-pose-gap 0.60" in result.output.replace("\n", " ")  # as ingest says
     result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
     assert "a cloud between two of them is not placed; pass --max-pose-gap 0.60" in result.output
     manifest = json.loads((tmp_path / "run" / "run.json").read_text())

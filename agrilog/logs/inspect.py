@@ -97,9 +97,10 @@ def _sample_topic(logs: LogSet, topic: str) -> tuple[float | None, float | None,
         if header is not None:
             stamp = header.stamp
             offsets.append((raw.log_time_ns - (int(stamp.sec) * 10**9 + int(stamp.nanosec))) / 1e9)
-    rate = None
-    if len(times) >= 2 and times[-1] > times[0]:
-        rate = (len(times) - 1) / ((times[-1] - times[0]) / 1e9)
+    rate = None  # from the median interval: a gap in the first messages does not move it
+    interval = float(np.median(np.diff(times))) if len(times) >= 2 else 0.0
+    if interval > 0:
+        rate = 1e9 / interval
     offset = float(np.median(offsets)) if offsets else None
     undecodable = (
         "" if decoded or not times else f"none of its first {len(times)} decodes: {failed}"

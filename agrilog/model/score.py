@@ -342,8 +342,7 @@ def _score_job(job: ScoreJob) -> ScoreSummary:
             if result.kind == "run"
             else result.frames.rename(columns={"run": "sample_run"})
         )
-        job.out_file.parent.mkdir(parents=True, exist_ok=True)
-        with atomic_output_file(job.out_file) as staging:
+        with atomic_output_file(job.out_file) as staging:  # its folder too, if it has to
             frames.to_parquet(staging, index=False)
     return result.summary()
 

@@ -318,7 +318,7 @@ def ingest_each(
         for path, name in zip(paths, distinct_names(paths), strict=True)
     ]
     try:
-        return run_tasks(
+        outcomes = run_tasks(
             _ingest_job,
             jobs,
             [str(p) for p in paths],
@@ -327,7 +327,7 @@ def ingest_each(
             progress=progress,
             keeps="runs",
         )
-    except KeyboardInterrupt:
-        with contextlib.suppress(OSError):  # made above: an interrupt with no run leaves nothing
-            out_root.rmdir()
-        raise
+    finally:
+        with contextlib.suppress(OSError):  # made above: no run written (failed, interrupted)
+            out_root.rmdir()  # leaves nothing; a folder with runs in it stays (rmdir refuses)
+    return outcomes
