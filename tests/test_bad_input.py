@@ -1,5 +1,6 @@
 """Every refusal is one clear line, a non-zero exit, no traceback and no half-written run."""
 
+import contextlib
 import json
 import os
 import shutil
@@ -405,39 +406,41 @@ def test_an_unwritable_or_existing_output_is_refused_before_the_scoring(
     assert [p.name for p in taken.iterdir()] == ["keep.txt"]
 
 
+@contextlib.contextmanager
+def _tmpfs(folder: Path, options: str):
+    """A tmpfs mounted on `folder` for the block (root only: skipped where it cannot be)."""
+    folder.mkdir()
+    command = ["mount", "-t", "tmpfs", "-o", options, "tmpfs", str(folder)]
+    mounted = subprocess.run(command, check=False)
+    if mounted.returncode != 0:
+        pytest.skip(f"cannot mount a tmpfs ({options}) here")
+    try:
+        yield folder
+    finally:  # lazily: an fd of the command under test may linger
+        subprocess.run(["umount", "--lazy", str(folder)], check=False)
+
+
 @pytest.fixture
 def read_only_dir(tmp_path):
     """A folder nobody may write in: a read-only tmpfs as root (root ignores modes), else 0o555."""
+    if os.geteuid() == 0:
+        with _tmpfs(tmp_path / "read-only", "ro") as folder:
+            yield folder
+        return
     folder = tmp_path / "read-only"
     folder.mkdir()
-    if os.geteuid() != 0:
-        folder.chmod(0o555)
-        yield folder
-        folder.chmod(0o755)
-        return
-    mounted = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "ro", "tmpfs", str(folder)], check=False
-    )
-    if mounted.returncode != 0:
-        pytest.skip("cannot mount a read-only tmpfs here")
+    folder.chmod(0o555)
     yield folder
-    subprocess.run(["umount", "--lazy", str(folder)], check=False)  # an open fd may linger
+    folder.chmod(0o755)
 
 
 @pytest.fixture
 def full_disk(tmp_path):
     """A 512 KiB tmpfs: a disk that fills during the write (root only; skipped elsewhere)."""
-    folder = tmp_path / "full"
-    folder.mkdir()
     if os.geteuid() != 0:
         pytest.skip("mounting a tmpfs needs root")
-    mounted = subprocess.run(
-        ["mount", "-t", "tmpfs", "-o", "size=512k", "tmpfs", str(folder)], check=False
-    )
-    if mounted.returncode != 0:
-        pytest.skip("cannot mount a tmpfs here")
-    yield folder
-    subprocess.run(["umount", "--lazy", str(folder)], check=False)  # an open fd may linger
+    with _tmpfs(tmp_path / "full", "size=512k") as folder:
+        yield folder
 
 
 def test_a_full_disk_is_one_line_and_leaves_nothing(field_run, quick_model, full_disk):
