@@ -123,8 +123,9 @@ def reported_interrupts() -> Iterator[None]:
 def reported_system_errors() -> Iterator[None]:
     """Turn an OSError no check foresaw into one line that says what was kept, and exit 1.
 
-    A full disk, a read-only mount, a lost network share. Every output is staged and renamed into place only when whole, so the staging is gone by
-    the time the error arrives here; the traceback goes to the log (-vv, --log-file) only.
+    A full disk, a read-only mount, a lost network share. Every output is staged and renamed
+    into place only when whole, so the staging is gone by the time the error arrives here; the
+    traceback goes to the log (-vv, --log-file) only.
     """
     before = len(_published())
     try:
