@@ -78,10 +78,18 @@ def expand_logs(inputs: Iterable[str | Path]) -> list[Path]:
         raise ConfigError(f"no log found in {', '.join(map(str, inputs))}")
     for path in out:
         refuse_undecodable_name(path)
-    # One log named twice (sim/run.mcap, ./sim/../sim/run.mcap) is read once.
-    first: dict[Path, Path] = {}
-    for path in out:
-        first.setdefault(path.resolve(), path)
+    return _once(out)
+
+
+def _once(paths: list[Path]) -> list[Path]:
+    """Each path once, in order: one named twice (a, ./x/../a) counts once.
+
+    Compared by their absolute spelling, not resolved: links to one file keep their distinct
+    names, as `--each` makes distinct runs of them.
+    """
+    first: dict[str, Path] = {}
+    for path in paths:
+        first.setdefault(os.path.abspath(path), path)  # noqa: PTH100 (lexical: links kept)
     return list(first.values())
 
 
@@ -125,11 +133,7 @@ def expand_runs(inputs: Iterable[str | Path]) -> list[Path]:
             out += runs
     for path in out:
         refuse_undecodable_name(path)
-    # One log named twice (sim/run.mcap, ./sim/../sim/run.mcap) is read once.
-    first: dict[Path, Path] = {}
-    for path in out:
-        first.setdefault(path.resolve(), path)
-    return list(first.values())
+    return _once(out)
 
 
 def distinct_names(paths: Sequence[Path]) -> list[str]:
