@@ -88,18 +88,6 @@ def reported_errors() -> Iterator[None]:
         raise typer.Exit(code=EXIT_FAILED) from None
 
 
-class _Stopping:
-    """Whether the command is already ending on an interrupt (a flag: signal handlers lock nothing)."""
-
-    now = False
-
-
-def _interrupt_again(signum: int, frame: Any) -> None:
-    """The timer's handler: raise the interrupt a finalizer swallowed, unless already ending."""
-    if not _Stopping.now:
-        raise KeyboardInterrupt
-
-
 @contextlib.contextmanager
 def reported_interrupts() -> Iterator[None]:
     """Turn Ctrl-C, wherever it lands, into one line that says what was kept, and exit 130.
@@ -108,31 +96,19 @@ def reported_interrupts() -> Iterator[None]:
     finished before the interrupt is whole and kept (outputs are renamed into place only when
     complete); the line names it, so that "nothing was written" is never said of a run on disk.
     """
-    import signal
-
-    from agrilog.errors import Interrupted, caused_by_interrupt, raise_swallowed_interrupts
+    from agrilog.errors import Interrupted, caused_by_interrupt
 
     before = len(_published())
-    hook = sys.unraisablehook
-    _Stopping.now = False
-    raise_swallowed_interrupts(_interrupt_again)  # one lost in a finalizer, here too
     try:
         yield
     except Interrupted as err:
-        _Stopping.now = True  # a re-raise due later must not cut the line below short
         _interrupted(str(err))
     except KeyboardInterrupt:
-        _Stopping.now = True
         _interrupted(_what_was_kept(_published()[before:]))
     except SystemError as err:
         if not caused_by_interrupt(err):  # Ctrl-C inside a numba kernel
             raise
-        _Stopping.now = True
         _interrupted(_what_was_kept(_published()[before:]))
-    finally:
-        sys.unraisablehook = hook
-        if hasattr(signal, "setitimer"):
-            signal.setitimer(signal.ITIMER_REAL, 0)  # a re-raise still pending has no one to stop
 
 
 @contextlib.contextmanager

@@ -267,27 +267,3 @@ except KeyboardInterrupt:
         [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True
     )
     assert done.stdout.strip() == "raised again" and done.stderr == "", done.stderr
-
-
-def test_a_command_interrupt_swallowed_by_a_finalizer_exits_130_unprinted():
-    # The same in the command's own process: the interrupt ends the command with its one line.
-    probe = """
-import sys, time, typer
-from agrilog.cli._common import reported_interrupts
-class Finalized:
-    def __del__(self):
-        raise KeyboardInterrupt
-try:
-    with reported_interrupts():
-        f = Finalized(); del f
-        t = time.monotonic()
-        while time.monotonic() - t < 5: pass
-        print("lost")
-except typer.Exit as end:  # what the command line turns into the exit status
-    sys.exit(end.exit_code)
-"""
-    done = subprocess.run(
-        [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=False
-    )
-    assert done.returncode == 130 and "lost" not in done.stdout, done.stdout
-    assert "Exception ignored" not in done.stderr and "interrupted:" in done.stderr, done.stderr
