@@ -349,8 +349,8 @@ def _point_view(msg: Any) -> np.ndarray | None:
         raise MessageDecodeError(
             f"data holds {len(data)} bytes but width {width} x height {height} x point_step {step} needs {need}"
         )
-    names = {f[0] for f in fields}
     listed = [f[0] for f in fields]
+    names = set(listed)
     twice = [n for n in ("x", "y", "z", "intensity") if listed.count(n) > 1]
     if twice:  # which of the two is the point's x? (repeated padding fields are harmless)
         raise MessageDecodeError(f"field(s) {', '.join(map(repr, twice))} listed twice")

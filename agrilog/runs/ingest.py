@@ -184,7 +184,7 @@ def ingest(
                     "clock for both), or --time-source header to keep the stamps as they are"
                 )
             work.warnings.append(f"{skew}; if the two clocks differ, ingest with --time-source log")
-        fix_stamps = np.unique([f[0] for f in work.fixes])
+        fix_stamps = np.unique(work.fix_t)  # the aligner's sorted stamps, repeats dropped
         if fix_stamps.size > 2:
             interval_s = float(np.median(np.diff(fix_stamps))) / 1e9
             slow = slow_fixes_hint(selection.fix.topic, interval_s, config.max_pose_gap_s)
