@@ -131,15 +131,25 @@ def _condition_numbers(report_dir: Path, truth_path: Path, column: str) -> dict[
     on = pd.Series(active, index=stamps)
     frames = frames[frames["stamp_ns"].isin(on.index)].copy()
     frames["active"] = on.loc[frames["stamp_ns"]].to_numpy()
-    # "clean" in-row time: outside every condition, fault or obstacle, of this run
-    any_on = pd.Series(_active(truth, "fault") | _active(truth, "obstacle"), index=stamps)
-    frames["any"] = any_on.loc[frames["stamp_ns"]].to_numpy()
+    # "clean" in-row time: outside every condition, fault or obstacle, of this run, and past
+    # the ONSET_S after each one's end (the grace an onset gets: the lane's hold lasts a metre
+    # of driving, and the simulator clears an obstacle before the robot reaches it)
+    any_active = _active(truth, "fault") | _active(truth, "obstacle")
+    ends = stamps[np.flatnonzero(any_active[:-1] & ~any_active[1:])]
+    after = np.zeros(len(stamps), bool)
+    for end in ends:
+        after |= (stamps > end) & (stamps <= end + ONSET_S * 1e9)
+    frames["any"] = pd.Series(any_active, index=stamps).loc[frames["stamp_ns"]].to_numpy()
+    frames["after"] = pd.Series(after, index=stamps).loc[frames["stamp_ns"]].to_numpy()
     core = (
         (frames["zone"] == "in_row_core").to_numpy()
         if "zone" in frames
         else np.ones(len(frames), bool)
     )
-    out: dict[str, Any] = {"intervals": len(intervals)}
+    out: dict[str, Any] = {
+        "intervals": len(intervals),
+        "each": _each_interval(frames, truth, intervals, column),
+    }
     for rule in RULES:
         delta = frames[f"delta_{rule}"].to_numpy()
         t = frames["stamp_ns"].to_numpy()
@@ -153,14 +163,46 @@ def _condition_numbers(report_dir: Path, truth_path: Path, column: str) -> dict[
             latencies.append(
                 (t[low].min() - start) / 1e9 if low.any() else (end - start) / 1e9 + np.inf
             )
-        clean_core = core & ~frames["any"].to_numpy()
+        outside = core & ~frames["any"].to_numpy()
+        clean_core = outside & ~frames["after"].to_numpy()
         out[rule] = {
             "unconfident": float((delta[cond] < 0.5).mean()) if cond.any() else None,
             "max_latency_s": float(max(latencies)) if latencies else None,
             "clean_in_row_confident": float((delta[clean_core] >= 0.5).mean())
             if clean_core.any()
             else None,
+            "clean_core_frames": int(clean_core.sum()),
+            "outside_confident": float((delta[outside] >= 0.5).mean()) if outside.any() else None,
         }
+    return out
+
+
+def _each_interval(
+    frames: pd.DataFrame, truth: pd.DataFrame, intervals: list[tuple[int, int]], column: str
+) -> list[dict[str, Any]]:
+    """Per interval: its kind, the default rule's share below 0.5, and what the sensor saw.
+
+    `returns`: the median of truth.parquet's `obstacle_returns` over the interval (how many of
+    the cloud's returns hit the obstacle: the canopy can hide one that stands in the lane);
+    `lane_blocked_m`: the median width ingest found blocked in the robot's lane.
+    """
+    out = []
+    for start, end in intervals:
+        inside = frames[(frames["stamp_ns"] >= start) & (frames["stamp_ns"] <= end)]
+        seen = truth[(truth["stamp_ns"] >= start) & (truth["stamp_ns"] <= end)]
+        if inside.empty:
+            continue
+        returns = seen["obstacle_returns"] if "obstacle_returns" in seen else pd.Series([])
+        blocked = inside.get("health_lane_blocked_m", pd.Series([], dtype=float))
+        out.append(
+            {
+                "kind": str(seen[column].iloc[0]),
+                "frames": len(inside),
+                "unconfident": float((inside["delta_steady"] < 0.5).mean()),
+                "returns": float(returns.median()) if len(returns) else None,
+                "lane_blocked_m": float(blocked.median()) if blocked.notna().any() else None,
+            }
+        )
     return out
 
 
@@ -429,9 +471,12 @@ def _tables(cells: list[dict], general: dict | None) -> list[str]:
         )
     lines += ["", "## Faults and obstacles: steady (default) / paper", ""]
     lines += [
+        "Clean in-row: the run's in-row core frames outside every condition and more than 1 s "
+        "after each one's end (how many: frames); beside it, the same without the second.",
+        "",
         "| sensor | kind | condition | intervals | condition time δ<0.5 | worst latency s "
-        "| clean in-row δ≥0.5 |",
-        "|---|---|---|---|---|---|---|",
+        "| clean in-row δ≥0.5 (frames) | outside conditions δ≥0.5 |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for c in cells:
         for condition in ("faults", "obstacles"):
@@ -441,7 +486,27 @@ def _tables(cells: list[dict], general: dict | None) -> list[str]:
                 f"| {c['sensor']} | {c['kind']} | {condition} | {k['intervals']} "
                 f"| {_f(s['unconfident'])} / {_f(p['unconfident'])} "
                 f"| {_f(s['max_latency_s'], 1)} / {_f(p['max_latency_s'], 1)} "
-                f"| {_f(s['clean_in_row_confident'])} / {_f(p['clean_in_row_confident'])} |"
+                f"| {_f(s['clean_in_row_confident'])} / {_f(p['clean_in_row_confident'])} "
+                f"({s.get('clean_core_frames', '-')}) "
+                f"| {_f(s.get('outside_confident'))} / {_f(p.get('outside_confident'))} |"
+            )
+    lines += [
+        "",
+        "## Obstacles one by one (default rule)",
+        "",
+        "Returns: the median per frame of the cloud's returns that hit the obstacle "
+        "(truth.parquet's `obstacle_returns`); lane blocked: the median width ingest found "
+        "blocked in the robot's lane.",
+        "",
+        "| sensor | kind | obstacle | frames | time δ<0.5 | returns | lane blocked m |",
+        "|---|---|---|---|---|---|---|",
+    ]
+    for c in cells:
+        for e in c["conditions"]["obstacles"]["condition"].get("each", []):
+            lines.append(
+                f"| {c['sensor']} | {c['kind']} | {e['kind']} | {e['frames']} "
+                f"| {_f(e['unconfident'])} | {_f(e['returns'], 0)} "
+                f"| {_f(e['lane_blocked_m'], 2)} |"
             )
     lines += ["", "## Fusion: in-row lateral RMS (m), clean test rows", ""]
     lines += [

@@ -193,6 +193,10 @@ def test_simulate_marks_every_interval_in_truth(sim_factory):
         truth.loc[occluded, "returns"].mean()
         < 0.9 * truth.loc[~marked & truth["in_row"], "returns"].mean()
     )
+    # returns on an obstacle only while one stands there, and on most of its frames
+    binned = truth["obstacle"] == "bin"
+    assert (truth.loc[~binned, "obstacle_returns"] == 0).all()
+    assert (truth.loc[binned, "obstacle_returns"] > 0).mean() > 0.5
 
 
 def test_bad_condition_is_refused(tmp_path):

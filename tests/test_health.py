@@ -219,6 +219,38 @@ def test_lane_envelope_learns_the_rows_own_strips_and_reads_old_runs_and_models(
     assert HealthEnvelope.from_dict(old).delta(probe)[2] == 1.0
 
 
+def test_an_unusual_lane_width_holds_over_the_next_metre_the_robot_drives():
+    # A run driven at 0.12 m a frame whose frame 5 blocks strips 12-15: frames 6-13 (under 1 m
+    # on) keep the doubt, frame 14 on is confident; the next run does not inherit it, and a
+    # frame without a position ends the hold. Frames come shuffled, as a table may hold them.
+    row = 0b1111 << 6
+    envelope = fit_envelope(pd.DataFrame({"health_lane_strips": np.full(100, float(row))}), {})
+    assert envelope is not None and envelope.lane_hold_m == 1.0
+    n = 30
+    masks = np.full(2 * n, float(row))
+    masks[[5, n - 3]] = row | (0b1111 << 12)
+    x = np.r_[np.arange(n), np.arange(n)] * 0.12
+    x[n - 3 + 1] = np.nan  # run a's frame after the second blocked one has no position
+    frames = pd.DataFrame(
+        {
+            "run": ["a"] * n + ["b"] * n,
+            "stamp_ns": np.r_[np.arange(n), np.arange(n)] * 100_000_000,
+            "x": x,
+            "y": 0.0,
+            "health_lane_strips": masks,
+        }
+    )
+    shuffled = frames.sample(frac=1.0, random_state=1)
+    delta = pd.Series(envelope.delta(shuffled), index=shuffled.index).sort_index().to_numpy()
+    doubted = np.flatnonzero(delta < 0.5)
+    assert doubted.tolist() == [*range(5, 13 + 1), n - 3], doubted
+    stored = envelope.as_dict()
+    assert HealthEnvelope.from_dict(json.loads(json.dumps(stored))).lane_hold_m == 1.0
+    del stored["lane"]["hold_m"]  # a model.json written before the hold reads frame by frame
+    older = HealthEnvelope.from_dict(stored).delta(frames)
+    assert np.flatnonzero(older < 0.5).tolist() == [5, n - 3]
+
+
 def test_dusty_frames_lose_the_confidence_the_network_alone_keeps(field_run, trained):
     _, run_dir = field_run
     _, result = trained

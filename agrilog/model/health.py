@@ -22,7 +22,10 @@ withdraw the confidence. Every statistic is "larger is worse", so the envelope i
 The lane statistic (`health_lane_blocked_m`, an obstacle in the robot's lane) is one of them:
 its envelope is the width the row itself keeps in the lane in normal frames (nothing for a
 robot between two rows, the vine row for a straddler), so an obstacle counts only for what it
-blocks beyond that. A model fitted before the statistic existed has no entry for it and reads
+blocks beyond that. Scoring holds that width over the next metre the robot drives
+(`held_along_path`): whatever blocked the lane stood at least the corridor's near end ahead,
+and a sparse sensor's beams cross a low obstacle only in some frames as it comes closer. The
+envelope is fitted frame by frame. A model fitted before the statistic existed has no entry for it and reads
 it as no evidence; a run ingested before it has no column, or NaN where the ground could not
 be fitted, and is read the same way.
 
@@ -44,7 +47,7 @@ import pandas as pd
 from agrilog.errors import SchemaValidationError
 from agrilog.manifest import read_manifest
 from agrilog.runs.health import HEALTH_COLUMNS
-from agrilog.runs.lane import LANE_STRIP_M
+from agrilog.runs.lane import LANE_AHEAD_M, LANE_STRIP_M
 from agrilog.runs.run import FRAMES_FILE, RUN_MANIFEST
 
 MISSING, SLOTS = "health_missing", "points_slots"
@@ -53,6 +56,9 @@ ENVELOPE_INPUTS = (*HEALTH_COLUMNS, SLOTS, "points_total")
 LANE_STRIPS = "health_lane_strips"  # a bit mask per frame, read through the usual strips
 LANE_UNUSUAL = "health_lane_unusual_m"  # the width blocked in strips the row leaves free
 USUAL_SHARE = 0.05  # a strip blocked in this share of the normal frames is the row's own
+# What blocked the lane stood at least the corridor's near end ahead, so the robot has not
+# reached it before it has driven that far: the unusual width seen holds until then.
+LANE_HOLD_M = LANE_AHEAD_M[0]
 
 ENVELOPE_QUANTILE = 0.995
 HALF_AT_SCALES = 1.5  # delta_health is 0.5 this many scales past the envelope
@@ -83,6 +89,7 @@ class HealthEnvelope:
     lane_usual: int | None = None  # the strips the row itself blocks (bit mask); None: no lane
     missing_of: str = "points"  # "slots": health_missing was a share of points_slots
     half_at_scales: float = HALF_AT_SCALES
+    lane_hold_m: float = LANE_HOLD_M  # driving over which an unusual lane width holds
 
     def applies(self, frames: pd.DataFrame) -> bool:
         """True when the frames carry the statistics (runs ingested before them do not)."""
@@ -95,6 +102,8 @@ class HealthEnvelope:
             x = _values(self, frames, name)
             if x is None:
                 continue
+            if name == LANE_UNUSUAL and self.lane_hold_m > 0:
+                x = held_along_path(frames, x, self.lane_hold_m)
             excess = (x - high) / self.scale[name]
             d = np.clip(1.0 - excess / (2.0 * self.half_at_scales), 0.0, 1.0)
             out = np.minimum(out, np.where(np.isfinite(d), d, 1.0))
@@ -121,6 +130,7 @@ class HealthEnvelope:
                 "usual_strips": self.lane_usual,
                 "strip_m": LANE_STRIP_M,
                 "usual_share": USUAL_SHARE,
+                "hold_m": self.lane_hold_m,
             }
         return out
 
@@ -128,8 +138,8 @@ class HealthEnvelope:
     def from_dict(cls, data: dict[str, Any]) -> HealthEnvelope:
         """Inverse of `as_dict`; what an older model lacks reads as it was scored.
 
-        That is: no lane mask, health_missing a share of points, and delta_health 0.5 one
-        scale past the envelope.
+        That is: no lane mask, health_missing a share of points, delta_health 0.5 one scale
+        past the envelope, and a lane width read frame by frame (no hold).
         """
         stats = data["statistics"]
         lane = data.get("lane")
@@ -141,6 +151,7 @@ class HealthEnvelope:
             lane_usual=int(lane["usual_strips"]) if lane else None,
             missing_of=str(data.get("missing_of", "points")),
             half_at_scales=float(data.get("half_at_scales", UNSTORED_HALF_AT_SCALES)),
+            lane_hold_m=float(lane.get("hold_m", 0.0)) if lane else 0.0,
         )
 
 
@@ -170,6 +181,38 @@ def unusual_width(masks: np.ndarray, usual: int) -> np.ndarray:
     known = np.isfinite(masks)
     bits = np.where(known, masks, 0).astype(np.int64) & ~np.int64(usual)
     return np.where(known, np.bitwise_count(bits) * LANE_STRIP_M, np.nan)
+
+
+def held_along_path(frames: pd.DataFrame, width: np.ndarray, hold_m: float) -> np.ndarray:
+    """Each frame's width, or the widest seen in its run over the last `hold_m` of driving.
+
+    A sparse sensor's beams cross a low obstacle only now and then as the robot comes closer
+    (one frame blocked, the next free, in docs/benchmarks.md's obstacle table), while the
+    obstacle itself stays where it is. The path is base_link's (`x`, `y`) in time order; a
+    frame without a position ends every hold, and frames without positions hold nothing.
+    """
+    if not {"x", "y"} <= set(frames.columns):
+        return width
+    out = width.copy()
+    keys = [c for c in ("run", "stamp_ns") if c in frames]
+    order = np.lexsort([frames[c].to_numpy() for c in reversed(keys)]) if keys else None
+    if order is None:
+        order = np.arange(len(frames))
+    runs = frames["run"].to_numpy()[order] if "run" in frames else np.zeros(len(order))
+    xy = frames[["x", "y"]].to_numpy(np.float64)[order]
+    step = np.r_[np.inf, np.hypot(*np.diff(xy, axis=0).T)]
+    step[np.r_[True, runs[1:] != runs[:-1]] | ~np.isfinite(step)] = np.inf  # a new run, or lost
+    path = np.cumsum(np.where(np.isinf(step), 0.0, step))
+    segment = np.cumsum(np.isinf(step))  # a hold never crosses into another segment
+    w = width[order]
+    held = w.copy()
+    for k in np.flatnonzero(w > 0):  # few frames: the lane is free in almost every one
+        end = np.searchsorted(path, path[k] + hold_m, side="left")
+        later = slice(k + 1, end)
+        same = segment[later] == segment[k]
+        held[later] = np.where(same, np.fmax(held[later], w[k]), held[later])
+    out[order] = held
+    return out
 
 
 def usual_strips(masks: np.ndarray) -> int:

@@ -1,7 +1,9 @@
 """truth.parquet's line per cloud: the true pose, the in-row state and the deviation from the row.
 
 Every line also carries the conditions active at the cloud's stamp (`fault`, `obstacle`), so
-that what the sensors saw can be lined up with what was really there.
+that what the sensors saw can be lined up with what was really there, and how many of the
+cloud's returns hit an obstacle (`obstacle_returns`): an obstacle hidden behind the canopy is
+there, but no LiDAR can see it.
 """
 
 from __future__ import annotations
@@ -9,7 +11,7 @@ from __future__ import annotations
 import numpy as np
 
 from agrilog.simulation.conditions import Condition
-from agrilog.simulation.lidar import Scan
+from agrilog.simulation.lidar import KIND_OBSTACLE, Scan
 from agrilog.simulation.scene import Vineyard
 from agrilog.simulation.trajectory import SEG_APPROACH, SEG_EXIT, SEG_ROW, SEG_TURN
 
@@ -40,6 +42,7 @@ def truth_row(
     gx, gy = rotate(pose["grid_yaw"], lidar_lever[0], lidar_lever[1])
     segment = int(pose["segment"][0])
     row_index = int(pose["row_index"][0])
+    returned = np.isfinite(scan.ranges)
     return {
         "cloud_index": index,
         "stamp_ns": stamp_ns,
@@ -55,7 +58,8 @@ def truth_row(
         "row_id": rows_by_index.get(row_index, ""),
         "u": float(pose["u"][0]),
         "v": float(pose["v"][0]),
-        "returns": int(np.isfinite(scan.ranges).sum()),
+        "returns": int(returned.sum()),
+        "obstacle_returns": int((returned & (scan.kind == KIND_OBSTACLE)).sum()),
         "fault": ",".join(c.kind for c in active if c.category == "fault"),
         "obstacle": ",".join(c.kind for c in active if c.category == "obstacle"),
         "condition": ",".join(str(c.index) for c in active),
