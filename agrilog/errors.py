@@ -6,6 +6,7 @@ line and exit non-zero without a traceback.
 
 from __future__ import annotations
 
+import errno
 import os
 import signal
 import sys
@@ -107,6 +108,15 @@ class ModelFileError(ModelMismatchError):
 
 class Interrupted(KeyboardInterrupt):
     """Ctrl-C, with a message that says truly what was kept and what was not written."""
+
+
+def system_error_line(err: OSError) -> str:
+    """An OSError as one line: the file, what the system said, and for a full disk what to do."""
+    where = f"{err.filename}: " if err.filename else ""
+    what = err.strerror or str(err) or type(err).__name__
+    if err.errno in (errno.ENOSPC, errno.EDQUOT):
+        what += " (free some space, or write the output elsewhere)"
+    return where + what
 
 
 def undecodable_name(path: str | Path) -> str | None:

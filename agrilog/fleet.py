@@ -29,6 +29,7 @@ from agrilog.errors import (
     Interrupted,
     caused_by_interrupt,
     raise_swallowed_interrupts,
+    system_error_line,
     undecodable_name,
 )
 from agrilog.progress import ProgressFn
@@ -101,9 +102,14 @@ def refuse_undecodable_name(path: Path) -> None:
 
 
 def _logs_under(root: Path) -> list[Path]:
+    """Every log below `root`, linked folders followed (a folder of links to recordings)."""
     found = []
-    for folder, dirs, files in os.walk(root):
+    for folder, dirs, files in os.walk(root, followlinks=True):
         here = Path(folder)
+        real = os.path.realpath(here)
+        if any(os.path.realpath(up) == real for up in here.parents):
+            dirs.clear()  # a link back up the tree: its logs are found there
+            continue
         if "metadata.yaml" in files:
             found.append(here)  # a rosbag2 directory is one log: do not look inside
             dirs.clear()
@@ -152,6 +158,10 @@ def _guarded(fn: Callable[[Any], Any], item: Any) -> tuple[Any, str | None]:
         return fn(item), None
     except AgrilogError as err:
         return None, str(err)
+    except OSError as err:  # a full disk, a read-only folder: the system's words, not a type
+        if caused_by_interrupt(err):
+            raise KeyboardInterrupt from None
+        return None, system_error_line(err)
     except Exception as err:  # a worker must report, not die: the message names the type
         if caused_by_interrupt(err):
             raise KeyboardInterrupt from None

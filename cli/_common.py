@@ -6,7 +6,6 @@ Only cheap modules are imported here: every command imports this module before i
 from __future__ import annotations
 
 import contextlib
-import errno
 import json
 import logging
 import sys
@@ -17,7 +16,7 @@ from typing import TYPE_CHECKING, Annotated, Any
 import typer
 from rich.console import Console, ConsoleDimensions
 
-from agrilog.errors import AgrilogError
+from agrilog.errors import AgrilogError, system_error_line
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
@@ -125,15 +124,9 @@ def reported_system_errors() -> Iterator[None]:
     except BrokenPipeError:  # `agrilog inspect LOG | head`: click's own quiet exit, as ever
         raise
     except OSError as err:
-        where = f"{err.filename}: " if err.filename else ""
-        what = err.strerror or str(err) or type(err).__name__
-        if err.errno in (errno.ENOSPC, errno.EDQUOT):
-            what += " (free some space, or write the output elsewhere)"
-        kept = _what_was_kept(_published()[before:])
-        err_console.print(
-            f"[bold red]error:[/] {where}{what}; {kept}", highlight=False, soft_wrap=True
-        )
-        log.error("error: %s%s; %s", where, what, kept)
+        line, kept = system_error_line(err), _what_was_kept(_published()[before:])
+        err_console.print(f"[bold red]error:[/] {line}; {kept}", highlight=False, soft_wrap=True)
+        log.error("error: %s; %s", line, kept)
         log.debug("the system error", exc_info=True)
         raise typer.Exit(code=EXIT_FAILED) from None
 

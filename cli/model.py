@@ -224,8 +224,10 @@ def score_command(
 
     with reported_errors():  # what is cheap to refuse, before torch loads (seconds)
         paths = expand_runs(targets)
-        # An existing folder as --out is a fleet score's, even for one run: its partition.
-        fleet = in_fleet(workers, scheduler, many=len(paths) > 1 or bool(out and out.is_dir()))
+        # A folder as --out (one there, or a name without an extension) is a fleet score's,
+        # even for one run: its partition, so a script's output does not change with the count.
+        folder_out = out is not None and (out.is_dir() or not out.suffix)
+        fleet = in_fleet(workers, scheduler, many=len(paths) > 1 or folder_out)
         table_format = None if out is None else scores_format(out, fleet=fleet)
         if out is not None and not fleet:
             check_output_file(

@@ -146,12 +146,15 @@ def test_inspect_says_which_way_stamps_are_off(tmp_path, shift_s, said):
 
 
 def test_stamps_going_backwards(tmp_path):
-    msgs = simple_run(factory(), cloud_stamp=lambda t: t if t < T0 + 10**9 else t - 5 * 10**8)
+    # The clock steps back 0.45 s: the clouds stamped before the latest are dropped and named.
+    msgs = simple_run(factory(), cloud_stamp=lambda t: t if t < T0 + 10**9 else t - 45 * 10**7)
     log = write_log(tmp_path / "back.mcap", msgs)
-    refused(tmp_path, "ingest", log, match="go backwards")
-    # The recording time is a way out, and it works.
+    result = run_cli("ingest", log, "--out", tmp_path / "by_header", "-q")
+    assert result.exit_code == 0 and "dropped as stamp_order" in result.stderr, result.output
+    # The recording time is the way out the warning names, and it keeps them.
     result = run_cli("ingest", log, "--out", tmp_path / "by_log", "--time-source", "log", "-q")
     assert result.exit_code == 0, result.output
+    assert "stamp_order" not in result.stderr
 
 
 def test_output_exists_needs_force(tmp_path):

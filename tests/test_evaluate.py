@@ -292,3 +292,16 @@ def test_embedded_data_with_markup_parses_in_chromium(tmp_path):
     assert json.loads(text[start : text.lower().index("</script", start)]) == report
     parsed = data_parsed_in_chromium(page, tmp_path)
     assert as_javascript_reads_it(parsed) == as_javascript_reads_it(report)
+
+
+def test_a_row_named_that_the_field_gives_to_training_is_warned_about(field_run):
+    from agrilog.evaluation.opening import trained_row_warning
+    from agrilog.geo.field import load_field
+    from agrilog.runs.run import load_run
+
+    sim, run_dir = field_run
+    field = load_field(sim.field, load_run(run_dir).projection)
+    by_role = {r.role: r.row_id for r in field.rows}
+    said = trained_row_warning(field, by_role["train"])
+    assert f"--row {by_role['train']}: " in said and "role train, so the model has seen it" in said
+    assert trained_row_warning(field, by_role["test"]) == ""

@@ -209,6 +209,39 @@ def test_scheduler_that_is_not_there_is_one_clear_line(fleet_logs, tmp_path, mon
     assert "Traceback" not in result.output
 
 
+def test_a_folder_of_one_run_scores_as_a_folder_of_many(field_run, small_trained, tmp_path):
+    # A nightly script's `score runs --out scores` writes partitions whether one run or many.
+    _, run_dir = field_run
+    shutil.copytree(run_dir, tmp_path / "runs" / "a")
+    model = str(small_trained[1].out_dir)
+    result = runner.invoke(
+        app, ["score", str(tmp_path / "runs"), "-m", model, "--out", str(tmp_path / "s"), "-q"]
+    )
+    assert result.exit_code == 0, result.output
+    assert [p.name for p in (tmp_path / "s").iterdir()] == ["run=a"]
+
+
+def test_linked_recordings_are_found_and_a_folder_of_them_is_named(fleet_logs, tmp_path):
+    # A folder of links to recordings (one a link back up the tree): --each finds each once;
+    # inspect, which reads one log, says what the folder holds instead of "no log".
+    sims, _ = fleet_logs
+    links = tmp_path / "links"
+    for k, sim in enumerate(sims[:2]):
+        (links / f"log{k}").mkdir(parents=True)
+        (links / f"log{k}" / "run.mcap").symlink_to(sim.log)
+    (tmp_path / "linked").symlink_to(links, target_is_directory=True)
+    (links / "up").symlink_to(tmp_path, target_is_directory=True)
+    from agrilog.fleet import expand_logs
+
+    found = expand_logs([tmp_path / "linked"])
+    assert [p.parent.name for p in found] == ["log0", "log1"], found
+    result = runner.invoke(app, ["inspect", str(links)])
+    assert result.exit_code == 1
+    assert "its subfolders hold 2 logs (log0, log1): name one, or ingest them with --each" in (
+        result.output
+    )
+
+
 def test_a_fleet_score_writes_only_into_a_new_folder_or_an_earlier_fleet_score(
     field_run, small_trained, tmp_path
 ):
@@ -267,3 +300,19 @@ except KeyboardInterrupt:
         [sys.executable, "-c", probe], capture_output=True, text=True, timeout=60, check=True
     )
     assert done.stdout.strip() == "raised again" and done.stderr == "", done.stderr
+
+
+def test_a_tasks_system_error_is_told_in_the_systems_words():
+    import errno
+
+    from agrilog.fleet import _guarded
+
+    def full(_):
+        raise OSError(errno.ENOSPC, "No space left on device", "/data/ds/samples.parquet")
+
+    value, line = _guarded(full, None)
+    assert value is None
+    assert line == (
+        "/data/ds/samples.parquet: No space left on device "
+        "(free some space, or write the output elsewhere)"
+    )

@@ -9,6 +9,7 @@ from __future__ import annotations
 import json
 from datetime import datetime, timezone
 
+import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -42,21 +43,29 @@ def _frames(tmp_path, msgs, **config) -> pd.DataFrame:
 # -- stamps going backwards ----------------------------------------------------------------------
 
 
-def test_backwards_stamp_names_the_message_topic_and_stamps(tmp_path):
-    # Clouds 0..9 at T0 + k/10 s; the 11th cloud (index 10) steps back by half a second.
-    msgs = simple_run(factory(), cloud_stamp=lambda t: t if t < T0 + SECOND else t - SECOND // 2)
+def test_a_cloud_stamped_before_the_one_before_is_dropped_and_named(tmp_path):
+    # Clouds 0..9 at T0 + k/10 s; from the 11th (index 10) the clock steps back 0.45 s:
+    # clouds 10-13 come before cloud 9's stamp, 14 on after it.
+    step = 45 * SECOND // 100
+    msgs = simple_run(factory(), cloud_stamp=lambda t: t if t < T0 + SECOND else t - step)
     log = write_log(tmp_path / "back.mcap", msgs)
     result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
-    assert result.exit_code == 1
-    (line,) = _lines(result)
-    before, after = (T0 + 9 * SECOND // 10) / 1e9, (T0 + SECOND // 2) / 1e9
+    assert result.exit_code == 0, result.output
+    frames = pd.read_parquet(tmp_path / "run" / "frames.parquet")
+    early = frames.loc[frames["reason"] == "stamp_order", "frame"].tolist()
+    assert early == [10, 11, 12, 13], early
+    assert frames.loc[frames["frame"] >= 14, "status"].eq("kept").all()
+    before, after = (T0 + 9 * SECOND // 10) / 1e9, (T0 + SECOND - step) / 1e9
+    warning = next(w for w in result.stderr.splitlines() if "/points:" in w)
     assert (
-        f"/points: header stamps go backwards at message 11 ({before:.3f} s -> {after:.3f} s)"
-        in line
-    ), line
+        f"/points: 4 clouds are stamped before one read before them (first: message 11, "
+        f"{before:.3f} s -> {after:.3f} s): dropped as stamp_order" in warning
+    ), warning
+    manifest = json.loads((tmp_path / "run" / "run.json").read_text())
+    assert manifest["counts"]["dropped"]["stamp_order"] == 4
 
 
-def test_backwards_fix_stamp_names_its_own_index(tmp_path):
+def test_a_fix_stamped_before_the_one_before_is_skipped_and_named(tmp_path):
     f = factory()
     msgs = simple_run(f)
     fixes = [m for m in msgs if m[1] == FIX_TYPE]
@@ -64,10 +73,111 @@ def test_backwards_fix_stamp_names_its_own_index(tmp_path):
     msgs[msgs.index(fixes[20])] = (topic, msgtype, log_time, fix(f, T0 + SECOND))
     log = write_log(tmp_path / "back_fix.mcap", msgs)
     result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
-    assert result.exit_code == 1
-    (line,) = _lines(result)
-    assert "/gps/fix: header stamps go backwards at message 21" in line, line
-    assert f"({(T0 + 19 * SECOND // 10) / 1e9:.3f} s -> {(T0 + SECOND) / 1e9:.3f} s)" in line
+    assert result.exit_code == 0, result.output
+    warning = next(w for w in result.stderr.splitlines() if "/gps/fix:" in w)
+    assert (
+        "/gps/fix: 1 fixes are stamped before one read before them (first: message 21, "
+        f"{(T0 + 19 * SECOND // 10) / 1e9:.3f} s -> {(T0 + SECOND) / 1e9:.3f} s): skipped"
+        in warning
+    )
+    frames = pd.read_parquet(tmp_path / "run" / "frames.parquet")
+    assert (frames["status"] == "kept").sum() >= 27  # its cloud placed between the others
+
+
+def _moving_run(f, seconds: float = 4.0, edit=lambda k, msg: msg):
+    """simple_run's drive with each fix passed through `edit(index, message)`."""
+    out = []
+    for k in range(int(seconds * 10)):
+        t = T0 + k * 100_000_000
+        out.append(("/gps/fix", FIX_TYPE, t + 1_000_000, edit(k, fix(f, t))))
+        out.append(("/points", CLOUD_TYPE, t + 5_000_000, cloud(f, t)))
+    return out
+
+
+def _zero(k, msg, first=3):
+    if k < first:
+        msg.latitude, msg.longitude, msg.altitude = 0.0, 0.0, 0.0
+    return msg
+
+
+def test_placeholder_fixes_jumps_and_unknown_altitudes_place_nothing_wrong(tmp_path):
+    f = factory()
+    plain = ingest([write_log(tmp_path / "plain.mcap", _moving_run(f))], tmp_path / "plain")
+    base = plain.frames.set_index("frame")
+
+    # A driver's first fixes at 0, 0: the zone comes from the first real one, nothing between.
+    run = ingest([write_log(tmp_path / "zero.mcap", _moving_run(f, edit=_zero))], tmp_path / "z")
+    assert run.manifest["crs"] == plain.manifest["crs"]
+    placed = run.frames.set_index("frame")
+    kept = placed["status"] == "kept"
+    assert (placed.index[kept] >= 3).all() and kept.sum() >= 30
+    assert (placed.loc[kept, "x"] - base.loc[placed.index[kept], "x"]).abs().max() < 1e-6
+
+    # One fix 111 m off among good ones: left out, named, the clouds around it on the line.
+    def jump(k, msg):
+        if k == 20:
+            msg.latitude += 0.001
+        return msg
+
+    run = ingest([write_log(tmp_path / "jump.mcap", _moving_run(f, edit=jump))], tmp_path / "j")
+    placed = run.frames.set_index("frame")
+    both = placed.index[(placed["status"] == "kept") & (base["status"] == "kept")]
+    off = np.hypot(*(placed.loc[both, ["x", "y"]] - base.loc[both, ["x", "y"]]).to_numpy().T)
+    assert off.max() < 0.05, off.max()
+    assert any(
+        "/gps/fix: 1 fixes leap more than 30 m/s" in w and "111 m off" in w
+        for w in run.manifest["warnings"]
+    )
+
+    # No altitude (NaN, as NavSatFix allows): z from the others, or 0 when none has one.
+    def no_alt(k, msg):
+        if k % 2 or k == 39:
+            msg.altitude = float("nan")
+        return msg
+
+    run = ingest([write_log(tmp_path / "alt.mcap", _moving_run(f, edit=no_alt))], tmp_path / "a")
+    kept = run.frames["status"] == "kept"
+    assert np.isfinite(run.frames.loc[kept, "z"]).all()
+    assert np.allclose(run.frames.loc[kept, "z"], plain.frames.loc[kept, "z"])
+    assert any(
+        "20 of 40 fixes have no altitude (NaN): z is interpolated" in w
+        for w in run.manifest["warnings"]
+    )
+
+
+@pytest.mark.parametrize("late", ["tf_static", "fixes"])
+def test_mounts_that_come_after_the_first_clouds_place_every_cloud(tmp_path, late):
+    # A recorder started before the transform publisher (its /tf_static 2.5 s in), or before
+    # the GNSS driver (fixes from 1 s in): the mounts still hold for every cloud.
+    f = factory()
+    links = [
+        ("base_link", "lidar", (0.8, 0.0, 1.2), 0.0),
+        ("base_link", "gps", (-0.3, 0.1, 1.5), 0.0),
+    ]
+    msgs = _moving_run(f)
+    if late == "fixes":
+        msgs = [m for m in msgs if m[1] != FIX_TYPE or m[2] >= T0 + SECOND]
+    tf_at = T0 + (5 * SECOND // 2 if late == "tf_static" else 0)
+    msgs.append(("/tf_static", TF_TYPE, tf_at, f.tf_static(tf_at, links)))
+    result = _cli(
+        "ingest",
+        write_log(tmp_path / "late.mcap", sorted(msgs, key=lambda m: m[2])),
+        "--out",
+        tmp_path / "run",
+        "-q",
+    )
+    assert result.exit_code == 0, result.output
+    manifest = json.loads((tmp_path / "run" / "run.json").read_text())
+    mounts = manifest["mounts"]
+    assert mounts["lidar"]["source"] == "tf_static" and mounts["antenna"]["source"] == "tf_static"
+    assert mounts["antenna"]["translation"] == pytest.approx([-0.3, 0.1, 1.5], abs=1e-6)
+    assert not any("no transform" in w for w in manifest["warnings"]), manifest["warnings"]
+    frames = pd.read_parquet(tmp_path / "run" / "frames.parquet")
+    kept = frames[frames["status"] == "kept"]
+    assert len(kept) >= 28 and len(frames) == 40
+    # the sensor 0.8 m ahead of base_link on every kept cloud, the first ones included
+    ahead = np.hypot(kept["sensor_x"] - kept["x"], kept["sensor_y"] - kept["y"])
+    assert np.allclose(ahead, 0.8, atol=1e-6), ahead.describe()
 
 
 # -- every drop reason is the truth ---------------------------------------------------------------
@@ -418,3 +528,41 @@ def test_clocks_seconds_apart_are_refused_unless_the_stamps_are_vouched_for(tmp_
     # Vouched for: read by the stamps, warned of (no fix lies 18 s on in the log: none is kept).
     vouched = _cli("ingest", log, "--out", tmp_path / "kept", "-q", "--time-source", "header")
     assert vouched.exit_code == 3 and "18.00 s apart" in vouched.output, vouched.output
+
+
+def test_fix_and_frame_options_that_cannot_hold_are_refused_and_unchecked_fixes_named(tmp_path):
+    f = factory()
+    msgs = _moving_run(f)
+    links = [("base_link", "lidar", (0.8, 0.0, 1.2), 0.0)]
+    msgs.append(("/tf_static", TF_TYPE, T0, f.tf_static(T0, links)))
+    log = write_log(tmp_path / "log.mcap", sorted(msgs, key=lambda m: m[2]))
+    result = _cli("ingest", log, "--out", tmp_path / "a", "--max-fix-sigma", "-0.1")
+    assert result.exit_code == 1 and "--max-fix-sigma -0.1: must be positive" in result.output
+    result = _cli("ingest", log, "--out", tmp_path / "b", "--base-frame", "nope")
+    assert result.exit_code == 1, result.output
+    assert "--base-frame nope: no such frame in /tf_static (its frames: base_link, lidar)" in (
+        result.output
+    )
+    assert not (tmp_path / "a").exists() and not (tmp_path / "b").exists()
+
+    # Fixes without a covariance pass --max-fix-sigma unchecked: said once, with the count.
+    def no_covariance(k, msg):
+        return f.fix(
+            T0 + k * 100_000_000,
+            "gps",
+            msg.latitude,
+            msg.longitude,
+            150.0,
+            status=2,
+            sigma_h=None,
+            sigma_v=None,
+            covariance_type=0,
+        )
+
+    log = write_log(tmp_path / "nocov.mcap", _moving_run(f, edit=no_covariance))
+    run = ingest([log], tmp_path / "c")
+    assert any(
+        "/gps/fix: 40 of 40 fixes carry no covariance (type unknown): --max-fix-sigma could not "
+        "check them" in w
+        for w in run.manifest["warnings"]
+    ), run.manifest["warnings"]

@@ -140,3 +140,29 @@ def test_a_flipped_byte_inside_a_chunk_is_caught_by_its_crc(tmp_path, compressio
         every = sum(1 for _ in reader.iter_messages(topics=["/points"]))
     lost = every - manifest["counts"]["clouds_seen"]
     assert lost > 0 and f"{lost} on /points" in note, note
+
+
+def test_a_rosbag2_folder_of_mcap_cut_short_is_named_and_salvaged(tmp_path):
+    # `ros2 bag record` killed: its folder's MCAP file ends mid-chunk, and rosbags cannot open
+    # it. The folder reads as its MCAP file: the damage named, --salvage keeping what is whole.
+    from agrilog.logs.writer import open_log_writer
+
+    f = factory("rosbag2")
+    writer = open_log_writer(tmp_path / "bag", "rosbag2", f, storage="mcap")
+    msgs = simple_run(f, 10.0, cloud_stamp=lambda t: t + (t // 10**8) % 997)
+    for topic, msgtype in dict.fromkeys((m[0], m[1]) for m in msgs):
+        writer.add_topic(topic, msgtype)
+    for topic, msgtype, log_time, msg in msgs:
+        writer.write(topic, log_time, f.serialize(msg, msgtype))
+    writer.close()
+    (part,) = (tmp_path / "bag").glob("*.mcap")
+    part.write_bytes(part.read_bytes()[: part.stat().st_size * 2 // 3])
+    bag, out = tmp_path / "bag", tmp_path / "run"
+    refused = runner.invoke(app, ["ingest", str(bag), "--out", str(out), "-q"])
+    assert refused.exit_code == 1 and not out.exists()
+    assert f"{part}: MCAP is damaged: the file is cut short" in refused.output, refused.output
+    assert "pass --salvage" in refused.output
+    saved = runner.invoke(app, ["ingest", str(bag), "--out", str(out), "--salvage", "-q"])
+    assert saved.exit_code == 0, saved.output
+    clouds = json.loads((out / "run.json").read_text())["counts"]["clouds_seen"]
+    assert 30 <= clouds < 100

@@ -188,6 +188,8 @@ def open_scored_run(
     chosen: tuple[str, ...] = ()
     if field is not None:
         chosen = tuple(chosen_rows(field, rows) if rows else (r.row_id for r in field.rows))
+        warnings += [trained_row_warning(field, row) for row in rows or () if row in chosen]
+        warnings = [w for w in warnings if w]
         kept = run.kept
         check_near(field, kept["x"].to_numpy(float), kept["y"].to_numpy(float), str(run.path))
         if find_passes:
@@ -218,6 +220,20 @@ def open_scored_run(
         labels,
         chosen=chosen,
         warnings=tuple(warnings),
+    )
+
+
+def trained_row_warning(field: Field, row_id: str) -> str:
+    """A line when a row named on its own is one the field gives to training (or validation).
+
+    Its figures are those of a row the model has seen: better than on a row it never saw.
+    """
+    role = next((r.role for r in field.rows if r.row_id == row_id), None)
+    if role not in ("train", "val"):
+        return ""
+    return (
+        f"--row {row_id}: {field.path} gives it role {role}, so the model has seen it; its "
+        "figures are better than on a row the model never saw (--row all-test)"
     )
 
 

@@ -270,10 +270,30 @@ class LogSet:
         self.close()
 
 
+def _log_folders_in(directory: Path) -> list[str]:
+    """The subfolders of `directory` that are logs or hold some (recordings side by side)."""
+    return sorted(
+        sub.name
+        for sub in directory.iterdir()
+        if sub.is_dir()
+        and any((sub / "metadata.yaml").is_file() or any(sub.glob(g)) for g in ("*.mcap", "*.bag"))
+    )
+
+
 def no_log_in(directory: Path) -> LogReadError:
-    """The refusal of a directory that holds no log, naming what agrilog wrote it as, if it did."""
+    """The refusal of a directory that holds no log, saying what it is instead.
+
+    What agrilog wrote it as, if it did; or the logs its subfolders hold, one run each.
+    """
     made = output_kind_of(directory)
     what = f" (it is an agrilog {made} directory, not a log)" if made else ""
+    below = [] if made or not directory.is_dir() else _log_folders_in(directory)
+    if below:
+        shown = ", ".join(below[:3]) + (f" and {len(below) - 3} more" if len(below) > 3 else "")
+        what = (
+            f"; its subfolders hold {len(below)} logs ({shown}): name one, or ingest them "
+            "with --each, a run each"
+        )
     return LogReadError(
         directory, f"directory holds no metadata.yaml, .mcap, .bag or .db3 file{what}"
     )
@@ -299,7 +319,15 @@ def open_logs(paths: Iterable[Path], *, salvage: bool = False) -> LogSet:
     sources: list[LogSource] = []
     try:
         for path in expanded:
-            sources.append(open_source(path, salvage=salvage))
+            try:
+                sources.append(open_source(path, salvage=salvage))
+            except LogReadError:
+                # A rosbag2 directory of MCAP files that rosbags cannot open (a recording cut
+                # short): its files read as MCAP, which names the damage and can --salvage it.
+                parts = sorted(path.glob("*.mcap")) if path.is_dir() else []
+                if not parts:
+                    raise
+                sources.extend(open_source(part, salvage=salvage) for part in parts)
     except BaseException:
         for source in sources:
             source.close()

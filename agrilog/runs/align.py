@@ -21,26 +21,27 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 import pandas as pd
 
-from agrilog.errors import MessageDecodeError
+from agrilog.errors import ConfigError, MessageDecodeError
 from agrilog.geo.projection import Projection
 from agrilog.logs.pointcloud import cloud_fields
 from agrilog.logs.sources import LogSet
 from agrilog.logs.topics import TopicSelection
 from agrilog.progress import ProgressFn
 from agrilog.runs.cloud_pass import cloud_pass
+from agrilog.runs.config import DEFAULT_BASE_FRAME
 from agrilog.runs.health import HEALTH_COLUMNS, NO_HEALTH, missing_share
 from agrilog.runs.lane import LANE_WAIT_FRAMES, lane_path, lane_statistics
 from agrilog.runs.poses import (
-    EPOCH_2000_NS,
     REASON_DUPLICATE,
     REASON_EMPTY_ROI,
     REASON_NO_POSE,
+    REASON_STAMP_ORDER,
     REASON_UNDECODABLE,
     FixRow,
     FixTrack,
     PoseConfig,
     PoseTrack,
-    check_stamps,
+    StampOrder,
     first_projection,
     fix_row,
     yaw_of_quaternion,
@@ -58,16 +59,6 @@ RECENT_CLOUDS = 64  # (stamp, size) of the clouds just read: a repeat among them
 def _stamp(msg: Any) -> int:
     st = msg.header.stamp
     return int(st.sec) * 1_000_000_000 + int(st.nanosec)
-
-
-def _check_next_stamp(stamp: int, last: int | None, topic: str, number: int) -> None:
-    """`check_stamps` on the last stamp and the next, with numpy only where one is wrong."""
-    if stamp < EPOCH_2000_NS or (last is not None and stamp < last):
-        check_stamps(
-            np.array([stamp] if last is None else [last, stamp], np.int64),
-            topic,
-            first_number=number,
-        )
 
 
 def _mounts(
@@ -101,11 +92,17 @@ def _mounts(
         antenna, antenna_src = found.translation, tf_source
     else:
         antenna, antenna_src = np.zeros(3), "assumed"
-        warnings.append(
-            f"no transform {config.base_frame} <- {fix_frame!r}: the GNSS antenna is assumed at base_link "
-            "(give --antenna-lever)"
-        )
+        if fix_frame:  # else no fix came yet: the aligner says it once the frame is known
+            warnings.append(antenna_assumed(config.base_frame, fix_frame))
     return lidar, lidar_src, antenna, antenna_src
+
+
+def antenna_assumed(base_frame: str, fix_frame: str) -> str:
+    """The warning for an antenna placed at base_link for want of its transform."""
+    return (
+        f"no transform {base_frame} <- {fix_frame!r}: the GNSS antenna is assumed at base_link "
+        "(give --antenna-lever)"
+    )
 
 
 class _FlagLookup:
@@ -155,6 +152,7 @@ class _Pending:
     source: str
     msg: Any  # None when the message does not deserialize
     duplicate: bool = False  # the stamp and size of a cloud just before it
+    early: bool = False  # stamped before a cloud read before it
 
 
 @dataclass
@@ -176,7 +174,10 @@ class StreamAligner:
         config: IngestConfig,
         staging: Path,
         progress: ProgressFn | None,
+        *,
+        known: tuple[TransformTree, str] | None = None,
     ) -> None:
+        """`known`: the transform tree and fix frame a first pass found (`mounts_came_late`)."""
         self.logs, self.selection, self.config = logs, selection, config
         self.progress = progress
         self.total = logs.topics()[selection.cloud.topic].count
@@ -188,14 +189,14 @@ class StreamAligner:
         self.headings: list[tuple[int, float]] = []
         self.heading_t: list[int] = []
         self.flags = _FlagLookup(2 * self.gap_ns)
-        self.tree = TransformTree()
-        self.tf_seen = selection.tf.topic is None
+        self.tree = known[0] if known else TransformTree()
+        self.tf_seen = selection.tf.topic is None or known is not None
         self.projection: Projection | None = None
         self.reference_lonlat = (0.0, 0.0)
         self.pose_config = PoseConfig(
             config.max_pose_gap_s, config.min_fix_status, config.max_fix_sigma_m
         )
-        self.fix_frame = ""
+        self.fix_frame = known[1] if known else ""
         self.mount: RigidTransform | None = None
         self.antenna = np.zeros(3)
         self.mount_info: dict[str, Any] = {
@@ -203,6 +204,7 @@ class StreamAligner:
             "antenna": {"translation": [0.0, 0.0, 0.0], "source": "assumed"},
         }
         self.cloud_frame = ""
+        self.antenna_frame_unknown = False
         self.warnings: list[str] = []
         self.queue: deque[_Pending] = deque()
         self.recent_clouds: deque[tuple[int, int]] = deque(maxlen=RECENT_CLOUDS)
@@ -215,7 +217,8 @@ class StreamAligner:
         self.lanes: deque[_PendingLane] = deque()
         self.writer = CloudWriter(staging / CLOUDS_FILE)
         self.first_log_time: int | None = None
-        self.last_cloud_stamp: int | None = None
+        self.cloud_order = StampOrder(selection.cloud.topic or "")
+        self.fix_order = StampOrder(selection.fix.topic or "")
         self.last_fix_stamp: int | None = None
         self.first_decode_error = ""
         self.first_decode_stamp = 0
@@ -264,6 +267,42 @@ class StreamAligner:
         self._place(len(self.queue))
         self._tally_lanes(final=True)
         self.writer.close()
+        base = self.config.base_frame
+        frames = self.tree.frames
+        if base != DEFAULT_BASE_FRAME and frames and base.strip().lstrip("/") not in frames:
+            raise ConfigError(
+                f"--base-frame {base}: no such frame in {self.selection.tf.topic} "
+                f"(its frames: {', '.join(sorted(frames))})"
+            )
+        if (
+            self.antenna_frame_unknown
+            and self.fix_frame
+            and self.config.antenna_lever is None
+            and self.tree.lookup(base, self.fix_frame) is None
+        ):
+            self.warnings.append(antenna_assumed(base, self.fix_frame))
+
+    def mounts_came_late(self) -> bool:
+        """True when the mounts were assumed but the log holds them, read after the first clouds.
+
+        A recorder started before the transform publisher or the GNSS driver: the first clouds
+        were placed before /tf_static or the first fix (which names the antenna's frame) came.
+        Ingest then reads the log again with what this pass found.
+        """
+        base = self.config.base_frame
+        lidar = (
+            self.config.lidar_mount is None
+            and self.mount_info["lidar"]["source"] == "assumed"
+            and bool(self.cloud_frame)
+            and self.tree.lookup(base, self.cloud_frame) is not None
+        )
+        antenna = (
+            self.config.antenna_lever is None
+            and self.mount_info["antenna"]["source"] == "assumed"
+            and bool(self.fix_frame)
+            and self.tree.lookup(base, self.fix_frame) is not None
+        )
+        return lidar or antenna
 
     def _add_heading(self, stamp: int, yaw: float) -> None:
         if np.isnan(yaw):  # a quaternion that is no orientation: not a heading
@@ -278,10 +317,9 @@ class StreamAligner:
             self.headings.append((stamp, yaw))
 
     def _add_fix(self, stamp: int, msg: Any) -> None:
-        if self.config.time_source == "header":
-            _check_next_stamp(
-                stamp, self.last_fix_stamp, self.selection.fix.topic, max(len(self.fixes), 1)
-            )
+        number = len(self.fixes) + self.fix_order.early + 1
+        if self.config.time_source == "header" and self.fix_order.is_early(stamp, number):
+            return  # a fix stamped before the last one: skipped, and counted
         self.last_fix_stamp = stamp
         if not self.fix_frame:
             self.fix_frame = msg.header.frame_id
@@ -293,24 +331,21 @@ class StreamAligner:
             self.reference_lonlat = (row[2], row[1])
 
     def _queue_cloud(self, raw: Any, msg: Any) -> None:
-        stamp = raw.log_time_ns
-        if msg is not None:
-            stamp = self._time(msg, raw.log_time_ns)
-            if self.config.time_source == "header":
-                _check_next_stamp(
-                    stamp,
-                    self.last_cloud_stamp,
-                    self.selection.cloud.topic,
-                    max(len(self.rows) + len(self.queue), 1),
-                )
-            self.last_cloud_stamp = stamp
+        stamp = raw.log_time_ns if msg is None else self._time(msg, raw.log_time_ns)
         source = self.logs.sources[raw.source].path.name
         # The same message twice (a log given twice, split files that overlap, a recorder that
         # wrote it twice) comes within a few clouds in log-time order: dropped, and counted.
         key = (stamp, len(raw.data))
         duplicate = key in self.recent_clouds
         self.recent_clouds.append(key)
-        self.queue.append(_Pending(stamp, raw.log_time_ns, source, msg, duplicate))
+        number = len(self.rows) + len(self.queue) + 1
+        early = (
+            msg is not None
+            and not duplicate
+            and self.config.time_source == "header"
+            and self.cloud_order.is_early(stamp, number)
+        )
+        self.queue.append(_Pending(stamp, raw.log_time_ns, source, msg, duplicate, early))
 
     def _place_ready(self, now_log_time: int) -> None:
         """Place the queued clouds whose surrounding poses have all arrived."""
@@ -367,6 +402,7 @@ class StreamAligner:
 
     def _set_mount(self, msg: Any) -> None:
         self.cloud_frame = msg.header.frame_id
+        self.antenna_frame_unknown = not self.fix_frame  # the first cloud came before any fix
         tf = self.selection.tf.topic or "tf_static"
         mount, lidar_src, antenna, antenna_src = _mounts(
             self.tree,
@@ -416,6 +452,8 @@ class StreamAligner:
             health = NO_HEALTH
             if pending.duplicate:
                 reason = REASON_DUPLICATE
+            elif pending.early:
+                reason = REASON_STAMP_ORDER
             elif pending.msg is None:
                 reason = REASON_UNDECODABLE
             elif not reason:

@@ -9,6 +9,8 @@ from agrilog.errors import ConfigError
 from agrilog.logs.timespan import MAX_POSE_GAP_S
 from agrilog.runs.lane import LANE_HALF_WIDTH_M, LANE_STRIP_M, MAX_STRIPS
 
+DEFAULT_BASE_FRAME = "base_link"
+
 
 @dataclass(frozen=True)
 class IngestConfig:
@@ -19,7 +21,7 @@ class IngestConfig:
     heading_topic: str | None = None
     flag_topic: str | None = None
     heading_from_track: bool = False
-    base_frame: str = "base_link"
+    base_frame: str = DEFAULT_BASE_FRAME
     lidar_mount: tuple[float, float, float, float] | None = None  # x, y, z (m), yaw (deg) in base
     antenna_lever: tuple[float, float, float] | None = None  # x, y, z (m) in base
     max_pose_gap_s: float = MAX_POSE_GAP_S
@@ -47,6 +49,8 @@ class IngestConfig:
             )
         if self.max_pose_gap_s <= 0:
             raise ConfigError(f"--max-pose-gap {self.max_pose_gap_s}: must be positive")
+        if not self.max_fix_sigma_m > 0:
+            raise ConfigError(f"--max-fix-sigma {self.max_fix_sigma_m}: must be positive")
         if self.roi_range_m <= 0 or self.roi_z_m[0] >= self.roi_z_m[1]:
             raise ConfigError(
                 f"region of interest range {self.roi_range_m}, z {self.roi_z_m} is empty"

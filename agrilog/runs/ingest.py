@@ -51,8 +51,10 @@ from agrilog.runs.health import health_manifest
 from agrilog.runs.poses import (
     HEADING_CHECK_DEG,
     REASON_DUPLICATE,
+    REASON_STAMP_ORDER,
     REASON_UNDECODABLE,
     REASONS,
+    fix_warnings,
     heading_against_course,
     why_no_fix,
 )
@@ -119,6 +121,11 @@ def ingest(
             log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
         work = StreamAligner(logs, selection, config, staging, progress)
         work.run()
+        if work.mounts_came_late():
+            log.info("the mounts came after the first clouds: reading the log again with them")
+            known = (work.tree, work.fix_frame)
+            work = StreamAligner(logs, selection, config, staging, progress, known=known)
+            work.run()
         work.warnings.extend(holes)
         # After the read: what --salvage skipped of an indexed log is known only then.
         work.warnings.extend(f"{s.path}: {s.salvaged}" for s in logs.sources if s.salvaged)
@@ -201,6 +208,12 @@ def ingest(
                 "size of one just before (the same message twice: a log given twice, split files "
                 "that overlap, or a recorder that wrote it twice); dropped as duplicate"
             )
+        work.warnings.extend(fix_warnings(work.fixes, work.projection, work.pose_config, fix_topic))
+        for early in (
+            work.cloud_order.warning("clouds are", f"dropped as {REASON_STAMP_ORDER}"),
+            work.fix_order.warning("fixes are", "skipped"),
+        ):
+            work.warnings.extend([early] if early else [])
         if kept == 0:
             work.warnings.append("no cloud could be kept: see the drop reasons")
         stamps = frames["stamp_ns"].to_numpy()

@@ -21,13 +21,16 @@ EPOCH_2000_NS = 946_684_800 * 10**9
 
 # Drop reasons, in the order they are tested.
 REASON_DUPLICATE = "duplicate"  # the stamp and size of a cloud just before: the same message again
+REASON_STAMP_ORDER = "stamp_order"  # stamped before a cloud read before it (a clock stepped back)
 REASON_UNDECODABLE = "undecodable"
 REASON_NO_POSE = "no_pose"
 REASON_FIX_QUALITY = "fix_quality"
 REASON_NO_HEADING = "no_heading"
 REASON_EMPTY_ROI = "empty_roi"
+MAX_SPEED_M_S = 30.0  # faster than any field vehicle drives: a fix that implies it is a jump
 REASONS = (
     REASON_DUPLICATE,
+    REASON_STAMP_ORDER,
     REASON_UNDECODABLE,
     REASON_NO_POSE,
     REASON_FIX_QUALITY,
@@ -81,12 +84,13 @@ class FixTrack:
         )
 
     def finite(self) -> np.ndarray:
-        """Fixes with a real position."""
+        """Fixes with a real position (not 0, 0: a driver's placeholder before it has one)."""
         return (
             np.isfinite(self.lat)
             & np.isfinite(self.lon)
             & (np.abs(self.lat) <= 90)
             & (self.status > NO_FIX)
+            & ~((self.lat == 0) & (self.lon == 0))
         )
 
     def usable(self, min_status: int, max_sigma: float) -> np.ndarray:
@@ -100,7 +104,73 @@ def first_projection(row: FixRow) -> Projection | None:
     _, lat, lon, _, status, _ = row
     if status <= NO_FIX or not (np.isfinite(lat) and np.isfinite(lon)) or abs(lat) > 84:
         return None
+    if lat == 0 and lon == 0:  # a placeholder: its zone would be some 30 degrees off, say
+        return None
     return utm_projection(lat, lon)
+
+
+def fix_jumps(t_ns: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Fixes that leap away from the fixes either side of them and back, faster than MAX_SPEED.
+
+    A receiver's one wrong solution (a multipath spike, a wrong RTK ambiguity) would otherwise
+    drag the clouds around it tens of metres off; the fixes either side agree with each other.
+    """
+    out = np.zeros(t_ns.size, bool)
+    if t_ns.size < 3:
+        return out
+    dt = np.maximum(np.diff(t_ns) / 1e9, 1e-3)
+    speed = np.hypot(np.diff(x), np.diff(y)) / dt
+    skip_dt = np.maximum((t_ns[2:] - t_ns[:-2]) / 1e9, 1e-3)
+    skip = np.hypot(x[2:] - x[:-2], y[2:] - y[:-2]) / skip_dt
+    out[1:-1] = (speed[:-1] > MAX_SPEED_M_S) & (speed[1:] > MAX_SPEED_M_S) & (skip <= MAX_SPEED_M_S)
+    return out
+
+
+def fix_warnings(
+    rows: list[FixRow], projection: Projection, config: PoseConfig, topic: str
+) -> list[str]:
+    """What placing left out or filled in of the usable fixes: jumps, and unknown altitudes."""
+    track = FixTrack.from_rows(rows)
+    good = track.usable(config.min_fix_status, config.max_fix_sigma_m)
+    t = track.stamp_ns[good]
+    x, y = projection.to_xy(track.lon[good], track.lat[good])
+    jumps = np.flatnonzero(fix_jumps(t, x, y))
+    out = []
+    if jumps.size:
+        k = int(jumps[0])
+        off = float(np.hypot(x[k] - x[k - 1], y[k] - y[k - 1]))
+        out.append(
+            f"{topic}: {jumps.size} fixes leap more than {MAX_SPEED_M_S:.0f} m/s away from the "
+            f"fixes either side of them and back (first at {t[k] / 1e9:.3f} s, {off:.0f} m off): "
+            "left out"
+        )
+    no_sigma = int(np.isnan(track.sigma_h[good]).sum())
+    if no_sigma:
+        out.append(
+            f"{topic}: {no_sigma} of {int(good.sum())} fixes carry no covariance (type unknown): "
+            "--max-fix-sigma could not check them, their status alone let them place clouds"
+        )
+    unknown = int((~np.isfinite(track.alt[good])).sum())
+    if unknown:
+        out.append(
+            f"{topic}: {unknown} of {int(good.sum())} fixes have no altitude (NaN): z is "
+            + (
+                "0 plus the mounts' heights"
+                if unknown == good.sum()
+                else "interpolated from the others"
+            )
+        )
+    return out
+
+
+def altitude_filled(t_ns: np.ndarray, alt: np.ndarray) -> np.ndarray:
+    """Altitudes with the unknown ones (NaN, as NavSatFix allows) interpolated; 0 without any."""
+    known = np.isfinite(alt)
+    if known.all():
+        return alt
+    if not known.any():
+        return np.zeros_like(alt)
+    return np.interp(t_ns, t_ns[known], alt[known])
 
 
 def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
@@ -119,36 +189,58 @@ def why_no_fix(rows: list[FixRow]) -> str:
     """Why none of these NavSatFix rows has a position, counted by cause."""
     status = sum(1 for r in rows if r[4] <= NO_FIX)
     nan = sum(1 for r in rows if r[4] > NO_FIX and not (np.isfinite(r[1]) and np.isfinite(r[2])))
-    polar = len(rows) - status - nan
+    zero = sum(1 for r in rows if r[4] > NO_FIX and r[1] == 0 and r[2] == 0)
+    polar = len(rows) - status - nan - zero
     causes = [
         f"{status} with status -1 (no fix)" if status else "",
         f"{nan} with a latitude or longitude that is not a number" if nan else "",
+        f"{zero} at latitude 0, longitude 0 (a placeholder)" if zero else "",
         f"{polar} beyond latitude 84 (outside UTM)" if polar else "",
     ]
     return ", ".join(c for c in causes if c)
 
 
-def check_stamps(stamps: np.ndarray, topic: str, *, first_number: int = 1) -> None:
-    """Refuse clocks near 1970 and stamps that go backwards, naming the topic and the values.
-
-    `first_number` is the place of `stamps[0]` in its topic (1 for the first message), so that a
-    stream checked a few stamps at a time still names the message at fault.
-    """
-    if stamps.size == 0:
-        return
-    if (stamps < EPOCH_2000_NS).any():
-        first = int(stamps[stamps < EPOCH_2000_NS][0])
+def check_clock(stamp_ns: int, topic: str) -> None:
+    """Refuse a header stamp near 1970 (a clock never set), naming the topic and the value."""
+    if stamp_ns < EPOCH_2000_NS:
         raise StampError(
-            f"{topic}: header stamp {first / 1e9:.3f} s lies near 1970 (a sensor clock never synchronized); "
-            "ingest with --time-source log to use the recording time"
+            f"{topic}: header stamp {stamp_ns / 1e9:.3f} s lies near 1970 (a sensor clock never "
+            "synchronized); ingest with --time-source log to use the recording time"
         )
-    back = np.flatnonzero(np.diff(stamps) < 0)
-    if back.size:
-        i = int(back[0])
-        raise StampError(
-            f"{topic}: header stamps go backwards at message {first_number + i + 1} "
-            f"({stamps[i] / 1e9:.3f} s -> "
-            f"{stamps[i + 1] / 1e9:.3f} s); ingest with --time-source log to use the recording time"
+
+
+@dataclass
+class StampOrder:
+    """Messages of one topic stamped before one read before them: left out, and counted.
+
+    One late-stamped message (a driver's jitter) or a clock that stepped back costs only the
+    messages stamped before the latest stamp so far; the first is named in the warning.
+    """
+
+    topic: str
+    latest: int | None = None
+    early: int = 0
+    first: str = ""
+
+    def is_early(self, stamp: int, number: int) -> bool:
+        """True when the stamp comes before the latest so far; message `number` counts from 1."""
+        check_clock(stamp, self.topic)
+        if self.latest is None or stamp >= self.latest:
+            self.latest = stamp
+            return False
+        if not self.early:
+            self.first = f"message {number}, {self.latest / 1e9:.3f} s -> {stamp / 1e9:.3f} s"
+        self.early += 1
+        return True
+
+    def warning(self, what: str, fate: str) -> str | None:
+        """The line for the warnings, or None when every stamp came in order."""
+        if not self.early:
+            return None
+        return (
+            f"{self.topic}: {self.early} {what} stamped before one read before them (first: "
+            f"{self.first}): {fate}; if the sensor's clock stepped back, ingest with "
+            "--time-source log to use the recording time"
         )
 
 
@@ -221,7 +313,10 @@ class PoseTrack:
         self._all_t = fixes.stamp_ns
         self._t = fixes.stamp_ns[good]
         x, y = projection.to_xy(fixes.lon[good], fixes.lat[good])
-        self._x, self._y, self._z = x, y, fixes.alt[good]
+        steady = ~fix_jumps(self._t, x, y)
+        self._t, x, y = self._t[steady], x[steady], y[steady]
+        self._x, self._y = x, y
+        self._z = altitude_filled(self._t, fixes.alt[good][steady])
         self._status, self._sigma = fixes.status, fixes.sigma_h
         if heading_ns is not None and heading_enu_yaw is not None and heading_ns.size:
             # Convergence at each heading sample, from the nearest fix with a position:
