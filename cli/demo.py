@@ -22,7 +22,9 @@ def demo_command(
     ] = Path("demo-out"),
     rows: Annotated[int, typer.Option(help="Rows per simulated vineyard.")] = 4,
     row_length: Annotated[float, typer.Option(help="Row length (m).")] = 40.0,
-    seed: Annotated[int, typer.Option(help="Seed of both simulations and the training.")] = 0,
+    seed: Annotated[
+        int, typer.Option(min=0, help="Seed of both simulations and the training.")
+    ] = 0,
     columns: Annotated[
         int, typer.Option(help="LiDAR columns per revolution: 512 for a quicker demo.")
     ] = 1024,

@@ -348,14 +348,12 @@ def export_command(
 ) -> None:
     """Export the scorer with its decision rule (images to score, delta) for the robot."""
     refuse_bad_input(model, "model")
-    from agrilog.model.export import export_model
+    from agrilog.model.export import export_model, sidecar_of
     from agrilog.model.store import load_model
 
     with reported_errors():
         path = export_model(load_model(model), format, out, force=force)
     if as_json:
-        print_json({"scorer": str(path), "metadata": str(path.with_suffix(".json"))})
+        print_json({"scorer": str(path), "metadata": str(sidecar_of(path))})
         return
-    console.print(
-        f"[green]wrote[/] {path} and {path.with_suffix('.json')} (Hough parameters, rule)"
-    )
+    console.print(f"[green]wrote[/] {path} and {sidecar_of(path)} (Hough parameters, rule)")

@@ -8,6 +8,7 @@ records at least the steps, with times, so that a field engineer can send what h
 from __future__ import annotations
 
 import logging
+import re
 import sys
 from pathlib import Path
 
@@ -26,6 +27,29 @@ class _LogFile(logging.FileHandler):
         if not getattr(self, "failed", False):
             self.failed = True
             sys.stderr.write(f"warning: --log-file {self.baseFilename}: {error}; not logged\n")
+
+
+LOG_LINE = re.compile(rb"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} [A-Z]+ agrilog")
+
+
+def check_log_file(path: Path) -> None:
+    """Refuse to append to a file that is not empty and not an earlier --log-file.
+
+    A wrong path would otherwise add text lines to the end of a log, a field file or a table
+    (an MCAP with lines after its footer no longer opens).
+    """
+    try:
+        with path.open("rb") as stream:
+            head = stream.read(64)
+    except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
+        return  # a new file (or one open() will name the problem of)
+    except OSError:
+        return
+    if head and not LOG_LINE.match(head):
+        raise ConfigError(
+            f"--log-file {path}: the file exists and is not an agrilog log; name a new file, "
+            "or one an earlier --log-file wrote"
+        )
 
 
 def configure_logging(verbose: int, log_file: Path | None) -> None:
@@ -51,6 +75,7 @@ def configure_logging(verbose: int, log_file: Path | None) -> None:
         stderr.addFilter(lambda record: not record.name.startswith(__package__))  # shown already
         handlers.append(stderr)
     if log_file is not None:
+        check_log_file(log_file)
         try:
             to_file = _LogFile(log_file, encoding="utf-8")
         except OSError as err:

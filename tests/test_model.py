@@ -284,7 +284,7 @@ def test_export_gives_the_library_scores(trained, tmp_path, fmt):
     args = ["export-model", str(result.out_dir), "--format", fmt, "--out", str(path)]
     exported = CliRunner().invoke(app, args)
     assert exported.exit_code == 0, exported.output
-    assert path.is_file() and path.with_suffix(".json").is_file()
+    assert path.is_file() and path.with_name(path.name + ".json").is_file()
     if fmt == "torchscript":
         with warnings.catch_warnings():
             warnings.simplefilter("ignore", DeprecationWarning)
@@ -302,7 +302,7 @@ def test_export_gives_the_library_scores(trained, tmp_path, fmt):
     # score, a validation sample that sits on th, as the ROC threshold is one, could flip by
     # the rule's slope times the float32 rounding of the score.)
     np.testing.assert_allclose(delta, model.rule.delta(score.astype(np.float64)), atol=1e-6)
-    sidecar = json.loads(path.with_suffix(".json").read_text())
+    sidecar = json.loads(path.with_name(path.name + ".json").read_text())
     assert sidecar["hough"] == model.manifest["hough"]
 
 

@@ -75,6 +75,7 @@ def test_events_follow_from_the_per_frame_timeline(reviewed):
         inside = frames[(frames["stamp_ns"] >= e["start_ns"]) & (frames["stamp_ns"] < e["end_ns"])]
         core = inside[inside["zone"] == CORE]
         assert (core["row"] == e["row"]).all()
+        assert (core["pass_index"] == e["pass_index"]).all()  # the tables join on it
         assert (core["delta"] < CONFIDENT).all()  # every scored frame of an event is low
         if e["min_delta"] is not None:
             assert e["min_delta"] == pytest.approx(core["delta"].min())

@@ -139,6 +139,9 @@ def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
     summary = run_json("calibrate", wrong, run_dir, "--field", sim.field, "--out", fixed)
     assert summary["counts"]["normal"] > 50 and summary["counts"]["anomalous"] > 50
     assert summary["after"]["calibration"]["runs"][0]["path"] == str(run_dir)
+    # the scores figure drawn anew with the new rule; the network's training curves kept
+    assert (fixed / "scores.png").read_bytes() != (wrong / "scores.png").read_bytes()
+    assert (fixed / "training.png").read_bytes() == (wrong / "training.png").read_bytes()
     run = load_run(run_dir)
     models = load_model(wrong), load_model(fixed)
     scored = [score_run(run, model) for model in models]

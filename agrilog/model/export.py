@@ -88,7 +88,7 @@ def export_model(
         raise ConfigError(f"--format {fmt!r}: expected torchscript or onnx")
     if out is not None:
         # The scorer and its sidecar are written, and replaced, as a pair: the sidecar tells.
-        sidecar = Path(out).with_suffix(".json")
+        sidecar = sidecar_of(Path(out))
         pair = (EXPORTED, lambda _file: _is_sidecar(sidecar))
         check_output_file(Path(out), EXPORT_SUFFIXES[fmt], force=force, ours=pair)
         check_output_file(sidecar, (".json",), force=force, ours=pair)
@@ -120,12 +120,22 @@ def export_model(
         "graph_rule": PAPER,
         "model": str(model.path),
     }
-    with atomic_output_file(out.with_suffix(".json")) as staging:
+    with atomic_output_file(sidecar_of(out)) as staging:
         staging.write_text(json.dumps(sidecar, indent=2) + "\n")
     return out
 
 
 EXPORTED = "a scorer and its sidecar written by `agrilog export-model`"
+
+
+def sidecar_of(scorer: Path) -> Path:
+    """The sidecar JSON of a scorer file: its name with `.json` added (scorer.onnx.json).
+
+    The ONNX and the TorchScript scorer of one model each keep their own.
+    """
+    return scorer.with_name(scorer.name + ".json")
+
+
 SIDECAR_KEYS = {"format", "inputs", "outputs", "hough", "rule", "graph_rule"}
 
 

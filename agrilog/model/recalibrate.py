@@ -36,7 +36,7 @@ from agrilog.model.health import fit_health
 from agrilog.model.rule import DecisionRule, calibrate
 from agrilog.model.score import score_run
 from agrilog.model.steady import DEFAULT_RULE
-from agrilog.model.store import MODEL_MANIFEST, load_model
+from agrilog.model.store import MODEL_MANIFEST, SCORE_PLOT, load_model
 from agrilog.model.summary import CalibrateSummary
 from agrilog.runs.run import RUN_MANIFEST, load_run
 
@@ -119,7 +119,9 @@ def calibrate_model(
             scored[["frame", "score"]].merge(labels[["frame", "label"]], on="frame", how="inner")
         )
         normal_frames.append(labels.loc[labels["label"] == NORMAL, ["run", "frame", "label"]])
-        sources.append({"path": str(run.path), "sha256": sha256_of(run.path / RUN_MANIFEST)})
+        sources.append(
+            {"path": str(run.path.absolute()), "sha256": sha256_of(run.path / RUN_MANIFEST)}
+        )
     frames = pd.concat(parts, ignore_index=True)
     used = frames[frames["label"].isin([NORMAL, ANOMALOUS])]
     counts = {k: int((used["label"] == k).sum()) for k in (NORMAL, ANOMALOUS)}
@@ -140,7 +142,10 @@ def calibrate_model(
         calibration={
             "source": "run",
             "runs": sources,
-            "field": {"path": str(field_path), "sha256": sha256_of(Path(field_path))},
+            "field": {
+                "path": str(Path(field_path).absolute()),
+                "sha256": sha256_of(Path(field_path)),
+            },
             "rows": kept_rows,
             "label": asdict(config),
             "counts": counts,
@@ -175,8 +180,12 @@ def calibrate_model(
     manifest["warnings"] = [*model.manifest["warnings"], *added]
     with atomic_output_dir(out_dir, force=force, manifest=MODEL_MANIFEST) as staging:
         for name in _model_files(model.manifest):
-            if (model.path / name).is_file():
+            if (model.path / name).is_file() and name != SCORE_PLOT:
                 shutil.copy2(model.path / name, staging / name)
+        # The network is the same, so its training curves are; the scores and the rule are not.
+        from agrilog.model.figures import write_score_plot
+
+        write_score_plot(staging / SCORE_PLOT, scores, anomalous, after, manifest["method"])
         write_manifest(staging / MODEL_MANIFEST, manifest, "model")
     frames = None if envelope is None else int(envelope.fitted_on["frames"])
     return CalibrateResult(Path(out_dir), manifest, before, after, auc, frames, tuple(added))

@@ -36,6 +36,7 @@ from agrilog.model.network import BackgroundNet, ScoringModule
 from agrilog.model.rule import DecisionRule
 
 MODEL_MANIFEST = "model.json"
+SCORE_PLOT = "scores.png"  # beside model.json: the scores and the rule drawn over them
 SVDD_WEIGHTS = "weights.safetensors"
 BASELINE_FILE = "model.skops"
 METHODS = ("svdd", "ocsvm", "iforest")

@@ -52,6 +52,7 @@ from agrilog.model.store import (
     BASELINE_FILE,
     METHODS,
     MODEL_MANIFEST,
+    SCORE_PLOT,
     SVDD_WEIGHTS,
     baseline_scores,
     save_baseline,
@@ -407,7 +408,7 @@ def _train_into(
 
     if history:
         write_training_plot(partial / "training.png", history, chosen.get("epoch"))
-    write_score_plot(partial / "scores.png", val_scores, anomalous, rule, config.method)
+    write_score_plot(partial / SCORE_PLOT, val_scores, anomalous, rule, config.method)
     manifest = _manifest(
         data,
         config,
@@ -491,7 +492,7 @@ def _manifest(
             "weights": weights,
             "weights_sha256": sha256_of(data_dir / weights),
             "history": HISTORY if history else None,
-            "plots": ["training.png", "scores.png"] if history else ["scores.png"],
+            "plots": ["training.png", SCORE_PLOT] if history else [SCORE_PLOT],
         },
         "warnings": warnings,
     }

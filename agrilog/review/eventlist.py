@@ -36,7 +36,7 @@ class Event:
     number: int
     run: str
     row: str
-    pass_index: int  # 1, 2, ... over the same row in the same run
+    pass_index: int  # 0, 1, ... over the same row in the same run, as in every other table
     start_ns: int
     end_ns: int
     start_utc: str
@@ -176,7 +176,7 @@ def find_events(
                 number=0,
                 run=run.path.name,
                 row=p.row_id,
-                pass_index=p.index + 1,
+                pass_index=p.index,
                 start_ns=first_ns,
                 end_ns=end_ns,
                 start_utc=iso_utc(first_ns),

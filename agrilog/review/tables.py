@@ -42,7 +42,7 @@ def pass_entry(
     steps = np.r_[np.diff(f["path_m"].to_numpy()), 0.0]
     along = f["along_m"].to_numpy()[flag]
     mine = [
-        e for e in events if e.run == run_name and e.row == p.row_id and e.pass_index == p.index + 1
+        e for e in events if e.run == run_name and e.row == p.row_id and e.pass_index == p.index
     ]
     row = field.row(p.row_id)
     return {
