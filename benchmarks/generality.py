@@ -613,11 +613,27 @@ def _goals(cells: list[dict], general: dict | None) -> list[str]:
                 _f(max((v for v in lat if v is not None), default=None), 1),
             )
         )
+        name = f"{condition} runs: clean in-row δ≥0.5 ≥ 98%"
+        if all(v is None for v in keep):
+            out.append(
+                f"- {name}: not measurable here (no in-row core frame lies more than "
+                f"{ONSET_S:g} s past a condition's end; the clean runs answer it above)"
+            )
+        else:
+            out.append(
+                line(
+                    name,
+                    [ge(v, 0.98) for v in keep],
+                    _f(min((v for v in keep if v is not None), default=None)),
+                )
+            )
+        outside = [m.get("outside_confident") for m in k]
         out.append(
             line(
-                f"{condition} runs: clean in-row δ≥0.5 ≥ 98%",
-                [ge(v, 0.98) for v in keep],
-                _f(min((v for v in keep if v is not None), default=None)),
+                f"(beside it) {condition} runs, every core frame outside the conditions: "
+                "δ≥0.5 ≥ 98%",
+                [ge(v, 0.98) for v in outside],
+                _f(min((v for v in outside if v is not None), default=None)),
             )
         )
     ratios = []

@@ -49,7 +49,7 @@ def evaluate_command(
     allow_label_mismatch: AllowLabelMismatch = False,
     smooth: Annotated[
         float | None,
-        typer.Option(help="Also report a causally smoothed delta (time constant, seconds)."),
+        typer.Option(min=0, help="Also report a causally smoothed delta (time constant, seconds)."),
     ] = None,
     rule: Rule = None,
     force: Force = False,

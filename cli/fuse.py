@@ -51,7 +51,7 @@ def fuse_command(
     allow_label_mismatch: AllowLabelMismatch = False,
     smooth: Annotated[
         float | None,
-        typer.Option(help="Fuse with a causally smoothed delta (time constant, seconds)."),
+        typer.Option(min=0, help="Fuse with a causally smoothed delta (time constant, seconds)."),
     ] = None,
     hold: Annotated[
         float,

@@ -66,7 +66,8 @@ def label_command(
         Position, typer.Option(help="Label from the sensor's position or the base's.")
     ] = LABEL_DEFAULTS["position"],
     heading_gate: Annotated[
-        float, typer.Option(help="Largest angle (deg) between heading and row for normal.")
+        float,
+        typer.Option(min=0, max=90, help="Largest angle (deg) between heading and row for normal."),
     ] = LABEL_DEFAULTS["heading_gate_deg"],
     headland_margin: Annotated[
         float,

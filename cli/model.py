@@ -49,7 +49,9 @@ def train_command(
         ),
     ] = False,
     epochs: Annotated[int | None, typer.Option(min=1, help="Training epochs [paper: 100].")] = None,
-    lr: Annotated[float | None, typer.Option(help="Adam learning rate [paper: 1e-5].")] = None,
+    lr: Annotated[
+        float | None, typer.Option(min=0, help="Adam learning rate [paper: 1e-5].")
+    ] = None,
     weight_decay: Annotated[
         float, typer.Option(help="lambda, the weight decay of the SVDD loss.")
     ] = _DEFAULT.weight_decay,
@@ -81,7 +83,7 @@ def train_command(
     seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation and shuffling.")] = 0,
     nu: Annotated[
         float,
-        typer.Option(help="ocsvm: bound on the outlier fraction, in (0, 1]."),
+        typer.Option(min=0, max=1, help="ocsvm: bound on the outlier fraction, in (0, 1]."),
     ] = _DEFAULT.nu,
     trees: Annotated[int, typer.Option(min=1, help="iforest: number of trees.")] = _DEFAULT.trees,
     resume: Annotated[

@@ -118,14 +118,19 @@ def simulate_command(
     ] = "test",
     spacing: Annotated[
         float | None,
-        typer.Option(help="Row spacing in metres (1.0-3.5) instead of the kind's draw."),
+        typer.Option(
+            min=1.0, max=3.5, help="Row spacing in metres (1.0-3.5) instead of the kind's draw."
+        ),
     ] = None,
     canopy: Annotated[
         float | None,
-        typer.Option(help="Canopy from 0 (leafless winter vines) to 1 (full summer canopy)."),
+        typer.Option(
+            min=0, max=1, help="Canopy from 0 (leafless winter vines) to 1 (full summer canopy)."
+        ),
     ] = None,
     missing_vines: Annotated[
-        float | None, typer.Option(help="Share of missing vines (0-0.5) instead of 3-8 %.")
+        float | None,
+        typer.Option(min=0, max=0.5, help="Share of missing vines (0-0.5) instead of 3-8 %."),
     ] = None,
     long_gaps: Annotated[
         int, typer.Option(help="Stretches of 2-6 m without vines, per vine row.")
@@ -157,7 +162,7 @@ def simulate_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Simulate a vineyard run (spinning LiDAR, RTK GNSS, U-turns) and write it as a real log."""
-    from agrilog.simulation.conditions import FAULT_KINDS, OBSTACLE_KINDS, parse_kinds
+    from agrilog.simulation.conditions import FAULT_KINDS, OBSTACLE_KINDS
     from agrilog.simulation.simulate import SimulationConfig, simulate
 
     quiet = quiet or as_json
@@ -179,8 +184,8 @@ def simulate_command(
             gnss_rate_hz=gnss_rate,
             rtk_episodes=rtk_episodes,
             gnss_driver=gnss_driver,
-            faults=parse_kinds(faults, FAULT_KINDS, "--faults"),
-            obstacles=parse_kinds(obstacles, OBSTACLE_KINDS, "--obstacles"),
+            faults=_kinds(faults, FAULT_KINDS, "--faults"),
+            obstacles=_kinds(obstacles, OBSTACLE_KINDS, "--obstacles"),
             condition_rows=condition_rows,
             bend_m=bend,
             spacing_m=spacing,
@@ -210,6 +215,17 @@ def simulate_command(
         console.print(f"      {result.field}\n      {result.truth}\n      {description}")
     if result.clouds == 0:  # the log is written whole, as with every exit 3
         exit_empty(f"{result.log}: no cloud in {result.duration_s:g} s: give a longer --duration")
+
+
+def _kinds(text: str | None, known: tuple[str, ...], option: str) -> tuple[str, ...]:
+    """`--faults` / `--obstacles` as kinds; one not listed is a usage error, as a choice is."""
+    from agrilog.errors import ConfigError
+    from agrilog.simulation.conditions import parse_kinds
+
+    try:
+        return parse_kinds(text, known, option)
+    except ConfigError as err:
+        raise typer.BadParameter(str(err).removeprefix(f"{option} "), param_hint=option) from None
 
 
 def simulation_json(result: SimulationResult, config: SimulationConfig) -> dict[str, Any]:

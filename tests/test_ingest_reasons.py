@@ -566,3 +566,20 @@ def test_fix_and_frame_options_that_cannot_hold_are_refused_and_unchecked_fixes_
         "check them" in w
         for w in run.manifest["warnings"]
     ), run.manifest["warnings"]
+
+
+def test_two_recordings_of_one_time_are_refused_as_one_run(tmp_path):
+    # Two robots (or a day's logs named together) over the same seconds: their fixes differ,
+    # and merged into one run the poses would jump between the two places.
+    f = factory()
+    here = write_log(tmp_path / "a.mcap", simple_run(f, 3.0))
+    moved = [
+        (t, m, lt, fix(f, lt - 1_000_000, lat=49.07)) if t == "/gps/fix" else (t, m, lt, msg)
+        for t, m, lt, msg in simple_run(f, 3.0, cloud_stamp=lambda s: s + 7)
+    ]
+    there = write_log(tmp_path / "b.mcap", moved)
+    result = _cli("ingest", here, there, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 1 and not (tmp_path / "run").exists()
+    (line,) = _lines(result)
+    assert "a.mcap and " in line and "b.mcap both hold /gps/fix fixes around" in line, line
+    assert "two recordings, not the split files of one; ingest them with --each" in line

@@ -220,6 +220,7 @@ class StreamAligner:
         self.cloud_order = StampOrder(selection.cloud.topic or "")
         self.fix_order = StampOrder(selection.fix.topic or "")
         self.last_fix_stamp: int | None = None
+        self.fix_last_by_source: dict[int, int] = {}  # each log's latest fix stamp so far
         self.first_decode_error = ""
         self.first_decode_stamp = 0
         self.heading_source = "track" if self._heading_from_track else "topic"
@@ -253,7 +254,7 @@ class StreamAligner:
             elif raw.topic == sel.fix.topic:
                 if len(self.fix_lags) < CLOCK_SAMPLE:
                     self.fix_lags.append(raw.log_time_ns - _stamp(msg))
-                self._add_fix(self._time(msg, raw.log_time_ns), msg)
+                self._add_fix(self._time(msg, raw.log_time_ns), msg, raw.source)
             elif raw.topic == heading_topic:
                 q = msg.orientation if hasattr(msg, "orientation") else msg.quaternion
                 yaw = yaw_of_quaternion(q.x, q.y, q.z, q.w)
@@ -316,19 +317,47 @@ class StreamAligner:
             self.heading_t.append(stamp)
             self.headings.append((stamp, yaw))
 
-    def _add_fix(self, stamp: int, msg: Any) -> None:
+    def _add_fix(self, stamp: int, msg: Any, source: int) -> None:
+        row = fix_row(stamp, msg)
+        if self._repeats_another_log(row, source):
+            return  # the same fix in two split files that overlap: kept once
         number = len(self.fixes) + self.fix_order.early + 1
         if self.config.time_source == "header" and self.fix_order.is_early(stamp, number):
             return  # a fix stamped before the last one: skipped, and counted
         self.last_fix_stamp = stamp
         if not self.fix_frame:
             self.fix_frame = msg.header.frame_id
-        row = fix_row(stamp, msg)
         self.fixes.append(row)
         self.fix_t.append(stamp)
         if self.projection is None:
             self.projection = first_projection(row)
             self.reference_lonlat = (row[2], row[1])
+
+    def _repeats_another_log(self, row: FixRow, source: int) -> bool:
+        """True for a fix another log already gave; refuse two logs whose fixes overlap in time.
+
+        Split files that overlap repeat the same messages there. Two recordings of one time
+        (two robots, or a day's logs named together) hold different fixes, whose positions
+        merged into one run would jump between the two.
+        """
+        stamp = row[0]
+        self.fix_last_by_source[source] = max(stamp, self.fix_last_by_source.get(source, stamp))
+        overlapped = [
+            k for k, last in self.fix_last_by_source.items() if k != source and last >= stamp
+        ]
+        if not overlapped:
+            return False
+        at = bisect.bisect_left(self.fix_t, stamp)
+        while at < len(self.fix_t) and self.fix_t[at] == stamp:
+            if self.fixes[at][1:3] == row[1:3]:
+                return True
+            at += 1
+        other, mine = (self.logs.sources[k].path for k in (overlapped[0], source))
+        raise ConfigError(
+            f"{other} and {mine} both hold {self.selection.fix.topic} fixes around "
+            f"{stamp / 1e9:.3f} s, and not the same ones: two recordings, not the split files "
+            "of one; ingest them with --each, one run per log"
+        )
 
     def _queue_cloud(self, raw: Any, msg: Any) -> None:
         stamp = raw.log_time_ns if msg is None else self._time(msg, raw.log_time_ns)
