@@ -119,8 +119,11 @@ def _logs_under(root: Path) -> list[Path]:
     return found
 
 
-def expand_runs(inputs: Iterable[str | Path]) -> list[Path]:
-    """Run (or dataset) directories named directly, found one or two levels down, or globbed."""
+def expand_runs(inputs: Iterable[str | Path], *, datasets: bool = False) -> list[Path]:
+    """Run directories named directly, found one or two levels down, or globbed.
+
+    `datasets`: the command takes dataset directories too (score), and the refusal says so.
+    """
     out: list[Path] = []
     for item in inputs:
         found = _matches(str(item))
@@ -132,10 +135,12 @@ def expand_runs(inputs: Iterable[str | Path]) -> list[Path]:
                 continue
             runs = sorted(p.parent for p in [*path.glob("*/run.json"), *path.glob("*/*/run.json")])
             if not runs:
-                raise ConfigError(
-                    f"{path}: neither a run (run.json) nor a dataset (dataset.json), "
-                    "and no run directory in it"
+                what = (
+                    "neither a run (run.json) nor a dataset (dataset.json)"
+                    if datasets
+                    else ("not a run (no run.json)")
                 )
+                raise ConfigError(f"{path}: {what}, and no run directory in it")
             out += runs
     for path in out:
         refuse_undecodable_name(path)

@@ -225,7 +225,7 @@ def score_command(
     from agrilog.model.score_table import SCORES_FILE, check_scores_dir, is_scores_file
 
     with reported_errors():  # what is cheap to refuse, before torch loads (seconds)
-        paths = expand_runs(targets)
+        paths = expand_runs(targets, datasets=True)
         # A folder as --out (one there, or a name without an extension) is a fleet score's,
         # even for one run: its partition, so a script's output does not change with the count.
         folder_out = out is not None and (out.is_dir() or not out.suffix)
@@ -254,7 +254,7 @@ def score_command(
                     progress=progress,
                     rule=rule,
                 )
-            _print_fleet_scores(outcomes, out, as_json)
+            _print_fleet_scores(outcomes, out, as_json, model)
             exit_on_failures(outcomes)
             if not sum(o.value.frames for o in outcomes if o.value is not None):
                 exit_empty("no input holds a frame to score")
@@ -308,7 +308,7 @@ def scores_format(out: Path, *, fleet: bool) -> str:
 
 
 def _print_fleet_scores(
-    outcomes: list[Outcome[ScoreSummary]], out: Path | None, as_json: bool
+    outcomes: list[Outcome[ScoreSummary]], out: Path | None, as_json: bool, model: Path
 ) -> None:
     if as_json:
         inputs = [
@@ -321,17 +321,33 @@ def _print_fleet_scores(
         ]
         print_json({"inputs": inputs, "out": None if out is None else str(out)})
         return
-    table = Table("input", "frames", "delta >= 0.5", title="scores")
+    table = Table("input", "frames", "mean score", "delta >= 0.5", title="scores")
     for o in outcomes:
         if o.value is not None:
-            share = o.value.share_delta_ge_0_5
-            table.add_row(o.name, str(o.value.frames), "-" if share is None else f"{share:.1%}")
+            share, mean = o.value.share_delta_ge_0_5, o.value.score_mean
+            table.add_row(
+                o.name,
+                str(o.value.frames),
+                "-" if mean is None else f"{mean:.4g}",
+                "-" if share is None else f"{share:.1%}",
+            )
         else:
-            table.add_row(o.name, "[red]failed[/]", "-")
+            table.add_row(o.name, "[red]failed[/]", "-", "-")
     console.print(table)
+    warnings = [w for o in outcomes if o.value is not None for w in o.value.warnings]
     if out is not None and any(o.value is not None for o in outcomes):
         console.print(f"[green]wrote[/] {out}/run=*/part-0.parquet")
-    print_warnings([w for o in outcomes if o.value is not None for w in o.value.warnings])
+        from agrilog.manifest import sha256_of
+        from agrilog.model.score_table import scored_elsewhere
+        from agrilog.model.store import MODEL_MANIFEST
+
+        others = scored_elsewhere(out, sha256_of(model / MODEL_MANIFEST))
+        if others:
+            warnings.append(
+                f"{out}: {', '.join(others)} were scored by another model than {model} (their "
+                "parquet metadata, agrilog.model, names it): the folder mixes two models' scores"
+            )
+    print_warnings(warnings)
 
 
 def export_command(

@@ -51,7 +51,9 @@ def simulate_command(
         LogFormat,
         typer.Option("--format", help="Log format: MCAP (ROS 2 or ROS 1 messages), bag, rosbag2."),
     ] = "mcap",
-    storage: Annotated[Storage, typer.Option(help="The rosbag2 storage plugin.")] = "sqlite3",
+    storage: Annotated[
+        Storage | None, typer.Option(help="The rosbag2 storage plugin [sqlite3].")
+    ] = None,
     sensor: Annotated[
         Sensor,
         typer.Option(
@@ -166,6 +168,11 @@ def simulate_command(
     from agrilog.simulation.simulate import SimulationConfig, simulate
 
     quiet = quiet or as_json
+    if storage is not None and format != "rosbag2":
+        raise typer.BadParameter(
+            f"{storage!r} is a rosbag2 storage plugin; pass --format rosbag2 with it",
+            param_hint="--storage",
+        )
     with reported_errors():
         lat, lon = floats(origin, 2, "LAT,LON", "--origin")
         config = SimulationConfig(
@@ -175,7 +182,7 @@ def simulate_command(
             origin=(lat, lon),
             seed=seed,
             format=format,  # type: ignore[arg-type]
-            storage=storage,
+            storage=storage or "sqlite3",
             sensor=sensor,
             columns=columns,
             layout=layout,

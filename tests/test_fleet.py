@@ -316,3 +316,28 @@ def test_a_tasks_system_error_is_told_in_the_systems_words():
         "/data/ds/samples.parquet: No space left on device "
         "(free some space, or write the output elsewhere)"
     )
+
+
+def test_scores_name_their_model_and_a_folder_of_two_models_is_warned_about(
+    field_run, small_trained, trained, tmp_path
+):
+    from pathlib import Path
+
+    import pyarrow.parquet as pq
+
+    _, run_dir = field_run
+    runs = tmp_path / "runs"
+    for name in ("a", "b"):
+        shutil.copytree(run_dir, runs / name)
+    first, second = str(small_trained[1].out_dir), str(trained[1].out_dir)
+    scores = tmp_path / "scores"
+    done = runner.invoke(app, ["score", str(runs), "-m", first, "--out", str(scores), "-q"])
+    assert done.exit_code == 0, done.output
+    meta = pq.read_schema(scores / "run=a" / "part-0.parquet").metadata
+    assert meta[b"agrilog.model"].decode() == str(Path(first).absolute())
+    assert meta[b"agrilog"] == b"scores"
+    again = runner.invoke(
+        app, ["score", str(runs / "a"), "-m", second, "--out", str(scores), "--force"]
+    )
+    assert again.exit_code == 0, again.output
+    assert "run=b were scored by another model" in again.stderr, again.stderr

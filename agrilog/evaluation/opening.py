@@ -177,6 +177,11 @@ def open_scored_run(
     """
     if not model_paths:
         raise ConfigError("name at least one --model")
+    seen: set[Path] = set()
+    for path in model_paths:
+        if Path(path).resolve() in seen:
+            raise ConfigError(f"--model {path}: the same model twice; name another to compare")
+        seen.add(Path(path).resolve())
     if shift is not None and shift < 0:
         raise ConfigError(f"--shift {shift}: metres must not be negative")
     run = run_path if isinstance(run_path, Run) else load_run(run_path)

@@ -28,7 +28,7 @@ from agrilog.datasets.stream import open_samples
 from agrilog.errors import ModelMismatchError, SchemaValidationError
 from agrilog.fleet import Outcome, distinct_names, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
-from agrilog.manifest import atomic_output_file
+from agrilog.manifest import atomic_output_file, sha256_of
 from agrilog.model.health import health_pass_warning
 from agrilog.model.score_table import PARTITION_FILE, write_table
 from agrilog.model.store import MODEL_MANIFEST, Model, load_model
@@ -286,7 +286,7 @@ def score_to_file(
     if not (path / DATASET_MANIFEST).is_file():
         result = score_path(path, model, progress, rule)
         with atomic_output_file(out) as staging:
-            write_table([result.frames], staging, fmt)
+            write_table([result.frames], staging, fmt, scored_by(model, rule))
         log.info("wrote %s (%s)", out, fmt)
         return result.summary()
     samples, scores = _dataset_scores(path, model, progress)
@@ -299,7 +299,7 @@ def score_to_file(
         for at in range(0, max(len(scores), 1), WRITE_ROWS)
     )
     with atomic_output_file(out) as staging:
-        write_table(parts, staging, fmt)
+        write_table(parts, staging, fmt, scored_by(model, rule))
     log.info("dataset %s: %d samples scored; wrote %s (%s)", path, len(scores), out, fmt)
     light = pd.DataFrame({"score": scores, "delta": 1.0 - s})
     light["label"] = samples["label"].reset_index(drop=True)  # its dtype, as score_path has it
@@ -333,8 +333,18 @@ class ScoreJob:
     rule: str | None = None
 
 
+def scored_by(model: Model, rule: str | None) -> dict[str, str]:
+    """What a scores table records of its scoring: the model (path, model.json's sha256), rule."""
+    return {
+        "model": str(model.path.absolute()),
+        "model_sha256": sha256_of(model.path / MODEL_MANIFEST),
+        "rule": model.rule.kind_of(rule),
+    }
+
+
 def _score_job(job: ScoreJob) -> ScoreSummary:
-    result = score_path(job.path, load_model(job.model_path), rule=job.rule)
+    model = load_model(job.model_path)
+    result = score_path(job.path, model, rule=job.rule)
     if job.out_file is not None:
         # The partition key names the input; a dataset's own run column keeps another name.
         frames = (
@@ -343,7 +353,7 @@ def _score_job(job: ScoreJob) -> ScoreSummary:
             else result.frames.rename(columns={"run": "sample_run"})
         )
         with atomic_output_file(job.out_file) as staging:  # its folder too, if it has to
-            frames.to_parquet(staging, index=False)
+            write_table([frames], staging, "parquet", scored_by(model, job.rule))
     return result.summary()
 
 

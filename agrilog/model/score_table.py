@@ -66,8 +66,27 @@ def check_scores_dir(out: Path, *, force: bool = False) -> None:
         )
 
 
-def write_table(parts: Iterable[pd.DataFrame], out: Path, fmt: str) -> None:
-    """Write tables of the same columns one after the other: parquet row groups, or csv."""
+def scored_elsewhere(out: Path, model_sha256: str) -> list[str]:
+    """The partitions of a fleet score that another model (or one unrecorded) scored."""
+    out_of_step = []
+    for part in sorted(out.glob(f"run=*/{PARTITION_FILE}")):
+        try:
+            meta = pq.read_schema(part).metadata or {}
+        except (OSError, pa.ArrowException):
+            continue
+        if meta.get(b"agrilog.model_sha256", b"").decode() != model_sha256:
+            out_of_step.append(part.parent.name)
+    return out_of_step
+
+
+def write_table(
+    parts: Iterable[pd.DataFrame], out: Path, fmt: str, about: dict[str, str] | None = None
+) -> None:
+    """Write tables of the same columns one after the other: parquet row groups, or csv.
+
+    A parquet file carries agrilog's mark and `about` (the model and rule that scored it) in
+    its metadata, so tables of two models side by side can be told apart.
+    """
     writer: pq.ParquetWriter | None = None
     try:
         for i, part in enumerate(parts):
@@ -78,7 +97,9 @@ def write_table(parts: Iterable[pd.DataFrame], out: Path, fmt: str) -> None:
                 part, schema=None if writer is None else writer.schema, preserve_index=False
             )
             if writer is None:
-                writer = pq.ParquetWriter(out, marked_schema(table.schema, SCORES_KIND))
+                schema = marked_schema(table.schema, SCORES_KIND)
+                extra = {f"agrilog.{k}".encode(): v.encode() for k, v in (about or {}).items()}
+                writer = pq.ParquetWriter(out, schema.with_metadata({**schema.metadata, **extra}))
             writer.write_table(table)
     finally:
         if writer is not None:
