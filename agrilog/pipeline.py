@@ -16,7 +16,7 @@ from agrilog.labels.label import LabelResult, label_runs
 from agrilog.manifest import fresh_output_dir
 from agrilog.model.train import TrainConfig, TrainResult, quick, train_model
 from agrilog.navigation.replay import FusionResult, replay
-from agrilog.progress import ProgressFn
+from agrilog.progress import ProgressFn, staged
 from agrilog.review.review import ReviewResult, review_runs
 from agrilog.runs.ingest import IngestResult, ingest
 from agrilog.simulation.simulate import SimulationConfig, SimulationResult, simulate
@@ -81,20 +81,30 @@ def _demo_stages(config: DemoConfig, out_dir: Path, progress: ProgressFn | None)
             bend_m=config.bend_m,
             survey_error_m=config.survey_error_m,
         )
-        sims.append(simulate(sim_cfg, out_dir / f"sim-{kind}", progress=progress))
-        runs.append(ingest([sims[-1].log], out_dir / f"run-{kind}", progress=progress))
+        sims.append(
+            simulate(
+                sim_cfg, out_dir / f"sim-{kind}", progress=staged(progress, f"simulate {kind}")
+            )
+        )
+        runs.append(
+            ingest(
+                [sims[-1].log], out_dir / f"run-{kind}", progress=staged(progress, f"ingest {kind}")
+            )
+        )
     dataset = label_runs(
         [r.run_dir for r in runs],
         [s.field for s in sims],
         out_dir / "dataset",
         preview=True,
-        progress=progress,
+        progress=staged(progress, "label"),
     )
     train_config = TrainConfig(seed=config.seed)
     train_config = train_config if config.paper else quick(train_config)
     if config.epochs is not None:
         train_config = replace(train_config, epochs=config.epochs)
-    model = train_model(dataset.out_dir, out_dir / "model", config=train_config, progress=progress)
+    model = train_model(
+        dataset.out_dir, out_dir / "model", config=train_config, progress=staged(progress, "train")
+    )
     reviews = [
         evaluate(
             run.run_dir,
@@ -103,7 +113,7 @@ def _demo_stages(config: DemoConfig, out_dir: Path, progress: ProgressFn | None)
             [ALL_TEST],
             out_dir / f"report-{kind}",
             smooth_tau=config.smooth_tau_s,
-            progress=progress,
+            progress=staged(progress, f"evaluate {kind}"),
         )
         for kind, sim, run in zip(("narrow", "wide"), sims, runs, strict=True)
     ]
@@ -115,12 +125,18 @@ def _demo_stages(config: DemoConfig, out_dir: Path, progress: ProgressFn | None)
             [ALL_TEST],
             out_dir / f"fusion-{kind}",
             smooth_tau=config.smooth_tau_s,
-            progress=progress,
+            progress=staged(progress, f"fuse {kind}"),
         )
         for kind, sim, run in zip(("narrow", "wide"), sims, runs, strict=True)
     ]
     run_reviews = [
-        review_runs([run.run_dir], [model.out_dir], sim.field, out_dir / f"review-{kind}")
+        review_runs(
+            [run.run_dir],
+            [model.out_dir],
+            sim.field,
+            out_dir / f"review-{kind}",
+            progress=staged(progress, f"review {kind}"),
+        )
         for kind, sim, run in zip(("narrow", "wide"), sims, runs, strict=True)
     ]
     return DemoResult(

@@ -9,7 +9,7 @@ from __future__ import annotations
 
 from typing import Protocol
 
-__all__ = ["ProgressFn"]
+__all__ = ["ProgressFn", "staged"]
 
 
 class ProgressFn(Protocol):
@@ -17,3 +17,18 @@ class ProgressFn(Protocol):
 
     def __call__(self, done: int, total: int, note: str | None = None, /) -> None:
         """Report progress; the note is optional."""
+
+
+def staged(progress: ProgressFn | None, stage: str) -> ProgressFn | None:
+    """`progress` with every report noted as part of `stage` (a pipeline of several stages).
+
+    One bar over a pipeline restarts at each stage; the stage's name says which it is, and the
+    stage's own note (training's epoch) follows it.
+    """
+    if progress is None:
+        return None
+
+    def report(done: int, total: int, note: str | None = None, /) -> None:
+        progress(done, total, stage if note is None else f"{stage}: {note}")
+
+    return report

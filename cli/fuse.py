@@ -119,15 +119,18 @@ def fusion_json(result: FusionResult) -> dict[str, Any]:
 
 
 FUSE_LEGEND = """\
-  seen        share of the in-row frames the LiDAR tracked
+  seen        share of the row's frames (its in-row
+              core and the transitions at its ends)
+              the LiDAR tracked
 lateral RMS errors against the truth, in cm:
-  L/G/F       LiDAR, GNSS and fused, inside the rows,
-              on the frames the LiDAR tracked
-  paper/var   fused inside the rows, every frame, by
-              each blend (F is the blend of --fusion)
-  pass F      fused over the whole pass, row ends
-              included (frames heading along the row)
-  map off     LiDAR minus GNSS inside the rows
+  L/G/F       LiDAR, GNSS and fused, in the in-row
+              core, on the frames the LiDAR tracked
+  paper/var   fused in the in-row core, every frame,
+              by each blend (F is the blend of --fusion)
+  ends F      fused over the row and its ends, on
+              the frames the LiDAR tracked (the
+              report's "row and ends" F)
+  map off     LiDAR minus GNSS in the in-row core
   handover    largest jump the blend adds at the
               row ends"""
 
@@ -152,7 +155,7 @@ def print_fusion(result: FusionResult) -> None:
                 "seen",
                 "L/G/F",
                 "paper/var",
-                "pass F",
+                "ends F",
                 "map off",
                 "handover",
             )
@@ -160,7 +163,7 @@ def print_fusion(result: FusionResult) -> None:
         title=f"fusion replay of {heading.run} ({heading.fusion} blend, delta {heading.delta})",
     )
     for p in result.passes:
-        whole, inside = p.errors.get("pass"), p.errors.get("in_row")
+        ends, inside = p.errors.get("row"), p.errors.get("in_row")
         table.add_row(
             p.row_id,
             str(p.index + 1),
@@ -169,7 +172,7 @@ def print_fusion(result: FusionResult) -> None:
             "-"
             if inside is None
             else "/".join(_cm(inside.all_rms_lateral_m.get(k)) for k in ("paper", "variance")),
-            "-" if whole is None else _cm(whole.all_rms_lateral_m.get("fused")),
+            "-" if ends is None else _cm(ends.rms_lateral_m.get("fused")),
             _cm(p.lidar_minus_gnss_m),
             _cm(p.handover_step_m),
         )

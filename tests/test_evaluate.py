@@ -305,3 +305,21 @@ def test_a_row_named_that_the_field_gives_to_training_is_warned_about(field_run)
     said = trained_row_warning(field, by_role["train"])
     assert f"--row {by_role['train']}: " in said and "role train, so the model has seen it" in said
     assert trained_row_warning(field, by_role["test"]) == ""
+
+
+def test_passes_driven_across_their_row_are_warned_about(field_run):
+    from agrilog.evaluation.opening import across_rows_warnings
+    from agrilog.evaluation.passes import RowPass
+    from agrilog.geo.field import load_field
+    from agrilog.runs.run import load_run
+
+    sim, run_dir = field_run
+    field = load_field(sim.field, load_run(run_dir).projection)
+    row = field.rows[0]
+
+    def drive(yaw):  # a pass of 20 frames heading `yaw`, either way along the row or not
+        return RowPass(row.row_id, 0, pd.DataFrame({"yaw": np.full(20, yaw)}), "log")
+
+    assert across_rows_warnings([drive(row.direction), drive(row.direction + np.pi)], field) == []
+    (said,) = across_rows_warnings([drive(row.direction + np.pi / 2)], field)
+    assert f"row {row.row_id}: the robot headed 90 deg off its line" in said

@@ -336,3 +336,6 @@ def test_two_models_name_who_trusted_each_disagreement(trained, small_trained, f
         line = next(x for x in lines if x.split("│")[1:2] == [f" {r['row']} "])
         for share in shares[r["row"]]:
             assert ("-" if share is None else f"{share:.0%}") in line
+    # and so does the page: a confident column per model
+    page = (out / "report.html").read_text()
+    assert all(f"confident, {html.escape(name)}" in page for name in names), names

@@ -90,3 +90,14 @@ def test_the_cli_reads_typed_summaries_not_manifest_dicts():
     assert len(modules) > 10
     digs = {p.name: d for p in modules if (d := _dict_digs(ast.parse(p.read_text("utf-8"))))}
     assert digs == {}, f"the CLI digs into a manifest, report or outcome dict: {digs}"
+
+
+def test_a_staged_progress_names_its_stage_before_the_stages_own_note():
+    from agrilog.progress import staged
+
+    told = []
+    report = staged(lambda done, total, note=None: told.append((done, total, note)), "train")
+    report(1, 12)
+    report(2, 12, "epoch 2/12")
+    assert told == [(1, 12, "train"), (2, 12, "train: epoch 2/12")]
+    assert staged(None, "train") is None

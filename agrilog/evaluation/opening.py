@@ -208,6 +208,7 @@ def open_scored_run(
     passes: tuple[RowPass, ...] = ()
     if field is not None and find_passes:
         passes = every_pass(scores[0], field, shift=labels.shift_m)
+        warnings += across_rows_warnings(passes, field)
         log.info(
             "%d passes over %d rows of %s (shift %g m); reviewing rows %s",
             len(passes),
@@ -226,6 +227,33 @@ def open_scored_run(
         chosen=chosen,
         warnings=tuple(warnings),
     )
+
+
+ACROSS_ROWS_DEG = 30.0  # a pass whose robot heads further off its row's line crossed the rows
+
+
+def across_rows_warnings(passes: Sequence[RowPass], field: Field) -> list[str]:
+    """A line per row whose passes the robot drove across rather than along (median heading).
+
+    A field file of another block, or rows whose end points were swapped for their sides,
+    still yields passes (frames inside a row's corridor); their figures then mean nothing.
+    """
+    direction = {r.row_id: r.direction for r in field.rows}
+    off: dict[str, list[float]] = {}
+    for p in passes:
+        yaw = p.frames["yaw"].to_numpy(np.float64) if "yaw" in p.frames else np.zeros(0)
+        d = np.abs(np.angle(np.exp(1j * (yaw[np.isfinite(yaw)] - direction[p.row_id]))))
+        off.setdefault(p.row_id, []).extend(np.minimum(d, np.pi - d).tolist())
+    out = []
+    for row_id, angles in off.items():
+        median = float(np.degrees(np.median(angles))) if angles else 0.0
+        if median > ACROSS_ROWS_DEG:
+            out.append(
+                f"row {row_id}: the robot headed {median:.0f} deg off its line over its passes "
+                f"(median): it drove across the row, not along it; is {field.path} this run's "
+                "field?"
+            )
+    return out
 
 
 def trained_row_warning(field: Field, row_id: str) -> str:

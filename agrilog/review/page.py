@@ -79,6 +79,9 @@ def write_review_page(
             for r in runs
         ],
     )
+    # With two models or more, a confident column each (the events are the first model's).
+    names = [str(m["name"]) for m in report.get("models", [])]
+    by_model = len(names) > 1
     rows = html_table(
         "rows",
         [
@@ -87,7 +90,7 @@ def write_review_page(
             "passes",
             "metres driven",
             "in-row time",
-            "confident",
+            *([f"confident, {n}" for n in names] if by_model else ["confident"]),
             "events",
             "event time",
         ],
@@ -98,7 +101,11 @@ def write_review_page(
                 str(r["passes"]),
                 f"{r['metres_driven']:.0f} m",
                 f"{r['in_row_s']:.0f} s",
-                _pct(r["confident_share"]),
+                *(
+                    [_pct(v) for v in r.get("confident_share_by_model") or [r["confident_share"]]]
+                    if by_model
+                    else [_pct(r["confident_share"])]
+                ),
                 str(r["events"]),
                 f"{r['event_s']:.1f} s",
             ]
