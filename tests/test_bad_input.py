@@ -500,7 +500,7 @@ def test_model_and_score_files_are_not_written_over_what_they_are_not(
     assert result.exit_code == 1 and "expected a .onnx file" in result.output
     assert field.read_text() == "{}" and not (tmp_path / "field.json").exists()
     # --force replaces an earlier output of the command, never a file of another kind.
-    sidecar = tmp_path / "rows.json"
+    sidecar = tmp_path / "rows.onnx.json"  # where the scorer's sidecar would go
     sidecar.write_text('{"type": "FeatureCollection", "features": []}')
     args = ("export-model", quick_model, "--format", "onnx", "--out", tmp_path / "rows.onnx")
     result = run_cli(*args, "--force")

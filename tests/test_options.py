@@ -46,11 +46,14 @@ def test_workers_below_one_is_a_usage_error(args):
     ],
 )  # fmt: skip
 def test_a_value_that_is_not_finite_is_a_usage_error(args, option):
-    # A range check lets nan through (every comparison with it is false), and inf means nothing
-    # in any option: both are refused while parsing, before anything is read or written.
+    # A range check in the library lets nan through (every comparison with it is false), and
+    # inf means nothing in any option: both are refused while parsing, before anything is read
+    # or written (by an option's own range where it declares one).
     result = runner.invoke(app, args)
     assert result.exit_code == 2 and option in result.output, result.output
-    assert "finite" in result.output and "Traceback" not in result.output
+    said = " ".join(result.output.split())
+    assert "finite" in said or "greater than or equal to 0" in said, said
+    assert "Traceback" not in result.output
 
 
 def test_one_place_decides_serial_or_fleet():

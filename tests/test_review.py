@@ -13,6 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from agrilog.cli.main import app
+from agrilog.errors import ConfigError
 from agrilog.evaluation.passes import CORE
 from agrilog.manifest import validate
 from agrilog.review.events import CONFIDENT
@@ -215,7 +216,12 @@ def test_the_page_shows_map_table_and_events(reviewed, tmp_path):
 def test_two_models_share_one_timeline(trained, field_run, tmp_path):
     _, model = trained
     sim, run_dir = field_run
-    result = review_runs([run_dir], [model.out_dir, model.out_dir], sim.field, tmp_path / "r")
+    # the same model twice by one path is refused; a copy (of the same name) is a choice
+    copy = tmp_path / "copy" / model.out_dir.name
+    shutil.copytree(model.out_dir, copy)
+    with pytest.raises(ConfigError, match="the same model twice"):
+        review_runs([run_dir], [model.out_dir, model.out_dir], sim.field, tmp_path / "twice")
+    result = review_runs([run_dir], [model.out_dir, copy], sim.field, tmp_path / "r")
     assert result.report["disagreements"] == [] and result.report["agreement_share"] == 1.0
     frames = pd.read_parquet(tmp_path / "r" / "review.parquet")
     assert np.array_equal(frames["delta"], frames["delta_2"])
