@@ -135,18 +135,19 @@ def ingest_command(
     max_pose_gap: Annotated[
         float,
         typer.Option(
+            min=0,
             help="Longest time (s) from a cloud to its nearer fix; the two fixes around it may "
-            "be at most twice this apart (GNSS slower than 2 Hz needs more: ingest says how much)."
+            "be at most twice this apart (GNSS slower than 2 Hz needs more: ingest says how much).",
         ),
     ] = 0.25,
     min_fix_status: Annotated[
         int, typer.Option(help="Least NavSatStatus kept: 2 RTK (GBAS), 1 SBAS, 0 any fix.")
     ] = 2,
     max_fix_sigma: Annotated[
-        float, typer.Option(help="Largest horizontal fix sigma (m) from the covariance.")
+        float, typer.Option(min=0, help="Largest horizontal fix sigma (m) from the covariance.")
     ] = 0.10,
     roi_range: Annotated[
-        float, typer.Option(help="Keep points within this many metres in x and y.")
+        float, typer.Option(min=0, help="Keep points within this many metres in x and y.")
     ] = 30.0,
     time_source: Annotated[
         TimeSource | None,
@@ -159,13 +160,16 @@ def ingest_command(
     salvage: Salvage = False,
     max_split_gap: Annotated[
         float,
-        typer.Option(help="Longest gap (s) between split files of one run; farther apart: --each."),
+        typer.Option(
+            min=0, help="Longest gap (s) between split files of one run; farther apart: --each."
+        ),
     ] = 300.0,
     lane_half_width: Annotated[
         float,
         typer.Option(
+            min=0,
             help="Half the width (m) the robot sweeps: the lane ahead, along the path it drove "
-            "next, whose blocking the health detector watches for obstacles."
+            "next, whose blocking the health detector watches for obstacles.",
         ),
     ] = LANE_HALF_WIDTH_M,
     force: Force = False,

@@ -254,7 +254,7 @@ def score_command(
                     progress=progress,
                     rule=rule,
                 )
-            _print_fleet_scores(outcomes, out, as_json, model)
+            _print_fleet_scores(outcomes, out, as_json, model, loaded.rule.kind_of(rule))
             exit_on_failures(outcomes)
             if not sum(o.value.frames for o in outcomes if o.value is not None):
                 exit_empty("no input holds a frame to score")
@@ -308,7 +308,7 @@ def scores_format(out: Path, *, fleet: bool) -> str:
 
 
 def _print_fleet_scores(
-    outcomes: list[Outcome[ScoreSummary]], out: Path | None, as_json: bool, model: Path
+    outcomes: list[Outcome[ScoreSummary]], out: Path | None, as_json: bool, model: Path, rule: str
 ) -> None:
     if as_json:
         inputs = [
@@ -341,11 +341,12 @@ def _print_fleet_scores(
         from agrilog.model.score_table import scored_elsewhere
         from agrilog.model.store import MODEL_MANIFEST
 
-        others = scored_elsewhere(out, sha256_of(model / MODEL_MANIFEST))
+        others = scored_elsewhere(out, sha256_of(model / MODEL_MANIFEST), rule)
         if others:
             warnings.append(
-                f"{out}: {', '.join(others)} were scored by another model than {model} (their "
-                "parquet metadata, agrilog.model, names it): the folder mixes two models' scores"
+                f"{out}: {', '.join(others)} were scored by another model or rule than "
+                f"{model} with the {rule} rule (their parquet metadata, agrilog.model and "
+                "agrilog.rule, say which): the folder mixes two models' scores"
             )
     print_warnings(warnings)
 

@@ -196,7 +196,8 @@ def test_force_never_removes_what_agrilog_did_not_write(tmp_path, sim_mcap):
 
 @pytest.mark.parametrize(
     ("value", "code"),
-    [("--max-pose-gap=-1", 1), ("--time-source=gps", 2)],  # 2: click refuses a choice
+    # 2: outside the option's declared range or choices; 1: what only the library can check
+    [("--max-pose-gap=-1", 2), ("--max-pose-gap=0", 1), ("--time-source=gps", 2)],
 )
 def test_bad_option_values(tmp_path, value, code):
     log = write_log(tmp_path / "ok.mcap", simple_run(factory()))

@@ -340,4 +340,4 @@ def test_scores_name_their_model_and_a_folder_of_two_models_is_warned_about(
         app, ["score", str(runs / "a"), "-m", second, "--out", str(scores), "--force"]
     )
     assert again.exit_code == 0, again.output
-    assert "run=b were scored by another model" in again.stderr, again.stderr
+    assert "run=b were scored by another model or rule" in again.stderr, again.stderr

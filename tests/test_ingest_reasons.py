@@ -537,7 +537,9 @@ def test_fix_and_frame_options_that_cannot_hold_are_refused_and_unchecked_fixes_
     msgs.append(("/tf_static", TF_TYPE, T0, f.tf_static(T0, links)))
     log = write_log(tmp_path / "log.mcap", sorted(msgs, key=lambda m: m[2]))
     result = _cli("ingest", log, "--out", tmp_path / "a", "--max-fix-sigma", "-0.1")
-    assert result.exit_code == 1 and "--max-fix-sigma -0.1: must be positive" in result.output
+    assert result.exit_code == 2 and "--max-fix-sigma" in result.output  # outside its range
+    result = _cli("ingest", log, "--out", tmp_path / "a", "--max-fix-sigma", "0")
+    assert result.exit_code == 1 and "--max-fix-sigma 0.0: must be positive" in result.output
     result = _cli("ingest", log, "--out", tmp_path / "b", "--base-frame", "nope")
     assert result.exit_code == 1, result.output
     assert "--base-frame nope: no such frame in /tf_static (its frames: base_link, lidar)" in (
@@ -583,3 +585,23 @@ def test_two_recordings_of_one_time_are_refused_as_one_run(tmp_path):
     (line,) = _lines(result)
     assert "a.mcap and " in line and "b.mcap both hold /gps/fix fixes around" in line, line
     assert "two recordings, not the split files of one; ingest them with --each" in line
+
+
+def test_an_altitude_outage_longer_than_a_batch_keeps_the_known_altitudes(tmp_path):
+    # 10 s of fixes without altitude in a 20 s run: no cloud falls to z = 0 (162 m down).
+    f = factory()
+
+    def outage(k, msg):
+        if 50 <= k < 150:
+            msg.altitude = float("nan")
+        return msg
+
+    plain = ingest([write_log(tmp_path / "p.mcap", _moving_run(f, 20.0))], tmp_path / "p")
+    run = ingest(
+        [write_log(tmp_path / "o.mcap", _moving_run(f, 20.0, edit=outage))], tmp_path / "o"
+    )
+    kept = run.frames["status"] == "kept"
+    assert kept.sum() >= 190
+    assert np.allclose(run.frames.loc[kept, "z"], plain.frames.loc[kept, "z"]), run.frames[
+        "z"
+    ].min()

@@ -271,11 +271,17 @@ class LogSet:
 
 
 def _log_folders_in(directory: Path) -> list[str]:
-    """The subfolders of `directory` that are logs or hold some (recordings side by side)."""
+    """The subfolders of `directory` that are logs or hold some (recordings side by side).
+
+    A link back up the tree (`up -> ..`) is no recording of its own: `ingest --each` does
+    not follow it either.
+    """
+    here = directory.resolve()
     return sorted(
         sub.name
         for sub in directory.iterdir()
         if sub.is_dir()
+        and sub.resolve() not in (here, *here.parents)
         and any((sub / "metadata.yaml").is_file() or any(sub.glob(g)) for g in ("*.mcap", "*.bag"))
     )
 

@@ -50,9 +50,20 @@ def write_training_plot(path: Path, history: list[EpochStats], chosen_epoch: int
 
 
 def write_score_plot(
-    path: Path, scores: np.ndarray, anomalous: np.ndarray, rule: DecisionRule, method: str
+    path: Path,
+    scores: np.ndarray,
+    anomalous: np.ndarray,
+    rule: DecisionRule,
+    method: str,
+    *,
+    scored: str = "Validation",
+    auc: float | None = None,
 ) -> None:
-    """Histograms of normal and anomalous validation scores, th, and s(score) over them."""
+    """Histograms of normal and anomalous scores, th, and s(score) over them.
+
+    `scored` names the frames (train: the validation split; calibrate: the calibration rows),
+    `auc` their ROC-AUC (the rule's validation AUC where not given).
+    """
     fig = Figure(figsize=(8, 4.8), layout="constrained")
     ax = fig.subplots()
     finite = scores[np.isfinite(scores)]
@@ -101,6 +112,7 @@ def write_score_plot(
         fontsize=8,
         frameon=False,
     )
-    auc = "" if rule.validation_auc is None else f", validation ROC-AUC {rule.validation_auc:.3f}"
-    ax.set_title(f"Validation scores and the soft decision rule{auc}")
+    auc = rule.validation_auc if auc is None else auc
+    shown = "" if auc is None else f", ROC-AUC {auc:.3f}"
+    ax.set_title(f"{scored} scores and the soft decision rule{shown}")
     fig.savefig(path, dpi=100)

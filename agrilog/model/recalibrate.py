@@ -151,7 +151,7 @@ def calibrate_model(
             "counts": counts,
             "transition_left_out": int(len(frames) - len(used)),
             "from_model": {
-                "path": str(model.path),
+                "path": str(model.path.absolute()),
                 "sha256": sha256_of(model.path / MODEL_MANIFEST),
             },
         },
@@ -162,7 +162,7 @@ def calibrate_model(
     # same normal frames, as `train` fits it on its dataset's (kept where the runs lack it).
     health_warnings: list[str] = []
     envelope = fit_health(
-        {"inputs": {"runs": [{"path": str(p)} for p in run_paths]}},
+        {"inputs": {"runs": [{"path": str(Path(p).absolute())} for p in run_paths]}},
         pd.concat(normal_frames, ignore_index=True).assign(split="train"),
         health_warnings,
     )
@@ -185,7 +185,15 @@ def calibrate_model(
         # The network is the same, so its training curves are; the scores and the rule are not.
         from agrilog.model.figures import write_score_plot
 
-        write_score_plot(staging / SCORE_PLOT, scores, anomalous, after, manifest["method"])
+        write_score_plot(
+            staging / SCORE_PLOT,
+            scores,
+            anomalous,
+            after,
+            manifest["method"],
+            scored="Calibration rows'",
+            auc=auc,
+        )
         write_manifest(staging / MODEL_MANIFEST, manifest, "model")
     frames = None if envelope is None else int(envelope.fitted_on["frames"])
     return CalibrateResult(Path(out_dir), manifest, before, after, auc, frames, tuple(added))

@@ -66,15 +66,19 @@ def check_scores_dir(out: Path, *, force: bool = False) -> None:
         )
 
 
-def scored_elsewhere(out: Path, model_sha256: str) -> list[str]:
-    """The partitions of a fleet score that another model (or one unrecorded) scored."""
+def scored_elsewhere(out: Path, model_sha256: str, rule: str) -> list[str]:
+    """The partitions of a fleet score that another model or rule (or one unrecorded) scored."""
     out_of_step = []
     for part in sorted(out.glob(f"run=*/{PARTITION_FILE}")):
         try:
             meta = pq.read_schema(part).metadata or {}
         except (OSError, pa.ArrowException):
             continue
-        if meta.get(b"agrilog.model_sha256", b"").decode() != model_sha256:
+        by = (
+            meta.get(b"agrilog.model_sha256", b"").decode(),
+            meta.get(b"agrilog.rule", b"").decode(),
+        )
+        if by != (model_sha256, rule):
             out_of_step.append(part.parent.name)
     return out_of_step
 

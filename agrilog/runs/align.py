@@ -221,6 +221,8 @@ class StreamAligner:
         self.fix_order = StampOrder(selection.fix.topic or "")
         self.last_fix_stamp: int | None = None
         self.fix_last_by_source: dict[int, int] = {}  # each log's latest fix stamp so far
+        self.alt_t: list[int] = []  # the fixes with an altitude (NavSatFix allows NaN): stamps
+        self.alt_v: list[float] = []  # and their altitudes
         self.first_decode_error = ""
         self.first_decode_stamp = 0
         self.heading_source = "track" if self._heading_from_track else "topic"
@@ -329,6 +331,9 @@ class StreamAligner:
             self.fix_frame = msg.header.frame_id
         self.fixes.append(row)
         self.fix_t.append(stamp)
+        if np.isfinite(row[3]):
+            self.alt_t.append(stamp)
+            self.alt_v.append(row[3])
         if self.projection is None:
             self.projection = first_projection(row)
             self.reference_lonlat = (row[2], row[1])
@@ -415,6 +420,12 @@ class StreamAligner:
         window = self.fixes[a:b]
         if not window:
             return None
+        if self.alt_t and any(not np.isfinite(r[3]) for r in window):
+            # An altitude outage longer than the window: from the altitudes known either side.
+            window = [
+                r if np.isfinite(r[3]) else (*r[:3], self._altitude_at(r[0]), *r[4:])
+                for r in window
+            ]
         heading = None
         if not self._heading_from_track and self.headings:
             c = bisect.bisect_left(self.heading_t, lo - margin)
@@ -428,6 +439,15 @@ class StreamAligner:
             config=self.pose_config,
             reference_lonlat=self.reference_lonlat,
         )
+
+    def _altitude_at(self, stamp: int) -> float:
+        """The altitude at `stamp`, between the known ones around it (the nearest at the ends)."""
+        k = bisect.bisect_left(self.alt_t, stamp)
+        if k == 0 or k == len(self.alt_t):
+            return self.alt_v[min(k, len(self.alt_t) - 1)]
+        t0, t1 = self.alt_t[k - 1], self.alt_t[k]
+        w = (stamp - t0) / (t1 - t0)
+        return self.alt_v[k - 1] * (1 - w) + self.alt_v[k] * w
 
     def _set_mount(self, msg: Any) -> None:
         self.cloud_frame = msg.header.frame_id
