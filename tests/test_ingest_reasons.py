@@ -112,6 +112,9 @@ def test_placeholder_fixes_jumps_and_unknown_altitudes_place_nothing_wrong(tmp_p
     kept = placed["status"] == "kept"
     assert (placed.index[kept] >= 3).all() and kept.sum() >= 30
     assert (placed.loc[kept, "x"] - base.loc[placed.index[kept], "x"]).abs().max() < 1e-6
+    assert any(
+        "/gps/fix: 3 fixes at latitude 0, longitude 0" in w for w in run.manifest["warnings"]
+    )
 
     # One fix 111 m off among good ones: left out, named, the clouds around it on the line.
     def jump(k, msg):

@@ -136,6 +136,12 @@ def fix_warnings(
     x, y = projection.to_xy(track.lon[good], track.lat[good])
     jumps = np.flatnonzero(fix_jumps(t, x, y))
     out = []
+    zero = int(((track.lat == 0) & (track.lon == 0) & (track.status > NO_FIX)).sum())
+    if zero:
+        out.append(
+            f"{topic}: {zero} fixes at latitude 0, longitude 0 (a driver's placeholder before it "
+            "has a position) place nothing"
+        )
     if jumps.size:
         k = int(jumps[0])
         off = float(np.hypot(x[k] - x[k - 1], y[k] - y[k - 1]))
