@@ -17,6 +17,7 @@ import glob
 import multiprocessing
 import os
 import signal
+import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
 from dataclasses import dataclass
@@ -242,22 +243,43 @@ def run_tasks(
     scheduler: str | None = None,
     progress: ProgressFn | None = None,
     keeps: str | None = None,
+    output_of: Callable[[Any], Path] | None = None,
 ) -> list[Outcome]:
     """fn(item) for every item, in the items' order; failures become Outcomes with an error.
 
     `keeps` names what a finished task leaves behind on its own ("runs"), where each task
     publishes its output: Ctrl-C then raises `Interrupted`, saying which items had finished.
     Without it, the tasks' results are the caller's to write, and Ctrl-C stays as it is.
+    `output_of(item)` is the file a task writes last: one written since the start counts as
+    finished, though its result had not come back when Ctrl-C came.
     """
     in_fleet(workers, scheduler)
     results: dict[int, tuple[Any, str | None]] = {}
+    started = time.time_ns() - FILE_CLOCK_SLACK_NS
     try:
         _run_all(fn, items, results, workers=workers, scheduler=scheduler, progress=progress)
     except KeyboardInterrupt:
         if keeps is None:
             raise
+        for k, item in enumerate(items):
+            if (
+                k not in results
+                and output_of is not None
+                and _written_since(output_of(item), started)
+            ):
+                results[k] = (None, None)
         raise _fleet_interrupted(names, results, keeps) from None
     return [Outcome(name, *results[k]) for k, name in enumerate(names)]
+
+
+FILE_CLOCK_SLACK_NS = 50_000_000  # file times come from a coarse clock, a few ms behind
+
+
+def _written_since(path: Path, start_ns: int) -> bool:
+    try:
+        return path.stat().st_mtime_ns >= start_ns
+    except OSError:
+        return False
 
 
 def _fleet_interrupted(

@@ -2,9 +2,11 @@
 
 from __future__ import annotations
 
+import os
 import shutil
 import subprocess
 import sys
+import time
 
 import numpy as np
 import pandas as pd
@@ -341,3 +343,26 @@ def test_scores_name_their_model_and_a_folder_of_two_models_is_warned_about(
     )
     assert again.exit_code == 0, again.output
     assert "run=b were scored by another model or rule" in again.stderr, again.stderr
+
+
+def test_a_task_whose_output_is_written_counts_as_finished_though_ctrl_c_beat_its_result(
+    tmp_path,
+):
+    # Ctrl-C right after b wrote its output, before its result came back to the parent.
+    from agrilog.errors import Interrupted
+    from agrilog.fleet import run_tasks
+
+    (tmp_path / "c").write_text("an earlier run's")  # there before: not this fleet's
+    os.utime(tmp_path / "c", (time.time() - 3600, time.time() - 3600))
+
+    def task(item):
+        if item == "c":
+            raise AssertionError("never reached")
+        (tmp_path / item).write_text("done")
+        if item == "b":
+            raise KeyboardInterrupt
+        return item
+
+    names = ["a", "b", "c"]
+    with pytest.raises(Interrupted, match=r"^2 of 3 had finished, .* kept \(a, b\)"):
+        run_tasks(task, names, names, keeps="runs", output_of=lambda item: tmp_path / item)

@@ -391,4 +391,5 @@ def score_each(
         scheduler=scheduler,
         progress=progress,
         keeps=None if out_dir is None else "scores",
+        output_of=lambda job: job.out_file,
     )

@@ -339,6 +339,7 @@ def ingest_each(
             scheduler=scheduler,
             progress=progress,
             keeps="runs",
+            output_of=lambda job: job.out_dir / RUN_MANIFEST,
         )
     finally:
         with contextlib.suppress(OSError):  # made above: no run written (failed, interrupted)
