@@ -29,6 +29,7 @@ from .options import Force, ModelArg, ModelDir, Quiet, Rule, Scheduler, Workers
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
+    from agrilog.model.store import Model
     from agrilog.model.summary import ScoreSummary, TrainSummary
 
 _DEFAULT = SimpleNamespace(**TRAIN_DEFAULTS)  # TrainConfig() without importing torch
@@ -254,7 +255,7 @@ def score_command(
                     progress=progress,
                     rule=rule,
                 )
-            _print_fleet_scores(outcomes, out, as_json, model, loaded.rule.kind_of(rule))
+            _print_fleet_scores(outcomes, out, as_json, loaded, rule)
             exit_on_failures(outcomes)
             if not sum(o.value.frames for o in outcomes if o.value is not None):
                 exit_empty("no input holds a frame to score")
@@ -308,7 +309,11 @@ def scores_format(out: Path, *, fleet: bool) -> str:
 
 
 def _print_fleet_scores(
-    outcomes: list[Outcome[ScoreSummary]], out: Path | None, as_json: bool, model: Path, rule: str
+    outcomes: list[Outcome[ScoreSummary]],
+    out: Path | None,
+    as_json: bool,
+    model: Model,
+    rule: str | None,
 ) -> None:
     if as_json:
         inputs = [
@@ -337,16 +342,16 @@ def _print_fleet_scores(
     warnings = [w for o in outcomes if o.value is not None for w in o.value.warnings]
     if out is not None and any(o.value is not None for o in outcomes):
         console.print(f"[green]wrote[/] {out}/run=*/part-0.parquet")
-        from agrilog.manifest import sha256_of
+        from agrilog.model.score import scored_by
         from agrilog.model.score_table import scored_elsewhere
-        from agrilog.model.store import MODEL_MANIFEST
 
-        others = scored_elsewhere(out, sha256_of(model / MODEL_MANIFEST), rule)
+        about = scored_by(model, rule)
+        others = scored_elsewhere(out, about)
         if others:
             warnings.append(
                 f"{out}: {', '.join(others)} were scored by another model or rule than "
-                f"{model} with the {rule} rule (their parquet metadata, agrilog.model and "
-                "agrilog.rule, say which): the folder mixes two models' scores"
+                f"{model.path} with the {about['rule']} rule (their parquet metadata, "
+                "agrilog.model and agrilog.rule, say which): the folder mixes two models' scores"
             )
     print_warnings(warnings)
 

@@ -29,6 +29,8 @@ class _LogFile(logging.FileHandler):
             sys.stderr.write(f"warning: --log-file {self.baseFilename}: {error}; not logged\n")
 
 
+LOG_FORMAT = "%(asctime)s %(levelname)s %(name)s: %(message)s"
+# How a line LOG_FORMAT writes begins: the time, the level, one of agrilog's loggers.
 LOG_LINE = re.compile(rb"\d{4}-\d\d-\d\d \d\d:\d\d:\d\d,\d{3} [A-Z]+ agrilog")
 
 
@@ -41,10 +43,8 @@ def check_log_file(path: Path) -> None:
     try:
         with path.open("rb") as stream:
             head = stream.read(64)
-    except (FileNotFoundError, IsADirectoryError, NotADirectoryError):
-        return  # a new file (or one open() will name the problem of)
     except OSError:
-        return
+        return  # a new file, or one whose problem opening it for the log will name
     if head and not LOG_LINE.match(head):
         raise ConfigError(
             f"--log-file {path}: the file exists and is not an agrilog log; name a new file, "
@@ -81,7 +81,7 @@ def configure_logging(verbose: int, log_file: Path | None) -> None:
         except OSError as err:
             raise ConfigError(f"--log-file {log_file}: {err.strerror}") from None
         to_file.setLevel(min(shown, logging.INFO))
-        to_file.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(name)s: %(message)s"))
+        to_file.setFormatter(logging.Formatter(LOG_FORMAT))
         handlers.append(to_file)
     for handler in handlers:
         setattr(handler, _OWN, True)

@@ -193,8 +193,9 @@ def open_scored_run(
     chosen: tuple[str, ...] = ()
     if field is not None:
         chosen = tuple(chosen_rows(field, rows) if rows else (r.row_id for r in field.rows))
-        warnings += [trained_row_warning(field, row) for row in rows or () if row in chosen]
-        warnings = [w for w in warnings if w]
+        warnings += [
+            w for row in rows or () if row in chosen and (w := trained_row_warning(field, row))
+        ]
         kept = run.kept
         check_near(field, kept["x"].to_numpy(float), kept["y"].to_numpy(float), str(run.path))
         if find_passes:
@@ -238,12 +239,11 @@ def across_rows_warnings(passes: Sequence[RowPass], field: Field) -> list[str]:
     A field file of another block, or rows whose end points were swapped for their sides,
     still yields passes (frames inside a row's corridor); their figures then mean nothing.
     """
-    direction = {r.row_id: r.direction for r in field.rows}
+    rows = {r.row_id: r for r in field.rows}
     off: dict[str, list[float]] = {}
     for p in passes:
         yaw = p.frames["yaw"].to_numpy(np.float64) if "yaw" in p.frames else np.zeros(0)
-        d = np.abs(np.angle(np.exp(1j * (yaw[np.isfinite(yaw)] - direction[p.row_id]))))
-        off.setdefault(p.row_id, []).extend(np.minimum(d, np.pi - d).tolist())
+        off.setdefault(p.row_id, []).extend(rows[p.row_id].heading_off(yaw[np.isfinite(yaw)]))
     out = []
     for row_id, angles in off.items():
         median = float(np.degrees(np.median(angles))) if angles else 0.0

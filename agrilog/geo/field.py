@@ -56,6 +56,11 @@ class Row:
         (x0, y0), (x1, y1) = self.line.coords[0], self.line.coords[-1]
         return float(np.arctan2(y1 - y0, x1 - x0))
 
+    def heading_off(self, yaw: np.ndarray) -> np.ndarray:
+        """How far (radians, 0 to pi/2) headings `yaw` are from the row's line, either way along."""
+        d = np.abs(np.angle(np.exp(1j * (np.asarray(yaw, np.float64) - self.direction))))
+        return np.minimum(d, np.pi - d)
+
 
 @dataclass(frozen=True)
 class Field:

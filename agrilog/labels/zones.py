@@ -93,12 +93,6 @@ def row_zones(field: Field, shift: float, headland_margin: float = 0.0) -> list[
     return zones
 
 
-def _along(yaw: np.ndarray, direction: float, gate: float) -> np.ndarray:
-    """Heading parallel to the row, in either direction, within `gate` radians."""
-    d = np.abs(np.angle(np.exp(1j * (yaw - direction))))
-    return (d <= gate) | (np.pi - d <= gate)
-
-
 def label_positions(
     x: np.ndarray, y: np.ndarray, yaw: np.ndarray, zones: list[RowZones], heading_gate: float
 ) -> pd.DataFrame:
@@ -126,7 +120,7 @@ def label_positions(
             normal = (
                 mine
                 & shapely.contains_xy(zone.normal, x, y)
-                & _along(yaw, zone.row.direction, heading_gate)
+                & (zone.row.heading_off(yaw) <= heading_gate)
             )
             label[normal] = NORMAL
     return pd.DataFrame({"label": label, "row_index": row_index})

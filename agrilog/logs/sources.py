@@ -282,7 +282,9 @@ def _log_folders_in(directory: Path) -> list[str]:
         for sub in directory.iterdir()
         if sub.is_dir()
         and sub.resolve() not in (here, *here.parents)
-        and any((sub / "metadata.yaml").is_file() or any(sub.glob(g)) for g in ("*.mcap", "*.bag"))
+        and (
+            (sub / "metadata.yaml").is_file() or any(any(sub.glob(g)) for g in ("*.mcap", "*.bag"))
+        )
     )
 
 

@@ -48,7 +48,7 @@ from agrilog.errors import SchemaValidationError
 from agrilog.manifest import read_manifest
 from agrilog.runs.health import HEALTH_COLUMNS
 from agrilog.runs.lane import LANE_AHEAD_M, LANE_STRIP_M
-from agrilog.runs.run import FRAMES_FILE, RUN_MANIFEST
+from agrilog.runs.run import FRAMES_FILE, RUN_MANIFEST, in_run_order
 
 MISSING, SLOTS = "health_missing", "points_slots"
 # Every frames column `HealthEnvelope.delta` reads: a caller that hands it frames carries these.
@@ -193,15 +193,10 @@ def held_along_path(frames: pd.DataFrame, width: np.ndarray, hold_m: float) -> n
     """
     if not {"x", "y"} <= set(frames.columns):
         return width
-    out = width.copy()
-    keys = [c for c in ("run", "stamp_ns") if c in frames]
-    order = np.lexsort([frames[c].to_numpy() for c in reversed(keys)]) if keys else None
-    if order is None:
-        order = np.arange(len(frames))
-    runs = frames["run"].to_numpy()[order] if "run" in frames else np.zeros(len(order))
+    order, new_run = in_run_order(frames)
     xy = frames[["x", "y"]].to_numpy(np.float64)[order]
     step = np.r_[np.inf, np.hypot(*np.diff(xy, axis=0).T)]
-    step[np.r_[True, runs[1:] != runs[:-1]] | ~np.isfinite(step)] = np.inf  # a new run, or lost
+    step[new_run | ~np.isfinite(step)] = np.inf  # a new run, or a frame without a position
     path = np.cumsum(np.where(np.isinf(step), 0.0, step))
     segment = np.cumsum(np.isinf(step))  # a hold never crosses into another segment
     w = width[order]
@@ -211,6 +206,7 @@ def held_along_path(frames: pd.DataFrame, width: np.ndarray, hold_m: float) -> n
         later = slice(k + 1, end)
         same = segment[later] == segment[k]
         held[later] = np.where(same, np.fmax(held[later], w[k]), held[later])
+    out = np.empty_like(width)
     out[order] = held
     return out
 

@@ -34,7 +34,7 @@ from agrilog.model.score_table import PARTITION_FILE, write_table
 from agrilog.model.store import MODEL_MANIFEST, Model, load_model
 from agrilog.model.summary import LabelScores, ScoreSummary
 from agrilog.progress import ProgressFn
-from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST, Run, load_run
+from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST, Run, in_run_order, load_run
 
 BATCH = 256
 WRITE_ROWS = 65_536  # rows of a dataset's score table written at a time
@@ -94,10 +94,8 @@ def with_rule(frames: pd.DataFrame, model: Model, rule: str | None = None) -> pd
     kind = model.rule.kind_of(rule)
     out = frames.reset_index(drop=True).copy()
     s = np.zeros(len(out))
-    keys = [c for c in ("run", "stamp_ns") if c in out]
-    order = np.lexsort([out[c].to_numpy() for c in reversed(keys)]) if keys else np.arange(len(out))
-    runs = out["run"].to_numpy()[order] if "run" in out else np.zeros(len(out))
-    starts = np.flatnonzero(np.r_[True, runs[1:] != runs[:-1]]) if len(out) else np.zeros(0, int)
+    order, new_run = in_run_order(out)
+    starts = np.flatnonzero(new_run)
     scores = out["score"].to_numpy(np.float64)
     for start, end in zip(starts, [*starts[1:], len(out)], strict=True):
         picked = order[start:end]

@@ -66,19 +66,25 @@ def check_scores_dir(out: Path, *, force: bool = False) -> None:
         )
 
 
-def scored_elsewhere(out: Path, model_sha256: str, rule: str) -> list[str]:
-    """The partitions of a fleet score that another model or rule (or one unrecorded) scored."""
+def _about_key(name: str) -> bytes:
+    """The parquet metadata key of one entry of `write_table`'s `about`."""
+    return f"agrilog.{name}".encode()
+
+
+def scored_elsewhere(out: Path, about: dict[str, str]) -> list[str]:
+    """The partitions of a fleet score that another model or rule (or one unrecorded) scored.
+
+    `about` is what this scoring records (`score.scored_by`); the model's path may differ (a
+    copy), its model.json and the rule may not.
+    """
+    same = ("model_sha256", "rule")
     out_of_step = []
     for part in sorted(out.glob(f"run=*/{PARTITION_FILE}")):
         try:
             meta = pq.read_schema(part).metadata or {}
         except (OSError, pa.ArrowException):
             continue
-        by = (
-            meta.get(b"agrilog.model_sha256", b"").decode(),
-            meta.get(b"agrilog.rule", b"").decode(),
-        )
-        if by != (model_sha256, rule):
+        if any(meta.get(_about_key(k), b"").decode() != about[k] for k in same):
             out_of_step.append(part.parent.name)
     return out_of_step
 
@@ -102,7 +108,7 @@ def write_table(
             )
             if writer is None:
                 schema = marked_schema(table.schema, SCORES_KIND)
-                extra = {f"agrilog.{k}".encode(): v.encode() for k, v in (about or {}).items()}
+                extra = {_about_key(k): v.encode() for k, v in (about or {}).items()}
                 writer = pq.ParquetWriter(out, schema.with_metadata({**schema.metadata, **extra}))
             writer.write_table(table)
     finally:

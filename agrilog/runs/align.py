@@ -420,8 +420,8 @@ class StreamAligner:
         window = self.fixes[a:b]
         if not window:
             return None
-        if self.alt_t and any(not np.isfinite(r[3]) for r in window):
-            # An altitude outage longer than the window: from the altitudes known either side.
+        if any(not np.isfinite(r[3]) for r in window):
+            # NavSatFix allows no altitude: from those known either side, over any outage.
             window = [
                 r if np.isfinite(r[3]) else (*r[:3], self._altitude_at(r[0]), *r[4:])
                 for r in window
@@ -441,7 +441,12 @@ class StreamAligner:
         )
 
     def _altitude_at(self, stamp: int) -> float:
-        """The altitude at `stamp`, between the known ones around it (the nearest at the ends)."""
+        """The altitude at `stamp`, between the known ones around it.
+
+        The nearest at the ends; 0 while none is known.
+        """
+        if not self.alt_t:
+            return 0.0
         k = bisect.bisect_left(self.alt_t, stamp)
         if k == 0 or k == len(self.alt_t):
             return self.alt_v[min(k, len(self.alt_t) - 1)]

@@ -59,6 +59,11 @@ def fix_row(stamp_ns: int, msg: Any) -> FixRow:
     )
 
 
+def placeholder(lat: np.ndarray | float, lon: np.ndarray | float) -> np.ndarray | bool:
+    """Latitude 0, longitude 0: what drivers send before they have a position (arrays too)."""
+    return (lat == 0) & (lon == 0)
+
+
 @dataclass(frozen=True)
 class FixTrack:
     """NavSatFix values in stamp order."""
@@ -90,7 +95,7 @@ class FixTrack:
             & np.isfinite(self.lon)
             & (np.abs(self.lat) <= 90)
             & (self.status > NO_FIX)
-            & ~((self.lat == 0) & (self.lon == 0))
+            & ~placeholder(self.lat, self.lon)
         )
 
     def usable(self, min_status: int, max_sigma: float) -> np.ndarray:
@@ -104,7 +109,7 @@ def first_projection(row: FixRow) -> Projection | None:
     _, lat, lon, _, status, _ = row
     if status <= NO_FIX or not (np.isfinite(lat) and np.isfinite(lon)) or abs(lat) > 84:
         return None
-    if lat == 0 and lon == 0:  # a placeholder: its zone would be some 30 degrees off, say
+    if placeholder(lat, lon):  # its zone would be some 30 degrees off, say
         return None
     return utm_projection(lat, lon)
 
@@ -136,7 +141,7 @@ def fix_warnings(
     x, y = projection.to_xy(track.lon[good], track.lat[good])
     jumps = np.flatnonzero(fix_jumps(t, x, y))
     out = []
-    zero = int(((track.lat == 0) & (track.lon == 0) & (track.status > NO_FIX)).sum())
+    zero = int((placeholder(track.lat, track.lon) & (track.status > NO_FIX)).sum())
     if zero:
         out.append(
             f"{topic}: {zero} fixes at latitude 0, longitude 0 (a driver's placeholder before it "
@@ -169,16 +174,6 @@ def fix_warnings(
     return out
 
 
-def altitude_filled(t_ns: np.ndarray, alt: np.ndarray) -> np.ndarray:
-    """Altitudes with the unknown ones (NaN, as NavSatFix allows) interpolated; 0 without any."""
-    known = np.isfinite(alt)
-    if known.all():
-        return alt
-    if not known.any():
-        return np.zeros_like(alt)
-    return np.interp(t_ns, t_ns[known], alt[known])
-
-
 def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
     """ENU yaw of an orientation quaternion (REP-103: 0 = east, counter-clockwise).
 
@@ -195,7 +190,7 @@ def why_no_fix(rows: list[FixRow]) -> str:
     """Why none of these NavSatFix rows has a position, counted by cause."""
     status = sum(1 for r in rows if r[4] <= NO_FIX)
     nan = sum(1 for r in rows if r[4] > NO_FIX and not (np.isfinite(r[1]) and np.isfinite(r[2])))
-    zero = sum(1 for r in rows if r[4] > NO_FIX and r[1] == 0 and r[2] == 0)
+    zero = sum(1 for r in rows if r[4] > NO_FIX and placeholder(r[1], r[2]))
     polar = len(rows) - status - nan - zero
     causes = [
         f"{status} with status -1 (no fix)" if status else "",
@@ -322,7 +317,7 @@ class PoseTrack:
         steady = ~fix_jumps(self._t, x, y)
         self._t, x, y = self._t[steady], x[steady], y[steady]
         self._x, self._y = x, y
-        self._z = altitude_filled(self._t, fixes.alt[good][steady])
+        self._z = fixes.alt[good][steady]  # known: the aligner fills in the unknown ones
         self._status, self._sigma = fixes.status, fixes.sigma_h
         if heading_ns is not None and heading_enu_yaw is not None and heading_ns.size:
             # Convergence at each heading sample, from the nearest fix with a position:

@@ -41,6 +41,22 @@ CLOUD_SCHEMA = pa.schema(
 )
 
 
+def in_run_order(frames: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
+    """The frames' positions run by run in time order, and where each run starts among them.
+
+    What a statistic carried from frame to frame needs (the steady rule, the lane's hold),
+    whatever order a table holds its frames in (`run` and `stamp_ns` where it has them).
+    """
+    keys = [c for c in ("run", "stamp_ns") if c in frames]
+    order = (
+        np.lexsort([frames[c].to_numpy() for c in reversed(keys)])
+        if keys
+        else np.arange(len(frames))
+    )
+    runs = frames["run"].to_numpy()[order] if "run" in frames else np.zeros(len(frames))
+    return order, np.r_[True, runs[1:] != runs[:-1]][: len(frames)]
+
+
 class CloudWriter:
     """Streams frames' points into clouds.parquet, a row group per batch of frames.
 
