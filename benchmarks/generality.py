@@ -10,18 +10,20 @@ the wide vineyard with rows bent up to 0.3 m and surveyed end points 0.2 m off
 Each cell (sensor x kind) simulates one small seeded run (4 rows of 20 m, the sensor's fewest
 columns), ingests and labels it (default roles: one test row, one val row, the rest train) and
 trains the paper's network with the `--quick` settings. Its test rows are reviewed clean (the
-training run itself: training never saw them) and under conditions: a second run of the same
-scene and drive (conditions draw from their own stream) with every fault kind and every
-obstacle kind once per test pass, each in its own interval. One conditions run rather than one
-per category keeps a cell at two simulations; faults and obstacles are scored apart on
-truth.parquet's `fault` and `obstacle` intervals. Clean: with the raw delta of the default
-(steady) rule and of the paper's rule side by side, in-row core time with delta >= 0.5, U-turn
-time with delta < 0.5, extra crossings per pass (evaluate's report.json per pass, pooled by
-frames). Faults / obstacles: the share of their time with delta < 0.5, the worst latency from
-an onset to the first delta < 0.5, and the run's in-row core time outside every condition with
-delta >= 0.5. The clean run is replayed (`replay`, truth given) for the in-row lateral RMS of
-LiDAR, GNSS and both fusions, and for the in-row core frames the default rule doubts, how the
-LiDAR tracker did there against the frames it trusts (its error against the truth, rows lost).
+training run itself: training never saw them) and under conditions: a second run, on a field of
+the same kind and seed with `--conditions-row-count` rows of `--conditions-row-length` m
+(default 2 of 50 m: the test row leaves clean in-row time between the conditions, past each
+one's 1 s of grace), with every fault kind and every obstacle kind once in the test pass, each
+in its own interval. One conditions run rather than one per category keeps a cell at two
+simulations; faults and obstacles are scored apart on truth.parquet's `fault` and `obstacle`
+intervals. Clean: with the raw delta of the default (steady) rule and of the paper's rule side
+by side, in-row core time with delta >= 0.5, U-turn time with delta < 0.5, extra crossings per
+pass (evaluate's report.json per pass, pooled by frames). Faults / obstacles: the share of their
+time with delta < 0.5, the worst latency from an onset to the first delta < 0.5, and the run's
+in-row core time outside every condition (and past its grace) with delta >= 0.5. The clean run
+is replayed (`replay`, truth given) for the in-row lateral RMS of LiDAR, GNSS and both fusions,
+and for the in-row core frames the default rule doubts, how the LiDAR tracker did there against
+the frames it trusts (its error against the truth, rows lost).
 
 A general model is trained on the clean runs of the first `--general-cells` cells whose sensor
 is not `--held-out` (cells run in a diagonal order, so that is a mix of profiles and kinds),
@@ -280,7 +282,15 @@ def run_cell(sensor: str, kind: str, seed: int, out: Path, args: argparse.Namesp
     base = _sim_config(sensor, kind, seed, args)
     configs = {
         "clean": base,
-        "conditions": replace(base, faults=FAULT_KINDS, obstacles=OBSTACLE_KINDS),
+        # its own field of the same kind: a long test row leaves clean in-row time between
+        # the conditions, past each one's grace (a 20 m row packed them 0.2-0.5 s apart)
+        "conditions": replace(
+            base,
+            rows=args.conditions_row_count,
+            row_length=(args.conditions_row_length, args.conditions_row_length),
+            faults=FAULT_KINDS,
+            obstacles=OBSTACLE_KINDS,
+        ),
     }
     sims, runs = {}, {}
     for name, config in configs.items():
@@ -693,6 +703,12 @@ def main() -> None:
     parser.add_argument("--held-out", default="vlp-16", help="sensor the general model never sees")
     parser.add_argument("--rows", type=int, default=4)
     parser.add_argument("--row-length", type=float, default=20.0)
+    parser.add_argument(
+        "--conditions-row-count", type=int, default=2, help="rows of the conditions run's field"
+    )
+    parser.add_argument(
+        "--conditions-row-length", type=float, default=50.0, help="m, the conditions run's rows"
+    )
     parser.add_argument("--epochs", type=int, default=None, help="default: --quick's")
     parser.add_argument("--no-general", action="store_true")
     parser.add_argument("--general-cells", type=int, default=4, help="cells the general trains on")
