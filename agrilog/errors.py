@@ -110,6 +110,33 @@ class Interrupted(KeyboardInterrupt):
     """Ctrl-C, with a message that says truly what was kept and what was not written."""
 
 
+class Terminated(KeyboardInterrupt):
+    """SIGTERM (`kill`, `timeout`, a supervisor's stop): the command stops as Ctrl-C stops it."""
+
+
+_TERMINATED: list[int] = []  # set by the handler: a plain list, as a handler takes no lock
+
+
+def _raise_terminated(signum: int, frame: Any) -> None:
+    _TERMINATED.append(signum)
+    raise Terminated
+
+
+def stop_on_sigterm() -> None:
+    """Have SIGTERM end the command as Ctrl-C does: its staging removed, one line, exit 143.
+
+    By default SIGTERM kills Python where it stands, leaving a half-written `.partial` staging
+    folder beside every output (`timeout 60 agrilog demo` did).
+    """
+    if hasattr(signal, "SIGTERM"):
+        signal.signal(signal.SIGTERM, _raise_terminated)
+
+
+def was_terminated() -> bool:
+    """Whether this process's interrupt came from SIGTERM (exit 143) rather than Ctrl-C (130)."""
+    return bool(_TERMINATED)
+
+
 def system_error_line(err: OSError) -> str:
     """An OSError as one line: the file, what the system said, and for a full disk what to do."""
     where = f"{err.filename}: " if err.filename else ""

@@ -183,6 +183,8 @@ def _worker_task(fn: Callable[[Any], Any], item: Any) -> tuple[Any, str | None]:
     try:
         return _guarded(fn, item)
     except KeyboardInterrupt:
+        if _Worker.terminated:  # its output is cleaned up; a pool that terminates joins it
+            os._exit(143)
         return None, INTERRUPTED
 
 
@@ -191,6 +193,7 @@ class _Worker:
 
     in_task = False
     interrupted = False
+    terminated = False
 
 
 def _worker_started() -> None:
@@ -203,6 +206,7 @@ def _worker_started() -> None:
     hang the others.
     """
     signal.signal(signal.SIGINT, _worker_interrupted)
+    signal.signal(signal.SIGTERM, _worker_terminated)
     raise_swallowed_interrupts(_worker_interrupted)
     _block_sigint(False)
 
@@ -212,6 +216,20 @@ def _worker_interrupted(signum: int, frame: Any) -> None:
     if _Worker.in_task:
         signal.signal(signal.SIGINT, signal.SIG_IGN)  # the parent forwards it too: once is enough
         raise KeyboardInterrupt
+
+
+def _worker_terminated(signum: int, frame: Any) -> None:
+    """SIGTERM ends a running task as Ctrl-C does, then the worker; an idle one dies at once.
+
+    `timeout` and `kill -TERM -PGID` reach the workers with the parent; a pool whose worker
+    died terminates the others the same way and joins them, so none may outlive it.
+    """
+    if not _Worker.in_task:
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        os.kill(os.getpid(), signal.SIGTERM)
+        return
+    _Worker.terminated = True
+    _worker_interrupted(signum, frame)
 
 
 def _collected(future: Any) -> tuple[Any, str | None]:

@@ -147,9 +147,12 @@ def _what_was_kept(written: Sequence[Path]) -> str:
 
 
 def _interrupted(what: str) -> None:
-    err_console.print(f"[bold red]interrupted:[/] {what}", highlight=False, soft_wrap=True)
-    log.error("interrupted: %s", what)
-    raise typer.Exit(code=130) from None
+    from agrilog.errors import was_terminated
+
+    word, code = ("terminated", 143) if was_terminated() else ("interrupted", 130)
+    err_console.print(f"[bold red]{word}:[/] {what}", highlight=False, soft_wrap=True)
+    log.error("%s: %s", word, what)
+    raise typer.Exit(code=code) from None
 
 
 def refuse_bad_output(out: Path, *, force: bool) -> None:

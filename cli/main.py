@@ -185,4 +185,7 @@ def _root(
 
 def main() -> None:
     """Console-script entry point."""
+    from agrilog.errors import stop_on_sigterm
+
+    stop_on_sigterm()
     app()

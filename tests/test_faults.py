@@ -1,4 +1,4 @@
-"""Interrupting ingest, label and train (SIGINT, SIGKILL) leaves the previous output or none."""
+"""Interrupting ingest, label and train (SIGINT, SIGTERM, SIGKILL) leaves the previous output or none."""
 
 from __future__ import annotations
 
@@ -66,14 +66,17 @@ def test_interrupted_ingest_keeps_the_previous_run(sim_mcap, tmp_path):
     done = _cli("ingest", str(sim_mcap.log), "--out", str(out))
     assert done.returncode == 0, done.stderr
     before = sha256_of(out)
-    # Ctrl-C exits 130 after cleaning up (or, when it lands inside pyarrow, by the signal).
-    for sig, codes in ((signal.SIGINT, (130, -2)), (signal.SIGKILL, (-9,))):
+    # Ctrl-C exits 130 after cleaning up (or, when it lands inside pyarrow, by the signal);
+    # SIGTERM (`kill`, `timeout`) the same way, with 143; SIGKILL leaves its staging.
+    stops = {signal.SIGINT: ("interrupted", (130, -2)), signal.SIGTERM: ("terminated", (143,))}
+    for sig in (*stops, signal.SIGKILL):
         proc = _start("ingest", str(sim_mcap.log), "--out", str(out), "--force")
         _wait_for(".run.partial-*/clouds.parquet", tmp_path, proc)
         proc.send_signal(sig)
+        word, codes = stops.get(sig, ("", (-9,)))
         assert proc.wait(timeout=60) in codes
-        if sig == signal.SIGINT:
-            assert "interrupted" in proc.stderr.read() and not _leftovers(tmp_path, "run")
+        if word:
+            assert word in proc.stderr.read() and not _leftovers(tmp_path, "run")
         assert sha256_of(out) == before and len(load_run(out).kept) > 0
     assert _leftovers(tmp_path, "run")  # what the killed process could not clean up
     # A rerun completes, and sweeps what the killed process left behind.
