@@ -132,6 +132,19 @@ def test_placeholder_fixes_jumps_and_unknown_altitudes_place_nothing_wrong(tmp_p
         for w in run.manifest["warnings"]
     )
 
+    # Two wrong fixes in a row, and the very first fix: outvoted by their neighbours all the same.
+    def jumps(k, msg):
+        if k in (0, 20, 21):
+            msg.longitude += 0.002
+        return msg
+
+    run = ingest([write_log(tmp_path / "jumps.mcap", _moving_run(f, edit=jumps))], tmp_path / "js")
+    placed = run.frames.set_index("frame")
+    both = placed.index[(placed["status"] == "kept") & (base["status"] == "kept")]
+    off = np.hypot(*(placed.loc[both, ["x", "y"]] - base.loc[both, ["x", "y"]]).to_numpy().T)
+    assert off.max() < 0.05 and len(both) >= 30, (off.max(), len(both))
+    assert any("/gps/fix: 3 fixes leap more than 30 m/s" in w for w in run.manifest["warnings"])
+
     # No altitude (NaN, as NavSatFix allows): z from the others, or 0 when none has one.
     def no_alt(k, msg):
         if k % 2 or k == 39:

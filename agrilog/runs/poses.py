@@ -114,21 +114,41 @@ def first_projection(row: FixRow) -> Projection | None:
     return utm_projection(lat, lon)
 
 
-def fix_jumps(t_ns: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
-    """Fixes that leap away from the fixes either side of them and back, faster than MAX_SPEED.
+JUMP_NEIGHBOURS = 4  # fixes either side that vote on whether a fix leapt away
+JUMP_SLACK_M = 1.0  # position noise allowed beside MAX_SPEED_M_S between two fixes
 
-    A receiver's one wrong solution (a multipath spike, a wrong RTK ambiguity) would otherwise
-    drag the clouds around it tens of metres off; the fixes either side agree with each other.
+
+def fix_jumps(t_ns: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Fixes that lie farther from most of their neighbours than MAX_SPEED could carry them.
+
+    A receiver's wrong solution (a multipath spike, a wrong RTK ambiguity, one fix or a few in a
+    row) would otherwise drag the clouds around it tens of metres off. Each fix is compared with
+    up to JUMP_NEIGHBOURS fixes either side: one that more than half of them could not have been
+    driven to is a jump. Two wrong fixes in a row, or one at the start or the end of the log, are
+    caught too, while a lasting step (a switch of base station) is not: after it, the fixes
+    agree with each other.
     """
-    out = np.zeros(t_ns.size, bool)
-    if t_ns.size < 3:
-        return out
-    dt = np.maximum(np.diff(t_ns) / 1e9, 1e-3)
-    speed = np.hypot(np.diff(x), np.diff(y)) / dt
-    skip_dt = np.maximum((t_ns[2:] - t_ns[:-2]) / 1e9, 1e-3)
-    skip = np.hypot(x[2:] - x[:-2], y[2:] - y[:-2]) / skip_dt
-    out[1:-1] = (speed[:-1] > MAX_SPEED_M_S) & (speed[1:] > MAX_SPEED_M_S) & (skip <= MAX_SPEED_M_S)
-    return out
+    jumps = np.zeros(t_ns.size, bool)
+    for _ in range(3):  # again without those found: a run of wrong fixes at the log's start
+        rest = np.flatnonzero(~jumps)
+        found = rest[_outvoted((t_ns[rest] - t_ns[0]) / 1e9, x[rest], y[rest])]
+        if not found.size:
+            break
+        jumps[found] = True
+    return jumps
+
+
+def _outvoted(t: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """Fixes that more than half of their up to 2 * JUMP_NEIGHBOURS neighbours could not reach."""
+    n = t.size
+    votes, against = np.zeros(n, int), np.zeros(n, int)
+    for step in range(1, min(JUMP_NEIGHBOURS, n - 1) + 1):
+        reach = MAX_SPEED_M_S * np.abs(t[step:] - t[:-step]) + JUMP_SLACK_M
+        far = np.hypot(x[step:] - x[:-step], y[step:] - y[:-step]) > reach
+        for side in (slice(step, None), slice(None, -step)):  # the later fix, the earlier one
+            votes[side] += 1
+            against[side] += far
+    return (against * 2 > votes) & (votes >= 2)
 
 
 def fix_warnings(
@@ -139,7 +159,8 @@ def fix_warnings(
     good = track.usable(config.min_fix_status, config.max_fix_sigma_m)
     t = track.stamp_ns[good]
     x, y = projection.to_xy(track.lon[good], track.lat[good])
-    jumps = np.flatnonzero(fix_jumps(t, x, y))
+    leapt = fix_jumps(t, x, y)
+    jumps = np.flatnonzero(leapt)
     out = []
     zero = int((placeholder(track.lat, track.lon) & (track.status > NO_FIX)).sum())
     if zero:
@@ -149,10 +170,12 @@ def fix_warnings(
         )
     if jumps.size:
         k = int(jumps[0])
-        off = float(np.hypot(x[k] - x[k - 1], y[k] - y[k - 1]))
+        steady = np.flatnonzero(~leapt)
+        near = steady[np.argmin(np.abs(steady - k))] if steady.size else k
+        off = float(np.hypot(x[k] - x[near], y[k] - y[near]))
         out.append(
             f"{topic}: {jumps.size} fixes leap more than {MAX_SPEED_M_S:.0f} m/s away from the "
-            f"fixes either side of them and back (first at {t[k] / 1e9:.3f} s, {off:.0f} m off): "
+            f"fixes around them (first at {t[k] / 1e9:.3f} s, {off:.0f} m off): "
             "left out"
         )
     no_sigma = int(np.isnan(track.sigma_h[good]).sum())
