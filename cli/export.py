@@ -16,7 +16,7 @@ from ._common import (
     refuse_bad_input,
     reported_errors,
 )
-from .options import AllowLabelMismatch, Force, ModelDir, Quiet, ReviewShift, RunDir
+from .options import AllowLabelMismatch, Force, ModelDir, Quiet, ReviewShift, Rule, RunDir
 
 
 def export_command(
@@ -31,6 +31,7 @@ def export_command(
     ] = None,
     shift: ReviewShift = None,
     allow_label_mismatch: AllowLabelMismatch = False,
+    rule: Rule = None,
     force: Force = False,
     quiet: Quiet = False,
     as_json: JsonFlag = False,
@@ -48,6 +49,7 @@ def export_command(
             field_path=field,
             shift=shift,
             allow_label_mismatch=allow_label_mismatch,
+            rule=rule,
             force=force,
             progress=progress,
         )

@@ -79,6 +79,23 @@ def read_review(path):
     return messages, schemas, metadata
 
 
+def test_export_names_its_scoring_and_takes_the_paper_rule(exported, trained, tmp_path):
+    args, out, scored, run = exported
+    _, model = trained
+    (default,) = [data for name, data in read_review(out)[2] if name == "agrilog.scoring"]
+    assert default["rule"] == "steady" and len(default["model_sha256"]) == 64
+    paper_out = tmp_path / "paper.mcap"
+    result = runner.invoke(app, [*args[:-1], str(paper_out), "--rule", "paper", "-q"])
+    assert result.exit_code == 0, result.output
+    messages, _, metadata = read_review(paper_out)
+    (scoring,) = [data for name, data in metadata if name == "agrilog.scoring"]
+    assert scoring["rule"] == "paper"
+    delta = np.array([m.data for _, m in messages["/agrilog/delta"]])
+    paper = score_run(run, load_model(model.out_dir), rule="paper").sort_values("stamp_ns")
+    np.testing.assert_allclose(delta, paper["delta"].to_numpy())
+    assert not np.allclose(delta, scored["delta"].to_numpy())
+
+
 def test_export_gives_foxglove_a_map_track_rows_and_events(exported, field_run):
     from pyproj import Transformer
 

@@ -284,6 +284,14 @@ def test_season_is_the_same_on_one_process_or_two(small_trained, field_run, tmp_
     for key in ("runs", "rows", "worse", "events"):
         assert serial.report[key] == parallel.report[key]
     validate(serial.report, "season", where="season.json")
+    assert serial.report["config"]["rule"] == "steady"
+    # The paper's rule, named: recorded, and its own confident shares.
+    paper = season([run_dir], model.out_dir, sim.field, tmp_path / "s3", rule="paper")
+    assert paper.report["config"]["rule"] == "paper"
+    assert (
+        paper.report["rows"]
+        != season([run_dir], model.out_dir, sim.field, tmp_path / "s4").report["rows"]
+    )
     events = pd.read_parquet(tmp_path / "s1" / "season_events.parquet")
     pd.testing.assert_frame_equal(
         events, pd.read_parquet(tmp_path / "s2" / "season_events.parquet")

@@ -16,7 +16,8 @@ The MCAP (ROS 2 types, CDR) holds, at each cloud's stamp:
 - `/agrilog/events` std_msgs/String at the start of each low-delta episode (delta < 0.5 for at
   least `min_event_s`) in a row's core (with a field the frames labelled normal; without one,
   where the in-row flag is up), also an `agrilog.event` MCAP metadata record each,
-- the metadata record `agrilog.map`: the CRS, and the origin of map in it and in WGS84.
+- the metadata record `agrilog.map`: the CRS, and the origin of map in it and in WGS84, and
+  `agrilog.scoring`: the model (its path and model.json's sha256) and the rule behind delta.
 
 Foxglove's 3D panel then shows the cloud on the robot's path, and a plot panel delta beside it.
 The timeline parquet has one row per frame, numbers first (t in seconds from the start), then
@@ -55,6 +56,7 @@ from agrilog.manifest import (
     marked_schema,
     parquet_marked,
 )
+from agrilog.model.score import scored_by
 from agrilog.progress import ProgressFn
 
 FLOAT_TYPE, STRING_TYPE, POSE_TYPE, MARKERS_TYPE = (
@@ -174,13 +176,15 @@ def export_review(
     shift: float | None = None,
     allow_label_mismatch: bool = False,
     min_event_s: float = 0.5,
+    rule: str | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> ReviewLog:
     """Score the run and write `out` (MCAP) and its timeline (`out` with .parquet) atomically.
 
     With a field, the frames are labelled with the model's label config (the dataset's, carried
-    in model.json), `shift` None keeping its shift (evaluation.opening).
+    in model.json), `shift` None keeping its shift (evaluation.opening). `rule` names the
+    decision rule of delta (None: the model's default).
     """
     out = Path(out)
     if out.suffix.lower() != ".mcap":  # Foxglove opens an MCAP by its extension
@@ -198,6 +202,7 @@ def export_review(
         shift=shift,
         allow_label_mismatch=allow_label_mismatch,
         find_passes=False,
+        rule=rule,
         what="export",
         progress=progress,
     )
@@ -252,6 +257,7 @@ def export_review(
                     "meaning": "map = the run's CRS shifted by (origin_x, origin_y, origin_z)",
                 },
             )
+            writer.add_metadata("agrilog.scoring", scored_by(opened.models[0], rule))
             if field is not None:
                 strips = [
                     (r.row_id, _in_map(np.asarray(r.line.coords), origin)) for r in field.rows

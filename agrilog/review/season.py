@@ -48,6 +48,7 @@ class SeasonJob:
     shift: float | None  # None: the model's own
     allow_label_mismatch: bool
     min_event_s: float
+    rule: str | None = None  # None: the model's own
 
 
 def review_one(job: SeasonJob) -> dict[str, Any]:
@@ -58,6 +59,7 @@ def review_one(job: SeasonJob) -> dict[str, Any]:
         job.field,
         shift=job.shift,
         allow_label_mismatch=job.allow_label_mismatch,
+        rule=job.rule,
     )
     events = find_events(scored, frame_timeline(scored), min_event_s=job.min_event_s)
     name = scored.run.path.name
@@ -67,6 +69,7 @@ def review_one(job: SeasonJob) -> dict[str, Any]:
         "path": str(scored.run.path),
         "start_ns": int(scored.run.frames["stamp_ns"].min()),
         "shift_m": scored.shift,
+        "rule": scored.models[0].rule.kind_of(job.rule),
         "warnings": list(scored.warnings),
         "rows": row_table(scored.field, coverage, events),
         "events": [e.as_dict() for e in events],
@@ -139,12 +142,16 @@ def season(
     shift: float | None = None,
     allow_label_mismatch: bool = False,
     min_event_s: float = MIN_EVENT_S,
+    rule: str | None = None,
     workers: int = 1,
     scheduler: str | None = None,
     force: bool = False,
     progress: ProgressFn | None = None,
 ) -> SeasonResult:
-    """Review every run, then write the season's page, table and heatmap."""
+    """Review every run, then write the season's page, table and heatmap.
+
+    `rule` names the decision rule of delta (None: the model's default).
+    """
     runs = expand_runs(inputs)
     if not runs:
         raise ConfigError("no run found in the inputs")
@@ -157,6 +164,7 @@ def season(
             shift,
             allow_label_mismatch,
             min_event_s,
+            rule,
         )
         for r in runs
     ]
@@ -188,7 +196,12 @@ def season(
     report = {
         **manifest_header(
             "season",
-            {"shift_m": done[0]["shift_m"], "min_event_s": min_event_s, "worse_by": WORSE_BY},
+            {
+                "shift_m": done[0]["shift_m"],
+                "rule": done[0]["rule"],
+                "min_event_s": min_event_s,
+                "worse_by": WORSE_BY,
+            },
         ),
         "model": str(model_path),
         "field": str(field_path),
