@@ -621,3 +621,52 @@ def test_an_altitude_outage_longer_than_a_batch_keeps_the_known_altitudes(tmp_pa
     assert np.allclose(run.frames.loc[kept, "z"], plain.frames.loc[kept, "z"]), run.frames[
         "z"
     ].min()
+
+
+def test_a_log_with_another_sensors_clouds_is_refused_as_a_split_file(tmp_path):
+    # A second log, right after the first, whose clouds all come on another topic: merged, its
+    # clouds would have been left out without a word.
+    f = factory()
+    first = write_log(tmp_path / "a.mcap", simple_run(f, 3.0))
+    later = [
+        ("/velodyne_points" if t == "/points" else t, m, lt + 3 * SECOND, msg)
+        for t, m, lt, msg in simple_run(f, 3.0, t0=T0 + 3 * SECOND)
+    ]
+    second = write_log(tmp_path / "b.mcap", later)
+    result = _cli("ingest", first, second, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 1 and not (tmp_path / "run").exists()
+    (line,) = _lines(result)
+    assert "b.mcap holds no /points clouds, only /velodyne_points: another sensor's" in line
+    # Named, the first log's clouds are read with the second's fixes, and a warning says so.
+    named = ingest([first, second], tmp_path / "named", IngestConfig(cloud_topic="/points"))
+    assert (named.frames["status"] == "kept").sum() >= 25
+    assert any("only its other topics are read" in w for w in named.manifest["warnings"])
+
+
+@pytest.mark.parametrize(
+    ("bad", "lat", "lon"),
+    [(1, 37.7749, -122.4194), (3, 49.06, 9.5)],
+    ids=["a-stale-fix-from-another-continent", "three-fixes-one-zone-east"],
+)
+def test_first_fixes_from_elsewhere_pick_no_zone_and_place_nothing(tmp_path, bad, lat, lon):
+    # A driver's stale last position before its first real solution: the zone is the median
+    # of the first fixes', and the stale ones are outvoted as jumps.
+    f = factory()
+    plain = ingest([write_log(tmp_path / "plain.mcap", _moving_run(f))], tmp_path / "plain")
+
+    def stale(k, msg):
+        if k < bad:
+            msg.latitude, msg.longitude = lat, lon
+        return msg
+
+    run = ingest([write_log(tmp_path / "stale.mcap", _moving_run(f, edit=stale))], tmp_path / "s")
+    assert run.manifest["crs"] == plain.manifest["crs"]
+    base = plain.frames.set_index("frame")
+    placed = run.frames.set_index("frame")
+    kept = placed.index[placed["status"] == "kept"]
+    assert len(kept) >= 40 - bad - 2
+    off = np.hypot(*(placed.loc[kept, ["x", "y"]] - base.loc[kept, ["x", "y"]]).to_numpy().T)
+    assert off.max() < 0.05, off.max()
+    yaw = np.angle(np.exp(1j * (placed.loc[kept, "yaw"] - base.loc[kept, "yaw"])))
+    assert np.abs(yaw).max() < 1e-3
+    assert any(f"/gps/fix: {bad} fixes leap more" in w for w in run.manifest["warnings"])

@@ -9,11 +9,12 @@ anything.
 from __future__ import annotations
 
 import math
+from collections.abc import Sequence
 from dataclasses import dataclass, field
 from itertools import islice
 from typing import Any, Literal
 
-from agrilog.errors import AgrilogError, TopicNotFoundError
+from agrilog.errors import AgrilogError, ConfigError, TopicNotFoundError
 from agrilog.logs.backend import TopicInfo
 
 Role = Literal["cloud", "fix", "heading", "flag", "tf"]
@@ -30,6 +31,7 @@ ROLE_OPTIONS = {
     "heading": "--heading-topic",
     "flag": "--flag-topic",
 }
+NAMED = "named on the command line"  # the reason of a topic the user chose
 _FLAG_WORDS = ("row",)
 _HEADING_WORDS = ("heading", "attitude", "orientation", "yaw")
 
@@ -140,7 +142,7 @@ def _pick(
             )
         if not info.decodable:
             raise TopicNotFoundError(f"{named}: {info.problem}")
-        return TopicChoice(role, named, "named on the command line")
+        return TopicChoice(role, named, NAMED)
     candidates = [t for t in topics.values() if t.msgtype in types and t.decodable and t.count > 0]
     broken = [t for t in topics.values() if t.msgtype in types and not t.decodable]
     if role == "tf":
@@ -210,3 +212,41 @@ def require_topics(selection: TopicSelection, log_names: str) -> None:
     for choice in (selection.cloud, selection.fix):
         if choice.topic is None:
             raise TopicNotFoundError(f"{log_names}: {choice.reason}; ingest needs one")
+
+
+def check_one_sensor(sources: Sequence[Any], cloud: TopicChoice) -> list[str]:
+    """Refuse a log of the set that holds no clouds of the run's topic, only another's.
+
+    Split files of one recording share their topics; a log whose clouds all come on another
+    topic is another sensor's (or another robot's) recording, whose clouds would be left out
+    without a word. Named with --cloud-topic, only its fixes are read, and a warning says so.
+    """
+    if len(sources) < 2 or cloud.topic is None:
+        return []
+    counts = [(s, s.topics()) for s in sources]
+    holding = [s.path for s, topics in counts if _count(topics, cloud.topic)]
+    warnings = []
+    for source, topics in counts:
+        if _count(topics, cloud.topic):
+            continue
+        others = sorted(
+            t.topic for t in topics.values() if t.msgtype in ROLE_TYPES["cloud"] and t.count
+        )
+        if not others:
+            continue  # a split file between clouds, or a GNSS-only log: nothing left out
+        line = (
+            f"{source.path} holds no {cloud.topic} clouds, only {', '.join(others)}: another "
+            f"sensor's recording, not a split file of {holding[0]}"
+        )
+        if cloud.reason != NAMED:
+            raise ConfigError(
+                f"{line}; ingest each log on its own (--each), or name the clouds to read with "
+                "--cloud-topic"
+            )
+        warnings.append(f"{line}: only its other topics are read")
+    return warnings
+
+
+def _count(topics: dict[str, TopicInfo], topic: str) -> int:
+    info = topics.get(topic)
+    return info.count if info is not None else 0

@@ -37,6 +37,7 @@ from agrilog.runs.poses import (
     REASON_NO_POSE,
     REASON_STAMP_ORDER,
     REASON_UNDECODABLE,
+    ZONE_VOTES,
     FixRow,
     FixTrack,
     PoseConfig,
@@ -44,6 +45,7 @@ from agrilog.runs.poses import (
     StampOrder,
     first_projection,
     fix_row,
+    settled_zone,
     yaw_of_quaternion,
 )
 from agrilog.runs.run import CLOUDS_FILE, CloudWriter
@@ -176,8 +178,13 @@ class StreamAligner:
         progress: ProgressFn | None,
         *,
         known: tuple[TransformTree, str] | None = None,
+        zone: tuple[Projection, tuple[float, float]] | None = None,
     ) -> None:
-        """`known`: the transform tree and fix frame a first pass found (`mounts_came_late`)."""
+        """A pass over the logs; a second one is given what the first found.
+
+        `known`: the transform tree and fix frame (`mounts_came_late`); `zone`: the projection
+        and its reference (lon, lat) the first fixes settled on (`zone_came_late`).
+        """
         self.logs, self.selection, self.config = logs, selection, config
         self.progress = progress
         self.total = logs.topics()[selection.cloud.topic].count
@@ -191,8 +198,8 @@ class StreamAligner:
         self.flags = _FlagLookup(2 * self.gap_ns)
         self.tree = known[0] if known else TransformTree()
         self.tf_seen = selection.tf.topic is None or known is not None
-        self.projection: Projection | None = None
-        self.reference_lonlat = (0.0, 0.0)
+        self.projection, self.reference_lonlat = zone if zone else (None, (0.0, 0.0))
+        self.zone_votes: list[tuple[float, float]] = []  # the first fixes' lat, lon
         self.pose_config = PoseConfig(
             config.max_pose_gap_s, config.min_fix_status, config.max_fix_sigma_m
         )
@@ -285,6 +292,16 @@ class StreamAligner:
         ):
             self.warnings.append(antenna_assumed(base, self.fix_frame))
 
+    def zone_came_late(self) -> tuple[Projection, tuple[float, float]] | None:
+        """The zone the first fixes settled on, where the first fix alone picked another.
+
+        Ingest then reads the log again in the settled zone (`settled_zone`).
+        """
+        settled = settled_zone(self.zone_votes)
+        if settled is None or self.projection is None:
+            return None
+        return settled if settled[0].epsg != self.projection.epsg else None
+
     def mounts_came_late(self) -> bool:
         """True when the mounts were assumed but the log holds them, read after the first clouds.
 
@@ -334,9 +351,11 @@ class StreamAligner:
         if np.isfinite(row[3]):
             self.alt_t.append(stamp)
             self.alt_v.append(row[3])
-        if self.projection is None:
-            self.projection = first_projection(row)
-            self.reference_lonlat = (row[2], row[1])
+        projection = first_projection(row) if len(self.zone_votes) < ZONE_VOTES else None
+        if projection is not None:
+            self.zone_votes.append((row[1], row[2]))
+            if self.projection is None:  # for now: the median of the first fixes settles it
+                self.projection, self.reference_lonlat = projection, (row[2], row[1])
 
     def _repeats_another_log(self, row: FixRow, source: int) -> bool:
         """True for a fix another log already gave; refuse two logs whose fixes overlap in time.

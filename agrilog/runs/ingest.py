@@ -32,7 +32,7 @@ from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
 from agrilog.logs.backend import SALVAGED_NO_CLOUD
 from agrilog.logs.sources import open_logs
 from agrilog.logs.timespan import check_one_recording, slow_fixes_hint
-from agrilog.logs.topics import require_topics, rtk_shares, select_topics
+from agrilog.logs.topics import check_one_sensor, require_topics, rtk_shares, select_topics
 from agrilog.manifest import (
     atomic_output_dir,
     manifest_header,
@@ -117,14 +117,19 @@ def ingest(
                 if source.salvaged.startswith(SALVAGED_NO_CLOUD):
                     raise LogReadError(source.path, source.salvaged)
         require_topics(selection, ", ".join(str(p) for p in paths))
+        holes += check_one_sensor(logs.sources, selection.cloud)
         for choice in selection.choices():
             log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
         work = StreamAligner(logs, selection, config, staging, progress)
         work.run()
-        if work.mounts_came_late():
-            log.info("the mounts came after the first clouds: reading the log again with them")
+        zone = work.zone_came_late()
+        if work.mounts_came_late() or zone:
+            log.info(
+                "the %s came after the first clouds: reading the log again with them",
+                "UTM zone of the fixes" if zone else "mounts",
+            )
             known = (work.tree, work.fix_frame)
-            work = StreamAligner(logs, selection, config, staging, progress, known=known)
+            work = StreamAligner(logs, selection, config, staging, progress, known=known, zone=zone)
             work.run()
         work.warnings.extend(holes)
         # After the read: what --salvage skipped of an indexed log is known only then.

@@ -114,6 +114,29 @@ def first_projection(row: FixRow) -> Projection | None:
     return utm_projection(lat, lon)
 
 
+ZONE_VOTES = 9  # the first fixes with a position whose median picks the UTM zone
+
+
+def settled_zone(
+    positions: list[tuple[float, float]],
+) -> tuple[Projection, tuple[float, float]] | None:
+    """The UTM zone of the median of the first fixes (lat, lon), and that median as lon, lat.
+
+    The first fix alone would let one stale position from another site (a driver's last known
+    fix) pick a zone thousands of kilometres off, in which every real fix then projects with
+    its grid north tens of degrees wrong. Longitudes are taken about the first one, so that a
+    run across the antimeridian has its median there, not at Greenwich.
+    """
+    if not positions:
+        return None
+    lat = np.array([p[0] for p in positions])
+    lon = np.array([p[1] for p in positions])
+    lon_median = lon[0] + float(np.median((lon - lon[0] + 180.0) % 360.0 - 180.0))
+    lon_median = (lon_median + 180.0) % 360.0 - 180.0
+    lat_median = float(np.median(lat))
+    return utm_projection(lat_median, lon_median), (lon_median, lat_median)
+
+
 JUMP_NEIGHBOURS = 4  # fixes either side that vote on whether a fix leapt away
 JUMP_SLACK_M = 1.0  # position noise allowed beside MAX_SPEED_M_S between two fixes
 
@@ -129,6 +152,8 @@ def fix_jumps(t_ns: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     agree with each other.
     """
     jumps = np.zeros(t_ns.size, bool)
+    if t_ns.size < 3:
+        return jumps
     for _ in range(3):  # again without those found: a run of wrong fixes at the log's start
         rest = np.flatnonzero(~jumps)
         found = rest[_outvoted((t_ns[rest] - t_ns[0]) / 1e9, x[rest], y[rest])]
