@@ -514,6 +514,25 @@ def test_zero_quaternions_are_skipped_not_read_as_east(tmp_path):
     assert any("15 messages without an orientation" in w for w in result.manifest["warnings"])
 
 
+def test_an_imu_without_an_orientation_estimate_is_no_heading(tmp_path):
+    # A raw IMU marks its orientation unknown with orientation_covariance[0] = -1 and sends an
+    # identity quaternion, which would read as "facing east" on every cloud.
+    f = factory()
+    msgs = simple_run(f)
+    for k in range(30):
+        t = T0 + k * SECOND // 10
+        imu = f.imu(t, "imu", 0.0, 0.01)
+        imu.orientation_covariance[0] = -1.0
+        msgs.append(("/imu/data", IMU_TYPE, t + 2_000_000, imu))
+    msgs.sort(key=lambda m: m[2])
+    log = write_log(tmp_path / "raw_imu.mcap", msgs)
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 1 and not (tmp_path / "run").exists()
+    (line,) = _lines(result)
+    assert "/imu/data: none of 30 messages holds an orientation" in line, line
+    assert "orientation_covariance[0] of -1" in line and "--heading-from-track" in line
+
+
 @pytest.mark.parametrize("shift_s", [-1.5, 0.0, 0.3])
 def test_clouds_stamped_by_another_clock_than_the_fixes_are_warned_of(tmp_path, shift_s):
     # A LiDAR stamped 1.5 s behind the GNSS: paired by stamps, each cloud gets another moment's

@@ -267,6 +267,8 @@ class StreamAligner:
             elif raw.topic == heading_topic:
                 q = msg.orientation if hasattr(msg, "orientation") else msg.quaternion
                 yaw = yaw_of_quaternion(q.x, q.y, q.z, q.w)
+                if getattr(msg, "orientation_covariance", (0.0,))[0] == -1.0:
+                    yaw = float("nan")  # sensor_msgs/Imu's mark of "no orientation estimate"
                 self._add_heading(self._time(msg, raw.log_time_ns), yaw)
             elif raw.topic == sel.flag.topic:
                 self.flags.add(raw.log_time_ns, bool(msg.data))

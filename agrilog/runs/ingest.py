@@ -83,6 +83,9 @@ class IngestResult:
         return RunSummary.from_manifest(self.run_dir, self.manifest)
 
 
+NO_ORIENTATION = "zero or non-finite quaternions, or an Imu's orientation_covariance[0] of -1"
+
+
 def ingest(
     paths: Sequence[Path],
     out_dir: Path,
@@ -172,14 +175,14 @@ def ingest(
             if work.headings_refused:
                 raise TopicNotFoundError(
                     f"{selection.heading.topic}: none of {work.headings_refused} messages holds "
-                    "an orientation (zero or non-finite quaternions); pass --heading-from-track "
-                    "to use the GNSS course instead"
+                    f"an orientation ({NO_ORIENTATION}); pass --heading-from-track to use the "
+                    "GNSS course instead"
                 )
             work.warnings.append(f"{selection.heading.topic}: no usable message")
         elif work.headings_refused:
             work.warnings.append(
                 f"{selection.heading.topic}: {work.headings_refused} messages without an "
-                "orientation (zero or non-finite quaternions) skipped"
+                f"orientation ({NO_ORIENTATION}) skipped"
             )
         if work.heading_source == "topic":
             work.warnings.extend(_heading_warning(frames, selection.heading.topic))
