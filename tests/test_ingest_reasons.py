@@ -689,3 +689,23 @@ def test_first_fixes_from_elsewhere_pick_no_zone_and_place_nothing(tmp_path, bad
     yaw = np.angle(np.exp(1j * (placed.loc[kept, "yaw"] - base.loc[kept, "yaw"])))
     assert np.abs(yaw).max() < 1e-3
     assert any(f"/gps/fix: {bad} fixes leap more" in w for w in run.manifest["warnings"])
+
+
+def test_fixes_without_a_position_are_counted(tmp_path):
+    # NaN, infinite or out-of-range coordinates among good fixes: they place nothing, said.
+    f = factory()
+
+    def broken(k, msg):
+        if k % 7 == 3:
+            msg.latitude = float("nan")
+        elif k % 7 == 5:
+            msg.longitude = float("inf") if k < 20 else 540.0
+        return msg
+
+    run = ingest([write_log(tmp_path / "nan.mcap", _moving_run(f, edit=broken))], tmp_path / "r")
+    assert (run.frames["status"] == "kept").sum() >= 30
+    assert any(
+        "/gps/fix: 11 fixes with a latitude or longitude that is not a number or out of range "
+        "place nothing" in w
+        for w in run.manifest["warnings"]
+    ), run.manifest["warnings"]

@@ -94,6 +94,7 @@ class FixTrack:
             np.isfinite(self.lat)
             & np.isfinite(self.lon)
             & (np.abs(self.lat) <= 90)
+            & (np.abs(self.lon) <= 180)
             & (self.status > NO_FIX)
             & ~placeholder(self.lat, self.lon)
         )
@@ -107,7 +108,9 @@ class FixTrack:
 def first_projection(row: FixRow) -> Projection | None:
     """The UTM zone of a fix, if the fix has a position."""
     _, lat, lon, _, status, _ = row
-    if status <= NO_FIX or not (np.isfinite(lat) and np.isfinite(lon)) or abs(lat) > 84:
+    if status <= NO_FIX or not (np.isfinite(lat) and np.isfinite(lon)):
+        return None
+    if abs(lat) > 84 or abs(lon) > 180:
         return None
     if placeholder(lat, lon):  # its zone would be some 30 degrees off, say
         return None
@@ -187,11 +190,18 @@ def fix_warnings(
     leapt = fix_jumps(t, x, y)
     jumps = np.flatnonzero(leapt)
     out = []
-    zero = int((placeholder(track.lat, track.lon) & (track.status > NO_FIX)).sum())
+    fixed = track.status > NO_FIX
+    zero = int((placeholder(track.lat, track.lon) & fixed).sum())
     if zero:
         out.append(
             f"{topic}: {zero} fixes at latitude 0, longitude 0 (a driver's placeholder before it "
             "has a position) place nothing"
+        )
+    nowhere = int((fixed & ~track.finite() & ~placeholder(track.lat, track.lon)).sum())
+    if nowhere:
+        out.append(
+            f"{topic}: {nowhere} fixes with a latitude or longitude that is not a number or out "
+            "of range place nothing"
         )
     if jumps.size:
         k = int(jumps[0])
