@@ -358,3 +358,30 @@ def test_a_dual_return_cloud_counts_its_firings_not_its_returns(layout):
     # A single-return cloud has no second returns to take out.
     points, height, width = pack_points(kind, _revolution(16, 900, 0.1, rng))
     assert cloud_fields(make_cloud(points, _pointfields(kind), height, width)).second_returns == 0
+
+
+def test_a_field_of_several_values_a_point_is_not_read():
+    # intensity written as two values a point: the cloud reads as one without intensity, and a
+    # coordinate of three values is refused in words (both once ended the ingest in a traceback).
+    dtype = np.dtype(
+        {
+            "names": ["x", "y", "z", "intensity"],
+            "formats": ["<f4", "<f4", "<f4", ("<f4", 2)],
+            "offsets": [0, 4, 8, 12],
+            "itemsize": 20,
+        }
+    )
+    pts = np.zeros(3, dtype)
+    pts["x"], pts["y"], pts["z"] = [1, 2, 3], [4, 5, 6], [7, 8, 9]
+    fields = [("x", 0, 7), ("y", 4, 7), ("z", 8, 7), ("intensity", 12, 7)]
+    msg = make_cloud(pts, fields, 1, 3)
+    msg.fields[3].count = 2
+    for compiled in (True, False):
+        got = cloud_fields(msg, compiled=compiled)
+        assert got.intensity is None
+        np.testing.assert_allclose(got.x, [1, 2, 3])
+    out, _ = cloud_points(msg)
+    np.testing.assert_allclose(out[:, :3], [[1, 4, 7], [2, 5, 8], [3, 6, 9]])
+    msg.fields[0].count = 3
+    with pytest.raises(MessageDecodeError, match="field 'x' holds 3 values a point"):
+        cloud_fields(msg)

@@ -53,10 +53,10 @@ def _dtype(
             raise MessageDecodeError(
                 f"field {name!r} at offset {offset} does not fit point_step {point_step}"
             )
-        if not name or name in names:
-            continue  # padding fields or duplicates carry nothing we read
+        if not name or name in names or count > 1:
+            continue  # padding fields, duplicates and arrays a point carry nothing we read
         names.append(name)
-        formats.append(base if count <= 1 else (base, count))
+        formats.append(base)
         offsets.append(offset)
     return np.dtype(
         {"names": names, "formats": formats, "offsets": offsets, "itemsize": point_step}
@@ -356,11 +356,15 @@ def _point_view(msg: Any) -> np.ndarray | None:
         raise MessageDecodeError(f"field(s) {', '.join(map(repr, twice))} listed twice")
     if not {"x", "y", "z"} <= names:
         raise MessageDecodeError(f"PointCloud2 without x, y, z fields (has {sorted(names)})")
-    for name, _, datatype, _ in fields:
+    for name, _, datatype, count in fields:
         if name in ("x", "y", "z") and datatype not in (7, 8):
             kind = _DATATYPE_NAMES.get(datatype, f"datatype {datatype}")
             raise MessageDecodeError(
                 f"field {name!r} is {kind}; coordinates must be FLOAT32 or FLOAT64"
+            )
+        if name in ("x", "y", "z") and count > 1:
+            raise MessageDecodeError(
+                f"field {name!r} holds {count} values a point; a coordinate is one"
             )
     dtype = _dtype(fields, step, bool(msg.is_bigendian))
     if height == 0 or width == 0:
