@@ -709,3 +709,27 @@ def test_fixes_without_a_position_are_counted(tmp_path):
         "place nothing" in w
         for w in run.manifest["warnings"]
     ), run.manifest["warnings"]
+
+
+def test_a_recorder_clock_set_wrong_is_named_and_its_times_are_not_read(tmp_path):
+    # The robot's computer booted 174 years ahead; the sensors' stamps are right.
+    from agrilog.logs.inspect import inspect_logs
+
+    years = int(174 * 365.25 * 86400) * SECOND
+    ahead = [(t, m, lt + years, msg) for t, m, lt, msg in simple_run(factory(), 3.0)]
+    log = write_log(tmp_path / "ahead.mcap", ahead)
+    (said,) = [w for w in inspect_logs([log]).warnings if "/points" in w]
+    assert "header stamps 174 years from the log times" in said, said
+    assert "a recorder clock set wrong: ingest reads the header stamps" in said, said
+    run = ingest([log], tmp_path / "run")
+    assert (run.frames["status"] == "kept").sum() >= 25
+    assert run.frames["stamp_ns"].min() == T0
+    by_log = ingest([log], tmp_path / "by-log", IngestConfig(time_source="log"))
+    assert any(
+        "--time-source log: " in w and "the header stamps may be the right ones" in w
+        for w in by_log.manifest["warnings"]
+    )
+    # Past what a nanosecond timestamp holds: refused in one line, not a traceback.
+    beyond = [(t, m, lt + 2**63 - T0, msg) for t, m, lt, msg in simple_run(factory(), 1.0)]
+    result = _cli("ingest", write_log(tmp_path / "beyond.mcap", beyond), "--out", tmp_path / "b")
+    assert result.exit_code == 1 and "past 2262-04-11" in _lines(result)[0]

@@ -16,7 +16,7 @@ import numpy as np
 
 from agrilog.errors import AgrilogError
 from agrilog.logs.sources import LogSet, open_logs
-from agrilog.logs.timespan import MAX_POSE_GAP_S, slow_fixes_hint
+from agrilog.logs.timespan import MAX_POSE_GAP_S, recorder_clock_off, slow_fixes_hint
 from agrilog.logs.topics import TopicChoice, rtk_shares, select_topics
 
 log = logging.getLogger(__name__)
@@ -159,11 +159,19 @@ def inspect_logs(
         for choice in selection.choices():
             log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
         warnings = []
+        clock = recorder_clock_off(logs.sources)
         for t in topics:
             offset = t.stamp_offset_s
             if offset is not None and abs(offset) > 1e8:
+                years = abs(offset) / (365.25 * 86400)
                 warnings.append(
-                    f"{t.topic}: header stamps near 1970; ingest with --time-source log"
+                    f"{t.topic}: header stamps {years:.0f} years from the log times; "
+                    + (
+                        f"{clock}: ingest reads the header stamps (its default)"
+                        if clock
+                        else "stamps near 1970 (a sensor clock never set): ingest with "
+                        "--time-source log"
+                    )
                 )
             elif offset is not None and abs(offset) > 0.2:
                 hint = ""

@@ -8,15 +8,19 @@ as one, they would make a single run that jumps across days.
 from __future__ import annotations
 
 import math
+import time
 from collections.abc import Sequence
 from datetime import datetime, timezone
 
-from agrilog.errors import ConfigError
+from agrilog.errors import ConfigError, LogReadError
 from agrilog.logs.backend import LogSource
 
 
 def _iso(ns: int) -> str:
-    return datetime.fromtimestamp(ns / 1e9, timezone.utc).isoformat(timespec="seconds")
+    try:
+        return datetime.fromtimestamp(ns / 1e9, timezone.utc).isoformat(timespec="seconds")
+    except (OverflowError, ValueError, OSError):  # past year 9999, or before year 1
+        return f"{ns} ns"
 
 
 def _span(seconds: float) -> str:
@@ -27,6 +31,23 @@ def _span(seconds: float) -> str:
 
 
 SPLIT_HOLE_S = 5.0  # a hole between split files that long is said: a file may be missing
+EPOCH_2000_NS = 946_684_800 * 10**9  # no robot log of this field was stamped before it
+LAST_NS = 2**63 - 1  # 2262-04-11: the last moment a signed 64-bit count of nanoseconds holds
+AHEAD_NS = 86_400 * 10**9  # log times more than a day ahead of this machine's clock
+
+
+def recorder_clock_off(sources: Sequence[LogSource]) -> str | None:
+    """Words for log times no recorder writes today (before 2000, or ahead of now); else None.
+
+    A robot's computer that booted without a time source records with its own idea of now; the
+    sensors' header stamps, from the GNSS or PTP clock, are then the right ones.
+    """
+    now = time.time_ns()
+    for source in sources:
+        span = source.time_range()
+        if span is not None and not EPOCH_2000_NS <= span[0] <= now + AHEAD_NS:
+            return f"{source.path}'s log times begin {_iso(span[0])}, a recorder clock set wrong"
+    return None
 
 
 def check_one_recording(sources: Sequence[LogSource], max_gap_s: float) -> list[str]:
@@ -40,6 +61,13 @@ def check_one_recording(sources: Sequence[LogSource], max_gap_s: float) -> list[
     holes: list[str] = []
     if not ranged:
         return holes
+    for (_, end), source in ranged:
+        if end > LAST_NS:
+            raise LogReadError(
+                source.path,
+                f"log times reach {end} ns, past 2262-04-11, the last moment a timestamp holds "
+                "(a recorder clock set wrong)",
+            )
     (before, a) = ranged[0]
     for after, b in ranged[1:]:
         gap_s = (after[0] - before[1]) / 1e9

@@ -31,7 +31,7 @@ from agrilog.errors import (
 from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
 from agrilog.logs.backend import SALVAGED_NO_CLOUD
 from agrilog.logs.sources import open_logs
-from agrilog.logs.timespan import check_one_recording, slow_fixes_hint
+from agrilog.logs.timespan import check_one_recording, recorder_clock_off, slow_fixes_hint
 from agrilog.logs.topics import check_one_sensor, require_topics, rtk_shares, select_topics
 from agrilog.manifest import (
     atomic_output_dir,
@@ -104,6 +104,9 @@ def ingest(
         atomic_output_dir(out_dir, force=force, manifest=RUN_MANIFEST) as staging,
     ):
         holes = check_one_recording(logs.sources, config.max_split_gap_s)
+        clock = recorder_clock_off(logs.sources) if config.time_source == "log" else None
+        if clock:  # the run would be stamped by it
+            holes.append(f"--time-source log: {clock}; the header stamps may be the right ones")
         topics = logs.topics()
         selection = select_topics(
             topics,

@@ -15,9 +15,9 @@ import numpy as np
 
 from agrilog.errors import StampError
 from agrilog.geo.projection import Projection, utm_projection
+from agrilog.logs.timespan import EPOCH_2000_NS
 
 NO_FIX, FIX, SBAS_FIX, GBAS_FIX = -1, 0, 1, 2
-EPOCH_2000_NS = 946_684_800 * 10**9
 
 # Drop reasons, in the order they are tested.
 REASON_DUPLICATE = "duplicate"  # the stamp and size of a cloud just before: the same message again
