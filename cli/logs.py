@@ -127,7 +127,10 @@ def ingest_command(
     ] = "base_link",
     lidar_mount: Annotated[
         str | None,
-        typer.Option(help="x,y,z,yaw_deg of the LiDAR in base_link, when /tf_static lacks it."),
+        typer.Option(
+            help="x,y,z,yaw_deg of the LiDAR in base_link, where /tf_static lacks it (or has "
+            "it wrong: the option replaces it, and a warning says so)."
+        ),
     ] = None,
     antenna_lever: Annotated[
         str | None, typer.Option(help="x,y,z of the GNSS antenna in base_link.")

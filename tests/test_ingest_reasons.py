@@ -733,3 +733,32 @@ def test_a_recorder_clock_set_wrong_is_named_and_its_times_are_not_read(tmp_path
     beyond = [(t, m, lt + 2**63 - T0, msg) for t, m, lt, msg in simple_run(factory(), 1.0)]
     result = _cli("ingest", write_log(tmp_path / "beyond.mcap", beyond), "--out", tmp_path / "b")
     assert result.exit_code == 1 and "past 2262-04-11" in _lines(result)[0]
+
+
+def test_a_broken_mount_is_named_and_an_option_that_replaces_one_is_said(tmp_path):
+    f = factory()
+    msgs = _moving_run(f)
+    links = [
+        ("base_link", "lidar", (0.8, 0.0, 1.2), (0.0, 0.0, 0.0, 0.0)),  # no rotation at all
+        ("base_link", "gps", (-0.3, 0.1, 1.5), 0.0),
+    ]
+    msgs.append(("/tf_static", TF_TYPE, T0, f.tf_static(T0, links)))
+    log = write_log(tmp_path / "tf.mcap", sorted(msgs, key=lambda m: m[2]))
+    run = ingest([log], tmp_path / "run")
+    assert any(
+        "base_link <- 'lidar' has a zero or non-finite rotation: the LiDAR is assumed" in w
+        for w in run.manifest["warnings"]
+    ), run.manifest["warnings"]
+    # An antenna lever other than the log's: used, and said; one that repeats it says nothing.
+    other = ingest([log], tmp_path / "o", IngestConfig(antenna_lever=(-0.3, 0.1, 1.0)))
+    assert other.manifest["mounts"]["antenna"]["source"] == "options"
+    said = [w for w in other.manifest["warnings"] if "--antenna-lever replaces" in w]
+    assert len(said) == 1 and "base_link <- 'gps'" in said[0], other.manifest["warnings"]
+    same = ingest([log], tmp_path / "s", IngestConfig(antenna_lever=(-0.3, 0.1, 1.5)))
+    assert not [w for w in same.manifest["warnings"] if "replaces" in w]
+    # A lever in millimetres: refused before anything is read.
+    result = _cli("ingest", log, "--out", tmp_path / "mm", "--antenna-lever", "0,0,1500")
+    assert (
+        result.exit_code == 1
+        and "--antenna-lever 0,0,1500: a lever of more than" in (_lines(result)[0])
+    )

@@ -77,26 +77,47 @@ def _mounts(
     `tf_source` names where the tree's transforms came from: "tf_static", or "tf" (a log
     that repeats its static transforms on /tf).
     """
+    base = config.base_frame
+    in_log = tree.lookup(base, cloud_frame)
     if config.lidar_mount is not None:
         x, y, z, yaw = config.lidar_mount
         lidar, lidar_src = RigidTransform.from_xyz_yaw((x, y, z), np.radians(yaw)), "options"
-    elif (found := tree.lookup(config.base_frame, cloud_frame)) is not None:
-        lidar, lidar_src = found, tf_source
+        if in_log is not None and not in_log.close_to(lidar):
+            warnings.append(overridden("--lidar-mount", tf_source, base, cloud_frame))
+    elif in_log is not None:
+        lidar, lidar_src = in_log, tf_source
     else:
         lidar, lidar_src = RigidTransform.identity(), "assumed"
+        broken = tree.broken_link(base, cloud_frame)
         warnings.append(
-            f"no transform {config.base_frame} <- {cloud_frame!r}: the LiDAR is assumed at base_link, "
-            "axes aligned (give --lidar-mount)"
+            f"{broken if broken else f'no transform {base} <- {cloud_frame!r}'}: the LiDAR is "
+            "assumed at base_link, axes aligned (give --lidar-mount)"
         )
+    antenna_in_log = tree.lookup(base, fix_frame) if fix_frame else None
     if config.antenna_lever is not None:
         antenna, antenna_src = np.asarray(config.antenna_lever, float), "options"
-    elif (found := tree.lookup(config.base_frame, fix_frame)) is not None:
-        antenna, antenna_src = found.translation, tf_source
+        if antenna_in_log is not None and not np.allclose(
+            antenna_in_log.translation, antenna, atol=LEVER_TOLERANCE_M
+        ):
+            warnings.append(overridden("--antenna-lever", tf_source, base, fix_frame))
+    elif antenna_in_log is not None:
+        antenna, antenna_src = antenna_in_log.translation, tf_source
     else:
         antenna, antenna_src = np.zeros(3), "assumed"
         if fix_frame:  # else no fix came yet: the aligner says it once the frame is known
-            warnings.append(antenna_assumed(config.base_frame, fix_frame))
+            warnings.append(antenna_assumed(base, fix_frame))
     return lidar, lidar_src, antenna, antenna_src
+
+
+LEVER_TOLERANCE_M = 0.01  # an option this close to the log's transform repeats it
+
+
+def overridden(option: str, tf_source: str, base: str, frame: str) -> str:
+    """The warning for an option that replaces a transform the log holds, and differs from it."""
+    return (
+        f"{option} replaces /{tf_source}'s {base} <- {frame!r}, which differs from it: the "
+        "option is used"
+    )
 
 
 def antenna_assumed(base_frame: str, fix_frame: str) -> str:

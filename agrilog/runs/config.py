@@ -10,6 +10,7 @@ from agrilog.logs.timespan import MAX_POSE_GAP_S
 from agrilog.runs.lane import LANE_HALF_WIDTH_M, LANE_STRIP_M, MAX_STRIPS
 
 DEFAULT_BASE_FRAME = "base_link"
+MAX_LEVER_M = 20.0  # a sensor this far from base_link is on another vehicle (or in mm)
 
 
 @dataclass(frozen=True)
@@ -55,6 +56,15 @@ class IngestConfig:
             raise ConfigError(
                 f"region of interest range {self.roi_range_m}, z {self.roi_z_m} is empty"
             )
+        for option, values in (
+            ("--lidar-mount", self.lidar_mount[:3] if self.lidar_mount else ()),
+            ("--antenna-lever", self.antenna_lever or ()),
+        ):
+            if any(abs(v) > MAX_LEVER_M for v in values):
+                raise ConfigError(
+                    f"{option} {','.join(f'{v:g}' for v in values)}: a lever of more than "
+                    f"{MAX_LEVER_M:g} m from base_link (metres, not millimetres?)"
+                )
         if self.time_source not in ("header", "log"):
             raise ConfigError(f"--time-source {self.time_source!r}: expected header or log")
         if self.min_fix_status not in (-1, 0, 1, 2):

@@ -39,6 +39,12 @@ class RigidTransform:
         r = self.rotation.T
         return RigidTransform(r, -r @ self.translation)
 
+    def close_to(self, other: RigidTransform, metres: float = 0.01, degrees: float = 0.5) -> bool:
+        """Whether `other` places a point within `metres` and turns it within `degrees`."""
+        turn = Rotation.from_matrix(self.rotation.T @ other.rotation).magnitude()
+        shift = float(np.linalg.norm(self.translation - other.translation))
+        return shift <= metres and np.degrees(turn) <= degrees
+
     def as_dict(self) -> dict[str, list[float]]:
         """JSON form: translation and quaternion (x, y, z, w)."""
         return {
@@ -54,6 +60,7 @@ class TransformTree:
 
     def __init__(self) -> None:
         self._parent: dict[str, tuple[str, RigidTransform]] = {}
+        self.invalid: dict[str, str] = {}  # child frame: its parent, where the rotation was none
 
     def add_message(self, msg: Any) -> None:
         """Add every transform of a tf2_msgs/TFMessage."""
@@ -62,6 +69,7 @@ class TransformTree:
             t = ts.transform.translation
             quat = np.array([q.x, q.y, q.z, q.w], float)
             if not np.isfinite(quat).all() or np.linalg.norm(quat) < 1e-9:
+                self.invalid[_clean(ts.child_frame_id)] = _clean(ts.header.frame_id)
                 continue
             self._parent[_clean(ts.child_frame_id)] = (
                 _clean(ts.header.frame_id),
@@ -86,6 +94,23 @@ class TransformTree:
             transform = step.compose(transform)
             frame = parent
         return frame, transform
+
+    def broken_link(self, target: str, source: str) -> str | None:
+        """Words for a transform on the way from `source` that the tf topic gave no rotation.
+
+        A zero (or non-finite) quaternion is no rotation, so the transform is left out; the
+        mount then reads as missing, which would hide that the log holds a wrong one.
+        """
+        target, frame = _clean(target), _clean(source)
+        seen = set()
+        while frame not in seen:
+            seen.add(frame)
+            if frame in self.invalid:
+                return f"{self.invalid[frame]} <- {frame!r} has a zero or non-finite rotation"
+            if frame == target or frame not in self._parent:
+                return None
+            frame = self._parent[frame][0]
+        return None
 
     def lookup(self, target: str, source: str) -> RigidTransform | None:
         """Transform that maps points of `source` into `target`, or None if not connected."""
