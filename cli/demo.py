@@ -20,7 +20,10 @@ def demo_command(
     out: Annotated[
         Path, typer.Option("--out", "-o", help="Directory for every output of the demo.")
     ] = Path("demo-out"),
-    rows: Annotated[int, typer.Option(help="Rows per simulated vineyard.")] = 4,
+    rows: Annotated[
+        int,
+        typer.Option(min=3, help="Rows per simulated vineyard (train, val and test need three)."),
+    ] = 4,
     row_length: Annotated[float, typer.Option(help="Row length (m).")] = 40.0,
     seed: Annotated[
         int, typer.Option(min=0, help="Seed of both simulations and the training.")

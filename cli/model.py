@@ -372,12 +372,15 @@ def export_command(
 ) -> None:
     """Export the scorer with its decision rule (images to score, delta) for the robot."""
     refuse_bad_input(model, "model")
-    from agrilog.model.export import export_model, sidecar_of
+    from agrilog.model.export import export_model, graph_rule_warning, sidecar_of
     from agrilog.model.store import load_model
 
     with reported_errors():
-        path = export_model(load_model(model), format, out, force=force)
+        loaded = load_model(model)
+        path = export_model(loaded, format, out, force=force)
+    warnings = [w for w in (graph_rule_warning(loaded),) if w]
     if as_json:
-        print_json({"scorer": str(path), "metadata": str(sidecar_of(path))})
+        print_json({"scorer": str(path), "metadata": str(sidecar_of(path)), "warnings": warnings})
         return
     console.print(f"[green]wrote[/] {path} and {sidecar_of(path)} (Hough parameters, rule)")
+    print_warnings(warnings)

@@ -146,6 +146,8 @@ def test_train_score_export_from_the_cli(tmp_path, small_dataset):
     assert table["score"].nunique() > 10
     result = runner.invoke(app, ["export-model", str(model), "--format", "torchscript"])
     assert result.exit_code == 0 and (model / "scorer.pt").is_file()
+    # The model's default is the steady rule; the graph's delta is the paper's: said.
+    assert "the exported delta follows the paper's rule, not the steady rule" in result.stderr
 
 
 def test_an_error_is_one_line_from_the_real_command(tmp_path):

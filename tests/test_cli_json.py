@@ -72,6 +72,7 @@ def test_label_train_score_export_json(tmp_path, field_run, small_trained):
     assert [i["summary"]["frames"] > 0 for i in fleet["inputs"]] == [True, True]
     exported = run_json("export-model", model_dir, "--out", tmp_path / "scorer.pt")
     assert exported["scorer"] == str(tmp_path / "scorer.pt")
+    assert [w for w in exported["warnings"] if "follows the paper's rule" in w]
     review = run_json("export", run_dir, "-m", model_dir, "--out", tmp_path / "review.mcap")
     assert review["frames"] == scores["frames"]
 

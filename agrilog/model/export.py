@@ -70,6 +70,17 @@ def deployed(model: Model, rule: str | None = PAPER) -> DeployedModule:
     ).eval()
 
 
+def graph_rule_warning(model: Model) -> str | None:
+    """Words for a model whose default rule is the steady one: the graph's delta is the paper's."""
+    if model.rule.kind != STEADY:
+        return None
+    return (
+        f"{model.path}: the exported delta follows the paper's rule, not the steady rule that "
+        "score, evaluate and review use by default (its hysteresis holds a state a graph of "
+        "independent images cannot); the sidecar's rule.steady holds it for the robot to apply"
+    )
+
+
 def export_model(
     model: Model,
     fmt: str,
