@@ -207,9 +207,9 @@ def score_command(
         typer.Option(
             "--out",
             "-o",
-            help="Write per-frame scores to a .parquet or .csv file (by its extension); for "
-            "several inputs a directory of parquet partitioned run=<name>/ that DuckDB and "
-            "Spark read.",
+            help="Write per-frame scores to a .parquet or .csv file (by its extension); a name "
+            "without one, or a .parquet name for several inputs, is a folder of parquet "
+            "partitioned run=<name>/ that pandas, DuckDB and Spark read as one table.",
         ),
     ] = None,
     workers: Workers = 1,

@@ -140,6 +140,10 @@ def test_train_score_export_from_the_cli(tmp_path, small_dataset):
     import pandas as pd
 
     assert summary["frames"] == len(load_dataset(small_dataset).samples)
+    # A dataset's delta is the network's alone where the model also checks sensor health.
+    has_health = manifest.get("health") is not None
+    said = [w for w in summary["warnings"] if "carry no sensor health" in w]
+    assert len(said) == int(has_health), (has_health, summary["warnings"])
 
     table = pd.read_parquet(scores)
     assert {"score", "s", "delta", "label"} <= set(table.columns)

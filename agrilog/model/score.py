@@ -301,7 +301,21 @@ def score_to_file(
     log.info("dataset %s: %d samples scored; wrote %s (%s)", path, len(scores), out, fmt)
     light = pd.DataFrame({"score": scores, "delta": 1.0 - s})
     light["label"] = samples["label"].reset_index(drop=True)  # its dtype, as score_path has it
-    return summarise(path, "dataset", light)
+    return summarise(path, "dataset", light, no_health_in(path, model))
+
+
+def no_health_in(path: Path, model: Model) -> tuple[str, ...]:
+    """A dataset's note where the model checks sensor health: its samples carry none.
+
+    A run's delta also falls where the sensor's health leaves its envelope; a dataset keeps only
+    the Hough images, so the same frames there get the network's delta alone.
+    """
+    if model.health is None:
+        return ()
+    return (
+        f"{path}: a dataset's samples carry no sensor health, so delta is the network's alone; "
+        "score the run for the health checks too",
+    )
 
 
 def score_path(
@@ -310,7 +324,8 @@ def score_path(
     """Score a run directory or a dataset directory, whichever `path` is."""
     path = Path(path)
     if (path / DATASET_MANIFEST).is_file():
-        return ScoreResult(path, "dataset", score_dataset(path, model, progress, rule))
+        frames = score_dataset(path, model, progress, rule)
+        return ScoreResult(path, "dataset", frames, no_health_in(path, model))
     if (path / RUN_MANIFEST).is_file():
         run = load_run(path)
         differs = health_pass_warning(run.path, run.manifest, model.health, model.path)
