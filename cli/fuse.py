@@ -55,7 +55,9 @@ def fuse_command(
     ] = None,
     hold: Annotated[
         float,
-        typer.Option(help="Seconds over which a lost LiDAR's last offset from GNSS fades out."),
+        typer.Option(
+            min=0, help="Seconds over which a lost LiDAR's last offset from GNSS fades out."
+        ),
     ] = 1.0,
     truth: Annotated[
         Path | None,

@@ -20,7 +20,7 @@ from ._common import (
     reported_errors,
 )
 from .choices import LANE_HALF_WIDTH_M, TimeSource
-from .options import Force, Quiet, Scheduler, Workers, floats
+from .options import Force, Quiet, Scheduler, Workers, floats, more_than_zero
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
@@ -144,13 +144,25 @@ def ingest_command(
         ),
     ] = 0.25,
     min_fix_status: Annotated[
-        int, typer.Option(help="Least NavSatStatus kept: 2 RTK (GBAS), 1 SBAS, 0 any fix.")
+        int,
+        typer.Option(
+            min=-1,
+            max=2,
+            help="Least NavSatStatus kept: 2 RTK (GBAS), 1 SBAS, 0 any fix, -1 even no fix.",
+        ),
     ] = 2,
     max_fix_sigma: Annotated[
-        float, typer.Option(min=0, help="Largest horizontal fix sigma (m) from the covariance.")
+        float,
+        typer.Option(
+            callback=more_than_zero,
+            help="Largest horizontal fix sigma (m, > 0) from the covariance.",
+        ),
     ] = 0.10,
     roi_range: Annotated[
-        float, typer.Option(min=0, help="Keep points within this many metres in x and y.")
+        float,
+        typer.Option(
+            callback=more_than_zero, help="Keep points within this many metres (> 0) in x and y."
+        ),
     ] = 30.0,
     time_source: Annotated[
         TimeSource | None,

@@ -25,7 +25,17 @@ from ._common import (
     reported_errors,
 )
 from .choices import QUICK, TRAIN_DEFAULTS, Device, ExportFormat, Head, Keep, Method
-from .options import Force, ModelArg, ModelDir, Quiet, Rule, Scheduler, Workers
+from .options import (
+    Force,
+    ModelArg,
+    ModelDir,
+    Quiet,
+    Rule,
+    Scheduler,
+    Workers,
+    a_share,
+    more_than_zero,
+)
 
 if TYPE_CHECKING:
     from agrilog.fleet import Outcome
@@ -51,10 +61,11 @@ def train_command(
     ] = False,
     epochs: Annotated[int | None, typer.Option(min=1, help="Training epochs [paper: 100].")] = None,
     lr: Annotated[
-        float | None, typer.Option(min=0, help="Adam learning rate [paper: 1e-5].")
+        float | None,
+        typer.Option(callback=more_than_zero, help="Adam learning rate, > 0 [paper: 1e-5]."),
     ] = None,
     weight_decay: Annotated[
-        float, typer.Option(help="lambda, the weight decay of the SVDD loss.")
+        float, typer.Option(min=0, help="lambda, the weight decay of the SVDD loss.")
     ] = _DEFAULT.weight_decay,
     batch_size: Annotated[
         int, typer.Option(min=2, help="Training batch size.")
@@ -70,7 +81,8 @@ def train_command(
         ),
     ] = _DEFAULT.head,
     centre_eps: Annotated[
-        float, typer.Option(help="Components of c nearer zero than this are pushed to +-eps.")
+        float,
+        typer.Option(min=0, help="Components of c nearer zero than this are pushed to +-eps."),
     ] = _DEFAULT.centre_eps,
     keep: Annotated[
         Keep,
@@ -84,7 +96,7 @@ def train_command(
     seed: Annotated[int, typer.Option(min=0, help="Seed of initialisation and shuffling.")] = 0,
     nu: Annotated[
         float,
-        typer.Option(min=0, max=1, help="ocsvm: bound on the outlier fraction, in (0, 1]."),
+        typer.Option(callback=a_share, help="ocsvm: bound on the outlier fraction, in (0, 1]."),
     ] = _DEFAULT.nu,
     trees: Annotated[int, typer.Option(min=1, help="iforest: number of trees.")] = _DEFAULT.trees,
     resume: Annotated[

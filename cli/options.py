@@ -29,6 +29,20 @@ def floats(text: str, count: int, what: str, option: str) -> tuple[float, ...]:
     return values
 
 
+def more_than_zero(value: float | None) -> float | None:
+    """A Typer callback for a value that must exceed 0, a bound `min=` cannot state (exit 2)."""
+    if value is not None and not (math.isfinite(value) and value > 0):
+        raise typer.BadParameter(f"{value:g}: expected a finite number more than 0")
+    return value
+
+
+def a_share(value: float) -> float:
+    """A Typer callback for a share in (0, 1] (exit 2 outside it)."""
+    if not 0 < value <= 1:
+        raise typer.BadParameter(f"{value:g}: expected a finite share in (0, 1]")
+    return value
+
+
 def span(text: str, option: str) -> tuple[float, float]:
     """'25' or '60-100' as (min, max), or fail naming the option."""
     try:

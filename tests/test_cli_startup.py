@@ -247,7 +247,7 @@ def help_words(*args: str) -> str:
 
 def test_brackets_in_help_are_shown():
     assert "Training epochs [paper: 100]." in help_words("train")
-    assert "Adam learning rate [paper: 1e-5]." in help_words("train")
+    assert "Adam learning rate, > 0 [paper: 1e-5]." in help_words("train")
     assert "needs agrilog[distributed] and paths" in help_words("ingest")
 
 
