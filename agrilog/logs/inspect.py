@@ -82,8 +82,12 @@ def _stamp_offset_words(offset_s: float, hint: str) -> str:
 
 
 def _sample_topic(logs: LogSet, topic: str) -> tuple[float | None, float | None, str]:
-    """Rate and header offset from the first messages of a topic, and why none decodes."""
-    times, offsets = [], []
+    """Rate and header offset from the first messages of a topic, and why none decodes.
+
+    The rate is the header stamps' where the messages have them (what ingest reads by default,
+    and what its hints are computed from), else the log times'.
+    """
+    times, offsets, stamps = [], [], []
     decoded, failed = 0, ""
     for raw in islice(logs.messages([topic]), SAMPLE):
         times.append(raw.log_time_ns)
@@ -95,10 +99,12 @@ def _sample_topic(logs: LogSet, topic: str) -> tuple[float | None, float | None,
         decoded += 1
         header = getattr(msg, "header", None)
         if header is not None:
-            stamp = header.stamp
-            offsets.append((raw.log_time_ns - (int(stamp.sec) * 10**9 + int(stamp.nanosec))) / 1e9)
+            stamp = int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
+            offsets.append((raw.log_time_ns - stamp) / 1e9)
+            stamps.append(stamp)
     rate = None  # from the median interval: a gap in the first messages does not move it
-    interval = float(np.median(np.diff(times))) if len(times) >= 2 else 0.0
+    ticks = np.unique(stamps) if len(set(stamps)) >= 2 else np.asarray(times)
+    interval = float(np.median(np.diff(ticks))) if len(ticks) >= 2 else 0.0
     if interval > 0:
         rate = 1e9 / interval
     offset = float(np.median(offsets)) if offsets else None
