@@ -110,6 +110,14 @@ def test_verbose_says_what_label_score_and_evaluate_did(tmp_path, field_run, sma
     result = runner.invoke(app, ["-v", *label, "--out", str(tmp_path / "ds"), "-q"])
     assert result.exit_code == 0, result.output
     assert "row roles (seed 0): " in said(result) and f"run {run_dir.name}: " in said(result)
+    assert "DEBUG" not in result.stderr
+    # -vv: each row's labels too, and ingest's mounts and clouds batch by batch.
+    result = runner.invoke(app, ["-vv", *label, "--out", str(tmp_path / "ds2"), "-q"])
+    assert f"run {run_dir.name}, row r01 (" in said(result), said(result)
+    ingest = ["-vv", "ingest", str(sim.log), "--out", str(tmp_path / "r"), "-q"]
+    result = runner.invoke(app, ingest)
+    assert result.exit_code == 0, result.output
+    assert "mounts: LiDAR" in said(result) and "clouds 0-" in said(result)
     score = ["score", str(run_dir), "-m", str(model_dir), "--out", str(tmp_path / "s.csv")]
     result = runner.invoke(app, ["-v", *score, "-q"])
     assert result.exit_code == 0, result.output

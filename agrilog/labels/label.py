@@ -347,6 +347,18 @@ def _log_labels(samples: pd.DataFrame, roles: dict[str, str], seed: int) -> None
     for run, labels in samples.groupby("run", sort=False)["label"]:
         counts = labels.value_counts()
         log.info("run %s: %s", run, ", ".join(f"{n} {label}" for label, n in counts.items()))
+    if log.isEnabledFor(logging.DEBUG):  # -vv: each row's labels and split, run by run
+        for (run, row, split), labels in samples.groupby(
+            ["run", "row_id", "split"], sort=False, dropna=False
+        )["label"]:
+            counts = labels.value_counts()
+            log.debug(
+                "run %s, row %s (%s): %s",
+                run,
+                row,
+                split,
+                ", ".join(f"{n} {label}" for label, n in counts.items()),
+            )
 
 
 def _preview_images(

@@ -214,6 +214,17 @@ def _train_svdd(
         centre = initial_centre(net, train_images, config.batch_size, config.centre_eps, device)
     scorer = ScoringModule(net, centre)
     batches = -(-len(train_images) // config.batch_size)
+    log.debug(
+        "network: %d parameters on %s; centre c: %d components, |c| %.4g; %d training images "
+        "in %d batches an epoch, %d validation images",
+        sum(p.numel() for p in net.parameters()),
+        device,
+        centre.numel(),
+        float(centre.norm()),
+        len(train_images),
+        batches,
+        len(val_images),
+    )
     total = config.epochs * batches
     for epoch in range(start_epoch, config.epochs + 1):
         t0 = time.perf_counter()

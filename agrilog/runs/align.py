@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import bisect
 import itertools
+import logging
 from collections import Counter, deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -54,6 +55,7 @@ from agrilog.runs.transforms import RigidTransform, TransformTree
 if TYPE_CHECKING:
     from agrilog.runs.config import IngestConfig
 
+log = logging.getLogger(__name__)
 BATCH = 32
 RECENT_CLOUDS = 64  # (stamp, size) of the clouds just read: a repeat among them is a duplicate
 
@@ -509,6 +511,13 @@ class StreamAligner:
             tf_source="tf_static" if tf.rstrip("/").endswith("tf_static") else "tf",
         )
         self.mount, self.antenna = mount, antenna
+        log.debug(
+            "mounts: LiDAR %s (%s), antenna at %s m (%s)",
+            mount.as_dict(),
+            lidar_src,
+            [round(float(v), 3) for v in antenna],
+            antenna_src,
+        )
         self.mount_info = {
             "lidar": {**mount.as_dict(), "source": lidar_src},
             "antenna": {
@@ -612,6 +621,18 @@ class StreamAligner:
                     dt_fix_s=poses.dt_fix_s[i],
                 )
             self.rows.append(row)
+        if log.isEnabledFor(logging.DEBUG):
+            placed = self.rows[-len(batch) :]
+            dropped = Counter(r["reason"] for r in placed if r["reason"])
+            log.debug(
+                "clouds %d-%d (%.3f-%.3f s): %d kept%s",
+                placed[0]["frame"],
+                placed[-1]["frame"],
+                stamps.min() / 1e9,
+                stamps.max() / 1e9,
+                len(placed) - sum(dropped.values()),
+                "".join(f", {n} {reason}" for reason, n in sorted(dropped.items())),
+            )
         self._tally_lanes(final=False)
         if self.progress is not None:
             self.progress(len(self.rows), self.total)

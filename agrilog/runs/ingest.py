@@ -103,6 +103,10 @@ def ingest(
         sha256_in_background([s.path for s in logs.sources]) as digest,
         atomic_output_dir(out_dir, force=force, manifest=RUN_MANIFEST) as staging,
     ):
+        for source in logs.sources:
+            topics_of = {t: i.count for t, i in source.topics().items()}
+            log.debug("%s: %s, log times %s, topics %s", source.path, source.format,
+                      source.time_range(), topics_of)  # fmt: skip
         holes = check_one_recording(logs.sources, config.max_split_gap_s)
         clock = recorder_clock_off(logs.sources) if config.time_source == "log" else None
         if clock:  # the run would be stamped by it
