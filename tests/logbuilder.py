@@ -90,15 +90,15 @@ def write_mcap(
         )
         writer.start(profile="ros2", library="agrilog tests")
         schemas: dict[str, int] = {}
-        channels: dict[str, int] = {}
+        channels: dict[tuple[str, str], int] = {}  # a channel per topic and type, as MCAP allows
         for topic, msgtype, log_time, msg in messages:
             if msgtype not in schemas:
                 schemas[msgtype] = writer.register_schema(
                     msgtype, "ros2msg", f.msgdef(msgtype).encode()
                 )
-            if topic not in channels:
-                channels[topic] = writer.register_channel(topic, "cdr", schemas[msgtype])
+            if (topic, msgtype) not in channels:
+                channels[topic, msgtype] = writer.register_channel(topic, "cdr", schemas[msgtype])
             data = bytes(f.serialize(msg, msgtype))
-            writer.add_message(channels[topic], log_time, data, log_time)
+            writer.add_message(channels[topic, msgtype], log_time, data, log_time)
         writer.finish()
     return path

@@ -18,7 +18,7 @@ from agrilog.cli.main import app
 from agrilog.logs.messages import CLOUD_TYPE, FIX_TYPE, IMU_TYPE, TF_TYPE
 from agrilog.runs.ingest import IngestConfig, ingest
 
-from .logbuilder import T0, cloud, factory, fix, simple_run, write_log
+from .logbuilder import T0, cloud, factory, fix, simple_run, write_log, write_mcap
 
 runner = CliRunner()
 SECOND = 10**9
@@ -762,3 +762,19 @@ def test_a_broken_mount_is_named_and_an_option_that_replaces_one_is_said(tmp_pat
         result.exit_code == 1
         and "--antenna-lever 0,0,1500: a lever of more than" in (_lines(result)[0])
     )
+
+
+def test_a_topic_recorded_with_two_types_is_named_not_read_as_one(tmp_path):
+    # A String channel beside the NavSatFix one on /gps/fix: MCAP allows it, each with its schema.
+    f = factory("mcap")
+    msgs = simple_run(f)
+    text = f._t("std_msgs/msg/String")
+    extra = [("/gps/fix", "std_msgs/msg/String", lt + 1, text(data="x"))
+             for t, _, lt, _ in msgs if t == "/gps/fix"]  # fmt: skip
+    log = write_mcap(tmp_path / "mixed.mcap", sorted(msgs + extra, key=lambda m: m[2]))
+    for named in ([], ["--fix-topic", "/gps/fix"]):
+        result = _cli("ingest", log, "--out", tmp_path / "run", *named, "-q")
+        assert result.exit_code == 1 and not (tmp_path / "run").exists()
+        (line,) = _lines(result)
+        assert "/gps/fix: recorded with 2 message types (sensor_msgs/msg/NavSatFix, " in line
+        assert "std_msgs/msg/String); agrilog reads one type a topic" in line

@@ -48,6 +48,14 @@ class TopicInfo:
     problem: str = ""
 
 
+def two_types(topic: str, msgtypes: list[str]) -> str:
+    """The problem of a topic recorded with more than one message type (one of them is read)."""
+    return (
+        f"recorded with {len(msgtypes)} message types ({', '.join(msgtypes)}); agrilog reads "
+        "one type a topic: record them on separate topics"
+    )
+
+
 class LogSource(Protocol):
     """What every log backend offers."""
 

@@ -23,6 +23,7 @@ from agrilog.logs.backend import (
     MessageTypes,
     TopicInfo,
     normalize_msgtype,
+    two_types,
 )
 from agrilog.logs.mcap_chunks import DamagedChunkError, chunk_plan, indexed_counts, read_ahead
 from agrilog.logs.salvage import scan_mcap
@@ -81,6 +82,7 @@ class McapSource:
         except OSError as err:
             raise LogReadError(path, f"cannot be opened ({err.strerror})") from err
         self._channels: dict[str, tuple[str, str]] = {}  # topic -> (msgtype, message encoding)
+        self._mixed: dict[str, list[str]] = {}  # topics recorded with several types: those types
         self._counts: dict[str, int] = {}
         self._range: tuple[int, int] | None = None
         self._scan: list[tuple[str, int, bytes]] | None = None
@@ -132,6 +134,9 @@ class McapSource:
             self._types.failed[msgtype] = f"message encoding {encoding!r} is not ROS"
         else:
             self._types.add(msgtype, schema.data.decode("utf-8", "replace"), schema.encoding)
+        if topic in self._channels and self._channels[topic][0] != msgtype:
+            self._mixed.setdefault(topic, [self._channels[topic][0]]).append(msgtype)
+            return  # the first type stays the topic's; the topic is marked undecodable
         self._channels[topic] = (msgtype, encoding)
 
     def _count_by_scan(self, *, register: bool = False) -> None:
@@ -204,8 +209,10 @@ class McapSource:
                 topic,
                 msgtype,
                 self._counts.get(topic, 0),
-                msgtype not in failed,
-                failed.get(msgtype, ""),
+                msgtype not in failed and topic not in self._mixed,
+                two_types(topic, self._mixed[topic])
+                if topic in self._mixed
+                else failed.get(msgtype, ""),
             )
             for topic, (msgtype, _enc) in self._channels.items()
         }

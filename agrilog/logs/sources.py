@@ -31,6 +31,7 @@ from agrilog.logs.backend import (
     MessageTypes,
     TopicInfo,
     normalize_msgtype,
+    two_types,
 )
 from agrilog.logs.mcap_source import McapSource
 from agrilog.manifest import output_kind_of
@@ -81,6 +82,9 @@ class _RosbagsSource:
         for topic, conns in self._by_topic.items():
             msgtype = normalize_msgtype(conns[0].msgtype)
             problem = self._types.failed.get(msgtype, "")
+            types = list(dict.fromkeys(normalize_msgtype(c.msgtype) for c in conns))
+            if len(types) > 1:
+                problem = two_types(topic, types)
             out[topic] = TopicInfo(
                 topic, msgtype, sum(c.msgcount for c in conns), not problem, problem
             )
@@ -182,12 +186,14 @@ class LogSet:
             for topic, info in source.topics().items():
                 if topic in merged:
                     old = merged[topic]
+                    mixed = two_types(topic, [old.msgtype, info.msgtype])
+                    problem = mixed if old.msgtype != info.msgtype else old.problem or info.problem
                     merged[topic] = TopicInfo(
                         topic,
                         old.msgtype,
                         old.count + info.count,
-                        old.decodable and info.decodable,
-                        old.problem or info.problem,
+                        old.decodable and info.decodable and not problem,
+                        problem,
                     )
                 else:
                     merged[topic] = info
