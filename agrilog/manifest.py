@@ -121,6 +121,15 @@ OUTPUT_MANIFESTS = (
 )  # fmt: skip
 
 
+def refuse_output_in_place(out: Path, source: Path, what: str) -> None:
+    """Refuse an output that is the command's own input: `--force` would not make it right."""
+    if Path(out).resolve() == Path(source).resolve():
+        raise ConfigError(
+            f"--out {out}: is {what}; write to a new directory (the original stays the "
+            "reference it is measured against)"
+        )
+
+
 def check_output_dir(target: Path, *, force: bool = False, manifest: str | None = None) -> None:
     """Give at once the refusals `atomic_output_dir` would give once the work is done.
 

@@ -48,6 +48,10 @@ def calibrate_command(
 ) -> None:
     """Refit th, the spreads and the steady rule on the runs' own labels; the network is kept."""
     refuse_bad_input(model, "model")
+    from agrilog.manifest import refuse_output_in_place
+
+    with reported_errors():
+        refuse_output_in_place(out, model, "the model being calibrated")
     refuse_bad_output(out, force=force)
     from agrilog.model.recalibrate import calibrate_model
 

@@ -664,8 +664,10 @@ def test_calibrate_refuses_to_write_over_the_model_it_calibrates(field_run, quic
     sim, run_dir = field_run
     weights = (Path(quick_model) / "weights.safetensors").read_bytes()
     args = ("calibrate", quick_model, run_dir, "--field", sim.field, "--out", quick_model)
-    result = run_cli(*args, "--force", "-q")
-    assert result.exit_code == 1 and "is the model being calibrated" in result.output
+    for force in ((), ("--force",)):  # the same line with or without --force: no hint at it
+        result = run_cli(*args, *force, "-q")
+        assert result.exit_code == 1 and "is the model being calibrated" in result.output
+        assert "--force" not in result.output
     assert (Path(quick_model) / "weights.safetensors").read_bytes() == weights
 
 

@@ -31,7 +31,13 @@ from agrilog.geo.field import chosen_rows, load_field
 from agrilog.labels.config import LabelConfig
 from agrilog.labels.label import label_frames
 from agrilog.labels.zones import ANOMALOUS, NORMAL
-from agrilog.manifest import atomic_output_dir, check_output_dir, sha256_of, write_manifest
+from agrilog.manifest import (
+    atomic_output_dir,
+    check_output_dir,
+    refuse_output_in_place,
+    sha256_of,
+    write_manifest,
+)
 from agrilog.model.health import fit_health
 from agrilog.model.rule import DecisionRule, calibrate
 from agrilog.model.score import score_run
@@ -92,11 +98,7 @@ def calibrate_model(
     frames and the U-turns that follow them, so that other rows of the same run stay unseen for
     an evaluation. Empty: every row.
     """
-    if Path(out_dir).resolve() == Path(model_path).resolve():
-        raise ConfigError(
-            f"--out {out_dir}: is the model being calibrated; write the calibrated model to "
-            "a new directory (the original stays the reference it is measured against)"
-        )
+    refuse_output_in_place(out_dir, model_path, "the model being calibrated")
     check_output_dir(out_dir, force=force, manifest=MODEL_MANIFEST)
     names = [Path(p).resolve().name for p in run_paths]
     if len(set(names)) != len(names):
