@@ -28,6 +28,7 @@ from pathlib import Path
 from typing import Any
 
 import jsonschema
+from referencing import Registry, Resource
 
 from agrilog import __version__
 from agrilog.errors import (
@@ -419,9 +420,26 @@ def load_schema(name: str) -> dict[str, Any]:
     return json.loads(text)
 
 
+@cache
+def schema_registry() -> Registry:
+    """Every bundled schema by its `$id`: the CLI's refer to each other (cli-evaluate to report).
+
+    A validator given it resolves those references offline; without one, jsonschema would try
+    to fetch their https://agrilog.dev/schemas/ addresses.
+    """
+    resources = []
+    for entry in files("agrilog.schemas").iterdir():
+        if entry.name.endswith(".schema.json"):
+            schema = json.loads(entry.read_text(encoding="utf-8"))
+            resources.append((schema["$id"], Resource.from_contents(schema)))
+    return Registry().with_resources(resources)
+
+
 def validate(document: Any, schema_name: str, *, where: str) -> None:
     """Validate a document against a bundled schema; the error names `where` and the field."""
-    validator = jsonschema.Draft202012Validator(load_schema(schema_name))
+    validator = jsonschema.Draft202012Validator(
+        load_schema(schema_name), registry=schema_registry()
+    )
     error = jsonschema.exceptions.best_match(validator.iter_errors(document))
     if error is not None:
         location = "/".join(str(p) for p in error.absolute_path) or "(top level)"

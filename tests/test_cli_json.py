@@ -4,30 +4,19 @@ piped tables are not cut; `score --out` writes the format its extension names, o
 from __future__ import annotations
 
 import json
-from importlib.resources import files
 
 import jsonschema
 import pandas as pd
 import pytest
-from referencing import Registry, Resource
 from typer.testing import CliRunner
 
 from agrilog.cli.main import app
+from agrilog.manifest import schema_registry
 
 runner = CliRunner()
 
 
-def _registry() -> Registry:
-    """Every bundled schema, so that cli-demo can refer to cli-ingest and cli-evaluate."""
-    resources = []
-    for entry in files("agrilog.schemas").iterdir():
-        if entry.name.endswith(".schema.json"):
-            schema = json.loads(entry.read_text(encoding="utf-8"))
-            resources.append((schema["$id"], Resource.from_contents(schema)))
-    return Registry().with_resources(resources)
-
-
-REGISTRY = _registry()
+REGISTRY = schema_registry()  # every bundled schema, so cli-demo refers to cli-ingest
 
 
 def run_json(command: str, *args) -> dict:
