@@ -45,7 +45,12 @@ def review_command(
     ],
     model: Annotated[
         list[Path],
-        typer.Option("--model", "-m", help="Model directory; give two to compare their delta."),
+        typer.Option(
+            "--model",
+            "-m",
+            help="Model directory; repeat it to see each model's delta, and where the first "
+            "two agree.",
+        ),
     ],
     field: FieldRows,
     out: Annotated[Path, typer.Option("--out", "-o", help="Report directory to write.")],

@@ -39,7 +39,7 @@ def simulate_command(
     ] = "narrow",
     rows: Annotated[int, typer.Option(help="Number of rows the robot works.")] = 8,
     row_length: Annotated[
-        str, typer.Option(help="Row length in metres, or a range to draw from.")
+        str, typer.Option(help="Row length in metres (12 to 5000), or a range to draw from.")
     ] = "60-100",
     origin: Annotated[
         str, typer.Option(help="LAT,LON of the field (southern hemisphere works too).")

@@ -107,6 +107,12 @@ class SimulationConfig:
         """Refuse values that make no run."""
         if self.vineyard not in VINEYARD_KINDS:
             raise ConfigError(f"--vineyard {self.vineyard!r}: expected narrow, wide or orchard")
+        lat, lon = self.origin
+        if not (-80.0 <= lat <= 84.0 and -180.0 <= lon <= 180.0):
+            raise ConfigError(
+                f"--origin {lat:g},{lon:g}: expected a latitude of -80 to 84 (the UTM zones') "
+                "and a longitude of -180 to 180"
+            )
         if self.spacing_m is not None and not 1.0 <= self.spacing_m <= 3.5:
             raise ConfigError(f"--spacing {self.spacing_m}: expected 1.0 to 3.5 m")
         if self.canopy is not None and not 0.0 <= self.canopy <= 1.0:
