@@ -574,7 +574,7 @@ def test_fix_and_frame_options_that_cannot_hold_are_refused_and_unchecked_fixes_
     result = _cli("ingest", log, "--out", tmp_path / "a", "--max-fix-sigma", "-0.1")
     assert result.exit_code == 2 and "--max-fix-sigma" in result.output  # outside its range
     result = _cli("ingest", log, "--out", tmp_path / "a", "--max-fix-sigma", "0")
-    assert result.exit_code == 1 and "--max-fix-sigma 0.0: must be positive" in result.output
+    assert result.exit_code == 2 and "expected a finite number more than 0" in result.output
     result = _cli("ingest", log, "--out", tmp_path / "b", "--base-frame", "nope")
     assert result.exit_code == 1, result.output
     assert "--base-frame nope: no such frame in /tf_static (its frames: base_link, lidar)" in (
@@ -778,3 +778,21 @@ def test_a_topic_recorded_with_two_types_is_named_not_read_as_one(tmp_path):
         (line,) = _lines(result)
         assert "/gps/fix: recorded with 2 message types (sensor_msgs/msg/NavSatFix, " in line
         assert "std_msgs/msg/String); agrilog reads one type a topic" in line
+
+
+def test_clouds_before_the_heading_topic_begins_have_no_heading_not_the_course(tmp_path):
+    # The IMU starts 6 s into a run driving east; it says north. The clouds before it have no
+    # heading, rather than the course over ground (east) while the others face north.
+    f = factory()
+    msgs = _moving_run(f, 8.0)
+    for k in range(60, 80):
+        t = T0 + k * SECOND // 10
+        msgs.append(("/imu/heading", IMU_TYPE, t + 2_000_000, f.imu(t, "imu", 1.5708, 0.01)))
+    log = write_log(tmp_path / "late_imu.mcap", sorted(msgs, key=lambda m: m[2]))
+    run = ingest([log], tmp_path / "run")
+    frames = run.frames
+    kept = frames[frames["status"] == "kept"]
+    assert len(kept) >= 15 and (abs(kept["yaw"] - 1.5708) < 0.05).all(), kept["yaw"].describe()
+    early = frames[frames["stamp_ns"] < T0 + 59 * SECOND // 10]
+    assert (early["reason"] == "no_heading").all(), early["reason"].value_counts()
+    assert run.manifest["heading"] == {"source": "topic", "topic": "/imu/heading"}

@@ -470,16 +470,16 @@ class StreamAligner:
                 r if np.isfinite(r[3]) else (*r[:3], self._altitude_at(r[0]), *r[4:])
                 for r in window
             ]
-        heading = None
-        if not self._heading_from_track and self.headings:
+        heading = None  # None: the course over ground; a list (maybe empty): the topic's
+        if not self._heading_from_track:
             c = bisect.bisect_left(self.heading_t, lo - margin)
             d = bisect.bisect_right(self.heading_t, hi + margin)
             heading = self.headings[c:d]
         return PoseTrack(
             FixTrack.from_rows(window),
             self.projection,
-            heading_ns=np.array([t for t, _ in heading], np.int64) if heading else None,
-            heading_enu_yaw=np.array([y for _, y in heading]) if heading else None,
+            heading_ns=None if heading is None else np.array([t for t, _ in heading], np.int64),
+            heading_enu_yaw=None if heading is None else np.array([y for _, y in heading]),
             config=self.pose_config,
             reference_lonlat=self.reference_lonlat,
         )

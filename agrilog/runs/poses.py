@@ -377,7 +377,12 @@ class PoseTrack:
         self._x, self._y = x, y
         self._z = fixes.alt[good][steady]  # known: the aligner fills in the unknown ones
         self._status, self._sigma = fixes.status, fixes.sigma_h
-        if heading_ns is not None and heading_enu_yaw is not None and heading_ns.size:
+        if heading_ns is not None and heading_enu_yaw is not None and not heading_ns.size:
+            # The heading topic was chosen, and has no message near these clouds: no heading,
+            # rather than the course over ground for some clouds and the topic for the others.
+            self._yaw_t, self._yaw = heading_ns, np.zeros(0)
+            self.heading_source = "topic"
+        elif heading_ns is not None and heading_enu_yaw is not None:
             # Convergence at each heading sample, from the nearest fix with a position:
             # worked out once a fix, as headings often come faster than fixes.
             ft = fixes.stamp_ns[finite]
