@@ -796,3 +796,21 @@ def test_clouds_before_the_heading_topic_begins_have_no_heading_not_the_course(t
     early = frames[frames["stamp_ns"] < T0 + 59 * SECOND // 10]
     assert (early["reason"] == "no_heading").all(), early["reason"].value_counts()
     assert run.manifest["heading"] == {"source": "topic", "topic": "/imu/heading"}
+
+
+def test_the_older_pointcloud_type_is_named_as_such(tmp_path):
+    f = factory()
+    old = f._t("sensor_msgs/msg/PointCloud")
+    point = f._t("geometry_msgs/msg/Point32")
+    msgs = [m for m in simple_run(f) if m[1] == FIX_TYPE]
+    for k in range(10):
+        t = T0 + k * SECOND // 10
+        cloud_msg = old(
+            header=f.header(t, "lidar"), points=[point(x=1.0, y=0.0, z=0.5)], channels=[]
+        )
+        msgs.append(("/scan_cloud", "sensor_msgs/msg/PointCloud", t + 5_000_000, cloud_msg))
+    log = write_log(tmp_path / "old.mcap", sorted(msgs, key=lambda m: m[2]))
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 1
+    (line,) = _lines(result)
+    assert "/scan_cloud carries the older sensor_msgs/PointCloud, which agrilog does not" in line

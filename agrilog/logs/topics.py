@@ -31,6 +31,7 @@ ROLE_OPTIONS = {
     "heading": "--heading-topic",
     "flag": "--flag-topic",
 }
+OLD_CLOUD_TYPE = "sensor_msgs/msg/PointCloud"  # ROS's first cloud type, before PointCloud2
 NAMED = "named on the command line"  # the reason of a topic the user chose
 _FLAG_WORDS = ("row",)
 _HEADING_WORDS = ("heading", "attitude", "orientation", "yaw")
@@ -182,6 +183,12 @@ def _pick(
             )
     if not candidates:
         detail = f" ({broken[0].topic}: {broken[0].problem})" if broken else ""
+        old = [t.topic for t in topics.values() if t.msgtype == OLD_CLOUD_TYPE]
+        if role == "cloud" and old and not broken:
+            detail = (
+                f" ({', '.join(old)} carries the older sensor_msgs/PointCloud, which agrilog does "
+                "not read: convert it to PointCloud2, e.g. with point_cloud_converter)"
+            )
         return TopicChoice(role, None, f"no topic of type {' or '.join(types)}{detail}")
     if len(candidates) == 1:
         return TopicChoice(role, candidates[0].topic, f"the only {candidates[0].msgtype} topic")
