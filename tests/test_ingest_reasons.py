@@ -391,6 +391,12 @@ def test_of_two_fix_topics_the_rtk_one_is_read_and_a_tie_is_called_one(tmp_path)
     result = _cli("inspect", log)
     assert "the first by name of 2 candidates alike" in result.output.replace("\n", " ")
     assert "--fix-topic" in result.output
+    # ingest reads the first by name, and says so among its warnings, not in the table alone.
+    run = ingest([log], tmp_path / "twin-run")
+    assert any(
+        w.startswith("fix topic /b/fix: the first by name of 2 candidates alike")
+        for w in run.manifest["warnings"]
+    ), run.manifest["warnings"]
 
 
 def _garbled_fixes(path, msgs, garbled):

@@ -44,6 +44,7 @@ class TopicChoice:
     role: str
     topic: str | None
     reason: str
+    ambiguous: bool = False  # several candidates nothing told apart: the first by name was taken
 
 
 @dataclass(frozen=True)
@@ -116,7 +117,10 @@ def _ranked(role: str, candidates: list[TopicInfo], rtk: dict[str, float]) -> To
         option = ROLE_OPTIONS.get(role)
         hint = f"; name one with {option}" if option else ""
         return TopicChoice(
-            role, best.topic, f"the first by name of {n} candidates alike (also: {rest}){hint}"
+            role,
+            best.topic,
+            f"the first by name of {n} candidates alike (also: {rest}){hint}",
+            ambiguous=True,
         )
     return TopicChoice(role, best.topic, f"{why} candidates (also: {rest})")
 

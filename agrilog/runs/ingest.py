@@ -128,6 +128,11 @@ def ingest(
                     raise LogReadError(source.path, source.salvaged)
         require_topics(selection, ", ".join(str(p) for p in paths))
         holes += check_one_sensor(logs.sources, selection.cloud)
+        holes += [
+            f"{c.role} topic {c.topic}: {c.reason}"
+            for c in (selection.cloud, selection.fix, selection.heading)
+            if c.ambiguous
+        ]
         for choice in selection.choices():
             log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
         work = StreamAligner(logs, selection, config, staging, progress)
