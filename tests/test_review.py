@@ -5,6 +5,7 @@ import json
 import re
 import shutil
 import subprocess
+from itertools import pairwise
 
 import matplotlib.image
 import numpy as np
@@ -353,3 +354,15 @@ def test_two_models_name_who_trusted_each_disagreement(trained, small_trained, f
     # and so does the page: a confident column per model
     page = (out / "report.html").read_text()
     assert all(f"confident, {html.escape(name)}" in page for name in names), names
+
+
+def test_a_track_across_the_antimeridian_is_cut_there():
+    from agrilog.review.gis import line_geometry
+
+    across = line_geometry([[179.9999, -16.5], [-179.9999, -16.5002], [-179.9998, -16.5003]])
+    assert across["type"] == "MultiLineString"
+    (west, east) = across["coordinates"]
+    assert west[-1][0] == 180.0 and east[0][0] == -180.0 and west[-1][1] == east[0][1]
+    assert all(abs(b[0] - a[0]) < 1 for part in (west, east) for a, b in pairwise(part))
+    here = [[3.94, 49.06], [3.9401, 49.0601]]
+    assert line_geometry(here) == {"type": "LineString", "coordinates": here}

@@ -8,6 +8,7 @@ per frame. Stamps ride along as ISO-8601 strings and as integer nanoseconds.
 from __future__ import annotations
 
 import json
+from itertools import pairwise
 from pathlib import Path
 from typing import Any
 
@@ -36,7 +37,7 @@ def track_features(timeline: pd.DataFrame) -> list[dict[str, Any]]:
             features.append(
                 {
                     "type": "Feature",
-                    "geometry": {"type": "LineString", "coordinates": coords},
+                    "geometry": line_geometry(coords),
                     "properties": {
                         "run": str(run),
                         "row": None if pd.isna(piece["row"].iloc[0]) else str(piece["row"].iloc[0]),
@@ -49,6 +50,27 @@ def track_features(timeline: pd.DataFrame) -> list[dict[str, Any]]:
                 }
             )
     return features
+
+
+def line_geometry(coords: list[list[float]]) -> dict[str, Any]:
+    """A LineString, or a MultiLineString cut at the antimeridian (RFC 7946, 3.1.9).
+
+    A track from longitude 179.99999 to -179.99999 is a few metres; drawn as one line, a GIS
+    would take it the long way round the world.
+    """
+    parts = [[coords[0]]]
+    for (lon0, lat0), (lon1, lat1) in pairwise(coords):
+        if abs(lon1 - lon0) > 180.0:
+            edge = 180.0 if lon0 > 0 else -180.0
+            east = lon1 + 360.0 if lon0 > 0 else lon1 - 360.0  # lon1 on lon0's side
+            w = (edge - lon0) / (east - lon0) if east != lon0 else 0.0
+            lat = lat0 + w * (lat1 - lat0)
+            parts[-1].append([edge, lat])
+            parts.append([[-edge, lat]])
+        parts[-1].append([lon1, lat1])
+    if len(parts) == 1:
+        return {"type": "LineString", "coordinates": coords}
+    return {"type": "MultiLineString", "coordinates": parts}
 
 
 def event_features(events: list[Event]) -> list[dict[str, Any]]:
@@ -89,9 +111,14 @@ def write_geopackage(path: Path, layers: dict[str, list[dict[str, Any]]]) -> str
     for name, features in layers.items():
         if not features:
             continue
-        geometry = shapely.to_wkb(
-            [shapely.geometry.shape(f["geometry"]) for f in features], output_dimension=2
-        )
+        shapes = [shapely.geometry.shape(f["geometry"]) for f in features]
+        kind = features[0]["geometry"]["type"]
+        if any(f["geometry"]["type"] == "MultiLineString" for f in features):
+            kind = "MultiLineString"  # one geometry type a layer: the others become multi too
+            shapes = [
+                shapely.MultiLineString([g]) if g.geom_type == "LineString" else g for g in shapes
+            ]
+        geometry = shapely.to_wkb(shapes, output_dimension=2)
         keys = list(features[0]["properties"])
         fields = [np.array([f["properties"][k] for f in features], dtype=object) for k in keys]
         for k, values in enumerate(fields):
@@ -106,7 +133,7 @@ def write_geopackage(path: Path, layers: dict[str, list[dict[str, Any]]]) -> str
             fields=keys,
             layer=name,
             driver="GPKG",
-            geometry_type=features[0]["geometry"]["type"],
+            geometry_type=kind,
             crs="EPSG:4326",
             append=path.exists(),
         )
