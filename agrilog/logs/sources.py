@@ -133,6 +133,8 @@ def _reader_message(err: Exception) -> str:
             f"the bag's index is damaged ({detail}): a cut or interrupted copy? "
             "`rosbag reindex` rebuilds it where the messages are whole"
         )
+    if isinstance(err, Bag1Error) and ("Could not read" in text or "could not be read" in text):
+        return f"a ROS 1 bag whose records do not read ({text.rstrip('.')}): damaged or not a bag"
     return text
 
 
