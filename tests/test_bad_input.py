@@ -72,6 +72,12 @@ def test_unindexed_bag(tmp_path, sim_factory):
     refused(tmp_path, "ingest", bag, match="not indexed")
 
 
+def test_a_bag_of_garbage_after_its_magic(tmp_path):
+    bag = tmp_path / "garbage.bag"
+    bag.write_bytes(b"#ROSBAG V2.0\n" + bytes(4096))
+    refused(tmp_path, "ingest", bag, match="a ROS 1 bag whose records do not read")
+
+
 def test_empty_bag(tmp_path):
     bag = write_log(tmp_path / "empty.bag", [], fmt="ros1")
     refused(tmp_path, "ingest", bag, match="no topic of type sensor_msgs/msg/PointCloud2")
