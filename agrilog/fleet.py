@@ -280,8 +280,9 @@ def run_tasks(
         if keeps is None:
             raise
         for k, item in enumerate(items):
+            # Not back, or back as interrupted: Ctrl-C may land after its output was published.
             if (
-                k not in results
+                results.get(k, (None, INTERRUPTED))[1] == INTERRUPTED
                 and output_of is not None
                 and _written_since(output_of(item), started)
             ):
