@@ -35,6 +35,11 @@ def _lines(result) -> list[str]:
     return [line for line in result.output.splitlines() if line.strip()]
 
 
+def _warned(run, text: str) -> bool:
+    """Whether one of the run's warnings holds `text`."""
+    return any(text in w for w in run.manifest["warnings"])
+
+
 def _frames(tmp_path, msgs, **config) -> pd.DataFrame:
     log = write_log(tmp_path / "log.mcap", msgs)
     return ingest([log], tmp_path / "run", IngestConfig(**config)).frames
@@ -155,9 +160,9 @@ def test_placeholder_fixes_jumps_and_unknown_altitudes_place_nothing_wrong(tmp_p
     kept = run.frames["status"] == "kept"
     assert np.isfinite(run.frames.loc[kept, "z"]).all()
     assert np.allclose(run.frames.loc[kept, "z"], plain.frames.loc[kept, "z"])
-    assert any(
-        "20 of 40 fixes have no altitude (NaN): z is interpolated" in w
-        for w in run.manifest["warnings"]
+    assert _warned(
+        run,
+        "20 of 40 fixes have no altitude (NaN): z is interpolated",
     )
 
 
@@ -604,10 +609,10 @@ def test_fix_and_frame_options_that_cannot_hold_are_refused_and_unchecked_fixes_
 
     log = write_log(tmp_path / "nocov.mcap", _moving_run(f, edit=no_covariance))
     run = ingest([log], tmp_path / "c")
-    assert any(
+    assert _warned(
+        run,
         "/gps/fix: 40 of 40 fixes carry no covariance (type unknown): --max-fix-sigma could not "
-        "check them" in w
-        for w in run.manifest["warnings"]
+        "check them",
     ), run.manifest["warnings"]
 
 
@@ -710,10 +715,10 @@ def test_fixes_without_a_position_are_counted(tmp_path):
 
     run = ingest([write_log(tmp_path / "nan.mcap", _moving_run(f, edit=broken))], tmp_path / "r")
     assert (run.frames["status"] == "kept").sum() >= 30
-    assert any(
+    assert _warned(
+        run,
         "/gps/fix: 11 fixes with a latitude or longitude that is not a number or out of range "
-        "place nothing" in w
-        for w in run.manifest["warnings"]
+        "place nothing",
     ), run.manifest["warnings"]
 
 
@@ -751,9 +756,9 @@ def test_a_broken_mount_is_named_and_an_option_that_replaces_one_is_said(tmp_pat
     msgs.append(("/tf_static", TF_TYPE, T0, f.tf_static(T0, links)))
     log = write_log(tmp_path / "tf.mcap", sorted(msgs, key=lambda m: m[2]))
     run = ingest([log], tmp_path / "run")
-    assert any(
-        "base_link <- 'lidar' has a zero or non-finite rotation: the LiDAR is assumed" in w
-        for w in run.manifest["warnings"]
+    assert _warned(
+        run,
+        "base_link <- 'lidar' has a zero or non-finite rotation: the LiDAR is assumed",
     ), run.manifest["warnings"]
     # An antenna lever other than the log's: used, and said; one that repeats it says nothing.
     other = ingest([log], tmp_path / "o", IngestConfig(antenna_lever=(-0.3, 0.1, 1.0)))
