@@ -28,17 +28,28 @@ class Projection:
     name: str
     _forward: Transformer = field(repr=False, compare=False)
     _inverse: Transformer = field(repr=False, compare=False)
+    # west, south, east, north (degrees): where the CRS is meant for (a UTM zone's 6 degrees)
+    area: tuple[float, float, float, float] | None = field(default=None, compare=False)
 
     @classmethod
     def from_epsg(cls, epsg: int) -> Projection:
         """Build the projection of an EPSG code (e.g. 32631 for UTM 31N)."""
         crs = CRS.from_epsg(epsg)
+        use = crs.area_of_use
         return cls(
             epsg=epsg,
             name=crs.name,
             _forward=Transformer.from_crs("EPSG:4326", crs, always_xy=True),
             _inverse=Transformer.from_crs(crs, "EPSG:4326", always_xy=True),
+            area=None if use is None else (use.west, use.south, use.east, use.north),
         )
+
+    def covers(self, lat: float, lon: float) -> bool:
+        """Whether the point lies in the CRS's area of use (True where that is unknown)."""
+        if self.area is None:
+            return True
+        west, south, east, north = self.area
+        return west <= lon <= east and south <= lat <= north
 
     def to_xy(self, lon: np.ndarray, lat: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Project longitudes and latitudes (degrees) to easting and northing (metres)."""

@@ -23,7 +23,7 @@ import numpy as np
 import pandas as pd
 
 from agrilog.errors import ConfigError, MessageDecodeError
-from agrilog.geo.projection import Projection
+from agrilog.geo.projection import Projection, utm_projection
 from agrilog.logs.pointcloud import cloud_fields
 from agrilog.logs.sources import LogSet
 from agrilog.logs.topics import TopicSelection
@@ -44,8 +44,8 @@ from agrilog.runs.poses import (
     PoseConfig,
     PoseTrack,
     StampOrder,
-    first_projection,
     fix_row,
+    has_position,
     settled_zone,
     yaw_of_quaternion,
 )
@@ -322,10 +322,10 @@ class StreamAligner:
 
         Ingest then reads the log again in the settled zone (`settled_zone`).
         """
-        settled = settled_zone(self.zone_votes)
-        if settled is None or self.projection is None:
+        if self.projection is None:
             return None
-        return settled if settled[0].epsg != self.projection.epsg else None
+        settled = settled_zone(self.zone_votes, self.projection)
+        return settled if settled is not None and settled[0].epsg != self.projection.epsg else None
 
     def mounts_came_late(self) -> bool:
         """True when the mounts were assumed but the log holds them, read after the first clouds.
@@ -376,11 +376,11 @@ class StreamAligner:
         if np.isfinite(row[3]):
             self.alt_t.append(stamp)
             self.alt_v.append(row[3])
-        projection = first_projection(row) if len(self.zone_votes) < ZONE_VOTES else None
-        if projection is not None:
+        if len(self.zone_votes) < ZONE_VOTES and has_position(row):
             self.zone_votes.append((row[1], row[2]))
             if self.projection is None:  # for now: the median of the first fixes settles it
-                self.projection, self.reference_lonlat = projection, (row[2], row[1])
+                self.projection = utm_projection(row[1], row[2])
+                self.reference_lonlat = (row[2], row[1])
 
     def _repeats_another_log(self, row: FixRow, source: int) -> bool:
         """True for a fix another log already gave; refuse two logs whose fixes overlap in time.

@@ -105,30 +105,27 @@ class FixTrack:
         return self.finite() & (self.status >= min_status) & sigma_ok
 
 
-def first_projection(row: FixRow) -> Projection | None:
-    """The UTM zone of a fix, if the fix has a position."""
+def has_position(row: FixRow) -> bool:
+    """Whether a fix has a position a UTM zone holds (not a driver's 0, 0 placeholder)."""
     _, lat, lon, _, status, _ = row
     if status <= NO_FIX or not (np.isfinite(lat) and np.isfinite(lon)):
-        return None
-    if abs(lat) > 84 or abs(lon) > 180:
-        return None
-    if placeholder(lat, lon):  # its zone would be some 30 degrees off, say
-        return None
-    return utm_projection(lat, lon)
+        return False
+    return abs(lat) <= 84 and abs(lon) <= 180 and not placeholder(lat, lon)
 
 
 ZONE_VOTES = 9  # the first fixes with a position whose median picks the UTM zone
 
 
 def settled_zone(
-    positions: list[tuple[float, float]],
+    positions: list[tuple[float, float]], provisional: Projection
 ) -> tuple[Projection, tuple[float, float]] | None:
-    """The UTM zone of the median of the first fixes (lat, lon), and that median as lon, lat.
+    """The UTM zone of the first fixes' median (lat, lon), and that median as lon, lat.
 
-    The first fix alone would let one stale position from another site (a driver's last known
-    fix) pick a zone thousands of kilometres off, in which every real fix then projects with
-    its grid north tens of degrees wrong. Longitudes are taken about the first one, so that a
-    run across the antimeridian has its median there, not at Greenwich.
+    None where `provisional` (the first fix's zone) holds the median already. The first fix
+    alone would let one stale position from another site (a driver's last known fix) pick a
+    zone thousands of kilometres off, in which every real fix then projects with its grid north
+    tens of degrees wrong. Longitudes are taken about the first one, so that a run across the
+    antimeridian has its median there, not at Greenwich.
     """
     if not positions:
         return None
@@ -137,6 +134,8 @@ def settled_zone(
     lon_median = lon[0] + float(np.median((lon - lon[0] + 180.0) % 360.0 - 180.0))
     lon_median = (lon_median + 180.0) % 360.0 - 180.0
     lat_median = float(np.median(lat))
+    if provisional.covers(lat_median, lon_median):
+        return None  # the usual case: no zone to look up again (a lookup takes 0.1 s)
     return utm_projection(lat_median, lon_median), (lon_median, lat_median)
 
 
