@@ -110,16 +110,13 @@ class Interrupted(KeyboardInterrupt):
     """Ctrl-C, with a message that says truly what was kept and what was not written."""
 
 
-class Terminated(KeyboardInterrupt):
-    """SIGTERM (`kill`, `timeout`, a supervisor's stop): the command stops as Ctrl-C stops it."""
-
-
 _TERMINATED: list[int] = []  # set by the handler: a plain list, as a handler takes no lock
 
 
 def _raise_terminated(signum: int, frame: Any) -> None:
+    """SIGTERM (`kill`, `timeout`, a supervisor's stop) raised as Ctrl-C, and noted."""
     _TERMINATED.append(signum)
-    raise Terminated
+    raise KeyboardInterrupt
 
 
 def stop_on_sigterm() -> None:

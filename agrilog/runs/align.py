@@ -65,6 +65,9 @@ def _stamp(msg: Any) -> int:
     return int(st.sec) * 1_000_000_000 + int(st.nanosec)
 
 
+LEVER_TOLERANCE_M = 0.01  # an option this close to the log's transform repeats it
+
+
 def _mounts(
     tree: TransformTree,
     config: IngestConfig,
@@ -84,7 +87,7 @@ def _mounts(
     if config.lidar_mount is not None:
         x, y, z, yaw = config.lidar_mount
         lidar, lidar_src = RigidTransform.from_xyz_yaw((x, y, z), np.radians(yaw)), "options"
-        if in_log is not None and not in_log.close_to(lidar):
+        if in_log is not None and not in_log.close_to(lidar, metres=LEVER_TOLERANCE_M):
             warnings.append(overridden("--lidar-mount", tf_source, base, cloud_frame))
     elif in_log is not None:
         lidar, lidar_src = in_log, tf_source
@@ -109,9 +112,6 @@ def _mounts(
         if fix_frame:  # else no fix came yet: the aligner says it once the frame is known
             warnings.append(antenna_assumed(base, fix_frame))
     return lidar, lidar_src, antenna, antenna_src
-
-
-LEVER_TOLERANCE_M = 0.01  # an option this close to the log's transform repeats it
 
 
 def overridden(option: str, tf_source: str, base: str, frame: str) -> str:

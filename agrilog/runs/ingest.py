@@ -103,14 +103,18 @@ def ingest(
         sha256_in_background([s.path for s in logs.sources]) as digest,
         atomic_output_dir(out_dir, force=force, manifest=RUN_MANIFEST) as staging,
     ):
-        for source in logs.sources:
-            topics_of = {t: i.count for t, i in source.topics().items()}
-            log.debug("%s: %s, log times %s, topics %s", source.path, source.format,
-                      source.time_range(), topics_of)  # fmt: skip
-        holes = check_one_recording(logs.sources, config.max_split_gap_s)
+        if log.isEnabledFor(logging.DEBUG):
+            for source in logs.sources:
+                topics_of = {t: i.count for t, i in source.topics().items()}
+                log.debug("%s: %s, log times %s, topics %s", source.path, source.format,
+                          source.time_range(), topics_of)  # fmt: skip
+        # What is known of the logs before the read; the aligner's own warnings follow it.
+        before_read = check_one_recording(logs.sources, config.max_split_gap_s)
         clock = recorder_clock_off(logs.sources) if config.time_source == "log" else None
         if clock:  # the run would be stamped by it
-            holes.append(f"--time-source log: {clock}; the header stamps may be the right ones")
+            before_read.append(
+                f"--time-source log: {clock}; the header stamps may be the right ones"
+            )
         topics = logs.topics()
         selection = select_topics(
             topics,
@@ -127,8 +131,8 @@ def ingest(
                 if source.salvaged.startswith(SALVAGED_NO_CLOUD):
                     raise LogReadError(source.path, source.salvaged)
         require_topics(selection, ", ".join(str(p) for p in paths))
-        holes += check_one_sensor(logs.sources, selection.cloud)
-        holes += [
+        before_read += check_one_sensor(logs.sources, selection.cloud)
+        before_read += [
             f"{c.role} topic {c.topic}: {c.reason}"
             for c in (selection.cloud, selection.fix, selection.heading)
             if c.ambiguous
@@ -146,7 +150,7 @@ def ingest(
             known = (work.tree, work.fix_frame)
             work = StreamAligner(logs, selection, config, staging, progress, known=known, zone=zone)
             work.run()
-        work.warnings.extend(holes)
+        work.warnings.extend(before_read)
         # After the read: what --salvage skipped of an indexed log is known only then.
         work.warnings.extend(f"{s.path}: {s.salvaged}" for s in logs.sources if s.salvaged)
         fix_topic = selection.fix.topic

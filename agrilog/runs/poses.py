@@ -106,11 +106,8 @@ class FixTrack:
 
 
 def has_position(row: FixRow) -> bool:
-    """Whether a fix has a position a UTM zone holds (not a driver's 0, 0 placeholder)."""
-    _, lat, lon, _, status, _ = row
-    if status <= NO_FIX or not (np.isfinite(lat) and np.isfinite(lon)):
-        return False
-    return abs(lat) <= 84 and abs(lon) <= 180 and not placeholder(lat, lon)
+    """Whether a fix has a position (`FixTrack.finite`) that a UTM zone holds (to 84 degrees)."""
+    return bool(FixTrack.from_rows([row]).finite()[0]) and abs(row[1]) <= 84
 
 
 ZONE_VOTES = 9  # the first fixes with a position whose median picks the UTM zone
