@@ -6,13 +6,15 @@ line and exit non-zero without a traceback.
 
 from __future__ import annotations
 
+import contextlib
 import errno
+import logging
 import os
 import signal
 import sys
 from collections.abc import Callable
 from pathlib import Path
-from typing import Any
+from typing import Any, NoReturn
 
 
 class AgrilogError(Exception):
@@ -110,6 +112,11 @@ class Interrupted(KeyboardInterrupt):
     """Ctrl-C, with a message that says truly what was kept and what was not written."""
 
 
+EXIT_INTERRUPTED = 130
+"""Exit code after Ctrl-C (128 + SIGINT), once the staging is cleaned up."""
+EXIT_TERMINATED = 143
+"""Exit code after SIGTERM (128 + SIGTERM): `kill`, `timeout`, a supervisor's stop."""
+
 _TERMINATED: list[int] = []  # set by the handler: a plain list, as a handler takes no lock
 
 
@@ -119,19 +126,43 @@ def _raise_terminated(signum: int, frame: Any) -> None:
     raise KeyboardInterrupt
 
 
-def stop_on_sigterm() -> None:
-    """Have SIGTERM end the command as Ctrl-C does: its staging removed, one line, exit 143.
+def _raise_interrupt(signum: int, frame: Any) -> None:
+    raise KeyboardInterrupt
+
+
+def stop_cleanly_on_signals() -> None:
+    """Have Ctrl-C and SIGTERM end the command wherever they land: staging removed, one line.
 
     By default SIGTERM kills Python where it stands, leaving a half-written `.partial` staging
-    folder beside every output (`timeout 60 agrilog demo` did).
+    folder beside every output (`timeout 60 agrilog demo` did); here it is raised as Ctrl-C and
+    noted, for exit 143. An interrupt that lands in a callback from compiled code (numba's
+    cache, through llvmlite) would be swallowed there and the work go on to replace the output
+    the user meant to keep; it is raised again.
     """
     if hasattr(signal, "SIGTERM"):
         signal.signal(signal.SIGTERM, _raise_terminated)
+    raise_swallowed_interrupts(_raise_interrupt)
 
 
 def was_terminated() -> bool:
     """Whether this process's interrupt came from SIGTERM (exit 143) rather than Ctrl-C (130)."""
     return bool(_TERMINATED)
+
+
+def exit_after_interrupt(code: int) -> NoReturn:
+    """End the process with `code` now that an interrupt has been cleaned up after.
+
+    CPython (3.11 to 3.13) notes an interrupt that once passed through an `exec` of a string,
+    caught or not, and at exit kills the process with SIGINT instead of returning its code.
+    rosbags builds its message decoders so, and `kill -TERM` then read as a Ctrl-C to whoever
+    waited (-2, not 143). The output streams and the log file are flushed first; everything
+    staged was already removed by the command's own clean-up.
+    """
+    logging.shutdown()
+    for stream in (sys.stdout, sys.stderr):
+        with contextlib.suppress(Exception):
+            stream.flush()
+    os._exit(code)
 
 
 def system_error_line(err: OSError) -> str:

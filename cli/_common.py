@@ -11,7 +11,7 @@ import logging
 import sys
 from collections.abc import Iterator, Sequence
 from pathlib import Path
-from typing import TYPE_CHECKING, Annotated, Any
+from typing import TYPE_CHECKING, Annotated, Any, NoReturn
 
 import typer
 from rich.console import Console, ConsoleDimensions
@@ -89,7 +89,7 @@ def reported_errors() -> Iterator[None]:
 
 @contextlib.contextmanager
 def reported_interrupts() -> Iterator[None]:
-    """Turn Ctrl-C, wherever it lands, into one line that says what was kept, and exit 130.
+    """Turn Ctrl-C or SIGTERM, wherever it lands, into one line that says what was kept.
 
     The root command wraps everything in it, imports and printing included. What a command
     finished before the interrupt is whole and kept (outputs are renamed into place only when
@@ -101,13 +101,13 @@ def reported_interrupts() -> Iterator[None]:
     try:
         yield
     except Interrupted as err:
-        _interrupted(str(err))
+        report_interrupt(str(err))
     except KeyboardInterrupt:
-        _interrupted(_what_was_kept(_published()[before:]))
+        report_interrupt(_what_was_kept(_published()[before:]))
     except SystemError as err:
         if not caused_by_interrupt(err):  # Ctrl-C inside a numba kernel
             raise
-        _interrupted(_what_was_kept(_published()[before:]))
+        report_interrupt(_what_was_kept(_published()[before:]))
 
 
 @contextlib.contextmanager
@@ -146,10 +146,13 @@ def _what_was_kept(written: Sequence[Path]) -> str:
     )
 
 
-def _interrupted(what: str) -> None:
-    from agrilog.errors import was_terminated
+def report_interrupt(what: str) -> NoReturn:
+    """Say on stderr that Ctrl-C or SIGTERM stopped the command, and what `what` was kept."""
+    from agrilog.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, was_terminated
 
-    word, code = ("terminated", 143) if was_terminated() else ("interrupted", 130)
+    word, code = (
+        ("terminated", EXIT_TERMINATED) if was_terminated() else ("interrupted", EXIT_INTERRUPTED)
+    )
     err_console.print(f"[bold red]{word}:[/] {what}", highlight=False, soft_wrap=True)
     log.error("%s: %s", word, what)
     raise typer.Exit(code=code) from None

@@ -185,7 +185,17 @@ def _root(
 
 def main() -> None:
     """Console-script entry point."""
-    from agrilog.errors import stop_on_sigterm
+    from agrilog.errors import (
+        EXIT_INTERRUPTED,
+        EXIT_TERMINATED,
+        exit_after_interrupt,
+        stop_cleanly_on_signals,
+    )
 
-    stop_on_sigterm()
-    app()
+    stop_cleanly_on_signals()
+    try:
+        app()
+    except SystemExit as done:
+        if done.code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
+            exit_after_interrupt(done.code)
+        raise

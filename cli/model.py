@@ -15,13 +15,13 @@ from rich.table import Table
 from ._common import (
     JsonFlag,
     console,
-    err_console,
     exit_empty,
     exit_on_failures,
     print_json,
     print_warnings,
     progress_bar,
     refuse_bad_input,
+    report_interrupt,
     reported_errors,
 )
 from .choices import QUICK, TRAIN_DEFAULTS, Device, ExportFormat, Head, Keep, Method
@@ -141,12 +141,7 @@ def train_command(
                 )
             except TrainingInterrupted as err:
                 again = f"; continue with: {_resume_command(dataset, out)}"
-                err_console.print(
-                    f"[bold red]interrupted:[/] {err}{again if err.resumable else ''}",
-                    highlight=False,
-                    soft_wrap=True,
-                )
-                raise typer.Exit(code=130) from None
+                report_interrupt(f"{err}{again if err.resumable else ''}")
     if as_json:
         print_json(model_json(result.summary))
     else:

@@ -66,9 +66,9 @@ def test_interrupted_ingest_keeps_the_previous_run(sim_mcap, tmp_path):
     done = _cli("ingest", str(sim_mcap.log), "--out", str(out))
     assert done.returncode == 0, done.stderr
     before = sha256_of(out)
-    # Ctrl-C exits 130 after cleaning up (or, when it lands inside pyarrow, by the signal);
-    # SIGTERM (`kill`, `timeout`) the same way, with 143; SIGKILL leaves its staging.
-    stops = {signal.SIGINT: ("interrupted", (130, -2)), signal.SIGTERM: ("terminated", (143,))}
+    # Ctrl-C exits 130 after cleaning up; SIGTERM (`kill`, `timeout`) the same way, with 143;
+    # SIGKILL leaves its staging.
+    stops = {signal.SIGINT: ("interrupted", (130,)), signal.SIGTERM: ("terminated", (143,))}
     for sig in (*stops, signal.SIGKILL):
         proc = _start("ingest", str(sim_mcap.log), "--out", str(out), "--force")
         _wait_for(".run.partial-*/clouds.parquet", tmp_path, proc)
@@ -83,6 +83,35 @@ def test_interrupted_ingest_keeps_the_previous_run(sim_mcap, tmp_path):
     rerun = _cli("ingest", str(sim_mcap.log), "--out", str(out), "--force")
     assert rerun.returncode == 0, rerun.stderr
     assert not _leftovers(tmp_path, "run")
+
+
+SIGNAL_IN_EXEC = """
+import os, signal, sys
+import agrilog.logs.inspect as inspect
+from agrilog.cli.main import main
+
+def decoders_built(*args, **kwargs):  # rosbags builds its decoders with exec() of a string
+    exec("import os, signal; os.kill(os.getpid(), signal.{sig}); import time; time.sleep(5)")
+
+inspect.inspect_logs = decoders_built
+sys.argv = ["agrilog", "inspect", "any.mcap"]
+main()
+"""
+
+
+@pytest.mark.parametrize(
+    ("sig", "code", "word"), [("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "terminated")]
+)
+def test_a_signal_inside_an_exec_keeps_its_exit_code(tmp_path, sig, code, word):
+    # CPython would die by SIGINT at exit (-2) once an interrupt crossed exec() of a string;
+    # run with -m, as `python -m agrilog` is (a script's SystemExit exits another way).
+    (tmp_path / "signal_in_exec.py").write_text(SIGNAL_IN_EXEC.format(sig=sig))
+    done = subprocess.run(
+        [sys.executable, "-m", "signal_in_exec"], cwd=tmp_path, capture_output=True, text=True,
+        timeout=120, check=False, preexec_fn=_default_sigint,
+    )  # fmt: skip
+    assert done.returncode == code, done.stderr
+    assert done.stderr.startswith(f"{word}: nothing was written"), done.stderr
 
 
 def test_ctrl_c_of_a_fleet_says_which_logs_are_kept(sim_mcap, tmp_path):
