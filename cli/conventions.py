@@ -1,14 +1,17 @@
-"""How the help screens read: conventional metavars, help text shown as written, `-h`.
+"""How the help screens and usage errors read: conventional metavars, help as written, `-h`.
 
 Typer renders types as `<path>`, `<bool>` or `<list[str]>` and reads help text as rich markup,
 which swallows anything in brackets (`[paper: 100]`, `agrilog[distributed]`). Every command is
 built with `AgrilogCommand`, which gives its parameters the metavars click users know (PATH, N,
-FLOAT, TEXT, a choice's values, none for a flag) and escapes the text it shows.
+FLOAT, TEXT, a choice's values, none for a flag) and escapes the text it shows. A usage error
+(an unknown option, a value out of range) is one line on stderr, as every other error is.
 """
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Any, get_args, get_origin
 
@@ -20,6 +23,9 @@ from agrilog.errors import undecodable_name
 
 CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"]}
 PYDANTIC_PREFIX = "Value error, "  # how Typer's pydantic coercion words a ValueError
+
+# click's usage error, or the copy of it that Typer carries since 0.2x (the one it raises).
+_USAGE_ERROR = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
 
 _TYPE_NAMES = {int: "N", float: "FLOAT", str: "TEXT", Path: "PATH"}
 
@@ -143,6 +149,29 @@ def refuse_unusable_values(ctx: Any, params: list[Any]) -> None:
                 )
 
 
+@contextlib.contextmanager
+def one_line_usage_errors() -> Iterator[None]:
+    """A usage error as one line that names the option or value and where help is, exit 2.
+
+    Typer draws click's usage errors in a box under the usage line; every other refusal of
+    agrilog is one `error:` line, and a script that reads stderr should not tell them apart.
+    """
+    try:
+        yield
+    except _USAGE_ERROR as err:
+        if type(err).__name__ == "NoArgsIsHelpError":  # a bare command shows its help, as ever
+            raise
+        from ._common import err_console
+
+        where = err.ctx.command_path if err.ctx is not None else "agrilog"
+        err_console.print(
+            f"[bold red]error:[/] {escape(err.format_message().rstrip('.'))}; see '{where} -h'",
+            highlight=False,
+            soft_wrap=True,
+        )
+        raise typer.Exit(err.exit_code) from None
+
+
 class AgrilogGroup(TyperGroup):
     """The root `agrilog` group, shown by the same conventions as its commands."""
 
@@ -153,3 +182,13 @@ class AgrilogGroup(TyperGroup):
     def get_params(self, ctx: Any) -> list[Any]:
         """The parameters, help and completion options included, conventionally shown."""
         return conventional(super().get_params(ctx))
+
+    def make_context(self, *args: Any, **kwargs: Any) -> Any:
+        """The root's own options parsed (`agrilog --bogus`: one line)."""
+        with one_line_usage_errors():
+            return super().make_context(*args, **kwargs)
+
+    def invoke(self, ctx: Any) -> Any:
+        """The command named and its options parsed and run (usage errors: one line)."""
+        with one_line_usage_errors():
+            return super().invoke(ctx)

@@ -114,3 +114,26 @@ def test_a_log_found_in_a_folder_whose_name_is_not_utf8_is_named(tmp_path, sim_m
         assert result.exit_code == 1, result.output
         assert "r\\xfcn.mcap: the name is not valid UTF-8; rename it to UTF-8" in result.output
         assert not (tmp_path / "r").exists()
+
+
+@pytest.mark.parametrize(
+    ("args", "named"),
+    [
+        (["ingest", "x.mcap", "-o", "r", "--bogus"], "--bogus"),  # the command's own parsing
+        (["ingest", "x.mcap"], "--out"),  # a required option left out
+        (["train", "d", "-o", "m", "--lr", "0"], "--lr"),  # a value out of its range
+        (["bogus"], "bogus"),  # the root's: no such command
+        (["--bogus", "ingest"], "--bogus"),  # the root's own options
+    ],
+)
+def test_a_usage_error_is_one_line_that_names_it(args, named):
+    result = runner.invoke(app, args)
+    assert result.exit_code == 2, result.output
+    lines = result.stderr.splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error: "), result.stderr
+    assert named in lines[0] and "-h'" in lines[0], lines
+
+
+def test_a_bare_command_still_shows_its_help():
+    result = runner.invoke(app, [])
+    assert "Usage: agrilog" in result.output and "error:" not in result.output
