@@ -226,11 +226,7 @@ def test_interrupted_training_says_truly_whether_it_can_resume(small_dataset, tm
     proc = _start(*args)
     _wait_for(".model.partial-*", tmp_path, proc, timeout=300)
     proc.send_signal(signal.SIGINT)
-    # 130 after the message; or, about one time in six here, the same message and then the
-    # end by the signal itself (a shell reads both as 130). CPython ends that way when it takes
-    # the interrupt for unhandled; why it does so here though agrilog caught it and printed its
-    # line is not pinned down (the ingest test above sees the same inside pyarrow).
-    assert proc.wait(timeout=120) in (130, -2)
+    assert proc.wait(timeout=120) == 130  # after its line, even when it lands in an exec
     said = proc.stderr.read()
     resumed = _cli(*args, "--resume")
     if "nothing to resume" in said:
