@@ -85,7 +85,9 @@ def sha256_in_background(paths: Sequence[Path]) -> Iterator[Callable[[Path], str
         pool.shutdown(wait=True)
 
 
-def fresh_output_dir(target: Path, *, force: bool = False, manifest: str) -> Path:
+def fresh_output_dir(
+    target: Path, *, force: bool = False, manifest: str, config: dict[str, Any] | None = None
+) -> Path:
     """Create `target` empty for a multi-stage output, and mark it with `manifest` at once.
 
     Each stage inside then writes its own directory atomically, so every path a manifest records
@@ -106,7 +108,7 @@ def fresh_output_dir(target: Path, *, force: bool = False, manifest: str) -> Pat
         raise AgrilogError(
             f"{target}: cannot create the output directory ({err.strerror})"
         ) from err
-    header = manifest_header(manifest.removesuffix(".json"), {})
+    header = manifest_header(manifest.removesuffix(".json"), config or {})
     (target / manifest).write_text(json.dumps(header, indent=2) + "\n")
     return target
 

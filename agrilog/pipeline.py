@@ -7,7 +7,7 @@ hybrid navigation over it, and review each whole run (`agrilog review`).
 from __future__ import annotations
 
 import shutil
-from dataclasses import dataclass, replace
+from dataclasses import asdict, dataclass, replace
 from pathlib import Path
 
 from agrilog.evaluation.evaluate import EvaluateResult, evaluate
@@ -59,7 +59,7 @@ def run_demo(
     config: DemoConfig, out_dir: Path, *, force: bool = False, progress: ProgressFn | None = None
 ) -> DemoResult:
     """Simulate, ingest, label, train, evaluate and replay the test rows, review each run."""
-    fresh_output_dir(out_dir, force=force, manifest=DEMO_MANIFEST)
+    fresh_output_dir(out_dir, force=force, manifest=DEMO_MANIFEST, config=asdict(config))
     try:
         return _demo_stages(config, out_dir, progress)
     except BaseException:

@@ -108,6 +108,8 @@ def test_demo_reduced(tmp_path):
     assert dataset["counts"]["train"]["normal"] > 0 and len(dataset["rows"]) == 6
     model = json.loads((tmp_path / "demo" / "model" / "model.json").read_text())
     assert model["validation"]["auc"] > 0.8 and model["config"]["epochs"] == 4
+    demo = json.loads((tmp_path / "demo" / "demo.json").read_text())
+    assert demo["config"]["rows"] == 3 and demo["config"]["columns"] == 512  # what it ran with
     for kind in ("narrow", "wide"):
         report = json.loads((tmp_path / "demo" / f"report-{kind}" / "report.json").read_text())
         assert report["passes"] and report["passes"][0]["row"] == "r03"
