@@ -453,10 +453,14 @@ def full_disk(tmp_path):
         yield folder
 
 
-def test_a_full_disk_is_one_line_and_leaves_nothing(field_run, quick_model, full_disk):
+def test_a_full_disk_is_one_line_and_leaves_nothing(
+    field_run, quick_model, small_dataset, full_disk
+):
     sim, run_dir = field_run
     for args in (
         ("ingest", sim.log, "--out", full_disk / "run", "-q"),
+        # torch's own writer fails on a full disk with a RuntimeError of its C++ internals
+        ("train", small_dataset, "--out", full_disk / "model", "--quick", "--epochs", "2", "-q"),
         ("export", run_dir, "--model", quick_model, "--out", full_disk / "review.mcap", "-q"),
         ("export-model", quick_model, "--format", "torchscript", "--out", full_disk / "m.pt"),
     ):

@@ -506,6 +506,25 @@ def test_label_of_a_run_without_kept_frames_says_why(tmp_path, field_run):
     assert not (tmp_path / "ds").exists()
 
 
+def test_every_review_of_a_run_without_kept_frames_is_one_line(tmp_path, field_run, small_trained):
+    sim, _ = field_run
+    model = small_trained[1].out_dir
+    run = tmp_path / "empty_run"
+    assert _cli("ingest", sim.log, "--out", run, "--roi-range", "0.5", "-q").exit_code == 3
+    common = [run, "--model", model, "--field", sim.field]
+    for command in (
+        ["evaluate", *common, "--row", "all-test", "--out", tmp_path / "ev"],
+        ["review", *common, "--out", tmp_path / "rv"],
+        ["fuse", *common, "--out", tmp_path / "fu"],
+        ["season", *common, "--out", tmp_path / "se"],
+    ):
+        result = _cli(*command, "-q")
+        assert result.exit_code == 1, result.output
+        (line,) = _lines(result)
+        assert "no kept frame" in line and "unexpected" not in line, line
+        assert not (tmp_path / str(command[-1])).exists()
+
+
 def test_zero_quaternions_are_skipped_not_read_as_east(tmp_path):
     f = factory()
     msgs = simple_run(f)

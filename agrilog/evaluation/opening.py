@@ -185,6 +185,11 @@ def open_scored_run(
     if shift is not None and shift < 0:
         raise ConfigError(f"--shift {shift}: metres must not be negative")
     run = run_path if isinstance(run_path, Run) else load_run(run_path)
+    if run.kept.empty:  # ingest's exit 3: the run is whole, for its drop reasons alone
+        raise GeometryError(
+            f"{run.path}: no kept frame to {what} (ingest dropped every cloud: run.json's"
+            " counts say why)"
+        )
     models = tuple(load_model(p) for p in model_paths)
     for model in models:
         model.rule.kind_of(rule)  # a rule the model does not hold is refused before scoring

@@ -52,6 +52,8 @@ def row_passes(
     scored: pd.DataFrame, field: Field, row: Row, *, shift: float, min_frames: int = 5
 ) -> list[RowPass]:
     """Every pass over `row` in a run's scored frames (sorted by time)."""
+    if scored.empty:
+        return []
     frames = scored.sort_values("stamp_ns").reset_index(drop=True)
     x, y = frames["x"].to_numpy(), frames["y"].to_numpy()
     corridors = {zone.row.row_id: zone.corridor for zone in row_zones(field, shift)}

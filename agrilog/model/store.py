@@ -16,7 +16,7 @@ from typing import Any
 import numpy as np
 import torch
 from safetensors import SafetensorError
-from safetensors.torch import load_file, save_file
+from safetensors.torch import load_file, save
 
 from agrilog.errors import ModelFileError, ModelMismatchError
 from agrilog.hough.transform import HoughParams
@@ -125,8 +125,9 @@ def save_svdd(path: Path, net: BackgroundNet, centre: torch.Tensor) -> None:
     """The network's state_dict and c as one safetensors file."""
     tensors = {f"net.{k}": v.detach().cpu().contiguous() for k, v in net.state_dict().items()}
     tensors["centre"] = centre.detach().cpu().contiguous()
-    save_file(tensors, str(path))
-    Path(path).chmod(0o644)  # safetensors writes 0600; every other output is the user's to read
+    # Serialized in memory and written by Python, so that a full disk is an OSError that names
+    # the file (safetensors' own writer raises its error type); and read as every output is.
+    Path(path).write_bytes(save(tensors))
 
 
 def save_baseline(path: Path, estimator: Any) -> None:

@@ -17,6 +17,7 @@ training equals an uninterrupted one.
 
 from __future__ import annotations
 
+import io
 import logging
 import pickle
 import time
@@ -271,6 +272,9 @@ def _train_svdd(
                 "epoch": epoch,
                 "state": {k: v.detach().clone() for k, v in net.state_dict().items()},
             }
+        # Serialized in memory and written by Python: on a full disk torch's own writer fails
+        # with a RuntimeError that names neither the file nor the cause, a write an OSError.
+        checkpoint = io.BytesIO()
         torch.save(
             {
                 "config": asdict(config),
@@ -281,8 +285,9 @@ def _train_svdd(
                 "best": best,
                 "epoch": epoch,
             },
-            partial / f"{CHECKPOINT}.tmp",
+            checkpoint,
         )
+        (partial / f"{CHECKPOINT}.tmp").write_bytes(checkpoint.getbuffer())
         # Replaced in one rename: a kill while saving leaves the last finished epoch.
         (partial / f"{CHECKPOINT}.tmp").replace(partial / CHECKPOINT)
         write_history(partial / HISTORY, history)
