@@ -149,6 +149,18 @@ def was_terminated() -> bool:
     return bool(_TERMINATED)
 
 
+def ignore_signals_while_exiting() -> None:
+    """The command is over: a Ctrl-C or SIGTERM now has nothing left to stop or clean up.
+
+    Python's own teardown (torch, numba, pyarrow) takes about half a second after the last
+    line; a signal then killed the process, and a shell read the finished command, its output
+    whole on disk, as interrupted (130 or 143) with nothing said.
+    """
+    for name in ("SIGINT", "SIGTERM"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), signal.SIG_IGN)
+
+
 def exit_after_interrupt(code: int) -> NoReturn:
     """End the process with `code` now that an interrupt has been cleaned up after.
 

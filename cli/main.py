@@ -189,6 +189,7 @@ def main() -> None:
         EXIT_INTERRUPTED,
         EXIT_TERMINATED,
         exit_after_interrupt,
+        ignore_signals_while_exiting,
         stop_cleanly_on_signals,
     )
 
@@ -199,3 +200,5 @@ def main() -> None:
         if done.code in (EXIT_INTERRUPTED, EXIT_TERMINATED):
             exit_after_interrupt(done.code)
         raise
+    finally:
+        ignore_signals_while_exiting()

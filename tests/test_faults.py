@@ -114,6 +114,32 @@ def test_a_signal_inside_an_exec_keeps_its_exit_code(tmp_path, sig, code, word):
     assert done.stderr.startswith(f"{word}: nothing was written"), done.stderr
 
 
+SIGNAL_AT_TEARDOWN = """
+import atexit, os, signal, sys, time
+import agrilog.logs.inspect as inspect
+from agrilog.cli.main import main
+
+def finished(*args, **kwargs):  # the command's work done, Python's teardown still to come
+    atexit.register(lambda: (os.kill(os.getpid(), signal.{sig}), time.sleep(0.5)))
+    raise SystemExit(0)
+
+inspect.inspect_logs = finished
+sys.argv = ["agrilog", "inspect", "any.mcap"]
+main()
+"""
+
+
+@pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
+def test_a_signal_after_the_command_ended_changes_nothing(tmp_path, sig):
+    # The command is over, its output whole: a signal in Python's teardown read as an interrupt.
+    (tmp_path / "signal_at_teardown.py").write_text(SIGNAL_AT_TEARDOWN.format(sig=sig))
+    done = subprocess.run(
+        [sys.executable, "-m", "signal_at_teardown"], cwd=tmp_path, capture_output=True,
+        text=True, timeout=120, check=False, preexec_fn=_default_sigint,
+    )  # fmt: skip
+    assert done.returncode == 0 and done.stderr == "", done.stderr
+
+
 def test_ctrl_c_of_a_fleet_says_which_logs_are_kept(sim_mcap, tmp_path):
     # The terminal sends Ctrl-C to the whole group: the parent and its worker processes.
     for name in ("a", "b", "c"):
