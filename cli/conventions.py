@@ -81,16 +81,31 @@ class ConventionalOption(TyperOption):
         return type_label(self)
 
     def process_value(self, ctx: Any, value: Any) -> Any:
-        """Typer's value check, its message without the "Value error, " of pydantic's wording."""
+        """Typer's value check, its message without the "Value error, " of pydantic's wording.
+
+        A range check words nan as out of range ("should be greater than or equal to 0"): it
+        is said to be no finite number, as an option without a range says it.
+        """
         try:
             return super().process_value(ctx, value)
         except typer.BadParameter as err:
-            err.message = err.message.removeprefix(PYDANTIC_PREFIX)
+            if _not_finite(value):
+                err.message = f"{value} is not a finite number."
+            else:
+                err.message = err.message.removeprefix(PYDANTIC_PREFIX)
             raise
 
     def make_metavar(self, *args: Any, **kwargs: Any) -> str:
         """The metavar in usage lines and error messages."""
         return type_label(self) or ""
+
+
+def _not_finite(value: Any) -> bool:
+    """Whether `value` (an option's text as given) is a number that is nan or infinite."""
+    try:
+        return not math.isfinite(float(value))
+    except (TypeError, ValueError):
+        return False
 
 
 def escape_texts(command: TyperCommand | TyperGroup) -> None:

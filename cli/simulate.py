@@ -208,6 +208,7 @@ def simulate_command(
             if antenna_lever
             else None,  # type: ignore[arg-type]
         )
+        _check_values(config)
         with progress_bar("simulating clouds", enabled=not quiet) as progress:
             result = simulate(config, out, force=force, progress=progress)
     if as_json:
@@ -222,6 +223,19 @@ def simulate_command(
         console.print(f"      {result.field}\n      {result.truth}\n      {description}")
     if result.clouds == 0:  # the log is written whole, as with every exit 3
         exit_empty(f"{result.log}: no cloud in {result.duration_s:g} s: give a longer --duration")
+
+
+def _check_values(config: SimulationConfig) -> None:
+    """The simulator's own checks of the values, as usage errors: each names its option."""
+    from agrilog.errors import ConfigError
+
+    try:
+        config.check()
+    except ConfigError as err:
+        option, _, what = str(err).partition(" ")
+        if not option.startswith("--"):
+            raise
+        raise typer.BadParameter(what, param_hint=option) from None
 
 
 def _kinds(text: str | None, known: tuple[str, ...], option: str) -> tuple[str, ...]:

@@ -52,7 +52,7 @@ def test_a_value_that_is_not_finite_is_a_usage_error(args, option):
     result = runner.invoke(app, args)
     assert result.exit_code == 2 and option in result.output, result.output
     said = " ".join(result.output.split())
-    assert "finite" in said or "greater than or equal to 0" in said, said
+    assert "finite" in said and "greater than" not in said, said
     assert "Traceback" not in result.output
 
 
@@ -83,14 +83,16 @@ def test_every_review_takes_the_models_shift_by_default(command):
 @pytest.mark.parametrize(
     ("args", "said"),
     [
-        (["--rows", "100000"], "--rows 100000: expected 1 to 200 rows"),
+        (["--rows", "100000"], "--rows: 100000: expected 1 to 200 rows"),
         (["--row-length", "1e9"], "to 5000 m long"),
+        (["--gnss-rate", "50"], "--gnss-rate: 50.0: expected 1 to 20 Hz"),
+        (["--slope", "90"], "--slope: 90.0: expected -20 to 20 degrees"),
     ],
 )
 def test_a_simulation_too_large_to_hold_is_refused_before_it_starts(tmp_path, args, said):
     # 100 000 rows of 1e9 m grew to 22 GB before the kernel killed it.
     result = runner.invoke(app, ["simulate", str(tmp_path / "sim"), *args])
-    assert result.exit_code == 1 and said in result.output, result.output
+    assert result.exit_code == 2 and said in result.output, result.output  # a usage error
     assert not (tmp_path / "sim").exists()
 
 
