@@ -90,3 +90,21 @@ def test_real_pointcloud_decodes():
         msgs = [logs.deserialize(m) for m in logs.messages(["/luminar_pointcloud"])]
     points, total = cloud_points(msgs[0])
     assert total == msgs[0].width * msgs[0].height and len(points) > 30000
+
+
+def test_rates_count_messages_as_rostopic_hz_does():
+    # /tf comes in bursts: 2688 messages in 21.7 s, whose median interval read 7096 Hz.
+    report = inspect_logs([REALLOGS / "cruise-automation__rosbag.js/fixtures__example-lz4.bag"])
+    rates = {t.topic: t.rate_hz for t in report.topics}
+    assert 80 < rates["/tf"] < 200 and rates["/rosout"] < 10 and 15 < rates["/turtle1/cmd_vel"] < 40
+    picks = {c.topic: c.reason for c in report.selection}
+    assert picks["/tf_static"] == "the static transforms: the mounts"
+
+
+def test_inspect_warns_of_clocks_on_the_topics_ingest_reads_alone():
+    embag = inspect_logs([REALLOGS / "embarktrucks__embag/test__test.bag"])
+    (clock,) = [w for w in embag.warnings if "/luminar_pointcloud" in w]
+    assert "238 days" in clock and "--time-source log" in clock, clock  # not "latency"
+    bag = inspect_logs([REALLOGS / "geocamxyz__rosbags-rs/tests__test_bags__test_bag_mcap"])
+    read = {c.topic for c in bag.selection if c.topic}
+    assert all(w.split(":")[0] in read for w in bag.warnings if "header stamps" in w), bag.warnings

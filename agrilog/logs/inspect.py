@@ -21,6 +21,7 @@ from agrilog.logs.topics import TopicChoice, rtk_shares, select_topics
 
 log = logging.getLogger(__name__)
 SAMPLE = 50
+DAY_S = 86400.0
 
 
 @dataclass(frozen=True)
@@ -81,10 +82,23 @@ def _stamp_offset_words(offset_s: float, hint: str) -> str:
     )
 
 
-def _sample_topic(logs: LogSet, topic: str) -> tuple[float | None, float | None, str]:
+@dataclass(frozen=True)
+class _Sample:
+    """What the first messages of a topic tell."""
+
+    rate_hz: float | None  # messages per second over the sample, as `rostopic hz` counts
+    interval_s: float | None  # the median interval: a gap or a burst does not move it
+    stamp_offset_s: float | None
+    undecodable: str
+
+
+_NO_SAMPLE = _Sample(None, None, None, "")
+
+
+def _sample_topic(logs: LogSet, topic: str) -> _Sample:
     """Rate and header offset from the first messages of a topic, and why none decodes.
 
-    The rate is the header stamps' where the messages have them (what ingest reads by default,
+    Both are the header stamps' where the messages have them (what ingest reads by default,
     and what its hints are computed from), else the log times'.
     """
     times, offsets, stamps = [], [], []
@@ -102,16 +116,16 @@ def _sample_topic(logs: LogSet, topic: str) -> tuple[float | None, float | None,
             stamp = int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
             offsets.append((raw.log_time_ns - stamp) / 1e9)
             stamps.append(stamp)
-    rate = None  # from the median interval: a gap in the first messages does not move it
-    ticks = np.unique(stamps) if len(set(stamps)) >= 2 else np.asarray(times)
-    interval = float(np.median(np.diff(ticks))) if len(ticks) >= 2 else 0.0
-    if interval > 0:
-        rate = 1e9 / interval
-    offset = float(np.median(offsets)) if offsets else None
+    ticks = np.sort(np.asarray(stamps if len(set(stamps)) >= 2 else times, dtype=np.int64))
+    span = int(ticks[-1] - ticks[0]) if len(ticks) >= 2 else 0
+    rate = 1e9 * (len(ticks) - 1) / span if span > 0 else None
+    gaps = np.diff(np.unique(ticks))
+    interval = float(np.median(gaps)) / 1e9 if len(gaps) else None
     undecodable = (
         "" if decoded or not times else f"none of its first {len(times)} decodes: {failed}"
     )
-    return rate, offset, undecodable
+    offset = float(np.median(offsets)) if offsets else None
+    return _Sample(rate, interval, offset, undecodable)
 
 
 def _cloud_layout_problem(logs: LogSet, topic: str | None) -> str | None:
@@ -147,16 +161,21 @@ def inspect_logs(
                     salvaged=source.salvaged,
                 )
             )
-        topics = []
+        topics, samples = [], {}
         for name in sorted(infos):
             info = infos[name]
-            rate, offset, undecodable = (
-                _sample_topic(logs, name) if info.decodable and info.count else (None, None, "")
-            )
-            decodable = info.decodable and not undecodable
-            problem = info.problem or undecodable
+            sample = _sample_topic(logs, name) if info.decodable and info.count else _NO_SAMPLE
+            samples[name] = sample
             topics.append(
-                TopicReport(name, info.msgtype, info.count, rate, offset, decodable, problem)
+                TopicReport(
+                    name,
+                    info.msgtype,
+                    info.count,
+                    sample.rate_hz,
+                    sample.stamp_offset_s,
+                    info.decodable and not sample.undecodable,
+                    info.problem or sample.undecodable,
+                )
             )
         rtk = {} if (named or {}).get("fix") else rtk_shares(logs, infos)
         selection = select_topics(infos, named, rtk)
@@ -166,8 +185,9 @@ def inspect_logs(
             log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
         warnings = []
         clock = recorder_clock_off(logs.sources)
+        read = {choice.topic for choice in selection.choices() if choice.topic}
         for t in topics:
-            offset = t.stamp_offset_s
+            offset = t.stamp_offset_s if t.topic in read else None  # what ingest reads alone
             if offset is not None and abs(offset) > 1e8:
                 years = abs(offset) / (365.25 * 86400)
                 warnings.append(
@@ -179,6 +199,16 @@ def inspect_logs(
                         "--time-source log"
                     )
                 )
+            elif offset is not None and abs(offset) > DAY_S:
+                warnings.append(
+                    f"{t.topic}: header stamps {abs(offset) / DAY_S:.0f} days from the log times"
+                    " (a clock set wrong, not latency); "
+                    + (
+                        f"{clock}: ingest reads the header stamps (its default)"
+                        if clock
+                        else "ingest with --time-source log to align by the recorder's clock"
+                    )
+                )
             elif offset is not None and abs(offset) > 0.2:
                 hint = ""
                 for known, what in ((18.0, "GPS-UTC"), (37.0, "TAI-UTC")):
@@ -187,9 +217,9 @@ def inspect_logs(
                 warnings.append(f"{t.topic}: {_stamp_offset_words(offset, hint)}")
         layout = _cloud_layout_problem(logs, selection.cloud.topic)
         warnings.extend([layout] if layout else [])
-        fix = next((t for t in topics if t.topic == selection.fix.topic), None)
-        if fix is not None and fix.rate_hz:
-            slow = slow_fixes_hint(fix.topic, 1.0 / fix.rate_hz, MAX_POSE_GAP_S)
+        fix_interval = samples.get(selection.fix.topic or "", _NO_SAMPLE).interval_s
+        if fix_interval:
+            slow = slow_fixes_hint(selection.fix.topic, fix_interval, MAX_POSE_GAP_S)
             warnings.extend([slow] if slow else [])
         if not infos:
             warnings.append("the log holds no topic")

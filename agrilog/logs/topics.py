@@ -167,6 +167,8 @@ def _pick(
             return TopicChoice(
                 role, None, "no /tf_static: lever arms come from the options (or zero)"
             )
+        if len(candidates) == 1:
+            return TopicChoice(role, candidates[0].topic, "the static transforms: the mounts")
     if role == "flag":
         candidates = [t for t in candidates if any(w in t.topic.lower() for w in _FLAG_WORDS)]
         if not candidates:
