@@ -180,7 +180,7 @@ def exit_after_interrupt(code: int) -> NoReturn:
 def system_error_line(err: OSError) -> str:
     """An OSError as one line: the file, what the system said, and for a full disk what to do."""
     where = f"{err.filename}: " if err.filename else ""
-    what = err.strerror or str(err) or type(err).__name__
+    what = " ".join((err.strerror or str(err) or type(err).__name__).split())
     if err.errno in (errno.ENOSPC, errno.EDQUOT):
         what += " (free some space, or write the output elsewhere)"
     return where + what

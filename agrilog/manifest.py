@@ -399,9 +399,23 @@ def atomic_output_dir(
     try:
         yield staging
         publish_dir(staging, target, force=force)
-    except BaseException:
+    except BaseException as err:
         shutil.rmtree(staging, ignore_errors=True)
+        name_the_output(err, staging, target)
         raise
+
+
+def name_the_output(err: BaseException, staging: Path, target: Path) -> None:
+    """Have a system error met while writing name the output asked for, not its staging.
+
+    pyarrow's and safetensors' writers say "No space left on device" without a file, and a
+    file in the staging folder is a name the user never gave and will not find.
+    """
+    if not isinstance(err, OSError):
+        return
+    where, staged = str(err.filename or ""), str(staging)
+    if not where or where.startswith(staged):
+        err.filename = str(target) + where[len(staged) :]
 
 
 def manifest_header(kind: str, config: dict[str, Any]) -> dict[str, Any]:
@@ -589,7 +603,8 @@ def atomic_output_file(target: Path) -> Iterator[Path]:
         yield staging
         staging.replace(target)
         _PUBLISHED.append(target)
-    except BaseException:
+    except BaseException as err:
+        name_the_output(err, staging, target)
         staging.unlink(missing_ok=True)
         for folder in made:  # the folders made for it, innermost first, if still empty
             with contextlib.suppress(OSError):

@@ -461,6 +461,7 @@ def test_a_full_disk_is_one_line_and_leaves_nothing(
         ("ingest", sim.log, "--out", full_disk / "run", "-q"),
         # torch's own writer fails on a full disk with a RuntimeError of its C++ internals
         ("train", small_dataset, "--out", full_disk / "model", "--quick", "--epochs", "2", "-q"),
+        ("simulate", full_disk / "sim", "--rows", "2", "--columns", "512", "--duration", "3", "-q"),
         ("export", run_dir, "--model", quick_model, "--out", full_disk / "review.mcap", "-q"),
         ("export-model", quick_model, "--format", "torchscript", "--out", full_disk / "m.pt"),
     ):
@@ -468,6 +469,9 @@ def test_a_full_disk_is_one_line_and_leaves_nothing(
         assert result.exit_code == 1 and "Traceback" not in result.output, result.output
         lines = [line for line in result.output.splitlines() if line.strip()]
         assert len(lines) == 1 and "No space left on device" in lines[0], result.output
+        output = args[args.index("--out") + 1] if "--out" in args else args[1]
+        assert f"error: {output}" in lines[0] or f"error: {full_disk}:" in lines[0], lines[0]
+        assert ".partial-" not in lines[0], lines[0]
         assert list(full_disk.iterdir()) == [], list(full_disk.iterdir())
 
 

@@ -76,7 +76,11 @@ def open_training_data(path: Path, cache_dir: Path, *, in_memory: bool = False) 
     reader = open_samples(path)
     split = reader.samples["split"].to_numpy()
     groups = {name: np.flatnonzero(split == name) for name in ("train", "val")}
-    cache, regions = cache_images(reader, groups, cache_dir)
+    try:
+        cache, regions = cache_images(reader, groups, cache_dir)
+    except OSError as err:  # a full disk: the cache's folder, where numpy names no file
+        err.filename = err.filename or str(cache_dir)
+        raise
     val_labels = reader.samples["label"].to_numpy()[groups["val"]]
     return TrainingData(
         reader.path,

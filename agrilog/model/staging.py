@@ -16,7 +16,13 @@ from pathlib import Path
 import torch
 
 from agrilog.errors import ConfigError, OutputExistsError
-from agrilog.manifest import adopt_staging_dir, new_staging_dir, publish_dir, running_stagings
+from agrilog.manifest import (
+    adopt_staging_dir,
+    name_the_output,
+    new_staging_dir,
+    publish_dir,
+    running_stagings,
+)
 from agrilog.model.store import MODEL_MANIFEST
 
 CHECKPOINT = "checkpoint.pt"
@@ -70,7 +76,7 @@ def interrupted(staging: Path, epochs: int) -> TrainingInterrupted:
     )
 
 
-def failed(staging: Path, err: BaseException) -> None:
+def failed(staging: Path, out_dir: Path, err: BaseException) -> None:
     """After a failure, remove the staging, unless it is a checkpoint --resume refused to use.
 
     Refused settings (a typo in the options) should not cost the finished epochs: the checkpoint
@@ -78,6 +84,7 @@ def failed(staging: Path, err: BaseException) -> None:
     """
     if not (isinstance(err, ConfigError) and (staging / CHECKPOINT).is_file()):
         shutil.rmtree(staging, ignore_errors=True)
+    name_the_output(err, staging, out_dir)
 
 
 def finish(partial: Path, out_dir: Path, *, force: bool) -> None:

@@ -367,7 +367,7 @@ def _train_on(
     except KeyboardInterrupt:
         raise interrupted(partial, config.epochs) from None
     except BaseException as err:
-        failed(partial, err)
+        failed(partial, out_dir, err)
         raise
 
 
