@@ -251,6 +251,7 @@ def _swapped_end(document):
     ("change", "match"),
     [
         (lambda d: d.update(type="GeometryCollection"), "expected a GeoJSON FeatureCollection"),
+        (lambda d: d.clear(), "FeatureCollection, found an object without 'type'"),
         (_swapped_end, "is a latitude swapped with its longitude?"),
         (_point, "feature 1 (id r02) is a 'Point', expected a LineString"),
         (lambda d: d["features"][1].pop("geometry"), "feature 1 (id r02) has no geometry"),

@@ -792,6 +792,8 @@ def test_a_broken_mount_is_named_and_an_option_that_replaces_one_is_said(tmp_pat
         result.exit_code == 1
         and "--antenna-lever 0,0,1500: a lever of more than" in (_lines(result)[0])
     )
+    result = _cli("ingest", log, "--out", tmp_path / "mm", "--lidar-mount", "100,0,0,0")
+    assert "--lidar-mount 100,0,0,0: a lever" in _lines(result)[0]  # the value as given
 
 
 def test_a_topic_recorded_with_two_types_is_named_not_read_as_one(tmp_path):

@@ -23,12 +23,12 @@ EXPECTED = {
     "eric-wieser__ros_numpy/test__test.bag": "NavSatFix",
     "geocamxyz__rosbags-rs/tests__test_bags__test_bag_mcap": None,
     "geocamxyz__rosbags-rs/tests__test_bags__test_bag_sqlite3": None,
-    "ouster-lidar__ouster-sdk/tests__bags__512x10_raw.bag": "PointCloud2",
+    "ouster-lidar__ouster-sdk/tests__bags__512x10_raw.bag": "lidar_packets carries ouster_ros/msg/PacketMsg, the LiDAR driver's own packets",
     "ros2__rosbag2/rosbag2_py__test__resources__mcap__reindex_test_bags__multiple_files": "PointCloud2",
     "ros2__rosbag2/rosbag2_tests__resources__mcap__bag_with_topics_and_service_events": "PointCloud2",
     "ros2__rosbag2/rosbag2_tests__resources__mcap__cdr_test": "PointCloud2",
     "ros2__rosbag2/rosbag2_tests__resources__sqlite3__cdr_test": "PointCloud2",
-    "tier4__nebula/src__nebula_velodyne__nebula_velodyne__test_resources__decoder_ground_truth__vlp16__1673400471837873222": "PointCloud2",
+    "tier4__nebula/src__nebula_velodyne__nebula_velodyne__test_resources__decoder_ground_truth__vlp16__1673400471837873222": "velodyne_msgs/msg/VelodyneScan, the LiDAR driver's own packets",
 }
 
 pytestmark = pytest.mark.skipif(not REALLOGS.is_dir(), reason="../shared/reallogs is absent")

@@ -163,8 +163,11 @@ def _read_geojson(path: Path) -> tuple[list[RawRow], CRS]:
             f"{path}: not a field file: expected GeoJSON (.geojson, .json), CSV (.csv), {gis}"
         ) from err
     if not isinstance(document, dict) or document.get("type") != "FeatureCollection":
-        kind = document.get("type") if isinstance(document, dict) else type(document).__name__
-        raise SchemaValidationError(f"{path}: expected a GeoJSON FeatureCollection, found {kind!r}")
+        if isinstance(document, dict):
+            found = repr(document["type"]) if "type" in document else "an object without 'type'"
+        else:
+            found = f"a JSON {type(document).__name__}"
+        raise SchemaValidationError(f"{path}: expected a GeoJSON FeatureCollection, found {found}")
     crs = _feature_crs(document, path)
     return _rows_of_collection(document, path, crs), crs
 

@@ -33,6 +33,11 @@ ROLE_OPTIONS = {
 }
 OLD_CLOUD_TYPE = "sensor_msgs/msg/PointCloud"  # ROS's first cloud type, before PointCloud2
 NAMED = "named on the command line"  # the reason of a topic the user chose
+# The ROS packages of LiDAR drivers: a message of theirs that is not a PointCloud2 is the
+# sensor's raw packets (ouster_ros/PacketMsg, velodyne_msgs/VelodyneScan) or its own format.
+LIDAR_DRIVER_PACKAGES = (
+    "velodyne", "ouster", "hesai", "pandar", "nebula", "livox", "rslidar", "robosense", "lslidar",
+)  # fmt: skip
 _FLAG_WORDS = ("row",)
 _HEADING_WORDS = ("heading", "attitude", "orientation", "yaw")
 
@@ -190,10 +195,19 @@ def _pick(
     if not candidates:
         detail = f" ({broken[0].topic}: {broken[0].problem})" if broken else ""
         old = [t.topic for t in topics.values() if t.msgtype == OLD_CLOUD_TYPE]
+        raw = sorted(  # the busiest: a sensor's LiDAR packets outnumber its IMU's
+            (t for t in topics.values() if t.msgtype.startswith(LIDAR_DRIVER_PACKAGES)),
+            key=lambda t: (-t.count, t.topic),
+        )
         if role == "cloud" and old and not broken:
             detail = (
                 f" ({', '.join(old)} carries the older sensor_msgs/PointCloud, which agrilog does "
                 "not read: convert it to PointCloud2, e.g. with point_cloud_converter)"
+            )
+        elif role == "cloud" and raw and not broken:
+            detail = (
+                f" ({raw[0].topic} carries {raw[0].msgtype}, the LiDAR driver's own packets: "
+                "play the log through the driver to record its PointCloud2 clouds)"
             )
         return TopicChoice(role, None, f"no topic of type {' or '.join(types)}{detail}")
     if len(candidates) == 1:

@@ -56,11 +56,11 @@ class IngestConfig:
             raise ConfigError(
                 f"region of interest range {self.roi_range_m}, z {self.roi_z_m} is empty"
             )
-        for option, values in (
-            ("--lidar-mount", self.lidar_mount[:3] if self.lidar_mount else ()),
-            ("--antenna-lever", self.antenna_lever or ()),
+        for option, values, lever in (
+            ("--lidar-mount", self.lidar_mount or (), (self.lidar_mount or ())[:3]),
+            ("--antenna-lever", self.antenna_lever or (), self.antenna_lever or ()),
         ):
-            if any(abs(v) > MAX_LEVER_M for v in values):
+            if any(abs(v) > MAX_LEVER_M for v in lever):
                 raise ConfigError(
                     f"{option} {','.join(f'{v:g}' for v in values)}: a lever of more than "
                     f"{MAX_LEVER_M:g} m from base_link (metres, not millimetres?)"
