@@ -137,10 +137,14 @@ def stop_cleanly_on_signals() -> None:
     folder beside every output (`timeout 60 agrilog demo` did); here it is raised as Ctrl-C and
     noted, for exit 143. An interrupt that lands in a callback from compiled code (numba's
     cache, through llvmlite) would be swallowed there and the work go on to replace the output
-    the user meant to keep; it is raised again.
+    the user meant to keep; it is raised again. A process started with the two signals blocked
+    (a mask survives exec: a parent's thread that had them blocked when it started the command)
+    would never see them, and run on to replace the output: they are unblocked.
     """
     if hasattr(signal, "SIGTERM"):
         signal.signal(signal.SIGTERM, _raise_terminated)
+    if hasattr(signal, "pthread_sigmask"):
+        signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     raise_swallowed_interrupts(_raise_interrupt)
 
 

@@ -140,6 +140,27 @@ def test_a_signal_after_the_command_ended_changes_nothing(tmp_path, sig):
     assert done.returncode == 0 and done.stderr == "", done.stderr
 
 
+def _blocked_signals() -> None:
+    _default_sigint()
+    signal.pthread_sigmask(signal.SIG_BLOCK, {signal.SIGINT, signal.SIGTERM})
+
+
+@pytest.mark.parametrize(("sig", "code"), [(signal.SIGINT, 130), (signal.SIGTERM, 143)])
+def test_a_command_started_with_the_signals_blocked_still_stops(sim_mcap, tmp_path, sig, code):
+    # A mask survives exec: started by a thread that had them blocked, the command never saw
+    # them, ran to its end and replaced the output (exit 0).
+    out = tmp_path / "run"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agrilog", "ingest", str(sim_mcap.log), "--out", str(out), "-q"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
+        preexec_fn=_blocked_signals,  # noqa: PLW1509
+    )  # fmt: skip
+    _wait_for(".run.partial-*/clouds.parquet", tmp_path, proc)
+    proc.send_signal(sig)
+    assert proc.wait(timeout=60) == code, proc.stderr.read()
+    assert not out.exists() and not _leftovers(tmp_path, "run")
+
+
 def test_ctrl_c_of_a_fleet_says_which_logs_are_kept(sim_mcap, tmp_path):
     # The terminal sends Ctrl-C to the whole group: the parent and its worker processes.
     for name in ("a", "b", "c"):
@@ -252,8 +273,9 @@ def test_interrupted_training_says_truly_whether_it_can_resume(small_dataset, tm
     proc = _start(*args)
     _wait_for(".model.partial-*", tmp_path, proc, timeout=300)
     proc.send_signal(signal.SIGINT)
-    assert proc.wait(timeout=120) == 130  # after its line, even when it lands in an exec
+    code = proc.wait(timeout=120)
     said = proc.stderr.read()
+    assert code == 130, f"{code}: {said} {proc.stdout.read()[-300:]}"  # even inside an exec
     resumed = _cli(*args, "--resume")
     if "nothing to resume" in said:
         assert not _leftovers(tmp_path, "model")
