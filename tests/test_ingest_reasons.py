@@ -166,6 +166,26 @@ def test_placeholder_fixes_jumps_and_unknown_altitudes_place_nothing_wrong(tmp_p
     )
 
 
+def test_fixes_that_name_no_frame_say_the_antenna_is_assumed(tmp_path):
+    # An empty header.frame_id: no transform can place the antenna, whatever /tf_static holds.
+    f = factory()
+    links = [
+        ("base_link", "lidar", (0.8, 0.0, 1.2), 0.0),
+        ("base_link", "gps", (-0.3, 0.1, 1.5), 0.0),
+    ]
+    msgs = _moving_run(f)
+    for _, kind, _, msg in msgs:
+        if kind == FIX_TYPE:
+            msg.header.frame_id = ""
+    msgs.append(("/tf_static", TF_TYPE, T0, f.tf_static(T0, links)))
+    log = write_log(tmp_path / "noframe.mcap", sorted(msgs, key=lambda m: m[2]))
+    run = ingest([log], tmp_path / "run")
+    assert run.manifest["mounts"]["antenna"]["source"] == "assumed"
+    assert _warned(run, "the fixes name no frame (an empty header.frame_id)")
+    given = ingest([log], tmp_path / "given", IngestConfig(antenna_lever=(-0.3, 0.1, 1.5)))
+    assert not [w for w in given.manifest["warnings"] if "antenna" in w], given.manifest["warnings"]
+
+
 @pytest.mark.parametrize("late", ["tf_static", "fixes"])
 def test_mounts_that_come_after_the_first_clouds_place_every_cloud(tmp_path, late):
     # A recorder started before the transform publisher (its /tf_static 2.5 s in), or before
@@ -846,3 +866,14 @@ def test_the_older_pointcloud_type_is_named_as_such(tmp_path):
     assert result.exit_code == 1
     (line,) = _lines(result)
     assert "/scan_cloud carries the older sensor_msgs/PointCloud, which agrilog does not" in line
+
+
+@pytest.mark.parametrize("scale", [1.0, 2.0, 0.3])
+def test_a_quaternion_of_any_length_is_its_rotation(scale):
+    from agrilog.runs.poses import yaw_of_quaternion
+
+    for yaw in (-2.5, 0.0, 1.2, 3.0):  # about z: (0, 0, sin(yaw/2), cos(yaw/2)), then scaled
+        z, w = scale * np.sin(yaw / 2), scale * np.cos(yaw / 2)
+        assert yaw_of_quaternion(0.0, 0.0, z, w) == pytest.approx(yaw, abs=1e-9)
+    assert np.isnan(yaw_of_quaternion(0.0, 0.0, 0.0, 0.0))
+    assert np.isnan(yaw_of_quaternion(0.0, 0.0, float("nan"), 1.0))

@@ -72,7 +72,7 @@ def _mounts(
     tree: TransformTree,
     config: IngestConfig,
     cloud_frame: str,
-    fix_frame: str,
+    fix_frame: str | None,
     warnings: list[str],
     *,
     tf_source: str = "tf_static",
@@ -109,7 +109,7 @@ def _mounts(
         antenna, antenna_src = antenna_in_log.translation, tf_source
     else:
         antenna, antenna_src = np.zeros(3), "assumed"
-        if fix_frame:  # else no fix came yet: the aligner says it once the frame is known
+        if fix_frame is not None:  # else no fix came yet: said once the frame is known
             warnings.append(antenna_assumed(base, fix_frame))
     return lidar, lidar_src, antenna, antenna_src
 
@@ -124,10 +124,12 @@ def overridden(option: str, tf_source: str, base: str, frame: str) -> str:
 
 def antenna_assumed(base_frame: str, fix_frame: str) -> str:
     """The warning for an antenna placed at base_link for want of its transform."""
-    return (
-        f"no transform {base_frame} <- {fix_frame!r}: the GNSS antenna is assumed at base_link "
-        "(give --antenna-lever)"
+    missing = (
+        f"no transform {base_frame} <- {fix_frame!r}"
+        if fix_frame
+        else "the fixes name no frame (an empty header.frame_id), so no transform places them"
     )
+    return f"{missing}: the GNSS antenna is assumed at base_link (give --antenna-lever)"
 
 
 class _FlagLookup:
@@ -200,7 +202,7 @@ class StreamAligner:
         staging: Path,
         progress: ProgressFn | None,
         *,
-        known: tuple[TransformTree, str] | None = None,
+        known: tuple[TransformTree, str | None] | None = None,
         zone: tuple[Projection, tuple[float, float]] | None = None,
     ) -> None:
         """A pass over the logs; a second one is given what the first found.
@@ -226,7 +228,7 @@ class StreamAligner:
         self.pose_config = PoseConfig(
             config.max_pose_gap_s, config.min_fix_status, config.max_fix_sigma_m
         )
-        self.fix_frame = known[1] if known else ""
+        self.fix_frame: str | None = known[1] if known else None  # None: no fix read yet
         self.mount: RigidTransform | None = None
         self.antenna = np.zeros(3)
         self.mount_info: dict[str, Any] = {
@@ -311,9 +313,9 @@ class StreamAligner:
             )
         if (
             self.antenna_frame_unknown
-            and self.fix_frame
+            and self.fix_frame is not None
             and self.config.antenna_lever is None
-            and self.tree.lookup(base, self.fix_frame) is None
+            and (not self.fix_frame or self.tree.lookup(base, self.fix_frame) is None)
         ):
             self.warnings.append(antenna_assumed(base, self.fix_frame))
 
@@ -369,7 +371,7 @@ class StreamAligner:
         if self.config.time_source == "header" and self.fix_order.is_early(stamp, number):
             return  # a fix stamped before the last one: skipped, and counted
         self.last_fix_stamp = stamp
-        if not self.fix_frame:
+        if self.fix_frame is None:
             self.fix_frame = msg.header.frame_id
         self.fixes.append(row)
         self.fix_t.append(stamp)
@@ -500,7 +502,7 @@ class StreamAligner:
 
     def _set_mount(self, msg: Any) -> None:
         self.cloud_frame = msg.header.frame_id
-        self.antenna_frame_unknown = not self.fix_frame  # the first cloud came before any fix
+        self.antenna_frame_unknown = self.fix_frame is None  # the first cloud came before any fix
         tf = self.selection.tf.topic or "tf_static"
         mount, lidar_src, antenna, antenna_src = _mounts(
             self.tree,
