@@ -583,16 +583,22 @@ def test_an_imu_without_an_orientation_estimate_is_no_heading(tmp_path):
     assert "orientation_covariance[0] of -1" in line and "--heading-from-track" in line
 
 
-@pytest.mark.parametrize("shift_s", [-1.5, 0.0, 0.3])
-def test_clouds_stamped_by_another_clock_than_the_fixes_are_warned_of(tmp_path, shift_s):
+@pytest.mark.parametrize(
+    ("shift_s", "said_as"),
+    [(-1.5, "1.50 s apart"), (0.0, None), (-0.3, None), (0.4, "0.40 s apart")],
+)
+def test_clouds_stamped_by_another_clock_than_the_fixes_are_warned_of(tmp_path, shift_s, said_as):
     # A LiDAR stamped 1.5 s behind the GNSS: paired by stamps, each cloud gets another moment's
-    # pose. The log's own times show it; a lag within transport latency says nothing.
+    # pose. The log's own times show it; a lag within transport latency (-0.3 s: logged 0.3 s
+    # after the stamp) says nothing, but clouds stamped after they were logged (0.4 s) come
+    # from a clock ahead of the recorder's, which no latency explains.
     msgs = simple_run(factory(), 12.0, cloud_stamp=lambda t: t + int(shift_s * 1e9))
     log = write_log(tmp_path / "clocks.mcap", msgs)
     run = ingest([log], tmp_path / "run")
     said = [w for w in run.summary.warnings if "header stamps are" in w]
-    if abs(shift_s) > 0.5:
-        assert len(said) == 1 and "1.50 s apart" in said[0] and "(clouds behind)" in said[0]
+    if said_as:
+        side = "(clouds behind)" if shift_s < 0 else "(clouds ahead)"
+        assert len(said) == 1 and said_as in said[0] and side in said[0], said
         assert "--time-source log" in said[0]
         again = ingest([log], tmp_path / "by-log", IngestConfig(time_source="log"))
         assert not [w for w in again.summary.warnings if "header stamps are" in w]

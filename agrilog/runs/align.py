@@ -708,20 +708,27 @@ def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
 CLOCK_SAMPLE = 200  # messages whose log time - stamp tells a stream's clock from the recorder's
 CLOCKS_APART_S = 0.5  # beyond transport latency: the clouds' and the fixes' clocks disagree
 CLOCKS_REFUSED_S = 2.0  # no recorder lags this long: refused unless --time-source header is given
+# Clouds stamped after the recorder logged them come from a clock ahead of it, which no
+# latency explains: then a smaller gap to the fixes' clock is said too.
+STAMPED_AHEAD_S = 0.05
+CLOCKS_APART_AHEAD_S = 0.2
 
 
 def clocks_apart(frames: pd.DataFrame, fix_lags: list[int]) -> float | None:
-    """How far the clouds' stamps sit from the fixes' (s), each against the log's time.
+    """How far the clouds' stamps sit from the fixes' (s) when that is past latency, else None.
 
     Clouds and fixes are paired by their header stamps; a LiDAR stamped in GPS time (18 s
     ahead of UTC) or by an unsynchronised clock gets every cloud the pose of another moment,
-    which no later check sees. The log time, one recorder's clock for both, shows it.
+    which no later check sees. The log time, one recorder's clock for both, shows it: each
+    stream's median lag (log time - stamp) is latency on one clock, more or less on two.
     """
     if not fix_lags or frames.empty:
         return None
     clouds = frames.head(CLOCK_SAMPLE)
-    cloud_lag = float(np.median(clouds["log_time_ns"] - clouds["stamp_ns"]))
-    return (cloud_lag - float(np.median(fix_lags))) / 1e9
+    cloud_lag = float(np.median(clouds["log_time_ns"] - clouds["stamp_ns"])) / 1e9
+    apart = cloud_lag - float(np.median(fix_lags)) / 1e9
+    past = CLOCKS_APART_AHEAD_S if cloud_lag < -STAMPED_AHEAD_S else CLOCKS_APART_S
+    return apart if abs(apart) > past else None
 
 
 FRAME_POSE_COLUMNS = (

@@ -40,7 +40,6 @@ from agrilog.manifest import (
     write_manifest,
 )
 from agrilog.runs.align import (
-    CLOCKS_APART_S,
     CLOCKS_REFUSED_S,
     ProgressFn,
     StreamAligner,
@@ -203,7 +202,7 @@ def ingest(
         if work.heading_source == "topic":
             work.warnings.extend(_heading_warning(frames, selection.heading.topic))
         apart = clocks_apart(frames, work.fix_lags) if config.time_source == "header" else None
-        if apart is not None and abs(apart) > CLOCKS_APART_S:
+        if apart is not None:
             skew = (
                 f"{selection.cloud.topic} and {selection.fix.topic}: their header stamps are "
                 f"{abs(apart):.2f} s apart against the log's time (clouds "
