@@ -186,6 +186,38 @@ def test_fixes_that_name_no_frame_say_the_antenna_is_assumed(tmp_path):
     assert not [w for w in given.manifest["warnings"] if "antenna" in w], given.manifest["warnings"]
 
 
+def _heading_run(tmp_path, name: str, mount_yaw: float, tf_at_s: float = 0.0):
+    """simple_run's drive north with an Imu in frame 'imu', mounted turned by `mount_yaw`."""
+    f = factory()
+    links = [
+        ("base_link", "lidar", (0.8, 0.0, 1.2), 0.0),
+        ("base_link", "imu", (0.0, 0.0, 0.5), mount_yaw),
+    ]
+    msgs = _moving_run(f)
+    for k in range(40):  # the robot heads north (ENU yaw 90 degrees); the Imu reads its own frame
+        t = T0 + k * SECOND // 10
+        imu = f.imu(t, "imu", np.pi / 2 + mount_yaw, 0.01)
+        msgs.append(("/imu/heading", IMU_TYPE, t + 2_000_000, imu))
+    tf_at = T0 + int(tf_at_s * SECOND)
+    msgs.append(("/tf_static", TF_TYPE, tf_at, f.tf_static(tf_at, links)))
+    log = write_log(tmp_path / f"{name}.mcap", sorted(msgs, key=lambda m: m[2]))
+    return ingest([log], tmp_path / name)
+
+
+@pytest.mark.parametrize("tf_at_s", [0.0, 2.5])
+def test_a_heading_sensor_mounted_turned_reads_the_robots_heading(tmp_path, tf_at_s):
+    # An Imu reports its own frame's orientation (REP-145): mounted turned 90 degrees, it reads
+    # the robot's heading plus 90; /tf_static holds the turn. Said, and taken off; a /tf_static
+    # that comes after the first clouds makes ingest read the log again.
+    aligned = _heading_run(tmp_path, "aligned", 0.0)
+    turned = _heading_run(tmp_path, "turned", np.pi / 2, tf_at_s)
+    kept = turned.frames["status"] == "kept"
+    assert kept.sum() > 30 and (aligned.frames["status"] == "kept").sum() == kept.sum()
+    assert np.allclose(turned.frames.loc[kept, "yaw"], aligned.frames.loc[kept, "yaw"], atol=1e-6)
+    assert _warned(turned, "its frame 'imu' is turned 90.0 degrees in base_link")
+    assert not _warned(turned, "differ by a median") and not _warned(aligned, "is turned")
+
+
 @pytest.mark.parametrize("late", ["tf_static", "fixes"])
 def test_mounts_that_come_after_the_first_clouds_place_every_cloud(tmp_path, late):
     # A recorder started before the transform publisher (its /tf_static 2.5 s in), or before

@@ -259,6 +259,8 @@ class StreamAligner:
         self.first_decode_stamp = 0
         self.heading_source = "track" if self._heading_from_track else "topic"
         self.headings_refused = 0
+        self.heading_frame: str | None = None  # the heading messages' frame, once one is read
+        self.heading_mount_yaw: float | None = None  # its yaw in base_link, fixed when first used
         self.fix_lags: list[int] = []  # log time - header stamp of the first fixes (clocks)
 
     @property
@@ -290,6 +292,8 @@ class StreamAligner:
                     self.fix_lags.append(raw.log_time_ns - _stamp(msg))
                 self._add_fix(self._time(msg, raw.log_time_ns), msg, raw.source)
             elif raw.topic == heading_topic:
+                if self.heading_frame is None:
+                    self.heading_frame = msg.header.frame_id
                 q = msg.orientation if hasattr(msg, "orientation") else msg.quaternion
                 yaw = yaw_of_quaternion(q.x, q.y, q.z, q.w)
                 if getattr(msg, "orientation_covariance", (0.0,))[0] == -1.0:
@@ -349,7 +353,13 @@ class StreamAligner:
             and bool(self.fix_frame)
             and self.tree.lookup(base, self.fix_frame) is not None
         )
-        return lidar or antenna
+        late_yaw = self._mount_yaw_in_tree()
+        heading = (
+            self.heading_mount_yaw == 0.0
+            and late_yaw is not None
+            and abs(late_yaw) > HEADING_MOUNT_SAID_RAD
+        )
+        return lidar or antenna or heading
 
     def _add_heading(self, stamp: int, yaw: float) -> None:
         if np.isnan(yaw):  # a quaternion that is no orientation: not a heading
@@ -481,9 +491,38 @@ class StreamAligner:
             FixTrack.from_rows(window),
             self.projection,
             heading_ns=None if heading is None else np.array([t for t, _ in heading], np.int64),
-            heading_enu_yaw=None if heading is None else np.array([y for _, y in heading]),
+            heading_enu_yaw=None
+            if heading is None
+            else np.array([y for _, y in heading]) - self._heading_mount(),
             config=self.pose_config,
             reference_lonlat=self.reference_lonlat,
+        )
+
+    def _heading_mount(self) -> float:
+        """The yaw of the heading messages' frame in base_link (0 where no transform has it).
+
+        An Imu reports the orientation of its own frame (REP-145): one mounted turned on the
+        robot reads the robot's heading plus its mount's yaw, which /tf_static holds. Fixed
+        when first used; a transform that came later makes ingest read the log again.
+        """
+        if self.heading_mount_yaw is None and self.heading_frame is not None:
+            self.heading_mount_yaw = self._mount_yaw_in_tree() or 0.0
+            if abs(self.heading_mount_yaw) > HEADING_MOUNT_SAID_RAD:
+                self.warnings.append(
+                    f"{self.selection.heading.topic}: its frame {self.heading_frame!r} is turned "
+                    f"{np.degrees(self.heading_mount_yaw):.1f} degrees in base_link "
+                    f"({self.selection.tf.topic or '/tf_static'}): the robot's heading is its "
+                    "orientation less that turn, as REP-145 reads an Imu"
+                )
+        return self.heading_mount_yaw or 0.0
+
+    def _mount_yaw_in_tree(self) -> float | None:
+        """The heading frame's yaw in base_link from the transforms read so far, or None."""
+        if not self.heading_frame:
+            return None
+        mount = self.tree.lookup(self.config.base_frame, self.heading_frame)
+        return (
+            None if mount is None else float(np.arctan2(mount.rotation[1, 0], mount.rotation[0, 0]))
         )
 
     def _altitude_at(self, stamp: int) -> float:
@@ -705,6 +744,7 @@ def _every_beams_room(frames: pd.DataFrame) -> pd.DataFrame:
     return frames
 
 
+HEADING_MOUNT_SAID_RAD = np.radians(1.0)  # a heading frame turned less is taken as aligned
 CLOCK_SAMPLE = 200  # messages whose log time - stamp tells a stream's clock from the recorder's
 CLOCKS_APART_S = 0.5  # beyond transport latency: the clouds' and the fixes' clocks disagree
 CLOCKS_REFUSED_S = 2.0  # no recorder lags this long: refused unless --time-source header is given
