@@ -409,13 +409,19 @@ def name_the_output(err: BaseException, staging: Path, target: Path) -> None:
     """Have a system error met while writing name the output asked for, not its staging.
 
     pyarrow's and safetensors' writers say "No space left on device" without a file, and a
-    file in the staging folder is a name the user never gave and will not find.
+    file in the staging folder is a name the user never gave and will not find. A nameless
+    error of another kind (a read's) is left as it is: it need not be the output's.
     """
     if not isinstance(err, OSError):
         return
     where, staged = str(err.filename or ""), str(staging)
-    if not where or where.startswith(staged):
+    staged_name = bool(where) and where.startswith(staged)
+    nameless_write = not where and err.errno in _WRITE_ERRNOS
+    if staged_name or nameless_write:
         err.filename = str(target) + where[len(staged) :]
+
+
+_WRITE_ERRNOS = (errno.ENOSPC, errno.EDQUOT, errno.EFBIG, errno.EROFS)
 
 
 def manifest_header(kind: str, config: dict[str, Any]) -> dict[str, Any]:
