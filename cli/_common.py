@@ -147,7 +147,7 @@ def _what_was_kept(written: Sequence[Path]) -> str:
 
 
 def report_interrupt(what: str) -> NoReturn:
-    """Say on stderr that Ctrl-C or SIGTERM stopped the command, and what `what` was kept."""
+    """Say on stderr that Ctrl-C or SIGTERM stopped the command and what was kept (`what`)."""
     from agrilog.errors import EXIT_INTERRUPTED, EXIT_TERMINATED, was_terminated
 
     word, code = (
