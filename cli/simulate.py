@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import contextlib
+from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -208,7 +210,8 @@ def simulate_command(
             if antenna_lever
             else None,  # type: ignore[arg-type]
         )
-        _check_values(config)
+        with _usage_errors():  # each check names its option: exit 2, as a range's
+            config.check()
         with progress_bar("simulating clouds", enabled=not quiet) as progress:
             result = simulate(config, out, force=force, progress=progress)
     if as_json:
@@ -225,12 +228,13 @@ def simulate_command(
         exit_empty(f"{result.log}: no cloud in {result.duration_s:g} s: give a longer --duration")
 
 
-def _check_values(config: SimulationConfig) -> None:
-    """The simulator's own checks of the values, as usage errors: each names its option."""
+@contextlib.contextmanager
+def _usage_errors() -> Iterator[None]:
+    """The simulator's refusals of a value, which name their option first, as usage errors."""
     from agrilog.errors import ConfigError
 
     try:
-        config.check()
+        yield
     except ConfigError as err:
         option, _, what = str(err).partition(" ")
         if not option.startswith("--"):
@@ -240,13 +244,10 @@ def _check_values(config: SimulationConfig) -> None:
 
 def _kinds(text: str | None, known: tuple[str, ...], option: str) -> tuple[str, ...]:
     """`--faults` / `--obstacles` as kinds; one not listed is a usage error, as a choice is."""
-    from agrilog.errors import ConfigError
     from agrilog.simulation.conditions import parse_kinds
 
-    try:
+    with _usage_errors():
         return parse_kinds(text, known, option)
-    except ConfigError as err:
-        raise typer.BadParameter(str(err).removeprefix(f"{option} "), param_hint=option) from None
 
 
 def simulation_json(result: SimulationResult, config: SimulationConfig) -> dict[str, Any]:

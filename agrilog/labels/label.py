@@ -345,20 +345,16 @@ def _log_labels(samples: pd.DataFrame, roles: dict[str, str], seed: int) -> None
     if samples.empty:
         return
     for run, labels in samples.groupby("run", sort=False)["label"]:
-        counts = labels.value_counts()
-        log.info("run %s: %s", run, ", ".join(f"{n} {label}" for label, n in counts.items()))
+        log.info("run %s: %s", run, _counted(labels))
     if log.isEnabledFor(logging.DEBUG):  # -vv: each row's labels and split, run by run
-        for (run, row, split), labels in samples.groupby(
-            ["run", "row_id", "split"], sort=False, dropna=False
-        )["label"]:
-            counts = labels.value_counts()
-            log.debug(
-                "run %s, row %s (%s): %s",
-                run,
-                row,
-                split,
-                ", ".join(f"{n} {label}" for label, n in counts.items()),
-            )
+        by_row = samples.groupby(["run", "row_id", "split"], sort=False, dropna=False)["label"]
+        for (run, row, split), labels in by_row:
+            log.debug("run %s, row %s (%s): %s", run, row, split, _counted(labels))
+
+
+def _counted(labels: pd.Series) -> str:
+    """'12 normal, 3 anomalous': how many of each label, most first."""
+    return ", ".join(f"{n} {label}" for label, n in labels.value_counts().items())
 
 
 def _preview_images(

@@ -48,7 +48,7 @@ class TopicInfo:
     problem: str = ""
 
 
-def two_types(topic: str, msgtypes: list[str]) -> str:
+def two_types(msgtypes: list[str]) -> str:
     """The problem of a topic recorded with more than one message type (one of them is read)."""
     return (
         f"recorded with {len(msgtypes)} message types ({', '.join(msgtypes)}); agrilog reads "

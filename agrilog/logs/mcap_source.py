@@ -210,9 +210,7 @@ class McapSource:
                 msgtype,
                 self._counts.get(topic, 0),
                 msgtype not in failed and topic not in self._mixed,
-                two_types(topic, self._mixed[topic])
-                if topic in self._mixed
-                else failed.get(msgtype, ""),
+                two_types(self._mixed[topic]) if topic in self._mixed else failed.get(msgtype, ""),
             )
             for topic, (msgtype, _enc) in self._channels.items()
         }

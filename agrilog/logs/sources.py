@@ -84,7 +84,7 @@ class _RosbagsSource:
             problem = self._types.failed.get(msgtype, "")
             types = list(dict.fromkeys(normalize_msgtype(c.msgtype) for c in conns))
             if len(types) > 1:
-                problem = two_types(topic, types)
+                problem = two_types(types)
             out[topic] = TopicInfo(
                 topic, msgtype, sum(c.msgcount for c in conns), not problem, problem
             )
@@ -188,7 +188,7 @@ class LogSet:
             for topic, info in source.topics().items():
                 if topic in merged:
                     old = merged[topic]
-                    mixed = two_types(topic, [old.msgtype, info.msgtype])
+                    mixed = two_types([old.msgtype, info.msgtype])
                     problem = mixed if old.msgtype != info.msgtype else old.problem or info.problem
                     merged[topic] = TopicInfo(
                         topic,

@@ -521,9 +521,7 @@ class StreamAligner:
         if not self.heading_frame:
             return None
         mount = self.tree.lookup(self.config.base_frame, self.heading_frame)
-        return (
-            None if mount is None else float(np.arctan2(mount.rotation[1, 0], mount.rotation[0, 0]))
-        )
+        return None if mount is None else mount.yaw
 
     def _altitude_at(self, stamp: int) -> float:
         """The altitude at `stamp`, between the known ones around it.

@@ -39,6 +39,11 @@ class RigidTransform:
         r = self.rotation.T
         return RigidTransform(r, -r @ self.translation)
 
+    @property
+    def yaw(self) -> float:
+        """The turn about z (radians), as `from_xyz_yaw` takes it."""
+        return float(np.arctan2(self.rotation[1, 0], self.rotation[0, 0]))
+
     def close_to(self, other: RigidTransform, metres: float = 0.01, degrees: float = 0.5) -> bool:
         """Whether `other` places a point within `metres` and turns it within `degrees`."""
         turn = Rotation.from_matrix(self.rotation.T @ other.rotation).magnitude()
