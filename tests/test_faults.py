@@ -86,58 +86,43 @@ def test_interrupted_ingest_keeps_the_previous_run(sim_mcap, tmp_path):
     assert not _leftovers(tmp_path, "run")
 
 
-SIGNAL_IN_EXEC = """
-import os, signal, sys
-import agrilog.logs.inspect as inspect
-from agrilog.cli.main import main
+def _inspect_doing(tmp_path, body: str) -> subprocess.CompletedProcess:
+    """`agrilog inspect` through the console entry, its work replaced by `body`, run with -m.
 
-def decoders_built(*args, **kwargs):  # rosbags builds its decoders with exec() of a string
-    exec("import os, signal; os.kill(os.getpid(), signal.{sig}); import time; time.sleep(5)")
-
-inspect.inspect_logs = decoders_built
-sys.argv = ["agrilog", "inspect", "any.mcap"]
-main()
-"""
+    With -m, as `python -m agrilog` is: a script's SystemExit leaves Python another way.
+    """
+    (tmp_path / "inspect_doing.py").write_text(
+        "import atexit, os, signal, sys, time\n"
+        "import agrilog.logs.inspect as inspect\n"
+        "from agrilog.cli.main import main\n"
+        f"def work(*args, **kwargs):\n    {body}\n"
+        "inspect.inspect_logs = work\n"
+        "sys.argv = ['agrilog', 'inspect', 'any.mcap']\n"
+        "main()\n"
+    )
+    return subprocess.run(
+        [sys.executable, "-m", "inspect_doing"], cwd=tmp_path, capture_output=True, text=True,
+        timeout=120, check=False, preexec_fn=_default_sigint,
+    )  # fmt: skip
 
 
 @pytest.mark.parametrize(
     ("sig", "code", "word"), [("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "terminated")]
 )
 def test_a_signal_inside_an_exec_keeps_its_exit_code(tmp_path, sig, code, word):
-    # CPython would die by SIGINT at exit (-2) once an interrupt crossed exec() of a string;
-    # run with -m, as `python -m agrilog` is (a script's SystemExit exits another way).
-    (tmp_path / "signal_in_exec.py").write_text(SIGNAL_IN_EXEC.format(sig=sig))
-    done = subprocess.run(
-        [sys.executable, "-m", "signal_in_exec"], cwd=tmp_path, capture_output=True, text=True,
-        timeout=120, check=False, preexec_fn=_default_sigint,
-    )  # fmt: skip
+    # CPython would die by SIGINT at exit (-2) once an interrupt crossed exec() of a string,
+    # as rosbags builds its decoders.
+    kill = f"os.kill(os.getpid(), signal.{sig}); time.sleep(5)"
+    done = _inspect_doing(tmp_path, f"exec({kill!r})")
     assert done.returncode == code, done.stderr
     assert done.stderr.startswith(f"{word}: nothing was written"), done.stderr
-
-
-SIGNAL_AT_TEARDOWN = """
-import atexit, os, signal, sys, time
-import agrilog.logs.inspect as inspect
-from agrilog.cli.main import main
-
-def finished(*args, **kwargs):  # the command's work done, Python's teardown still to come
-    atexit.register(lambda: (os.kill(os.getpid(), signal.{sig}), time.sleep(0.5)))
-    raise SystemExit(0)
-
-inspect.inspect_logs = finished
-sys.argv = ["agrilog", "inspect", "any.mcap"]
-main()
-"""
 
 
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_a_signal_after_the_command_ended_changes_nothing(tmp_path, sig):
     # The command is over, its output whole: a signal in Python's teardown read as an interrupt.
-    (tmp_path / "signal_at_teardown.py").write_text(SIGNAL_AT_TEARDOWN.format(sig=sig))
-    done = subprocess.run(
-        [sys.executable, "-m", "signal_at_teardown"], cwd=tmp_path, capture_output=True,
-        text=True, timeout=120, check=False, preexec_fn=_default_sigint,
-    )  # fmt: skip
+    kill = f"lambda: (os.kill(os.getpid(), signal.{sig}), time.sleep(0.5))"
+    done = _inspect_doing(tmp_path, f"atexit.register({kill}); raise SystemExit(0)")
     assert done.returncode == 0 and done.stderr == "", done.stderr
 
 
