@@ -23,6 +23,7 @@ from agrilog.errors import undecodable_name
 
 CONTEXT_SETTINGS = {"help_option_names": ["-h", "--help"]}
 PYDANTIC_PREFIX = "Value error, "  # how Typer's pydantic coercion words a ValueError
+LARGEST_QUANTITY = 1e9  # metres, seconds or degrees: a value past it is a typo or a probe
 
 # click's usage error, or the copy of it that Typer carries since 0.2x (the one it raises).
 _USAGE_ERROR = next(c for c in typer.BadParameter.__mro__ if c.__name__ == "UsageError")
@@ -148,7 +149,9 @@ class AgrilogCommand(TyperCommand):
 def refuse_unusable_values(ctx: Any, params: list[Any]) -> None:
     """Values no option means anything with, which Typer's own checks let through.
 
-    nan and inf pass every range check (a comparison with nan is false). A path whose name is
+    nan and inf pass every range check (a comparison with nan is false), and a finite 1e308
+    overflows where metres become nanoseconds or geometry; no option's metres, seconds, degrees
+    or shares come near `LARGEST_QUANTITY`. A path whose name is
     not UTF-8 (a byte the shell passed through) cannot be stored in a manifest or a parquet
     file's metadata, which are UTF-8: it is refused here rather than half-way through the work.
     """
@@ -157,6 +160,12 @@ def refuse_unusable_values(ctx: Any, params: list[Any]) -> None:
         for item in value if isinstance(value, list | tuple) else [value]:
             if isinstance(item, float) and not math.isfinite(item):
                 raise typer.BadParameter(f"{item} is not a finite number.", ctx=ctx, param=param)
+            if isinstance(item, float) and abs(item) > LARGEST_QUANTITY:
+                raise typer.BadParameter(
+                    f"{item:g} is beyond any quantity agrilog takes (at most {LARGEST_QUANTITY:g}).",
+                    ctx=ctx,
+                    param=param,
+                )
             shown = undecodable_name(item) if isinstance(item, str | Path) else None
             if shown is not None:
                 raise typer.BadParameter(

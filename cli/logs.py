@@ -138,8 +138,8 @@ def ingest_command(
     max_pose_gap: Annotated[
         float,
         typer.Option(
-            min=0,
-            help="Longest time (s) from a cloud to its nearer fix; the two fixes around it may "
+            callback=more_than_zero,
+            help="Longest time (s, > 0) from a cloud to its nearer fix; the two fixes around it may "
             "be at most twice this apart (GNSS slower than 2 Hz needs more: ingest says how much).",
         ),
     ] = 0.25,

@@ -7,11 +7,13 @@ import re
 import shutil
 import subprocess
 from html.parser import HTMLParser
+from pathlib import Path
 
 import matplotlib.image
 import numpy as np
 import pandas as pd
 import pytest
+from shapely import LineString
 from sklearn.metrics import roc_auc_score
 
 from agrilog.evaluation.evaluate import evaluate
@@ -22,7 +24,9 @@ from agrilog.evaluation.passes import (
     causal_smooth,
     crossings,
     pass_metrics,
+    row_passes,
 )
+from agrilog.geo.field import Field, Row
 from agrilog.manifest import validate
 
 
@@ -35,7 +39,45 @@ def hand_made(delta_of_t):
     frames = pd.DataFrame(
         {"t_s": t, "path_m": t, "flag": flag, "zone": zone, "score": np.where(flag, 1.0, 5.0)}
     )
+    frames["covered_s"], frames["unseen_core_s"] = 0.1, 0.0  # no gap between frames
     return frames, np.array([delta_of_t(v) for v in t])
+
+
+def _straight_row_run(drop: tuple[float, float]) -> tuple[Field, pd.DataFrame]:
+    """A 20 m row driven at 1 m/s, 10 Hz, flagged in it, delta 1 all along; no cloud in `drop`."""
+    row = Row("r1", None, 2.0, LineString([(0.0, 0.0), (20.0, 0.0)]))
+    t = np.round(np.arange(-5.0, 25.0, 0.1), 6)
+    keep = ~((t >= drop[0]) & (t < drop[1]))
+    t = t[keep]
+    scored = pd.DataFrame(
+        {
+            "stamp_ns": (1_700_000_000 + t) * 1e9,
+            "x": t,
+            "y": np.zeros(t.size),
+            "in_row_flag": (t >= 0) & (t <= 20),
+            "score": np.ones(t.size),
+            "delta": np.ones(t.size),
+        }
+    )
+    scored["stamp_ns"] = scored["stamp_ns"].astype(np.int64)
+    return Field(Path("f.geojson"), (row,), 32631), scored
+
+
+@pytest.mark.parametrize(
+    ("drop", "confident"),
+    [
+        ((0.0, 0.0), 1.0),  # every cloud: the core is 10 s, all of it confident
+        ((8.0, 10.0), 0.8),  # 2 s without a cloud inside the core: not trusted time
+        ((3.0, 17.0), 0.0),  # an outage over the whole core: no frame in it, none trusted
+    ],
+)
+def test_time_without_any_cloud_in_the_core_is_not_confident(drop, confident):
+    field, scored = _straight_row_run(drop)
+    (p,) = row_passes(scored, field, field.rows[0], shift=5.0)
+    m = pass_metrics(p.frames, p.frames["delta"].to_numpy())
+    assert m.in_row_confident == pytest.approx(confident, abs=0.02)
+    core_s = p.frames.loc[p.frames.zone == CORE, "covered_s"].sum() + p.frames.unseen_core_s.sum()
+    assert core_s == pytest.approx(10.0, abs=0.15)  # the core's 10 m at 1 m/s, seen or not
 
 
 def test_leads_and_flicker_on_a_hand_made_series():

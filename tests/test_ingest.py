@@ -93,6 +93,12 @@ def test_heading_from_track_and_lever_options(sim_mcap, tmp_path):
     in_rows = kept["segment"] == "row"
     assert np.median(yaw[in_rows]) < 2.0
     assert np.percentile(pos[in_rows], 95) < 0.05
+    # The lane ahead needs the robot's own heading: left out, and said, rather than the
+    # course's sideslip read as an obstacle in every row.
+    frames = pd.read_parquet(tmp_path / "run" / "frames.parquet")
+    taken = frames.loc[frames["status"] == "kept", ["health_lane_blocked_m", "health_near"]]
+    assert taken["health_lane_blocked_m"].isna().all() and taken["health_near"].notna().all()
+    assert any("lane ahead" in w and "GNSS course" in w for w in result.manifest["warnings"])
 
 
 def _split_mcap(src, first, second):

@@ -537,6 +537,25 @@ def test_ingest_that_keeps_no_cloud_exits_3_with_its_run(tmp_path):
     assert len(pd.read_parquet(out / "frames.parquet")) == 30
 
 
+def test_a_receiver_without_rtk_keeps_no_cloud_and_is_told_which_option_keeps_them(tmp_path):
+    # An SBAS receiver (status 1) on every fix: each cloud is fix_quality, and the line says
+    # what the fixes were and how to keep them, not only the reason's name.
+    f = factory()
+
+    def sbas(k, msg):
+        msg.status.status = 1
+        return msg
+
+    log = write_log(tmp_path / "sbas.mcap", _moving_run(f, edit=sbas))
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 3, result.output
+    said = " ".join(result.output.split())
+    assert "/gps/fix: 40 of 40 fixes fall short of --min-fix-status 2" in said, said
+    assert "40 status 1 (SBAS)" in said and "--min-fix-status 1 keeps them" in said, said
+    kept = _cli("ingest", log, "--out", tmp_path / "sbas-run", "-q", "--min-fix-status", "1")
+    assert kept.exit_code == 0 and "fall short" not in kept.output, kept.output
+
+
 def test_ingest_each_with_a_run_that_keeps_no_cloud_exits_3(tmp_path):
     logs = tmp_path / "logs"
     logs.mkdir()
@@ -636,6 +655,34 @@ def test_clouds_stamped_by_another_clock_than_the_fixes_are_warned_of(tmp_path, 
         assert not [w for w in again.summary.warnings if "header stamps are" in w]
     else:
         assert said == [], said
+
+
+def test_seconds_a_stepped_back_clock_recorded_twice_are_dropped_and_said(tmp_path):
+    # At 4 s of an 8 s drive the robot's clock steps back 1.55 s: the log holds 2.45-4.0 s
+    # twice, and read in time order each cloud there falls between fixes of both passes,
+    # about a metre apart; no stamp goes backwards in that order and no fix leaps far.
+    f = factory()
+    step = 1_550_000_000
+    msgs = []
+    for k in range(80):
+        t = T0 + k * 100_000_000
+        clock = t - (step if k >= 40 else 0)
+        lon = 3.94 + (t - clock) * 1e-14  # the fix where the robot really is
+        msgs.append(("/gps/fix", FIX_TYPE, clock + 1_000_000, fix(f, clock, lon=lon)))
+        msgs.append(("/points", CLOUD_TYPE, clock + 5_000_000, cloud(f, clock)))
+    log = write_log(tmp_path / "stepped.mcap", msgs)
+    run = ingest([log], tmp_path / "run")
+    frames = pd.read_parquet(tmp_path / "run" / "frames.parquet")
+    (said,) = [w for w in run.manifest["warnings"] if "a clock stepped back" in w]
+    assert "holds about 1.5 s twice" in said or "holds about 1.6 s twice" in said, said
+    twice = frames["stamp_ns"].between(T0 + 2_450_000_000, T0 + 4_000_000_000)
+    assert (frames.loc[twice, "reason"] == "stamp_order").all()
+    # The seconds around them go too (a window's and a pose gap's worth); the rest is kept.
+    around = frames["stamp_ns"].between(T0 + 1_500_000_000, T0 + 5_000_000_000)
+    assert (frames.loc[~around, "status"] == "kept").all()
+    kept = frames.loc[frames["status"] == "kept", "frame"]
+    clouds = pd.read_parquet(tmp_path / "run" / "clouds.parquet", columns=["frame"])
+    assert set(clouds["frame"]) == set(kept)  # no points of a dropped cloud stay behind
 
 
 def test_clocks_seconds_apart_are_refused_unless_the_stamps_are_vouched_for(tmp_path):

@@ -10,6 +10,12 @@ Leads: delta's rise is its first upward crossing of 0.5 in the pass and its fall
 downward one; each is compared with the flag's first rise and last fall, positive when delta
 came first. Every other crossing of 0.5 is an extra one (flicker).
 
+Time without any cloud counts against the tracking: a frame stands for the time until the next
+one, but at most one frame period where no cloud came for longer than `GAP_FACTOR` periods (a
+GNSS outage drops its clouds, a recorder paused). The rest of such a gap is *unseen*; the part
+of it the robot spent in the core (by its distance along the row) adds to the core's time and
+never to its confident time, so an outage over a row's core is not read as trusted tracking.
+
 The in-row flag is the log's flag topic when it has one, else derived: true while the robot's
 centre is inside the row's corridor between its end points. Zones, from the robot's centre:
 *in-row core* (flag true and more than `shift` metres from both end points), *transition*
@@ -30,6 +36,8 @@ from agrilog.geo.field import Field, Row
 from agrilog.labels.zones import along_row, row_zones
 
 CORE, TRANSITION, UTURN = "in_row_core", "transition", "uturn"
+GAP_FACTOR = 3.0
+"""A step between frames longer than this many frame periods is time without any cloud."""
 
 
 @dataclass(frozen=True)
@@ -38,7 +46,9 @@ class RowPass:
 
     row_id: str
     index: int  # 0, 1, ... for repeated passes over the same row
-    frames: pd.DataFrame  # the scored frames of the pass, with t_s, flag, zone, along_m, path_m
+    frames: pd.DataFrame  # the scored frames of the pass, with t_s, flag, zone, along_m, path_m,
+    # covered_s (the time each frame stands for) and unseen_core_s (the core time of the gap
+    # without any cloud after it)
     flag_source: str  # log or derived
 
 
@@ -84,10 +94,51 @@ def row_passes(
         zone = np.where(near_end, TRANSITION, UTURN).astype(object)
         zone[part["flag"].to_numpy() & ~near_end & (along > 0) & (along < row.length)] = CORE
         part["zone"] = zone
+        part["covered_s"], part["unseen_core_s"] = _times(part, row, shift)
         passes.append(
             RowPass(row.row_id, k, part.reset_index(drop=True), "log" if flag_known else "derived")
         )
     return passes
+
+
+def frame_period(t: np.ndarray) -> float:
+    """The median step between frames (s); 0 for fewer than two."""
+    steps = np.diff(t)
+    return float(np.median(steps)) if steps.size else 0.0
+
+
+def gaps_after(t: np.ndarray, factor: float = GAP_FACTOR) -> np.ndarray:
+    """Seconds without any cloud after each frame: a step past `factor` periods, less one period."""
+    period = frame_period(t)
+    steps = np.diff(t, append=t[-1] + period) if t.size else np.zeros(0)
+    return np.where(steps > factor * period, steps - period, 0.0) if period > 0 else 0 * steps
+
+
+def _times(part: pd.DataFrame, row: Row, shift: float) -> tuple[np.ndarray, np.ndarray]:
+    """(covered_s, unseen_core_s) of each frame of a pass: see the module's docstring.
+
+    A gap's core time is its share of the distance along the row between the frames on either
+    side that lies in the core; where the robot hardly moved, the whole gap where either side
+    is in the core.
+    """
+    t = part["t_s"].to_numpy(float)
+    period = frame_period(t) or 0.1
+    steps = np.diff(t, append=t[-1] + period)
+    unseen = gaps_after(t)
+    covered = steps - unseen
+    core = (part["zone"] == CORE).to_numpy()
+    flag = part["flag"].to_numpy(bool)
+    along = part["along_m"].to_numpy(float)
+    a, b = along, np.r_[along[1:], along[-1:]]
+    lo, hi = np.minimum(a, b), np.maximum(a, b)
+    overlap = np.clip(np.minimum(hi, row.length - shift) - np.maximum(lo, shift), 0.0, None)
+    nxt_core, nxt_flag = np.r_[core[1:], False], np.r_[flag[1:], False]
+    moved = hi - lo > 0.1
+    share = np.where(
+        moved, overlap / np.where(moved, hi - lo, 1.0), (core | nxt_core).astype(float)
+    )
+    share = np.where(flag | nxt_flag, share, 0.0)
+    return covered, unseen * share
 
 
 def _halfway(t: np.ndarray, a: int, b: int) -> int:
@@ -145,18 +196,23 @@ def _lead(
     return lead_s, float(np.sign(lead_s) * abs(path[flag_index] - path[delta_index]))
 
 
-def _share(mask: np.ndarray, condition: np.ndarray, weights: np.ndarray) -> float | None:
-    if not mask.any():
+def _share(
+    mask: np.ndarray, condition: np.ndarray, weights: np.ndarray, *, unseen: float = 0.0
+) -> float | None:
+    """Weighted share of `mask` where `condition` holds; `unseen` s of it hold no frame."""
+    if not mask.any() and not unseen:
         return None
-    return float(weights[mask & condition].sum() / weights[mask].sum())
+    return float(weights[mask & condition].sum() / (weights[mask].sum() + unseen))
 
 
 def pass_metrics(frames: pd.DataFrame, delta: np.ndarray) -> PassMetrics:
     """Metrics of a pass for a delta series aligned with its frames."""
     t, path = frames["t_s"].to_numpy(), frames["path_m"].to_numpy()
     flag, zone = frames["flag"].to_numpy(bool), frames["zone"].to_numpy()
-    # Each frame stands for the time until the next one (time-weighted shares).
-    dt = np.diff(t, append=t[-1] + (np.median(np.diff(t)) if len(t) > 1 else 0.1))
+    # Each frame stands for the time until the next one, or one period before a gap without
+    # any cloud (time-weighted shares); the gap's core time counts as not confident.
+    dt = frames["covered_s"].to_numpy(float)
+    unseen_core = float(frames["unseen_core_s"].sum())
     flag_up, flag_down = crossings(flag.astype(float))
     delta_up, delta_down = crossings(delta)
     # delta's rise is its first upward crossing in the pass, its fall the last downward one;
@@ -185,7 +241,7 @@ def pass_metrics(frames: pd.DataFrame, delta: np.ndarray) -> PassMetrics:
         rise_lead_m=rise_m,
         fall_lead_s=fall_s,
         fall_lead_m=fall_m,
-        in_row_confident=_share(zone == CORE, delta >= 0.5, dt),
+        in_row_confident=_share(zone == CORE, delta >= 0.5, dt, unseen=unseen_core),
         uturn_unconfident=_share(zone == UTURN, delta < 0.5, dt),
         extra_crossings=extra,
         soft_share=_share(np.ones(len(t), bool), (delta > 0.1) & (delta < 0.9), dt),

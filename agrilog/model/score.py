@@ -214,7 +214,7 @@ def score_run(
     frames, (scores,) = raw_scores(run, [model], progress)
     columns = ["frame", "stamp_ns", "x", "y", "yaw", "sensor_x", "sensor_y", "in_row_flag"]
     if not len(frames):
-        return pd.DataFrame(columns=[*columns, *SCORE_COLUMNS])
+        return pd.DataFrame(columns=["run", *columns, *SCORE_COLUMNS])
     out = with_rule(kept.loc[frames].reset_index().assign(score=scores), model, rule)
     out.insert(0, "run", run.path.name)
     log_scored(run, out, model, rule)
@@ -358,7 +358,7 @@ def scored_by(model: Model, rule: str | None) -> dict[str, str]:
 def _score_job(job: ScoreJob) -> ScoreSummary:
     model = load_model(job.model_path)
     result = score_path(job.path, model, rule=job.rule)
-    if job.out_file is not None:
+    if job.out_file is not None and len(result.frames):  # an empty input writes no partition
         # The partition key names the input; a dataset's own run column keeps another name.
         frames = (
             result.frames.drop(columns="run")

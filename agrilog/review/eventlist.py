@@ -105,7 +105,10 @@ def find_events(
     for p in scored_run.passes:
         f = p.frames
         filled = fill_gaps(
-            f["t_s"].to_numpy(), f["delta"].to_numpy(float), (f["zone"] == CORE).to_numpy()
+            f["t_s"].to_numpy(),
+            f["delta"].to_numpy(float),
+            (f["zone"] == CORE).to_numpy(),
+            (f["unseen_core_s"] > 0).to_numpy(),
         )
         for e in low_episodes(
             filled.t_s, filled.delta, filled.eligible, min_duration_s=min_event_s

@@ -9,7 +9,9 @@ the episode, so a stay in one row never merges with the next.
 Time without any cloud is time without tracking: `fill_gaps` puts an unscored (NaN) entry one
 frame period after each frame followed by more than `GAP_FACTOR` periods of silence, so
 dropped clouds inside a row make an event even when delta is high on both sides. A gap with
-an eligible frame on either side is eligible whole (the robot crossed into the core unseen).
+an eligible frame on either side is eligible whole (the robot crossed into the core unseen),
+and so is one the caller marks (`gap_eligible`: an outage over the whole core, whose frames on
+either side lie near the row's ends).
 """
 
 from __future__ import annotations
@@ -18,13 +20,12 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from agrilog.evaluation.passes import GAP_FACTOR, frame_period
+
 CONFIDENT = 0.5
 """delta >= CONFIDENT: the LiDAR row tracking can be trusted (the paper's rule)."""
 MIN_EVENT_S = 0.5
 """Default shortest episode reported (seconds): shorter dips are a frame or two of flicker."""
-
-
-GAP_FACTOR = 3.0
 
 
 @dataclass(frozen=True)
@@ -39,18 +40,27 @@ class Filled:
 
 
 def fill_gaps(
-    t_s: np.ndarray, delta: np.ndarray, eligible: np.ndarray, *, factor: float = GAP_FACTOR
+    t_s: np.ndarray,
+    delta: np.ndarray,
+    eligible: np.ndarray,
+    gap_eligible: np.ndarray | None = None,
+    *,
+    factor: float = GAP_FACTOR,
 ) -> Filled:
-    """Insert a NaN entry after every frame followed by more than `factor` frame periods."""
+    """Insert a NaN entry after every frame followed by more than `factor` frame periods.
+
+    `gap_eligible`, per frame: the gap after it is eligible whatever its neighbours are.
+    """
     t, delta = np.asarray(t_s, float), np.asarray(delta, float)
     eligible = np.asarray(eligible, bool)
-    period = _frame_period(t)
+    period = frame_period(t)
     gaps = np.flatnonzero(np.diff(t) > factor * period) if period > 0 else np.array([], int)
     at = gaps + 1
+    marked = np.zeros(gaps.size, bool) if gap_eligible is None else np.asarray(gap_eligible)[gaps]
     return Filled(
         t_s=np.insert(t, at, t[gaps] + period),
         delta=np.insert(delta, at, np.nan),
-        eligible=np.insert(eligible, at, eligible[gaps] | eligible[gaps + 1]),
+        eligible=np.insert(eligible, at, eligible[gaps] | eligible[gaps + 1] | marked),
         origin=np.insert(np.arange(t.size), at, gaps),
         filler=np.insert(np.zeros(t.size, bool), at, True),
     )
@@ -71,11 +81,6 @@ class Episode:
         return self.end_s - self.start_s
 
 
-def _frame_period(t: np.ndarray) -> float:
-    steps = np.diff(t)
-    return float(np.median(steps)) if steps.size else 0.0
-
-
 def low_episodes(
     t_s: np.ndarray,
     delta: np.ndarray,
@@ -90,7 +95,7 @@ def low_episodes(
     low = ok & ~(delta >= CONFIDENT)  # NaN compares False: low
     edges = np.diff(np.r_[0, low.astype(np.int8), 0])
     firsts, lasts = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1) - 1
-    period = _frame_period(t)
+    period = frame_period(t)
     out = []
     for first, last in zip(firsts, lasts, strict=True):
         end = t[last + 1] if last + 1 < t.size else t[last] + period

@@ -1,6 +1,8 @@
 """Coverage (every pass over every row) and the per-row table, from the scored passes.
 
-Times are weighted like the evaluation's: each frame stands for the time until the next one.
+Times are weighted like the evaluation's: each frame stands for the time until the next one,
+and time without any cloud in the core counts in the core's time, never in its confident time
+(`agrilog.evaluation.passes`).
 *In-row* is the in-row flag (the log's, else the corridor's); *confident* is delta >= 0.5 in
 the in-row core, the part of the row more than the shift from both end points.
 """
@@ -19,11 +21,6 @@ from agrilog.review.events import CONFIDENT
 from agrilog.review.timeline import iso_utc
 
 
-def _weights(t: np.ndarray) -> np.ndarray:
-    period = float(np.median(np.diff(t))) if t.size > 1 else 0.1
-    return np.diff(t, append=t[-1] + period)
-
-
 def pass_entry(
     run_name: str,
     field: Field,
@@ -33,8 +30,8 @@ def pass_entry(
 ) -> dict[str, Any]:
     """One line of the coverage table; `other_deltas`: the other models' delta on its frames."""
     f = p.frames
-    t = f["t_s"].to_numpy()
-    dt = _weights(t)
+    dt = f["covered_s"].to_numpy(float)
+    unseen_core = float(f["unseen_core_s"].sum())
     flag = f["flag"].to_numpy(bool)
     core = (f["zone"] == CORE).to_numpy()
     confident = f["delta"].to_numpy(float) >= CONFIDENT
@@ -58,10 +55,10 @@ def pass_entry(
         "flag_source": p.flag_source,
         "metres_in_row": float(steps[flag].sum()),
         "in_row_s": float(dt[flag].sum()),
-        "core_s": float(dt[core].sum()),
+        "core_s": float(dt[core].sum()) + unseen_core,
         "confident_s": float(dt[core & confident].sum()),
-        "confident_share": float(dt[core & confident].sum() / dt[core].sum())
-        if core.any()
+        "confident_share": float(dt[core & confident].sum() / (dt[core].sum() + unseen_core))
+        if core.any() or unseen_core
         else None,
         "confident_s_by_model": [float(dt[core & c].sum()) for c in by_model],
         "events": len(mine),

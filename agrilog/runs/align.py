@@ -247,6 +247,7 @@ class StreamAligner:
         self.rows: list[dict[str, Any]] = []
         self.track = np.full((1024, 3), np.nan)  # each row's x, y, yaw (NaN: no pose), grown
         self.lanes: deque[_PendingLane] = deque()
+        self.lanes_untaken = 0  # clouds whose lane is left NaN: the heading is the GNSS course
         self.writer = CloudWriter(staging / CLOUDS_FILE)
         self.first_log_time: int | None = None
         self.cloud_order = StampOrder(selection.cloud.topic or "")
@@ -686,6 +687,9 @@ class StreamAligner:
             if not (known or waited or final):
                 return
             self.lanes.popleft()
+            if self.heading_source == "track":  # NaN, as without a ground plane: see ingest
+                self.lanes_untaken += 1
+                continue
             self.rows[pending.row].update(lane_statistics(pending.lane, pending.plane, half, path))
 
     def _driven_path(self, row: int) -> tuple[tuple[np.ndarray, np.ndarray], bool]:

@@ -41,10 +41,12 @@ from agrilog.manifest import (
 )
 from agrilog.runs.align import (
     CLOCKS_REFUSED_S,
+    FRAME_POSE_COLUMNS,
     ProgressFn,
     StreamAligner,
     clocks_apart,
 )
+from agrilog.runs.clock_steps import doubled_spans, merged, twice_held_s, within
 from agrilog.runs.config import IngestConfig
 from agrilog.runs.health import health_manifest
 from agrilog.runs.poses import (
@@ -57,7 +59,7 @@ from agrilog.runs.poses import (
     heading_against_course,
     why_no_fix,
 )
-from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST
+from agrilog.runs.run import CLOUDS_FILE, FRAMES_FILE, RUN_MANIFEST, drop_clouds
 from agrilog.runs.summary import RunSummary
 
 log = logging.getLogger(__name__)
@@ -201,6 +203,13 @@ def ingest(
             )
         if work.heading_source == "topic":
             work.warnings.extend(_heading_warning(frames, selection.heading.topic))
+        if work.lanes_untaken:
+            work.warnings.append(
+                f"heading from the GNSS course: the lane ahead (health_lane_*, the obstacle "
+                f"check) is left out of {work.lanes_untaken} clouds, since a lane laid along the "
+                "course misses the robot's own heading by its sideslip (degrees, 0.3 m at 8 m) "
+                "and reads the row's canopy as an obstacle; a heading topic gives it"
+            )
         apart = clocks_apart(frames, work.fix_lags) if config.time_source == "header" else None
         if apart is not None:
             skew = (
@@ -215,6 +224,8 @@ def ingest(
                 )
             work.warnings.append(f"{skew}; if the two clocks differ, ingest with --time-source log")
         fix_stamps = np.unique(work.fix_t)  # the aligner's sorted stamps, repeats dropped
+        stepped = _drop_seconds_held_twice(frames, fix_stamps, config, staging)
+        work.warnings.extend([f"{selection.cloud.topic}: {stepped}"] if stepped else [])
         if fix_stamps.size > 2:
             interval_s = float(np.median(np.diff(fix_stamps))) / 1e9
             slow = slow_fixes_hint(selection.fix.topic, interval_s, config.max_pose_gap_s)
@@ -300,6 +311,37 @@ def _heading_warning(frames: pd.DataFrame, topic: str | None) -> list[str]:
         "turned, or a magnetic heading?); where it is no true-north ENU heading, ingest with "
         "--heading-from-track"
     ]
+
+
+def _drop_seconds_held_twice(
+    frames: pd.DataFrame, fix_stamps: np.ndarray, config: IngestConfig, staging: Path
+) -> str | None:
+    """Drop the kept clouds of seconds the log holds twice (`clock_steps`); the warning's words.
+
+    Their poses blend fixes of both passes through those seconds, so each is dropped as
+    stamp_order with the clouds a pose gap around them, and its points leave clouds.parquet.
+    """
+    clouds = frames.loc[frames["reason"] != REASON_DUPLICATE, "stamp_ns"].to_numpy(np.int64)
+    spans = merged(np.concatenate([doubled_spans(clouds), doubled_spans(fix_stamps)]))
+    if not len(spans):
+        return None
+    margin = int(config.max_pose_gap_s * 1e9)
+    hit = (
+        within(frames["stamp_ns"].to_numpy(np.int64), spans, margin)
+        & (frames["status"] == "kept").to_numpy()
+    )
+    if not hit.any():
+        return None
+    frames.loc[hit, ["status", "reason"]] = ["dropped", REASON_STAMP_ORDER]
+    frames.loc[hit, [c for c in FRAME_POSE_COLUMNS if c != "fix_status"]] = np.nan
+    drop_clouds(staging / CLOUDS_FILE, set(frames.loc[hit, "frame"].astype(int)))
+    first = int(spans[:, 0].min())
+    held = max(twice_held_s(clouds, spans), twice_held_s(fix_stamps, spans))
+    return (
+        f"the log holds about {held:.1f} s twice from {first / 1e9:.3f} s (a clock stepped back "
+        f"while it recorded): {int(hit.sum())} clouds of those seconds are dropped as "
+        f"{REASON_STAMP_ORDER}, since each would get a pose blended from the two passes' fixes"
+    )
 
 
 def _config_json(config: IngestConfig) -> dict[str, Any]:

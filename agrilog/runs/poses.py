@@ -209,6 +209,9 @@ def fix_warnings(
             f"fixes around them (first at {t[k] / 1e9:.3f} s, {off:.0f} m off): "
             "left out"
         )
+    short = _short_of_quality(track, good, config, topic)
+    if short:
+        out.append(short)
     no_sigma = int(np.isnan(track.sigma_h[good]).sum())
     if no_sigma:
         out.append(
@@ -462,6 +465,47 @@ class PoseTrack:
             dt_fix_s=dt_any,
             reason=reason,
         )
+
+
+STATUS_NAMES = {NO_FIX: "no fix", FIX: "unaugmented", SBAS_FIX: "SBAS", GBAS_FIX: "GBAS/RTK"}
+SHORT_OF_QUALITY_SHARE = 0.5  # of the fixes with a position: most of them, worth a line
+
+
+def _short_of_quality(
+    track: FixTrack, good: np.ndarray, config: PoseConfig, topic: str
+) -> str | None:
+    """A line when most fixes with a position fall short of the quality asked for, and how.
+
+    The clouds those fixes would place are dropped as `fix_quality`; a receiver without RTK
+    (SBAS, status 1) loses the whole run so, and the line names the option that keeps them.
+    """
+    placed = track.finite() & (track.status > NO_FIX)
+    short = placed & ~good
+    if not placed.any() or short.sum() < SHORT_OF_QUALITY_SHARE * placed.sum():
+        return None
+    low = short & (track.status < config.min_fix_status)
+    statuses, counts = np.unique(track.status[low], return_counts=True)
+    said = [
+        f"{n} status {s} ({STATUS_NAMES.get(int(s), 'unknown')})"
+        for s, n in zip(statuses, counts, strict=True)
+    ]
+    loose = short & ~low
+    if loose.any():
+        said.append(
+            f"{int(loose.sum())} with a sigma over --max-fix-sigma {config.max_fix_sigma_m:g} m "
+            f"(median {float(np.median(track.sigma_h[loose])):.2f} m)"
+        )
+    best = int(track.status[placed].max())
+    hint = (
+        f"; --min-fix-status {max(best, FIX)} keeps them, at their lower accuracy"
+        if best < config.min_fix_status and not loose.any()
+        else ""
+    )
+    return (
+        f"{topic}: {int(short.sum())} of {int(placed.sum())} fixes fall short of "
+        f"--min-fix-status {config.min_fix_status} or --max-fix-sigma: {', '.join(said)}; the "
+        f"clouds they would place are dropped as fix_quality{hint}"
+    )
 
 
 HEADING_CHECK_DEG = 20.0  # a heading topic further than this from the course warns

@@ -17,6 +17,7 @@ from typing import Any
 import numpy as np
 import pandas as pd
 import pyarrow as pa
+import pyarrow.compute as pc
 import pyarrow.parquet as pq
 
 from agrilog.errors import SchemaValidationError
@@ -57,6 +58,18 @@ def in_run_order(frames: pd.DataFrame) -> tuple[np.ndarray, np.ndarray]:
     return order, np.r_[True, runs[1:] != runs[:-1]][: len(frames)]
 
 
+def _clouds_writer(path: Path) -> pq.ParquetWriter:
+    """clouds.parquet's writer: no codec, and a dictionary for the frame column only.
+
+    Coordinates are noise to dictionaries and codecs (lz4 made a 10-minute run's file 0.4 %
+    larger).
+    """
+    return pq.ParquetWriter(
+        path, CLOUD_SCHEMA, compression="none", use_dictionary=["frame"],
+        write_statistics=["frame"],
+    )  # fmt: skip
+
+
 class CloudWriter:
     """Streams frames' points into clouds.parquet, a row group per batch of frames.
 
@@ -66,15 +79,7 @@ class CloudWriter:
     """
 
     def __init__(self, path: Path, frames_per_group: int = 64) -> None:
-        # Coordinates are noise to dictionaries and codecs (lz4 made a 10-minute run's file
-        # 0.4 % larger): no codec, and a dictionary for the frame column only.
-        self._writer = pq.ParquetWriter(
-            path,
-            CLOUD_SCHEMA,
-            compression="none",
-            use_dictionary=["frame"],
-            write_statistics=["frame"],
-        )
+        self._writer = _clouds_writer(path)
         self._pending: list[tuple[int, np.ndarray]] = []
         self._per_group = frames_per_group
         self._thread = ThreadPoolExecutor(max_workers=1, thread_name_prefix="clouds-parquet")
@@ -121,6 +126,23 @@ class CloudWriter:
         finally:
             self._thread.shutdown(wait=True)
             self._writer.close()
+
+
+def drop_clouds(path: Path, frames: set[int]) -> None:
+    """Rewrite clouds.parquet without the points of `frames`, row group by row group.
+
+    For the rare frame dropped once its cloud was written (`agrilog.runs.clock_steps`), so the
+    file keeps holding the kept frames' points only.
+    """
+    source = pq.ParquetFile(path)
+    kept = path.with_name(path.name + ".kept")
+    unwanted = pa.array(sorted(frames), pa.uint32())
+    with _clouds_writer(kept) as writer:
+        for group in range(source.num_row_groups):
+            table = source.read_row_group(group)
+            writer.write_table(table.filter(pc.invert(pc.is_in(table["frame"], unwanted))))
+    source.close()
+    kept.replace(path)
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,73 @@
+"""Seconds a log holds twice: a clock that stepped back while it was recording.
+
+When the robot's clock steps back (NTP or chrony correcting it, a GNSS time source taking
+over), the recorder and the drivers stamp the next messages with times the log already holds.
+Read in time order, the two passes through those seconds interleave: each cloud falls between
+fixes of both passes, metres apart, and its pose is a blend of the two places that no check
+of one stream sees (the stamps still rise, no fix leaps far). What shows it is the count: a
+sensor's messages come twice as densely as anywhere else in the log. `doubled_spans` finds
+such stretches in one stream's sorted stamps; ingest drops the clouds in them with a reason.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+WINDOW_PERIODS = 10  # the window the density is counted over, in the stream's median periods
+DENSE_RATIO = 1.6  # this many times the usual count in a window: two passes through it
+MIN_STAMPS = 4 * WINDOW_PERIODS  # a shorter stream tells no usual rate
+
+
+def doubled_spans(stamps_ns: np.ndarray) -> np.ndarray:
+    """(K, 2) int64 start and end stamps of the stretches one stream covers twice.
+
+    The stream's median period sets a window of WINDOW_PERIODS periods; every window that
+    holds DENSE_RATIO times its usual count is inside a doubled stretch, and overlapping
+    windows merge. A driver's jitter or a dropped message moves a window's count by one or
+    two, never by half.
+    """
+    t = np.sort(np.asarray(stamps_ns, np.int64))
+    if t.size < MIN_STAMPS:
+        return np.zeros((0, 2), np.int64)
+    period = float(np.median(np.diff(t)))
+    if period <= 0:
+        return np.zeros((0, 2), np.int64)
+    window = int(WINDOW_PERIODS * period)
+    counts = np.searchsorted(t, t + window, side="left") - np.arange(t.size)
+    dense = np.flatnonzero(counts >= DENSE_RATIO * WINDOW_PERIODS)
+    if not dense.size:
+        return np.zeros((0, 2), np.int64)
+    return merged(np.column_stack([t[dense], t[dense] + window]))
+
+
+def merged(spans: np.ndarray) -> np.ndarray:
+    """The (K, 2) spans with those that overlap made one, in time order."""
+    if not len(spans):
+        return np.zeros((0, 2), np.int64)
+    spans = spans[np.argsort(spans[:, 0], kind="stable")]
+    starts, ends = spans[:, 0], spans[:, 1]
+    # A new stretch starts where a span begins past the end of every span before it.
+    first = np.flatnonzero(np.r_[True, starts[1:] > np.maximum.accumulate(ends)[:-1]])
+    return np.column_stack([starts[first], np.maximum.reduceat(ends, first)]).astype(np.int64)
+
+
+def within(stamps_ns: np.ndarray, spans: np.ndarray, margin_ns: int = 0) -> np.ndarray:
+    """Whether each stamp lies inside one of `spans`, widened by `margin_ns` either side."""
+    at = np.asarray(stamps_ns, np.int64)
+    inside = np.zeros(at.size, bool)
+    for start, end in spans:
+        inside |= (at >= start - margin_ns) & (at <= end + margin_ns)
+    return inside
+
+
+def twice_held_s(stamps_ns: np.ndarray, spans: np.ndarray) -> float:
+    """How many seconds the spans hold twice: their stamps beyond one stream's usual count."""
+    t = np.sort(np.asarray(stamps_ns, np.int64))
+    if t.size < 2 or not len(spans):
+        return 0.0
+    period = float(np.median(np.diff(t)))
+    extra = 0.0
+    for start, end in spans:
+        held = int(np.searchsorted(t, end, side="right") - np.searchsorted(t, start))
+        extra += max(held - (end - start) / period, 0.0)
+    return extra * period / 1e9
