@@ -347,7 +347,7 @@ def _print_fleet_scores(
             table.add_row(o.name, "[red]failed[/]", "-", "-")
     console.print(table)
     warnings = [w for o in outcomes if o.value is not None for w in o.value.warnings]
-    if out is not None and any(o.value is not None and o.value.frames for o in outcomes):
+    if out is not None and any(o.value is not None for o in outcomes):
         console.print(f"[green]wrote[/] {out}/run=*/part-0.parquet")
         from agrilog.model.score import scored_by
         from agrilog.model.score_table import scored_elsewhere

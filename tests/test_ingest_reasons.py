@@ -594,6 +594,16 @@ def test_every_review_of_a_run_without_kept_frames_is_one_line(tmp_path, field_r
         (line,) = _lines(result)
         assert "no kept frame" in line and "unexpected" not in line, line
         assert not (tmp_path / str(command[-1])).exists()
+    # Scores of a run that kept none (no fix good enough): empty, exit 3, into a file or a
+    # folder of partitions alike.
+    unplaced = tmp_path / "unplaced"
+    result = _cli("ingest", sim.log, "--out", unplaced, "--max-fix-sigma", "1e-6", "-q")
+    assert result.exit_code == 3, result.output
+    for out in (tmp_path / "scores.parquet", tmp_path / "scores"):
+        result = _cli("score", unplaced, "--model", model, "--out", out, "-q")
+        assert result.exit_code == 3 and "unexpected" not in result.output, result.output
+        assert "empty: " in result.output, result.output
+        assert pd.read_parquet(out).empty  # the table, with no row: as ingest's empty run
 
 
 def test_zero_quaternions_are_skipped_not_read_as_east(tmp_path):

@@ -358,7 +358,7 @@ def scored_by(model: Model, rule: str | None) -> dict[str, str]:
 def _score_job(job: ScoreJob) -> ScoreSummary:
     model = load_model(job.model_path)
     result = score_path(job.path, model, rule=job.rule)
-    if job.out_file is not None and len(result.frames):  # an empty input writes no partition
+    if job.out_file is not None:
         # The partition key names the input; a dataset's own run column keeps another name.
         frames = (
             result.frames.drop(columns="run")
