@@ -120,13 +120,34 @@ EXIT_TERMINATED = 143
 _TERMINATED: list[int] = []  # set by the handler: a plain list, as a handler takes no lock
 
 
-def _raise_terminated(signum: int, frame: Any) -> None:
-    """SIGTERM (`kill`, `timeout`, a supervisor's stop) raised as Ctrl-C, and noted."""
-    _TERMINATED.append(signum)
-    raise KeyboardInterrupt
+# Extensions whose import runs Python from C++ (pybind11): an exception raised there, as a
+# Ctrl-C is, ends in std::terminate (exit 134, "pybind11::error_already_set") with the
+# staging left behind. An interrupt during their import waits for it to finish.
+IMPORTS_NOT_TO_INTERRUPT = ("torch",)
+RECHECK_S = 0.05
+
+
+def _importing_uninterruptibly() -> bool:
+    """Whether one of IMPORTS_NOT_TO_INTERRUPT is being imported (its module not yet run)."""
+    for name in IMPORTS_NOT_TO_INTERRUPT:
+        spec = getattr(sys.modules.get(name), "__spec__", None)
+        if getattr(spec, "_initializing", False):
+            return True
+    return False
 
 
 def _raise_interrupt(signum: int, frame: Any) -> None:
+    """Ctrl-C or SIGTERM (`kill`, `timeout`, a supervisor's stop), raised as KeyboardInterrupt.
+
+    SIGTERM is noted, for exit 143. Inside an import that must not be interrupted the signal is
+    held, and looked at again every RECHECK_S from a timer, until that import is done.
+    """
+    if signum == getattr(signal, "SIGTERM", None):
+        _TERMINATED.append(signum)
+    if _importing_uninterruptibly() and hasattr(signal, "setitimer"):
+        signal.signal(signal.SIGALRM, _raise_interrupt)
+        signal.setitimer(signal.ITIMER_REAL, RECHECK_S)
+        return
     raise KeyboardInterrupt
 
 
@@ -139,10 +160,12 @@ def stop_cleanly_on_signals() -> None:
     cache, through llvmlite) would be swallowed there and the work go on to replace the output
     the user meant to keep; it is raised again. A process started with the two signals blocked
     (a mask survives exec: a parent's thread that had them blocked when it started the command)
-    would never see them, and run on to replace the output: they are unblocked.
+    would never see them, and run on to replace the output: they are unblocked. Either signal
+    waits for the end of an import it would abort the process in (`IMPORTS_NOT_TO_INTERRUPT`).
     """
+    signal.signal(signal.SIGINT, _raise_interrupt)
     if hasattr(signal, "SIGTERM"):
-        signal.signal(signal.SIGTERM, _raise_terminated)
+        signal.signal(signal.SIGTERM, _raise_interrupt)
     if hasattr(signal, "pthread_sigmask"):
         signal.pthread_sigmask(signal.SIG_UNBLOCK, {signal.SIGINT, signal.SIGTERM})
     raise_swallowed_interrupts(_raise_interrupt)
@@ -160,7 +183,9 @@ def ignore_signals_while_exiting() -> None:
     line; a signal then killed the process, and a shell read the finished command, its output
     whole on disk, as interrupted (130 or 143) with nothing said.
     """
-    for name in ("SIGINT", "SIGTERM"):
+    if hasattr(signal, "setitimer"):  # an interrupt held or raised again is moot now
+        signal.setitimer(signal.ITIMER_REAL, 0)
+    for name in ("SIGINT", "SIGTERM", "SIGALRM"):
         if hasattr(signal, name):
             signal.signal(getattr(signal, name), signal.SIG_IGN)
 

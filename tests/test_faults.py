@@ -118,6 +118,26 @@ def test_a_signal_inside_an_exec_keeps_its_exit_code(tmp_path, sig, code, word):
     assert done.stderr.startswith(f"{word}: nothing was written"), done.stderr
 
 
+@pytest.mark.parametrize(
+    ("sig", "code", "word"), [("SIGINT", 130, "interrupted"), ("SIGTERM", 143, "terminated")]
+)
+def test_a_signal_during_an_import_it_would_abort_waits_for_its_end(tmp_path, sig, code, word):
+    # torch's import runs Python from C++: a KeyboardInterrupt raised there aborted the process
+    # (exit 134). A module in the list is imported whole, and the signal is raised after it.
+    (tmp_path / "held_mod.py").write_text(
+        f"import os, pathlib, signal, time\nos.kill(os.getpid(), signal.{sig})\n"
+        "time.sleep(0.3)\npathlib.Path('imported whole').touch()\n"
+    )
+    body = (
+        "import agrilog.errors as e; e.IMPORTS_NOT_TO_INTERRUPT = ('held_mod',); "
+        "import held_mod; time.sleep(5)"
+    )
+    done = _inspect_doing(tmp_path, body)
+    assert done.returncode == code, done.stderr
+    assert done.stderr.startswith(f"{word}: nothing was written"), done.stderr
+    assert (tmp_path / "imported whole").exists()
+
+
 @pytest.mark.parametrize("sig", ["SIGINT", "SIGTERM"])
 def test_a_signal_after_the_command_ended_changes_nothing(tmp_path, sig):
     # The command is over, its output whole: a signal in Python's teardown read as an interrupt.
