@@ -283,3 +283,33 @@ def test_the_summary_says_which_field_labelled_which_run(field_run, tmp_path):
     # The folder's runs come sorted: a-run takes the first field, b-run the second.
     assert f"{runs / 'a-run'} labelled with {fields[0]}" in said, said
     assert f"{runs / 'b-run'} labelled with {fields[1]}" in said, said
+
+
+def test_roles_label_picked_for_a_field_without_any_are_the_models_later(field_run, tmp_path):
+    # The README lets roles be left out: label picks them. `--row all-test` of the same file
+    # then means the row picked as test (the model never saw it), not "no row has role test".
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+    from agrilog.model.train import train_model
+
+    from .conftest import FAST
+
+    sim, run_dir = field_run
+    geojson = json.loads(Path(sim.field).read_text())
+    for feature in geojson["features"]:
+        feature["properties"].pop("role", None)
+    field = tmp_path / "no_roles.geojson"
+    field.write_text(json.dumps(geojson))
+    dataset = label_runs([run_dir], field, tmp_path / "ds", hough=HoughParams(n_theta=32, n_rho=32))
+    picked = {r["id"]: r["role"] for r in dataset.manifest["rows"]}
+    model = train_model(dataset.out_dir, tmp_path / "m", config=FAST)
+    assert model.manifest["field_roles"][0]["roles"] == picked
+    result = CliRunner().invoke(
+        app,
+        ["evaluate", str(run_dir), "--model", str(model.out_dir), "--field", str(field),
+         "--row", "all-test", "--out", str(tmp_path / "ev"), "-q", "--json"],
+    )  # fmt: skip
+    assert result.exit_code == 0, result.output
+    evaluated = {p["row"] for p in json.loads(result.stdout)["report"]["passes"]}
+    assert evaluated == {row for row, role in picked.items() if role == "test"}

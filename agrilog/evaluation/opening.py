@@ -195,6 +195,8 @@ def open_scored_run(
         model.rule.kind_of(rule)  # a rule the model does not hold is refused before scoring
     labels, warnings = review_labels(models, shift, allow_mismatch=allow_label_mismatch)
     field = None if field_path is None else load_field(field_path, run.projection)
+    if field is not None:
+        field = models[0].with_training_roles(field)
     chosen: tuple[str, ...] = ()
     if field is not None:
         chosen = tuple(chosen_rows(field, rows) if rows else (r.row_id for r in field.rows))

@@ -13,6 +13,7 @@ val (with three rows or more) and the rest train; when some rows have roles, the
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -64,3 +65,25 @@ def assign_splits(
         )
         split[group[chosen]] = "val"
     return split, Balance(len(val_normal), len(val_anomalous), keep)
+
+
+def roles_by_field(dataset_manifest: dict[str, Any]) -> list[dict[str, Any]]:
+    """Each field file's sha256 and the role every row of it had in the dataset (model.json).
+
+    A field without roles gets them from `label` (`default_roles`); a model keeps them, so that
+    `--row all-test` later finds the rows it never saw in the same file. With several fields,
+    dataset.json's row ids are '<field name>/<id>', in the fields' order.
+    """
+    fields = dataset_manifest.get("inputs", {}).get("fields", [])
+    rows = dataset_manifest.get("rows", [])
+    if len(fields) == 1:
+        groups = [{r["id"]: r["role"] for r in rows}]
+    else:
+        by_name: dict[str, dict[str, str]] = {}
+        for r in rows:
+            name, _, row_id = str(r["id"]).partition("/")
+            by_name.setdefault(name, {})[row_id] = r["role"]
+        groups = list(by_name.values())
+    if len(groups) != len(fields):
+        return []
+    return [{"sha256": f["sha256"], "roles": g} for f, g in zip(fields, groups, strict=True)]

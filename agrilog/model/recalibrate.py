@@ -110,7 +110,7 @@ def calibrate_model(
     parts, sources, kept_rows, normal_frames = [], [], None, []
     for path in run_paths:
         run = load_run(path)
-        field = load_field(field_path, run.projection)
+        field = model.with_training_roles(load_field(field_path, run.projection))
         if rows:
             kept_rows = chosen_rows(field, rows)
         scored = score_run(run, model, progress)

@@ -9,7 +9,7 @@ pickle is ever read, and nothing is returned that `agrilog.model.integrity` has 
 from __future__ import annotations
 
 import logging
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -19,6 +19,7 @@ from safetensors import SafetensorError
 from safetensors.torch import load_file, save
 
 from agrilog.errors import ModelFileError, ModelMismatchError
+from agrilog.geo.field import Field
 from agrilog.hough.transform import HoughParams
 from agrilog.labels.config import LabelConfig
 from agrilog.manifest import read_input_manifest, sha256_of
@@ -59,6 +60,26 @@ class Model:
     def method(self) -> str:
         """svdd, ocsvm or iforest."""
         return self.manifest["method"]
+
+    def with_training_roles(self, given: Field) -> Field:
+        """The field, its rows given the roles `label` picked for them where the file names none.
+
+        A field file without any role gets its roles from `label`; the model records them by
+        the file's sha256 (`field_roles`), so `--row all-test` means the rows it never saw.
+        """
+        if any(r.role for r in given.rows):
+            return given
+        digest = sha256_of(given.path)
+        for entry in self.manifest.get("field_roles") or []:
+            roles = entry.get("roles", {})
+            if entry.get("sha256") == digest and all(r.row_id in roles for r in given.rows):
+                log.info(
+                    "%s names no roles: those label picked for model %s's dataset (%s)",
+                    given.path, self.path, ", ".join(f"{k}={v}" for k, v in roles.items()),
+                )  # fmt: skip
+                rows = tuple(replace(r, role=roles[r.row_id]) for r in given.rows)
+                return replace(given, rows=rows)
+        return given
 
     def score(self, images: np.ndarray, *, batch_size: int = 256) -> np.ndarray:
         """Raw anomaly scores (higher is more anomalous) of (N, n_rho, n_theta) images."""
