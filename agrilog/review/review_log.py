@@ -14,8 +14,9 @@ The MCAP (ROS 2 types, CDR) holds, at each cloud's stamp:
   (normal, transition, anomalous), `/agrilog/label_code` Float64 (1, 0.5, 0) to plot and
   `/agrilog/rows` visualization_msgs/MarkerArray (each row a line strip in map, with its id),
 - `/agrilog/events` std_msgs/String at the start of each low-delta episode (delta < 0.5 for at
-  least `min_event_s`) in a row's core (with a field the frames labelled normal; without one,
-  where the in-row flag is up), also an `agrilog.event` MCAP metadata record each,
+  least `min_event_s`) in a row's core (with a field the in-row core of `agrilog review`'s
+  passes, so an event is the same here and in its report; without one, where the in-row flag
+  is up), also an `agrilog.event` MCAP metadata record each,
 - the metadata record `agrilog.map`: the CRS, and the origin of map in it and in WGS84, and
   `agrilog.scoring`: the model (its path and model.json's sha256) and the rule behind delta.
 
@@ -38,7 +39,9 @@ from mcap.reader import make_reader
 from pyproj import Transformer
 
 from agrilog.errors import ConfigError
-from agrilog.evaluation.opening import open_scored_run
+from agrilog.evaluation.opening import every_pass, open_scored_run
+from agrilog.evaluation.passes import CORE
+from agrilog.geo.field import Field
 from agrilog.labels.label import label_frames
 from agrilog.labels.zones import ANOMALOUS, NORMAL, TRANSITION
 from agrilog.logs.messages import (
@@ -224,7 +227,7 @@ def export_review(
     episodes = low_delta_episodes(
         scored["stamp_ns"].to_numpy(),
         scored["delta"].to_numpy(),
-        _in_row(scored, labels),
+        _in_row(scored, field, opened.shift),
         min_s=min_event_s,
     )
 
@@ -327,15 +330,20 @@ def export_review(
     return ReviewLog(out, timeline_path, len(scored), tuple(topics), opened.warnings)
 
 
-def _in_row(scored: pd.DataFrame, labels: dict[int, str] | None) -> np.ndarray:
-    """Where a low delta is an event: a row's core, near what `agrilog review` counts.
+def _in_row(scored: pd.DataFrame, field: Field | None, shift: float) -> np.ndarray:
+    """Where a low delta is an event: a row's core, as `agrilog review` finds its events.
 
-    With a field that is the frames labelled normal (between the row ends shifted inwards: the
-    transition zones and U-turns are expected to be low; review's core also needs the log's
-    in-row flag where there is one); without a field, the log's in-row flag, else every frame.
+    With a field that is the in-row core of every pass (base_link more than `shift` from both
+    row ends, the in-row flag up: the transition zones and U-turns are expected to be low);
+    without a field, the log's in-row flag, else every frame.
     """
-    if labels is not None:
-        return np.array([labels[f] == NORMAL for f in scored["frame"]])
+    if field is not None:
+        core = {
+            int(f)
+            for p in every_pass(scored, field, shift=shift)
+            for f in p.frames.loc[p.frames["zone"] == CORE, "frame"]
+        }
+        return scored["frame"].isin(core).to_numpy()
     if scored["in_row_flag"].notna().any():
         return scored["in_row_flag"].fillna(False).to_numpy(bool)
     return np.ones(len(scored), bool)
