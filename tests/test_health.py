@@ -521,3 +521,25 @@ def test_a_run_ingested_unlike_the_models_training_runs_is_named(field_run, trai
         run_dir, load_run(run_dir).manifest, HealthEnvelope.from_dict(older), model.path
     )
     assert line is not None and "does not record" in line
+
+
+def test_a_run_of_another_lidar_than_training_is_warned_of(trained, field_run):
+    # A model trained on one LiDAR meets another: its scores say "row end in view" everywhere
+    # with no word of why. The room of a revolution tells the two apart.
+    from types import SimpleNamespace
+
+    from agrilog.model.health import other_sensor_warning
+    from agrilog.model.store import load_model
+
+    _, result = trained
+    health = load_model(result.out_dir).health
+    _, run_dir = field_run
+    frames = pd.read_parquet(run_dir / "frames.parquet")
+    trained_slots = health.fitted_on["points_slots_median"]
+    assert trained_slots == frames["points_slots"].median()  # the same sensor: no word
+    assert other_sensor_warning(run_dir, frames, health, result.out_dir) is None
+    vlp16 = frames.assign(points_slots=16 * 1800)  # a VLP-16 at 10 Hz
+    line = other_sensor_warning(run_dir, vlp16, health, result.out_dir)
+    assert line is not None and "another LiDAR" in line and "28800 points" in line, line
+    older = SimpleNamespace(fitted_on={"frames": 100})  # a model of an earlier version
+    assert other_sensor_warning(run_dir, vlp16, older, result.out_dir) is None

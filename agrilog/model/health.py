@@ -300,7 +300,10 @@ def fit_health(
             f"({', '.join(pass_differences(passes[0], other))}): ingest them again with this "
             "version for a sound health fit"
         )
-    envelope = fit_envelope(values, {"frames": len(values), "runs": used, "taken_with": passes[0]})
+    fitted_on = {"frames": len(values), "runs": used, "taken_with": passes[0]}
+    if SLOTS in values and values[SLOTS].notna().any():
+        fitted_on["points_slots_median"] = float(values[SLOTS].median())
+    envelope = fit_envelope(values, fitted_on)
     if envelope is None:
         warnings.append("too few training frames with health statistics: no health detector")
     return envelope
@@ -359,6 +362,32 @@ def health_pass_warning(
         f"{run_path}: its health statistics were taken unlike the training runs of model "
         f"{model_path} ({', '.join(differ)}): ingest it again with this version for a sound "
         "health detector"
+    )
+
+
+SAME_SENSOR_RATIO = 1.25  # clouds this much larger or smaller than training's: another sensor
+
+
+def other_sensor_warning(
+    run_path: Path, frames: pd.DataFrame, health: HealthEnvelope | None, model_path: Path
+) -> str | None:
+    """A line when the run's clouds hold another number of points a revolution than training's.
+
+    The room of a revolution (`points_slots`: beams x firings) is a LiDAR's and its mode's
+    signature; a model trained on one and scored on another sees other Hough images, and its
+    rule and envelope were not fitted on them, whatever the scores then say.
+    """
+    trained = (health.fitted_on.get("points_slots_median") if health else None) or None
+    if trained is None or SLOTS not in frames or not frames[SLOTS].notna().any():
+        return None
+    here = float(frames[SLOTS].median())
+    if 1 / SAME_SENSOR_RATIO <= here / trained <= SAME_SENSOR_RATIO:
+        return None
+    return (
+        f"{run_path}: its clouds hold about {here:.0f} points a revolution, the training runs' "
+        f"of model {model_path} about {trained:.0f}: another LiDAR or another mode, whose images "
+        "the model never saw; refit it on this run with `agrilog calibrate`, or train on such "
+        "runs"
     )
 
 
