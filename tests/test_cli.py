@@ -152,6 +152,10 @@ def test_train_score_export_from_the_cli(tmp_path, small_dataset):
     assert table["score"].nunique() > 10
     result = runner.invoke(app, ["export-model", str(model), "--format", "torchscript"])
     assert result.exit_code == 0 and (model / "scorer.pt").is_file()
+    again = runner.invoke(app, ["export-model", str(model), "--format", "torchscript"])
+    assert again.exit_code == 1 and "--force" in again.output, again.output  # as any output
+    forced = runner.invoke(app, ["export-model", str(model), "--format", "torchscript", "--force"])
+    assert forced.exit_code == 0, forced.output
     # The model's default is the steady rule; the graph's delta is the paper's: said.
     assert "the exported delta follows the paper's rule, not the steady rule" in result.stderr
 

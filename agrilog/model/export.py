@@ -91,20 +91,18 @@ def export_model(
 ) -> Path:
     """Write the model as TorchScript or ONNX (and its sidecar JSON); returns the model file.
 
-    The default file, in the model's directory, is replaced as the model's own; an `out`
-    elsewhere must carry the format's suffix, and one that exists (or its sidecar) needs
-    `force`.
+    `out` (by default scorer.pt or scorer.onnx in the model's directory) must carry the
+    format's suffix, and one that exists (or its sidecar) needs `force`, as every output does.
     """
     if fmt not in EXPORT_FORMATS:
         raise ConfigError(f"--format {fmt!r}: expected torchscript or onnx")
-    if out is not None:
-        # The scorer and its sidecar are written, and replaced, as a pair: the sidecar tells.
-        sidecar = sidecar_of(Path(out))
-        pair = (EXPORTED, lambda _file: _is_sidecar(sidecar))
-        check_output_file(Path(out), EXPORT_SUFFIXES[fmt], force=force, ours=pair)
-        check_output_file(sidecar, (".json",), force=force, ours=pair)
-    module = deployed(model, rule)
     out = Path(out) if out else model.path / f"scorer{EXPORT_FORMATS[fmt]}"
+    # The scorer and its sidecar are written, and replaced, as a pair: the sidecar tells.
+    sidecar = sidecar_of(out)
+    pair = (EXPORTED, lambda _file: _is_sidecar(sidecar))
+    check_output_file(out, EXPORT_SUFFIXES[fmt], force=force, ours=pair)
+    check_output_file(sidecar, (".json",), force=force, ours=pair)
+    module = deployed(model, rule)
     example = torch.zeros(2, 1, model.hough.n_rho, model.hough.n_theta)
     try:
         out.parent.mkdir(parents=True, exist_ok=True)
