@@ -106,7 +106,7 @@ def print_review(result: EvaluateResult) -> None:
         "delta",
         Column("rise lead", no_wrap=True),  # seconds (metres)
         "fall\nlead",
-        "in-row\nδ≥0.5",
+        "in-row core\nδ≥0.5",
         "U-turn\nδ<0.5",
         "flicker",
         "AUC",

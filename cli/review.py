@@ -116,7 +116,7 @@ def review_json(review: ReviewSummary) -> dict[str, Any]:
 def print_review_summary(review: ReviewSummary) -> None:
     """One line per row: passes, metres, confident in-row share (by each model), events."""
     compared = len(review.models) > 1
-    shares = [f"δ≥0.5 {name}" for name in review.models] if compared else ["in-row δ≥0.5"]
+    shares = [f"δ≥0.5 {name}" for name in review.models] if compared else ["in-row core δ≥0.5"]
     table = Table(
         "row",
         "role",

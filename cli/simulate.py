@@ -219,7 +219,7 @@ def simulate_command(
     else:
         console.print(
             f"[green]wrote[/] {result.log} ({result.clouds} clouds, {result.duration_s:.0f} s, "
-            f"{config.vineyard} vineyard, row spacing {result.vineyard.spacing:.2f} m, "
+            f"{config.vineyard if config.vineyard == 'orchard' else config.vineyard + ' vineyard'}, row spacing {result.vineyard.spacing:.2f} m, "
             f"{config.sensor})"
         )
         description = result.out_dir / "simulation.json"

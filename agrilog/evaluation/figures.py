@@ -72,7 +72,7 @@ def write_timeline(path: Path, passes: list[PassReport], title: str) -> None:
         m = p.metrics
         ax.set_title(
             f"row {p.row_id}, pass {p.index + 1}: {_rise_words(m.rise_lead_s)}; "
-            f"{_pct(m.in_row_confident)} of in-row time confident, {_pct(m.uturn_unconfident)} of "
+            f"{_pct(m.in_row_confident)} of in-row core time confident, {_pct(m.uturn_unconfident)} of "
             f"U-turn time not; {m.extra_crossings} extra crossing(s)",
             fontsize=9,
         )
@@ -155,7 +155,7 @@ def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> N
 (validation ROC-AUC {fmt_cell(report["model"]["validation_auc"])}), delta by the {html.escape(str(report["model"].get("rule_used", "paper")))} rule, in-row flag from {html.escape(report["flag_source"])}.
 delta &ge; 0.5 means the LiDAR tracking can be trusted.</p>
 <table id="metrics"><tr><th>row</th><th>pass</th><th>delta rose before flag</th><th>(distance)</th>
-<th>delta fell before flag</th><th>in-row time confident</th><th>U-turn time not confident</th>
+<th>delta fell before flag</th><th>in-row core time confident</th><th>U-turn time not confident</th>
 <th>extra crossings</th><th>soft band (0.1 &lt; delta &lt; 0.9)</th><th>ROC-AUC</th></tr>{"".join(rows)}</table>"""
     write_page(
         path, title=f"agrilog review: {report['run']}", body=body, report=report, images=images

@@ -13,6 +13,7 @@ from __future__ import annotations
 
 import hashlib
 import logging
+import os
 from collections import OrderedDict
 from collections.abc import Iterator, Sequence
 from concurrent.futures import ThreadPoolExecutor
@@ -334,8 +335,9 @@ def score_path(
         )
         frames = score_run(run, model, progress, rule)
         return ScoreResult(path, "run", frames, tuple(line for line in lines if line))
+    missing = "" if os.path.lexists(path) else " (there is nothing at that path)"
     raise SchemaValidationError(
-        f"{path}: neither a run (run.json) nor a dataset (dataset.json) directory"
+        f"{path}: neither a run (run.json) nor a dataset (dataset.json) directory{missing}"
     )
 
 

@@ -42,6 +42,7 @@ SVDD_WEIGHTS = "weights.safetensors"
 BASELINE_FILE = "model.skops"
 METHODS = ("svdd", "ocsvm", "iforest")
 log = logging.getLogger(__name__)
+_SAID: set[Path] = set()  # models whose loading was said at -v
 
 
 @dataclass
@@ -235,7 +236,10 @@ def load_model(path: Path) -> Model:
         labels=check_labels(manifest, manifest_path),
         health=HealthEnvelope.from_dict(manifest["health"]) if manifest.get("health") else None,
     )
-    log.info(
+    # Loaded again in each worker of a fleet: said once (per process; workers say theirs).
+    said = log.debug if path in _SAID else log.info
+    _SAID.add(path)
+    said(
         "model %s: %s on %d x %d Hough images, %s rule, th %.4g%s",
         path,
         method,

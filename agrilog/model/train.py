@@ -347,13 +347,8 @@ def _train_on(
         )
     some_train = data.train.take(np.arange(min(COLLAPSE_SAMPLE, len(data.train))))
     partial = prepare(out_dir, force=force, resume=resume)
-    log.info(
-        "training %s on %d samples of %s into %s",
-        config.method,
-        len(data.train),
-        dataset_path,
-        partial,
-    )
+    log.info("training %s on %d samples of %s into %s", config.method, len(data.train),
+             dataset_path, out_dir)  # fmt: skip
     try:
         return _train_into(
             data,

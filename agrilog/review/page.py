@@ -90,7 +90,11 @@ def write_review_page(
             "passes",
             "metres driven",
             "in-row time",
-            *([f"confident, {n}" for n in names] if by_model else ["confident"]),
+            *(
+                [f"core time confident, {n}" for n in names]
+                if by_model
+                else ["core time confident"]
+            ),
             "events",
             "event time",
         ],
@@ -210,7 +214,7 @@ def write_review_page(
 <h2>Map</h2>
 <figure id="map"><img src='{embed_image(map_png)}' alt='map of the run coloured by delta'>
 <figcaption>Every cloud coloured by delta (cividis: dark = not trusted, yellow = trusted); white
-circles are the events, numbered as in the list. Metres from the field's origin
+circles ringed in red are the events, numbered as in the list. Metres from the field's origin
 ({report["field"]["origin"]["lat"]:.6f}, {report["field"]["origin"]["lon"]:.6f}).</figcaption></figure>
 <h2>Rows</h2>{rows}
 <h2>Events</h2>{events if report["events"] else "<p id='events'>No event: delta stayed at or above 0.5 in every row's core.</p>"}

@@ -40,6 +40,6 @@ def field_geojson(vineyard: Vineyard, projection: Projection, survey: np.ndarray
         )
     return {
         "type": "FeatureCollection",
-        "name": f"simulated {vineyard.kind} vineyard",
+        "name": f"simulated {vineyard.kind}" + ("" if vineyard.kind == "orchard" else " vineyard"),
         "features": features,
     }
