@@ -642,6 +642,11 @@ def test_an_imu_without_an_orientation_estimate_is_no_heading(tmp_path):
     (line,) = _lines(result)
     assert "/imu/data: none of 30 messages holds an orientation" in line, line
     assert "orientation_covariance[0] of -1" in line and "--heading-from-track" in line
+    # inspect, which says what ingest would read, says so before.
+    inspected = _cli("inspect", log)
+    assert inspected.exit_code == 0, inspected.output
+    said = " ".join(inspected.output.split())
+    assert "/imu/data: none of its first 30 messages holds an orientation" in said, said
 
 
 @pytest.mark.parametrize(
@@ -965,7 +970,7 @@ def test_the_older_pointcloud_type_is_named_as_such(tmp_path):
 
 @pytest.mark.parametrize("scale", [1.0, 2.0, 0.3])
 def test_a_quaternion_of_any_length_is_its_rotation(scale):
-    from agrilog.runs.poses import yaw_of_quaternion
+    from agrilog.logs.messages import yaw_of_quaternion
 
     for yaw in (-2.5, 0.0, 1.2, 3.0):  # about z: (0, 0, sin(yaw/2), cos(yaw/2)), then scaled
         z, w = scale * np.sin(yaw / 2), scale * np.cos(yaw / 2)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from agrilog.errors import AgrilogError
+from agrilog.logs.messages import NO_ORIENTATION, heading_yaw
 from agrilog.logs.sources import LogSet, open_logs
 from agrilog.logs.timespan import MAX_POSE_GAP_S, recorder_clock_off, slow_fixes_hint
 from agrilog.logs.topics import TopicChoice, rtk_shares, select_topics
@@ -142,6 +143,27 @@ def _cloud_layout_problem(logs: LogSet, topic: str | None) -> str | None:
     return None
 
 
+def _heading_problem(logs: LogSet, topic: str | None) -> str | None:
+    """Why ingest would refuse the heading topic: none of its first messages holds an orientation."""
+    if topic is None:
+        return None
+    read = 0
+    for raw in islice(logs.messages([topic]), SAMPLE):
+        try:
+            msg = logs.deserialize(raw)
+        except AgrilogError:
+            continue
+        read += 1
+        if np.isfinite(heading_yaw(msg)):
+            return None
+    if not read:
+        return None  # none decodes: said with the topic's sample
+    return (
+        f"{topic}: none of its first {read} messages holds an orientation ({NO_ORIENTATION}): "
+        "ingest would refuse it; --heading-from-track uses the GNSS course instead"
+    )
+
+
 def inspect_logs(
     paths: list[Path], *, salvage: bool = False, named: dict[str, str | None] | None = None
 ) -> InspectReport:
@@ -215,8 +237,11 @@ def inspect_logs(
                     if abs(abs(offset) - known) < 0.5:
                         hint = f"; about {what}, {known:.0f} s"
                 warnings.append(f"{t.topic}: {_stamp_offset_words(offset, hint)}")
-        layout = _cloud_layout_problem(logs, selection.cloud.topic)
-        warnings.extend([layout] if layout else [])
+        for problem in (
+            _cloud_layout_problem(logs, selection.cloud.topic),
+            _heading_problem(logs, selection.heading.topic),
+        ):
+            warnings.extend([problem] if problem else [])
         fix_interval = samples.get(selection.fix.topic or "", _NO_SAMPLE).interval_s
         if fix_interval:
             slow = slow_fixes_hint(selection.fix.topic, fix_interval, MAX_POSE_GAP_S)

@@ -279,3 +279,31 @@ class MessageFactory:
     def msgdef(self, msgtype: str) -> str:
         """The full message definition text, as embedded in MCAP schemas."""
         return self.typestore.generate_msgdef(msgtype, ros_version=self.ros_version)[0]
+
+
+def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
+    """ENU yaw of an orientation quaternion (REP-103: 0 = east, counter-clockwise).
+
+    NaN for a quaternion that is no rotation (all zeros, as drivers send before they have an
+    orientation, or not finite): its formula would give a plausible but invented yaw. One that
+    is not of unit length is the rotation of its normalised self, as tf2 reads it: the formula
+    below does not depend on the length.
+    """
+    norm2 = x * x + y * y + z * z + w * w
+    if not (np.isfinite(norm2) and norm2 > 1e-6):
+        return float("nan")
+    return float(np.arctan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z))
+
+
+NO_ORIENTATION = "zero or non-finite quaternions, or an Imu's orientation_covariance[0] of -1"
+
+
+def heading_yaw(msg: Any) -> float:
+    """ENU yaw of a heading message (an Imu's orientation, a QuaternionStamped), or NaN.
+
+    NaN where the message holds no orientation (`NO_ORIENTATION`).
+    """
+    if getattr(msg, "orientation_covariance", (0.0,))[0] == -1.0:
+        return float("nan")  # sensor_msgs/Imu's mark of "no orientation estimate"
+    q = msg.orientation if hasattr(msg, "orientation") else msg.quaternion
+    return yaw_of_quaternion(q.x, q.y, q.z, q.w)

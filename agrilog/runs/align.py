@@ -24,6 +24,7 @@ import pandas as pd
 
 from agrilog.errors import ConfigError, MessageDecodeError
 from agrilog.geo.projection import Projection, utm_projection
+from agrilog.logs.messages import heading_yaw
 from agrilog.logs.pointcloud import cloud_fields
 from agrilog.logs.sources import LogSet
 from agrilog.logs.topics import TopicSelection
@@ -47,7 +48,6 @@ from agrilog.runs.poses import (
     fix_row,
     has_position,
     settled_zone,
-    yaw_of_quaternion,
 )
 from agrilog.runs.run import CLOUDS_FILE, CloudWriter
 from agrilog.runs.transforms import RigidTransform, TransformTree
@@ -295,11 +295,7 @@ class StreamAligner:
             elif raw.topic == heading_topic:
                 if self.heading_frame is None:
                     self.heading_frame = msg.header.frame_id
-                q = msg.orientation if hasattr(msg, "orientation") else msg.quaternion
-                yaw = yaw_of_quaternion(q.x, q.y, q.z, q.w)
-                if getattr(msg, "orientation_covariance", (0.0,))[0] == -1.0:
-                    yaw = float("nan")  # sensor_msgs/Imu's mark of "no orientation estimate"
-                self._add_heading(self._time(msg, raw.log_time_ns), yaw)
+                self._add_heading(self._time(msg, raw.log_time_ns), heading_yaw(msg))
             elif raw.topic == sel.flag.topic:
                 self.flags.add(raw.log_time_ns, bool(msg.data))
             elif raw.topic == sel.tf.topic:

@@ -30,6 +30,7 @@ from agrilog.errors import (
 )
 from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
 from agrilog.logs.backend import SALVAGED_NO_CLOUD
+from agrilog.logs.messages import NO_ORIENTATION
 from agrilog.logs.sources import open_logs
 from agrilog.logs.timespan import check_one_recording, recorder_clock_off, slow_fixes_hint
 from agrilog.logs.topics import check_one_sensor, require_topics, rtk_shares, select_topics
@@ -82,9 +83,6 @@ class IngestResult:
     def summary(self) -> RunSummary:
         """The run's typed summary, what the CLI reports."""
         return RunSummary.from_manifest(self.run_dir, self.manifest)
-
-
-NO_ORIENTATION = "zero or non-finite quaternions, or an Imu's orientation_covariance[0] of -1"
 
 
 def ingest(

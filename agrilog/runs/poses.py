@@ -231,20 +231,6 @@ def fix_warnings(
     return out
 
 
-def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
-    """ENU yaw of an orientation quaternion (REP-103: 0 = east, counter-clockwise).
-
-    NaN for a quaternion that is no rotation (all zeros, as drivers send before they have an
-    orientation, or not finite): its formula would give a plausible but invented yaw. One that
-    is not of unit length is the rotation of its normalised self, as tf2 reads it: the formula
-    below does not depend on the length.
-    """
-    norm2 = x * x + y * y + z * z + w * w
-    if not (np.isfinite(norm2) and norm2 > 1e-6):
-        return float("nan")
-    return float(np.arctan2(2.0 * (w * z + x * y), w * w + x * x - y * y - z * z))
-
-
 def why_no_fix(rows: list[FixRow]) -> str:
     """Why none of these NavSatFix rows has a position, counted by cause."""
     status = sum(1 for r in rows if r[4] <= NO_FIX)
