@@ -203,7 +203,7 @@ def test_force_never_removes_what_agrilog_did_not_write(tmp_path, sim_mcap):
 @pytest.mark.parametrize(
     ("value", "code"),
     # 2: outside the option's declared range or choices; 1: what only the library can check
-    [("--max-pose-gap=-1", 2), ("--max-pose-gap=0", 1), ("--time-source=gps", 2)],
+    [("--max-pose-gap=-1", 2), ("--max-pose-gap=0", 2), ("--time-source=gps", 2)],
 )
 def test_bad_option_values(tmp_path, value, code):
     log = write_log(tmp_path / "ok.mcap", simple_run(factory()))
@@ -563,7 +563,10 @@ def test_option_values_out_of_range_are_refused_while_parsing(tmp_path, args):
     assert "Traceback" not in result.output
 
 
-def test_a_training_that_diverges_says_so(tmp_path, small_dataset):
+def test_a_training_that_diverges_says_so(tmp_path, small_dataset, monkeypatch):
+    # A rate past any option's bound (a usage error since 1e308 overflowed elsewhere) is the
+    # sure way to overflow float32 in two epochs: the bound is lifted here alone.
+    monkeypatch.setattr("agrilog.cli.conventions.LARGEST_QUANTITY", float("inf"))
     text = refused(
         tmp_path, "train", small_dataset, "--epochs", "2", "--lr", "1e30",
         match="training diverged in epoch",

@@ -99,6 +99,8 @@ def test_export_names_its_scoring_and_takes_the_paper_rule(exported, trained, tm
 def test_export_gives_foxglove_a_map_track_rows_and_events(exported, field_run):
     from pyproj import Transformer
 
+    from agrilog.evaluation.opening import every_pass
+    from agrilog.evaluation.passes import CORE
     from agrilog.geo.field import load_field
 
     sim, _ = field_run
@@ -136,16 +138,21 @@ def test_export_gives_foxglove_a_map_track_rows_and_events(exported, field_run):
         np.testing.assert_allclose(drawn, line - origin, atol=1e-6)
 
     # Events: as many metadata records as /agrilog/events messages, each a low-delta stretch
-    # of a row's core (labelled normal), as `agrilog review` counts its events.
+    # of a row's in-row core, the core `agrilog review` finds its events in (base_link more
+    # than the shift, 1 m here, from both ends), whatever position the model's labels took.
     events = [data for name, data in metadata if name == "agrilog.event"]
     assert len(events) == len(messages.get("/agrilog/events", []))
     stamps = scored["stamp_ns"].to_numpy()
-    label_at = dict(zip(*zip(*messages["/agrilog/label"], strict=True), strict=True))
+    core = {
+        f
+        for p in every_pass(scored, field, shift=1.0)
+        for f in p.frames["frame"][p.frames["zone"] == CORE]
+    }
     assert events
     for event in events:
         inside = (stamps >= int(event["start_ns"])) & (stamps < int(event["end_ns"]))
         assert inside.any() and (scored["delta"].to_numpy()[inside] < 0.5).all()
-        assert {label_at[t].data for t in stamps[inside]} == {"normal"}
+        assert set(scored["frame"].to_numpy()[inside]) <= core
         assert float(event["duration_s"]) >= 0.5
         assert pd.Timestamp(event["start_utc"]) == pd.Timestamp(int(event["start_ns"]), tz="UTC")
 

@@ -361,7 +361,7 @@ def scored_by(model: Model, rule: str | None) -> dict[str, str]:
 
 
 def _score_job(job: ScoreJob) -> ScoreSummary:
-    model = load_model(job.model_path)
+    model = load_model(job.model_path, again=True)
     result = score_path(job.path, model, rule=job.rule)
     if job.out_file is not None:
         # The partition key names the input; a dataset's own run column keeps another name.
@@ -390,7 +390,7 @@ def score_each(
     The model is loaded once here to refuse a bad one before any work starts, then again in
     each worker (models are small, and a loaded one does not travel between processes).
     """
-    load_model(model_path).rule.kind_of(rule)
+    load_model(model_path, again=True).rule.kind_of(rule)
     names = distinct_names([Path(p) for p in paths])
     jobs = [
         ScoreJob(

@@ -42,7 +42,6 @@ SVDD_WEIGHTS = "weights.safetensors"
 BASELINE_FILE = "model.skops"
 METHODS = ("svdd", "ocsvm", "iforest")
 log = logging.getLogger(__name__)
-_SAID: set[Path] = set()  # models whose loading was said at -v
 
 
 @dataclass
@@ -190,8 +189,11 @@ def _load_baseline(path: Path, method: str) -> Any:
     return estimator
 
 
-def load_model(path: Path) -> Model:
+def load_model(path: Path, *, again: bool = False) -> Model:
     """Open a model directory written by `agrilog train`, refusing any file that is not sound.
+
+    `again`: a model the command has loaded already (a fleet's workers load their own), said
+    at -vv only.
 
     The single loader of every command (score, evaluate, fuse, export, export-model): the
     checks of `agrilog.model.integrity` run here, before any input is read.
@@ -236,10 +238,7 @@ def load_model(path: Path) -> Model:
         labels=check_labels(manifest, manifest_path),
         health=HealthEnvelope.from_dict(manifest["health"]) if manifest.get("health") else None,
     )
-    # Loaded again in each worker of a fleet: said once (per process; workers say theirs).
-    said = log.debug if path in _SAID else log.info
-    _SAID.add(path)
-    said(
+    (log.debug if again else log.info)(
         "model %s: %s on %d x %d Hough images, %s rule, th %.4g%s",
         path,
         method,
