@@ -26,7 +26,7 @@ from agrilog.geo.field import (
     load_field,
 )
 from agrilog.labels.config import LabelConfig
-from agrilog.model.health import ENVELOPE_INPUTS, health_pass_warning, other_sensor_warning
+from agrilog.model.health import ENVELOPE_INPUTS, scored_run_warnings
 from agrilog.model.score import (
     SCORE_COLUMNS,
     check_coverage,
@@ -208,11 +208,7 @@ def open_scored_run(
         if find_passes:
             check_driven(run, field, chosen if rows else (), shift=labels.shift_m)
     for model in models:
-        for line in (
-            health_pass_warning(run.path, run.manifest, model.health, model.path),
-            other_sensor_warning(run.path, run.kept, model.health, model.path),
-        ):
-            warnings += [line] if line else []
+        warnings += scored_run_warnings(run.path, run.manifest, run.kept, model.health, model.path)
     scores = score_models(run, models, progress, rule)
     if scores[0].empty:
         raise GeometryError(f"{run.path}: no kept frame to {what}")

@@ -111,7 +111,9 @@ def gaps_after(t: np.ndarray, factor: float = GAP_FACTOR) -> np.ndarray:
     """Seconds without any cloud after each frame: a step past `factor` periods, less one period."""
     period = frame_period(t)
     steps = np.diff(t, append=t[-1] + period) if t.size else np.zeros(0)
-    return np.where(steps > factor * period, steps - period, 0.0) if period > 0 else 0 * steps
+    if period <= 0:
+        return np.zeros_like(steps)
+    return np.where(steps > factor * period, steps - period, 0.0)
 
 
 def _times(part: pd.DataFrame, row: Row, shift: float) -> tuple[np.ndarray, np.ndarray]:

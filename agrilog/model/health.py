@@ -391,6 +391,21 @@ def other_sensor_warning(
     )
 
 
+def scored_run_warnings(
+    run_path: Path,
+    run_manifest: dict[str, Any],
+    frames: pd.DataFrame,
+    health: HealthEnvelope | None,
+    model_path: Path,
+) -> list[str]:
+    """What a scored run should be told of the model: statistics taken otherwise, a LiDAR."""
+    lines = (
+        health_pass_warning(run_path, run_manifest, health, model_path),
+        other_sensor_warning(run_path, frames, health, model_path),
+    )
+    return [line for line in lines if line]
+
+
 def _run_manifest(run_dir: Path) -> dict[str, Any]:
     """The run's run.json, or nothing where it cannot be read (its pass is then unknown)."""
     try:

@@ -30,7 +30,7 @@ from agrilog.errors import ModelMismatchError, SchemaValidationError
 from agrilog.fleet import Outcome, distinct_names, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
 from agrilog.manifest import atomic_output_file, sha256_of
-from agrilog.model.health import health_pass_warning, other_sensor_warning
+from agrilog.model.health import scored_run_warnings
 from agrilog.model.score_table import PARTITION_FILE, write_table
 from agrilog.model.store import MODEL_MANIFEST, Model, load_model
 from agrilog.model.summary import LabelScores, ScoreSummary
@@ -329,12 +329,9 @@ def score_path(
         return ScoreResult(path, "dataset", frames, no_health_in(path, model))
     if (path / RUN_MANIFEST).is_file():
         run = load_run(path)
-        lines = (
-            health_pass_warning(run.path, run.manifest, model.health, model.path),
-            other_sensor_warning(run.path, run.kept, model.health, model.path),
-        )
+        said = scored_run_warnings(run.path, run.manifest, run.kept, model.health, model.path)
         frames = score_run(run, model, progress, rule)
-        return ScoreResult(path, "run", frames, tuple(line for line in lines if line))
+        return ScoreResult(path, "run", frames, tuple(said))
     missing = "" if os.path.lexists(path) else " (there is nothing at that path)"
     raise SchemaValidationError(
         f"{path}: neither a run (run.json) nor a dataset (dataset.json) directory{missing}"
