@@ -10,6 +10,7 @@ FLOAT, TEXT, a choice's values, none for a flag) and escapes the text it shows. 
 from __future__ import annotations
 
 import contextlib
+import logging
 import math
 from collections.abc import Iterator
 from pathlib import Path
@@ -188,11 +189,9 @@ def one_line_usage_errors() -> Iterator[None]:
         from ._common import err_console
 
         where = err.ctx.command_path if err.ctx is not None else "agrilog"
-        err_console.print(
-            f"[bold red]error:[/] {escape(err.format_message().rstrip('.'))}; see '{where} -h'",
-            highlight=False,
-            soft_wrap=True,
-        )
+        line = f"{err.format_message().rstrip('.')}; see '{where} -h'"
+        err_console.print(f"[bold red]error:[/] {escape(line)}", highlight=False, soft_wrap=True)
+        logging.getLogger("agrilog.cli").error("error: %s", line)  # --log-file keeps it too
         raise typer.Exit(err.exit_code) from None
 
 

@@ -28,6 +28,7 @@ from .options import (
     ReviewShift,
     Rule,
     RunDir,
+    more_than_zero,
 )
 
 if TYPE_CHECKING:
@@ -49,7 +50,10 @@ def evaluate_command(
     allow_label_mismatch: AllowLabelMismatch = False,
     smooth: Annotated[
         float | None,
-        typer.Option(min=0, help="Also report a causally smoothed delta (time constant, seconds)."),
+        typer.Option(
+            callback=more_than_zero,
+            help="Also report a causally smoothed delta (time constant, seconds, > 0).",
+        ),
     ] = None,
     rule: Rule = None,
     force: Force = False,

@@ -28,6 +28,7 @@ from .options import (
     ReviewShift,
     Rule,
     RunDir,
+    more_than_zero,
 )
 
 if TYPE_CHECKING:
@@ -51,7 +52,10 @@ def fuse_command(
     allow_label_mismatch: AllowLabelMismatch = False,
     smooth: Annotated[
         float | None,
-        typer.Option(min=0, help="Fuse with a causally smoothed delta (time constant, seconds)."),
+        typer.Option(
+            callback=more_than_zero,
+            help="Fuse with a causally smoothed delta (time constant, seconds, > 0).",
+        ),
     ] = None,
     hold: Annotated[
         float,

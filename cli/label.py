@@ -18,7 +18,7 @@ from ._common import (
     reported_errors,
 )
 from .choices import HOUGH_DEFAULTS, LABEL_DEFAULTS, NETWORK_SIZES, DatasetFormat, Position, Scaling
-from .options import Force, Quiet, Scheduler, Workers
+from .options import Force, Quiet, Scheduler, Workers, a_right_angle_at_most
 
 if TYPE_CHECKING:
     from agrilog.labels.summary import DatasetSummary
@@ -67,7 +67,10 @@ def label_command(
     ] = LABEL_DEFAULTS["position"],
     heading_gate: Annotated[
         float,
-        typer.Option(min=0, max=90, help="Largest angle (deg) between heading and row for normal."),
+        typer.Option(
+            callback=a_right_angle_at_most,
+            help="Largest angle (deg, more than 0, at most 90) between heading and row for normal.",
+        ),
     ] = LABEL_DEFAULTS["heading_gate_deg"],
     headland_margin: Annotated[
         float,

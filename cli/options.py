@@ -36,6 +36,13 @@ def more_than_zero(value: float | None) -> float | None:
     return value
 
 
+def a_right_angle_at_most(value: float) -> float:
+    """A Typer callback for an angle in (0, 90] degrees (exit 2 outside it)."""
+    if not 0 < value <= 90:
+        raise typer.BadParameter(f"{value:g}: expected more than 0 and at most 90 degrees")
+    return value
+
+
 def a_share(value: float) -> float:
     """A Typer callback for a share in (0, 1] (exit 2 outside it)."""
     if not 0 < value <= 1:

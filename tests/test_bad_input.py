@@ -5,6 +5,7 @@ import json
 import os
 import shutil
 import subprocess
+import sys
 from pathlib import Path
 
 import pandas as pd
@@ -210,6 +211,31 @@ def test_bad_option_values(tmp_path, value, code):
     result = run_cli("ingest", log, "--out", tmp_path / "run", value, "-q")
     assert result.exit_code == code and "Traceback" not in result.output
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    "args",
+    [
+        ("evaluate", "run", "--model", "m", "--field", "f", "--row", "r", "--smooth", "0"),
+        ("fuse", "run", "--model", "m", "--field", "f", "--smooth", "0"),
+        ("label", "run", "--field", "f", "--heading-gate", "0"),
+        ("ingest", "x.mcap", "--max-pose-gap", "1e308"),
+        ("label", "run", "--field", "f", "--headland-margin", "1e308"),
+    ],
+)
+def test_values_outside_what_help_shows_are_usage_errors_and_logged(tmp_path, args):
+    # The help's bounds are the ones enforced, before any input is read; --log-file keeps the
+    # line as it keeps every other error.
+    log_file = tmp_path / "agrilog.log"
+    done = subprocess.run(
+        [sys.executable, "-m", "agrilog", "--log-file", str(log_file), *args, "--out", "o"],
+        cwd=tmp_path, capture_output=True, text=True, timeout=120, check=False,
+    )  # fmt: skip
+    assert done.returncode == 2, done.stderr
+    (line,) = done.stderr.strip().splitlines()
+    assert line.startswith("error: Invalid value for") and args[-2] in line, line
+    assert line.removeprefix("error: ") in log_file.read_text()
+    assert not (tmp_path / "o").exists()
 
 
 def _field_variant(tmp_path, sim, change) -> str:
@@ -658,6 +684,11 @@ def test_label_refuses_hough_sizes_and_regions_the_network_cannot_take(field_run
         assert result.exit_code == 2 and option in result.output, result.output
         assert said in " ".join(result.output.replace("│", " ").split()), result.output
     assert not (tmp_path / "d").exists()
+    # A region past what ingest kept of each cloud: a model of it could score no such run.
+    result = run_cli(*args[:6], "--roi-ahead", "40")
+    assert result.exit_code == 1 and not (tmp_path / "d").exists(), result.output
+    said = " ".join(result.output.split())
+    assert "roi_range_m 30 keeps less than the --roi-ahead and --roi-half-width Hough" in said
 
 
 def test_demo_force_never_deletes_a_folder_it_did_not_write(tmp_path):

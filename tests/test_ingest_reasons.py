@@ -62,9 +62,11 @@ def test_a_cloud_stamped_before_the_one_before_is_dropped_and_named(tmp_path):
     assert frames.loc[frames["frame"] >= 14, "status"].eq("kept").all()
     before, after = (T0 + 9 * SECOND // 10) / 1e9, (T0 + SECOND - step) / 1e9
     warning = next(w for w in result.stderr.splitlines() if "/points:" in w)
+    back_ms = (before - after) * 1e3
     assert (
         f"/points: 4 clouds are stamped before one read before them (first: message 11, "
-        f"{before:.3f} s -> {after:.3f} s): dropped as stamp_order" in warning
+        f"stamped {back_ms:.3g} ms before the latest so far, {before:.6f} s -> {after:.6f} s): "
+        "dropped as stamp_order" in warning
     ), warning
     manifest = json.loads((tmp_path / "run" / "run.json").read_text())
     assert manifest["counts"]["dropped"]["stamp_order"] == 4
@@ -82,8 +84,8 @@ def test_a_fix_stamped_before_the_one_before_is_skipped_and_named(tmp_path):
     warning = next(w for w in result.stderr.splitlines() if "/gps/fix:" in w)
     assert (
         "/gps/fix: 1 fixes are stamped before one read before them (first: message 21, "
-        f"{(T0 + 19 * SECOND // 10) / 1e9:.3f} s -> {(T0 + SECOND) / 1e9:.3f} s): skipped"
-        in warning
+        f"stamped 900 ms before the latest so far, {(T0 + 19 * SECOND // 10) / 1e9:.6f} s -> "
+        f"{(T0 + SECOND) / 1e9:.6f} s): skipped" in warning
     )
     frames = pd.read_parquet(tmp_path / "run" / "frames.parquet")
     assert (frames["status"] == "kept").sum() >= 27  # its cloud placed between the others

@@ -198,3 +198,26 @@ def test_sight_share_makes_headland_frames_that_see_rows_transition(field_run):
     assert (paper != strict).sum() < changed.sum()
     with pytest.raises(ConfigError, match="sight-share"):
         LabelConfig(sight_share=1.5).check()
+
+
+def test_calibrate_refuses_a_network_that_ranks_the_field_backwards(
+    field_run, trained, tmp_path, monkeypatch
+):
+    # A narrow field's model on a wide field can score the U-turns below the rows (ranking AUC
+    # 0.07 in a trial): calibrate wrote a model.json that every command then refused. The
+    # network's scores are turned round here, as such a field turns them.
+    from agrilog.errors import TrainingError
+    from agrilog.model import recalibrate
+
+    real = recalibrate.score_run
+
+    def backwards(*args, **kwargs):
+        scored = real(*args, **kwargs)
+        return scored.assign(score=-scored["score"])
+
+    monkeypatch.setattr(recalibrate, "score_run", backwards)
+    sim, run_dir = field_run
+    out = tmp_path / "calibrated"
+    with pytest.raises(TrainingError, match=r"scores this field's U-turns below its rows"):
+        recalibrate.calibrate_model(trained[1].out_dir, [run_dir], sim.field, out)
+    assert not out.exists() and not list(tmp_path.glob(".calibrated*"))

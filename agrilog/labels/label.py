@@ -200,6 +200,23 @@ def _roles(fields: list[Field], seed: int) -> dict[str, str]:
     return roles
 
 
+def check_roi_covers(
+    run: Run, hough: HoughParams, *, whose: str, error: type[AgrilogError] = ConfigError
+) -> None:
+    """The run's cropped clouds must hold the whole Hough region (what ingest's --roi-range kept).
+
+    Beyond it the images lack points the region asks for: a dataset labelled so makes a model
+    that no command scores on the run, and a model scores such a run on half-empty images.
+    """
+    kept = float(run.manifest["config"]["roi_range_m"])
+    needed = float(np.hypot(max(map(abs, hough.x_range)), hough.y_half_width))
+    if kept + 1e-9 < needed:
+        raise error(
+            f"{run.path / RUN_MANIFEST}: roi_range_m {kept:g} keeps less than {whose} Hough "
+            f"region needs ({needed:.1f} m): re-ingest with a larger --roi-range"
+        )
+
+
 def _load_labelled(
     run_paths: Sequence[Path],
     field_paths: Sequence[Path],
@@ -222,6 +239,8 @@ def _load_labelled(
     if not loaded:
         raise EmptyResultError(failures_line(failures) or "no run to label")
     runs = [r for r, _ in loaded]
+    for run in runs:
+        check_roi_covers(run, hough, whose="the --roi-ahead and --roi-half-width")
     names = [r.path.name for r in runs]
     if len(set(names)) != len(names):
         raise ConfigError(f"runs must have distinct directory names, got {', '.join(names)}")

@@ -26,7 +26,7 @@ import numpy as np
 import pandas as pd
 from sklearn.metrics import roc_auc_score
 
-from agrilog.errors import ConfigError, EmptyResultError
+from agrilog.errors import ConfigError, EmptyResultError, TrainingError
 from agrilog.geo.field import chosen_rows, load_field
 from agrilog.labels.config import LabelConfig
 from agrilog.labels.label import label_frames
@@ -159,6 +159,15 @@ def calibrate_model(
         },
     )
     auc = float(roc_auc_score(anomalous, scores))
+    steady = after.as_dict().get("steady")
+    if auc < 0.5 or (steady and steady["median_anomalous"] < steady["median_normal"]):
+        # No rule on a score can turn a ranking round: such a model.json is refused on load.
+        raise TrainingError(
+            f"{', '.join(str(p) for p in run_paths)}: model {model.path} scores this field's "
+            f"U-turns below its rows (ranking AUC {auc:.3f}): its network does not tell them "
+            "apart here, and no refit of the rule can; train a model on this field's runs "
+            "(agrilog label, then agrilog train)"
+        )
     manifest = {**model.manifest, "rule": after.as_dict()}
     # The health envelope is a sensor's and a field's as much as the rule is: refitted on the
     # same normal frames, as `train` fits it on its dataset's (kept where the runs lack it).

@@ -29,6 +29,7 @@ from agrilog.datasets.stream import open_samples
 from agrilog.errors import ModelMismatchError, SchemaValidationError
 from agrilog.fleet import Outcome, distinct_names, run_tasks
 from agrilog.hough.transform import HoughParams, hough_image
+from agrilog.labels.label import check_roi_covers
 from agrilog.manifest import atomic_output_file, sha256_of
 from agrilog.model.health import scored_run_warnings
 from agrilog.model.score_table import PARTITION_FILE, write_table
@@ -197,13 +198,7 @@ def raw_scores(
 
 def check_coverage(run: Run, model: Model) -> None:
     """The run's cropped clouds must hold the model's whole Hough region."""
-    kept = float(run.manifest["config"]["roi_range_m"])
-    needed = float(np.hypot(max(map(abs, model.hough.x_range)), model.hough.y_half_width))
-    if kept + 1e-9 < needed:
-        raise ModelMismatchError(
-            f"{run.path / RUN_MANIFEST}: roi_range_m {kept:g} keeps less than the model's Hough "
-            f"region needs ({needed:.1f} m): re-ingest with a larger --roi-range"
-        )
+    check_roi_covers(run, model.hough, whose="the model's", error=ModelMismatchError)
 
 
 def score_run(

@@ -275,7 +275,11 @@ class StampOrder:
             self.latest = stamp
             return False
         if not self.early:
-            self.first = f"message {number}, {self.latest / 1e9:.3f} s -> {stamp / 1e9:.3f} s"
+            back = (self.latest - stamp) / 1e6
+            self.first = (
+                f"message {number}, stamped {back:.3g} ms before the latest so far, "
+                f"{self.latest / 1e9:.6f} s -> {stamp / 1e9:.6f} s"
+            )
         self.early += 1
         return True
 
@@ -285,7 +289,7 @@ class StampOrder:
             return None
         return (
             f"{self.topic}: {self.early} {what} stamped before one read before them (first: "
-            f"{self.first}): {fate}; if the sensor's clock stepped back, ingest with "
+            f"{self.first}): {fate}; if the sensor's clock alone stepped back, ingest with "
             "--time-source log to use the recording time"
         )
 
