@@ -224,3 +224,42 @@ def test_export_force_replaces_only_an_earlier_export(field_run, small_trained, 
     assert export(review).exit_code == 0
     assert export(review).exit_code == 1  # an earlier export needs --force, as every output
     assert export(review, "--force").exit_code == 0, "an earlier export is replaced"
+
+
+def test_export_and_review_give_one_event_list_time_without_clouds_included(
+    field_run, trained, tmp_path
+):
+    # A 3 s outage inside a row's core: review's event ("clouds dropped") was missing from the
+    # export, which looked for low delta alone.
+    import json
+    import shutil
+
+    from agrilog.runs.run import drop_clouds
+
+    sim, run_dir = field_run
+    _, model = trained
+    run = tmp_path / "outage"
+    shutil.copytree(run_dir, run)
+    frames = pd.read_parquet(run / "frames.parquet")
+    in_row = frames.index[(frames["status"] == "kept") & frames["in_row_flag"].fillna(False)]
+    first_row = in_row[: int(np.argmax(np.diff(in_row) > 1))]  # the first stay in a row
+    middle = first_row[len(first_row) // 2 - 15 : len(first_row) // 2 + 15]  # its core
+    frames.loc[middle, ["status", "reason"]] = ["dropped", "no_pose"]
+    frames.to_parquet(run / "frames.parquet", index=False)
+    drop_clouds(run / "clouds.parquet", set(frames.loc[middle, "frame"]))  # as ingest keeps it
+    manifest = json.loads((run / "run.json").read_text())
+    manifest["counts"]["kept"] -= len(middle)
+    manifest["counts"]["dropped"]["no_pose"] += len(middle)
+    (run / "run.json").write_text(json.dumps(manifest))
+    common = [str(run), "--model", str(model.out_dir), "--field", str(sim.field), "-q"]
+    assert runner.invoke(app, ["review", *common, "--out", str(tmp_path / "rv")]).exit_code == 0
+    out = tmp_path / "review.mcap"
+    assert runner.invoke(app, ["export", *common, "--out", str(out)]).exit_code == 0
+    reviewed = pd.read_parquet(tmp_path / "rv" / "events.parquet")
+    gap = int(frames.loc[middle, "stamp_ns"].min())
+    assert ((reviewed["start_ns"] <= gap) & (reviewed["end_ns"] > gap)).any()  # the outage
+    _, _, metadata = read_review(out)
+    exported = {
+        (int(m["start_ns"]), int(m["end_ns"])) for name, m in metadata if name == "agrilog.event"
+    }
+    assert exported == set(zip(reviewed["start_ns"], reviewed["end_ns"], strict=True))

@@ -138,17 +138,7 @@ def find_events(
     events = []
     for k, (p, filled, e) in enumerate(found):
         f = p.frames
-        stamps = f["stamp_ns"].to_numpy(np.int64)
-        period_ns = round((filled.t_s[1] - filled.t_s[0]) * 1e9) if filled.t_s.size > 1 else 0
-
-        def entry_ns(i: int, filled=filled, stamps=stamps) -> int:
-            gap = round((filled.t_s[i] - filled.t_s[i - 1]) * 1e9) if filled.filler[i] else 0
-            return int(stamps[filled.origin[i]]) + gap
-
-        first_ns = entry_ns(e.first)
-        end_ns = (
-            entry_ns(e.last + 1) if e.last + 1 < filled.t_s.size else entry_ns(e.last) + period_ns
-        )
+        first_ns, end_ns = filled.span_ns(e, f["stamp_ns"].to_numpy(np.int64))
         part = f.iloc[_real(filled, e)]
         at = f.iloc[int(filled.origin[e.first])] if part.empty else None
         window = all_frames.iloc[

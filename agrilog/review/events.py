@@ -38,6 +38,18 @@ class Filled:
     origin: np.ndarray  # index of the real frame, or of the frame before the gap
     filler: np.ndarray  # True for the entries standing for a gap
 
+    def span_ns(self, episode: Episode, stamps_ns: np.ndarray) -> tuple[int, int]:
+        """The episode's start and end stamps: the real frames' `stamps_ns`, a gap's past them."""
+
+        def entry_ns(i: int) -> int:
+            gap = round((self.t_s[i] - self.t_s[i - 1]) * 1e9) if self.filler[i] else 0
+            return int(stamps_ns[self.origin[i]]) + gap
+
+        period_ns = round((self.t_s[1] - self.t_s[0]) * 1e9) if self.t_s.size > 1 else 0
+        last = episode.last
+        end = entry_ns(last + 1) if last + 1 < self.t_s.size else entry_ns(last) + period_ns
+        return entry_ns(episode.first), end
+
 
 def fill_gaps(
     t_s: np.ndarray,

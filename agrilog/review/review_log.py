@@ -61,6 +61,7 @@ from agrilog.manifest import (
 )
 from agrilog.model.score import scored_by
 from agrilog.progress import ProgressFn
+from agrilog.review.events import fill_gaps, low_episodes
 
 FLOAT_TYPE, STRING_TYPE, POSE_TYPE, MARKERS_TYPE = (
     "std_msgs/msg/Float64",
@@ -224,11 +225,15 @@ def export_review(
     lon, lat = to_wgs84.transform(scored["x"].to_numpy(), scored["y"].to_numpy())
     scored = scored.assign(lat=lat, lon=lon)
     fix_of = run.kept.set_index("frame")[["fix_status", "fix_sigma_m"]]
-    episodes = low_delta_episodes(
-        scored["stamp_ns"].to_numpy(),
-        scored["delta"].to_numpy(),
-        _in_row(scored, field, opened.shift),
-        min_s=min_event_s,
+    episodes = (
+        low_delta_episodes(
+            scored["stamp_ns"].to_numpy(),
+            scored["delta"].to_numpy(),
+            _in_row(scored),
+            min_s=min_event_s,
+        )
+        if field is None
+        else core_episodes(scored, field, opened.shift, min_s=min_event_s)
     )
 
     factory = MessageFactory.for_ros(2)
@@ -330,23 +335,48 @@ def export_review(
     return ReviewLog(out, timeline_path, len(scored), tuple(topics), opened.warnings)
 
 
-def _in_row(scored: pd.DataFrame, field: Field | None, shift: float) -> np.ndarray:
-    """Where a low delta is an event: a row's core, as `agrilog review` finds its events.
-
-    With a field that is the in-row core of every pass (base_link more than `shift` from both
-    row ends, the in-row flag up: the transition zones and U-turns are expected to be low);
-    without a field, the log's in-row flag, else every frame.
-    """
-    if field is not None:
-        core = {
-            int(f)
-            for p in every_pass(scored, field, shift=shift)
-            for f in p.frames.loc[p.frames["zone"] == CORE, "frame"]
-        }
-        return scored["frame"].isin(core).to_numpy()
+def _in_row(scored: pd.DataFrame) -> np.ndarray:
+    """Where a low delta is an event without a field: the log's in-row flag, else every frame."""
     if scored["in_row_flag"].notna().any():
         return scored["in_row_flag"].fillna(False).to_numpy(bool)
     return np.ones(len(scored), bool)
+
+
+def core_episodes(
+    scored: pd.DataFrame, field: Field, shift: float, *, min_s: float
+) -> list[Episode]:
+    """The events `agrilog review` finds: low delta in each pass's in-row core, or no cloud.
+
+    The same passes, core and gaps (`agrilog.review.events`), so an event has one start and
+    one length in the report and here. An episode that begins in a gap starts at the frame
+    before it; its lowest delta is NaN when no frame of it was scored.
+    """
+    index_of = {int(f): k for k, f in enumerate(scored["frame"])}
+    found = []
+    for p in every_pass(scored, field, shift=shift):
+        f = p.frames
+        filled = fill_gaps(
+            f["t_s"].to_numpy(),
+            f["delta"].to_numpy(float),
+            (f["zone"] == CORE).to_numpy(),
+            (f["unseen_core_s"] > 0).to_numpy(),
+        )
+        frames = f["frame"].to_numpy()
+        for e in low_episodes(filled.t_s, filled.delta, filled.eligible, min_duration_s=min_s):
+            span = slice(e.first, e.last + 1)
+            real = ~filled.filler[span]
+            lows = filled.delta[span][real]
+            start_ns, end_ns = filled.span_ns(e, f["stamp_ns"].to_numpy(np.int64))
+            found.append(
+                Episode(
+                    start_ns,
+                    end_ns,
+                    float(lows.min()) if lows.size else float("nan"),
+                    index_of[int(frames[filled.origin[e.first]])],
+                    int(real.sum()),
+                )
+            )
+    return sorted(found, key=lambda e: e.start_ns)
 
 
 def _in_map(coords: np.ndarray, origin: np.ndarray) -> np.ndarray:
