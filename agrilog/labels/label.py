@@ -240,7 +240,8 @@ def _load_labelled(
         raise EmptyResultError(failures_line(failures) or "no run to label")
     runs = [r for r, _ in loaded]
     for run in runs:
-        check_roi_covers(run, hough, whose="the --roi-ahead and --roi-half-width")
+        if not run.kept.empty:  # one without kept frames is said to be so, below
+            check_roi_covers(run, hough, whose="the --roi-ahead and --roi-half-width")
     names = [r.path.name for r in runs]
     if len(set(names)) != len(names):
         raise ConfigError(f"runs must have distinct directory names, got {', '.join(names)}")
