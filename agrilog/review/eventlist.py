@@ -24,7 +24,7 @@ from agrilog.review.causes import (
     reference_frames,
     usual_holes,
 )
-from agrilog.review.events import CONFIDENT, Episode, Filled, fill_gaps, low_episodes
+from agrilog.review.events import CONFIDENT, Episode, Filled, pass_episodes
 from agrilog.review.timeline import iso_utc
 from agrilog.runs.lane import LANE_AHEAD_M
 
@@ -103,17 +103,8 @@ def find_events(
     stamps_all = all_frames["stamp_ns"].to_numpy(np.int64)
     found = []
     for p in scored_run.passes:
-        f = p.frames
-        filled = fill_gaps(
-            f["t_s"].to_numpy(),
-            f["delta"].to_numpy(float),
-            (f["zone"] == CORE).to_numpy(),
-            (f["unseen_core_s"] > 0).to_numpy(),
-        )
-        for e in low_episodes(
-            filled.t_s, filled.delta, filled.eligible, min_duration_s=min_event_s
-        ):
-            found.append((p, filled, e))
+        filled, episodes = pass_episodes(p, min_duration_s=min_event_s)
+        found += [(p, filled, e) for e in episodes]
     # The reference: confident frames of the run's in-row core.
     confident = timeline[(timeline["zone"] == CORE) & (timeline["delta"] >= CONFIDENT)]
     wanted = set(reference_frames(confident))

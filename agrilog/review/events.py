@@ -20,7 +20,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agrilog.evaluation.passes import GAP_FACTOR, frame_period
+from agrilog.evaluation.passes import CORE, GAP_FACTOR, RowPass, frame_period
 
 CONFIDENT = 0.5
 """delta >= CONFIDENT: the LiDAR row tracking can be trusted (the paper's rule)."""
@@ -138,3 +138,19 @@ def disagreements(
         marker = np.where(other, 0.0, 1.0)
         out += [(e, trusted) for e in low_episodes(t_s, marker, ok, min_duration_s=min_duration_s)]
     return sorted(out, key=lambda item: item[0].start_s)
+
+
+def pass_episodes(p: RowPass, *, min_duration_s: float) -> tuple[Filled, list[Episode]]:
+    """A pass's series with its gaps filled, and its low episodes in the in-row core.
+
+    What `agrilog review` lists as events and `agrilog export` writes: one finding for both.
+    """
+    f = p.frames
+    filled = fill_gaps(
+        f["t_s"].to_numpy(),
+        f["delta"].to_numpy(float),
+        (f["zone"] == CORE).to_numpy(),
+        (f["unseen_core_s"] > 0).to_numpy(),
+    )
+    found = low_episodes(filled.t_s, filled.delta, filled.eligible, min_duration_s=min_duration_s)
+    return filled, found

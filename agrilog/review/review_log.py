@@ -40,7 +40,6 @@ from pyproj import Transformer
 
 from agrilog.errors import ConfigError
 from agrilog.evaluation.opening import every_pass, open_scored_run
-from agrilog.evaluation.passes import CORE
 from agrilog.geo.field import Field
 from agrilog.labels.label import label_frames
 from agrilog.labels.zones import ANOMALOUS, NORMAL, TRANSITION
@@ -61,7 +60,7 @@ from agrilog.manifest import (
 )
 from agrilog.model.score import scored_by
 from agrilog.progress import ProgressFn
-from agrilog.review.events import fill_gaps, low_episodes
+from agrilog.review.events import pass_episodes
 
 FLOAT_TYPE, STRING_TYPE, POSE_TYPE, MARKERS_TYPE = (
     "std_msgs/msg/Float64",
@@ -355,14 +354,9 @@ def core_episodes(
     found = []
     for p in every_pass(scored, field, shift=shift):
         f = p.frames
-        filled = fill_gaps(
-            f["t_s"].to_numpy(),
-            f["delta"].to_numpy(float),
-            (f["zone"] == CORE).to_numpy(),
-            (f["unseen_core_s"] > 0).to_numpy(),
-        )
+        filled, episodes = pass_episodes(p, min_duration_s=min_s)
         frames = f["frame"].to_numpy()
-        for e in low_episodes(filled.t_s, filled.delta, filled.eligible, min_duration_s=min_s):
+        for e in episodes:
             span = slice(e.first, e.last + 1)
             real = ~filled.filler[span]
             lows = filled.delta[span][real]
