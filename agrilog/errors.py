@@ -121,8 +121,8 @@ _TERMINATED: list[int] = []  # set by the handler: a plain list, as a handler ta
 
 
 # Extensions whose import runs Python from C++ (pybind11): an exception raised there, as a
-# Ctrl-C is, ends in std::terminate (exit 134, "pybind11::error_already_set") with the
-# staging left behind. An interrupt during their import waits for it to finish.
+# Ctrl-C is, ends in std::terminate (exit 134, "pybind11::error_already_set"): no line, no
+# clean-up. An interrupt during their import waits for it to finish.
 IMPORTS_NOT_TO_INTERRUPT = ("torch",)
 RECHECK_S = 0.05
 
