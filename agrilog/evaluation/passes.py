@@ -107,15 +107,6 @@ def frame_period(t: np.ndarray) -> float:
     return float(np.median(steps)) if steps.size else 0.0
 
 
-def gaps_after(t: np.ndarray, factor: float = GAP_FACTOR) -> np.ndarray:
-    """Seconds without any cloud after each frame: a step past `factor` periods, less one period."""
-    period = frame_period(t)
-    steps = np.diff(t, append=t[-1] + period) if t.size else np.zeros(0)
-    if period <= 0:
-        return np.zeros_like(steps)
-    return np.where(steps > factor * period, steps - period, 0.0)
-
-
 def _times(part: pd.DataFrame, row: Row, shift: float) -> tuple[np.ndarray, np.ndarray]:
     """(covered_s, unseen_core_s) of each frame of a pass: see the module's docstring.
 
@@ -126,7 +117,7 @@ def _times(part: pd.DataFrame, row: Row, shift: float) -> tuple[np.ndarray, np.n
     t = part["t_s"].to_numpy(float)
     period = frame_period(t) or 0.1
     steps = np.diff(t, append=t[-1] + period)
-    unseen = gaps_after(t)
+    unseen = np.where(steps > GAP_FACTOR * period, steps - period, 0.0)  # as `fill_gaps` finds
     covered = steps - unseen
     core = (part["zone"] == CORE).to_numpy()
     flag = part["flag"].to_numpy(bool)

@@ -377,8 +377,8 @@ def other_sensor_warning(
     signature; a model trained on one and scored on another sees other Hough images, and its
     rule and envelope were not fitted on them, whatever the scores then say.
     """
-    trained = (health.fitted_on.get("points_slots_median") if health else None) or None
-    if trained is None or SLOTS not in frames or not frames[SLOTS].notna().any():
+    trained = health.fitted_on.get("points_slots_median") if health else None
+    if not trained or SLOTS not in frames or not frames[SLOTS].notna().any():
         return None
     here = float(frames[SLOTS].median())
     if 1 / SAME_SENSOR_RATIO <= here / trained <= SAME_SENSOR_RATIO:

@@ -159,7 +159,8 @@ def calibrate_model(
         },
     )
     auc = float(roc_auc_score(anomalous, scores))
-    steady = after.as_dict().get("steady")
+    rule = after.as_dict()
+    steady = rule.get("steady")
     if auc < 0.5 or (steady and steady["median_anomalous"] < steady["median_normal"]):
         # No rule on a score can turn a ranking round: such a model.json is refused on load.
         raise TrainingError(
@@ -168,7 +169,7 @@ def calibrate_model(
             "apart here, and no refit of the rule can; train a model on this field's runs "
             "(agrilog label, then agrilog train)"
         )
-    manifest = {**model.manifest, "rule": after.as_dict()}
+    manifest = {**model.manifest, "rule": rule}
     # The health envelope is a sensor's and a field's as much as the rule is: refitted on the
     # same normal frames, as `train` fits it on its dataset's (kept where the runs lack it).
     health_warnings: list[str] = []

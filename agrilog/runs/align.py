@@ -615,8 +615,10 @@ class StreamAligner:
                     n_valid, n_roi = done.n_valid, len(done.roi)
                     health = done.health(n_total, lane_half_width, lane=False)
                     # Its lane waits for the driven path; without a ground plane it has no
-                    # evidence, NaN as health() left it.
-                    if done.plane is not None:
+                    # evidence, NaN as health() left it, nor along the GNSS course (ingest).
+                    if done.plane is not None and self.heading_source == "track":
+                        self.lanes_untaken += 1
+                    elif done.plane is not None:
                         lane = np.ascontiguousarray(done.lane)
                         self.lanes.append(_PendingLane(len(self.rows), lane, done.plane))
                     if n_roi < self.config.min_roi_points:
@@ -683,9 +685,6 @@ class StreamAligner:
             if not (known or waited or final):
                 return
             self.lanes.popleft()
-            if self.heading_source == "track":  # NaN, as without a ground plane: see ingest
-                self.lanes_untaken += 1
-                continue
             self.rows[pending.row].update(lane_statistics(pending.lane, pending.plane, half, path))
 
     def _driven_path(self, row: int) -> tuple[tuple[np.ndarray, np.ndarray], bool]:
