@@ -43,9 +43,31 @@ if TYPE_CHECKING:
     from agrilog.model.summary import ScoreSummary, TrainSummary
 
 _DEFAULT = SimpleNamespace(**TRAIN_DEFAULTS)  # TrainConfig() without importing torch
+_NETWORK_OPTIONS = ("quick_", "epochs", "lr", "weight_decay", "batch_size", "width", "head")
+_METHOD_OF_OPTION = {
+    **dict.fromkeys(_NETWORK_OPTIONS, "svdd"),
+    "centre_eps": "svdd",
+    "keep": "svdd",
+    "nu": "ocsvm",
+    "trees": "iforest",
+}
+"""train's options that one method alone reads: typed with another, they would be ignored."""
+
+
+def _refuse_options_of_other_methods(ctx: typer.Context, method: str) -> None:
+    """A usage error for an option typed that `--method` does not read (silence would mislead)."""
+    for name, owner in _METHOD_OF_OPTION.items():
+        source = ctx.get_parameter_source(name)
+        if owner != method and source is not None and source.name == "COMMANDLINE":
+            option = "--" + name.rstrip("_").replace("_", "-")
+            raise typer.BadParameter(
+                f"only --method {owner} reads it; --method {method} would ignore it",
+                param_hint=option,
+            )
 
 
 def train_command(
+    ctx: typer.Context,
     dataset: Annotated[Path, typer.Argument(help="Dataset directory written by `agrilog label`.")],
     out: Annotated[Path, typer.Option("--out", "-o", help="Model directory to write.")],
     method: Annotated[
@@ -107,6 +129,7 @@ def train_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Train the background model on the normal training images and calibrate its decision rule."""
+    _refuse_options_of_other_methods(ctx, str(method))
     refuse_bad_input(dataset, "dataset")
     from dataclasses import replace
 
@@ -347,6 +370,11 @@ def _print_fleet_scores(
             table.add_row(o.name, "[red]failed[/]", "-", "-")
     console.print(table)
     warnings = [w for o in outcomes if o.value is not None for w in o.value.warnings]
+    warnings += [
+        f"{o.name}: no frame to score (the {o.value.kind} holds none)"
+        for o in outcomes
+        if o.value is not None and not o.value.frames
+    ]
     if out is not None and any(o.value is not None for o in outcomes):
         console.print(f"[green]wrote[/] {out}/run=*/part-0.parquet")
         from agrilog.model.score import scored_by

@@ -589,6 +589,17 @@ def test_option_values_out_of_range_are_refused_while_parsing(tmp_path, args):
     assert "Traceback" not in result.output
 
 
+@pytest.mark.parametrize(
+    ("method", "option"),
+    [("iforest", ("--epochs", "5")), ("ocsvm", ("--quick",)), ("svdd", ("--trees", "50"))],
+)
+def test_an_option_the_method_does_not_read_is_refused_not_ignored(tmp_path, method, option):
+    result = run_cli("train", tmp_path / "ds", "--out", tmp_path / "m", "--method", method, *option)
+    assert result.exit_code == 2 and option[0] in result.output, result.output
+    assert f"--method {method} would ignore it" in result.output
+    assert not (tmp_path / "m").exists()
+
+
 def test_a_training_that_diverges_says_so(tmp_path, small_dataset, monkeypatch):
     # A rate past any option's bound (a usage error since 1e308 overflowed elsewhere) is the
     # sure way to overflow float32 in two epochs: the bound is lifted here alone.

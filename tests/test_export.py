@@ -257,7 +257,13 @@ def test_export_and_review_give_one_event_list_time_without_clouds_included(
     assert runner.invoke(app, ["export", *common, "--out", str(out)]).exit_code == 0
     reviewed = pd.read_parquet(tmp_path / "rv" / "events.parquet")
     gap = int(frames.loc[middle, "stamp_ns"].min())
-    assert ((reviewed["start_ns"] <= gap) & (reviewed["end_ns"] > gap)).any()  # the outage
+    outage = reviewed[(reviewed["start_ns"] <= gap) & (reviewed["end_ns"] > gap)]
+    assert len(outage) == 1
+    # Its place spans the metres driven unseen, from the frame before to the one after.
+    before, after = frames.loc[middle[0] - 1], frames.loc[middle[-1] + 1]
+    driven = float(np.hypot(after["x"] - before["x"], after["y"] - before["y"]))
+    spanned = abs(outage["along_end_m"].iloc[0] - outage["along_start_m"].iloc[0])
+    assert spanned >= 0.9 * driven > 1.0
     _, _, metadata = read_review(out)
     exported = {
         (int(m["start_ns"]), int(m["end_ns"])) for name, m in metadata if name == "agrilog.event"

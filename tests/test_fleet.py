@@ -366,3 +366,36 @@ def test_a_task_whose_output_is_written_counts_as_finished_though_ctrl_c_beat_it
     names = ["a", "b", "c"]
     with pytest.raises(Interrupted, match=r"^2 of 3 had finished, .* kept \(a, b\)"):
         run_tasks(task, names, names, keeps="runs", output_of=lambda item: tmp_path / item)
+
+
+def test_a_run_without_kept_frames_among_others_is_said_by_score_and_label(
+    field_run, small_trained, tmp_path
+):
+    import json
+
+    from agrilog.runs.run import drop_clouds
+
+    sim, run_dir = field_run
+    for name in ("a", "b"):
+        shutil.copytree(run_dir, tmp_path / "runs" / name)
+    empty = tmp_path / "runs" / "b"  # ingest dropped every cloud of it
+    frames = pd.read_parquet(empty / "frames.parquet")
+    frames[["status", "reason"]] = ["dropped", "no_pose"]
+    frames.to_parquet(empty / "frames.parquet", index=False)
+    drop_clouds(empty / "clouds.parquet", set(frames["frame"]))
+    manifest = json.loads((empty / "run.json").read_text())
+    manifest["counts"]["dropped"]["no_pose"] += manifest["counts"]["kept"]
+    manifest["counts"]["kept"] = 0
+    (empty / "run.json").write_text(json.dumps(manifest))
+    model = str(small_trained[1].out_dir)
+    runs = str(tmp_path / "runs")
+    scored = runner.invoke(app, ["score", runs, "-m", model, "--out", str(tmp_path / "s"), "-q"])
+    assert scored.exit_code == 0, scored.output
+    assert "b: no frame to score (the run holds none)" in " ".join(scored.output.split())
+    labelled = runner.invoke(
+        app, ["label", runs, "--field", str(sim.field), "--out", str(tmp_path / "ds"), "-q"]
+    )
+    assert labelled.exit_code == 0, labelled.output
+    warned = load_dataset(tmp_path / "ds").manifest["warnings"]
+    assert [w for w in warned if w.startswith(str(empty)) and "no kept frame" in w]
+    assert set(load_dataset(tmp_path / "ds").samples["run"]) == {"a"}

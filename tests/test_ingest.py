@@ -99,6 +99,8 @@ def test_heading_from_track_and_lever_options(sim_mcap, tmp_path):
     taken = frames.loc[frames["status"] == "kept", ["health_lane_blocked_m", "health_near"]]
     assert taken["health_lane_blocked_m"].isna().all() and taken["health_near"].notna().all()
     assert any("lane ahead" in w and "GNSS course" in w for w in result.manifest["warnings"])
+    heading = result.manifest["topics"]["heading"]  # the topic it ignored is not named read
+    assert heading["topic"] is None and "--heading-from-track" in heading["reason"]
 
 
 def _split_mcap(src, first, second):

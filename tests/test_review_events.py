@@ -140,6 +140,22 @@ def test_fix_and_dropped_clouds_are_read_from_frames():
     assert evidence["clouds_dropped"] == {"empty_roi": 1, "no_pose": 1}
 
 
+def test_clouds_dropped_before_their_fix_was_looked_up_do_not_say_fix_degraded():
+    """A stepped-back clock's clouds lose their pose columns: that is no fix's fault."""
+    causes, evidence = likely_causes(
+        window(
+            status=["kept", "dropped", "dropped", "kept", "kept"],
+            reason=[None, "stamp_order", "stamp_order", None, None],
+            dt_fix_s=[0.02, np.nan, np.nan, 0.02, 0.02],
+        ),
+        [],
+        Reference(None, None, None),
+        LIMITS,
+    )
+    assert causes == [CLOUDS_DROPPED]
+    assert evidence["clouds_dropped"] == {"stamp_order": 2}
+
+
 def test_a_blocked_lane_is_named_against_the_runs_own_strips():
     row = 0b1111 << 6  # the vine row a straddle robot straddles, blocked in every frame
     usual = lane_usual_strips(window(20, health_lane_strips=[float(row)] * 20))

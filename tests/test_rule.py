@@ -177,6 +177,15 @@ def test_calibrate_recovers_a_wrong_threshold(field_run, trained, tmp_path):
     refused = CliRunner().invoke(app, [*args, "--out", str(tmp_path / "none")])
     assert refused.exit_code != 0 and "no row 'r99'" in refused.output
     assert not (tmp_path / "none").exists()
+    # Reviewed on the rows it was calibrated on, a model's figures are not held out: said.
+    for model, said in ((fixed, True), (part, False)):
+        review = ["evaluate", str(run_dir), "--model", str(model), "--field", str(sim.field)]
+        result = CliRunner().invoke(
+            app, [*review, "--row", "all-test", "--out", str(tmp_path / f"ev-{model.name}")]
+        )
+        assert result.exit_code == 0, result.output
+        warned = " ".join(result.output.split())
+        assert ("its rule was calibrated (agrilog calibrate) on this run's rows" in warned) is said
 
 
 def test_sight_share_makes_headland_frames_that_see_rows_transition(field_run):

@@ -26,6 +26,7 @@ from agrilog.geo.field import (
     load_field,
 )
 from agrilog.labels.config import LabelConfig
+from agrilog.manifest import sha256_of
 from agrilog.model.health import ENVELOPE_INPUTS, scored_run_warnings
 from agrilog.model.score import (
     SCORE_COLUMNS,
@@ -36,7 +37,7 @@ from agrilog.model.score import (
 )
 from agrilog.model.store import Model, load_model
 from agrilog.progress import ProgressFn
-from agrilog.runs.run import Run, load_run
+from agrilog.runs.run import RUN_MANIFEST, Run, load_run
 
 SCORED_COLUMNS = ["frame", "stamp_ns", "x", "y", "yaw", "sensor_x", "sensor_y", "in_row_flag"]
 # Carried where the run has them: the fix's sigma (the fusion weighs GNSS by it) and what the
@@ -209,6 +210,7 @@ def open_scored_run(
             check_driven(run, field, chosen if rows else (), shift=labels.shift_m)
     for model in models:
         warnings += scored_run_warnings(run.path, run.manifest, run.kept, model.health, model.path)
+        warnings += [w for w in [calibrated_here_warning(run, model, chosen)] if w]
     scores = score_models(run, models, progress, rule)
     if scores[0].empty:
         raise GeometryError(f"{run.path}: no kept frame to {what}")
@@ -273,6 +275,26 @@ def trained_row_warning(field: Field, row_id: str) -> str:
     return (
         f"--row {row_id}: {field.path} gives it role {role}, so the model has seen it; its "
         "figures are better than on a row the model never saw (--row all-test)"
+    )
+
+
+def calibrated_here_warning(run: Run, model: Model, chosen: Sequence[str]) -> str:
+    """A line when `agrilog calibrate` fitted the model's rule on this run's chosen rows.
+
+    Its threshold was then set on the very frames reviewed: their figures are not held out.
+    """
+    calibration = model.rule.calibration or {}
+    own = sha256_of(run.path / RUN_MANIFEST)
+    if not any(r.get("sha256") == own for r in calibration.get("runs", [])):
+        return ""
+    fitted_on = calibration.get("rows")  # None: every row of the field
+    reviewed = [r for r in chosen if fitted_on is None or r in fitted_on]
+    if not reviewed:
+        return ""
+    return (
+        f"model {model.path}: its rule was calibrated (agrilog calibrate) on this run's rows "
+        f"{', '.join(reviewed)}, so their figures are not held out; calibrate on other rows or "
+        "another run to measure it"
     )
 
 

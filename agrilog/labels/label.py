@@ -331,6 +331,12 @@ def label_runs(
             balance=balance,
         )
         manifest["warnings"] += [f"left out {o.name}: {o.error}" for o in failures]
+        manifest["warnings"] += [
+            f"{r.path}: no kept frame (ingest dropped every cloud: see its drop reasons); "
+            "it adds no sample"
+            for r in runs
+            if r.kept.empty
+        ]
         if preview:
             from agrilog.labels.preview import write_preview
 

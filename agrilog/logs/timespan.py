@@ -99,7 +99,9 @@ def slow_fixes_hint(topic: str, interval_s: float, max_pose_gap_s: float) -> str
     """
     if interval_s <= 2 * max_pose_gap_s:
         return None
-    enough = math.ceil(0.6 * interval_s / 0.05) * 0.05  # their span within 1.2 x the interval
+    # Their span within 1.2 x the interval, in steps of 0.05 s; the 5 ms given back keep a
+    # sampled interval a hair over 1 s (inspect's) on the same step as the log's own median.
+    enough = math.ceil((0.6 * interval_s - 0.005) / 0.05) * 0.05
     return (
         f"{topic}: fixes come every {interval_s:.2f} s, more than twice --max-pose-gap "
         f"{max_pose_gap_s:g} s: a cloud between two of them is not placed; pass --max-pose-gap "

@@ -3,9 +3,9 @@
 Every test compares the episode with the run itself, never with a constant learnt on the
 simulator: clouds are compared with the *reference*, the run's own confident in-row frames.
 
-- **fix degraded**: a cloud of the episode (kept or dropped) had a fix worse than ingest's
-  `--min-fix-status`, a horizontal sigma above its `--max-fix-sigma`, or no fix within
-  `FIX_STALE_S`.
+- **fix degraded**: a cloud of the episode (kept, or dropped after its fix was looked up) had a
+  fix worse than ingest's `--min-fix-status`, a horizontal sigma above its `--max-fix-sigma`, or
+  no fix within `FIX_STALE_S`.
 - **clouds dropped**: clouds in the episode were dropped by ingest (the reasons are named).
 - **returns missing in a sector**: around the sensor, a sector of `360 / SECTORS` degrees holds
   fewer than `SECTOR_MISSING_SHARE` of the reference's points there (only sectors where the
@@ -43,6 +43,7 @@ import pyarrow.parquet as pq
 from agrilog.errors import SchemaValidationError
 from agrilog.hough.transform import GROUND_PERCENTILE, GROUND_RADIUS, HoughParams, region_points
 from agrilog.model.health import LANE_STRIPS, unusual_width, usual_strips
+from agrilog.runs.poses import REASON_DUPLICATE, REASON_STAMP_ORDER, REASON_UNDECODABLE
 from agrilog.runs.run import CLOUDS_FILE, Run
 
 FIX_STALE_S = 0.5
@@ -68,6 +69,8 @@ ROW_END_IN_VIEW = "row end in view"
 LANE_BLOCKED = "something in the lane ahead (an obstacle)"
 SCATTERED_HOLES = "scattered drop-outs (rain, spray or a wet window)"
 HOLES = "health_holes"
+NO_FIX_LOOKED_UP = (REASON_DUPLICATE, REASON_STAMP_ORDER, REASON_UNDECODABLE)
+"""Drop reasons decided before (or instead of) a fix lookup: their empty fix says nothing."""
 
 
 @dataclass(frozen=True)
@@ -201,10 +204,11 @@ def likely_causes(
     if end_ahead_m is not None and reach_m is not None and end_ahead_m < reach_m:
         causes.append(ROW_END_IN_VIEW)
         evidence["row_end_ahead_m"] = float(end_ahead_m)
+    looked_up = ~window["reason"].isin(NO_FIX_LOOKED_UP).to_numpy()
     status = window["fix_status"].to_numpy(float)
     sigma = window["fix_sigma_m"].to_numpy(float)
     stale = window["dt_fix_s"].to_numpy(float)
-    bad_fix = (
+    bad_fix = looked_up & (
         ~(status >= limits.min_status)
         | (sigma > limits.max_sigma_m)
         | ~(np.nan_to_num(stale, nan=np.inf) <= FIX_STALE_S)

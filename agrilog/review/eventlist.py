@@ -45,7 +45,7 @@ class Event:
     end_run_s: float
     duration_s: float
     along_start_m: float  # distance along the row from its start point
-    along_end_m: float
+    along_end_m: float  # at the frame that ends the episode, as end_ns: a gap without clouds spans
     frame: int  # the frame of the lowest delta
     x: float
     y: float
@@ -141,6 +141,13 @@ def find_events(
         if at is None:
             at = part.iloc[int(np.nanargmin(delta)) if np.isfinite(delta).any() else 0]
         located = part if not part.empty else f.iloc[[int(filled.origin[e.first])]]
+        # The episode ends at the next frame (its time span does too): a gap reaches across.
+        after = e.last + 1
+        ends_at = (
+            f.iloc[[int(filled.origin[after])]]
+            if after < filled.t_s.size and not filled.filler[after]
+            else located.iloc[[-1]]
+        )
         row = scored_run.field.row(p.row_id)
         ahead = _ends_ahead(p, located.iloc[[-1]], row)
         causes, evidence = likely_causes(
@@ -169,7 +176,7 @@ def find_events(
                 end_run_s=(end_ns - start_ns) / 1e9,
                 duration_s=(end_ns - first_ns) / 1e9,
                 along_start_m=float(located["along_m"].iloc[0]),
-                along_end_m=float(located["along_m"].iloc[-1]),
+                along_end_m=float(ends_at["along_m"].iloc[0]),
                 frame=int(at["frame"]),
                 x=float(at["x"]),
                 y=float(at["y"]),

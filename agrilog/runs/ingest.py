@@ -14,7 +14,7 @@ import contextlib
 import logging
 from collections import Counter
 from collections.abc import Sequence
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from pathlib import Path
 from typing import Any
 
@@ -33,7 +33,13 @@ from agrilog.logs.backend import SALVAGED_NO_CLOUD
 from agrilog.logs.messages import NO_ORIENTATION
 from agrilog.logs.sources import open_logs
 from agrilog.logs.timespan import check_one_recording, recorder_clock_off, slow_fixes_hint
-from agrilog.logs.topics import check_one_sensor, require_topics, rtk_shares, select_topics
+from agrilog.logs.topics import (
+    TopicChoice,
+    check_one_sensor,
+    require_topics,
+    rtk_shares,
+    select_topics,
+)
 from agrilog.manifest import (
     atomic_output_dir,
     manifest_header,
@@ -125,6 +131,9 @@ def ingest(
             },
             {} if config.fix_topic else rtk_shares(logs, topics),
         )
+        if config.heading_from_track and selection.heading.topic:
+            unread = TopicChoice("heading", None, "not read: --heading-from-track (GNSS course)")
+            selection = replace(selection, heading=unread)
         if selection.cloud.topic is None:
             for source in logs.sources:
                 if source.salvaged.startswith(SALVAGED_NO_CLOUD):
