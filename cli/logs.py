@@ -37,7 +37,11 @@ CloudTopic = Annotated[
 ]
 FixTopic = Annotated[str | None, typer.Option(help="NavSatFix topic (default: picked by type).")]
 HeadingTopic = Annotated[
-    str | None, typer.Option(help="Imu or QuaternionStamped heading topic (ENU yaw).")
+    str | None,
+    typer.Option(
+        help="Imu or QuaternionStamped heading topic (ENU yaw); an Odometry topic is read "
+        "when named here (its world frame must be ENU, e.g. robot_localization's map)."
+    ),
 ]
 FlagTopic = Annotated[str | None, typer.Option(help="std_msgs/Bool in-row flag topic.")]
 Salvage = Annotated[bool, typer.Option("--salvage", help="Read a damaged MCAP up to its damage.")]

@@ -220,6 +220,45 @@ def test_a_heading_sensor_mounted_turned_reads_the_robots_heading(tmp_path, tf_a
     assert not _warned(turned, "differ by a median") and not _warned(aligned, "is turned")
 
 
+def test_an_odometry_heading_is_read_when_named_and_never_taken_unasked(tmp_path):
+    # robot_localization's fused odometry in a map frame (navsat_transform: ENU) carries the
+    # robot's heading in pose.pose; its body frame is child_frame_id, not header.frame_id.
+    f = factory()
+    odometry = "nav_msgs/msg/Odometry"
+    kind = f._t(odometry)
+    msgs = _moving_run(f)
+    for k in range(40):  # the robot heads north: ENU yaw 90 degrees
+        t = T0 + k * SECOND // 10
+        pose = f.pose(t, "map", (0.0, 0.0, 0.0), np.pi / 2)
+        still = f._t("geometry_msgs/msg/Twist")(
+            linear=f._t("geometry_msgs/msg/Vector3")(x=0.0, y=0.0, z=0.0),
+            angular=f._t("geometry_msgs/msg/Vector3")(x=0.0, y=0.0, z=0.0),
+        )
+        msg = kind(
+            header=pose.header,
+            child_frame_id="base_link",
+            pose=f._t("geometry_msgs/msg/PoseWithCovariance")(
+                pose=pose.pose, covariance=np.zeros(36)
+            ),
+            twist=f._t("geometry_msgs/msg/TwistWithCovariance")(
+                twist=still, covariance=np.zeros(36)
+            ),
+        )
+        msgs.append(("/odometry/filtered", odometry, t + 2_000_000, msg))
+    log = write_log(tmp_path / "odom.mcap", sorted(msgs, key=lambda m: m[2]))
+    unasked = ingest([log], tmp_path / "unasked")
+    assert unasked.manifest["heading"]["source"] == "track"
+    reason = unasked.manifest["topics"]["heading"]["reason"]
+    assert "/odometry/filtered (Odometry) is read if named with --heading-topic" in reason
+    named = ingest([log], tmp_path / "named", IngestConfig(heading_topic="/odometry/filtered"))
+    assert named.manifest["heading"]["source"] == "topic"
+    kept = named.frames["status"] == "kept"
+    assert kept.sum() > 30
+    # ENU north is the UTM grid's north less the meridian convergence (under a degree here).
+    assert np.allclose(named.frames.loc[kept, "yaw"], np.pi / 2, atol=np.radians(1.0))
+    assert not _warned(named, "is turned")  # base_link is the body frame: no mount to take off
+
+
 @pytest.mark.parametrize("late", ["tf_static", "fixes"])
 def test_mounts_that_come_after_the_first_clouds_place_every_cloud(tmp_path, late):
     # A recorder started before the transform publisher (its /tf_static 2.5 s in), or before

@@ -299,11 +299,14 @@ NO_ORIENTATION = "zero or non-finite quaternions, or an Imu's orientation_covari
 
 
 def heading_yaw(msg: Any) -> float:
-    """ENU yaw of a heading message (an Imu's orientation, a QuaternionStamped), or NaN.
+    """ENU yaw of a heading message (Imu, QuaternionStamped, an Odometry's pose), or NaN.
 
     NaN where the message holds no orientation (`NO_ORIENTATION`).
     """
     if getattr(msg, "orientation_covariance", (0.0,))[0] == -1.0:
         return float("nan")  # sensor_msgs/Imu's mark of "no orientation estimate"
-    q = msg.orientation if hasattr(msg, "orientation") else msg.quaternion
+    if hasattr(msg, "pose"):  # nav_msgs/Odometry
+        q = msg.pose.pose.orientation
+    else:
+        q = msg.orientation if hasattr(msg, "orientation") else msg.quaternion
     return yaw_of_quaternion(q.x, q.y, q.z, q.w)

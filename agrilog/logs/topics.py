@@ -25,6 +25,10 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "flag": ("std_msgs/msg/Bool",),
     "tf": ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"),
 }
+# Types read only from a topic named on the command line: a robot's odometry holds a true-north
+# ENU heading only where its world frame is one (robot_localization's map frame fed by
+# navsat_transform), so none is ever taken unasked.
+NAMED_ONLY_TYPES: dict[str, tuple[str, ...]] = {"heading": ("nav_msgs/msg/Odometry",)}
 ROLE_OPTIONS = {
     "cloud": "--cloud-topic",
     "fix": "--fix-topic",
@@ -135,6 +139,7 @@ def _pick(
 ) -> TopicChoice:
     types = ROLE_TYPES[role]
     if named:
+        types += NAMED_ONLY_TYPES.get(role, ())
         info = topics.get(named)
         if info is None:
             same = sorted(t.topic for t in topics.values() if t.msgtype in types)
@@ -189,8 +194,19 @@ def _pick(
         quats = [t for t in candidates if t.msgtype == types[0]]
         candidates = worded or quats or candidates
         if not candidates:
+            odometry = sorted(
+                t.topic for t in topics.values() if t.msgtype in NAMED_ONLY_TYPES["heading"]
+            )
             return TopicChoice(
-                role, None, "no heading topic: heading from the GNSS track (course over ground)"
+                role,
+                None,
+                "no heading topic: heading from the GNSS track (course over ground)"
+                + (
+                    f"; {odometry[0]} (Odometry) is read if named with --heading-topic, where "
+                    "its world frame is ENU"
+                    if odometry
+                    else ""
+                ),
             )
     if not candidates:
         detail = f" ({broken[0].topic}: {broken[0].problem})" if broken else ""

@@ -293,8 +293,8 @@ class StreamAligner:
                     self.fix_lags.append(raw.log_time_ns - _stamp(msg))
                 self._add_fix(self._time(msg, raw.log_time_ns), msg, raw.source)
             elif raw.topic == heading_topic:
-                if self.heading_frame is None:
-                    self.heading_frame = msg.header.frame_id
+                if self.heading_frame is None:  # an Odometry's body is its child frame
+                    self.heading_frame = getattr(msg, "child_frame_id", msg.header.frame_id)
                 self._add_heading(self._time(msg, raw.log_time_ns), heading_yaw(msg))
             elif raw.topic == sel.flag.topic:
                 self.flags.add(raw.log_time_ns, bool(msg.data))
