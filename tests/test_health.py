@@ -122,7 +122,7 @@ def test_missing_returns_of_a_cloud_that_drops_them_count_only_for_a_model_that_
     envelope = fit_envelope(values, {"frames": 300})
     assert envelope is not None and envelope.missing_of == "slots"
     rain = pd.DataFrame(
-        {"health_missing": [0.48, 0.6], "points_slots": 28_800, "points_total": [14_900, 11_500]}
+        {"health_missing": [0.48, 0.7], "points_slots": 28_800, "points_total": [14_900, 8_600]}
     )
     np.testing.assert_array_equal(envelope.delta(rain), [1.0, 0.0])
     again = HealthEnvelope.from_dict(json.loads(json.dumps(envelope.as_dict())))
@@ -347,7 +347,11 @@ def test_rain_on_a_sensor_whose_driver_drops_no_returns_is_caught(sim_factory, t
     clean = inside[inside["fault"].fillna("") == ""]
     assert (frames["points_slots"] > frames["points_total"]).all()
     assert set(frames["points_slots"]) == {16 * 900}  # every beam, where the top one saw sky
-    envelope = fit_envelope(clean[["health_missing", "points_slots"]], {"frames": len(clean)})
+    # The drop-outs show in the estimated room's missing share, past every clean frame's...
+    assert rain["health_missing"].median() > clean["health_missing"].quantile(0.995)
+    # ...by less than a canopy gap moves it (RESOLUTION): the holes beside it catch rain.
+    columns = ["health_missing", "points_slots", "health_holes"]
+    envelope = fit_envelope(clean[columns], {"frames": len(clean)})
     assert envelope is not None and envelope.missing_of == "slots"
     assert len(rain) >= 20 and (envelope.delta(rain) < 0.5).mean() >= 0.9
 

@@ -15,7 +15,12 @@ k is 1.5, a trade measured on 12 sensor x field cells (docs/benchmarks.md, "The 
 clean in-row frames of test rows went up to 1.4-1.8 scales past the envelope (the near share
 of a bent row whose canopy comes closer, say), most faults 2.4 or more, but rain in the wide
 fields only 1.1-1.6 in the missing share (it stands far out in `health_holes` since).
-Models fitted before k was stored read 1. The score combines it
+Models fitted before k was stored read 1. Each statistic but the lane's (held along the
+path, below) passes through a play of a quarter scale before (`PLAY_SCALES`, as the steady
+rule's log score does): a statistic that hovers at the band's middle, as the missing share
+does where the sky opens at a row's end, moved delta_health across 0.5 and back two frames
+running; noise under half a scale now never moves it, while a fault's rise passes through
+less a quarter scale. Models fitted before the play was stored read none. The score combines it
 with the network's delta as delta = min(delta_svdd, delta_health): either detector can
 withdraw the confidence. Every statistic is "larger is worse", so the envelope is one-sided.
 
@@ -46,6 +51,7 @@ import pandas as pd
 
 from agrilog.errors import SchemaValidationError
 from agrilog.manifest import read_manifest
+from agrilog.model.steady import played
 from agrilog.runs.health import HEALTH_COLUMNS
 from agrilog.runs.lane import LANE_AHEAD_M, LANE_STRIP_M
 from agrilog.runs.run import FRAMES_FILE, RUN_MANIFEST, in_run_order
@@ -62,10 +68,15 @@ LANE_HOLD_M = LANE_AHEAD_M[0]
 
 ENVELOPE_QUANTILE = 0.995
 HALF_AT_SCALES = 1.5  # delta_health is 0.5 this many scales past the envelope
+PLAY_SCALES = 0.25  # the play's half-width on each statistic, in its scales
 UNSTORED_HALF_AT_SCALES = 1.0  # the band of a model.json written before it was stored
 # The smallest change of each statistic that counts, in its own units.
 RESOLUTION = {
-    "health_missing": 0.02,  # share of the points
+    # Share of the points. The sky a gap in the canopy opens moves it by 0.05 from one field to
+    # another of the same kind (docs/benchmarks.md, "The missing share's resolution"); what it
+    # alone must catch moves it further (a dropout: to 1; a 45-degree sector: by 0.12), and rain
+    # and a blocked sector stand out in health_holes and health_gap_deg besides.
+    "health_missing": 0.05,
     "health_near": 0.005,  # share of the returns
     "health_gap_deg": 6.0,  # degrees of azimuth
     "health_holes": 0.01,  # share of a beam's returns
@@ -90,6 +101,7 @@ class HealthEnvelope:
     missing_of: str = "points"  # "slots": health_missing was a share of points_slots
     half_at_scales: float = HALF_AT_SCALES
     lane_hold_m: float = LANE_HOLD_M  # driving over which an unusual lane width holds
+    play_scales: float = PLAY_SCALES  # a statistic's play (half-width), in its scales
 
     def applies(self, frames: pd.DataFrame) -> bool:
         """True when the frames carry the statistics (runs ingested before them do not)."""
@@ -102,8 +114,10 @@ class HealthEnvelope:
             x = _values(self, frames, name)
             if x is None:
                 continue
-            if name == LANE_UNUSUAL and self.lane_hold_m > 0:
-                x = held_along_path(frames, x, self.lane_hold_m)
+            if name == LANE_UNUSUAL:
+                x = held_along_path(frames, x, self.lane_hold_m) if self.lane_hold_m > 0 else x
+            else:
+                x = played_in_runs(frames, x, self.play_scales * self.scale[name])
             excess = (x - high) / self.scale[name]
             d = np.clip(1.0 - excess / (2.0 * self.half_at_scales), 0.0, 1.0)
             out = np.minimum(out, np.where(np.isfinite(d), d, 1.0))
@@ -124,6 +138,7 @@ class HealthEnvelope:
             "fitted_on": self.fitted_on,
             "missing_of": self.missing_of,
             "half_at_scales": self.half_at_scales,
+            "play_scales": self.play_scales,
         }
         if self.lane_usual is not None:
             out["lane"] = {
@@ -139,7 +154,7 @@ class HealthEnvelope:
         """Inverse of `as_dict`; what an older model lacks reads as it was scored.
 
         That is: no lane mask, health_missing a share of points, delta_health 0.5 one scale
-        past the envelope, and a lane width read frame by frame (no hold).
+        past the envelope, a lane width read frame by frame (no hold), and no play.
         """
         stats = data["statistics"]
         lane = data.get("lane")
@@ -152,6 +167,7 @@ class HealthEnvelope:
             missing_of=str(data.get("missing_of", "points")),
             half_at_scales=float(data.get("half_at_scales", UNSTORED_HALF_AT_SCALES)),
             lane_hold_m=float(lane.get("hold_m", 0.0)) if lane else 0.0,
+            play_scales=float(data.get("play_scales", 0.0)),
         )
 
 
@@ -181,6 +197,19 @@ def unusual_width(masks: np.ndarray, usual: int) -> np.ndarray:
     known = np.isfinite(masks)
     bits = np.where(known, masks, 0).astype(np.int64) & ~np.int64(usual)
     return np.where(known, np.bitwise_count(bits) * LANE_STRIP_M, np.nan)
+
+
+def played_in_runs(frames: pd.DataFrame, x: np.ndarray, half_width: float) -> np.ndarray:
+    """The statistic through a play of `half_width` (`steady.played`), run by run in time order."""
+    if half_width <= 0:
+        return x
+    order, new_run = in_run_order(frames)
+    starts = np.flatnonzero(new_run)
+    out = np.empty(len(x))
+    for start, end in zip(starts, [*starts[1:], len(x)], strict=True):
+        picked = order[start:end]
+        out[picked] = played(x[picked], half_width)
+    return out
 
 
 def held_along_path(frames: pd.DataFrame, width: np.ndarray, hold_m: float) -> np.ndarray:

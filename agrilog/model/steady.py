@@ -26,6 +26,7 @@ single frame) u = z, the logistic alone.
 
 from __future__ import annotations
 
+import math
 from dataclasses import asdict, dataclass
 from typing import Any
 
@@ -66,15 +67,7 @@ class SteadyRule:
 
     def held(self, z: np.ndarray, start: float | None = None) -> np.ndarray:
         """u: z through the play of half-width h, in order; starts at z[0] (or `start`)."""
-        out = np.empty(len(z))
-        if not len(z):
-            return out
-        u = float(z[0]) if start is None else float(start)
-        h = self.play
-        for i, value in enumerate(z):
-            u = min(max(u, value - h), value + h)
-            out[i] = u
-        return out
+        return played(z, self.play, start)
 
     def s(self, scores: np.ndarray, *, stateless: bool = False) -> np.ndarray:
         """Normalised anomaly decision in [0, 1] of scores given in time order."""
@@ -106,6 +99,21 @@ class SteadyRule:
     def from_dict(cls, data: dict[str, Any]) -> SteadyRule:
         """Inverse of `as_dict`."""
         return cls(**data)
+
+
+def played(z: np.ndarray, half_width: float, start: float | None = None) -> np.ndarray:
+    """The series z through a play (backlash), in order: u moves when z leaves [u - h, u + h].
+
+    u starts at the first z that is a number (or `start`); a NaN z stays NaN, u unmoved.
+    """
+    out = np.array(z, np.float64)
+    u = None if start is None else float(start)
+    for i, value in enumerate(out):
+        if math.isnan(value):
+            continue
+        u = value if u is None else min(max(u, value - half_width), value + half_width)
+        out[i] = u
+    return out
 
 
 def _robust(values: np.ndarray) -> tuple[float, float]:
