@@ -741,6 +741,21 @@ def test_seconds_a_stepped_back_clock_recorded_twice_are_dropped_and_said(tmp_pa
     assert set(clouds["frame"]) == set(kept)  # no points of a dropped cloud stay behind
 
 
+@pytest.mark.parametrize("halved", [CLOUD_TYPE, FIX_TYPE])
+def test_a_stream_at_half_its_rate_for_a_while_is_no_stepped_clock(tmp_path, halved):
+    # Every other cloud (or fix) missing for the first 9 s of 12 (a recorder that fell behind):
+    # the last 3 s come twice as densely as the median period, yet each is one pass, in place.
+    f = factory()
+    msgs = [
+        m
+        for k, m in enumerate(_moving_run(f, 12.0))
+        if not (m[1] == halved and k // 2 < 90 and (k // 2) % 2)
+    ]
+    run = ingest([write_log(tmp_path / "half.mcap", msgs)], tmp_path / "run")
+    assert not _warned(run, "a clock stepped back")
+    assert (run.frames["status"] == "kept").all(), run.frames["reason"].value_counts()
+
+
 def test_clocks_seconds_apart_are_refused_unless_the_stamps_are_vouched_for(tmp_path):
     # A LiDAR stamped in GPS time, 18 s ahead of the GNSS's UTC: no recorder lags that long.
     msgs = simple_run(factory(), 40.0, cloud_stamp=lambda t: t + 18 * SECOND)

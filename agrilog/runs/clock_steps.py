@@ -6,7 +6,14 @@ Read in time order, the two passes through those seconds interleave: each cloud 
 fixes of both passes, metres apart, and its pose is a blend of the two places that no check
 of one stream sees (the stamps still rise, no fix leaps far). What shows it is the count: a
 sensor's messages come twice as densely as anywhere else in the log. `doubled_spans` finds
-such stretches in one stream's sorted stamps; ingest drops the clouds in them with a reason.
+such stretches in one stream's sorted stamps.
+
+A stream can come densely for other reasons: a sensor or recorder that ran at half its rate
+for minutes (dropped messages, a driver's lower mode) makes the rest of the log look doubled.
+What a stepped clock alone does is put the fixes of two places on one stretch of stamps: in
+stamp order they jump between the two passes' tracks, each a leap from the fix before while
+the fix two before lies near (`zigzags`). Ingest drops the clouds of a dense stretch where the
+fixes zigzag, or where too few fixes fall in it to tell, with a reason.
 """
 
 from __future__ import annotations
@@ -16,6 +23,8 @@ import numpy as np
 WINDOW_PERIODS = 10  # the window the density is counted over, in the stream's median periods
 DENSE_RATIO = 1.6  # this many times the usual count in a window: two passes through it
 MIN_STAMPS = 4 * WINDOW_PERIODS  # a shorter stream tells no usual rate
+ZIGZAG_RATIO = 2.0  # the step from the fix before, against the step from the one two before
+MIN_FIXES_TO_TELL = 4
 
 
 def doubled_spans(stamps_ns: np.ndarray) -> np.ndarray:
@@ -38,6 +47,42 @@ def doubled_spans(stamps_ns: np.ndarray) -> np.ndarray:
     if not dense.size:
         return np.zeros((0, 2), np.int64)
     return merged(np.column_stack([t[dense], t[dense] + window]))
+
+
+def zigzags(x: np.ndarray, y: np.ndarray) -> bool | None:
+    """Whether fixes in stamp order jump between two tracks; None with too few to tell.
+
+    On one track a fix lies about twice as far from the one two before as from the one before
+    (or, standing still, as far: the noise); on two interleaved tracks it lies next to the one
+    two before and a leap from the one before.
+    """
+    if len(x) < MIN_FIXES_TO_TELL:
+        return None
+    step = np.hypot(np.diff(x), np.diff(y))
+    skip = np.hypot(x[2:] - x[:-2], y[2:] - y[:-2])
+    return bool(np.median(step) > ZIGZAG_RATIO * np.median(skip))
+
+
+def stepped_spans(
+    cloud_stamps_ns: np.ndarray, fix_stamps_ns: np.ndarray, fix_x: np.ndarray, fix_y: np.ndarray
+) -> np.ndarray:
+    """The dense stretches of either stream (`doubled_spans`) that a stepped clock explains.
+
+    Those whose fixes, in stamp order (`fix_stamps_ns` sorted, with their positions), zigzag,
+    or that hold too few fixes to tell; merged, in time order.
+    """
+    dense = merged(np.concatenate([doubled_spans(cloud_stamps_ns), doubled_spans(fix_stamps_ns)]))
+    kept = [
+        (start, end)
+        for start, end in dense
+        if zigzags(*_between(fix_stamps_ns, fix_x, fix_y, start, end)) is not False
+    ]
+    return np.array(kept, np.int64).reshape(-1, 2)
+
+
+def _between(t: np.ndarray, x: np.ndarray, y: np.ndarray, start: int, end: int):
+    a, b = np.searchsorted(t, start, side="left"), np.searchsorted(t, end, side="right")
+    return x[a:b], y[a:b]
 
 
 def merged(spans: np.ndarray) -> np.ndarray:

@@ -53,7 +53,7 @@ from agrilog.runs.align import (
     StreamAligner,
     clocks_apart,
 )
-from agrilog.runs.clock_steps import doubled_spans, merged, twice_held_s, within
+from agrilog.runs.clock_steps import stepped_spans, twice_held_s, within
 from agrilog.runs.config import IngestConfig
 from agrilog.runs.health import health_manifest
 from agrilog.runs.poses import (
@@ -231,7 +231,7 @@ def ingest(
                 )
             work.warnings.append(f"{skew}; if the two clocks differ, ingest with --time-source log")
         fix_stamps = np.unique(work.fix_t)  # the aligner's sorted stamps, repeats dropped
-        stepped = _drop_seconds_held_twice(frames, fix_stamps, config, staging)
+        stepped = _drop_seconds_held_twice(frames, work, config, staging)
         work.warnings.extend([f"{selection.cloud.topic}: {stepped}"] if stepped else [])
         if fix_stamps.size > 2:
             interval_s = float(np.median(np.diff(fix_stamps))) / 1e9
@@ -321,7 +321,7 @@ def _heading_warning(frames: pd.DataFrame, topic: str | None) -> list[str]:
 
 
 def _drop_seconds_held_twice(
-    frames: pd.DataFrame, fix_stamps: np.ndarray, config: IngestConfig, staging: Path
+    frames: pd.DataFrame, work: StreamAligner, config: IngestConfig, staging: Path
 ) -> str | None:
     """Drop the kept clouds of seconds the log holds twice (`clock_steps`); the warning's words.
 
@@ -329,7 +329,13 @@ def _drop_seconds_held_twice(
     stamp_order with the clouds a pose gap around them, and its points leave clouds.parquet.
     """
     clouds = frames.loc[frames["reason"] != REASON_DUPLICATE, "stamp_ns"].to_numpy(np.int64)
-    spans = merged(np.concatenate([doubled_spans(clouds), doubled_spans(fix_stamps)]))
+    stamps = np.array([row[0] for row in work.fixes], np.int64)
+    lat_lon = np.array([row[1:3] for row in work.fixes], np.float64).reshape(-1, 2)
+    placed = np.isfinite(lat_lon).all(axis=1)  # placeholders without a position left out
+    order = np.flatnonzero(placed)[np.argsort(stamps[placed], kind="stable")]
+    x, y = work.projection.to_xy(lat_lon[order, 1], lat_lon[order, 0])
+    spans = stepped_spans(clouds, stamps[order], x, y)
+    fix_stamps = np.unique(stamps)
     if not len(spans):
         return None
     margin = int(config.max_pose_gap_s * 1e9)
