@@ -259,6 +259,31 @@ def test_an_odometry_heading_is_read_when_named_and_never_taken_unasked(tmp_path
     assert not _warned(named, "is turned")  # base_link is the body frame: no mount to take off
 
 
+@pytest.mark.parametrize("unset", ["identity", "no estimate"])
+def test_a_lidars_own_imu_is_passed_over_for_the_heading_that_holds_one(tmp_path, unset):
+    # ouster-ros publishes its IMU at 100 Hz with the identity quaternion (or the Imu's mark of
+    # no orientation estimate); by count it won over the GNSS heading, a name without a heading
+    # word, and turned every cloud east (or refused the log).
+    f = factory()
+    msgs = _moving_run(f)
+    for k in range(400):
+        t = T0 + k * SECOND // 100
+        imu = f.imu(t, "os_imu", 0.0, 0.01)
+        if unset == "no estimate":
+            imu.orientation_covariance[0] = -1.0
+        msgs.append(("/os_cloud_node/imu", IMU_TYPE, t + 1_000, imu))
+        if k % 10 == 0:  # the GNSS heading: the robot heads north
+            msgs.append(("/gps/imu", IMU_TYPE, t + 2_000_000, f.imu(t, "gps", np.pi / 2, 0.01)))
+    log = write_log(tmp_path / "imus.mcap", sorted(msgs, key=lambda m: m[2]))
+    run = ingest([log], tmp_path / "run")
+    heading = run.manifest["topics"]["heading"]
+    assert heading["topic"] == "/gps/imu", heading
+    assert "not /os_cloud_node/imu holds no heading in its first 50 messages" in heading["reason"]
+    kept = run.frames["status"] == "kept"
+    assert kept.sum() > 30
+    assert np.allclose(run.frames.loc[kept, "yaw"], np.pi / 2, atol=np.radians(1.0))
+
+
 @pytest.mark.parametrize("late", ["tf_static", "fixes"])
 def test_mounts_that_come_after_the_first_clouds_place_every_cloud(tmp_path, late):
     # A recorder started before the transform publisher (its /tf_static 2.5 s in), or before

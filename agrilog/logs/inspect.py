@@ -18,7 +18,7 @@ from agrilog.errors import AgrilogError
 from agrilog.logs.messages import NO_ORIENTATION, heading_yaw
 from agrilog.logs.sources import LogSet, open_logs
 from agrilog.logs.timespan import MAX_POSE_GAP_S, recorder_clock_off, slow_fixes_hint
-from agrilog.logs.topics import TopicChoice, rtk_shares, select_topics
+from agrilog.logs.topics import TopicChoice, headings_unset, rtk_shares, select_topics
 
 log = logging.getLogger(__name__)
 SAMPLE = 50
@@ -200,7 +200,8 @@ def inspect_logs(
                 )
             )
         rtk = {} if (named or {}).get("fix") else rtk_shares(logs, infos)
-        selection = select_topics(infos, named, rtk)
+        unset = {} if (named or {}).get("heading") else headings_unset(logs, infos)
+        selection = select_topics(infos, named, rtk, unset)
         for source in logs.sources:
             log.info("%s: %s, %d topics", source.path, source.format, len(source.topics()))
         for choice in selection.choices():

@@ -305,8 +305,23 @@ def heading_yaw(msg: Any) -> float:
     """
     if getattr(msg, "orientation_covariance", (0.0,))[0] == -1.0:
         return float("nan")  # sensor_msgs/Imu's mark of "no orientation estimate"
-    if hasattr(msg, "pose"):  # nav_msgs/Odometry
-        q = msg.pose.pose.orientation
-    else:
-        q = msg.orientation if hasattr(msg, "orientation") else msg.quaternion
+    q = _orientation(msg)
     return yaw_of_quaternion(q.x, q.y, q.z, q.w)
+
+
+def holds_no_heading(msg: Any) -> bool:
+    """No orientation (`NO_ORIENTATION`), or the identity a driver leaves unset.
+
+    A LiDAR's own IMU (ouster-ros, for one) publishes its Imu with the identity quaternion or
+    without an orientation estimate, at a rate above any GNSS heading's. The identity alone is
+    a possible heading, due east; the same identity message after message is none.
+    """
+    q = _orientation(msg)
+    return bool(np.isnan(heading_yaw(msg))) or (q.x, q.y, q.z, q.w) == (0.0, 0.0, 0.0, 1.0)
+
+
+def _orientation(msg: Any) -> Any:
+    """The quaternion of an Imu, a QuaternionStamped or a nav_msgs/Odometry (its pose's)."""
+    if hasattr(msg, "pose"):
+        return msg.pose.pose.orientation
+    return msg.orientation if hasattr(msg, "orientation") else msg.quaternion

@@ -10,12 +10,13 @@ from __future__ import annotations
 
 import math
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from itertools import islice
 from typing import Any, Literal
 
 from agrilog.errors import AgrilogError, ConfigError, TopicNotFoundError
 from agrilog.logs.backend import TopicInfo
+from agrilog.logs.messages import NO_ORIENTATION, holds_no_heading
 
 Role = Literal["cloud", "fix", "heading", "flag", "tf"]
 ROLE_TYPES: dict[str, tuple[str, ...]] = {
@@ -107,6 +108,39 @@ def rtk_shares(logs: Any, topics: dict[str, TopicInfo]) -> dict[str, float]:
     return shares
 
 
+HEADING_SAMPLE = 50  # messages read of each heading topic when there are several
+
+
+def headings_unset(logs: Any, topics: dict[str, TopicInfo]) -> dict[str, str]:
+    """The heading topics, where several, whose first HEADING_SAMPLE messages hold no heading.
+
+    Each with why, in words; `holds_no_heading` tells such a message. A LiDAR's own IMU would
+    win by its count over the GNSS heading and turn every cloud.
+    """
+    candidates = [
+        t.topic
+        for t in topics.values()
+        if t.msgtype in ROLE_TYPES["heading"] and t.decodable and t.count
+    ]
+    if len(candidates) < 2:
+        return {}
+    unset = {}
+    for topic in candidates:
+        read = empty = 0
+        for raw in islice(logs.messages([topic]), HEADING_SAMPLE):
+            try:
+                empty += holds_no_heading(logs.deserialize(raw))
+            except (AgrilogError, AttributeError, TypeError, ValueError):
+                continue
+            read += 1
+        if read and empty == read:
+            unset[topic] = (
+                f"{topic} holds no heading in its first {read} messages ({NO_ORIENTATION}, or "
+                "the identity a driver leaves unset: an IMU without an orientation estimate)"
+            )
+    return unset
+
+
 def _ranked(role: str, candidates: list[TopicInfo], rtk: dict[str, float]) -> TopicChoice:
     """The best of several candidates, and why in words: RTK share, then count, then name."""
     share = {t.topic: rtk.get(t.topic, 0.0) for t in candidates} if rtk else {}
@@ -135,7 +169,11 @@ def _ranked(role: str, candidates: list[TopicInfo], rtk: dict[str, float]) -> To
 
 
 def _pick(
-    role: str, topics: dict[str, TopicInfo], named: str | None, rtk: dict[str, float]
+    role: str,
+    topics: dict[str, TopicInfo],
+    named: str | None,
+    rtk: dict[str, float],
+    unset: dict[str, str],
 ) -> TopicChoice:
     types = ROLE_TYPES[role]
     if named:
@@ -190,6 +228,11 @@ def _pick(
             )
             return TopicChoice(role, None, why)
     if role == "heading":
+        usable = [t for t in candidates if t.topic not in unset]
+        if usable and len(usable) < len(candidates):
+            choice = _pick(role, {t.topic: t for t in usable}, None, rtk, {})
+            skipped = "; ".join(unset.values())
+            return replace(choice, reason=f"{choice.reason}; not {skipped}")
         worded = [t for t in candidates if any(w in t.topic.lower() for w in _HEADING_WORDS)]
         quats = [t for t in candidates if t.msgtype == types[0]]
         candidates = worded or quats or candidates
@@ -235,13 +278,17 @@ def select_topics(
     topics: dict[str, TopicInfo],
     named: dict[str, str | None] | None = None,
     rtk: dict[str, float] | None = None,
+    unset: dict[str, str] | None = None,
 ) -> TopicSelection:
     """Pick a topic per role; named topics must exist and carry the right type.
 
-    `rtk`: the share of RTK fixes of each NavSatFix topic (`rtk_shares`), which ranks them.
+    `rtk`: the share of RTK fixes of each NavSatFix topic (`rtk_shares`), which ranks them;
+    `unset`: the heading topics that hold no heading (`headings_unset`), passed over.
     """
     named = named or {}
-    choices = {role: _pick(role, topics, named.get(role), rtk or {}) for role in ROLE_TYPES}
+    choices = {
+        role: _pick(role, topics, named.get(role), rtk or {}, unset or {}) for role in ROLE_TYPES
+    }
     if choices["fix"].topic is None and choices["heading"].topic is None:
         choices["heading"] = TopicChoice(
             "heading", None, "no heading topic, and no NavSatFix for a GNSS course either"

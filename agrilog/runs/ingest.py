@@ -36,6 +36,7 @@ from agrilog.logs.timespan import check_one_recording, recorder_clock_off, slow_
 from agrilog.logs.topics import (
     TopicChoice,
     check_one_sensor,
+    headings_unset,
     require_topics,
     rtk_shares,
     select_topics,
@@ -130,6 +131,9 @@ def ingest(
                 "flag": config.flag_topic,
             },
             {} if config.fix_topic else rtk_shares(logs, topics),
+            {}
+            if config.heading_topic or config.heading_from_track
+            else headings_unset(logs, topics),
         )
         if config.heading_from_track and selection.heading.topic:
             unread = TopicChoice("heading", None, "not read: --heading-from-track (GNSS course)")
