@@ -781,6 +781,24 @@ def test_a_stream_at_half_its_rate_for_a_while_is_no_stepped_clock(tmp_path, hal
     assert (run.frames["status"] == "kept").all(), run.frames["reason"].value_counts()
 
 
+def test_the_in_row_flag_is_matched_on_log_time_whatever_clock_stamps_the_headers(tmp_path):
+    # Clouds and fixes stamped in GPS time, 18 s ahead of the recorder's clock (they agree, so
+    # the run is placed by them); the flag, a std_msgs/Bool, has only the log's time.
+    f = factory()
+    gps = 18 * SECOND
+    msgs = []
+    for k in range(40):
+        t = T0 + k * SECOND // 10
+        msgs.append(("/gps/fix", FIX_TYPE, t + 1_000_000, fix(f, t + gps)))
+        msgs.append(("/points", CLOUD_TYPE, t + 5_000_000, cloud(f, t + gps)))
+        msgs.append(("/localization/in_row", "std_msgs/msg/Bool", t + 2_000_000, f.flag(k < 20)))
+    run = ingest([write_log(tmp_path / "gps-time.mcap", msgs)], tmp_path / "run")
+    kept = run.frames[run.frames["status"] == "kept"]
+    assert len(kept) > 30 and kept["in_row_flag"].notna().all()
+    first_half = (kept["stamp_ns"] - gps - T0) < 2 * SECOND - 10_000_000
+    assert (kept["in_row_flag"].astype(bool) == first_half).all()
+
+
 def test_clocks_seconds_apart_are_refused_unless_the_stamps_are_vouched_for(tmp_path):
     # A LiDAR stamped in GPS time, 18 s ahead of the GNSS's UTC: no recorder lags that long.
     msgs = simple_run(factory(), 40.0, cloud_stamp=lambda t: t + 18 * SECOND)

@@ -583,7 +583,9 @@ class StreamAligner:
         else:
             poses = track.sample(stamps, self.antenna)
             self.heading_source = track.heading_source
-        in_row = self.flags.at(stamps)
+        # A flag has no header: it is matched on the clock it has, the log's, as the clouds' own
+        # log times are (header stamps in GPS time sit 18 s from it and would find none).
+        in_row = self.flags.at(np.array([p.log_time for p in batch], np.int64))
         t = mount.translation
         roi_range, roi_z = self.config.roi_range_m, self.config.roi_z_m
         lane_half_width = self.config.lane_half_width_m
