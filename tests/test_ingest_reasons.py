@@ -799,6 +799,44 @@ def test_the_in_row_flag_is_matched_on_log_time_whatever_clock_stamps_the_header
     assert (kept["in_row_flag"].astype(bool) == first_half).all()
 
 
+@pytest.mark.parametrize(
+    ("glitched", "stamp"),
+    [(CLOUD_TYPE, 1000 * SECOND), (FIX_TYPE, 1000 * SECOND), (CLOUD_TYPE, 0), (FIX_TYPE, 0)],
+)
+def test_one_wrong_stamp_costs_its_message_not_the_rest_of_the_run(tmp_path, glitched, stamp):
+    # Message 21 of its topic stamped 1000 s ahead, or 0: every later one came "before" it.
+    f = factory()
+    msgs = _moving_run(f, 6.0)
+    k, msg = next(
+        (k, m[3]) for k, m in enumerate(msgs) if m[1] == glitched and m[2] > T0 + 2 * SECOND
+    )
+    msg.header.stamp.sec = (msg.header.stamp.sec + stamp // SECOND) if stamp else 0
+    if not stamp:
+        msg.header.stamp.nanosec = 0
+    run = ingest([write_log(tmp_path / "glitch.mcap", msgs)], tmp_path / "run")
+    dropped = run.frames[run.frames["status"] != "kept"]
+    if glitched == CLOUD_TYPE:
+        assert dropped["reason"].tolist() == ["stamp_order"], dropped
+    else:  # the fix is skipped, and said; every cloud keeps its pose
+        assert dropped.empty, dropped["reason"].value_counts()
+    assert _warned(run, "1 ") and (_warned(run, "past the log's time") or _warned(run, "before"))
+
+
+def test_a_clock_that_moves_on_for_good_costs_one_message_of_each_stream(tmp_path):
+    # From 3 s on every header stamp is 30 s later (the robot's clock set forward), the log's
+    # time runs on: after the first message of each topic there, the stamps are followed.
+    f = factory()
+    msgs = []
+    for k in range(60):
+        t = T0 + k * SECOND // 10
+        clock = t + (30 * SECOND if k >= 30 else 0)
+        msgs.append(("/gps/fix", FIX_TYPE, t + 1_000_000, fix(f, clock)))
+        msgs.append(("/points", CLOUD_TYPE, t + 5_000_000, cloud(f, clock)))
+    run = ingest([write_log(tmp_path / "forward.mcap", msgs)], tmp_path / "run")
+    assert (run.frames["reason"] == "stamp_order").sum() <= 1
+    assert (run.frames["status"] == "kept").sum() >= 50
+
+
 def test_clocks_seconds_apart_are_refused_unless_the_stamps_are_vouched_for(tmp_path):
     # A LiDAR stamped in GPS time, 18 s ahead of the GNSS's UTC: no recorder lags that long.
     msgs = simple_run(factory(), 40.0, cloud_stamp=lambda t: t + 18 * SECOND)

@@ -291,7 +291,7 @@ class StreamAligner:
             elif raw.topic == sel.fix.topic:
                 if len(self.fix_lags) < CLOCK_SAMPLE:
                     self.fix_lags.append(raw.log_time_ns - _stamp(msg))
-                self._add_fix(self._time(msg, raw.log_time_ns), msg, raw.source)
+                self._add_fix(self._time(msg, raw.log_time_ns), msg, raw.source, raw.log_time_ns)
             elif raw.topic == heading_topic:
                 if self.heading_frame is None:  # an Odometry's body is its child frame
                     self.heading_frame = getattr(msg, "child_frame_id", msg.header.frame_id)
@@ -370,12 +370,12 @@ class StreamAligner:
             self.heading_t.append(stamp)
             self.headings.append((stamp, yaw))
 
-    def _add_fix(self, stamp: int, msg: Any, source: int) -> None:
+    def _add_fix(self, stamp: int, msg: Any, source: int, log_time: int) -> None:
         row = fix_row(stamp, msg)
         if self._repeats_another_log(row, source):
             return  # the same fix in two split files that overlap: kept once
         number = len(self.fixes) + self.fix_order.early + 1
-        if self.config.time_source == "header" and self.fix_order.is_early(stamp, number):
+        if self.config.time_source == "header" and self.fix_order.is_early(stamp, number, log_time):
             return  # a fix stamped before the last one: skipped, and counted
         self.last_fix_stamp = stamp
         if self.fix_frame is None:
@@ -430,7 +430,7 @@ class StreamAligner:
             msg is not None
             and not duplicate
             and self.config.time_source == "header"
-            and self.cloud_order.is_early(stamp, number)
+            and self.cloud_order.is_early(stamp, number, raw.log_time_ns)
         )
         self.queue.append(_Pending(stamp, raw.log_time_ns, source, msg, duplicate, early))
 

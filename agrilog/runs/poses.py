@@ -255,30 +255,58 @@ def check_clock(stamp_ns: int, topic: str) -> None:
         )
 
 
+LEAP_NS = 10 * 10**9  # a stamp this far past what the log's clock moved: one wrong stamp
+
+
+def _leap(stamp: int, log_time: int | None, before: int | None, before_log: int | None) -> int:
+    """How much further a stamp moved since an earlier message than the log's time did (0: unknown)."""
+    if log_time is None or before is None or before_log is None:
+        return 0
+    return (stamp - before) - (log_time - before_log)
+
+
 @dataclass
 class StampOrder:
     """Messages of one topic stamped before one read before them: left out, and counted.
 
     One late-stamped message (a driver's jitter) or a clock that stepped back costs only the
-    messages stamped before the latest stamp so far; the first is named in the warning.
+    messages stamped before the latest stamp so far; the first is named in the warning. One
+    stamp that leaps ahead of the recorder's clock (`LEAP_NS` more than the log time moved
+    since the latest), or a zero stamp after set ones, is the glitch itself: it is left out,
+    not every message after it; where the next message leaps with it, the clock itself moved
+    on, and the stamps are followed from there.
     """
 
     topic: str
     latest: int | None = None
+    latest_log_time: int | None = None
+    leaper: tuple[int, int] | None = None  # (stamp, log time) of the last message that leapt
     early: int = 0
     first: str = ""
 
-    def is_early(self, stamp: int, number: int) -> bool:
-        """True when the stamp comes before the latest so far; message `number` counts from 1."""
-        check_clock(stamp, self.topic)
+    def is_early(self, stamp: int, number: int, log_time: int | None = None) -> bool:
+        """True when the stamp comes before the latest so far, or leaps far past the log's time.
+
+        Message `number` counts from 1; `log_time` is its recording time (None: not known).
+        """
+        if self.latest is None:
+            check_clock(stamp, self.topic)  # the topic's first stamp tells an unset clock
         if self.latest is None or stamp >= self.latest:
-            self.latest = stamp
-            return False
+            leap = _leap(stamp, log_time, self.latest, self.latest_log_time)
+            with_leaper = (
+                self.leaper is not None and _leap(stamp, log_time, *self.leaper) <= LEAP_NS
+            )
+            self.leaper = None
+            if leap <= LEAP_NS or with_leaper:
+                self.latest, self.latest_log_time = stamp, log_time
+                return False
+            self.leaper = (stamp, log_time) if log_time is not None else None
+            what = f"stamped {leap / 1e9:.6g} s past the log's time since the message before"
+        else:
+            what = f"stamped {(self.latest - stamp) / 1e6:.3g} ms before the latest so far"
         if not self.early:
-            back = (self.latest - stamp) / 1e6
             self.first = (
-                f"message {number}, stamped {back:.3g} ms before the latest so far, "
-                f"{self.latest / 1e9:.6f} s -> {stamp / 1e9:.6f} s"
+                f"message {number}, {what}, {self.latest / 1e9:.6f} s -> {stamp / 1e9:.6f} s"
             )
         self.early += 1
         return True
