@@ -807,9 +807,7 @@ def test_one_wrong_stamp_costs_its_message_not_the_rest_of_the_run(tmp_path, gli
     # Message 21 of its topic stamped 1000 s ahead, or 0: every later one came "before" it.
     f = factory()
     msgs = _moving_run(f, 6.0)
-    k, msg = next(
-        (k, m[3]) for k, m in enumerate(msgs) if m[1] == glitched and m[2] > T0 + 2 * SECOND
-    )
+    msg = next(m[3] for m in msgs if m[1] == glitched and m[2] > T0 + 2 * SECOND)
     msg.header.stamp.sec = (msg.header.stamp.sec + stamp // SECOND) if stamp else 0
     if not stamp:
         msg.header.stamp.nanosec = 0
@@ -835,6 +833,19 @@ def test_a_clock_that_moves_on_for_good_costs_one_message_of_each_stream(tmp_pat
     run = ingest([write_log(tmp_path / "forward.mcap", msgs)], tmp_path / "run")
     assert (run.frames["reason"] == "stamp_order").sum() <= 1
     assert (run.frames["status"] == "kept").sum() >= 50
+
+
+def test_headings_slower_than_the_pose_gap_allows_are_said_with_the_gap_that_works(tmp_path):
+    f = factory()
+    msgs = simple_run(f, 10.0)
+    for k in range(10):  # a heading once a second
+        t = T0 + k * SECOND
+        msgs.append(("/imu/heading", IMU_TYPE, t + 2_000_000, f.imu(t, "imu", 0.0, 0.01)))
+    log = write_log(tmp_path / "slow-heading.mcap", sorted(msgs, key=lambda m: m[2]))
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    said = " ".join(result.output.split())
+    assert "/imu/heading: headings come every 1.00 s, more than twice --max-pose-gap" in said
+    assert "pass --max-pose-gap 0.60" in said, said
 
 
 def test_clocks_seconds_apart_are_refused_unless_the_stamps_are_vouched_for(tmp_path):

@@ -91,7 +91,9 @@ def check_one_recording(sources: Sequence[LogSource], max_gap_s: float) -> list[
 MAX_POSE_GAP_S = 0.25  # the default: a cloud's nearest fix within it, its two within twice it
 
 
-def slow_fixes_hint(topic: str, interval_s: float, max_pose_gap_s: float) -> str | None:
+def slow_fixes_hint(
+    topic: str, interval_s: float, max_pose_gap_s: float, what: str = "fixes"
+) -> str | None:
     """Why fixes this far apart place no cloud under `max_pose_gap_s`, and the gap that would.
 
     A cloud is placed between the fixes around it when the nearer lies within the gap and the
@@ -103,7 +105,7 @@ def slow_fixes_hint(topic: str, interval_s: float, max_pose_gap_s: float) -> str
     # sampled interval a hair over 1 s (inspect's) on the same step as the log's own median.
     enough = math.ceil((0.6 * interval_s - 0.005) / 0.05) * 0.05
     return (
-        f"{topic}: fixes come every {interval_s:.2f} s, more than twice --max-pose-gap "
+        f"{topic}: {what} come every {interval_s:.2f} s, more than twice --max-pose-gap "
         f"{max_pose_gap_s:g} s: a cloud between two of them is not placed; pass --max-pose-gap "
         f"{enough:.2f}"
     )

@@ -241,6 +241,13 @@ def ingest(
             interval_s = float(np.median(np.diff(fix_stamps))) / 1e9
             slow = slow_fixes_hint(selection.fix.topic, interval_s, config.max_pose_gap_s)
             work.warnings.extend([slow] if slow else [])
+        heading_stamps = np.unique(work.heading_t)
+        if selection.heading.topic and work.heading_source == "topic" and heading_stamps.size > 2:
+            interval_s = float(np.median(np.diff(heading_stamps))) / 1e9
+            slow = slow_fixes_hint(
+                selection.heading.topic, interval_s, config.max_pose_gap_s, "headings"
+            )
+            work.warnings.extend([slow] if slow else [])
         frames.to_parquet(staging / FRAMES_FILE, index=False)
         dropped = Counter(frames["reason"][frames["status"] == "dropped"])
         kept = int((frames["status"] == "kept").sum())
