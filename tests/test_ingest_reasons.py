@@ -622,6 +622,29 @@ def test_a_receiver_without_rtk_keeps_no_cloud_and_is_told_which_option_keeps_th
     assert kept.exit_code == 0 and "fall short" not in kept.output, kept.output
 
 
+def test_a_late_converging_rtk_receiver_beside_an_sbas_one_is_named_as_the_way_out(tmp_path):
+    # The RTK receiver converges after 6 s (status 0 before): its first fixes hold no RTK, so
+    # the SBAS receiver, at twice its rate, is read; most fixes then fall short of RTK.
+    f = factory()
+
+    def converging(k, msg):
+        msg.status.status = 0 if k < 60 else 2
+        return msg
+
+    msgs = _moving_run(f, 8.0, edit=converging)
+    sbas = [
+        ("/sbas/fix", FIX_TYPE, m[2] + d, fix(f, m[2] + d - 1_000_000, status=1))
+        for m in msgs
+        if m[1] == FIX_TYPE
+        for d in (0, 50_000_000)
+    ]
+    log = write_log(tmp_path / "two.mcap", sorted(msgs + sbas, key=lambda m: m[2]))
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    said = " ".join(result.output.split())
+    assert "the log also holds NavSatFix /gps/fix" in said, said
+    assert "ingest with --fix-topic /gps/fix" in said
+
+
 def test_ingest_each_with_a_run_that_keeps_no_cloud_exits_3(tmp_path):
     logs = tmp_path / "logs"
     logs.mkdir()

@@ -30,7 +30,7 @@ from agrilog.errors import (
 )
 from agrilog.fleet import Outcome, distinct_names, expand_logs, run_tasks
 from agrilog.logs.backend import SALVAGED_NO_CLOUD
-from agrilog.logs.messages import NO_ORIENTATION
+from agrilog.logs.messages import FIX_TYPE, NO_ORIENTATION
 from agrilog.logs.sources import open_logs
 from agrilog.logs.timespan import check_one_recording, recorder_clock_off, slow_fixes_hint
 from agrilog.logs.topics import (
@@ -63,6 +63,7 @@ from agrilog.runs.poses import (
     REASON_STAMP_ORDER,
     REASON_UNDECODABLE,
     REASONS,
+    SHORT_OF_QUALITY,
     fix_warnings,
     heading_against_course,
     why_no_fix,
@@ -260,7 +261,19 @@ def ingest(
                 "size of one just before (the same message twice: a log given twice, split files "
                 "that overlap, or a recorder that wrote it twice); dropped as duplicate"
             )
-        work.warnings.extend(fix_warnings(work.fixes, work.projection, work.pose_config, fix_topic))
+        fix_lines = fix_warnings(work.fixes, work.projection, work.pose_config, fix_topic)
+        work.warnings.extend(fix_lines)
+        other_fixes = sorted(
+            t for t, info in topics.items() if info.msgtype == FIX_TYPE and t != fix_topic
+        )
+        if other_fixes and any(SHORT_OF_QUALITY in line for line in fix_lines):
+            # The ranking read each topic's first fixes only: an RTK receiver still converging
+            # there loses to an SBAS one by its count.
+            work.warnings.append(
+                f"{fix_topic} was read for the fixes; the log also holds NavSatFix "
+                f"{', '.join(other_fixes)}: if that is the RTK receiver, ingest with --fix-topic "
+                f"{other_fixes[0]}"
+            )
         for early in (
             work.cloud_order.warning("clouds are", f"dropped as {REASON_STAMP_ORDER}"),
             work.fix_order.warning("fixes are", "skipped"),

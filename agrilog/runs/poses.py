@@ -487,6 +487,7 @@ class PoseTrack:
 
 STATUS_NAMES = {NO_FIX: "no fix", FIX: "unaugmented", SBAS_FIX: "SBAS", GBAS_FIX: "GBAS/RTK"}
 SHORT_OF_QUALITY_SHARE = 0.5  # of the fixes with a position: most of them, worth a line
+SHORT_OF_QUALITY = "fixes fall short of --min-fix-status"  # the words of that line
 
 
 def _short_of_quality(
@@ -520,8 +521,8 @@ def _short_of_quality(
         else ""
     )
     return (
-        f"{topic}: {int(short.sum())} of {int(placed.sum())} fixes fall short of "
-        f"--min-fix-status {config.min_fix_status} or --max-fix-sigma: {', '.join(said)}; the "
+        f"{topic}: {int(short.sum())} of {int(placed.sum())} {SHORT_OF_QUALITY} "
+        f"{config.min_fix_status} or --max-fix-sigma: {', '.join(said)}; the "
         f"clouds they would place are dropped as fix_quality{hint}"
     )
 
