@@ -278,7 +278,7 @@ def test_a_lidars_own_imu_is_passed_over_for_the_heading_that_holds_one(tmp_path
     run = ingest([log], tmp_path / "run")
     heading = run.manifest["topics"]["heading"]
     assert heading["topic"] == "/gps/imu", heading
-    assert "not /os_cloud_node/imu holds no heading in its first 50 messages" in heading["reason"]
+    assert "passed over: /os_cloud_node/imu holds no heading in its first 50" in heading["reason"]
     kept = run.frames["status"] == "kept"
     assert kept.sum() > 30
     assert np.allclose(run.frames.loc[kept, "yaw"], np.pi / 2, atol=np.radians(1.0))

@@ -232,7 +232,7 @@ def _pick(
         if usable and len(usable) < len(candidates):
             choice = _pick(role, {t.topic: t for t in usable}, None, rtk, {})
             skipped = "; ".join(unset.values())
-            return replace(choice, reason=f"{choice.reason}; not {skipped}")
+            return replace(choice, reason=f"{choice.reason}; passed over: {skipped}")
         worded = [t for t in candidates if any(w in t.topic.lower() for w in _HEADING_WORDS)]
         quats = [t for t in candidates if t.msgtype == types[0]]
         candidates = worded or quats or candidates
