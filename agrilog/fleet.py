@@ -63,19 +63,31 @@ def _matches(pattern: str) -> list[Path]:
     return [Path(p) for p in sorted(glob.glob(pattern, recursive=True))]  # noqa: PTH207
 
 
-def expand_logs(inputs: Iterable[str | Path]) -> list[Path]:
-    """Log files and rosbag2 directories named by files, directories and globs, in order."""
+def expand_patterns(inputs: Iterable[str | Path]) -> list[Path]:
+    """The paths named by files, directories and globs, in order; each path once.
+
+    A glob quoted past the shell is expanded as the shell would; one that matches nothing is
+    refused, naming it. Directories are left as they are, for `inspect` to open as one log.
+    """
     out: list[Path] = []
     for item in inputs:
         found = _matches(str(item))
         if not found:
             raise ConfigError(f"{item}: no file matches")
-        for path in found:
-            if path.is_dir() and not (path / "metadata.yaml").exists():
-                # A folder without any is kept as it is: opening it says what it holds instead.
-                out += _logs_under(path) or [path]
-            else:
-                out.append(path)
+        out += found
+    return _once(out)
+
+
+def expand_logs(inputs: Iterable[str | Path]) -> list[Path]:
+    """Log files and rosbag2 directories named by files, directories and globs, in order."""
+    inputs = list(inputs)
+    out: list[Path] = []
+    for path in expand_patterns(inputs):
+        if path.is_dir() and not (path / "metadata.yaml").exists():
+            # A folder without any is kept as it is: opening it says what it holds instead.
+            out += _logs_under(path) or [path]
+        else:
+            out.append(path)
     if not out:
         raise ConfigError(f"no log found in {', '.join(map(str, inputs))}")
     for path in out:

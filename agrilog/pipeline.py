@@ -53,12 +53,41 @@ class DemoResult:
 
 
 DEMO_MANIFEST = "demo.json"  # marks the demo's folder, which --force may then replace
+VINEYARDS = ("narrow", "wide")
+
+
+def simulation_configs(config: DemoConfig) -> list[SimulationConfig]:
+    """The demo's two simulations, a narrow and a wide vineyard, each with its own seed."""
+    return [
+        SimulationConfig(
+            vineyard=kind,  # type: ignore[arg-type]
+            rows=config.rows,
+            row_length=(config.row_length_m, config.row_length_m),
+            seed=config.seed + offset,
+            columns=config.columns,
+            layout=config.layout,
+            bend_m=config.bend_m,
+            survey_error_m=config.survey_error_m,
+        )
+        for offset, kind in enumerate(VINEYARDS)
+    ]
+
+
+def check_demo(config: DemoConfig) -> None:
+    """Refuse sizes the simulator refuses, before the demo's folder is made.
+
+    Its refusals name `simulate`'s options, which the demo shares (--rows, --row-length,
+    --columns), so that the CLI says them as the usage errors `simulate` says.
+    """
+    for sim_cfg in simulation_configs(config):
+        sim_cfg.check()
 
 
 def run_demo(
     config: DemoConfig, out_dir: Path, *, force: bool = False, progress: ProgressFn | None = None
 ) -> DemoResult:
     """Simulate, ingest, label, train, evaluate and replay the test rows, review each run."""
+    check_demo(config)
     fresh_output_dir(out_dir, force=force, manifest=DEMO_MANIFEST, config=asdict(config))
     try:
         return _demo_stages(config, out_dir, progress)
@@ -70,17 +99,7 @@ def run_demo(
 
 def _demo_stages(config: DemoConfig, out_dir: Path, progress: ProgressFn | None) -> DemoResult:
     sims, runs = [], []
-    for offset, kind in enumerate(("narrow", "wide")):
-        sim_cfg = SimulationConfig(
-            vineyard=kind,  # type: ignore[arg-type]
-            rows=config.rows,
-            row_length=(config.row_length_m, config.row_length_m),
-            seed=config.seed + offset,
-            columns=config.columns,
-            layout=config.layout,
-            bend_m=config.bend_m,
-            survey_error_m=config.survey_error_m,
-        )
+    for kind, sim_cfg in zip(VINEYARDS, simulation_configs(config), strict=True):
         sims.append(
             simulate(
                 sim_cfg, out_dir / f"sim-{kind}", progress=staged(progress, f"simulate {kind}")

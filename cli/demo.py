@@ -13,7 +13,7 @@ from .fuse import fusion_json, print_fusion
 from .label import dataset_json, print_dataset_summary
 from .logs import print_run_summary, run_json
 from .model import model_json, print_model_summary
-from .options import Force, Quiet
+from .options import Force, Quiet, usage_errors
 
 
 def demo_command(
@@ -48,7 +48,7 @@ def demo_command(
     The rows bend a little and their surveyed end points are 0.2 m off, as in a real field: the
     fusion replay shows what trusting the LiDAR by delta gains over GNSS alone.
     """
-    from agrilog.pipeline import DemoConfig, run_demo
+    from agrilog.pipeline import DemoConfig, check_demo, run_demo
 
     quiet = quiet or as_json
     with reported_errors():
@@ -60,6 +60,8 @@ def demo_command(
             paper=paper,
             epochs=epochs,
         )
+        with usage_errors():  # the simulator's checks name simulate's options, the demo's too
+            check_demo(config)
         with progress_bar("demo", enabled=not quiet) as progress:
             result = run_demo(config, out, force=force, progress=progress)
     if as_json:

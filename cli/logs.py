@@ -63,6 +63,7 @@ def inspect_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Show a log's topics, types, counts, rates and stamps, and which topics ingest would read."""
+    from agrilog.fleet import expand_patterns
     from agrilog.logs.inspect import inspect_logs
 
     with reported_errors():
@@ -72,7 +73,7 @@ def inspect_command(
             "heading": heading_topic,
             "flag": flag_topic,
         }
-        report = inspect_logs(logs, salvage=salvage, named=named)
+        report = inspect_logs(expand_patterns(logs), salvage=salvage, named=named)
     if as_json:
         print_json(report.as_dict())
         return

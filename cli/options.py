@@ -7,7 +7,9 @@ option reads and checks the same wherever it appears. Values are checked here wh
 
 from __future__ import annotations
 
+import contextlib
 import math
+from collections.abc import Iterator
 from pathlib import Path
 from typing import Annotated
 
@@ -48,6 +50,24 @@ def a_share(value: float) -> float:
     if not 0 < value <= 1:
         raise typer.BadParameter(f"{value:g}: expected a finite share in (0, 1]")
     return value
+
+
+@contextlib.contextmanager
+def usage_errors() -> Iterator[None]:
+    """The library's refusals of a value that name their option first, as usage errors (exit 2).
+
+    `simulate` and `demo` take the same simulation values; out of range, either says so as
+    click says it of a range it checks itself.
+    """
+    from agrilog.errors import ConfigError
+
+    try:
+        yield
+    except ConfigError as err:
+        option, _, what = str(err).partition(" ")
+        if not option.startswith("--"):
+            raise
+        raise typer.BadParameter(what, param_hint=option) from None
 
 
 def span(text: str, option: str) -> tuple[float, float]:

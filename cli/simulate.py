@@ -2,8 +2,6 @@
 
 from __future__ import annotations
 
-import contextlib
-from collections.abc import Iterator
 from pathlib import Path
 from typing import TYPE_CHECKING, Annotated, Any
 
@@ -20,7 +18,7 @@ from .choices import (
     Storage,
     Vineyard,
 )
-from .options import Force, Quiet, floats, span
+from .options import Force, Quiet, floats, span, usage_errors
 
 if TYPE_CHECKING:
     from agrilog.simulation.simulate import SimulationConfig, SimulationResult
@@ -210,7 +208,7 @@ def simulate_command(
             if antenna_lever
             else None,  # type: ignore[arg-type]
         )
-        with _usage_errors():  # each check names its option: exit 2, as a range's
+        with usage_errors():  # each check names its option: exit 2, as a range's
             config.check()
         with progress_bar("simulating clouds", enabled=not quiet) as progress:
             result = simulate(config, out, force=force, progress=progress)
@@ -228,25 +226,11 @@ def simulate_command(
         exit_empty(f"{result.log}: no cloud in {result.duration_s:g} s: give a longer --duration")
 
 
-@contextlib.contextmanager
-def _usage_errors() -> Iterator[None]:
-    """The simulator's refusals of a value, which name their option first, as usage errors."""
-    from agrilog.errors import ConfigError
-
-    try:
-        yield
-    except ConfigError as err:
-        option, _, what = str(err).partition(" ")
-        if not option.startswith("--"):
-            raise
-        raise typer.BadParameter(what, param_hint=option) from None
-
-
 def _kinds(text: str | None, known: tuple[str, ...], option: str) -> tuple[str, ...]:
     """`--faults` / `--obstacles` as kinds; one not listed is a usage error, as a choice is."""
     from agrilog.simulation.conditions import parse_kinds
 
-    with _usage_errors():
+    with usage_errors():
         return parse_kinds(text, known, option)
 
 

@@ -13,7 +13,7 @@ import pytest
 from typer.testing import CliRunner
 
 from agrilog.cli.main import app
-from agrilog.logs.messages import CLOUD_TYPE
+from agrilog.logs.messages import CLOUD_TYPE, FIX_TYPE
 
 from .logbuilder import T0, factory, simple_run, write_log
 
@@ -89,6 +89,77 @@ def test_log_without_fix(tmp_path):
     msgs = [m for m in simple_run(f) if m[1] == CLOUD_TYPE]
     log = write_log(tmp_path / "clouds.mcap", msgs)
     refused(tmp_path, "ingest", log, match="no topic of type sensor_msgs/msg/NavSatFix")
+
+
+def test_a_cloud_topic_without_a_message_is_said_to_hold_none(tmp_path):
+    # The recorder declared the LiDAR's topic, but no cloud came: "no topic of that type"
+    # would send the user looking for a topic that is there, with its count of 0.
+    from agrilog.logs.writer import open_log_writer
+
+    f = factory()
+    log = tmp_path / "no_clouds.mcap"
+    writer = open_log_writer(log, "mcap", f)
+    writer.add_topic("/points", CLOUD_TYPE)
+    writer.add_topic("/gps/fix", FIX_TYPE)
+    for topic, msgtype, log_time, msg in simple_run(f):
+        if msgtype == FIX_TYPE:
+            writer.write(topic, log_time, f.serialize(msg, msgtype))
+    writer.close()
+    said = "/points (sensor_msgs/msg/PointCloud2) is in the log but holds no message"
+    text = refused(tmp_path, "ingest", log, match=said)
+    assert "no topic of type" not in text, text
+    inspected = run_cli("inspect", log, "--json")
+    assert inspected.exit_code == 0, inspected.output
+    report = json.loads(inspected.stdout)
+    assert [t["count"] for t in report["topics"] if t["topic"] == "/points"] == [0]
+    (cloud,) = [c for c in report["selection"] if c["role"] == "cloud"]
+    assert cloud["topic"] is None and said in cloud["reason"], cloud
+
+
+def test_a_rosbag2_metadata_yaml_that_does_not_parse_is_one_line(tmp_path):
+    bag = tmp_path / "bag"
+    bag.mkdir()
+    (bag / "metadata.yaml").write_text("garbage: [\n")
+    said = f"{bag}: its metadata.yaml is not valid YAML (line 2, column 1: expected the node"
+    text = refused(tmp_path, "ingest", bag, match=said)
+    assert len(text.splitlines()) == 1, text
+    inspected = run_cli("inspect", bag)
+    assert inspected.exit_code == 1 and said in inspected.output, inspected.output
+    assert len(inspected.output.strip().splitlines()) == 1, inspected.output
+
+
+@pytest.mark.parametrize(
+    ("option", "value", "said"),
+    [
+        ("--row-length", "5", "rows must be 12 m"),
+        ("--columns", "100", "the os1-16 takes 512, 1024, 2048"),
+    ],
+)
+def test_demo_refuses_what_simulate_refuses_as_a_usage_error(tmp_path, option, value, said):
+    out = tmp_path / "demo"
+    for command in (("simulate", tmp_path / "sim"), ("demo", "--out", out)):
+        result = run_cli(*command, option, value, "-q")
+        assert result.exit_code == 2, result.output
+        shown = " ".join(result.output.replace("│", " ").split())
+        assert option in shown and said in shown, shown
+    assert not out.exists() and not (tmp_path / "sim").exists()
+
+
+def test_calibrate_names_a_run_whose_every_cloud_ingest_dropped(tmp_path):
+    # RTK float throughout: ingest keeps no cloud (exit 3) but writes the run. Calibrating on
+    # it said "0 normal and 0 anomalous frames", as if the field were at fault.
+    from agrilog.errors import EmptyResultError
+    from agrilog.model.recalibrate import calibrate_model
+    from agrilog.runs.ingest import ingest
+
+    log = write_log(tmp_path / "float.mcap", simple_run(factory(), fix_status=0))
+    run = ingest([log], tmp_path / "empty-run")
+    assert run.summary.counts.kept == 0
+    said = f"{run.run_dir}: no kept frame to calibrate on (ingest dropped every cloud"
+    with pytest.raises(EmptyResultError) as caught:
+        calibrate_model(tmp_path / "model", [run.run_dir], tmp_path / "f.geojson", tmp_path / "m2")
+    assert said in str(caught.value), caught.value
+    assert not (tmp_path / "m2").exists()
 
 
 def test_named_topic_must_exist(tmp_path):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import json
 from datetime import datetime, timezone
+from pathlib import Path
 
 import numpy as np
 import pandas as pd
@@ -941,6 +942,53 @@ def test_two_recordings_of_one_time_are_refused_as_one_run(tmp_path):
     (line,) = _lines(result)
     assert "a.mcap and " in line and "b.mcap both hold /gps/fix fixes around" in line, line
     assert "two recordings, not the split files of one; ingest them with --each" in line
+
+
+def test_inspect_warns_of_two_recordings_that_ingest_refuses_as_one_run(tmp_path):
+    # The same two logs as above, and two logs years apart: inspect shows them, but says in one
+    # line each that ingest would refuse them as one run, and how to ingest them instead.
+    f = factory()
+    here = write_log(tmp_path / "a.mcap", simple_run(f, 3.0))
+    moved = [
+        (t, m, lt, fix(f, lt - 1_000_000, lat=49.07)) if t == "/gps/fix" else (t, m, lt, msg)
+        for t, m, lt, msg in simple_run(f, 3.0, cloud_stamp=lambda s: s + 7)
+    ]
+    there = write_log(tmp_path / "b.mcap", moved)
+    later = write_log(tmp_path / "c.mcap", simple_run(f, t0=T0 + 3 * YEAR))
+    for other, said in (
+        (there, "two recordings, not the split files of one"),
+        (later, "not the split files of one recording"),
+    ):
+        result = _cli("inspect", here, other)
+        assert result.exit_code == 0, result.output
+        (line,) = [w for w in _lines(result) if w.startswith("warning:")]
+        line = " ".join(line.split())
+        assert said in line and "ingest would refuse them as one run" in line, line
+        assert "a.mcap" in line and other.name in line and "--each" in line, line
+    # Split files of one recording that overlap (the same fixes in both) are no two recordings.
+    msgs = simple_run(f, 4.0)
+    first = write_log(tmp_path / "p1.mcap", msgs[:50])
+    second = write_log(tmp_path / "p2.mcap", msgs[40:])
+    result = _cli("inspect", first, second)
+    assert result.exit_code == 0 and "warning:" not in result.output, result.output
+
+
+def test_inspect_expands_a_quoted_glob_as_ingest_does(tmp_path):
+    f = factory()
+    (tmp_path / "logs").mkdir()
+    for name in ("a", "b"):
+        write_log(tmp_path / "logs" / f"{name}.mcap", simple_run(f, 1.0, t0=T0))
+    result = _cli("inspect", tmp_path / "logs" / "a*.mcap")
+    assert result.exit_code == 0, result.output
+    assert "a.mcap" in result.output and "b.mcap" not in result.output
+    result = _cli("inspect", tmp_path / "logs" / "*.mcap", "--json")
+    assert result.exit_code == 0, result.output
+    logs = [Path(log["path"]).name for log in json.loads(result.stdout)["logs"]]
+    assert logs == ["a.mcap", "b.mcap"], logs
+    result = _cli("inspect", tmp_path / "logs" / "z*.mcap")
+    assert result.exit_code == 1, result.output
+    (line,) = _lines(result)
+    assert "z*.mcap: no file matches" in line, line
 
 
 def test_an_altitude_outage_longer_than_a_batch_keeps_the_known_altitudes(tmp_path):

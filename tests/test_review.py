@@ -366,3 +366,44 @@ def test_a_track_across_the_antimeridian_is_cut_there():
     assert all(abs(b[0] - a[0]) < 1 for part in (west, east) for a, b in pairwise(part))
     here = [[3.94, 49.06], [3.9401, 49.0601]]
     assert line_geometry(here) == {"type": "LineString", "coordinates": here}
+
+
+@pytest.mark.parametrize("free", [10**9, 4096])
+def test_a_geopackage_gdal_cannot_write_is_one_line_naming_it(tmp_path, monkeypatch, free):
+    # On a nearly full disk GDAL fails in SQLite's words (no such table: gpkg_contents), raised
+    # as pyogrio's own error: it is an OSError naming the output, said in one line, and a disk
+    # with almost no space left is said to be full.
+    import collections
+
+    import pyogrio.raw
+    from pyogrio.errors import FeatureError
+
+    from agrilog.errors import system_error_line
+    from agrilog.manifest import atomic_output_dir
+    from agrilog.review import gis
+
+    def refuse(path, **kwargs):
+        raise FeatureError(
+            f"failed to write feature 0 to {path}: sqlite3_exec(INSERT ...) failed:\n"
+            "no such table: gpkg_contents"
+        )
+
+    usage = collections.namedtuple("usage", "total used free")
+    monkeypatch.setattr(pyogrio.raw, "write", refuse)
+    monkeypatch.setattr(shutil, "disk_usage", lambda path: usage(10**10, 10**10 - free, free))
+    point = {
+        "type": "Feature",
+        "geometry": {"type": "Point", "coordinates": [3.94, 49.06]},
+        "properties": {"number": 1},
+    }
+    target = tmp_path / "review"
+    with pytest.raises(OSError) as caught, atomic_output_dir(target) as staging:
+        gis.write_geopackage(staging / "review.gpkg", {"events": [point]})
+    line = system_error_line(caught.value)
+    assert line.startswith(f"{target / 'review.gpkg'}: "), line
+    assert "\n" not in line and ".partial" not in line, line
+    if free > 10**6:
+        assert "could not write its events layer" in line and "gpkg_contents" in line, line
+    else:
+        assert "No space left on device (free some space" in line, line
+    assert not target.exists()

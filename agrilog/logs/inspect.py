@@ -14,10 +14,16 @@ from typing import Any
 
 import numpy as np
 
-from agrilog.errors import AgrilogError
+from agrilog.errors import AgrilogError, ConfigError, LogReadError
 from agrilog.logs.messages import NO_ORIENTATION, heading_yaw
 from agrilog.logs.sources import LogSet, open_logs
-from agrilog.logs.timespan import MAX_POSE_GAP_S, recorder_clock_off, slow_fixes_hint
+from agrilog.logs.timespan import (
+    MAX_POSE_GAP_S,
+    MAX_SPLIT_GAP_S,
+    check_one_recording,
+    recorder_clock_off,
+    slow_fixes_hint,
+)
 from agrilog.logs.topics import TopicChoice, headings_unset, rtk_shares, select_topics
 
 log = logging.getLogger(__name__)
@@ -164,6 +170,68 @@ def _heading_problem(logs: LogSet, topic: str | None) -> str | None:
     )
 
 
+def _first_fixes(source: Any, topic: str) -> dict[int, tuple[float, float]]:
+    """Latitude and longitude of a log's first fixes by header stamp (what ingest aligns by)."""
+    fixes = {}
+    for _, _, raw in islice(source.messages([topic]), SAMPLE):
+        try:
+            msg = source.deserialize(topic, raw)
+            stamp = int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
+            fixes[stamp] = (float(msg.latitude), float(msg.longitude))
+        except (AgrilogError, AttributeError, TypeError, ValueError):
+            continue
+    return fixes
+
+
+def _two_recordings(logs: LogSet, fix_topic: str | None) -> str | None:
+    """Words for two logs whose first fixes share their seconds but not their positions.
+
+    Split files that overlap repeat the same fixes; two recordings of one time (two robots,
+    a day's logs named together) hold different ones, which ingest refuses to merge. Only the
+    first fixes of each log are read, as for the rest of inspect's sample.
+    """
+    if fix_topic is None or len(logs.sources) < 2:
+        return None
+    firsts = [
+        (source.path, fixes)
+        for source in logs.sources
+        if fix_topic in source.topics() and (fixes := _first_fixes(source, fix_topic))
+    ]
+    for path, mine in firsts:
+        low, high = min(mine), max(mine)
+        for other, theirs in firsts:
+            if other == path:
+                continue
+            for stamp, place in sorted(theirs.items()):
+                known = mine.get(stamp)
+                if low <= stamp <= high and not (
+                    known is not None and np.array_equal(known, place, equal_nan=True)
+                ):
+                    return (
+                        f"{path} and {other} both hold {fix_topic} fixes around "
+                        f"{stamp / 1e9:.3f} s, and not the same ones: two recordings, not the "
+                        "split files of one"
+                    )
+    return None
+
+
+def _one_recording_warnings(logs: LogSet, fix_topic: str | None) -> list[str]:
+    """What ingest would say of the logs as one run: the holes it warns of, or its refusal."""
+    try:
+        holes = check_one_recording(logs.sources, MAX_SPLIT_GAP_S)
+    except ConfigError as err:
+        return [f"ingest would refuse them as one run: {err}"]
+    except LogReadError as err:
+        return [f"ingest would refuse {err.path}: {err.reason}"]
+    clash = _two_recordings(logs, fix_topic)
+    if clash:
+        return [
+            f"ingest would refuse them as one run: {clash}; ingest them with --each, one run "
+            "per log"
+        ]
+    return holes
+
+
 def inspect_logs(
     paths: list[Path], *, salvage: bool = False, named: dict[str, str | None] | None = None
 ) -> InspectReport:
@@ -243,6 +311,7 @@ def inspect_logs(
             _heading_problem(logs, selection.heading.topic),
         ):
             warnings.extend([problem] if problem else [])
+        warnings += _one_recording_warnings(logs, selection.fix.topic)
         fix_interval = samples.get(selection.fix.topic or "", _NO_SAMPLE).interval_s
         if fix_interval:
             slow = slow_fixes_hint(selection.fix.topic, fix_interval, MAX_POSE_GAP_S)

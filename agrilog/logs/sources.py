@@ -122,6 +122,8 @@ def _reader_message(err: Exception) -> str:
     if "database files are missing" in text:  # rosbags lists them after a colon
         missing = ", ".join(Path(p).name for p in re.findall(r"'([^']+)'", text)) or "its files"
         return f"metadata.yaml names {missing}, which the directory lacks (copied in part?)"
+    if "Could not load YAML" in text:  # the parser's report: a context, the problem, a snippet
+        return _yaml_problem(text)
     if "Invalid bag metadata" in text:  # an empty or foreign metadata.yaml: its Python error
         return "its metadata.yaml is empty or not a rosbag2 bag's (no rosbag2_bagfile_information)"
     if "metadata key is missing" in text:
@@ -135,7 +137,22 @@ def _reader_message(err: Exception) -> str:
         )
     if isinstance(err, Bag1Error) and ("Could not read" in text or "could not be read" in text):
         return f"a ROS 1 bag whose records do not read ({text.rstrip('.')}): damaged or not a bag"
-    return text
+    return " ".join(text.split())  # one line, whatever the reader's words
+
+
+def _yaml_problem(text: str) -> str:
+    """The several lines rosbags gives of a metadata.yaml that does not parse, as one line.
+
+    The parser's own words name a buffer ("<unicode string>") and draw a caret under the line;
+    the line and column, and its last complaint, are what a user needs to mend the file.
+    """
+    marks = re.findall(r"line (\d+), column (\d+)", text)  # the last one: the problem's
+    where = f"line {marks[-1][0]}, column {marks[-1][1]}: " if marks else ""
+    head, _, detail = text.partition("\n")
+    said = [line.strip() for line in detail.splitlines() if line and not line[0].isspace()]
+    what = said[-1] if said else head.rpartition(": ")[2].strip()
+    part = "" if "offered_qos_profiles" not in head else "'s offered_qos_profiles"
+    return f"its metadata.yaml{part} is not valid YAML ({where}{what})"
 
 
 def detect_format(path: Path) -> str:

@@ -30,6 +30,7 @@ def _span(seconds: float) -> str:
     return f"{seconds:.0f} s"
 
 
+MAX_SPLIT_GAP_S = 300.0  # the default: split files of one recording at most this far apart
 SPLIT_HOLE_S = 5.0  # a hole between split files that long is said: a file may be missing
 EPOCH_2000_NS = 946_684_800 * 10**9  # no robot log of this field was stamped before it
 LAST_NS = 2**63 - 1  # 2262-04-11: the last moment a signed 64-bit count of nanoseconds holds

@@ -252,6 +252,16 @@ def _pick(
                 ),
             )
     if not candidates:
+        empty = sorted(t.topic for t in topics.values() if t.msgtype in types and t.decodable)
+        if empty and not broken:  # declared by the recorder, but nothing came on them
+            listed = ", ".join(empty)
+            verb = "is" if len(empty) == 1 else "are"
+            return TopicChoice(
+                role,
+                None,
+                f"{listed} ({' or '.join(types)}) {verb} in the log but "
+                f"hold{'s' if len(empty) == 1 else ''} no message",
+            )
         detail = f" ({broken[0].topic}: {broken[0].problem})" if broken else ""
         old = [t.topic for t in topics.values() if t.msgtype == OLD_CLOUD_TYPE]
         raw = sorted(  # the busiest: a sensor's LiDAR packets outnumber its IMU's

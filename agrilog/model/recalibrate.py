@@ -104,12 +104,18 @@ def calibrate_model(
     if len(set(names)) != len(names):
         # Frames are keyed by their run's directory name, as in a dataset (`agrilog label`).
         raise ConfigError(f"runs must have distinct directory names, got {', '.join(names)}")
+    runs = [load_run(path) for path in run_paths]
+    empty = [run for run in runs if run.kept.empty]
+    if len(empty) == len(runs):  # ingest's exit 3: no label could count, whatever the field
+        raise EmptyResultError(
+            f"{', '.join(str(run.path) for run in empty)}: no kept frame to calibrate on "
+            "(ingest dropped every cloud: run.json's counts say why)"
+        )
     model = load_model(model_path)
     config = label if label is not None else label_config_of(model.manifest)
     config.check()
     parts, sources, kept_rows, normal_frames = [], [], None, []
-    for path in run_paths:
-        run = load_run(path)
+    for run in runs:
         field = model.with_training_roles(load_field(field_path, run.projection))
         if rows:
             kept_rows = chosen_rows(field, rows)

@@ -7,7 +7,10 @@ per frame. Stamps ride along as ISO-8601 strings and as integer nanoseconds.
 
 from __future__ import annotations
 
+import errno
 import json
+import os
+import shutil
 from itertools import pairwise
 from pathlib import Path
 from typing import Any
@@ -18,6 +21,7 @@ import pandas as pd
 from agrilog.review.eventlist import Event
 
 BANDS = 10
+LOW_SPACE_BYTES = 16 * 2**20  # a GeoPackage write that fails with less left: a full disk
 
 
 def track_features(timeline: pd.DataFrame) -> list[dict[str, Any]]:
@@ -106,6 +110,7 @@ def write_geopackage(path: Path, layers: dict[str, list[dict[str, Any]]]) -> str
     try:
         import pyogrio.raw
         import shapely
+        from pyogrio.errors import DataLayerError, DataSourceError
     except ImportError:
         return "GeoPackage skipped: pyogrio is not installed (pip install pyogrio); GeoJSON written"
     for name, features in layers.items():
@@ -126,15 +131,36 @@ def write_geopackage(path: Path, layers: dict[str, list[dict[str, Any]]]) -> str
                 fields[k] = np.array(values, np.int64)  # stamps keep their nanoseconds
             elif all(isinstance(v, int | float) or v is None for v in values):
                 fields[k] = np.array([np.nan if v is None else v for v in values], float)
-        pyogrio.raw.write(
-            path,
-            geometry=np.asarray(geometry, dtype=object),
-            field_data=fields,
-            fields=keys,
-            layer=name,
-            driver="GPKG",
-            geometry_type=kind,
-            crs="EPSG:4326",
-            append=path.exists(),
-        )
+        try:
+            pyogrio.raw.write(
+                path,
+                geometry=np.asarray(geometry, dtype=object),
+                field_data=fields,
+                fields=keys,
+                layer=name,
+                driver="GPKG",
+                geometry_type=kind,
+                crs="EPSG:4326",
+                append=path.exists(),
+            )
+        except (DataSourceError, DataLayerError) as err:
+            raise _write_failed(path, name, err) from err
     return None
+
+
+def _write_failed(path: Path, layer: str, err: Exception) -> OSError:
+    """GDAL's refusal to write the GeoPackage, as the OSError a Python write would raise.
+
+    pyogrio raises its own errors in SQLite's words: on a full disk "no such table:
+    gpkg_contents", which points nowhere near the cause. As an OSError naming the file it is
+    one line like every other failed write (and the staged name becomes the output's); with
+    almost no space left on the disk it is said to be full.
+    """
+    try:
+        full = shutil.disk_usage(path.parent).free < LOW_SPACE_BYTES
+    except OSError:
+        full = False
+    if full:
+        return OSError(errno.ENOSPC, os.strerror(errno.ENOSPC), str(path))
+    said = " ".join(str(err).replace(str(path), path.name).split()) or type(err).__name__
+    return OSError(errno.EIO, f"GDAL could not write its {layer} layer ({said})", str(path))

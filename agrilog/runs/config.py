@@ -6,7 +6,7 @@ from dataclasses import dataclass
 from typing import Literal
 
 from agrilog.errors import ConfigError
-from agrilog.logs.timespan import MAX_POSE_GAP_S
+from agrilog.logs.timespan import MAX_POSE_GAP_S, MAX_SPLIT_GAP_S
 from agrilog.runs.lane import LANE_HALF_WIDTH_M, LANE_STRIP_M, MAX_STRIPS
 
 DEFAULT_BASE_FRAME = "base_link"
@@ -36,7 +36,7 @@ class IngestConfig:
     # not refused (the user vouches for the stamps)
     trust_stamps: bool = False
     salvage: bool = False
-    max_split_gap_s: float = 300.0  # longest gap between the split files of one recording
+    max_split_gap_s: float = MAX_SPLIT_GAP_S  # longest gap between the split files of one recording
     lane_half_width_m: float = LANE_HALF_WIDTH_M  # half the robot's swept width (runs/lane.py)
 
     def check(self) -> None:
