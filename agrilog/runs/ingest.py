@@ -227,14 +227,20 @@ def ingest(
             skew = (
                 f"{selection.cloud.topic} and {selection.fix.topic}: their header stamps are "
                 f"{abs(apart):.2f} s apart against the log's time (clouds "
-                f"{'behind' if apart > 0 else 'ahead'}): each cloud got the pose of another moment"
+                f"{'behind' if apart > 0 else 'ahead'})"
             )
             if abs(apart) > CLOCKS_REFUSED_S and not config.trust_stamps:
                 raise StampError(
-                    f"{skew}; nothing was written: ingest with --time-source log (the recorder's "
-                    "clock for both), or --time-source header to keep the stamps as they are"
+                    f"{skew}: each cloud would get the pose of another moment; nothing was "
+                    "written: ingest with --time-source log (the recorder's clock for both), or "
+                    "--time-source header to keep the stamps as they are"
                 )
-            work.warnings.append(f"{skew}; if the two clocks differ, ingest with --time-source log")
+            # The stamps alone cannot tell a clock that is off from a driver that delivers late.
+            work.warnings.append(
+                f"{skew}: if their clocks differ, each cloud got the pose of another moment "
+                "(ingest with --time-source log); if a driver delivered its messages late, the "
+                "stamps are right"
+            )
         fix_stamps = np.unique(work.fix_t)  # the aligner's sorted stamps, repeats dropped
         stepped = _drop_seconds_held_twice(frames, work, config, staging)
         work.warnings.extend([f"{selection.cloud.topic}: {stepped}"] if stepped else [])
