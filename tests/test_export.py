@@ -269,3 +269,21 @@ def test_export_and_review_give_one_event_list_time_without_clouds_included(
         (int(m["start_ns"]), int(m["end_ns"])) for name, m in metadata if name == "agrilog.event"
     }
     assert exported == set(zip(reviewed["start_ns"], reviewed["end_ns"], strict=True))
+
+
+def test_export_without_a_field_warns_its_events_are_not_reviews(
+    field_run, small_trained, tmp_path
+):
+    # Without --field the row ends are unknown: every low stretch became an event, row-end
+    # drops included (6 against review's 1), and the --json said "warnings": [].
+    import json
+
+    _, run_dir = field_run
+    args = ["export", str(run_dir), "--model", str(small_trained[1].out_dir)]
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "a.mcap"), "--json"])
+    assert result.exit_code == 0, result.output
+    (warning,) = [w for w in json.loads(result.stdout)["warnings"] if "--field" in w]
+    assert "row ends" in warning and "review" in warning
+    result = runner.invoke(app, [*args, "--out", str(tmp_path / "b.mcap")])
+    assert result.exit_code == 0, result.output
+    assert "without --field" in " ".join(result.output.split())

@@ -16,7 +16,8 @@ The MCAP (ROS 2 types, CDR) holds, at each cloud's stamp:
 - `/agrilog/events` std_msgs/String at the start of each low-delta episode (delta < 0.5 for at
   least `min_event_s`) in a row's core (with a field the in-row core of `agrilog review`'s
   passes, so an event is the same here and in its report; without one, where the in-row flag
-  is up), also an `agrilog.event` MCAP metadata record each,
+  is up, else anywhere: row ends and headlands too, which a warning says), also an
+  `agrilog.event` MCAP metadata record each,
 - the metadata record `agrilog.map`: the CRS, and the origin of map in it and in WGS84, and
   `agrilog.scoring`: the model (its path and model.json's sha256) and the rule behind delta.
 
@@ -147,7 +148,7 @@ class ReviewLog:
     timeline: Path
     frames: int
     topics: tuple[str, ...]
-    warnings: tuple[str, ...] = ()  # a label mismatch that was allowed
+    warnings: tuple[str, ...] = ()  # a label mismatch that was allowed; no field given
 
 
 REVIEW_LOG = "an MCAP written by `agrilog export`"
@@ -331,7 +332,26 @@ def export_review(
         with atomic_output_file(timeline_path) as table:
             timeline = pa.Table.from_pandas(_timeline(scored, labels), preserve_index=False)
             pq.write_table(timeline.cast(marked_schema(timeline.schema, TIMELINE_KIND)), table)
-    return ReviewLog(out, timeline_path, len(scored), tuple(topics), opened.warnings)
+    warnings = opened.warnings if field is not None else (*opened.warnings, _fieldless(scored))
+    return ReviewLog(out, timeline_path, len(scored), tuple(topics), warnings)
+
+
+def _fieldless(scored: pd.DataFrame) -> str:
+    """The line an export without a field gives: its events are not the ones review finds.
+
+    Without the rows their ends are unknown, so a stretch of low delta as the robot leaves a
+    row (or, without an in-row flag, in a headland) is an event here and none in the report.
+    """
+    where = (
+        "while the log's in-row flag is up, row ends included"
+        if scored["in_row_flag"].notna().any()
+        else "row ends and headlands included"
+    )
+    return (
+        f"without --field the events are every low-confidence stretch ({where}), not the "
+        "in-row events of `agrilog review`, which looks in each row's core only; give --field "
+        "for the same events"
+    )
 
 
 def _in_row(scored: pd.DataFrame) -> np.ndarray:
