@@ -244,3 +244,26 @@ def test_variance_fusion_carries_the_maps_error_over_unconfident_stretches():
     assert np.abs(blend.gnss_correction).max() < 0.005  # a third of the bias at most
     fused = blend.fused(lidar, gnss)
     assert _rms((fused - truth)[stretch]) <= 1.1 * _rms((gnss - truth)[stretch])
+
+
+@pytest.mark.parametrize("fusion", ["paper", "variance"])
+def test_fusion_page_describes_the_blend_it_used(fusion, tmp_path):
+    # The page always gave equation (3) although the default blend is the variance one.
+    from agrilog.navigation.figures import write_fusion_html
+
+    report = {
+        "run": "run",
+        "delta": "raw",
+        "config": {"fusion": fusion},
+        "passes": [],
+        "inputs": {},
+        "warnings": [],
+        "agrilog_version": "0",
+        "created": "now",
+    }
+    page = tmp_path / "report.html"
+    write_fusion_html(page, report, {})
+    text = page.read_text()
+    paper = "d = delta &middot; LiDAR + (1 &minus; delta) &middot; GNSS"
+    assert (paper in text) == (fusion == "paper")
+    assert ("inverse-variance" in text) == (fusion == "variance")

@@ -10,6 +10,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from agrilog.evaluation.figures import zone_spans
+from agrilog.navigation.fusion import PAPER, VARIANCE
 from agrilog.navigation.passes import FusionPass
 from agrilog.reports.html import fmt_cell, write_page
 
@@ -69,6 +70,17 @@ def write_fusion_plot(path: Path, passes: list[FusionPass], title: str) -> None:
     fig.savefig(path, dpi=90)
 
 
+# What "fused" means on the page, by `agrilog fuse --fusion`: the blend that made its numbers.
+BLENDS = {
+    PAPER: "the paper's equation (3), d = delta &middot; LiDAR + (1 &minus; delta) &middot; GNSS",
+    VARIANCE: "the inverse-variance blend, d = w &middot; LiDAR + (1 &minus; w) &middot; "
+    "(GNSS + c), w = delta &middot; var<sub>GNSS</sub> / (var<sub>GNSS</sub> + "
+    "var<sub>LiDAR</sub>), the LiDAR's variance from the tracker's recent spread against GNSS "
+    "and c the map's error as the confident LiDAR saw it, lateral only (<code>--fusion "
+    "paper</code>: equation (3), weight delta; fusion.parquet holds both)",
+}
+
+
 def _cm(value: float | None) -> str:
     return "–" if value is None else f"{100 * value:.1f}"
 
@@ -93,7 +105,7 @@ def write_fusion_html(path: Path, report: dict[str, Any], images: dict[str, Path
         rows.append("<tr>" + "".join(f"<td>{c}</td>" for c in cells) + "</tr>")
     body = f"""<h1>Hybrid row following, replayed</h1>
 <p>Run <b>{html.escape(report["run"])}</b>. Lateral deviation from the row as the LiDAR tracker, the
-GNSS pose against the mapped row line, and their fusion d = delta &middot; LiDAR + (1 &minus; delta) &middot; GNSS
+GNSS pose against the mapped row line, and their fusion, {BLENDS[report["config"]["fusion"]]}
 (delta {html.escape(report["delta"])}). Errors against the truth in cm (RMS over the frames the LiDAR tracked;
 "all": every frame, fused falling back to GNSS where the LiDAR lost the row).</p>
 <table id="fusion"><tr><th rowspan="2">row</th><th rowspan="2">pass</th><th rowspan="2">LiDAR tracked</th>

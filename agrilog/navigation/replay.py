@@ -1,8 +1,9 @@
 """`agrilog fuse`: replay the hybrid navigation of a run over its row passes.
 
 For every frame of every pass over the chosen rows: the LiDAR row tracker's deviation, the GNSS
-deviation from the row's georeferenced line, delta from the model, and their fusion by
-equation (3). Where the run has a ground truth (`--truth`, parquet or CSV, see `navigation.truth`; simulated
+deviation from the row's georeferenced line, delta from the model, and their fusion: by
+`fusion`, the inverse-variance blend (the default) or equation (3); report.html describes the
+one used. Where the run has a ground truth (`--truth`, parquet or CSV, see `navigation.truth`; simulated
 runs: the `truth.parquet` beside the log), each signal's error against it.
 
 Scopes of the numbers, per pass: *pass* is all of it, *row* the row and `shift` metres beyond
