@@ -313,3 +313,29 @@ def test_roles_label_picked_for_a_field_without_any_are_the_models_later(field_r
     assert result.exit_code == 0, result.output
     evaluated = {p["row"] for p in json.loads(result.stdout)["report"]["passes"]}
     assert evaluated == {row for row, role in picked.items() if role == "test"}
+
+
+def test_label_names_the_rows_no_run_drives(field_run, tmp_path):
+    # Rows r02 and r03 moved 55 km away: label said only "the validation split is empty".
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    sim, run_dir = field_run
+    geojson = json.loads(Path(sim.field).read_text())
+    for feature in geojson["features"]:
+        if feature["properties"]["id"] in ("r02", "r03"):
+            coords = feature["geometry"]["coordinates"]
+            feature["geometry"]["coordinates"] = [[lon, lat + 0.5] for lon, lat in coords]
+    far = tmp_path / "far.geojson"
+    far.write_text(json.dumps(geojson))
+    out = tmp_path / "ds"
+    args = ["label", str(run_dir), "--field", str(far), "--out", str(out), "--hough-size", "32"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    (warning,) = [
+        w for w in json.loads((out / "dataset.json").read_text())["warnings"] if "r02" in w
+    ]
+    assert "rows r02, r03" in warning and "no frame of the runs lies on them" in warning
+    assert str(far) in warning
+    assert "rows r02, r03" in " ".join(result.output.split())

@@ -410,6 +410,26 @@ def _preview_choice(samples: pd.DataFrame) -> set[int]:
     return out
 
 
+def undriven_rows_warnings(fields: list[Field], samples: pd.DataFrame) -> list[str]:
+    """A line per field that has rows no frame of any run lies on (in their corridors).
+
+    Such a row adds no sample, and what it was given to (train, val, test) then lacks it: an
+    empty split says so, but not why, when rows were surveyed elsewhere or belong to another
+    block.
+    """
+    driven = set(samples["row_id"]) if "row_id" in samples else set()
+    out = []
+    for field in fields:
+        ids = [r.row_id for r in field.rows if r.row_id not in driven]
+        if ids:
+            rows, them = ("rows", "them") if len(ids) > 1 else ("row", "it")
+            out.append(
+                f"{rows} {', '.join(ids)} of {field.path}: no frame of the runs lies on {them} "
+                "(is it the runs' field?)"
+            )
+    return out
+
+
 def _manifest(
     runs: list[Run],
     fields: list[Field],
@@ -429,6 +449,7 @@ def _manifest(
         for split in ("train", "val", "test", "unused")
     }
     warnings = [w for f in fields for w in f.warnings]
+    warnings += undriven_rows_warnings(fields, samples)
     if balance.kept_each == 0:
         warnings.append(
             "the validation split is empty: the field needs a val row and U-turns outside test rows"
