@@ -365,3 +365,51 @@ def test_passes_driven_across_their_row_are_warned_about(field_run):
     assert across_rows_warnings([drive(row.direction), drive(row.direction + np.pi)], field) == []
     (said,) = across_rows_warnings([drive(row.direction + np.pi / 2)], field)
     assert f"row {row.row_id}: the robot headed 90 deg off its line" in said
+
+
+def _with_a_far_test_row(sim, path, *, r04_role="test"):
+    """The run's field and one more test row, 200 m east of the others, that no pass reaches."""
+    document = json.loads(Path(sim.field).read_text())
+    feature = json.loads(json.dumps(document["features"][0]))
+    feature["properties"].update(id="far", role="test")
+    feature["geometry"]["coordinates"] = [
+        [lon + 0.003, lat] for lon, lat in feature["geometry"]["coordinates"]
+    ]
+    document["features"].append(feature)
+    for f in document["features"]:
+        if f["properties"]["id"] == "r04":
+            f["properties"]["role"] = r04_role
+    path.write_text(json.dumps(document))
+    return path
+
+
+@pytest.mark.parametrize("command", ["evaluate", "fuse"])
+def test_all_test_leaves_out_the_test_rows_the_run_does_not_drive(
+    command, small_trained, field_run, tmp_path
+):
+    # One undriven test row made `--row all-test` refuse everything ("row far is not driven"),
+    # while review and season show it as "-" and go on.
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    sim, run_dir = field_run
+    field = _with_a_far_test_row(sim, tmp_path / "field.geojson")
+    args = [command, str(run_dir), "--model", str(small_trained[1].out_dir), "-f", str(field)]
+    out = tmp_path / "out"
+    result = CliRunner().invoke(app, [*args, "--row", "all-test", "--out", str(out), "--json"])
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.stdout)["report"]
+    assert {p["row"] for p in report["passes"]} == {"r04"}
+    (warning,) = [w for w in report["warnings"] if "far" in w]
+    assert "--row all-test" in warning and "not driven" in warning
+    # A row named on its own is still refused, and so is a group none of whose rows is driven.
+    for rows, field_path in (
+        (["--row", "far"], field),
+        (["--row", "all-test"], _with_a_far_test_row(sim, tmp_path / "f2.geojson", r04_role="val")),
+    ):
+        args[-1] = str(field_path)
+        result = CliRunner().invoke(app, [*args, *rows, "--out", str(tmp_path / "no"), "-q"])
+        assert result.exit_code == 1, result.output
+        assert "far" in result.output and "not driven" in result.output
+        assert not (tmp_path / "no").exists()

@@ -24,6 +24,7 @@ from agrilog.geo.field import (
     check_near,
     chosen_rows,
     load_field,
+    row_group,
 )
 from agrilog.labels.config import LabelConfig
 from agrilog.manifest import sha256_of
@@ -110,26 +111,51 @@ def every_pass(scored: pd.DataFrame, field: Field, *, shift: float) -> tuple[Row
     return tuple(sorted(passes, key=lambda p: int(p.frames["stamp_ns"].iloc[0])))
 
 
-def check_driven(run: Run, field: Field, named: Sequence[str], *, shift: float) -> None:
-    """Refuse a run that drives none of the field's rows, or a named row it does not drive.
+def check_driven(
+    run: Run, field: Field, rows: Sequence[str], *, shift: float
+) -> tuple[tuple[RowPass, ...], tuple[str, ...]]:
+    """Refuse a run that drives none of the rows, or a named row it misses; give its passes.
 
-    Passes depend on the kept frames' positions and flags alone, so they are found here on
-    those, before any scoring: a wrong --row or field costs seconds of loading, not a scoring
-    of the whole run.
+    Returns the passes found and the rows of a group (`all-test`) the run does not drive. A
+    group stands for the rows of a role, some of which one run may never reach (review and
+    season show them as "-"): those are left out, and only a group none of whose rows is
+    driven, with no row named beside it, is refused. Passes depend on the kept frames'
+    positions and flags alone, so they are found here on those, before any scoring: a wrong
+    --row or field costs seconds of loading, not a scoring of the whole run.
     """
-    driven = {p.row_id for p in every_pass(run.kept[SCORED_COLUMNS], field, shift=shift)}
+    passes = every_pass(run.kept[SCORED_COLUMNS], field, shift=shift)
+    driven = {p.row_id for p in passes}
     if not driven:
         raise GeometryError(
             f"{run.path}: the run drives none of the rows of {field.path} "
             f"(rows: {', '.join(r.row_id for r in field.rows)})"
         )
+    names = ", ".join(r.row_id for r in field.rows if r.row_id in driven)
+    named = [name for name in rows if row_group(name) is None]
     missing = [row_id for row_id in named if row_id not in driven]
     if missing:
-        names = [r.row_id for r in field.rows if r.row_id in driven]
         raise GeometryError(
-            f"{run.path}: row {missing[0]} is not driven in this run "
-            f"(rows driven: {', '.join(names) or 'none'})"
+            f"{run.path}: row {missing[0]} is not driven in this run (rows driven: {names})"
         )
+    grouped = [r for r in chosen_rows(field, rows) if r not in named] if rows else []
+    left_out = tuple(r for r in grouped if r not in driven)
+    if left_out and len(left_out) == len(grouped) and not named:
+        groups = ", ".join(name for name in rows if row_group(name) is not None)
+        raise GeometryError(
+            f"{run.path}: no row of --row {groups} is driven in this run ({', '.join(left_out)} "
+            f"not driven; rows driven: {names})"
+        )
+    return passes, left_out
+
+
+def left_out_warning(run: Run, field: Field, rows: Sequence[str], left_out: Sequence[str]) -> str:
+    """The line that names the rows of a group a run does not drive, which it reviews without."""
+    groups = ", ".join(name for name in rows if row_group(name) is not None)
+    kind = "rows" if len(left_out) > 1 else "row"
+    return (
+        f"--row {groups}: {kind} {', '.join(left_out)} of {field.path} not driven in run "
+        f"{run.path.name}, left out"
+    )
 
 
 def review_labels(
@@ -173,8 +199,9 @@ def open_scored_run(
     `all-test`, checked before scoring); none: every row of the field. A run that drives none
     of the field's rows is refused, unless `find_passes` is False (the export labels frames and
     needs no pass); without a field (the export's labels are optional) there are no passes.
-    `rule` names the decision rule of delta (None: each model's default). `what` names the
-    command in the refusals.
+    A row of a group (`all-test`) the run does not drive is left out of the chosen rows, with
+    a warning (`check_driven`). `rule` names the decision rule of delta (None: each model's
+    default). `what` names the command in the refusals.
     """
     if not model_paths:
         raise ConfigError("name at least one --model")
@@ -207,7 +234,10 @@ def open_scored_run(
         kept = run.kept
         check_near(field, kept["x"].to_numpy(float), kept["y"].to_numpy(float), str(run.path))
         if find_passes:
-            check_driven(run, field, chosen if rows else (), shift=labels.shift_m)
+            _, left_out = check_driven(run, field, rows or (), shift=labels.shift_m)
+            if left_out:
+                chosen = tuple(r for r in chosen if r not in left_out)
+                warnings.append(left_out_warning(run, field, rows or (), left_out))
     for model in models:
         warnings += scored_run_warnings(run.path, run.manifest, run.kept, model.health, model.path)
         warnings += [w for w in [calibrated_here_warning(run, model, chosen)] if w]

@@ -339,6 +339,12 @@ def check_near(field: Field, x: np.ndarray, y: np.ndarray, where: str) -> None:
         )
 
 
+def row_group(name: str) -> str | None:
+    """The role a `--row` name stands for (`all-test`: test), None for a row id."""
+    role = name.removeprefix("all-")
+    return role if name.startswith("all-") and role in ROLES else None
+
+
 def chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
     """The row ids asked for, each once; `all-test`, `all-train`, `all-val`: that role's rows.
 
@@ -347,8 +353,8 @@ def chosen_rows(field: Field, rows: Sequence[str]) -> list[str]:
     ids = [r.row_id for r in field.rows]
     chosen: list[str] = []
     for name in rows:
-        role = name.removeprefix("all-")
-        if name.startswith("all-") and role in ROLES:
+        role = row_group(name)
+        if role is not None:
             of_role = [r.row_id for r in field.rows if r.role == role]
             if not of_role:
                 raise GeometryError(
