@@ -267,3 +267,43 @@ def test_fusion_page_describes_the_blend_it_used(fusion, tmp_path):
     paper = "d = delta &middot; LiDAR + (1 &minus; delta) &middot; GNSS"
     assert (paper in text) == (fusion == "paper")
     assert ("inverse-variance" in text) == (fusion == "variance")
+
+
+def _truth_variant(tmp_path, sim, change):
+    truth = change(pd.read_parquet(sim.truth))
+    path = tmp_path / "truth.parquet"
+    truth.to_parquet(path)
+    return path
+
+
+def _half_a_frame_later(truth):
+    step = int(np.median(np.diff(truth["stamp_ns"])))
+    return truth.assign(stamp_ns=truth["stamp_ns"] + step // 2)
+
+
+def _other_row_ids(truth):
+    return truth.assign(track_row="row-" + truth["track_row"].astype(str))
+
+
+@pytest.mark.parametrize(
+    ("change", "match"),
+    [
+        (_half_a_frame_later, "none of its stamp_ns is the stamp of a cloud"),
+        (_other_row_ids, "its track_row never names the row"),
+    ],
+)
+def test_fuse_refuses_a_truth_that_matches_no_frame(
+    field_run, small_trained, tmp_path, change, match
+):
+    # Another run's truth, or one with other row ids, gave one "no truth for the frames of row"
+    # warning per row, a table of dashes and exit 0.
+    sim, run_dir = field_run
+    truth = _truth_variant(tmp_path, sim, change)
+    out = tmp_path / "fusion"
+    args = ["fuse", str(run_dir), "--model", str(small_trained[1].out_dir), "-f", str(sim.field)]
+    result = runner.invoke(app, [*args, "--truth", str(truth), "--out", str(out), "-q"])
+    assert result.exit_code == 1, result.output
+    text = result.output.strip()
+    assert text.startswith(f"error: {truth}: ") and match in " ".join(text.split()), text
+    assert len(text.splitlines()) <= 3 and "Traceback" not in text
+    assert not out.exists()

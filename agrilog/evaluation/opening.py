@@ -9,7 +9,7 @@ review (one layer up, beside each other) can both use it.
 from __future__ import annotations
 
 import logging
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -187,6 +187,7 @@ def open_scored_run(
     find_passes: bool = True,
     rule: str | None = None,
     what: str = "review",
+    check_passes: Callable[[Sequence[RowPass]], None] | None = None,
     progress: ProgressFn | None = None,
 ) -> ScoredRun:
     """Load and check the inputs, score the run with each model and find every pass.
@@ -201,7 +202,9 @@ def open_scored_run(
     needs no pass); without a field (the export's labels are optional) there are no passes.
     A row of a group (`all-test`) the run does not drive is left out of the chosen rows, with
     a warning (`check_driven`). `rule` names the decision rule of delta (None: each model's
-    default). `what` names the command in the refusals.
+    default). `what` names the command in the refusals. `check_passes` is given the passes
+    found on the kept frames, before the scoring, to refuse a caller's input that fits none of
+    them (fuse: a truth of another run).
     """
     if not model_paths:
         raise ConfigError("name at least one --model")
@@ -234,10 +237,12 @@ def open_scored_run(
         kept = run.kept
         check_near(field, kept["x"].to_numpy(float), kept["y"].to_numpy(float), str(run.path))
         if find_passes:
-            _, left_out = check_driven(run, field, rows or (), shift=labels.shift_m)
+            found, left_out = check_driven(run, field, rows or (), shift=labels.shift_m)
             if left_out:
                 chosen = tuple(r for r in chosen if r not in left_out)
                 warnings.append(left_out_warning(run, field, rows or (), left_out))
+            if check_passes is not None:
+                check_passes(found)
     for model in models:
         warnings += scored_run_warnings(run.path, run.manifest, run.kept, model.health, model.path)
         warnings += [w for w in [calibrated_here_warning(run, model, chosen)] if w]

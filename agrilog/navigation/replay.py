@@ -23,6 +23,7 @@ from __future__ import annotations
 from collections.abc import Sequence
 from concurrent.futures import Future, ThreadPoolExecutor
 from dataclasses import asdict, dataclass
+from functools import partial
 from pathlib import Path
 from typing import Any
 
@@ -54,7 +55,7 @@ from agrilog.navigation.fusion import (
 from agrilog.navigation.gnss import gnss_deviation, wrap_angle
 from agrilog.navigation.passes import FusionPass, ScopeErrors
 from agrilog.navigation.tracking import RowTrack, TrackerParams, track_rows
-from agrilog.navigation.truth import find_truth, load_truth
+from agrilog.navigation.truth import check_truth_matches, find_truth, load_truth
 from agrilog.progress import ProgressFn
 from agrilog.runs.run import Run, load_run
 
@@ -215,7 +216,8 @@ def replay(
     run = load_run(run_path)
     if truth_path is None:
         truth_path = find_truth([Path(s["path"]) for s in run.manifest.get("sources", [])])
-    # The truth is checked before the scoring, so that a wrong file is refused at once.
+    # The truth is checked before the scoring, so that a wrong file is refused at once: its
+    # columns and span here, that it meets the run's passes once they are found (opening).
     time = run.manifest["time"]
     truth = None if truth_path is None else load_truth(truth_path, time["start_ns"], time["end_ns"])
     opened = open_scored_run(
@@ -227,6 +229,7 @@ def replay(
         allow_label_mismatch=allow_label_mismatch,
         rule=rule,
         what="replay",
+        check_passes=None if truth is None else partial(check_truth_matches, truth_path, truth),
         progress=progress,
     )
     field, shift = opened.field, opened.shift

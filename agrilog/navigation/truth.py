@@ -10,18 +10,25 @@ per cloud stamp of the run, the columns below, in parquet or CSV:
 
 The line's direction is taken the way the robot faces, so both numbers are the ones a steering
 controller would use (the convention of docs/architecture.md, "Hybrid navigation replay"). Rows
-without a truth (a U-turn far from any row) may hold NaN deviations.
+without a truth (a U-turn far from any row) may hold NaN deviations. A truth none of whose stamps
+is a cloud of the run's passes with the row the robot is on there (another run's, another
+field's ids) is refused, as one with no stamp in the run's time is.
 """
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import pandas as pd
 
 from agrilog.errors import SchemaValidationError
 from agrilog.manifest import require_columns
+
+if TYPE_CHECKING:
+    from agrilog.evaluation.passes import RowPass
 
 TRUTH_COLUMNS = ("stamp_ns", "track_row", "lateral_m", "heading_dev_rad")
 TRUTH_FORMATS = {".parquet": "parquet", ".pq": "parquet", ".csv": "csv"}
@@ -108,3 +115,33 @@ def load_truth(path: Path, start_ns: int, end_ns: int) -> pd.DataFrame:
             "heading_dev_rad": heading,
         }
     )
+
+
+def check_truth_matches(path: Path, truth: pd.DataFrame, passes: Sequence[RowPass]) -> None:
+    """Refuse a truth that gives no frame of the run's passes its deviation from its row.
+
+    `load_truth`'s span check lets through another run's truth whose stamps fall inside this
+    run's time but on none of its clouds, and one whose track_row names other rows than the
+    field's: each would leave every pass without a truth, and the report a table of dashes.
+    """
+    frames = [p.frames["stamp_ns"].to_frame().assign(row=p.row_id) for p in passes]
+    if not frames:
+        return
+    driven = pd.concat(frames, ignore_index=True)
+    # A row id in a multi-field dataset is "<field>/<id>"; the truth knows the bare id.
+    driven["row"] = driven["row"].str.rsplit("/", n=1).str[-1]
+    met = driven.merge(truth[["stamp_ns", "track_row"]], on="stamp_ns")
+    if met.empty:
+        raise SchemaValidationError(
+            f"{path}: none of its stamp_ns is the stamp of a cloud the run keeps on a row (the "
+            f"truth spans {int(truth['stamp_ns'].min())} to {int(truth['stamp_ns'].max())} ns): "
+            "another run's truth, or its clock shifted?"
+        )
+    if not (met["track_row"] == met["row"]).any():
+        named = sorted(set(met["track_row"]))
+        shown = ", ".join(named[:5]) + (", ..." if len(named) > 5 else "")
+        rows = ", ".join(dict.fromkeys(driven["row"]))
+        raise SchemaValidationError(
+            f"{path}: its track_row never names the row the run is on at those stamps (it "
+            f"names {shown}; rows driven: {rows}): another run's truth, or other row ids?"
+        )
