@@ -102,13 +102,40 @@ def test_the_band_past_the_envelope_is_stored_and_older_models_keep_theirs():
     )
     assert envelope is not None
     high, scale = envelope.high["health_near"], envelope.scale["health_near"]
-    past = pd.DataFrame({"health_near": high + scale * np.array([0.0, 1.0, 1.5, 3.0])})
+    # Frames of four runs: no play carries from one to the next, the band alone.
+    past = pd.DataFrame(
+        {"health_near": high + scale * np.array([0.0, 1.0, 1.5, 3.0]), "run": list("abcd")}
+    )
     np.testing.assert_allclose(envelope.delta(past), [1.0, 2 / 3, 0.5, 0.0])
     stored = envelope.as_dict()
-    assert stored["half_at_scales"] == 1.5
+    assert stored["half_at_scales"] == 1.5 and stored["play_scales"] == 0.25
     jsonschema.validate(stored, load_schema("model")["properties"]["health"])
     del stored["half_at_scales"]  # a model.json written before the band was stored
     np.testing.assert_allclose(HealthEnvelope.from_dict(stored).delta(past), [1.0, 0.5, 0.25, 0.0])
+
+
+def test_a_statistic_hovering_at_the_bands_middle_does_not_flip_delta_but_a_rise_passes():
+    rng = np.random.default_rng(5)
+    envelope = fit_envelope(
+        pd.DataFrame({"health_near": rng.normal(0.5, 0.01, 400)}), {"frames": 400}
+    )
+    assert envelope is not None
+    high, scale = envelope.high["health_near"], envelope.scale["health_near"]
+    # In time order: at the middle (1.5 scales past) with noise of 0.2 scales, then a fault.
+    wobble = 1.5 + 0.2 * np.where(np.arange(40) % 2, 1.0, -1.0)
+    series = np.r_[wobble, np.full(10, 4.0)]
+    frames = pd.DataFrame({"health_near": high + scale * series, "stamp_ns": np.arange(50)})
+    held = envelope.delta(frames)
+    unheld = HealthEnvelope.from_dict({**envelope.as_dict(), "play_scales": 0.0}).delta(frames)
+
+    def flips(delta: np.ndarray) -> int:
+        return int(np.abs(np.diff((delta[:40] >= 0.5).astype(int))).sum())
+
+    assert flips(unheld) >= 30 and flips(held) <= 1
+    assert (held[40:] == 0.0).all()  # a fault's rise passes through, less a quarter scale
+    older = envelope.as_dict()
+    del older["play_scales"]  # a model.json written before the play: scored without one
+    np.testing.assert_allclose(HealthEnvelope.from_dict(older).delta(frames), unheld)
 
 
 def test_missing_returns_of_a_cloud_that_drops_them_count_only_for_a_model_that_knows_it():
