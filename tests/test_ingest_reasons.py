@@ -927,16 +927,20 @@ def test_fix_and_frame_options_that_cannot_hold_are_refused_and_unchecked_fixes_
     ), run.manifest["warnings"]
 
 
-def test_two_recordings_of_one_time_are_refused_as_one_run(tmp_path):
-    # Two robots (or a day's logs named together) over the same seconds: their fixes differ,
-    # and merged into one run the poses would jump between the two places.
+def _two_recordings(tmp_path):
+    """Two logs of the same seconds whose fixes differ: two robots, or a day's logs together."""
     f = factory()
     here = write_log(tmp_path / "a.mcap", simple_run(f, 3.0))
     moved = [
         (t, m, lt, fix(f, lt - 1_000_000, lat=49.07)) if t == "/gps/fix" else (t, m, lt, msg)
         for t, m, lt, msg in simple_run(f, 3.0, cloud_stamp=lambda s: s + 7)
     ]
-    there = write_log(tmp_path / "b.mcap", moved)
+    return f, here, write_log(tmp_path / "b.mcap", moved)
+
+
+def test_two_recordings_of_one_time_are_refused_as_one_run(tmp_path):
+    # Merged into one run the poses would jump between the two places.
+    _, here, there = _two_recordings(tmp_path)
     result = _cli("ingest", here, there, "--out", tmp_path / "run", "-q")
     assert result.exit_code == 1 and not (tmp_path / "run").exists()
     (line,) = _lines(result)
@@ -947,13 +951,7 @@ def test_two_recordings_of_one_time_are_refused_as_one_run(tmp_path):
 def test_inspect_warns_of_two_recordings_that_ingest_refuses_as_one_run(tmp_path):
     # The same two logs as above, and two logs years apart: inspect shows them, but says in one
     # line each that ingest would refuse them as one run, and how to ingest them instead.
-    f = factory()
-    here = write_log(tmp_path / "a.mcap", simple_run(f, 3.0))
-    moved = [
-        (t, m, lt, fix(f, lt - 1_000_000, lat=49.07)) if t == "/gps/fix" else (t, m, lt, msg)
-        for t, m, lt, msg in simple_run(f, 3.0, cloud_stamp=lambda s: s + 7)
-    ]
-    there = write_log(tmp_path / "b.mcap", moved)
+    f, here, there = _two_recordings(tmp_path)
     later = write_log(tmp_path / "c.mcap", simple_run(f, t0=T0 + 3 * YEAR))
     for other, said in (
         (there, "two recordings, not the split files of one"),

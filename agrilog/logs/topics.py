@@ -9,7 +9,7 @@ anything.
 from __future__ import annotations
 
 import math
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field, replace
 from itertools import islice
 from typing import Any, Literal
@@ -81,30 +81,44 @@ FIX_SAMPLE = 50  # fixes read of each NavSatFix topic when there are several to 
 RTK_STATUS = 2  # NavSatStatus.STATUS_GBAS_FIX: what RTK receivers report
 
 
+def _candidates(role: str, topics: dict[str, TopicInfo]) -> list[str]:
+    """The topics of a role's types that decode and hold messages."""
+    return [
+        t.topic
+        for t in topics.values()
+        if t.msgtype in ROLE_TYPES[role] and t.decodable and t.count
+    ]
+
+
+def _sampled(logs: Any, topic: str, n: int, holds: Callable[[Any], bool]) -> tuple[int, int]:
+    """(messages decoded, those `holds` is true of) among the first `n` of a topic."""
+    read = true = 0
+    for raw in islice(logs.messages([topic]), n):
+        try:
+            true += bool(holds(logs.deserialize(raw)))
+        except (AgrilogError, AttributeError, TypeError, ValueError):
+            continue
+        read += 1
+    return read, true
+
+
+def _is_rtk(msg: Any) -> bool:
+    return int(msg.status.status) >= RTK_STATUS and math.isfinite(msg.latitude)
+
+
 def rtk_shares(logs: Any, topics: dict[str, TopicInfo]) -> dict[str, float]:
     """The share of RTK fixes among the first FIX_SAMPLE of each NavSatFix topic, where several.
 
     A robot may log an SBAS receiver beside its RTK one, or the same fix twice: the topic with
     the most messages is not the one to trust. One topic alone needs no reading.
     """
-    fixes = [
-        t.topic
-        for t in topics.values()
-        if t.msgtype in ROLE_TYPES["fix"] and t.decodable and t.count
-    ]
+    fixes = _candidates("fix", topics)
     if len(fixes) < 2:
         return {}
     shares = {}
     for topic in fixes:
-        good = seen = 0
-        for raw in islice(logs.messages([topic]), FIX_SAMPLE):
-            try:
-                msg = logs.deserialize(raw)
-                good += int(msg.status.status) >= RTK_STATUS and math.isfinite(msg.latitude)
-            except (AgrilogError, AttributeError, TypeError, ValueError):
-                pass
-            seen += 1
-        shares[topic] = good / seen if seen else 0.0
+        read, rtk = _sampled(logs, topic, FIX_SAMPLE, _is_rtk)
+        shares[topic] = rtk / read if read else 0.0
     return shares
 
 
@@ -117,22 +131,12 @@ def headings_unset(logs: Any, topics: dict[str, TopicInfo]) -> dict[str, str]:
     Each with why, in words; `holds_no_heading` tells such a message. A LiDAR's own IMU would
     win by its count over the GNSS heading and turn every cloud.
     """
-    candidates = [
-        t.topic
-        for t in topics.values()
-        if t.msgtype in ROLE_TYPES["heading"] and t.decodable and t.count
-    ]
+    candidates = _candidates("heading", topics)
     if len(candidates) < 2:
         return {}
     unset = {}
     for topic in candidates:
-        read = empty = 0
-        for raw in islice(logs.messages([topic]), HEADING_SAMPLE):
-            try:
-                empty += holds_no_heading(logs.deserialize(raw))
-            except (AgrilogError, AttributeError, TypeError, ValueError):
-                continue
-            read += 1
+        read, empty = _sampled(logs, topic, HEADING_SAMPLE, holds_no_heading)
         if read and empty == read:
             unset[topic] = (
                 f"{topic} holds no heading in its first {read} messages ({NO_ORIENTATION}, or "
