@@ -73,9 +73,10 @@ UNSTORED_HALF_AT_SCALES = 1.0  # the band of a model.json written before it was 
 # The smallest change of each statistic that counts, in its own units.
 RESOLUTION = {
     # Share of the points. The sky a gap in the canopy opens moves it by 0.05 from one field to
-    # another of the same kind (docs/benchmarks.md, "The missing share's resolution"); what it
-    # alone must catch moves it further (a dropout: to 1; a 45-degree sector: by 0.12), and rain
-    # and a blocked sector stand out in health_holes and health_gap_deg besides.
+    # another of the same kind (docs/benchmarks.md, the generality matrix: "the missing share's
+    # resolution"); what it alone must catch moves it further (a dropout: to 1; a 45-degree
+    # sector: by 0.12), and rain and a blocked sector stand out in health_holes and
+    # health_gap_deg besides.
     "health_missing": 0.05,
     "health_near": 0.005,  # share of the returns
     "health_gap_deg": 6.0,  # degrees of azimuth
