@@ -739,6 +739,24 @@ def test_an_imu_without_an_orientation_estimate_is_no_heading(tmp_path):
     assert "/imu/data: none of its first 30 messages holds an orientation" in said, said
 
 
+@pytest.mark.parametrize(("shift_s", "said"), [(2.0, True), (0.0, False)])
+def test_a_heading_stamped_by_another_clock_than_the_fixes_is_warned_of(tmp_path, shift_s, said):
+    # A heading stamped 2 s ahead of the GNSS: each cloud gets the yaw of 2 s later, unsaid.
+    f = factory()
+    msgs = simple_run(f, 12.0)
+    for k in range(120):
+        t = T0 + k * SECOND // 10
+        stamp = t + int(shift_s * 1e9)
+        msgs.append(("/imu/heading", IMU_TYPE, t + 2_000_000, f.imu(stamp, "imu", 0.0, 0.01)))
+    log = write_log(tmp_path / "heading-clock.mcap", sorted(msgs, key=lambda m: m[2]))
+    run = ingest([log], tmp_path / "run")
+    lines = [w for w in run.manifest["warnings"] if w.startswith("/imu/heading and /gps/fix")]
+    assert bool(lines) is said, run.manifest["warnings"]
+    if said:
+        assert "2.00 s apart" in lines[0] and "(headings ahead)" in lines[0]
+        assert "--time-source log" in lines[0]
+
+
 @pytest.mark.parametrize(
     ("shift_s", "said_as"),
     [(-1.5, "1.50 s apart"), (0.0, None), (-0.3, None), (0.4, "0.40 s apart")],

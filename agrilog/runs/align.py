@@ -263,6 +263,7 @@ class StreamAligner:
         self.heading_frame: str | None = None  # the heading messages' frame, once one is read
         self.heading_mount_yaw: float | None = None  # its yaw in base_link, fixed when first used
         self.fix_lags: list[int] = []  # log time - header stamp of the first fixes (clocks)
+        self.heading_lags: list[int] = []  # the same of the first headings
 
     @property
     def _heading_from_track(self) -> bool:
@@ -295,6 +296,8 @@ class StreamAligner:
             elif raw.topic == heading_topic:
                 if self.heading_frame is None:  # an Odometry's body is its child frame
                     self.heading_frame = getattr(msg, "child_frame_id", msg.header.frame_id)
+                if len(self.heading_lags) < CLOCK_SAMPLE:
+                    self.heading_lags.append(raw.log_time_ns - _stamp(msg))
                 self._add_heading(self._time(msg, raw.log_time_ns), heading_yaw(msg))
             elif raw.topic == sel.flag.topic:
                 self.flags.add(raw.log_time_ns, bool(msg.data))
@@ -768,6 +771,18 @@ def clocks_apart(frames: pd.DataFrame, fix_lags: list[int]) -> float | None:
     apart = cloud_lag - float(np.median(fix_lags)) / 1e9
     past = CLOCKS_APART_AHEAD_S if cloud_lag < -STAMPED_AHEAD_S else CLOCKS_APART_S
     return apart if abs(apart) > past else None
+
+
+def stream_clocks_apart(lags: list[int], fix_lags: list[int]) -> float | None:
+    """How far another stream's stamps sit from the fixes' (s), past latency, else None.
+
+    `clocks_apart` for a stream read beside the fixes (the heading): its median lag (log time -
+    stamp) against theirs. A heading 2 s off turns each cloud by the robot's turn in 2 s.
+    """
+    if not lags or not fix_lags:
+        return None
+    apart = (float(np.median(lags)) - float(np.median(fix_lags))) / 1e9
+    return apart if abs(apart) > CLOCKS_APART_S else None
 
 
 FRAME_POSE_COLUMNS = (

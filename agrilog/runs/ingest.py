@@ -53,6 +53,7 @@ from agrilog.runs.align import (
     ProgressFn,
     StreamAligner,
     clocks_apart,
+    stream_clocks_apart,
 )
 from agrilog.runs.clock_steps import stepped_spans, twice_held_s, within
 from agrilog.runs.config import IngestConfig
@@ -240,6 +241,19 @@ def ingest(
                 f"{skew}: if their clocks differ, each cloud got the pose of another moment "
                 "(ingest with --time-source log); if a driver delivered its messages late, the "
                 "stamps are right"
+            )
+        heading_apart = (
+            stream_clocks_apart(work.heading_lags, work.fix_lags)
+            if config.time_source == "header" and work.heading_source == "topic"
+            else None
+        )
+        if heading_apart is not None:
+            work.warnings.append(
+                f"{selection.heading.topic} and {selection.fix.topic}: their header stamps are "
+                f"{abs(heading_apart):.2f} s apart against the log's time (headings "
+                f"{'behind' if heading_apart > 0 else 'ahead'}): if their clocks differ, each "
+                "cloud got the heading of another moment (ingest with --time-source log); if a "
+                "driver delivered its messages late, the stamps are right"
             )
         fix_stamps = np.unique(work.fix_t)  # the aligner's sorted stamps, repeats dropped
         stepped = _drop_seconds_held_twice(frames, work, config, staging)
