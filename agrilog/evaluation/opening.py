@@ -140,20 +140,23 @@ def check_driven(
     grouped = [r for r in chosen_rows(field, rows) if r not in named] if rows else []
     left_out = tuple(r for r in grouped if r not in driven)
     if left_out and len(left_out) == len(grouped) and not named:
-        groups = ", ".join(name for name in rows if row_group(name) is not None)
         raise GeometryError(
-            f"{run.path}: no row of --row {groups} is driven in this run ({', '.join(left_out)} "
+            f"{run.path}: no row of --row {_groups(rows)} is driven in this run ({', '.join(left_out)} "
             f"not driven; rows driven: {names})"
         )
     return passes, left_out
 
 
+def _groups(rows: Sequence[str]) -> str:
+    """The `--row` names that stand for a role's rows (`all-test`), as the user typed them."""
+    return ", ".join(name for name in rows if row_group(name) is not None)
+
+
 def left_out_warning(run: Run, field: Field, rows: Sequence[str], left_out: Sequence[str]) -> str:
     """The line that names the rows of a group a run does not drive, which it reviews without."""
-    groups = ", ".join(name for name in rows if row_group(name) is not None)
     kind = "rows" if len(left_out) > 1 else "row"
     return (
-        f"--row {groups}: {kind} {', '.join(left_out)} of {field.path} not driven in run "
+        f"--row {_groups(rows)}: {kind} {', '.join(left_out)} of {field.path} not driven in run "
         f"{run.path.name}, left out"
     )
 
@@ -318,11 +321,13 @@ def calibrated_here_warning(run: Run, model: Model, chosen: Sequence[str]) -> st
 
     Its threshold was then set on the very frames reviewed: their figures are not held out.
     """
-    calibration = model.rule.calibration or {}
-    own = sha256_of(run.path / RUN_MANIFEST)
-    if not any(r.get("sha256") == own for r in calibration.get("runs", [])):
+    calibrated_on = (model.rule.calibration or {}).get("runs", [])
+    if not calibrated_on:  # trained, not calibrated: nothing to hash
         return ""
-    fitted_on = calibration.get("rows")  # None: every row of the field
+    own = sha256_of(run.path / RUN_MANIFEST)
+    if not any(r.get("sha256") == own for r in calibrated_on):
+        return ""
+    fitted_on = (model.rule.calibration or {}).get("rows")  # None: every row of the field
     reviewed = [r for r in chosen if fitted_on is None or r in fitted_on]
     if not reviewed:
         return ""

@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 from agrilog.errors import AgrilogError, ConfigError, LogReadError
-from agrilog.logs.messages import NO_ORIENTATION, heading_yaw
+from agrilog.logs.messages import NO_ORIENTATION, header_stamp_ns, heading_yaw
 from agrilog.logs.sources import LogSet, open_logs
 from agrilog.logs.timespan import (
     MAX_POSE_GAP_S,
@@ -118,9 +118,8 @@ def _sample_topic(logs: LogSet, topic: str) -> _Sample:
             failed = failed or str(err)
             continue
         decoded += 1
-        header = getattr(msg, "header", None)
-        if header is not None:
-            stamp = int(header.stamp.sec) * 10**9 + int(header.stamp.nanosec)
+        if getattr(msg, "header", None) is not None:
+            stamp = header_stamp_ns(msg)
             offsets.append((raw.log_time_ns - stamp) / 1e9)
             stamps.append(stamp)
     ticks = np.sort(np.asarray(stamps if len(set(stamps)) >= 2 else times, dtype=np.int64))
@@ -176,8 +175,7 @@ def _first_fixes(source: Any, topic: str) -> dict[int, tuple[float, float]]:
     for _, _, raw in islice(source.messages([topic]), SAMPLE):
         try:
             msg = source.deserialize(topic, raw)
-            stamp = int(msg.header.stamp.sec) * 10**9 + int(msg.header.stamp.nanosec)
-            fixes[stamp] = (float(msg.latitude), float(msg.longitude))
+            fixes[header_stamp_ns(msg)] = (float(msg.latitude), float(msg.longitude))
         except (AgrilogError, AttributeError, TypeError, ValueError):
             continue
     return fixes

@@ -281,6 +281,12 @@ class MessageFactory:
         return self.typestore.generate_msgdef(msgtype, ros_version=self.ros_version)[0]
 
 
+def header_stamp_ns(msg: Any) -> int:
+    """A stamped message's header.stamp in integer nanoseconds."""
+    stamp = msg.header.stamp
+    return int(stamp.sec) * 1_000_000_000 + int(stamp.nanosec)
+
+
 def yaw_of_quaternion(x: float, y: float, z: float, w: float) -> float:
     """ENU yaw of an orientation quaternion (REP-103: 0 = east, counter-clockwise).
 

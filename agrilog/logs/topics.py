@@ -81,25 +81,31 @@ FIX_SAMPLE = 50  # fixes read of each NavSatFix topic when there are several to 
 RTK_STATUS = 2  # NavSatStatus.STATUS_GBAS_FIX: what RTK receivers report
 
 
-def _candidates(role: str, topics: dict[str, TopicInfo]) -> list[str]:
-    """The topics of a role's types that decode and hold messages."""
-    return [
+def _sampled(
+    logs: Any, topics: dict[str, TopicInfo], role: str, n: int, holds: Callable[[Any], bool]
+) -> dict[str, tuple[int, int]]:
+    """Per topic of a role: (messages decoded, those `holds` is true of) of its first `n`.
+
+    Only where the role has several topics: one alone has nothing to be ranked against.
+    """
+    candidates = [
         t.topic
         for t in topics.values()
         if t.msgtype in ROLE_TYPES[role] and t.decodable and t.count
     ]
-
-
-def _sampled(logs: Any, topic: str, n: int, holds: Callable[[Any], bool]) -> tuple[int, int]:
-    """(messages decoded, those `holds` is true of) among the first `n` of a topic."""
-    read = true = 0
-    for raw in islice(logs.messages([topic]), n):
-        try:
-            true += bool(holds(logs.deserialize(raw)))
-        except (AgrilogError, AttributeError, TypeError, ValueError):
-            continue
-        read += 1
-    return read, true
+    if len(candidates) < 2:
+        return {}
+    out = {}
+    for topic in candidates:
+        read = true = 0
+        for raw in islice(logs.messages([topic]), n):
+            try:
+                true += bool(holds(logs.deserialize(raw)))
+            except (AgrilogError, AttributeError, TypeError, ValueError):
+                continue
+            read += 1
+        out[topic] = (read, true)
+    return out
 
 
 def _is_rtk(msg: Any) -> bool:
@@ -110,16 +116,10 @@ def rtk_shares(logs: Any, topics: dict[str, TopicInfo]) -> dict[str, float]:
     """The share of RTK fixes among the first FIX_SAMPLE of each NavSatFix topic, where several.
 
     A robot may log an SBAS receiver beside its RTK one, or the same fix twice: the topic with
-    the most messages is not the one to trust. One topic alone needs no reading.
+    the most messages is not the one to trust.
     """
-    fixes = _candidates("fix", topics)
-    if len(fixes) < 2:
-        return {}
-    shares = {}
-    for topic in fixes:
-        read, rtk = _sampled(logs, topic, FIX_SAMPLE, _is_rtk)
-        shares[topic] = rtk / read if read else 0.0
-    return shares
+    sampled = _sampled(logs, topics, "fix", FIX_SAMPLE, _is_rtk)
+    return {topic: rtk / read if read else 0.0 for topic, (read, rtk) in sampled.items()}
 
 
 HEADING_SAMPLE = 50  # messages read of each heading topic when there are several
@@ -131,18 +131,15 @@ def headings_unset(logs: Any, topics: dict[str, TopicInfo]) -> dict[str, str]:
     Each with why, in words; `holds_no_heading` tells such a message. A LiDAR's own IMU would
     win by its count over the GNSS heading and turn every cloud.
     """
-    candidates = _candidates("heading", topics)
-    if len(candidates) < 2:
-        return {}
-    unset = {}
-    for topic in candidates:
-        read, empty = _sampled(logs, topic, HEADING_SAMPLE, holds_no_heading)
-        if read and empty == read:
-            unset[topic] = (
-                f"{topic} holds no heading in its first {read} messages ({NO_ORIENTATION}, or "
-                "the identity a driver leaves unset: an IMU without an orientation estimate)"
-            )
-    return unset
+    sampled = _sampled(logs, topics, "heading", HEADING_SAMPLE, holds_no_heading)
+    return {
+        topic: (
+            f"{topic} holds no heading in its first {read} messages ({NO_ORIENTATION}, or "
+            "the identity a driver leaves unset: an IMU without an orientation estimate)"
+        )
+        for topic, (read, empty) in sampled.items()
+        if read and empty == read
+    }
 
 
 def _ranked(role: str, candidates: list[TopicInfo], rtk: dict[str, float]) -> TopicChoice:

@@ -24,7 +24,7 @@ import pandas as pd
 
 from agrilog.errors import ConfigError, MessageDecodeError
 from agrilog.geo.projection import Projection, utm_projection
-from agrilog.logs.messages import heading_yaw
+from agrilog.logs.messages import header_stamp_ns, heading_yaw
 from agrilog.logs.pointcloud import cloud_fields
 from agrilog.logs.sources import LogSet
 from agrilog.logs.topics import TopicSelection
@@ -58,11 +58,6 @@ if TYPE_CHECKING:
 log = logging.getLogger(__name__)
 BATCH = 32
 RECENT_CLOUDS = 64  # (stamp, size) of the clouds just read: a repeat among them is a duplicate
-
-
-def _stamp(msg: Any) -> int:
-    st = msg.header.stamp
-    return int(st.sec) * 1_000_000_000 + int(st.nanosec)
 
 
 LEVER_TOLERANCE_M = 0.01  # an option this close to the log's transform repeats it
@@ -270,7 +265,7 @@ class StreamAligner:
         return self.config.heading_from_track or self.selection.heading.topic is None
 
     def _time(self, msg: Any, log_time: int) -> int:
-        return _stamp(msg) if self.config.time_source == "header" else log_time
+        return header_stamp_ns(msg) if self.config.time_source == "header" else log_time
 
     def run(self) -> None:
         """Read every message of the selected topics and place every cloud."""
@@ -291,13 +286,13 @@ class StreamAligner:
                 continue  # a garbled message on a small stream is skipped, and counted
             elif raw.topic == sel.fix.topic:
                 if len(self.fix_lags) < CLOCK_SAMPLE:
-                    self.fix_lags.append(raw.log_time_ns - _stamp(msg))
+                    self.fix_lags.append(raw.log_time_ns - header_stamp_ns(msg))
                 self._add_fix(self._time(msg, raw.log_time_ns), msg, raw.source, raw.log_time_ns)
             elif raw.topic == heading_topic:
                 if self.heading_frame is None:  # an Odometry's body is its child frame
                     self.heading_frame = getattr(msg, "child_frame_id", msg.header.frame_id)
                 if len(self.heading_lags) < CLOCK_SAMPLE:
-                    self.heading_lags.append(raw.log_time_ns - _stamp(msg))
+                    self.heading_lags.append(raw.log_time_ns - header_stamp_ns(msg))
                 self._add_heading(self._time(msg, raw.log_time_ns), heading_yaw(msg))
             elif raw.topic == sel.flag.topic:
                 self.flags.add(raw.log_time_ns, bool(msg.data))

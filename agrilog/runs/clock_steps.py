@@ -63,15 +63,19 @@ def zigzags(x: np.ndarray, y: np.ndarray) -> bool | None:
     return bool(np.median(step) > ZIGZAG_RATIO * np.median(skip))
 
 
+def dense_spans(cloud_stamps_ns: np.ndarray, fix_stamps_ns: np.ndarray) -> np.ndarray:
+    """The stretches either stream covers twice (`doubled_spans`), merged, in time order."""
+    return merged(np.concatenate([doubled_spans(cloud_stamps_ns), doubled_spans(fix_stamps_ns)]))
+
+
 def stepped_spans(
-    cloud_stamps_ns: np.ndarray, fix_stamps_ns: np.ndarray, fix_x: np.ndarray, fix_y: np.ndarray
+    dense: np.ndarray, fix_stamps_ns: np.ndarray, fix_x: np.ndarray, fix_y: np.ndarray
 ) -> np.ndarray:
-    """The dense stretches of either stream (`doubled_spans`) that a stepped clock explains.
+    """The dense stretches (`dense_spans`) that a stepped clock explains.
 
     Those whose fixes, in stamp order (`fix_stamps_ns` sorted, with their positions), zigzag,
-    or that hold too few fixes to tell; merged, in time order.
+    or that hold too few fixes to tell.
     """
-    dense = merged(np.concatenate([doubled_spans(cloud_stamps_ns), doubled_spans(fix_stamps_ns)]))
     kept = [
         (start, end)
         for start, end in dense

@@ -55,7 +55,7 @@ from agrilog.runs.align import (
     clocks_apart,
     stream_clocks_apart,
 )
-from agrilog.runs.clock_steps import stepped_spans, twice_held_s, within
+from agrilog.runs.clock_steps import dense_spans, stepped_spans, twice_held_s, within
 from agrilog.runs.config import IngestConfig
 from agrilog.runs.health import health_manifest
 from agrilog.runs.poses import (
@@ -64,7 +64,6 @@ from agrilog.runs.poses import (
     REASON_STAMP_ORDER,
     REASON_UNDECODABLE,
     REASONS,
-    SHORT_OF_QUALITY,
     fix_warnings,
     heading_against_course,
     why_no_fix,
@@ -225,50 +224,36 @@ def ingest(
             )
         apart = clocks_apart(frames, work.fix_lags) if config.time_source == "header" else None
         if apart is not None:
-            skew = (
-                f"{selection.cloud.topic} and {selection.fix.topic}: their header stamps are "
-                f"{abs(apart):.2f} s apart against the log's time (clouds "
-                f"{'behind' if apart > 0 else 'ahead'})"
-            )
+            skew = _stamps_apart(selection.cloud.topic, selection.fix.topic, apart, "clouds")
             if abs(apart) > CLOCKS_REFUSED_S and not config.trust_stamps:
                 raise StampError(
                     f"{skew}: each cloud would get the pose of another moment; nothing was "
                     "written: ingest with --time-source log (the recorder's clock for both), or "
                     "--time-source header to keep the stamps as they are"
                 )
-            # The stamps alone cannot tell a clock that is off from a driver that delivers late.
-            work.warnings.append(
-                f"{skew}: if their clocks differ, each cloud got the pose of another moment "
-                "(ingest with --time-source log); if a driver delivered its messages late, the "
-                "stamps are right"
-            )
+            work.warnings.append(f"{skew}: {_EITHER_CLOCK_OR_LATE.format(got='pose')}")
+        heading_read = work.heading_source == "topic" and selection.heading.topic
         heading_apart = (
             stream_clocks_apart(work.heading_lags, work.fix_lags)
-            if config.time_source == "header" and work.heading_source == "topic"
+            if config.time_source == "header" and heading_read
             else None
         )
         if heading_apart is not None:
-            work.warnings.append(
-                f"{selection.heading.topic} and {selection.fix.topic}: their header stamps are "
-                f"{abs(heading_apart):.2f} s apart against the log's time (headings "
-                f"{'behind' if heading_apart > 0 else 'ahead'}): if their clocks differ, each "
-                "cloud got the heading of another moment (ingest with --time-source log); if a "
-                "driver delivered its messages late, the stamps are right"
+            skew = _stamps_apart(
+                selection.heading.topic, selection.fix.topic, heading_apart, "headings"
             )
+            work.warnings.append(f"{skew}: {_EITHER_CLOCK_OR_LATE.format(got='heading')}")
         fix_stamps = np.unique(work.fix_t)  # the aligner's sorted stamps, repeats dropped
-        stepped = _drop_seconds_held_twice(frames, work, config, staging)
+        stepped = _drop_seconds_held_twice(frames, work, fix_stamps, config, staging)
         work.warnings.extend([f"{selection.cloud.topic}: {stepped}"] if stepped else [])
-        if fix_stamps.size > 2:
-            interval_s = float(np.median(np.diff(fix_stamps))) / 1e9
-            slow = slow_fixes_hint(selection.fix.topic, interval_s, config.max_pose_gap_s)
-            work.warnings.extend([slow] if slow else [])
-        heading_stamps = np.unique(work.heading_t)
-        if selection.heading.topic and work.heading_source == "topic" and heading_stamps.size > 2:
-            interval_s = float(np.median(np.diff(heading_stamps))) / 1e9
-            slow = slow_fixes_hint(
-                selection.heading.topic, interval_s, config.max_pose_gap_s, "headings"
-            )
-            work.warnings.extend([slow] if slow else [])
+        streams = [(selection.fix.topic, fix_stamps, "fixes")]
+        if heading_read:
+            streams.append((selection.heading.topic, np.unique(work.heading_t), "headings"))
+        for topic, stamps, what in streams:
+            if stamps.size > 2:
+                interval_s = float(np.median(np.diff(stamps))) / 1e9
+                slow = slow_fixes_hint(topic, interval_s, config.max_pose_gap_s, what)
+                work.warnings.extend([slow] if slow else [])
         frames.to_parquet(staging / FRAMES_FILE, index=False)
         dropped = Counter(frames["reason"][frames["status"] == "dropped"])
         kept = int((frames["status"] == "kept").sum())
@@ -281,19 +266,12 @@ def ingest(
                 "size of one just before (the same message twice: a log given twice, split files "
                 "that overlap, or a recorder that wrote it twice); dropped as duplicate"
             )
-        fix_lines = fix_warnings(work.fixes, work.projection, work.pose_config, fix_topic)
-        work.warnings.extend(fix_lines)
         other_fixes = sorted(
             t for t, info in topics.items() if info.msgtype == FIX_TYPE and t != fix_topic
         )
-        if other_fixes and any(SHORT_OF_QUALITY in line for line in fix_lines):
-            # The ranking read each topic's first fixes only: an RTK receiver still converging
-            # there loses to an SBAS one by its count.
-            work.warnings.append(
-                f"{fix_topic} was read for the fixes; the log also holds NavSatFix "
-                f"{', '.join(other_fixes)}: if that is the RTK receiver, ingest with --fix-topic "
-                f"{other_fixes[0]}"
-            )
+        work.warnings.extend(
+            fix_warnings(work.fixes, work.projection, work.pose_config, fix_topic, other_fixes)
+        )
         for early in (
             work.cloud_order.warning("clouds are", f"dropped as {REASON_STAMP_ORDER}"),
             work.fix_order.warning("fixes are", "skipped"),
@@ -364,8 +342,28 @@ def _heading_warning(frames: pd.DataFrame, topic: str | None) -> list[str]:
     ]
 
 
+# The stamps alone cannot tell a clock that is off from a driver that delivers late.
+_EITHER_CLOCK_OR_LATE = (
+    "if their clocks differ, each cloud got the {got} of another moment (ingest with "
+    "--time-source log); if a driver delivered its messages late, the stamps are right"
+)
+
+
+def _stamps_apart(topic: str | None, fix_topic: str | None, apart: float, what: str) -> str:
+    """The words for a stream whose header stamps sit `apart` s from the fixes' (`clocks_apart`)."""
+    side = "behind" if apart > 0 else "ahead"
+    return (
+        f"{topic} and {fix_topic}: their header stamps are {abs(apart):.2f} s apart against "
+        f"the log's time ({what} {side})"
+    )
+
+
 def _drop_seconds_held_twice(
-    frames: pd.DataFrame, work: StreamAligner, config: IngestConfig, staging: Path
+    frames: pd.DataFrame,
+    work: StreamAligner,
+    fix_stamps: np.ndarray,
+    config: IngestConfig,
+    staging: Path,
 ) -> str | None:
     """Drop the kept clouds of seconds the log holds twice (`clock_steps`); the warning's words.
 
@@ -373,13 +371,15 @@ def _drop_seconds_held_twice(
     stamp_order with the clouds a pose gap around them, and its points leave clouds.parquet.
     """
     clouds = frames.loc[frames["reason"] != REASON_DUPLICATE, "stamp_ns"].to_numpy(np.int64)
-    stamps = np.array([row[0] for row in work.fixes], np.int64)
+    dense = dense_spans(clouds, fix_stamps)
+    if not len(dense):  # nearly every log: its fixes need no placing to tell
+        return None
+    stamps = np.asarray(work.fix_t, np.int64)  # one per work.fixes row
     lat_lon = np.array([row[1:3] for row in work.fixes], np.float64).reshape(-1, 2)
     placed = np.isfinite(lat_lon).all(axis=1)  # placeholders without a position left out
     order = np.flatnonzero(placed)[np.argsort(stamps[placed], kind="stable")]
     x, y = work.projection.to_xy(lat_lon[order, 1], lat_lon[order, 0])
-    spans = stepped_spans(clouds, stamps[order], x, y)
-    fix_stamps = np.unique(stamps)
+    spans = stepped_spans(dense, stamps[order], x, y)
     if not len(spans):
         return None
     margin = int(config.max_pose_gap_s * 1e9)

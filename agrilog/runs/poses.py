@@ -8,6 +8,7 @@ a reason instead of a pose.
 
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
 from typing import Any
 
@@ -176,9 +177,16 @@ def _outvoted(t: np.ndarray, x: np.ndarray, y: np.ndarray) -> np.ndarray:
 
 
 def fix_warnings(
-    rows: list[FixRow], projection: Projection, config: PoseConfig, topic: str
+    rows: list[FixRow],
+    projection: Projection,
+    config: PoseConfig,
+    topic: str,
+    others: Sequence[str] = (),
 ) -> list[str]:
-    """What placing left out or filled in of the usable fixes: jumps, and unknown altitudes."""
+    """What placing left out or filled in of the usable fixes: jumps, and unknown altitudes.
+
+    `others`: the log's other NavSatFix topics, named where most fixes fall short.
+    """
     track = FixTrack.from_rows(rows)
     good = track.usable(config.min_fix_status, config.max_fix_sigma_m)
     t = track.stamp_ns[good]
@@ -209,7 +217,7 @@ def fix_warnings(
             f"fixes around them (first at {t[k] / 1e9:.3f} s, {off:.0f} m off): "
             "left out"
         )
-    short = _short_of_quality(track, good, config, topic)
+    short = _short_of_quality(track, good, config, topic, others)
     if short:
         out.append(short)
     no_sigma = int(np.isnan(track.sigma_h[good]).sum())
@@ -487,16 +495,17 @@ class PoseTrack:
 
 STATUS_NAMES = {NO_FIX: "no fix", FIX: "unaugmented", SBAS_FIX: "SBAS", GBAS_FIX: "GBAS/RTK"}
 SHORT_OF_QUALITY_SHARE = 0.5  # of the fixes with a position: most of them, worth a line
-SHORT_OF_QUALITY = "fixes fall short of --min-fix-status"  # the words of that line
 
 
 def _short_of_quality(
-    track: FixTrack, good: np.ndarray, config: PoseConfig, topic: str
+    track: FixTrack, good: np.ndarray, config: PoseConfig, topic: str, others: Sequence[str]
 ) -> str | None:
     """A line when most fixes with a position fall short of the quality asked for, and how.
 
     The clouds those fixes would place are dropped as `fix_quality`; a receiver without RTK
     (SBAS, status 1) loses the whole run so, and the line names the option that keeps them.
+    `others`, the log's other NavSatFix topics, are named too: topics are ranked on their
+    first fixes only, where an RTK receiver still converging loses to an SBAS one by its count.
     """
     placed = track.finite() & (track.status > NO_FIX)
     short = placed & ~good
@@ -520,9 +529,14 @@ def _short_of_quality(
         if best < config.min_fix_status and not loose.any()
         else ""
     )
+    if others:
+        hint += (
+            f"; the log also holds NavSatFix {', '.join(others)}: if that is the RTK receiver, "
+            f"ingest with --fix-topic {others[0]}"
+        )
     return (
-        f"{topic}: {int(short.sum())} of {int(placed.sum())} {SHORT_OF_QUALITY} "
-        f"{config.min_fix_status} or --max-fix-sigma: {', '.join(said)}; the "
+        f"{topic}: {int(short.sum())} of {int(placed.sum())} fixes fall short of "
+        f"--min-fix-status {config.min_fix_status} or --max-fix-sigma: {', '.join(said)}; the "
         f"clouds they would place are dropped as fix_quality{hint}"
     )
 
