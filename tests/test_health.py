@@ -11,7 +11,7 @@ import pytest
 
 from agrilog.hough.transform import hough_image
 from agrilog.manifest import load_schema, validate
-from agrilog.model.health import HealthEnvelope, fit_envelope
+from agrilog.model.health import NEAR_OF_ROOM, HealthEnvelope, fit_envelope
 from agrilog.model.store import load_model
 from agrilog.runs.cloud_pass import cloud_health
 from agrilog.runs.health import HEALTH_COLUMNS
@@ -85,7 +85,7 @@ def test_envelope_is_one_sided_and_round_trips():
         {"health_near": rng.uniform(0, 0.002, 300), "health_roll_deg": rng.normal(0.3, 0.1, 300)}
     )
     envelope = fit_envelope(values, {"frames": 300})
-    assert envelope is not None and set(envelope.high) == {"health_near", "health_roll_deg"}
+    assert envelope is not None and set(envelope.high) == {NEAR_OF_ROOM, "health_roll_deg"}
     probe = pd.DataFrame({"health_near": [0.0, 0.001, 0.2], "health_roll_deg": [0.0, 0.3, 0.3]})
     delta = envelope.delta(probe)
     assert delta[0] == 1.0 and delta[1] == 1.0 and delta[2] == 0.0
@@ -95,13 +95,31 @@ def test_envelope_is_one_sided_and_round_trips():
     assert not envelope.applies(pd.DataFrame({"frame": [1]}))
 
 
+def test_near_returns_count_against_the_room_not_the_returns_left():
+    # At a row's end the rows ahead give way to open headland: the far returns go, the near
+    # ones (the last vines beside the sensor) stay, and their share of the returns rises.
+    rng = np.random.default_rng(7)
+    missing = rng.normal(0.10, 0.002, 400)
+    near_of_room = rng.normal(0.45, 0.002, 400)
+    training = pd.DataFrame(
+        {"health_missing": missing, "health_near": near_of_room / (1 - missing)}
+    )
+    envelope = fit_envelope(training, {"frames": 400})
+    assert envelope is not None and NEAR_OF_ROOM in envelope.high
+    row_end = pd.DataFrame({"health_missing": [0.14], "health_near": [0.45 / 0.86]})
+    assert envelope.delta(row_end)[0] > 0.7  # the missing share alone: 0.7 scales out
+    # Dust adds returns near the window: their share of the room rises, whatever lies beyond.
+    dust = pd.DataFrame({"health_missing": [0.10], "health_near": [0.55 / 0.90]})
+    assert envelope.delta(dust)[0] == 0.0
+
+
 def test_the_band_past_the_envelope_is_stored_and_older_models_keep_theirs():
     rng = np.random.default_rng(4)
     envelope = fit_envelope(
         pd.DataFrame({"health_near": rng.normal(0.5, 0.01, 400)}), {"frames": 400}
     )
     assert envelope is not None
-    high, scale = envelope.high["health_near"], envelope.scale["health_near"]
+    high, scale = envelope.high[NEAR_OF_ROOM], envelope.scale[NEAR_OF_ROOM]
     # Frames of four runs: no play carries from one to the next, the band alone.
     past = pd.DataFrame(
         {"health_near": high + scale * np.array([0.0, 1.0, 1.5, 3.0]), "run": list("abcd")}
@@ -120,7 +138,7 @@ def test_a_statistic_hovering_at_the_bands_middle_does_not_flip_delta_but_a_rise
         pd.DataFrame({"health_near": rng.normal(0.5, 0.01, 400)}), {"frames": 400}
     )
     assert envelope is not None
-    high, scale = envelope.high["health_near"], envelope.scale["health_near"]
+    high, scale = envelope.high[NEAR_OF_ROOM], envelope.scale[NEAR_OF_ROOM]
     # In time order: at the middle (1.5 scales past) with noise of 0.2 scales, then a fault.
     wobble = 1.5 + 0.2 * np.where(np.arange(40) % 2, 1.0, -1.0)
     series = np.r_[wobble, np.full(10, 4.0)]

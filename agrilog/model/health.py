@@ -57,6 +57,9 @@ from agrilog.runs.lane import LANE_AHEAD_M, LANE_STRIP_M
 from agrilog.runs.run import FRAMES_FILE, RUN_MANIFEST, in_run_order
 
 MISSING, SLOTS = "health_missing", "points_slots"
+NEAR = "health_near"
+# The near returns as a share of the revolution's room, not of its returns (`near_of_room`).
+NEAR_OF_ROOM = "health_near_of_room"
 # Every frames column `HealthEnvelope.delta` reads: a caller that hands it frames carries these.
 ENVELOPE_INPUTS = (*HEALTH_COLUMNS, SLOTS, "points_total")
 LANE_STRIPS = "health_lane_strips"  # a bit mask per frame, read through the usual strips
@@ -78,7 +81,8 @@ RESOLUTION = {
     # sector: by 0.12), and rain and a blocked sector stand out in health_holes and
     # health_gap_deg besides.
     "health_missing": 0.05,
-    "health_near": 0.005,  # share of the returns
+    "health_near": 0.005,  # share of the returns (models fitted before NEAR_OF_ROOM)
+    NEAR_OF_ROOM: 0.005,  # share of the room
     "health_gap_deg": 6.0,  # degrees of azimuth
     "health_holes": 0.01,  # share of a beam's returns
     "health_pitch_deg": 0.5,  # degrees
@@ -174,7 +178,24 @@ class HealthEnvelope:
 
 def _column(name: str) -> str:
     """The frames column a statistic is read from."""
-    return LANE_STRIPS if name == LANE_UNUSUAL else name
+    return {LANE_UNUSUAL: LANE_STRIPS, NEAR_OF_ROOM: NEAR}.get(name, name)
+
+
+def near_of_room(frames: pd.DataFrame) -> np.ndarray:
+    """The share of the revolution's room that returned within `NEAR_M`, per frame.
+
+    frames.parquet's `health_near` is a share of the returns, so it rises wherever the far
+    returns go: at a row's end the rows ahead give way to open headland while the last vines
+    still pass beside the sensor (os1-16/bent: 1.9 scales past the envelope, two extra
+    crossings in docs/benchmarks.md). Dust or spray adds returns near the window whatever lies
+    beyond. `health_missing` is the share of the room without a return (of `points_slots`
+    where a driver drops its no-returns), so near x (1 - missing) is near / room.
+    """
+    near = pd.to_numeric(frames[NEAR], errors="coerce").to_numpy(np.float64)
+    if MISSING not in frames:
+        return near
+    missing = pd.to_numeric(frames[MISSING], errors="coerce").to_numpy(np.float64)
+    return near * (1.0 - np.clip(missing, 0.0, 1.0))
 
 
 def _values(envelope: HealthEnvelope, frames: pd.DataFrame, name: str) -> np.ndarray | None:
@@ -182,6 +203,8 @@ def _values(envelope: HealthEnvelope, frames: pd.DataFrame, name: str) -> np.nda
     column = _column(name)
     if column not in frames:
         return None
+    if name == NEAR_OF_ROOM:
+        return near_of_room(frames)
     x = pd.to_numeric(frames[column], errors="coerce").to_numpy(np.float64)
     if name == MISSING and envelope.missing_of != "slots" and SLOTS in frames:
         estimated = frames[SLOTS].to_numpy(np.float64) > frames["points_total"].to_numpy(np.float64)
@@ -256,6 +279,9 @@ def fit_envelope(values: pd.DataFrame, fitted_on: dict[str, Any]) -> HealthEnvel
     for name in HEALTH_COLUMNS:
         if name in values:
             columns[name] = pd.to_numeric(values[name], errors="coerce").to_numpy(np.float64)
+    if NEAR in columns:
+        columns[NEAR_OF_ROOM] = near_of_room(values)
+        del columns[NEAR]
     masks = columns.pop(LANE_STRIPS, None)
     if masks is not None and np.isfinite(masks).sum() >= MIN_FRAMES:
         lane_usual = usual_strips(masks)
