@@ -20,7 +20,9 @@ path, below) passes through a play of a quarter scale before (`PLAY_SCALES`, as 
 rule's log score does): a statistic that hovers at the band's middle, as the missing share
 does where the sky opens at a row's end, moved delta_health across 0.5 and back two frames
 running; noise under half a scale now never moves it, while a fault's rise passes through
-less a quarter scale. Models fitted before the play was stored read none. The score combines it
+less a quarter scale. Models fitted before the play was stored read none. The near returns
+are read as a share of the revolution's room (`near_of_room`), not of the returns left, which
+rise where the far returns go at a row's end; models fitted before read `health_near`. The score combines it
 with the network's delta as delta = min(delta_svdd, delta_health): either detector can
 withdraw the confidence. Every statistic is "larger is worse", so the envelope is one-sided.
 
