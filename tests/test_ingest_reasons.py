@@ -623,6 +623,26 @@ def test_a_receiver_without_rtk_keeps_no_cloud_and_is_told_which_option_keeps_th
     assert kept.exit_code == 0 and "fall short" not in kept.output, kept.output
 
 
+def test_an_sbas_receiver_that_reports_its_sigma_is_told_the_sigma_that_keeps_its_fixes(tmp_path):
+    # An SBAS receiver reports its metre of sigma as well (robot_localization's Husky bag:
+    # status 1, 0.8-1.7 m): --min-fix-status 1 alone keeps nothing, so the line names both.
+    f = factory()
+
+    def sbas(k, msg):
+        msg.status.status = 1
+        msg.position_covariance = np.diag([0.64 if k % 2 else 1.44, 0.64, 4.0]).reshape(-1)
+        return msg
+
+    log = write_log(tmp_path / "sbas.mcap", _moving_run(f, edit=sbas))
+    said = " ".join(_cli("ingest", log, "--out", tmp_path / "run", "-q").output.split())
+    assert "--min-fix-status 1 --max-fix-sigma 1.2 keeps them" in said, said
+    kept = _cli(
+        "ingest", log, "--out", tmp_path / "kept", "-q",
+        "--min-fix-status", "1", "--max-fix-sigma", "1.2",
+    )  # fmt: skip
+    assert kept.exit_code == 0 and "fall short" not in kept.output, kept.output
+
+
 def test_a_late_converging_rtk_receiver_beside_an_sbas_one_is_named_as_the_way_out(tmp_path):
     # The RTK receiver converges after 6 s (status 0 before): its first fixes hold no RTK, so
     # the SBAS receiver, at twice its rate, is read; most fixes then fall short of RTK.

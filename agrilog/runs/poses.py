@@ -524,11 +524,14 @@ def _short_of_quality(
             f"(median {float(np.median(track.sigma_h[loose])):.2f} m)"
         )
     best = int(track.status[placed].max())
-    hint = (
-        f"; --min-fix-status {max(best, FIX)} keeps them, at their lower accuracy"
-        if best < config.min_fix_status and not loose.any()
-        else ""
-    )
+    hint = ""
+    if best < config.min_fix_status and not loose.any():
+        # A receiver without RTK also reports its sigma (an SBAS one, a metre): a lower status
+        # alone would keep none of those fixes, so the line names the sigma that keeps them.
+        sigma = track.sigma_h[low]
+        wide = sigma[np.isfinite(sigma) & (sigma > config.max_fix_sigma_m)]
+        needed = f" --max-fix-sigma {np.ceil(float(wide.max()) * 10) / 10:g}" if wide.size else ""
+        hint = f"; --min-fix-status {max(best, FIX)}{needed} keeps them, at their lower accuracy"
     if others:
         hint += (
             f"; the log also holds NavSatFix {', '.join(others)}: if that is the RTK receiver, "
