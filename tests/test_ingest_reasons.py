@@ -759,6 +759,26 @@ def test_an_imu_without_an_orientation_estimate_is_no_heading(tmp_path):
     assert "/imu/data: none of its first 30 messages holds an orientation" in said, said
 
 
+def test_a_heading_stamped_in_gps_time_is_refused_as_clouds_are(tmp_path):
+    # A heading receiver stamping in GPS time (18 s ahead of the fixes' UTC): no recorder lags
+    # so long, and each cloud would get the yaw of 18 s later (a row driven the other way).
+    f = factory()
+    msgs = simple_run(f, 24.0)
+    for k in range(240):
+        t = T0 + k * SECOND // 10
+        msgs.append(
+            ("/imu/heading", IMU_TYPE, t + 2_000_000, f.imu(t + 18 * SECOND, "imu", 0.0, 0.01))
+        )
+    log = write_log(tmp_path / "gps-time.mcap", sorted(msgs, key=lambda m: m[2]))
+    result = _cli("ingest", log, "--out", tmp_path / "run", "-q")
+    assert result.exit_code == 1 and not (tmp_path / "run").exists(), result.output
+    (line,) = _lines(result)
+    assert "/imu/heading and /gps/fix" in line and "18.00 s apart" in line, line
+    assert "heading of another moment" in line and "--time-source log" in line, line
+    vouched = _cli("ingest", log, "--out", tmp_path / "kept", "-q", "--time-source", "header")
+    assert vouched.exit_code == 0 and "18.00 s apart" in vouched.output, vouched.output
+
+
 @pytest.mark.parametrize(("shift_s", "said"), [(2.0, True), (0.0, False)])
 def test_a_heading_stamped_by_another_clock_than_the_fixes_is_warned_of(tmp_path, shift_s, said):
     # A heading stamped 2 s ahead of the GNSS: each cloud gets the yaw of 2 s later, unsaid.

@@ -242,6 +242,14 @@ def ingest(
             skew = _stamps_apart(
                 selection.heading.topic, selection.fix.topic, heading_apart, "headings"
             )
+            if abs(heading_apart) > CLOCKS_REFUSED_S and not config.trust_stamps:
+                # As for the clouds: no recorder lags this long, so a clock is off (a heading
+                # receiver in GPS time, 18 s), and each cloud's yaw is that of another moment.
+                raise StampError(
+                    f"{skew}: each cloud would get the heading of another moment; nothing was "
+                    "written: ingest with --time-source log (the recorder's clock for all), or "
+                    "--time-source header to keep the stamps as they are"
+                )
             work.warnings.append(f"{skew}: {_EITHER_CLOCK_OR_LATE.format(got='heading')}")
         fix_stamps = np.unique(work.fix_t)  # the aligner's sorted stamps, repeats dropped
         stepped = _drop_seconds_held_twice(frames, work, fix_stamps, config, staging)
