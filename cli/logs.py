@@ -39,8 +39,9 @@ FixTopic = Annotated[str | None, typer.Option(help="NavSatFix topic (default: pi
 HeadingTopic = Annotated[
     str | None,
     typer.Option(
-        help="Imu or QuaternionStamped heading topic (ENU yaw); an Odometry topic is read "
-        "when named here (its world frame must be ENU, e.g. robot_localization's map)."
+        help="Imu or QuaternionStamped heading topic (ENU yaw); an Odometry, PoseStamped or "
+        "PoseWithCovarianceStamped topic is read when named here (its world frame must be "
+        "ENU, e.g. robot_localization's map)."
     ),
 ]
 FlagTopic = Annotated[str | None, typer.Option(help="std_msgs/Bool in-row flag topic.")]

@@ -221,37 +221,47 @@ def test_a_heading_sensor_mounted_turned_reads_the_robots_heading(tmp_path, tf_a
     assert not _warned(turned, "differ by a median") and not _warned(aligned, "is turned")
 
 
-def test_an_odometry_heading_is_read_when_named_and_never_taken_unasked(tmp_path):
-    # robot_localization's fused odometry in a map frame (navsat_transform: ENU) carries the
-    # robot's heading in pose.pose; its body frame is child_frame_id, not header.frame_id.
+@pytest.mark.parametrize(
+    "short", ["Odometry", "PoseStamped", "PoseWithCovarianceStamped"], ids=str.lower
+)
+def test_an_odometry_or_pose_heading_is_read_when_named_and_never_taken_unasked(tmp_path, short):
+    # robot_localization's fused odometry in a map frame (navsat_transform: ENU), or a
+    # dual-antenna receiver's ENU pose, carries the robot's heading in its pose; an Odometry's
+    # body frame is child_frame_id, a pose's header names its world frame.
     f = factory()
-    odometry = "nav_msgs/msg/Odometry"
-    kind = f._t(odometry)
+    msgtype = f"{'nav' if short == 'Odometry' else 'geometry'}_msgs/msg/{short}"
+    kind = f._t(msgtype)
     msgs = _moving_run(f)
     for k in range(40):  # the robot heads north: ENU yaw 90 degrees
         t = T0 + k * SECOND // 10
         pose = f.pose(t, "map", (0.0, 0.0, 0.0), np.pi / 2)
-        still = f._t("geometry_msgs/msg/Twist")(
-            linear=f._t("geometry_msgs/msg/Vector3")(x=0.0, y=0.0, z=0.0),
-            angular=f._t("geometry_msgs/msg/Vector3")(x=0.0, y=0.0, z=0.0),
+        with_covariance = f._t("geometry_msgs/msg/PoseWithCovariance")(
+            pose=pose.pose, covariance=np.zeros(36)
         )
-        msg = kind(
-            header=pose.header,
-            child_frame_id="base_link",
-            pose=f._t("geometry_msgs/msg/PoseWithCovariance")(
-                pose=pose.pose, covariance=np.zeros(36)
-            ),
-            twist=f._t("geometry_msgs/msg/TwistWithCovariance")(
-                twist=still, covariance=np.zeros(36)
-            ),
-        )
-        msgs.append(("/odometry/filtered", odometry, t + 2_000_000, msg))
-    log = write_log(tmp_path / "odom.mcap", sorted(msgs, key=lambda m: m[2]))
+        if short == "PoseStamped":
+            msg = pose
+        elif short == "PoseWithCovarianceStamped":
+            msg = kind(header=pose.header, pose=with_covariance)
+        else:
+            still = f._t("geometry_msgs/msg/Twist")(
+                linear=f._t("geometry_msgs/msg/Vector3")(x=0.0, y=0.0, z=0.0),
+                angular=f._t("geometry_msgs/msg/Vector3")(x=0.0, y=0.0, z=0.0),
+            )
+            msg = kind(
+                header=pose.header,
+                child_frame_id="base_link",
+                pose=with_covariance,
+                twist=f._t("geometry_msgs/msg/TwistWithCovariance")(
+                    twist=still, covariance=np.zeros(36)
+                ),
+            )
+        msgs.append(("/robot/pose", msgtype, t + 2_000_000, msg))
+    log = write_log(tmp_path / "pose.mcap", sorted(msgs, key=lambda m: m[2]))
     unasked = ingest([log], tmp_path / "unasked")
     assert unasked.manifest["heading"]["source"] == "track"
     reason = unasked.manifest["topics"]["heading"]["reason"]
-    assert "/odometry/filtered (Odometry) is read if named with --heading-topic" in reason
-    named = ingest([log], tmp_path / "named", IngestConfig(heading_topic="/odometry/filtered"))
+    assert f"/robot/pose ({short}) is read if named with --heading-topic" in reason
+    named = ingest([log], tmp_path / "named", IngestConfig(heading_topic="/robot/pose"))
     assert named.manifest["heading"]["source"] == "topic"
     kept = named.frames["status"] == "kept"
     assert kept.sum() > 30

@@ -305,7 +305,7 @@ NO_ORIENTATION = "zero or non-finite quaternions, or an Imu's orientation_covari
 
 
 def heading_yaw(msg: Any) -> float:
-    """ENU yaw of a heading message (Imu, QuaternionStamped, an Odometry's pose), or NaN.
+    """ENU yaw of a heading message (Imu, QuaternionStamped, an Odometry's or a pose's), or NaN.
 
     NaN where the message holds no orientation (`NO_ORIENTATION`).
     """
@@ -326,8 +326,20 @@ def holds_no_heading(msg: Any) -> bool:
     return bool(np.isnan(heading_yaw(msg))) or (q.x, q.y, q.z, q.w) == (0.0, 0.0, 0.0, 1.0)
 
 
+def heading_body_frame(msg: Any) -> str:
+    """The frame whose orientation a heading message gives ("" where it does not say).
+
+    An Imu's or a QuaternionStamped's is its header's (REP-145: the sensor's own frame), an
+    Odometry's its child_frame_id; a pose's header names its world frame, not its body's.
+    """
+    if hasattr(msg, "child_frame_id"):
+        return str(msg.child_frame_id)
+    return "" if hasattr(msg, "pose") else str(msg.header.frame_id)
+
+
 def _orientation(msg: Any) -> Any:
-    """The quaternion of an Imu, a QuaternionStamped or a nav_msgs/Odometry (its pose's)."""
-    if hasattr(msg, "pose"):
-        return msg.pose.pose.orientation
+    """The quaternion of an Imu, a QuaternionStamped, or the pose of an Odometry or a pose."""
+    pose = getattr(msg, "pose", None)
+    if pose is not None:  # a PoseStamped's Pose, or the Pose in a PoseWithCovariance
+        return getattr(pose, "pose", pose).orientation
     return msg.orientation if hasattr(msg, "orientation") else msg.quaternion

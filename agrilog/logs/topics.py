@@ -26,10 +26,16 @@ ROLE_TYPES: dict[str, tuple[str, ...]] = {
     "flag": ("std_msgs/msg/Bool",),
     "tf": ("tf2_msgs/msg/TFMessage", "tf/msg/tfMessage"),
 }
-# Types read only from a topic named on the command line: a robot's odometry holds a true-north
-# ENU heading only where its world frame is one (robot_localization's map frame fed by
-# navsat_transform), so none is ever taken unasked.
-NAMED_ONLY_TYPES: dict[str, tuple[str, ...]] = {"heading": ("nav_msgs/msg/Odometry",)}
+# Types read only from a topic named on the command line: a robot's odometry or pose holds a
+# true-north ENU heading only where its world frame is one (robot_localization's map frame fed
+# by navsat_transform, a dual-antenna receiver's ENU pose), so none is ever taken unasked.
+NAMED_ONLY_TYPES: dict[str, tuple[str, ...]] = {
+    "heading": (
+        "nav_msgs/msg/Odometry",
+        "geometry_msgs/msg/PoseStamped",
+        "geometry_msgs/msg/PoseWithCovarianceStamped",
+    )
+}
 ROLE_OPTIONS = {
     "cloud": "--cloud-topic",
     "fix": "--fix-topic",
@@ -238,17 +244,19 @@ def _pick(
         quats = [t for t in candidates if t.msgtype == types[0]]
         candidates = worded or quats or candidates
         if not candidates:
-            odometry = sorted(
-                t.topic for t in topics.values() if t.msgtype in NAMED_ONLY_TYPES["heading"]
+            poses = sorted(
+                (t.topic, t.msgtype.rsplit("/", 1)[-1])
+                for t in topics.values()
+                if t.msgtype in NAMED_ONLY_TYPES["heading"]
             )
             return TopicChoice(
                 role,
                 None,
                 "no heading topic: heading from the GNSS track (course over ground)"
                 + (
-                    f"; {odometry[0]} (Odometry) is read if named with --heading-topic, where "
-                    "its world frame is ENU"
-                    if odometry
+                    f"; {poses[0][0]} ({poses[0][1]}) is read if named with --heading-topic, "
+                    "where its world frame is ENU"
+                    if poses
                     else ""
                 ),
             )

@@ -24,7 +24,7 @@ import pandas as pd
 
 from agrilog.errors import ConfigError, MessageDecodeError
 from agrilog.geo.projection import Projection, utm_projection
-from agrilog.logs.messages import header_stamp_ns, heading_yaw
+from agrilog.logs.messages import header_stamp_ns, heading_body_frame, heading_yaw
 from agrilog.logs.pointcloud import cloud_fields
 from agrilog.logs.sources import LogSet
 from agrilog.logs.topics import TopicSelection
@@ -289,8 +289,8 @@ class StreamAligner:
                     self.fix_lags.append(raw.log_time_ns - header_stamp_ns(msg))
                 self._add_fix(self._time(msg, raw.log_time_ns), msg, raw.source, raw.log_time_ns)
             elif raw.topic == heading_topic:
-                if self.heading_frame is None:  # an Odometry's body is its child frame
-                    self.heading_frame = getattr(msg, "child_frame_id", msg.header.frame_id)
+                if self.heading_frame is None:
+                    self.heading_frame = heading_body_frame(msg)
                 if len(self.heading_lags) < CLOCK_SAMPLE:
                     self.heading_lags.append(raw.log_time_ns - header_stamp_ns(msg))
                 self._add_heading(self._time(msg, raw.log_time_ns), heading_yaw(msg))
