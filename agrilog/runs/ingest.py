@@ -272,7 +272,8 @@ def ingest(
             work.warnings.append(
                 f"{selection.cloud.topic}: {dropped[REASON_DUPLICATE]} clouds repeat the stamp and "
                 "size of one just before (the same message twice: a log given twice, split files "
-                "that overlap, or a recorder that wrote it twice); dropped as duplicate"
+                "that overlap, a recorder that wrote it twice; or a driver that stamped a new "
+                "cloud with the last one's stamp); dropped as duplicate"
             )
         other_fixes = sorted(
             t for t, info in topics.items() if info.msgtype == FIX_TYPE and t != fix_topic
