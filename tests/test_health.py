@@ -264,18 +264,20 @@ def test_lane_envelope_learns_the_rows_own_strips_and_reads_old_runs_and_models(
     assert HealthEnvelope.from_dict(old).delta(probe)[2] == 1.0
 
 
-def test_an_unusual_lane_width_holds_over_the_next_metre_the_robot_drives():
-    # A run driven at 0.12 m a frame whose frame 5 blocks strips 12-15: frames 6-13 (under 1 m
-    # on) keep the doubt, frame 14 on is confident; the next run does not inherit it, and a
-    # frame without a position ends the hold. Frames come shuffled, as a table may hold them.
+def test_an_unusual_lane_width_seen_twice_holds_over_the_next_metre_the_robot_drives():
+    # A run driven at 0.12 m a frame whose frames 5 and 6 block strips 12-15: the doubt starts
+    # at the second sighting and holds to frame 14 (under 1 m on); frame 15's lone sighting
+    # (1.08 m past the last) and run b's (the first of its run) hold nothing, and a frame
+    # without a position ends the hold. Frames come shuffled, as a table may hold them.
     row = 0b1111 << 6
     envelope = fit_envelope(pd.DataFrame({"health_lane_strips": np.full(100, float(row))}), {})
-    assert envelope is not None and envelope.lane_hold_m == 1.0
+    assert envelope is not None and envelope.lane_hold_m == envelope.lane_confirm_m == 1.0
     n = 30
     masks = np.full(2 * n, float(row))
-    masks[[5, n - 3]] = row | (0b1111 << 12)
+    blocked = [5, 6, 15, n - 4, n - 3, n + 1]
+    masks[blocked] = row | (0b1111 << 12)
     x = np.r_[np.arange(n), np.arange(n)] * 0.12
-    x[n - 3 + 1] = np.nan  # run a's frame after the second blocked one has no position
+    x[n - 2] = np.nan  # run a's frame after its last blocked one has no position
     frames = pd.DataFrame(
         {
             "run": ["a"] * n + ["b"] * n,
@@ -288,12 +290,13 @@ def test_an_unusual_lane_width_holds_over_the_next_metre_the_robot_drives():
     shuffled = frames.sample(frac=1.0, random_state=1)
     delta = pd.Series(envelope.delta(shuffled), index=shuffled.index).sort_index().to_numpy()
     doubted = np.flatnonzero(delta < 0.5)
-    assert doubted.tolist() == [*range(5, 13 + 1), n - 3], doubted
+    assert doubted.tolist() == [*range(6, 14 + 1), n - 3], doubted
     stored = envelope.as_dict()
-    assert HealthEnvelope.from_dict(json.loads(json.dumps(stored))).lane_hold_m == 1.0
-    del stored["lane"]["hold_m"]  # a model.json written before the hold reads frame by frame
+    again = HealthEnvelope.from_dict(json.loads(json.dumps(stored)))
+    assert again.lane_hold_m == again.lane_confirm_m == 1.0
+    del stored["lane"]["hold_m"], stored["lane"]["confirm_m"]  # a model.json of before both
     older = HealthEnvelope.from_dict(stored).delta(frames)
-    assert np.flatnonzero(older < 0.5).tolist() == [5, n - 3]
+    assert np.flatnonzero(older < 0.5).tolist() == blocked
 
 
 def test_dusty_frames_lose_the_confidence_the_network_alone_keeps(field_run, trained):

@@ -31,7 +31,9 @@ its envelope is the width the row itself keeps in the lane in normal frames (not
 robot between two rows, the vine row for a straddler), so an obstacle counts only for what it
 blocks beyond that. Scoring holds that width over the next metre the robot drives
 (`held_along_path`): whatever blocked the lane stood at least the corridor's near end ahead,
-and a sparse sensor's beams cross a low obstacle only in some frames as it comes closer. The
+and a sparse sensor's beams cross a low obstacle only in some frames as it comes closer. A
+width counts from its second sighting within that metre (`LANE_CONFIRM_M`): one frame's
+reading alone is grass at the height cut more often than an obstacle, which stays in view. The
 envelope is fitted frame by frame. A model fitted before the statistic existed has no entry for it and reads
 it as no evidence; a run ingested before it has no column, or NaN where the ground could not
 be fitted, and is read the same way.
@@ -70,6 +72,10 @@ USUAL_SHARE = 0.05  # a strip blocked in this share of the normal frames is the 
 # What blocked the lane stood at least the corridor's near end ahead, so the robot has not
 # reached it before it has driven that far: the unusual width seen holds until then.
 LANE_HOLD_M = LANE_AHEAD_M[0]
+# ...and counts from its second sighting within as much driving: an obstacle stays in the
+# corridor for its whole reach and is seen again, while grass at the height cut or a swaying
+# cane shows in one frame alone.
+LANE_CONFIRM_M = LANE_HOLD_M
 
 ENVELOPE_QUANTILE = 0.995
 HALF_AT_SCALES = 1.5  # delta_health is 0.5 this many scales past the envelope
@@ -84,7 +90,11 @@ RESOLUTION = {
     # health_gap_deg besides.
     "health_missing": 0.05,
     "health_near": 0.005,  # share of the returns (models fitted before NEAR_OF_ROOM)
-    NEAR_OF_ROOM: 0.005,  # share of the room
+    # Share of the room. One field's rows differ by more than their frames do: a VLP-16's test
+    # row of a wide vineyard read 0.49 against its training rows' median 0.45 and envelope high
+    # 0.465 (docs/benchmarks.md, the generality matrix: "the near returns of the room"), while
+    # dust turning a sixth of the rays into near returns adds 0.08 or more.
+    NEAR_OF_ROOM: 0.02,
     "health_gap_deg": 6.0,  # degrees of azimuth
     "health_holes": 0.01,  # share of a beam's returns
     "health_pitch_deg": 0.5,  # degrees
@@ -108,6 +118,7 @@ class HealthEnvelope:
     missing_of: str = "points"  # "slots": health_missing was a share of points_slots
     half_at_scales: float = HALF_AT_SCALES
     lane_hold_m: float = LANE_HOLD_M  # driving over which an unusual lane width holds
+    lane_confirm_m: float = LANE_CONFIRM_M  # driving within which it must be seen twice
     play_scales: float = PLAY_SCALES  # a statistic's play (half-width), in its scales
 
     def applies(self, frames: pd.DataFrame) -> bool:
@@ -122,7 +133,7 @@ class HealthEnvelope:
             if x is None:
                 continue
             if name == LANE_UNUSUAL:
-                x = held_along_path(frames, x, self.lane_hold_m) if self.lane_hold_m > 0 else x
+                x = held_along_path(frames, x, self.lane_hold_m, self.lane_confirm_m)
             else:
                 x = played_in_runs(frames, x, self.play_scales * self.scale[name])
             excess = (x - high) / self.scale[name]
@@ -153,6 +164,7 @@ class HealthEnvelope:
                 "strip_m": LANE_STRIP_M,
                 "usual_share": USUAL_SHARE,
                 "hold_m": self.lane_hold_m,
+                "confirm_m": self.lane_confirm_m,
             }
         return out
 
@@ -174,6 +186,7 @@ class HealthEnvelope:
             missing_of=str(data.get("missing_of", "points")),
             half_at_scales=float(data.get("half_at_scales", UNSTORED_HALF_AT_SCALES)),
             lane_hold_m=float(lane.get("hold_m", 0.0)) if lane else 0.0,
+            lane_confirm_m=float(lane.get("confirm_m", 0.0)) if lane else 0.0,
             play_scales=float(data.get("play_scales", 0.0)),
         )
 
@@ -238,15 +251,19 @@ def played_in_runs(frames: pd.DataFrame, x: np.ndarray, half_width: float) -> np
     return out
 
 
-def held_along_path(frames: pd.DataFrame, width: np.ndarray, hold_m: float) -> np.ndarray:
+def held_along_path(
+    frames: pd.DataFrame, width: np.ndarray, hold_m: float, confirm_m: float = 0.0
+) -> np.ndarray:
     """Each frame's width, or the widest seen in its run over the last `hold_m` of driving.
 
     A sparse sensor's beams cross a low obstacle only now and then as the robot comes closer
     (one frame blocked, the next free, in docs/benchmarks.md's obstacle table), while the
-    obstacle itself stays where it is. The path is base_link's (`x`, `y`) in time order; a
+    obstacle itself stays where it is. With `confirm_m`, a width counts only where some width
+    was also seen within the last `confirm_m` of driving: one lone frame's reading (grass at
+    the lane's height cut) is not held. The path is base_link's (`x`, `y`) in time order; a
     frame without a position ends every hold, and frames without positions hold nothing.
     """
-    if not {"x", "y"} <= set(frames.columns):
+    if (hold_m <= 0 and confirm_m <= 0) or not {"x", "y"} <= set(frames.columns):
         return width
     order, new_run = in_run_order(frames)
     xy = frames[["x", "y"]].to_numpy(np.float64)[order]
@@ -255,8 +272,16 @@ def held_along_path(frames: pd.DataFrame, width: np.ndarray, hold_m: float) -> n
     path = np.cumsum(np.where(np.isinf(step), 0.0, step))
     segment = np.cumsum(np.isinf(step))  # a hold never crosses into another segment
     w = width[order]
+    seen = np.flatnonzero(w > 0)  # few frames: the lane is free in almost every one
+    if confirm_m > 0:
+        earlier = np.searchsorted(path[seen], path[seen] - confirm_m, side="left")
+        before = np.r_[-1, seen[:-1]]  # the sighting before each one
+        lone = (earlier == np.arange(seen.size)) | (segment[before] != segment[seen])
+        w = w.copy()
+        w[seen[lone]] = 0.0
+        seen = seen[~lone]
     held = w.copy()
-    for k in np.flatnonzero(w > 0):  # few frames: the lane is free in almost every one
+    for k in seen if hold_m > 0 else ():
         end = np.searchsorted(path, path[k] + hold_m, side="left")
         later = slice(k + 1, end)
         same = segment[later] == segment[k]
