@@ -22,9 +22,9 @@ does where the sky opens at a row's end, moved delta_health across 0.5 and back 
 running; noise under half a scale now never moves it, while a fault's rise passes through
 less a quarter scale. Models fitted before the play was stored read none. The near returns
 are read as a share of the revolution's room (`near_of_room`), not of the returns left, which
-rise where the far returns go at a row's end; models fitted before read `health_near`. The score combines it
-with the network's delta as delta = min(delta_svdd, delta_health): either detector can
-withdraw the confidence. Every statistic is "larger is worse", so the envelope is one-sided.
+rise where the far returns go at a row's end; models fitted before read `health_near`. The
+score combines it with the network's delta as delta = min(delta_svdd, delta_health): either
+detector can withdraw the confidence. Every statistic is "larger is worse", so the envelope is one-sided.
 
 The lane statistic (`health_lane_blocked_m`, an obstacle in the robot's lane) is one of them:
 its envelope is the width the row itself keeps in the lane in normal frames (nothing for a
@@ -33,9 +33,9 @@ blocks beyond that. Scoring holds that width over the next metre the robot drive
 (`held_along_path`): whatever blocked the lane stood at least the corridor's near end ahead,
 and a sparse sensor's beams cross a low obstacle only in some frames as it comes closer. A
 width counts from its second sighting within that metre (`LANE_CONFIRM_M`): one frame's
-reading alone is grass at the height cut more often than an obstacle, which stays in view. The
-envelope is fitted frame by frame. A model fitted before the statistic existed has no entry for it and reads
-it as no evidence; a run ingested before it has no column, or NaN where the ground could not
+reading alone is grass at the height cut more often than an obstacle, which stays in view.
+The envelope is fitted frame by frame. A model fitted before the statistic existed has no
+entry for it and reads it as no evidence; a run ingested before it has no column, or NaN where the ground could not
 be fitted, and is read the same way.
 
 `health_missing` of a cloud that drops its no-returns (Velodyne, Hesai) is a share of the
