@@ -193,6 +193,11 @@ def find_events(
     return events
 
 
+# Each column's type, so that a run without events writes the same schema as one with them
+# (a null-typed column stops pandas and pyarrow reading two runs' tables as one).
+_COLUMN_TYPES = {"int": "int64", "str": "str", "float": "float64", "float | None": "float64"}
+
+
 def events_frame(events: list[Event]) -> pd.DataFrame:
     """The event list as a table (events.parquet / events.csv); evidence as a JSON string."""
     columns = [f for f in Event.__dataclass_fields__ if f not in ("causes", "evidence")]
@@ -205,4 +210,5 @@ def events_frame(events: list[Event]) -> pd.DataFrame:
         for e in events
     ]
     out = pd.DataFrame(rows, columns=[*columns, "causes", "evidence"])
-    return out.astype({"start_ns": "int64", "end_ns": "int64", "frame": "int64"})
+    types = {c: _COLUMN_TYPES[Event.__dataclass_fields__[c].type] for c in columns}
+    return out.astype({**types, "causes": "str", "evidence": "str"})
