@@ -104,8 +104,13 @@ def reported_interrupts() -> Iterator[None]:
         report_interrupt(str(err))
     except KeyboardInterrupt:
         report_interrupt(_what_was_kept(_published()[before:]))
-    except SystemError as err:
-        if not caused_by_interrupt(err):  # Ctrl-C inside a numba kernel
+    except typer.Exit:  # raised while handling an interrupt, whose line it has printed
+        raise
+    except Exception as err:
+        # Ctrl-C inside a numba kernel (a SystemError over it), or inside a library that raised
+        # its own error while the interrupt was unwinding it: torch's ONNX exporter, stopped in
+        # its lazy imports, says "module 'torch._dynamo' has no attribute 'exc'" over it.
+        if not caused_by_interrupt(err):
             raise
         report_interrupt(_what_was_kept(_published()[before:]))
 

@@ -807,3 +807,34 @@ def test_a_simulation_without_a_cloud_exits_3(tmp_path):
     for extra in ((), ("--json",)):
         result = run_cli(*args, "--force", "-q", *extra)
         assert result.exit_code == 3 and "no cloud in 0.1 s" in result.output, result.output
+
+
+def test_ctrl_c_under_a_librarys_own_error_is_an_interrupt(capsys):
+    # torch.onnx.export interrupted while it imports torch._dynamo: its except clause fails on
+    # the half-imported module and the exporter wraps that failure, the interrupt beneath.
+    import typer
+
+    from agrilog.cli._common import reported_interrupts
+
+    def exporter_interrupted():
+        try:
+            try:
+                raise KeyboardInterrupt
+            except KeyboardInterrupt:
+                raise AttributeError("module 'torch._dynamo' has no attribute 'exc'") from None
+        except AttributeError as err:
+            raise RuntimeError("Failed to export the model with torch.export.") from err
+
+    with pytest.raises(typer.Exit) as caught, reported_interrupts():
+        exporter_interrupted()
+    assert caught.value.exit_code == 130
+    assert capsys.readouterr().err.strip() == "interrupted: nothing was written"
+    with pytest.raises(ValueError), reported_interrupts():
+        raise ValueError("a real one")
+    # A command that said its own line for the interrupt (train's --resume) exits with it alone.
+    with pytest.raises(typer.Exit) as caught, reported_interrupts():
+        try:
+            raise KeyboardInterrupt
+        except KeyboardInterrupt:
+            raise typer.Exit(code=130) from None
+    assert caught.value.exit_code == 130 and capsys.readouterr().err == ""
