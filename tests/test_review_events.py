@@ -290,17 +290,36 @@ def test_silence_inside_the_core_is_an_episode_even_between_confident_frames():
     assert low_episodes(filled.t_s, filled.delta, filled.eligible) == []
 
 
+EVENT = Event(
+    number=1, run="a", row="r1", pass_index=0, start_ns=1, end_ns=2,
+    start_utc="2026-06-15T08:00:00Z", end_utc="2026-06-15T08:00:01Z",
+    start_run_s=0.0, end_run_s=1.0, duration_s=1.0, along_start_m=5.0, along_end_m=6.0,
+    frame=3, x=1.0, y=2.0, lat=49.0, lon=3.9, min_delta=None, peak_score=None,
+    causes=["row end in view"], evidence={"near_points": 0.0},
+)  # fmt: skip
+
+
 def test_an_event_free_runs_table_reads_with_another_runs(tmp_path):
     """events.parquet of a run without events has the columns' types, not null ones."""
-    event = Event(
-        number=1, run="a", row="r1", pass_index=0, start_ns=1, end_ns=2,
-        start_utc="2026-06-15T08:00:00Z", end_utc="2026-06-15T08:00:01Z",
-        start_run_s=0.0, end_run_s=1.0, duration_s=1.0, along_start_m=5.0, along_end_m=6.0,
-        frame=3, x=1.0, y=2.0, lat=49.0, lon=3.9, min_delta=None, peak_score=None,
-        causes=["row end in view"], evidence={"near_points": 0.0},
-    )  # fmt: skip
-    events_frame([event]).to_parquet(tmp_path / "a.parquet", index=False)
+    events_frame([EVENT]).to_parquet(tmp_path / "a.parquet", index=False)
     events_frame([]).to_parquet(tmp_path / "b.parquet", index=False)
     both = pd.read_parquet([tmp_path / "a.parquet", tmp_path / "b.parquet"])
     assert len(both) == 1 and both["duration_s"].dtype == np.float64
     assert pq.read_schema(tmp_path / "a.parquet").equals(pq.read_schema(tmp_path / "b.parquet"))
+
+
+def test_an_event_free_runs_geopackage_has_its_events_layer_empty(tmp_path):
+    pyogrio = pytest.importorskip("pyogrio")
+    from agrilog.review import gis
+
+    layers = {}
+    for name, events in (("some", [EVENT]), ("none", [])):
+        path = tmp_path / f"{name}.gpkg"
+        track = [{"type": "Feature", "geometry": gis.line_geometry([[3.9, 49.0], [3.91, 49.0]]),
+                  "properties": {"run": "a", "delta_mean": 0.9}}]  # fmt: skip
+        layer = {"track": track, "events": gis.event_features(events)}
+        assert gis.write_geopackage(path, layer) is None
+        layers[name] = pyogrio.read_info(path, layer="events")
+    assert layers["none"]["features"] == 0 and layers["none"]["geometry_type"] == "Point"
+    for key in ("fields", "dtypes"):
+        assert list(layers["none"][key]) == list(layers["some"][key])

@@ -77,6 +77,22 @@ def line_geometry(coords: list[list[float]]) -> dict[str, Any]:
     return {"type": "MultiLineString", "coordinates": parts}
 
 
+# The events layer's fields, so that a run without events still has the layer, empty (a QGIS
+# project or a script that opens it would find no layer at all).
+EVENT_FIELDS = {
+    "number": np.int64,
+    "run": object,
+    "row": object,
+    "start_utc": object,
+    "end_utc": object,
+    "duration_s": np.float64,
+    "along_m": np.float64,
+    "min_delta": np.float64,
+    "causes": object,
+}
+EMPTY_LAYERS = {"events": ("Point", EVENT_FIELDS)}
+
+
 def event_features(events: list[Event]) -> list[dict[str, Any]]:
     """A Point per event, at its lowest delta."""
     return [
@@ -115,22 +131,13 @@ def write_geopackage(path: Path, layers: dict[str, list[dict[str, Any]]]) -> str
         return "GeoPackage skipped: pyogrio is not installed (pip install pyogrio); GeoJSON written"
     for name, features in layers.items():
         if not features:
-            continue
-        shapes = [shapely.geometry.shape(f["geometry"]) for f in features]
-        kind = features[0]["geometry"]["type"]
-        if any(f["geometry"]["type"] == "MultiLineString" for f in features):
-            kind = "MultiLineString"  # one geometry type a layer: the others become multi too
-            shapes = [
-                shapely.MultiLineString([g]) if g.geom_type == "LineString" else g for g in shapes
-            ]
-        geometry = shapely.to_wkb(shapes, output_dimension=2)
-        keys = list(features[0]["properties"])
-        fields = [np.array([f["properties"][k] for f in features], dtype=object) for k in keys]
-        for k, values in enumerate(fields):
-            if all(isinstance(v, int) and not isinstance(v, bool) for v in values):
-                fields[k] = np.array(values, np.int64)  # stamps keep their nanoseconds
-            elif all(isinstance(v, int | float) or v is None for v in values):
-                fields[k] = np.array([np.nan if v is None else v for v in values], float)
+            if name not in EMPTY_LAYERS:
+                continue
+            kind, schema = EMPTY_LAYERS[name]
+            geometry, keys = [], list(schema)
+            fields = [np.array([], dtype) for dtype in schema.values()]
+        else:
+            geometry, kind, keys, fields = _layer(features, shapely)
         try:
             pyogrio.raw.write(
                 path,
@@ -146,6 +153,26 @@ def write_geopackage(path: Path, layers: dict[str, list[dict[str, Any]]]) -> str
         except (DataSourceError, DataLayerError) as err:
             raise _write_failed(path, name, err) from err
     return None
+
+
+def _layer(features: list[dict[str, Any]], shapely: Any) -> tuple[Any, str, list[str], list]:
+    """A layer's WKB geometries, geometry type, field names and typed field arrays."""
+    shapes = [shapely.geometry.shape(f["geometry"]) for f in features]
+    kind = features[0]["geometry"]["type"]
+    if any(f["geometry"]["type"] == "MultiLineString" for f in features):
+        kind = "MultiLineString"  # one geometry type a layer: the others become multi too
+        shapes = [
+            shapely.MultiLineString([g]) if g.geom_type == "LineString" else g for g in shapes
+        ]
+    geometry = shapely.to_wkb(shapes, output_dimension=2)
+    keys = list(features[0]["properties"])
+    fields = [np.array([f["properties"][k] for f in features], dtype=object) for k in keys]
+    for k, values in enumerate(fields):
+        if all(isinstance(v, int) and not isinstance(v, bool) for v in values):
+            fields[k] = np.array(values, np.int64)  # stamps keep their nanoseconds
+        elif all(isinstance(v, int | float) or v is None for v in values):
+            fields[k] = np.array([np.nan if v is None else v for v in values], float)
+    return geometry, kind, keys, fields
 
 
 def _write_failed(path: Path, layer: str, err: Exception) -> OSError:
