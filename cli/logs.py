@@ -198,6 +198,12 @@ def ingest_command(
     as_json: JsonFlag = False,
 ) -> None:
     """Align every LiDAR cloud with the RTK pose at its time, and write a run directory."""
+    if heading_from_track and heading_topic is not None:  # silence would mislead
+        raise typer.BadParameter(
+            f"--heading-topic {heading_topic} would be ignored: --heading-from-track reads no "
+            "heading topic; give one of the two",
+            param_hint="--heading-from-track",
+        )
     from agrilog.fleet import expand_logs, in_fleet
     from agrilog.runs.ingest import IngestConfig, ingest, ingest_each
 

@@ -838,3 +838,10 @@ def test_ctrl_c_under_a_librarys_own_error_is_an_interrupt(capsys):
         except KeyboardInterrupt:
             raise typer.Exit(code=130) from None
     assert caught.value.exit_code == 130 and capsys.readouterr().err == ""
+
+
+def test_a_heading_topic_with_heading_from_track_is_refused_not_ignored(tmp_path):
+    args = ["--heading-from-track", "--heading-topic", "/imu"]
+    result = run_cli("ingest", tmp_path / "run.mcap", "--out", tmp_path / "run", *args)
+    assert result.exit_code == 2 and "--heading-topic /imu would be ignored" in result.output
+    assert not (tmp_path / "run").exists()
