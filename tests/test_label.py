@@ -179,6 +179,18 @@ def test_csv_field_gives_the_same_labels(labelled, field_run, tmp_path):
     assert [r.row_id for r in eu.rows] == [r.row_id for r in same.rows]
     assert [r.line.coords[:] for r in eu.rows] == [r.line.coords[:] for r in same.rows]
     assert [(r.role, r.spacing_m) for r in eu.rows] == [(r.role, r.spacing_m) for r in same.rows]
+    # Headers as people type them: capitals, a space after each comma; ids with leading zeros.
+    typed = tmp_path / "field-typed.csv"
+    table = pd.DataFrame(rows).assign(id=[f"0{r['id']}" for r in rows])
+    table.to_csv(typed, index=False, header=[c.upper() for c in table.columns], sep=",")
+    typed.write_text(typed.read_text().replace(",", ", "))
+    loose = load_field(typed, projection)
+    assert [r.row_id for r in loose.rows] == [f"0{r.row_id}" for r in same.rows]
+    assert [r.line.coords[:] for r in loose.rows] == [r.line.coords[:] for r in same.rows]
+    # A GeoJSON with a byte-order mark, as some Windows tools write it.
+    marked = tmp_path / "field-bom.geojson"
+    marked.write_text(sim.field.read_text(), encoding="utf-8-sig")
+    assert [r.row_id for r in load_field(marked, projection).rows] == [r.row_id for r in same.rows]
 
 
 def test_same_seed_same_split(labelled, field_run, tmp_path):

@@ -12,6 +12,7 @@ import json
 from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 import pandas as pd
@@ -143,7 +144,7 @@ def _feature_crs(document: dict, path: Path) -> CRS:
 
 def _read_geojson(path: Path) -> tuple[list[RawRow], CRS]:
     try:
-        document = json.loads(path.read_text(encoding="utf-8"))
+        document = json.loads(path.read_text(encoding="utf-8-sig"))  # a BOM, as Windows tools write
     except FileNotFoundError as err:
         raise SchemaValidationError(f"{path}: no such field file") from err
     except IsADirectoryError as err:
@@ -232,8 +233,14 @@ def _csv_dialect(path: Path) -> dict[str, str]:
 
 
 def _read_csv(path: Path) -> tuple[list[RawRow], CRS]:
+    options: dict[str, Any] = {"encoding": "utf-8-sig", "skipinitialspace": True}
     try:
-        table = pd.read_csv(path, dtype={"id": str}, encoding="utf-8-sig", **_csv_dialect(path))
+        options |= _csv_dialect(path)
+        # Headers as people type them: "ID", "Start_Lat", a space after each comma.
+        names = pd.read_csv(path, nrows=0, **options).columns
+        ids = {n: str for n in names if str(n).strip().lower() == "id"}  # "07" stays "07"
+        table = pd.read_csv(path, dtype=ids, **options)
+        table.columns = [str(c).strip().lower() for c in table.columns]
     except FileNotFoundError as err:
         raise SchemaValidationError(f"{path}: no such field file") from err
     except pd.errors.EmptyDataError as err:
