@@ -71,6 +71,9 @@ def test_unindexed_bag(tmp_path, sim_factory):
     data[at : at + 8] = bytes(8)  # what an interrupted recording leaves
     bag.write_bytes(bytes(data))
     refused(tmp_path, "ingest", bag, match="not indexed")
+    # --salvage reads MCAP: on a bag it says so, beside what to do instead.
+    text = refused(tmp_path, "ingest", bag, "--salvage", match="rosbag reindex")
+    assert "--salvage reads damaged MCAP only" in text
 
 
 def test_a_bag_of_garbage_after_its_magic(tmp_path):

@@ -189,7 +189,12 @@ def open_source(path: Path, *, salvage: bool = False) -> LogSource:
     fmt = detect_format(path)
     if fmt == "mcap":
         return McapSource(path, salvage=salvage)
-    return _RosbagsSource(path, fmt)
+    try:
+        return _RosbagsSource(path, fmt)
+    except LogReadError as err:
+        if not salvage:
+            raise
+        raise LogReadError(path, f"{err.reason} (--salvage reads damaged MCAP only)") from err
 
 
 @dataclass
