@@ -376,7 +376,11 @@ def _print_fleet_scores(
         if o.value is not None and not o.value.frames
     ]
     if out is not None and any(o.value is not None for o in outcomes):
-        console.print(f"[green]wrote[/] {out}/run=*/part-0.parquet")
+        written = sum(o.value is not None for o in outcomes)
+        console.print(
+            f"[green]wrote[/] {out}: a parquet dataset, run=NAME/part-0.parquet for each of "
+            f"{written} input{'s' if written > 1 else ''}"
+        )
         from agrilog.model.score import scored_by
         from agrilog.model.score_table import scored_elsewhere
 
