@@ -55,7 +55,7 @@ JsonFlag = Annotated[
     bool,
     typer.Option(
         "--json",
-        help="Print the summary as one JSON object on stdout (its JSON Schema: cli-COMMAND in schemas/).",
+        help="Print the summary as one JSON object on stdout (its JSON Schema: schemas/cli-<command>.schema.json, cli-ingest for ingest).",
     ),
 ]
 
