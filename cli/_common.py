@@ -55,7 +55,8 @@ JsonFlag = Annotated[
     bool,
     typer.Option(
         "--json",
-        help="Print the summary as one JSON object on stdout (its JSON Schema: schemas/cli-<command>.schema.json, cli-ingest for ingest).",
+        help="Print the summary as one JSON object on stdout (its JSON Schema: "
+        "schemas/cli-<command>.schema.json, cli-ingest for ingest).",
     ),
 ]
 
