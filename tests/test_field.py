@@ -191,3 +191,30 @@ def test_label_reads_a_kml_field_from_the_cli(sim_mcap, tmp_path):
     manifest = json.loads((tmp_path / "ds" / "dataset.json").read_text())
     reference = {f["properties"]["id"] for f in geojson_features(sim_mcap.field)}
     assert {r["id"] for r in manifest["rows"]} == reference
+
+
+def test_shapefile_columns_read_whatever_their_case(tmp_path):
+    """ArcGIS writes a Shapefile's fields upper-case: ROLE was dropped and the splits drawn."""
+    lines = [
+        shapely.LineString([(3.94, 49.06 + k * 1e-5), (3.9403, 49.06 + k * 1e-5)]) for k in range(3)
+    ]
+    path = tmp_path / "arcgis.shp"
+    write(
+        path,
+        shapely.to_wkb(lines),
+        [
+            np.array(["r1", "r2", "r3"], dtype=object),
+            np.array(["train", "val", "test"], dtype=object),
+            np.array([1.2, 1.2, 1.2]),
+        ],
+        ["ID", "ROLE", "SPACING_M"],
+        crs="EPSG:4326",
+        driver="ESRI Shapefile",
+        geometry_type="LineString",
+    )
+    field = load_field(path, utm_projection(49.06, 3.94))
+    assert [(r.row_id, r.role, r.spacing_m) for r in field.rows] == [
+        ("r1", "train", 1.2),
+        ("r2", "val", 1.2),
+        ("r3", "test", 1.2),
+    ]

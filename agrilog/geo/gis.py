@@ -23,6 +23,7 @@ GIS_FORMATS = {
     ".kmz": "KML",
 }
 KML_SUFFIXES = (".kml", ".kmz")
+PROPERTIES = ("id", "role", "spacing_m")  # what a row's feature carries
 
 
 def _pyogrio(path: Path) -> Any:
@@ -42,6 +43,17 @@ def _present(value: Any) -> Any:
     if value is None or (isinstance(value, float) and math.isnan(value)) or value == "":
         return None
     return value.item() if hasattr(value, "item") else value
+
+
+def _named(names: list[str], key: str) -> str:
+    """The layer's field for `key`: that name, else one differing only in case.
+
+    A dBase (Shapefile) field name is case-insensitive, and ArcGIS writes it upper-case (ID,
+    ROLE, SPACING_M).
+    """
+    if key in names:
+        return key
+    return next((name for name in names if name.lower() == key), key)
 
 
 def _kml_id(properties: dict[str, Any]) -> Any:
@@ -81,11 +93,8 @@ def read_gis_field(path: Path) -> tuple[dict[str, Any], CRS]:
             raw = {name: column[i] for name, column in zip(names, columns, strict=True)}
             if path.suffix.lower() in KML_SUFFIXES:
                 raw["id"] = _kml_id(raw)
-            properties = {
-                key: _present(raw.get(key))
-                for key in ("id", "role", "spacing_m")
-                if _present(raw.get(key)) is not None
-            }
+            values = {key: _present(raw.get(_named(list(raw), key))) for key in PROPERTIES}
+            properties = {key: value for key, value in values.items() if value is not None}
             shape = None if wkb is None else shapely.from_wkb(wkb)
             features.append(
                 {
