@@ -192,6 +192,8 @@ def _rows_of_collection(document: dict, path: Path, crs: CRS) -> list[RawRow]:
             )
         if "id" not in props:
             raise SchemaValidationError(f"{path}: feature {i} has no 'id' property")
+        if isinstance(props["id"], str) and not props["id"].strip():
+            raise SchemaValidationError(f"{path}: feature {i} has an empty 'id'")
         if props.get("role") not in (*ROLES, None):
             raise SchemaValidationError(
                 f"{path}: feature {i} (id {props['id']}): role {props['role']!r} is not train, val or test"
@@ -252,6 +254,8 @@ def _read_csv(path: Path) -> tuple[list[RawRow], CRS]:
         raise SchemaValidationError(f"{path}: the CSV holds no row, only its header")
     rows = []
     for i, rec in table.iterrows():
+        if pd.isna(rec["id"]) or not str(rec["id"]).strip():  # read as NaN: the row "nan"
+            raise SchemaValidationError(f"{path}: line {i + 2} has no id")
         role = (
             rec.get("role")
             if "role" in table.columns and isinstance(rec.get("role"), str)

@@ -60,6 +60,7 @@ def main() -> None:
     )
     _geojson("latitude_200.geojson", _collection(coordinates_1=[[3.9408, 200.0], ROWS["r02"][1]]))
     _geojson("duplicate_ids.geojson", _collection(id_1="r01"))
+    _geojson("blank_id.geojson", _collection(id_1=" "))
     _geojson("role_validation.geojson", _collection(role_0="validation"))
     _geojson("spacing_negative.geojson", _collection(spacing_m_0=-1.0))
     _geojson("spacing_string.geojson", _collection(spacing_m_1="wide"))
@@ -86,6 +87,7 @@ def main() -> None:
         "r02,train,,200,3.940791858,49.060944562,3.941148719",
     )
     _csv("duplicate_ids.csv", CSV_HEADER, f"r01,train,,{R01}", f"r01,train,,{R02}")
+    _csv("blank_id.csv", CSV_HEADER, f"r01,train,,{R01}", f",train,,{R02}")
     _csv("role_validation.csv", CSV_HEADER, f"r01,validation,,{R01}", f"r02,train,,{R02}")
     _csv("spacing_negative.csv", CSV_HEADER, f"r01,train,-1,{R01}", f"r02,train,,{R02}")
     _csv("spacing_string.csv", CSV_HEADER, f"r01,train,,{R01}", f"r02,train,wide,{R02}")
