@@ -351,3 +351,25 @@ def test_label_names_the_rows_no_run_drives(field_run, tmp_path):
     assert "rows r02, r03" in warning and "no frame of the runs lies on them" in warning
     assert str(far) in warning
     assert "rows r02, r03" in " ".join(result.output.split())
+
+
+def test_label_warns_of_frames_beside_the_rows_outside_every_corridor(field_run, tmp_path):
+    # A field without row r03: its in-row frames became U-turns, and val's, without a word.
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    sim, run_dir = field_run
+    geojson = json.loads(Path(sim.field).read_text())
+    geojson["features"] = [f for f in geojson["features"] if f["properties"]["id"] != "r03"]
+    lacking = tmp_path / "lacking.geojson"
+    lacking.write_text(json.dumps(geojson))
+    for field, name in ((sim.field, "whole"), (lacking, "lacking")):
+        args = ["label", str(run_dir), "--field", str(field), "--out", str(tmp_path / name)]
+        result = CliRunner().invoke(app, [*args, "--hough-size", "32"])
+        assert result.exit_code == 0, result.output
+    warnings = json.loads((tmp_path / "lacking" / "dataset.json").read_text())["warnings"]
+    (warning,) = [w for w in warnings if "beside its rows" in w]
+    assert str(lacking) in warning and "missing from the field" in warning
+    whole = json.loads((tmp_path / "whole" / "dataset.json").read_text())["warnings"]
+    assert not [w for w in whole if "beside its rows" in w]

@@ -430,6 +430,41 @@ def undriven_rows_warnings(fields: list[Field], samples: pd.DataFrame) -> list[s
     return out
 
 
+def unmapped_rows_warnings(
+    fields: list[Field], samples: pd.DataFrame, config: LabelConfig
+) -> list[str]:
+    """A line per field that frames drive beside, outside every corridor: a row it lacks.
+
+    A frame outside every corridor is labelled a U-turn. One between its row's shifted end
+    points, heading along it, that the log does not flag out of the rows, drives a row the field
+    does not map: its label is wrong, and such frames join the validation split's U-turns.
+    """
+    if samples.empty:
+        return []
+    gate = np.radians(config.heading_gate_deg)
+    outside = samples[(samples["label"] == ANOMALOUS) & ~samples["in_row_flag"].eq(0).fillna(False)]
+    out = []
+    for field in fields:
+        beside = 0
+        for row in field.rows:
+            mine = outside[outside["row_id"] == row.row_id]
+            along = mine["along_m"].to_numpy()
+            beside += int(
+                (
+                    (along > config.shift_m)
+                    & (along < row.length - config.shift_m)
+                    & (row.heading_off(mine["yaw"].to_numpy()) <= gate)
+                ).sum()
+            )
+        if beside:
+            out.append(
+                f"{beside} frames outside every row of {field.path} lie beside its rows, between "
+                "their ends and heading along them: labelled anomalous (U-turn); is a row the "
+                "runs drive missing from the field?"
+            )
+    return out
+
+
 def _manifest(
     runs: list[Run],
     fields: list[Field],
@@ -450,6 +485,7 @@ def _manifest(
     }
     warnings = [w for f in fields for w in f.warnings]
     warnings += undriven_rows_warnings(fields, samples)
+    warnings += unmapped_rows_warnings(fields, samples, config)
     if balance.kept_each == 0:
         warnings.append(
             "the validation split is empty: the field needs a val row and U-turns outside test rows"
