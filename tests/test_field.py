@@ -218,3 +218,40 @@ def test_shapefile_columns_read_whatever_their_case(tmp_path):
         ("r2", "val", 1.2),
         ("r3", "test", 1.2),
     ]
+
+
+def test_ids_as_gis_tools_and_geojson_writers_store_them(tmp_path):
+    """A GIS field's whole-number ids stored as reals read "1", not "1.0"; a GeoJSON Feature's
+    own `id` member names its row where its properties do not."""
+    lines = [
+        shapely.LineString([(3.94, 49.06 + k * 1e-5), (3.9403, 49.06 + k * 1e-5)]) for k in range(3)
+    ]
+    gpkg = tmp_path / "real_ids.gpkg"
+    write(
+        gpkg,
+        shapely.to_wkb(lines),
+        [np.array([1.0, 2.0, 3.0])],
+        ["id"],
+        crs="EPSG:4326",
+        driver="GPKG",
+        geometry_type="LineString",
+    )
+    projection = utm_projection(49.06, 3.94)
+    assert [r.row_id for r in load_field(gpkg, projection).rows] == ["1", "2", "3"]
+    features = [
+        {
+            "type": "Feature",
+            "id": f"r{k}",
+            "properties": {},
+            "geometry": shapely.geometry.mapping(g),
+        }
+        for k, g in enumerate(lines)
+    ]
+    own = tmp_path / "feature_ids.geojson"
+    own.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    assert [r.row_id for r in load_field(own, projection).rows] == ["r0", "r1", "r2"]
+    features[0] = {**features[0], "properties": {"name": "row one"}}
+    del features[0]["id"]
+    own.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
+    with pytest.raises(SchemaValidationError, match=r"no 'id' property \(its properties: name\)"):
+        load_field(own, projection)

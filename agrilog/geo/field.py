@@ -173,6 +173,13 @@ def _read_geojson(path: Path) -> tuple[list[RawRow], CRS]:
     return _rows_of_collection(document, path, crs), crs
 
 
+def _row_id(value: Any) -> str:
+    """A row's id as text; a whole number stored as a float (GIS fields often are) without ".0"."""
+    if isinstance(value, float) and value.is_integer():
+        return str(int(value))
+    return str(value)
+
+
 def _rows_of_collection(document: dict, path: Path, crs: CRS) -> list[RawRow]:
     """The rows of a FeatureCollection in `crs`, checked with messages that name the feature."""
     features = document.get("features")
@@ -184,6 +191,8 @@ def _rows_of_collection(document: dict, path: Path, crs: CRS) -> list[RawRow]:
             raise SchemaValidationError(f"{path}: feature {i} is not a GeoJSON Feature object")
         geometry = feature.get("geometry") if isinstance(feature.get("geometry"), dict) else {}
         props = feature.get("properties") if isinstance(feature.get("properties"), dict) else {}
+        if "id" not in props and isinstance(feature.get("id"), str | int):
+            props = feature["properties"] = {**props, "id": feature["id"]}  # the Feature's own id
         if geometry.get("type") != "LineString":
             found = f"is a {geometry['type']!r}" if "type" in geometry else "has no geometry"
             raise SchemaValidationError(
@@ -191,7 +200,8 @@ def _rows_of_collection(document: dict, path: Path, crs: CRS) -> list[RawRow]:
                 "expected a LineString row"
             )
         if "id" not in props:
-            raise SchemaValidationError(f"{path}: feature {i} has no 'id' property")
+            found = f"its properties: {', '.join(map(str, props))}" if props else "no properties"
+            raise SchemaValidationError(f"{path}: feature {i} has no 'id' property ({found})")
         if isinstance(props["id"], str) and not props["id"].strip():
             raise SchemaValidationError(f"{path}: feature {i} has an empty 'id'")
         if props.get("role") not in (*ROLES, None):
@@ -214,7 +224,7 @@ def _rows_of_collection(document: dict, path: Path, crs: CRS) -> list[RawRow]:
         spacing = props.get("spacing_m")
         rows.append(
             (
-                str(props["id"]),
+                _row_id(props["id"]),
                 props.get("role"),
                 float(spacing) if spacing else None,
                 np.asarray(feature["geometry"]["coordinates"], float)[:, :2],
