@@ -373,3 +373,23 @@ def test_label_warns_of_frames_beside_the_rows_outside_every_corridor(field_run,
     assert str(lacking) in warning and "missing from the field" in warning
     whole = json.loads((tmp_path / "whole" / "dataset.json").read_text())["warnings"]
     assert not [w for w in whole if "beside its rows" in w]
+
+
+def test_label_warns_of_rows_that_run_past_the_rows_the_log_flags(field_run, tmp_path):
+    # Each row surveyed 60 % longer at both ends: the headland's U-turns became normal frames.
+    sim, run_dir = field_run
+    geojson = json.loads(Path(sim.field).read_text())
+    for feature in geojson["features"]:
+        line = np.asarray(feature["geometry"]["coordinates"], float)
+        step = line[-1] - line[0]
+        feature["geometry"]["coordinates"] = [
+            (line[0] - 0.6 * step).tolist(),
+            (line[-1] + 0.6 * step).tolist(),
+        ]
+    longer = tmp_path / "longer.geojson"
+    longer.write_text(json.dumps(geojson))
+    whole = label_runs([run_dir], sim.field, tmp_path / "whole", fmt="npz")
+    assert not [w for w in whole.manifest["warnings"] if "in-row flag" in w]
+    long = label_runs([run_dir], longer, tmp_path / "long", fmt="npz")
+    (warning,) = [w for w in long.manifest["warnings"] if "in-row flag" in w]
+    assert "run past the rows the robot drove" in warning
