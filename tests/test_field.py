@@ -193,26 +193,37 @@ def test_label_reads_a_kml_field_from_the_cli(sim_mcap, tmp_path):
     assert {r["id"] for r in manifest["rows"]} == reference
 
 
-def test_shapefile_columns_read_whatever_their_case(tmp_path):
-    """ArcGIS writes a Shapefile's fields upper-case: ROLE was dropped and the splits drawn."""
-    lines = [
-        shapely.LineString([(3.94, 49.06 + k * 1e-5), (3.9403, 49.06 + k * 1e-5)]) for k in range(3)
-    ]
-    path = tmp_path / "arcgis.shp"
+THREE_ROWS = [
+    shapely.LineString([(3.94, 49.06 + k * 1e-5), (3.9403, 49.06 + k * 1e-5)]) for k in range(3)
+]
+NEAR_THREE_ROWS = utm_projection(49.06, 3.94)
+
+
+def write_three_rows(path, columns, names, driver):
+    """THREE_ROWS as a GIS layer with the given fields, as another tool would write them."""
     write(
         path,
-        shapely.to_wkb(lines),
-        [
-            np.array(["r1", "r2", "r3"], dtype=object),
-            np.array(["train", "val", "test"], dtype=object),
-            np.array([1.2, 1.2, 1.2]),
-        ],
-        ["ID", "ROLE", "SPACING_M"],
+        shapely.to_wkb(THREE_ROWS),
+        columns,
+        names,
         crs="EPSG:4326",
-        driver="ESRI Shapefile",
+        driver=driver,
         geometry_type="LineString",
     )
-    field = load_field(path, utm_projection(49.06, 3.94))
+    return path
+
+
+def test_shapefile_columns_read_whatever_their_case(tmp_path):
+    """ArcGIS writes a Shapefile's fields upper-case: ROLE was dropped and the splits drawn."""
+    columns = [
+        np.array(["r1", "r2", "r3"], dtype=object),
+        np.array(["train", "val", "test"], dtype=object),
+        np.array([1.2, 1.2, 1.2]),
+    ]
+    path = write_three_rows(
+        tmp_path / "arcgis.shp", columns, ["ID", "ROLE", "SPACING_M"], "ESRI Shapefile"
+    )
+    field = load_field(path, NEAR_THREE_ROWS)
     assert [(r.row_id, r.role, r.spacing_m) for r in field.rows] == [
         ("r1", "train", 1.2),
         ("r2", "val", 1.2),
@@ -223,20 +234,8 @@ def test_shapefile_columns_read_whatever_their_case(tmp_path):
 def test_ids_as_gis_tools_and_geojson_writers_store_them(tmp_path):
     """A GIS field's whole-number ids stored as reals read "1", not "1.0"; a GeoJSON Feature's
     own `id` member names its row where its properties do not."""
-    lines = [
-        shapely.LineString([(3.94, 49.06 + k * 1e-5), (3.9403, 49.06 + k * 1e-5)]) for k in range(3)
-    ]
-    gpkg = tmp_path / "real_ids.gpkg"
-    write(
-        gpkg,
-        shapely.to_wkb(lines),
-        [np.array([1.0, 2.0, 3.0])],
-        ["id"],
-        crs="EPSG:4326",
-        driver="GPKG",
-        geometry_type="LineString",
-    )
-    projection = utm_projection(49.06, 3.94)
+    gpkg = write_three_rows(tmp_path / "ids.gpkg", [np.array([1.0, 2.0, 3.0])], ["id"], "GPKG")
+    projection = NEAR_THREE_ROWS
     assert [r.row_id for r in load_field(gpkg, projection).rows] == ["1", "2", "3"]
     features = [
         {
@@ -245,7 +244,7 @@ def test_ids_as_gis_tools_and_geojson_writers_store_them(tmp_path):
             "properties": {},
             "geometry": shapely.geometry.mapping(g),
         }
-        for k, g in enumerate(lines)
+        for k, g in enumerate(THREE_ROWS)
     ]
     own = tmp_path / "feature_ids.geojson"
     own.write_text(json.dumps({"type": "FeatureCollection", "features": features}))
