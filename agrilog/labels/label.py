@@ -469,7 +469,7 @@ FLAG_DISAGREES_SHARE = 0.05  # past the odd late flag at a row's end: the field 
 FLAG_MIN_FRAMES = 20
 
 
-def flag_disagrees_warning(samples: pd.DataFrame, config: LabelConfig) -> str | None:
+def flag_disagrees_warnings(samples: pd.DataFrame, config: LabelConfig) -> list[str]:
     """A line when the log's in-row flag says "out of the rows" for many normal frames.
 
     A normal frame lies `shift_m` inside a row's surveyed ends, where a robot's own in-row flag
@@ -478,17 +478,17 @@ def flag_disagrees_warning(samples: pd.DataFrame, config: LabelConfig) -> str | 
     labelled normal, and a model learns them as rows.
     """
     if "in_row_flag" not in samples:
-        return None
+        return []
     flagged = samples["in_row_flag"].notna() & (samples["label"] == NORMAL)
     out = flagged & samples["in_row_flag"].eq(0).fillna(False)
     n, bad = int(flagged.sum()), int(out.sum())
     if n < FLAG_MIN_FRAMES or bad <= FLAG_DISAGREES_SHARE * n:
-        return None
-    return (
+        return []
+    return [
         f"{bad} of the {n} frames labelled normal (over {config.shift_m:g} m inside a row's "
         "ends) are out of the rows by the log's in-row flag: do the field's rows run past "
         "the rows the robot drove?"
-    )
+    ]
 
 
 def _manifest(
@@ -512,7 +512,7 @@ def _manifest(
     warnings = [w for f in fields for w in f.warnings]
     warnings += undriven_rows_warnings(fields, samples)
     warnings += unmapped_rows_warnings(fields, samples, config)
-    warnings += [w for w in [flag_disagrees_warning(samples, config)] if w]
+    warnings += flag_disagrees_warnings(samples, config)
     if balance.kept_each == 0:
         warnings.append(
             "the validation split is empty: the field needs a val row and U-turns outside test rows"
