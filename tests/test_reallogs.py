@@ -2,14 +2,15 @@
 
 import pytest
 
-from agrilog.errors import AgrilogError, LogReadError, TopicNotFoundError
+from agrilog.errors import AgrilogError, LogReadError, StampError, TopicNotFoundError
 from agrilog.logs.inspect import inspect_logs
-from agrilog.runs.ingest import ingest
+from agrilog.runs.ingest import IngestConfig, ingest
 
 from .conftest import REALLOGS
 
 # What each log holds decides what ingest must say: a refusal that names what is missing, or
-# (None) a run in which every cloud is accounted for.
+# one that names the clocks apart, after which `--time-source log` accounts for every cloud.
+CLOCKS_APART = "each cloud would get the heading of another moment"
 EXPECTED = {
     "MichaelGrupp__evo/test__data__nav2_turtlebot.mcap": "PointCloud2",
     "cra-ros-pkg__robot_localization/test__test1.bag": "PointCloud2",
@@ -21,8 +22,8 @@ EXPECTED = {
     "cruise-automation__webviz/packages__webviz-core__public__fixtures__bag-with-empty-message-definition.bag": "PointCloud2",
     "embarktrucks__embag/test__test.bag": "NavSatFix",
     "eric-wieser__ros_numpy/test__test.bag": "NavSatFix",
-    "geocamxyz__rosbags-rs/tests__test_bags__test_bag_mcap": None,
-    "geocamxyz__rosbags-rs/tests__test_bags__test_bag_sqlite3": None,
+    "geocamxyz__rosbags-rs/tests__test_bags__test_bag_mcap": CLOCKS_APART,
+    "geocamxyz__rosbags-rs/tests__test_bags__test_bag_sqlite3": CLOCKS_APART,
     "ouster-lidar__ouster-sdk/tests__bags__512x10_raw.bag": "lidar_packets carries ouster_ros/msg/PacketMsg, the LiDAR driver's own packets",
     "ros2__rosbag2/rosbag2_py__test__resources__mcap__reindex_test_bags__multiple_files": "PointCloud2",
     "ros2__rosbag2/rosbag2_tests__resources__mcap__bag_with_topics_and_service_events": "PointCloud2",
@@ -47,19 +48,16 @@ def test_inspect_and_ingest(name, tmp_path):
     infos = {t.topic: t for t in report.topics}
     for topic in infos.values():
         assert topic.count >= 0
-    if EXPECTED[name] is None:
-        # Synthetic values: 2 clouds of 3 points, fixes of status FIX with a 1 m sigma. The
-        # first cloud lies between the two fixes (too poor: fix_quality); the second comes 72 us
-        # after the last fix, so no fix of any quality could place it (no_pose).
-        result = ingest([path], tmp_path / "run")
-        assert result.counts["clouds_seen"] == 2
-        assert result.counts["dropped"]["fix_quality"] == 1
-        assert result.counts["dropped"]["no_pose"] == 1
-        return
     with pytest.raises(AgrilogError, match=EXPECTED[name]) as refusal:
         ingest([path], tmp_path / "run")
-    assert isinstance(refusal.value, (TopicNotFoundError, LogReadError))
+    assert isinstance(refusal.value, (TopicNotFoundError, LogReadError, StampError))
     assert not (tmp_path / "run").exists()
+    if EXPECTED[name] == CLOCKS_APART:
+        # Synthetic values: 2 clouds of 3 points, fixes of status FIX with a 1 m sigma, and a
+        # heading stamped 3.3 s off the fixes. On the recorder's clock no fix brackets either.
+        result = ingest([path], tmp_path / "run", IngestConfig(time_source="log"))
+        assert result.counts["clouds_seen"] == 2
+        assert result.counts["dropped"]["no_pose"] == 2
 
 
 def test_unknown_types_are_skipped_not_fatal():
