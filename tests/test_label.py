@@ -393,3 +393,28 @@ def test_label_warns_of_rows_that_run_past_the_rows_the_log_flags(field_run, tmp
     long = label_runs([run_dir], longer, tmp_path / "long", fmt="npz")
     (warning,) = [w for w in long.manifest["warnings"] if "in-row flag" in w]
     assert "run past the rows the robot drove" in warning
+
+
+def test_a_curved_row_is_followed_along_its_own_line():
+    # A contour row surveyed as a polyline: an arc of 100 m chord and 12 m sagitta turns 27
+    # degrees off its chord at the ends. A robot that follows it is normal the length of its
+    # shifted zone; the chord alone sent its first and last metres to transition.
+    from shapely.geometry import LineString
+
+    from agrilog.geo.field import Field, Row
+    from agrilog.labels.zones import label_positions, row_zones
+
+    chord, sagitta = 100.0, 12.0
+    radius = (chord**2 / 4 + sagitta**2) / (2 * sagitta)
+    half = np.arcsin(chord / 2 / radius)
+    theta = np.linspace(np.pi / 2 + half, np.pi / 2 - half, 200)
+    arc = np.column_stack([radius * np.cos(theta), radius * np.sin(theta) - radius + sagitta])
+    row = Row("r1", None, 2.5, LineString(arc))
+    zones = row_zones(Field(Path("contour.geojson"), (row,), 32631), shift=5.0)
+    inside = (theta < np.pi / 2 + half - 6 / radius) & (theta > np.pi / 2 - half + 6 / radius)
+    tangent = theta - np.pi / 2  # heading along the arc, clockwise
+    labels = label_positions(arc[:, 0], arc[:, 1], tangent, zones, np.radians(20.0))["label"]
+    assert (labels[inside] == "normal").all()
+    # Heading across the row at the same points is still no normal frame.
+    across = label_positions(arc[:, 0], arc[:, 1], tangent + np.pi / 2, zones, np.radians(20.0))
+    assert (across["label"][inside] == "transition").all()

@@ -288,8 +288,17 @@ def across_rows_warnings(passes: Sequence[RowPass], field: Field) -> list[str]:
     rows = {r.row_id: r for r in field.rows}
     off: dict[str, list[float]] = {}
     for p in passes:
-        yaw = p.frames["yaw"].to_numpy(np.float64) if "yaw" in p.frames else np.zeros(0)
-        off.setdefault(p.row_id, []).extend(rows[p.row_id].heading_off(yaw[np.isfinite(yaw)]))
+        frames, row = p.frames, rows[p.row_id]
+        if "yaw" not in frames:
+            continue
+        yaw = frames["yaw"].to_numpy(np.float64)
+        if {"x", "y"} <= set(frames.columns):  # where they stand: a curving row turns
+            x, y = frames["x"].to_numpy(np.float64), frames["y"].to_numpy(np.float64)
+            known = np.isfinite(yaw) & np.isfinite(x) & np.isfinite(y)
+            angles = row.heading_off(yaw[known], x[known], y[known])
+        else:
+            angles = row.heading_off(yaw[np.isfinite(yaw)])
+        off.setdefault(p.row_id, []).extend(angles)
     out = []
     for row_id, angles in off.items():
         median = float(np.degrees(np.median(angles))) if angles else 0.0

@@ -57,9 +57,32 @@ class Row:
         (x0, y0), (x1, y1) = self.line.coords[0], self.line.coords[-1]
         return float(np.arctan2(y1 - y0, x1 - x0))
 
-    def heading_off(self, yaw: np.ndarray) -> np.ndarray:
-        """How far (radians, 0 to pi/2) headings `yaw` are from the row's line, either way along."""
-        d = np.abs(np.angle(np.exp(1j * (np.asarray(yaw, np.float64) - self.direction))))
+    def directions_at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """Grid angle of the row's line at the points nearest (x, y), radians.
+
+        A row surveyed as a polyline (a contour row that curves) turns along its length: near
+        its ends a robot that follows it heads off the straight start-to-end line by the
+        curve's turn there. Two-point rows read `direction` everywhere.
+        """
+        coords = np.asarray(self.line.coords, np.float64)[:, :2]
+        if len(coords) <= 2:
+            return np.full(np.shape(x), self.direction)
+        steps = np.diff(coords, axis=0)
+        ends = np.cumsum(np.hypot(steps[:, 0], steps[:, 1]))
+        at = shapely.line_locate_point(self.line, shapely.points(x, y))
+        segment = np.minimum(np.searchsorted(ends, at, side="left"), len(steps) - 1)
+        return np.arctan2(steps[segment, 1], steps[segment, 0])
+
+    def heading_off(
+        self, yaw: np.ndarray, x: np.ndarray | None = None, y: np.ndarray | None = None
+    ) -> np.ndarray:
+        """How far (radians, 0 to pi/2) headings `yaw` are from the row's line, either way along.
+
+        With the positions (x, y), from the line where it passes them (`directions_at`).
+        """
+        yaw = np.asarray(yaw, np.float64)
+        line = self.direction if x is None or y is None else self.directions_at(x, y)
+        d = np.abs(np.angle(np.exp(1j * (yaw - line))))
         return np.minimum(d, np.pi - d)
 
 

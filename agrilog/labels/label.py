@@ -453,7 +453,7 @@ def unmapped_rows_warnings(
                 (
                     (along > config.shift_m)
                     & (along < row.length - config.shift_m)
-                    & (row.heading_off(mine["yaw"].to_numpy()) <= gate)
+                    & (row.heading_off(*(mine[c].to_numpy() for c in ("yaw", "x", "y"))) <= gate)
                 ).sum()
             )
         if beside:

@@ -120,7 +120,7 @@ def label_positions(
             normal = (
                 mine
                 & shapely.contains_xy(zone.normal, x, y)
-                & (zone.row.heading_off(yaw) <= heading_gate)
+                & (zone.row.heading_off(yaw, x, y) <= heading_gate)
             )
             label[normal] = NORMAL
     return pd.DataFrame({"label": label, "row_index": row_index})
