@@ -1146,6 +1146,22 @@ def test_fixes_without_a_position_are_counted(tmp_path):
     ), run.manifest["warnings"]
 
 
+def test_an_outage_of_fixes_without_a_position_is_no_pose_not_fix_quality(tmp_path):
+    # A receiver in an outage keeps publishing: NO_FIX status, or a status and no position.
+    # The clouds between are placed by nothing, whatever the quality: no_pose, as in a gap.
+    f = factory()
+
+    def outage(k, msg):
+        if 12 <= k < 20:
+            msg.status.status = -1 if k < 16 else msg.status.status
+            msg.latitude = msg.longitude = float("nan")
+        return msg
+
+    run = ingest([write_log(tmp_path / "out.mcap", _moving_run(f, edit=outage))], tmp_path / "r")
+    dropped = run.frames[run.frames["status"] == "dropped"]
+    assert len(dropped) >= 6 and (dropped["reason"] == "no_pose").all(), dropped["reason"]
+
+
 def test_a_recorder_clock_set_wrong_is_named_and_its_times_are_not_read(tmp_path):
     # The robot's computer booted 174 years ahead; the sensors' stamps are right.
     from agrilog.logs.inspect import inspect_logs

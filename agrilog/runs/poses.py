@@ -397,6 +397,10 @@ class PoseTrack:
         good = fixes.usable(config.min_fix_status, config.max_fix_sigma_m)
         finite = fixes.finite()
         self._all_t = fixes.stamp_ns
+        # Fixes with a position, of any quality: a message of NO_FIX status, or without a
+        # latitude and longitude, places nothing (an outage), so a cloud between such
+        # messages alone has no pose, whatever the fixes' quality would have been.
+        self._placed_t = fixes.stamp_ns[finite]
         self._t = fixes.stamp_ns[good]
         x, y = projection.to_xy(fixes.lon[good], fixes.lat[good])
         steady = ~fix_jumps(self._t, x, y)
@@ -453,7 +457,8 @@ class PoseTrack:
         gap = self.config.max_gap_s * 1e9
         lo, hi, ok = _bracket(self._t, at, gap)
         ylo, yhi, yok = _bracket(self._yaw_t, at, gap)
-        alo, ahi, placeable = _bracket(self._all_t, at, gap)
+        alo, ahi, _ = _bracket(self._all_t, at, gap)
+        _, _, placeable = _bracket(self._placed_t, at, gap)
         nearest_any = np.where(
             np.abs(at - self._all_t[alo]) <= np.abs(self._all_t[ahi] - at), alo, ahi
         )
