@@ -113,13 +113,18 @@ def test_near_returns_count_against_the_room_not_the_returns_left():
     assert envelope.delta(dust)[0] == 0.0
 
 
-def test_the_band_past_the_envelope_is_stored_and_older_models_keep_theirs():
-    rng = np.random.default_rng(4)
+def _near_envelope(seed):
+    """An envelope fitted on one statistic, the near returns, and its high and scale."""
+    rng = np.random.default_rng(seed)
     envelope = fit_envelope(
         pd.DataFrame({"health_near": rng.normal(0.5, 0.01, 400)}), {"frames": 400}
     )
     assert envelope is not None
-    high, scale = envelope.high[NEAR_OF_ROOM], envelope.scale[NEAR_OF_ROOM]
+    return envelope, envelope.high[NEAR_OF_ROOM], envelope.scale[NEAR_OF_ROOM]
+
+
+def test_the_band_past_the_envelope_is_stored_and_older_models_keep_theirs():
+    envelope, high, scale = _near_envelope(4)
     # Frames of four runs: no play carries from one to the next, the band alone.
     past = pd.DataFrame(
         {"health_near": high + scale * np.array([0.0, 1.0, 1.5, 3.0]), "run": list("abcd")}
@@ -133,12 +138,7 @@ def test_the_band_past_the_envelope_is_stored_and_older_models_keep_theirs():
 
 
 def test_a_statistic_hovering_at_the_bands_middle_does_not_flip_delta_but_a_rise_passes():
-    rng = np.random.default_rng(5)
-    envelope = fit_envelope(
-        pd.DataFrame({"health_near": rng.normal(0.5, 0.01, 400)}), {"frames": 400}
-    )
-    assert envelope is not None
-    high, scale = envelope.high[NEAR_OF_ROOM], envelope.scale[NEAR_OF_ROOM]
+    envelope, high, scale = _near_envelope(5)
     # In time order: at the middle (1.5 scales past) with noise of 0.2 scales, then a fault.
     wobble = 1.5 + 0.2 * np.where(np.arange(40) % 2, 1.0, -1.0)
     series = np.r_[wobble, np.full(10, 4.0)]

@@ -330,13 +330,14 @@ def calibrated_here_warning(run: Run, model: Model, chosen: Sequence[str]) -> st
 
     Its threshold was then set on the very frames reviewed: their figures are not held out.
     """
-    calibrated_on = (model.rule.calibration or {}).get("runs", [])
+    calibration = model.rule.calibration or {}
+    calibrated_on = calibration.get("runs", [])
     if not calibrated_on:  # trained, not calibrated: nothing to hash
         return ""
     own = sha256_of(run.path / RUN_MANIFEST)
     if not any(r.get("sha256") == own for r in calibrated_on):
         return ""
-    fitted_on = (model.rule.calibration or {}).get("rows")  # None: every row of the field
+    fitted_on = calibration.get("rows")  # None: every row of the field
     reviewed = [r for r in chosen if fitted_on is None or r in fitted_on]
     if not reviewed:
         return ""

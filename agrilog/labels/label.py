@@ -430,6 +430,11 @@ def undriven_rows_warnings(fields: list[Field], samples: pd.DataFrame) -> list[s
     return out
 
 
+def _flagged_out(samples: pd.DataFrame) -> pd.Series:
+    """Frames the log's in-row flag says are out of the rows (unknown flags are not)."""
+    return samples["in_row_flag"].eq(0).fillna(False)
+
+
 def unmapped_rows_warnings(
     fields: list[Field], samples: pd.DataFrame, config: LabelConfig
 ) -> list[str]:
@@ -442,7 +447,7 @@ def unmapped_rows_warnings(
     if samples.empty:
         return []
     gate = np.radians(config.heading_gate_deg)
-    outside = samples[(samples["label"] == ANOMALOUS) & ~samples["in_row_flag"].eq(0).fillna(False)]
+    outside = samples[(samples["label"] == ANOMALOUS) & ~_flagged_out(samples)]
     out = []
     for field in fields:
         beside = 0
@@ -480,7 +485,7 @@ def flag_disagrees_warnings(samples: pd.DataFrame, config: LabelConfig) -> list[
     if "in_row_flag" not in samples:
         return []
     flagged = samples["in_row_flag"].notna() & (samples["label"] == NORMAL)
-    out = flagged & samples["in_row_flag"].eq(0).fillna(False)
+    out = flagged & _flagged_out(samples)
     n, bad = int(flagged.sum()), int(out.sum())
     if n < FLAG_MIN_FRAMES or bad <= FLAG_DISAGREES_SHARE * n:
         return []

@@ -24,7 +24,8 @@ less a quarter scale. Models fitted before the play was stored read none. The ne
 are read as a share of the revolution's room (`near_of_room`), not of the returns left, which
 rise where the far returns go at a row's end; models fitted before read `health_near`. The
 score combines it with the network's delta as delta = min(delta_svdd, delta_health): either
-detector can withdraw the confidence. Every statistic is "larger is worse", so the envelope is one-sided.
+detector can withdraw the confidence. Every statistic is "larger is worse", so the envelope is
+one-sided.
 
 The lane statistic (`health_lane_blocked_m`, an obstacle in the robot's lane) is one of them:
 its envelope is the width the row itself keeps in the lane in normal frames (nothing for a
@@ -35,8 +36,8 @@ and a sparse sensor's beams cross a low obstacle only in some frames as it comes
 width counts from its second sighting within that metre (`LANE_CONFIRM_M`): one frame's
 reading alone is grass at the height cut more often than an obstacle, which stays in view.
 The envelope is fitted frame by frame. A model fitted before the statistic existed has no
-entry for it and reads it as no evidence; a run ingested before it has no column, or NaN where the ground could not
-be fitted, and is read the same way.
+entry for it and reads it as no evidence; a run ingested before it has no column, or NaN
+where the ground could not be fitted, and is read the same way.
 
 `health_missing` of a cloud that drops its no-returns (Velodyne, Hesai) is a share of the
 revolution's estimated room (`points_slots`) since that column exists; before, it read 0. A
@@ -89,7 +90,6 @@ RESOLUTION = {
     # sector: by 0.12), and rain and a blocked sector stand out in health_holes and
     # health_gap_deg besides.
     "health_missing": 0.05,
-    "health_near": 0.005,  # share of the returns (models fitted before NEAR_OF_ROOM)
     # Share of the room. One field's rows differ by more than their frames do: a VLP-16's test
     # row of a wide vineyard read 0.49 against its training rows' median 0.45 and envelope high
     # 0.465 (docs/benchmarks.md, the generality matrix: "the near returns of the room"), while
@@ -128,14 +128,15 @@ class HealthEnvelope:
     def delta(self, frames: pd.DataFrame) -> np.ndarray:
         """delta_health per frame; a missing or NaN statistic is no evidence (1)."""
         out = np.ones(len(frames))
+        runs = in_run_order(frames) if self.play_scales > 0 else None  # once, for every statistic
         for name, high in self.high.items():
             x = _values(self, frames, name)
             if x is None:
                 continue
             if name == LANE_UNUSUAL:
                 x = held_along_path(frames, x, self.lane_hold_m, self.lane_confirm_m)
-            else:
-                x = played_in_runs(frames, x, self.play_scales * self.scale[name])
+            elif runs is not None:
+                x = played_in_runs(runs, x, self.play_scales * self.scale[name])
             excess = (x - high) / self.scale[name]
             d = np.clip(1.0 - excess / (2.0 * self.half_at_scales), 0.0, 1.0)
             out = np.minimum(out, np.where(np.isfinite(d), d, 1.0))
@@ -238,11 +239,16 @@ def unusual_width(masks: np.ndarray, usual: int) -> np.ndarray:
     return np.where(known, np.bitwise_count(bits) * LANE_STRIP_M, np.nan)
 
 
-def played_in_runs(frames: pd.DataFrame, x: np.ndarray, half_width: float) -> np.ndarray:
-    """The statistic through a play of `half_width` (`steady.played`), run by run in time order."""
+def played_in_runs(
+    runs: tuple[np.ndarray, np.ndarray], x: np.ndarray, half_width: float
+) -> np.ndarray:
+    """The statistic through a play of `half_width` (`steady.played`), run by run in time order.
+
+    `runs` is the frames' `in_run_order`: their order, and where each run starts in it.
+    """
     if half_width <= 0:
         return x
-    order, new_run = in_run_order(frames)
+    order, new_run = runs
     starts = np.flatnonzero(new_run)
     out = np.empty(len(x))
     for start, end in zip(starts, [*starts[1:], len(x)], strict=True):

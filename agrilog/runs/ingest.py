@@ -222,35 +222,17 @@ def ingest(
                 "course misses the robot's own heading by its sideslip (degrees, 0.3 m at 8 m) "
                 "and reads the row's canopy as an obstacle; a heading topic gives it"
             )
-        apart = clocks_apart(frames, work.fix_lags) if config.time_source == "header" else None
-        if apart is not None:
-            skew = _stamps_apart(selection.cloud.topic, selection.fix.topic, apart, "clouds")
-            if abs(apart) > CLOCKS_REFUSED_S and not config.trust_stamps:
-                raise StampError(
-                    f"{skew}: each cloud would get the pose of another moment; nothing was "
-                    "written: ingest with --time-source log (the recorder's clock for both), or "
-                    "--time-source header to keep the stamps as they are"
-                )
-            work.warnings.append(f"{skew}: {_EITHER_CLOCK_OR_LATE.format(got='pose')}")
         heading_read = work.heading_source == "topic" and selection.heading.topic
-        heading_apart = (
-            stream_clocks_apart(work.heading_lags, work.fix_lags)
-            if config.time_source == "header" and heading_read
-            else None
-        )
-        if heading_apart is not None:
-            skew = _stamps_apart(
-                selection.heading.topic, selection.fix.topic, heading_apart, "headings"
-            )
-            if abs(heading_apart) > CLOCKS_REFUSED_S and not config.trust_stamps:
-                # As for the clouds: no recorder lags this long, so a clock is off (a heading
-                # receiver in GPS time, 18 s), and each cloud's yaw is that of another moment.
-                raise StampError(
-                    f"{skew}: each cloud would get the heading of another moment; nothing was "
-                    "written: ingest with --time-source log (the recorder's clock for all), or "
-                    "--time-source header to keep the stamps as they are"
-                )
-            work.warnings.append(f"{skew}: {_EITHER_CLOCK_OR_LATE.format(got='heading')}")
+        if config.time_source == "header":
+            streams_apart = [(selection.cloud.topic, clocks_apart(frames, work.fix_lags), "pose")]
+            if heading_read:
+                apart = stream_clocks_apart(work.heading_lags, work.fix_lags)
+                streams_apart.append((selection.heading.topic, apart, "heading"))
+            for topic, apart, got in streams_apart:
+                if apart is not None:
+                    work.warnings.append(
+                        _clock_apart_said(topic, selection.fix.topic, apart, got, config)
+                    )
         fix_stamps = np.unique(work.fix_t)  # the aligner's sorted stamps, repeats dropped
         stepped = _drop_seconds_held_twice(frames, work, fix_stamps, config, staging)
         work.warnings.extend([f"{selection.cloud.topic}: {stepped}"] if stepped else [])
@@ -358,13 +340,28 @@ _EITHER_CLOCK_OR_LATE = (
 )
 
 
-def _stamps_apart(topic: str | None, fix_topic: str | None, apart: float, what: str) -> str:
-    """The words for a stream whose header stamps sit `apart` s from the fixes' (`clocks_apart`)."""
+def _clock_apart_said(
+    topic: str | None, fix_topic: str | None, apart: float, got: str, config: IngestConfig
+) -> str:
+    """The warning for clouds or headings stamped `apart` s from the fixes' (`clocks_apart`).
+
+    Past CLOCKS_REFUSED_S it is a StampError instead, unless --time-source header. No recorder lags that long, so a clock is off (a receiver in GPS time, 18 s), and each
+    cloud would get the pose or the heading of another moment.
+    """
+    what = "clouds" if got == "pose" else "headings"
     side = "behind" if apart > 0 else "ahead"
-    return (
+    skew = (
         f"{topic} and {fix_topic}: their header stamps are {abs(apart):.2f} s apart against "
         f"the log's time ({what} {side})"
     )
+    if abs(apart) > CLOCKS_REFUSED_S and not config.trust_stamps:
+        both = "both" if got == "pose" else "all"
+        raise StampError(
+            f"{skew}: each cloud would get the {got} of another moment; nothing was written: "
+            f"ingest with --time-source log (the recorder's clock for {both}), or "
+            "--time-source header to keep the stamps as they are"
+        )
+    return f"{skew}: {_EITHER_CLOCK_OR_LATE.format(got=got)}"
 
 
 def _drop_seconds_held_twice(
