@@ -127,10 +127,26 @@ def label_positions(
 
 
 def along_row(x: np.ndarray, y: np.ndarray, row: Row) -> np.ndarray:
-    """Signed distance along the row from its start point (negative before it, > length after)."""
-    (x0, y0) = row.line.coords[0]
-    c, s = np.cos(row.direction), np.sin(row.direction)
-    return (np.asarray(x) - x0) * c + (np.asarray(y) - y0) * s
+    """Signed distance along the row from its start point (negative before it, > length after).
+
+    Measured along the row's line, so that its end point reads `row.length` on a polyline (a
+    contour row that curves) too; before the start and past the end, along the end segments
+    extended. A two-point row reads the projection on its chord.
+    """
+    x, y = np.asarray(x, np.float64), np.asarray(y, np.float64)
+    coords = np.asarray(row.line.coords, np.float64)[:, :2]
+    (x0, y0), (x1, y1) = coords[0], coords[1]
+    first = np.arctan2(y1 - y0, x1 - x0)
+    before = (x - x0) * np.cos(first) + (y - y0) * np.sin(first)
+    if len(coords) <= 2:
+        return before
+    (xa, ya), (xb, yb) = coords[-2], coords[-1]
+    last = np.arctan2(yb - ya, xb - xa)
+    beyond = (x - xb) * np.cos(last) + (y - yb) * np.sin(last)
+    at = shapely.line_locate_point(row.line, shapely.points(x, y))
+    out = np.where(before < 0, before, at)
+    out = np.where(beyond > 0, row.length + beyond, out)
+    return np.where(np.isfinite(x) & np.isfinite(y), out, np.nan)
 
 
 def owning_rows(stamps: np.ndarray, row_index: np.ndarray) -> np.ndarray:

@@ -1,0 +1,40 @@
+"""Distances along a row: on its line, for a contour row that curves as for a straight one."""
+
+import numpy as np
+from shapely.geometry import LineString
+
+from agrilog.geo.field import Row
+from agrilog.labels.zones import along_row
+
+
+def _arc_row(length: float = 100.0, turn_deg: float = 54.0) -> Row:
+    """A surveyed contour row: a polyline along an arc that turns `turn_deg` over its length."""
+    radius = length / np.radians(turn_deg)
+    a = np.linspace(-np.radians(turn_deg) / 2, np.radians(turn_deg) / 2, 28)
+    return Row("1", "test", 2.5, LineString(np.c_[radius * np.sin(a), radius * (1 - np.cos(a))]))
+
+
+def test_a_curving_rows_end_point_lies_its_length_along_it():
+    row = _arc_row()
+    coords = np.asarray(row.line.coords)
+    along = along_row(coords[:, 0], coords[:, 1], row)
+    expected = np.r_[0.0, np.cumsum(np.hypot(*np.diff(coords, axis=0).T))]
+    np.testing.assert_allclose(along, expected, atol=1e-6)
+    assert abs(along[-1] - row.length) < 1e-6
+
+
+def test_before_and_past_a_curving_row_along_its_end_segments():
+    row = _arc_row()
+    coords = np.asarray(row.line.coords)
+    first = (coords[1] - coords[0]) / np.linalg.norm(coords[1] - coords[0])
+    last = (coords[-1] - coords[-2]) / np.linalg.norm(coords[-1] - coords[-2])
+    start, end = coords[0] - 3.0 * first, coords[-1] + 4.0 * last
+    along = along_row(np.array([start[0], end[0]]), np.array([start[1], end[1]]), row)
+    np.testing.assert_allclose(along, [-3.0, row.length + 4.0], atol=1e-6)
+
+
+def test_a_straight_row_reads_the_projection_on_its_chord():
+    row = Row("2", None, 2.5, LineString([(10.0, 5.0), (10.0, 45.0)]))
+    along = along_row(np.array([11.0, 9.0, 10.5, np.nan]), np.array([2.0, 20.0, 50.0, 1.0]), row)
+    np.testing.assert_allclose(along[:3], [-3.0, 15.0, 45.0])
+    assert np.isnan(along[3])
