@@ -1,5 +1,7 @@
 """Distances along a row: on its line, for a contour row that curves as for a straight one."""
 
+from pathlib import Path
+
 import numpy as np
 from shapely.geometry import LineString
 
@@ -38,3 +40,22 @@ def test_a_straight_row_reads_the_projection_on_its_chord():
     along = along_row(np.array([11.0, 9.0, 10.5, np.nan]), np.array([2.0, 20.0, 50.0, 1.0]), row)
     np.testing.assert_allclose(along[:3], [-3.0, 15.0, 45.0])
     assert np.isnan(along[3])
+
+
+def test_the_headland_margin_extends_a_curving_row_along_its_end_segments():
+    from agrilog.geo.field import Field
+    from agrilog.labels.zones import TRANSITION, label_positions, row_zones
+
+    row = _arc_row()
+    field = Field(Path("field.geojson"), (row,), 32631)
+    zones = row_zones(field, 5.0, headland_margin=6.0)
+    coords = np.asarray(row.line.coords)
+    first = (coords[1] - coords[0]) / np.linalg.norm(coords[1] - coords[0])
+    last = (coords[-1] - coords[-2]) / np.linalg.norm(coords[-1] - coords[-2])
+    # 5 m into the headland, straight on from each end, heading out of the row
+    before, past = coords[0] - 5.0 * first, coords[-1] + 5.0 * last
+    yaw = np.array([np.arctan2(-first[1], -first[0]), np.arctan2(last[1], last[0])])
+    labels = label_positions(
+        np.array([before[0], past[0]]), np.array([before[1], past[1]]), yaw, zones, np.pi / 9
+    )
+    assert list(labels["label"]) == [TRANSITION, TRANSITION]

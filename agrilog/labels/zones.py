@@ -61,15 +61,12 @@ class RowZones:
 
 
 def _extended(line: LineString, margin: float) -> LineString:
-    (x0, y0), (x1, y1) = line.coords[0], line.coords[-1]
-    ux, uy = (x1 - x0) / line.length, (y1 - y0) / line.length
-    return LineString(
-        [
-            (x0 - margin * ux, y0 - margin * uy),
-            *line.coords[1:-1],
-            (x1 + margin * ux, y1 + margin * uy),
-        ]
-    )
+    """The line lengthened by `margin` at both ends, straight on along its end segments."""
+    coords = np.asarray(line.coords, np.float64)[:, :2]
+    first, last = coords[1] - coords[0], coords[-1] - coords[-2]
+    start = coords[0] - margin * first / np.hypot(*first)
+    end = coords[-1] + margin * last / np.hypot(*last)
+    return LineString([start, *coords, end])
 
 
 def row_zones(field: Field, shift: float, headland_margin: float = 0.0) -> list[RowZones]:
