@@ -413,3 +413,12 @@ def test_all_test_leaves_out_the_test_rows_the_run_does_not_drive(
         assert result.exit_code == 1, result.output
         assert "far" in result.output and "not driven" in result.output
         assert not (tmp_path / "no").exists()
+
+
+def test_a_frame_on_the_shifted_end_marks_one_crossing_and_an_unplaced_frame_none():
+    from agrilog.evaluation.evaluate import _shifted_end_times
+
+    frames = pd.DataFrame(
+        {"along_m": [3.0, 4.0, 5.0, np.nan, 6.0, 7.0], "t_s": [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]}
+    )
+    assert _shifted_end_times(frames, 100.0, 5.0) == [0.1]

@@ -78,11 +78,17 @@ def review_inputs(run: Run, model_path: Path, field: Field) -> dict[str, dict[st
 
 
 def _shifted_end_times(frames: pd.DataFrame, length: float, shift: float) -> list[float]:
-    along, t = frames["along_m"].to_numpy(), frames["t_s"].to_numpy()
+    """When the pass crosses each shifted end point: the last frame short of it, once a crossing.
+
+    A frame exactly on the mark counts as past it (a sign of 0 would count it twice), and a
+    frame without a position along the row neither starts nor ends a crossing.
+    """
+    placed = frames["along_m"].notna().to_numpy()
+    along, t = frames["along_m"].to_numpy()[placed], frames["t_s"].to_numpy()[placed]
     out = []
     for mark in (shift, length - shift):
-        crossing = np.flatnonzero(np.diff(np.sign(along - mark)) != 0)
-        out += [float(t[i]) for i in crossing]
+        past = along >= mark
+        out += [float(t[i]) for i in np.flatnonzero(past[1:] != past[:-1])]
     return out
 
 
