@@ -323,3 +323,25 @@ def test_an_event_free_runs_geopackage_has_its_events_layer_empty(tmp_path):
     assert layers["none"]["features"] == 0 and layers["none"]["geometry_type"] == "Point"
     for key in ("fields", "dtypes"):
         assert list(layers["none"][key]) == list(layers["some"][key])
+
+
+def test_the_run_timeline_draws_no_delta_across_a_time_without_clouds():
+    from agrilog.review.causes import FixLimits
+    from agrilog.review.plots import timeline_figure
+
+    t = np.round(np.r_[np.arange(0, 3, 0.1), np.arange(7, 10, 0.1)], 6)  # 4 s without clouds
+    stamps = (1_781_510_400 * 10**9 + t * 1e9).astype(np.int64)
+    timeline = pd.DataFrame({"stamp_ns": stamps, "zone": "in_row_core", "delta": 0.9})
+    frames = pd.DataFrame(
+        {"stamp_ns": stamps, "fix_status": 2, "fix_sigma_m": 0.02, "status": "kept", "reason": ""}
+    )
+    fig = timeline_figure(
+        timeline, frames, [], limits=FixLimits(2, 0.1), model_names=["m"], title="run"
+    )
+    line = fig.axes[0].lines[0]
+    x = np.asarray(line.get_xdata()).astype("datetime64[ns]").astype(np.int64)
+    y = np.asarray(line.get_ydata(), float)
+    assert np.isnan(y).sum() == 1  # the line stops once, one frame period after the last cloud
+    gap = (x > stamps[29]) & (x < stamps[30])
+    assert np.isnan(y[gap]).all() and gap.sum() == 1
+    assert np.isfinite(y[~gap]).all() and (~gap).sum() == t.size

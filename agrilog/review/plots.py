@@ -15,6 +15,7 @@ from matplotlib.figure import Figure
 from agrilog.evaluation.passes import CORE
 from agrilog.review.causes import FixLimits
 from agrilog.review.eventlist import Event
+from agrilog.review.events import fill_gaps
 from agrilog.review.timeline import model_suffix
 
 FIX_CLASSES = ("rtk_fixed", "rtk_float", "single", "none")
@@ -53,8 +54,21 @@ def _bands(ax, clock: np.ndarray, classes: np.ndarray, colours: dict[str, str]) 
         ax.axvspan(clock[a], clock[min(b, len(clock) - 1)], color=colours[classes[a]], lw=0)
 
 
-def write_timeline(
-    path: Path,
+def gap_broken(stamps_ns: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The series with a NaN one frame period after each time without clouds (`fill_gaps`).
+
+    A line drawn through it stops where the clouds stopped: no delta is drawn across a gap, which
+    holds no tracking at all.
+    """
+    stamps = np.asarray(stamps_ns, np.int64)
+    if stamps.size < 2:
+        return stamps, np.asarray(values, float)
+    t_s = (stamps - stamps[0]) / 1e9
+    filled = fill_gaps(t_s, np.asarray(values, float), np.zeros(stamps.size, bool))
+    return stamps[0] + np.round(filled.t_s * 1e9).astype(np.int64), filled.delta
+
+
+def timeline_figure(
     timeline: pd.DataFrame,
     frames: pd.DataFrame,
     events: list[Event],
@@ -62,7 +76,7 @@ def write_timeline(
     limits: FixLimits,
     model_names: list[str],
     title: str,
-) -> None:
+) -> Figure:
     """Three panels on one UTC clock axis: delta of every model, fix quality, dropped clouds."""
     fig = Figure(figsize=(11, 6.2), layout="constrained")
     ax_d, ax_fix, ax_drop = fig.subplots(
@@ -78,9 +92,12 @@ def write_timeline(
         ax_d.axvspan(*_clock(np.array([e.start_ns, e.end_ns])), color="#fcbba1", lw=0)
         ax_d.annotate(str(e.number), (_clock(np.array([e.start_ns]))[0], 1.08), fontsize=7)
     for k, name in enumerate(model_names):
+        stamps, delta = gap_broken(
+            timeline["stamp_ns"].to_numpy(), timeline[f"delta{model_suffix(k)}"].to_numpy(float)
+        )
         ax_d.plot(
-            clock,
-            timeline[f"delta{model_suffix(k)}"],
+            _clock(stamps),
+            delta,
             color=MODEL_COLOURS[k % len(MODEL_COLOURS)],
             lw=1.2,
             label=f"delta, {name}",
@@ -115,6 +132,23 @@ def write_timeline(
     ax_drop.set_xlabel("clock time (UTC)")
     for ax in (ax_d, ax_fix, ax_drop):
         ax.grid(alpha=0.25)
+    return fig
+
+
+def write_timeline(
+    path: Path,
+    timeline: pd.DataFrame,
+    frames: pd.DataFrame,
+    events: list[Event],
+    *,
+    limits: FixLimits,
+    model_names: list[str],
+    title: str,
+) -> None:
+    """`timeline_figure` as a PNG."""
+    fig = timeline_figure(
+        timeline, frames, events, limits=limits, model_names=model_names, title=title
+    )
     fig.savefig(path, dpi=90)
 
 
