@@ -287,3 +287,17 @@ def test_export_without_a_field_warns_its_events_are_not_reviews(
     result = runner.invoke(app, [*args, "--out", str(tmp_path / "b.mcap")])
     assert result.exit_code == 0, result.output
     assert "without --field" in " ".join(result.output.split())
+
+
+def test_an_event_without_any_cloud_says_so_not_min_nan():
+    from agrilog.review.review_log import Episode, event_text
+
+    start = 1_781_510_499_349_850_858
+    silent = Episode(start, start + 3_900_000_000, float("nan"), 0, 0)
+    assert event_text(1, silent) == (
+        "event 1: no cloud for 3.9 s (no tracking) from 2026-06-15T08:01:39.349850858Z"
+    )
+    low = Episode(start, start + 700_000_000, 0.397, 3, 7)
+    assert event_text(2, low) == (
+        "event 2: delta < 0.5 for 0.7 s (min 0.40) from 2026-06-15T08:01:39.349850858Z"
+    )

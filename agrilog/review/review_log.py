@@ -105,6 +105,16 @@ class Episode:
         return (self.end_ns - self.start_ns) / 1e9
 
 
+def event_text(number: int, episode: Episode) -> str:
+    """The /agrilog/events message: how long delta stayed low, or that no cloud came at all."""
+    what = (
+        f"delta < {LOW_DELTA} for {episode.duration_s:.1f} s (min {episode.min_delta:.2f})"
+        if np.isfinite(episode.min_delta)
+        else f"no cloud for {episode.duration_s:.1f} s (no tracking)"
+    )
+    return f"event {number}: {what} from {iso_utc(episode.start_ns)}"
+
+
 def low_delta_episodes(
     stamp_ns: np.ndarray,
     delta: np.ndarray,
@@ -287,10 +297,7 @@ def export_review(
                     "lon": f"{first['lon']:.8f}",
                 }
                 writer.add_metadata("agrilog.event", event)
-                text = (
-                    f"event {number}: delta < {LOW_DELTA} for {episode.duration_s:.1f} s "
-                    f"(min {episode.min_delta:.2f}) from {event['start_utc']}"
-                )
+                text = event_text(number, episode)
                 writer.write(
                     "/agrilog/events",
                     episode.start_ns,
