@@ -307,3 +307,27 @@ def test_fuse_refuses_a_truth_that_matches_no_frame(
     assert text.startswith(f"error: {truth}: ") and match in " ".join(text.split()), text
     assert len(text.splitlines()) <= 3 and "Traceback" not in text
     assert not out.exists()
+
+
+def test_the_handover_step_ignores_a_step_across_time_without_clouds():
+    from agrilog.navigation.replay import _pass_numbers
+
+    # 3 s in the transition with the LiDAR withdrawn and GNSS 1.2 m off the LiDAR's row, 10 s
+    # without clouds (an RTK outage), then 3 s trusted LiDAR agreeing with GNSS: no frame-to-frame
+    # handover happened, the robot drove unseen from one to the other.
+    t = np.round(np.r_[np.arange(0, 3, 0.1), np.arange(13, 16, 0.1)], 6)
+    before = t < 5
+    f = pd.DataFrame(
+        {
+            "t_s": t,
+            "zone": "transition",
+            "lidar_lateral_m": np.where(before, 0.05, -0.03),
+            "lidar_bridged_lateral_m": np.where(before, 0.05, -0.03),
+            "gnss_lateral_m": np.where(before, -1.2, -0.02),
+            "lidar_weight": np.where(before, 0.0, 1.0),
+        }
+    )
+    assert _pass_numbers("r1", 0, f, has_truth=False).handover_step_m == pytest.approx(0.0)
+    # The same step between two frames a period apart is a handover of 1.25 m.
+    f["t_s"] = np.round(np.arange(t.size) * 0.1, 6)
+    assert _pass_numbers("r1", 0, f, has_truth=False).handover_step_m == pytest.approx(1.25)
