@@ -422,3 +422,22 @@ def test_a_frame_on_the_shifted_end_marks_one_crossing_and_an_unplaced_frame_non
         {"along_m": [3.0, 4.0, 5.0, np.nan, 6.0, 7.0], "t_s": [0.0, 0.1, 0.2, 0.3, 0.4, 0.5]}
     )
     assert _shifted_end_times(frames, 100.0, 5.0) == [0.1]
+
+
+def test_the_pass_timeline_draws_no_line_across_a_time_without_clouds():
+    from agrilog.evaluation.figures import timeline_figure
+    from agrilog.evaluation.passes import PassMetrics, PassReport
+
+    t = np.round(np.r_[np.arange(0, 3, 0.1), np.arange(7, 10, 0.1)], 6)  # 4 s without clouds
+    frames = pd.DataFrame(
+        {"t_s": t, "zone": "in_row_core", "score": 0.2, "flag": True, "delta": 0.9}
+    )
+    metrics = PassMetrics(None, None, None, None, 1.0, None, 0, 0.0, None, {})
+    report = PassReport("r1", 0, frames, "derived", metrics, None, None, 1.0, [])
+    ax = timeline_figure([report], "run").axes[0]
+    for line in ax.lines:
+        if line.get_label() in ("confidence delta", "raw score / (th + 0.5 sigma_a)"):
+            x, y = np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float)
+            gap = (x > 2.95) & (x < 6.95)
+            assert gap.sum() == 1 and np.isnan(y[gap]).all()
+            assert np.isfinite(y[~gap]).all() and (~gap).sum() == t.size

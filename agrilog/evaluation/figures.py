@@ -11,7 +11,7 @@ from matplotlib import colormaps
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-from agrilog.evaluation.passes import CORE, TRANSITION, UTURN, PassReport
+from agrilog.evaluation.passes import CORE, TRANSITION, UTURN, PassReport, broken_at_gaps
 from agrilog.geo.field import Field
 from agrilog.reports.html import fmt_cell, write_page
 
@@ -28,6 +28,11 @@ def zone_spans(ax, t: np.ndarray, zones: np.ndarray) -> None:
 
 
 def write_timeline(path: Path, passes: list[PassReport], title: str) -> None:
+    """`timeline_figure` as a PNG."""
+    timeline_figure(passes, title).savefig(path, dpi=100)
+
+
+def timeline_figure(passes: list[PassReport], title: str) -> Figure:
     """Delta, the in-row flag and the scaled raw score against time, one panel per pass."""
     fig = Figure(figsize=(11, 3.4 * len(passes) + 0.6), layout="constrained")
     axes = fig.subplots(len(passes), 1, squeeze=False)[:, 0]
@@ -37,9 +42,14 @@ def write_timeline(path: Path, passes: list[PassReport], title: str) -> None:
         zone_spans(ax, t, f["zone"].to_numpy())
         score = f["score"].to_numpy()
         upper = p.rule_upper if p.rule_upper > 0 else max(float(np.max(score)), 1e-9)
+        # The lines stop where the clouds stopped: nothing was scored across an outage.
+        smooth = f["delta_smooth"] if "delta_smooth" in f else np.zeros(len(f))
+        t_lines, score_line, delta_line, smooth_line = broken_at_gaps(
+            t, np.clip(score / upper, 0, 1.5), f["delta"], smooth
+        )
         ax.plot(
-            t,
-            np.clip(score / upper, 0, 1.5),
+            t_lines,
+            score_line,
             color="0.55",
             lw=1,
             label="raw score / (th + 0.5 sigma_a)",
@@ -52,11 +62,11 @@ def write_timeline(path: Path, passes: list[PassReport], title: str) -> None:
             lw=2,
             label=f"in-row flag ({p.flag_source})",
         )
-        ax.plot(t, f["delta"], color="#d7191c", lw=2, label="confidence delta")
+        ax.plot(t_lines, delta_line, color="#d7191c", lw=2, label="confidence delta")
         if "delta_smooth" in f:
             ax.plot(
-                t,
-                f["delta_smooth"],
+                t_lines,
+                smooth_line,
                 color="#7b3294",
                 lw=1.5,
                 ls="--",
@@ -79,7 +89,7 @@ def write_timeline(path: Path, passes: list[PassReport], title: str) -> None:
         ax.legend(loc="upper right", fontsize=7, ncols=2)
         ax.grid(alpha=0.25)
     fig.suptitle(f"{title}   (shaded: transition zones; dashed: end points shifted inwards)")
-    fig.savefig(path, dpi=100)
+    return fig
 
 
 def _pct(value: float | None) -> str:

@@ -107,6 +107,20 @@ def frame_period(t: np.ndarray) -> float:
     return float(np.median(steps)) if steps.size else 0.0
 
 
+def broken_at_gaps(t: np.ndarray, *series: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The times and each series with a NaN one frame period after every time without clouds.
+
+    A line drawn through them stops where the clouds stopped instead of joining the frames on
+    either side of an outage as if the tracking had gone on between them.
+    """
+    t = np.asarray(t, float)
+    period = frame_period(t)
+    gaps = np.flatnonzero(np.diff(t) > GAP_FACTOR * period) if period > 0 else np.array([], int)
+    at = gaps + 1
+    broken = (np.insert(np.asarray(s, float), at, np.nan) for s in series)
+    return np.insert(t, at, t[gaps] + period), *broken
+
+
 def _times(part: pd.DataFrame, row: Row, shift: float) -> tuple[np.ndarray, np.ndarray]:
     """(covered_s, unseen_core_s) of each frame of a pass: see the module's docstring.
 

@@ -12,10 +12,9 @@ import pandas as pd
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
-from agrilog.evaluation.passes import CORE
+from agrilog.evaluation.passes import CORE, broken_at_gaps
 from agrilog.review.causes import FixLimits
 from agrilog.review.eventlist import Event
-from agrilog.review.events import fill_gaps
 from agrilog.review.timeline import model_suffix
 
 FIX_CLASSES = ("rtk_fixed", "rtk_float", "single", "none")
@@ -55,7 +54,7 @@ def _bands(ax, clock: np.ndarray, classes: np.ndarray, colours: dict[str, str]) 
 
 
 def gap_broken(stamps_ns: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """The series with a NaN one frame period after each time without clouds (`fill_gaps`).
+    """The series with a NaN one frame period after each time without clouds (`broken_at_gaps`).
 
     A line drawn through it stops where the clouds stopped: no delta is drawn across a gap, which
     holds no tracking at all.
@@ -63,9 +62,8 @@ def gap_broken(stamps_ns: np.ndarray, values: np.ndarray) -> tuple[np.ndarray, n
     stamps = np.asarray(stamps_ns, np.int64)
     if stamps.size < 2:
         return stamps, np.asarray(values, float)
-    t_s = (stamps - stamps[0]) / 1e9
-    filled = fill_gaps(t_s, np.asarray(values, float), np.zeros(stamps.size, bool))
-    return stamps[0] + np.round(filled.t_s * 1e9).astype(np.int64), filled.delta
+    t_s, broken = broken_at_gaps((stamps - stamps[0]) / 1e9, values)
+    return stamps[0] + np.round(t_s * 1e9).astype(np.int64), broken
 
 
 def timeline_figure(
