@@ -56,7 +56,7 @@ JsonFlag = Annotated[
     typer.Option(
         "--json",
         help="Print the summary as one JSON object on stdout (its JSON Schema: "
-        "schemas/cli-<command>.schema.json, cli-ingest for ingest).",
+        "schemas/cli-<this command>.schema.json).",
     ),
 ]
 

@@ -136,7 +136,9 @@ lateral RMS errors against the truth, in cm:
   ends F      fused over the row and its ends, on
               the frames the LiDAR tracked (the
               report's "row and ends" F)
-  map off     LiDAR minus GNSS in the in-row core
+and two more, in cm, that need no truth:
+  map off     median LiDAR minus GNSS lateral in the
+              in-row core (the surveyed row's offset)
   handover    largest jump the blend adds at the
               row ends"""
 

@@ -145,7 +145,8 @@ def print_review_summary(review: ReviewSummary) -> None:
         agree = "-" if review.agreement_share is None else f"{review.agreement_share:.0%}"
         console.print(
             f"{first} and {second} agree on {agree} of the in-row core time; "
-            f"{review.disagreements} stretches where one trusts the tracking and the other not "
+            f"{review.disagreements} stretch{'' if review.disagreements == 1 else 'es'} where "
+            "one trusts the tracking and the other not "
             "(listed in the report)",
             markup=False,
         )
