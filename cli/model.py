@@ -192,6 +192,8 @@ def model_json(model: TrainSummary) -> dict[str, Any]:
             "threshold": rule.threshold,
             "sigma_normal": rule.sigma_normal,
             "sigma_anomalous": rule.sigma_anomalous,
+            "kind": rule.kind,
+            "steady_centre_score": None if rule.steady is None else rule.steady.score_at(0.5),
         },
         "warnings": list(model.warnings),
     }
@@ -204,7 +206,15 @@ def print_model_summary(model: TrainSummary) -> None:
         f"[green]wrote[/] {model.model_dir}  ({model.method}, {model.samples} training "
         f"samples, {model.seconds:.0f} s)"
     )
-    table = Table("validation ROC-AUC", "th", "sigma_n", "sigma_a", "s = 0 below", "s = 1 above")
+    table = Table(
+        "validation ROC-AUC",
+        "th",
+        "sigma_n",
+        "sigma_a",
+        "s = 0 below",
+        "s = 1 above",
+        title="the paper's rule (--rule paper)",
+    )
     table.add_row(
         "-" if auc is None else f"{auc:.4f}",
         f"{rule.threshold:.4g}",
@@ -214,6 +224,17 @@ def print_model_summary(model: TrainSummary) -> None:
         f"{rule.upper:.4g}",
     )
     console.print(table)
+    if rule.steady is not None:
+        steady = rule.steady
+        console.print(
+            f"  the steady rule{' (the default)' if rule.kind == 'steady' else ''}: delta 0.5 at "
+            f"score {steady.score_at(0.5):.4g}, soft from {steady.score_at(0.02):.4g} to "
+            f"{steady.score_at(0.98):.4g}, held against flicker by a play of "
+            f"{steady.play:.3g} in log score"
+            if steady.transform == "log"
+            else f"  the steady rule: delta 0.5 at score {steady.score_at(0.5):.4g}",
+            highlight=False,
+        )
     if model.chosen_epoch:
         why = ""
         if model.chosen_epoch != model.epochs_run:

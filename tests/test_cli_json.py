@@ -6,6 +6,7 @@ from __future__ import annotations
 import json
 
 import jsonschema
+import numpy as np
 import pandas as pd
 import pytest
 from typer.testing import CliRunner
@@ -54,6 +55,11 @@ def test_label_train_score_export_json(tmp_path, field_run, small_trained):
     assert dataset["sight_transitions"] == written["sight_transitions"] > 0
     model = run_json("train", tmp_path / "ds", "--out", tmp_path / "m", "--quick", "--epochs", "1")
     assert model["method"] == "svdd" and model["epochs_run"] == 1
+    # the rule scoring applies by default is named, with the score where its delta is 0.5
+    written = json.loads((tmp_path / "m" / "model.json").read_text())["rule"]
+    assert model["rule"]["kind"] == written["kind"] == "steady"
+    centre = model["rule"]["steady_centre_score"]
+    assert centre == pytest.approx(float(np.exp(written["steady"]["centre"])))
     model_dir = small_trained[1].out_dir
     scores = run_json("score", run_dir, "--model", model_dir)
     assert scores["frames"] > 0 and scores["out"] is None
