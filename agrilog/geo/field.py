@@ -155,9 +155,18 @@ def _check_points(path: Path, where: str, coords: np.ndarray, geographic: bool) 
 
 
 def _feature_crs(document: dict, path: Path) -> CRS:
-    name = document.get("crs", {}).get("properties", {}).get("name")
-    if not name:
+    """The legacy `crs` member's CRS; WGS84 longitude, latitude without one (RFC 7946)."""
+    if "crs" not in document:
         return CRS.from_epsg(4326)
+    member = document["crs"]
+    props = member.get("properties") if isinstance(member, dict) else None
+    name = props.get("name") if isinstance(props, dict) else None
+    if not isinstance(name, str) or not name.strip():
+        raise SchemaValidationError(
+            f"{path}: crs {json.dumps(member)} is not a named CRS: give "
+            '{"type": "name", "properties": {"name": "EPSG:32631"}}, or leave crs out for '
+            "WGS84 longitude, latitude"
+        )
     try:
         crs = CRS.from_user_input(name)
     except CRSError as err:
