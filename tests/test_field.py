@@ -21,11 +21,13 @@ def geojson_features(path):
     return json.loads(path.read_text())["features"]
 
 
-def write_layer(path, features, driver, *, crs="EPSG:4326", transform=None):
+def write_layer(path, features, driver, *, crs="EPSG:4326", transform=None, multi=False):
     """Write GeoJSON-like features with GDAL's own writer for the format."""
     lines = [shapely.geometry.shape(f["geometry"]) for f in features]
     if transform is not None:
         lines = [shapely.transform(line, transform) for line in lines]
+    if multi:  # a MultiLineString layer, as QGIS saves line layers to a GeoPackage
+        lines = [shapely.MultiLineString([line]) for line in lines]
     props = [f["properties"] for f in features]
     columns = [
         np.array([p.get("id") for p in props], dtype=object),
@@ -39,7 +41,7 @@ def write_layer(path, features, driver, *, crs="EPSG:4326", transform=None):
         ["id", "role", "spacing_m"],
         crs=crs,
         driver=driver,
-        geometry_type="LineString",
+        geometry_type="MultiLineString" if multi else "LineString",
     )
     return path
 
@@ -74,6 +76,14 @@ def test_gis_field_loads_equal_to_its_geojson(sim_mcap, tmp_path, name, driver):
     reference = load_field(sim_mcap.field, projection)
     assert {r.role for r in reference.rows} >= {"train", "test"}  # roles travel too
     path = write_layer(tmp_path / name, geojson_features(sim_mcap.field), driver)
+    assert_same_field(load_field(path, projection), reference)
+
+
+def test_multilinestring_geopackage_loads_equal(sim_mcap, tmp_path):
+    projection = projection_of(sim_mcap.field)
+    reference = load_field(sim_mcap.field, projection)
+    features = geojson_features(sim_mcap.field)
+    path = write_layer(tmp_path / "qgis.gpkg", features, "GPKG", multi=True)
     assert_same_field(load_field(path, projection), reference)
 
 

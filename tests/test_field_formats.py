@@ -59,3 +59,28 @@ def test_a_crs_member_that_names_no_crs_is_refused_in_one_line(tmp_path, crs):
     with pytest.raises(SchemaValidationError) as err:
         load_field(path, PROJECTION)
     assert str(err.value).startswith(f"{path}: crs {json.dumps(crs)} is not a named CRS")
+
+
+def as_multi(document, parts=1):
+    for feature in document["features"]:
+        line = feature["geometry"]["coordinates"]
+        feature["geometry"] = {"type": "MultiLineString", "coordinates": [line] * parts}
+    return document
+
+
+def test_a_multilinestring_of_one_line_is_that_row(tmp_path):
+    crs = {"type": "name", "properties": {"name": f"EPSG:{PROJECTION.epsg}"}}
+    path = write(tmp_path, as_multi(collection(rows_utm(), crs=crs)))
+    field = load_field(path, PROJECTION)
+    assert [r.row_id for r in field.rows] == list(rows_utm())
+    for row, coords in zip(field.rows, rows_utm().values(), strict=True):
+        assert np.allclose(np.asarray(row.line.coords), coords, atol=1e-6)
+
+
+def test_a_multilinestring_of_several_lines_is_refused(tmp_path):
+    path = write(tmp_path, as_multi(collection(rows_utm()), parts=2))
+    with pytest.raises(SchemaValidationError) as err:
+        load_field(path, PROJECTION)
+    assert str(err.value) == (
+        f"{path}: feature 0 (id r01) is a MultiLineString of 2 lines, expected one line per row"
+    )

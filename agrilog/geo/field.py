@@ -212,6 +212,25 @@ def _row_id(value: Any) -> str:
     return str(value)
 
 
+def _single_line(path: Path, i: int, props: dict, geometry: dict) -> dict:
+    """A MultiLineString of one line as that LineString, as QGIS and ArcGIS store line layers.
+
+    A GeoPackage or Shapefile line layer is often typed MultiLineString even where every
+    feature is one line; a feature of several lines is refused, since a row is one line.
+    """
+    if geometry.get("type") != "MultiLineString" or not isinstance(
+        geometry.get("coordinates"), list
+    ):
+        return geometry
+    parts = geometry["coordinates"]
+    if len(parts) != 1:
+        raise SchemaValidationError(
+            f"{path}: feature {i} (id {props.get('id', '?')}) is a MultiLineString of "
+            f"{len(parts)} lines, expected one line per row"
+        )
+    return {**geometry, "type": "LineString", "coordinates": parts[0]}
+
+
 def _rows_of_collection(document: dict, path: Path, crs: CRS) -> list[RawRow]:
     """The rows of a FeatureCollection in `crs`, checked with messages that name the feature."""
     features = document.get("features")
@@ -225,6 +244,9 @@ def _rows_of_collection(document: dict, path: Path, crs: CRS) -> list[RawRow]:
         props = feature.get("properties") if isinstance(feature.get("properties"), dict) else {}
         if "id" not in props and isinstance(feature.get("id"), str | int):
             props = feature["properties"] = {**props, "id": feature["id"]}  # the Feature's own id
+        geometry = _single_line(path, i, props, geometry)
+        if geometry:
+            feature["geometry"] = geometry
         if geometry.get("type") != "LineString":
             found = f"is a {geometry['type']!r}" if "type" in geometry else "has no geometry"
             raise SchemaValidationError(
