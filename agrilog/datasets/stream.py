@@ -175,8 +175,56 @@ def _pandas_type(kind: str) -> str:
     return {"string": "string", "int64": "int64", "float64": "float64", "Int8": "Int8"}[kind]
 
 
+def _fits(kind: str, value: Any) -> bool:
+    """Whether one metadata value is of its column's schema type (None: a missing one)."""
+    if isinstance(value, bool | np.bool_):
+        return kind == "Int8"
+    if kind == "int64":
+        return isinstance(value, int | np.integer)
+    if kind == "float64":
+        return isinstance(value, int | float | np.integer | np.floating)
+    # in_row_flag: 1, 0 or missing (a parquet int8 column with nulls reads as floats)
+    return value is None or (isinstance(value, int | float | np.number) and value in (0, 1))
+
+
+def _check_types(file: Path, table: pd.DataFrame) -> None:
+    """The numeric metadata columns hold numbers of their schema's type.
+
+    A stamp_ns in float seconds, a frame or position written as text by another tool would
+    otherwise pass into scores, the time order of the rule and every table written from them.
+    """
+    for column, kind in META_COLUMNS.items():
+        if kind == "string":
+            continue
+        values = table[column]
+        dtype = values.dtype
+        if kind == "int64" and pd.api.types.is_integer_dtype(dtype):
+            continue
+        numeric = pd.api.types.is_numeric_dtype(dtype) and not pd.api.types.is_bool_dtype(dtype)
+        if kind == "float64" and numeric:
+            continue
+        if kind == "Int8" and (
+            pd.api.types.is_bool_dtype(dtype) or pd.api.types.is_integer_dtype(dtype)
+        ):
+            continue
+        plain = values.astype(object).where(values.notna(), None).tolist()
+        bad = next((k for k, v in enumerate(plain) if not _fits(kind, v)), None)
+        if bad is None:
+            continue
+        expected = {
+            "int64": "integers" + (" (nanoseconds)" if column == "stamp_ns" else ""),
+            "float64": "numbers",
+            "Int8": "1, 0 or null",
+        }[kind]
+        sample = table["sample"].iloc[bad] if "sample" in table else bad
+        raise SchemaValidationError(
+            f"{file}: {column} holds {dtype} (sample {sample}: {plain[bad]!r}), not {expected}"
+        )
+
+
 def _check_values(file: Path, table: pd.DataFrame) -> None:
-    """Every split and label must be one the schema names."""
+    """Every split and label must be one the schema names, every number of its type."""
+    _check_types(file, table)
     for column, allowed in (("split", SPLITS), ("label", LABELS)):
         values = table[column]
         bad = ~values.isin(allowed).to_numpy(bool)
