@@ -353,6 +353,27 @@ def test_label_names_the_rows_no_run_drives(field_run, tmp_path):
     assert "rows r02, r03" in " ".join(result.output.split())
 
 
+def test_label_names_the_field_whose_train_rows_no_run_drives(field_run, tmp_path):
+    # Every row moved 330 m away: the refusal said no frame lies on a train row, of no file.
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    sim, run_dir = field_run
+    geojson = json.loads(Path(sim.field).read_text())
+    for feature in geojson["features"]:
+        coords = feature["geometry"]["coordinates"]
+        feature["geometry"]["coordinates"] = [[lon, lat + 0.003] for lon, lat in coords]
+    far = tmp_path / "far.geojson"
+    far.write_text(json.dumps(geojson))
+    out = tmp_path / "ds"
+    args = ["label", str(run_dir), "--field", str(far), "--out", str(out), "--hough-size", "32"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 1 and not out.exists()
+    said = " ".join(result.output.split())
+    assert "no frame of the runs lies on a train row of" in said and far.name in said
+
+
 def test_label_warns_of_frames_beside_the_rows_outside_every_corridor(field_run, tmp_path):
     # A field without row r03: its in-row frames became U-turns, and val's, without a word.
     from typer.testing import CliRunner

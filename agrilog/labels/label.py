@@ -111,7 +111,11 @@ def label_frames(
 
 
 def _why_empty(
-    samples: pd.DataFrame, roles: dict[str, str], rows: list[Row], config: LabelConfig
+    samples: pd.DataFrame,
+    roles: dict[str, str],
+    rows: list[Row],
+    config: LabelConfig,
+    field_paths: list[Path],
 ) -> str:
     if samples.empty:
         return "the runs hold no kept frame (ingest dropped every cloud: see their drop reasons)"
@@ -122,7 +126,10 @@ def _why_empty(
         return f"every train row is shorter than twice the shift ({2 * config.shift_m:g} m)"
     on_train = samples[samples["row_id"].map(roles) == "train"]
     if on_train.empty:
-        return "no frame of the runs lies on a train row"
+        return (
+            f"no frame of the runs lies on a train row of {', '.join(map(str, field_paths))} "
+            "(is it the runs' field?)"
+        )
     return (
         f"{len(on_train)} frames lie on train rows but none is normal: check the heading gate "
         f"(--heading-gate {config.heading_gate_deg:g}) and --position {config.position}"
@@ -292,7 +299,8 @@ def label_runs(
     if not ((samples["split"] == "train") & (samples["label"] == NORMAL)).any():
         rows = [r for f in distinct for r in f.rows]
         raise EmptyResultError(
-            f"no normal sample on the train rows: {_why_empty(samples, roles, rows, config)}"
+            "no normal sample on the train rows: "
+            + _why_empty(samples, roles, rows, config, [f.path for f in distinct])
         )
 
     scale, unreadable = _count_scale(runs, samples, hough)
