@@ -1278,3 +1278,27 @@ def test_a_quaternion_of_any_length_is_its_rotation(scale):
         assert yaw_of_quaternion(0.0, 0.0, z, w) == pytest.approx(yaw, abs=1e-9)
     assert np.isnan(yaw_of_quaternion(0.0, 0.0, 0.0, 0.0))
     assert np.isnan(yaw_of_quaternion(0.0, 0.0, float("nan"), 1.0))
+
+
+def test_fixes_with_the_stamp_of_the_one_before_at_another_position_are_skipped_and_said(tmp_path):
+    # Two receivers on one topic, stamping the same epochs 5.6 m apart north-south, while the
+    # robot drives east: the course read from one receiver to the other turned every cloud.
+    f = factory()
+    msgs = []
+    for k in range(30):
+        t = T0 + k * SECOND // 10
+        other = fix(f, t)
+        other.latitude += 5e-5
+        msgs += [("/gps/fix", FIX_TYPE, t + 1_000_000, fix(f, t))]
+        msgs += [("/gps/fix", FIX_TYPE, t + 2_000_000, other)]
+        msgs += [("/points", CLOUD_TYPE, t + 5_000_000, cloud(f, t))]
+    log = write_log(tmp_path / "two.mcap", msgs)
+    run = ingest([log], tmp_path / "run")
+    kept = run.frames[run.frames["status"] == "kept"]
+    assert len(kept) == 30
+    assert np.degrees(np.abs(kept["yaw"])).max() < 2, kept["yaw"].tolist()  # east, as driven
+    assert _warned(
+        run,
+        "/gps/fix: 30 fixes carry the stamp of the fix before them at another position "
+        f"(first: {T0 / 1e9:.6f} s, 5.57 m from the fix before): skipped",
+    ), run.manifest["warnings"]

@@ -61,6 +61,7 @@ RECENT_CLOUDS = 64  # (stamp, size) of the clouds just read: a repeat among them
 
 
 LEVER_TOLERANCE_M = 0.01  # an option this close to the log's transform repeats it
+METRES_PER_DEGREE = 111_320.0  # of latitude, near enough to say how far apart two fixes lie
 
 
 def _mounts(
@@ -248,6 +249,8 @@ class StreamAligner:
         self.cloud_order = StampOrder(selection.cloud.topic or "")
         self.fix_order = StampOrder(selection.fix.topic or "")
         self.last_fix_stamp: int | None = None
+        self.fix_restamped = 0  # fixes with the stamp of the one before, at another position
+        self.first_fix_restamped = ""
         self.fix_last_by_source: dict[int, int] = {}  # each log's latest fix stamp so far
         self.alt_t: list[int] = []  # the fixes with an altitude (NavSatFix allows NaN): stamps
         self.alt_v: list[float] = []  # and their altitudes
@@ -375,6 +378,8 @@ class StreamAligner:
         number = len(self.fixes) + self.fix_order.early + 1
         if self.config.time_source == "header" and self.fix_order.is_early(stamp, number, log_time):
             return  # a fix stamped before the last one: skipped, and counted
+        if self._restamps_the_last(row):
+            return
         self.last_fix_stamp = stamp
         if self.fix_frame is None:
             self.fix_frame = msg.header.frame_id
@@ -388,6 +393,37 @@ class StreamAligner:
             if self.projection is None:  # for now: the median of the first fixes settles it
                 self.projection = utm_projection(row[1], row[2])
                 self.reference_lonlat = (row[2], row[1])
+
+    def _restamps_the_last(self, row: FixRow) -> bool:
+        """True for a fix with the stamp of the one before it but another position: counted.
+
+        Two receivers publishing on one topic (or a driver that sends two solutions an epoch)
+        give two positions for one time: the course over ground would be read from one to the
+        other, metres sideways, and turn every cloud. The first fix of each stamp is read.
+        """
+        if not self.fixes or row[0] != self.fixes[-1][0]:
+            return False
+        last = self.fixes[-1]
+        if not (has_position(row) and has_position(last)) or row[1:3] == last[1:3]:
+            return False
+        self.fix_restamped += 1
+        if not self.first_fix_restamped:
+            north = (row[1] - last[1]) * METRES_PER_DEGREE
+            east = (row[2] - last[2]) * METRES_PER_DEGREE * np.cos(np.radians(last[1]))
+            self.first_fix_restamped = (
+                f"{row[0] / 1e9:.6f} s, {np.hypot(north, east):.2f} m from the fix before"
+            )
+        return True
+
+    def restamped_fixes_warning(self) -> str | None:
+        """The line for the fixes `_restamps_the_last` skipped, or None."""
+        if not self.fix_restamped:
+            return None
+        return (
+            f"{self.selection.fix.topic}: {self.fix_restamped} fixes carry the stamp of the fix "
+            f"before them at another position (first: {self.first_fix_restamped}): skipped, the "
+            "first fix of each stamp is read (two receivers publishing on one topic?)"
+        )
 
     def _repeats_another_log(self, row: FixRow, source: int) -> bool:
         """True for a fix another log already gave; refuse two logs whose fixes overlap in time.

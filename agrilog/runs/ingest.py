@@ -266,6 +266,7 @@ def ingest(
         for early in (
             work.cloud_order.warning("clouds are", f"dropped as {REASON_STAMP_ORDER}"),
             work.fix_order.warning("fixes are", "skipped"),
+            work.restamped_fixes_warning(),
         ):
             work.warnings.extend([early] if early else [])
         if kept == 0:
