@@ -1302,3 +1302,33 @@ def test_fixes_with_the_stamp_of_the_one_before_at_another_position_are_skipped_
         "/gps/fix: 30 fixes carry the stamp of the fix before them at another position "
         f"(first: {T0 / 1e9:.6f} s, 5.57 m from the fix before): skipped",
     ), run.manifest["warnings"]
+
+
+@pytest.mark.parametrize("rear_yaw", [np.pi, 0.0])
+def test_a_cloud_topic_that_switches_to_a_frame_mounted_elsewhere_is_refused(tmp_path, rear_yaw):
+    # A mux between a front LiDAR and one mounted backwards at the rear: the rear clouds were
+    # placed with the front mount, turned 180 degrees and 2 m off, without a word.
+    f = factory()
+    msgs = simple_run(f)
+    for topic, _, log_time, msg in msgs:
+        if topic == "/points":
+            msg.header.frame_id = "front" if log_time < T0 + 3 * SECOND // 2 else "/rear"
+    rear_x = -1.0 if rear_yaw else 1.0
+    mounts = [
+        ("base_link", "front", (1.0, 0.0, 1.0), 0.0),
+        ("base_link", "rear", (rear_x, 0.0, 1.0), rear_yaw),
+    ]
+    msgs.insert(0, ("/tf_static", TF_TYPE, T0 - 1, f.tf_static(T0, mounts)))
+    log = write_log(tmp_path / "mux.mcap", msgs)
+    result = _cli("ingest", log, "--out", tmp_path / "run")
+    if not rear_yaw:  # the same mount under two names: nothing to tell apart
+        assert result.exit_code == 0, result.output
+        return
+    assert result.exit_code == 1, result.output
+    assert _lines(result) == [
+        "error: /points: 15 clouds in frame 'rear' (the first stamped "
+        f"{(T0 + 15 * SECOND // 10) / 1e9:.3f} s) beside those in 'front', which /tf_static "
+        "mounts elsewhere on base_link: one topic's clouds are placed with one mount; record "
+        "each LiDAR on its own topic, or give --lidar-mount to place them all with one"
+    ]
+    assert not (tmp_path / "run").exists()

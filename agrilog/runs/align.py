@@ -232,6 +232,7 @@ class StreamAligner:
             "antenna": {"translation": [0.0, 0.0, 0.0], "source": "assumed"},
         }
         self.cloud_frame = ""
+        self.cloud_frames: dict[str, tuple[int, int]] = {}  # frame: (clouds, first stamp)
         self.antenna_frame_unknown = False
         self.warnings: list[str] = []
         self.queue: deque[_Pending] = deque()
@@ -306,6 +307,7 @@ class StreamAligner:
         self._place(len(self.queue))
         self._tally_lanes(final=True)
         self.writer.close()
+        self._check_one_mount()
         base = self.config.base_frame
         frames = self.tree.frames
         if base != DEFAULT_BASE_FRAME and frames and base.strip().lstrip("/") not in frames:
@@ -320,6 +322,38 @@ class StreamAligner:
             and (not self.fix_frame or self.tree.lookup(base, self.fix_frame) is None)
         ):
             self.warnings.append(antenna_assumed(base, self.fix_frame))
+
+    def _note_frame(self, frame_id: str, stamp: int) -> None:
+        frame = str(frame_id).strip().lstrip("/")
+        n, first = self.cloud_frames.get(frame, (0, stamp))
+        self.cloud_frames[frame] = (n + 1, first)
+
+    def _check_one_mount(self) -> None:
+        """Refuse clouds of one topic in frames that /tf_static mounts apart.
+
+        Every cloud is placed with the mount of the first one's frame: a topic that switches
+        frame (a mux between two LiDARs, a driver restarted with another frame_id) would have
+        the other sensor's clouds turned and shifted by the difference, without a word.
+        """
+        if len(self.cloud_frames) < 2 or self.config.lidar_mount is not None:
+            return
+        base = self.config.base_frame
+        first, *others = self.cloud_frames
+        mount = self.tree.lookup(base, first)
+        for frame in others:
+            other = self.tree.lookup(base, frame)
+            if mount is None and other is None:
+                continue  # both assumed at base_link: placed alike, as the warning says
+            if mount is not None and other is not None and mount.close_to(other):
+                continue
+            n, stamp = self.cloud_frames[frame]
+            raise ConfigError(
+                f"{self.selection.cloud.topic}: {n} clouds in frame {frame!r} (the first stamped "
+                f"{stamp / 1e9:.3f} s) beside those in {first!r}, which "
+                f"{self.selection.tf.topic or '/tf_static'} mounts elsewhere on {base}: one "
+                "topic's clouds are placed with one mount; record each LiDAR on its own topic, "
+                "or give --lidar-mount to place them all with one"
+            )
 
     def zone_came_late(self) -> tuple[Projection, tuple[float, float]] | None:
         """The zone the first fixes settled on, where the first fix alone picked another.
@@ -627,6 +661,8 @@ class StreamAligner:
             reason = str(poses.reason[i]) if poses is not None else REASON_NO_POSE
             n_total = n_valid = n_roi = beams = firings = second = 0
             health = NO_HEALTH
+            if pending.msg is not None:
+                self._note_frame(pending.msg.header.frame_id, pending.stamp)
             if pending.duplicate:
                 reason = REASON_DUPLICATE
             elif pending.early:
