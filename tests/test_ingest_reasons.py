@@ -1332,3 +1332,36 @@ def test_a_cloud_topic_that_switches_to_a_frame_mounted_elsewhere_is_refused(tmp
         "each LiDAR on its own topic, or give --lidar-mount to place them all with one"
     ]
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize(
+    ("lat", "lon", "said"),
+    [
+        (
+            4903.6,
+            356.4,
+            "30 with a latitude beyond 90 or a longitude beyond 180 degrees (first: 4903.6, 356.4;",
+        ),
+        (
+            49.06,
+            356.4,
+            "30 with a latitude beyond 90 or a longitude beyond 180 degrees (first: 49.06, 356.4;",
+        ),
+        (85.0, 3.94, "30 beyond latitude 84 (outside UTM)"),
+    ],
+    ids=["nmea-ddmm", "longitude-past-180", "polar"],
+)
+def test_fixes_whose_angles_are_not_degrees_on_earth_are_named_as_such(tmp_path, lat, lon, said):
+    # A driver that passes NMEA's ddmm.mm through was refused as "beyond latitude 84".
+    def edit(k, msg):
+        msg.latitude, msg.longitude = lat, lon
+        return msg
+
+    log = write_log(tmp_path / "ddmm.mcap", _moving_run(factory(), seconds=3.0, edit=edit))
+    result = _cli("ingest", log, "--out", tmp_path / "run")
+    assert result.exit_code == 1, result.output
+    assert _lines(result) == [
+        "error: /gps/fix: 30 NavSatFix messages but not a single fix ("
+        + said
+        + (" NMEA's ddmm.mm, not degrees?))" if "beyond 90" in said else ")")
+    ], result.output

@@ -244,12 +244,22 @@ def why_no_fix(rows: list[FixRow]) -> str:
     status = sum(1 for r in rows if r[4] <= NO_FIX)
     nan = sum(1 for r in rows if r[4] > NO_FIX and not (np.isfinite(r[1]) and np.isfinite(r[2])))
     zero = sum(1 for r in rows if r[4] > NO_FIX and placeholder(r[1], r[2]))
-    polar = len(rows) - status - nan - zero
+    rest = [
+        r
+        for r in rows
+        if r[4] > NO_FIX and np.isfinite(r[1]) and np.isfinite(r[2]) and not placeholder(r[1], r[2])
+    ]
+    beyond = [r for r in rest if abs(r[1]) > 90 or abs(r[2]) > 180]  # no angle on Earth
+    polar = len(rest) - len(beyond)  # what is left: past latitude 84
     causes = [
         f"{status} with status -1 (no fix)" if status else "",
         f"{nan} with a latitude or longitude that is not a number" if nan else "",
         f"{zero} at latitude 0, longitude 0 (a placeholder)" if zero else "",
         f"{polar} beyond latitude 84 (outside UTM)" if polar else "",
+        f"{len(beyond)} with a latitude beyond 90 or a longitude beyond 180 degrees (first: "
+        f"{beyond[0][1]:.6g}, {beyond[0][2]:.6g}; NMEA's ddmm.mm, not degrees?)"
+        if beyond
+        else "",
     ]
     return ", ".join(c for c in causes if c)
 
