@@ -1365,3 +1365,22 @@ def test_fixes_whose_angles_are_not_degrees_on_earth_are_named_as_such(tmp_path,
         + said
         + (" NMEA's ddmm.mm, not degrees?))" if "beyond 90" in said else ")")
     ], result.output
+
+
+def test_the_clouds_of_a_second_lidar_left_out_are_said(tmp_path):
+    # A front and a rear LiDAR, the rear started a cloud later: the busier front one is read,
+    # and the rear one's clouds were in no run without a word.
+    f = factory()
+    msgs = simple_run(f)
+    rear = [("/rear/points", CLOUD_TYPE, t + 1, m) for topic, _, t, m in msgs if topic == "/points"]
+    log = write_log(tmp_path / "two.mcap", sorted(msgs + rear[1:], key=lambda m: m[2]))
+    run = ingest([log], tmp_path / "run")
+    assert run.counts["clouds_seen"] == 30
+    said = (
+        "/points is read, the busiest PointCloud2 topic (30 clouds); those of /rear/points (29) "
+        "are in no run: name the one to read with --cloud-topic"
+    )
+    assert _warned(run, said), run.manifest["warnings"]
+    named = ingest([log], tmp_path / "named", IngestConfig(cloud_topic="/rear/points"))
+    assert named.counts["clouds_seen"] == 29
+    assert not _warned(named, "in no run")

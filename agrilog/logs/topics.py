@@ -316,6 +316,33 @@ def select_topics(
     return TopicSelection(**choices, others=sorted(t for t in topics if t not in used))
 
 
+def unread_clouds(selection: TopicSelection, topics: dict[str, TopicInfo]) -> str | None:
+    """A line naming the other cloud topics' clouds, which the run leaves out, or None.
+
+    A robot with two LiDARs (or a LiDAR and a filtered copy of its clouds) records several
+    PointCloud2 topics; the busiest is read, and the clouds of the others are in no run. Where
+    the topic was named, or nothing told the candidates apart (its own warning), None.
+    """
+    cloud = selection.cloud
+    if cloud.topic is None or cloud.reason == NAMED or cloud.ambiguous:
+        return None
+    others = sorted(
+        (
+            t
+            for t in topics.values()
+            if t.msgtype in ROLE_TYPES["cloud"] and t.count and t.topic != cloud.topic
+        ),
+        key=lambda t: t.topic,
+    )
+    if not others:
+        return None
+    said = ", ".join(f"{t.topic} ({t.count})" for t in others)
+    return (
+        f"{cloud.topic} is read, the busiest PointCloud2 topic ({topics[cloud.topic].count} "
+        f"clouds); those of {said} are in no run: name the one to read with --cloud-topic"
+    )
+
+
 def require_topics(selection: TopicSelection, log_names: str) -> None:
     """Ingest needs a cloud and a fix topic; say which is missing and what the log has."""
     for choice in (selection.cloud, selection.fix):

@@ -40,6 +40,7 @@ from agrilog.logs.topics import (
     require_topics,
     rtk_shares,
     select_topics,
+    unread_clouds,
 )
 from agrilog.manifest import (
     atomic_output_dir,
@@ -150,6 +151,8 @@ def ingest(
             for c in (selection.cloud, selection.fix, selection.heading)
             if c.ambiguous
         ]
+        unread = unread_clouds(selection, topics)
+        before_read += [unread] if unread else []
         for choice in selection.choices():
             log.info("%s topic: %s (%s)", choice.role, choice.topic or "none", choice.reason)
         work = StreamAligner(logs, selection, config, staging, progress)
