@@ -1384,3 +1384,21 @@ def test_the_clouds_of_a_second_lidar_left_out_are_said(tmp_path):
     named = ingest([log], tmp_path / "named", IngestConfig(cloud_topic="/rear/points"))
     assert named.counts["clouds_seen"] == 29
     assert not _warned(named, "in no run")
+
+
+@pytest.mark.parametrize("nan_at", [0, 4])
+def test_a_covariance_with_one_variance_left_nan_is_read_by_the_other(tmp_path, nan_at):
+    # East (or north) variance NaN, the other 25 m^2: a 5 m fix. The NaN east one hid the
+    # north one, and the fix passed as one without a covariance, placing clouds 5 m loose.
+    def loose(k, msg):
+        cov = np.array(msg.position_covariance, float)
+        cov[0] = cov[4] = 25.0
+        cov[nan_at] = np.nan
+        msg.position_covariance = cov
+        return msg
+
+    log = write_log(tmp_path / "nan.mcap", _moving_run(factory(), seconds=3.0, edit=loose))
+    run = ingest([log], tmp_path / "run")
+    assert (run.frames["reason"] == "fix_quality").all(), run.frames["reason"].tolist()
+    assert np.allclose(run.frames["fix_sigma_m"], 5.0)
+    assert not _warned(run, "carry no covariance")

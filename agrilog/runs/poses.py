@@ -46,8 +46,11 @@ FixRow = tuple[int, float, float, float, int, float]  # stamp_ns, lat, lon, alt,
 def fix_row(stamp_ns: int, msg: Any) -> FixRow:
     """The numbers of a NavSatFix that placing clouds needs; sigma is NaN when unknown."""
     if int(msg.position_covariance_type) > 0:
-        cov = msg.position_covariance
-        sigma = float(np.sqrt(max(float(cov[0]), float(cov[4]), 0.0)))
+        # The larger of the east and north variances a driver gave: one it left NaN (gpsd's
+        # unknown error estimate) is not read, nor made to hide the other.
+        en = np.array([msg.position_covariance[0], msg.position_covariance[4]], float)
+        known = en[np.isfinite(en)]
+        sigma = float(np.sqrt(max(known.max(), 0.0))) if known.size else float("nan")
     else:
         sigma = float("nan")
     return (
