@@ -1402,3 +1402,27 @@ def test_a_covariance_with_one_variance_left_nan_is_read_by_the_other(tmp_path, 
     assert (run.frames["reason"] == "fix_quality").all(), run.frames["reason"].tolist()
     assert np.allclose(run.frames["fix_sigma_m"], 5.0)
     assert not _warned(run, "carry no covariance")
+
+
+@pytest.mark.parametrize("offset_ms", [20, 50])
+def test_two_receivers_interleaved_on_one_topic_are_refused(tmp_path, offset_ms):
+    # A second receiver 5.6 m north, stamping 20 or 50 ms after the first: every cloud
+    # between the two got a pose blended from both, and the course turned near the ends.
+    f = factory()
+    msgs = []
+    for k in range(30):
+        t = T0 + k * SECOND // 10
+        other = fix(f, t + offset_ms * 1_000_000)
+        other.latitude += 5e-5
+        msgs += [("/gps/fix", FIX_TYPE, t + 1_000_000, fix(f, t))]
+        msgs += [("/gps/fix", FIX_TYPE, t + 60_000_000, other)]
+        msgs += [("/points", CLOUD_TYPE, t + 70_000_000, cloud(f, t + 10_000_000))]
+    log = write_log(tmp_path / "two.mcap", msgs)
+    result = _cli("ingest", log, "--out", tmp_path / "run")
+    assert result.exit_code == 1, result.output
+    assert _lines(result) == [
+        "error: /gps/fix: its fixes zigzag between two tracks a median 5.56 m apart, each fix a "
+        "leap from the one before and next to the one two before (two receivers publishing on "
+        "one topic?): every cloud's pose would blend the two; nothing was written"
+    ]
+    assert not (tmp_path / "run").exists()

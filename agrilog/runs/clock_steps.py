@@ -63,6 +63,18 @@ def zigzags(x: np.ndarray, y: np.ndarray) -> bool | None:
     return bool(np.median(step) > ZIGZAG_RATIO * np.median(skip))
 
 
+def interleaved_gap_m(x: np.ndarray, y: np.ndarray) -> float | None:
+    """The median leap between two tracks a whole stream of fixes zigzags between, or None.
+
+    Two receivers publishing on one topic put two tracks, metres apart, on every stretch of
+    stamps: unlike a stepped clock's, the stream is no denser anywhere than its own median,
+    so `doubled_spans` sees nothing, and every cloud's pose would blend the two.
+    """
+    if not zigzags(x, y):
+        return None
+    return float(np.median(np.hypot(np.diff(x), np.diff(y))))
+
+
 def dense_spans(cloud_stamps_ns: np.ndarray, fix_stamps_ns: np.ndarray) -> np.ndarray:
     """The stretches either stream covers twice (`doubled_spans`), merged, in time order."""
     return merged(np.concatenate([doubled_spans(cloud_stamps_ns), doubled_spans(fix_stamps_ns)]))

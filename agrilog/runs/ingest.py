@@ -23,6 +23,7 @@ import pandas as pd
 
 from agrilog.errors import (
     AgrilogError,
+    ConfigError,
     LogReadError,
     MessageDecodeError,
     StampError,
@@ -56,7 +57,13 @@ from agrilog.runs.align import (
     clocks_apart,
     stream_clocks_apart,
 )
-from agrilog.runs.clock_steps import dense_spans, stepped_spans, twice_held_s, within
+from agrilog.runs.clock_steps import (
+    dense_spans,
+    interleaved_gap_m,
+    stepped_spans,
+    twice_held_s,
+    within,
+)
 from agrilog.runs.config import IngestConfig
 from agrilog.runs.health import health_manifest
 from agrilog.runs.poses import (
@@ -66,6 +73,7 @@ from agrilog.runs.poses import (
     REASON_UNDECODABLE,
     REASONS,
     fix_warnings,
+    has_position,
     heading_against_course,
     why_no_fix,
 )
@@ -188,6 +196,7 @@ def ingest(
                 f"{selection.fix.topic}: {len(work.fixes)} NavSatFix messages but not a single fix "
                 f"({why_no_fix(work.fixes)})"
             )
+        _check_one_track(work, fix_topic)
         if not work.rows:
             raise AgrilogError(f"{selection.cloud.topic}: the topic is listed but holds no message")
         frames = work.frames()
@@ -366,6 +375,22 @@ def _clock_apart_said(
             "--time-source header to keep the stamps as they are"
         )
     return f"{skew}: {_EITHER_CLOCK_OR_LATE.format(got=got)}"
+
+
+def _check_one_track(work: StreamAligner, fix_topic: str | None) -> None:
+    """Refuse fixes that zigzag between two tracks all along (`interleaved_gap_m`)."""
+    placed = [row for row in work.fixes if has_position(row)]  # in stamp order
+    if len(placed) < 2 or work.projection is None:
+        return
+    lat_lon = np.array([row[1:3] for row in placed], np.float64)
+    gap = interleaved_gap_m(*work.projection.to_xy(lat_lon[:, 1], lat_lon[:, 0]))
+    if gap is not None:
+        raise ConfigError(
+            f"{fix_topic}: its fixes zigzag between two tracks a median {gap:.2f} m apart, "
+            "each fix a leap from the one before and next to the one two before (two receivers "
+            "publishing on one topic?): every cloud's pose would blend the two; nothing was "
+            "written"
+        )
 
 
 def _drop_seconds_held_twice(
