@@ -1426,3 +1426,18 @@ def test_two_receivers_interleaved_on_one_topic_are_refused(tmp_path, offset_ms)
         "one topic?): every cloud's pose would blend the two; nothing was written"
     ]
     assert not (tmp_path / "run").exists()
+
+
+def test_fixes_of_status_unknown_are_named_by_their_status(tmp_path):
+    # ROS 2 Jazzy's STATUS_UNKNOWN (-2) was called "status -1 (no fix)" in the refusal.
+    def unknown(k, msg):
+        msg.status.status = -2 if k % 3 else -1
+        return msg
+
+    log = write_log(tmp_path / "unknown.mcap", _moving_run(factory(), seconds=3.0, edit=unknown))
+    result = _cli("ingest", log, "--out", tmp_path / "run")
+    assert result.exit_code == 1, result.output
+    assert _lines(result) == [
+        "error: /gps/fix: 30 NavSatFix messages but not a single fix (20 with status -2 "
+        "(unknown), 10 with status -1 (no fix))"
+    ]

@@ -244,7 +244,7 @@ def fix_warnings(
 
 def why_no_fix(rows: list[FixRow]) -> str:
     """Why none of these NavSatFix rows has a position, counted by cause."""
-    status = sum(1 for r in rows if r[4] <= NO_FIX)
+    statuses = np.unique([int(r[4]) for r in rows if r[4] <= NO_FIX], return_counts=True)
     nan = sum(1 for r in rows if r[4] > NO_FIX and not (np.isfinite(r[1]) and np.isfinite(r[2])))
     zero = sum(1 for r in rows if r[4] > NO_FIX and placeholder(r[1], r[2]))
     rest = [
@@ -254,8 +254,11 @@ def why_no_fix(rows: list[FixRow]) -> str:
     ]
     beyond = [r for r in rest if abs(r[1]) > 90 or abs(r[2]) > 180]  # no angle on Earth
     polar = len(rest) - len(beyond)  # what is left: past latitude 84
-    causes = [
-        f"{status} with status -1 (no fix)" if status else "",
+    causes = [  # ROS 2 Jazzy's NavSatStatus adds -2, STATUS_UNKNOWN
+        *(
+            f"{n} with status {int(v)} ({STATUS_NAMES.get(int(v), 'unknown')})"
+            for v, n in zip(*statuses, strict=True)
+        ),
         f"{nan} with a latitude or longitude that is not a number" if nan else "",
         f"{zero} at latitude 0, longitude 0 (a placeholder)" if zero else "",
         f"{polar} beyond latitude 84 (outside UTM)" if polar else "",
