@@ -441,3 +441,26 @@ def test_the_pass_timeline_draws_no_line_across_a_time_without_clouds():
             gap = (x > 2.95) & (x < 6.95)
             assert gap.sum() == 1 and np.isnan(y[gap]).all()
             assert np.isfinite(y[~gap]).all() and (~gap).sum() == t.size
+
+
+def test_rows_the_model_was_trained_on_are_warned_about_whatever_the_field_says(
+    field_run, small_trained, tmp_path
+):
+    # The field's roles edited to all test: --row all-test reviewed the very frames the model
+    # was trained and validated on, without a word.
+    sim, run_dir = field_run
+    geojson = json.loads(Path(sim.field).read_text())
+    trained_on = sorted(
+        f["properties"]["id"] for f in geojson["features"] if f["properties"]["role"] != "test"
+    )
+    for feature in geojson["features"]:
+        feature["properties"]["role"] = "test"
+    edited = tmp_path / "all-test.geojson"
+    edited.write_text(json.dumps(geojson))
+    model_dir = small_trained[1].out_dir
+    report = evaluate(run_dir, model_dir, edited, ["all-test"], tmp_path / "eval").report
+    (said,) = [w for w in report["warnings"] if "trained or validated on these very" in w]
+    assert f"rows {', '.join(trained_on)} of {run_dir}" in said
+    # the field as the model knew it: only its test row, which it never saw, and no such line
+    honest = evaluate(run_dir, model_dir, sim.field, ["all-test"], tmp_path / "test").report
+    assert not [w for w in honest["warnings"] if "trained or validated on these very" in w]

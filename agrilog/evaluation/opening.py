@@ -234,8 +234,15 @@ def open_scored_run(
     chosen: tuple[str, ...] = ()
     if field is not None:
         chosen = tuple(chosen_rows(field, rows) if rows else (r.row_id for r in field.rows))
+        seen: set[str] = set()
+        for model in models:
+            if mine := seen_rows(run, model, chosen):
+                warnings.append(seen_rows_warning(run, model, mine))
+                seen.update(mine)
         warnings += [
-            w for row in rows or () if row in chosen and (w := trained_row_warning(field, row))
+            w
+            for row in rows or ()
+            if row in chosen and row not in seen and (w := trained_row_warning(field, row))
         ]
         kept = run.kept
         check_near(field, kept["x"].to_numpy(float), kept["y"].to_numpy(float), str(run.path))
@@ -322,6 +329,30 @@ def trained_row_warning(field: Field, row_id: str) -> str:
     return (
         f"--row {row_id}: {field.path} gives it role {role}, so the model has seen it; its "
         "figures are better than on a row the model never saw (--row all-test)"
+    )
+
+
+def seen_rows(run: Run, model: Model, chosen: Sequence[str]) -> list[str]:
+    """The chosen rows whose frames of this very run the model was trained or validated on.
+
+    Read from model.json's `seen_rows` (by the run's run.json sha256), so that a field file
+    whose roles were edited, or another field file of the same rows, does not hide them.
+    """
+    entries = model.manifest.get("seen_rows") or []
+    if not entries:
+        return []
+    own = sha256_of(run.path / RUN_MANIFEST)
+    rows = {r for e in entries if e.get("run_sha256") == own for r in e.get("rows", [])}
+    return [r for r in chosen if r in rows]
+
+
+def seen_rows_warning(run: Run, model: Model, rows: Sequence[str]) -> str:
+    """The line for `seen_rows`: those rows' figures are not those of a row never seen."""
+    what = f"rows {', '.join(rows)}" if len(rows) > 1 else f"row {rows[0]}"
+    return (
+        f"{what} of {run.path}: model {model.path} was trained or validated on these very "
+        "frames, whatever roles the field file names now; their figures are better than on a "
+        "row the model never saw"
     )
 
 

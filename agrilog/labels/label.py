@@ -19,7 +19,7 @@ from agrilog.fleet import Outcome, failures_line
 from agrilog.geo.field import Field, Row, check_near, load_field
 from agrilog.hough.transform import HoughParams, hough_image, hough_votes, region_points
 from agrilog.labels.config import LabelConfig
-from agrilog.labels.splits import Balance, assign_splits, default_roles
+from agrilog.labels.splits import Balance, assign_splits, default_roles, field_names
 from agrilog.labels.summary import DatasetSummary, LeftOut
 from agrilog.labels.zones import (
     ANOMALOUS,
@@ -164,15 +164,6 @@ def _count_scale(
     return scale, failures
 
 
-def _field_names(paths: list[Path]) -> list[str]:
-    """Short distinct names of field files: their stems, with as many parent folders as it takes."""
-    for depth in range(1, max(len(p.parts) for p in paths) + 1):
-        names = ["/".join((*p.parent.parts, p.stem)[-depth:]) for p in paths]
-        if len(set(names)) == len(names):
-            return names
-    return [str(p) for p in paths]
-
-
 def _load_fields(
     runs: list[Run], field_paths: Sequence[Path], min_length_m: float
 ) -> tuple[list[Field], list[Field]]:
@@ -183,7 +174,7 @@ def _load_fields(
     """
     paths = [Path(p) for p in field_paths]
     distinct = list(dict.fromkeys(p.resolve() for p in paths))
-    names = dict(zip(distinct, _field_names(distinct), strict=True))
+    names = dict(zip(distinct, field_names(distinct), strict=True))
     per_run = []
     for run, path in zip(runs, paths, strict=True):
         field = load_field(path, run.projection, min_length_m=min_length_m)

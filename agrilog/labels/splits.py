@@ -13,6 +13,7 @@ val (with three rows or more) and the rest train; when some rows have roles, the
 from __future__ import annotations
 
 from dataclasses import dataclass
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -87,3 +88,36 @@ def roles_by_field(dataset_manifest: dict[str, Any]) -> list[dict[str, Any]]:
     if len(groups) != len(fields):
         return []
     return [{"sha256": f["sha256"], "roles": g} for f, g in zip(fields, groups, strict=True)]
+
+
+def field_names(paths: list[Path]) -> list[str]:
+    """Short distinct names of field files: their stems, with as many parent folders as it takes.
+
+    With several fields, a dataset's row ids are `<field name>/<id>` (`agrilog label`).
+    """
+    for depth in range(1, max(len(p.parts) for p in paths) + 1):
+        names = ["/".join((*p.parent.parts, p.stem)[-depth:]) for p in paths]
+        if len(set(names)) == len(names):
+            return names
+    return [str(p) for p in paths]
+
+
+def rows_seen(dataset_manifest: dict[str, Any], samples: pd.DataFrame) -> list[dict[str, Any]]:
+    """Each run of the dataset, by its run.json sha256, with the rows it gave train or val frames.
+
+    A model keeps them (model.json `seen_rows`), so that a review of one of those runs knows the
+    frames of those rows were trained or validated on, whatever roles the field file given then
+    says. Row ids are the field's own, without the `<field name>/` of a dataset of several.
+    """
+    inputs = dataset_manifest.get("inputs", {})
+    sha_of = {Path(r["path"]).name: r["sha256"] for r in inputs.get("runs", [])}
+    fields = [Path(f["path"]) for f in inputs.get("fields", [])]
+    prefixes = [f"{name}/" for name in field_names(fields)] if len(fields) > 1 else []
+    used = samples[samples["split"].isin(["train", "val"]) & samples["row_id"].notna()]
+    out = []
+    for name, part in used.groupby("run", sort=True):
+        if name in sha_of:
+            ids = {str(i) for i in part["row_id"].unique()}
+            own = {next((i.removeprefix(p) for p in prefixes if i.startswith(p)), i) for i in ids}
+            out.append({"run_sha256": sha_of[name], "rows": sorted(own)})
+    return out

@@ -33,7 +33,7 @@ from agrilog.datasets.cache import Images
 from agrilog.datasets.dataset import DATASET_MANIFEST, SAMPLE_FILES
 from agrilog.errors import ConfigError, EmptyResultError, TrainingError
 from agrilog.labels.config import LabelConfig
-from agrilog.labels.splits import roles_by_field
+from agrilog.labels.splits import roles_by_field, rows_seen
 from agrilog.labels.zones import ANOMALOUS, NORMAL
 from agrilog.manifest import check_output_dir, manifest_header, sha256_of, write_manifest
 from agrilog.model.centre import initial_centre
@@ -481,6 +481,7 @@ def _manifest(
         "hough": data.manifest["hough"],
         "labels": asdict(LabelConfig.from_dict(data.manifest.get("config") or {})),
         "field_roles": roles_by_field(data.manifest),
+        "seen_rows": rows_seen(data.manifest, data.samples),
         "centre": None if centre is None else [float(v) for v in centre.cpu()],
         "rule": rule.as_dict(),
         "validation": {
