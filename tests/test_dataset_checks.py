@@ -5,6 +5,7 @@ from __future__ import annotations
 import json
 from pathlib import Path
 
+import numpy as np
 import pytest
 from typer.testing import CliRunner
 
@@ -68,3 +69,22 @@ def test_bad_hand_written_dataset_is_refused_in_one_line(tmp_path, name):
 
 def test_every_case_changes_the_dataset():
     assert all(("set" in c) + ("pixel" in c) + ("manifest" in c) == 1 for c in CASES.values())
+
+
+def test_images_stored_as_bytes_are_refused_as_such(tmp_path):
+    # Another tool's parquet with each image as a binary blob: Arrow's "no kernel matching
+    # input types (binary)" was all the user got.
+    import pyarrow as pa
+    import pyarrow.parquet as pq
+
+    data = handwritten.write(tmp_path / "ds", "parquet")
+    part = data / "samples" / "run=a" / "part-0.parquet"
+    table = pq.read_table(part)
+    blobs = [np.asarray(v, np.float32).tobytes() for v in table.column("image").to_pylist()]
+    index = table.schema.get_field_index("image")
+    pq.write_table(table.set_column(index, "image", pa.array(blobs, pa.binary())), part)
+    out = tmp_path / "m"
+    result = runner.invoke(app, ["train", str(data), "--out", str(out), *TRAIN])
+    assert result.exit_code == 1 and not out.exists()
+    said = " ".join(result.output.split())
+    assert f"{part}: unreadable dataset samples (its image column is binary, not a list" in said

@@ -277,11 +277,19 @@ def _file_images(path: Path, fmt: str, shape: tuple[int, int], rows: int) -> Ite
         raise SchemaValidationError(f"{path}: unreadable dataset samples ({err})") from err
 
 
+LIST_TYPES = (pa.types.is_list, pa.types.is_large_list, pa.types.is_fixed_size_list)
+
+
 def _parquet_images(path: Path, shape: tuple[int, int], rows: int) -> Iterator[np.ndarray]:
     size = shape[0] * shape[1]
     reader = pq.ParquetFile(path)
     for batch in reader.iter_batches(batch_size=rows, columns=["image"]):
         column = batch.column(0)
+        if not any(is_list(column.type) for is_list in LIST_TYPES):
+            raise ValueError(
+                f"its image column is {column.type}, not a list of {size} float32 values "
+                "(one per Hough cell)"
+            )
         if column.null_count:
             raise ValueError("an image is null")
         lengths = pc.list_value_length(column).to_numpy(zero_copy_only=False)
