@@ -207,6 +207,12 @@ def test_stamps_near_1970(tmp_path):
     refused(tmp_path, "ingest", log, match="near 1970")
 
 
+def test_a_log_on_simulated_time_is_named_as_such(tmp_path):
+    # Header stamps and recording times both near 1970: it blamed a sensor's unset clock.
+    log = write_log(tmp_path / "simtime.mcap", simple_run(factory(), t0=5 * 10**9))
+    refused(tmp_path, "ingest", log, match="simulated time")
+
+
 @pytest.mark.parametrize(
     ("shift_s", "said"),
     [

@@ -270,13 +270,25 @@ def why_no_fix(rows: list[FixRow]) -> str:
     return ", ".join(c for c in causes if c)
 
 
-def check_clock(stamp_ns: int, topic: str) -> None:
-    """Refuse a header stamp near 1970 (a clock never set), naming the topic and the value."""
-    if stamp_ns < EPOCH_2000_NS:
+def check_clock(stamp_ns: int, topic: str, log_time_ns: int | None = None) -> None:
+    """Refuse a header stamp near 1970 (a clock never set), naming the topic and the value.
+
+    Where the recording time lies near 1970 too, the whole log is on simulated time (ROS's
+    use_sim_time: a simulator's or a bag replay's clock), not one sensor's unset clock.
+    """
+    if stamp_ns >= EPOCH_2000_NS:
+        return
+    if log_time_ns is not None and log_time_ns < EPOCH_2000_NS:
         raise StampError(
-            f"{topic}: header stamp {stamp_ns / 1e9:.3f} s lies near 1970 (a sensor clock never "
-            "synchronized); ingest with --time-source log to use the recording time"
+            f"{topic}: header stamp {stamp_ns / 1e9:.3f} s and recording time "
+            f"{log_time_ns / 1e9:.3f} s both lie near 1970: the log was recorded on simulated "
+            "time (use_sim_time), not UTC; ingest with --time-source log to align the topics "
+            "by that clock (the run's clock times will then not be UTC)"
         )
+    raise StampError(
+        f"{topic}: header stamp {stamp_ns / 1e9:.3f} s lies near 1970 (a sensor clock never "
+        "synchronized); ingest with --time-source log to use the recording time"
+    )
 
 
 LEAP_NS = 10 * 10**9  # a stamp this far past what the log's clock moved: one wrong stamp
@@ -314,7 +326,7 @@ class StampOrder:
         Message `number` counts from 1; `log_time` is its recording time (None: not known).
         """
         if self.latest is None:
-            check_clock(stamp, self.topic)  # the topic's first stamp tells an unset clock
+            check_clock(stamp, self.topic, log_time)  # the first stamp tells an unset clock
         if self.latest is None or stamp >= self.latest:
             leap = _leap(stamp, log_time, self.latest, self.latest_log_time)
             with_leaper = (
