@@ -249,5 +249,20 @@ def print_warnings(warnings: Sequence[str]) -> None:
 
 
 def print_json(summary: dict[str, Any]) -> None:
-    """The command's summary as one JSON object on stdout (`--json`): nothing else goes there."""
+    """The command's summary as one JSON object on stdout (`--json`): nothing else goes there.
+
+    Its warnings, wherever the object holds them (a run's, a report's), are also said on
+    stderr, as without --json: a script that keeps stdout still shows them to its user.
+    """
     typer.echo(json.dumps(summary, indent=2, default=str))
+    print_warnings(list(dict.fromkeys(_warnings_in(summary))))
+
+
+def _warnings_in(value: Any) -> list[str]:
+    if isinstance(value, dict):
+        own = value.get("warnings")
+        found = [w for w in own if isinstance(w, str)] if isinstance(own, list) else []
+        return found + [w for k, v in value.items() if k != "warnings" for w in _warnings_in(v)]
+    if isinstance(value, list):
+        return [w for v in value for w in _warnings_in(v)]
+    return []

@@ -180,3 +180,18 @@ def test_verbose_and_log_file(tmp_path, field_run):
     )
     assert result.exit_code == 1
     assert "ERROR" in log_file.read_text().splitlines()[-1]
+
+
+def test_json_warnings_are_said_on_stderr_too(tmp_path, field_run, small_trained):
+    # With --json the warnings went only into the object, though the README says stderr.
+    sim, run_dir = field_run
+    args = [run_dir, "-m", small_trained[1].out_dir, "-f", sim.field, "--row", "r01"]
+    result = runner.invoke(app, ["evaluate", *map(str, args), "--out", str(tmp_path / "e")])
+    plain = said(result)
+    result = runner.invoke(
+        app, ["evaluate", *map(str, args), "--out", str(tmp_path / "j"), "--json"]
+    )
+    assert result.exit_code == 0, result.output
+    warnings = json.loads(result.stdout)["report"]["warnings"]
+    assert warnings and all(" ".join(w.split()) in said(result) for w in warnings)
+    assert said(result).count("warning:") == plain.count("warning:")
