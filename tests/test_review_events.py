@@ -290,6 +290,25 @@ def test_silence_inside_the_core_is_an_episode_even_between_confident_frames():
     assert low_episodes(filled.t_s, filled.delta, filled.eligible) == []
 
 
+def test_silence_in_a_rows_end_zone_is_an_event_while_the_robot_is_in_the_row():
+    # A 3.8 s dropout 1-4.8 m into a row (its end zone, frames on both sides outside the core)
+    # was no event, while the same dropout ending 5.02 m in was one.
+    from agrilog.evaluation.passes import RowPass
+    from agrilog.review.events import pass_episodes
+
+    t = np.round(np.r_[np.arange(0, 3, 0.1), np.arange(6.8, 9, 0.1)], 6)
+    frames = pd.DataFrame(
+        {"t_s": t, "delta": 0.9, "zone": "transition", "unseen_core_s": 0.0, "flag": True}
+    )
+    _, found = pass_episodes(RowPass("r01", 0, frames, "log"), min_duration_s=0.5)
+    assert spans(found) == [(3.0, 6.8)]
+    # the same silence in the headland, out of the row on both sides: no event of the row's
+    _, found = pass_episodes(
+        RowPass("r01", 0, frames.assign(flag=False), "log"), min_duration_s=0.5
+    )
+    assert found == []
+
+
 EVENT = Event(
     number=1, run="a", row="r1", pass_index=0, start_ns=1, end_ns=2,
     start_utc="2026-06-15T08:00:00Z", end_utc="2026-06-15T08:00:01Z",

@@ -11,7 +11,8 @@ frame period after each frame followed by more than `GAP_FACTOR` periods of sile
 dropped clouds inside a row make an event even when delta is high on both sides. A gap with
 an eligible frame on either side is eligible whole (the robot crossed into the core unseen),
 and so is one the caller marks (`gap_eligible`: an outage over the whole core, whose frames on
-either side lie near the row's ends).
+either side lie near the row's ends; for a pass, any gap with the robot in the row, by its
+in-row flag, on both sides: a dropout in a row's end zone is time without tracking too).
 """
 
 from __future__ import annotations
@@ -141,16 +142,20 @@ def disagreements(
 
 
 def pass_episodes(p: RowPass, *, min_duration_s: float) -> tuple[Filled, list[Episode]]:
-    """A pass's series with its gaps filled, and its low episodes in the in-row core.
+    """A pass's series with its gaps filled, and its episodes: low in the core, cloudless in the row.
 
     What `agrilog review` lists as events and `agrilog export` writes: one finding for both.
     """
     f = p.frames
+    # Time without clouds is an event wherever the robot was in the row on both sides of it,
+    # its ends' transition zones too: no delta there is expected to be low, the tracking is gone.
+    flag = f["flag"].to_numpy(bool)
+    in_row_gap = flag & np.r_[flag[1:], False]
     filled = fill_gaps(
         f["t_s"].to_numpy(),
         f["delta"].to_numpy(float),
         (f["zone"] == CORE).to_numpy(),
-        (f["unseen_core_s"] > 0).to_numpy(),
+        (f["unseen_core_s"] > 0).to_numpy() | in_row_gap,
     )
     found = low_episodes(filled.t_s, filled.delta, filled.eligible, min_duration_s=min_duration_s)
     return filled, found
