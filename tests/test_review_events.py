@@ -364,3 +364,20 @@ def test_the_run_timeline_draws_no_delta_across_a_time_without_clouds():
     gap = (x > stamps[29]) & (x < stamps[30])
     assert np.isnan(y[gap]).all() and gap.sum() == 1
     assert np.isfinite(y[~gap]).all() and (~gap).sum() == t.size
+
+
+def test_the_fix_strip_reads_a_plain_fix_of_decimetres_as_rtk_float():
+    # The u-blox driver reports RTK float as a plain fix (status 0): it showed as "single".
+    from agrilog.review.causes import FixLimits
+    from agrilog.review.plots import fix_class
+
+    frames = pd.DataFrame(
+        {
+            "fix_status": [2, 2, 0, 0, 1, 0, -1],
+            "fix_sigma_m": [0.02, 0.3, 0.3, 2.0, 0.8, np.nan, np.nan],
+        }
+    )
+    classes = fix_class(frames, FixLimits(2, 0.10)).tolist()
+    assert classes == [
+        "rtk_fixed", "rtk_float", "rtk_float", "single", "single", "single", "none",
+    ]  # fmt: skip

@@ -19,7 +19,12 @@ from agrilog.review.timeline import model_suffix
 
 FIX_CLASSES = ("rtk_fixed", "rtk_float", "single", "none")
 """RTK fixed: status GBAS within ingest's sigma limit; RTK float: GBAS but a larger sigma (some
-drivers report float as GBAS); single: a fix without RTK (status 0 or SBAS); none: no fix."""
+drivers report float as GBAS), or a plain fix (status 0 or SBAS) within `FLOAT_SIGMA_M` (the
+u-blox driver reports float as a plain fix, its sigma from the receiver's hAcc); single: any
+other plain fix; none: no fix."""
+FLOAT_SIGMA_M = 0.5
+"""A plain fix this precise is a carrier-phase (float) solution: RTK float reaches decimetres,
+a single or SBAS fix a metre or more (docs/architecture.md, GNSS)."""
 FIX_COLOURS = {
     "rtk_fixed": "#1a9850",
     "rtk_float": "#fdae61",
@@ -36,6 +41,7 @@ def fix_class(frames: pd.DataFrame, limits: FixLimits) -> np.ndarray:
     sigma = frames["fix_sigma_m"].to_numpy(float)
     out = np.full(len(frames), "none", dtype=object)
     out[status >= 0] = "single"
+    out[(status >= 0) & (sigma <= FLOAT_SIGMA_M)] = "rtk_float"  # NaN sigma: single
     rtk = status >= 2
     out[rtk] = "rtk_fixed"
     out[rtk & (sigma > limits.max_sigma_m)] = "rtk_float"
