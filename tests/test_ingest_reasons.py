@@ -1441,3 +1441,25 @@ def test_fixes_of_status_unknown_are_named_by_their_status(tmp_path):
         "error: /gps/fix: 30 NavSatFix messages but not a single fix (20 with status -2 "
         "(unknown), 10 with status -1 (no fix))"
     ]
+
+
+def test_a_robot_standing_still_on_the_receivers_grid_is_no_two_tracks(tmp_path):
+    # Standing still, RTK fixed (2 mm), latitude on u-blox's 1e-7 degree grid (1.1 cm): each fix
+    # lies one grid line away from the one before or on it, as the noise falls. In stamp order
+    # they "zigzag" a centimetre, which was refused as two receivers on one topic.
+    f = factory()
+    rng = np.random.default_rng(2)
+    msgs = []
+    for k in range(40):
+        t = T0 + k * SECOND // 10
+        still = fix(f, t)
+        still.longitude = 3.94
+        still.latitude = np.round((49.06 + 0.5e-7 + rng.normal(0, 0.002) / 111_320) / 1e-7) * 1e-7
+        msgs += [("/gps/fix", FIX_TYPE, t + 1_000_000, still)]
+        msgs += [("/imu/heading", IMU_TYPE, t + 2_000_000, f.imu(t, "imu", 0.0, 0.01))]
+        msgs += [("/points", CLOUD_TYPE, t + 5_000_000, cloud(f, t))]
+    result = _cli("ingest", write_log(tmp_path / "still.mcap", msgs), "--out", tmp_path / "run")
+    assert result.exit_code == 0, result.output
+    assert "zigzag" not in result.output
+    frames = pd.read_parquet(tmp_path / "run" / "frames.parquet")
+    assert (frames["status"] == "kept").sum() >= 38, frames["reason"].value_counts()

@@ -25,6 +25,7 @@ DENSE_RATIO = 1.6  # this many times the usual count in a window: two passes thr
 MIN_STAMPS = 4 * WINDOW_PERIODS  # a shorter stream tells no usual rate
 ZIGZAG_RATIO = 2.0  # the step from the fix before, against the step from the one two before
 MIN_FIXES_TO_TELL = 4
+TRACKS_APART_M = 1.0  # a smaller leap between the fixes of a whole stream is position noise
 
 
 def doubled_spans(stamps_ns: np.ndarray) -> np.ndarray:
@@ -68,11 +69,15 @@ def interleaved_gap_m(x: np.ndarray, y: np.ndarray) -> float | None:
 
     Two receivers publishing on one topic put two tracks, metres apart, on every stretch of
     stamps: unlike a stepped clock's, the stream is no denser anywhere than its own median,
-    so `doubled_spans` sees nothing, and every cloud's pose would blend the two.
+    so `doubled_spans` sees nothing, and every cloud's pose would blend the two. A robot
+    standing still zigzags too, on the receiver's grid (1e-7 degrees, a centimetre): a fix
+    steps one grid line away and back while the one two before lies on it. Such leaps, within
+    TRACKS_APART_M, are no second track and blend nothing: None.
     """
     if not zigzags(x, y):
         return None
-    return float(np.median(np.hypot(np.diff(x), np.diff(y))))
+    gap = float(np.median(np.hypot(np.diff(x), np.diff(y))))
+    return gap if gap > TRACKS_APART_M else None
 
 
 def dense_spans(cloud_stamps_ns: np.ndarray, fix_stamps_ns: np.ndarray) -> np.ndarray:
