@@ -59,3 +59,36 @@ def test_the_headland_margin_extends_a_curving_row_along_its_end_segments():
         np.array([before[0], past[0]]), np.array([before[1], past[1]]), yaw, zones, np.pi / 9
     )
     assert list(labels["label"]) == [TRANSITION, TRANSITION]
+
+
+def test_a_row_with_a_vertex_given_twice_has_end_segments(tmp_path):
+    # A row surveyed north whose first and last points were each recorded twice (a double
+    # click in QGIS, a logger's repeated point): its end segments had no length, so a frame
+    # 3 m before the start read 0 along the row and the headland margin was NaN.
+    import json
+
+    from agrilog.geo.field import load_field
+    from agrilog.geo.projection import utm_projection
+    from agrilog.labels.zones import TRANSITION, label_positions, row_zones
+
+    d = 1 / 111_320
+    points = [[3.94, 49.06], [3.94, 49.06], [3.94, 49.06 + 50 * d], [3.94, 49.06 + 100 * d]]
+    points.append(points[-1])
+    path = tmp_path / "field.geojson"
+    feature = {"type": "Feature", "properties": {"id": "r1", "spacing_m": 3.0}}
+    feature["geometry"] = {"type": "LineString", "coordinates": points}
+    path.write_text(json.dumps({"type": "FeatureCollection", "features": [feature]}))
+    field = load_field(path, utm_projection(49.06, 3.94))
+    row = field.rows[0]
+    (x0, y0), (x1, y1) = row.line.coords[0], row.line.coords[-1]
+    along = along_row(np.array([x0, x1]), np.array([y0 - 3.0, y1 + 4.0]), row)
+    np.testing.assert_allclose(along, [-3.0, row.length + 4.0], atol=0.05)
+    zones = row_zones(field, 5.0, headland_margin=6.0)
+    labels = label_positions(
+        np.array([x0, x1]),
+        np.array([y0 - 5.0, y1 + 5.0]),
+        np.array([-np.pi / 2, np.pi / 2]),
+        zones,
+        np.pi / 9,
+    )
+    assert list(labels["label"]) == [TRANSITION, TRANSITION]

@@ -381,6 +381,9 @@ def load_field(path: Path, projection: Projection, *, min_length_m: float = 0.0)
         line = LineString(np.column_stack([x, y]))
         if line.length <= 0:
             raise GeometryError(f"{path}: row {row_id} has zero length")
+        # A vertex surveyed or clicked twice is a segment of no length and no direction: the
+        # row's end segments (along_row before and past its ends, the headland margin) need one.
+        line = shapely.remove_repeated_points(line)
         if line.length > MAX_ROW_M:  # a swapped or garbled coordinate, not a row
             raise GeometryError(
                 f"{path}: row {row_id} is {line.length / 1000:.1f} km long (at most "
