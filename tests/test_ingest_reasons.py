@@ -1300,8 +1300,25 @@ def test_fixes_with_the_stamp_of_the_one_before_at_another_position_are_skipped_
     assert _warned(
         run,
         "/gps/fix: 30 fixes carry the stamp of the fix before them at another position "
-        f"(first: {T0 / 1e9:.6f} s, 5.57 m from the fix before): skipped",
+        f"(first: {T0 / 1e9:.6f} s, 5.56 m from the fix before): skipped",
     ), run.manifest["warnings"]
+
+
+def test_one_fix_sent_twice_at_another_rounding_is_no_second_receiver(tmp_path):
+    # A driver that publishes each epoch twice, rounded apart by a millimetre: every copy was
+    # skipped with a warning of "another position, 0.00 m from the fix before".
+    f = factory()
+    msgs = []
+    for k in range(30):
+        t = T0 + k * SECOND // 10
+        again = fix(f, t)
+        again.latitude += 1e-8
+        msgs += [("/gps/fix", FIX_TYPE, t + 1_000_000, fix(f, t))]
+        msgs += [("/gps/fix", FIX_TYPE, t + 2_000_000, again)]
+        msgs += [("/points", CLOUD_TYPE, t + 5_000_000, cloud(f, t))]
+    run = ingest([write_log(tmp_path / "twice.mcap", msgs)], tmp_path / "run")
+    assert (run.frames["status"] == "kept").sum() == 30
+    assert not _warned(run, "carry the stamp of the fix before them"), run.manifest["warnings"]
 
 
 @pytest.mark.parametrize("rear_yaw", [np.pi, 0.0])

@@ -61,7 +61,7 @@ RECENT_CLOUDS = 64  # (stamp, size) of the clouds just read: a repeat among them
 
 
 LEVER_TOLERANCE_M = 0.01  # an option this close to the log's transform repeats it
-METRES_PER_DEGREE = 111_320.0  # of latitude, near enough to say how far apart two fixes lie
+SAME_FIX_M = 0.01  # two fixes of one stamp this close are one fix sent twice (another rounding)
 
 
 def _mounts(
@@ -438,15 +438,15 @@ class StreamAligner:
         if not self.fixes or row[0] != self.fixes[-1][0]:
             return False
         last = self.fixes[-1]
-        if not (has_position(row) and has_position(last)) or row[1:3] == last[1:3]:
+        if not (has_position(row) and has_position(last)) or self.projection is None:
+            return False
+        x, y = self.projection.to_xy(np.array([last[2], row[2]]), np.array([last[1], row[1]]))
+        apart = float(np.hypot(np.diff(x), np.diff(y))[0])
+        if apart < SAME_FIX_M:  # one fix given twice, at another rounding: read as before
             return False
         self.fix_restamped += 1
         if not self.first_fix_restamped:
-            north = (row[1] - last[1]) * METRES_PER_DEGREE
-            east = (row[2] - last[2]) * METRES_PER_DEGREE * np.cos(np.radians(last[1]))
-            self.first_fix_restamped = (
-                f"{row[0] / 1e9:.6f} s, {np.hypot(north, east):.2f} m from the fix before"
-            )
+            self.first_fix_restamped = f"{row[0] / 1e9:.6f} s, {apart:.2f} m from the fix before"
         return True
 
     def restamped_fixes_warning(self) -> str | None:
