@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import base64
 import io
-from pathlib import Path
 
 import matplotlib.dates as mdates
 import numpy as np
@@ -137,23 +136,6 @@ def timeline_figure(
     for ax in (ax_d, ax_fix, ax_drop):
         ax.grid(alpha=0.25)
     return fig
-
-
-def write_timeline(
-    path: Path,
-    timeline: pd.DataFrame,
-    frames: pd.DataFrame,
-    events: list[Event],
-    *,
-    limits: FixLimits,
-    model_names: list[str],
-    title: str,
-) -> None:
-    """`timeline_figure` as a PNG."""
-    fig = timeline_figure(
-        timeline, frames, events, limits=limits, model_names=model_names, title=title
-    )
-    fig.savefig(path, dpi=90)
 
 
 def _png(fig: Figure) -> str:

@@ -36,7 +36,7 @@ from agrilog.review.eventlist import Event, events_frame, find_events
 from agrilog.review.events import CONFIDENT, MIN_EVENT_S, disagreements
 from agrilog.review.map import field_origin, write_map
 from agrilog.review.page import write_review_page
-from agrilog.review.plots import cloud_thumbnail, fix_class, hough_thumbnail, write_timeline
+from agrilog.review.plots import cloud_thumbnail, fix_class, hough_thumbnail, timeline_figure
 from agrilog.review.summary import ReviewSummary
 from agrilog.review.tables import pass_entry, row_table
 from agrilog.review.timeline import frame_timeline, iso_utc
@@ -248,15 +248,14 @@ def review_runs(
         for s, t in timelines:
             name = s.run.path.name
             figures[name] = staging / f"timeline-{name}.png"
-            write_timeline(
-                figures[name],
+            timeline_figure(
                 t,
                 s.run.frames.sort_values("stamp_ns"),
                 [e for e in events if e.run == name],
                 limits=FixLimits.of(s.run),
                 model_names=names,
                 title=f"run {name}",
-            )
+            ).savefig(figures[name], dpi=90)
         timeline.to_parquet(staging / "review.parquet", index=False)
         table = events_frame(events)
         table.to_parquet(staging / "events.parquet", index=False)
