@@ -55,7 +55,7 @@ def test_simulate_inspect_ingest_from_the_cli(tmp_path):
 
     result = runner.invoke(app, ["inspect", str(sim / "run.bag"), "--json"])
     assert result.exit_code == 0, result.output
-    report = json.loads(result.output)
+    report = json.loads(result.stdout)
     picks = {c["role"]: c["topic"] for c in report["selection"]}
     assert picks == {
         "cloud": "/ouster/points",
@@ -138,7 +138,7 @@ def test_train_score_export_from_the_cli(tmp_path, small_dataset):
         app, ["score", str(small_dataset), "--model", str(model), "--out", str(scores), "--json"]
     )
     assert result.exit_code == 0, result.output
-    summary = json.loads(result.output)
+    summary = json.loads(result.stdout)
     import pandas as pd
 
     assert summary["frames"] == len(load_dataset(small_dataset).samples)
