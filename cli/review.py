@@ -110,6 +110,7 @@ def review_json(review: ReviewSummary) -> dict[str, Any]:
             for r in review.rows
         },
         "notes": list(review.notes),
+        "warnings": list(review.warnings),
     }
 
 
@@ -209,6 +210,7 @@ def season_json(season: SeasonSummary) -> dict[str, Any]:
         "events": season.events,
         "worse": [w.row for w in season.worse],
         "failed": list(season.failed),
+        "warnings": list(season.warnings),
     }
 
 

@@ -195,3 +195,18 @@ def test_json_warnings_are_said_on_stderr_too(tmp_path, field_run, small_trained
     warnings = json.loads(result.stdout)["report"]["warnings"]
     assert warnings and all(" ".join(w.split()) in said(result) for w in warnings)
     assert said(result).count("warning:") == plain.count("warning:")
+
+
+@pytest.mark.parametrize("command", ["review", "season"])
+def test_review_season_json_keep_their_warnings(tmp_path, field_run, small_trained, command):
+    # review and season --json left their warnings out of the object, so they were said
+    # nowhere: the model trained on this run's rows was reviewed without a word.
+    sim, run_dir = field_run
+    args = [str(run_dir), "-m", str(small_trained[1].out_dir), "-f", str(sim.field)]
+    plain = runner.invoke(app, [command, *args, "--out", str(tmp_path / "plain")])
+    assert plain.exit_code == 0, plain.output
+    assert "trained or validated on these very frames" in said(plain)
+    document = run_json(command, *args, "--out", tmp_path / "json")
+    assert [w for w in document["warnings"] if "trained or validated on these very" in w]
+    result = runner.invoke(app, [command, *args, "--out", str(tmp_path / "j2"), "--json"])
+    assert said(result).count("warning:") == said(plain).count("warning:")
