@@ -301,3 +301,25 @@ def test_an_event_without_any_cloud_says_so_not_min_nan():
     assert event_text(2, low) == (
         "event 2: delta < 0.5 for 0.7 s (min 0.40) from 2026-06-15T08:01:39.349850858Z"
     )
+
+
+def test_export_refuses_a_field_the_run_never_drives(field_run, small_trained, tmp_path):
+    # A field surveyed 300 m off was exported without a word: every frame labelled off the
+    # rows and no event, where evaluate, review and fuse refuse it.
+    import json
+
+    sim, run_dir = field_run
+    field = json.loads(sim.field.read_text())
+    for feature in field["features"]:
+        coords = feature["geometry"]["coordinates"]
+        feature["geometry"]["coordinates"] = [[c[0], c[1] + 300 / 111_320] for c in coords]
+    off = tmp_path / "off.geojson"
+    off.write_text(json.dumps(field))
+    out = tmp_path / "out" / "review.mcap"
+    out.parent.mkdir()
+    args = ["export", str(run_dir), "-m", str(small_trained[1].out_dir), "-f", str(off)]
+    result = runner.invoke(app, [*args, "--out", str(out)])
+    assert result.exit_code == 1, result.output
+    (line,) = result.stderr.strip().splitlines()
+    assert line.startswith("error: ") and f"drives none of the rows of {off}" in line
+    assert list(out.parent.iterdir()) == []

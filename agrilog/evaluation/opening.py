@@ -201,8 +201,9 @@ def open_scored_run(
     `shift` None reviews at the models' own shift; another is refused unless
     `allow_label_mismatch` (model.Model.label_config). `rows` names the rows to review (ids or
     `all-test`, checked before scoring); none: every row of the field. A run that drives none
-    of the field's rows is refused, unless `find_passes` is False (the export labels frames and
-    needs no pass); without a field (the export's labels are optional) there are no passes.
+    of the field's rows is refused, the export's too (`find_passes` False: it labels frames and
+    needs no pass, but a field it never drives would label every frame off the rows); without
+    a field (the export's labels are optional) there are no passes.
     A row of a group (`all-test`) the run does not drive is left out of the chosen rows, with
     a warning (`check_driven`). `rule` names the decision rule of delta (None: each model's
     default). `what` names the command in the refusals. `check_passes` is given the passes
@@ -253,6 +254,8 @@ def open_scored_run(
                 warnings.append(left_out_warning(run, field, rows or (), left_out))
             if check_passes is not None:
                 check_passes(found)
+        else:  # the export labels frames by the field: one it never drives labels nothing
+            check_driven(run, field, (), shift=labels.shift_m)
     for model in models:
         warnings += scored_run_warnings(run.path, run.manifest, run.kept, model.health, model.path)
         warnings += [w for w in [calibrated_here_warning(run, model, chosen)] if w]
