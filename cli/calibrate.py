@@ -68,7 +68,8 @@ def calibrate_command(
         f"{summary.anomalous} anomalous frames; their ranking AUC {summary.auc:.3f})"
     )
     for kind, rule in (("before", summary.before), ("after", summary.after)):
-        centre = "" if rule.steady is None else f", steady centre {rule.steady.centre:.3g}"
+        steady = rule.steady  # its centre is a log score: said as the score, as train says it
+        centre = "" if steady is None else f", steady delta 0.5 at score {steady.score_at(0.5):.4g}"
         console.print(f"  {kind}: th {rule.threshold:.4g}{centre} (default rule {rule.kind})")
     if summary.health_frames is not None:
         console.print(f"  health envelope refitted on {summary.health_frames} normal frames")

@@ -230,3 +230,23 @@ def test_calibrate_refuses_a_network_that_ranks_the_field_backwards(
     with pytest.raises(TrainingError, match=r"scores this field's U-turns below its rows"):
         recalibrate.calibrate_model(trained[1].out_dir, [run_dir], sim.field, out)
     assert not out.exists() and not list(tmp_path.glob(".calibrated*"))
+
+
+def test_calibrate_says_the_steady_rule_in_scores_as_train_does(field_run, small_trained, tmp_path):
+    # calibrate's summary gave the steady rule's centre in log score ("steady centre 2.85")
+    # beside th in score, while train's says "delta 0.5 at score 17.3" for the same rule.
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    sim, run_dir = field_run
+    model_dir = small_trained[1].out_dir
+    out = tmp_path / "here"
+    args = ["calibrate", str(model_dir), str(run_dir), "--field", str(sim.field)]
+    result = CliRunner().invoke(app, [*args, "--out", str(out)])
+    assert result.exit_code == 0, result.output
+    said = " ".join(result.stdout.split())
+    for kind, path in (("before", model_dir), ("after", out)):
+        steady = load_model(path).rule.steady
+        assert f"{kind}: th " in said
+        assert f"steady delta 0.5 at score {steady.score_at(0.5):.4g}" in said
