@@ -226,13 +226,12 @@ def print_model_summary(model: TrainSummary) -> None:
     console.print(table)
     if rule.steady is not None:
         steady = rule.steady
+        space = "log score" if steady.transform == "log" else "score"  # identity: a baseline's
         console.print(
             f"  the steady rule{' (the default)' if rule.kind == 'steady' else ''}: delta 0.5 at "
             f"score {steady.score_at(0.5):.4g}, soft from {steady.score_at(0.02):.4g} to "
             f"{steady.score_at(0.98):.4g}, held against flicker by a play of "
-            f"{steady.play:.3g} in log score"
-            if steady.transform == "log"
-            else f"  the steady rule: delta 0.5 at score {steady.score_at(0.5):.4g}",
+            f"{steady.play:.3g} in {space}",
             highlight=False,
         )
     if model.chosen_epoch:

@@ -250,3 +250,25 @@ def test_calibrate_says_the_steady_rule_in_scores_as_train_does(field_run, small
         steady = load_model(path).rule.steady
         assert f"{kind}: th " in said
         assert f"steady delta 0.5 at score {steady.score_at(0.5):.4g}" in said
+
+
+def test_a_baselines_train_summary_names_its_default_rule_whole(small_dataset, tmp_path):
+    # ocsvm's steady rule (on raw scores, negative: not on logs) was said without "(the
+    # default)", its soft band or its play, though scoring applies it by default.
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    out = tmp_path / "ocsvm"
+    args = ["train", str(small_dataset), "--out", str(out), "--method", "ocsvm"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 0, result.output
+    rule = load_model(out).rule
+    assert rule.kind == "steady" and rule.steady.transform == "identity"
+    said = " ".join(result.stdout.split())
+    steady = rule.steady
+    assert (
+        f"the steady rule (the default): delta 0.5 at score {steady.score_at(0.5):.4g}, soft "
+        f"from {steady.score_at(0.02):.4g} to {steady.score_at(0.98):.4g}, held against "
+        f"flicker by a play of {steady.play:.3g} in score"
+    ) in said
