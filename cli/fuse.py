@@ -186,5 +186,10 @@ def print_fusion(result: FusionResult) -> None:
         )
     console.print(table)
     console.print(FUSE_LEGEND, highlight=False)
+    if result.passes and not any(p.errors for p in result.passes):
+        console.print(
+            "L/G/F, paper/var and ends F are '-': this run has no truth (give one with --truth)",
+            highlight=False,
+        )
     console.print(f"[green]report:[/] {result.out_dir / 'report.html'}")
     print_warnings(heading.warnings)

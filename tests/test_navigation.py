@@ -331,3 +331,28 @@ def test_the_handover_step_ignores_a_step_across_time_without_clouds():
     # The same step between two frames a period apart is a handover of 1.25 m.
     f["t_s"] = np.round(np.arange(t.size) * 0.1, 6)
     assert _pass_numbers("r1", 0, f, has_truth=False).handover_step_m == pytest.approx(1.25)
+
+
+def test_fuse_says_why_its_truth_columns_are_blank(field_run, small_trained, tmp_path):
+    # A run without a truth (every real one) printed three columns of '-' under a legend of
+    # "RMS errors against the truth", without a word that there was none or how to give one.
+    import shutil
+
+    from agrilog.runs.ingest import ingest
+
+    sim, _ = field_run
+    log = tmp_path / "log" / "run.mcap"  # the log alone: no truth.parquet beside it
+    log.parent.mkdir()
+    shutil.copy(sim.log, log)
+    run_dir = ingest([log], tmp_path / "run").run_dir
+    args = [str(run_dir), "-m", str(small_trained[1].out_dir), "-f", str(sim.field)]
+    result = runner.invoke(app, ["fuse", *args, "--out", str(tmp_path / "f")])
+    assert result.exit_code == 0, result.output
+    said = " ".join(result.stdout.split())
+    assert "this run has no truth (give one with --truth)" in said
+    truth = sim.log.parent / "truth.parquet"
+    result = runner.invoke(
+        app, ["fuse", *args, "--truth", str(truth), "--out", str(tmp_path / "t")]
+    )
+    assert result.exit_code == 0, result.output
+    assert "this run has no truth" not in " ".join(result.stdout.split())
