@@ -12,6 +12,7 @@ from agrilog.review.causes import (
     FIX_DEGRADED,
     LANE_BLOCKED,
     NEAR_RETURNS,
+    ROW_END_IN_VIEW,
     SCATTERED_HOLES,
     SECTOR_MISSING,
     FixLimits,
@@ -381,3 +382,15 @@ def test_the_fix_strip_reads_a_plain_fix_of_decimetres_as_rtk_float():
     assert classes == [
         "rtk_fixed", "rtk_float", "rtk_float", "single", "single", "single", "none",
     ]  # fmt: skip
+
+
+def test_an_episode_without_a_kept_cloud_is_not_the_row_end_in_view():
+    # A 2.6 s dropout 8.5 m before a row's end read "row end in view; clouds dropped": the
+    # expected early warning, though the model saw no cloud at all there.
+    nothing = Reference(None, None, None)
+    near_end = {"end_ahead_m": 8.5, "reach_m": 12.0}
+    seen = likely_causes(window(), [], nothing, LIMITS, **near_end)[0]
+    assert seen == [ROW_END_IN_VIEW]
+    dropout = window(status=["dropped"] * 5, reason=["empty_roi"] * 5)
+    causes, evidence = likely_causes(dropout, [], nothing, LIMITS, **near_end)
+    assert causes == [CLOUDS_DROPPED] and "row_end_ahead_m" not in evidence

@@ -25,7 +25,8 @@ simulator: clouds are compared with the *reference*, the run's own confident in-
   `HOLES_MARGIN` of that beam's returns.
 - **row end in view**: when the episode ends, the sensor is closer to the row's far end (in the
   direction of travel) than the model's Hough region reaches, so the region already holds
-  headland: delta falling there is the expected early warning, not a fault.
+  headland: delta falling there is the expected early warning, not a fault. An episode without
+  a kept cloud (a dropout) showed the model nothing, so it is never this.
 
 Cloud quantities are medians over the episode's kept frames, so one odd cloud decides nothing.
 """
@@ -201,7 +202,10 @@ def likely_causes(
     """
     causes: list[str] = []
     evidence: dict[str, object] = {}
-    if end_ahead_m is not None and reach_m is not None and end_ahead_m < reach_m:
+    kept = window[window["status"] == "kept"]
+    # An episode without a kept cloud showed the model nothing: no row end was in its view.
+    in_view = end_ahead_m is not None and reach_m is not None and end_ahead_m < reach_m
+    if in_view and len(kept):
         causes.append(ROW_END_IN_VIEW)
         evidence["row_end_ahead_m"] = float(end_ahead_m)
     looked_up = ~window["reason"].isin(NO_FIX_LOOKED_UP).to_numpy()
@@ -224,7 +228,6 @@ def likely_causes(
         evidence["clouds_dropped"] = {
             str(k): int(v) for k, v in dropped["reason"].value_counts().sort_index().items()
         }
-    kept = window[window["status"] == "kept"]
     lane = kept if lane_frames is None else lane_frames
     if lane_usual is not None and LANE_STRIPS in lane:
         blocked = unusual_width(lane[LANE_STRIPS].to_numpy(float), lane_usual)
