@@ -459,8 +459,18 @@ def test_rows_the_model_was_trained_on_are_warned_about_whatever_the_field_says(
     edited.write_text(json.dumps(geojson))
     model_dir = small_trained[1].out_dir
     report = evaluate(run_dir, model_dir, edited, ["all-test"], tmp_path / "eval").report
-    (said,) = [w for w in report["warnings"] if "trained or validated on these very" in w]
+    (said,) = [w for w in report["warnings"] if "trained or validated on these" in w]
     assert f"rows {', '.join(trained_on)} of {run_dir}" in said
-    # the field as the model knew it: only its test row, which it never saw, and no such line
-    honest = evaluate(run_dir, model_dir, sim.field, ["all-test"], tmp_path / "test").report
-    assert not [w for w in honest["warnings"] if "trained or validated on these very" in w]
+    # the same log ingested again is the same run: its run.json differs, its log does not
+    from agrilog.runs.ingest import ingest
+
+    again = ingest([sim.log], tmp_path / "again").run_dir
+    report = evaluate(again, model_dir, edited, ["all-test"], tmp_path / "eval2").report
+    (said,) = [w for w in report["warnings"] if "trained or validated on these" in w]
+    assert f"rows {', '.join(trained_on)} of {again}" in said
+    # the field as the model knew it: its train and val rows say so by their roles, its test row
+    # it never saw; no such line, for the test row or every row
+    every = [f["properties"]["id"] for f in geojson["features"]]
+    for rows in (["all-test"], every):
+        honest = evaluate(run_dir, model_dir, sim.field, rows, tmp_path / f"t{len(rows)}").report
+        assert not [w for w in honest["warnings"] if "trained or validated on these" in w]

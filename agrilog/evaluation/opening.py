@@ -236,8 +236,10 @@ def open_scored_run(
     if field is not None:
         chosen = tuple(chosen_rows(field, rows) if rows else (r.row_id for r in field.rows))
         seen: set[str] = set()
+        # Rows the field gives to train or val say so themselves (and when named on their own).
+        held_out = [r.row_id for r in field.rows if r.row_id in chosen and r.role not in TRAINED]
         for model in models:
-            if mine := seen_rows(run, model, chosen):
+            if mine := seen_rows(run, model, held_out):
                 warnings.append(seen_rows_warning(run, model, mine))
                 seen.update(mine)
         warnings += [
@@ -321,13 +323,16 @@ def across_rows_warnings(passes: Sequence[RowPass], field: Field) -> list[str]:
     return out
 
 
+TRAINED = ("train", "val")
+
+
 def trained_row_warning(field: Field, row_id: str) -> str:
     """A line when a row named on its own is one the field gives to training (or validation).
 
     Its figures are those of a row the model has seen: better than on a row it never saw.
     """
     role = next((r.role for r in field.rows if r.row_id == row_id), None)
-    if role not in ("train", "val"):
+    if role not in TRAINED:
         return ""
     return (
         f"--row {row_id}: {field.path} gives it role {role}, so the model has seen it; its "
@@ -338,14 +343,21 @@ def trained_row_warning(field: Field, row_id: str) -> str:
 def seen_rows(run: Run, model: Model, chosen: Sequence[str]) -> list[str]:
     """The chosen rows whose frames of this very run the model was trained or validated on.
 
-    Read from model.json's `seen_rows` (by the run's run.json sha256), so that a field file
-    whose roles were edited, or another field file of the same rows, does not hide them.
+    Read from model.json's `seen_rows` (by the run's run.json sha256, or its logs' where it was
+    ingested again), so that a field file whose roles were edited, or another field file of the
+    same rows, does not hide them.
     """
     entries = model.manifest.get("seen_rows") or []
     if not entries:
         return []
     own = sha256_of(run.path / RUN_MANIFEST)
-    rows = {r for e in entries if e.get("run_sha256") == own for r in e.get("rows", [])}
+    logs = sorted(s["sha256"] for s in run.manifest.get("sources", []))
+    rows = {
+        r
+        for e in entries
+        if e.get("run_sha256") == own or (logs and e.get("sources") == logs)
+        for r in e.get("rows", [])
+    }
     return [r for r in chosen if r in rows]
 
 
@@ -353,9 +365,9 @@ def seen_rows_warning(run: Run, model: Model, rows: Sequence[str]) -> str:
     """The line for `seen_rows`: those rows' figures are not those of a row never seen."""
     what = f"rows {', '.join(rows)}" if len(rows) > 1 else f"row {rows[0]}"
     return (
-        f"{what} of {run.path}: model {model.path} was trained or validated on these very "
-        "frames, whatever roles the field file names now; their figures are better than on a "
-        "row the model never saw"
+        f"{what} of {run.path}: the model at {model.path} was trained or validated on these "
+        "very frames, whatever roles the field file names now; their figures are better than on "
+        "a row the model never saw"
     )
 
 

@@ -105,19 +105,22 @@ def field_names(paths: list[Path]) -> list[str]:
 def rows_seen(dataset_manifest: dict[str, Any], samples: pd.DataFrame) -> list[dict[str, Any]]:
     """Each run of the dataset, by its run.json sha256, with the rows it gave train or val frames.
 
-    A model keeps them (model.json `seen_rows`), so that a review of one of those runs knows the
-    frames of those rows were trained or validated on, whatever roles the field file given then
-    says. Row ids are the field's own, without the `<field name>/` of a dataset of several.
+    A model keeps them (model.json `seen_rows`), so that a review of one of those runs (or of
+    its logs ingested again: their sha256 too) knows the frames of those rows were trained or
+    validated on, whatever roles the field file given then says. Row ids are the field's own,
+    without the `<field name>/` of a dataset of several.
     """
     inputs = dataset_manifest.get("inputs", {})
-    sha_of = {Path(r["path"]).name: r["sha256"] for r in inputs.get("runs", [])}
+    of_name = {Path(r["path"]).name: r for r in inputs.get("runs", [])}
     fields = [Path(f["path"]) for f in inputs.get("fields", [])]
     prefixes = [f"{name}/" for name in field_names(fields)] if len(fields) > 1 else []
     used = samples[samples["split"].isin(["train", "val"]) & samples["row_id"].notna()]
     out = []
     for name, part in used.groupby("run", sort=True):
-        if name in sha_of:
+        if name in of_name:
+            run = of_name[name]
             ids = {str(i) for i in part["row_id"].unique()}
             own = {next((i.removeprefix(p) for p in prefixes if i.startswith(p)), i) for i in ids}
-            out.append({"run_sha256": sha_of[name], "rows": sorted(own)})
+            sources = sorted(run.get("sources", []))  # its logs: the same run ingested again
+            out.append({"run_sha256": run["sha256"], "sources": sources, "rows": sorted(own)})
     return out
