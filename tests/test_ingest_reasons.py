@@ -1280,20 +1280,24 @@ def test_a_quaternion_of_any_length_is_its_rotation(scale):
     assert np.isnan(yaw_of_quaternion(0.0, 0.0, float("nan"), 1.0))
 
 
-def test_fixes_with_the_stamp_of_the_one_before_at_another_position_are_skipped_and_said(tmp_path):
-    # Two receivers on one topic, stamping the same epochs 5.6 m apart north-south, while the
-    # robot drives east: the course read from one receiver to the other turned every cloud.
+def _each_epoch_fixed_twice(path: Path, north_deg: float) -> Path:
+    """30 epochs of 10 Hz: a fix, a second of the same stamp `north_deg` north, a cloud."""
     f = factory()
     msgs = []
     for k in range(30):
         t = T0 + k * SECOND // 10
-        other = fix(f, t)
-        other.latitude += 5e-5
+        second = fix(f, t)
+        second.latitude += north_deg
         msgs += [("/gps/fix", FIX_TYPE, t + 1_000_000, fix(f, t))]
-        msgs += [("/gps/fix", FIX_TYPE, t + 2_000_000, other)]
+        msgs += [("/gps/fix", FIX_TYPE, t + 2_000_000, second)]
         msgs += [("/points", CLOUD_TYPE, t + 5_000_000, cloud(f, t))]
-    log = write_log(tmp_path / "two.mcap", msgs)
-    run = ingest([log], tmp_path / "run")
+    return write_log(path, msgs)
+
+
+def test_fixes_with_the_stamp_of_the_one_before_at_another_position_are_skipped_and_said(tmp_path):
+    # Two receivers on one topic, stamping the same epochs 5.6 m apart north-south, while the
+    # robot drives east: the course read from one receiver to the other turned every cloud.
+    run = ingest([_each_epoch_fixed_twice(tmp_path / "two.mcap", 5e-5)], tmp_path / "run")
     kept = run.frames[run.frames["status"] == "kept"]
     assert len(kept) == 30
     assert np.degrees(np.abs(kept["yaw"])).max() < 2, kept["yaw"].tolist()  # east, as driven
@@ -1307,16 +1311,7 @@ def test_fixes_with_the_stamp_of_the_one_before_at_another_position_are_skipped_
 def test_one_fix_sent_twice_at_another_rounding_is_no_second_receiver(tmp_path):
     # A driver that publishes each epoch twice, rounded apart by a millimetre: every copy was
     # skipped with a warning of "another position, 0.00 m from the fix before".
-    f = factory()
-    msgs = []
-    for k in range(30):
-        t = T0 + k * SECOND // 10
-        again = fix(f, t)
-        again.latitude += 1e-8
-        msgs += [("/gps/fix", FIX_TYPE, t + 1_000_000, fix(f, t))]
-        msgs += [("/gps/fix", FIX_TYPE, t + 2_000_000, again)]
-        msgs += [("/points", CLOUD_TYPE, t + 5_000_000, cloud(f, t))]
-    run = ingest([write_log(tmp_path / "twice.mcap", msgs)], tmp_path / "run")
+    run = ingest([_each_epoch_fixed_twice(tmp_path / "twice.mcap", 1e-8)], tmp_path / "run")
     assert (run.frames["status"] == "kept").sum() == 30
     assert not _warned(run, "carry the stamp of the fix before them"), run.manifest["warnings"]
 
