@@ -322,4 +322,9 @@ def test_export_refuses_a_field_the_run_never_drives(field_run, small_trained, t
     assert result.exit_code == 1, result.output
     (line,) = result.stderr.strip().splitlines()
     assert line.startswith("error: ") and f"drives none of the rows of {off}" in line
+    # how far off, and what to check: the track comes within about the 300 m it was moved
+    import re
+
+    (near,) = re.findall(r"the track comes within (\d+) m of them\): is it this run's field", line)
+    assert 200 < int(near) <= 300
     assert list(out.parent.iterdir()) == []

@@ -24,6 +24,7 @@ from agrilog.geo.field import (
     check_near,
     chosen_rows,
     load_field,
+    nearest_row_m,
     row_group,
 )
 from agrilog.labels.config import LabelConfig
@@ -126,9 +127,12 @@ def check_driven(
     passes = every_pass(run.kept[SCORED_COLUMNS], field, shift=shift)
     driven = {p.row_id for p in passes}
     if not driven:
+        kept = run.kept
+        nearest = nearest_row_m(field, kept["x"].to_numpy(float), kept["y"].to_numpy(float))
+        apart = "" if nearest is None else f"; the track comes within {nearest:.0f} m of them"
         raise GeometryError(
             f"{run.path}: the run drives none of the rows of {field.path} "
-            f"(rows: {', '.join(r.row_id for r in field.rows)})"
+            f"(rows: {', '.join(r.row_id for r in field.rows)}{apart}): is it this run's field?"
         )
     names = ", ".join(r.row_id for r in field.rows if r.row_id in driven)
     named = [name for name in rows if row_group(name) is None]

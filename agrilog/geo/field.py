@@ -402,17 +402,22 @@ def load_field(path: Path, projection: Projection, *, min_length_m: float = 0.0)
     return Field(path=path, rows=tuple(rows), epsg=projection.epsg, warnings=tuple(warnings))
 
 
-def check_near(field: Field, x: np.ndarray, y: np.ndarray, where: str) -> None:
-    """Refuse a field with no row within 1 km of the run."""
+def nearest_row_m(field: Field, x: np.ndarray, y: np.ndarray) -> float | None:
+    """How close the track (x, y; up to 200 of its points) comes to any row; None: no point."""
     if x.size == 0:
-        return
+        return None
     lines = shapely.multilinestrings([r.line for r in field.rows])
     sample = np.linspace(0, x.size - 1, min(x.size, 200)).astype(int)
-    distance = shapely.distance(lines, shapely.points(x[sample], y[sample]))
-    if float(np.min(distance)) > FAR_FROM_RUN_M:
+    return float(np.min(shapely.distance(lines, shapely.points(x[sample], y[sample]))))
+
+
+def check_near(field: Field, x: np.ndarray, y: np.ndarray, where: str) -> None:
+    """Refuse a field with no row within 1 km of the run."""
+    nearest = nearest_row_m(field, x, y)
+    if nearest is not None and nearest > FAR_FROM_RUN_M:
         raise GeometryError(
             f"{field.path}: no row within {FAR_FROM_RUN_M:.0f} m of run {where} "
-            f"(nearest {float(np.min(distance)) / 1000:.1f} km): is it the field of this run, "
+            f"(nearest {nearest / 1000:.1f} km): is it the field of this run, "
             "with each latitude and longitude in its place?"
         )
 
