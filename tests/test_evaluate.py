@@ -434,13 +434,12 @@ def test_the_pass_timeline_draws_no_line_across_a_time_without_clouds():
     )
     metrics = PassMetrics(None, None, None, None, 1.0, None, 0, 0.0, None, {})
     report = PassReport("r1", 0, frames, "derived", metrics, None, None, 1.0, [])
-    ax = timeline_figure([report], "run").axes[0]
-    for line in ax.lines:
-        if line.get_label() in ("confidence delta", "raw score / (th + 0.5 sigma_a)"):
-            x, y = np.asarray(line.get_xdata(), float), np.asarray(line.get_ydata(), float)
-            gap = (x > 2.95) & (x < 6.95)
-            assert gap.sum() == 1 and np.isnan(y[gap]).all()
-            assert np.isfinite(y[~gap]).all() and (~gap).sum() == t.size
+    lines = {line.get_label(): line for line in timeline_figure([report], "run").axes[0].lines}
+    for label in ("confidence delta", "raw score / the score where the rule is sure of an anomaly"):
+        x, y = (np.asarray(data, float) for data in lines[label].get_data())
+        gap = (x > 2.95) & (x < 6.95)
+        assert gap.sum() == 1 and np.isnan(y[gap]).all()
+        assert np.isfinite(y[~gap]).all() and (~gap).sum() == t.size
 
 
 def test_rows_the_model_was_trained_on_are_warned_about_whatever_the_field_says(

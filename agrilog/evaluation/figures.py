@@ -52,7 +52,7 @@ def timeline_figure(passes: list[PassReport], title: str) -> Figure:
             score_line,
             color="0.55",
             lw=1,
-            label="raw score / (th + 0.5 sigma_a)",
+            label="raw score / the score where the rule is sure of an anomaly",
         )
         ax.step(
             t,
