@@ -192,6 +192,8 @@ def print_dataset_summary(dataset: DatasetSummary) -> None:
     console.print(f"  rows: {roles}")
     for run, field in dataset.pairs:  # a folder's runs come sorted: say which field took which
         console.print(f"  {run} labelled with {field}")
+    if dataset.preview_files:
+        console.print(f"  preview: {', '.join(map(str, dataset.preview_files))}")
     # Failures ("left out ...") are listed on their own.
     print_warnings([w for w in dataset.warnings if not w.startswith("left out ")])
 

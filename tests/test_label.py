@@ -133,6 +133,10 @@ def test_normal_images_differ_from_anomalous(labelled):
 
 def test_preview_files_are_valid(labelled):
     _, result = labelled
+    # the summary names them (label's terminal summary printed none of them)
+    assert [p.name for p in result.summary.preview_files] == [
+        "preview_samples.png", "preview_map.png", "labels.geojson",
+    ]  # fmt: skip
     for name in ("preview_samples.png", "preview_map.png"):
         path = result.out_dir / name
         assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -9,6 +9,8 @@ from typing import Any
 from agrilog.labels.config import LabelConfig
 from agrilog.labels.splits import Balance
 
+PREVIEW_FILES = ("preview_samples.png", "preview_map.png", "labels.geojson")  # label --preview
+
 
 @dataclass(frozen=True)
 class LabelCounts:
@@ -54,6 +56,11 @@ class DatasetSummary:
     sight_transitions: int = 0  # U-turn frames that still see the rows, made transition
     sight_share: float = 0.0  # the share that rule asked for (0: off, the paper's rule)
     pairs: tuple[tuple[str, str], ...] = ()  # (run, field) where each run has its own field
+
+    @property
+    def preview_files(self) -> list[Path]:
+        """What `--preview` wrote into the dataset (none without it)."""
+        return [self.dataset_dir / n for n in PREVIEW_FILES if (self.dataset_dir / n).is_file()]
 
     @classmethod
     def from_manifest(
