@@ -200,9 +200,15 @@ def test_json_warnings_are_said_on_stderr_too(tmp_path, field_run, small_trained
 @pytest.mark.parametrize("command", ["review", "season"])
 def test_review_season_json_keep_their_warnings(tmp_path, field_run, small_trained, command):
     # review and season --json left their warnings out of the object, so they were said
-    # nowhere: the model trained on this run's rows was reviewed without a word.
+    # nowhere: the model trained on this run's rows was reviewed without a word (here, rows a
+    # field file edited to all-test presents as held out).
     sim, run_dir = field_run
-    args = [str(run_dir), "-m", str(small_trained[1].out_dir), "-f", str(sim.field)]
+    geojson = json.loads(sim.field.read_text())
+    for feature in geojson["features"]:
+        feature["properties"]["role"] = "test"
+    edited = tmp_path / "all-test.geojson"
+    edited.write_text(json.dumps(geojson))
+    args = [str(run_dir), "-m", str(small_trained[1].out_dir), "-f", str(edited)]
     plain = runner.invoke(app, [command, *args, "--out", str(tmp_path / "plain")])
     assert plain.exit_code == 0, plain.output
     assert "trained or validated on these very frames" in said(plain)
