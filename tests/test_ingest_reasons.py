@@ -1346,6 +1346,14 @@ def test_a_cloud_topic_that_switches_to_a_frame_mounted_elsewhere_is_refused(tmp
     assert not (tmp_path / "run").exists()
 
 
+def _refused_fixes(log_path: Path, edit) -> list[str]:
+    """The refusal's lines for a 3 s moving run whose fixes `edit(k, msg)` changes."""
+    log = write_log(log_path, _moving_run(factory(), seconds=3.0, edit=edit))
+    result = _cli("ingest", log, "--out", log_path.parent / "run")
+    assert result.exit_code == 1, result.output
+    return _lines(result)
+
+
 @pytest.mark.parametrize(
     ("lat", "lon", "said"),
     [
@@ -1369,14 +1377,11 @@ def test_fixes_whose_angles_are_not_degrees_on_earth_are_named_as_such(tmp_path,
         msg.latitude, msg.longitude = lat, lon
         return msg
 
-    log = write_log(tmp_path / "ddmm.mcap", _moving_run(factory(), seconds=3.0, edit=edit))
-    result = _cli("ingest", log, "--out", tmp_path / "run")
-    assert result.exit_code == 1, result.output
-    assert _lines(result) == [
+    assert _refused_fixes(tmp_path / "ddmm.mcap", edit) == [
         "error: /gps/fix: 30 NavSatFix messages but not a single fix ("
         + said
         + (" NMEA's ddmm.mm, not degrees?))" if "beyond 90" in said else ")")
-    ], result.output
+    ]
 
 
 def test_the_clouds_of_a_second_lidar_left_out_are_said(tmp_path):
@@ -1446,10 +1451,7 @@ def test_fixes_of_status_unknown_are_named_by_their_status(tmp_path):
         msg.status.status = -2 if k % 3 else -1
         return msg
 
-    log = write_log(tmp_path / "unknown.mcap", _moving_run(factory(), seconds=3.0, edit=unknown))
-    result = _cli("ingest", log, "--out", tmp_path / "run")
-    assert result.exit_code == 1, result.output
-    assert _lines(result) == [
+    assert _refused_fixes(tmp_path / "unknown.mcap", unknown) == [
         "error: /gps/fix: 30 NavSatFix messages but not a single fix (20 with status -2 "
         "(unknown), 10 with status -1 (no fix))"
     ]

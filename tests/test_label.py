@@ -331,6 +331,17 @@ def test_roles_label_picked_for_a_field_without_any_are_the_models_later(field_r
     assert evaluated == {row for row, role in picked.items() if role == "test"}
 
 
+def _moved_north(field: Path, out: Path, degrees: float, rows: tuple[str, ...] = ()) -> Path:
+    """The field file with its rows (or those named) moved `degrees` of latitude north."""
+    geojson = json.loads(Path(field).read_text())
+    for feature in geojson["features"]:
+        if not rows or feature["properties"]["id"] in rows:
+            coords = feature["geometry"]["coordinates"]
+            feature["geometry"]["coordinates"] = [[lon, lat + degrees] for lon, lat in coords]
+    out.write_text(json.dumps(geojson))
+    return out
+
+
 def test_label_names_the_rows_no_run_drives(field_run, tmp_path):
     # Rows r02 and r03 moved 55 km away: label said only "the validation split is empty".
     from typer.testing import CliRunner
@@ -338,13 +349,7 @@ def test_label_names_the_rows_no_run_drives(field_run, tmp_path):
     from agrilog.cli.main import app
 
     sim, run_dir = field_run
-    geojson = json.loads(Path(sim.field).read_text())
-    for feature in geojson["features"]:
-        if feature["properties"]["id"] in ("r02", "r03"):
-            coords = feature["geometry"]["coordinates"]
-            feature["geometry"]["coordinates"] = [[lon, lat + 0.5] for lon, lat in coords]
-    far = tmp_path / "far.geojson"
-    far.write_text(json.dumps(geojson))
+    far = _moved_north(sim.field, tmp_path / "far.geojson", 0.5, rows=("r02", "r03"))
     out = tmp_path / "ds"
     args = ["label", str(run_dir), "--field", str(far), "--out", str(out), "--hough-size", "32"]
     result = CliRunner().invoke(app, args)
@@ -364,12 +369,7 @@ def test_label_names_the_field_whose_train_rows_no_run_drives(field_run, tmp_pat
     from agrilog.cli.main import app
 
     sim, run_dir = field_run
-    geojson = json.loads(Path(sim.field).read_text())
-    for feature in geojson["features"]:
-        coords = feature["geometry"]["coordinates"]
-        feature["geometry"]["coordinates"] = [[lon, lat + 0.003] for lon, lat in coords]
-    far = tmp_path / "far.geojson"
-    far.write_text(json.dumps(geojson))
+    far = _moved_north(sim.field, tmp_path / "far.geojson", 0.003)
     out = tmp_path / "ds"
     args = ["label", str(run_dir), "--field", str(far), "--out", str(out), "--hough-size", "32"]
     result = CliRunner().invoke(app, args)

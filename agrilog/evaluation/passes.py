@@ -107,6 +107,13 @@ def frame_period(t: np.ndarray) -> float:
     return float(np.median(steps)) if steps.size else 0.0
 
 
+def cloudless_after(t: np.ndarray) -> np.ndarray:
+    """Per step between frames (t in seconds): whether no cloud came for over GAP_FACTOR periods."""
+    t = np.asarray(t, float)
+    period = frame_period(t)
+    return np.diff(t) > GAP_FACTOR * period if period > 0 else np.zeros(max(t.size - 1, 0), bool)
+
+
 def broken_at_gaps(t: np.ndarray, *series: np.ndarray) -> tuple[np.ndarray, ...]:
     """The times and each series with a NaN one frame period after every time without clouds.
 
@@ -114,8 +121,8 @@ def broken_at_gaps(t: np.ndarray, *series: np.ndarray) -> tuple[np.ndarray, ...]
     either side of an outage as if the tracking had gone on between them.
     """
     t = np.asarray(t, float)
+    gaps = np.flatnonzero(cloudless_after(t))
     period = frame_period(t)
-    gaps = np.flatnonzero(np.diff(t) > GAP_FACTOR * period) if period > 0 else np.array([], int)
     at = gaps + 1
     broken = (np.insert(np.asarray(s, float), at, np.nan) for s in series)
     return np.insert(t, at, t[gaps] + period), *broken

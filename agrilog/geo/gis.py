@@ -85,15 +85,17 @@ def read_gis_field(path: Path) -> tuple[dict[str, Any], CRS]:
         raise SchemaValidationError(f"{path}: not a readable {kind} file ({err})") from err
     features: list[dict[str, Any]] = []
     crs_names = set()
+    kml = path.suffix.lower() in KML_SUFFIXES
     for meta, _, geometry, columns in read:
         if meta["crs"]:
             crs_names.add(meta["crs"])
         names = [str(n) for n in meta["fields"]]
+        field_of = {key: "id" if kml and key == "id" else _named(names, key) for key in PROPERTIES}
         for i, wkb in enumerate(geometry):
             raw = {name: column[i] for name, column in zip(names, columns, strict=True)}
-            if path.suffix.lower() in KML_SUFFIXES:
+            if kml:
                 raw["id"] = _kml_id(raw)
-            values = {key: _present(raw.get(_named(list(raw), key))) for key in PROPERTIES}
+            values = {key: _present(raw.get(field_of[key])) for key in PROPERTIES}
             properties = {key: value for key, value in values.items() if value is not None}
             shape = None if wkb is None else shapely.from_wkb(wkb)
             features.append(

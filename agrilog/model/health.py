@@ -128,14 +128,14 @@ class HealthEnvelope:
     def delta(self, frames: pd.DataFrame) -> np.ndarray:
         """delta_health per frame; a missing or NaN statistic is no evidence (1)."""
         out = np.ones(len(frames))
-        runs = in_run_order(frames) if self.play_scales > 0 else None  # once, for every statistic
+        runs = in_run_order(frames)  # once, for every statistic
         for name, high in self.high.items():
             x = _values(self, frames, name)
             if x is None:
                 continue
             if name == LANE_UNUSUAL:
-                x = held_along_path(frames, x, self.lane_hold_m, self.lane_confirm_m)
-            elif runs is not None:
+                x = held_along_path(frames, x, self.lane_hold_m, self.lane_confirm_m, runs=runs)
+            else:
                 x = played_in_runs(runs, x, self.play_scales * self.scale[name])
             excess = (x - high) / self.scale[name]
             d = np.clip(1.0 - excess / (2.0 * self.half_at_scales), 0.0, 1.0)
@@ -258,7 +258,12 @@ def played_in_runs(
 
 
 def held_along_path(
-    frames: pd.DataFrame, width: np.ndarray, hold_m: float, confirm_m: float = 0.0
+    frames: pd.DataFrame,
+    width: np.ndarray,
+    hold_m: float,
+    confirm_m: float = 0.0,
+    *,
+    runs: tuple[np.ndarray, np.ndarray] | None = None,
 ) -> np.ndarray:
     """Each frame's width, or the widest seen in its run over the last `hold_m` of driving.
 
@@ -268,10 +273,11 @@ def held_along_path(
     was also seen within the last `confirm_m` of driving: one lone frame's reading (grass at
     the lane's height cut) is not held. The path is base_link's (`x`, `y`) in time order; a
     frame without a position ends every hold, and frames without positions hold nothing.
+    `runs`: the frames' `in_run_order`, where the caller has it.
     """
     if (hold_m <= 0 and confirm_m <= 0) or not {"x", "y"} <= set(frames.columns):
         return width
-    order, new_run = in_run_order(frames)
+    order, new_run = in_run_order(frames) if runs is None else runs
     xy = frames[["x", "y"]].to_numpy(np.float64)[order]
     step = np.r_[np.inf, np.hypot(*np.diff(xy, axis=0).T)]
     step[new_run | ~np.isfinite(step)] = np.inf  # a new run, or a frame without a position

@@ -33,14 +33,7 @@ import pandas as pd
 from agrilog.errors import ConfigError
 from agrilog.evaluation.evaluate import check_smooth_tau, review_inputs
 from agrilog.evaluation.opening import open_scored_run
-from agrilog.evaluation.passes import (
-    CORE,
-    GAP_FACTOR,
-    TRANSITION,
-    UTURN,
-    causal_smooth,
-    frame_period,
-)
+from agrilog.evaluation.passes import CORE, TRANSITION, UTURN, causal_smooth, cloudless_after
 from agrilog.geo.field import Field
 from agrilog.manifest import (
     atomic_output_dir,
@@ -167,8 +160,7 @@ def _pass_numbers(row_id: str, index: int, f: pd.DataFrame, has_truth: bool) -> 
     steps = np.abs(np.diff(f["lidar_weight"].to_numpy())) * np.abs(gap[:-1])
     # A step across time without clouds (an outage, a recorder paused) joins two moments the
     # robot drove apart unseen: no handover of the blend, so no jump it adds.
-    t_s = f["t_s"].to_numpy(float)
-    seen = np.diff(t_s) <= GAP_FACTOR * frame_period(t_s)
+    seen = ~cloudless_after(f["t_s"].to_numpy(float))
     at_ends = ((zone[1:] == TRANSITION) | (zone[:-1] == TRANSITION)) & seen
     error_steps, errors = np.zeros(0), {}
     if has_truth:

@@ -21,7 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from agrilog.evaluation.passes import CORE, GAP_FACTOR, RowPass, frame_period
+from agrilog.evaluation.passes import CORE, RowPass, cloudless_after, frame_period
 
 CONFIDENT = 0.5
 """delta >= CONFIDENT: the LiDAR row tracking can be trusted (the paper's rule)."""
@@ -57,17 +57,15 @@ def fill_gaps(
     delta: np.ndarray,
     eligible: np.ndarray,
     gap_eligible: np.ndarray | None = None,
-    *,
-    factor: float = GAP_FACTOR,
 ) -> Filled:
-    """Insert a NaN entry after every frame followed by more than `factor` frame periods.
+    """Insert a NaN entry after every frame followed by time without clouds (`cloudless_after`).
 
     `gap_eligible`, per frame: the gap after it is eligible whatever its neighbours are.
     """
     t, delta = np.asarray(t_s, float), np.asarray(delta, float)
     eligible = np.asarray(eligible, bool)
     period = frame_period(t)
-    gaps = np.flatnonzero(np.diff(t) > factor * period) if period > 0 else np.array([], int)
+    gaps = np.flatnonzero(cloudless_after(t))
     at = gaps + 1
     marked = np.zeros(gaps.size, bool) if gap_eligible is None else np.asarray(gap_eligible)[gaps]
     return Filled(

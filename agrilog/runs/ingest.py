@@ -358,8 +358,9 @@ def _clock_apart_said(
 ) -> str:
     """The warning for clouds or headings stamped `apart` s from the fixes' (`clocks_apart`).
 
-    Past CLOCKS_REFUSED_S it is a StampError instead, unless --time-source header. No recorder lags that long, so a clock is off (a receiver in GPS time, 18 s), and each
-    cloud would get the pose or the heading of another moment.
+    Past CLOCKS_REFUSED_S it is a StampError instead, unless --time-source header: no recorder
+    lags that long, so a clock is off (a receiver in GPS time, 18 s), and each cloud would get
+    the pose or the heading of another moment.
     """
     what = "clouds" if got == "pose" else "headings"
     side = "behind" if apart > 0 else "ahead"
