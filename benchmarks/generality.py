@@ -77,6 +77,12 @@ CONDITIONS = ("clean", "faults", "obstacles")
 RULES = ("steady", "paper")
 FUSION_NAMES = ("lidar", "gnss", "paper", "variance")
 ONSET_S = 1.0  # the goal: delta < 0.5 within this long of a condition's onset
+# An obstacle is in view in a frame whose cloud returns at least this share of the rays that
+# would reach it with nothing else in the way (truth.parquet's obstacle_returns / obstacle_rays):
+# the upper edge of nuScenes' lowest visibility bin (0-40 %). An obstacle the canopy hides is
+# in the robot's way all the same, and the plain figures count its time; the in-view figures
+# ask what the detector does with what the sensor can see.
+IN_VIEW_SHARE = 0.4
 
 
 def _write_json(path: Path, data: Any) -> None:
@@ -122,6 +128,21 @@ def _active(truth: pd.DataFrame, column: str) -> np.ndarray:
     return (values != "").to_numpy() & (values != "none").to_numpy()
 
 
+def _in_view(truth: pd.DataFrame) -> np.ndarray | None:
+    """Per truth line: an obstacle stands there and the sensor sees IN_VIEW_SHARE of it."""
+    if "obstacle_rays" not in truth:
+        return None  # a run simulated before the column existed
+    rays = truth["obstacle_rays"].to_numpy(float)
+    returns = truth["obstacle_returns"].to_numpy(float)
+    return _active(truth, "obstacle") & (rays > 0) & (returns >= IN_VIEW_SHARE * rays)
+
+
+def _latency_s(t: np.ndarray, low: np.ndarray, start: int, end: int) -> float:
+    """From `start` to the first frame of [start, end] with delta < 0.5 (inf: none)."""
+    hit = low & (t >= start) & (t <= end)
+    return (t[hit].min() - start) / 1e9 if hit.any() else (end - start) / 1e9 + np.inf
+
+
 def _condition_numbers(report_dir: Path, truth_path: Path, column: str) -> dict[str, Any]:
     """Condition time with delta < 0.5, latency from onsets, clean core time confident."""
     frames = pd.read_parquet(report_dir / "passes.parquet")
@@ -133,6 +154,9 @@ def _condition_numbers(report_dir: Path, truth_path: Path, column: str) -> dict[
     on = pd.Series(active, index=stamps)
     frames = frames[frames["stamp_ns"].isin(on.index)].copy()
     frames["active"] = on.loc[frames["stamp_ns"]].to_numpy()
+    seen = _in_view(truth) if column == "obstacle" else None
+    if seen is not None:
+        frames["in_view"] = pd.Series(seen, index=stamps).loc[frames["stamp_ns"]].to_numpy()
     # "clean" in-row time: outside every condition, fault or obstacle, of this run, and past
     # the ONSET_S after each one's end (the grace an onset gets: the lane's hold lasts a metre
     # of driving, and the simulator clears an obstacle before the robot reaches it)
@@ -152,19 +176,25 @@ def _condition_numbers(report_dir: Path, truth_path: Path, column: str) -> dict[
         "intervals": len(intervals),
         "each": _each_interval(frames, truth, intervals, column),
     }
+    if seen is not None:
+        out["never_in_view"] = sum(
+            not frames["in_view"][(frames["stamp_ns"] >= a) & (frames["stamp_ns"] <= b)].any()
+            for a, b in intervals
+        )
     for rule in RULES:
         delta = frames[f"delta_{rule}"].to_numpy()
         t = frames["stamp_ns"].to_numpy()
         cond = frames["active"].to_numpy()
-        latencies = []
+        low = delta < 0.5
+        latencies, in_view_latencies = [], []
         for start, end in intervals:
             inside = (t >= start) & (t <= end)
             if not inside.any():
                 continue  # an interval outside the reviewed passes
-            low = inside & (delta < 0.5)
-            latencies.append(
-                (t[low].min() - start) / 1e9 if low.any() else (end - start) / 1e9 + np.inf
-            )
+            latencies.append(_latency_s(t, low, start, end))
+            if seen is not None and (view := inside & frames["in_view"].to_numpy()).any():
+                hidden_s = (t[view].min() - start) / 1e9  # caught while hidden: no latency
+                in_view_latencies.append(max(0.0, latencies[-1] - hidden_s))
         outside = core & ~frames["any"].to_numpy()
         clean_core = outside & ~frames["after"].to_numpy()
         out[rule] = {
@@ -176,6 +206,13 @@ def _condition_numbers(report_dir: Path, truth_path: Path, column: str) -> dict[
             "clean_core_frames": int(clean_core.sum()),
             "outside_confident": float((delta[outside] >= 0.5).mean()) if outside.any() else None,
         }
+        if seen is not None:
+            view = frames["in_view"].to_numpy()
+            out[rule] |= {
+                "in_view_unconfident": float(low[view].mean()) if view.any() else None,
+                "max_in_view_latency_s": max(in_view_latencies, default=None),
+                "in_view_frames": int(view.sum()),
+            }
     return out
 
 
@@ -186,7 +223,8 @@ def _each_interval(
 
     `returns`: the median of truth.parquet's `obstacle_returns` over the interval (how many of
     the cloud's returns hit the obstacle: the canopy can hide one that stands in the lane);
-    `lane_blocked_m`: the median width ingest found blocked in the robot's lane.
+    `lane_blocked_m`: the median width ingest found blocked in the robot's lane; `in_view_s`:
+    from the onset to the first frame with the obstacle in view (`IN_VIEW_SHARE`), None if never.
     """
     out = []
     for start, end in intervals:
@@ -203,9 +241,16 @@ def _each_interval(
                 "unconfident": float((inside["delta_steady"] < 0.5).mean()),
                 "returns": float(returns.median()) if len(returns) else None,
                 "lane_blocked_m": float(blocked.median()) if blocked.notna().any() else None,
+                "in_view_s": _first_in_view_s(inside, start),
             }
         )
     return out
+
+
+def _first_in_view_s(inside: pd.DataFrame, start: int) -> float | None:
+    if "in_view" not in inside or not inside["in_view"].any():
+        return None
+    return float((inside.loc[inside["in_view"], "stamp_ns"].min() - start) / 1e9)
 
 
 def core_auc(report_dir: Path) -> float | None:
@@ -502,21 +547,47 @@ def _tables(cells: list[dict], general: dict | None) -> list[str]:
             )
     lines += [
         "",
+        "## Obstacles in view: steady (default) / paper",
+        "",
+        f"In view: the frames whose cloud returns at least {IN_VIEW_SHARE:.0%} of the rays that "
+        "would reach the obstacle with nothing else in the way (truth.parquet's "
+        "`obstacle_returns` / `obstacle_rays`); latency from the first such frame of each "
+        "interval.",
+        "",
+        "| sensor | kind | in-view frames | in-view time δ<0.5 | worst latency from in view s "
+        "| intervals never in view |",
+        "|---|---|---|---|---|---|",
+    ]
+    for c in cells:
+        k = c["conditions"]["obstacles"]["condition"]
+        s, p = k["steady"], k["paper"]
+        if "in_view_frames" not in s:
+            continue  # a cell simulated before truth.parquet had obstacle_rays
+        lines.append(
+            f"| {c['sensor']} | {c['kind']} | {s['in_view_frames']} "
+            f"| {_f(s['in_view_unconfident'])} / {_f(p['in_view_unconfident'])} "
+            f"| {_f(s['max_in_view_latency_s'], 1)} / {_f(p['max_in_view_latency_s'], 1)} "
+            f"| {k['never_in_view']} |"
+        )
+    lines += [
+        "",
         "## Obstacles one by one (default rule)",
         "",
         "Returns: the median per frame of the cloud's returns that hit the obstacle "
         "(truth.parquet's `obstacle_returns`); lane blocked: the median width ingest found "
-        "blocked in the robot's lane.",
+        "blocked in the robot's lane; in view after: from the onset to the first frame with "
+        f"{IN_VIEW_SHARE:.0%} of the obstacle in view.",
         "",
-        "| sensor | kind | obstacle | frames | time δ<0.5 | returns | lane blocked m |",
-        "|---|---|---|---|---|---|---|",
+        "| sensor | kind | obstacle | frames | time δ<0.5 | returns | lane blocked m "
+        "| in view after s |",
+        "|---|---|---|---|---|---|---|---|",
     ]
     for c in cells:
         for e in c["conditions"]["obstacles"]["condition"].get("each", []):
             lines.append(
                 f"| {c['sensor']} | {c['kind']} | {e['kind']} | {e['frames']} "
                 f"| {_f(e['unconfident'])} | {_f(e['returns'], 0)} "
-                f"| {_f(e['lane_blocked_m'], 2)} |"
+                f"| {_f(e['lane_blocked_m'], 2)} | {_f(e.get('in_view_s'), 1)} |"
             )
     lines += ["", "## Fusion: in-row lateral RMS (m), clean test rows", ""]
     lines += [
@@ -635,6 +706,23 @@ def _goals(cells: list[dict], general: dict | None) -> list[str]:
                     name,
                     [ge(v, 0.98) for v in keep],
                     _f(min((v for v in keep if v is not None), default=None)),
+                )
+            )
+        if condition == "obstacles" and all("in_view_frames" in m for m in k):
+            view_share = [m["in_view_unconfident"] for m in k]
+            view_lat = [m["max_in_view_latency_s"] for m in k]
+            out.append(
+                line(
+                    "(beside it) obstacles in view: δ<0.5 for ≥ 90% of the time in view",
+                    [ge(v, 0.9) for v in view_share],
+                    _f(min((v for v in view_share if v is not None), default=None)),
+                )
+            )
+            out.append(
+                line(
+                    f"(beside it) obstacles in view: δ<0.5 within {ONSET_S:g} s of coming in view",
+                    [v is not None and v <= ONSET_S for v in view_lat],
+                    _f(max((v for v in view_lat if v is not None), default=None), 1),
                 )
             )
         outside = [m.get("outside_confident") for m in k]

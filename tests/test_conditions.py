@@ -197,6 +197,28 @@ def test_simulate_marks_every_interval_in_truth(sim_factory):
     binned = truth["obstacle"] == "bin"
     assert (truth.loc[~binned, "obstacle_returns"] == 0).all()
     assert (truth.loc[binned, "obstacle_returns"] > 0).mean() > 0.5
+    # ...never more than the rays that would reach it with nothing in the way, and those only
+    # while it stands there (close in front, it passes under the lowest beam: none)
+    assert (truth.loc[~binned, "obstacle_rays"] == 0).all()
+    assert (truth.loc[binned, "obstacle_rays"] > 0).mean() > 0.5
+    assert (truth["obstacle_returns"] <= truth["obstacle_rays"]).all()
+
+
+def test_obstacle_rays_count_what_nothing_hides():
+    """A 1 m cube 5 m ahead, with no scene around it: the rays through its face, counted."""
+    from agrilog.simulation.raycast import OBSTACLE_BOX, obstacle_rays
+
+    # A fan of rays from 1 m up, level and at 0.1 degree steps of azimuth: the cube's near face
+    # (x = 5, y in [-0.5, 0.5], z in [0, 1]) spans atan(0.5 / 5) = 5.71 degrees either side.
+    az = np.radians(np.arange(-30.0, 30.05, 0.1))
+    rays = np.ascontiguousarray(np.stack([np.cos(az), np.sin(az), np.zeros_like(az)]))
+    cube = np.array([[OBSTACLE_BOX, 5.0, 6.0, -0.5, 0.5, 1.0]])
+    origin = np.array([0.0, 0.0, 0.5])
+    inside = int((np.abs(np.degrees(az)) < np.degrees(np.arctan(0.5 / 5.0))).sum())
+    assert obstacle_rays(rays, origin, cube, (0.3, 100.0)) == inside
+    assert obstacle_rays(rays, origin, cube, (0.3, 4.0)) == 0  # beyond the sensor's range
+    above = np.array([0.0, 0.0, 1.5])  # level rays over the cube's top
+    assert obstacle_rays(rays, above, cube, (0.3, 100.0)) == 0
 
 
 def test_bad_condition_is_refused(tmp_path):

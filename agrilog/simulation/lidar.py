@@ -33,6 +33,7 @@ from agrilog.simulation.raycast import (  # noqa: F401  (the kind codes are lida
     POST_RADIUS,
     TRUNK_RADIUS,
     nearest_hits,
+    obstacle_rays,
     row_intervals,
     turned,
 )
@@ -89,6 +90,7 @@ class Scan:
     ranges: np.ndarray  # (beams, columns) metres, NaN for no return
     kind: np.ndarray  # (beams, columns) KIND_* codes
     directions: np.ndarray  # (beams, columns, 3) in the sensor frame
+    obstacle_rays: int = 0  # rays that would return from an obstacle were nothing in the way
 
 
 @lru_cache(maxsize=8)
@@ -298,6 +300,7 @@ def cast(
     for fence_draws in fence_draw:
         rng.random(out=fence_draws)
     noise = rng.normal(0.0, model.range_sigma, n)
+    obstacle_array = _obstacle_array(obstacles)
     ranges, kind = nearest_hits(
         rays,
         o,
@@ -311,9 +314,15 @@ def cast(
         grass_depth,
         crown_depth,
         fence_draw,
-        _obstacle_array(obstacles),
+        obstacle_array,
         noise,
         (float(model.min_range), float(model.max_range)),
     )
     shape = local.shape[:2]
-    return Scan(ranges=ranges.reshape(shape), kind=kind.reshape(shape), directions=local)
+    limits = (float(model.min_range), float(model.max_range))
+    return Scan(
+        ranges=ranges.reshape(shape),
+        kind=kind.reshape(shape),
+        directions=local,
+        obstacle_rays=obstacle_rays(rays, o, obstacle_array, limits) if obstacles else 0,
+    )

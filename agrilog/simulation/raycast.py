@@ -219,6 +219,31 @@ def _cylinder_entry(pu, pv, oz, dx, dy, dz, r2, height):
 
 
 @_jit
+def obstacle_rays(rays, origin, obstacles, range_limits):
+    """How many rays would return from an obstacle if nothing else stood in their way.
+
+    The obstacles' own count, against which truth.parquet's `obstacle_returns` says how much of
+    an obstacle the canopy, the posts or another obstacle hid from the sensor.
+    """
+    ou, ov, oz = origin[0], origin[1], origin[2]
+    rx, ry, rz = rays[0], rays[1], rays[2]
+    count = 0
+    for i in range(rays.shape[1]):
+        best = np.inf
+        for j in range(obstacles.shape[0]):
+            ob = obstacles[j]
+            if ob[0] == OBSTACLE_CYLINDER:
+                t = _cylinder_entry(ou - ob[1], ov - ob[2], oz, rx[i], ry[i], rz[i], ob[3], ob[4])
+            else:
+                t = _block_entry(ou, ov, oz, rx[i], ry[i], rz[i], ob[1], ob[2], ob[3], ob[4], ob[5])
+            if t > 0 and t < best:
+                best = t
+        if best >= range_limits[0] and best <= range_limits[1]:
+            count += 1
+    return count
+
+
+@_jit
 def nearest_hits(
     rays,
     origin,

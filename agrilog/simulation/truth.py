@@ -2,8 +2,9 @@
 
 Every line also carries the conditions active at the cloud's stamp (`fault`, `obstacle`), so
 that what the sensors saw can be lined up with what was really there, and how many of the
-cloud's returns hit an obstacle (`obstacle_returns`): an obstacle hidden behind the canopy is
-there, but no LiDAR can see it.
+cloud's returns hit an obstacle (`obstacle_returns`) against how many would with nothing else in
+their way (`obstacle_rays`): an obstacle hidden behind the canopy is there, but no LiDAR can see
+it, and their ratio is the share of it in view.
 """
 
 from __future__ import annotations
@@ -60,6 +61,7 @@ def truth_row(
         "v": float(pose["v"][0]),
         "returns": int(returned.sum()),
         "obstacle_returns": int((returned & (scan.kind == KIND_OBSTACLE)).sum()),
+        "obstacle_rays": scan.obstacle_rays,
         "fault": ",".join(c.kind for c in active if c.category == "fault"),
         "obstacle": ",".join(c.kind for c in active if c.category == "obstacle"),
         "condition": ",".join(str(c.index) for c in active),
