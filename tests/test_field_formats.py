@@ -84,3 +84,48 @@ def test_a_multilinestring_of_several_lines_is_refused(tmp_path):
     assert str(err.value) == (
         f"{path}: feature 0 (id r01) is a MultiLineString of 2 lines, expected one line per row"
     )
+
+
+def rows_lonlat():
+    """rows_utm's rows as longitude, latitude."""
+    back = Transformer.from_crs(PROJECTION.epsg, 4326, always_xy=True)
+    return {k: [list(back.transform(*p)) for p in v] for k, v in rows_utm().items()}
+
+
+def datum_words(field):
+    return [w for w in field.warnings if "datum" in w or "PROJ" in w]
+
+
+def test_a_field_in_a_datum_proj_cannot_shift_is_warned_about(tmp_path):
+    """No datum shift known: PROJ's ballpark moves the rows by metres, and the user is told."""
+    crs = {"type": "name", "properties": {"name": "+proj=longlat +ellps=intl +no_defs"}}
+    path = write(tmp_path, collection(rows_lonlat(), crs=crs))
+    [word] = datum_words(load_field(path, PROJECTION))
+    assert word.startswith(f"field {path}: PROJ knows no datum shift from unknown to WGS 84")
+
+
+@pytest.mark.parametrize("name", [None, "EPSG:4258", f"EPSG:{PROJECTION.epsg}"])
+def test_wgs84_etrs89_and_the_runs_own_crs_get_no_datum_word(tmp_path, name):
+    if name is None:
+        document = collection(rows_lonlat())
+    else:
+        crs = {"type": "name", "properties": {"name": name}}
+        rows = rows_utm() if name.endswith(str(PROJECTION.epsg)) else rows_lonlat()
+        document = collection(rows, crs=crs)
+    assert datum_words(load_field(write(tmp_path, document), PROJECTION)) == []
+
+
+@pytest.mark.filterwarnings("ignore:Best transformation is not available")
+def test_a_datum_whose_grid_is_missing_is_warned_about(tmp_path):
+    """NTF, the old French datum: its best shift to WGS 84 needs IGN's grid (1 m, not 2 m)."""
+    from pyproj.aoi import AreaOfInterest
+    from pyproj.transformer import TransformerGroup
+
+    here = AreaOfInterest(LON - 0.01, LAT - 0.01, LON + 0.01, LAT + 0.01)
+    if TransformerGroup(4275, 4326, area_of_interest=here).best_available:
+        pytest.skip("this PROJ has the NTF grid installed")
+    crs = {"type": "name", "properties": {"name": "EPSG:4275"}}
+    path = write(tmp_path, collection(rows_lonlat(), crs=crs))
+    [word] = datum_words(load_field(path, PROJECTION))
+    assert word.startswith(f"field {path}: NTF reaches WGS 84 / UTM zone 31N here only through")
+    assert "not installed" in word and "pyproj sync --file" in word

@@ -378,6 +378,26 @@ def test_label_names_the_field_whose_train_rows_no_run_drives(field_run, tmp_pat
     assert "no frame of the runs lies on a train row of" in said and far.name in said
 
 
+def test_label_says_when_the_field_datum_may_be_why_no_row_is_driven(field_run, tmp_path):
+    # A field in a datum PROJ knows no shift for: its rows may sit metres off, and the refusal
+    # that finds no frame on them is where that matters.
+    from typer.testing import CliRunner
+
+    from agrilog.cli.main import app
+
+    sim, run_dir = field_run
+    far = _moved_north(sim.field, tmp_path / "far.geojson", 0.003)
+    document = json.loads(far.read_text())
+    document["crs"] = {"type": "name", "properties": {"name": "+proj=longlat +ellps=intl"}}
+    far.write_text(json.dumps(document))
+    out = tmp_path / "ds"
+    args = ["label", str(run_dir), "--field", str(far), "--out", str(out), "--hough-size", "32"]
+    result = CliRunner().invoke(app, args)
+    assert result.exit_code == 1 and not out.exists()
+    said = " ".join(result.output.split())
+    assert "(is it the runs' field?); PROJ knows no datum shift from unknown" in said
+
+
 def test_label_warns_of_frames_beside_the_rows_outside_every_corridor(field_run, tmp_path):
     # A field without row r03: its in-row frames became U-turns, and val's, without a word.
     from typer.testing import CliRunner

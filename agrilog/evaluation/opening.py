@@ -133,6 +133,7 @@ def check_driven(
         raise GeometryError(
             f"{run.path}: the run drives none of the rows of {field.path} "
             f"(rows: {', '.join(r.row_id for r in field.rows)}{apart}): is it this run's field?"
+            + field.datum_hint()
         )
     names = ", ".join(r.row_id for r in field.rows if r.row_id in driven)
     named = [name for name in rows if row_group(name) is None]

@@ -23,7 +23,7 @@ from shapely.geometry import LineString
 
 from agrilog.errors import GeometryError, SchemaValidationError
 from agrilog.geo.gis import GIS_FORMATS, read_gis_field
-from agrilog.geo.projection import Projection
+from agrilog.geo.projection import Projection, conversion_warning
 from agrilog.manifest import require_columns, validate
 
 ROLES = ("train", "val", "test")
@@ -94,6 +94,11 @@ class Field:
     rows: tuple[Row, ...]
     epsg: int
     warnings: tuple[str, ...] = ()
+    datum: str | None = None  # PROJ converts its CRS only roughly here (also in `warnings`)
+
+    def datum_hint(self) -> str:
+        """The datum word for a refusal that finds the run off the rows ("" when none)."""
+        return "" if self.datum is None else f"; {self.datum}"
 
     def row(self, row_id: str) -> Row:
         """The row of an id."""
@@ -360,6 +365,20 @@ def _read_rows(path: Path) -> tuple[list[RawRow], CRS]:
     return _read_geojson(path)
 
 
+def _datum_warning(crs: CRS, projection: Projection, raw: list[RawRow]) -> str | None:
+    """`conversion_warning` for the rows' own area (their longitudes and latitudes, roughly)."""
+    if crs.equals(CRS.from_epsg(4326)):
+        return None
+    points = np.concatenate([coords for *_, coords in raw]) if raw else np.empty((0, 2))
+    if crs.is_geographic:
+        lon, lat = points[:, 0], points[:, 1]
+    else:
+        lon, lat = Transformer.from_crs(crs, CRS.from_epsg(4326), always_xy=True).transform(
+            points[:, 0], points[:, 1]
+        )
+    return conversion_warning(crs, projection.epsg, lon, lat)
+
+
 def load_field(path: Path, projection: Projection, *, min_length_m: float = 0.0) -> Field:
     """Read a field file and project its rows into the run's CRS.
 
@@ -373,6 +392,7 @@ def load_field(path: Path, projection: Projection, *, min_length_m: float = 0.0)
     if dupes:
         raise SchemaValidationError(f"{path}: duplicate row id(s) {', '.join(dupes)}")
     to_run = Transformer.from_crs(crs, CRS.from_epsg(projection.epsg), always_xy=True)
+    datum = _datum_warning(crs, projection, raw)
     rows = []
     for row_id, role, spacing, coords in raw:
         x, y = to_run.transform(coords[:, 0], coords[:, 1])
@@ -390,7 +410,7 @@ def load_field(path: Path, projection: Projection, *, min_length_m: float = 0.0)
                 f"{MAX_ROW_M / 1000:g} km): is a latitude swapped with its longitude?"
             )
         rows.append(Row(row_id, role, spacing, line))
-    warnings = []
+    warnings = [f"field {path}: {datum}"] if datum else []
     for i, a in enumerate(rows):
         for b in rows[i + 1 :]:
             if a.line.crosses(b.line):
@@ -399,7 +419,9 @@ def load_field(path: Path, projection: Projection, *, min_length_m: float = 0.0)
             warnings.append(
                 f"row {a.row_id} is {a.length:.1f} m long, shorter than twice the shift: no normal sample"
             )
-    return Field(path=path, rows=tuple(rows), epsg=projection.epsg, warnings=tuple(warnings))
+    return Field(
+        path=path, rows=tuple(rows), epsg=projection.epsg, warnings=tuple(warnings), datum=datum
+    )
 
 
 def nearest_row_m(field: Field, x: np.ndarray, y: np.ndarray) -> float | None:

@@ -8,12 +8,14 @@ every yaw that crosses this boundary goes through `Projection.grid_yaw`.
 
 from __future__ import annotations
 
+import warnings
 from dataclasses import dataclass, field
 
 import numpy as np
 from pyproj import CRS, Transformer
 from pyproj.aoi import AreaOfInterest
 from pyproj.database import query_utm_crs_info
+from pyproj.transformer import TransformerGroup
 
 from agrilog.errors import GeometryError
 
@@ -92,3 +94,57 @@ def utm_projection(lat: float, lon: float) -> Projection:
     # On a zone boundary two zones match; the lower EPSG code is the western one, as good as any.
     code = min(int(info.code) for info in infos if info.auth_name == "EPSG")
     return Projection.from_epsg(code)
+
+
+def conversion_warning(source: CRS, epsg: int, lon: np.ndarray, lat: np.ndarray) -> str | None:
+    """A word when PROJ can bring `source` to the run's CRS only roughly where the points lie.
+
+    A field surveyed in an old local datum (NAD27, DHDN, OSGB36) reaches WGS 84 through a
+    datum shift whose accuracy PROJ knows; the best one for an area often needs a grid file
+    that pyproj does not ship, and PROJ then falls back to a shift metres worse, or to none
+    (a "ballpark" offset). Either moves every row by metres, which the labels and the lateral
+    errors would take as the robot's. None: no such word (WGS 84 itself, ETRS89, a grid at hand).
+    """
+    target = CRS.from_epsg(epsg)
+    if source.equals(CRS.from_epsg(4326)) or source.equals(target):
+        return None
+    lon, lat = np.asarray(lon, float), np.asarray(lat, float)
+    finite = np.isfinite(lon) & np.isfinite(lat)
+    if not finite.any():
+        return None
+    area = AreaOfInterest(
+        lon[finite].min(), lat[finite].min(), lon[finite].max(), lat[finite].max()
+    )
+    with warnings.catch_warnings():  # pyproj says the same of a missing grid as a UserWarning
+        warnings.simplefilter("ignore")
+        group = TransformerGroup(source, target, always_xy=True, area_of_interest=area)
+    used = group.transformers[0] if group.transformers else None
+    shift = (
+        " + ".join(o.name for o in used.operations or () if o.type_name == "Transformation")
+        if used is not None
+        else ""
+    ) or "no datum shift"
+    if used is None or used.accuracy < 0:
+        return (
+            f"PROJ knows no datum shift from {source.name} to {target.name} for these "
+            f"coordinates ({shift}): the rows may sit metres off; export the field in WGS 84, "
+            "or in the datum the RTK corrections are given in"
+        )
+    if group.best_available:
+        return None
+    missing = sorted(
+        {
+            g.short_name
+            for op in group.unavailable_operations[:1]
+            for g in op.grids
+            if not g.available
+        }
+    )
+    grid = ", ".join(missing) or "a grid"
+    return (
+        f"{source.name} reaches {target.name} here only through {shift}, accurate "
+        f"to {used.accuracy:g} m by PROJ's account: the better transformation needs {grid}, "
+        f"which is not installed, so the rows may sit that far off; install it (`pyproj sync "
+        f"--file {missing[0] if missing else 'GRID'}`, or PROJ_NETWORK=ON) or export the field "
+        "in WGS 84"
+    )

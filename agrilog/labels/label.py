@@ -115,7 +115,7 @@ def _why_empty(
     roles: dict[str, str],
     rows: list[Row],
     config: LabelConfig,
-    field_paths: list[Path],
+    fields: list[Field],
 ) -> str:
     if samples.empty:
         return "the runs hold no kept frame (ingest dropped every cloud: see their drop reasons)"
@@ -127,8 +127,8 @@ def _why_empty(
     on_train = samples[samples["row_id"].map(roles) == "train"]
     if on_train.empty:
         return (
-            f"no frame of the runs lies on a train row of {', '.join(map(str, field_paths))} "
-            "(is it the runs' field?)"
+            f"no frame of the runs lies on a train row of {', '.join(str(f.path) for f in fields)} "
+            "(is it the runs' field?)" + "".join(f.datum_hint() for f in fields)
         )
     return (
         f"{len(on_train)} frames lie on train rows but none is normal: check the heading gate "
@@ -291,7 +291,7 @@ def label_runs(
         rows = [r for f in distinct for r in f.rows]
         raise EmptyResultError(
             "no normal sample on the train rows: "
-            + _why_empty(samples, roles, rows, config, [f.path for f in distinct])
+            + _why_empty(samples, roles, rows, config, distinct)
         )
 
     scale, unreadable = _count_scale(runs, samples, hough)
