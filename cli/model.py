@@ -87,7 +87,12 @@ def train_command(
         typer.Option(callback=more_than_zero, help="Adam learning rate, > 0 [paper: 1e-5]."),
     ] = None,
     weight_decay: Annotated[
-        float, typer.Option(min=0, help="lambda, the weight decay of the SVDD loss.")
+        float,
+        typer.Option(
+            min=0,
+            help="Adam's weight decay wd, which adds (wd/2)||w||^2 to the SVDD loss: the paper's "
+            "lambda is wd/2.",
+        ),
     ] = _DEFAULT.weight_decay,
     batch_size: Annotated[
         int, typer.Option(min=2, help="Training batch size.")

@@ -1,7 +1,8 @@
 """`agrilog train`: fit the background model on a dataset's normal images and calibrate its rule.
 
 Deep SVDD (Ruff et al., 2018, as used by Nehme et al.): minimise mean ||phi(x) - c||^2 over the
-train split with Adam, lambda ||w||^2 as Adam's weight decay. The centre c comes from one pass of
+train split with Adam, the paper's lambda ||w||^2 as Adam's weight decay wd = 2 lambda (Adam adds
+wd w to each gradient: the gradient of (wd / 2) ||w||^2). The centre c comes from one pass of
 the untrained network over the training images and stays fixed. That pass needs care with
 BatchNorm: a first sweep in train mode (cumulative averages) sets the running statistics to those
 of the training data, then c is the mean feature in eval mode, the mode in which the network
