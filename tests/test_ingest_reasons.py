@@ -912,6 +912,31 @@ def test_one_wrong_stamp_costs_its_message_not_the_rest_of_the_run(tmp_path, gli
     assert _warned(run, "1 ") and (_warned(run, "past the log's time") or _warned(run, "before"))
 
 
+@pytest.mark.parametrize("glitched", [CLOUD_TYPE, FIX_TYPE])
+def test_a_few_wrong_stamps_in_a_row_cost_those_messages_not_the_rest_of_the_run(
+    tmp_path, glitched
+):
+    # Messages 21-23 of their topic stamped a year ahead, then the stamps go on as before: the
+    # second leap looked like a clock that moved on, and every later message came "before" it.
+    f = factory()
+    msgs = _moving_run(f, 6.0)
+    leapt = [m[3] for m in msgs if m[1] == glitched and m[2] > T0 + 2 * SECOND][:3]
+    for msg in leapt:
+        msg.header.stamp.sec += 365 * 86400
+    run = ingest([write_log(tmp_path / "glitch.mcap", msgs)], tmp_path / "run")
+    frames = run.frames
+    dropped = frames[frames["status"] != "kept"]
+    if glitched == CLOUD_TYPE:
+        assert dropped["reason"].tolist() == ["stamp_order"] * 3, dropped
+        year = frames["stamp_ns"] > T0 + 100 * SECOND
+        assert dropped.index.equals(frames.index[year])
+        assert _warned(run, "/points: 3 clouds are stamped before")
+    else:  # the three fixes are skipped and said; every cloud keeps its pose
+        assert dropped.empty, dropped["reason"].value_counts()
+        assert _warned(run, "/gps/fix: 3 fixes are stamped before")
+    assert (frames["status"] == "kept").sum() == 60 - len(dropped)
+
+
 def test_a_clock_that_moves_on_for_good_costs_one_message_of_each_stream(tmp_path):
     # From 3 s on every header stamp is 30 s later (the robot's clock set forward), the log's
     # time runs on: after the first message of each topic there, the stamps are followed.

@@ -412,6 +412,13 @@ class StreamAligner:
         number = len(self.fixes) + self.fix_order.early + 1
         if self.config.time_source == "header" and self.fix_order.is_early(stamp, number, log_time):
             return  # a fix stamped before the last one: skipped, and counted
+        if self.fix_order.returned:  # back from a few leapt stamps: the fixes they gave go
+            self.fix_order.returned = False
+            cut = bisect.bisect_right(self.fix_t, stamp)
+            self.fix_order.early += len(self.fix_t) - cut
+            del self.fixes[cut:], self.fix_t[cut:]
+            alt = bisect.bisect_right(self.alt_t, stamp)
+            del self.alt_t[alt:], self.alt_v[alt:]
         if self._restamps_the_last(row):
             return
         self.last_fix_stamp = stamp
@@ -500,6 +507,12 @@ class StreamAligner:
             and self.config.time_source == "header"
             and self.cloud_order.is_early(stamp, number, raw.log_time_ns)
         )
+        if self.cloud_order.returned:  # back from a few leapt stamps: the clouds they gave go
+            self.cloud_order.returned = False
+            for waiting in self.queue:
+                if waiting.stamp > stamp and not (waiting.early or waiting.duplicate):
+                    waiting.early = True
+                    self.cloud_order.early += 1
         self.queue.append(_Pending(stamp, raw.log_time_ns, source, msg, duplicate, early))
 
     def _place_ready(self, now_log_time: int) -> None:

@@ -310,13 +310,17 @@ class StampOrder:
     stamp that leaps ahead of the recorder's clock (`LEAP_NS` more than the log time moved
     since the latest), or a zero stamp after set ones, is the glitch itself: it is left out,
     not every message after it; where the next message leaps with it, the clock itself moved
-    on, and the stamps are followed from there.
+    on, and the stamps are followed from there, until a stamp goes on from where they were
+    before the leap: then the leap was a few wrong stamps in a row, and the stamps are followed
+    from that message (`returned`: the caller leaves out what it kept of the leap).
     """
 
     topic: str
     latest: int | None = None
     latest_log_time: int | None = None
     leaper: tuple[int, int] | None = None  # (stamp, log time) of the last message that leapt
+    before_leap: tuple[int, int] | None = None  # (stamp, log time) of the latest before a leap
+    returned: bool = False  # the last message came back from a leap: those after it left out
     early: int = 0
     first: str = ""
 
@@ -334,10 +338,16 @@ class StampOrder:
             )
             self.leaper = None
             if leap <= LEAP_NS or with_leaper:
+                if leap > LEAP_NS and self.latest_log_time is not None:
+                    self.before_leap = (self.latest, self.latest_log_time)
                 self.latest, self.latest_log_time = stamp, log_time
                 return False
             self.leaper = (stamp, log_time) if log_time is not None else None
             what = f"stamped {leap / 1e9:.6g} s past the log's time since the message before"
+        elif self._back_from_leap(stamp, log_time):
+            self.latest, self.latest_log_time = stamp, log_time
+            self.before_leap, self.returned = None, True
+            return False
         else:
             what = f"stamped {(self.latest - stamp) / 1e6:.3g} ms before the latest so far"
         if not self.early:
@@ -346,6 +356,16 @@ class StampOrder:
             )
         self.early += 1
         return True
+
+    def _back_from_leap(self, stamp: int, log_time: int | None) -> bool:
+        """Whether a stamp before the latest goes on from where the stamps were before a leap.
+
+        Then the leap was a few wrong stamps in a row, not a clock that moved on: the stamps
+        are followed from here again, and the messages stamped in the leap are the glitch.
+        """
+        if self.before_leap is None or log_time is None or stamp < self.before_leap[0]:
+            return False
+        return abs(_leap(stamp, log_time, *self.before_leap)) <= LEAP_NS
 
     def warning(self, what: str, fate: str) -> str | None:
         """The line for the warnings, or None when every stamp came in order."""
