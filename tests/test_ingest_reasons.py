@@ -1211,6 +1211,27 @@ def test_a_recorder_clock_set_wrong_is_named_and_its_times_are_not_read(tmp_path
     assert result.exit_code == 1 and "past 2262-04-11" in _lines(result)[0]
 
 
+def test_sensor_stamps_years_ahead_of_the_recorder_are_not_said_to_lie_near_1970(tmp_path):
+    # Every sensor's clock set 10 years ahead, the recorder's right: inspect told of stamps
+    # "near 1970 (a sensor clock never set)", which they are not; a clock at 0 still is.
+    from agrilog.logs.inspect import inspect_logs
+
+    years = int(10 * 365.25 * 86400) * SECOND
+    ahead = simple_run(factory(), 3.0, t0=T0 + years)
+    ahead = [(t, m, lt - years, msg) for t, m, lt, msg in ahead]
+    (said,) = [
+        w for w in inspect_logs([write_log(tmp_path / "a.mcap", ahead)]).warnings if "/points" in w
+    ]
+    assert "header stamps 10 years from the log times" in said, said
+    assert "near 1970" not in said and "stamps in 2036 (a sensor clock set wrong)" in said, said
+    unset = simple_run(factory(), 3.0, t0=SECOND)
+    unset = [(t, m, lt - SECOND + T0, msg) for t, m, lt, msg in unset]
+    (said,) = [
+        w for w in inspect_logs([write_log(tmp_path / "u.mcap", unset)]).warnings if "/points" in w
+    ]
+    assert "stamps near 1970 (a sensor clock never set)" in said, said
+
+
 def test_a_broken_mount_is_named_and_an_option_that_replaces_one_is_said(tmp_path):
     f = factory()
     msgs = _moving_run(f)

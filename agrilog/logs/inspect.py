@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import logging
 from dataclasses import asdict, dataclass, field
+from datetime import datetime, timezone
 from itertools import islice
 from pathlib import Path
 from typing import Any
@@ -18,6 +19,7 @@ from agrilog.errors import AgrilogError, ConfigError, LogReadError
 from agrilog.logs.messages import NO_ORIENTATION, header_stamp_ns, heading_yaw
 from agrilog.logs.sources import LogSet, open_logs
 from agrilog.logs.timespan import (
+    EPOCH_2000_NS,
     MAX_POSE_GAP_S,
     MAX_SPLIT_GAP_S,
     check_one_recording,
@@ -275,17 +277,25 @@ def inspect_logs(
         warnings = []
         clock = recorder_clock_off(logs.sources)
         read = {choice.topic for choice in selection.choices() if choice.topic}
+        spans = [span for source in logs.sources if (span := source.time_range())]
+        log_start = min((span[0] for span in spans), default=0)
         for t in topics:
             offset = t.stamp_offset_s if t.topic in read else None  # what ingest reads alone
             if offset is not None and abs(offset) > 1e8:
                 years = abs(offset) / (365.25 * 86400)
+                stamped = log_start - int(offset * 1e9)  # where the stamps lie
+                where = (
+                    "stamps near 1970 (a sensor clock never set)"
+                    if stamped < EPOCH_2000_NS
+                    else f"stamps in {datetime.fromtimestamp(stamped / 1e9, timezone.utc).year} "
+                    "(a sensor clock set wrong)"
+                )
                 warnings.append(
                     f"{t.topic}: header stamps {years:.0f} years from the log times; "
                     + (
                         f"{clock}: ingest reads the header stamps (its default)"
                         if clock
-                        else "stamps near 1970 (a sensor clock never set): ingest with "
-                        "--time-source log"
+                        else f"{where}: ingest with --time-source log"
                     )
                 )
             elif offset is not None and abs(offset) > DAY_S:
