@@ -1232,6 +1232,21 @@ def test_sensor_stamps_years_ahead_of_the_recorder_are_not_said_to_lie_near_1970
     assert "stamps near 1970 (a sensor clock never set)" in said, said
 
 
+def test_sensor_stamps_days_from_the_recorder_are_said_by_ingest_too(tmp_path):
+    # Every sensor's clock 400 days ahead of a recorder whose clock is right: the clouds sit
+    # right against the fixes, but the run (its review's and export's clock times) is timed
+    # by the wrong clock. inspect said so; ingest wrote the run without a word.
+    days = 400 * 86400 * SECOND
+    msgs = [(t, m, lt - days, msg) for t, m, lt, msg in simple_run(factory(), 3.0)]
+    run = ingest([write_log(tmp_path / "ahead.mcap", msgs)], tmp_path / "run")
+    assert (run.frames["status"] == "kept").sum() >= 25
+    (said,) = [w for w in run.manifest["warnings"] if "header stamps" in w]
+    assert said.startswith("/points: header stamps 400 days ahead of the log times"), said
+    assert "--time-source log" in said, said
+    plain = ingest([write_log(tmp_path / "plain.mcap", simple_run(factory(), 3.0))], tmp_path / "p")
+    assert not [w for w in plain.manifest["warnings"] if "header stamps" in w]
+
+
 def test_a_broken_mount_is_named_and_an_option_that_replaces_one_is_said(tmp_path):
     f = factory()
     msgs = _moving_run(f)

@@ -235,6 +235,9 @@ def ingest(
                 "and reads the row's canopy as an obstacle; a heading topic gives it"
             )
         heading_read = work.heading_source == "topic" and selection.heading.topic
+        if config.time_source == "header" and not recorder_clock_off(logs.sources):
+            off = _stamps_off_the_log(frames, selection.cloud.topic)
+            work.warnings.extend([off] if off else [])
         if config.time_source == "header":
             streams_apart = [(selection.cloud.topic, clocks_apart(frames, work.fix_lags), "pose")]
             if heading_read:
@@ -324,6 +327,30 @@ def ingest(
         }
         write_manifest(staging / RUN_MANIFEST, manifest, "run")
     return IngestResult(run_dir=out_dir, manifest=manifest, frames=frames)
+
+
+STAMPS_OFF_S = 86400.0  # header stamps a day from the log times: a clock set wrong, no latency
+
+
+def _stamps_off_the_log(frames: pd.DataFrame, topic: str | None) -> str | None:
+    """A line where the clouds' header stamps lie a day or more from the log's times, or None.
+
+    The run is timed by the stamps: every clock time of its review and export would be theirs.
+    (`inspect` warns of the same; where the recorder's clock is the wrong one, nothing is said.)
+    """
+    off_s = float(np.median(frames["log_time_ns"] - frames["stamp_ns"])) / 1e9
+    if abs(off_s) < STAMPS_OFF_S:
+        return None
+    span = (
+        f"{abs(off_s) / (365.25 * 86400):.0f} years"
+        if abs(off_s) > 1e8
+        else f"{abs(off_s) / 86400:.0f} days"
+    )
+    return (
+        f"{topic}: header stamps {span} {'behind' if off_s > 0 else 'ahead of'} the log times "
+        "(a clock set wrong, not latency): the run is timed by them, and so are the clock times "
+        "of its review and export; ingest with --time-source log to time it by the recorder"
+    )
 
 
 def _heading_warning(frames: pd.DataFrame, topic: str | None) -> list[str]:
