@@ -119,6 +119,32 @@ def test_a_cloud_topic_without_a_message_is_said_to_hold_none(tmp_path):
     assert cloud["topic"] is None and said in cloud["reason"], cloud
 
 
+def test_a_split_rosbag2_mcap_directory_missing_a_part_is_refused_not_read_in_part(tmp_path):
+    # metadata.yaml lists two MCAP files, the copy holds one: the files present were read as a
+    # recording cut short, half the run's clouds left out without a word.
+    from agrilog.logs.writer import open_log_writer
+
+    bag = tmp_path / "bag"
+    f = factory("rosbag2")
+    writer = open_log_writer(bag, "rosbag2", f, storage="mcap")
+    seen = set()
+    for topic, msgtype, log_time, msg in simple_run(f, 1.0):
+        if topic not in seen:
+            writer.add_topic(topic, msgtype)
+            seen.add(topic)
+        writer.write(topic, log_time, f.serialize(msg, msgtype))
+    writer.close()
+    (part,) = [p.name for p in bag.glob("*.mcap")]
+    meta = bag / "metadata.yaml"
+    listed = f"relative_file_paths:\n  - {part}\n"
+    assert listed in meta.read_text()
+    meta.write_text(meta.read_text().replace(listed, f"{listed}  - second_part_1.mcap\n"))
+    said = f"{bag}: metadata.yaml names second_part_1.mcap, which the directory lacks"
+    refused(tmp_path, "ingest", bag, match=said)
+    inspected = run_cli("inspect", bag)
+    assert inspected.exit_code == 1 and said in inspected.output, inspected.output
+
+
 def test_a_rosbag2_metadata_yaml_that_does_not_parse_is_one_line(tmp_path):
     bag = tmp_path / "bag"
     bag.mkdir()

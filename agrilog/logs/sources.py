@@ -63,6 +63,8 @@ class _RosbagsSource:
             self._reader = Bag1Reader(path) if ros_version == 1 else Bag2Reader(path)
             self._reader.open()
         except (Bag1Error, Bag2Error) as err:
+            if "database files are missing" in str(err):
+                raise _FilesMissingError(path, _reader_message(err)) from err
             raise LogReadError(path, _reader_message(err)) from err
         except (OSError, KeyError, ValueError) as err:
             raise LogReadError(path, f"cannot be read as {fmt} ({err})") from err
@@ -113,6 +115,13 @@ class _RosbagsSource:
 
     def close(self) -> None:
         self._reader.close()
+
+
+class _FilesMissingError(LogReadError):
+    """A rosbag2 directory whose metadata.yaml names storage files it does not hold.
+
+    Not a recording cut short: reading the files it holds would leave the rest out unsaid.
+    """
 
 
 def _reader_message(err: Exception) -> str:
@@ -359,11 +368,11 @@ def open_logs(paths: Iterable[Path], *, salvage: bool = False) -> LogSet:
         for path in expanded:
             try:
                 sources.append(open_source(path, salvage=salvage))
-            except LogReadError:
+            except LogReadError as err:
                 # A rosbag2 directory of MCAP files that rosbags cannot open (a recording cut
                 # short): its files read as MCAP, which names the damage and can --salvage it.
                 parts = sorted(path.glob("*.mcap")) if path.is_dir() else []
-                if not parts:
+                if not parts or isinstance(err, _FilesMissingError):
                     raise
                 sources.extend(open_source(part, salvage=salvage) for part in parts)
     except BaseException:
