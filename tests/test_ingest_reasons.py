@@ -487,6 +487,36 @@ def test_the_same_clouds_twice_are_dropped_as_duplicates(tmp_path):
     assert any("10 clouds repeat the stamp" in w for w in manifest["warnings"])
 
 
+def _other_points(f, seed: int, *, stamp_ns: int):
+    """A cloud of logbuilder's size with points of its own (`seed`), stamped `stamp_ns`."""
+    other = cloud(f, seed)  # its points are seeded by the stamp it is built with
+    other.header.stamp.sec, other.header.stamp.nanosec = divmod(stamp_ns, SECOND)
+    return other
+
+
+def test_new_clouds_stamped_zero_are_stamp_order_not_duplicates(tmp_path):
+    # Three clouds in a row stamped 0 by a sensor clock that lost its time: the second and
+    # third were dropped as duplicates of the first ("the same message twice"), their other
+    # points notwithstanding.
+    f = factory()
+    msgs = simple_run(f, 3.0)
+    for k in (10, 11, 12):
+        topic, kind, log_time, _ = msgs[2 * k + 1]
+        msgs[2 * k + 1] = (topic, kind, log_time, _other_points(f, k, stamp_ns=0))
+    frames = _frames(tmp_path, msgs)
+    reasons = frames.set_index("frame")["reason"]
+    assert reasons.loc[[10, 11, 12]].eq("stamp_order").all(), reasons.loc[8:14].tolist()
+    assert (frames["reason"] == "duplicate").sum() == 0
+    # ...while a new cloud given the last one's stamp is still dropped as a duplicate
+    restamped = simple_run(f, 3.0)
+    topic, kind, log_time, _ = restamped[21]
+    restamped[21] = (topic, kind, log_time, _other_points(f, 1, stamp_ns=T0 + 9 * SECOND // 10))
+    (tmp_path / "again").mkdir()
+    frames = _frames(tmp_path / "again", restamped)
+    assert frames.set_index("frame").loc[10, "reason"] == "duplicate"
+    assert frames.loc[frames["status"] == "kept", "stamp_ns"].is_unique
+
+
 def test_fixes_slower_than_the_pose_gap_allows_are_said_with_the_gap_that_works(tmp_path):
     # 1 Hz fixes: no cloud has its two fixes within twice --max-pose-gap 0.25 s.
     slow = [m for m in simple_run(factory(), 10.0) if m[0] != "/gps/fix" or m[2] % SECOND < 10**8]

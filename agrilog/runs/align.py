@@ -14,6 +14,7 @@ from __future__ import annotations
 import bisect
 import itertools
 import logging
+import zlib
 from collections import Counter, deque
 from dataclasses import dataclass
 from pathlib import Path
@@ -57,7 +58,22 @@ if TYPE_CHECKING:
 
 log = logging.getLogger(__name__)
 BATCH = 32
-RECENT_CLOUDS = 64  # (stamp, size) of the clouds just read: a repeat among them is a duplicate
+RECENT_CLOUDS = 64  # (stamp, size, fingerprint) of the clouds just read: a repeat is a duplicate
+SAMPLE_BYTES = 4096  # of a cloud's start, middle and end: what tells two messages apart
+
+
+def cloud_fingerprint(data: Any) -> int:
+    """A checksum of three samples of a message's bytes: the same message twice gives the same.
+
+    Two clouds of one stamp and size are one message written twice only if their bytes agree:
+    a sensor that stamps every cloud 0 (a clock that lost its time) sends other points each
+    time. Sampling keeps it to microseconds on an 800 kB cloud.
+    """
+    view = memoryview(data).cast("B")
+    middle = len(view) // 2
+    crc = zlib.crc32(view[:SAMPLE_BYTES])
+    crc = zlib.crc32(view[middle : middle + SAMPLE_BYTES], crc)
+    return zlib.crc32(view[-SAMPLE_BYTES:], crc)
 
 
 LEVER_TOLERANCE_M = 0.01  # an option this close to the log's transform repeats it
@@ -497,16 +513,21 @@ class StreamAligner:
         source = self.logs.sources[raw.source].path.name
         # The same message twice (a log given twice, split files that overlap, a recorder that
         # wrote it twice) comes within a few clouds in log-time order: dropped, and counted.
-        key = (stamp, len(raw.data))
-        duplicate = key in self.recent_clouds
-        self.recent_clouds.append(key)
+        # A cloud of a recent one's stamp and size but other bytes is a new cloud stamped
+        # wrongly: stamped before the latest (a sensor clock that lost its time stamps 0),
+        # it is early; stamped with the latest, which of the two is right is not known, and it
+        # is dropped as a duplicate as well.
+        size, fingerprint = len(raw.data), cloud_fingerprint(raw.data)
+        same_stamp = [fp for s, n, fp in self.recent_clouds if s == stamp and n == size]
+        self.recent_clouds.append((stamp, size, fingerprint))
         number = len(self.rows) + len(self.queue) + 1
         early = (
             msg is not None
-            and not duplicate
+            and fingerprint not in same_stamp
             and self.config.time_source == "header"
             and self.cloud_order.is_early(stamp, number, raw.log_time_ns)
         )
+        duplicate = bool(same_stamp) and not early
         if self.cloud_order.returned:  # back from a few leapt stamps: the clouds they gave go
             self.cloud_order.returned = False
             for waiting in self.queue:
