@@ -302,6 +302,25 @@ def test_season_is_the_same_on_one_process_or_two(small_trained, field_run, tmp_
     assert 'id="heatmap"' in (tmp_path / "s1" / "season.html").read_text()
 
 
+def test_season_numbers_its_events_as_review_does(small_trained, field_run, tmp_path):
+    # season_events.parquet numbered every event 0: no event of a season could be named.
+    from agrilog.review.review import review_runs
+    from agrilog.review.season import season
+
+    _, model = small_trained
+    sim, run_dir = field_run
+    second = tmp_path / "runs" / "second"
+    shutil.copytree(run_dir, second)
+    season([run_dir, second], model.out_dir, sim.field, tmp_path / "s")
+    events = pd.read_parquet(tmp_path / "s" / "season_events.parquet")
+    assert len(events) > 0
+    assert events["number"].tolist() == list(range(1, len(events) + 1))
+    review_runs([run_dir, second], [model.out_dir], sim.field, tmp_path / "r")
+    same = ["number", "run", "row", "start_ns", "end_ns"]
+    table = pd.read_parquet(tmp_path / "r" / "events.parquet")
+    pd.testing.assert_frame_equal(events[same], table[same])
+
+
 def test_geopackage_layers_read_back_like_the_geojson(reviewed):
     pyogrio = pytest.importorskip("pyogrio")
     result, _, _ = reviewed

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import json
-from dataclasses import asdict, dataclass, field
+from dataclasses import asdict, dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -95,7 +95,7 @@ def find_events(
 ) -> list[Event]:
     """Every low episode in the in-row core of the first model's delta, with likely causes.
 
-    Numbers start at 1 and are renumbered by the caller when several runs share a report.
+    Every number is 0: the caller numbers the report's events (`numbered`).
     """
     run = scored_run.run
     start_ns = int(run.frames["stamp_ns"].min())
@@ -191,6 +191,16 @@ def find_events(
         if progress is not None:
             progress(k + 1, len(found))
     return events
+
+
+def numbered(events: list[Event]) -> list[Event]:
+    """The events of one report (one run or many) in time order, numbered from 1.
+
+    `find_events` leaves every number 0: a number is the event's place among all the events
+    of the report, which one run alone cannot know.
+    """
+    ordered = sorted(events, key=lambda e: (e.start_ns, e.run))
+    return [replace(e, number=k + 1) for k, e in enumerate(ordered)]
 
 
 # Each column's type, so that a run without events writes the same schema as one with them

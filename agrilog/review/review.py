@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import logging
 from collections.abc import Sequence
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -32,7 +32,7 @@ from agrilog.model.store import MODEL_MANIFEST
 from agrilog.progress import ProgressFn
 from agrilog.review import gis
 from agrilog.review.causes import FixLimits, read_clouds
-from agrilog.review.eventlist import Event, events_frame, find_events
+from agrilog.review.eventlist import Event, events_frame, find_events, numbered
 from agrilog.review.events import CONFIDENT, MIN_EVENT_S, disagreements
 from agrilog.review.map import field_origin, write_map
 from agrilog.review.page import write_review_page
@@ -210,10 +210,7 @@ def review_runs(
             "run %s: low-confidence events of %g s or more: %d", path, min_event_s, len(run_events)
         )
         events += run_events
-    events = [
-        replace(e, number=k + 1)
-        for k, e in enumerate(sorted(events, key=lambda e: (e.start_ns, e.run)))
-    ]
+    events = numbered(events)
     first = next(iter(scored.values()))
     field = first.field
     others = {name: _other_deltas(s) for name, s in scored.items()}

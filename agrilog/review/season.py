@@ -26,7 +26,7 @@ from agrilog.fleet import Outcome, expand_runs, run_tasks
 from agrilog.manifest import atomic_output_dir, check_output_dir, manifest_header, write_manifest
 from agrilog.progress import ProgressFn
 from agrilog.reports.html import STYLE, embed_image
-from agrilog.review.eventlist import Event, events_frame, find_events
+from agrilog.review.eventlist import Event, events_frame, find_events, numbered
 from agrilog.review.events import MIN_EVENT_S
 from agrilog.review.map import PALETTE
 from agrilog.review.page import embedded_json, html_table
@@ -191,8 +191,8 @@ def season(
     ).astype(float)
     counts = pd.DataFrame({v["run"]: [r["events"] for r in v["rows"]] for v in done}, index=row_ids)
     labels = [f"{v['run']}\n{pd.Timestamp(v['start_ns'], tz='UTC'):%Y-%m-%d %H:%M}" for v in done]
-    events = [e for v in done for e in v["events"]]
-    table = events_frame([Event(**e) for e in events])
+    events = numbered([Event(**e) for v in done for e in v["events"]])
+    table = events_frame(events)
     report = {
         **manifest_header(
             "season",
