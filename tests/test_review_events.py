@@ -394,3 +394,77 @@ def test_an_episode_without_a_kept_cloud_is_not_the_row_end_in_view():
     dropout = window(status=["dropped"] * 5, reason=["empty_roi"] * 5)
     causes, evidence = likely_causes(dropout, [], nothing, LIMITS, **near_end)
     assert causes == [CLOUDS_DROPPED] and "row_end_ahead_m" not in evidence
+
+
+def _drive_a_row(tmp_path, delta):
+    """A hand-made scored run: 40 s at 1 m/s along a 40 m row (a `find_events` input)."""
+    from types import SimpleNamespace
+
+    from shapely.geometry import LineString
+
+    from agrilog.evaluation.passes import RowPass
+    from agrilog.geo.field import Field, Row
+    from agrilog.geo.projection import Projection
+
+    x0, y0 = 500000.0, 5400000.0
+    row = Row("r01", None, None, LineString([(x0, y0), (x0 + 40.0, y0)]))
+    t = np.round(np.arange(0, 40, 0.1), 6)
+    n = t.size
+    frames = pd.DataFrame(
+        {
+            "frame": np.arange(n),
+            "stamp_ns": (t * 1e9).astype(np.int64),
+            "status": "kept",
+            "reason": "",
+            "fix_status": 2,
+            "fix_sigma_m": 0.01,
+            "dt_fix_s": 0.05,
+            "x": x0 + t,
+            "y": y0,
+            "sensor_x": x0 + t,
+            "sensor_y": y0,
+        }
+    )
+    zone = np.where((t > 5) & (t < 35), "in_row_core", "transition")
+    scored = frames.assign(
+        t_s=t, delta=delta, score=1.0, zone=zone, unseen_core_s=0.0, flag=True, along_m=t
+    )
+    rng = np.random.default_rng(0)
+    points = rng.uniform([0.5, -2.0, 0.5, 0.0], [9.5, 2.0, 1.5, 1.0], (60, 4))
+    pd.DataFrame(
+        {
+            "frame": np.repeat(np.arange(n), len(points)),
+            **{c: np.tile(points[:, k], n) for k, c in enumerate(("x", "y", "z", "intensity"))},
+        }
+    ).to_parquet(tmp_path / "clouds.parquet", index=False)
+    run = SimpleNamespace(
+        path=tmp_path, frames=frames, manifest={}, projection=Projection.from_epsg(32631)
+    )
+    hough = HoughParams(x_range=(0.0, 10.0), y_half_width=5.0, z_band=(0.4, 2.2))
+    scored_run = SimpleNamespace(
+        run=run,
+        passes=(RowPass("r01", 0, scored, "log"),),
+        models=(SimpleNamespace(hough=hough),),
+        field=Field(tmp_path / "field.geojson", (row,), 32631),
+    )
+    return scored_run, scored
+
+
+def test_an_episode_a_confident_core_frame_ends_is_not_the_row_end_in_view(tmp_path):
+    # A tilt 8-11 m before a 40 m row's far end (the model's region reaching 10 m) read "row end
+    # in view", though delta came back above 0.5 right after it, with the end nearer still.
+    from agrilog.review.eventlist import find_events
+
+    along = np.round(np.arange(0, 40, 0.1), 6)
+    tilt = np.where((along >= 29) & (along < 32), 0.0, 0.9)
+    scored_run, timeline = _drive_a_row(tmp_path, tilt)
+    (event,) = find_events(scored_run, timeline, min_event_s=0.5)
+    assert event.start_run_s == pytest.approx(29.0) and event.end_run_s == pytest.approx(32.0)
+    assert ROW_END_IN_VIEW not in event.causes
+    # Delta low from 31 m on until the robot leaves the core: the early warning of the end,
+    # 5.1 m ahead at the episode's last core frame (34.9 m).
+    early = np.where(along >= 31, 0.0, 0.9)
+    scored_run, timeline = _drive_a_row(tmp_path, early)
+    (event,) = find_events(scored_run, timeline, min_event_s=0.5)
+    assert event.causes == [ROW_END_IN_VIEW]
+    assert event.evidence["row_end_ahead_m"] == pytest.approx(5.1)

@@ -26,7 +26,9 @@ simulator: clouds are compared with the *reference*, the run's own confident in-
 - **row end in view**: when the episode ends, the sensor is closer to the row's far end (in the
   direction of travel) than the model's Hough region reaches, so the region already holds
   headland: delta falling there is the expected early warning, not a fault. An episode without
-  a kept cloud (a dropout) showed the model nothing, so it is never this.
+  a kept cloud (a dropout) showed the model nothing, so it is never this, and neither is one
+  that a confident frame of the core ended (the caller passes no `end_ahead_m`): the model
+  trusted the tracking again with the end as near, so the end did not keep delta low.
 
 Cloud quantities are medians over the episode's kept frames, so one odd cloud decides nothing.
 """

@@ -76,6 +76,23 @@ def _ends_ahead(p: RowPass, frames: pd.DataFrame, row: Row) -> np.ndarray | None
     return row.length - along if inside[-1] >= inside[0] else along
 
 
+def _row_end_ahead(
+    p: RowPass, filled: Filled, e: Episode, located: pd.DataFrame, row: Row
+) -> float | None:
+    """The sensor's distance to the row's far end as the episode ends (its last real frame).
+
+    None where that is no reason for the episode: a confident frame of the core ended it, so
+    with the end as near or nearer in view the model trusted the tracking again, and something
+    else kept delta low. Only an episode that lasts until the robot leaves the core (or the
+    series ends) can be the early warning of the row's end.
+    """
+    after = e.last + 1
+    if after < filled.t_s.size and filled.eligible[after]:
+        return None  # eligible and not in the episode: a real frame with delta >= 0.5
+    ahead = _ends_ahead(p, located.iloc[[-1]], row)
+    return None if ahead is None else float(ahead[0])
+
+
 def _lane_inside_row(p: RowPass, frames: pd.DataFrame, row: Row, reach_m: float) -> pd.DataFrame:
     """The frames of the pass whose lane (`reach_m` ahead of the sensor) ends inside the row.
 
@@ -149,13 +166,12 @@ def find_events(
             else located.iloc[[-1]]
         )
         row = scored_run.field.row(p.row_id)
-        ahead = _ends_ahead(p, located.iloc[[-1]], row)
         causes, evidence = likely_causes(
             window,
             stats,
             reference,
             limits,
-            end_ahead_m=None if ahead is None else float(ahead[0]),
+            end_ahead_m=_row_end_ahead(p, filled, e, located, row),
             reach_m=float(hough.x_range[1]),
             lane_usual=lane_usual,
             lane_frames=window[(window["status"] == "kept") & ~window["frame"].isin(sees_headland)],
