@@ -473,3 +473,31 @@ def test_rows_the_model_was_trained_on_are_warned_about_whatever_the_field_says(
     for rows in (["all-test"], every):
         honest = evaluate(run_dir, model_dir, sim.field, rows, tmp_path / f"t{len(rows)}").report
         assert not [w for w in honest["warnings"] if "trained or validated on these" in w]
+
+
+def test_the_maps_row_labels_do_not_overlap(tmp_path, monkeypatch):
+    # Three rows 1 m apart, each labelled at its start point: "r01", "r02" and "r03" ran into
+    # one another ("r0r02r03") on evaluate's map.
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    from agrilog.evaluation.figures import write_map
+
+    saved = []
+    monkeypatch.setattr(Figure, "savefig", lambda fig, *a, **k: saved.append(fig))
+    x0, y0 = 568720.0, 5434600.0
+    rows = tuple(
+        Row(f"r0{k + 1}", None, None, LineString([(x0 + k, y0), (x0 + k + 20, y0 + 80)]))
+        for k in range(3)
+    )
+    write_map(tmp_path / "map.png", [], Field(tmp_path / "f.geojson", rows, 32631), 32631)
+    (fig,) = saved
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    labels = [t for ax in fig.axes for t in ax.texts if t.get_visible() and t.get_text()]
+    assert len(labels) >= 2
+    boxes = [t.get_window_extent(renderer) for t in labels]
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            assert not a.overlaps(b)

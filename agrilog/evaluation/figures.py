@@ -8,6 +8,7 @@ from typing import Any
 
 import numpy as np
 from matplotlib import colormaps
+from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
@@ -96,14 +97,43 @@ def _pct(value: float | None) -> str:
     return "-" if value is None else f"{value:.1%}"
 
 
-def write_map(path: Path, passes: list[PassReport], field: Field, epsg: int) -> None:
+def hide_overlapping(fig: Figure, texts: list) -> None:
+    """Hide every label that would overlap one already kept (in drawing order)."""
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()  # lays the figure out, so the extents are final
+    renderer = canvas.get_renderer()
+    kept = []
+    for text in texts:
+        box = text.get_window_extent(renderer).expanded(1.1, 1.2)
+        if any(box.overlaps(other) for other in kept):
+            text.set_visible(False)
+        else:
+            kept.append(box)
+
+
+def map_figure(passes: list[PassReport], field: Field, epsg: int) -> Figure:
     """The passes' trajectory over the rows, coloured by delta."""
     fig = Figure(figsize=(9, 7), layout="constrained")
     ax = fig.subplots()
-    for row in field.rows:
+    texts = []
+    for k, row in enumerate(field.rows):
         xs, ys = row.line.xy
         ax.plot(xs, ys, color="0.35", lw=1)
-        ax.annotate(row.row_id, (xs[0], ys[0]), fontsize=7, color="0.35")
+        # Alternate ends, so neighbouring rows' labels start apart; overlapping ones are hidden.
+        at = 0 if k % 2 == 0 else -1
+        texts.append(
+            ax.text(
+                xs[at],
+                ys[at],
+                row.row_id,
+                fontsize=7,
+                color="0.35",
+                ha="center",
+                va="top" if k % 2 == 0 else "bottom",
+                zorder=5,  # over the track
+                clip_on=True,
+            )
+        )
     norm, cmap = Normalize(0, 1), colormaps["RdYlGn"]
     points = None
     for p in passes:
@@ -116,7 +146,13 @@ def write_map(path: Path, passes: list[PassReport], field: Field, epsg: int) -> 
     ax.set_xlabel(f"easting (m, EPSG:{epsg})")
     ax.set_ylabel("northing (m)")
     ax.set_title("Row passes coloured by the confidence delta")
-    fig.savefig(path, dpi=100)
+    hide_overlapping(fig, texts)
+    return fig
+
+
+def write_map(path: Path, passes: list[PassReport], field: Field, epsg: int) -> None:
+    """Draw `map_figure` into `path`."""
+    map_figure(passes, field, epsg).savefig(path, dpi=100)
 
 
 def write_html(path: Path, report: dict[str, Any], images: dict[str, Path]) -> None:

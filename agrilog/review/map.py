@@ -12,11 +12,11 @@ from pathlib import Path
 
 import numpy as np
 import pandas as pd
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
+from agrilog.evaluation.figures import hide_overlapping
 from agrilog.geo.field import Field
 from agrilog.review.eventlist import Event
 
@@ -34,20 +34,6 @@ def nice_length(extent_m: float) -> float:
     target = max(extent_m / 5, 1e-3)
     power = 10 ** math.floor(math.log10(target))
     return next(m * power for m in (5, 2, 1) if m * power <= target)
-
-
-def _place_labels(fig: Figure, ax, texts: list) -> None:
-    """Hide every row label that would overlap one already kept (in drawing order)."""
-    canvas = FigureCanvasAgg(fig)
-    canvas.draw()  # lays the figure out, so the extents are final
-    renderer = canvas.get_renderer()
-    kept = []
-    for text in texts:
-        box = text.get_window_extent(renderer).expanded(1.1, 1.2)
-        if any(box.overlaps(other) for other in kept):
-            text.set_visible(False)
-        else:
-            kept.append(box)
 
 
 def write_map(
@@ -97,7 +83,7 @@ def write_map(
                 clip_on=True,
             )
         )
-    _place_labels(fig, ax, texts)  # draws the figure: the limits are final after it
+    hide_overlapping(fig, texts)  # draws the figure: the limits are final after it
     xmin, xmax = ax.get_xlim()
     length = nice_length(xmax - xmin)
     ax.add_artist(
