@@ -440,7 +440,7 @@ def _drive_a_row(tmp_path, delta):
     run = SimpleNamespace(
         path=tmp_path, frames=frames, manifest={}, projection=Projection.from_epsg(32631)
     )
-    hough = HoughParams(x_range=(0.0, 10.0), y_half_width=5.0, z_band=(0.4, 2.2))
+    hough = HoughParams(x_range=(0.0, 10.0), y_half_width=5.0, z_band=(0.4, 2.2), count_scale=100.0)
     scored_run = SimpleNamespace(
         run=run,
         passes=(RowPass("r01", 0, scored, "log"),),
@@ -468,3 +468,22 @@ def test_an_episode_a_confident_core_frame_ends_is_not_the_row_end_in_view(tmp_p
     (event,) = find_events(scored_run, timeline, min_event_s=0.5)
     assert event.causes == [ROW_END_IN_VIEW]
     assert event.evidence["row_end_ahead_m"] == pytest.approx(5.1)
+
+
+def test_an_event_without_a_cloud_of_its_own_gets_no_thumbnails(tmp_path):
+    # A 3 s dropout's event showed the Hough image and cloud of the confident frame before it.
+    from agrilog.review.eventlist import find_events, numbered
+    from agrilog.review.review import _thumbnails
+
+    along = np.round(np.arange(0, 40, 0.1), 6)
+    tilt = np.where((along >= 10) & (along < 12), 0.0, 0.9)
+    scored_run, timeline = _drive_a_row(tmp_path, tilt)
+    silent = (along >= 20) & (along < 23)  # no cloud came
+    scored_run.run.frames = scored_run.run.frames[~silent]
+    p = scored_run.passes[0]
+    scored_run.passes = (type(p)(p.row_id, p.index, p.frames[~silent], p.flag_source),)
+    timeline = timeline[~silent]
+    tilted, dropout = numbered(find_events(scored_run, timeline, min_event_s=0.5))
+    assert tilted.min_delta == 0.0 and dropout.min_delta is None
+    thumbnails = _thumbnails({tilted.run: scored_run}, [tilted, dropout])
+    assert set(thumbnails) == {tilted.number}

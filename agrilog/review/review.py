@@ -149,9 +149,19 @@ def _disagreements(
 
 
 def _thumbnails(scored: dict[str, ScoredRun], events: list[Event]) -> dict[int, tuple[str, str]]:
+    """Each event's Hough image and cloud, of its frame of lowest delta.
+
+    An event without a cloud of its own (a dropout: its frame is the one before the silence)
+    gets none: the cloud before it is not what the event was.
+    """
     out = {}
     for name, s in scored.items():
-        mine = [e for e in events if e.run == name and e.number <= MAX_THUMBNAILS]
+        stamp = s.run.frames.set_index("frame")["stamp_ns"]
+        mine = [
+            e
+            for e in events
+            if e.run == name and e.number <= MAX_THUMBNAILS and stamp[e.frame] >= e.start_ns
+        ]
         clouds = read_clouds(s.run, [e.frame for e in mine])
         for e in mine:
             points = clouds.get(e.frame)
