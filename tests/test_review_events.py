@@ -15,12 +15,14 @@ from agrilog.review.causes import (
     ROW_END_IN_VIEW,
     SCATTERED_HOLES,
     SECTOR_MISSING,
+    SENSOR_TILTED,
     FixLimits,
     Reference,
     cloud_stats,
     lane_usual_strips,
     likely_causes,
     usual_holes,
+    usual_tilt,
 )
 from agrilog.review.eventlist import Event, events_frame
 from agrilog.review.events import disagreements, low_episodes
@@ -487,3 +489,19 @@ def test_an_event_without_a_cloud_of_its_own_gets_no_thumbnails(tmp_path):
     assert tilted.min_delta == 0.0 and dropout.min_delta is None
     thumbnails = _thumbnails({tilted.run: scored_run}, [tilted, dropout])
     assert set(thumbnails) == {tilted.number}
+
+
+def test_a_tilted_sensor_is_named_against_the_runs_own_ground_plane():
+    # A sensor knocked 7.5 degrees in pitch read "gap in the canopy" alone: the plane under it,
+    # which ingest measures in every frame, was not looked at.
+    usual = usual_tilt(window(20, health_pitch_deg=[0.0, 0.2] * 10, health_roll_deg=0.1))
+    assert usual == pytest.approx({"health_pitch_deg": 0.1, "health_roll_deg": 0.1})
+    knocked = window(health_pitch_deg=7.5, health_roll_deg=1.9)
+    causes, evidence = likely_causes(
+        knocked, [], Reference(None, None, None), LIMITS, tilt_usual=usual
+    )
+    assert causes == [SENSOR_TILTED]
+    assert evidence["pitch_deg"] == pytest.approx(7.5) and "roll_deg" not in evidence
+    # within three resolutions of the run's own plane (a sloping lane, a bump): nothing
+    bump = window(health_pitch_deg=1.4, health_roll_deg=2.9)
+    assert likely_causes(bump, [], Reference(None, None, None), LIMITS, tilt_usual=usual)[0] == []

@@ -23,6 +23,10 @@ simulator: clouds are compared with the *reference*, the run's own confident in-
 - **scattered drop-outs (rain, spray or a wet window)**: the one-point holes of the best
   returned beam (ingest's `health_holes`, `agrilog.runs.health`) exceed the reference's by
   `HOLES_MARGIN` of that beam's returns.
+- **sensor tilted off its mount**: the ground plane ingest fits under the sensor
+  (`health_pitch_deg`, `health_roll_deg`, in base_link axes, so a slope the robot stands on
+  tilts nothing) leans more than the reference's by `TILT_RESOLUTIONS` times the statistic's
+  resolution (`agrilog.model.health.RESOLUTION`): a knock, a loose bracket.
 - **row end in view**: when the episode ends, the sensor is closer to the row's far end (in the
   direction of travel) than the model's Hough region reaches, so the region already holds
   headland: delta falling there is the expected early warning, not a fault. An episode without
@@ -45,7 +49,7 @@ import pyarrow.parquet as pq
 
 from agrilog.errors import SchemaValidationError
 from agrilog.hough.transform import GROUND_PERCENTILE, GROUND_RADIUS, HoughParams, region_points
-from agrilog.model.health import LANE_STRIPS, unusual_width, usual_strips
+from agrilog.model.health import LANE_STRIPS, RESOLUTION, unusual_width, usual_strips
 from agrilog.runs.poses import REASON_DUPLICATE, REASON_STAMP_ORDER, REASON_UNDECODABLE
 from agrilog.runs.run import CLOUDS_FILE, Run
 
@@ -60,6 +64,8 @@ NEAR_MIN_POINTS = 20
 CANOPY_GAP_SHARE = 0.5
 LANE_BLOCKED_M = 0.2  # two strips of the lane: wider than one stray return
 HOLES_MARGIN = 0.03  # three holes in a hundred returns: three times the statistic's resolution
+TILT_RESOLUTIONS = 3  # as the holes' margin: three times the statistic's resolution
+TILT = ("health_pitch_deg", "health_roll_deg")
 REFERENCE_FRAMES = 100
 """At most this many confident in-row frames, evenly spread, make the reference."""
 
@@ -71,6 +77,7 @@ CANOPY_GAP = "gap in the canopy"
 ROW_END_IN_VIEW = "row end in view"
 LANE_BLOCKED = "something in the lane ahead (an obstacle)"
 SCATTERED_HOLES = "scattered drop-outs (rain, spray or a wet window)"
+SENSOR_TILTED = "sensor tilted off its mount"
 HOLES = "health_holes"
 NO_FIX_LOOKED_UP = (REASON_DUPLICATE, REASON_STAMP_ORDER, REASON_UNDECODABLE)
 """Drop reasons decided before (or instead of) a fix lookup: their empty fix says nothing."""
@@ -159,6 +166,17 @@ def usual_holes(frames: pd.DataFrame) -> float | None:
     return float(np.nanmedian(holes)) if np.isfinite(holes).any() else None
 
 
+def usual_tilt(frames: pd.DataFrame) -> dict[str, float]:
+    """The median pitch and roll of the reference frames (frames.parquet rows), where known."""
+    out = {}
+    for name in TILT:
+        if name in frames:
+            values = frames[name].to_numpy(float)
+            if np.isfinite(values).any():
+                out[name] = float(np.nanmedian(values))
+    return out
+
+
 def reference_frames(frames: pd.DataFrame, limit: int = REFERENCE_FRAMES) -> list[int]:
     """Up to `limit` frame numbers spread evenly over the given frames."""
     if frames.empty:
@@ -192,6 +210,7 @@ def likely_causes(
     lane_usual: int | None = None,
     lane_frames: pd.DataFrame | None = None,
     holes_usual: float | None = None,
+    tilt_usual: dict[str, float] | None = None,
 ) -> tuple[list[str], dict[str, object]]:
     """The causes the data supports for one episode, and the numbers behind them.
 
@@ -200,7 +219,8 @@ def likely_causes(
     the row's far end at the episode's end, `reach_m` how far ahead the Hough region reaches,
     `lane_usual` the lane strips the reference keeps blocked (`lane_usual_strips`), read on
     `lane_frames` (default: the window's kept frames; a caller leaves out those whose lane
-    reaches past the row end), `holes_usual` the reference's one-point holes (`usual_holes`).
+    reaches past the row end), `holes_usual` the reference's one-point holes (`usual_holes`),
+    `tilt_usual` its pitch and roll (`usual_tilt`).
     """
     causes: list[str] = []
     evidence: dict[str, object] = {}
@@ -242,6 +262,17 @@ def likely_causes(
             causes.append(SCATTERED_HOLES)
             evidence["holes_share"] = float(np.nanmedian(holes))
             evidence["reference_holes_share"] = holes_usual
+    tilted = {}
+    for name, usual in (tilt_usual or {}).items():
+        values = kept[name].to_numpy(float) if name in kept else np.array([])
+        if np.isfinite(values).any():
+            median = float(np.nanmedian(values))
+            if median >= usual + TILT_RESOLUTIONS * RESOLUTION[name]:
+                tilted[name.removeprefix("health_")] = median
+                tilted[f"reference_{name.removeprefix('health_')}"] = usual
+    if tilted:
+        causes.append(SENSOR_TILTED)
+        evidence.update(tilted)
     if not stats:
         return causes, evidence
     region = float(np.median([s.region for s in stats]))

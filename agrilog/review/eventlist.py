@@ -23,6 +23,7 @@ from agrilog.review.causes import (
     read_clouds,
     reference_frames,
     usual_holes,
+    usual_tilt,
 )
 from agrilog.review.events import CONFIDENT, Episode, Filled, pass_episodes
 from agrilog.review.timeline import iso_utc
@@ -143,6 +144,7 @@ def find_events(
         sees_headland.update(set(p.frames["frame"]) - set(inside["frame"]))
     lane_usual = lane_usual_strips(confident_frames[~confident_frames["frame"].isin(sees_headland)])
     holes_usual = usual_holes(confident_frames)
+    tilt_usual = usual_tilt(confident_frames)
     events = []
     for k, (p, filled, e) in enumerate(found):
         f = p.frames
@@ -176,6 +178,7 @@ def find_events(
             lane_usual=lane_usual,
             lane_frames=window[(window["status"] == "kept") & ~window["frame"].isin(sees_headland)],
             holes_usual=holes_usual,
+            tilt_usual=tilt_usual,
         )
         lon, lat = run.projection.to_lonlat(np.array([at["x"]]), np.array([at["y"]]))
         events.append(
