@@ -463,3 +463,38 @@ def test_a_curved_row_is_followed_along_its_own_line():
     # Heading across the row at the same points is still no normal frame.
     across = label_positions(arc[:, 0], arc[:, 1], tangent + np.pi / 2, zones, np.radians(20.0))
     assert (across["label"][inside] == "transition").all()
+
+
+def test_the_preview_maps_row_labels_do_not_overlap(tmp_path, monkeypatch):
+    # Three rows 1 m apart, each labelled at its start point: "r01", "r02" and "r03" ran into
+    # one another ("r0r0203") on label's preview map.
+    from types import SimpleNamespace
+
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+    from shapely.geometry import LineString
+
+    from agrilog.geo.field import Field, Row
+    from agrilog.labels.preview import _map
+
+    saved = []
+    monkeypatch.setattr(Figure, "savefig", lambda fig, *a, **k: saved.append(fig))
+    x0, y0 = 568720.0, 5434600.0
+    rows = tuple(
+        Row(f"r0{k + 1}", None, None, LineString([(x0 + k, y0), (x0 + k + 20, y0 + 80)]))
+        for k in range(3)
+    )
+    samples = pd.DataFrame({"run": "r", "label": "normal", "x": [x0 + 10], "y": [y0 + 40]})
+    runs = [SimpleNamespace(path=tmp_path / "r")]
+    _map(tmp_path / "map.png", runs, [Field(tmp_path / "f.geojson", rows, 32631)], samples, 5.0)
+    (fig,) = saved
+    canvas = FigureCanvasAgg(fig)
+    canvas.draw()
+    renderer = canvas.get_renderer()
+    ids = {r.row_id for r in rows}
+    labels = [t for ax in fig.axes for t in ax.texts if t.get_visible() and t.get_text() in ids]
+    assert len(labels) >= 2
+    boxes = [t.get_window_extent(renderer) for t in labels]
+    for i, a in enumerate(boxes):
+        for b in boxes[i + 1 :]:
+            assert not a.overlaps(b)

@@ -8,12 +8,12 @@ from typing import Any
 
 import numpy as np
 from matplotlib import colormaps
-from matplotlib.backends.backend_agg import FigureCanvasAgg
 from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 
 from agrilog.evaluation.passes import CORE, TRANSITION, UTURN, PassReport, broken_at_gaps
 from agrilog.geo.field import Field
+from agrilog.reports.figures import hide_overlapping
 from agrilog.reports.html import fmt_cell, write_page
 
 ZONE_COLOURS = {CORE: "#d9f0d3", TRANSITION: "#fee8c8", UTURN: "#f4f4f4"}
@@ -95,20 +95,6 @@ def timeline_figure(passes: list[PassReport], title: str) -> Figure:
 
 def _pct(value: float | None) -> str:
     return "-" if value is None else f"{value:.1%}"
-
-
-def hide_overlapping(fig: Figure, texts: list) -> None:
-    """Hide every label that would overlap one already kept (in drawing order)."""
-    canvas = FigureCanvasAgg(fig)
-    canvas.draw()  # lays the figure out, so the extents are final
-    renderer = canvas.get_renderer()
-    kept = []
-    for text in texts:
-        box = text.get_window_extent(renderer).expanded(1.1, 1.2)
-        if any(box.overlaps(other) for other in kept):
-            text.set_visible(False)
-        else:
-            kept.append(box)
 
 
 def map_figure(passes: list[PassReport], field: Field, epsg: int) -> Figure:

@@ -12,6 +12,7 @@ from matplotlib.figure import Figure
 from agrilog.geo.field import Field
 from agrilog.hough.transform import HoughParams, region_points
 from agrilog.labels.zones import ANOMALOUS, LABELS, NORMAL, TRANSITION, row_zones
+from agrilog.reports.figures import hide_overlapping
 from agrilog.runs.run import Run
 
 COLOURS = {NORMAL: "#1a9850", TRANSITION: "#fdae61", ANOMALOUS: "#d73027"}
@@ -63,15 +64,32 @@ def _map(
     """One panel per run: rows, corridors, shifted end points and the labelled trajectory."""
     fig = Figure(figsize=(8 * len(runs), 7), layout="constrained")
     axes = fig.subplots(1, len(runs), squeeze=False)[0]
+    labels = []  # each panel's row labels
     for ax, run, field in zip(axes, runs, fields, strict=True):
-        for zone in row_zones(field, shift):
+        texts = []
+        labels.append(texts)
+        for k, zone in enumerate(row_zones(field, shift)):
             xs, ys = zone.row.line.xy
             ax.plot(xs, ys, color="0.3", lw=1.2)
             ax.plot(*zone.corridor.exterior.xy, color="0.8", lw=0.6)
             if zone.shifted_ends is not None:
                 (a, b), (c, d) = zone.shifted_ends
                 ax.plot([a, c], [b, d], "k|", ms=10)
-            ax.annotate(zone.row.row_id, (xs[0], ys[0]), fontsize=7, color="0.3")
+            # Alternate ends, so neighbouring rows' labels start apart; overlapping ones are hidden.
+            at = 0 if k % 2 == 0 else -1
+            texts.append(
+                ax.text(
+                    xs[at],
+                    ys[at],
+                    zone.row.row_id,
+                    fontsize=7,
+                    color="0.3",
+                    ha="center",
+                    va="top" if k % 2 == 0 else "bottom",
+                    zorder=5,  # over the trajectory
+                    clip_on=True,
+                )
+            )
         part = samples[samples["run"] == run.path.name]
         for label in LABELS:
             mine = part[part["label"] == label]
@@ -83,6 +101,8 @@ def _map(
         ax.set_title(f"run {run.path.name}")
         ax.legend(loc="best", fontsize=8)
     fig.suptitle(f"Labelled trajectory; | marks the end points shifted {shift:g} m inwards")
+    for texts in labels:
+        hide_overlapping(fig, texts)
     fig.savefig(path, dpi=90)
 
 

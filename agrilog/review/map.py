@@ -16,8 +16,8 @@ from matplotlib.colors import Normalize
 from matplotlib.figure import Figure
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
-from agrilog.evaluation.figures import hide_overlapping
 from agrilog.geo.field import Field
+from agrilog.reports.figures import hide_overlapping
 from agrilog.review.eventlist import Event
 
 PALETTE = "cividis"
