@@ -356,3 +356,42 @@ def test_fuse_says_why_its_truth_columns_are_blank(field_run, small_trained, tmp
     )
     assert result.exit_code == 0, result.output
     assert "this run has no truth" not in " ".join(result.stdout.split())
+
+
+def test_the_fusion_plot_draws_no_signal_across_a_time_without_clouds(tmp_path, monkeypatch):
+    # A 3 s dropout in a row: GNSS, fused and delta were drawn as straight lines across it, as if
+    # the replay had gone on where no cloud came.
+    from matplotlib.figure import Figure
+
+    from agrilog.navigation.figures import write_fusion_plot
+    from agrilog.navigation.passes import FusionPass
+
+    saved = []
+    monkeypatch.setattr(Figure, "savefig", lambda fig, *a, **k: saved.append(fig))
+    t = np.round(np.r_[np.arange(0, 3, 0.1), np.arange(6, 9, 0.1)], 6)
+    value = np.linspace(-0.05, 0.05, t.size)
+    frames = pd.DataFrame(
+        {
+            "t_s": t,
+            "zone": "in_row_core",
+            "flag": True,
+            "delta": 0.9,
+            **{
+                f"{signal}_{kind}": value
+                for signal in ("gnss", "lidar", "fused")
+                for kind in ("lateral_m", "heading_rad")
+            },
+        }
+    )
+    write_fusion_plot(
+        tmp_path / "f.png", [FusionPass("r01", 0, frames, 1.0, 0.0, 0.0, None, {})], "run"
+    )
+    (fig,) = saved
+    lines = [line for ax in fig.axes for line in ax.lines if line.get_linestyle() == "-"]
+    drawn = [line for line in lines if line.get_label() in ("GNSS", "fused", "delta used")]
+    assert len(drawn) == 5  # GNSS and fused twice (lateral, heading), delta once
+    for line in drawn:
+        x = np.asarray(line.get_xdata(), float)
+        y = np.asarray(line.get_ydata(), float)
+        inside = (x > 2.95) & (x < 6.0)
+        assert inside.any() and np.isnan(y[inside]).all()

@@ -10,6 +10,7 @@ import numpy as np
 from matplotlib.figure import Figure
 
 from agrilog.evaluation.figures import zone_spans
+from agrilog.evaluation.passes import broken_at_gaps
 from agrilog.navigation.fusion import PAPER, VARIANCE
 from agrilog.navigation.passes import FusionPass
 from agrilog.reports.html import fmt_cell, write_page
@@ -32,14 +33,31 @@ def write_fusion_plot(path: Path, passes: list[FusionPass], title: str) -> None:
             (heading_ax, "heading_rad", np.degrees(1.0), "deg"),
         ):
             zone_spans(ax, t, f["zone"].to_numpy())
-            ax.plot(t, scale * f[f"gnss_{kind}"], color=COLOURS["gnss"], lw=1.2, label="GNSS")
+            # Lines stop where the clouds stopped: no signal is drawn across a time without any.
+            ax.plot(
+                *broken_at_gaps(t, scale * f[f"gnss_{kind}"]),
+                color=COLOURS["gnss"],
+                lw=1.2,
+                label="GNSS",
+            )
             ax.plot(
                 t, scale * f[f"lidar_{kind}"], ".", ms=2.5, color=COLOURS["lidar"], label="LiDAR"
             )
-            ax.plot(t, scale * f[f"fused_{kind}"], color=COLOURS["fused"], lw=1.6, label="fused")
+            ax.plot(
+                *broken_at_gaps(t, scale * f[f"fused_{kind}"]),
+                color=COLOURS["fused"],
+                lw=1.6,
+                label="fused",
+            )
             truth = f"truth_{kind}"
             if truth in f and f[truth].notna().any():
-                ax.plot(t, scale * f[truth], "--", color=COLOURS["truth"], lw=1, label="truth")
+                ax.plot(
+                    *broken_at_gaps(t, scale * f[truth]),
+                    "--",
+                    color=COLOURS["truth"],
+                    lw=1,
+                    label="truth",
+                )
             ax.set_ylabel(f"{kind.split('_')[0]} ({unit})")
             ax.grid(alpha=0.25)
             # Scaled to the rows' core: the turns' deviations would flatten the centimetres.
@@ -51,7 +69,7 @@ def write_fusion_plot(path: Path, passes: list[FusionPass], title: str) -> None:
         lateral_ax.legend(loc="upper right", fontsize=7, ncols=4)
         delta = f["delta_smooth"] if "delta_smooth" in f else f["delta"]
         zone_spans(delta_ax, t, f["zone"].to_numpy())
-        delta_ax.plot(t, delta, color="#7b3294", lw=1.5, label="delta used")
+        delta_ax.plot(*broken_at_gaps(t, delta), color="#7b3294", lw=1.5, label="delta used")
         delta_ax.step(t, f["flag"].astype(float), where="post", color="0.4", lw=1, label="flag")
         delta_ax.set_ylim(-0.05, 1.05)
         delta_ax.set_ylabel("delta")
