@@ -359,11 +359,13 @@ def _in_processes(
 ) -> None:
     # spawn, not fork: the parent may hold threads (numba, torch, pyarrow) a fork would copy.
     context = multiprocessing.get_context("spawn")
-    # The workers start with SIGINT blocked (a mask survives exec) until their handler is set.
-    _block_sigint(True)
     pool = ProcessPoolExecutor(
         min(workers, len(items)), mp_context=context, initializer=_worker_started
     )
+    # The workers start with SIGINT blocked (a mask survives exec) until their handler is set.
+    # Blocked only now: the pool's queues start multiprocessing's resource tracker, whose launch
+    # unblocks SIGINT again in this thread, and the workers themselves start at the submits.
+    _block_sigint(True)
     collected: set[int] = set()
     try:
         futures = {pool.submit(_worker_task, fn, item): k for k, item in enumerate(items)}

@@ -194,6 +194,45 @@ def test_ctrl_c_of_a_fleet_says_which_logs_are_kept(sim_mcap, tmp_path):
     assert not list(out.glob(".*")), "an interrupted task left its staging behind"
 
 
+def _starting_workers(parent: int) -> list[int]:
+    """The spawned worker processes of `parent` (Linux /proc), whether or not they have started."""
+    found = []
+    for entry in Path("/proc").iterdir():
+        try:
+            ppid = int((entry / "stat").read_text().rsplit(")", 1)[1].split()[1])
+            command = (entry / "cmdline").read_bytes()
+        except (OSError, ValueError, IndexError):
+            continue
+        if ppid == parent and b"spawn_main" in command:
+            found.append(int(entry.name))
+    return found
+
+
+@pytest.mark.skipif(not Path("/proc/self/stat").exists(), reason="finds the workers in /proc")
+def test_ctrl_c_while_a_fleets_workers_start_is_one_line(sim_mcap, tmp_path):
+    # A Ctrl-C that reaches the workers while they import (the first seconds of a fleet) raised
+    # KeyboardInterrupt in each, and each printed its traceback under the interrupt's line.
+    for name in ("a", "b"):
+        (tmp_path / "logs" / name).mkdir(parents=True)
+        (tmp_path / "logs" / name / "run.mcap").symlink_to(sim_mcap.log)
+    out = tmp_path / "runs"
+    proc = subprocess.Popen(
+        [sys.executable, "-m", "agrilog", "ingest", str(tmp_path / "logs"), "--each", "--out",
+         str(out), "--workers", "2", "-q"],
+        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=_default_sigint,  # noqa: PLW1509
+    )  # fmt: skip
+    end = time.monotonic() + 60
+    while len(_starting_workers(proc.pid)) < 2 and time.monotonic() < end:
+        assert proc.poll() is None, proc.stderr.read()
+        time.sleep(0.01)
+    os.killpg(proc.pid, signal.SIGINT)
+    assert proc.wait(timeout=60) == 130
+    said = proc.stderr.read()
+    assert "Traceback" not in said and said.count("\n") == 1, said
+    assert not out.exists() or not list(out.glob(".*")), "the interrupt left a staging folder"
+
+
 def test_killed_label_keeps_no_half_dataset(field_run, tmp_path):
     sim, run_dir = field_run
     out = tmp_path / "ds"
