@@ -52,6 +52,21 @@ def test_broken_field_or_truth_gives_its_exact_line(name, field_run, request, tm
     assert not out.exists() and not list(tmp_path.glob(".out.*"))
 
 
+def test_a_folder_given_as_truth_is_named_a_folder(field_run, model_dir, tmp_path):
+    # A folder named like a table (a partitioned parquet dataset) was "truth file not found".
+    sim, run_dir = field_run
+    folder = tmp_path / "truth.parquet"
+    folder.mkdir()
+    out = tmp_path / "out"
+    field = ["--field", str(sim.field), "--truth", str(folder)]
+    args = ["fuse", str(run_dir), "--model", str(model_dir), *field, "--out", str(out), "-q"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 1, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert lines == [f"error: {folder}: a directory; a truth is one .csv or .parquet file"]
+    assert not out.exists()
+
+
 def test_csv_truth_gives_the_numbers_of_the_parquet_truth(field_run, small_trained, tmp_path):
     sim, run_dir = field_run
     _, model = small_trained

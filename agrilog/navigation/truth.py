@@ -47,6 +47,8 @@ def _read(path: Path) -> pd.DataFrame:
     fmt = TRUTH_FORMATS.get(path.suffix.lower())
     if fmt is None:
         raise SchemaValidationError(f"{path}: a truth must be .csv or .parquet")
+    if path.is_dir():
+        raise SchemaValidationError(f"{path}: a directory; a truth is one .csv or .parquet file")
     if not path.is_file():
         raise SchemaValidationError(f"{path}: truth file not found")
     if path.stat().st_size == 0:
