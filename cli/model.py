@@ -286,7 +286,10 @@ def score_command(
         # even for one run: its partition, so a script's output does not change with the count.
         folder_out = out is not None and (out.is_dir() or not out.suffix)
         fleet = in_fleet(workers, scheduler, many=len(paths) > 1 or folder_out)
-        table_format = None if out is None else scores_format(out, fleet=fleet)
+        option = None  # what made one input a fleet score, for a refused --out to name
+        if len(paths) == 1 and not folder_out:
+            option = f"--workers {workers}" if scheduler is None else "--scheduler"
+        table_format = None if out is None else scores_format(out, fleet=fleet, option=option)
         if out is not None and not fleet:
             check_output_file(
                 out, (f".{table_format}",), force=force, ours=(SCORES_FILE, is_scores_file)
@@ -346,16 +349,24 @@ def _print_scores(summary: ScoreSummary, source: Path, out: Path | None) -> None
         console.print(f"[green]wrote[/] {out}")
 
 
-def scores_format(out: Path, *, fleet: bool) -> str:
-    """'parquet' or 'csv' from `--out`'s extension; anything else is refused before scoring."""
+def scores_format(out: Path, *, fleet: bool, option: str | None = None) -> str:
+    """'parquet' or 'csv' from `--out`'s extension; anything else is refused before scoring.
+
+    `option` is what made a single input's score a fleet's (`--workers 2`), for the refusal.
+    """
     from agrilog.errors import ConfigError
 
     suffix = out.suffix.lower()
     if fleet:
         if suffix not in ("", ".parquet"):
+            if option is not None:
+                why = f"{option} makes a fleet score"
+                alone = f" (one input without {option} is scored to a file)"
+            else:
+                why, alone = "several inputs or a folder as --out make a fleet score", ""
             raise ConfigError(
-                f"--out {out}: several inputs are written as a directory of parquet "
-                "partitions; name a directory"
+                f"--out {out}: {why}, a directory of parquet partitions: name it without an "
+                f"extension, or with .parquet{alone}"
             )
         return "parquet"
     if suffix not in (".parquet", ".csv"):

@@ -223,6 +223,22 @@ def test_a_folder_of_one_run_scores_as_a_folder_of_many(field_run, small_trained
     assert [p.name for p in (tmp_path / "s").iterdir()] == ["run=a"]
 
 
+def test_a_csv_refused_for_one_run_with_workers_names_the_workers(
+    field_run, small_trained, tmp_path
+):
+    # One run with --workers 2 is a fleet score: its refusal of a .csv said "several inputs".
+    _, run_dir = field_run
+    model = str(small_trained[1].out_dir)
+    out = tmp_path / "scores.csv"
+    args = ["score", str(run_dir), "-m", model, "--out", str(out), "--workers", "2", "-q"]
+    result = runner.invoke(app, args)
+    assert result.exit_code == 1, result.output
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert len(lines) == 1 and "several inputs" not in lines[0], lines
+    assert lines[0].startswith(f"error: --out {out}: --workers 2 makes a fleet score"), lines
+    assert not out.exists()
+
+
 def test_linked_recordings_are_found_and_a_folder_of_them_is_named(fleet_logs, tmp_path):
     # A folder of links to recordings (one a link back up the tree): --each finds each once;
     # inspect, which reads one log, says what the folder holds instead of "no log".
