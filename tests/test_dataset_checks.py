@@ -88,3 +88,23 @@ def test_images_stored_as_bytes_are_refused_as_such(tmp_path):
     assert result.exit_code == 1 and not out.exists()
     said = " ".join(result.output.split())
     assert f"{part}: unreadable dataset samples (its image column is binary, not a list" in said
+
+
+@pytest.mark.parametrize(("fmt", "samples"), [("parquet", "samples"), ("npz", "samples.npz")])
+def test_a_dataset_without_its_samples_says_they_are_missing(tmp_path, fmt, samples):
+    # A dataset.json copied without samples/ was "unreadable dataset samples (ds/samples)".
+    import shutil
+
+    data = handwritten.write(tmp_path / "ds", fmt)
+    if fmt == "parquet":
+        shutil.rmtree(data / samples)
+    else:
+        (data / samples).unlink()
+    out = tmp_path / "m"
+    result = runner.invoke(app, ["train", str(data), "--out", str(out), *TRAIN])
+    lines = [line for line in result.output.splitlines() if line.strip()]
+    assert result.exit_code == 1 and not out.exists()
+    assert lines == [
+        f"error: {data / samples}: missing: the dataset's {fmt} samples are not there "
+        "(moved or deleted?)"
+    ]

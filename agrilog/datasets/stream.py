@@ -109,6 +109,10 @@ def open_samples(path: Path) -> SampleReader:
     manifest = read_input_manifest(path, "dataset")
     fmt = manifest["format"]
     where = path / SAMPLE_FILES[fmt]
+    if not where.exists():  # pyarrow's words for it were the path alone
+        raise SchemaValidationError(
+            f"{where}: missing: the dataset's {fmt} samples are not there (moved or deleted?)"
+        )
     try:
         tables, files = _parquet_meta(where) if fmt == "parquet" else _npz_meta(where)
     except (OSError, KeyError, ValueError, pa.ArrowException) as err:
