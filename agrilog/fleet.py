@@ -17,6 +17,7 @@ import glob
 import multiprocessing
 import os
 import signal
+import threading
 import time
 from collections.abc import Callable, Iterable, Sequence
 from concurrent.futures import ProcessPoolExecutor, as_completed
@@ -377,14 +378,36 @@ def _in_processes(
         for child in multiprocessing.active_children():  # a kill -INT of the parent alone
             with contextlib.suppress(ProcessLookupError):
                 os.kill(child.pid, signal.SIGINT)
-        pool.shutdown(wait=True, cancel_futures=True)  # running tasks clean up and return
+        _shutdown_whole(pool)  # running tasks clean up and return
         for future, k in futures.items():  # a task may have finished as the interrupt came
             if k not in collected and future.done() and not future.cancelled():
                 done(k, _collected(future))
         raise
     finally:
         _block_sigint(False)
+        _shutdown_whole(pool)
+
+
+def _shutdown_whole(pool: ProcessPoolExecutor) -> None:
+    """Shut the pool down, its workers joined: a Ctrl-C or SIGTERM meanwhile waits for the end.
+
+    One raised inside the join (CPython's Thread.join) marks the pool's manager thread stopped
+    while it runs: the workers and the pool's queues then outlived the exit, and the resource
+    tracker printed "leaked semaphore objects" under the interrupt's line.
+    """
+    if threading.current_thread() is not threading.main_thread():  # handlers are main's only
         pool.shutdown(wait=True, cancel_futures=True)
+        return
+    held: list[int] = []
+    kinds = [getattr(signal, name) for name in ("SIGINT", "SIGTERM") if hasattr(signal, name)]
+    before = {kind: signal.signal(kind, lambda signum, _: held.append(signum)) for kind in kinds}
+    try:
+        pool.shutdown(wait=True, cancel_futures=True)
+    finally:
+        for kind, handler in before.items():
+            signal.signal(kind, handler)
+    if held:
+        signal.raise_signal(held[0])  # now as it would have been
 
 
 def _block_sigint(block: bool) -> None:

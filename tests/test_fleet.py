@@ -320,6 +320,26 @@ except KeyboardInterrupt:
     assert done.stdout.strip() == "raised again" and done.stderr == "", done.stderr
 
 
+def test_ctrl_c_while_the_pool_shuts_down_still_ends_the_workers(monkeypatch):
+    # The tasks done, a Ctrl-C that landed in the pool's closing join left the workers and the
+    # pool's queues alive past the exit: "resource_tracker: ... 5 leaked semaphore objects".
+    import multiprocessing
+    import signal
+    from concurrent.futures import ProcessPoolExecutor
+
+    real = ProcessPoolExecutor.shutdown
+
+    def ctrl_c_comes(self, *args, **kwargs):
+        os.kill(os.getpid(), signal.SIGINT)
+        return real(self, *args, **kwargs)
+
+    monkeypatch.setattr(ProcessPoolExecutor, "shutdown", ctrl_c_comes)
+    with pytest.raises(KeyboardInterrupt):
+        run_tasks(_fails_on_three, [1, 2], ["a", "b"], workers=2)
+    monkeypatch.undo()
+    assert not multiprocessing.active_children()
+
+
 def test_a_tasks_system_error_is_told_in_the_systems_words():
     import errno
 
