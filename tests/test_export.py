@@ -156,6 +156,14 @@ def test_export_gives_foxglove_a_map_track_rows_and_events(exported, field_run):
         assert float(event["duration_s"]) >= 0.5
         assert pd.Timestamp(event["start_utc"]) == pd.Timestamp(int(event["start_ns"]), tz="UTC")
 
+    # ...written among the frames at their time: read in file order, the log never steps back
+    # (the events went first, and the first chunk spanned the whole run)
+    with out.open("rb") as stream:
+        in_file_order = [
+            m.log_time for _, _, m in make_reader(stream).iter_messages(log_time_order=False)
+        ]
+    assert in_file_order == sorted(in_file_order)
+
     # PlotJuggler's clock time: a UTC timestamp column, and ISO-8601 text beside it.
     timeline = pd.read_parquet(out.with_suffix(".parquet"))
     assert str(timeline["time_utc"].dtype) == "datetime64[ns, UTC]"

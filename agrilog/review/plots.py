@@ -108,7 +108,8 @@ def timeline_figure(
     ax_d.axhline(0.5, color="k", lw=0.6, ls=":")
     ax_d.set_ylim(-0.05, 1.18)
     ax_d.set_ylabel("delta")
-    ax_d.legend(loc="lower right", fontsize=7)
+    # Beside the panel, as the fix strip's: inside it, it hid the delta of the last headland.
+    ax_d.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7, frameon=False)
     ax_d.set_title(f"{title}   (green: in-row core; red: events, numbered)", fontsize=10)
     all_clock = _clock(frames["stamp_ns"].to_numpy())
     _bands(ax_fix, all_clock, fix_class(frames, limits), FIX_COLOURS)

@@ -282,6 +282,7 @@ def export_review(
                 ]
                 rows = factory.line_strips(t0, "map", strips, width_m=0.15, rgba=ROW_RGBA)
                 writer.write("/agrilog/rows", t0, factory.serialize(rows, MARKERS_TYPE))
+            event_messages: list[tuple[int, bytes]] = []
             for number, episode in enumerate(episodes, 1):
                 first = scored.iloc[episode.first_frame]
                 event = {
@@ -298,16 +299,19 @@ def export_review(
                 }
                 writer.add_metadata("agrilog.event", event)
                 text = event_text(number, episode)
-                writer.write(
-                    "/agrilog/events",
-                    episode.start_ns,
-                    factory.serialize(factory.string(text), STRING_TYPE),
+                event_messages.append(
+                    (episode.start_ns, factory.serialize(factory.string(text), STRING_TYPE))
                 )
+            # Each event goes in among the frames at its time, so the file runs in time order
+            # and its first chunk does not span the whole run.
+            event_messages.sort(key=lambda m: m[0])
             for frame, points in run.iter_clouds():
                 if frame not in by_frame.index:
                     continue
                 row = by_frame.loc[frame]
                 stamp = int(row["stamp_ns"])
+                while event_messages and event_messages[0][0] <= stamp:
+                    writer.write("/agrilog/events", *event_messages.pop(0))
                 xyz = (
                     float(row["x"] - origin[0]),
                     float(row["y"] - origin[1]),
@@ -334,6 +338,8 @@ def export_review(
                     messages.append(("/agrilog/label_code", factory.float64(LABEL_CODES[label])))
                 for topic, message in messages:
                     writer.write(topic, stamp, factory.serialize(message, TOPICS[topic]))
+            for stamp, message in event_messages:  # events after the last frame written
+                writer.write("/agrilog/events", stamp, message)
         finally:
             writer.close()
         with atomic_output_file(timeline_path) as table:
