@@ -45,8 +45,7 @@ def demo_command(
 ) -> None:
     """Simulate a narrow and a wide vineyard, ingest, label, train, review and replay the test rows.
 
-    The rows bend a little and their surveyed end points are 0.2 m off, as in a real field: the
-    fusion replay shows what trusting the LiDAR by delta gains over GNSS alone.
+    The rows bend and their surveyed ends are 0.2 m off: the replay shows what fusion gains.
     """
     from agrilog.pipeline import DemoConfig, check_demo, run_demo
 

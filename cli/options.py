@@ -72,6 +72,8 @@ def usage_errors() -> Iterator[None]:
 
 def span(text: str, option: str) -> tuple[float, float]:
     """'25' or '60-100' as (min, max), or fail naming the option."""
+    if text.strip().startswith("-"):
+        raise typer.BadParameter(f"{option} {text!r}: a length is positive (m)")
     try:
         values = [float(p) for p in text.split("-")]
     except ValueError:

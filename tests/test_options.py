@@ -56,6 +56,15 @@ def test_a_value_that_is_not_finite_is_a_usage_error(args, option):
     assert "Traceback" not in result.output
 
 
+@pytest.mark.parametrize("length", ["-3", "-60-100"])
+def test_a_negative_row_length_is_named_negative(length):
+    # '-3' was told "expected a finite length": -3 is finite; it is negative.
+    result = runner.invoke(app, ["simulate", "s", "--row-length", length])
+    assert result.exit_code == 2, result.output
+    said = " ".join(result.output.split())
+    assert f"--row-length '{length}': a length is positive (m)" in said, said
+
+
 def test_one_place_decides_serial_or_fleet():
     assert not in_fleet(1, None)
     assert in_fleet(2, None) and in_fleet(1, "tcp://host:8786") and in_fleet(1, None, many=True)
