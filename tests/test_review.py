@@ -426,3 +426,25 @@ def test_a_geopackage_gdal_cannot_write_is_one_line_naming_it(tmp_path, monkeypa
     else:
         assert "No space left on device (free some space" in line, line
     assert not target.exists()
+
+
+def test_season_says_a_bad_field_once_not_once_per_run(small_trained, field_run, tmp_path):
+    # A field of Polygons, two runs: its one error was said twice on one long line.
+    from agrilog.errors import AgrilogError
+    from agrilog.review.season import season
+
+    _, model = small_trained
+    _, run_dir = field_run
+    second = tmp_path / "runs" / "second"
+    shutil.copytree(run_dir, second)
+    ring = [[3.94, 49.06], [3.941, 49.06], [3.941, 49.061], [3.94, 49.06]]
+    polygons = tmp_path / "poly.geojson"
+    polygons.write_text(json.dumps({"type": "FeatureCollection", "features": [
+        {"type": "Feature", "properties": {"id": "r01"},
+         "geometry": {"type": "Polygon", "coordinates": [ring]}},
+    ]}))  # fmt: skip
+    with pytest.raises(AgrilogError) as err:
+        season([run_dir, second], model.out_dir, polygons, tmp_path / "s")
+    said = str(err.value)
+    assert said.startswith("no run of the season could be reviewed, all 2 for one reason: ")
+    assert said.count(str(polygons)) == 1, said

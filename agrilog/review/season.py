@@ -178,6 +178,12 @@ def season(
     )
     done = sorted((o.value for o in outcomes if o.ok), key=lambda v: (v["start_ns"], v["run"]))
     if not done:
+        errors = {o.error for o in outcomes}
+        if len(errors) == 1 and len(outcomes) > 1:  # a bad field or model: said once
+            raise AgrilogError(
+                f"no run of the season could be reviewed, all {len(outcomes)} for one reason: "
+                + errors.pop()
+            )
         raise AgrilogError(
             "no run of the season could be reviewed: "
             + "; ".join(f"{o.name}: {o.error}" for o in outcomes)
