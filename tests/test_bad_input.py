@@ -880,3 +880,17 @@ def test_a_heading_topic_with_heading_from_track_is_refused_not_ignored(tmp_path
     result = run_cli("ingest", tmp_path / "run.mcap", "--out", tmp_path / "run", *args)
     assert result.exit_code == 2 and "--heading-topic /imu would be ignored" in result.output
     assert not (tmp_path / "run").exists()
+
+
+@pytest.mark.parametrize("table", ["clouds.parquet", "frames.parquet"])
+def test_a_run_missing_a_table_says_it_is_missing(tmp_path, field_run, quick_model, table):
+    # A run copied without clouds.parquet was 'unreadable ([Errno 2] Failed to open local
+    # file ...)', Arrow's words.
+    _, run_dir = field_run
+    copy = tmp_path / "run"
+    shutil.copytree(run_dir, copy)
+    (copy / table).unlink()
+    result = run_cli("score", copy, "--model", quick_model, "--out", tmp_path / "s.parquet")
+    assert result.exit_code == 1 and "Traceback" not in result.output
+    said = " ".join(result.output.split())
+    assert f"{copy / table}: missing from the run directory (copied in part?)" in said, said

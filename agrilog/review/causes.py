@@ -47,11 +47,10 @@ import pandas as pd
 import pyarrow as pa
 import pyarrow.parquet as pq
 
-from agrilog.errors import SchemaValidationError
 from agrilog.hough.transform import GROUND_PERCENTILE, GROUND_RADIUS, HoughParams, region_points
 from agrilog.model.health import LANE_STRIPS, RESOLUTION, unusual_width, usual_strips
 from agrilog.runs.poses import REASON_DUPLICATE, REASON_STAMP_ORDER, REASON_UNDECODABLE
-from agrilog.runs.run import CLOUDS_FILE, Run
+from agrilog.runs.run import CLOUDS_FILE, Run, unreadable_table
 
 FIX_STALE_S = 0.5
 SECTORS = 8
@@ -117,7 +116,7 @@ def read_clouds(run: Run, frames: Iterable[int]) -> dict[int, np.ndarray]:
     try:
         table = pq.read_table(run.path / CLOUDS_FILE, filters=[("frame", "in", wanted)])
     except (OSError, pa.ArrowException) as err:
-        raise SchemaValidationError(f"{run.path / CLOUDS_FILE}: unreadable ({err})") from err
+        raise unreadable_table(run.path / CLOUDS_FILE, err) from err
     frame = table.column("frame").to_numpy()
     pts = np.column_stack([table.column(c).to_numpy() for c in ("x", "y", "z", "intensity")])
     order = np.argsort(frame, kind="stable")

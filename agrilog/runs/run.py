@@ -168,7 +168,7 @@ class Run:
         try:
             parquet = pq.ParquetFile(self.path / CLOUDS_FILE)
         except (OSError, pa.ArrowException) as err:
-            raise SchemaValidationError(f"{self.path / CLOUDS_FILE}: unreadable ({err})") from err
+            raise unreadable_table(self.path / CLOUDS_FILE, err) from err
         carry_frame, carry = None, []
         for group in range(parquet.num_row_groups):
             try:
@@ -197,6 +197,15 @@ class Run:
             yield carry_frame, np.concatenate(carry)
 
 
+def unreadable_table(path: Path, err: Exception) -> SchemaValidationError:
+    """The error for a run's parquet table that cannot be read: missing, or what Arrow said."""
+    if not path.exists():
+        return SchemaValidationError(
+            f"{path}: missing from the run directory (copied in part?); ingest the log again"
+        )
+    return SchemaValidationError(f"{path}: unreadable ({err})")
+
+
 def load_run(path: Path) -> Run:
     """Open a run directory written by `agrilog ingest`."""
     path = Path(path)
@@ -204,6 +213,6 @@ def load_run(path: Path) -> Run:
     try:
         frames = pd.read_parquet(path / FRAMES_FILE)
     except (OSError, pa.ArrowException) as err:
-        raise SchemaValidationError(f"{path / FRAMES_FILE}: unreadable ({err})") from err
+        raise unreadable_table(path / FRAMES_FILE, err) from err
     require_columns(path / FRAMES_FILE, frames.columns, FRAME_KEYS, "a run's frame table")
     return Run(path=path, manifest=manifest, frames=frames)
