@@ -29,6 +29,8 @@ from agrilog.evaluation.passes import (
 from agrilog.geo.field import Field, Row
 from agrilog.manifest import validate
 
+from .figure_checks import assert_labels_apart, close_rows
+
 
 def hand_made(delta_of_t):
     """A 10 s pass at 10 Hz and 1 m/s; the flag is up from 3 s to 8 s."""
@@ -478,26 +480,13 @@ def test_rows_the_model_was_trained_on_are_warned_about_whatever_the_field_says(
 def test_the_maps_row_labels_do_not_overlap(tmp_path, monkeypatch):
     # Three rows 1 m apart, each labelled at its start point: "r01", "r02" and "r03" ran into
     # one another ("r0r02r03") on evaluate's map.
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
     from agrilog.evaluation.figures import write_map
 
     saved = []
     monkeypatch.setattr(Figure, "savefig", lambda fig, *a, **k: saved.append(fig))
-    x0, y0 = 568720.0, 5434600.0
-    rows = tuple(
-        Row(f"r0{k + 1}", None, None, LineString([(x0 + k, y0), (x0 + k + 20, y0 + 80)]))
-        for k in range(3)
-    )
+    rows = close_rows()
     write_map(tmp_path / "map.png", [], Field(tmp_path / "f.geojson", rows, 32631), 32631)
     (fig,) = saved
-    canvas = FigureCanvasAgg(fig)
-    canvas.draw()
-    renderer = canvas.get_renderer()
-    labels = [t for ax in fig.axes for t in ax.texts if t.get_visible() and t.get_text()]
-    assert len(labels) >= 2
-    boxes = [t.get_window_extent(renderer) for t in labels]
-    for i, a in enumerate(boxes):
-        for b in boxes[i + 1 :]:
-            assert not a.overlaps(b)
+    assert_labels_apart(fig, {r.row_id for r in rows})

@@ -17,6 +17,8 @@ from agrilog.labels.label import label_runs
 from agrilog.manifest import load_schema, validate
 from agrilog.runs.run import load_run
 
+from .figure_checks import X0, Y0, assert_labels_apart, close_rows
+
 SHIFT = 5.0
 GATE = np.radians(20.0)
 
@@ -470,31 +472,16 @@ def test_the_preview_maps_row_labels_do_not_overlap(tmp_path, monkeypatch):
     # one another ("r0r0203") on label's preview map.
     from types import SimpleNamespace
 
-    from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
-    from shapely.geometry import LineString
 
-    from agrilog.geo.field import Field, Row
+    from agrilog.geo.field import Field
     from agrilog.labels.preview import _map
 
     saved = []
     monkeypatch.setattr(Figure, "savefig", lambda fig, *a, **k: saved.append(fig))
-    x0, y0 = 568720.0, 5434600.0
-    rows = tuple(
-        Row(f"r0{k + 1}", None, None, LineString([(x0 + k, y0), (x0 + k + 20, y0 + 80)]))
-        for k in range(3)
-    )
-    samples = pd.DataFrame({"run": "r", "label": "normal", "x": [x0 + 10], "y": [y0 + 40]})
+    rows = close_rows()
+    samples = pd.DataFrame({"run": "r", "label": "normal", "x": [X0 + 10], "y": [Y0 + 40]})
     runs = [SimpleNamespace(path=tmp_path / "r")]
     _map(tmp_path / "map.png", runs, [Field(tmp_path / "f.geojson", rows, 32631)], samples, 5.0)
     (fig,) = saved
-    canvas = FigureCanvasAgg(fig)
-    canvas.draw()
-    renderer = canvas.get_renderer()
-    ids = {r.row_id for r in rows}
-    labels = [t for ax in fig.axes for t in ax.texts if t.get_visible() and t.get_text() in ids]
-    assert len(labels) >= 2
-    boxes = [t.get_window_extent(renderer) for t in labels]
-    for i, a in enumerate(boxes):
-        for b in boxes[i + 1 :]:
-            assert not a.overlaps(b)
+    assert_labels_apart(fig, {r.row_id for r in rows})

@@ -13,7 +13,7 @@ from matplotlib.figure import Figure
 
 from agrilog.evaluation.passes import CORE, TRANSITION, UTURN, PassReport, broken_at_gaps
 from agrilog.geo.field import Field
-from agrilog.reports.figures import hide_overlapping
+from agrilog.reports.figures import hide_overlapping, row_label
 from agrilog.reports.html import fmt_cell, write_page
 
 ZONE_COLOURS = {CORE: "#d9f0d3", TRANSITION: "#fee8c8", UTURN: "#f4f4f4"}
@@ -105,21 +105,7 @@ def map_figure(passes: list[PassReport], field: Field, epsg: int) -> Figure:
     for k, row in enumerate(field.rows):
         xs, ys = row.line.xy
         ax.plot(xs, ys, color="0.35", lw=1)
-        # Alternate ends, so neighbouring rows' labels start apart; overlapping ones are hidden.
-        at = 0 if k % 2 == 0 else -1
-        texts.append(
-            ax.text(
-                xs[at],
-                ys[at],
-                row.row_id,
-                fontsize=7,
-                color="0.35",
-                ha="center",
-                va="top" if k % 2 == 0 else "bottom",
-                zorder=5,  # over the track
-                clip_on=True,
-            )
-        )
+        texts.append(row_label(ax, k, row.line, row.row_id, color="0.35"))
     norm, cmap = Normalize(0, 1), colormaps["RdYlGn"]
     points = None
     for p in passes:

@@ -12,7 +12,7 @@ from matplotlib.figure import Figure
 from agrilog.geo.field import Field
 from agrilog.hough.transform import HoughParams, region_points
 from agrilog.labels.zones import ANOMALOUS, LABELS, NORMAL, TRANSITION, row_zones
-from agrilog.reports.figures import hide_overlapping
+from agrilog.reports.figures import hide_overlapping, row_label
 from agrilog.runs.run import Run
 
 COLOURS = {NORMAL: "#1a9850", TRANSITION: "#fdae61", ANOMALOUS: "#d73027"}
@@ -75,21 +75,7 @@ def _map(
             if zone.shifted_ends is not None:
                 (a, b), (c, d) = zone.shifted_ends
                 ax.plot([a, c], [b, d], "k|", ms=10)
-            # Alternate ends, so neighbouring rows' labels start apart; overlapping ones are hidden.
-            at = 0 if k % 2 == 0 else -1
-            texts.append(
-                ax.text(
-                    xs[at],
-                    ys[at],
-                    zone.row.row_id,
-                    fontsize=7,
-                    color="0.3",
-                    ha="center",
-                    va="top" if k % 2 == 0 else "bottom",
-                    zorder=5,  # over the trajectory
-                    clip_on=True,
-                )
-            )
+            texts.append(row_label(ax, k, zone.row.line, zone.row.row_id, color="0.3"))
         part = samples[samples["run"] == run.path.name]
         for label in LABELS:
             mine = part[part["label"] == label]

@@ -17,7 +17,7 @@ from matplotlib.figure import Figure
 from mpl_toolkits.axes_grid1.anchored_artists import AnchoredSizeBar
 
 from agrilog.geo.field import Field
-from agrilog.reports.figures import hide_overlapping
+from agrilog.reports.figures import hide_overlapping, row_label
 from agrilog.review.eventlist import Event
 
 PALETTE = "cividis"
@@ -68,21 +68,7 @@ def write_map(
     ax.autoscale_view()
     texts = []
     for k, row in enumerate(field.rows):
-        # Alternate ends, so neighbouring rows' labels start apart.
-        (x, y) = row.line.coords[0] if k % 2 == 0 else row.line.coords[-1]
-        texts.append(
-            ax.text(
-                x - ox,
-                y - oy,
-                row.row_id,
-                fontsize=7,
-                color="0.25",
-                ha="center",
-                va="top" if k % 2 == 0 else "bottom",
-                zorder=5,
-                clip_on=True,
-            )
-        )
+        texts.append(row_label(ax, k, row.line, row.row_id, color="0.25", offset=(ox, oy)))
     hide_overlapping(fig, texts)  # draws the figure: the limits are final after it
     xmin, xmax = ax.get_xlim()
     length = nice_length(xmax - xmin)
