@@ -167,11 +167,11 @@ def test_a_command_started_with_the_signals_blocked_still_stops(sim_mcap, tmp_pa
     assert not out.exists() and not _leftovers(tmp_path, "run")
 
 
-def test_ctrl_c_of_a_fleet_says_which_logs_are_kept(sim_mcap, tmp_path):
-    # The terminal sends Ctrl-C to the whole group: the parent and its worker processes.
-    for name in ("a", "b", "c"):
+def _fleet_ingest(log: Path, tmp_path: Path, names: tuple[str, ...]):
+    """`ingest --each --workers 2` of the log under each name, started in its own group."""
+    for name in names:
         (tmp_path / "logs" / name).mkdir(parents=True)
-        (tmp_path / "logs" / name / "run.mcap").symlink_to(sim_mcap.log)
+        (tmp_path / "logs" / name / "run.mcap").symlink_to(log)
     out = tmp_path / "runs"
     proc = subprocess.Popen(
         [sys.executable, "-m", "agrilog", "ingest", str(tmp_path / "logs"), "--each", "--out",
@@ -179,6 +179,12 @@ def test_ctrl_c_of_a_fleet_says_which_logs_are_kept(sim_mcap, tmp_path):
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
         preexec_fn=_default_sigint,  # noqa: PLW1509
     )  # fmt: skip
+    return out, proc
+
+
+def test_ctrl_c_of_a_fleet_says_which_logs_are_kept(sim_mcap, tmp_path):
+    # The terminal sends Ctrl-C to the whole group: the parent and its worker processes.
+    out, proc = _fleet_ingest(sim_mcap.log, tmp_path, ("a", "b", "c"))
     _wait_for("runs/[!.]*/run.json", tmp_path, proc)  # the first log is done, the others are not
     os.killpg(proc.pid, signal.SIGINT)
     assert proc.wait(timeout=60) == 130
@@ -212,16 +218,7 @@ def _starting_workers(parent: int) -> list[int]:
 def test_ctrl_c_while_a_fleets_workers_start_is_one_line(sim_mcap, tmp_path):
     # A Ctrl-C that reaches the workers while they import (the first seconds of a fleet) raised
     # KeyboardInterrupt in each, and each printed its traceback under the interrupt's line.
-    for name in ("a", "b"):
-        (tmp_path / "logs" / name).mkdir(parents=True)
-        (tmp_path / "logs" / name / "run.mcap").symlink_to(sim_mcap.log)
-    out = tmp_path / "runs"
-    proc = subprocess.Popen(
-        [sys.executable, "-m", "agrilog", "ingest", str(tmp_path / "logs"), "--each", "--out",
-         str(out), "--workers", "2", "-q"],
-        stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
-        preexec_fn=_default_sigint,  # noqa: PLW1509
-    )  # fmt: skip
+    out, proc = _fleet_ingest(sim_mcap.log, tmp_path, ("a", "b"))
     end = time.monotonic() + 60
     while len(_starting_workers(proc.pid)) < 2 and time.monotonic() < end:
         assert proc.poll() is None, proc.stderr.read()
