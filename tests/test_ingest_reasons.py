@@ -967,6 +967,22 @@ def test_a_few_wrong_stamps_in_a_row_cost_those_messages_not_the_rest_of_the_run
     assert (frames["status"] == "kept").sum() == 60 - len(dropped)
 
 
+@pytest.mark.parametrize("leapt", [1, 3])
+def test_wrong_fix_stamps_in_a_split_file_are_no_second_recording(tmp_path, leapt):
+    # A recording split in two, the first part with one (or a few) fixes stamped 1000 s ahead:
+    # the leapt stamp stood as the first file's latest fix, so the second file's fixes
+    # "overlapped" it and the split recording was refused as two recordings of one time.
+    f = factory()
+    msgs = _moving_run(f, 6.0)
+    for msg in [m[3] for m in msgs if m[1] == FIX_TYPE and m[2] > T0 + SECOND][:leapt]:
+        msg.header.stamp.sec += 1000
+    first = write_log(tmp_path / "part_0.mcap", [m for m in msgs if m[2] < T0 + 3 * SECOND])
+    second = write_log(tmp_path / "part_1.mcap", [m for m in msgs if m[2] >= T0 + 3 * SECOND])
+    run = ingest([first, second], tmp_path / "run")
+    assert (run.frames["status"] == "kept").all(), run.frames["reason"].value_counts()
+    assert _warned(run, f"/gps/fix: {leapt} fixes are stamped before")
+
+
 def test_a_clock_that_moves_on_for_good_costs_one_message_of_each_stream(tmp_path):
     # From 3 s on every header stamp is 30 s later (the robot's clock set forward), the log's
     # time runs on: after the first message of each topic there, the stamps are followed.

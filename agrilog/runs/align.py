@@ -423,10 +423,18 @@ class StreamAligner:
 
     def _add_fix(self, stamp: int, msg: Any, source: int, log_time: int) -> None:
         row = fix_row(stamp, msg)
+        last_before = self.fix_last_by_source.get(source)
         if self._repeats_another_log(row, source):
             return  # the same fix in two split files that overlap: kept once
         number = len(self.fixes) + self.fix_order.early + 1
         if self.config.time_source == "header" and self.fix_order.is_early(stamp, number, log_time):
+            if self.fix_order.latest is not None and stamp > self.fix_order.latest:
+                # A leapt stamp is not where this log's fixes are: the next split file's
+                # fixes would overlap it and be taken for another recording's.
+                if last_before is None:
+                    del self.fix_last_by_source[source]
+                else:
+                    self.fix_last_by_source[source] = last_before
             return  # a fix stamped before the last one: skipped, and counted
         if self.fix_order.returned:  # back from a few leapt stamps: the fixes they gave go
             self.fix_order.returned = False
@@ -435,6 +443,8 @@ class StreamAligner:
             del self.fixes[cut:], self.fix_t[cut:]
             alt = bisect.bisect_right(self.alt_t, stamp)
             del self.alt_t[alt:], self.alt_v[alt:]
+            for k, last in self.fix_last_by_source.items():  # nor are those of the leap
+                self.fix_last_by_source[k] = min(last, stamp)
         if self._restamps_the_last(row):
             return
         self.last_fix_stamp = stamp
