@@ -176,10 +176,10 @@ def _condition_numbers(report_dir: Path, truth_path: Path, column: str) -> dict[
         "intervals": len(intervals),
         "each": _each_interval(frames, truth, intervals, column),
     }
-    if seen is not None:
+    if seen is not None:  # of the intervals the reviewed passes hold, as the latencies
+        reviewed = [frames["stamp_ns"].between(a, b) for a, b in intervals]
         out["never_in_view"] = sum(
-            not frames["in_view"][(frames["stamp_ns"] >= a) & (frames["stamp_ns"] <= b)].any()
-            for a, b in intervals
+            inside.any() and not frames["in_view"][inside].any() for inside in reviewed
         )
     for rule in RULES:
         delta = frames[f"delta_{rule}"].to_numpy()

@@ -215,10 +215,13 @@ def test_obstacle_rays_count_what_nothing_hides():
     cube = np.array([[OBSTACLE_BOX, 5.0, 6.0, -0.5, 0.5, 1.0]])
     origin = np.array([0.0, 0.0, 0.5])
     inside = int((np.abs(np.degrees(az)) < np.degrees(np.arctan(0.5 / 5.0))).sum())
-    assert obstacle_rays(rays, origin, cube, (0.3, 100.0)) == inside
-    assert obstacle_rays(rays, origin, cube, (0.3, 4.0)) == 0  # beyond the sensor's range
+    still = np.zeros(az.size)  # no range noise
+    assert obstacle_rays(rays, origin, cube, still, (0.3, 100.0)) == inside
+    assert obstacle_rays(rays, origin, cube, still, (0.3, 4.0)) == 0  # beyond the sensor's range
+    # the range noise moves a ray across the limit as it moves the ray's return
+    assert obstacle_rays(rays, origin, cube, still + 1.0, (0.3, 5.5)) == 0
     above = np.array([0.0, 0.0, 1.5])  # level rays over the cube's top
-    assert obstacle_rays(rays, above, cube, (0.3, 100.0)) == 0
+    assert obstacle_rays(rays, above, cube, still, (0.3, 100.0)) == 0
 
 
 def test_bad_condition_is_refused(tmp_path):

@@ -324,5 +324,5 @@ def cast(
         ranges=ranges.reshape(shape),
         kind=kind.reshape(shape),
         directions=local,
-        obstacle_rays=obstacle_rays(rays, o, obstacle_array, limits) if obstacles else 0,
+        obstacle_rays=obstacle_rays(rays, o, obstacle_array, noise, limits) if obstacles else 0,
     )

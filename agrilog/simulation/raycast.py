@@ -219,11 +219,12 @@ def _cylinder_entry(pu, pv, oz, dx, dy, dz, r2, height):
 
 
 @_jit
-def obstacle_rays(rays, origin, obstacles, range_limits):
+def obstacle_rays(rays, origin, obstacles, noise, range_limits):
     """How many rays would return from an obstacle if nothing else stood in their way.
 
     The obstacles' own count, against which truth.parquet's `obstacle_returns` says how much of
-    an obstacle the canopy, the posts or another obstacle hid from the sensor.
+    an obstacle the canopy, the posts or another obstacle hid from the sensor. A ray's range
+    takes the same `noise` as in `nearest_hits`, so the sensor's limits cut both alike.
     """
     ou, ov, oz = origin[0], origin[1], origin[2]
     rx, ry, rz = rays[0], rays[1], rays[2]
@@ -238,7 +239,8 @@ def obstacle_rays(rays, origin, obstacles, range_limits):
                 t = _block_entry(ou, ov, oz, rx[i], ry[i], rz[i], ob[1], ob[2], ob[3], ob[4], ob[5])
             if t > 0 and t < best:
                 best = t
-        if best >= range_limits[0] and best <= range_limits[1]:
+        r = best + noise[i]
+        if np.isfinite(best) and r >= range_limits[0] and r <= range_limits[1]:
             count += 1
     return count
 
