@@ -133,7 +133,9 @@ def refuse_output_in_place(out: Path, source: Path, what: str) -> None:
         )
 
 
-def check_output_dir(target: Path, *, force: bool = False, manifest: str | None = None) -> None:
+def check_output_dir(
+    target: Path, *, force: bool = False, manifest: str | None = None, kind: str | None = None
+) -> None:
     """Give at once the refusals `atomic_output_dir` would give once the work is done.
 
     A command that scores a run for a minute should not learn only then that its `--out`
@@ -141,7 +143,8 @@ def check_output_dir(target: Path, *, force: bool = False, manifest: str | None 
     directory there now is no output: it is removed, no `force` needed (one that appears while
     the command runs is still refused, `publish_dir`). `force` replaces an earlier output of
     the same kind, a directory whose `manifest` (any of OUTPUT_MANIFESTS where None) agrilog
-    wrote. Anything else (a log, a field file, a folder of the user's, an output of another
+    wrote, and whose `kind` is `kind` where given (evaluate, fuse and review each write a
+    report.json). Anything else (a log, a field file, a folder of the user's, an output of another
     kind that holds the inputs) is refused: `--force` never deletes what agrilog did not write.
     """
     target = Path(target)
@@ -151,7 +154,7 @@ def check_output_dir(target: Path, *, force: bool = False, manifest: str | None 
     if os.path.lexists(target):  # a dangling link too: it is in the way
         if not force:
             raise OutputExistsError(target)
-        _check_replaceable(target, manifest)
+        _check_replaceable(target, manifest, kind)
     check_creatable(target, "the output directory")
 
 
@@ -179,12 +182,25 @@ def _empty_dir(path: Path) -> bool:
         return False
 
 
-def _check_replaceable(target: Path, manifest: str | None) -> None:
+# The commands whose outputs share a manifest's name, by the manifest's kind.
+_KIND_COMMANDS = {"report": "evaluate", "fusion": "fuse", "review": "review"}
+
+
+def _check_replaceable(target: Path, manifest: str | None, kind: str | None = None) -> None:
     """Refuse, in one line, a `--force` target that is not an earlier output of this kind."""
     if target.is_dir() and not target.is_symlink():
         names = (manifest,) if manifest else OUTPUT_MANIFESTS
-        if any(_written_by_agrilog(target / name) for name in names):
+        found = [_manifest_kind(target / name) for name in names]
+        if any(k is not None and (kind is None or k == kind) for k in found):
             return
+        other = next((k for k in found if k is not None), None)
+        if other is not None:
+            whose = f"`agrilog {_KIND_COMMANDS[other]}`'s" if other in _KIND_COMMANDS else "another"
+            raise AgrilogError(
+                f"{target}: --force replaces only an earlier output of this command, and this "
+                f"directory holds {whose} output (its {manifest} is of kind '{other}', not "
+                f"'{kind}'); nothing was removed: choose another --out"
+            )
         holds = f"no {manifest}" if manifest else "no agrilog manifest"
         raise AgrilogError(
             f"{target}: --force replaces only an earlier output of this command, and this "
@@ -209,9 +225,18 @@ def json_keys(path: Path) -> set[str]:
     return set(document) if isinstance(document, dict) else set()
 
 
-def _written_by_agrilog(path: Path) -> bool:
-    """Whether `path` is a JSON manifest with agrilog's header (`manifest_header`)."""
-    return "agrilog_version" in json_keys(path)
+def _manifest_kind(path: Path) -> str | None:
+    """The `kind` of the JSON manifest with agrilog's header (`manifest_header`) in `path`.
+
+    "" for one of agrilog's without a kind; None where `path` is no manifest of agrilog's.
+    """
+    try:
+        document = json.loads(Path(path).read_text(encoding="utf-8"))
+    except (OSError, ValueError):
+        return None
+    if not isinstance(document, dict) or "agrilog_version" not in document:
+        return None
+    return str(document.get("kind", ""))
 
 
 def _owner(leftover: Path, name: str, kind: str) -> int | None:
@@ -286,14 +311,16 @@ def rename_noreplace(source: Path, target: Path) -> None:
         raise
 
 
-def new_staging_dir(target: Path, *, force: bool = False, manifest: str | None = None) -> Path:
+def new_staging_dir(
+    target: Path, *, force: bool = False, manifest: str | None = None, kind: str | None = None
+) -> Path:
     """A fresh staging directory `.<name>.partial-<pid>-<random>` beside `target`.
 
     Refuses an existing `target` without `force` (`check_output_dir`), and first removes what
     dead processes left.
     """
     target = Path(target)
-    check_output_dir(target, force=force, manifest=manifest)
+    check_output_dir(target, force=force, manifest=manifest, kind=kind)
     parent = target.parent if str(target.parent) else Path()
     try:
         parent.mkdir(parents=True, exist_ok=True)
@@ -386,16 +413,17 @@ def publish_dir(staging: Path, target: Path, *, force: bool = False) -> None:
 
 @contextlib.contextmanager
 def atomic_output_dir(
-    target: Path, *, force: bool = False, manifest: str | None = None
+    target: Path, *, force: bool = False, manifest: str | None = None, kind: str | None = None
 ) -> Iterator[Path]:
     """Yield a staging directory of this process that replaces `target` only if the block succeeds.
 
     An interrupted or failing stage therefore leaves the previous output, or none, never a
     half-written one; two processes writing the same `target` never mix (see `publish_dir`).
-    `manifest` names what an earlier output of the kind holds (`check_output_dir`).
+    `manifest` names what an earlier output of the kind holds, and `kind` its manifest's kind
+    (`check_output_dir`).
     """
     target = Path(target)
-    staging = new_staging_dir(target, force=force, manifest=manifest)
+    staging = new_staging_dir(target, force=force, manifest=manifest, kind=kind)
     try:
         yield staging
         publish_dir(staging, target, force=force)

@@ -448,3 +448,36 @@ def test_season_says_a_bad_field_once_not_once_per_run(small_trained, field_run,
     said = str(err.value)
     assert said.startswith("no run of the season could be reviewed, all 2 for one reason: ")
     assert said.count(str(polygons)) == 1, said
+
+
+def test_force_does_not_replace_another_commands_report(tmp_path):
+    """evaluate, fuse and review all write a report.json: `--force` replaces only its own kind."""
+    from agrilog.errors import AgrilogError
+    from agrilog.evaluation.evaluate import evaluate
+    from agrilog.manifest import manifest_header
+    from agrilog.navigation.replay import replay
+
+    missing = tmp_path / "not-read"  # the output is checked before any input is opened
+    commands = {
+        "report": lambda out: evaluate(missing, missing, missing, ["r01"], out, force=True),
+        "fusion": lambda out: replay(missing, missing, missing, [], out, force=True),
+        "review": lambda out: review_runs([missing], [missing], missing, out, force=True),
+    }
+    for kind, command in commands.items():
+        for other in set(commands) - {kind}:
+            out = tmp_path / f"{other}-output"
+            out.mkdir(exist_ok=True)
+            report = out / "report.json"
+            report.write_text(json.dumps(manifest_header(other, {})), encoding="utf-8")
+            with pytest.raises(AgrilogError) as caught:
+                command(out)
+            assert "--force replaces only an earlier output" in str(caught.value), (kind, other)
+            assert f"'{other}'" in str(caught.value) and "nothing was removed" in str(caught.value)
+            assert json.loads(report.read_text(encoding="utf-8"))["kind"] == other  # untouched
+        # its own kind passes the output check, and the command goes on to its missing inputs
+        own = tmp_path / f"{kind}-own"
+        own.mkdir()
+        (own / "report.json").write_text(json.dumps(manifest_header(kind, {})), encoding="utf-8")
+        with pytest.raises(AgrilogError) as caught:
+            command(own)
+        assert "--force replaces only" not in str(caught.value), (kind, str(caught.value))

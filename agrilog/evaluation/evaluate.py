@@ -115,7 +115,7 @@ def evaluate(
     check_smooth_tau(smooth_tau)
     if not rows:
         raise ConfigError("name at least one --row (or --row all-test)")
-    check_output_dir(out_dir, force=force, manifest="report.json")
+    check_output_dir(out_dir, force=force, manifest="report.json", kind="report")
     opened = open_scored_run(
         run_path,
         [model_path],
@@ -158,7 +158,7 @@ def evaluate(
                 by_rule={k: pass_metrics(frames, frames[f"delta_{k}"].to_numpy()) for k in kinds},
             )
         )
-    with atomic_output_dir(out_dir, force=force, manifest="report.json") as staging:
+    with atomic_output_dir(out_dir, force=force, manifest="report.json", kind="report") as staging:
         report = _report(
             run,
             model,

@@ -215,7 +215,7 @@ def replay(
         raise ConfigError(f"--fusion {fusion!r}: expected one of {', '.join(FUSIONS)}")
     if hold_s < 0:
         raise ConfigError(f"--hold {hold_s}: expected 0 (no bridging) or more seconds")
-    check_output_dir(out_dir, force=force, manifest="report.json")
+    check_output_dir(out_dir, force=force, manifest="report.json", kind="fusion")
     run = load_run(run_path)
     if truth_path is None:
         truth_path = find_truth([Path(s["path"]) for s in run.manifest.get("sources", [])])
@@ -262,7 +262,7 @@ def replay(
             if not has_truth:
                 notes.append(f"{truth_path}: no truth for the frames of row {p.row_id}")
         replayed.append(_pass_numbers(p.row_id, p.index, f, has_truth))
-    with atomic_output_dir(out_dir, force=force, manifest="report.json") as staging:
+    with atomic_output_dir(out_dir, force=force, manifest="report.json", kind="fusion") as staging:
         report = _report(
             run,
             model_path,

@@ -197,7 +197,7 @@ def review_runs(
     unknown = sorted(set(formats) - set(FORMATS))
     if unknown:
         raise ConfigError(f"--format {', '.join(unknown)}: expected {' or '.join(FORMATS)}")
-    check_output_dir(out_dir, force=force, manifest="report.json")
+    check_output_dir(out_dir, force=force, manifest="report.json", kind="review")
     names = model_names(model_paths)
     scored: dict[str, ScoredRun] = {}
     timelines, events = [], []
@@ -242,7 +242,7 @@ def review_runs(
         report["agreement_share"] = agree / total if total > 0 else None
     notes = []
     timeline = pd.concat([t for _, t in timelines], ignore_index=True)
-    with atomic_output_dir(out_dir, force=force, manifest="report.json") as staging:
+    with atomic_output_dir(out_dir, force=force, manifest="report.json", kind="review") as staging:
         map_info = write_map(
             staging / "map.png",
             timeline,
