@@ -110,7 +110,8 @@ def timeline_figure(
     ax_d.set_ylabel("delta")
     # Beside the panel, as the fix strip's: inside it, it hid the delta of the last headland.
     ax_d.legend(loc="center left", bbox_to_anchor=(1.0, 0.5), fontsize=7, frameon=False)
-    ax_d.set_title(f"{title}   (green: in-row core; red: events, numbered)", fontsize=10)
+    marked = "red: events, numbered" if events else "no event"
+    ax_d.set_title(f"{title}   (green: in-row core; {marked})", fontsize=10)
     all_clock = _clock(frames["stamp_ns"].to_numpy())
     _bands(ax_fix, all_clock, fix_class(frames, limits), FIX_COLOURS)
     ax_fix.set_yticks([])
