@@ -675,24 +675,32 @@ def _goals(cells: list[dict], general: dict | None) -> list[str]:
     out.append(
         line("≤ 1 extra crossing per pass", [v is not None and v <= 1 for v in xc], _f(max(xc), 2))
     )
-    for condition in ("faults", "obstacles"):
-        k = [c["conditions"][condition]["condition"]["steady"] for c in cells]
-        share = [m["unconfident"] for m in k]
-        lat = [m["max_latency_s"] for m in k]
-        keep = [m["clean_in_row_confident"] for m in k]
-        out.append(
+
+    def share_and_latency(
+        share_name: str, latency_name: str, share: list, latency: list
+    ) -> list[str]:
+        """The lines of a share of condition time below 0.5 and of its worst latency."""
+        return [
             line(
-                f"{condition}: δ<0.5 for ≥ 90% of the time",
+                share_name,
                 [ge(v, 0.9) for v in share],
                 _f(min((v for v in share if v is not None), default=None)),
-            )
-        )
-        out.append(
+            ),
             line(
-                f"{condition}: δ<0.5 within {ONSET_S:g} s of every onset",
-                [v is not None and v <= ONSET_S for v in lat],
-                _f(max((v for v in lat if v is not None), default=None), 1),
-            )
+                latency_name,
+                [v is not None and v <= ONSET_S for v in latency],
+                _f(max((v for v in latency if v is not None), default=None), 1),
+            ),
+        ]
+
+    for condition in ("faults", "obstacles"):
+        k = [c["conditions"][condition]["condition"]["steady"] for c in cells]
+        keep = [m["clean_in_row_confident"] for m in k]
+        out += share_and_latency(
+            f"{condition}: δ<0.5 for ≥ 90% of the time",
+            f"{condition}: δ<0.5 within {ONSET_S:g} s of every onset",
+            [m["unconfident"] for m in k],
+            [m["max_latency_s"] for m in k],
         )
         name = f"{condition} runs: clean in-row δ≥0.5 ≥ 98%"
         if all(v is None for v in keep):
@@ -709,21 +717,11 @@ def _goals(cells: list[dict], general: dict | None) -> list[str]:
                 )
             )
         if condition == "obstacles" and all("in_view_frames" in m for m in k):
-            view_share = [m["in_view_unconfident"] for m in k]
-            view_lat = [m["max_in_view_latency_s"] for m in k]
-            out.append(
-                line(
-                    "(beside it) obstacles in view: δ<0.5 for ≥ 90% of the time in view",
-                    [ge(v, 0.9) for v in view_share],
-                    _f(min((v for v in view_share if v is not None), default=None)),
-                )
-            )
-            out.append(
-                line(
-                    f"(beside it) obstacles in view: δ<0.5 within {ONSET_S:g} s of coming in view",
-                    [v is not None and v <= ONSET_S for v in view_lat],
-                    _f(max((v for v in view_lat if v is not None), default=None), 1),
-                )
+            out += share_and_latency(
+                "(beside it) obstacles in view: δ<0.5 for ≥ 90% of the time in view",
+                f"(beside it) obstacles in view: δ<0.5 within {ONSET_S:g} s of coming in view",
+                [m["in_view_unconfident"] for m in k],
+                [m["max_in_view_latency_s"] for m in k],
             )
         outside = [m.get("outside_confident") for m in k]
         out.append(

@@ -16,7 +16,7 @@ from agrilog.datasets.dataset import DATASET_MANIFEST, FORMATS, SAMPLE_FILES
 from agrilog.datasets.writers import parquet_to_npz, write_partitions
 from agrilog.errors import AgrilogError, ConfigError, EmptyResultError
 from agrilog.fleet import Outcome, failures_line
-from agrilog.geo.field import Field, Row, check_near, load_field
+from agrilog.geo.field import Field, check_near, load_field
 from agrilog.hough.transform import HoughParams, hough_image, hough_votes, region_points
 from agrilog.labels.config import LabelConfig
 from agrilog.labels.splits import Balance, assign_splits, default_roles, field_names
@@ -111,12 +111,9 @@ def label_frames(
 
 
 def _why_empty(
-    samples: pd.DataFrame,
-    roles: dict[str, str],
-    rows: list[Row],
-    config: LabelConfig,
-    fields: list[Field],
+    samples: pd.DataFrame, roles: dict[str, str], config: LabelConfig, fields: list[Field]
 ) -> str:
+    rows = [r for f in fields for r in f.rows]
     if samples.empty:
         return "the runs hold no kept frame (ingest dropped every cloud: see their drop reasons)"
     train_rows = [r for r in rows if roles[r.row_id] == "train"]
@@ -288,10 +285,8 @@ def label_runs(
     samples["split"] = split.to_numpy()
     _log_labels(samples, roles, config.seed)
     if not ((samples["split"] == "train") & (samples["label"] == NORMAL)).any():
-        rows = [r for f in distinct for r in f.rows]
         raise EmptyResultError(
-            "no normal sample on the train rows: "
-            + _why_empty(samples, roles, rows, config, distinct)
+            f"no normal sample on the train rows: {_why_empty(samples, roles, config, distinct)}"
         )
 
     scale, unreadable = _count_scale(runs, samples, hough)

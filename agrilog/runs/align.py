@@ -51,7 +51,7 @@ from agrilog.runs.poses import (
     settled_zone,
 )
 from agrilog.runs.run import CLOUDS_FILE, CloudWriter
-from agrilog.runs.transforms import RigidTransform, TransformTree
+from agrilog.runs.transforms import RigidTransform, TransformTree, clean_frame
 
 if TYPE_CHECKING:
     from agrilog.runs.config import IngestConfig
@@ -326,7 +326,7 @@ class StreamAligner:
         self._check_one_mount()
         base = self.config.base_frame
         frames = self.tree.frames
-        if base != DEFAULT_BASE_FRAME and frames and base.strip().lstrip("/") not in frames:
+        if base != DEFAULT_BASE_FRAME and frames and clean_frame(base) not in frames:
             raise ConfigError(
                 f"--base-frame {base}: no such frame in {self.selection.tf.topic} "
                 f"(its frames: {', '.join(sorted(frames))})"
@@ -340,7 +340,7 @@ class StreamAligner:
             self.warnings.append(antenna_assumed(base, self.fix_frame))
 
     def _note_frame(self, frame_id: str, stamp: int) -> None:
-        frame = str(frame_id).strip().lstrip("/")
+        frame = clean_frame(str(frame_id))
         n, first = self.cloud_frames.get(frame, (0, stamp))
         self.cloud_frames[frame] = (n + 1, first)
 

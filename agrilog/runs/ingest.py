@@ -72,8 +72,8 @@ from agrilog.runs.poses import (
     REASON_STAMP_ORDER,
     REASON_UNDECODABLE,
     REASONS,
+    FixTrack,
     fix_warnings,
-    has_position,
     heading_against_course,
     why_no_fix,
 )
@@ -407,11 +407,11 @@ def _clock_apart_said(
 
 def _check_one_track(work: StreamAligner, fix_topic: str | None) -> None:
     """Refuse fixes that zigzag between two tracks all along (`interleaved_gap_m`)."""
-    placed = [row for row in work.fixes if has_position(row)]  # in stamp order
-    if len(placed) < 2 or work.projection is None:
+    track = FixTrack.from_rows(work.fixes)  # in stamp order
+    placed = track.positioned()
+    if placed.sum() < 2 or work.projection is None:
         return
-    lat_lon = np.array([row[1:3] for row in placed], np.float64)
-    gap = interleaved_gap_m(*work.projection.to_xy(lat_lon[:, 1], lat_lon[:, 0]))
+    gap = interleaved_gap_m(*work.projection.to_xy(track.lon[placed], track.lat[placed]))
     if gap is not None:
         raise ConfigError(
             f"{fix_topic}: its fixes zigzag between two tracks a median {gap:.2f} m apart, "

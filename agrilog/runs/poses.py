@@ -103,6 +103,10 @@ class FixTrack:
             & ~placeholder(self.lat, self.lon)
         )
 
+    def positioned(self) -> np.ndarray:
+        """Fixes with a position (`finite`) that a UTM zone holds (to latitude 84)."""
+        return self.finite() & (np.abs(self.lat) <= 84)
+
     def usable(self, min_status: int, max_sigma: float) -> np.ndarray:
         """Fixes good enough to place a cloud: status and, where known, the covariance."""
         sigma_ok = np.isnan(self.sigma_h) | (self.sigma_h <= max_sigma)
@@ -110,8 +114,8 @@ class FixTrack:
 
 
 def has_position(row: FixRow) -> bool:
-    """Whether a fix has a position (`FixTrack.finite`) that a UTM zone holds (to 84 degrees)."""
-    return bool(FixTrack.from_rows([row]).finite()[0]) and abs(row[1]) <= 84
+    """Whether one fix has a position a UTM zone holds (`FixTrack.positioned`)."""
+    return bool(FixTrack.from_rows([row]).positioned()[0])
 
 
 ZONE_VOTES = 9  # the first fixes with a position whose median picks the UTM zone

@@ -74,10 +74,10 @@ class TransformTree:
             t = ts.transform.translation
             quat = np.array([q.x, q.y, q.z, q.w], float)
             if not np.isfinite(quat).all() or np.linalg.norm(quat) < 1e-9:
-                self.invalid[_clean(ts.child_frame_id)] = _clean(ts.header.frame_id)
+                self.invalid[clean_frame(ts.child_frame_id)] = clean_frame(ts.header.frame_id)
                 continue
-            self._parent[_clean(ts.child_frame_id)] = (
-                _clean(ts.header.frame_id),
+            self._parent[clean_frame(ts.child_frame_id)] = (
+                clean_frame(ts.header.frame_id),
                 RigidTransform(
                     Rotation.from_quat(quat).as_matrix(), np.array([t.x, t.y, t.z], float)
                 ),
@@ -106,7 +106,7 @@ class TransformTree:
         A zero (or non-finite) quaternion is no rotation, so the transform is left out; the
         mount then reads as missing, which would hide that the log holds a wrong one.
         """
-        target, frame = _clean(target), _clean(source)
+        target, frame = clean_frame(target), clean_frame(source)
         seen = set()
         while frame not in seen:
             seen.add(frame)
@@ -119,7 +119,7 @@ class TransformTree:
 
     def lookup(self, target: str, source: str) -> RigidTransform | None:
         """Transform that maps points of `source` into `target`, or None if not connected."""
-        target, source = _clean(target), _clean(source)
+        target, source = clean_frame(target), clean_frame(source)
         root_t, t_to_root = self._to_root(target)
         root_s, s_to_root = self._to_root(source)
         if root_t != root_s:
@@ -127,5 +127,6 @@ class TransformTree:
         return t_to_root.inverse().compose(s_to_root)
 
 
-def _clean(frame: str) -> str:
+def clean_frame(frame: str) -> str:
+    """A frame id as the tree keys it: no surrounding blanks, no leading slash (ROS 1's)."""
     return frame.strip().lstrip("/")
